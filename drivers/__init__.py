@@ -1,0 +1,1 @@
+"""drivers: placeholder package; filled by later issues (see ARCHITECTURE.md)."""

@@ -1,0 +1,1 @@
+"""estimators: placeholder package; filled by later issues (see ARCHITECTURE.md)."""

@@ -1,0 +1,146 @@
+"""Vehicle parameters: the paper's Table I, and loading/validation from TOML.
+
+All values are SI (kg, m, kg m^2, m/s^2) except ``caster_deg``, which keeps the unit
+in its name because that is how datasheets and the paper state it; code reads the
+radian value through :attr:`VehicleParams.caster_rad`.
+
+A TOML file overrides any subset of the defaults from its ``[vehicle]`` table::
+
+    [vehicle]
+    mass_kg = 6.0
+    friction_coefficient = 0.35
+
+Unknown keys, non-numbers, non-positive values and physically inconsistent sets
+(for example a COM that is not between the two contact points) raise
+:class:`ParamsError`, whose message names the offending key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ParamsError(ValueError):
+    """A parameter set or parameter file was refused; the message names the key or file."""
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of an STTW robot (defaults: the paper's Table I).
+
+    Attributes:
+        mass_kg: total mass m.
+        ixx_kg_m2: roll inertia Ic_xx of the whole robot about its COM.
+        izz_kg_m2: yaw inertia Ic_zz of the whole robot about its COM.
+        front_wheel_inertia_kg_m2: spin inertia I_f of the front wheel about its axle.
+        rear_wheel_inertia_kg_m2: spin inertia I_r of the rear wheel about its axle.
+        friction_coefficient: Coulomb friction coefficient mu of the rear tyre.
+        com_to_rear_contact_m: horizontal distance a from the rear contact to the COM.
+        wheelbase_m: horizontal distance b between the two contact points.
+        trail_m: trail length c.
+        com_height_m: COM height h above the ground (upright).
+        wheel_radius_m: radius r of both wheels.
+        caster_deg: caster angle lambda, in degrees.
+        gravity_m_s2: gravitational acceleration g.
+    """
+
+    mass_kg: float = 5.435
+    ixx_kg_m2: float = 3.31e-2
+    izz_kg_m2: float = 9.40e-2
+    front_wheel_inertia_kg_m2: float = 2.03e-2
+    rear_wheel_inertia_kg_m2: float = 2.17e-2
+    friction_coefficient: float = 0.3
+    com_to_rear_contact_m: float = 0.164
+    wheelbase_m: float = 0.402
+    trail_m: float = 0.023
+    com_height_m: float = 0.195
+    wheel_radius_m: float = 0.100
+    caster_deg: float = 25.0
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            # bool is an int subclass; a flag is never a physical quantity.
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParamsError(f"{f.name}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ParamsError(f"{f.name}: expected a finite number, got {value!r}")
+            if value <= 0.0:
+                raise ParamsError(f"{f.name}: expected a positive value, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+        if self.com_to_rear_contact_m >= self.wheelbase_m:
+            raise ParamsError(
+                f"com_to_rear_contact_m: the COM must lie between the contact points "
+                f"(expected < wheelbase_m = {self.wheelbase_m}), got {self.com_to_rear_contact_m}"
+            )
+        if self.caster_deg >= 90.0:
+            raise ParamsError(f"caster_deg: expected an angle below 90 deg, got {self.caster_deg}")
+        if self.trail_m >= self.wheelbase_m:
+            raise ParamsError(
+                f"trail_m: expected a trail shorter than wheelbase_m = {self.wheelbase_m}, got {self.trail_m}"
+            )
+        if self.friction_coefficient > 2.0:
+            raise ParamsError(
+                f"friction_coefficient: expected a tyre-floor coefficient in (0, 2], got {self.friction_coefficient}"
+            )
+
+    @property
+    def caster_rad(self) -> float:
+        """Caster angle lambda in radians."""
+        return math.radians(self.caster_deg)
+
+    def replace(self, **changes: float) -> "VehicleParams":
+        """A copy with some fields changed (validated like the constructor)."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ParamsError(f"{sorted(unknown)[0]}: unknown vehicle parameter")
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, float]:
+        """The parameters as a plain ``{key: value}`` dict, keys as in the TOML file."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any]) -> "VehicleParams":
+        """Defaults overridden by ``table`` (the contents of a ``[vehicle]`` table)."""
+        known = {f.name for f in fields(cls)}
+        for key in table:
+            if key not in known:
+                raise ParamsError(f"{key}: unknown vehicle parameter (expected one of {', '.join(sorted(known))})")
+        return cls(**dict(table))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "VehicleParams":
+        """Load a TOML file whose ``[vehicle]`` table overrides the defaults."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ParamsError(f"{path}: parameter file not found") from None
+        except OSError as exc:
+            raise ParamsError(f"{path}: cannot read parameter file ({exc.strerror})") from None
+        try:
+            document = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ParamsError(f"{path}: not valid TOML ({exc})") from None
+        unknown_tables = set(document) - {"vehicle"}
+        if unknown_tables:
+            raise ParamsError(f"{path}: unknown table or key {sorted(unknown_tables)[0]!r} (expected [vehicle])")
+        table = document.get("vehicle", {})
+        if not isinstance(table, dict):
+            raise ParamsError(f"{path}: 'vehicle' must be a table")
+        try:
+            return cls.from_mapping(table)
+        except ParamsError as exc:
+            raise ParamsError(f"{path}: {exc}") from None
+
+
+def load_params(path: str | Path | None) -> VehicleParams:
+    """The defaults when ``path`` is None, else the file's values over the defaults."""
+    return VehicleParams() if path is None else VehicleParams.from_toml(path)
