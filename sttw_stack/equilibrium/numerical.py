@@ -1,0 +1,200 @@
+"""NDESA: the numerical drifting equilibrium of the full model (paper Sec. III-A).
+
+For a target steer delta and yaw rate psidot, an equilibrium has deltadot = phidot = 0 and
+xdot = 0, i.e. F(x, u) = 0 with x = [delta, phi, 0, psidot, omega_f] and u = [0, omega_r]:
+three equations in z = [phi, omega_f, omega_r]. They are solved by damped Newton on
+CasADi-generated residuals and exact Jacobians, vectorised over targets (CasADi evaluates
+column-stacked arguments point by point), warm-started from ADESA.
+
+The equations also have roots that are not a drifting robot (|phi| > 90 deg, wheel speeds
+of thousands of rad/s, wheels spinning backwards). Newton's steps are limited so that it
+stays on the branch it starts from, and a root is only reported as converged when it is
+physical (:func:`is_physical`).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from sttw_stack.equilibrium.analytical import closed_form_pass, right_turn_constants
+from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
+from sttw_stack.model.drift import FORCE_NAMES, PARAM_NAMES, drift_functions, param_vector
+from sttw_stack.params import VehicleParams
+
+#: Largest |roll| (rad) of a physical equilibrium; beyond it the robot lies on the floor.
+MAX_ROLL_RAD = math.radians(80.0)
+#: Largest |wheel speed| (rad/s) of a physical equilibrium (100 m/s on a 0.1 m wheel).
+MAX_WHEEL_RAD_S = 1000.0
+#: Newton step limits that keep the iteration on its branch.
+MAX_ROLL_STEP_RAD = 0.15
+MAX_WHEEL_STEP_FRACTION = 0.5
+#: Convergence: largest |model acceleration| at the root (rad/s^2).
+ACC_TOL = 1e-9
+
+
+#: Damped Newton steps per solver call (the CS grid needs 4-5 from ADESA; positive
+#: steer near the end of its branch needs more, and failures are refined once more).
+NEWTON_STEPS = 12
+#: Projection passes of the symbolic ADESA warm start (contraction ~1e-2 per pass).
+ADESA_PASSES = 6
+
+
+@lru_cache(maxsize=1)
+def _solver_functions() -> tuple[ca.Function, ca.Function]:
+    """(solve(target, p), refine(z0, target, p)) -> (z, acc, forces, steps), target = [delta, psidot].
+
+    ``solve`` starts from ADESA computed symbolically (the same closed forms as
+    :func:`~sttw_stack.equilibrium.analytical.adesa`); ``refine`` from a given z0. Both run
+    :data:`NEWTON_STEPS` damped Newton steps on F(z) = 0; a step at a root is ~0, so a
+    fixed count is harmless, and ``steps`` counts the steps that moved z. One CasADi call
+    solves one target, and column-stacked arguments solve many.
+    """
+    fns = drift_functions()
+    sym = fns.symbols
+    p = sym.p
+    P = {name: p[i] for i, name in enumerate(PARAM_NAMES)}
+    target = ca.SX.sym("target", 2)
+    z = ca.SX.sym("z", 3)
+
+    def state(zz: ca.SX) -> tuple[ca.SX, ca.SX]:
+        return ca.vertcat(target[0], zz[0], 0, target[1], zz[1]), ca.vertcat(0, zz[2])
+
+    x, u = state(z)
+    G = fns.forcing(x, u, p)
+    step = -ca.solve(ca.jacobian(G, z), G)
+    # Damping: limit the roll step and the relative wheel-speed steps, keeping the direction.
+    ratio = ca.fmax(1.0, ca.fabs(step[0]) / MAX_ROLL_STEP_RAD)
+    for i in (1, 2):
+        ratio = ca.fmax(ratio, ca.fabs(step[i]) / (MAX_WHEEL_STEP_FRACTION * ca.fmax(ca.fabs(z[i]), 1.0)))
+    z_next = z + step / ratio
+    moved = ca.mmax(ca.fabs(step) / (1.0 + ca.fabs(z))) > 1e-13
+    newton_step = ca.Function("ndesa_step", [z, target, p], [z_next, moved])
+
+    def run(z0: ca.SX) -> list[ca.SX]:
+        zk, steps = z0, 0
+        for _ in range(NEWTON_STEPS):
+            zk, moved_k = newton_step(zk, target, p)
+            steps = steps + moved_k
+        xk, uk = state(zk)
+        return [zk, fns.xdot(xk, uk, p)[2:], fns.forces(xk, uk, p), steps]
+
+    turn = ca.sign(target[1])
+    consts = right_turn_constants(
+        turn * target[0], ca.fabs(target[1]), P["mass_kg"], P["com_height_m"], P["wheel_radius_m"],
+        P["wheelbase_m"], P["gravity_m_s2"], P["rear_wheel_inertia_kg_m2"], ca.cos(P["caster_rad"]),
+        P["friction_coefficient"], ca.tan,
+    )
+    t = consts.T_target
+    for _ in range(ADESA_PASSES):
+        t = closed_form_pass(t, consts, ca.sqrt, ca.cos)["t_proj"]
+    warm = closed_form_pass(t, consts, ca.sqrt, ca.cos)
+    z_adesa = ca.vertcat(turn * warm["phi"], warm["omega_f"], warm["omega_r"])
+    outputs = ["z", "acc", "forces", "steps"]
+    solve = ca.Function("ndesa_solve", [target, p], run(z_adesa), ["target", "p"], outputs)
+    z0 = ca.SX.sym("z0", 3)
+    refine = ca.Function("ndesa_refine", [z0, target, p], run(z0), ["z0", "target", "p"], outputs)
+    return solve, refine
+
+
+def is_physical(roll: np.ndarray, omega_f: np.ndarray, omega_r: np.ndarray) -> np.ndarray:
+    """Whether roots are a drifting robot: upright enough, plausible speeds, both wheels rolling forward."""
+    with np.errstate(invalid="ignore"):
+        return (
+            (np.abs(roll) < MAX_ROLL_RAD)
+            & (omega_f < 0.0)
+            & (omega_r < 0.0)
+            & (np.abs(omega_f) < MAX_WHEEL_RAD_S)
+            & (np.abs(omega_r) < MAX_WHEEL_RAD_S)
+        )
+
+
+def ndesa(
+    steer_rad: ArrayOrFloat,
+    yaw_rate_rad_s: ArrayOrFloat,
+    params: VehicleParams | None = None,
+    *,
+    mu: float | None = None,
+    initial_guess: Equilibrium | None = None,
+) -> Equilibrium:
+    """Equilibrium of the full drift model for target steer (rad) and yaw rate (rad/s).
+
+    Scalars in, scalars out; arrays in, arrays out. The warm start is ADESA's solution;
+    points that do not converge from it get more Newton steps, then a restart from
+    ``initial_guess`` (an :class:`Equilibrium` broadcastable to the targets, e.g. the
+    neighbour on a curve) if given. Points that do not converge to a physical
+    root come back as NaN with ``converged`` False. ``residual`` is the largest |model
+    acceleration| at the returned point (rad/s^2). Raises
+    :class:`~sttw_stack.equilibrium.types.EquilibriumInputError` for invalid targets.
+    """
+    steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
+    params = params or VehicleParams()
+    p = param_vector(params, mu)
+    n = steer.size
+    shape = steer.shape
+    steer_flat, yaw_flat = steer.reshape(-1), yaw.reshape(-1)
+
+    targets = ca.DM(np.vstack([steer_flat, yaw_flat]))
+    p_dm = ca.DM(p) if n == 1 else ca.DM(np.tile(p[:, None], (1, n)))
+    solve, refine = _solver_functions()
+    z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in solve(targets, p_dm))
+    iterations = steps[0].astype(int)
+    residual, converged = _assess(z, acc)
+    # Slow convergence (positive steer near the end of its branch) gets more steps from
+    # where it stopped; then the caller's guess (e.g. the neighbour on a curve) is tried.
+    starts = [None] + ([_guess_vector(initial_guess, steer_flat.shape)] if initial_guess is not None else [])
+    for start in starts:
+        retry = np.flatnonzero(~converged)
+        if retry.size == 0:
+            break
+        z0 = z[:, retry] if start is None else start[:, retry]
+        cols = retry.tolist()
+        out = (np.asarray(v).reshape(-1, retry.size) for v in refine(ca.DM(z0), targets[:, cols], p_dm[:, cols] if n > 1 else p_dm))
+        z_r, acc_r, forces_r, steps_r = out
+        res_r, conv_r = _assess(z_r, acc_r)
+        better = conv_r | (start is None)
+        idx = retry[better]
+        z[:, idx], acc[:, idx], forces[:, idx] = z_r[:, better], acc_r[:, better], forces_r[:, better]
+        iterations[idx] += steps_r[0][better].astype(int)
+        residual[idx], converged[idx] = res_r[better], conv_r[better]
+    nan = np.where(converged, 1.0, np.nan)
+
+    def shaped(values: np.ndarray) -> np.ndarray:
+        return values.reshape(shape)
+
+    f_rx, f_ry = forces[FORCE_NAMES.index("f_rx")], forces[FORCE_NAMES.index("f_ry")]
+    return finish(
+        scalar,
+        steer_rad=shaped(steer_flat * nan),
+        roll_rad=shaped(z[0] * nan),
+        yaw_rate_rad_s=shaped(yaw_flat.copy()),
+        front_wheel_rad_s=shaped(z[1] * nan),
+        rear_wheel_rad_s=shaped(z[2] * nan),
+        rear_slip_angle_rad=shaped(np.arctan2(f_ry, f_rx) * nan),
+        converged=shaped(converged),
+        residual=shaped(residual),
+        iterations=shaped(iterations),
+        method="ndesa",
+    )
+
+
+def _assess(z: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(residual, converged) of candidate roots z (3, n) with model accelerations acc (3, n)."""
+    with np.errstate(invalid="ignore"):
+        residual = np.max(np.abs(acc), axis=0)
+        residual[~np.all(np.isfinite(z), axis=0)] = np.nan
+        converged = (residual < ACC_TOL) & is_physical(z[0], z[1], z[2])
+    return residual, converged
+
+
+def _guess_vector(initial_guess: Equilibrium, shape: tuple[int, ...]) -> np.ndarray:
+    """[phi, omega_f, omega_r] (3, n) of a guess broadcast to the targets."""
+    return np.vstack(
+        [
+            np.broadcast_to(np.asarray(getattr(initial_guess, name), dtype=float), shape).reshape(-1)
+            for name in ("roll_rad", "front_wheel_rad_s", "rear_wheel_rad_s")
+        ]
+    )
