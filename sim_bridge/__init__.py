@@ -1,0 +1,32 @@
+"""MuJoCo virtual bike: the STTW robot as independent ground truth.
+
+Shares no code with :mod:`sttw_stack.model` on purpose: it must be able to prove the
+drift model wrong. Public API:
+
+- :func:`build_model` (MJCF from VehicleParams, compiled), :func:`robot_xml`, :func:`scene_xml`
+- :class:`Plant`, :class:`PlantTruth` (the plant in the paper's frames and signs)
+- floors: :class:`UniformFloor`, :class:`TileFloor`, :class:`PatchFloor`
+- :class:`ActuatorLimits`, :class:`SimOptions`, :func:`measure_table_one`
+"""
+
+from sim_bridge import floors
+from sim_bridge.floors import Floor, PatchFloor, TileFloor, UniformFloor
+from sim_bridge.measure import measure_table_one
+from sim_bridge.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml
+from sim_bridge.plant import Plant, PlantTruth
+
+__all__ = [
+    "ActuatorLimits",
+    "Floor",
+    "PatchFloor",
+    "Plant",
+    "PlantTruth",
+    "SimOptions",
+    "TileFloor",
+    "UniformFloor",
+    "build_model",
+    "floors",
+    "measure_table_one",
+    "robot_xml",
+    "scene_xml",
+]

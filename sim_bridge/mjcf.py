@@ -1,0 +1,364 @@
+"""MJCF for the STTW robot, built from :class:`~sttw_stack.params.VehicleParams`.
+
+mujoco_menagerie layout: :func:`robot_xml` is the robot alone (options, defaults, bodies,
+actuators, sensors), :func:`scene_xml` is the floor and the light and includes
+``robot.xml``. :func:`build_model` compiles the pair from memory.
+
+Geometry at qpos0 (MuJoCo world, z up, x forward, y left): the rear contact is the origin,
+the rear axle at (0, 0, r), the front axle at (b, 0, r), the front contact at (b, 0, 0);
+the steering axis meets the ground the trail c ahead of the front contact, at (b + c, 0, 0),
+and leans back by the caster angle lambda.
+
+Mass and inertia (how Table I is met): the wheels carry their Table I spin inertias as
+real body inertia (so MuJoCo produces their gyroscopic moments) with a thin-disc diametral
+inertia; the fork is a small rod on the steering axis; the frame takes the remaining mass,
+placed so that the whole robot's COM is a ahead of and h above the rear contact, and an
+inertia tensor chosen so that the whole robot's tensor about its COM has the Table I Ixx
+and Izz and no xz product (the paper's model has none). Table I's wheel inertias are too
+large for physical rings of a mass that leaves Ixx at 3.31e-2 kg m^2 (a 0.1 m ring needs
+2 kg for 2e-2 kg m^2, and 4 kg of wheels 0.095 m below the COM alone give Ixx > 3.31e-2),
+so the wheel masses are free design choices (``MassLayout``); MuJoCo only requires each
+body's principal inertias to satisfy the triangle inequality, which they do.
+Iyy is not in Table I: the frame's own Iyy is set equal to its own Izz (a frame long in x);
+see :func:`mass_layout` for the resulting whole-robot figure.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sttw_stack.params import VehicleParams
+
+from sim_bridge.floors import FLOOR_PRIORITY, Floor, UniformFloor
+
+#: Geom priorities: rear tyre < floor < front tyre (MuJoCo uses the higher priority's
+#: friction for a contact). Rear vs floor -> the floor's mu; front vs floor -> grip.
+REAR_TIRE_PRIORITY = 0
+FRONT_TIRE_PRIORITY = FLOOR_PRIORITY + 1
+#: Friction coefficient of the front tyre: high enough that the front never saturates in
+#: a drift (the paper's assumption (i): the front rolls without slipping).
+FRONT_TIRE_MU = 3.0
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Actuator gains and limits of the virtual bike (SI units, radians).
+
+    The steering servo is a MuJoCo ``intvelocity`` actuator: its control is the commanded
+    steering rate, integrated (inside MuJoCo, every physics step) into a setpoint clamped
+    to +-steer_max_rad that a PD servo follows; the rear
+    drive is a velocity servo (P on the rear wheel spin) with a torque limit.
+    """
+
+    steer_max_rad: float = math.radians(45.0)
+    steer_rate_max_rad_s: float = 6.0
+    steer_kp_nm_rad: float = 60.0
+    steer_kv_nms_rad: float = 1.0
+    steer_torque_max_nm: float = 10.0
+    rear_wheel_max_rad_s: float = 200.0
+    rear_kv_nms_rad: float = 10.0
+    rear_torque_max_nm: float = 8.0
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name}: expected a positive finite value, got {value!r}")
+        if self.steer_max_rad >= math.radians(80.0):
+            raise ValueError(f"steer_max_rad: expected below 80 deg, got {self.steer_max_rad!r}")
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """MuJoCo solver options baked into robot.xml (the plant may override the timestep).
+
+    Contact: elliptic cones and a large impratio keep the gripping front tyre's creep small
+    while the rear slides with Coulomb friction; solref/solimp make the contacts stiff
+    (about 1 mm of sink under the robot's weight) yet stable at the timestep.
+    """
+
+    timestep_s: float = 0.001
+    impratio: float = 50.0
+    contact_solref: tuple[float, float] = (0.005, 1.0)
+    contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    tire_half_width_m: float = 0.01
+
+
+@dataclass(frozen=True)
+class BodyMass:
+    """Mass, COM (in the body's frame) and inertia tensor about that COM (body axes)."""
+
+    mass_kg: float
+    com_m: np.ndarray
+    inertia_kg_m2: np.ndarray  # 3x3
+
+
+@dataclass(frozen=True)
+class MassLayout:
+    """Where the robot's mass is, at qpos0, in MuJoCo world coordinates.
+
+    Body frames at qpos0 are all aligned with the world; their origins are
+    ``frame_origin`` (rear axle), ``fork_origin`` (on the steering axis, closest to the
+    front axle) and the two axles. Each ``BodyMass.com_m`` is relative to its body origin.
+    """
+
+    frame_origin: np.ndarray
+    fork_origin: np.ndarray
+    front_axle: np.ndarray
+    rear_axle: np.ndarray
+    steer_axis_up: np.ndarray  # unit vector along the steering axis, pointing up
+    frame: BodyMass
+    fork: BodyMass
+    front_wheel: BodyMass
+    rear_wheel: BodyMass
+    iyy_total_kg_m2: float
+
+
+#: Mass fractions of the non-frame bodies (design choices, see the module docstring).
+WHEEL_MASS_FRACTION = 0.065
+FORK_MASS_FRACTION = 0.045
+#: Diametral over spin inertia of a wheel: 0.5 is a flat disc; a bit above stays valid.
+WHEEL_DIAMETRAL_RATIO = 0.505
+
+
+def _parallel_axis(mass: float, offset: np.ndarray) -> np.ndarray:
+    """Inertia of a point mass at ``offset`` about the origin."""
+    return mass * (float(offset @ offset) * np.eye(3) - np.outer(offset, offset))
+
+
+def steer_axis_ground_point(params: VehicleParams) -> np.ndarray:
+    """Where the steering axis meets the ground at qpos0 (MuJoCo world)."""
+    return np.array([params.wheelbase_m + params.trail_m, 0.0, 0.0])
+
+
+def mass_layout(params: VehicleParams) -> MassLayout:
+    """Distribute Table I's mass and inertia over the four bodies.
+
+    The wheels and fork get :data:`WHEEL_MASS_FRACTION` / :data:`FORK_MASS_FRACTION` of
+    the mass; if that leaves the frame no valid inertia (their parallel-axis terms about
+    the COM eat the Ixx budget), the fractions are scaled down until it does.
+
+    Raises:
+        ValueError: if the parameters admit no physically valid frame inertia (the
+            whole-robot Ixx or Izz is smaller than what the wheels and fork already add).
+    """
+    error: ValueError | None = None
+    for scale in (1.0, 0.5, 0.25, 0.1, 0.02):
+        try:
+            return _mass_layout(params, scale)
+        except ValueError as exc:
+            error = exc
+    assert error is not None
+    raise error
+
+
+def _mass_layout(params: VehicleParams, scale: float) -> MassLayout:
+    """:func:`mass_layout` with the wheel and fork mass fractions times ``scale``."""
+    r, b, lam = params.wheel_radius_m, params.wheelbase_m, params.caster_rad
+    m_total = params.mass_kg
+    rear_axle = np.array([0.0, 0.0, r])
+    front_axle = np.array([b, 0.0, r])
+    up = np.array([-math.sin(lam), 0.0, math.cos(lam)])
+    ground = steer_axis_ground_point(params)
+    fork_origin = ground + up * float((front_axle - ground) @ up)
+
+    def wheel(spin: float, mass: float) -> BodyMass:
+        dia = WHEEL_DIAMETRAL_RATIO * spin
+        return BodyMass(mass, np.zeros(3), np.diag([dia, spin, dia]))
+
+    m_wheel = scale * WHEEL_MASS_FRACTION * m_total
+    rear = wheel(params.rear_wheel_inertia_kg_m2, m_wheel)
+    front = wheel(params.front_wheel_inertia_kg_m2, m_wheel)
+    # Fork: a rod of length 2r along the steering axis, centred r above the fork origin.
+    m_fork = scale * FORK_MASS_FRACTION * m_total
+    fork_len = 2.0 * r
+    fork_perp = m_fork * fork_len**2 / 12.0
+    fork_along = 0.5 * m_fork * (0.1 * r) ** 2
+    fork = BodyMass(m_fork, up * r, fork_perp * (np.eye(3) - np.outer(up, up)) + fork_along * np.outer(up, up))
+
+    m_frame = m_total - 2.0 * m_wheel - m_fork
+    com_total = np.array([params.com_to_rear_contact_m, 0.0, params.com_height_m])
+    others = [(rear, rear_axle), (front, front_axle), (fork, fork_origin)]
+    moment = sum(body.mass_kg * (origin + body.com_m) for body, origin in others)
+    frame_com_world = (m_total * com_total - moment) / m_frame
+
+    # Everything but the frame's own inertia, about the whole robot's COM.
+    known = _parallel_axis(m_frame, frame_com_world - com_total)
+    for body, origin in others:
+        known = known + body.inertia_kg_m2 + _parallel_axis(body.mass_kg, origin + body.com_m - com_total)
+    own = np.zeros((3, 3))
+    own[0, 0] = params.ixx_kg_m2 - known[0, 0]
+    own[2, 2] = params.izz_kg_m2 - known[2, 2]
+    own[0, 2] = own[2, 0] = -known[0, 2]  # cancel the xz product: the paper has none
+    own[1, 1] = own[2, 2]
+    # xy and yz of the others vanish by the robot's left-right symmetry.
+    principal = np.linalg.eigvalsh(own)
+    if principal[0] <= 0.0 or principal.sum() < 2.0 * principal.max():
+        raise ValueError(
+            "ixx_kg_m2/izz_kg_m2: the wheels and fork alone already exceed the whole-robot "
+            f"inertia (frame would need principal inertias {principal.tolist()})"
+        )
+    frame = BodyMass(m_frame, frame_com_world - rear_axle, own)
+    iyy_total = float(own[1, 1] + known[1, 1])
+    return MassLayout(rear_axle, fork_origin, front_axle, rear_axle, up, frame, fork, front, rear, iyy_total)
+
+
+def _vec(v: np.ndarray) -> str:
+    return " ".join(f"{float(x):.12g}" for x in v)
+
+
+def _inertial(body: BodyMass) -> str:
+    i = body.inertia_kg_m2
+    full = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
+    return f'<inertial pos="{_vec(body.com_m)}" mass="{body.mass_kg:.12g}" fullinertia="{_vec(np.array(full))}"/>'
+
+
+def robot_xml(
+    params: VehicleParams | None = None,
+    limits: ActuatorLimits | None = None,
+    options: SimOptions | None = None,
+) -> str:
+    """The robot's MJCF (no floor, no light): the ``robot.xml`` of the scene.
+
+    Names (the plant and the tests rely on them): bodies frame, fork, front_wheel,
+    rear_wheel; joints root (free), steer, front_spin, rear_spin; tyre geoms front_tire,
+    rear_tire; site imu; actuators steer, rear_drive.
+
+    Joint axes are chosen so that joint coordinates carry the paper's signs: ``steer``
+    turns about the steering axis pointing down (positive steers right) and both spin
+    joints turn about -y of MuJoCo (the paper's +y, to the right), so forward rolling is
+    a negative spin.
+    """
+    p = params or VehicleParams()
+    lim = limits or ActuatorLimits()
+    opt = options or SimOptions()
+    lay = mass_layout(p)
+    r, w = p.wheel_radius_m, opt.tire_half_width_m
+    down_axis = -lay.steer_axis_up
+    fork_in_frame = lay.fork_origin - lay.frame_origin
+    front_in_fork = lay.front_axle - lay.fork_origin
+    head_top = lay.steer_axis_up * (2.4 * r)  # steering head, in fork coordinates
+    frame_com = lay.frame.com_m
+    solref = _vec(np.array(opt.contact_solref))
+    solimp = _vec(np.array(opt.contact_solimp))
+    joint_range = lim.steer_max_rad + math.radians(5.0)
+    return f"""<mujoco model="sttw_robot">
+  <!-- Generated by sim_bridge.mjcf from VehicleParams: {p.as_dict()} -->
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{opt.timestep_s:.9g}" integrator="implicitfast" cone="elliptic" impratio="{opt.impratio:.9g}"
+          solver="Newton" iterations="50" tolerance="1e-10" gravity="0 0 {-p.gravity_m_s2:.9g}"/>
+  <default>
+    <default class="visual">
+      <geom contype="0" conaffinity="0" group="2" density="0"/>
+    </default>
+    <default class="tire">
+      <geom type="ellipsoid" size="{r:.9g} {w:.9g} {r:.9g}" condim="3" contype="1" conaffinity="0"
+            solref="{solref}" solimp="{solimp}" rgba="0.12 0.12 0.12 1" group="0"/>
+    </default>
+  </default>
+  <asset>
+    <material name="frame_paint" rgba="0.85 0.35 0.1 1"/>
+    <material name="metal" rgba="0.7 0.7 0.72 1"/>
+  </asset>
+  <worldbody>
+    <body name="frame" pos="{_vec(lay.frame_origin)}">
+      <freejoint name="root"/>
+      {_inertial(lay.frame)}
+      <geom name="frame_tube" class="visual" type="capsule" size="{0.12 * r:.6g}"
+            fromto="0 0 0 {_vec(fork_in_frame + head_top)}" material="frame_paint"/>
+      <geom name="frame_body" class="visual" type="box" size="{0.6 * r:.6g} {0.4 * r:.6g} {0.3 * r:.6g}"
+            pos="{_vec(frame_com)}" material="frame_paint"/>
+      <site name="imu" pos="{_vec(frame_com)}" size="0.01" rgba="0 1 0 1"/>
+      <body name="fork" pos="{_vec(fork_in_frame)}">
+        <joint name="steer" type="hinge" axis="{_vec(down_axis)}" range="{-joint_range:.9g} {joint_range:.9g}"/>
+        {_inertial(lay.fork)}
+        <geom name="fork_tube" class="visual" type="capsule" size="{0.1 * r:.6g}"
+              fromto="{_vec(front_in_fork)} {_vec(head_top)}" material="metal"/>
+        <geom name="handlebar" class="visual" type="capsule" size="{0.08 * r:.6g}"
+              fromto="{_vec(head_top + np.array([0.0, 1.5 * r, 0.0]))} {_vec(head_top - np.array([0.0, 1.5 * r, 0.0]))}" material="metal"/>
+        <body name="front_wheel" pos="{_vec(front_in_fork)}">
+          <joint name="front_spin" type="hinge" axis="0 -1 0"/>
+          {_inertial(lay.front_wheel)}
+          <geom name="front_tire" class="tire" priority="{FRONT_TIRE_PRIORITY}" friction="{FRONT_TIRE_MU:.9g} 0 0"/>
+          <geom name="front_hub" class="visual" type="cylinder" size="{0.3 * r:.6g} {1.5 * w:.6g}" euler="1.5708 0 0" material="metal"/>
+        </body>
+      </body>
+      <body name="rear_wheel" pos="0 0 0">
+        <joint name="rear_spin" type="hinge" axis="0 -1 0"/>
+        {_inertial(lay.rear_wheel)}
+        <geom name="rear_tire" class="tire" priority="{REAR_TIRE_PRIORITY}" friction="0.001 0 0"/>
+        <geom name="rear_hub" class="visual" type="cylinder" size="{0.3 * r:.6g} {1.5 * w:.6g}" euler="1.5708 0 0" material="metal"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <!-- intvelocity: ctrl is the steering rate; MuJoCo integrates it into the activation
+         (the servo setpoint, clamped to actrange) every physics step, then a PD servo
+         drives the steer joint to that setpoint. -->
+    <intvelocity name="steer" joint="steer" kp="{lim.steer_kp_nm_rad:.9g}" kv="{lim.steer_kv_nms_rad:.9g}"
+              ctrlrange="{-lim.steer_rate_max_rad_s:.9g} {lim.steer_rate_max_rad_s:.9g}"
+              actrange="{-lim.steer_max_rad:.9g} {lim.steer_max_rad:.9g}"
+              forcerange="{-lim.steer_torque_max_nm:.9g} {lim.steer_torque_max_nm:.9g}"/>
+    <velocity name="rear_drive" joint="rear_spin" kv="{lim.rear_kv_nms_rad:.9g}"
+              ctrlrange="{-lim.rear_wheel_max_rad_s:.9g} {lim.rear_wheel_max_rad_s:.9g}"
+              forcerange="{-lim.rear_torque_max_nm:.9g} {lim.rear_torque_max_nm:.9g}"/>
+  </actuator>
+  <sensor>
+    <gyro name="imu_gyro" site="imu"/>
+    <accelerometer name="imu_accel" site="imu"/>
+    <framequat name="imu_quat" objtype="site" objname="imu"/>
+  </sensor>
+</mujoco>
+"""
+
+
+def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, robot_file: str = "robot.xml") -> str:
+    """The scene: includes ``robot_file``, adds the floor geoms, a light and a skybox.
+
+    The ``floor`` default class gives every floor geom the floor priority (so the rear
+    tyre's contact takes the floor's mu) and the same stiff solref/solimp as the tyres
+    (the higher-priority geom's solver parameters are the contact's).
+    """
+    fl = floor if floor is not None else UniformFloor()
+    opt = options or SimOptions()
+    return f"""<mujoco model="sttw_scene">
+  <include file="{robot_file}"/>
+  <default>
+    <default class="floor">
+      <geom priority="{FLOOR_PRIORITY}" condim="3" contype="0" conaffinity="1"
+            solref="{_vec(np.array(opt.contact_solref))}" solimp="{_vec(np.array(opt.contact_solimp))}"/>
+    </default>
+  </default>
+  <statistic center="0.2 0 0.2" extent="1.0"/>
+  <visual>
+    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <global azimuth="120" elevation="-20" offwidth="1280" offheight="960"/>
+  </visual>
+  <asset>
+    <texture type="skybox" builtin="gradient" rgb1="0.3 0.5 0.7" rgb2="0 0 0" width="512" height="3072"/>
+    <texture type="2d" name="floor_grid" builtin="checker" mark="edge" rgb1="0.55 0.55 0.58" rgb2="0.45 0.45 0.48"
+             markrgb="0.8 0.8 0.8" width="300" height="300"/>
+    <material name="floor_grid" texture="floor_grid" texuniform="true" texrepeat="2 2" reflectance="0.1"/>
+  </asset>
+  <worldbody>
+    <light pos="0 0 3.5" dir="0 0 -1" directional="true"/>
+    {fl.geoms_xml()}
+  </worldbody>
+</mujoco>
+"""
+
+
+def build_model(
+    params: VehicleParams | None = None,
+    floor: Floor | None = None,
+    limits: ActuatorLimits | None = None,
+    options: SimOptions | None = None,
+) -> mujoco.MjModel:
+    """Compile the scene (floor + robot) from memory; defaults: Table I, mu = 0.3 plane."""
+    p = params or VehicleParams()
+    fl = floor if floor is not None else UniformFloor(p.friction_coefficient)
+    robot = robot_xml(p, limits, options).encode()
+    return mujoco.MjModel.from_xml_string(scene_xml(fl, options), assets={"robot.xml": robot})
