@@ -41,6 +41,10 @@ class Floor(Protocol):
         """MJCF ``<geom>`` elements (for the world body) that make the floor."""
         ...
 
+    def contact_geoms(self) -> list[tuple[str, float]]:
+        """(geom name, mu) of every floor geom, for the rear tyre's explicit contact pairs."""
+        ...
+
 
 def _check_mu(name: str, value: float) -> float:
     value = float(value)
@@ -78,6 +82,9 @@ class UniformFloor:
     def mu_at(self, x_m: float, y_m: float) -> float:
         return self.mu
 
+    def contact_geoms(self) -> list[tuple[str, float]]:
+        return [("floor", self.mu)]
+
     def geoms_xml(self) -> str:
         return (
             f'<geom name="floor" type="plane" size="0 0 0.05" material="floor_grid" '
@@ -99,14 +106,17 @@ class TileFloor:
         mu_min, mu_max: bounds of the uniform draw (the paper: 0.25, 0.35).
         seed: seed of the draw (numpy's default_rng); same seed, same floor.
         extent_m: half width of the covered square. Drift circles have radii of about
-            1 to 10 m, so the default covers them from a start at the origin.
+            1 to 5 m at the paper's operating points, so the default 8 m covers them from
+            a start at the origin. Cost grows with the tile count: the rear tyre meets
+            the floor through one explicit contact pair per tile (see ``mjcf.py``), about
+            30 us per physics step at 8 m (1024 tiles), against ~6 us on a uniform plane.
     """
 
     tile_m: float = 0.5
     mu_min: float = 0.25
     mu_max: float = 0.35
     seed: int = 0
-    extent_m: float = 12.0
+    extent_m: float = 8.0
     _mu: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -151,6 +161,10 @@ class TileFloor:
         i, j = self.tile_index(x_m, y_m)
         return float(self._mu[i, j])
 
+    def contact_geoms(self) -> list[tuple[str, float]]:
+        n = self.tiles_per_side
+        return [(f"tile_{i}_{j}", float(self._mu[i, j])) for i in range(n) for j in range(n)]
+
     def geoms_xml(self) -> str:
         half = 0.5 * self.tile_m
         x0 = self.origin_m
@@ -188,6 +202,9 @@ class PatchFloor:
 
     def mu_at(self, x_m: float, y_m: float) -> float:
         return self.mu_before if x_m < self.line_x_m else self.mu_after
+
+    def contact_geoms(self) -> list[tuple[str, float]]:
+        return [("patch_before", self.mu_before), ("patch_after", self.mu_after)]
 
     def geoms_xml(self) -> str:
         e, line = self.extent_m, self.line_x_m

@@ -85,6 +85,13 @@ class SimOptions:
     contact_solref: tuple[float, float] = (0.005, 1.0)
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     tire_half_width_m: float = 0.01
+    #: Damping (1/s, MuJoCo's direct solref format "-0 -D") of the rear tyre's friction
+    #: rows. MuJoCo's convex soft contact turns a sliding contact's wish to stop the slip
+    #: (reference acceleration -D v_slip) into extra normal force; with the default stiff
+    #: reference the sliding rear tyre hops (normal force zero ~70 % of the time). A low D
+    #: keeps N physical while the friction still saturates at mu N above ~0.1 m/s of slip:
+    #: in effect Coulomb friction regularised by a steep linear region near zero slip.
+    rear_friction_damping_1_s: float = 12.0
 
 
 @dataclass(frozen=True)
@@ -324,12 +331,20 @@ def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, rob
     """
     fl = floor if floor is not None else UniformFloor()
     opt = options or SimOptions()
+    pairs = "\n    ".join(
+        f'<pair class="rear_pair" geom1="rear_tire" geom2="{name}" friction="{mu:.9g} {mu:.9g} 0 0 0"/>'
+        for name, mu in fl.contact_geoms()
+    )
     return f"""<mujoco model="sttw_scene">
   <include file="{robot_file}"/>
   <default>
     <default class="floor">
       <geom priority="{FLOOR_PRIORITY}" condim="3" contype="0" conaffinity="1"
             solref="{_vec(np.array(opt.contact_solref))}" solimp="{_vec(np.array(opt.contact_solimp))}"/>
+    </default>
+    <default class="rear_pair">
+      <pair condim="3" solref="{_vec(np.array(opt.contact_solref))}" solimp="{_vec(np.array(opt.contact_solimp))}"
+            solreffriction="-0 {-opt.rear_friction_damping_1_s:.9g}"/>
     </default>
   </default>
   <statistic center="0.2 0 0.2" extent="1.0"/>
@@ -347,6 +362,12 @@ def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, rob
     <light pos="0 0 3.5" dir="0 0 -1" directional="true"/>
     {fl.geoms_xml()}
   </worldbody>
+  <contact>
+    <!-- The rear tyre touches the floor only through these explicit pairs: each carries
+         its floor geom's mu and a soft friction reference (SimOptions). -->
+    <exclude body1="world" body2="rear_wheel"/>
+    {pairs}
+  </contact>
 </mujoco>
 """
 
