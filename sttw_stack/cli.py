@@ -6,8 +6,9 @@ optional back-end packages (``sim_bridge`` needs MuJoCo) unless their commands a
 Each ``register(subparsers)`` function adds one sub-command group and sets ``func`` on
 its leaf parsers; ``func(args)`` returns the process exit code.
 
-User mistakes raise :class:`CliError` (or :class:`~sttw_stack.params.ParamsError`): one
-line on stderr, exit code 2, no traceback.
+User mistakes raise :class:`~sttw_stack.errors.UserError` (:class:`CliError` here,
+``ParamsError``, ``EquilibriumInputError``, ...): one line on stderr, exit code 2, no
+traceback.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import math
 import sys
 from typing import Callable, Sequence
 
-from sttw_stack.params import ParamsError, VehicleParams, load_params
+from sttw_stack.errors import UserError
+from sttw_stack.params import VehicleParams, load_params
 
 #: name -> "module:register"; the group's module is imported only when the CLI is built.
 COMMAND_GROUPS: dict[str, str] = {
@@ -29,7 +31,7 @@ COMMAND_GROUPS: dict[str, str] = {
 EXIT_USAGE = 2
 
 
-class CliError(Exception):
+class CliError(UserError):
     """A user mistake on the command line; printed as one line, exit code 2."""
 
 
@@ -40,17 +42,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def finite_float(name: str) -> Callable[[str], float]:
-    """An argparse ``type`` that accepts finite decimal numbers only, naming the flag on error."""
+def finite_float(name: str = "") -> Callable[[str], float]:
+    """An argparse ``type`` that accepts finite decimal numbers only.
+
+    argparse itself prefixes the error with the flag (``argument --yaw-rate: ...``);
+    ``name`` only labels the parser in ``--help`` listings of types.
+    """
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name}: expected a finite number, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
         return value
+
+    parse.__name__ = name.lstrip("-") or "number"
 
     return parse
 
@@ -109,14 +117,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``sttw`` console script; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed on one line
+        return int(exc.code or 0)
     func = getattr(args, "func", None)
     if func is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     try:
         return int(func(args) or 0)
-    except (CliError, ParamsError) as exc:
+    except UserError as exc:
         print(f"sttw: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -24,8 +24,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from sttw_stack.errors import UserError
 
-class ParamsError(ValueError):
+
+class ParamsError(UserError):
     """A parameter set or parameter file was refused; the message names the key or file."""
 
 

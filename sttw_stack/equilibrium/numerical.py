@@ -122,10 +122,10 @@ def ndesa(
 ) -> Equilibrium:
     """Equilibrium of the full drift model for target steer (rad) and yaw rate (rad/s).
 
-    Scalars in, scalars out; arrays in, arrays out. The warm start is ADESA's solution;
-    points that do not converge from it get more Newton steps, then a restart from
-    ``initial_guess`` (an :class:`Equilibrium` broadcastable to the targets, e.g. the
-    neighbour on a curve) if given. Points that do not converge to a physical
+    Scalars in, scalars out; arrays in, arrays out. The warm start is ADESA's solution,
+    or ``initial_guess`` if given (an :class:`Equilibrium` broadcastable to the targets,
+    e.g. the neighbour on a curve, so that continuation stays on its branch), with ADESA
+    as the second try. Points that do not converge get more Newton steps first. Points that do not converge to a physical
     root come back as NaN with ``converged`` False. ``residual`` is the largest |model
     acceleration| at the returned point (rad/s^2). Raises
     :class:`~sttw_stack.equilibrium.types.EquilibriumInputError` for invalid targets.
@@ -140,26 +140,31 @@ def ndesa(
     targets = ca.DM(np.vstack([steer_flat, yaw_flat]))
     p_dm = ca.DM(p) if n == 1 else ca.DM(np.tile(p[:, None], (1, n)))
     solve, refine = _solver_functions()
-    z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in solve(targets, p_dm))
+    guess = _guess_vector(initial_guess, steer_flat.shape) if initial_guess is not None else None
+    if guess is None:
+        z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in solve(targets, p_dm))
+    else:  # the caller's guess first: continuation along a curve must stay on its branch
+        z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in refine(ca.DM(np.nan_to_num(guess)), targets, p_dm))
     iterations = steps[0].astype(int)
     residual, converged = _assess(z, acc)
-    # Slow convergence (positive steer near the end of its branch) gets more steps from
-    # where it stopped; then the caller's guess (e.g. the neighbour on a curve) is tried.
-    starts = [None] + ([_guess_vector(initial_guess, steer_flat.shape)] if initial_guess is not None else [])
-    for start in starts:
+    # Where that failed: more steps from where it stopped (slow convergence near the end of a
+    # branch), then a fresh start from ADESA if the first start was the caller's guess.
+    for restart in ("more", "adesa") if guess is not None else ("more",):
         retry = np.flatnonzero(~converged)
         if retry.size == 0:
             break
-        z0 = z[:, retry] if start is None else start[:, retry]
         cols = retry.tolist()
-        out = (np.asarray(v).reshape(-1, retry.size) for v in refine(ca.DM(z0), targets[:, cols], p_dm[:, cols] if n > 1 else p_dm))
-        z_r, acc_r, forces_r, steps_r = out
+        p_cols = p_dm[:, cols] if n > 1 else p_dm
+        if restart == "more":
+            out = refine(ca.DM(np.nan_to_num(z[:, retry])), targets[:, cols], p_cols)
+        else:
+            out = solve(targets[:, cols], p_cols)
+        z_r, acc_r, forces_r, steps_r = (np.asarray(v).reshape(-1, retry.size) for v in out)
         res_r, conv_r = _assess(z_r, acc_r)
-        better = conv_r | (start is None)
-        idx = retry[better]
-        z[:, idx], acc[:, idx], forces[:, idx] = z_r[:, better], acc_r[:, better], forces_r[:, better]
-        iterations[idx] += steps_r[0][better].astype(int)
-        residual[idx], converged[idx] = res_r[better], conv_r[better]
+        idx = retry[conv_r]
+        z[:, idx], acc[:, idx], forces[:, idx] = z_r[:, conv_r], acc_r[:, conv_r], forces_r[:, conv_r]
+        iterations[retry] += steps_r[0].astype(int)
+        residual[idx], converged[idx] = res_r[conv_r], conv_r[conv_r]
     nan = np.where(converged, 1.0, np.nan)
 
     def shaped(values: np.ndarray) -> np.ndarray:

@@ -8,10 +8,12 @@ from typing import Any
 
 import numpy as np
 
+from sttw_stack.errors import UserError
+
 ArrayOrFloat = Any  # float for scalar calls, numpy array for array calls
 
 
-class EquilibriumInputError(ValueError):
+class EquilibriumInputError(UserError):
     """A target (steer, yaw rate) that no drift equilibrium can have; the message names it."""
 
 
