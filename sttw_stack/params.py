@@ -143,6 +143,10 @@ class VehicleParams:
             raise ParamsError(f"{path}: {exc}") from None
 
 
+#: The paper's Table I, built once (validation is not free on hot paths).
+DEFAULT_PARAMS = VehicleParams()
+
+
 def load_params(path: str | Path | None) -> VehicleParams:
     """The defaults when ``path`` is None, else the file's values over the defaults."""
-    return VehicleParams() if path is None else VehicleParams.from_toml(path)
+    return DEFAULT_PARAMS if path is None else VehicleParams.from_toml(path)

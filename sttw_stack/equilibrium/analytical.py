@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
-from sttw_stack.params import VehicleParams
+from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
 SCHEMES = ("projection", "published")
 #: Points per chunk: small enough that every temporary stays in the CPU cache.
@@ -65,7 +65,7 @@ def adesa(
     if scheme not in SCHEMES:
         raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
     steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
-    params = params or VehicleParams()
+    params = params or DEFAULT_PARAMS
     mu_value = params.friction_coefficient if mu is None else float(mu)
     if not (math.isfinite(mu_value) and mu_value > 0.0):
         raise ValueError(f"mu: expected a positive friction coefficient, got {mu!r}")
@@ -152,9 +152,12 @@ def closed_form_pass(t, c: RightTurnConstants, sqrt, cos) -> dict[str, Any]:
         "T": T,
         "tan_err": (T - c.T_target) / (1.0 + T * c.T_target),
         "t_proj": c.T_target * c.cos_lam / cos_phi,
-        "omega_r": -c.V / (c.r * sin_dr),
-        "omega_f": -c.V * sin_dr / (c.r * cos_df),
     }
+
+
+def wheel_speeds(s: dict[str, Any], c: RightTurnConstants) -> tuple[Any, Any]:
+    """(omega_f, omega_r) (rad/s) of a pass ``s`` of :func:`closed_form_pass` (eqs. 30-31)."""
+    return -c.V * s["sin_dr"] / (c.r * s["cos_df"]), -c.V / (c.r * s["sin_dr"])
 
 
 def _solve_right_turn(
@@ -202,8 +205,7 @@ def _solve_right_turn(
 
     out["delta"][:] = np.arctan(s["T"])
     out["phi"][:] = s["phi"]
-    out["omega_r"][:] = s["omega_r"]
-    out["omega_f"][:] = s["omega_f"]
+    out["omega_f"][:], out["omega_r"][:] = wheel_speeds(s, c)
     out["delta_r"][:] = 0.5 * np.pi + np.arctan(t) - np.arcsin(s["q"])
     out["error"][:] = np.abs(np.arctan(s["tan_err"]))
     return passes

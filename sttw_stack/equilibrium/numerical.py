@@ -20,10 +20,10 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.equilibrium.analytical import closed_form_pass, right_turn_constants
+from sttw_stack.equilibrium.analytical import closed_form_pass, right_turn_constants, wheel_speeds
 from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
 from sttw_stack.model.drift import FORCE_NAMES, PARAM_NAMES, drift_functions, param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
 #: Largest |roll| (rad) of a physical equilibrium; beyond it the robot lies on the floor.
 MAX_ROLL_RAD = math.radians(80.0)
@@ -92,12 +92,28 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     for _ in range(ADESA_PASSES):
         t = closed_form_pass(t, consts, ca.sqrt, ca.cos)["t_proj"]
     warm = closed_form_pass(t, consts, ca.sqrt, ca.cos)
-    z_adesa = ca.vertcat(turn * warm["phi"], warm["omega_f"], warm["omega_r"])
-    outputs = ["z", "acc", "forces", "steps"]
-    solve = ca.Function("ndesa_solve", [target, p], run(z_adesa), ["target", "p"], outputs)
+    z_adesa = ca.vertcat(turn * warm["phi"], *wheel_speeds(warm, consts))
+    # One packed output (z, acc, forces, steps: OUT_ROWS rows) costs one conversion per call.
+    solve = ca.Function("ndesa_solve", [target, p], [ca.vertcat(*run(z_adesa))], ["target", "p"], ["out"])
     z0 = ca.SX.sym("z0", 3)
-    refine = ca.Function("ndesa_refine", [z0, target, p], run(z0), ["z0", "target", "p"], outputs)
+    refine = ca.Function("ndesa_refine", [z0, target, p], [ca.vertcat(*run(z0))], ["z0", "target", "p"], ["out"])
     return solve, refine
+
+
+#: Row slices of the solver functions' packed output.
+Z_ROWS, ACC_ROWS, FORCE_ROWS, STEP_ROW = slice(0, 3), slice(3, 6), slice(6, 6 + len(FORCE_NAMES)), 6 + len(FORCE_NAMES)
+
+
+def _unpack(out: ca.DM, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(z (3, n), acc (3, n), forces (6, n), steps (n,)) from a packed solver output."""
+    values = np.asarray(out).reshape(-1, n)
+    return values[Z_ROWS].copy(), values[ACC_ROWS].copy(), values[FORCE_ROWS].copy(), values[STEP_ROW].copy()
+
+
+@lru_cache(maxsize=64)
+def _param_dm(params: VehicleParams, mu: float | None) -> ca.DM:
+    """The parameter vector as a CasADi DM, cached per (params, mu): it is rebuilt on every call otherwise."""
+    return ca.DM(param_vector(params, mu))
 
 
 def is_physical(roll: np.ndarray, omega_f: np.ndarray, omega_r: np.ndarray) -> np.ndarray:
@@ -131,21 +147,22 @@ def ndesa(
     :class:`~sttw_stack.equilibrium.types.EquilibriumInputError` for invalid targets.
     """
     steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
-    params = params or VehicleParams()
-    p = param_vector(params, mu)
+    params = params or DEFAULT_PARAMS
     n = steer.size
     shape = steer.shape
     steer_flat, yaw_flat = steer.reshape(-1), yaw.reshape(-1)
 
-    targets = ca.DM(np.vstack([steer_flat, yaw_flat]))
-    p_dm = ca.DM(p) if n == 1 else ca.DM(np.tile(p[:, None], (1, n)))
+    targets = ca.DM([steer_flat[0], yaw_flat[0]]) if n == 1 else ca.DM(np.vstack([steer_flat, yaw_flat]))
+    p_dm = _param_dm(params, mu)
+    if n > 1:
+        p_dm = ca.repmat(p_dm, 1, n)
     solve, refine = _solver_functions()
     guess = _guess_vector(initial_guess, steer_flat.shape) if initial_guess is not None else None
     if guess is None:
-        z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in solve(targets, p_dm))
+        z, acc, forces, steps = _unpack(solve(targets, p_dm), n)
     else:  # the caller's guess first: continuation along a curve must stay on its branch
-        z, acc, forces, steps = (np.asarray(v).reshape(-1, n) for v in refine(ca.DM(np.nan_to_num(guess)), targets, p_dm))
-    iterations = steps[0].astype(int)
+        z, acc, forces, steps = _unpack(refine(ca.DM(np.nan_to_num(guess)), targets, p_dm), n)
+    iterations = steps.astype(int)
     residual, converged = _assess(z, acc)
     # Where that failed: more steps from where it stopped (slow convergence near the end of a
     # branch), then a fresh start from ADESA if the first start was the caller's guess.
@@ -159,11 +176,11 @@ def ndesa(
             out = refine(ca.DM(np.nan_to_num(z[:, retry])), targets[:, cols], p_cols)
         else:
             out = solve(targets[:, cols], p_cols)
-        z_r, acc_r, forces_r, steps_r = (np.asarray(v).reshape(-1, retry.size) for v in out)
+        z_r, acc_r, forces_r, steps_r = _unpack(out, retry.size)
         res_r, conv_r = _assess(z_r, acc_r)
         idx = retry[conv_r]
         z[:, idx], acc[:, idx], forces[:, idx] = z_r[:, conv_r], acc_r[:, conv_r], forces_r[:, conv_r]
-        iterations[retry] += steps_r[0].astype(int)
+        iterations[retry] += steps_r.astype(int)
         residual[idx], converged[idx] = res_r[conv_r], conv_r[conv_r]
     nan = np.where(converged, 1.0, np.nan)
 

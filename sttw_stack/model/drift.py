@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from sttw_stack.params import VehicleParams
+from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
 #: Order of the runtime parameter vector p (SI; the caster angle in radians).
 PARAM_NAMES: tuple[str, ...] = (
@@ -57,7 +57,7 @@ SLIP_EPS_M_S = 1e-9
 
 def param_vector(params: VehicleParams | None = None, mu: float | None = None) -> np.ndarray:
     """The runtime parameter vector p for ``params`` (defaults: Table I), optionally with mu replaced."""
-    params = params or VehicleParams()
+    params = params or DEFAULT_PARAMS
     p = np.array([getattr(params, name) for name in PARAM_NAMES], dtype=float)
     if mu is not None:
         p[MU_INDEX] = float(mu)
@@ -210,7 +210,7 @@ class DriftModel:
     """
 
     def __init__(self, params: VehicleParams | None = None) -> None:
-        self.params = params or VehicleParams()
+        self.params = params or DEFAULT_PARAMS
         self.functions = drift_functions()
         self.p = param_vector(self.params)
 
