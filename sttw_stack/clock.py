@@ -1,0 +1,57 @@
+"""Clocks: the loop's only source of time, injected so sim and replay are deterministic.
+
+Nothing in the control loop reads the wall clock for its own timing. A :class:`Clock`
+gives integer nanoseconds; hardware uses :class:`WallClock`, lock-step simulation and
+replay use the I/O source's own time (a :class:`ManualClock` advanced by the source).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    """A source of integer-nanosecond time."""
+
+    def now_ns(self) -> int:
+        """Current time, integer nanoseconds since the clock's epoch."""
+        ...
+
+    def sleep_until(self, t_ns: int) -> None:
+        """Return once ``now_ns() >= t_ns`` (a no-op for clocks that do not run on their own)."""
+        ...
+
+
+class WallClock:
+    """Monotonic wall time (hardware); the epoch is the clock's creation."""
+
+    def __init__(self) -> None:
+        self._origin = time.monotonic_ns()
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns() - self._origin
+
+    def sleep_until(self, t_ns: int) -> None:
+        delay = (t_ns - self.now_ns()) / 1e9
+        if delay > 0:
+            time.sleep(delay)
+
+
+class ManualClock:
+    """Time that moves only when told to (lock-step simulation, replay, tests)."""
+
+    def __init__(self, t_ns: int = 0) -> None:
+        self._t_ns = int(t_ns)
+
+    def now_ns(self) -> int:
+        return self._t_ns
+
+    def set(self, t_ns: int) -> None:
+        """Move to ``t_ns``; time never runs backwards."""
+        if t_ns < self._t_ns:
+            raise ValueError(f"t_ns: clock cannot run backwards ({t_ns} < {self._t_ns})")
+        self._t_ns = int(t_ns)
+
+    def sleep_until(self, t_ns: int) -> None:  # lock-step: the source advances time, not the loop
+        return None
