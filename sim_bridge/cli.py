@@ -15,6 +15,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from sttw_stack.cli import CliError, add_params_argument, finite_float, params_from_args
 
 
@@ -111,51 +113,87 @@ def _cmd_fidelity(args: argparse.Namespace) -> int:
 
     if args.samples < 1:
         raise CliError(f"--samples: expected a positive count, got {args.samples}")
+    if not (1.0 <= args.window_ms <= 500.0):
+        raise CliError(f"--window-ms: expected 1 to 500 ms, got {args.window_ms}")
     params = params_from_args(args)
-    rows = fidelity.equilibrium_table(params)
-    sliding = fidelity.sliding_comparison(params, samples=args.samples, seed=args.seed)
+    modes = fidelity.REAR_FRICTION_MODELS if args.rear_friction == "both" else (args.rear_friction,)
+    report = fidelity.fidelity_report(params, args.samples, args.seed, args.window_ms * 1e-3, modes)
     if args.json:
-        print(json.dumps(fidelity.as_json(rows, sliding), indent=2))
+        print(json.dumps(fidelity.as_json(report), indent=2))
     else:
-        print("MuJoCo accelerations at NDESA equilibria (the model says 0):")
-        print(f"{'steer deg':>9} {'yaw rad/s':>9} {'roll rad':>8} {'phidd rad/s2':>12} {'psidd rad/s2':>12} {'wfdot rad/s2':>12}")
-        for r in rows:
-            print(f"{r.steer_deg:9.1f} {r.yaw_rate_rad_s:9.2f} {r.roll_rad:8.3f} {r.mujoco_roll_acc:12.3f} "
-                  f"{r.mujoco_yaw_acc:12.3f} {r.mujoco_front_acc:12.3f}" + ("" if r.converged else "  (NDESA failed)"))
-        print(f"\nRandom sliding states ({sliding.samples}, seed {sliding.seed}): RMS over samples")
-        for k, name in enumerate(["phiddot", "psiddot", "omegadot_f"]):
-            print(f"  {name:10s} mujoco {sliding.rms_mujoco[k]:8.3f}  model {sliding.rms_model[k]:8.3f}  "
-                  f"difference {sliding.rms_difference[k]:8.3f}  ({100 * sliding.relative_difference[k]:.0f} % of model RMS)")
+        for mode, (rows, sliding) in report.items():
+            _print_fidelity(mode, rows, sliding, args.window_ms)
     if args.plot:
-        _plot_fidelity(Path(args.plot), rows, sliding)
+        _plot_fidelity(Path(args.plot), report)
         print(f"wrote {args.plot}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
-def _plot_fidelity(path: Path, rows, sliding) -> None:
+_ACC_NAMES = ("phiddot", "psiddot", "omegadot_f")
+
+
+def _print_fidelity(mode: str, rows, sliding, window_ms: float) -> None:
+    print(f"=== rear tyre: {mode} ===")
+    print(f"MuJoCo accelerations (rad/s^2) at NDESA equilibria (the model says 0 at the placed state); "
+          f"window = mean over the first {window_ms:g} ms, model = its accelerations along that trajectory;")
+    print("N/mg = (N_f + N_r) / (m g)")
+    print(f"{'steer':>5} {'yaw':>4} | {'instant phidd psidd  wfdot':>26} | {'window phidd psidd  wfdot':>25} |"
+          f" {'model phidd psidd  wfdot':>24} | {'N/mg inst':>9} {'window':>6}")
+    for r in rows:
+        if r.probe is None:
+            print(f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f}   (NDESA failed)")
+            continue
+        q = r.probe
+        fmt = lambda v: " ".join(f"{x:6.2f}" for x in v)  # noqa: E731
+        print(f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f} | {'':5}{fmt(q.mujoco_instant)} | {'':4}{fmt(q.mujoco_window)} |"
+              f" {'':3}{fmt(q.model_window)} | {q.normal_instant:9.3f} {q.normal_window:6.3f}")
+    ok = [r.probe for r in rows if r.probe is not None]
+    if ok:
+        gap = np.array([np.subtract(q.mujoco_window, q.model_window) for q in ok])
+        inst = np.array([q.mujoco_instant for q in ok])
+        print("  mean |MuJoCo - model|: instant " + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(inst).mean(0)))
+              + "; window " + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(gap).mean(0))))
+    print(f"Random sliding states ({sliding.samples}, seed {sliding.seed}): RMS over samples")
+    rel_i = sliding.relative(sliding.rms_difference_instant, sliding.rms_model_instant)
+    rel_w = sliding.relative(sliding.rms_difference_window, sliding.rms_model_window)
+    for k, name in enumerate(_ACC_NAMES):
+        print(f"  {name:10s} instant: model {sliding.rms_model_instant[k]:6.2f} diff {sliding.rms_difference_instant[k]:6.2f}"
+              f" ({100 * rel_i[k]:3.0f} %)   window: model {sliding.rms_model_window[k]:6.2f}"
+              f" diff {sliding.rms_difference_window[k]:6.2f} ({100 * rel_w[k]:3.0f} %)")
+    print()
+
+
+def _plot_fidelity(path: Path, report) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
-    names = ["roll acc phiddot", "yaw acc psiddot", "front wheel acc omegadot_f"]
-    fields = ["mujoco_roll_acc", "mujoco_yaw_acc", "mujoco_front_acc"]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8))
+    titles = ["roll acc phiddot", "yaw acc psiddot", "front wheel acc omegadot_f"]
+    styles = {"coulomb": "-", "contact": "--"}
+    for mode, (rows, sliding) in report.items():
+        for k in range(3):
+            ax = axes[0, k]
+            for n, angle in enumerate(sorted({r.steer_deg for r in rows})):
+                sel = [r for r in rows if r.steer_deg == angle and r.probe is not None]
+                gap = [r.probe.mujoco_window[k] - r.probe.model_window[k] for r in sel]
+                ax.plot([r.yaw_rate_rad_s for r in sel], gap, styles.get(mode, ":"), marker="o", ms=3,
+                        color=f"C{n}", label=f"{mode} {angle:g} deg")
+            ax = axes[1, k]
+            a = np.array([q.mujoco_window[k] for q in sliding.probes])
+            b = np.array([q.model_window[k] for q in sliding.probes])
+            ax.plot(b, a, "o" if mode == "coulomb" else "x", ms=3, label=mode)
     for k in range(3):
         ax = axes[0, k]
-        for angle in sorted({r.steer_deg for r in rows}):
-            sel = [r for r in rows if r.steer_deg == angle and r.converged]
-            ax.plot([r.yaw_rate_rad_s for r in sel], [getattr(r, fields[k]) for r in sel], "o-", label=f"{angle:g} deg")
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.set(title=f"MuJoCo {names[k]} at NDESA eq.", xlabel="yaw rate rad/s", ylabel="rad/s^2")
-        ax.legend()
+        ax.set(title=f"{titles[k]}: MuJoCo - model at NDESA eq. (window)", xlabel="yaw rate rad/s", ylabel="rad/s^2")
+        ax.legend(fontsize=7)
         ax = axes[1, k]
-        a, b = np.array(sliding.mujoco)[:, k], np.array(sliding.model)[:, k]
-        ax.plot(b, a, ".")
-        lim = [min(a.min(), b.min()), max(a.max(), b.max())]
-        ax.plot(lim, lim, "k-", lw=0.8)
-        ax.set(title=f"sliding states: {names[k]}", xlabel="model rad/s^2", ylabel="MuJoCo rad/s^2")
+        lo, hi = ax.get_xlim()
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+        ax.set(title=f"sliding states: {titles[k]} (window)", xlabel="model rad/s^2", ylabel="MuJoCo rad/s^2")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".png")
     os.close(fd)
@@ -197,5 +235,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fid.add_argument("--json", action="store_true", help="machine-readable output")
     fid.add_argument("--samples", type=int, default=60, help="random sliding states")
     fid.add_argument("--seed", type=int, default=0)
+    fid.add_argument("--rear-friction", choices=["coulomb", "contact", "both"], default="both",
+                     help="rear tyre friction model(s) to measure (SimOptions.rear_friction)")
+    fid.add_argument("--window-ms", type=finite_float("--window-ms"), default=30.0,
+                     help="averaging window after placement, ms")
     add_params_argument(fid)
     fid.set_defaults(func=_cmd_fidelity)

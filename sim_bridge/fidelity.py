@@ -1,16 +1,25 @@
-"""Model against simulator: MuJoCo's instantaneous accelerations vs the paper's model.
+"""Model against simulator: MuJoCo's accelerations vs the paper's model.
 
-Two experiments, both at a single instant (no controller, no integration):
+Two experiments, run for each rear-tyre friction model (``SimOptions.rear_friction``):
 
 1. At NDESA equilibria over the paper's grid (counter-steer 5, 10, 15 deg; yaw rate
-   0.6 ... 1.5 rad/s) the plant is set to the equilibrium and MuJoCo's roll, yaw and
-   front-wheel accelerations are read. The model says all three are zero.
+   0.6 ... 1.5 rad/s) the plant is set to the equilibrium. The model says the roll, yaw
+   and front-wheel accelerations are zero.
 2. At random sliding states near those equilibria, MuJoCo's accelerations are compared
    with ``DriftModel.accelerations`` at the same (x, u).
 
+Each state is probed twice (:func:`probe`): the *instantaneous* accelerations of one
+``Plant.forward`` at the placed state, and the *window* mean over the first ``window_s``
+of free motion, (rate(T) - rate(0)) / T, against the model's accelerations averaged over
+the same MuJoCo trajectory. The window is the meaningful figure: MuJoCo's constraint rows
+are J qacc = a_ref without the J' qvel terms of the rolling front contact and its soft
+constraints settle within a few ms, so a single forward pass at a freshly placed state is
+not what the robot then does (measured: the roll acceleration moves by ~5 rad/s^2 within
+the first 5 ms, then stays within ~1 rad/s^2 from 10 to 50 ms).
+
 In both, the inputs are held as the paper holds them (delta is integrated from deltadot,
-omega_r is prescribed): for the probe, the steer and rear-spin joints get a huge armature
-so that MuJoCo's solution has their accelerations ~0, exactly as the model assumes.
+omega_r is prescribed): the steer and rear-spin joints get a huge armature so that their
+accelerations are ~0, exactly as the model assumes.
 This module imports :mod:`sttw_stack.model` only to *compare*; the plant never uses it.
 """
 
@@ -24,33 +33,35 @@ import numpy as np
 
 from sttw_stack.params import VehicleParams
 
+from sim_bridge.mjcf import REAR_FRICTION_MODELS, SimOptions
 from sim_bridge.plant import Plant, _rot_z, attitude_zxy
 
 #: Armature (kg m^2) that freezes a joint's acceleration for the probe (vs ~1e-2 inertias).
 _HOLD_ARMATURE = 1e6
 PAPER_STEER_DEG = (5.0, 10.0, 15.0)
 PAPER_YAW_RATES = tuple(float(v) for v in np.round(np.linspace(0.6, 1.5, 10), 3))
+#: Default averaging window (s): long enough for MuJoCo's contact settling (~5-10 ms) to
+#: be a small part, short enough that the state stays near the probed one.
+DEFAULT_WINDOW_S = 0.03
 
 
-def mujoco_accelerations(plant: Plant) -> np.ndarray:
+def mujoco_accelerations(plant: Plant, forward: bool = True) -> np.ndarray:
     """[phiddot, psiddot, omegadot_f] (paper signs) of the plant's current state.
 
-    Holds the inputs (steer and rear spin accelerations ~0) as the paper's model does.
+    Holds the inputs (steer and rear spin accelerations ~0) as the paper's model does;
+    ``forward=False``: the caller already holds them and ran ``plant.forward()``.
     Roll and yaw accelerations are the second derivatives of the Z-X-Y attitude angles
     (see :mod:`sim_bridge.plant`), from the frame's angular acceleration:
     with w' = Rz^T w, dw'/dt = Rz^T wdot - yawdot z x w', and w' = (rolldot,
     pitchdot cos(roll), yawdot + pitchdot sin(roll)).
     """
-    m, d = plant.model, plant.data
-    held = [plant._vadr["steer"], plant._vadr["rear_spin"]]
-    saved = m.dof_armature[held].copy()
-    try:
-        m.dof_armature[held] = _HOLD_ARMATURE
-        mujoco.mj_forward(m, d)
+    d = plant.data
+    if forward:
+        with _HeldInputs(plant):
+            qacc = d.qacc.copy()
+        plant.forward()
+    else:  # the caller holds the inputs and has just run plant.forward()
         qacc = d.qacc.copy()
-    finally:
-        m.dof_armature[held] = saved
-        mujoco.mj_forward(m, d)
     v = plant._vadr["root"]
     rot = d.xmat[plant._frame].reshape(3, 3)
     yaw, roll, _ = attitude_zxy(rot)
@@ -66,6 +77,68 @@ def mujoco_accelerations(plant: Plant) -> np.ndarray:
     return np.array([rollddot, -yawddot, qacc[plant._vadr["front_spin"]]])
 
 
+class _HeldInputs:
+    """Context manager: the steer and rear-spin joints get :data:`_HOLD_ARMATURE`."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.dofs = [plant._vadr["steer"], plant._vadr["rear_spin"]]
+
+    def __enter__(self) -> None:
+        m = self.plant.model
+        self.saved = m.dof_armature[self.dofs].copy()
+        m.dof_armature[self.dofs] = _HOLD_ARMATURE
+        self.plant.forward()
+
+    def __exit__(self, *exc: object) -> None:
+        self.plant.model.dof_armature[self.dofs] = self.saved
+
+
+@dataclass(frozen=True)
+class Probe:
+    """MuJoCo vs model at one placed state (rad/s^2; normal sums as multiples of m g).
+
+    ``mujoco_instant``/``model_instant``: [phiddot, psiddot, omegadot_f] at the placed
+    state. ``mujoco_window``: mean over the window, (rate(T) - rate(0)) / T.
+    ``model_window``: the model's accelerations averaged over MuJoCo's trajectory in the
+    window (same held inputs). ``normal_instant``/``normal_window``: (N_f + N_r) / (m g),
+    at the placed state and averaged over the window's physics steps.
+    """
+
+    mujoco_instant: tuple[float, float, float]
+    model_instant: tuple[float, float, float]
+    mujoco_window: tuple[float, float, float]
+    model_window: tuple[float, float, float]
+    normal_instant: float
+    normal_window: float
+
+
+def probe(plant: Plant, model, u: np.ndarray, window_s: float = DEFAULT_WINDOW_S) -> Probe:
+    """Probe the plant's current (just placed) state with the inputs ``u`` held.
+
+    Leaves the plant at the end of the window (with its armature restored).
+    """
+    weight = plant.params.mass_kg * plant.params.gravity_m_s2
+    steps = max(1, int(round(window_s * 1e9 / plant.timestep_ns)))
+    with _HeldInputs(plant):
+        truth = plant.truth()
+        start = truth.state
+        instant = mujoco_accelerations(plant, forward=False)
+        model_instant = model.accelerations(start, u)
+        normal_instant = (truth.rear_normal_n + truth.front_normal_n) / weight
+        model_sum, normal_sum = np.zeros(3), 0.0
+        for _ in range(steps):
+            model_sum += model.accelerations(truth.state, u)
+            plant._physics_steps(1)
+            truth = plant.truth()
+            normal_sum += truth.rear_normal_n + truth.front_normal_n
+    duration = steps * plant.timestep_ns * 1e-9
+    window = (truth.state[2:] - start[2:]) / duration
+    as3 = lambda v: tuple(float(x) for x in v)  # noqa: E731
+    return Probe(as3(instant), as3(model_instant), as3(window), as3(model_sum / steps),
+                 float(normal_instant), float(normal_sum / steps / weight))
+
+
 @dataclass(frozen=True)
 class EquilibriumRow:
     steer_deg: float
@@ -74,16 +147,17 @@ class EquilibriumRow:
     roll_rad: float
     front_wheel_rad_s: float
     rear_wheel_rad_s: float
-    mujoco_roll_acc: float
-    mujoco_yaw_acc: float
-    mujoco_front_acc: float
-    model_roll_acc: float
-    model_yaw_acc: float
-    model_front_acc: float
+    probe: Probe | None
+
+
+def _plant(params: VehicleParams, rear_friction: str, seed: int = 0) -> Plant:
+    return Plant(params, seed=seed, options=SimOptions(rear_friction=rear_friction))
 
 
 def equilibrium_table(
     params: VehicleParams | None = None,
+    rear_friction: str = "coulomb",
+    window_s: float = DEFAULT_WINDOW_S,
     steer_deg: tuple[float, ...] = PAPER_STEER_DEG,
     yaw_rates: tuple[float, ...] = PAPER_YAW_RATES,
 ) -> list[EquilibriumRow]:
@@ -92,52 +166,62 @@ def equilibrium_table(
     from sttw_stack.model import DriftModel
 
     p = params or VehicleParams()
-    plant = Plant(p)
+    plant = _plant(p, rear_friction)
     model = DriftModel(p)
     rows = []
     for angle in steer_deg:
         for rate in yaw_rates:
             eq = ndesa(-math.copysign(math.radians(angle), rate), rate, p)
             if not eq.converged:
-                rows.append(EquilibriumRow(angle, rate, False, *([math.nan] * 9)))
+                rows.append(EquilibriumRow(angle, rate, False, math.nan, math.nan, math.nan, None))
                 continue
-            truth = plant.reset_to_equilibrium(eq)
-            acc = mujoco_accelerations(plant)
-            ref = model.accelerations(truth.state, np.array([0.0, eq.rear_wheel_rad_s]))
-            rows.append(
-                EquilibriumRow(angle, rate, True, eq.roll_rad, eq.front_wheel_rad_s, eq.rear_wheel_rad_s, *acc, *ref)
-            )
+            plant.reset_to_equilibrium(eq)
+            result = probe(plant, model, np.array([0.0, eq.rear_wheel_rad_s]), window_s)
+            rows.append(EquilibriumRow(angle, rate, True, eq.roll_rad, eq.front_wheel_rad_s, eq.rear_wheel_rad_s, result))
     return rows
 
 
 @dataclass(frozen=True)
 class SlidingComparison:
+    """RMS over samples of [phiddot, psiddot, omegadot_f] (rad/s^2), instant and window."""
+
     samples: int
     seed: int
-    rms_mujoco: tuple[float, float, float]
-    rms_model: tuple[float, float, float]
-    rms_difference: tuple[float, float, float]
-    relative_difference: tuple[float, float, float]
-    mujoco: list[list[float]]
-    model: list[list[float]]
+    rms_model_instant: tuple[float, float, float]
+    rms_difference_instant: tuple[float, float, float]
+    rms_model_window: tuple[float, float, float]
+    rms_difference_window: tuple[float, float, float]
+    probes: list[Probe]
+
+    @staticmethod
+    def relative(diff: tuple[float, ...], scale: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(d / s if s > 0 else math.nan for d, s in zip(diff, scale))
 
 
-def sliding_comparison(params: VehicleParams | None = None, samples: int = 60, seed: int = 0) -> SlidingComparison:
+def sliding_comparison(
+    params: VehicleParams | None = None,
+    samples: int = 60,
+    seed: int = 0,
+    rear_friction: str = "coulomb",
+    window_s: float = DEFAULT_WINDOW_S,
+) -> SlidingComparison:
     """Experiment 2: accelerations at random sliding states near the paper's equilibria.
 
     States: an NDESA equilibrium drawn from the grid, perturbed uniformly by +-0.05 rad
     steer, +-0.1 rad roll, +-0.5 rad/s roll rate, +-0.2 rad/s yaw rate, +-3 rad/s front
-    wheel; inputs: steer rate +-0.5 rad/s, rear wheel the equilibrium's +-5 rad/s.
+    wheel; inputs: steer rate +-0.5 rad/s, rear wheel the equilibrium's +-5 rad/s. The
+    draw depends on ``seed`` only (not on the friction model), so both models see the
+    same states.
     """
     from sttw_stack.equilibrium import ndesa
     from sttw_stack.model import DriftModel
 
     p = params or VehicleParams()
     rng = np.random.default_rng(seed)
-    plant = Plant(p, seed=seed)
+    plant = _plant(p, rear_friction, seed)
     model = DriftModel(p)
-    sim, ref = [], []
-    while len(sim) < samples:
+    probes: list[Probe] = []
+    while len(probes) < samples:
         angle = float(rng.choice(PAPER_STEER_DEG))
         rate = float(rng.uniform(0.6, 1.5)) * float(rng.choice([-1.0, 1.0]))
         eq = ndesa(-math.copysign(math.radians(angle), rate), rate, p)
@@ -146,18 +230,39 @@ def sliding_comparison(params: VehicleParams | None = None, samples: int = 60, s
         x = np.array([eq.steer_rad, eq.roll_rad, 0.0, eq.yaw_rate_rad_s, eq.front_wheel_rad_s])
         x = x + rng.uniform(-1, 1, 5) * np.array([0.05, 0.1, 0.5, 0.2, 3.0])
         u = np.array([rng.uniform(-0.5, 0.5), eq.rear_wheel_rad_s + rng.uniform(-5.0, 5.0)])
-        truth = plant.set_state(x, u)
-        sim.append(mujoco_accelerations(plant))
-        ref.append(model.accelerations(truth.state, u))
-    a, b = np.array(sim), np.array(ref)
-    rms = lambda v: tuple(float(x) for x in np.sqrt(np.mean(v**2, axis=0)))  # noqa: E731
-    diff = rms(a - b)
-    scale = rms(b)
+        plant.set_state(x, u)
+        probes.append(probe(plant, model, u, window_s))
+
+    def rms(rows: list[tuple[float, float, float]]) -> tuple[float, float, float]:
+        return tuple(float(v) for v in np.sqrt(np.mean(np.square(rows), axis=0)))  # type: ignore[return-value]
+
+    def diff(a: str, b: str) -> tuple[float, float, float]:
+        return rms([tuple(np.subtract(getattr(q, a), getattr(q, b))) for q in probes])
+
     return SlidingComparison(
-        samples, seed, rms(a), scale, diff, tuple(dv / s if s > 0 else math.nan for dv, s in zip(diff, scale)),
-        a.tolist(), b.tolist(),
+        samples, seed,
+        rms([q.model_instant for q in probes]), diff("mujoco_instant", "model_instant"),
+        rms([q.model_window for q in probes]), diff("mujoco_window", "model_window"),
+        probes,
     )
 
 
-def as_json(rows: list[EquilibriumRow], sliding: SlidingComparison) -> dict:
-    return {"equilibria": [asdict(r) for r in rows], "sliding": asdict(sliding)}
+def fidelity_report(
+    params: VehicleParams | None = None,
+    samples: int = 60,
+    seed: int = 0,
+    window_s: float = DEFAULT_WINDOW_S,
+    rear_friction: tuple[str, ...] = REAR_FRICTION_MODELS,
+) -> dict[str, tuple[list[EquilibriumRow], SlidingComparison]]:
+    """Both experiments for each rear-friction model: {model name: (rows, sliding)}."""
+    return {
+        mode: (
+            equilibrium_table(params, mode, window_s),
+            sliding_comparison(params, samples, seed, mode, window_s),
+        )
+        for mode in rear_friction
+    }
+
+
+def as_json(report: dict[str, tuple[list[EquilibriumRow], SlidingComparison]]) -> dict:
+    return {mode: {"equilibria": [asdict(r) for r in rows], "sliding": asdict(sl)} for mode, (rows, sl) in report.items()}

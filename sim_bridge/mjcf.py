@@ -33,10 +33,12 @@ import numpy as np
 
 from sttw_stack.params import VehicleParams
 
+from sim_bridge.errors import SimConfigError
 from sim_bridge.floors import FLOOR_PRIORITY, Floor, UniformFloor
 
 #: Geom priorities: rear tyre < floor < front tyre (MuJoCo uses the higher priority's
-#: friction for a contact). Rear vs floor -> the floor's mu; front vs floor -> grip.
+#: friction and condim for a contact). Front vs floor -> grip. The rear tyre meets the
+#: floor only through an explicit pair (see :func:`scene_xml`), so its priority is moot.
 REAR_TIRE_PRIORITY = 0
 FRONT_TIRE_PRIORITY = FLOOR_PRIORITY + 1
 #: Friction coefficient of the front tyre: high enough that the front never saturates in
@@ -66,18 +68,37 @@ class ActuatorLimits:
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name}: expected a positive finite value, got {value!r}")
+                raise SimConfigError(f"{name}: expected a positive finite value, got {value!r}")
         if self.steer_max_rad >= math.radians(80.0):
-            raise ValueError(f"steer_max_rad: expected below 80 deg, got {self.steer_max_rad!r}")
+            raise SimConfigError(f"steer_max_rad: expected below 80 deg, got {self.steer_max_rad!r}")
+
+
+#: Rear-tyre friction models (:attr:`SimOptions.rear_friction`).
+REAR_FRICTION_MODELS = ("coulomb", "contact")
 
 
 @dataclass(frozen=True)
 class SimOptions:
-    """MuJoCo solver options baked into robot.xml (the plant may override the timestep).
+    """MuJoCo solver options and the rear-tyre friction model (the plant may override the timestep).
 
-    Contact: elliptic cones and a large impratio keep the gripping front tyre's creep small
-    while the rear slides with Coulomb friction; solref/solimp make the contacts stiff
-    (about 1 mm of sink under the robot's weight) yet stable at the timestep.
+    Contact: elliptic cones and a large impratio keep the gripping front tyre's creep small;
+    solref/solimp make the contacts stiff (about 4 um of sink under the robot's weight) yet
+    stable at the timestep.
+
+    Rear tyre (``rear_friction``):
+
+    * ``"coulomb"`` (default): the rear tyre's floor contact is normal-only (condim 1,
+      frictionless); every physics step the plant applies the Coulomb force
+      f = -mu(x, y) N s / sqrt(|s|^2 + eps^2) at the rear contact point (s: slip velocity
+      of the tyre material in the floor plane, N: the rear normal force of the previous
+      physics step, eps = ``coulomb_slip_eps_m_s``). This is the paper's |f| = mu N
+      opposing the slip; it leaves N to the non-penetration constraint alone.
+    * ``"contact"``: the previous design, kept for comparison: MuJoCo's own condim-3
+      friction on the rear contact with a soft friction reference
+      (``rear_friction_damping_1_s``), mu set from the floor map every physics step.
+      MuJoCo's convex soft contact turns a sliding contact's wish to stop the slip
+      (reference acceleration -D v_slip) into extra normal force (at drifting equilibria
+      N_f + N_r is ~16 % above m g); see docs/virtual_bike.md for the measurements.
     """
 
     timestep_s: float = 0.001
@@ -85,13 +106,25 @@ class SimOptions:
     contact_solref: tuple[float, float] = (0.005, 1.0)
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     tire_half_width_m: float = 0.01
-    #: Damping (1/s, MuJoCo's direct solref format "-0 -D") of the rear tyre's friction
-    #: rows. MuJoCo's convex soft contact turns a sliding contact's wish to stop the slip
-    #: (reference acceleration -D v_slip) into extra normal force; with the default stiff
-    #: reference the sliding rear tyre hops (normal force zero ~70 % of the time). A low D
-    #: keeps N physical while the friction still saturates at mu N above ~0.1 m/s of slip:
-    #: in effect Coulomb friction regularised by a steep linear region near zero slip.
+    rear_friction: str = "coulomb"
+    #: Regularisation speed of the Coulomb rear tyre (m/s): below it the force fades
+    #: linearly to zero (|f| = mu N at |s| >> eps, 0.45 mu N at |s| = eps/2). It keeps the
+    #: explicit force from chattering when the tyre rolls (slip ~0); 5 mm/s is ~1e-3 of a
+    #: drift's slip speed (1-3 m/s), where it changes |f| by ~1e-5 relative.
+    coulomb_slip_eps_m_s: float = 5e-3
+    #: ``"contact"`` model only: damping (1/s, MuJoCo's direct solref "-0 -D") of the rear
+    #: tyre's friction rows; a low D stops the hop the stiff default reference produces.
     rear_friction_damping_1_s: float = 12.0
+
+    def __post_init__(self) -> None:
+        if self.rear_friction not in REAR_FRICTION_MODELS:
+            raise SimConfigError(
+                f"rear_friction: expected one of {', '.join(REAR_FRICTION_MODELS)}, got {self.rear_friction!r}"
+            )
+        for name in ("timestep_s", "impratio", "tire_half_width_m", "coulomb_slip_eps_m_s", "rear_friction_damping_1_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise SimConfigError(f"{name}: expected a positive finite value, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -297,6 +330,8 @@ def robot_xml(
         <joint name="rear_spin" type="hinge" axis="0 -1 0"/>
         {_inertial(lay.rear_wheel)}
         <geom name="rear_tire" class="tire" priority="{REAR_TIRE_PRIORITY}" friction="0.001 0 0"/>
+        <!-- rear_touch: a sphere around the whole tyre; its touch sensor is the rear normal force. -->
+        <site name="rear_touch" type="sphere" size="{1.5 * r:.9g}" rgba="0 0 0 0" group="5"/>
         <geom name="rear_hub" class="visual" type="cylinder" size="{0.3 * r:.6g} {1.5 * w:.6g}" euler="1.5708 0 0" material="metal"/>
       </body>
     </body>
@@ -314,6 +349,8 @@ def robot_xml(
               forcerange="{-lim.rear_torque_max_nm:.9g} {lim.rear_torque_max_nm:.9g}"/>
   </actuator>
   <sensor>
+    <!-- N_r, the rear contact's normal force (computed by MuJoCo at the end of each step). -->
+    <touch name="rear_touch" site="rear_touch"/>
     <gyro name="imu_gyro" site="imu"/>
     <accelerometer name="imu_accel" site="imu"/>
     <framequat name="imu_quat" objtype="site" objname="imu"/>
@@ -323,28 +360,35 @@ def robot_xml(
 
 
 def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, robot_file: str = "robot.xml") -> str:
-    """The scene: includes ``robot_file``, adds the floor geoms, a light and a skybox.
+    """The scene: includes ``robot_file``, adds the floor, the rear tyre's contact pair, a light and a skybox.
 
-    The ``floor`` default class gives every floor geom the floor priority (so the rear
-    tyre's contact takes the floor's mu) and the same stiff solref/solimp as the tyres
-    (the higher-priority geom's solver parameters are the contact's).
+    The floor is one collision geom (class ``floor``: floor priority, condim 3, the
+    tyres' stiff solref/solimp) plus the floor's visual-only geoms (class ``floor_visual``).
+    The rear tyre touches the floor only through one explicit pair (the automatic contact
+    is excluded): normal-only (condim 1) for the Coulomb rear tyre, whose friction the
+    plant applies; condim 3 with the soft friction reference for ``rear_friction="contact"``
+    (its mu, here the floor's at the origin, is reset from the floor map every step).
     """
     fl = floor if floor is not None else UniformFloor()
     opt = options or SimOptions()
-    pairs = "\n    ".join(
-        f'<pair class="rear_pair" geom1="rear_tire" geom2="{name}" friction="{mu:.9g} {mu:.9g} 0 0 0"/>'
-        for name, mu in fl.contact_geoms()
-    )
+    solref, solimp = _vec(np.array(opt.contact_solref)), _vec(np.array(opt.contact_solimp))
+    if opt.rear_friction == "coulomb":
+        pair = f'<pair name="rear_floor" geom1="rear_tire" geom2="floor" condim="1" solref="{solref}" solimp="{solimp}"/>'
+    else:
+        mu = fl.mu_at(0.0, 0.0)
+        pair = (
+            f'<pair name="rear_floor" geom1="rear_tire" geom2="floor" condim="3" friction="{mu:.9g} {mu:.9g} 0 0 0" '
+            f'solref="{solref}" solimp="{solimp}" solreffriction="-0 {-opt.rear_friction_damping_1_s:.9g}"/>'
+        )
     return f"""<mujoco model="sttw_scene">
   <include file="{robot_file}"/>
   <default>
     <default class="floor">
-      <geom priority="{FLOOR_PRIORITY}" condim="3" contype="0" conaffinity="1"
-            solref="{_vec(np.array(opt.contact_solref))}" solimp="{_vec(np.array(opt.contact_solimp))}"/>
+      <geom priority="{FLOOR_PRIORITY}" condim="3" contype="0" conaffinity="1" friction="1 0 0"
+            solref="{solref}" solimp="{solimp}"/>
     </default>
-    <default class="rear_pair">
-      <pair condim="3" solref="{_vec(np.array(opt.contact_solref))}" solimp="{_vec(np.array(opt.contact_solimp))}"
-            solreffriction="-0 {-opt.rear_friction_damping_1_s:.9g}"/>
+    <default class="floor_visual">
+      <geom contype="0" conaffinity="0" group="0"/>
     </default>
   </default>
   <statistic center="0.2 0 0.2" extent="1.0"/>
@@ -360,13 +404,13 @@ def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, rob
   </asset>
   <worldbody>
     <light pos="0 0 3.5" dir="0 0 -1" directional="true"/>
-    {fl.geoms_xml()}
+    {fl.collision_xml()}
+    {fl.visual_xml()}
   </worldbody>
   <contact>
-    <!-- The rear tyre touches the floor only through these explicit pairs: each carries
-         its floor geom's mu and a soft friction reference (SimOptions). -->
+    <!-- The rear tyre touches the floor only through this explicit pair (SimOptions.rear_friction). -->
     <exclude body1="world" body2="rear_wheel"/>
-    {pairs}
+    {pair}
   </contact>
 </mujoco>
 """

@@ -16,10 +16,32 @@ Wheel speeds are the spin joints' velocities (spin relative to the frame/fork, a
 paper's +y: forward rolling is negative); the steer angle is the steer joint's position
 (positive steers right). Contact forces are the tyre-floor forces *on the tyre*, in the
 paper's body axes (x forward, y right); normal forces are positive pushing up.
+
+Rear tyre friction (the default ``SimOptions(rear_friction="coulomb")``). MuJoCo's soft
+contact turns a *sliding* contact's wish to stop the slip into extra normal force, so the
+rear tyre's floor contact is normal-only (condim 1) and the plant applies the paper's
+Coulomb friction itself, every physics step, between ``mj_step1`` (positions, velocities
+and contacts of the current state are computed) and ``mj_step2`` (forces, solver,
+integration):
+
+    f = -mu(x, y) N s / sqrt(|s|^2 + eps^2),
+
+at the rear tyre's lowest point p, where s is the floor-plane velocity of the tyre
+material at p (frame origin velocity + wheel angular velocity x (p - axle)), mu the floor
+map's coefficient under p and N the rear contact's normal force from the *previous*
+physics step (MuJoCo's touch sensor ``rear_touch``; one step = 1 ms of lag, measured to
+change accelerations by well under 1 %, see docs/virtual_bike.md). After a reset the
+normal force is made consistent by fixed-point iteration of ``mj_forward`` (see
+:meth:`Plant.forward`). The force enters ``data.qfrc_applied`` as J(p)^T f, written in
+closed form for the free joint and the rear spin hinge (the rear wheel's body origin is
+the frame's, at the rear axle). ``data.qfrc_applied`` belongs to the plant.
+A Python loop of mj_step1/mj_step2 measured faster than a global ``mjcb_control`` callback
+(13.0 vs 13.6 us per step), and it keeps several plants in one process independent.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -30,7 +52,8 @@ import numpy as np
 from sttw_stack.msgs import MotorCommand
 from sttw_stack.params import VehicleParams
 
-from sim_bridge.floors import Floor, UniformFloor
+from sim_bridge.errors import SimConfigError
+from sim_bridge.floors import Floor, OffFloorError, UniformFloor
 from sim_bridge.measure import tire_contact_point
 from sim_bridge.mjcf import ActuatorLimits, SimOptions, build_model
 
@@ -64,8 +87,10 @@ class PlantTruth:
         rear_slip_angle_rad: the paper's delta_r, the angle about body z from body +x to
             the direction opposing the rear tyre's slip velocity [v_rx + omega_r r, v_ry]
             (the direction of Coulomb friction; +-pi/2 is pure rolling).
-        rear_normal_n, rear_friction_x_n, rear_friction_y_n: N_r, f_rx, f_ry (on the tyre).
+        rear_normal_n, rear_friction_x_n, rear_friction_y_n: N_r, f_rx, f_ry (on the tyre;
+            with the Coulomb rear tyre f_r is the force the plant applied).
         front_normal_n, front_friction_x_n, front_friction_y_n: N_f, f_fx, f_fy.
+            All forces are those of the last physics step (computed at its start state).
         front_slip_m_s: speed of the front tyre's material at its contact point (the paper
             assumes 0; MuJoCo's soft contact lets it creep).
         mu_rear, mu_front: the floor's friction coefficient under each tyre (nan off the
@@ -149,6 +174,11 @@ class Plant:
         control_period_s: duration of one :meth:`step`; a whole number of timesteps.
         timestep_s: MuJoCo physics timestep.
         limits: actuator gains and limits.
+        options: MuJoCo and rear-tyre options (:class:`~sim_bridge.mjcf.SimOptions`);
+            its timestep is replaced by ``timestep_s``.
+
+    Raises:
+        SimConfigError: bad timestep/control period or options.
     """
 
     #: Pre-load of the tyres at a reset: MuJoCo ignores contacts at exactly zero distance,
@@ -164,6 +194,7 @@ class Plant:
         control_period_s: float = 0.01,
         timestep_s: float = 0.001,
         limits: ActuatorLimits | None = None,
+        options: SimOptions | None = None,
     ) -> None:
         self.params = params or VehicleParams()
         self.floor: Floor = floor if floor is not None else UniformFloor(self.params.friction_coefficient)
@@ -173,13 +204,16 @@ class Plant:
         self.timestep_ns = int(round(timestep_s * 1e9))
         self.control_period_ns = int(round(control_period_s * 1e9))
         if self.timestep_ns <= 0 or self.control_period_ns <= 0:
-            raise ValueError("timestep_s and control_period_s must be positive")
+            raise SimConfigError(
+                f"timestep_s/control_period_s: expected positive durations, got {timestep_s!r}, {control_period_s!r}"
+            )
         if self.control_period_ns % self.timestep_ns:
-            raise ValueError(
+            raise SimConfigError(
                 f"control_period_s ({control_period_s}) must be a whole number of timesteps ({timestep_s})"
             )
         self.substeps = self.control_period_ns // self.timestep_ns
-        self.model = build_model(self.params, self.floor, self.limits, SimOptions(timestep_s=timestep_s))
+        self.options = dataclasses.replace(options or SimOptions(), timestep_s=timestep_s)
+        self.model = build_model(self.params, self.floor, self.limits, self.options)
         self.data = mujoco.MjData(self.model)
         m = self.model
         name = mujoco.mj_name2id
@@ -196,9 +230,130 @@ class Plant:
         self._steer_act_adr = int(m.actuator_actadr[self._act_steer])
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
+        self._init_rear_friction()
         self.t_ns = 0
         self.last_command = MotorCommand(0, 0.0, 0.0)
         self.reset()
+
+    # ------------------------------------------------------------ rear friction
+    def _init_rear_friction(self) -> None:
+        """Look up what the per-step rear-tyre hook needs (see the module docstring)."""
+        m = self.model
+        sensor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "rear_touch")
+        self._touch_adr = int(m.sensor_adr[sensor])
+        self._pair = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_PAIR, "rear_floor")
+        semi = m.geom_size[self._rear_geom]
+        # The closed-form hook relies on the MJCF's layout: the rear tyre is an ellipsoid
+        # centred on the rear axle = the frame body's origin, round in its wheel plane (so
+        # its lowest point depends on the frame's orientation only, not on the spin angle).
+        if not (
+            semi[0] == semi[2]
+            and np.all(m.body_pos[self._rear_body] == 0.0)
+            and np.all(m.geom_pos[self._rear_geom] == 0.0)
+            and int(m.body_parentid[self._rear_body]) == self._frame
+        ):
+            raise RuntimeError("rear tyre layout differs from the one the Coulomb hook assumes")
+        self._rear_r2, self._rear_w2 = float(semi[0]) ** 2, float(semi[1]) ** 2
+        self._slip_eps2 = self.options.coulomb_slip_eps_m_s**2
+        self._spin_dof = self._vadr["rear_spin"]
+        self._coulomb = self.options.rear_friction == "coulomb"
+        self._rear_normal = 0.0  # N_r of the previous physics step
+        self._rear_force = (0.0, 0.0)  # applied Coulomb force, MuJoCo world x, y
+        self._rear_mu = math.nan
+
+    def _rear_hook(self) -> None:
+        """Per physics step, between mj_step1 and mj_step2 (kinematics and velocities current).
+
+        Coulomb: write J(p)^T f of the rear tyre's friction into qfrc_applied. Contact:
+        set the rear pair's mu from the floor under the contact (used from the next
+        step's collision on, i.e. one physics step of lag).
+        Pure-Python float arithmetic: for 3-vectors it is several times faster than numpy.
+        """
+        d = self.data
+        rot = d.xmat[self._frame].tolist()
+        org = d.xpos[self._frame].tolist()
+        # Lowest point of the ellipsoid (semi-axes r, w, r in the frame's axes): with
+        # l = R^T (0, 0, -1), p - axle = R S^2 l / sqrt(l^T S^2 l).
+        lx, ly, lz = -rot[6], -rot[7], -rot[8]
+        r2, w2 = self._rear_r2, self._rear_w2
+        k = 1.0 / math.sqrt(r2 * (lx * lx + lz * lz) + w2 * ly * ly)
+        ex, ey, ez = r2 * lx * k, w2 * ly * k, r2 * lz * k
+        ax = rot[0] * ex + rot[1] * ey + rot[2] * ez
+        ay = rot[3] * ex + rot[4] * ey + rot[5] * ez
+        az = rot[6] * ex + rot[7] * ey + rot[8] * ez
+        try:
+            mu = self.floor.mu_at(org[0] + ax, org[1] + ay)
+        except OffFloorError:
+            # Past a finite floor's edge the tyre can still rest on the collision box's
+            # rim for a few mm: keep the last coefficient rather than invent one.
+            mu = self._rear_mu
+        self._rear_mu = mu
+        if not self._coulomb:
+            self.model.pair_friction[self._pair, 0:2] = mu
+            return
+        qv = d.qvel.tolist()
+        # Wheel angular velocity: the frame's (free joint, local axes) plus the spin about
+        # local -y; then world axes.
+        w0, w1, w2_ = qv[3], qv[4] - qv[self._spin_dof], qv[5]
+        wx = rot[0] * w0 + rot[1] * w1 + rot[2] * w2_
+        wy = rot[3] * w0 + rot[4] * w1 + rot[5] * w2_
+        wz = rot[6] * w0 + rot[7] * w1 + rot[8] * w2_
+        # Material velocity at p: free-joint linear velocity (world, at the frame origin =
+        # the axle) + w x (p - axle); only its floor-plane part slips.
+        sx = qv[0] + wy * az - wz * ay
+        sy = qv[1] + wz * ax - wx * az
+        gain = -mu * self._rear_normal / math.sqrt(sx * sx + sy * sy + self._slip_eps2)
+        fx, fy = gain * sx, gain * sy
+        self._rear_force = (fx, fy)
+        # Torque about the axle a x f (f has no z part), then the generalized force:
+        # free joint [f; R^T (a x f)], rear spin (axis local -y) -(R^T (a x f))_y.
+        tx, ty, tz = -az * fy, az * fx, ax * fy - ay * fx
+        t0 = rot[0] * tx + rot[3] * ty + rot[6] * tz
+        t1 = rot[1] * tx + rot[4] * ty + rot[7] * tz
+        t2 = rot[2] * tx + rot[5] * ty + rot[8] * tz
+        qfrc = d.qfrc_applied
+        qfrc[0:6] = (fx, fy, 0.0, t0, t1, t2)
+        qfrc[self._spin_dof] = -t1
+
+    def _physics_steps(self, count: int) -> None:
+        """``count`` physics steps with the rear-tyre hook between mj_step1 and mj_step2."""
+        m, d = self.model, self.data
+        step1, step2, hook = mujoco.mj_step1, mujoco.mj_step2, self._rear_hook
+        sensordata, adr = d.sensordata, self._touch_adr
+        for _ in range(count):
+            step1(m, d)
+            hook()
+            step2(m, d)
+            self._rear_normal = float(sensordata[adr])
+
+    #: Fixed-point iteration of :meth:`forward`: tolerance (N) and iteration cap.
+    _NORMAL_TOL_N = 1e-9
+    _NORMAL_ITERATIONS = 50
+
+    def forward(self) -> float:
+        """``mj_forward`` of the current state with a rear tyre force consistent with it.
+
+        The Coulomb force needs N, and N depends on the force (through the dynamics), so
+        this iterates mj_forward -> N -> force until N changes by less than 1e-9 N
+        (typically 4-6 iterations; contraction factor ~mu h/b). Used after every reset and
+        by the fidelity probes, where no previous physics step exists. Returns N_r.
+
+        Raises:
+            RuntimeError: if the iteration does not converge (never observed).
+        """
+        m, d = self.model, self.data
+        sensordata, adr = d.sensordata, self._touch_adr
+        mujoco.mj_forward(m, d)
+        normal = float(sensordata[adr])
+        for _ in range(self._NORMAL_ITERATIONS):
+            self._rear_normal = normal
+            self._rear_hook()
+            mujoco.mj_forward(m, d)
+            normal = float(sensordata[adr])
+            if abs(normal - self._rear_normal) < self._NORMAL_TOL_N:
+                self._rear_normal = normal
+                return normal
+        raise RuntimeError(f"forward: rear normal force did not converge (last {normal!r} N)")
 
     # ----------------------------------------------------------------- resets
     def reset(self) -> PlantTruth:
@@ -244,7 +399,10 @@ class Plant:
         simplification that the front contact sits at (b, 0) with heading delta_f.
 
         Time restarts at zero; the steering setpoint is delta, the commands are u.
-        Returns the truth after ``mj_forward``.
+        Returns the truth after :meth:`forward` (rear normal force and friction consistent).
+
+        Raises:
+            SimConfigError: if ``position_m`` puts the rear contact off the floor.
         """
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
@@ -307,7 +465,12 @@ class Plant:
         d.act[self._steer_act_adr] = delta
         self.t_ns = 0
         self._apply(MotorCommand(0, deltadot, omega_r))
-        mujoco.mj_forward(m, d)
+        # Start the friction hook from scratch (no previous physics step exists).
+        self._rear_normal, self._rear_force = 0.0, (0.0, 0.0)
+        self._rear_mu = self._mu(tire_contact_point(m, d, self._rear_geom))
+        if math.isnan(self._rear_mu):
+            raise SimConfigError(f"position_m: the rear contact at {tuple(position_m)} m is off the floor")
+        self.forward()
         return self.truth()
 
     # ------------------------------------------------------------------ stepping
@@ -325,10 +488,11 @@ class Plant:
 
         The steering rate is integrated by MuJoCo into the servo setpoint (clamped to
         +-steer_max_rad); the rear velocity servo tracks ``rear_wheel_rad_s`` within its
-        torque limit. One ``mj_step(..., nstep)`` call. Returns the truth at the end.
+        torque limit. The rear tyre's friction is applied every physics step (see the
+        module docstring). Returns the truth at the end.
         """
         self._apply(command)
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        self._physics_steps(self.substeps)
         self.t_ns += self.control_period_ns
         return self.truth()
 
@@ -393,6 +557,7 @@ class Plant:
         vrx, vry = body_xy(v_frame)
         sx, sy = body_xy(v_material)
         f_rear = self._tire_force(self._rear_geom)
+        f_rear[:2] += self._rear_force  # the applied Coulomb friction (zero for "contact")
         f_front = self._tire_force(self._front_geom)
         frx, fry = body_xy(f_rear)
         ffx, ffy = body_xy(f_front)

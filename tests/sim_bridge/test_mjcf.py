@@ -10,7 +10,10 @@ import pytest
 
 from sttw_stack.params import VehicleParams
 
-from sim_bridge import PatchFloor, TileFloor, UniformFloor, build_model, measure_table_one
+from sttw_stack.msgs import MotorCommand
+
+from sim_bridge import PatchFloor, SimOptions, TileFloor, UniformFloor, build_model, measure_table_one
+from sim_bridge.errors import SimConfigError
 from sim_bridge.plant import Plant
 
 TABLE_ONE_KEYS = [
@@ -86,32 +89,97 @@ def test_every_scene_compiles_and_steps_without_warnings(name: str) -> None:
     assert np.all(np.isfinite(data.qpos))
 
 
-def _tire_contact_mu(plant: Plant, geom_name: str) -> list[float]:
+def _tire_contacts(plant: Plant, geom_name: str) -> list:
     m, d = plant.model, plant.data
     gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom_name)
-    return [float(d.contact[i].friction[0]) for i in range(d.ncon) if gid in (d.contact[i].geom1, d.contact[i].geom2)]
+    return [d.contact[i] for i in range(d.ncon) if gid in (d.contact[i].geom1, d.contact[i].geom2)]
 
 
-def test_rear_tyre_feels_the_floor_mu_and_front_grips() -> None:
+def test_rear_contact_is_normal_only_and_front_grips() -> None:
     plant = Plant(floor=UniformFloor(0.17))
     plant.reset()
-    assert _tire_contact_mu(plant, "rear_tire") == [pytest.approx(0.17)]
-    assert _tire_contact_mu(plant, "front_tire") == [pytest.approx(3.0)]
+    (rear,) = _tire_contacts(plant, "rear_tire")
+    (front,) = _tire_contacts(plant, "front_tire")
+    assert rear.dim == 1  # Coulomb rear tyre: MuJoCo only keeps it out of the floor
+    assert front.dim == 3 and front.friction[0] == pytest.approx(3.0)
+
+
+def test_floor_is_one_collision_geom_and_tiles_are_visual_only() -> None:
+    floor = TileFloor(extent_m=2.0, seed=1)
+    model = build_model(floor=floor)
+    colliding = [g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]]
+    names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in colliding}
+    assert names == {"floor", "front_tire", "rear_tire"}
+    assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tile_3_5") >= 0
+    assert model.npair == 1
+
+
+def _sliding_on(plant: Plant, x: float, y: float):
+    """Rear wheel spinning at -40 rad/s while rolling at 2 m/s: ~2 m/s longitudinal slip."""
+    # Paper world Y = -MuJoCo y; the rear contact at MuJoCo (x, y).
+    return plant.set_state(np.array([0.0, 0.05, 0.0, 0.2, -20.0]), np.array([0.0, -40.0]),
+                           position_m=(x, -y), heading_rad=0.3)
+
+
+def _friction_ratio(truth) -> float:
+    return math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) / truth.rear_normal_n
 
 
 @pytest.mark.parametrize("tile", [(1, 1), (2, 6), (5, 0), (3, 3)])
 def test_tile_under_rear_tyre_sets_its_friction(tile: tuple[int, int]) -> None:
+    """While sliding, |f_r| = mu N_r with the mu of the tile under the rear contact.
+
+    The Coulomb force of a physics step uses N_r of the step before (documented lag), so
+    the exact identity is |f_k| = mu N_{k-1}; at a reset N is made consistent (k = 0).
+    """
     floor = TileFloor(extent_m=2.0, seed=11)
-    plant = Plant(floor=floor)
+    plant = Plant(floor=floor, control_period_s=0.001)
     i, j = tile
-    centre_x = floor.origin_m + (i + 0.5) * floor.tile_m
-    centre_y = floor.origin_m + (j + 0.5) * floor.tile_m
-    # Paper world Y = -MuJoCo y; put the rear contact at the tile's centre.
-    truth = plant.set_state(np.zeros(5), np.zeros(2), position_m=(centre_x, -centre_y), heading_rad=0.3)
+    centre = (floor.origin_m + (i + 0.5) * floor.tile_m, floor.origin_m + (j + 0.5) * floor.tile_m)
     expected = float(floor.mu_grid[i, j])
-    assert truth.mu_rear == pytest.approx(expected)
-    assert _tire_contact_mu(plant, "rear_tire") == [pytest.approx(expected)]
-    assert _tire_contact_mu(plant, "front_tire") == [pytest.approx(3.0)]
+    previous = _sliding_on(plant, *centre)
+    # Regularisation |s| / sqrt(|s|^2 + eps^2) at ~2 m/s slip: 3e-6 relative.
+    assert previous.mu_rear == pytest.approx(expected) and _friction_ratio(previous) == pytest.approx(expected, rel=1e-4)
+    for _ in range(10):  # 10 ms, 2 cm: the same tile
+        truth = plant.step(MotorCommand(0, 0.0, -40.0))
+        force = math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n)
+        assert truth.mu_rear == pytest.approx(expected)
+        assert force / previous.rear_normal_n == pytest.approx(expected, rel=1e-4)
+        previous = truth
+    assert [c.friction[0] for c in _tire_contacts(plant, "front_tire")] == [pytest.approx(3.0)]
+
+
+@pytest.mark.parametrize("tile", [(1, 1), (5, 0)])
+def test_contact_model_takes_the_tile_mu_too(tile: tuple[int, int]) -> None:
+    """``rear_friction="contact"``: the rear pair's mu follows the floor map (one step of lag)."""
+    floor = TileFloor(extent_m=2.0, seed=11)
+    plant = Plant(floor=floor, control_period_s=0.001, options=SimOptions(rear_friction="contact"))
+    i, j = tile
+    expected = float(floor.mu_grid[i, j])
+    _sliding_on(plant, floor.origin_m + (i + 0.5) * floor.tile_m, floor.origin_m + (j + 0.5) * floor.tile_m)
+    ratios = []
+    for _ in range(10):
+        truth = plant.step(MotorCommand(0, 0.0, -40.0))
+        for contact in _tire_contacts(plant, "rear_tire"):
+            assert contact.dim == 3 and contact.friction[0] == pytest.approx(expected)
+        if truth.rear_normal_n > 1.0:  # this model hops: N_r = 0 on some steps
+            ratios.append(_friction_ratio(truth))
+    assert ratios and np.allclose(ratios, expected, rtol=1e-2)
+
+
+def test_patch_floor_changes_across_the_line() -> None:
+    floor = PatchFloor(0.3, 0.1, line_x_m=1.0, extent_m=4.0)
+    assert floor.mu_at(0.99, 0.0) == 0.3 and floor.mu_at(1.0, 2.0) == 0.1
+    plant = Plant(floor=floor)
+    for x, mu in [(2.0, 0.1), (0.0, 0.3)]:
+        truth = _sliding_on(plant, x, 0.0)
+        assert math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) / truth.rear_normal_n == pytest.approx(mu, rel=1e-3)
+
+
+def test_set_state_off_the_floor_is_refused() -> None:
+    plant = Plant(floor=TileFloor(extent_m=1.0))
+    with pytest.raises(SimConfigError, match="position_m"):
+        plant.set_state(np.zeros(5), np.zeros(2), position_m=(5.0, 0.0))
 
 
 def test_tile_draw_is_seeded_and_bounded() -> None:
@@ -122,16 +190,8 @@ def test_tile_draw_is_seeded_and_bounded() -> None:
     assert a.tiles_per_side * a.tile_m >= 2 * a.extent_m
     with pytest.raises(ValueError):
         a.mu_at(1e3, 0.0)
-
-
-def test_patch_floor_changes_across_the_line() -> None:
-    floor = PatchFloor(0.3, 0.1, line_x_m=1.0, extent_m=4.0)
-    assert floor.mu_at(0.99, 0.0) == 0.3 and floor.mu_at(1.0, 2.0) == 0.1
-    plant = Plant(floor=floor)
-    plant.set_state(np.zeros(5), np.zeros(2), position_m=(2.0, 0.0))
-    assert _tire_contact_mu(plant, "rear_tire") == [pytest.approx(0.1)]
-    plant.set_state(np.zeros(5), np.zeros(2), position_m=(0.0, 0.0))
-    assert _tire_contact_mu(plant, "rear_tire") == [pytest.approx(0.3)]
+    with pytest.raises(SimConfigError, match="mu_max"):
+        TileFloor(mu_min=0.3, mu_max=0.2)
 
 
 def test_caster_and_trail_follow_params() -> None:
