@@ -85,14 +85,23 @@ def _cmd_render(args: argparse.Namespace) -> int:
     plant = Plant(params, _floor_from_args(args, params.friction_coefficient))
     plant.set_state(np.array([math.radians(args.steer_deg), math.radians(args.roll_deg), 0.0, 0.0, 0.0]), np.zeros(2))
     out = Path(args.out)
+    if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
+        raise CliError(f"--width/--height: expected 16 to 4096 pixels, got {args.width}x{args.height}")
+    # The plant's physics model has no visual floor tiles: draw its pose in the full model.
+    model = plant.visual_model()
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, args.width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, args.height)
+    data = mujoco.MjData(model)
+    data.qpos[:] = plant.data.qpos
+    mujoco.mj_forward(model, data)
     try:
-        renderer = mujoco.Renderer(plant.model, height=args.height, width=args.width)
+        renderer = mujoco.Renderer(model, height=args.height, width=args.width)
     except Exception as exc:  # no GL context: a user-environment problem, one line
         raise CliError(f"offscreen rendering unavailable ({exc}); try MUJOCO_GL=egl or osmesa") from None
     camera = mujoco.MjvCamera()
     camera.lookat[:] = [0.2, 0.0, 0.15]
     camera.distance, camera.azimuth, camera.elevation = 1.1, 135.0, -20.0
-    renderer.update_scene(plant.data, camera)
+    renderer.update_scene(data, camera)
     pixels = renderer.render()
     renderer.close()
     import matplotlib

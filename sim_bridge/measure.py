@@ -27,12 +27,24 @@ def _world_inertia(model: mujoco.MjModel, data: mujoco.MjData, body: int) -> np.
 
 
 def tire_contact_point(model: mujoco.MjModel, data: mujoco.MjData, geom: int) -> np.ndarray:
-    """Lowest point of an ellipsoid tyre geom (its support point in world -z)."""
-    rot = data.geom_xmat[geom].reshape(3, 3)
-    semi = model.geom_size[geom]
-    down_local = rot.T @ np.array([0.0, 0.0, -1.0])
-    scaled = semi**2 * down_local
-    return data.geom_xpos[geom] + rot @ (scaled / math.sqrt(float(down_local @ scaled)))
+    """Lowest point of an ellipsoid tyre geom (its support point in world -z), MuJoCo world.
+
+    With the geom's rotation R and semi-axes S: l = R^T (0, 0, -1), point = centre +
+    R S^2 l / sqrt(l^T S^2 l). Plain float arithmetic (several times faster than numpy on
+    3-vectors; the plant calls this every control period).
+    """
+    rot = data.geom_xmat[geom].tolist()
+    sa, sb, sc = model.geom_size[geom].tolist()
+    lx, ly, lz = -rot[6], -rot[7], -rot[8]
+    ex, ey, ez = sa * sa * lx, sb * sb * ly, sc * sc * lz
+    k = 1.0 / math.sqrt(lx * ex + ly * ey + lz * ez)
+    ex, ey, ez = ex * k, ey * k, ez * k
+    cx, cy, cz = data.geom_xpos[geom].tolist()
+    return np.array([
+        cx + rot[0] * ex + rot[1] * ey + rot[2] * ez,
+        cy + rot[3] * ex + rot[4] * ey + rot[5] * ez,
+        cz + rot[6] * ex + rot[7] * ey + rot[8] * ez,
+    ])
 
 
 def measure_table_one(model: mujoco.MjModel) -> dict[str, float]:

@@ -359,7 +359,12 @@ def robot_xml(
 """
 
 
-def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, robot_file: str = "robot.xml") -> str:
+def scene_xml(
+    floor: Floor | None = None,
+    options: SimOptions | None = None,
+    robot_file: str = "robot.xml",
+    visuals: bool = True,
+) -> str:
     """The scene: includes ``robot_file``, adds the floor, the rear tyre's contact pair, a light and a skybox.
 
     The floor is one collision geom (class ``floor``: floor priority, condim 3, the
@@ -368,6 +373,10 @@ def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, rob
     is excluded): normal-only (condim 1) for the Coulomb rear tyre, whose friction the
     plant applies; condim 3 with the soft friction reference for ``rear_friction="contact"``
     (its mu, here the floor's at the origin, is reset from the floor map every step).
+
+    ``visuals=False`` leaves out the floor's visual geoms: they never collide, but MuJoCo
+    still poses every world geom each step, and 1024 tiles cost ~35 us per physics step
+    (the plant's physics model is built without them; rendering uses a full model).
     """
     fl = floor if floor is not None else UniformFloor()
     opt = options or SimOptions()
@@ -405,7 +414,7 @@ def scene_xml(floor: Floor | None = None, options: SimOptions | None = None, rob
   <worldbody>
     <light pos="0 0 3.5" dir="0 0 -1" directional="true"/>
     {fl.collision_xml()}
-    {fl.visual_xml()}
+    {fl.visual_xml() if visuals else ""}
   </worldbody>
   <contact>
     <!-- The rear tyre touches the floor only through this explicit pair (SimOptions.rear_friction). -->
@@ -421,9 +430,14 @@ def build_model(
     floor: Floor | None = None,
     limits: ActuatorLimits | None = None,
     options: SimOptions | None = None,
+    visuals: bool = True,
 ) -> mujoco.MjModel:
-    """Compile the scene (floor + robot) from memory; defaults: Table I, mu = 0.3 plane."""
+    """Compile the scene (floor + robot) from memory; defaults: Table I, mu = 0.3 plane.
+
+    ``visuals``: include the floor's visual-only geoms (see :func:`scene_xml`). Models
+    with and without them have identical bodies, joints, qpos and qvel layouts.
+    """
     p = params or VehicleParams()
     fl = floor if floor is not None else UniformFloor(p.friction_coefficient)
     robot = robot_xml(p, limits, options).encode()
-    return mujoco.MjModel.from_xml_string(scene_xml(fl, options), assets={"robot.xml": robot})
+    return mujoco.MjModel.from_xml_string(scene_xml(fl, options, visuals=visuals), assets={"robot.xml": robot})

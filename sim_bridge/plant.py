@@ -213,7 +213,9 @@ class Plant:
             )
         self.substeps = self.control_period_ns // self.timestep_ns
         self.options = dataclasses.replace(options or SimOptions(), timestep_s=timestep_s)
-        self.model = build_model(self.params, self.floor, self.limits, self.options)
+        # Physics model without the floor's visual-only geoms (they cost ~35 us per step
+        # on a tile floor); :meth:`visual_model` builds the full one for pictures.
+        self.model = build_model(self.params, self.floor, self.limits, self.options, visuals=False)
         self.data = mujoco.MjData(self.model)
         m = self.model
         name = mujoco.mj_name2id
@@ -230,6 +232,7 @@ class Plant:
         self._steer_act_adr = int(m.actuator_actadr[self._act_steer])
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
+        self._vel6 = np.zeros(6)
         self._init_rear_friction()
         self.t_ns = 0
         self.last_command = MotorCommand(0, 0.0, 0.0)
@@ -257,6 +260,11 @@ class Plant:
         self._slip_eps2 = self.options.coulomb_slip_eps_m_s**2
         self._spin_dof = self._vadr["rear_spin"]
         self._coulomb = self.options.rear_friction == "coulomb"
+        # Views into MjData (stable for its lifetime): the hook runs every physics step
+        # and each `data.<field>` access builds a new numpy wrapper.
+        d = self.data
+        self._view_rot, self._view_org = d.xmat[self._frame], d.xpos[self._frame]
+        self._view_qvel, self._view_qfrc = d.qvel, d.qfrc_applied
         self._rear_normal = 0.0  # N_r of the previous physics step
         self._rear_force = (0.0, 0.0)  # applied Coulomb force, MuJoCo world x, y
         self._rear_mu = math.nan
@@ -269,9 +277,8 @@ class Plant:
         step's collision on, i.e. one physics step of lag).
         Pure-Python float arithmetic: for 3-vectors it is several times faster than numpy.
         """
-        d = self.data
-        rot = d.xmat[self._frame].tolist()
-        org = d.xpos[self._frame].tolist()
+        rot = self._view_rot.tolist()
+        org = self._view_org.tolist()
         # Lowest point of the ellipsoid (semi-axes r, w, r in the frame's axes): with
         # l = R^T (0, 0, -1), p - axle = R S^2 l / sqrt(l^T S^2 l).
         lx, ly, lz = -rot[6], -rot[7], -rot[8]
@@ -291,7 +298,7 @@ class Plant:
         if not self._coulomb:
             self.model.pair_friction[self._pair, 0:2] = mu
             return
-        qv = d.qvel.tolist()
+        qv = self._view_qvel.tolist()
         # Wheel angular velocity: the frame's (free joint, local axes) plus the spin about
         # local -y; then world axes.
         w0, w1, w2_ = qv[3], qv[4] - qv[self._spin_dof], qv[5]
@@ -311,7 +318,7 @@ class Plant:
         t0 = rot[0] * tx + rot[3] * ty + rot[6] * tz
         t1 = rot[1] * tx + rot[4] * ty + rot[7] * tz
         t2 = rot[2] * tx + rot[5] * ty + rot[8] * tz
-        qfrc = d.qfrc_applied
+        qfrc = self._view_qfrc
         qfrc[0:6] = (fx, fy, 0.0, t0, t1, t2)
         qfrc[self._spin_dof] = -t1
 
@@ -354,6 +361,14 @@ class Plant:
                 self._rear_normal = normal
                 return normal
         raise RuntimeError(f"forward: rear normal force did not converge (last {normal!r} N)")
+
+    def visual_model(self) -> mujoco.MjModel:
+        """The same robot and floor with the floor's visual geoms, for rendering.
+
+        Same qpos layout as :attr:`model`: copy ``data.qpos`` into an MjData of it and run
+        ``mj_forward`` (or ``mj_kinematics``) to draw the plant's current pose.
+        """
+        return build_model(self.params, self.floor, self.limits, self.options, visuals=True)
 
     # ----------------------------------------------------------------- resets
     def reset(self) -> PlantTruth:
@@ -493,6 +508,13 @@ class Plant:
         """
         self._apply(command)
         self._physics_steps(self.substeps)
+        # mj_step leaves positions/velocities-derived quantities (xpos, xmat, cvel) at the
+        # state *before* its integration; bring them to the new state for truth(). The
+        # contact forces stay those of the last physics step (computed at its start).
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
         self.t_ns += self.control_period_ns
         return self.truth()
 
@@ -502,8 +524,14 @@ class Plant:
         return self._jacp.copy()
 
     def _point_velocity(self, body: int, point: np.ndarray) -> np.ndarray:
-        """World velocity of the material point of ``body`` at ``point``."""
-        return self._point_jacobian(body, point) @ self.data.qvel
+        """World velocity of the material point of ``body`` at ``point`` (needs current cvel)."""
+        res = self._vel6
+        # XBODY: velocity at the body frame origin xpos (mjOBJ_BODY would use the COM, xipos).
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, res, 0)
+        wx, wy, wz, vx, vy, vz = res.tolist()
+        ox, oy, oz = self.data.xpos[body].tolist()
+        rx, ry, rz = float(point[0]) - ox, float(point[1]) - oy, float(point[2]) - oz
+        return np.array([vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx])
 
     def _tire_force(self, geom: int) -> np.ndarray:
         """Sum of the floor's contact forces on the tyre ``geom``, MuJoCo world axes."""
@@ -527,12 +555,18 @@ class Plant:
         except ValueError:
             return math.nan
 
-    def rates_zxy(self, omega_world: np.ndarray, rot: np.ndarray) -> tuple[float, float, float]:
-        """(yawdot, rolldot, pitchdot), MuJoCo signs, from the frame's world angular velocity."""
+    @staticmethod
+    def rates_zxy(omega_world: np.ndarray, rot: np.ndarray) -> tuple[float, float, float]:
+        """(yawdot, rolldot, pitchdot), MuJoCo signs, from the frame's world angular velocity.
+
+        With w' = Rz(yaw)^T w = (rolldot, pitchdot cos(roll), yawdot + pitchdot sin(roll)).
+        """
         yaw, roll, _ = attitude_zxy(rot)
-        w = _rot_z(yaw).T @ omega_world
-        pitchdot = w[1] / math.cos(roll)
-        return float(w[2] - pitchdot * math.sin(roll)), float(w[0]), float(pitchdot)
+        c, s = math.cos(yaw), math.sin(yaw)
+        ox, oy, oz = (float(v) for v in omega_world)
+        w0, w1 = c * ox + s * oy, -s * ox + c * oy
+        pitchdot = w1 / math.cos(roll)
+        return oz - pitchdot * math.sin(roll), w0, pitchdot
 
     def truth(self) -> PlantTruth:
         """Ground truth now, in the paper's convention (see :class:`PlantTruth`)."""

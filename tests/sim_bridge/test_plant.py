@@ -5,13 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 import pytest
 
 from sttw_stack.msgs import MotorCommand
 from sttw_stack.params import VehicleParams
 
-from sim_bridge import Plant, PlantTruth, TileFloor
+from sim_bridge import Plant, PlantTruth, SimOptions, TileFloor
+from sim_bridge.measure import tire_contact_point
 
 
 @dataclass(frozen=True)
@@ -130,3 +132,73 @@ def test_deterministic_bit_for_bit() -> None:
     a, b = _rollout(4), _rollout(4)
     assert a == b  # dataclass equality compares every float exactly
     assert _rollout(5) != a
+
+
+def test_coulomb_force_opposes_the_slip_and_enters_as_jacobian_transpose(plant: Plant) -> None:
+    truth = plant.reset_to_equilibrium(RIGHT_DRIFT)
+    m, d = plant.model, plant.data
+    # Paper body axes: the force points along the slip angle (opposing the material slip).
+    assert math.atan2(truth.rear_friction_y_n, truth.rear_friction_x_n) == pytest.approx(truth.rear_slip_angle_rad, abs=1e-9)
+    assert math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) == pytest.approx(0.3 * truth.rear_normal_n, rel=1e-5)
+    # The closed-form generalized force equals MuJoCo's own J(p)^T f at the contact point.
+    expected = np.zeros(m.nv)
+    point = tire_contact_point(m, d, plant._rear_geom)
+    mujoco.mj_applyFT(m, d, np.array([*plant._rear_force, 0.0]), np.zeros(3), point, plant._rear_body, expected)
+    np.testing.assert_allclose(d.qfrc_applied, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("steer_deg, yaw_rate", [(15.0, 1.0), (5.0, -0.6)])
+def test_equilibrium_normal_forces_carry_the_weight(plant: Plant, steer_deg: float, yaw_rate: float) -> None:
+    """Coulomb rear tyre: at an NDESA equilibrium N_f + N_r = m g within 2 % (contact model: +6..24 %; the rest is the
+    COM's vertical acceleration under the free servos)."""
+    from sttw_stack.equilibrium import ndesa
+
+    truth = plant.reset_to_equilibrium(ndesa(-math.copysign(math.radians(steer_deg), yaw_rate), yaw_rate))
+    p = VehicleParams()
+    assert truth.rear_normal_n + truth.front_normal_n == pytest.approx(p.mass_kg * p.gravity_m_s2, rel=0.02)
+    assert plant.data.sensordata[plant._touch_adr] == pytest.approx(truth.rear_normal_n, rel=1e-9)
+
+
+def test_plants_in_one_process_are_independent() -> None:
+    """No process-global hook: interleaved plants step exactly as they do alone."""
+    alone = _rollout(4)
+    a = Plant(floor=TileFloor(extent_m=6.0, seed=4), seed=4)
+    b = Plant(options=SimOptions(rear_friction="contact"))
+    a.reset_to_equilibrium(RIGHT_DRIFT)
+    b.reset_to_equilibrium(LEFT_DRIFT)
+    mixed = []
+    for k in range(30):
+        mixed.append(a.step(MotorCommand(k, 0.3 * math.sin(0.2 * k), -45.0 + k * 0.1)))
+        b.step(MotorCommand(k, 0.0, -38.0))
+    assert mixed == alone
+
+
+def test_no_warnings_in_a_drift_rollout() -> None:
+    plant = Plant(floor=TileFloor(extent_m=6.0))
+    plant.reset_to_equilibrium(RIGHT_DRIFT)
+    for k in range(100):
+        truth = plant.step(MotorCommand(k, 0.0, RIGHT_DRIFT.rear_wheel_rad_s))
+    assert np.all(plant.data.warning.number == 0)
+    assert np.all(np.isfinite(truth.state))
+
+
+def test_without_front_gyroscope_mujoco_matches_the_model() -> None:
+    """The paper's roll/yaw equations omit the front wheel's gyroscopic moment (and trail).
+
+    With I_f and the trail ~0 on both sides, MuJoCo's mean accelerations over 30 ms after
+    placement at an NDESA equilibrium agree with the model's along the same trajectory to
+    better than 1.5 rad/s^2 (measured: 0.3, 0.9, 0.4), where the full robot differs by
+    7, 6, 3 rad/s^2. Guards the Coulomb rear tyre and the placement.
+    """
+    from sttw_stack.equilibrium import ndesa
+    from sttw_stack.model import DriftModel
+
+    from sim_bridge.fidelity import probe
+
+    p = VehicleParams(front_wheel_inertia_kg_m2=2e-4, trail_m=1e-4)
+    eq = ndesa(-math.radians(15), 1.0, p)
+    plant = Plant(p)
+    plant.reset_to_equilibrium(eq)
+    result = probe(plant, DriftModel(p), np.array([0.0, eq.rear_wheel_rad_s]), 0.03)
+    gap = np.subtract(result.mujoco_window, result.model_window)
+    assert np.all(np.abs(gap) < 1.5), gap
