@@ -11,11 +11,14 @@ tile count. The front tyre rolls on MuJoCo's native contact with its own high mu
 Coordinates: ``mu_at`` takes *MuJoCo world* coordinates (x forward at qpos0, y left,
 metres), because floors are MuJoCo objects; the plant converts its paper-frame truth.
 
-Every floor's top surface is the plane z = 0. The collision geom uses the MJCF default
-class ``floor`` and the visual geoms ``floor_visual``, both defined by
-:func:`sim_bridge.mjcf.scene_xml`. A finite floor's collision geom is a box as large as the
-floor (the robot falls off its edge); its own rgba is transparent so that the visual tiles,
-whose tops are also at z = 0, render without z-fighting.
+Every floor's top surface is the plane z = 0, and every floor collides as one infinite
+plane (class ``floor``; the visual geoms use ``floor_visual``, both defined by
+:func:`sim_bridge.mjcf.scene_xml`). A box for a finite floor would let the robot fall off
+its edge, but MuJoCo's ellipsoid-box collision (general convex) is ~30 % slower per step
+than its analytic ellipsoid-plane one. Beyond a finite floor's edge ``mu_at`` raises
+OffFloorError; the plant then keeps the coefficient of the last point on the floor (the
+edge tiles extend outward) and reports ``mu_rear = nan`` so that callers see it. A finite
+floor's plane is transparent so the visual tiles, also at z = 0, render without z-fighting.
 """
 
 from __future__ import annotations
@@ -69,8 +72,10 @@ def _box_xml(name: str, cls: str, center_x: float, center_y: float, half_x: floa
     )
 
 
-#: rgba of a finite floor's collision box: invisible (the visual tiles show the floor).
-_HIDDEN = "0 0 0 0"
+def _plane_xml(visible: bool) -> str:
+    """The one collision geom: an infinite plane (transparent when visual geoms draw the floor)."""
+    look = 'material="floor_grid"' if visible else 'rgba="0 0 0 0"'
+    return f'<geom name="floor" class="floor" type="plane" size="0 0 0.05" {look}/>'
 
 
 def _grey(mu: float, lo: float, hi: float) -> str:
@@ -93,7 +98,7 @@ class UniformFloor:
         return self.mu
 
     def collision_xml(self) -> str:
-        return '<geom name="floor" class="floor" type="plane" size="0 0 0.05" material="floor_grid"/>'
+        return _plane_xml(visible=True)
 
     def visual_xml(self) -> str:
         return ""
@@ -105,9 +110,8 @@ class TileFloor:
 
     Tiles cover the square [-extent_m, extent_m]^2 (rounded out to whole tiles); tile
     (i, j) spans x in [x0 + i*tile_m, x0 + (i+1)*tile_m) and likewise in y, with
-    x0 = y0 = -n*tile_m/2. Outside the covered square ``mu_at`` raises OffFloorError,
-    since there is no floor there (the collision box ends there too: the robot would fall
-    off the edge).
+    x0 = y0 = -n*tile_m/2. Outside the covered square ``mu_at`` raises OffFloorError
+    (see the module docstring for what the plant does there).
 
     Attributes:
         tile_m: edge length of a tile (the paper: 0.5 m).
@@ -116,7 +120,7 @@ class TileFloor:
         extent_m: half width of the covered square. Drift circles have radii of about
             1 to 5 m at the paper's operating points, so the default 8 m covers them from
             a start at the origin. The physics cost does not depend on it (one collision
-            box; mu is looked up per step); only the number of visual geoms grows.
+            plane; mu is looked up per step); only the visual model's geom count grows.
     """
 
     tile_m: float = 0.5
@@ -174,8 +178,7 @@ class TileFloor:
         return self._rows[i][j]
 
     def collision_xml(self) -> str:
-        half = -self.origin_m
-        return _box_xml("floor", "floor", 0.0, 0.0, half, half, _HIDDEN)
+        return _plane_xml(visible=False)
 
     def visual_xml(self) -> str:
         half = 0.5 * self.tile_m
@@ -221,7 +224,7 @@ class PatchFloor:
         return self.mu_before if x_m < self.line_x_m else self.mu_after
 
     def collision_xml(self) -> str:
-        return _box_xml("floor", "floor", 0.0, 0.0, self.extent_m, self.extent_m, _HIDDEN)
+        return _plane_xml(visible=False)
 
     def visual_xml(self) -> str:
         e, line = self.extent_m, self.line_x_m

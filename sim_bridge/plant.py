@@ -291,8 +291,8 @@ class Plant:
         try:
             mu = self.floor.mu_at(org[0] + ax, org[1] + ay)
         except OffFloorError:
-            # Past a finite floor's edge the tyre can still rest on the collision box's
-            # rim for a few mm: keep the last coefficient rather than invent one.
+            # Past a finite floor's edge (the collision plane goes on): keep the last
+            # coefficient on the floor; truth() reports mu_rear = nan there.
             mu = self._rear_mu
         self._rear_mu = mu
         if not self._coulomb:
