@@ -1,8 +1,8 @@
-"""Plant speed: physics steps per second through Plant.step (one mj_step(nstep) call).
+"""Plant speed: physics steps per second through Plant.step (mj_step1 + rear-tyre hook + mj_step2 per physics step).
 
 Run: /work/venv/bin/pytest benchmarks/bench_plant.py --benchmark-enable
 The reported time is per control period (10 physics steps of 1 ms); physics steps per
-second = 10 / median.
+second = 10 / median. Includes one truth() per period. Goal: >= 50,000 on both floors.
 """
 
 from __future__ import annotations

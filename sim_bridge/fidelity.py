@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-import mujoco
 import numpy as np
 
 from sttw_stack.params import VehicleParams

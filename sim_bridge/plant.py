@@ -323,7 +323,10 @@ class Plant:
         qfrc[self._spin_dof] = -t1
 
     def _physics_steps(self, count: int) -> None:
-        """``count`` physics steps with the rear-tyre hook between mj_step1 and mj_step2."""
+        """``count`` physics steps with the rear-tyre hook between mj_step1 and mj_step2.
+
+        Afterwards the kinematics are those of the final state (for :meth:`truth`).
+        """
         m, d = self.model, self.data
         step1, step2, hook = mujoco.mj_step1, mujoco.mj_step2, self._rear_hook
         sensordata, adr = d.sensordata, self._touch_adr
@@ -332,6 +335,12 @@ class Plant:
             hook()
             step2(m, d)
             self._rear_normal = float(sensordata[adr])
+        # mj_step2 leaves the position/velocity-derived quantities (xpos, xmat, cvel) at the
+        # state *before* its integration; bring them to the new state for truth(). The
+        # contact forces stay those of the last physics step (computed at its start).
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
 
     #: Fixed-point iteration of :meth:`forward`: tolerance (N) and iteration cap.
     _NORMAL_TOL_N = 1e-9
@@ -342,7 +351,7 @@ class Plant:
 
         The Coulomb force needs N, and N depends on the force (through the dynamics), so
         this iterates mj_forward -> N -> force until N changes by less than 1e-9 N
-        (typically 4-6 iterations; contraction factor ~mu h/b). Used after every reset and
+        (~15 iterations at an equilibrium). Used after every reset and
         by the fidelity probes, where no previous physics step exists. Returns N_r.
 
         Raises:
@@ -508,13 +517,6 @@ class Plant:
         """
         self._apply(command)
         self._physics_steps(self.substeps)
-        # mj_step leaves positions/velocities-derived quantities (xpos, xmat, cvel) at the
-        # state *before* its integration; bring them to the new state for truth(). The
-        # contact forces stay those of the last physics step (computed at its start).
-        m, d = self.model, self.data
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
         self.t_ns += self.control_period_ns
         return self.truth()
 
