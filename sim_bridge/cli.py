@@ -179,7 +179,7 @@ def _plot_fidelity(path: Path, report) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 3, figsize=(14, 8))
-    titles = ["roll acc phiddot", "yaw acc psiddot", "front wheel acc omegadot_f"]
+    titles = ["roll acc phiddot", "yaw acc psiddot", "front wheel omegadot_f"]
     styles = {"coulomb": "-", "contact": "--"}
     for mode, (rows, sliding) in report.items():
         for k in range(3):
@@ -196,12 +196,12 @@ def _plot_fidelity(path: Path, report) -> None:
     for k in range(3):
         ax = axes[0, k]
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.set(title=f"{titles[k]}: MuJoCo - model at NDESA eq. (window)", xlabel="yaw rate rad/s", ylabel="rad/s^2")
+        ax.set(title=f"{titles[k]}\nMuJoCo - model, NDESA eq. (window)", xlabel="yaw rate rad/s", ylabel="rad/s^2")
         ax.legend(fontsize=7)
         ax = axes[1, k]
         lo, hi = ax.get_xlim()
         ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
-        ax.set(title=f"sliding states: {titles[k]} (window)", xlabel="model rad/s^2", ylabel="MuJoCo rad/s^2")
+        ax.set(title=f"{titles[k]}\nsliding states (window)", xlabel="model rad/s^2", ylabel="MuJoCo rad/s^2")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".png")
