@@ -1,0 +1,43 @@
+"""Drift control (paper Sec. IV): the NMPC, its references and its fallbacks.
+
+Typical use (one control step every ``config.dt_s``)::
+
+    mpc = DriftMPC(params, MPCConfig())                      # builds/loads the compiled solver
+    refs = ReferenceGenerator(paper_transition_schedule(), mpc.config.horizon, mpc.config.dt_s, params)
+    result = mpc.step(estimate, refs.reference(t_s, mu=mu_hat))
+    io.write(result.motor_command); sink.write("mpc/stats", result.stats)
+"""
+
+from sttw_stack.control.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
+from sttw_stack.control.fallback import MODE_LQR, MODE_MPC, MODE_SHIFTED_PLAN, Fallback
+from sttw_stack.control.mpc import SOLVERS, DriftMPC, MPCConfig, MPCConfigError, MPCResult
+from sttw_stack.control.reference import (
+    Reference,
+    ReferenceError,
+    ReferenceGenerator,
+    Schedule,
+    paper_transition_schedule,
+    steady,
+)
+
+__all__ = [
+    "MODE_LQR",
+    "MODE_MPC",
+    "MODE_SHIFTED_PLAN",
+    "SOLVERS",
+    "DriftMPC",
+    "Fallback",
+    "MPCConfig",
+    "MPCConfigError",
+    "MPCResult",
+    "Reference",
+    "ReferenceError",
+    "ReferenceGenerator",
+    "Schedule",
+    "dare",
+    "lqr_gain",
+    "paper_transition_schedule",
+    "rk4_function",
+    "rk4_jacobians",
+    "steady",
+]

@@ -1,0 +1,501 @@
+"""Nonlinear drift MPC (paper Sec. IV) on the CasADi drift model, multiple shooting.
+
+One solve minimises (the paper's eq. 35; the steady-drift eq. 34 is the special case of a
+constant reference)
+
+    ||x_N - x_target||^2_Qf + sum_{k=0}^{N-1} ||x_k - x_k^ss||^2_Q + ||u_k - u_k^ss||^2_R
+
+subject to x_{k+1} = F(x_k, u_k; p) (RK4 of the model's xdot over dt_s, input held),
+x_0 = the measured state, and box bounds on x_1..x_N and u_0..u_{N-1}. Qf defaults to the
+discrete Riccati solution at the terminal target (the infinite-horizon LQR cost-to-go), so
+a short horizon still stabilises the open-loop-unstable drift.
+
+Everything that changes between solves is a parameter of the one compiled problem: the
+measured state (as the bounds of x_0, which fatrop's structure detection wants), the
+stage references, the terminal target and Qf, and the model's full parameter vector p,
+friction mu among them. Changing mu never rebuilds or recompiles.
+
+Solvers (``MPCConfig.solver``), measured in docs/mpc.md:
+
+- ``"rti"`` (default): real-time iteration, i.e. one SQP iteration per control step
+  (CasADi sqpmethod, max_iter 1, qrqp QP, exact Hessian convexified by eigenvalue
+  clipping, Armijo line search on the l1 merit function as globalisation), with the
+  problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`). The fastest.
+- ``"ipopt"``: interior point to convergence, compiled the same way; the reference.
+- ``"fatrop"``: structure-exploiting interior point; its structure detection needs the
+  symbolic problem, so it uses CasADi's in-process jit (compiled in every process).
+
+Warm start: the previous solution and multipliers shifted by one stage; on the first
+call, after a failure, or when the reference's revision changes (a new schedule), the
+reference trajectory itself (the ADESA equilibrium trajectory: the paper's Fig. 3).
+A failed or late solve returns the fallback command (:mod:`sttw_stack.control.fallback`)
+and says so in :class:`MPCResult`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, fields
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from sttw_stack.compiled import compiled_nlpsol
+from sttw_stack.control.discrete import lqr_gain, rk4_function, rk4_jacobians
+from sttw_stack.control.fallback import MODE_MPC, Fallback
+from sttw_stack.control.reference import Reference
+from sttw_stack.errors import UserError
+from sttw_stack.model.drift import param_vector
+from sttw_stack.msgs import MotorCommand, SolverStats, StateEstimate
+from sttw_stack.params import VehicleParams
+
+log = logging.getLogger(__name__)
+
+NX, NU = 5, 2
+SolverName = Literal["rti", "fatrop", "ipopt"]
+SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
+
+#: Statuses of a usable plan. RTI stops after its one iteration by design, so "maximum
+#: iterations" is its normal outcome, not a failure.
+_GOOD_STATUS = {
+    "rti": {"solve_succeeded", "maximum_iterations_exceeded"},
+    "ipopt": {"solve_succeeded", "solved_to_acceptable_level"},
+    "fatrop": {"solve_succeeded", "acceptable"},
+}
+
+
+class MPCConfigError(UserError):
+    """An MPC configuration that cannot work; the message names the field."""
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of :class:`DriftMPC` (SI units, radians; the paper's state order).
+
+    Attributes:
+        horizon: N, shooting intervals.
+        dt_s: interval length (s); also the intended control period.
+        integrator_steps: RK4 steps per interval.
+        q_diag: diagonal of Q on x - x^ss (5,).
+        r_diag: diagonal of R on u - u^ss (2,).
+        terminal: Qf: "riccati" (DARE solution at the terminal target), "stage" (Q) or "none".
+        x_min, x_max: state bounds (5,) on x_1..x_N: steer, roll, roll rate, yaw rate, omega_f.
+        u_min, u_max: input bounds (2,): steer rate (rad/s), rear wheel speed (rad/s).
+        solver: "rti", "fatrop" or "ipopt".
+        jit: compile the problem (gcc; cached on disk for rti/ipopt). False runs CasADi's
+            virtual machine: same numbers, 10-40x slower.
+        max_iter: solver iterations per step (None: 1 for rti, 50 for the others).
+        deadline_s: a solve slower than this is "late" and its command is replaced by the
+            fallback (None: dt_s).
+        max_shift_steps: how many steps the last good plan may be reused before the LQR.
+    """
+
+    horizon: int = 30
+    dt_s: float = 0.02
+    integrator_steps: int = 1
+    q_diag: tuple[float, ...] = (10.0, 200.0, 1.0, 50.0, 0.1)
+    r_diag: tuple[float, ...] = (0.1, 0.05)
+    terminal: Literal["riccati", "stage", "none"] = "riccati"
+    x_min: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
+    x_max: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
+    u_min: tuple[float, ...] = (-6.0, -300.0)
+    u_max: tuple[float, ...] = (6.0, 300.0)
+    solver: SolverName = "rti"
+    jit: bool = True
+    max_iter: int | None = None
+    deadline_s: float | None = None
+    max_shift_steps: int = 5
+
+    def __post_init__(self) -> None:
+        for name, n in (("q_diag", NX), ("r_diag", NU), ("x_min", NX), ("x_max", NX), ("u_min", NU), ("u_max", NU)):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != n or not all(math.isfinite(v) for v in value):
+                raise MPCConfigError(f"{name}: expected {n} finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+        if any(q < 0 for q in self.q_diag) or any(r <= 0 for r in self.r_diag):
+            raise MPCConfigError("q_diag/r_diag: expected Q >= 0 and R > 0")
+        if any(lo >= hi for lo, hi in zip(self.x_min + self.u_min, self.x_max + self.u_max)):
+            raise MPCConfigError("x_min/x_max/u_min/u_max: every lower bound must be below its upper bound")
+        if self.horizon < 1 or self.integrator_steps < 1:
+            raise MPCConfigError("horizon/integrator_steps: expected positive integers")
+        if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
+            raise MPCConfigError(f"dt_s: expected a positive interval in seconds, got {self.dt_s!r}")
+        if self.solver not in SOLVERS:
+            raise MPCConfigError(f"solver: expected one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.terminal not in ("riccati", "stage", "none"):
+            raise MPCConfigError(f"terminal: expected riccati, stage or none, got {self.terminal!r}")
+
+    @property
+    def iterations(self) -> int:
+        """Iterations allowed per solve."""
+        if self.max_iter is not None:
+            return int(self.max_iter)
+        return 1 if self.solver == "rti" else 50
+
+    @property
+    def deadline(self) -> float:
+        """The lateness threshold (s)."""
+        return self.dt_s if self.deadline_s is None else float(self.deadline_s)
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """The outcome of one :meth:`DriftMPC.step`.
+
+    Attributes:
+        u: (2,) the command to send now, [deltadot (rad/s), omega_r (rad/s)]; from the MPC,
+            or from the fallback when ``mode`` is not "mpc".
+        mode: "mpc", "shifted_plan" or "lqr" (see :mod:`sttw_stack.control.fallback`).
+        success: the solver produced a usable plan (even if it was late).
+        late: solve_time_s exceeded the deadline (the command is then the fallback's).
+        status: the solver's return status.
+        iterations: solver iterations.
+        solve_time_s: wall time of the solver call (s).
+        x_pred: (N + 1, 5) the solver's predicted states (from x_0 = the measured state).
+        u_pred: (N, 2) the solver's inputs.
+        cost: the objective value at the solution.
+        t_ns: time stamp of the state the step solved for.
+        solver: the solver name.
+    """
+
+    u: np.ndarray
+    mode: str
+    success: bool
+    late: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    cost: float
+    t_ns: int
+    solver: str
+
+    @property
+    def fallback(self) -> bool:
+        """The command did not come from this step's solution."""
+        return self.mode != MODE_MPC
+
+    @property
+    def motor_command(self) -> MotorCommand:
+        """The command as a :class:`~sttw_stack.msgs.MotorCommand` stamped with ``t_ns``."""
+        return MotorCommand(self.t_ns, float(self.u[0]), float(self.u[1]))
+
+    @property
+    def stats(self) -> SolverStats:
+        """The step's :class:`~sttw_stack.msgs.SolverStats` message."""
+        return SolverStats(
+            t_ns=self.t_ns,
+            solve_time_s=self.solve_time_s,
+            iterations=self.iterations,
+            status=self.status,
+            success=self.success,
+            late=self.late,
+            mode=self.mode,
+            solver=self.solver,
+        )
+
+
+@dataclass
+class _Layout:
+    """Index bookkeeping of the interleaved decision vector w = [x_0, u_0, ..., x_{N-1}, u_{N-1}, x_N]."""
+
+    N: int
+    nw: int = field(init=False)
+    ix: np.ndarray = field(init=False)  # (N + 1, 5) indices of x_k in w
+    iu: np.ndarray = field(init=False)  # (N, 2) indices of u_k in w
+
+    def __post_init__(self) -> None:
+        nz = NX + NU
+        self.nw = self.N * nz + NX
+        self.ix = np.array([[k * nz + i for i in range(NX)] for k in range(self.N + 1)])
+        self.iu = np.array([[k * nz + NX + i for i in range(NU)] for k in range(self.N)])
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return w[self.ix], w[self.iu]
+
+    def join(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        w = np.empty(self.nw)
+        w[self.ix] = x
+        w[self.iu] = u
+        return w
+
+
+def _build_nlp(config: MPCConfig, n_p: int) -> tuple[dict, _Layout, int]:
+    """The symbolic multiple-shooting NLP. Returns (nlp dict, layout, number of parameters).
+
+    NLP parameter vector: [x_ref (N*5, stage-major), u_ref (N*2), x_target (5), Qf (25,
+    column-major), p (model parameters, n_p)].
+    """
+    N = config.horizon
+    lay = _Layout(N)
+    F = rk4_function(config.dt_s, config.integrator_steps)
+    # MX with the SX stage function F called per interval: the generated C holds F and
+    # its derivatives once (small, compiles in seconds). An all-SX graph inlines 30 RK4
+    # copies of the model and their second derivatives: a C file gcc needs >10 min for.
+    w = ca.MX.sym("w", lay.nw)
+    n_par = N * NX + N * NU + NX + NX * NX + n_p
+    P = ca.MX.sym("P", n_par)
+    o = 0
+    x_ref = ca.reshape(P[o : o + N * NX], NX, N)
+    o += N * NX
+    u_ref = ca.reshape(P[o : o + N * NU], NU, N)
+    o += N * NU
+    x_target = P[o : o + NX]
+    o += NX
+    Qf = ca.reshape(P[o : o + NX * NX], NX, NX)
+    o += NX * NX
+    p = P[o : o + n_p]
+    Q = ca.diag(ca.DM(config.q_diag))
+    R = ca.diag(ca.DM(config.r_diag))
+    nz = NX + NU
+    xs = [w[k * nz : k * nz + NX] for k in range(N + 1)]
+    us = [w[k * nz + NX : (k + 1) * nz] for k in range(N)]
+    cost = 0
+    gaps = []
+    for k in range(N):
+        dx = xs[k] - x_ref[:, k]
+        du = us[k] - u_ref[:, k]
+        cost += ca.bilin(Q, dx, dx) + ca.bilin(R, du, du)
+        gaps.append(xs[k + 1] - F(xs[k], us[k], p))
+    dxN = xs[N] - x_target
+    cost += ca.bilin(Qf, dxN, dxN)
+    return {"x": w, "p": P, "f": cost, "g": ca.vertcat(*gaps)}, lay, n_par
+
+
+def _solver_options(config: MPCConfig, ng: int) -> tuple[str, dict]:
+    it = config.iterations
+    if config.solver == "rti":
+        return "sqpmethod", {
+            "max_iter": it,
+            "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
+            "hessian_approximation": "exact",
+            # The exact Hessian of the drift Lagrangian is indefinite away from the solution;
+            # a Gauss-Newton Hessian diverged (probe), so clip its negative eigenvalues blockwise.
+            "convexify_strategy": "eigen-clip",
+            "convexify_margin": 1e-6,
+            "max_iter_ls": 4,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+            "error_on_fail": False,
+        }
+    if config.solver == "ipopt":
+        return "ipopt", {
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": it,
+            "ipopt.tol": 1e-6,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-3,
+            "print_time": False,
+            "error_on_fail": False,
+        }
+    opts: dict = {
+        "structure_detection": "auto",
+        "equality": [True] * ng,
+        "fatrop": {"print_level": 0, "max_iter": it, "tol": 1e-6, "mu_init": 1e-3, "warm_start_init_point": True},
+        "print_time": False,
+        "error_on_fail": False,
+    }
+    if config.jit:
+        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
+    return "fatrop", opts
+
+
+class DriftMPC:
+    """The drift MPC for one robot and one configuration; build once, step every control period.
+
+    Construction builds (and, with ``config.jit``, compiles or loads from the disk cache)
+    the solver; :meth:`step` never rebuilds it, whatever mu or reference it is given.
+    """
+
+    def __init__(self, params: VehicleParams | None = None, config: MPCConfig | None = None) -> None:
+        self.params = params or VehicleParams()
+        self.config = config or MPCConfig()
+        cfg = self.config
+        self._p_nominal = param_vector(self.params)
+        nlp, self.layout, self.n_par = _build_nlp(cfg, self._p_nominal.size)
+        self.ng = int(nlp["g"].numel())
+        plugin, opts = _solver_options(cfg, self.ng)
+        name = f"sttw_mpc_{cfg.solver}"
+        if cfg.solver in ("rti", "ipopt") and cfg.jit:
+            self.solver, self.compiled = compiled_nlpsol(name, plugin, nlp, opts)
+        else:
+            self.solver, self.compiled = ca.nlpsol(name, plugin, nlp, opts), bool(cfg.jit)
+        self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)
+        self._Q = np.diag(cfg.q_diag)
+        self._R = np.diag(cfg.r_diag)
+        self._riccati: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        lay = self.layout
+        self._lbx = np.empty(lay.nw)
+        self._ubx = np.empty(lay.nw)
+        self._lbx[lay.ix] = cfg.x_min
+        self._ubx[lay.ix] = cfg.x_max
+        self._lbx[lay.iu] = cfg.u_min
+        self._ubx[lay.iu] = cfg.u_max
+        self._zeros_g = np.zeros(self.ng)
+        self.fallback = Fallback(self.lqr_gain, np.array(cfg.u_min), np.array(cfg.u_max), cfg.max_shift_steps)
+        self.reset()
+
+    # -- public helpers -------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget warm starts and the last plan (call when the vehicle is reset)."""
+        self._w: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._revision: int | None = None
+        self._pinned = False
+        self.fallback.reset()
+
+    def set_warm_start(self, x: np.ndarray, u: np.ndarray) -> None:
+        """Initialise the next solve from a trajectory x (N + 1, 5), u (N, 2) (multipliers zeroed)."""
+        self._w = self.layout.join(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        self._lam_x = np.zeros(self.layout.nw)
+        self._lam_g = np.zeros(self.ng)
+        self._pinned = True  # the next step uses this guess even if the reference is new
+
+    def riccati(self, x_ss: np.ndarray, u_ss: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K, P): discrete LQR gain and Riccati solution of Q, R at equilibrium (x_ss, u_ss), cached."""
+        key = (tuple(np.round(np.asarray(x_ss, dtype=float), 9)), tuple(np.round(np.asarray(u_ss, dtype=float), 9)), round(float(mu), 12))
+        hit = self._riccati.get(key)
+        if hit is None:
+            A, B = self._jac(x_ss, u_ss, param_vector(self.params, mu))
+            hit = lqr_gain(np.asarray(A), np.asarray(B), self._Q, self._R)
+            if len(self._riccati) > 256:
+                self._riccati.clear()
+            self._riccati[key] = hit
+        return hit
+
+    def lqr_gain(self, x_ss: np.ndarray, u_ss: np.ndarray, mu: float) -> np.ndarray:
+        """The LQR gain K (2, 5) at an equilibrium (u = u_ss - K (x - x_ss))."""
+        return self.riccati(x_ss, u_ss, mu)[0]
+
+    def terminal_weight(self, reference: Reference, mu: float) -> np.ndarray:
+        """Qf (5, 5) for a reference, per ``config.terminal``."""
+        if self.config.terminal == "riccati":
+            return self.riccati(reference.x_target, reference.u_target, mu)[1]
+        if self.config.terminal == "stage":
+            return self._Q
+        return np.zeros((NX, NX))
+
+    # -- the control step -----------------------------------------------------------------
+
+    def step(self, x0: np.ndarray | StateEstimate, reference: Reference, mu: float | None = None, *, t_ns: int | None = None) -> MPCResult:
+        """One MPC step from the measured state ``x0`` (5,) (or a StateEstimate).
+
+        ``mu`` defaults to ``reference.mu`` (the friction the references were computed
+        for); pass the estimator's value when it differs, and regenerate the references
+        with it. ``t_ns`` stamps the result (default: the estimate's t_ns, else 0).
+        Always returns a finite command within the input bounds: the solution's first
+        input, or the fallback's when the solve failed or was late (``result.mode`` says
+        which). Raises :class:`MPCConfigError` for a reference of the wrong horizon.
+        """
+        if isinstance(x0, StateEstimate):
+            t_ns = x0.t_ns if t_ns is None else t_ns
+            x0 = x0.x
+        x0 = np.asarray(x0, dtype=float).reshape(NX)
+        t_ns = 0 if t_ns is None else int(t_ns)
+        cfg, lay = self.config, self.layout
+        N = cfg.horizon
+        mu_value = float(reference.mu if mu is None else mu)
+        if reference.x_ref.shape != (N, NX) or reference.u_ref.shape != (N, NU):
+            raise MPCConfigError(
+                f"reference: expected x_ref ({N}, 5) and u_ref ({N}, 2) for horizon {N}, "
+                f"got {reference.x_ref.shape} and {reference.u_ref.shape}"
+            )
+        if not np.all(np.isfinite(x0)):
+            # No solve can use a broken estimate; the fallback runs without feedback.
+            u, mode = self.fallback.command(x0, reference.x_ref[0], reference.u_ref[0], mu_value)
+            log.warning("MPC step got a non-finite state %s: %s command", x0, mode)
+            nan_x, nan_u = np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan)
+            return MPCResult(u, mode, False, False, "invalid_state", 0, 0.0, nan_x, nan_u, math.nan, t_ns, cfg.solver)
+        p = param_vector(self.params, mu_value)
+        Qf = self.terminal_weight(reference, mu_value)
+        par = np.concatenate(
+            [reference.x_ref.ravel(), reference.u_ref.ravel(), reference.x_target, Qf.ravel(order="F"), p]
+        )
+        if self._w is None or (reference.revision != self._revision and not self._pinned):
+            self._init_from_reference(reference)
+        self._revision, self._pinned = reference.revision, False
+        w0 = self._w.copy()
+        w0[lay.ix[0]] = x0
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[lay.ix[0]] = x0
+        ubx[lay.ix[0]] = x0
+        t0 = time.perf_counter()
+        sol = self.solver(x0=w0, p=par, lbx=lbx, ubx=ubx, lbg=self._zeros_g, ubg=self._zeros_g, lam_x0=self._lam_x, lam_g0=self._lam_g)
+        solve_time = time.perf_counter() - t0
+        stats = self.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", 0))
+        w = np.asarray(sol["x"]).ravel()
+        cost = float(sol["f"])
+        x_pred, u_pred = lay.split(w)
+        # Converged (possibly at iteration 0: the warm start was already optimal), or an
+        # RTI step that was actually taken; max_iter 0 / an aborted first iteration is not a plan.
+        converged = status.lower() == "solve_succeeded"
+        success = (
+            (converged or (status.lower() in _GOOD_STATUS[cfg.solver] and iterations >= 1))
+            and bool(np.all(np.isfinite(w)))
+            and math.isfinite(cost)
+        )
+        late = solve_time > cfg.deadline
+        x_ss, u_ss = reference.x_ref[0], reference.u_ref[0]
+        if success and not late:
+            u, mode = np.clip(u_pred[0], cfg.u_min, cfg.u_max), MODE_MPC
+        else:
+            # At the deadline the loop only had the older plan; use it (or the LQR) ...
+            u, mode = self.fallback.command(x0, x_ss, u_ss, mu_value)
+        if success:
+            # ... but a late solution is still the best plan for the next steps.
+            self.fallback.remember(x_pred, u_pred)
+            self._shift(w, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), reference)
+        else:
+            log.warning("MPC %s solve failed (%s after %d iterations): %s command", cfg.solver, status, iterations, mode)
+            self._w = None  # restart from the reference trajectory next time
+        return MPCResult(
+            u=np.asarray(u, dtype=float),
+            mode=mode,
+            success=success,
+            late=late,
+            status=status,
+            iterations=iterations,
+            solve_time_s=solve_time,
+            x_pred=x_pred,
+            u_pred=u_pred,
+            cost=cost,
+            t_ns=t_ns,
+            solver=cfg.solver,
+        )
+
+    # -- warm starts ----------------------------------------------------------------------
+
+    def _init_from_reference(self, reference: Reference) -> None:
+        """Warm start from the reference (equilibrium) trajectory, multipliers zero."""
+        x = np.vstack([reference.x_ref, reference.x_target[None, :]])
+        self.set_warm_start(x, reference.u_ref)
+        self._pinned = False
+
+    def _shift(self, w: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, reference: Reference) -> None:
+        """Shift the solution one stage forward for the next step's warm start.
+
+        The new last stage repeats the old last input and target-side state; its
+        multipliers repeat the old last stage's.
+        """
+        nz = NX + NU
+        self._w = np.concatenate([w[nz:], w[-nz:]])
+        self._lam_x = np.concatenate([lam_x[nz:], lam_x[-nz:]])
+        self._lam_x[self.layout.ix[0]] = 0.0  # x_0's bound multipliers belong to the old x_0
+        self._lam_g = np.concatenate([lam_g[NX:], lam_g[-NX:]])
+
+
+def config_fields() -> tuple[str, ...]:
+    """Names of the :class:`MPCConfig` fields (for config files and the CLI)."""
+    return tuple(f.name for f in fields(MPCConfig))
