@@ -27,6 +27,10 @@ from typing import Any, Mapping
 from sttw_stack.errors import UserError
 
 
+#: Model options among the parameters that may be zero (fractions in [0, 1]).
+_FRACTIONS = frozenset({"front_gyro_factor"})
+
+
 class ParamsError(UserError):
     """A parameter set or parameter file was refused; the message names the key or file."""
 
@@ -49,6 +53,11 @@ class VehicleParams:
         wheel_radius_m: radius r of both wheels.
         caster_deg: caster angle lambda, in degrees.
         gravity_m_s2: gravitational acceleration g.
+        front_gyro_factor: how much of the front wheel's gyroscopic roll moment
+            I_f omega_f psidot cos(delta_f) cos(phi) the model includes: 0 (default) is the
+            paper's model, which has only the rear wheel's; 1 is the physics of a real front
+            wheel. Dimensionless, in [0, 1]. Not a Table I figure: the MuJoCo bike has the
+            real moment whatever this says (docs/virtual_bike.md measures the difference).
     """
 
     mass_kg: float = 5.435
@@ -64,6 +73,7 @@ class VehicleParams:
     wheel_radius_m: float = 0.100
     caster_deg: float = 25.0
     gravity_m_s2: float = 9.81
+    front_gyro_factor: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -73,7 +83,10 @@ class VehicleParams:
                 raise ParamsError(f"{f.name}: expected a number, got {value!r}")
             if not math.isfinite(value):
                 raise ParamsError(f"{f.name}: expected a finite number, got {value!r}")
-            if value <= 0.0:
+            if f.name in _FRACTIONS:
+                if not 0.0 <= value <= 1.0:
+                    raise ParamsError(f"{f.name}: expected a fraction in [0, 1], got {value!r}")
+            elif value <= 0.0:
                 raise ParamsError(f"{f.name}: expected a positive value, got {value!r}")
             object.__setattr__(self, f.name, float(value))
         if self.com_to_rear_contact_m >= self.wheelbase_m:

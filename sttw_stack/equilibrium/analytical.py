@@ -114,14 +114,21 @@ class RightTurnConstants:
     r: Any
 
 
-def right_turn_constants(target_steer, w, m, h, r, b, g, I_r, cos_lam, mu, tan) -> RightTurnConstants:
-    """Constants for mirrored target steer ``target_steer`` (rad) and yaw rate ``w`` > 0 (rad/s)."""
+def right_turn_constants(
+    target_steer, w, m, h, r, b, g, I_r, cos_lam, mu, tan, I_f=0.0, front_gyro_factor=0.0
+) -> RightTurnConstants:
+    """Constants for mirrored target steer ``target_steer`` (rad) and yaw rate ``w`` > 0 (rad/s).
+
+    With ``front_gyro_factor`` k > 0 the roll balance (eq. 32) also carries the front
+    wheel's gyroscopic moment k I_f omega_f psidot cos(delta_f); with eq. 31 inserted,
+    omega_f cos(delta_f) = -V sin(delta_r) / r, so it only adds k I_f V w / (r D) to A.
+    """
     V = mu * g / w
     D = m * h * (h * w * w + g)
     return RightTurnConstants(
         V=V,
         k=b * w * w / (mu * g),
-        A=m * V * h * w / D,
+        A=(m * V * h * w + front_gyro_factor * I_f * V * w / r) / D,
         B=I_r * V * w / (r * D),
         T_target=tan(target_steer),
         cos_lam=cos_lam,
@@ -180,7 +187,7 @@ def _solve_right_turn(
     c = right_turn_constants(
         turn * steer, np.abs(yaw), params.mass_kg, params.com_height_m, params.wheel_radius_m,
         params.wheelbase_m, params.gravity_m_s2, params.rear_wheel_inertia_kg_m2,
-        math.cos(params.caster_rad), mu, np.tan,
+        math.cos(params.caster_rad), mu, np.tan, params.front_wheel_inertia_kg_m2, params.front_gyro_factor,
     )
     tan_tol = math.tan(tol)
     t = c.T_target.copy()  # Algorithm 1 starts from delta_f = delta_target

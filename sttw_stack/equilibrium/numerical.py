@@ -86,7 +86,7 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     consts = right_turn_constants(
         turn * target[0], ca.fabs(target[1]), P["mass_kg"], P["com_height_m"], P["wheel_radius_m"],
         P["wheelbase_m"], P["gravity_m_s2"], P["rear_wheel_inertia_kg_m2"], ca.cos(P["caster_rad"]),
-        P["friction_coefficient"], ca.tan,
+        P["friction_coefficient"], ca.tan, P["front_wheel_inertia_kg_m2"], P["front_gyro_factor"],
     )
     t = consts.T_target
     for _ in range(ADESA_PASSES):

@@ -40,6 +40,7 @@ PARAM_NAMES: tuple[str, ...] = (
     "wheel_radius_m",
     "caster_rad",
     "gravity_m_s2",
+    "front_gyro_factor",
 )
 MU_INDEX = PARAM_NAMES.index("friction_coefficient")
 
@@ -96,6 +97,7 @@ def build_symbols() -> DriftSymbols:
     I_f, I_r, mu = P["front_wheel_inertia_kg_m2"], P["rear_wheel_inertia_kg_m2"], P["friction_coefficient"]
     a, b, h, r = P["com_to_rear_contact_m"], P["wheelbase_m"], P["com_height_m"], P["wheel_radius_m"]
     lam, g = P["caster_rad"], P["gravity_m_s2"]
+    k_gyro_f = P["front_gyro_factor"]
 
     # Time derivative by the chain rule over the generalised coordinates and speeds that
     # the kinematics depend on; their rates are [deltadot, phidot, phiddot, psiddot, omegadot_f].
@@ -129,10 +131,12 @@ def build_symbols() -> DriftSymbols:
     f_ry = -mu * slip_y * N_r / slip
     f_fx = m * a_gx - f_rx
     f_fy = m * a_gy - f_ry
-    # (19)-(21) roll, yaw and front-wheel equations, as residuals E = lhs - rhs
+    # (19)-(21) roll, yaw and front-wheel equations, as residuals E = lhs - rhs. The paper's
+    # roll equation has the rear wheel's gyroscopic moment only; front_gyro_factor = 1 adds
+    # the front wheel's, whose spin axis is turned by delta_f (an extension, default off).
+    gyro = I_r * omega_r * psidot * ca.cos(phi) + k_gyro_f * I_f * omega_f * psidot * ca.cos(delta_f) * ca.cos(phi)
     residual = ca.vertcat(
-        Ixx * acc[0]
-        - ((N_f + N_r) * h * ca.sin(phi) - (f_ry + f_fy) * h * ca.cos(phi) + I_r * omega_r * psidot * ca.cos(phi)),
+        Ixx * acc[0] - ((N_f + N_r) * h * ca.sin(phi) - (f_ry + f_fy) * h * ca.cos(phi) + gyro),
         Izz * acc[1] - ((f_fx + f_rx) * h * ca.sin(phi) + f_fy * (b - a) - f_ry * a),
         I_f * acc[2] - (f_fx * r * ca.cos(delta_f) + f_fy * r * ca.sin(delta_f)),
     )

@@ -136,3 +136,14 @@ def test_mu_changes_the_equilibrium():
     assert slippery.converged and abs(slippery.front_wheel_rad_s) < abs(base.front_wheel_rad_s)
     same = ndesa(-0.2, 1.2, VehicleParams().replace(friction_coefficient=0.2))
     assert same.roll_rad == pytest.approx(slippery.roll_rad, rel=1e-12)
+
+
+def test_front_gyro_extension_leans_further_and_adesa_follows():
+    """The front wheel's gyroscope needs more lean for the same drift; ADESA carries the same term."""
+    ext = VehicleParams().replace(front_gyro_factor=1.0)
+    paper, extended = ndesa(np.radians(-15.0), 1.5), ndesa(np.radians(-15.0), 1.5, ext)
+    assert extended.converged and extended.roll_rad > paper.roll_rad * 1.05
+    steer, yaw = np.radians([-5.0, -10.0, -15.0]), np.array([0.8, 1.2, 1.5])
+    nd, ad = ndesa(steer, yaw, ext), adesa(steer, yaw, ext)
+    assert np.max(np.abs(ad.roll_rad / nd.roll_rad - 1.0)) < 0.07
+    assert np.max(np.abs(ad.front_wheel_rad_s / nd.front_wheel_rad_s - 1.0)) < 0.04

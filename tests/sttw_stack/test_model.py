@@ -115,3 +115,16 @@ def test_mu_is_a_runtime_parameter(model):
     np.testing.assert_allclose(model.xdot(x, u, mu=0.25), lower.xdot(x, u), rtol=1e-14)
     assert not np.allclose(model.xdot(x, u, mu=0.25), model.xdot(x, u))
     assert param_vector(mu=0.25)[5] == 0.25
+
+
+def test_front_gyro_factor_adds_exactly_the_front_wheels_gyroscopic_roll_moment(model):
+    """The extension changes only F's roll row, by k I_f omega_f psidot cos(delta_f) cos(phi)."""
+    p = VehicleParams()
+    ext = DriftModel(p.replace(front_gyro_factor=1.0))
+    for x, u in sliding_states(5):
+        delta_f = model.kinematics(x, u)["delta_f"]
+        expected = p.front_wheel_inertia_kg_m2 * x[4] * x[3] * np.cos(delta_f) * np.cos(x[1])
+        np.testing.assert_allclose(ext.mass_matrix(x, u), model.mass_matrix(x, u), rtol=1e-14)
+        diff = ext.forcing(x, u) - model.forcing(x, u)
+        assert diff[0] == pytest.approx(expected, rel=1e-10)
+        assert diff[1:] == pytest.approx([0.0, 0.0], abs=1e-12)

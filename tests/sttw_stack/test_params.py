@@ -24,6 +24,8 @@ def test_toml_subset_overrides_defaults(tmp_path):
     assert p.mass_kg == 6.5 and p.friction_coefficient == 0.35 and p.caster_deg == 20.0
     assert p.wheelbase_m == VehicleParams().wheelbase_m
     assert load_params(None) == VehicleParams()
+    assert VehicleParams().front_gyro_factor == 0.0  # the paper's model by default
+    assert VehicleParams(front_gyro_factor=1.0).front_gyro_factor == 1.0
 
 
 @pytest.mark.parametrize(
@@ -38,6 +40,8 @@ def test_toml_subset_overrides_defaults(tmp_path):
         ("caster_deg = 95", "caster_deg"),
         ("trail_m = 0.5", "trail_m"),  # trail longer than the wheelbase
         ("com_height_m = nan", "com_height_m"),
+        ("front_gyro_factor = 1.5", "front_gyro_factor"),
+        ("front_gyro_factor = -0.1", "front_gyro_factor"),
     ],
 )
 def test_refusals_name_the_key(tmp_path, body, key):
