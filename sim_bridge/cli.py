@@ -211,13 +211,23 @@ def _plot_fidelity(path: Path, report) -> None:
     os.replace(tmp, path)
 
 
+from sim_bridge.scenario_cli import add_scenario_arguments, run_compare_command, run_scenario_command  # noqa: E402
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` command group."""
-    sim = subparsers.add_parser("sim", help="MuJoCo virtual bike: MJCF, render, model fidelity")
+    sim = subparsers.add_parser(
+        "sim", help="MuJoCo virtual bike: closed-loop scenarios, MJCF, render, model fidelity",
+        description="The MuJoCo virtual bike. Run a closed-loop scenario with --scenario NAME, "
+                    "or use a sub-command.")
+    add_scenario_arguments(sim)
+    add_params_argument(sim)
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", parser_class=type(sim))
     sim_sub.required = False
 
-    def no_subcommand(_args: argparse.Namespace) -> int:
+    def no_subcommand(args: argparse.Namespace) -> int:
+        if getattr(args, "scenario", None):
+            return run_scenario_command(args)
         sim.print_help(sys.stderr)
         return 2
 
@@ -250,3 +260,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="averaging window after placement, ms")
     add_params_argument(fid)
     fid.set_defaults(func=_cmd_fidelity)
+
+    cmp = sim_sub.add_parser(
+        "compare-equilibria",
+        help="the paper's Fig. 5: MuJoCo's steady drifts (MPC in the loop) against NDESA and ADESA",
+        description="Hold counter-steer at several yaw rates in closed loop, record MuJoCo's steady states, "
+                    "and compare NDESA and ADESA there (errors and solve times).")
+    cmp.add_argument("--steer-deg", type=finite_float("--steer-deg"), nargs="+", default=[15.0], metavar="D",
+                     help="counter-steer magnitudes in degrees (default: 15)")
+    cmp.add_argument("--yaw-rates", type=finite_float("--yaw-rates"), nargs="+", default=[0.6, 0.8, 1.0, 1.2, 1.5],
+                     metavar="W", help="target yaw rates in rad/s (default: 0.6 0.8 1.0 1.2 1.5)")
+    cmp.add_argument("--duration", type=finite_float("--duration"), default=12.0, help="seconds per run (default 12)")
+    cmp.add_argument("--seed", type=int, default=0)
+    cmp.add_argument("--plot", metavar="FILE.png", default=None)
+    cmp.add_argument("--json", action="store_true", help="print one JSON object")
+    add_params_argument(cmp)
+    cmp.set_defaults(func=run_compare_command)

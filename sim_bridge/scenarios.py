@@ -42,6 +42,8 @@ UNLOADED_FRACTION = 0.01
 UNLOADED_MAX_S = 0.1
 #: Steady-state statistics are means over the last this many seconds.
 STEADY_WINDOW_S = 5.0
+#: The controller's model: front_gyro_factor of each choice (docs/drift_model.md).
+CONTROLLER_MODELS = {"extended": 1.0, "paper": 0.0}
 #: Initial perturbation scale (1 sigma) drawn from the seed: roll, roll rate, yaw rate, omega_f.
 PERTURBATION_SIGMA = (0.01, 0.02, 0.03, 0.3)
 
@@ -137,14 +139,23 @@ def run_scenario(
     friction_max: float = 0.35,
     params: VehicleParams | None = None,
     mpc_config: MPCConfig | None = None,
+    controller_model: str = "extended",
     enforce_deadline: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> ScenarioResult:
-    """Run scenario ``name`` and summarise it (see :func:`summarise` for the summary's keys)."""
+    """Run scenario ``name`` and summarise it (see :func:`summarise` for the summary's keys).
+
+    ``params`` builds the MuJoCo bike. The controller (references, MPC) uses the same
+    parameters with ``controller_model`` "extended" (front_gyro_factor = 1: the front wheel's
+    gyroscopic moment, which the bike has and the paper's model omits) or "paper" (0).
+    """
     if name not in SCENARIOS:
         raise ScenarioError(f"--scenario: unknown scenario {name!r} (expected one of {', '.join(SCENARIOS)})")
     spec = SCENARIOS[name]
     params = params or DEFAULT_PARAMS
+    if controller_model not in CONTROLLER_MODELS:
+        raise ScenarioError(f"--controller-model: expected one of {', '.join(CONTROLLER_MODELS)}, got {controller_model!r}")
+    model_params = params.replace(front_gyro_factor=CONTROLLER_MODELS[controller_model])
     duration = spec.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0):
         raise ScenarioError(f"--duration: expected a positive number of seconds, got {duration_s!r}")
@@ -157,7 +168,7 @@ def run_scenario(
     period_s = config.dt_s
 
     start_steer, start_yaw = schedule(np.array([0.0]))
-    start = ndesa(float(start_steer[0]), float(start_yaw[0]), params)
+    start = ndesa(float(start_steer[0]), float(start_yaw[0]), model_params)
     if not start.converged:
         raise ScenarioError(
             f"--steer-deg/--yaw-rate: no drift equilibrium at {math.degrees(float(start_steer[0])):.2f} deg, "
@@ -170,8 +181,8 @@ def run_scenario(
     io = PlantIO(plant)
     io.open()  # the first frame reports the placed state
 
-    references = ReferenceGenerator(schedule, config.horizon, config.dt_s, params)
-    controller = MPCController(DriftMPC(params, config), references, start_ns=plant.t_ns)
+    references = ReferenceGenerator(schedule, config.horizon, config.dt_s, model_params)
+    controller = MPCController(DriftMPC(model_params, config), references, start_ns=plant.t_ns)
     sink = MemorySink()
     loop = ControlLoop(io, GroundTruthEstimator(), controller, period_s, [sink], stop=survival_check(params, period_s))
     wall = time.perf_counter()
@@ -179,8 +190,18 @@ def run_scenario(
     wall = time.perf_counter() - wall
     io.close()
     summary = summarise(sink, params, run.duration_s, wall, run.stop_reason)
-    summary.update({"scenario": name, "seed": seed, "requested_duration_s": duration})
+    summary.update({"scenario": name, "seed": seed, "requested_duration_s": duration,
+                    "controller_model": controller_model, "controller_mu": model_params.friction_coefficient})
     return ScenarioResult(name, summary, sink, schedule)
+
+
+def equilibrium_errors(solver, steady_state: dict, params: VehicleParams) -> dict[str, float]:
+    """RAE/FVE/RVE (%): ``solver`` at MuJoCo's mean steer and yaw rate against MuJoCo's means."""
+    eq = solver(steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params)
+    return {
+        key: (abs(getattr(eq, attr) / steady_state[attr] - 1.0) * 100.0 if eq.converged else float("nan"))
+        for key, attr in (("roll", "roll_rad"), ("front_wheel", "front_wheel_rad_s"), ("rear_wheel", "rear_wheel_rad_s"))
+    }
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -194,7 +215,8 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     over the last 5 s of steer, roll, yaw rate, front and rear wheel speed), ``equilibrium_error_pct``
     (``ndesa`` and ``adesa``: each solver at MuJoCo's mean steer and yaw rate, relative error
     of its roll, front and rear wheel speed against MuJoCo's means, %; the paper's RAE, FVE,
-    RVE), ``mpc`` (solve time p50/p99 in ms, failures, fallback steps, late solves, mean
+    RVE; on the project's model, with the front wheel's gyroscope), ``equilibrium_error_pct_paper_model``
+    (the same on the paper's model), ``mpc`` (solve time p50/p99 in ms, failures, fallback steps, late solves, mean
     iterations), ``realtime_factor`` (simulated / wall time).
     """
     truths = sink.messages(Topics.TRUTH)
@@ -203,14 +225,13 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     window = [t for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9]
     names = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
     steady_state = {n: float(np.mean([getattr(t, n) for t in window])) for n in names} if window else {}
-    errors: dict[str, dict[str, float]] = {}
+    errors: dict[str, dict[str, dict[str, float]]] = {}
     if steady_state and not stop_reason:
-        for label, solver in (("ndesa", ndesa), ("adesa", adesa)):
-            eq = solver(steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params)
-            errors[label] = {
-                key: (abs(getattr(eq, attr) / steady_state[attr] - 1.0) * 100.0 if eq.converged else float("nan"))
-                for key, attr in (("roll", "roll_rad"), ("front_wheel", "front_wheel_rad_s"),
-                                  ("rear_wheel", "rear_wheel_rad_s"))
+        for model, factor in CONTROLLER_MODELS.items():
+            model_params = params.replace(front_gyro_factor=factor)
+            errors[model] = {
+                label: equilibrium_errors(solver, steady_state, model_params)
+                for label, solver in (("ndesa", ndesa), ("adesa", adesa))
             }
     solve_ms = [s.solve_time_s * 1e3 for s in stats]
     return {
@@ -218,7 +239,9 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
         "duration_s": duration_s,
         "stop_reason": stop_reason,
         "steady_state": steady_state,
-        "equilibrium_error_pct": errors,
+        # the project's model (with the front wheel's gyroscope) and the paper's, each solver
+        "equilibrium_error_pct": errors.get("extended", {}),
+        "equilibrium_error_pct_paper_model": errors.get("paper", {}),
         "mpc": {
             "solve_ms_p50": _percentile(solve_ms, 50),
             "solve_ms_p99": _percentile(solve_ms, 99),
