@@ -110,19 +110,23 @@ def plot_comparison(comparison: EquilibriumComparison, path: str | Path) -> None
     fig, axes = plt.subplots(1, 4, figsize=(17, 4))
     panels = [("rear_wheel_rad_s", "rear wheel (rad/s)", 1.0), ("roll_rad", "roll (deg)", 180 / math.pi),
               ("front_wheel_rad_s", "front wheel (rad/s)", 1.0)]
+    markers = "osD^v<>"
     for ax, (attr, label, scale) in zip(axes[:3], panels):
-        for s in sorted({r["target_steer_deg"] for r in rows}):
+        for i, s in enumerate(sorted({r["target_steer_deg"] for r in rows})):
             sel = [r for r in rows if r["target_steer_deg"] == s]
             w = [r["mujoco"]["yaw_rate_rad_s"] for r in sel]
-            ax.plot(w, [r["mujoco"][attr] * scale for r in sel], "ko-", label=f"MuJoCo (MS) {s:g} deg")
+            ax.plot(w, [r["mujoco"][attr] * scale for r in sel], "k-", marker=markers[i % len(markers)],
+                    label=f"MuJoCo (MS), CS {s:g} deg")
             for model, style in (("extended", "-"), ("paper", ":")):
                 for solver, colour in (("ndesa", "C3"), ("adesa", "C0")):
                     ax.plot(w, [r["predicted"][model][solver][attr] * scale for r in sel], style, color=colour,
-                            label=f"{solver.upper()} ({model})")
+                            marker=markers[i % len(markers)], markersize=3, label=f"{solver.upper()} ({model} model)")
         ax.set_xlabel("measured yaw rate (rad/s)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    handles, labels_ = axes[0].get_legend_handles_labels()
+    unique = dict(zip(labels_, handles))  # one entry per label (the steer angles repeat the solver lines)
+    axes[0].legend(unique.values(), unique.keys(), fontsize=7)
     summary = comparison.summary()["error_pct"]
     labels = [f"{solver.upper()}\n{model}" for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")]
     x = np.arange(len(labels))

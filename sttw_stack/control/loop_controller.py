@@ -1,11 +1,52 @@
-"""``MPCController``: the drift MPC and its reference generator behind the loop's Controller protocol."""
+"""``MPCController``: the drift MPC and its reference generator behind the loop's Controller protocol.
+
+Offset-free targets. The MPC tracks equilibria of the model; the robot's true equilibria
+differ a little (what the model neglects), so holding the model's equilibrium at (delta*,
+psidot*) leaves the robot drifting at a slightly different steer and yaw rate. Because an
+equilibrium is fixed by exactly those two numbers, a slow integrator on them removes the
+offset: the references are computed at (delta* + d_delta, psidot* + d_psidot), with
+
+    d/dt d_delta  = (delta*  - delta_measured)  / T_i
+    d/dt d_psidot = (psidot* - psidot_measured) / T_i
+
+clamped (anti-windup) to :data:`MAX_STEER_SHIFT_RAD` and :data:`MAX_YAW_SHIFT_RAD`, and held
+while a solve is not the MPC's own (fallback modes).
+"""
 
 from __future__ import annotations
 
-from sttw_stack.control.mpc import DriftMPC
-from sttw_stack.control.reference import Reference, ReferenceGenerator
+import math
+
+import numpy as np
+
+from sttw_stack.control.mpc import MODE_MPC, DriftMPC
+from sttw_stack.control.reference import Reference, ReferenceError, ReferenceGenerator, Schedule
 from sttw_stack.loop import ControllerOutput
 from sttw_stack.msgs import MotorCommand, StateEstimate
+
+#: Largest target shifts the integrator may apply.
+MAX_STEER_SHIFT_RAD = math.radians(10.0)
+MAX_YAW_SHIFT_RAD = 0.5
+
+
+class ShiftedSchedule:
+    """A :class:`~sttw_stack.control.reference.Schedule` with constant offsets on both targets."""
+
+    def __init__(self, schedule: Schedule, steer_shift_rad: float = 0.0, yaw_shift_rad_s: float = 0.0):
+        self.schedule = schedule
+        self.steer_shift_rad = steer_shift_rad
+        self.yaw_shift_rad_s = yaw_shift_rad_s
+
+    def __call__(self, t_s):
+        steer, yaw = self.schedule(t_s)
+        return steer + self.steer_shift_rad, yaw + self.yaw_shift_rad_s
+
+    def steer_rate(self, t_s, *args, **kwargs):
+        return self.schedule.steer_rate(t_s, *args, **kwargs)
+
+    @property
+    def end_s(self) -> float:
+        return self.schedule.end_s
 
 
 class MPCController:
@@ -19,16 +60,37 @@ class MPCController:
         mu: friction coefficient assumed by references and MPC (None: the vehicle's);
             :meth:`set_mu` changes it between steps (the friction estimator's hook), which
             recomputes references but never rebuilds the solver.
+        target_integral_time_s: T_i of the offset-free target integrator (module docstring);
+            None disables it (the paper's plain tracking of the model's equilibrium).
     """
 
-    def __init__(self, mpc: DriftMPC, references: ReferenceGenerator, start_ns: int = 0, mu: float | None = None):
+    def __init__(
+        self,
+        mpc: DriftMPC,
+        references: ReferenceGenerator,
+        start_ns: int = 0,
+        mu: float | None = None,
+        target_integral_time_s: float | None = 2.0,
+    ):
         if references.horizon != mpc.config.horizon or abs(references.dt_s - mpc.config.dt_s) > 1e-12:
             raise ValueError("references: horizon and dt_s must match the MPC's configuration")
+        if target_integral_time_s is not None and not target_integral_time_s > 0:
+            raise ValueError(f"target_integral_time_s: expected a positive time or None, got {target_integral_time_s!r}")
         self.mpc = mpc
         self.references = references
+        self.schedule = references.schedule
+        self.shifted = ShiftedSchedule(self.schedule)
+        self.references.schedule = self.shifted  # the generator samples the shifted targets
         self.start_ns = int(start_ns)
         self.mu = mu
+        self.integral_time_s = target_integral_time_s
         self._last_reference: Reference | None = None
+        self._last_t_ns: int | None = None
+
+    @property
+    def target_shift(self) -> tuple[float, float]:
+        """(steer shift rad, yaw-rate shift rad/s) the integrator applies now."""
+        return self.shifted.steer_shift_rad, self.shifted.yaw_shift_rad_s
 
     def set_mu(self, mu: float | None) -> None:
         """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value)."""
@@ -36,16 +98,41 @@ class MPCController:
 
     def reset(self) -> None:
         self.mpc.reset()
+        self.shifted.steer_shift_rad = self.shifted.yaw_shift_rad_s = 0.0
         self._last_reference = None
+        self._last_t_ns = None
+
+    def _schedule_time(self, t_ns: int) -> float:
+        return (t_ns - self.start_ns) / 1e9
 
     def reference_at(self, t_ns: int) -> Reference:
-        """The reference whose stage 0 is at loop time ``t_ns``."""
-        return self.references.reference((t_ns - self.start_ns) / 1e9, self.mu)
+        """The reference whose stage 0 is at loop time ``t_ns`` (with the current target shift)."""
+        try:
+            return self.references.reference(self._schedule_time(t_ns), self.mu)
+        except ReferenceError:
+            # The shifted target left the drift region: drop the shift rather than stop.
+            self.shifted.steer_shift_rad = self.shifted.yaw_shift_rad_s = 0.0
+            return self.references.reference(self._schedule_time(t_ns), self.mu)
+
+    def _integrate(self, estimate: StateEstimate, t_ns: int) -> None:
+        if self.integral_time_s is None or self._last_t_ns is None:
+            return
+        dt = (t_ns - self._last_t_ns) / 1e9
+        steer_target, yaw_target = self.schedule(np.array([self._schedule_time(t_ns)]))
+        gain = dt / self.integral_time_s
+        s = self.shifted
+        s.steer_shift_rad = float(np.clip(s.steer_shift_rad + gain * (steer_target[0] - estimate.steer_rad),
+                                          -MAX_STEER_SHIFT_RAD, MAX_STEER_SHIFT_RAD))
+        s.yaw_shift_rad_s = float(np.clip(s.yaw_shift_rad_s + gain * (yaw_target[0] - estimate.yaw_rate_rad_s),
+                                          -MAX_YAW_SHIFT_RAD, MAX_YAW_SHIFT_RAD))
 
     def step(self, estimate: StateEstimate, t_ns: int) -> ControllerOutput:
         reference = self.reference_at(t_ns)
         self._last_reference = reference
         result = self.mpc.step(estimate, reference, self.mu, t_ns=t_ns)
+        if result.mode == MODE_MPC:  # no integration while a fallback holds the robot
+            self._integrate(estimate, t_ns)
+        self._last_t_ns = t_ns
         return ControllerOutput(result.motor_command, result.stats, reference.message(t_ns))
 
     def safe_command(self, t_ns: int) -> MotorCommand:
