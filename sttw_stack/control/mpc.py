@@ -299,7 +299,7 @@ def _solver_options(config: MPCConfig, ng: int) -> tuple[str, dict]:
     opts: dict = {
         "structure_detection": "auto",
         "equality": [True] * ng,
-        "fatrop": {"print_level": 0, "max_iter": it, "tol": 1e-6, "mu_init": 1e-3, "warm_start_init_point": True},
+        "fatrop": {"print_level": 0, "max_iter": it, "tol": 1e-6, "mu_init": 1e-3},
         "print_time": False,
         "error_on_fail": False,
     }
@@ -433,14 +433,16 @@ class DriftMPC:
         sol = self.solver(x0=w0, p=par, lbx=lbx, ubx=ubx, lbg=self._zeros_g, ubg=self._zeros_g, lam_x0=self._lam_x, lam_g0=self._lam_g)
         solve_time = time.perf_counter() - t0
         stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
+        status = stats.get("return_status", "unknown")
+        if not isinstance(status, str):  # fatrop reports an integer code
+            status = f"{stats.get('unified_return_status', 'unknown')} ({status})"
         iterations = int(stats.get("iter_count", 0))
         w = np.asarray(sol["x"]).ravel()
         cost = float(sol["f"])
         x_pred, u_pred = lay.split(w)
         # Converged (possibly at iteration 0: the warm start was already optimal), or an
         # RTI step that was actually taken; max_iter 0 / an aborted first iteration is not a plan.
-        converged = status.lower() == "solve_succeeded"
+        converged = bool(stats.get("success", False)) or status.lower() == "solve_succeeded"
         success = (
             (converged or (status.lower() in _GOOD_STATUS[cfg.solver] and iterations >= 1))
             and bool(np.all(np.isfinite(w)))
