@@ -217,7 +217,8 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     of its roll, front and rear wheel speed against MuJoCo's means, %; the paper's RAE, FVE,
     RVE; on the project's model, with the front wheel's gyroscope), ``equilibrium_error_pct_paper_model``
     (the same on the paper's model), ``mpc`` (solve time p50/p99 in ms, failures, fallback steps, late solves, mean
-    iterations), ``realtime_factor`` (simulated / wall time).
+    iterations), ``realtime_factor`` (simulated / wall time), ``mu_rear_mean`` (mean mu under
+    the rear tyre over the steady-state window).
     """
     truths = sink.messages(Topics.TRUTH)
     stats = sink.messages(Topics.SOLVER)
@@ -225,6 +226,7 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     window = [t for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9]
     names = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
     steady_state = {n: float(np.mean([getattr(t, n) for t in window])) for n in names} if window else {}
+    mu_rear = [t.mu_rear for t in window if math.isfinite(t.mu_rear)]
     errors: dict[str, dict[str, dict[str, float]]] = {}
     if steady_state and not stop_reason:
         for model, factor in CONTROLLER_MODELS.items():
@@ -253,4 +255,6 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
             "steps": len(stats),
         },
         "realtime_factor": duration_s / wall_s if wall_s > 0 else float("inf"),
+        # mean friction coefficient under the rear tyre over the steady-state window
+        "mu_rear_mean": float(np.mean(mu_rear)) if mu_rear else float("nan"),
     }
