@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -33,9 +34,10 @@ import casadi as ca
 
 log = logging.getLogger(__name__)
 
-#: Compiler flags. -O1 compiles the large generated Hessians several times faster than -O2
-#: and the solve is within noise of -O2 (measured on the drift MPC, docs/mpc.md).
-DEFAULT_FLAGS: tuple[str, ...] = ("-O1", "-fPIC", "-shared")
+#: Flags always passed (a loadable shared library).
+LIBRARY_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
+#: Default optimisation flags: quick to compile. The MPC asks for more (MPCConfig.cflags).
+DEFAULT_FLAGS: tuple[str, ...] = ("-O1",)
 
 
 def cache_dir() -> Path:
@@ -75,10 +77,23 @@ def _compiler_version(cc: str) -> str:
     return out.splitlines()[0] if out else "unknown"
 
 
+@lru_cache(maxsize=1)
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"{platform.machine()} {line.split(':', 1)[1].strip()}"
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
 def library_key(source: str, cc: str, flags: tuple[str, ...]) -> str:
     """The cache key (hex sha256) of ``source`` compiled by ``cc`` with ``flags``."""
     h = hashlib.sha256()
-    for part in (source, cc, _compiler_version(cc), " ".join(flags), ca.__version__):
+    # The CPU model is part of the key: -march=native code must never load on another CPU
+    # (a cache directory shared between machines).
+    for part in (source, cc, _compiler_version(cc), " ".join(flags), ca.__version__, _cpu_model()):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()
@@ -109,7 +124,7 @@ def compile_source(name: str, source: str, flags: tuple[str, ...] = DEFAULT_FLAG
         c_file = Path(tmp) / f"{name}.c"
         c_file.write_text(source)
         so_tmp = Path(tmp) / f"{name}.so"
-        cmd = [cc, *flags, str(c_file), "-o", str(so_tmp), "-lm"]
+        cmd = [cc, *flags, *LIBRARY_FLAGS, str(c_file), "-o", str(so_tmp), "-lm"]
         log.info("compiling %s (%d kB of C) into %s", name, len(source) // 1024, target)
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:

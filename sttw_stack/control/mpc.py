@@ -91,6 +91,9 @@ class MPCConfig:
         deadline_s: a solve slower than this is "late" and its command is replaced by the
             fallback (None: dt_s).
         max_shift_steps: how many steps the last good plan may be reused before the LQR.
+        cflags: gcc optimisation flags of the compiled problem (rti, ipopt). The default
+            halves the solve time of -O1 but compiles for ~100 s once per machine (then
+            cached); ("-O1",) compiles in ~10 s (tests use it).
     """
 
     horizon: int = 30
@@ -108,6 +111,7 @@ class MPCConfig:
     max_iter: int | None = None
     deadline_s: float | None = None
     max_shift_steps: int = 5
+    cflags: tuple[str, ...] = ("-O3", "-march=native")
 
     def __post_init__(self) -> None:
         for name, n in (("q_diag", NX), ("r_diag", NU), ("x_min", NX), ("x_max", NX), ("u_min", NU), ("u_max", NU)):
@@ -304,7 +308,7 @@ def _solver_options(config: MPCConfig, ng: int) -> tuple[str, dict]:
         "error_on_fail": False,
     }
     if config.jit:
-        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
+        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": list(config.cflags), "verbose": False}})
     return "fatrop", opts
 
 
@@ -325,7 +329,7 @@ class DriftMPC:
         plugin, opts = _solver_options(cfg, self.ng)
         name = f"sttw_mpc_{cfg.solver}"
         if cfg.solver in ("rti", "ipopt") and cfg.jit:
-            self.solver, self.compiled = compiled_nlpsol(name, plugin, nlp, opts)
+            self.solver, self.compiled = compiled_nlpsol(name, plugin, nlp, opts, flags=tuple(cfg.cflags))
         else:
             self.solver, self.compiled = ca.nlpsol(name, plugin, nlp, opts), bool(cfg.jit)
         self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)

@@ -1,5 +1,5 @@
 """Fixtures of the control tests: one compiled RTI MPC per session (the disk cache makes
-every later session load it in well under a second; a cold cache compiles it once, ~10 s)."""
+every later session load it in well under a second; a cold cache compiles it once at -O0, in seconds)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,9 @@ def params() -> VehicleParams:
 
 @pytest.fixture(scope="session")
 def rti_mpc(params) -> DriftMPC:
-    return DriftMPC(params, MPCConfig())
+    # -O0: a cold cache compiles in seconds instead of ~100 s (the -O3 default); same
+    # numbers, slower solves (timing is the benchmark's business, not the tests').
+    return DriftMPC(params, MPCConfig(cflags=("-O0",)))
 
 
 @pytest.fixture()

@@ -41,7 +41,7 @@ def test_compiled_function_equals_uncompiled_and_is_cached(cache):
 def test_a_different_problem_or_flags_get_a_different_library(cache):
     fn = drift_functions().xdot
     compiled.compiled_function(fn)
-    compiled.compiled_function(fn, flags=("-O0", "-fPIC", "-shared"))
+    compiled.compiled_function(fn, flags=("-O0",))
     assert len(list(cache.glob("*.so"))) == 2
 
 
