@@ -71,8 +71,8 @@ def compare_equilibria(
             row = {"target_steer_deg": s, "target_yaw_rate_rad_s": w, "survived": summary["survived"],
                    "mujoco": summary["steady_state"], "error_pct": {}, "predicted": {}}
             ss = summary["steady_state"]
-            for model, factor in CONTROLLER_MODELS.items():
-                model_params = params.replace(front_gyro_factor=factor)
+            for model, overrides in CONTROLLER_MODELS.items():
+                model_params = params.replace(**overrides)
                 row["error_pct"][model], row["predicted"][model] = {}, {}
                 for label, solver in (("ndesa", ndesa), ("adesa", adesa)):
                     if not summary["survived"]:

@@ -34,8 +34,8 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
     group.add_argument("--solver", choices=["rti", "fatrop", "ipopt"], default="rti",
                        help="MPC solver (default rti: real-time-iteration SQP, compiled)")
     group.add_argument("--controller-model", choices=["extended", "paper"], default="extended",
-                       help="the MPC's model: extended (default; adds the front wheel's gyroscopic moment, "
-                            "which the bike has) or paper")
+                       help="the MPC's model: extended (default; adds the front wheel's gyroscopic moment and "
+                            "the trail's motion of the front contact, which the bike has) or paper")
     group.add_argument("--enforce-deadline", action="store_true",
                        help="replace late solves (wall time > MPC interval) by the fallback; makes runs "
                             "depend on machine load")

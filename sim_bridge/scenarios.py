@@ -42,8 +42,12 @@ UNLOADED_FRACTION = 0.01
 UNLOADED_MAX_S = 0.1
 #: Steady-state statistics are means over the last this many seconds.
 STEADY_WINDOW_S = 5.0
-#: The controller's model: front_gyro_factor of each choice (docs/drift_model.md).
-CONTROLLER_MODELS = {"extended": 1.0, "paper": 0.0}
+#: The controller's model choices as overrides of the vehicle parameters: "extended" adds
+#: the two effects the bike has and the paper's model omits (docs/drift_model.md).
+CONTROLLER_MODELS: dict[str, dict[str, float]] = {
+    "extended": {"front_gyro_factor": 1.0, "trail_geometry_factor": 1.0},
+    "paper": {"front_gyro_factor": 0.0, "trail_geometry_factor": 0.0},
+}
 #: Initial perturbation scale (1 sigma) drawn from the seed: roll, roll rate, yaw rate, omega_f.
 PERTURBATION_SIGMA = (0.01, 0.02, 0.03, 0.3)
 
@@ -146,8 +150,9 @@ def run_scenario(
     """Run scenario ``name`` and summarise it (see :func:`summarise` for the summary's keys).
 
     ``params`` builds the MuJoCo bike. The controller (references, MPC) uses the same
-    parameters with ``controller_model`` "extended" (front_gyro_factor = 1: the front wheel's
-    gyroscopic moment, which the bike has and the paper's model omits) or "paper" (0).
+    parameters with ``controller_model`` "extended" (the front wheel's gyroscopic moment and
+    the trail's motion of the front contact, which the bike has and the paper's model omits)
+    or "paper" (see :data:`CONTROLLER_MODELS`).
     """
     if name not in SCENARIOS:
         raise ScenarioError(f"--scenario: unknown scenario {name!r} (expected one of {', '.join(SCENARIOS)})")
@@ -155,7 +160,7 @@ def run_scenario(
     params = params or DEFAULT_PARAMS
     if controller_model not in CONTROLLER_MODELS:
         raise ScenarioError(f"--controller-model: expected one of {', '.join(CONTROLLER_MODELS)}, got {controller_model!r}")
-    model_params = params.replace(front_gyro_factor=CONTROLLER_MODELS[controller_model])
+    model_params = params.replace(**CONTROLLER_MODELS[controller_model])
     duration = spec.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0):
         raise ScenarioError(f"--duration: expected a positive number of seconds, got {duration_s!r}")
@@ -229,8 +234,8 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     mu_rear = [t.mu_rear for t in window if math.isfinite(t.mu_rear)]
     errors: dict[str, dict[str, dict[str, float]]] = {}
     if steady_state and not stop_reason:
-        for model, factor in CONTROLLER_MODELS.items():
-            model_params = params.replace(front_gyro_factor=factor)
+        for model, overrides in CONTROLLER_MODELS.items():
+            model_params = params.replace(**overrides)
             errors[model] = {
                 label: equilibrium_errors(solver, steady_state, model_params)
                 for label, solver in (("ndesa", ndesa), ("adesa", adesa))

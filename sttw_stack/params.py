@@ -28,7 +28,7 @@ from sttw_stack.errors import UserError
 
 
 #: Model options among the parameters that may be zero (fractions in [0, 1]).
-_FRACTIONS = frozenset({"front_gyro_factor"})
+_FRACTIONS = frozenset({"front_gyro_factor", "trail_geometry_factor"})
 
 
 class ParamsError(UserError):
@@ -58,6 +58,10 @@ class VehicleParams:
             paper's model, which has only the rear wheel's; 1 is the physics of a real front
             wheel. Dimensionless, in [0, 1]. Not a Table I figure: the MuJoCo bike has the
             real moment whatever this says (docs/virtual_bike.md measures the difference).
+        trail_geometry_factor: 0 (default) puts the front contact at (b, 0) whatever the
+            steer, as the paper does; 1 lets it trail the steering axis' ground point by c
+            along the wheel heading, at (b + c (1 - cos delta_f), -c sin delta_f).
+            Dimensionless, in [0, 1].
     """
 
     mass_kg: float = 5.435
@@ -74,6 +78,7 @@ class VehicleParams:
     caster_deg: float = 25.0
     gravity_m_s2: float = 9.81
     front_gyro_factor: float = 0.0
+    trail_geometry_factor: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -41,6 +41,7 @@ PARAM_NAMES: tuple[str, ...] = (
     "caster_rad",
     "gravity_m_s2",
     "front_gyro_factor",
+    "trail_geometry_factor",
 )
 MU_INDEX = PARAM_NAMES.index("friction_coefficient")
 
@@ -98,6 +99,8 @@ def build_symbols() -> DriftSymbols:
     a, b, h, r = P["com_to_rear_contact_m"], P["wheelbase_m"], P["com_height_m"], P["wheel_radius_m"]
     lam, g = P["caster_rad"], P["gravity_m_s2"]
     k_gyro_f = P["front_gyro_factor"]
+    k_trail = P["trail_geometry_factor"]
+    c = P["trail_m"]
 
     # Time derivative by the chain rule over the generalised coordinates and speeds that
     # the kinematics depend on; their rates are [deltadot, phidot, phiddot, psiddot, omegadot_f].
@@ -109,9 +112,15 @@ def build_symbols() -> DriftSymbols:
 
     # (1) projected steering angle on the ground: tan(delta_f) cos(phi) = tan(delta) cos(lambda)
     delta_f = ca.atan(ca.tan(delta) * ca.cos(lam) / ca.cos(phi))
-    # (2)-(3) front wheel pure rolling gives the rear contact velocity in the body frame
-    v_rx = -omega_f * r * ca.cos(delta_f)
-    v_ry = -psidot * b - omega_f * r * ca.sin(delta_f)
+    # Front contact point in the body frame. The paper fixes it at (b, 0); with
+    # trail_geometry_factor = 1 it trails the steering axis' ground point (b + c, 0) by c
+    # along the wheel heading, so steering moves it (an extension, default off).
+    x_f = b + k_trail * c * (1.0 - ca.cos(delta_f))
+    y_f = -k_trail * c * ca.sin(delta_f)
+    # (2)-(3) front wheel pure rolling gives the rear contact velocity in the body frame:
+    # v_r + [0, 0, psidot] x [x_f, y_f, 0] = -omega_f r [cos(delta_f), sin(delta_f)]
+    v_rx = -omega_f * r * ca.cos(delta_f) + psidot * y_f
+    v_ry = -psidot * x_f - omega_f * r * ca.sin(delta_f)
     v_r = ca.vertcat(v_rx, v_ry, 0)
     # (4)-(6) COM position, velocity and acceleration; the body frame yaws at [0, 0, psidot]
     yaw = ca.vertcat(0, 0, psidot)
@@ -120,8 +129,9 @@ def build_symbols() -> DriftSymbols:
     a_g = d_dt(v_g) + ca.cross(yaw, v_g)
     a_gx, a_gy, a_gz = a_g[0], a_g[1], a_g[2]
     # (11)-(12) normal forces from the z force balance and the pitch moment balance
-    N_f = m * (a * (g - a_gz) - h * a_gx * ca.cos(phi)) / b
-    N_r = m * ((b - a) * (g - a_gz) + h * a_gx * ca.cos(phi)) / b
+    # (x_f = b in the paper's model)
+    N_f = m * (a * (g - a_gz) - h * a_gx * ca.cos(phi)) / x_f
+    N_r = m * ((x_f - a) * (g - a_gz) + h * a_gx * ca.cos(phi)) / x_f
     # (13)-(18) Coulomb friction at the sliding rear tyre (friction circle (mu N_r)^2),
     # opposing the contact's slip velocity [v_rx + omega_r r, v_ry]; the front force is
     # whatever the x/y force balance requires (the front rolls without slipping)
@@ -135,9 +145,11 @@ def build_symbols() -> DriftSymbols:
     # roll equation has the rear wheel's gyroscopic moment only; front_gyro_factor = 1 adds
     # the front wheel's, whose spin axis is turned by delta_f (an extension, default off).
     gyro = I_r * omega_r * psidot * ca.cos(phi) + k_gyro_f * I_f * omega_f * psidot * ca.cos(delta_f) * ca.cos(phi)
+    # The front contact's lateral offset y_f (0 in the paper's model) adds the moments of
+    # N_f about x and of f_fx about z; its x_f sets f_fy's yaw arm.
     residual = ca.vertcat(
-        Ixx * acc[0] - ((N_f + N_r) * h * ca.sin(phi) - (f_ry + f_fy) * h * ca.cos(phi) + gyro),
-        Izz * acc[1] - ((f_fx + f_rx) * h * ca.sin(phi) + f_fy * (b - a) - f_ry * a),
+        Ixx * acc[0] - ((N_f + N_r) * h * ca.sin(phi) - N_f * y_f - (f_ry + f_fy) * h * ca.cos(phi) + gyro),
+        Izz * acc[1] - ((f_fx + f_rx) * h * ca.sin(phi) - f_fx * y_f + f_fy * (x_f - a) - f_ry * a),
         I_f * acc[2] - (f_fx * r * ca.cos(delta_f) + f_fy * r * ca.sin(delta_f)),
     )
     zero_acc = ca.DM.zeros(3)

@@ -128,3 +128,25 @@ def test_front_gyro_factor_adds_exactly_the_front_wheels_gyroscopic_roll_moment(
         diff = ext.forcing(x, u) - model.forcing(x, u)
         assert diff[0] == pytest.approx(expected, rel=1e-10)
         assert diff[1:] == pytest.approx([0.0, 0.0], abs=1e-12)
+
+
+def test_trail_geometry_moves_the_front_contact_and_keeps_it_rolling(model):
+    """With trail_geometry_factor = 1 the front contact sits at (b + c(1 - cos df), -c sin df) and
+    its velocity still points along the wheel heading at the rolling speed -omega_f r."""
+    p = VehicleParams().replace(trail_geometry_factor=1.0)
+    trail = DriftModel(p)
+    b, c, r = p.wheelbase_m, p.trail_m, p.wheel_radius_m
+    for x, u in sliding_states(5):
+        kin = trail.kinematics(x, u)
+        df = kin["delta_f"]
+        x_f, y_f = b + c * (1 - np.cos(df)), -c * np.sin(df)
+        v_front = kin["v_r"] + x[3] * np.array([-y_f, x_f])  # v_r + [0, 0, psidot] x [x_f, y_f, 0]
+        np.testing.assert_allclose(v_front, -x[4] * r * np.array([np.cos(df), np.sin(df)]), atol=1e-12)
+    # straight ahead with the steer held the trail moves nothing: the paper's model exactly
+    # (a steer rate does move the trailing contact, d/dt y_f = -c cos(df) d(df)/dt)
+    x0, u0 = np.array([0.0, 0.2, 0.1, 1.0, -20.0]), np.array([0.0, -25.0])
+    np.testing.assert_allclose(trail.xdot(x0, u0), model.xdot(x0, u0), rtol=1e-13, atol=1e-13)
+    # and it is mirror-symmetric like the rest of the model
+    flip_x, flip_u = np.array([-1, -1, -1, -1, 1]), np.array([-1, 1])
+    for x, u in sliding_states(3):
+        np.testing.assert_allclose(trail.xdot(flip_x * x, flip_u * u), flip_x * trail.xdot(x, u), rtol=1e-11, atol=1e-11)
