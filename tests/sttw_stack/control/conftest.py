@@ -28,7 +28,9 @@ def params() -> VehicleParams:
 def rti_mpc(params) -> DriftMPC:
     # -O0: a cold cache compiles in seconds instead of ~100 s (the -O3 default); same
     # numbers, slower solves (timing is the benchmark's business, not the tests').
-    return DriftMPC(params, MPCConfig(cflags=("-O0",)))
+    # No deadline: on shared CPUs a solve can take 20+ ms, and tests must not depend on
+    # timing (lateness is tested with an impossible deadline instead).
+    return DriftMPC(params, MPCConfig(cflags=("-O0",), deadline_s=math.inf))
 
 
 @pytest.fixture()
