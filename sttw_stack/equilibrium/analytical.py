@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.equilibrium import adesa_kernel
 from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
 from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
@@ -72,12 +71,6 @@ def adesa(
         raise ValueError(f"mu: expected a positive friction coefficient, got {mu!r}")
     shape = steer.shape
     steer, yaw = steer.reshape(-1), yaw.reshape(-1)
-    # Large projection batches go to the compiled kernel (same results, see adesa_kernel);
-    # the numpy path below is the reference and the fallback when nothing compiles.
-    kernel = adesa_kernel.load() if scheme == "projection" and steer.size >= adesa_kernel.MIN_POINTS else None
-    if kernel is not None:
-        flat = adesa_kernel.solve(kernel, steer, yaw, params, mu_value, tol, max_iter, CHUNK)
-        return finish(scalar, **{k: v.reshape(shape) for k, v in flat.items()}, yaw_rate_rad_s=yaw.reshape(shape), method="adesa")
     out = {name: np.empty(steer.size) for name in ("delta", "phi", "omega_f", "omega_r", "delta_r", "error")}
     iterations = np.empty(steer.size, dtype=int)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
