@@ -90,7 +90,10 @@ def test_every_scenario_survives_its_full_duration(name, seed):
     s = run_scenario(name, seed=seed).summary
     assert s["survived"], s["stop_reason"]
     assert s["duration_s"] == pytest.approx(SCENARIOS[name].duration_s)
-    assert s["mpc"]["failures"] == 0
+    # on uniform floors every RTI step solves; on the tiles an isolated QP failure may occur at a
+    # friction jump, and the fallback (last good plan) must carry it: at most 1 % of the steps
+    allowed = 0 if name != "variable-friction" else s["mpc"]["steps"] // 100
+    assert s["mpc"]["failures"] <= allowed
     ss = s["steady_state"]
     target_steer, target_yaw = (math.radians(-5.0), 0.6) if name == "transition" else (math.radians(-15.0), 1.5)
     # offset-free targets: the robot drifts at the steer and yaw rate it was asked for
@@ -101,7 +104,8 @@ def test_every_scenario_survives_its_full_duration(name, seed):
         # predictions are not expected to match here; the run only has to hold the drift
         assert 0.25 <= s["mu_rear_mean"] <= 0.35
         return
-    # the project's model predicts MuJoCo's steady drift (the paper's claim: NDESA ~4 %, ADESA ~6 %)
+    # the project's model predicts MuJoCo's steady drift: the targets, NDESA at most
+    # 4 % and ADESA at most 6 % on roll and both wheel speeds (the paper: ~4 % and ~6 % average)
     errors = s["equilibrium_error_pct"]
-    assert max(errors["ndesa"].values()) < 7.0 and np.mean(list(errors["ndesa"].values())) < 4.0
-    assert max(errors["adesa"].values()) < 7.0 and np.mean(list(errors["adesa"].values())) < 6.0
+    assert max(errors["ndesa"].values()) < 4.0, errors["ndesa"]
+    assert max(errors["adesa"].values()) < 6.0, errors["adesa"]
