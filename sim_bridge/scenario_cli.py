@@ -64,7 +64,7 @@ def run_scenario_command(args: argparse.Namespace) -> int:
         if sys.stderr.isatty() and (step % 50 == 0 or step == steps):
             print(f"\r{args.scenario}: {step}/{steps} steps", end="", file=sys.stderr, flush=True)
 
-    print(f"{args.scenario}: building the MPC (the first build compiles it, ~30 s; later runs load it) ...",
+    print(f"{args.scenario}: building the MPC (the first build compiles it, about two minutes; later runs load it) ...",
           file=sys.stderr)
     result = run_scenario(
         args.scenario,
