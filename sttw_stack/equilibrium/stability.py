@@ -29,7 +29,7 @@ def equilibrium_eigenvalues(eq: Equilibrium, params: VehicleParams | None = None
     u = np.atleast_2d(eq.input.reshape(2, -1))
     n = x.shape[1]
     p = param_vector(params, mu)
-    A, _ = drift_functions().jacobians(ca.DM(np.nan_to_num(x)), ca.DM(u if n else u), ca.DM(np.tile(p[:, None], (1, n))))
+    A, _ = drift_functions().jacobians(ca.DM(np.nan_to_num(x)), ca.DM(np.nan_to_num(u)), ca.DM(np.tile(p[:, None], (1, n))))
     A = np.asarray(A).reshape(5, n, 5).transpose(1, 0, 2)[:, FREE_STATES][:, :, FREE_STATES]
     eig = np.full((n, len(FREE_STATES)), np.nan, dtype=complex)
     ok = np.all(np.isfinite(x), axis=0) & np.all(np.isfinite(u), axis=0)
