@@ -29,7 +29,7 @@ fixed point:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -167,6 +167,11 @@ def wheel_speeds(s: dict[str, Any], c: RightTurnConstants) -> tuple[Any, Any]:
     return -c.V * s["sin_dr"] / (c.r * s["cos_df"]), -c.V / (c.r * s["sin_dr"])
 
 
+def _subset(c: RightTurnConstants, keep: np.ndarray) -> RightTurnConstants:
+    """The constants of the points selected by ``keep`` (per-point arrays are indexed, scalars kept)."""
+    return RightTurnConstants(**{f.name: (v[keep] if np.ndim(v) else v) for f in fields(c) for v in [getattr(c, f.name)]})
+
+
 def _solve_right_turn(
     steer: np.ndarray,
     yaw: np.ndarray,
@@ -177,11 +182,14 @@ def _solve_right_turn(
     alpha: float,
     scheme: str,
     out: dict[str, np.ndarray],
-) -> int:
+) -> np.ndarray:
     """Algorithm 1 on one chunk, mirrored to a right turn; writes the results into ``out``.
 
-    Stops when |delta - delta_target| < tol, tested as |tan(delta - delta_target)| <
-    tan(tol). Returns the passes used.
+    Each point stops on its own as soon as |delta - delta_target| < tol (tested as
+    |tan(delta - delta_target)| < tan(tol)), has no geometry (NaN), or reaches ``max_iter``;
+    later passes only carry the points still iterating, so a point's result and pass count
+    never depend on the other targets of the batch (near the edge of the drift region the
+    fixed point can wander for all ``max_iter`` passes). Returns the passes of each point.
     """
     turn = np.sign(yaw)
     c = right_turn_constants(
@@ -190,12 +198,25 @@ def _solve_right_turn(
         math.cos(params.caster_rad), mu, np.tan, params.front_wheel_inertia_kg_m2, params.front_gyro_factor,
     )
     tan_tol = math.tan(tol)
+    passes = np.zeros(steer.size, dtype=int)
+    active = np.arange(steer.size)
     t = c.T_target.copy()  # Algorithm 1 starts from delta_f = delta_target
     t_prev = resid_prev = None
-    for passes in range(1, max_iter + 1):
+    for k in range(1, max_iter + 1):
         s = closed_form_pass(t, c, np.sqrt, np.cos)
-        if not np.any(np.abs(s["tan_err"]) >= tan_tol):  # NaN (no geometry) cannot hold the loop
-            break
+        passes[active] = k
+        done = ~(np.abs(s["tan_err"]) >= tan_tol)  # converged, or NaN (no geometry)
+        if k == max_iter:
+            done[:] = True
+        if done.any():
+            _write_results(out, active[done], t[done], {key: v[done] for key, v in s.items()}, _subset(c, done))
+            keep = ~done
+            if not keep.any():
+                break
+            active, t, c = active[keep], t[keep], _subset(c, keep)
+            s = {key: v[keep] for key, v in s.items()}
+            if t_prev is not None:
+                t_prev, resid_prev = t_prev[keep], resid_prev[keep]
         if scheme == "published":
             t = np.tan(np.arctan(t) - alpha * np.arctan(s["tan_err"]))
             continue
@@ -209,10 +230,13 @@ def _solve_right_turn(
             t_next = np.where(np.abs(slope) > 1e-300, t - resid / slope, s["t_proj"])
             t_next = np.where(np.isfinite(t_next), t_next, s["t_proj"])
         t_prev, resid_prev, t = t, resid, t_next
-
-    out["delta"][:] = np.arctan(s["T"])
-    out["phi"][:] = s["phi"]
-    out["omega_f"][:], out["omega_r"][:] = wheel_speeds(s, c)
-    out["delta_r"][:] = 0.5 * np.pi + np.arctan(t) - np.arcsin(s["q"])
-    out["error"][:] = np.abs(np.arctan(s["tan_err"]))
     return passes
+
+
+def _write_results(out: dict[str, np.ndarray], idx: np.ndarray, t: np.ndarray, s: dict, c: RightTurnConstants) -> None:
+    """The outputs of finished points ``idx`` from their last pass ``s`` at t = tan(delta_f)."""
+    out["delta"][idx] = np.arctan(s["T"])
+    out["phi"][idx] = s["phi"]
+    out["omega_f"][idx], out["omega_r"][idx] = wheel_speeds(s, c)
+    out["delta_r"][idx] = 0.5 * np.pi + np.arctan(t) - np.arcsin(s["q"])
+    out["error"][idx] = np.abs(np.arctan(s["tan_err"]))

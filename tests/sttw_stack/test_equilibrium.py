@@ -147,3 +147,18 @@ def test_front_gyro_extension_leans_further_and_adesa_follows():
     nd, ad = ndesa(steer, yaw, ext), adesa(steer, yaw, ext)
     assert np.max(np.abs(ad.roll_rad / nd.roll_rad - 1.0)) < 0.07
     assert np.max(np.abs(ad.front_wheel_rad_s / nd.front_wheel_rad_s - 1.0)) < 0.04
+
+
+def test_adesa_points_do_not_depend_on_their_batch_mates():
+    """A target near the edge of the drift region (where the fixed point can wander) neither
+    slows its batch-mates' convergence nor changes their results."""
+    rng = np.random.default_rng(3)
+    steer, yaw = -np.radians(rng.uniform(5.0, 15.0, 300)), rng.uniform(0.6, 1.5, 300)
+    clean = adesa(steer, yaw)
+    yaw_edge = yaw.copy()
+    yaw_edge[7] = 2.7
+    mixed = adesa(steer, yaw_edge)
+    others = np.arange(300) != 7
+    np.testing.assert_array_equal(mixed.roll_rad[others], clean.roll_rad[others])
+    np.testing.assert_array_equal(mixed.iterations[others], clean.iterations[others])
+    assert clean.iterations.max() <= 6
