@@ -9,11 +9,17 @@ drift model wrong. Public API:
 - :class:`ActuatorLimits`, :class:`SimOptions`, :func:`measure_table_one`
 """
 
-from sim_bridge import floors
-from sim_bridge.floors import Floor, PatchFloor, TileFloor, UniformFloor
-from sim_bridge.measure import measure_table_one
-from sim_bridge.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml
-from sim_bridge.plant import Plant, PlantTruth
+import os
+
+# MuJoCo picks its OpenGL back-end when it is first imported. The stack renders offscreen
+# (pictures, no windows), and EGL works on CPUs without a display; a user's own setting wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from sim_bridge import floors  # noqa: E402
+from sim_bridge.floors import Floor, PatchFloor, TileFloor, UniformFloor  # noqa: E402
+from sim_bridge.measure import measure_table_one  # noqa: E402
+from sim_bridge.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml  # noqa: E402
+from sim_bridge.plant import Plant, PlantTruth  # noqa: E402
 
 __all__ = [
     "ActuatorLimits",

@@ -12,26 +12,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from sttw_stack.cli import CliError, add_params_argument, finite_float, params_from_args
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write via a temp file in the same directory and os.replace: no half-written files."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; these are ordinary shareable files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from sttw_stack.fileio import atomic_write, check_output_path
 
 
 def _floor_from_args(args: argparse.Namespace, default_mu: float):
@@ -68,8 +54,10 @@ def _cmd_xml(args: argparse.Namespace) -> int:
         robot = robot_xml(params)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    _atomic_write(out / "robot.xml", robot.encode())
-    _atomic_write(out / "scene.xml", scene_xml(floor).encode())
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (("robot.xml", robot), ("scene.xml", scene_xml(floor))):
+        with atomic_write(out / name, "w", encoding="utf-8") as handle:
+            handle.write(text)
     print(f"wrote {out / 'robot.xml'} and {out / 'scene.xml'} (open scene.xml in MuJoCo's viewer)")
     return 0
 
@@ -81,10 +69,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     from sim_bridge.plant import Plant
 
+    out = check_output_path(args.out)
     params = params_from_args(args)
     plant = Plant(params, _floor_from_args(args, params.friction_coefficient))
     plant.set_state(np.array([math.radians(args.steer_deg), math.radians(args.roll_deg), 0.0, 0.0, 0.0]), np.zeros(2))
-    out = Path(args.out)
     if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
         raise CliError(f"--width/--height: expected 16 to 4096 pixels, got {args.width}x{args.height}")
     # The plant's physics model has no visual floor tiles: draw its pose in the full model.
@@ -109,10 +97,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fd, tmp = tempfile.mkstemp(dir=out.parent if str(out.parent) else ".", suffix=".png")
-    os.close(fd)
-    plt.imsave(tmp, pixels)
-    os.replace(tmp, out)
+    with atomic_write(out, "wb") as handle:
+        plt.imsave(handle, pixels, format="png")
     print(f"wrote {out}")
     return 0
 
@@ -124,6 +110,7 @@ def _cmd_fidelity(args: argparse.Namespace) -> int:
         raise CliError(f"--samples: expected a positive count, got {args.samples}")
     if not (1.0 <= args.window_ms <= 500.0):
         raise CliError(f"--window-ms: expected 1 to 500 ms, got {args.window_ms}")
+    plot = check_output_path(args.plot) if args.plot else None
     params = params_from_args(args)
     modes = fidelity.REAR_FRICTION_MODELS if args.rear_friction == "both" else (args.rear_friction,)
     report = fidelity.fidelity_report(params, args.samples, args.seed, args.window_ms * 1e-3, modes)
@@ -132,8 +119,8 @@ def _cmd_fidelity(args: argparse.Namespace) -> int:
     else:
         for mode, (rows, sliding) in report.items():
             _print_fidelity(mode, rows, sliding, args.window_ms)
-    if args.plot:
-        _plot_fidelity(Path(args.plot), report)
+    if plot:
+        _plot_fidelity(plot, report)
         print(f"wrote {args.plot}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
@@ -204,11 +191,9 @@ def _plot_fidelity(path: Path, report) -> None:
         ax.set(title=f"{titles[k]}\nsliding states (window)", xlabel="model rad/s^2", ylabel="MuJoCo rad/s^2")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, format="png")
+    with atomic_write(path, "wb") as handle:
+        fig.savefig(handle, dpi=110, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 from sim_bridge.scenario_cli import add_scenario_arguments, run_compare_command, run_scenario_command  # noqa: E402
