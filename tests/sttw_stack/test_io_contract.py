@@ -1,0 +1,63 @@
+"""The VehicleIO contract, run against every registered back-end (python-can's back-to-back idea).
+
+A new back-end (hardware CAN + MAVLink, the virtual bike's frames, MCAP replay) registers in
+``sttw_stack.io.IO_BACKENDS`` and gets these tests; ``CONTRACT_KWARGS`` gives the arguments
+that let it run here (a virtual bus, a test log, ...).
+"""
+
+import pytest
+
+from sttw_stack.io import VehicleIO, available_backends, create_io
+from sttw_stack.msgs import MotorCommand, SensorFrame
+
+#: Constructor arguments each back-end needs to run in the test environment.
+CONTRACT_KWARGS: dict[str, dict] = {"sim": {"control_period_s": 0.01}}
+
+BACKENDS = sorted(available_backends())
+
+
+@pytest.fixture(params=BACKENDS)
+def io(request):
+    backend = create_io(request.param, **CONTRACT_KWARGS.get(request.param, {}))
+    backend.open()
+    yield backend
+    backend.close()
+
+
+def test_every_backend_has_contract_arguments():
+    assert set(BACKENDS) <= set(CONTRACT_KWARGS), "add the new back-end's test arguments to CONTRACT_KWARGS"
+
+
+def test_is_a_vehicle_io(io):
+    assert isinstance(io, VehicleIO)
+
+
+def test_read_returns_stamped_frames_on_the_sources_clock(io):
+    first = io.read()
+    assert isinstance(first, SensorFrame) and isinstance(first.t_ns, int)
+    assert first.t_ns == io.clock.now_ns()
+    assert all(isinstance(m.t_ns, int) and m.t_ns <= first.t_ns for m in first.messages)
+    io.write(MotorCommand(first.t_ns, 0.0, 0.0))
+    second = io.read()
+    assert second.t_ns > first.t_ns
+    assert all(first.t_ns <= m.t_ns <= second.t_ns for m in second.messages)
+
+
+def test_read_empties_what_arrived(io):
+    io.read()
+    assert io.read().messages == ()
+
+
+def test_write_returns_the_applied_command_within_limits(io):
+    applied = io.write(MotorCommand(0, 1e6, -1e6))
+    assert isinstance(applied, MotorCommand)
+    assert abs(applied.steer_rate_rad_s) < 1e6 and abs(applied.rear_wheel_rad_s) < 1e6
+    gentle = io.write(MotorCommand(0, 0.1, -5.0))
+    assert (gentle.steer_rate_rad_s, gentle.rear_wheel_rad_s) == (0.1, -5.0)
+
+
+def test_close_is_idempotent_and_context_manager_works():
+    for name in BACKENDS:
+        with create_io(name, **CONTRACT_KWARGS.get(name, {})) as backend:
+            assert isinstance(backend.read(), SensorFrame)
+        backend.close()
