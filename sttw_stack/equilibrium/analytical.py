@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
+from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_scalar_targets, validate_targets
 from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
 SCHEMES = ("projection", "published")
@@ -64,14 +64,17 @@ def adesa(
     """
     if scheme not in SCHEMES:
         raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
-    steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
     params = params or DEFAULT_PARAMS
     mu_value = params.friction_coefficient if mu is None else float(mu)
     if not (math.isfinite(mu_value) and mu_value > 0.0):
         raise ValueError(f"mu: expected a positive friction coefficient, got {mu!r}")
+    if np.ndim(steer_rad) == 0 and np.ndim(yaw_rate_rad_s) == 0:
+        steer_f, yaw_f = validate_scalar_targets(steer_rad, yaw_rate_rad_s)
+        return _adesa_scalar(steer_f, yaw_f, params, mu_value, tol, max_iter, alpha, scheme)
+    steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
     shape = steer.shape
     steer, yaw = steer.reshape(-1), yaw.reshape(-1)
-    out = {name: np.empty(steer.size) for name in ("delta", "phi", "omega_f", "omega_r", "delta_r", "error")}
+    out = {name: np.empty(steer.size) for name in RESULTS}
     iterations = np.empty(steer.size, dtype=int)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for lo in range(0, steer.size, CHUNK):
@@ -79,23 +82,75 @@ def adesa(
             iterations[part] = _solve_right_turn(
                 steer[part], yaw[part], params, mu_value, tol, max_iter, alpha, scheme, {k: v[part] for k, v in out.items()}
             )
-        turn = np.sign(yaw)
-        physical = (out["delta_r"] > 0.0) & (out["delta_r"] < np.pi) & np.isfinite(out["phi"])
-        converged = physical & (out["error"] < tol)
-        nan = np.where(physical, 1.0, np.nan)
-    return finish(
-        scalar,
-        steer_rad=(turn * out["delta"] * nan).reshape(shape),
-        roll_rad=(turn * out["phi"] * nan).reshape(shape),
-        yaw_rate_rad_s=yaw.reshape(shape),
-        front_wheel_rad_s=(out["omega_f"] * nan).reshape(shape),
-        rear_wheel_rad_s=(out["omega_r"] * nan).reshape(shape),
-        rear_slip_angle_rad=(turn * out["delta_r"] * nan).reshape(shape),
-        converged=converged.reshape(shape),
-        residual=out["error"].reshape(shape),
-        iterations=iterations.reshape(shape),
-        method="adesa",
+        fields_out = _assemble(out, yaw, tol, _ARRAY_OPS)
+    return finish(scalar, **{k: np.reshape(v, shape) for k, v in fields_out.items()},
+                  iterations=iterations.reshape(shape), method="adesa")
+
+
+class _ArrayOps:
+    """numpy operations for the array path (NaN where the math has no value)."""
+
+    # staticmethod: numpy's dispatching wrappers are plain functions and would bind as methods
+    sqrt, cos, tan, arctan = staticmethod(np.sqrt), staticmethod(np.cos), staticmethod(np.tan), staticmethod(np.arctan)
+    arcsin, where, isfinite = staticmethod(np.arcsin), staticmethod(np.where), staticmethod(np.isfinite)
+    sign = staticmethod(np.sign)
+
+    @staticmethod
+    def div(a, b):
+        return a / b
+
+
+class _FloatOps:
+    """The same operations on Python floats, ~20x cheaper than numpy on one element."""
+
+    cos, tan, arctan = staticmethod(math.cos), staticmethod(math.tan), staticmethod(math.atan)
+    isfinite = staticmethod(math.isfinite)
+
+    @staticmethod
+    def sqrt(x: float) -> float:
+        return math.sqrt(x) if x >= 0.0 else math.nan
+
+    @staticmethod
+    def arcsin(x: float) -> float:
+        return math.asin(x) if -1.0 <= x <= 1.0 else math.nan
+
+    @staticmethod
+    def where(cond: bool, a: float, b: float) -> float:
+        return a if cond else b
+
+    @staticmethod
+    def sign(x: float) -> float:
+        return math.copysign(1.0, x)
+
+    @staticmethod
+    def div(a: float, b: float) -> float:
+        return a / b if b != 0.0 else math.nan
+
+
+_ARRAY_OPS, _FLOAT_OPS = _ArrayOps(), _FloatOps()
+#: The per-target results of a solve, before mirroring.
+RESULTS = ("delta", "phi", "omega_f", "omega_r", "delta_r", "error")
+
+
+def _adesa_scalar(steer: float, yaw: float, params: VehicleParams, mu: float, tol: float, max_iter: int,
+                  alpha: float, scheme: str) -> Equilibrium:
+    """One target with Python floats: the same passes, update and stopping test as the array path."""
+    ops = _FLOAT_OPS
+    turn = ops.sign(yaw)
+    c = right_turn_constants(
+        turn * steer, abs(yaw), params.mass_kg, params.com_height_m, params.wheel_radius_m,
+        params.wheelbase_m, params.gravity_m_s2, params.rear_wheel_inertia_kg_m2,
+        math.cos(params.caster_rad), mu, math.tan, params.front_wheel_inertia_kg_m2, params.front_gyro_factor,
     )
+    tan_tol = math.tan(tol)
+    t, history = c.T_target, (None, None)
+    for k in range(1, max_iter + 1):
+        s = closed_form_pass(t, c, ops.sqrt, ops.cos)
+        if not abs(s["tan_err"]) >= tan_tol or k == max_iter:  # converged, or NaN (no geometry)
+            break
+        t, history = _next_t(t, s, history, scheme, alpha, ops)
+    out = _assemble(_results(t, s, c, ops), yaw, tol, ops)
+    return Equilibrium(iterations=k, method="adesa", **out)
 
 
 @dataclass(frozen=True)
@@ -201,7 +256,7 @@ def _solve_right_turn(
     passes = np.zeros(steer.size, dtype=int)
     active = np.arange(steer.size)
     t = c.T_target.copy()  # Algorithm 1 starts from delta_f = delta_target
-    t_prev = resid_prev = None
+    history = (None, None)  # the previous t and residual, for the secant step
     for k in range(1, max_iter + 1):
         s = closed_form_pass(t, c, np.sqrt, np.cos)
         passes[active] = k
@@ -209,34 +264,68 @@ def _solve_right_turn(
         if k == max_iter:
             done[:] = True
         if done.any():
-            _write_results(out, active[done], t[done], {key: v[done] for key, v in s.items()}, _subset(c, done))
+            finished = _results(t[done], {key: v[done] for key, v in s.items()}, _subset(c, done), _ARRAY_OPS)
+            for name, values in finished.items():
+                out[name][active[done]] = values
             keep = ~done
             if not keep.any():
                 break
             active, t, c = active[keep], t[keep], _subset(c, keep)
             s = {key: v[keep] for key, v in s.items()}
-            if t_prev is not None:
-                t_prev, resid_prev = t_prev[keep], resid_prev[keep]
-        if scheme == "published":
-            t = np.tan(np.arctan(t) - alpha * np.arctan(s["tan_err"]))
-            continue
-        # Projection, accelerated by a secant step on t - P(t) = 0 once two passes exist
-        # (same fixed point, fewer passes).
-        resid = t - s["t_proj"]
-        if t_prev is None:
-            t_next = s["t_proj"]
-        else:
-            slope = (resid - resid_prev) / (t - t_prev)
-            t_next = np.where(np.abs(slope) > 1e-300, t - resid / slope, s["t_proj"])
-            t_next = np.where(np.isfinite(t_next), t_next, s["t_proj"])
-        t_prev, resid_prev, t = t, resid, t_next
+            if history[0] is not None:
+                history = (history[0][keep], history[1][keep])
+        t, history = _next_t(t, s, history, scheme, alpha, _ARRAY_OPS)
     return passes
 
 
-def _write_results(out: dict[str, np.ndarray], idx: np.ndarray, t: np.ndarray, s: dict, c: RightTurnConstants) -> None:
-    """The outputs of finished points ``idx`` from their last pass ``s`` at t = tan(delta_f)."""
-    out["delta"][idx] = np.arctan(s["T"])
-    out["phi"][idx] = s["phi"]
-    out["omega_f"][idx], out["omega_r"][idx] = wheel_speeds(s, c)
-    out["delta_r"][idx] = 0.5 * np.pi + np.arctan(t) - np.arcsin(s["q"])
-    out["error"][idx] = np.abs(np.arctan(s["tan_err"]))
+def _next_t(t, s: dict, history: tuple, scheme: str, alpha: float, ops) -> tuple:
+    """The next t = tan(delta_f) and the secant history, for arrays and floats alike.
+
+    "published": Algorithm 1's delta_f <- delta_f - alpha (delta - delta_target).
+    "projection": t <- tan(delta_target) cos(lambda) / cos(phi), accelerated by a secant step
+    on t - P(t) = 0 once two passes exist (same fixed point, fewer passes).
+    """
+    if scheme == "published":
+        return ops.tan(ops.arctan(t) - alpha * ops.arctan(s["tan_err"])), history
+    t_prev, resid_prev = history
+    resid = t - s["t_proj"]
+    if t_prev is None:
+        t_next = s["t_proj"]
+    else:
+        slope = ops.div(resid - resid_prev, t - t_prev)
+        secant = t - ops.div(resid, ops.where(ops.isfinite(slope), slope, 1.0))
+        t_next = ops.where(ops.isfinite(slope) & ops.isfinite(secant), secant, s["t_proj"])
+    return t_next, (t, resid)
+
+
+def _results(t, s: dict, c: RightTurnConstants, ops) -> dict:
+    """:data:`RESULTS` of points whose last pass ``s`` was at t = tan(delta_f) (right turn)."""
+    omega_f, omega_r = wheel_speeds(s, c)
+    return {
+        "delta": ops.arctan(s["T"]),
+        "phi": s["phi"],
+        "omega_f": omega_f,
+        "omega_r": omega_r,
+        "delta_r": 0.5 * math.pi + ops.arctan(t) - ops.arcsin(s["q"]),
+        "error": abs(ops.arctan(s["tan_err"])),
+    }
+
+
+def _assemble(res: dict, yaw, tol: float, ops) -> dict:
+    """Mirror right-turn results back to the target's turn and mask points with no drift.
+
+    A drift needs the turn centre on the turn's side of the robot: 0 < delta_r < pi.
+    """
+    turn = ops.sign(yaw)
+    physical = (res["delta_r"] > 0.0) & (res["delta_r"] < math.pi) & ops.isfinite(res["phi"])
+    nan = ops.where(physical, 1.0, math.nan)
+    return {
+        "steer_rad": turn * res["delta"] * nan,
+        "roll_rad": turn * res["phi"] * nan,
+        "yaw_rate_rad_s": yaw,
+        "front_wheel_rad_s": res["omega_f"] * nan,
+        "rear_wheel_rad_s": res["omega_r"] * nan,
+        "rear_slip_angle_rad": turn * res["delta_r"] * nan,
+        "converged": physical & (res["error"] < tol),
+        "residual": res["error"],
+    }

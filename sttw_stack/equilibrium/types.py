@@ -21,6 +21,37 @@ class EquilibriumInputError(UserError):
 MAX_STEER_RAD = math.pi / 2
 
 
+def _refuse_bad_targets(steer_finite: bool, yaw_finite: bool, steer_in_range: bool, yaw_nonzero: bool,
+                        steer_rad: Any, yaw_rate_rad_s: Any) -> None:
+    """Raise the one-line error for the first failed check (the same words for scalars and arrays)."""
+    if not steer_finite:
+        raise EquilibriumInputError(f"steer_rad: expected finite numbers, got {steer_rad!r}")
+    if not yaw_finite:
+        raise EquilibriumInputError(f"yaw_rate_rad_s: expected finite numbers, got {yaw_rate_rad_s!r}")
+    if not steer_in_range:
+        raise EquilibriumInputError("steer_rad: expected |steer| < 90 deg (pi/2 rad)")
+    if not yaw_nonzero:
+        raise EquilibriumInputError("yaw_rate_rad_s: a drift needs a non-zero yaw rate, got 0")
+
+
+def _not_numbers(steer_rad: Any, yaw_rate_rad_s: Any) -> EquilibriumInputError:
+    return EquilibriumInputError(
+        f"steer_rad/yaw_rate_rad_s: expected numbers, got {steer_rad!r} and {yaw_rate_rad_s!r}")
+
+
+def validate_scalar_targets(steer_rad: Any, yaw_rate_rad_s: Any) -> tuple[float, float]:
+    """``(steer, yaw_rate)`` as floats, refusing what :func:`validate_targets` refuses (fast path)."""
+    if isinstance(steer_rad, (str, bytes)) or isinstance(yaw_rate_rad_s, (str, bytes)):
+        raise _not_numbers(steer_rad, yaw_rate_rad_s)
+    try:
+        steer, yaw = float(steer_rad), float(yaw_rate_rad_s)
+    except (TypeError, ValueError):
+        raise _not_numbers(steer_rad, yaw_rate_rad_s) from None
+    _refuse_bad_targets(math.isfinite(steer), math.isfinite(yaw), abs(steer) < MAX_STEER_RAD, yaw != 0.0,
+                        steer_rad, yaw_rate_rad_s)
+    return steer, yaw
+
+
 def validate_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> tuple[np.ndarray, np.ndarray, bool]:
     """Broadcast the targets to float arrays, refusing NaN, |steer| >= 90 deg and zero yaw rate.
 
@@ -31,23 +62,16 @@ def validate_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> t
         steer = np.asarray(steer_rad, dtype=float)
         yaw = np.asarray(yaw_rate_rad_s, dtype=float)
     except (TypeError, ValueError):
-        raise EquilibriumInputError(
-            f"steer_rad/yaw_rate_rad_s: expected numbers, got {steer_rad!r} and {yaw_rate_rad_s!r}"
-        ) from None
+        raise _not_numbers(steer_rad, yaw_rate_rad_s) from None
     try:
         steer, yaw = np.broadcast_arrays(steer, yaw)
     except ValueError:
         raise EquilibriumInputError(
             f"steer_rad/yaw_rate_rad_s: shapes {np.shape(steer)} and {np.shape(yaw)} do not broadcast"
         ) from None
-    if not np.all(np.isfinite(steer)):
-        raise EquilibriumInputError(f"steer_rad: expected finite numbers, got {steer_rad!r}")
-    if not np.all(np.isfinite(yaw)):
-        raise EquilibriumInputError(f"yaw_rate_rad_s: expected finite numbers, got {yaw_rate_rad_s!r}")
-    if np.any(np.abs(steer) >= MAX_STEER_RAD):
-        raise EquilibriumInputError("steer_rad: expected |steer| < 90 deg (pi/2 rad)")
-    if np.any(yaw == 0.0):
-        raise EquilibriumInputError("yaw_rate_rad_s: a drift needs a non-zero yaw rate, got 0")
+    finite_steer, finite_yaw = bool(np.all(np.isfinite(steer))), bool(np.all(np.isfinite(yaw)))
+    _refuse_bad_targets(finite_steer, finite_yaw, not np.any(np.abs(steer) >= MAX_STEER_RAD),
+                        not np.any(yaw == 0.0), steer_rad, yaw_rate_rad_s)
     return steer.astype(float, copy=True), yaw.astype(float, copy=True), scalar
 
 

@@ -162,3 +162,20 @@ def test_adesa_points_do_not_depend_on_their_batch_mates():
     np.testing.assert_array_equal(mixed.roll_rad[others], clean.roll_rad[others])
     np.testing.assert_array_equal(mixed.iterations[others], clean.iterations[others])
     assert clean.iterations.max() <= 6
+
+
+@pytest.mark.parametrize("scheme", ["projection", "published"])
+@pytest.mark.parametrize("params", [VehicleParams(), VehicleParams(front_gyro_factor=1.0, friction_coefficient=0.4)])
+def test_adesa_scalar_path_equals_the_array_path(scheme, params):
+    """Scalars take a float fast path; it must give what a one-element array gives (to rounding:
+    libm's and numpy's tan/atan may differ by an ulp)."""
+    targets = [(-0.26, 1.5), (0.26, -1.5), (-0.09, 0.6), (0.17, 1.5), (0.09, 0.5), (-0.17, 6.0), (-0.3, 2.65)]
+    for steer, yaw in targets:
+        one = adesa(steer, yaw, params, scheme=scheme)
+        arr = adesa(np.array([steer]), np.array([yaw]), params, scheme=scheme)
+        assert isinstance(one.roll_rad, float) and isinstance(one.converged, bool)
+        assert one.converged == bool(arr.converged[0])
+        if one.converged:  # at the edge of the drift region an ulp can change a wandering path
+            assert one.iterations == int(arr.iterations[0])
+        for name in ("steer_rad", "roll_rad", "front_wheel_rad_s", "rear_wheel_rad_s", "rear_slip_angle_rad"):
+            np.testing.assert_allclose(getattr(one, name), getattr(arr, name)[0], rtol=1e-12, atol=1e-14)
