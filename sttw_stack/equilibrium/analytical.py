@@ -263,6 +263,10 @@ def _solve_right_turn(
         done = ~(np.abs(s["tan_err"]) >= tan_tol)  # converged, or NaN (no geometry)
         if k == max_iter:
             done[:] = True
+        if done.all():  # the usual case: the whole chunk converges on the same pass, no copies
+            for name, values in _results(t, s, c, _ARRAY_OPS).items():
+                out[name][active] = values
+            break
         if done.any():
             finished = _results(t[done], {key: v[done] for key, v in s.items()}, _subset(c, done), _ARRAY_OPS)
             for name, values in finished.items():
