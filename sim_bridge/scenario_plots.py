@@ -38,11 +38,18 @@ def plot_scenario(result: ScenarioResult, path: str | Path) -> None:
     for ax, (label, actual, ref) in zip(axes, panels):
         ax.plot(t, actual, color="C0", lw=1.2, label="MuJoCo")
         if len(refs):
-            ax.plot(t_ref, ref, "--", color="C3", lw=1.0, label="reference (ADESA/NDESA)")
+            ax.plot(t_ref, ref, "--", color="C3", lw=1.0, label="reference (ADESA/NDESA, shifted)")
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
     if len(applied):
         axes[4].plot(t_cmd, [m.rear_wheel_rad_s for m in applied], color="C2", lw=0.6, alpha=0.6, label="commanded")
+    # The user's targets (the schedule); the references above are shifted by the offset-free
+    # integrator so that the robot ends up at these.
+    if len(t):
+        target_steer, target_yaw = result.schedule(t - t[0])
+        axes[0].plot(t, np.degrees(target_steer), ":", color="k", lw=1.0, label="target")
+        axes[2].plot(t, target_yaw, ":", color="k", lw=1.0, label="target")
+        axes[2].legend(fontsize=7, loc="best")
     axes[0].legend(fontsize=7, loc="best")
     axes[4].legend(fontsize=7, loc="best")
     if varying_mu:
