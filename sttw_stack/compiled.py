@@ -48,6 +48,20 @@ def cache_dir() -> Path:
     return path
 
 
+def keep_casadi_scratch_in_cache() -> Path:
+    """Make CasADi's own jit (``"jit": True`` with the shell compiler, e.g. fatrop's) write its
+    temporary C, object and library files under the cache instead of the current directory.
+
+    CasADi's default scratch directory is ``./``: a user running the MPC from a project folder
+    would find ``jit_tmp*.c`` and ``tmp_casadi_compiler_shell*`` there, left behind for good
+    if the process is killed mid-compile. Process-wide setting; returns the directory.
+    """
+    scratch = cache_dir() / "casadi-scratch"
+    scratch.mkdir(parents=True, exist_ok=True)
+    ca.GlobalOptions.setTempWorkDir(f"{scratch}{os.sep}")
+    return scratch
+
+
 @dataclass
 class BuildStats:
     """Counters of this process's cache activity (what tests assert on, never timings)."""

@@ -43,7 +43,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from sttw_stack.compiled import compiled_nlpsol
+from sttw_stack.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
 from sttw_stack.control.discrete import lqr_gain, rk4_function, rk4_jacobians
 from sttw_stack.control.fallback import MODE_MPC, Fallback
 from sttw_stack.control.reference import Reference
@@ -327,6 +327,8 @@ class DriftMPC:
         nlp, self.layout, self.n_par = _build_nlp(cfg, self._p_nominal.size)
         self.ng = int(nlp["g"].numel())
         plugin, opts = _solver_options(cfg, self.ng)
+        if cfg.jit:
+            keep_casadi_scratch_in_cache()  # CasADi's in-process jit (fatrop) writes scratch files
         name = f"sttw_mpc_{cfg.solver}"
         if cfg.solver in ("rti", "ipopt") and cfg.jit:
             self.solver, self.compiled = compiled_nlpsol(name, plugin, nlp, opts, flags=tuple(cfg.cflags))

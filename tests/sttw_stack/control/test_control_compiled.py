@@ -65,3 +65,26 @@ def test_compiler_failure_is_reported(cache, monkeypatch):
 
 def dataclass_copy(stats):
     return compiled.BuildStats(stats.compiles, stats.hits, stats.uncompiled, list(stats.libraries))
+
+
+def test_casadi_jit_scratch_files_stay_out_of_the_working_directory(tmp_path, monkeypatch):
+    """CasADi's shell-compiler jit writes jit_tmp*.c etc.; they must not land in the user's folder."""
+    import casadi as ca
+
+    from sttw_stack.compiled import keep_casadi_scratch_in_cache
+
+    monkeypatch.chdir(tmp_path / ".")
+    monkeypatch.setenv("STTW_CACHE_DIR", str(tmp_path / "cache"))
+    before = ca.GlobalOptions.getTempWorkDir()
+    try:
+        scratch = keep_casadi_scratch_in_cache()
+        x = ca.SX.sym("x")
+        # jit_cleanup off keeps the scratch files (as a killed compile would), so we see where they went
+        f = ca.Function("scratch_probe", [x], [ca.sin(x) * x], {"jit": True, "compiler": "shell",
+                                                               "jit_cleanup": False,
+                                                               "jit_options": {"flags": ["-O0"]}})
+        assert float(f(0.5)) == pytest.approx(np.sin(0.5) * 0.5)
+        assert [p.name for p in tmp_path.iterdir()] == ["cache"]
+        assert any(p.name.startswith("jit_tmp") for p in scratch.iterdir())
+    finally:
+        ca.GlobalOptions.setTempWorkDir(before)
