@@ -23,9 +23,8 @@ from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.fileio import atomic_write
 from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
-from sim_bridge.scenarios import CONTROLLER_MODELS, run_scenario
+from sim_bridge.scenarios import COMPARED, CONTROLLER_MODELS, ERROR_KEYS, run_scenario
 
-QUANTITIES = (("roll", "roll_rad"), ("front_wheel", "front_wheel_rad_s"), ("rear_wheel", "rear_wheel_rad_s"))
 
 
 @dataclass
@@ -40,7 +39,7 @@ class EquilibriumComparison:
         stats: dict = {}
         for model in CONTROLLER_MODELS:
             for solver in ("ndesa", "adesa"):
-                for q, _ in QUANTITIES:
+                for q, _ in COMPARED:
                     values = [r["error_pct"][model][solver][q] for r in self.rows if r["survived"]]
                     stats.setdefault(model, {}).setdefault(solver, {})[q] = {
                         "mean": float(np.nanmean(values)) if values else float("nan"),
@@ -70,20 +69,13 @@ def compare_equilibria(
             summary = result.summary
             row = {"target_steer_deg": s, "target_yaw_rate_rad_s": w, "survived": summary["survived"],
                    "mujoco": summary["steady_state"], "error_pct": {}, "predicted": {}}
-            ss = summary["steady_state"]
-            for model, overrides in CONTROLLER_MODELS.items():
-                model_params = params.replace(**overrides)
-                row["error_pct"][model], row["predicted"][model] = {}, {}
-                for label, solver in (("ndesa", ndesa), ("adesa", adesa)):
-                    if not summary["survived"]:
-                        row["error_pct"][model][label] = {q: float("nan") for q, _ in QUANTITIES}
-                        continue
-                    eq = solver(ss["steer_rad"], ss["yaw_rate_rad_s"], model_params)
-                    row["predicted"][model][label] = {a: float(getattr(eq, a)) for _, a in QUANTITIES}
-                    row["error_pct"][model][label] = {
-                        q: abs(getattr(eq, a) / ss[a] - 1.0) * 100.0 if eq.converged else float("nan")
-                        for q, a in QUANTITIES
-                    }
+            for model, key in ERROR_KEYS.items():
+                row["error_pct"][model] = summary[key] or {
+                    label: {q: float("nan") for q, _ in COMPARED} for label in ("ndesa", "adesa")}
+                row["predicted"][model] = {
+                    label: {a: float(getattr(eq, a)) for _, a in COMPARED}
+                    for label, eq in result.predictions.get(model, {}).items()
+                }
             rows.append(row)
     times = {}
     targets = [(-math.radians(s), w) for s in steer_deg for w in yaw_rates]

@@ -99,6 +99,9 @@ class ScenarioResult:
     summary: dict
     sink: MemorySink = field(repr=False)
     schedule: Schedule = field(repr=False)
+    #: model ("extended" / "paper") -> solver ("ndesa" / "adesa") -> the solver's equilibrium at
+    #: MuJoCo's mean steer and yaw rate (empty if the robot fell); the summary's errors are these
+    predictions: dict = field(default_factory=dict, repr=False)
 
 
 def _floor(spec: ScenarioSpec, params: VehicleParams, seed: int, friction_min: float, friction_max: float):
@@ -194,18 +197,46 @@ def run_scenario(
     run = loop.run(duration, progress)
     wall = time.perf_counter() - wall
     io.close()
-    summary = summarise(sink, params, run.duration_s, wall, run.stop_reason)
+    steady_state = steady_state_means(sink)
+    predictions = predict_equilibria(steady_state, params) if steady_state and not run.stop_reason else {}
+    summary = summarise(sink, steady_state, predictions, run.duration_s, wall, run.stop_reason)
     summary.update({"scenario": name, "seed": seed, "requested_duration_s": duration,
                     "controller_model": controller_model, "controller_mu": model_params.friction_coefficient})
-    return ScenarioResult(name, summary, sink, schedule)
+    return ScenarioResult(name, summary, sink, schedule, predictions)
 
 
-def equilibrium_errors(solver, steady_state: dict, params: VehicleParams) -> dict[str, float]:
-    """RAE/FVE/RVE (%): ``solver`` at MuJoCo's mean steer and yaw rate against MuJoCo's means."""
-    eq = solver(steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params)
+#: The compared quantities: the paper's RAE, FVE, RVE.
+COMPARED = (("roll", "roll_rad"), ("front_wheel", "front_wheel_rad_s"), ("rear_wheel", "rear_wheel_rad_s"))
+#: The summary key holding each model's errors.
+ERROR_KEYS = {"extended": "equilibrium_error_pct", "paper": "equilibrium_error_pct_paper_model"}
+
+
+def steady_state_means(sink: MemorySink) -> dict[str, float]:
+    """MuJoCo's means over the last :data:`STEADY_WINDOW_S` of the run (empty without truth)."""
+    truths = sink.messages(Topics.TRUTH)
+    if not truths:
+        return {}
+    window = [t for t in truths if t.t_ns >= truths[-1].t_ns - STEADY_WINDOW_S * 1e9]
+    names = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
+    return {n: float(np.mean([getattr(t, n) for t in window])) for n in names}
+
+
+def predict_equilibria(steady_state: dict, params: VehicleParams) -> dict:
+    """Each model's NDESA and ADESA at MuJoCo's mean steer and yaw rate (see :class:`ScenarioResult`)."""
+    return {
+        model: {
+            label: solver(steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params.replace(**overrides))
+            for label, solver in (("ndesa", ndesa), ("adesa", adesa))
+        }
+        for model, overrides in CONTROLLER_MODELS.items()
+    }
+
+
+def equilibrium_errors(eq, steady_state: dict) -> dict[str, float]:
+    """RAE/FVE/RVE (%) of a predicted equilibrium against MuJoCo's means (NaN if it did not converge)."""
     return {
         key: (abs(getattr(eq, attr) / steady_state[attr] - 1.0) * 100.0 if eq.converged else float("nan"))
-        for key, attr in (("roll", "roll_rad"), ("front_wheel", "front_wheel_rad_s"), ("rear_wheel", "rear_wheel_rad_s"))
+        for key, attr in COMPARED
     }
 
 
@@ -213,8 +244,9 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s: float, stop_reason: str) -> dict:
-    """The JSON summary of a run.
+def summarise(sink: MemorySink, steady_state: dict, predictions: dict, duration_s: float, wall_s: float,
+              stop_reason: str) -> dict:
+    """The JSON summary of a run, from its telemetry, MuJoCo's steady state and the predictions there.
 
     Keys: ``survived``, ``duration_s`` (simulated), ``stop_reason``, ``steady_state`` (means
     over the last 5 s of steer, roll, yaw rate, front and rear wheel speed), ``equilibrium_error_pct``
@@ -228,18 +260,9 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
     truths = sink.messages(Topics.TRUTH)
     stats = sink.messages(Topics.SOLVER)
     t_end = truths[-1].t_ns if truths else 0
-    window = [t for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9]
-    names = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
-    steady_state = {n: float(np.mean([getattr(t, n) for t in window])) for n in names} if window else {}
-    mu_rear = [t.mu_rear for t in window if math.isfinite(t.mu_rear)]
-    errors: dict[str, dict[str, dict[str, float]]] = {}
-    if steady_state and not stop_reason:
-        for model, overrides in CONTROLLER_MODELS.items():
-            model_params = params.replace(**overrides)
-            errors[model] = {
-                label: equilibrium_errors(solver, steady_state, model_params)
-                for label, solver in (("ndesa", ndesa), ("adesa", adesa))
-            }
+    mu_rear = [t.mu_rear for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9 and math.isfinite(t.mu_rear)]
+    errors = {model: {label: equilibrium_errors(eq, steady_state) for label, eq in by_solver.items()}
+              for model, by_solver in predictions.items()}
     solve_ms = [s.solve_time_s * 1e3 for s in stats]
     return {
         "survived": not stop_reason,
@@ -247,8 +270,7 @@ def summarise(sink: MemorySink, params: VehicleParams, duration_s: float, wall_s
         "stop_reason": stop_reason,
         "steady_state": steady_state,
         # the project's model (with the front wheel's gyroscope) and the paper's, each solver
-        "equilibrium_error_pct": errors.get("extended", {}),
-        "equilibrium_error_pct_paper_model": errors.get("paper", {}),
+        **{key: errors.get(model, {}) for model, key in ERROR_KEYS.items()},
         "mpc": {
             "solve_ms_p50": _percentile(solve_ms, 50),
             "solve_ms_p99": _percentile(solve_ms, 99),
