@@ -224,7 +224,8 @@ def wheel_speeds(s: dict[str, Any], c: RightTurnConstants) -> tuple[Any, Any]:
 
 def _subset(c: RightTurnConstants, keep: np.ndarray) -> RightTurnConstants:
     """The constants of the points selected by ``keep`` (per-point arrays are indexed, scalars kept)."""
-    return RightTurnConstants(**{f.name: (v[keep] if np.ndim(v) else v) for f in fields(c) for v in [getattr(c, f.name)]})
+    values = {f.name: getattr(c, f.name) for f in fields(c)}
+    return RightTurnConstants(**{name: (v[keep] if np.ndim(v) else v) for name, v in values.items()})
 
 
 def _solve_right_turn(
