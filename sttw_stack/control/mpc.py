@@ -37,7 +37,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
 import casadi as ca
@@ -312,6 +312,32 @@ def _solver_options(config: MPCConfig, ng: int) -> tuple[str, dict]:
     return "fatrop", opts
 
 
+#: Solvers built in this process, by the configuration fields that shape them: the same
+#: problem needs no second build (regenerating the C source to find the disk cache's key
+#: costs ~0.4 s), e.g. when a sweep runs many closed loops.
+_SOLVERS: dict[tuple, tuple] = {}
+
+
+def _built_solver(cfg: "MPCConfig", n_p: int) -> tuple:
+    """(solver, compiled, layout, n_par, ng) for ``cfg``; the deadline and the fallback's shift
+    limit are used in Python only, so they are not part of the key."""
+    key = (replace(cfg, deadline_s=None, max_shift_steps=0), n_p)
+    hit = _SOLVERS.get(key)
+    if hit is None:
+        nlp, layout, n_par = _build_nlp(cfg, n_p)
+        ng = int(nlp["g"].numel())
+        plugin, opts = _solver_options(cfg, ng)
+        if cfg.jit:
+            keep_casadi_scratch_in_cache()  # CasADi's in-process jit (fatrop) writes scratch files
+        name = f"sttw_mpc_{cfg.solver}"
+        if cfg.solver in ("rti", "ipopt") and cfg.jit:
+            solver, compiled = compiled_nlpsol(name, plugin, nlp, opts, flags=tuple(cfg.cflags))
+        else:
+            solver, compiled = ca.nlpsol(name, plugin, nlp, opts), bool(cfg.jit)
+        hit = _SOLVERS[key] = (solver, compiled, layout, n_par, ng)
+    return hit
+
+
 class DriftMPC:
     """The drift MPC for one robot and one configuration; build once, step every control period.
 
@@ -324,16 +350,7 @@ class DriftMPC:
         self.config = config or MPCConfig()
         cfg = self.config
         self._p_nominal = param_vector(self.params)
-        nlp, self.layout, self.n_par = _build_nlp(cfg, self._p_nominal.size)
-        self.ng = int(nlp["g"].numel())
-        plugin, opts = _solver_options(cfg, self.ng)
-        if cfg.jit:
-            keep_casadi_scratch_in_cache()  # CasADi's in-process jit (fatrop) writes scratch files
-        name = f"sttw_mpc_{cfg.solver}"
-        if cfg.solver in ("rti", "ipopt") and cfg.jit:
-            self.solver, self.compiled = compiled_nlpsol(name, plugin, nlp, opts, flags=tuple(cfg.cflags))
-        else:
-            self.solver, self.compiled = ca.nlpsol(name, plugin, nlp, opts), bool(cfg.jit)
+        self.solver, self.compiled, self.layout, self.n_par, self.ng = _built_solver(cfg, self._p_nominal.size)
         self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)
         self._Q = np.diag(cfg.q_diag)
         self._R = np.diag(cfg.r_diag)
