@@ -20,9 +20,25 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.equilibrium.analytical import closed_form_pass, right_turn_constants, wheel_speeds
-from sttw_stack.equilibrium.types import ArrayOrFloat, Equilibrium, finish, validate_targets
-from sttw_stack.model.drift import FORCE_NAMES, PARAM_NAMES, drift_functions, param_vector
+from sttw_stack.equilibrium.analytical import (
+    closed_form_pass,
+    next_t,
+    signed_constants,
+    wheel_speeds,
+)
+from sttw_stack.equilibrium.ops import CASADI_OPS
+from sttw_stack.equilibrium.types import (
+    ArrayOrFloat,
+    Equilibrium,
+    finish,
+    validate_targets,
+)
+from sttw_stack.model.drift import (
+    FORCE_NAMES,
+    PARAM_NAMES,
+    drift_functions,
+    param_vector,
+)
 from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 
 #: Largest |roll| (rad) of a physical equilibrium; beyond it the robot lies on the floor.
@@ -39,8 +55,8 @@ ACC_TOL = 1e-9
 #: Damped Newton steps per solver call (the CS grid needs 4-5 from ADESA; positive
 #: steer near the end of its branch needs more, and failures are refined once more).
 NEWTON_STEPS = 12
-#: Projection passes of the symbolic ADESA warm start (contraction ~1e-2 per pass).
-ADESA_PASSES = 6
+#: Newton passes of the symbolic ADESA warm start (ADESA meets 1e-12 on its third pass).
+ADESA_PASSES = 3
 
 
 @lru_cache(maxsize=1)
@@ -83,16 +99,12 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
         return [zk, fns.xdot(xk, uk, p)[2:], fns.forces(xk, uk, p), steps]
 
     turn = ca.sign(target[1])
-    consts = right_turn_constants(
-        turn * target[0], ca.fabs(target[1]), P["mass_kg"], P["com_height_m"], P["wheel_radius_m"],
-        P["wheelbase_m"], P["gravity_m_s2"], P["rear_wheel_inertia_kg_m2"], ca.cos(P["caster_rad"]),
-        P["friction_coefficient"], ca.tan, P["front_wheel_inertia_kg_m2"], P["front_gyro_factor"],
-    )
+    consts = signed_constants(target[0], target[1], P | {"cos_caster": ca.cos(P["caster_rad"])}, CASADI_OPS)
     t = consts.T_target
     for _ in range(ADESA_PASSES):
-        t = closed_form_pass(t, consts, ca.sqrt, ca.cos)["t_proj"]
-    warm = closed_form_pass(t, consts, ca.sqrt, ca.cos)
-    z_adesa = ca.vertcat(turn * warm["phi"], *wheel_speeds(warm, consts))
+        t = next_t(t, closed_form_pass(t, consts, CASADI_OPS), consts, "newton", 1.0, CASADI_OPS)
+    warm = closed_form_pass(t, consts, CASADI_OPS)
+    z_adesa = ca.vertcat(turn * warm["phi"], *wheel_speeds(warm, consts, CASADI_OPS))
     # One packed output (z, acc, forces, steps: OUT_ROWS rows) costs one conversion per call.
     solve = ca.Function("ndesa_solve", [target, p], [ca.vertcat(*run(z_adesa))], ["target", "p"], ["out"])
     z0 = ca.SX.sym("z0", 3)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
 from sttw_stack.errors import UserError
 
 ArrayOrFloat = Any  # float for scalar calls, numpy array for array calls
@@ -19,6 +20,13 @@ class EquilibriumInputError(UserError):
 
 #: Largest steering angle accepted (exclusive): tan(delta) is unbounded at 90 deg.
 MAX_STEER_RAD = math.pi / 2
+
+
+def target_checks(steer: Any, yaw: Any, ops: Any) -> tuple[Any, Any, Any, Any]:
+    """The four checks a target must pass, elementwise: (steer finite, yaw rate finite,
+    |steer| < 90 deg, yaw rate non-zero). ``ops`` is one of :mod:`sttw_stack.equilibrium.ops`'
+    namespaces, so the compiled ADESA kernel tests exactly these rules too."""
+    return ops.isfinite(steer), ops.isfinite(yaw), abs(steer) < MAX_STEER_RAD, yaw != 0.0
 
 
 def _refuse_bad_targets(steer_finite: bool, yaw_finite: bool, steer_in_range: bool, yaw_nonzero: bool,
@@ -47,31 +55,34 @@ def validate_scalar_targets(steer_rad: Any, yaw_rate_rad_s: Any) -> tuple[float,
         steer, yaw = float(steer_rad), float(yaw_rate_rad_s)
     except (TypeError, ValueError):
         raise _not_numbers(steer_rad, yaw_rate_rad_s) from None
-    _refuse_bad_targets(math.isfinite(steer), math.isfinite(yaw), abs(steer) < MAX_STEER_RAD, yaw != 0.0,
-                        steer_rad, yaw_rate_rad_s)
+    _refuse_bad_targets(*target_checks(steer, yaw, FLOAT_OPS), steer_rad, yaw_rate_rad_s)
     return steer, yaw
 
 
-def validate_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Broadcast the targets to float arrays, refusing NaN, |steer| >= 90 deg and zero yaw rate.
-
-    Returns ``(steer, yaw_rate, scalar)`` where ``scalar`` tells whether both inputs were scalars.
-    """
-    scalar = np.ndim(steer_rad) == 0 and np.ndim(yaw_rate_rad_s) == 0
+def broadcast_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> tuple[np.ndarray, np.ndarray]:
+    """The targets as float arrays broadcast together (views where possible, not checked)."""
     try:
         steer = np.asarray(steer_rad, dtype=float)
         yaw = np.asarray(yaw_rate_rad_s, dtype=float)
     except (TypeError, ValueError):
         raise _not_numbers(steer_rad, yaw_rate_rad_s) from None
     try:
-        steer, yaw = np.broadcast_arrays(steer, yaw)
+        return tuple(np.broadcast_arrays(steer, yaw))  # type: ignore[return-value]
     except ValueError:
         raise EquilibriumInputError(
             f"steer_rad/yaw_rate_rad_s: shapes {np.shape(steer)} and {np.shape(yaw)} do not broadcast"
         ) from None
-    finite_steer, finite_yaw = bool(np.all(np.isfinite(steer))), bool(np.all(np.isfinite(yaw)))
-    _refuse_bad_targets(finite_steer, finite_yaw, not np.any(np.abs(steer) >= MAX_STEER_RAD),
-                        not np.any(yaw == 0.0), steer_rad, yaw_rate_rad_s)
+
+
+def validate_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Broadcast the targets to float arrays, refusing NaN, |steer| >= 90 deg and zero yaw rate.
+
+    Returns ``(steer, yaw_rate, scalar)`` (copies) where ``scalar`` tells whether both inputs were scalars.
+    """
+    scalar = np.ndim(steer_rad) == 0 and np.ndim(yaw_rate_rad_s) == 0
+    steer, yaw = broadcast_targets(steer_rad, yaw_rate_rad_s)
+    _refuse_bad_targets(*(bool(np.all(check)) for check in target_checks(steer, yaw, ARRAY_OPS)),
+                        steer_rad, yaw_rate_rad_s)
     return steer.astype(float, copy=True), yaw.astype(float, copy=True), scalar
 
 
@@ -144,7 +155,7 @@ class Equilibrium:
     def __len__(self) -> int:
         return int(np.size(self.roll_rad)) if np.ndim(self.roll_rad) else 1
 
-    def at(self, index: int) -> "Equilibrium":
+    def at(self, index: int) -> Equilibrium:
         """The scalar equilibrium at flat ``index`` of an array result (any shape, C order)."""
         values: dict[str, Any] = {}
         for f in fields(self):
@@ -157,7 +168,7 @@ class Equilibrium:
                 values[f.name] = np.asarray(value).reshape(-1)[index].item()
         return Equilibrium(**values)
 
-    def with_eigenvalues(self, eigenvalues: np.ndarray) -> "Equilibrium":
+    def with_eigenvalues(self, eigenvalues: np.ndarray) -> Equilibrium:
         """A copy carrying ``eigenvalues``."""
         return replace(self, eigenvalues=eigenvalues)
 

@@ -164,7 +164,7 @@ def test_adesa_points_do_not_depend_on_their_batch_mates():
     assert clean.iterations.max() <= 6
 
 
-@pytest.mark.parametrize("scheme", ["projection", "published"])
+@pytest.mark.parametrize("scheme", ["newton", "published"])
 @pytest.mark.parametrize("params", [VehicleParams(), VehicleParams(front_gyro_factor=1.0, friction_coefficient=0.4)])
 def test_adesa_scalar_path_equals_the_array_path(scheme, params):
     """Scalars take a float fast path; it must give what a one-element array gives (to rounding:

@@ -1,0 +1,305 @@
+"""ADESA compiled for large batches: the numpy passes, generated as vectorised C.
+
+Nothing here restates the closed forms. The functions of
+:mod:`sttw_stack.equilibrium.analytical` (target checks, constants, one pass and its
+stopping test, the Newton update, the results and their mirroring) are evaluated once on
+CasADi symbols; :func:`sttw_stack.codegen.c_block` writes the four resulting scalar
+functions (``init``, ``evaluate``, ``update``, ``finish``) as C blocks, and the driver
+below only loops: over chunks of :data:`CHUNK` points, over passes until every point of
+the chunk has stopped, and over the points of a chunk in ``#pragma omp simd`` loops, so
+gcc turns each pass into AVX-512 (or AVX2) code, with glibc's vector tan/atan (libmvec).
+
+Semantics are the numpy path's: each point stops on its own at the first pass that meets
+the stopping test (or has no geometry, or reaches ``max_iter``), later passes leave it
+untouched, and its pass count is its own; so a point's result never depends on its
+batch-mates or on how the batch is shared between threads. The numpy path is the
+reference, and the kernel is held equal to it by ``tests/sttw_stack/test_adesa_kernel.py``
+(to rounding: gcc fuses multiply-adds, and CasADi's cos and sin are series, see
+:class:`~sttw_stack.equilibrium.ops.CasadiOps`).
+
+Threads: the batch is shared out in blocks of :data:`BLOCK` points through an atomic
+counter, by the calling thread and ``THREADS - 1`` pool threads, each inside one ctypes
+call (which releases the GIL). No OpenMP runtime is linked (``-fopenmp-simd`` only), and
+the pool is dropped in a forked child, so ``fork`` stays safe.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from sttw_stack.codegen import SIMD_FLAGS, VECTOR_MATH_DECLARATIONS, c_block
+from sttw_stack.compiled import CompileError, compile_source
+from sttw_stack.equilibrium.analytical import (
+    VEHICLE_FIELDS,
+    assemble,
+    closed_form_pass,
+    next_t,
+    results,
+    signed_constants,
+    stops,
+    vehicle_values,
+)  # fmt: skip
+from sttw_stack.equilibrium.ops import CASADI_OPS
+from sttw_stack.equilibrium.types import target_checks
+from sttw_stack.params import VehicleParams
+
+log = logging.getLogger(__name__)
+
+#: Batches smaller than this use numpy (the kernel's fixed cost, ~5 us, is then the larger).
+MIN_POINTS = 64
+#: Points per chunk: the chunk's per-point state (~22 doubles a point) stays in L1/L2.
+CHUNK = 256
+#: Points a thread takes from the batch at a time (a multiple of CHUNK): small enough to
+#: balance two threads on a machine whose cores run at different speeds, large enough that
+#: taking a block (one atomic add) costs nothing.
+BLOCK = 16 * CHUNK
+#: Threads a batch is split over: $STTW_ADESA_THREADS, else every core (at most 8).
+#: Results do not depend on it.
+THREADS = int(os.environ.get("STTW_ADESA_THREADS", "0")) or min(os.cpu_count() or 1, 8)
+#: A batch gets one thread per this many points, up to THREADS (a hand-off costs ~20 us).
+POINTS_PER_THREAD = 20_000
+
+#: Kernel inputs besides the targets, in the order of the ``p`` array.
+PARAMS = VEHICLE_FIELDS + ("tol", "tan_tol")
+#: Per-point constants the passes carry (the vehicle-level ones are recomputed from ``p``
+#: inside each function, and gcc hoists them out of the loops).
+POINT_CONSTANTS = ("V", "k", "A", "B", "target", "T_target")
+#: Pass quantities the Newton update and :func:`~sttw_stack.equilibrium.analytical.results` read.
+PASS_KEPT = ("u", "R", "s", "inv_usR", "phi", "cos_phi", "T", "gap")
+#: Outputs, in row order of the kernel's float block; then iterations (int32) and converged (uint8).
+FLOAT_OUTPUTS = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s",
+                 "rear_slip_angle_rad", "residual")  # fmt: skip
+
+
+def _symbolic_functions() -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+    """(init, evaluate, update, finish): scalar SX functions of the analytical module's closed forms.
+
+    init: target checks and per-point constants; evaluate: one pass and its stopping test;
+    update: the Newton step from a pass; finish: results, mirrored and masked.
+    """
+    sx = {name: ca.SX.sym(name) for name in ("steer", "yaw", "t", *PARAMS, *POINT_CONSTANTS, *PASS_KEPT)}
+    p = [sx[name] for name in PARAMS]
+    vehicle = {name: sx[name] for name in VEHICLE_FIELDS}
+    ops = CASADI_OPS
+
+    c = signed_constants(sx["steer"], sx["yaw"], vehicle, ops)
+    checks = target_checks(sx["steer"], sx["yaw"], ops)
+    valid = ops.logical_and(ops.logical_and(checks[0], checks[1]), ops.logical_and(checks[2], checks[3]))
+    init = ca.Function(
+        "init", [sx["steer"], sx["yaw"], *p], [ops.logical_not(valid), *(getattr(c, n) for n in POINT_CONSTANTS)],
+        ["steer", "yaw", *PARAMS], ["invalid", *POINT_CONSTANTS],
+    )
+
+    # Later functions take the per-point constants as inputs; the vehicle-level ones
+    # (1 / cos(lambda), r) are rebuilt from the same expressions.
+    carried = {n: sx[n] for n in POINT_CONSTANTS}
+    c_in = type(c)(**{f: carried.get(f, getattr(c, f)) for f in c.__dataclass_fields__})
+    s = closed_form_pass(sx["t"], c_in, ops)
+    evaluate = ca.Function(
+        "evaluate", [sx["t"], *carried.values(), *p], [stops(s, sx["tan_tol"], ops), *(s[n] for n in PASS_KEPT)],
+        ["t", *POINT_CONSTANTS, *PARAMS], ["stop", *PASS_KEPT],
+    )
+    kept = {n: sx[n] for n in PASS_KEPT}
+    update = ca.Function(
+        "update", [sx["t"], *kept.values(), *carried.values(), *p], [next_t(sx["t"], kept, c_in, "newton", 1.0, ops)],
+        ["t", *PASS_KEPT, *POINT_CONSTANTS, *PARAMS], ["t_next"],
+    )
+    out = assemble(results(sx["t"], kept, c_in, ops), sx["yaw"], sx["tol"], ops)
+    finish = ca.Function(
+        "finish", [sx["t"], *kept.values(), *carried.values(), sx["yaw"], *p],
+        [*(out[n] for n in FLOAT_OUTPUTS), out["converged"]],
+        ["t", *PASS_KEPT, *POINT_CONSTANTS, "yaw", *PARAMS], [*FLOAT_OUTPUTS, "converged"],
+    )
+    return init, evaluate, update, finish
+
+
+def kernel_source() -> str:
+    """The C source of the kernel: the generated blocks inside the driver loops."""
+    init, evaluate, update, finish = _symbolic_functions()
+    ind = " " * 12
+    # Chunk arrays are prefixed (c_ constants, q_ pass quantities, o_ outputs) so that no
+    # name meets a C local.
+    c_arr = [f"c_{n}[i]" for n in POINT_CONSTANTS]
+    q_arr = [f"q_{n}[i]" for n in PASS_KEPT]
+    o_arr = [f"o_{n}[i]" for n in FLOAT_OUTPUTS]
+    init_block = c_block(init, ["in_steer[i]", "in_yaw[i]", *PARAMS], ["bad", *c_arr], ind)
+    ind = " " * 16
+    evaluate_block = c_block(evaluate, ["c_t[i]", *c_arr, *PARAMS], ["stop", *q_arr], ind)
+    update_block = c_block(update, ["c_t[i]", *q_arr, *c_arr, *PARAMS], ["t_next"], ind)
+    finish_args = ["c_t[i]", *q_arr, *c_arr, "in_yaw[i]", *PARAMS]
+    finish_direct = c_block(finish, finish_args,
+                            [*(f"out_float[{r} * n + lo + i]" for r in range(len(o_arr))), "o_converged[i]"], ind)
+    finish_local = c_block(finish, finish_args, [*o_arr, "o_converged[i]"], ind)
+    arrays = ("in_steer[i]", "in_yaw[i]", "c_t[i]", *c_arr, *q_arr, *o_arr, "o_converged[i]", "active[i]", "passes[i]")
+    chunk_arrays = "\n    ".join(f"double {a.removesuffix('[i]')}[CHUNK] __attribute__((aligned(64)));" for a in arrays)
+    copy_out = "\n                ".join(f"out_float[{r} * n + lo + i] = {o};" for r, o in enumerate(o_arr))
+    return f"""/* ADESA batch kernel, generated by sttw_stack/equilibrium/adesa_kernel.py: do not edit. */
+#include <math.h>
+#include <stdint.h>
+
+{VECTOR_MATH_DECLARATIONS}
+
+#define CHUNK {CHUNK}
+#define BLOCK {BLOCK}
+
+/* ADESA of n signed targets. p: the {len(PARAMS)} inputs {", ".join(PARAMS)}.
+   out_float: {len(FLOAT_OUTPUTS)} rows ({", ".join(FLOAT_OUTPUTS)}), n doubles apart.
+   Work is taken in blocks of BLOCK points from the shared counter *next (atomically), so
+   any number of threads may call this at once on the same batch and share it out; each
+   returns the number of invalid targets in the blocks it solved (their outputs are
+   meaningless).
+
+   The math loops run over whole, aligned chunk arrays (the last chunk padded with a copy
+   of its first target): with a constant trip count that the vector width divides, gcc
+   emits neither a peeled nor a scalar remainder loop, so every point goes through the
+   same vector code and its result does not depend on where it sits in the batch. */
+int64_t adesa_solve(const int64_t n, const double *restrict steer, const double *restrict yaw,
+                    const double *restrict p, const int64_t max_iter, double *restrict out_float,
+                    int32_t *restrict iterations, uint8_t *restrict converged, int64_t *next)
+{{
+{chr(10).join(f"    const double {name} = p[{i}];" for i, name in enumerate(PARAMS))}
+    int64_t invalid = 0;
+    {chunk_arrays}
+    for (int64_t block = __atomic_fetch_add(next, BLOCK, __ATOMIC_RELAXED); block < n;
+         block = __atomic_fetch_add(next, BLOCK, __ATOMIC_RELAXED))
+    for (int64_t lo = block; lo < n && lo < block + BLOCK; lo += CHUNK) {{
+        const int64_t m = n - lo < CHUNK ? n - lo : CHUNK;
+        for (int64_t i = 0; i < m; i++) {{  /* plain copies */
+            in_steer[i] = steer[lo + i];
+            in_yaw[i] = yaw[lo + i];
+        }}
+        for (int64_t i = m; i < CHUNK; i++) {{
+            in_steer[i] = steer[lo];
+            in_yaw[i] = yaw[lo];
+        }}
+        #pragma omp simd reduction(+:invalid)
+        for (int64_t i = 0; i < CHUNK; i++) {{
+            double bad;
+            {init_block}
+            invalid += (bad != 0.0) & (i < m);
+            c_t[i] = c_T_target[i];  /* Algorithm 1 starts from delta_f = delta_target */
+            active[i] = 1.0;
+            passes[i] = 0.0;
+        }}
+        for (int64_t k = 1; k <= max_iter; k++) {{
+            double still = 0.0;
+            const int last = k == max_iter;
+            /* A stopped point keeps its t, so a later pass recomputes its last pass bit for
+               bit: the pass quantities are stored unconditionally (conditional stores next
+               to vector math calls keep gcc from vectorising), and tests are bitwise. */
+            #pragma omp simd reduction(+:still)
+            for (int64_t i = 0; i < CHUNK; i++) {{
+                double stop;
+                {evaluate_block}
+                const double goes_on = ((active[i] != 0.0) & (stop == 0.0) & !last) ? 1.0 : 0.0;
+                passes[i] += active[i];
+                active[i] = goes_on;
+                still += goes_on;
+            }}
+            if (still == 0.0) break;  /* the usual last pass: no Newton step to take */
+            #pragma omp simd
+            for (int64_t i = 0; i < CHUNK; i++) {{
+                double t_next;
+                {update_block}
+                c_t[i] = active[i] != 0.0 ? t_next : c_t[i];
+            }}
+        }}
+        if (m == CHUNK) {{  /* a whole chunk: results straight into the outputs */
+            #pragma omp simd
+            for (int64_t i = 0; i < CHUNK; i++) {{
+                {finish_direct}
+            }}
+        }} else {{  /* the batch's last, partial chunk: the same loop into local rows, then copies */
+            #pragma omp simd
+            for (int64_t i = 0; i < CHUNK; i++) {{
+                {finish_local}
+            }}
+            for (int64_t i = 0; i < m; i++) {{
+                {copy_out}
+            }}
+        }}
+        for (int64_t i = 0; i < m; i++) {{
+            iterations[lo + i] = (int32_t)passes[i];
+            converged[lo + i] = o_converged[i] != 0.0;
+        }}
+    }}
+    return invalid;
+}}
+"""
+
+
+_ARGTYPES = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
+             ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]  # fmt: skip
+
+
+@lru_cache(maxsize=1)
+def load() -> ctypes.CDLL | None:
+    """The compiled kernel (built on first use, then loaded from the disk cache), or None.
+
+    None when no C compiler is installed or the build or load fails (logged once); ADESA
+    then runs in numpy, with the same results.
+    """
+    try:
+        path = compile_source("adesa_kernel", kernel_source(), SIMD_FLAGS)
+        if path is None:
+            return None
+        lib = ctypes.CDLL(str(path))
+    except (CompileError, OSError) as exc:
+        log.warning("ADESA kernel unavailable, batches run in numpy: %s", exc)
+        return None
+    lib.adesa_solve.argtypes = _ARGTYPES
+    lib.adesa_solve.restype = ctypes.c_int64
+    return lib
+
+
+@lru_cache(maxsize=1)
+def _pool(workers: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="adesa")
+
+
+# A forked child inherits the pool object but not its threads: it must start its own.
+os.register_at_fork(after_in_child=_pool.cache_clear)
+
+
+def solve(
+    lib: ctypes.CDLL,
+    steer: np.ndarray,
+    yaw: np.ndarray,
+    params: VehicleParams,
+    mu: float,
+    tol: float,
+    max_iter: int,
+    threads: int | None = None,
+) -> tuple[dict[str, np.ndarray], int]:
+    """ADESA (Newton scheme) of flat float64 targets: signed steer (rad), yaw rate (rad/s).
+
+    Returns (fields, invalid): flat arrays keyed like :class:`Equilibrium` fields (mirrored
+    back, NaN where no equilibrium exists: the numpy path's values), and the number of
+    targets that fail :func:`~sttw_stack.equilibrium.types.target_checks` (the caller
+    refuses the batch when it is non-zero). ``threads`` defaults to :data:`THREADS`.
+    """
+    n = steer.size
+    vehicle = vehicle_values(params, mu)
+    p = np.array([*(vehicle[name] for name in VEHICLE_FIELDS), tol, math.tan(tol)])
+    floats = np.empty((len(FLOAT_OUTPUTS), n))
+    iterations = np.empty(n, dtype=np.int32)
+    converged = np.empty(n, dtype=np.bool_)
+    workers = max(1, min(threads or THREADS, n // POINTS_PER_THREAD))
+    next_block = np.zeros(1, dtype=np.int64)  # the shared work counter
+
+    def run() -> int:  # ctypes releases the GIL for the call, so the threads run in parallel
+        return lib.adesa_solve(n, steer.ctypes.data, yaw.ctypes.data, p.ctypes.data, max_iter, floats.ctypes.data,
+                               iterations.ctypes.data, converged.ctypes.data, next_block.ctypes.data)
+
+    helpers = [_pool(workers - 1).submit(run) for _ in range(workers - 1)] if workers > 1 else []
+    invalid = run() + sum(f.result() for f in helpers)
+    return {name: floats[r] for r, name in enumerate(FLOAT_OUTPUTS)} | {
+        "iterations": iterations, "converged": converged}, invalid  # fmt: skip
