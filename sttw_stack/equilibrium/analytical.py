@@ -66,6 +66,7 @@ def adesa(
     alpha: float = 1.0,
     scheme: str = "newton",
     backend: str = "auto",
+    threads: int | None = None,
 ) -> Equilibrium:
     """Approximate drifting equilibrium for target steer (rad) and yaw rate (rad/s).
 
@@ -80,6 +81,8 @@ def adesa(
     or more targets (Newton scheme) in the compiled kernel when a C compiler is available,
     the rest in numpy / Python floats; "numpy" never compiles; "compiled" always uses the
     kernel (RuntimeError when it cannot be built). All give the same results to rounding.
+    ``threads``: how many threads the compiled kernel may use (default: every core, or
+    $STTW_ADESA_THREADS); results do not depend on it.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
@@ -93,11 +96,14 @@ def adesa(
         raise ValueError(f"tol: expected a positive tolerance (rad), got {tol!r}")
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if threads is not None and not (isinstance(threads, (int, np.integer)) and threads >= 1):
+        raise ValueError(f"threads: expected a positive integer, got {threads!r}")
     if np.ndim(steer_rad) == 0 and np.ndim(yaw_rate_rad_s) == 0 and backend != "compiled":
         steer_f, yaw_f = validate_scalar_targets(steer_rad, yaw_rate_rad_s)
         return _adesa_scalar(steer_f, yaw_f, params, mu_value, tol, max_iter, alpha, scheme)
     if backend != "numpy" and scheme == "newton":
-        compiled = _adesa_compiled(steer_rad, yaw_rate_rad_s, params, mu_value, tol, max_iter, backend == "compiled")
+        compiled = _adesa_compiled(steer_rad, yaw_rate_rad_s, params, mu_value, tol, max_iter,
+                                   backend == "compiled", threads)
         if compiled is not None:
             return compiled
     steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
@@ -117,7 +123,7 @@ def adesa(
 
 
 def _adesa_compiled(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat, params: VehicleParams, mu: float,
-                    tol: float, max_iter: int, required: bool) -> Equilibrium | None:
+                    tol: float, max_iter: int, required: bool, threads: int | None) -> Equilibrium | None:
     """ADESA through the compiled kernel, or None when the batch is small or the kernel is
     unavailable (and not ``required``). Refuses bad targets as :func:`validate_targets` does."""
     from sttw_stack.equilibrium import adesa_kernel  # imports this module
@@ -133,7 +139,7 @@ def _adesa_compiled(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat, param
         return None
     shape = steer.shape
     out, invalid = adesa_kernel.solve(lib, np.ascontiguousarray(steer.reshape(-1)),
-                                      np.ascontiguousarray(yaw.reshape(-1)), params, mu, tol, max_iter)
+                                      np.ascontiguousarray(yaw.reshape(-1)), params, mu, tol, max_iter, threads)
     if invalid:
         validate_targets(steer_rad, yaw_rate_rad_s)  # raises the error that names the input
         raise AssertionError("the ADESA kernel and validate_targets disagree on the targets")

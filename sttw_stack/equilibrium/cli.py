@@ -13,7 +13,12 @@ import numpy as np
 
 from sttw_stack.cli import CliError, add_params_argument, finite_float, params_from_args
 from sttw_stack.equilibrium import SOLVERS, with_stability
-from sttw_stack.equilibrium.sweeps import COMPARED, Comparison, compare_solvers, equilibrium_curves
+from sttw_stack.equilibrium.sweeps import (
+    COMPARED,
+    Comparison,
+    compare_solvers,
+    equilibrium_curves,
+)
 from sttw_stack.fileio import atomic_write, check_output_path
 
 
@@ -209,7 +214,10 @@ def _print_comparison(comparison: Comparison, summary: dict) -> None:
     print(f"{'all':>8}  " + "  ".join(
         f"{summary['error_pct_mean'][n]:8.2f} /{summary['error_pct_max'][n]:7.2f}" for n in names))
     print(f"time per solve (median): NDESA {summary['ndesa_solve_s'] * 1e6:.1f} us, "
-          f"ADESA {summary['adesa_solve_s'] * 1e6:.1f} us scalar, "
-          f"{summary['adesa_batched_point_s'] * 1e9:.1f} ns per point batched ({summary['adesa_batch_size']} points)")
-    print(f"speed-up of ADESA over NDESA: {summary['speedup_scalar']:.1f}x scalar, "
-          f"{summary['speedup_batched']:.0f}x batched")
+          f"ADESA {summary['adesa_solve_s'] * 1e6:.1f} us scalar "
+          f"({summary['speedup_scalar']:.1f}x faster)")
+    print(f"ADESA batched over {summary['adesa_batch_size']} points, per point (x faster than one NDESA solve):")
+    for label, key in (("default (compiled, all cores)", ""), ("compiled, one thread", "_one_thread"),
+                       ("numpy", "_numpy")):
+        print(f"  {label:30s} {summary[f'adesa_batched{key}_point_s'] * 1e9:8.1f} ns"
+              f"  ({summary[f'speedup_batched{key}']:.0f}x)")

@@ -121,7 +121,9 @@ class Comparison:
     errors_pct: dict[str, np.ndarray]  # name -> (S, W) |ADESA / NDESA - 1| * 100
     ndesa_solve_s: float  # median wall time of one scalar NDESA solve
     adesa_solve_s: float  # median wall time of one scalar ADESA solve
-    adesa_batched_point_s: float  # median wall time per point of a batched ADESA call
+    adesa_batched_point_s: float  # median wall time per point of a batched ADESA call (default backend)
+    adesa_batched_one_thread_point_s: float  # the same on one thread
+    adesa_batched_numpy_point_s: float  # the same in numpy
     batch_size: int
     converged: np.ndarray  # (S, W) both solvers converged
 
@@ -143,9 +145,13 @@ class Comparison:
             "ndesa_solve_s": self.ndesa_solve_s,
             "adesa_solve_s": self.adesa_solve_s,
             "adesa_batched_point_s": self.adesa_batched_point_s,
+            "adesa_batched_one_thread_point_s": self.adesa_batched_one_thread_point_s,
+            "adesa_batched_numpy_point_s": self.adesa_batched_numpy_point_s,
             "adesa_batch_size": self.batch_size,
             "speedup_scalar": self.ndesa_solve_s / self.adesa_solve_s,
             "speedup_batched": self.ndesa_solve_s / self.adesa_batched_point_s,
+            "speedup_batched_one_thread": self.ndesa_solve_s / self.adesa_batched_one_thread_point_s,
+            "speedup_batched_numpy": self.ndesa_solve_s / self.adesa_batched_numpy_point_s,
         }
 
 
@@ -169,7 +175,8 @@ def compare_solvers(
 
     Times are medians of ``repeats`` runs measured in this process, side by side: NDESA and
     ADESA one scalar solve at a time over the grid, and ADESA batched over ``batch_size``
-    points (the grid tiled). They are wall-clock measurements, not assertions.
+    points (the grid tiled): by default (the compiled kernel on every core), on one thread,
+    and in numpy. They are wall-clock measurements, not assertions.
     """
     if yaw_rates is None:
         yaw_rates = np.linspace(0.6, 1.5, 10)
@@ -187,8 +194,12 @@ def compare_solvers(
     ad_time = _median_time(lambda: [adesa(d, w, params) for d, w in targets], repeats) / len(targets)
     reps = max(1, batch_size // steer.size)
     big_steer, big_w = np.tile(steer.ravel(), reps), np.tile(W.ravel(), reps)
-    adesa(big_steer, big_w, params)
-    batched = _median_time(lambda: adesa(big_steer, big_w, params), repeats) / big_steer.size
+    adesa(big_steer, big_w, params)  # compile or load the kernel before timing it
+    # a batched call takes about a millisecond: time it often, so the median is steady
+    n, many = big_steer.size, max(repeats, 50)
+    batched = _median_time(lambda: adesa(big_steer, big_w, params), many) / n
+    one_thread = _median_time(lambda: adesa(big_steer, big_w, params, threads=1), many) / n
+    in_numpy = _median_time(lambda: adesa(big_steer, big_w, params, backend="numpy"), repeats) / n
     return Comparison(
         steer_deg=steer_mag,
         yaw_rates=yaw_rates,
@@ -196,6 +207,8 @@ def compare_solvers(
         ndesa_solve_s=nd_time,
         adesa_solve_s=ad_time,
         adesa_batched_point_s=batched,
-        batch_size=int(big_steer.size),
+        adesa_batched_one_thread_point_s=one_thread,
+        adesa_batched_numpy_point_s=in_numpy,
+        batch_size=int(n),
         converged=np.asarray(nd.converged) & np.asarray(ad.converged),
     )

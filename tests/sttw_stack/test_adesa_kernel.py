@@ -99,6 +99,8 @@ def test_bad_backend_and_options_are_refused():
         adesa(np.zeros(3) - 0.1, np.ones(3), max_iter=0)
     with pytest.raises(ValueError, match="tol"):
         adesa(np.zeros(3) - 0.1, np.ones(3), tol=float("nan"))
+    with pytest.raises(ValueError, match="threads"):
+        adesa(np.zeros(3) - 0.1, np.ones(3), threads=0)
 
 
 def test_the_kernel_loops_are_vectorised():
