@@ -77,7 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     compare.add_argument("--yaw-min", type=finite_float("--yaw-min"), default=0.6, help="lowest yaw rate, rad/s")
     compare.add_argument("--yaw-max", type=finite_float("--yaw-max"), default=1.5, help="highest yaw rate, rad/s")
     compare.add_argument("--yaw-count", type=int, default=10, help="yaw rates in the grid (default 10)")
-    compare.add_argument("--repeats", type=int, default=5, help="timing repeats; medians are reported")
+    compare.add_argument("--repeats", type=int, default=21,
+                         help="timing rounds (each times every solver once, interleaved); medians are reported")
     compare.add_argument("--plot", metavar="FILE.png", default=None, help="draw the comparison")
     compare.add_argument("--json", action="store_true", help="print one JSON object")
     add_params_argument(compare)

@@ -168,15 +168,16 @@ def compare_solvers(
     steer_deg: tuple[float, ...] = (5.0, 10.0, 15.0),
     yaw_rates: np.ndarray | None = None,
     params: VehicleParams | None = None,
-    repeats: int = 5,
+    repeats: int = 21,
     batch_size: int = 100_000,
 ) -> Comparison:
     """Errors of ADESA against NDESA over counter-steer targets, and both solvers' speed.
 
-    Times are medians of ``repeats`` runs measured in this process, side by side: NDESA and
-    ADESA one scalar solve at a time over the grid, and ADESA batched over ``batch_size``
-    points (the grid tiled): by default (the compiled kernel on every core), on one thread,
-    and in numpy. They are wall-clock measurements, not assertions.
+    Times are medians of ``repeats`` rounds measured in this process, side by side and
+    interleaved: in each round, NDESA and ADESA one scalar solve at a time over the grid,
+    then ADESA batched over ``batch_size`` points (the grid tiled) by default (the compiled
+    kernel on every core), on one thread, and in numpy. They are wall-clock measurements,
+    not assertions.
     """
     if yaw_rates is None:
         yaw_rates = np.linspace(0.6, 1.5, 10)
@@ -189,17 +190,28 @@ def compare_solvers(
     with np.errstate(invalid="ignore"):
         errors = {k: np.abs(getattr(ad, a) / getattr(nd, a) - 1.0) * 100.0 for k, a in COMPARED.items()}
     targets = list(zip(steer.ravel().tolist(), W.ravel().tolist()))
-    ndesa(*targets[0], params)  # build and warm the solver before timing it
-    nd_time = _median_time(lambda: [ndesa(d, w, params) for d, w in targets], repeats) / len(targets)
-    ad_time = _median_time(lambda: [adesa(d, w, params) for d, w in targets], repeats) / len(targets)
     reps = max(1, batch_size // steer.size)
     big_steer, big_w = np.tile(steer.ravel(), reps), np.tile(W.ravel(), reps)
-    adesa(big_steer, big_w, params)  # compile or load the kernel before timing it
-    # a batched call takes about a millisecond: time it often, so the median is steady
-    n, many = big_steer.size, max(repeats, 50)
-    batched = _median_time(lambda: adesa(big_steer, big_w, params), many) / n
-    one_thread = _median_time(lambda: adesa(big_steer, big_w, params, threads=1), many) / n
-    in_numpy = _median_time(lambda: adesa(big_steer, big_w, params, backend="numpy"), repeats) / n
+    n = big_steer.size
+    ndesa(*targets[0], params)  # build and warm the solver, and the ADESA kernel, before timing
+    adesa(big_steer, big_w, params)
+    # The timings are interleaved, round by round, so that a change in the machine's load
+    # (it is shared) falls on every solver alike and leaves the ratios alone. Within a round
+    # each solver runs three times and its median is kept, so that every figure is taken warm
+    # (the first run after another solver finds the caches full of that one's data, and a
+    # batched call fresh result memory to fault in).
+    runs = {
+        "ndesa": (lambda: [ndesa(d, w, params) for d, w in targets], len(targets)),
+        "adesa": (lambda: [adesa(d, w, params) for d, w in targets], len(targets)),
+        "batched": (lambda: adesa(big_steer, big_w, params), n),
+        "one_thread": (lambda: adesa(big_steer, big_w, params, threads=1), n),
+        "numpy": (lambda: adesa(big_steer, big_w, params, backend="numpy"), n),
+    }
+    samples: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, (run, count) in runs.items():
+            samples[name].append(_median_time(run, 3) / count)
+    nd_time, ad_time, batched, one_thread, in_numpy = (statistics.median(samples[k]) for k in runs)
     return Comparison(
         steer_deg=steer_mag,
         yaw_rates=yaw_rates,
