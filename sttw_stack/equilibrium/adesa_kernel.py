@@ -73,17 +73,20 @@ PARAMS = VEHICLE_FIELDS + ("tol", "tan_tol")
 #: inside each function, and gcc hoists them out of the loops).
 POINT_CONSTANTS = ("V", "k", "A", "B", "target", "T_target")
 #: Pass quantities the Newton update and :func:`~sttw_stack.equilibrium.analytical.results` read.
-PASS_KEPT = ("u", "R", "s", "inv_usR", "phi", "cos_phi", "T", "gap")
+PASS_KEPT = ("u", "R", "s", "inv_usR", "phi", "cos_phi", "T", "gap", "scale")
 #: Outputs, in row order of the kernel's float block; then iterations (int32) and converged (uint8).
 FLOAT_OUTPUTS = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s",
                  "rear_slip_angle_rad", "residual")  # fmt: skip
 
 
-def _symbolic_functions() -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
-    """(init, evaluate, update, finish): scalar SX functions of the analytical module's closed forms.
+def _symbolic_functions() -> tuple[ca.Function, ...]:
+    """(init, evaluate, update, finish_fast, finish_exact): scalar SX functions of the
+    analytical module's closed forms.
 
     init: target checks and per-point constants; evaluate: one pass and its stopping test;
-    update: the Newton step from a pass; finish: results, mirrored and masked.
+    update: the Newton step from a pass; finish_*: results, mirrored and masked, with the
+    steer's arctangent as its series near the target (fast, and whether that point needs
+    the exact one) or exact (:func:`~sttw_stack.equilibrium.analytical.results`).
     """
     sx = {name: ca.SX.sym(name) for name in ("steer", "yaw", "t", *PARAMS, *POINT_CONSTANTS, *PASS_KEPT)}
     p = [sx[name] for name in PARAMS]
@@ -112,35 +115,44 @@ def _symbolic_functions() -> tuple[ca.Function, ca.Function, ca.Function, ca.Fun
         "update", [sx["t"], *kept.values(), *carried.values(), *p], [next_t(sx["t"], kept, c_in, "newton", 1.0, ops)],
         ["t", *PASS_KEPT, *POINT_CONSTANTS, *PARAMS], ["t_next"],
     )
-    out = assemble(results(sx["t"], kept, c_in, ops), sx["yaw"], sx["tol"], ops)
-    finish = ca.Function(
-        "finish", [sx["t"], *kept.values(), *carried.values(), sx["yaw"], *p],
-        [*(out[n] for n in FLOAT_OUTPUTS), out["converged"]],
-        ["t", *PASS_KEPT, *POINT_CONSTANTS, "yaw", *PARAMS], [*FLOAT_OUTPUTS, "converged"],
+    finish_in = [sx["t"], *kept.values(), *carried.values(), sx["yaw"], *p]
+    finish_names = ["t", *PASS_KEPT, *POINT_CONSTANTS, "yaw", *PARAMS]
+    exact = assemble(results(sx["t"], kept, c_in, ops), sx["yaw"], sx["tol"], ops)
+    finish_exact = ca.Function("finish_exact", finish_in, [*(exact[n] for n in FLOAT_OUTPUTS), exact["converged"]],
+                               finish_names, [*FLOAT_OUTPUTS, "converged"])
+    near = results(sx["t"], kept, c_in, ops, near_target=True)
+    fast = assemble(near, sx["yaw"], sx["tol"], ops)
+    finish_fast = ca.Function(
+        "finish_fast", finish_in, [*(fast[n] for n in FLOAT_OUTPUTS), fast["converged"], near["exact_needed"]],
+        finish_names, [*FLOAT_OUTPUTS, "converged", "exact_needed"],
     )
-    return init, evaluate, update, finish
+    return init, evaluate, update, finish_fast, finish_exact
 
 
 def kernel_source() -> str:
     """The C source of the kernel: the generated blocks inside the driver loops."""
-    init, evaluate, update, finish = _symbolic_functions()
+    init, evaluate, update, finish_fast, finish_exact = _symbolic_functions()
     ind = " " * 12
-    # Chunk arrays are prefixed (c_ constants, q_ pass quantities, o_ outputs) so that no
-    # name meets a C local.
+    # Chunk arrays are prefixed (c_ constants, q_ pass quantities, o_ outputs, e_ exact
+    # outputs) so that no name meets a C local.
     c_arr = [f"c_{n}[i]" for n in POINT_CONSTANTS]
     q_arr = [f"q_{n}[i]" for n in PASS_KEPT]
     o_arr = [f"o_{n}[i]" for n in FLOAT_OUTPUTS]
+    e_arr = [f"e_{n}[i]" for n in FLOAT_OUTPUTS]
     init_block = c_block(init, ["in_steer[i]", "in_yaw[i]", *PARAMS], ["bad", *c_arr], ind)
     ind = " " * 16
     evaluate_block = c_block(evaluate, ["c_t[i]", *c_arr, *PARAMS], ["stop", *q_arr], ind)
     update_block = c_block(update, ["c_t[i]", *q_arr, *c_arr, *PARAMS], ["t_next"], ind)
     finish_args = ["c_t[i]", *q_arr, *c_arr, "in_yaw[i]", *PARAMS]
-    finish_direct = c_block(finish, finish_args,
-                            [*(f"out_float[{r} * n + lo + i]" for r in range(len(o_arr))), "o_converged[i]"], ind)
-    finish_local = c_block(finish, finish_args, [*o_arr, "o_converged[i]"], ind)
-    arrays = ("in_steer[i]", "in_yaw[i]", "c_t[i]", *c_arr, *q_arr, *o_arr, "o_converged[i]", "active[i]", "passes[i]")
+    finish_direct = c_block(finish_fast, finish_args, [*(f"out_float[{r} * n + lo + i]" for r in range(len(o_arr))),
+                                                       "o_converged[i]", "o_exact[i]"], ind)
+    finish_local = c_block(finish_fast, finish_args, [*o_arr, "o_converged[i]", "o_exact[i]"], ind)
+    finish_exact_block = c_block(finish_exact, finish_args, [*e_arr, "e_converged[i]"], ind)
+    arrays = ("in_steer[i]", "in_yaw[i]", "c_t[i]", *c_arr, *q_arr, *o_arr, "o_converged[i]", "o_exact[i]", *e_arr,
+              "e_converged[i]", "active[i]", "passes[i]")
     chunk_arrays = "\n    ".join(f"double {a.removesuffix('[i]')}[CHUNK] __attribute__((aligned(64)));" for a in arrays)
     copy_out = "\n                ".join(f"out_float[{r} * n + lo + i] = {o};" for r, o in enumerate(o_arr))
+    copy_exact = "\n                    ".join(f"out_float[{r} * n + lo + i] = {e};" for r, e in enumerate(e_arr))
     return f"""/* ADESA batch kernel, generated by sttw_stack/equilibrium/adesa_kernel.py: do not edit. */
 #include <math.h>
 #include <stdint.h>
@@ -212,18 +224,33 @@ int64_t adesa_solve(const int64_t n, const double *restrict steer, const double 
                 c_t[i] = active[i] != 0.0 ? t_next : c_t[i];
             }}
         }}
+        double exact_needed = 0.0;
         if (m == CHUNK) {{  /* a whole chunk: results straight into the outputs */
-            #pragma omp simd
+            #pragma omp simd reduction(+:exact_needed)
             for (int64_t i = 0; i < CHUNK; i++) {{
                 {finish_direct}
+                exact_needed += o_exact[i];
             }}
         }} else {{  /* the batch's last, partial chunk: the same loop into local rows, then copies */
-            #pragma omp simd
+            #pragma omp simd reduction(+:exact_needed)
             for (int64_t i = 0; i < CHUNK; i++) {{
                 {finish_local}
+                exact_needed += o_exact[i];
             }}
             for (int64_t i = 0; i < m; i++) {{
                 {copy_out}
+            }}
+        }}
+        if (exact_needed != 0.0) {{  /* rare: points far from their target take the exact results */
+            #pragma omp simd
+            for (int64_t i = 0; i < CHUNK; i++) {{
+                {finish_exact_block}
+            }}
+            for (int64_t i = 0; i < m; i++) {{
+                if (o_exact[i] != 0.0) {{
+                    {copy_exact}
+                    o_converged[i] = e_converged[i];
+                }}
             }}
         }}
         for (int64_t i = 0; i < m; i++) {{

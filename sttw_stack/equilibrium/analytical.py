@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
+from sttw_stack.equilibrium.ops import even_series as _even_series
 from sttw_stack.equilibrium.types import (
     ArrayOrFloat,
     Equilibrium,
@@ -270,11 +271,12 @@ def wheel_speeds(s: dict[str, Any], c: RightTurnConstants, ops) -> tuple[Any, An
 
 def _wheel_terms(s: dict[str, Any], c: RightTurnConstants, ops) -> dict[str, Any]:
     """omega_f = -V sin(delta_r) / (r cos(delta_f)) = -V s / (r sqrt(u)) and
-    omega_r = -V / (r sin(delta_r)) = -V u / (r s), and 1 / s, all from one division."""
-    sqrt_u = ops.sqrt(s["u"])
-    inv = ops.reciprocal(c.r * s["s"] * sqrt_u)
-    return {"omega_f": -c.V * s["s"] * s["s"] * inv, "omega_r": -c.V * s["u"] * sqrt_u * inv,
-            "inv_s": c.r * sqrt_u * inv}  # fmt: skip
+    omega_r = -V / (r sin(delta_r)) = -V u / (r s), and 1 / s, from the pass's 1 / (u s R)
+    (1 / s = u R / (u s R), 1 / u = s R / (u s R)): a square root and no division."""
+    inv_s = s["u"] * s["R"] * s["inv_usR"]
+    inv_sqrt_u = ops.sqrt(s["s"] * s["R"] * s["inv_usR"])
+    v_over_r = c.V * ops.reciprocal(c.r)  # (1 / r: once per batch in the compiled kernel)
+    return {"omega_f": -v_over_r * s["s"] * inv_sqrt_u, "omega_r": -v_over_r * s["u"] * inv_s, "inv_s": inv_s}
 
 
 def _subset(c: RightTurnConstants, keep: np.ndarray) -> RightTurnConstants:
@@ -350,24 +352,41 @@ def next_t(t, s: dict, c: RightTurnConstants, scheme: str, alpha: float, ops):
     return t - ops.div(s["gap"], ops.where(dT > 0.5 * dT_roll_held, dT, dT_roll_held))
 
 
-def results(t, s: dict, c: RightTurnConstants, ops) -> dict:
+#: |tan(delta - delta_target)| up to which :func:`results` with ``near_target`` takes the
+#: arctangent as its series (the terms to x^15 leave a relative error below x^16 / 17 < 1e-17).
+NEAR_TARGET_TAN = 0.1
+#: 1, -1/3, 1/5, ...: the arctangent's Taylor coefficients to x^15.
+_ATAN_SERIES = tuple((-1) ** k / (2 * k + 1) for k in range(8))
+
+
+def results(t, s: dict, c: RightTurnConstants, ops, near_target: bool = False) -> dict:
     """:data:`RESULTS` of points whose last pass ``s`` was at t = tan(delta_f) (right turn).
 
     delta_r (eq. 29) = pi/2 + (delta_f - gamma), and with tan(gamma) = k / sqrt(u - k^2),
     tan(delta_f - gamma) = (t R - k) / s. The arctangent gives it wherever delta_f - gamma
     lies in (-pi/2, pi/2), i.e. sin(delta_r) = s / u > 0: exactly the drifts, whose turn
     centre is on the turn's side. Elsewhere delta_r is NaN (not a drift).
+
+    ``near_target`` (the compiled kernel's fast path): delta = delta_target + atan(x) with
+    x = tan(delta - delta_target) = gap / scale, the arctangent as its series, which is
+    exact to rounding where |x| <= :data:`NEAR_TARGET_TAN` and scale > 0 (every point that
+    converged, and most that did not). The result then has an ``exact_needed`` entry, true
+    where that does not hold: those points must take the plain results instead.
     """
     wheels = _wheel_terms(s, c, ops)
-    delta = ops.arctan(s["T"])
-    return {
-        "delta": delta,
+    out = {
         "phi": s["phi"],
         "omega_f": wheels["omega_f"],
         "omega_r": wheels["omega_r"],
         "delta_r": ops.where(s["s"] > 0.0, 0.5 * math.pi + ops.arctan((t * s["R"] - c.k) * wheels["inv_s"]), math.nan),
-        "error": abs(delta - c.target),
     }
+    if not near_target:
+        delta = ops.arctan(s["T"])
+        return out | {"delta": delta, "error": abs(delta - c.target)}
+    x = s["gap"] * ops.reciprocal(s["scale"])
+    offset = x * _even_series(x * x, _ATAN_SERIES)
+    exact_needed = ops.logical_or(abs(x) > NEAR_TARGET_TAN, s["scale"] <= 0.0)  # false for NaN
+    return out | {"delta": c.target + offset, "error": abs(offset), "exact_needed": exact_needed}
 
 
 def assemble(res: dict, yaw, tol: float, ops) -> dict:

@@ -22,7 +22,8 @@ class ArrayOps:
     sqrt, cos, sin, tan = staticmethod(np.sqrt), staticmethod(np.cos), staticmethod(np.sin), staticmethod(np.tan)
     arctan, arctan2, where = staticmethod(np.arctan), staticmethod(np.arctan2), staticmethod(np.where)
     isfinite, sign = staticmethod(np.isfinite), staticmethod(np.sign)
-    logical_and, logical_not = staticmethod(np.logical_and), staticmethod(np.logical_not)
+    logical_and, logical_or = staticmethod(np.logical_and), staticmethod(np.logical_or)
+    logical_not = staticmethod(np.logical_not)
 
     @staticmethod
     def div(a, b):
@@ -64,6 +65,10 @@ class FloatOps:
         return a and b
 
     @staticmethod
+    def logical_or(a: bool, b: bool) -> bool:
+        return a or b
+
+    @staticmethod
     def logical_not(a: bool) -> bool:
         return not a
 
@@ -73,7 +78,7 @@ _COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(12))
 _SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(12))
 
 
-def _even_series(z, coefficients: tuple[float, ...]):
+def even_series(z, coefficients: tuple[float, ...]):
     """sum_k c_k z^k by Horner's rule (z = x^2)."""
     acc = coefficients[-1]
     for c in reversed(coefficients[:-1]):
@@ -93,7 +98,7 @@ class CasadiOps:
 
     sqrt, tan, arctan = staticmethod(ca.sqrt), staticmethod(ca.tan), staticmethod(ca.atan)
     arctan2, sign = staticmethod(ca.atan2), staticmethod(ca.sign)
-    logical_and, logical_not = staticmethod(ca.logic_and), staticmethod(ca.logic_not)
+    logical_and, logical_or, logical_not = staticmethod(ca.logic_and), staticmethod(ca.logic_or), staticmethod(ca.logic_not)
 
     @staticmethod
     def where(cond, a, b):
@@ -101,11 +106,11 @@ class CasadiOps:
 
     @staticmethod
     def cos(x):
-        return _even_series(x * x, _COS_TAYLOR)
+        return even_series(x * x, _COS_TAYLOR)
 
     @staticmethod
     def sin(x):
-        return x * _even_series(x * x, _SIN_TAYLOR)
+        return x * even_series(x * x, _SIN_TAYLOR)
 
     @staticmethod
     def isfinite(x):

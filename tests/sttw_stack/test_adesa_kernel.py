@@ -9,6 +9,7 @@ import pytest
 from sttw_stack.codegen import SIMD_FLAGS
 from sttw_stack.compiled import compile_source, compiler
 from sttw_stack.equilibrium import EquilibriumInputError, adesa, adesa_kernel
+from sttw_stack.equilibrium.analytical import NEAR_TARGET_TAN
 from sttw_stack.params import VehicleParams
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
@@ -56,6 +57,8 @@ def test_compiled_follows_parameters_mu_tol_and_max_iter(params):
                      adesa(steer, yaw, params, backend="numpy", **kwargs))
     capped = adesa(steer, yaw, params, backend="compiled", max_iter=1)
     assert np.all(capped.iterations == 1) and not capped.converged.any()
+    # some of those end far from their target: the kernel's exact results path was taken
+    assert np.sum(capped.residual > np.arctan(NEAR_TARGET_TAN)) > 0
 
 
 def test_results_do_not_depend_on_threads_or_batch_mates():
