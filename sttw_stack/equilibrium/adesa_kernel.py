@@ -19,7 +19,7 @@ reference, and the kernel is held equal to it by ``tests/sttw_stack/test_adesa_k
 
 Threads: the batch is shared out in blocks of :data:`BLOCK` points through an atomic
 counter, by the calling thread and ``THREADS - 1`` pool threads, each inside one ctypes
-call (which releases the GIL). No OpenMP runtime is linked (``-fopenmp-simd`` only), and
+call (which releases the GIL); the calling thread returns when every block is done. No OpenMP runtime is linked (``-fopenmp-simd`` only), and
 the pool is dropped in a forked child, so ``fork`` stays safe.
 """
 
@@ -164,24 +164,27 @@ def kernel_source() -> str:
 
 /* ADESA of n signed targets. p: the {len(PARAMS)} inputs {", ".join(PARAMS)}.
    out_float: {len(FLOAT_OUTPUTS)} rows ({", ".join(FLOAT_OUTPUTS)}), n doubles apart.
-   Work is taken in blocks of BLOCK points from the shared counter *next (atomically), so
-   any number of threads may call this at once on the same batch and share it out; each
-   returns the number of invalid targets in the blocks it solved (their outputs are
-   meaningless).
+   ctl: three counters shared by every thread working on the batch, zero at the start:
+   [0] the next point to take, in blocks of BLOCK points (so any number of threads may
+   call this at once on the same batch and share it out), [1] the points done, [2] the
+   invalid targets seen (their outputs are meaningless). With `wait` the call returns only
+   when all n points are done: the caller's thread then needs no wake-up from the others
+   (a wake-up across cores costs ~100 us in a VM, a tenth of a 100 000-point batch); the
+   helpers' calls (wait = 0) return when no block is left to take.
 
    The math loops run over whole, aligned chunk arrays (the last chunk padded with a copy
    of its first target): with a constant trip count that the vector width divides, gcc
    emits neither a peeled nor a scalar remainder loop, so every point goes through the
    same vector code and its result does not depend on where it sits in the batch. */
-int64_t adesa_solve(const int64_t n, const double *restrict steer, const double *restrict yaw,
-                    const double *restrict p, const int64_t max_iter, double *restrict out_float,
-                    int32_t *restrict iterations, uint8_t *restrict converged, int64_t *next)
+void adesa_solve(const int64_t n, const double *restrict steer, const double *restrict yaw,
+                 const double *restrict p, const int64_t max_iter, double *restrict out_float,
+                 int32_t *restrict iterations, uint8_t *restrict converged, int64_t *ctl, const int64_t wait)
 {{
 {chr(10).join(f"    const double {name} = p[{i}];" for i, name in enumerate(PARAMS))}
-    int64_t invalid = 0;
     {chunk_arrays}
-    for (int64_t block = __atomic_fetch_add(next, BLOCK, __ATOMIC_RELAXED); block < n;
-         block = __atomic_fetch_add(next, BLOCK, __ATOMIC_RELAXED))
+    for (int64_t block = __atomic_fetch_add(&ctl[0], BLOCK, __ATOMIC_RELAXED); block < n;
+         block = __atomic_fetch_add(&ctl[0], BLOCK, __ATOMIC_RELAXED)) {{
+    int64_t invalid = 0;
     for (int64_t lo = block; lo < n && lo < block + BLOCK; lo += CHUNK) {{
         const int64_t m = n - lo < CHUNK ? n - lo : CHUNK;
         for (int64_t i = 0; i < m; i++) {{  /* plain copies */
@@ -258,13 +261,22 @@ int64_t adesa_solve(const int64_t n, const double *restrict steer, const double 
             converged[lo + i] = o_converged[i] != 0.0;
         }}
     }}
-    return invalid;
+    __atomic_fetch_add(&ctl[2], invalid, __ATOMIC_RELAXED);
+    /* release: whoever sees this block counted done also sees its results and invalid count */
+    __atomic_fetch_add(&ctl[1], (n - block < BLOCK ? n - block : BLOCK), __ATOMIC_RELEASE);
+    }}
+    if (wait)  /* the caller's thread: return once every block is done, whoever took it */
+        while (__atomic_load_n(&ctl[1], __ATOMIC_ACQUIRE) < n) {{
+#if defined(__x86_64__) || defined(__i386__)
+            __builtin_ia32_pause();
+#endif
+        }}
 }}
 """
 
 
 _ARGTYPES = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64,
-             ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]  # fmt: skip
+             ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64]  # fmt: skip
 
 
 @lru_cache(maxsize=1)
@@ -283,7 +295,7 @@ def load() -> ctypes.CDLL | None:
         log.warning("ADESA kernel unavailable, batches run in numpy: %s", exc)
         return None
     lib.adesa_solve.argtypes = _ARGTYPES
-    lib.adesa_solve.restype = ctypes.c_int64
+    lib.adesa_solve.restype = None
     return lib
 
 
@@ -320,13 +332,16 @@ def solve(
     iterations = np.empty(n, dtype=np.int32)
     converged = np.empty(n, dtype=np.bool_)
     workers = max(1, min(threads or THREADS, n // POINTS_PER_THREAD))
-    next_block = np.zeros(1, dtype=np.int64)  # the shared work counter
+    ctl = np.zeros(3, dtype=np.int64)  # next point, points done, invalid targets
 
-    def run() -> int:  # ctypes releases the GIL for the call, so the threads run in parallel
-        return lib.adesa_solve(n, steer.ctypes.data, yaw.ctypes.data, p.ctypes.data, max_iter, floats.ctypes.data,
-                               iterations.ctypes.data, converged.ctypes.data, next_block.ctypes.data)
+    def run(wait: int) -> None:  # ctypes releases the GIL for the call, so the threads run in parallel
+        lib.adesa_solve(n, steer.ctypes.data, yaw.ctypes.data, p.ctypes.data, max_iter, floats.ctypes.data,
+                        iterations.ctypes.data, converged.ctypes.data, ctl.ctypes.data, wait)
 
-    helpers = [_pool(workers - 1).submit(run) for _ in range(workers - 1)] if workers > 1 else []
-    invalid = run() + sum(f.result() for f in helpers)
+    # Helpers are not waited for: this thread's call returns when every point is done, and
+    # a helper's pending call only finds no work left (its closure keeps the arrays alive).
+    for _ in range(workers - 1):
+        _pool(workers - 1).submit(run, 0)
+    run(1)
     return {name: floats[r] for r, name in enumerate(FLOAT_OUTPUTS)} | {
-        "iterations": iterations, "converged": converged}, invalid  # fmt: skip
+        "iterations": iterations, "converged": converged}, int(ctl[2])  # fmt: skip
