@@ -19,6 +19,7 @@ not compile with ``-ffinite-math-only``, which would let gcc drop NaN tests).
 from __future__ import annotations
 
 import math
+import platform
 from collections.abc import Sequence
 
 import casadi as ca
@@ -84,8 +85,10 @@ VECTOR_MATH_DECLARATIONS = "\n".join(
 #: -fno-trapping-math lets gcc if-convert selects, -fopenmp-simd honours the simd pragmas
 #: without an OpenMP runtime, and no sin/cos builtins keeps them out of scalar sincos.
 SIMD_FLAGS: tuple[str, ...] = (
-    "-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fno-trapping-math",
-    "-fopenmp-simd", "-fno-builtin-sin", "-fno-builtin-cos",
+    "-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd", "-fno-builtin-sin",
+    "-fno-builtin-cos",
+    # x86-64: use AVX-512's full width where the CPU has it (gcc 12 otherwise prefers 256 bits)
+    *(("-mprefer-vector-width=512",) if platform.machine() in ("x86_64", "AMD64") else ()),
 )  # fmt: skip
 
 
