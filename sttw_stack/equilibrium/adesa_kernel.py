@@ -18,9 +18,10 @@ reference, and the kernel is held equal to it by ``tests/sttw_stack/test_adesa_k
 :class:`~sttw_stack.equilibrium.ops.CasadiOps`).
 
 Threads: the batch is shared out in blocks of :data:`BLOCK` points through an atomic
-counter, by the calling thread and ``THREADS - 1`` pool threads, each inside one ctypes
-call (which releases the GIL); the calling thread returns when every block is done. No OpenMP runtime is linked (``-fopenmp-simd`` only), and
-the pool is dropped in a forked child, so ``fork`` stays safe.
+counter, by the calling thread (inside one ctypes call, which releases the GIL) and up to
+``THREADS - 1`` helper threads of the kernel's own (:data:`THREAD_POOL_SOURCE`); the call
+returns when every block is done. No OpenMP runtime is linked (``-fopenmp-simd`` only),
+and a forked child resets the helpers, so ``fork`` stays safe.
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ import ctypes
 import logging
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import casadi as ca
@@ -67,6 +67,8 @@ THREADS = int(os.environ.get("STTW_ADESA_THREADS", "0")) or min(os.cpu_count() o
 #: A batch gets one thread per this many points, up to THREADS (a hand-off costs ~20 us).
 POINTS_PER_THREAD = 20_000
 
+#: gcc flags: vectorisable C (:data:`~sttw_stack.codegen.SIMD_FLAGS`) with POSIX threads.
+KERNEL_FLAGS = (*SIMD_FLAGS, "-pthread")
 #: Kernel inputs besides the targets, in the order of the ``p`` array.
 PARAMS = VEHICLE_FIELDS + ("tol", "tan_tol")
 #: Per-point constants the passes carry (the vehicle-level ones are recomputed from ``p``
@@ -272,6 +274,134 @@ void adesa_solve(const int64_t n, const double *restrict steer, const double *re
 #endif
         }}
 }}
+""" + THREAD_POOL_SOURCE
+
+
+#: The helper threads of multi-threaded batches, in C: kept spinning for a while after a
+#: batch, so that back-to-back batches start on every core at once (waking a sleeping thread
+#: on another core costs ~100 us in a VM, a tenth of a 100 000-point batch). Plain pthreads,
+#: no OpenMP runtime: GNU libgomp is not fork-safe, and a forked child here resets the pool
+#: (pthread_atfork) and starts its own helpers when it needs them.
+THREAD_POOL_SOURCE = r"""
+#include <pthread.h>
+#include <time.h>
+
+#define MAX_HELPERS 63
+#define SPIN_NS 2000000  /* how long an idle helper polls for the next batch before sleeping */
+
+typedef struct {
+    int64_t n, max_iter;
+    const double *steer, *yaw, *p;
+    double *out_float;
+    int32_t *iterations;
+    uint8_t *converged;
+    int64_t *ctl;
+} adesa_job;
+
+static pthread_mutex_t batch_lock = PTHREAD_MUTEX_INITIALIZER;  /* one threaded batch at a time */
+static pthread_mutex_t job_lock = PTHREAD_MUTEX_INITIALIZER;    /* job, generation, inside */
+static pthread_cond_t job_posted = PTHREAD_COND_INITIALIZER;
+static adesa_job job;          /* job.n == 0: no batch to join */
+static int64_t generation;     /* bumped for every batch posted */
+static int helpers;            /* helper threads started in this process */
+static int inside;             /* helpers inside the current job */
+
+static int64_t now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
+static void *adesa_helper(void *unused)
+{
+    (void)unused;
+    int64_t seen = __atomic_load_n(&generation, __ATOMIC_ACQUIRE);
+    for (;;) {
+        const int64_t spin_until = now_ns() + SPIN_NS;
+        for (int k = 0; __atomic_load_n(&generation, __ATOMIC_ACQUIRE) == seen; k++) {
+            if ((k & 63) == 0 && now_ns() > spin_until) {  /* idle: sleep until a batch is posted */
+                pthread_mutex_lock(&job_lock);
+                while (generation == seen) pthread_cond_wait(&job_posted, &job_lock);
+                pthread_mutex_unlock(&job_lock);
+                break;
+            }
+#if defined(__x86_64__) || defined(__i386__)
+            __builtin_ia32_pause();
+#endif
+        }
+        pthread_mutex_lock(&job_lock);
+        seen = generation;
+        adesa_job mine = job;
+        if (mine.n > 0) inside++;
+        pthread_mutex_unlock(&job_lock);
+        if (mine.n == 0) continue;  /* that batch is already over */
+        adesa_solve(mine.n, mine.steer, mine.yaw, mine.p, mine.max_iter, mine.out_float, mine.iterations,
+                    mine.converged, mine.ctl, 0);
+        pthread_mutex_lock(&job_lock);
+        inside--;
+        pthread_mutex_unlock(&job_lock);
+    }
+    return 0;
+}
+
+static void adesa_pool_reset_in_child(void)
+{
+    /* the parent's helpers do not exist here: start from nothing */
+    pthread_mutex_init(&batch_lock, 0);
+    pthread_mutex_init(&job_lock, 0);
+    pthread_cond_init(&job_posted, 0);
+    job.n = 0;
+    generation = 0;
+    helpers = 0;
+    inside = 0;
+}
+
+__attribute__((constructor)) static void adesa_pool_register_fork_handler(void)
+{
+    pthread_atfork(0, 0, adesa_pool_reset_in_child);
+}
+
+/* adesa_solve over `threads` threads: this one and threads - 1 helpers (started on first
+   need, then kept). Returns 0, or -1 when no helper could be started (the batch is then
+   solved on this thread alone, with the same results). Concurrent calls take turns. */
+int adesa_solve_threads(const int64_t n, const double *steer, const double *yaw, const double *p,
+                        const int64_t max_iter, double *out_float, int32_t *iterations, uint8_t *converged,
+                        int64_t *ctl, const int64_t threads)
+{
+    int status = 0;
+    pthread_mutex_lock(&batch_lock);
+    while (helpers < threads - 1 && helpers < MAX_HELPERS) {
+        pthread_t thread;
+        pthread_attr_t attr;
+        pthread_attr_init(&attr);
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        const int failed = pthread_create(&thread, &attr, adesa_helper, 0);
+        pthread_attr_destroy(&attr);
+        if (failed) { status = -1; break; }
+        helpers++;
+    }
+    pthread_mutex_lock(&job_lock);
+    job = (adesa_job){n, max_iter, steer, yaw, p, out_float, iterations, converged, ctl};
+    __atomic_add_fetch(&generation, 1, __ATOMIC_RELEASE);
+    pthread_cond_broadcast(&job_posted);
+    pthread_mutex_unlock(&job_lock);
+    adesa_solve(n, steer, yaw, p, max_iter, out_float, iterations, converged, ctl, 1);
+    /* retire the job: no helper joins it from now on, and wait for those inside to leave
+       (they only have to find that no block is left) before the arrays go back to Python */
+    pthread_mutex_lock(&job_lock);
+    job.n = 0;
+    while (inside > 0) {
+        pthread_mutex_unlock(&job_lock);
+#if defined(__x86_64__) || defined(__i386__)
+        __builtin_ia32_pause();
+#endif
+        pthread_mutex_lock(&job_lock);
+    }
+    pthread_mutex_unlock(&job_lock);
+    pthread_mutex_unlock(&batch_lock);
+    return status;
+}
 """
 
 
@@ -287,7 +417,7 @@ def load() -> ctypes.CDLL | None:
     then runs in numpy, with the same results.
     """
     try:
-        path = compile_source("adesa_kernel", kernel_source(), SIMD_FLAGS)
+        path = compile_source("adesa_kernel", kernel_source(), KERNEL_FLAGS)
         if path is None:
             return None
         lib = ctypes.CDLL(str(path))
@@ -296,16 +426,9 @@ def load() -> ctypes.CDLL | None:
         return None
     lib.adesa_solve.argtypes = _ARGTYPES
     lib.adesa_solve.restype = None
+    lib.adesa_solve_threads.argtypes = _ARGTYPES
+    lib.adesa_solve_threads.restype = ctypes.c_int
     return lib
-
-
-@lru_cache(maxsize=1)
-def _pool(workers: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="adesa")
-
-
-# A forked child inherits the pool object but not its threads: it must start its own.
-os.register_at_fork(after_in_child=_pool.cache_clear)
 
 
 def solve(
@@ -333,15 +456,12 @@ def solve(
     converged = np.empty(n, dtype=np.bool_)
     workers = max(1, min(threads or THREADS, n // POINTS_PER_THREAD))
     ctl = np.zeros(3, dtype=np.int64)  # next point, points done, invalid targets
-
-    def run(wait: int) -> None:  # ctypes releases the GIL for the call, so the threads run in parallel
-        lib.adesa_solve(n, steer.ctypes.data, yaw.ctypes.data, p.ctypes.data, max_iter, floats.ctypes.data,
-                        iterations.ctypes.data, converged.ctypes.data, ctl.ctypes.data, wait)
-
-    # Helpers are not waited for: this thread's call returns when every point is done, and
-    # a helper's pending call only finds no work left (its closure keeps the arrays alive).
-    for _ in range(workers - 1):
-        _pool(workers - 1).submit(run, 0)
-    run(1)
+    args = (n, steer.ctypes.data, yaw.ctypes.data, p.ctypes.data, max_iter, floats.ctypes.data,
+            iterations.ctypes.data, converged.ctypes.data, ctl.ctypes.data, workers)
+    # ctypes releases the GIL for the call; the helper threads are C threads of the kernel
+    if workers == 1:
+        lib.adesa_solve(*args[:-1], 1)
+    elif lib.adesa_solve_threads(*args) != 0:
+        log.warning("ADESA kernel: could not start its helper threads; this batch ran on one thread")
     return {name: floats[r] for r, name in enumerate(FLOAT_OUTPUTS)} | {
         "iterations": iterations, "converged": converged}, int(ctl[2])  # fmt: skip

@@ -6,7 +6,6 @@ import subprocess
 import numpy as np
 import pytest
 
-from sttw_stack.codegen import SIMD_FLAGS
 from sttw_stack.compiled import compile_source, compiler
 from sttw_stack.equilibrium import EquilibriumInputError, adesa, adesa_kernel
 from sttw_stack.equilibrium.analytical import NEAR_TARGET_TAN
@@ -110,7 +109,7 @@ def test_the_kernel_loops_are_vectorised():
     """gcc vectorised the pass loops when the library calls glibc's vector math (libmvec)."""
     if platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip("libmvec's symbol names are x86-64's")
-    library = compile_source("adesa_kernel", adesa_kernel.kernel_source(), SIMD_FLAGS)  # the cached build
+    library = compile_source("adesa_kernel", adesa_kernel.kernel_source(), adesa_kernel.KERNEL_FLAGS)  # the cached build
     symbols = subprocess.run(["nm", "-D", str(library)], capture_output=True, text=True, check=True).stdout
     assert "_ZGV" in symbols, "no vector math calls: the pass loops were not vectorised"
 
@@ -126,3 +125,40 @@ def test_without_a_compiler_auto_falls_back_and_compiled_refuses(monkeypatch, tm
             adesa(steer, yaw, backend="compiled")
     finally:
         adesa_kernel.load.cache_clear()
+
+
+def test_concurrent_threaded_batches_from_several_python_threads():
+    """Batches posted at once from several threads take turns on the helpers; each gets its own results."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    batches = [_targets(50_000, seed=10 + k) for k in range(4)]
+    expected = [adesa(s, y, backend="compiled", threads=1) for s, y in batches]
+    with ThreadPoolExecutor(max_workers=4) as callers:
+        got = list(callers.map(lambda b: adesa(*b, backend="compiled", threads=2), batches * 2))
+    for k, result in enumerate(got):
+        _assert_same(result, expected[k % 4], rtol=0.0)
+
+
+def _child_solves(queue) -> None:  # runs in a forked child
+    steer, yaw = _targets(50_000, seed=21)
+    result = adesa(steer, yaw, backend="compiled", threads=2)
+    queue.put((float(np.nansum(result.roll_rad)), int(result.converged.sum())))
+
+
+def test_a_forked_child_starts_its_own_helper_threads():
+    import multiprocessing
+
+    steer, yaw = _targets(50_000, seed=21)
+    parent = adesa(steer, yaw, backend="compiled", threads=2)  # the parent's helpers exist now
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    child = context.Process(target=_child_solves, args=(queue,))
+    child.start()
+    child.join(timeout=120)
+    if child.is_alive():
+        child.terminate()
+        pytest.fail("the forked child hung in the ADESA kernel")
+    assert child.exitcode == 0
+    roll_sum, converged = queue.get(timeout=5)
+    assert roll_sum == pytest.approx(float(np.nansum(parent.roll_rad)), rel=1e-15)
+    assert converged == int(parent.converged.sum())
