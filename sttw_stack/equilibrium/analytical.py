@@ -269,14 +269,18 @@ def wheel_speeds(s: dict[str, Any], c: RightTurnConstants, ops) -> tuple[Any, An
     return terms["omega_f"], terms["omega_r"]
 
 
+def _reciprocals(s: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """(1 / u, 1 / s, 1 / R) of a pass, from its one division 1 / (u s R)."""
+    inv = s["inv_usR"]
+    return s["s"] * s["R"] * inv, s["u"] * s["R"] * inv, s["u"] * s["s"] * inv
+
+
 def _wheel_terms(s: dict[str, Any], c: RightTurnConstants, ops) -> dict[str, Any]:
     """omega_f = -V sin(delta_r) / (r cos(delta_f)) = -V s / (r sqrt(u)) and
-    omega_r = -V / (r sin(delta_r)) = -V u / (r s), and 1 / s, from the pass's 1 / (u s R)
-    (1 / s = u R / (u s R), 1 / u = s R / (u s R)): a square root and no division."""
-    inv_s = s["u"] * s["R"] * s["inv_usR"]
-    inv_sqrt_u = ops.sqrt(s["s"] * s["R"] * s["inv_usR"])
+    omega_r = -V / (r sin(delta_r)) = -V u / (r s), and 1 / s: a square root and no division."""
+    inv_u, inv_s, _ = _reciprocals(s)
     v_over_r = c.V * ops.reciprocal(c.r)  # (1 / r: once per batch in the compiled kernel)
-    return {"omega_f": -v_over_r * s["s"] * inv_sqrt_u, "omega_r": -v_over_r * s["u"] * inv_s, "inv_s": inv_s}
+    return {"omega_f": -v_over_r * s["s"] * ops.sqrt(inv_u), "omega_r": -v_over_r * s["u"] * inv_s, "inv_s": inv_s}
 
 
 def _subset(c: RightTurnConstants, keep: np.ndarray) -> RightTurnConstants:
@@ -343,9 +347,9 @@ def next_t(t, s: dict, c: RightTurnConstants, scheme: str, alpha: float, ops):
     """
     if scheme == "published":
         return ops.tan(ops.arctan(t) - alpha * ops.arctan(ops.div(s["gap"], s["scale"])))
-    u, R, sv, inv = s["u"], s["R"], s["s"], s["inv_usR"]
-    ds = t * u * sv * inv + c.k  # ds/dt = t / R + k
-    u_inv, s_inv = sv * R * inv, u * R * inv
+    u, sv = s["u"], s["s"]
+    u_inv, s_inv, R_inv = _reciprocals(s)
+    ds = t * R_inv + c.k  # ds/dt
     dphi = (ds * u - 2.0 * t * sv) * (c.A * u_inv * u_inv - c.B * s_inv * s_inv)  # phi = A s/u + B u/s
     dT_roll_held = s["cos_phi"] * c.inv_cos_lam
     dT = dT_roll_held - t * ops.sin(s["phi"]) * dphi * c.inv_cos_lam
