@@ -395,9 +395,10 @@ class HardwareIO(VehicleIO):
 
     @property
     def counters(self) -> dict[str, int]:
-        """Frames received / bad / sent on CAN, and the MAVLink link's counters."""
+        """Frames received / bad / implausible (decoded, refused by the plausibility checks) / sent on
+        CAN, and the MAVLink link's counters."""
         out = {"can_frames": self.axes.frames, "can_bad_frames": self.axes.bad_frames,
-               "can_foreign_frames": self.axes.foreign_frames, "can_frames_sent": self.frames_sent,
+               "can_implausible_frames": self.axes.implausible_frames, "can_foreign_frames": self.axes.foreign_frames, "can_frames_sent": self.frames_sent,
                "can_frames_withheld": self.frames_withheld}
         if self.mavlink is not None:
             out.update({f"mavlink_{k}": v for k, v in self.mavlink.stats.items()})

@@ -23,7 +23,7 @@ from typing import Any, Iterable
 import can
 
 from drivers import odrive
-from drivers.odrive import AxisState, BadFrame, Cmd, ControlMode, InputMode
+from drivers.odrive import AxisError, AxisState, BadFrame, Cmd, ControlMode, InputMode
 from sttw_stack.actuators import ActuatorLimits
 from sttw_stack.errors import UserError
 from sttw_stack.msgs import AppliedCommand, AxisFeedback, BusVoltage, MotorCommand, SourceHealth
@@ -63,6 +63,9 @@ class AxisConfig:
         command_field: the MotorCommand field that drives the axis ("" for encoder axes);
             defaults by control_mode: position -> steer_rate_rad_s, velocity -> rear_wheel_rad_s.
         input_mode: the ODrive InputMode sent when arming (default PASSTHROUGH).
+        max_accel_rad_s2: plausibility only: the fastest the joint's measured velocity can
+            change (rad/s^2); an encoder estimate whose velocity jumped faster is refused as
+            corrupted (:class:`Plausibility`). ``inf`` (the default of a new axis) turns the check off.
     """
 
     name: str
@@ -74,6 +77,7 @@ class AxisConfig:
     max_angle_rad: float = math.nan
     command_field: str | None = None
     input_mode: int = int(InputMode.PASSTHROUGH)
+    max_accel_rad_s2: float = math.inf
 
     def __post_init__(self) -> None:
         where = f"axis {self.name!r}"
@@ -101,6 +105,8 @@ class AxisConfig:
         if not commanded and field_:
             raise OdriveConfigError(f"{where}: an encoder axis takes no command_field, got {field_!r}")
         object.__setattr__(self, "command_field", field_)
+        if not _is_number(self.max_accel_rad_s2) or not self.max_accel_rad_s2 > 0:
+            raise OdriveConfigError(f"{where}: max_accel_rad_s2 must be a number > 0 (inf: no check), got {self.max_accel_rad_s2!r}")
         if self.input_mode not in tuple(InputMode) or isinstance(self.input_mode, bool):
             raise OdriveConfigError(f"{where}: input_mode must be an ODrive InputMode 0..8, got {self.input_mode!r}")
 
@@ -200,6 +206,94 @@ class SteerSetpoint:
 
 
 # ----------------------------------------------------------------------------------------
+# Plausibility of decoded values
+
+
+#: The source of the SourceHealth records of refused values (not "axis/...": those are heartbeats).
+IMPLAUSIBLE_SOURCE = "can"
+#: A measured velocity beyond this many times the axis' limit is refused (the firmware's own
+#: overspeed check trips at vel_limit_tolerance = 1.2; the margin covers the encoder's noise).
+VELOCITY_FACTOR = 1.5
+#: Jump bounds allow this many times the limit x the elapsed time: frames drained in one read
+#: share its time stamp (so the elapsed time is taken as at least ``sample_period_s``), and a
+#: frame lost between two that arrive together doubles their real spacing.
+JUMP_FACTOR = 2.0
+#: Absolute slack of the jump bounds: position (rad) and velocity (rad/s), above the encoder's noise.
+POSITION_SLACK_RAD = 0.02
+VELOCITY_SLACK_RAD_S = 1.0
+#: Every AxisError bit firmware 0.5.6 defines; any other bit cannot come from a drive.
+KNOWN_AXIS_ERRORS = sum(int(flag) for flag in AxisError)
+
+
+class Plausibility:
+    """Refuses decoded values that cannot be physical: a frame corrupted past the CRC (a buggy node).
+
+    CAN's 15-bit CRC catches line errors; a node that garbles its own payload (or a gateway that
+    does) gets its frames through. This is the check on what such a frame decodes to, in joint
+    units, against the axis' own limits (:class:`AxisConfig`):
+
+    - encoder estimate: ``|velocity| > VELOCITY_FACTOR * max_velocity_rad_s``; a position jump
+      from the last accepted estimate beyond ``JUMP_FACTOR * v * dt + POSITION_SLACK_RAD``
+      (``v`` the axis' velocity limit, or for an axis without one the larger of the two
+      measured speeds); a velocity jump beyond ``JUMP_FACTOR * max_accel_rad_s2 * dt +
+      VELOCITY_SLACK_RAD_S``. ``dt`` is the elapsed time, at least ``sample_period_s``.
+      Two estimates in a row that agree with each other but not with the reference mean the
+      reference was the bad one: the newer is accepted and becomes the reference (no lock-out).
+    - heartbeat: AxisError bits that firmware 0.5.6 does not define, an AxisState it does not
+      have, or a motor / encoder / controller error flag with no axis error bit (the firmware
+      sets its axis' aggregate bit, MOTOR_FAILED / ENCODER_FAILED / CONTROLLER_FAILED, with the
+      component's error in the same call).
+
+    Values a byte flip can produce inside those bounds (the low mantissa bytes of a float) are
+    indistinguishable from a real reading and pass: physics cannot tell them apart either.
+    """
+
+    def __init__(self, config: AxisConfig, sample_period_s: float = 0.01) -> None:
+        self.config = config
+        self.sample_period_ns = int(round(sample_period_s * 1e9))
+        self._ref: tuple[int, float, float] | None = None  # (t_ns, pos rad, vel rad/s) last accepted
+        self._candidate: tuple[int, float, float] | None = None  # the last refused one
+
+    def _problem(self, ref: tuple[int, float, float], t_ns: int, pos: float, vel: float) -> str | None:
+        cfg = self.config
+        dt = max(t_ns - ref[0], self.sample_period_ns) / 1e9
+        speed = cfg.max_velocity_rad_s if math.isfinite(cfg.max_velocity_rad_s) else max(abs(vel), abs(ref[2]))
+        limit = JUMP_FACTOR * speed * dt + POSITION_SLACK_RAD
+        if math.isfinite(pos) and math.isfinite(ref[1]) and abs(pos - ref[1]) > limit:
+            return f"position jump {pos - ref[1]:+.4g} rad in {dt * 1e3:.0f} ms (plausible {limit:.3g})"
+        limit = JUMP_FACTOR * cfg.max_accel_rad_s2 * dt + VELOCITY_SLACK_RAD_S
+        if abs(vel - ref[2]) > limit:
+            return f"velocity jump {vel - ref[2]:+.4g} rad/s in {dt * 1e3:.0f} ms (plausible {limit:.3g})"
+        return None
+
+    def encoder(self, t_ns: int, pos: float, vel: float) -> str | None:
+        """Why the estimate (joint rad, rad/s at ``t_ns``) cannot be physical, else None (accepted)."""
+        vmax = VELOCITY_FACTOR * self.config.max_velocity_rad_s
+        if abs(vel) > vmax:
+            return f"velocity {vel:.4g} rad/s beyond {vmax:.4g} ({VELOCITY_FACTOR:g} x max_velocity_rad_s)"
+        problem = None if self._ref is None else self._problem(self._ref, t_ns, pos, vel)
+        if problem is not None and self._candidate is not None and self._problem(self._candidate, t_ns, pos, vel) is None:
+            problem = None  # two in a row agree: the reference was the corrupted one
+        if problem is None:
+            self._ref, self._candidate = (t_ns, pos, vel), None
+        else:
+            self._candidate = (t_ns, pos, vel)
+        return problem
+
+    @staticmethod
+    def heartbeat(hb: odrive.Heartbeat) -> str | None:
+        """Why the heartbeat cannot come from a firmware 0.5.6 drive, else None."""
+        unknown = hb.axis_error & ~KNOWN_AXIS_ERRORS
+        if unknown:
+            return f"axis error bits 0x{unknown:x} that the firmware does not define"
+        if hb.axis_state not in tuple(AxisState):
+            return f"axis state {hb.axis_state}, which the firmware does not have"
+        if not hb.axis_error and (hb.motor_error_flag or hb.encoder_error_flag or hb.controller_error_flag):
+            return "an error flag without an axis error bit"
+        return None
+
+
+# ----------------------------------------------------------------------------------------
 # One axis
 
 
@@ -234,9 +328,12 @@ class OdriveAxisDriver:
     the latest heartbeat's axis state and error; each heartbeat becomes a SourceHealth.
     """
 
-    def __init__(self, config: AxisConfig, heartbeat_timeout_s: float = 0.3) -> None:
+    def __init__(self, config: AxisConfig, heartbeat_timeout_s: float = 0.3, sample_period_s: float = 0.01) -> None:
         self.config = config
         self.heartbeat_timeout_ns = int(heartbeat_timeout_s * 1e9)
+        self.plausibility = Plausibility(config, sample_period_s)
+        #: decoded frames refused as implausible (:class:`Plausibility`)
+        self.implausible_frames = 0
         self.source = f"axis/{config.name}"
         self.last_heartbeat: odrive.Heartbeat | None = None
         self.last_heartbeat_t_ns: int | None = None
@@ -259,13 +356,17 @@ class OdriveAxisDriver:
         estimate, a heartbeat's health, a Get_Bus_Voltage_Current answer's BusVoltage."""
         if isinstance(msg, odrive.EncoderEstimates):
             hb = self.last_heartbeat
-            feedback = AxisFeedback(
-                t_ns, self.config.name, motor_to_joint(self.config, msg.pos_turns),
-                motor_to_joint(self.config, msg.vel_turns_s),
-                hb.axis_state if hb else -1, hb.axis_error if hb else 0)
+            pos, vel = motor_to_joint(self.config, msg.pos_turns), motor_to_joint(self.config, msg.vel_turns_s)
+            problem = self.plausibility.encoder(t_ns, pos, vel)
+            if problem is not None:
+                return [self._implausible(t_ns, "encoder estimate", problem)]
+            feedback = AxisFeedback(t_ns, self.config.name, pos, vel, hb.axis_state if hb else -1, hb.axis_error if hb else 0)
             self.last_feedback = feedback
             return [feedback]
         if isinstance(msg, odrive.Heartbeat):
+            problem = self.plausibility.heartbeat(msg)
+            if problem is not None:
+                return [self._implausible(t_ns, "heartbeat", problem)]
             return [self._health(msg, t_ns)]
         if isinstance(msg, odrive.Iq):
             self.last_iq = msg
@@ -275,6 +376,11 @@ class OdriveAxisDriver:
         else:  # master -> axis commands (another master, or our own frames looped back)
             self.ignored_frames += 1
         return []
+
+    def _implausible(self, t_ns: int, what: str, problem: str) -> SourceHealth:
+        """The record of a refused frame: source ``"can"``, not ok, detail ``"implausible axis/steer ..."``."""
+        self.implausible_frames += 1
+        return SourceHealth(t_ns, IMPLAUSIBLE_SOURCE, False, -1, 0, f"implausible {self.source} {what}: {problem}")
 
     def _health(self, hb: odrive.Heartbeat, t_ns: int) -> SourceHealth:
         self.last_heartbeat, self.last_heartbeat_t_ns, self._stale = hb, t_ns, False
@@ -407,10 +513,14 @@ class OdriveAxes:
     """Every ODrive axis of the robot on one bus: frames in, messages out; commands in, frames out.
 
     Counters: ``frames`` (all received), ``bad_frames`` (refused by the codec; nothing else
-    changes), ``foreign_frames`` (valid, but for a node id no axis has), ``last_bad``.
+    changes), ``foreign_frames`` (valid, but for a node id no axis has), ``last_bad``,
+    :attr:`implausible_frames` (decoded, refused by an axis' :class:`Plausibility`; each is a
+    not-ok SourceHealth of source ``"can"`` instead of its message). ``sample_period_s``: the
+    drives' ``encoder_rate_ms`` (the plausibility bounds' shortest elapsed time).
     """
 
-    def __init__(self, configs: Iterable[AxisConfig], heartbeat_timeout_s: float = 0.3) -> None:
+    def __init__(self, configs: Iterable[AxisConfig], heartbeat_timeout_s: float = 0.3,
+                 sample_period_s: float = 0.01) -> None:
         configs = list(configs)
         for attr, what in (("name", "name"), ("node_id", "node id")):
             values = [getattr(c, attr) for c in configs]
@@ -421,7 +531,8 @@ class OdriveAxes:
         dupes = sorted({f for f in fields_ if fields_.count(f) > 1})
         if dupes:
             raise OdriveConfigError(f"axes: command_field {dupes[0]!r} drives more than one axis")
-        self.axes: dict[str, OdriveAxisDriver] = {c.name: OdriveAxisDriver(c, heartbeat_timeout_s) for c in configs}
+        self.axes: dict[str, OdriveAxisDriver] = {c.name: OdriveAxisDriver(c, heartbeat_timeout_s, sample_period_s)
+                                                  for c in configs}
         self._by_node = {d.config.node_id: d for d in self.axes.values()}
         self.frames = 0
         self.bad_frames = 0
@@ -441,6 +552,11 @@ class OdriveAxes:
             self.foreign_frames += 1
             return []
         return axis.handle(decoded, t_ns)
+
+    @property
+    def implausible_frames(self) -> int:
+        """Decoded frames refused as implausible, all axes."""
+        return sum(axis.implausible_frames for axis in self.axes.values())
 
     def check(self, t_ns: int) -> list[SourceHealth]:
         """Heartbeat-timeout health records of every axis (see :meth:`OdriveAxisDriver.check`)."""
@@ -486,13 +602,15 @@ class OdriveAxes:
 #: The axes of the paper's robot, and the virtual bike's mechanics (node ids 0, 1, 2; limits
 #: as the bike's servos: 6 rad/s and 45 deg of steer, 200 rad/s of rear wheel, which are
 #: :data:`sttw_stack.actuators.TABLE_ONE_ACTUATORS`; another robot's come from
-#: :func:`default_axis_tables`).
+#: :func:`default_axis_tables`). ``max_accel_rad_s2`` (plausibility only) is about 4x (steer),
+#: 6x (rear) and 8x (front) the fastest change measured on the virtual bike's drift, exit
+#: manoeuvre and braking (760, 350 and 66 rad/s^2 from one 10 ms estimate to the next).
 DEFAULT_AXES: dict[str, dict[str, Any]] = {
     "steer": {"node_id": 0, "gear_ratio": 10.0, "direction": 1, "control_mode": "position",
-              "max_velocity_rad_s": 6.0, "max_angle_rad": math.radians(45.0)},
+              "max_velocity_rad_s": 6.0, "max_angle_rad": math.radians(45.0), "max_accel_rad_s2": 3000.0},
     "rear": {"node_id": 1, "gear_ratio": 5.0, "direction": -1, "control_mode": "velocity",
-             "max_velocity_rad_s": 200.0},
-    "front": {"node_id": 2, "gear_ratio": 1.0, "direction": -1, "control_mode": "encoder"},
+             "max_velocity_rad_s": 200.0, "max_accel_rad_s2": 2000.0},
+    "front": {"node_id": 2, "gear_ratio": 1.0, "direction": -1, "control_mode": "encoder", "max_accel_rad_s2": 500.0},
 }
 
 

@@ -72,11 +72,13 @@ CASES: tuple[FaultCase, ...] = (
               fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
     FaultCase("frame-delay", "CAN frames delayed 10 ms (both directions)", {"frame_delay_ms": 10.0},
               fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
-    # Both directions: corrupted setpoints reach the drives (a real bus' CRC would refuse them).
-    # A corrupted heartbeat reads as a drive error, so the pre-arm checks refuse to arm on this bus
-    # (tests/drivers/test_prearm.py has the refusals); the case measures the ladder once armed.
+    # Both directions: corrupted setpoints reach the drives (a real bus' CRC would refuse them) and act
+    # there clamped to the drives' limits, as the firmware does. The driver refuses the implausible
+    # values it receives (drivers.odrive_axis.Plausibility); the first one is a controlled stop on the
+    # IMU's roll. The case measures the ladder once armed (corrupted arming frames can fail the arming,
+    # and the pre-arm checks are skipped: the case is about the run).
     FaultCase("corruption", "CAN payload corruption 5 % (one byte flipped, both directions, past the CRC)",
-              {"corrupt_percent": 5.0}, fault_at_s=0.0, expect=Step.HOLD, exact=False, falls=True, duration_s=5.0,
+              {"corrupt_percent": 5.0}, fault_at_s=0.0, expect=Step.STOP, within_s=1.0, duration_s=8.0,
               safety={"prearm": False}),
     FaultCase("silent-node", "rear ODrive stops sending at 1 s", {"silent_node": "rear", "silent_at_s": 1.0},
               expect=Step.STOP, within_s=0.6, duration_s=5.0),
@@ -84,7 +86,9 @@ CASES: tuple[FaultCase, ...] = (
               expect=Step.ESTOP, within_s=0.15),
     FaultCase("imu-dropout", "IMU dropout 200 ms at 1 s", {"imu_dropout_at_s": 1.0, "imu_dropout_s": 0.2},
               expect=Step.HOLD, within_s=0.15, recovers=True),
-    # No trusted roll: the exit manoeuvre runs open loop and the unstable drift wins.
+    # No trusted roll: the exit manoeuvre runs open loop and the unstable drift wins. A roll propagated
+    # by the model from the last trusted state (measured steer and front wheel) was tried: it leaves
+    # the truth within 0.3 s of the stop and the bike falls sooner than open loop (docs/deploy.md).
     FaultCase("imu-stuck", "IMU stuck (repeats its last sample) from 1 s", {"imu_stuck_at_s": 1.0},
               expect=Step.STOP, within_s=0.15, falls=True),
     FaultCase("gyro-bias", "gyro bias step 0.02 rad/s (z) at 1 s",
@@ -231,6 +235,9 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
         problems.append(f"documented to recover; ended at {o.final_step}: {o.stop_reason or 'ran to the end'}")
     if c.falls != o.stop_reason.startswith("fell"):
         problems.append(f"documented {'to fall' if c.falls else 'not to fall'}; ended: {o.stop_reason or 'ran to the end'}")
+    if "corrupt_percent" not in c.faults and o.counters.get("can_implausible_frames", 0):
+        problems.append(f"{o.counters['can_implausible_frames']} CAN values refused as implausible on a bus that "
+                        f"corrupts nothing (a false alarm of the plausibility checks)")
     if not o.axes_idle:
         problems.append(f"axes still in closed loop at the end: {o.axis_states}")
     if o.log_loss_s > 0.5:

@@ -12,6 +12,10 @@ sensor staleness        the IMU or an axis' encoder (each source      warn > sta
                         seen once) is silent                          hold > stale_hold_s,
                                                                       stop > stale_stop_s
 non-finite sample       an IMU / attitude / encoder value is NaN/inf  hold (that period)
+implausible CAN value   the CAN driver refused a decoded value that   warn; implausible_stop_count
+                        cannot be physical (drivers.odrive_axis.      within implausible_window_s:
+                        Plausibility: a jump beyond the axis'         stop
+                        limits, undefined heartbeat bits)
 stuck IMU               HIGHRES_IMU repeats bit-identical values for  stop
                         imu_stuck_s (a real IMU's noise never does)
 estimator               no usable estimate (none, invalid, stale,     hold
@@ -98,6 +102,11 @@ class FailsafeConfig:
         stale_warn_s, stale_hold_s, stale_stop_s: a sensor source (the IMU, each axis'
             encoder) silent this long requests warn / hold / controlled stop.
         imu_stuck_s: HIGHRES_IMU values bit-identical this long: controlled stop.
+        implausible_stop_count, implausible_window_s: this many CAN values refused as
+            implausible (a frame corrupted past the CRC: a buggy node) within this long request
+            a controlled stop; a single one warns. A bus that corrupts what the drives send
+            corrupts what they receive too, which the stack cannot see: the setpoints a drive
+            acts on are no longer the ones sent, so the stack stops while its IMU keeps it up.
         hold_max_s: the longest hold; then a controlled stop.
         axis_error_heartbeats: heartbeats in a row reporting a drive fault before Estop (a
             drive's error is latched and repeats with every heartbeat; a lone one is a
@@ -115,7 +124,9 @@ class FailsafeConfig:
             limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike).
         stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
-        stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this.
+        stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
+        stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
+            within this (it keeps balancing at that speed until it is, or until stop_max_s).
         stop_max_s: the longest controlled stop; then Estop.
         odrive_watchdog_timeout_s: the drives' own watchdog (ODrive ``axis.config.watchdog_timeout``
             with ``enable_watchdog = True``, set with odrivetool; the emulated nodes of the
@@ -129,6 +140,8 @@ class FailsafeConfig:
     stale_hold_s: float = 0.1
     stale_stop_s: float = 0.5
     imu_stuck_s: float = 0.1
+    implausible_stop_count: int = 1
+    implausible_window_s: float = 1.0
     hold_max_s: float = 1.0
     axis_error_heartbeats: int = 2
     clear_periods: int = 10
@@ -145,11 +158,12 @@ class FailsafeConfig:
     stop_release_rate_rad_s: float = 0.2
     stop_decel_rad_s2: float = 5.0
     stop_end_rear_rad_s: float = 8.0
+    stop_end_roll_deg: float = 10.0
     stop_max_s: float = 8.0
     odrive_watchdog_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for key in ("stale_warn_s", "stale_hold_s", "stale_stop_s", "imu_stuck_s", "hold_max_s",
+        for key in ("stale_warn_s", "stale_hold_s", "stale_stop_s", "imu_stuck_s", "implausible_window_s", "hold_max_s",
                     "stop_steer_time_constant_s", "stop_steer_rate_rad_s", "stop_release_rate_rad_s",
                     "stop_decel_rad_s2", "stop_max_s", "odrive_watchdog_timeout_s"):
             value = getattr(self, key)
@@ -163,10 +177,12 @@ class FailsafeConfig:
             raise FailsafeConfigError(f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
                                       f"{self.stale_warn_s!r}, {self.stale_hold_s!r}, {self.stale_stop_s!r}")
         for key in ("clear_periods", "deadline_miss_streak", "solver_failure_streak", "overrun_streak",
-                    "axis_error_heartbeats"):
+                    "axis_error_heartbeats", "implausible_stop_count"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
+        if not (isinstance(self.stop_end_roll_deg, (int, float)) and 0 < self.stop_end_roll_deg < 90):
+            raise FailsafeConfigError(f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}")
         if not 0 < self.roll_limit_deg < 90:
             raise FailsafeConfigError(f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}")
         for key in ("bus_voltage_warn_v", "min_bus_voltage_v"):
@@ -223,6 +239,10 @@ class Watchdogs:
         self._imu_values: tuple[float, ...] | None = None
         self._imu_same_since: int | None = None
         self._nonfinite: list[str] = []
+        self._implausible: list[tuple[int, str]] = []  # (time, detail) of refused CAN values in the window
+        self._implausible_new = False
+        #: CAN values refused as implausible during the run
+        self.implausible_count = 0
         self._axis_faults: dict[str, tuple[int, str]] = {}  # source -> (bad heartbeats in a row, last detail)
         self._bus_v: dict[str, float] = {}
         self._had_estimate = False
@@ -244,8 +264,11 @@ class Watchdogs:
         if self._first_ns is None:
             self._first_ns = t_ns
         self._nonfinite = []
+        self._implausible_new = False
         for msg in frame.messages:
             self._sample(msg)
+        window_ns = int(round(self.config.implausible_window_s * 1e9))
+        self._implausible = [(t, d) for t, d in self._implausible if t_ns - t <= window_ns]
         if estimate is not None and unusable is None and not all(math.isfinite(v) for v in estimate.x):
             unusable = "non-finite estimate"
         if unusable is None and estimate is not None:
@@ -291,6 +314,11 @@ class Watchdogs:
                 self._nonfinite.append(f"axis/{msg.axis} encoder")
                 return
             self._seen(f"axis/{msg.axis}", msg.t_ns)
+        elif isinstance(msg, SourceHealth) and msg.source == "can" and not msg.ok and msg.detail.startswith("implausible"):
+            # drivers.odrive_axis.Plausibility refused a decoded value (the message is not in the frame)
+            self._implausible.append((msg.t_ns, msg.detail))
+            self._implausible_new = True
+            self.implausible_count += 1
         elif isinstance(msg, SourceHealth) and msg.source.startswith("axis/"):
             # A silent heartbeat is the staleness watchdog's (the encoder stream shows it);
             # anything else not ok is a drive fault: error bits, error flags, left closed loop.
@@ -332,6 +360,14 @@ class Watchdogs:
             out.append(Request(Step.STOP, f"imu stuck: identical samples for "
                                           f"{(self.last_seen['imu'] - self._imu_same_since) / 1e9:.3f} s "
                                           f"(imu_stuck_s {cfg.imu_stuck_s:g} s)"))
+        if len(self._implausible) >= cfg.implausible_stop_count:
+            n = len(self._implausible)
+            out.append(Request(Step.STOP, f"{n} implausible CAN value{'s' if n > 1 else ''} within "
+                                          f"{cfg.implausible_window_s:g} s (implausible_stop_count "
+                                          f"{cfg.implausible_stop_count}: a node corrupts frames past the CRC, "
+                                          f"its setpoints may be too): {self._implausible[-1][1]}"))
+        elif self._implausible_new:
+            out.append(Request(Step.WARN, self._implausible[-1][1]))
         if self._nonfinite:
             out.append(Request(Step.HOLD, "non-finite sample from " + ", ".join(sorted(set(self._nonfinite)))))
         if self._estimate_problem is not None:
@@ -379,8 +415,10 @@ class ExitManoeuvre:
     zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped
     toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
     ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the
-    drives go idle and the wheels coast). What this does on the MuJoCo bike is in
-    docs/deploy.md.
+    drives go idle and the wheels coast) and, while it steers on a roll measurement, the
+    robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at that
+    speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is
+    in docs/deploy.md.
 
     Args:
         config: the ``[safety]`` keys.
@@ -395,6 +433,7 @@ class ExitManoeuvre:
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
         self.feedback_periods = 0  # periods steered on a roll measurement (the rest: open loop)
+        self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
     def command(self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None) -> MotorCommand:
         """The command for this period, given the newest measured steer (None/NaN: integrate our
@@ -406,10 +445,12 @@ class ExitManoeuvre:
         rate = 0.0
         if math.isfinite(self.steer_rad):
             if roll is not None and all(math.isfinite(v) for v in roll):
+                self.roll_rad = roll[0]
                 target = cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
                 limit, wanted = cfg.stop_steer_rate_rad_s, (target - self.steer_rad) / cfg.stop_steer_time_constant_s
                 self.feedback_periods += 1
             else:
+                self.roll_rad = math.nan
                 # Reach zero within this period at most, never faster than the release rate.
                 limit, wanted = cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt
             rate = max(-limit, min(limit, wanted))
@@ -423,8 +464,10 @@ class ExitManoeuvre:
 
     @property
     def done(self) -> bool:
-        """The rear wheel is commanded down to ``stop_end_rear_rad_s``."""
-        return abs(self.rear) <= self.config.stop_end_rear_rad_s
+        """The rear wheel is commanded down to ``stop_end_rear_rad_s`` and the roll it steers on (if
+        any) is within ``stop_end_roll_deg``."""
+        upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(self.config.stop_end_roll_deg)
+        return abs(self.rear) <= self.config.stop_end_rear_rad_s and upright
 
 
 @dataclass

@@ -296,8 +296,12 @@ class ControlLoop:
             roll = (seen.attitude.roll_rad, seen.attitude.roll_rate_rad_s)
         # else: an IMU that is stuck or silent; an estimate built on it is no better: open loop
         if ladder.manoeuvre is None:
-            # Ramp down from what the rear wheel was told last (else what it measures): no step.
-            rear = self._applied.rear_wheel_rad_s if self._applied is not None else seen.rear_rad_s
+            # Ramp down from what the rear wheel measures (else what it was told last): no step in
+            # what the wheel does. The last command can be far from it (an MPC fed corrupted
+            # values): a ramp from -2.6 rad/s with the wheel at -23 would be "done" at once.
+            rear = seen.rear_rad_s
+            if not math.isfinite(rear):
+                rear = self._applied.rear_wheel_rad_s if self._applied is not None else math.nan
             ladder.manoeuvre = ExitManoeuvre(ladder.config, self.period_ns / 1e9, steer, rear)
         return ladder.manoeuvre.command(t_ns, steer, roll)
 

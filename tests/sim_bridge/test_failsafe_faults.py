@@ -132,3 +132,22 @@ def test_killing_the_stack_lets_the_odrive_watchdog_stop_the_axes(sttw_processes
     first_command = min(t.first_ns for t in info.topics if t.topic == Topics.APPLIED)
     expected_end_ns = first_command + int((killed - released) * 1e9)
     assert expected_end_ns - info.end_ns <= 0.5e9, (expected_end_ns, info.end_ns)
+
+
+def test_corrupted_frames_are_refused_and_the_first_one_is_a_controlled_stop(tmp_path):
+    """5 % of CAN payloads with a byte flipped (both directions): the driver refuses what cannot be
+    physical, nothing of it reaches the estimate, and the ladder stops at the first refusal (the
+    whole row, to the end of the stop, is the slow parametrised case)."""
+    c = case("corruption")
+    outcome = run_case(c, duration_s=1.5, mcap_path=str(tmp_path / "c.mcap"))
+    assert outcome.counters["bike_frames_corrupted"] > 0 and outcome.counters["can_implausible_frames"] > 0
+    first = outcome.transitions[0]
+    assert first[2] == "controlled stop" and "implausible axis/" in first[3] and first[0] <= 1.0
+    assert not outcome.stop_reason.startswith("fell")
+    # every refusal is on /health in the log, with what was wrong and the bound it broke
+    refused = [m for _, m in read_messages(tmp_path / "c.mcap", ["/health"]) if m.source == "can"]
+    assert len(refused) == outcome.counters["can_implausible_frames"]
+    assert all("(plausible" in m.detail or "beyond" in m.detail or "firmware" in m.detail for m in refused)
+    # no refused value reached the estimate: the steer estimate stays inside the fork's range
+    estimates = [m for _, m in read_messages(tmp_path / "c.mcap", [Topics.ESTIMATE])]
+    assert max(abs(e.steer_rad) for e in estimates) < 0.8

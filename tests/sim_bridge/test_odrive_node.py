@@ -377,3 +377,21 @@ def test_our_driver_against_emulated_nodes_on_a_virtual_bus() -> None:
     finally:
         host_bus.shutdown()
         node_bus.shutdown()
+
+
+def test_a_setpoint_beyond_the_limits_is_clamped_by_the_cascade_as_the_firmware_does() -> None:
+    """A corrupted setpoint (a byte flipped past the CRC) is not refused: firmware 0.5.6's CAN Simple
+    callbacks store input_vel / input_torque as they come and Controller::update clamps vel_des to
+    vel_limit and the torque to the current limit. The emulation does the same, so a corrupted
+    setpoint drives the axis at its limits for one setpoint period (what the stack's controlled
+    stop on implausible values is for)."""
+    cfg = OdriveNodeConfig(watchdog_timeout_s=0.0, torque_constant=0.05, current_lim=4.0, vel_limit=10.0)
+    node = EmulatedOdrive(NODE, cfg)
+    arm(node, 0, ControlMode.VELOCITY_CONTROL)
+    node.receive(odrive.encode_set_input_vel(NODE, -2.8e7), 0)  # a flipped exponent byte
+    assert node.state().input_vel == pytest.approx(-2.8e7)  # taken as it came
+    # vel_des clamped to -vel_limit: vel_gain * (-10 - 9.9) = -3.3 Nm > the 0.2 Nm limit -> -0.2
+    assert node.torque_nm(0.0, 9.9, 1 * MS) == pytest.approx(-0.2)
+    assert node.torque_nm(0.0, -9.99, 2 * MS) == pytest.approx(cfg.vel_gain * -0.01, abs=1e-9)  # at the limit: ~0
+    node.receive(odrive.encode_set_input_vel(NODE, 0.0, torque_ff_nm=27.9), 3 * MS)
+    assert node.torque_nm(0.0, 0.0, 4 * MS) == pytest.approx(0.2)  # a wild torque feed-forward: the current limit

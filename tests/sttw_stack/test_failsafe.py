@@ -237,3 +237,48 @@ def test_sttw_run_refuses_a_bad_safety_key_with_one_line_and_exit_2(tmp_path, ca
     assert main(["run", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "[safety] roll_limit_deg: expected an angle in (0, 90) deg, got 120.0" in err
+
+
+def implausible(t_ns: int, detail: str = "implausible axis/steer encoder estimate: position jump +0.243 rad") -> SourceHealth:
+    """What drivers.odrive_axis.Plausibility emits in place of a refused frame."""
+    return SourceHealth(t_ns, "can", False, -1, 0, detail)
+
+
+def test_an_implausible_can_value_requests_a_controlled_stop():
+    feed = Feed()
+    feed.healthy(3)
+    t = feed.t_ns + 20 * MS
+    assert feed.period([imu(t, 0.3), encoder(t), implausible(t)], estimate(t)) == Step.STOP
+    assert "1 implausible CAN value within 1 s (implausible_stop_count 1: a node corrupts" in feed.moves[-1].cause
+    assert "position jump +0.243 rad" in feed.moves[-1].cause and feed.ladder.watchdogs.implausible_count == 1
+
+
+def test_implausible_values_below_the_count_warn_and_age_out_of_the_window():
+    feed = Feed(FailsafeConfig(implausible_stop_count=2, implausible_window_s=0.1, clear_periods=2))
+    feed.healthy(2)
+    t = feed.t_ns + 20 * MS
+    assert feed.period([imu(t, 0.3), encoder(t), implausible(t)], estimate(t)) == Step.WARN
+    feed.healthy(6)  # 120 ms later the first one is out of the 0.1 s window
+    assert feed.ladder.step == Step.NORMAL
+    t = feed.t_ns + 20 * MS
+    assert feed.period([imu(t, 0.4), encoder(t), implausible(t)], estimate(t)) == Step.WARN
+    t += 20 * MS
+    assert feed.period([imu(t, 0.5), encoder(t), implausible(t)], estimate(t)) == Step.STOP
+    assert feed.moves[-1].cause.startswith("2 implausible CAN values within 0.1 s")
+    assert feed.ladder.watchdogs.implausible_count == 3  # every one of the run
+
+
+def test_the_exit_manoeuvre_is_done_only_upright_while_it_steers_on_a_roll():
+    cfg = FailsafeConfig()  # stop_end_rear_rad_s 8, stop_end_roll_deg 10
+    m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-8.05)
+    m.command(0, 0.0, (math.radians(30.0), 0.0))
+    assert m.rear == -8.0 and not m.done  # slow enough, but 30 deg of lean: keep balancing at 8 rad/s
+    m.command(1, 0.0, (math.radians(9.0), 0.0))
+    assert m.done
+    blind = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-8.05)
+    blind.command(0, 0.0, None)
+    assert blind.done  # open loop there is no roll to wait for
+    with pytest.raises(FailsafeConfigError, match="stop_end_roll_deg"):
+        FailsafeConfig(stop_end_roll_deg=0.0)
+    with pytest.raises(FailsafeConfigError, match="implausible_stop_count"):
+        FailsafeConfig(implausible_stop_count=0)
