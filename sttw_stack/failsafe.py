@@ -44,8 +44,9 @@ The ladder (:class:`Step`):
   follows a balance law on the measured roll (steering into the lean, out of the drift's
   counter-steer, toward upright; open-loop release toward zero when the IMU is not
   trusted) and the rear wheel speed is ramped down at ``stop_decel_rad_s2``. Once it is
-  down to ``stop_end_rear_rad_s`` the run ends ("controlled stop complete", drives idle);
-  if that takes longer than ``stop_max_s``: Estop.
+  down to ``stop_end_rear_rad_s`` (and, steering on a roll, upright within
+  ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
+  takes longer than ``stop_max_s``: Estop.
 - **Estop** (latched): every axis gets Estop (``io.estop()``, or the safe stop where the
   back-end has none) and the run ends with the cause (the CLI exits non-zero).
 
