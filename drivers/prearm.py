@@ -18,7 +18,11 @@ one-line detail:
   "stand" -> the first two (the wheels are free on a stand); "drift" -> the held start
   drift's signs (:func:`drivers.check.drift_pose_checks`); "any" -> ``pose`` skipped;
 - the limits (:func:`limit_checks`, pure configuration): ``limits: steer angle``,
-  ``limits: steer rate``, ``limits: rear wheel``.
+  ``limits: steer rate``, ``limits: rear wheel``;
+- ``can: plausibility`` (:func:`plausibility_check`): no decoded value refused by the CAN
+  driver's plausibility checks during the window (on a bus with a CRC a refused value means a
+  broken node; in the run the first one asks for a controlled stop, so arming on such a bus
+  would only stop again).
 
 The estimator's own check (``estimator``) is added by the run layer (it owns the estimator).
 """
@@ -34,7 +38,7 @@ from sttw_stack.msgs import CanFrame, SourceHealth
 from drivers.check import Window, ask_bus_voltage, axis_checks, drift_pose_checks, imu_checks, listen, mean_or_nan
 from drivers.hardware_io import HardwareIO
 from drivers.odrive import CMD_MASK, Cmd
-from drivers.odrive_axis import AxisConfig
+from drivers.odrive_axis import IMPLAUSIBLE_SOURCE, AxisConfig
 
 #: How often a bus-voltage request is repeated to a node that has not answered (ns of the I/O clock).
 _REASK_NS = 100_000_000
@@ -86,7 +90,20 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
                          if c.name == "imu: gravity" else c for c in report.checks]
     pose_checks(report, hw, window, config, expected)
     limit_checks(report, hw.axis_configs, config)
+    plausibility_check(report, seen)
     return report
+
+
+def plausibility_check(report: CheckReport, messages: list[Any]) -> None:
+    """``can: plausibility``: fails when the window holds a CAN value refused as implausible
+    (:data:`drivers.odrive_axis.IMPLAUSIBLE_SOURCE` records), naming how many and the first one."""
+    refused = [m for m in messages if isinstance(m, SourceHealth) and m.source == IMPLAUSIBLE_SOURCE
+               and not m.ok and m.detail.startswith("implausible")]
+    if refused:
+        report.add("can: plausibility", False,
+                   f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: {refused[0].detail}")
+    else:
+        report.add("can: plausibility", True, "no decoded value refused")
 
 
 def _last_heartbeats(messages: list[Any]) -> list[Any]:

@@ -69,7 +69,7 @@ def test_every_prearm_check_passes_against_the_bike_held_in_its_drift(frames):
     names = [c.name for c in report.checks]
     for name in ("steer: heartbeat", "rear: state", "front: bus voltage", "imu: HIGHRES_IMU rate",
                  "imu: ATTITUDE rate", "pose: roll", "pose: steer", "limits: steer angle", "limits: steer rate",
-                 "limits: rear wheel", "estimator"):
+                 "limits: rear wheel", "can: plausibility", "estimator"):
         assert name in names
     # "auto" on the in-process bike means its held drift: the drift's signs were checked
     assert "counter-steer" in report.by_name("pose: steer").detail
@@ -87,8 +87,9 @@ def test_every_prearm_check_passes_against_the_bike_held_in_its_drift(frames):
     ({}, {"prearm_pose": "upright"}, {}, "pose: roll", "tilted"),
     ({"axes": {"steer": {"max_angle_rad": 1.0}}}, {}, {}, "limits: steer angle", "beyond the fork's range"),
     ({}, {}, {"u_min": [-6.0, -300.0], "u_max": [6.0, 300.0]}, "limits: rear wheel", "the drive would clip the plan"),
+    ({"faults": {"corrupt_percent": 20.0}}, {}, {}, "can: plausibility", "refused as implausible"),
 ], ids=["silent-node", "motor-error", "low-bus-voltage", "imu-dropout", "tilted", "steer-beyond-fork",
-        "mpc-beyond-drive"])
+        "mpc-beyond-drive", "corrupting-bus"])
 def test_each_fault_fails_its_own_prearm_check_with_its_reason(frames, io_keys, safety, controller, check, reason):
     config = _frames_config(io_keys, safety, controller)
     io, estimator = frames(config)
