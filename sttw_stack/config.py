@@ -8,6 +8,7 @@ Tables (every one optional; defaults are the paper's setup on the virtual bike):
     [estimator]   name = "truth" | ... (sttw_stack.run registry), friction_std_max, plus its keys
     [controller]  name = "mpc" | "full-run", model = "extended" | "paper", mu, enforce_deadline,
                   target_integral_time_s, full-run's drift_s, entry_speed_m_s, stop_request_at_s, entry_plan,
+                  exit_plan,
                   and every MPCConfig field (horizon, dt_s, q_diag, r_diag, solver, ...); the
                   interval, weights and bounds not given are scaled from [vehicle]
                   (sttw_stack.control.mpc.scaled_mpc_config; the paper's tuning for Table I)
@@ -220,6 +221,10 @@ class ControllerTable:
             MPC warm-started from a straight blend of the riding state into it) or "ocp" (a
             trajectory planned once per target and start by an OCP on the drift model, cached on
             disk, tracked by the MPC: sttw_stack.control.entry_plan; docs/full_run.md compares them).
+        exit_plan: full-run: the exit: "ramp" (the balance LQR with the yaw reference ramped to 0)
+            or "ocp" (the MPC tracks a plan from the drift equilibrium to the model's lowest-slip
+            state, solved before the run and cached, then hands over to the balance LQR when the
+            rear slip is at the plan's floor; docs/full_run.md compares them).
     """
 
     model: Literal["extended", "paper"] = "extended"
@@ -231,10 +236,13 @@ class ControllerTable:
     entry_speed_m_s: float | None = None
     stop_request_at_s: float | None = None
     entry_plan: Literal["ocp", "blend"] = "blend"
+    exit_plan: Literal["ocp", "ramp"] = "ramp"
 
     def __post_init__(self) -> None:
         if self.entry_plan not in ("ocp", "blend"):
             raise ConfigError(f"entry_plan: expected \"ocp\" or \"blend\", got {self.entry_plan!r}")
+        if self.exit_plan not in ("ocp", "ramp"):
+            raise ConfigError(f"exit_plan: expected \"ocp\" or \"ramp\", got {self.exit_plan!r}")
         if not (math.isfinite(self.drift_s) and self.drift_s > 0):
             raise ConfigError(f"drift_s: expected a positive number of seconds, got {self.drift_s!r}")
         if self.entry_speed_m_s is not None and not 0.8 <= self.entry_speed_m_s <= 4.0:

@@ -241,7 +241,7 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
                                    mu=config.controller.mu, target_integral_time_s=integral)
         survival = survival_check(config.vehicle, period_s)
         if config.controller.name == "full-run":
-            controller, survival = _full_run(config, controller, survival)
+            controller, survival = _full_run(config, controller, survival, announce)
         sink = MemorySink()
         sinks = [sink, *extra_sinks]
         stop = survival if estop is None else (lambda result: estop.stop_reason() or survival(result))
@@ -274,18 +274,22 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
 FULL_RUN_DONE = "full run done: stopped at rest, upright"
 
 
-def _full_run(config: RunConfig, mpc: MPCController, survival: Callable[[StepResult], str | None]):
+def _full_run(config: RunConfig, mpc: MPCController, survival: Callable[[StepResult], str | None],
+              announce: Callable[[str], None]):
     """``[controller] name = "full-run"``: the phase supervisor around the MPC, and a stop condition
-    that also ends the run once the supervisor has stopped (sttw_stack.control.supervisor)."""
+    that also ends the run once the supervisor has stopped (sttw_stack.control.supervisor). The
+    planned entry / exit (``entry_plan`` / ``exit_plan = "ocp"``) are solved (or loaded from the
+    cache) here, before the run, so no control step waits for ipopt."""
     from sttw_stack.control.supervisor import FullRunConfig, FullRunController
 
     ctl = config.controller
     supervisor = FullRunController(mpc, config.model_params, config.controller_mpc.dt_s,
                                    FullRunConfig(drift_s=ctl.drift_s, entry_speed_m_s=ctl.entry_speed_m_s,
                                                  stop_request_at_s=ctl.stop_request_at_s,
-                                                 entry_plan=ctl.entry_plan))
+                                                 entry_plan=ctl.entry_plan, exit_plan=ctl.exit_plan))
     if ctl.mu is not None:
         supervisor.set_mu(ctl.mu)
+    supervisor.prepare(announce)
 
     def stop(result: StepResult) -> str | None:
         return survival(result) or (FULL_RUN_DONE if supervisor.finished else None)

@@ -32,8 +32,14 @@ loop's log, and every period publishes a :class:`~sttw_stack.msgs.PhaseState`):
 ``exit``
     Back to upright riding: the balance controller with a yaw-rate reference ramped from the
     drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
-    exit began with (capped at the entry speed: the overspin stops, the rear tyre grips again). Ends (-> braking) when: the ramp is
-    done and |roll| < 5 deg and |yaw rate| < 0.1 rad/s, held for 0.5 s (or after 6 s).
+    exit began with (capped at the entry speed: the overspin stops, the rear tyre grips again)
+    (``exit_plan = "ramp"``). With ``"ocp"`` the MPC first tracks the planned exit
+    (:func:`~sttw_stack.control.entry_plan.plan_exit`: from the drift equilibrium to the model's
+    lowest-slip state, solved before the run by :meth:`FullRunController.prepare`, cached) and
+    hands over (an ``exit-handover`` event) to the balance controller riding straight when the
+    measured rear slip (the model's kinematics from the estimate) is at the plan's floor, the
+    plan is over, or by the entry/drift failsafe. Ends (-> braking) when: the ramp is done (no
+    ramp after a handover) and |roll| < 5 deg and |yaw rate| < 0.1 rad/s, held for 0.5 s (or after 6 s).
 ``braking``
     Balanced riding while the rear wheel's speed ramps down at ``brake_decel_m_s2``. Ends
     (-> stopped) when: speed below 0.05 m/s with |roll| < 5 deg.
@@ -47,12 +53,15 @@ rolls, on the paper's assumption (i)). Everything the conditions read is in the 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
-from sttw_stack.control.balance import BalanceController
-from sttw_stack.control.entry_plan import ENTRY_PLANS, EntryPlan, EntryPlanConfig, EntryPlanError, plan_entry
+from sttw_stack.control.balance import SPEED_GRID_M_S, BalanceController, turn_lean
+from sttw_stack.control.entry_plan import (ENTRY_PLANS, EXIT_PLANS, EntryPlan, EntryPlanConfig, EntryPlanError,
+                                           ExitPlan, ExitPlanConfig, plan_entry, plan_exit, rear_slip_speed)
 from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc import MODE_MPC
 from sttw_stack.control.output import ControllerOutput
@@ -87,6 +96,8 @@ class FullRunConfig:
     stop_request_at_s: float | None = None
     entry_plan: str = "blend"
     entry_plan_config: EntryPlanConfig | None = None  # None: EntryPlanConfig.from_mpc(the MPC's config)
+    exit_plan: str = "ramp"
+    exit_plan_config: ExitPlanConfig | None = None  # None: ExitPlanConfig.from_mpc(the MPC's config)
     launch_accel_m_s2: float = 1.0
     brake_decel_m_s2: float = 0.5
     pre_entry_yaw_fraction: float = 0.75
@@ -136,6 +147,8 @@ class FullRunController:
         self.config = config or FullRunConfig()
         if self.config.entry_plan not in ENTRY_PLANS:
             raise EntryPlanError(f"entry_plan: expected one of {', '.join(ENTRY_PLANS)}, got {self.config.entry_plan!r}")
+        if self.config.exit_plan not in EXIT_PLANS:
+            raise EntryPlanError(f"exit_plan: expected one of {', '.join(EXIT_PLANS)}, got {self.config.exit_plan!r}")
         self.balance = BalanceController(params, dt_s, steer_rate_max_rad_s=steer_rate_max_rad_s)
         steer, yaw = mpc.schedule(np.array([0.0]))
         self.target_steer_rad, self.target_yaw_rad_s = float(steer[0]), float(yaw[0])
@@ -148,6 +161,8 @@ class FullRunController:
         self.entry_speed_m_s = (self.config.entry_speed_m_s if self.config.entry_speed_m_s is not None
                                 else abs(target.front_wheel_rad_s) * r)
         self.mu: float | None = None
+        self._plans: dict[str, EntryPlan | None] = {}  # "entry" / "exit" -> the plan solved ahead
+        self._plan_errors: dict[str, str] = {}
         self.reset()
 
     # ------------------------------------------------------------------ protocol
@@ -172,15 +187,19 @@ class FullRunController:
         self.stopped_upright = False
         self._now_ns = 0
         self.entry_plan: EntryPlan | None = None  # the planned entry being tracked (entry_plan = "ocp")
+        self.exit_plan: ExitPlan | None = None  # the planned exit being tracked (exit_plan = "ocp")
+        self._exit_ramp_ns = 0  # the exit's yaw ramp starts here (the exit's start, or the plan's handover)
+        self._exit_handover_ns: int | None = None
 
     def set_mu(self, mu: float | None) -> None:
         """Assume friction ``mu`` (None: the vehicle's) in the MPC and in the pre-entry turn's grip limit."""
         self.mu = mu
         self.mpc.set_mu(mu)
+        self._plans = {}  # planned for another friction: plan again (prepare)
 
     def safe_command(self, t_ns: int) -> MotorCommand:
         """No estimate: in the MPC's phases its safe command; otherwise steer held, rear wheel at its ramp."""
-        if self.phase in ("entry", "drift"):
+        if self.phase in ("entry", "drift") or self._tracking_exit():
             return self.mpc.safe_command(t_ns)
         return MotorCommand(t_ns, 0.0, self._rear_cmd)
 
@@ -219,8 +238,10 @@ class FullRunController:
         speed = -estimate.front_wheel_rad_s * self.params.wheel_radius_m
         self._transition(estimate, t_ns, speed)
         stats = reference = None
-        if self.phase in ("entry", "drift"):
-            out = self.mpc.step(estimate, t_ns, self._planned_reference(t_ns) if self.phase == "entry" else None)
+        if self.phase in ("entry", "drift") or self._tracking_exit():
+            planned = (self._planned_reference(t_ns) if self.phase == "entry"
+                       else self._exit_reference(t_ns) if self.phase == "exit" else None)
+            out = self.mpc.step(estimate, t_ns, planned)
             command, stats, reference = out.command, out.stats, out.reference
             if self.phase == "entry":
                 f = self.figures
@@ -236,6 +257,9 @@ class FullRunController:
         else:
             command = MotorCommand(t_ns, self._balance_rate(estimate, speed, self._yaw_reference(t_ns, estimate)),
                                    self._rear_command(speed))
+        if self.phase == "exit":
+            self.figures["exit_peak_roll_deg"] = max(self.figures.get("exit_peak_roll_deg", 0.0),
+                                                     abs(math.degrees(estimate.roll_rad)))
         events, self._pending = tuple(self._pending), []
         phase_msg = PhaseState(t_ns, self.phase, (t_ns - self._phase_ns) / 1e9, speed)
         return ControllerOutput(command, stats, reference, events=events, messages=(phase_msg,))
@@ -260,7 +284,8 @@ class FullRunController:
                                            -YAW_TRIM_MAX_RAD_S, YAW_TRIM_MAX_RAD_S))
             return w_pre + self._yaw_trim
         if self.phase == "exit":
-            frac = max(0.0, 1.0 - (t_ns - self._phase_ns) / 1e9 / self.config.exit_ramp_s)
+            ramp_s = self._ramp_s()
+            frac = max(0.0, 1.0 - (t_ns - self._exit_ramp_ns) / 1e9 / ramp_s) if ramp_s > 0 else 0.0
             return self._exit_yaw * frac
         return 0.0
 
@@ -361,7 +386,10 @@ class FullRunController:
             elif in_phase_s >= cfg.drift_s:
                 self._start_exit(t_ns, yaw, speed, f"drift held for {cfg.drift_s:g} s")
         elif phase == "exit":
-            ramp_done = in_phase_s >= cfg.exit_ramp_s
+            if self._tracking_exit():
+                self._exit_handover_check(est, t_ns, in_phase_s, speed)
+                return  # the upright condition is the balance law's, after the handover
+            ramp_done = (t_ns - self._exit_ramp_ns) / 1e9 >= self._ramp_s()
             ok = ramp_done and abs(roll) < cfg.upright_roll_rad and abs(yaw) < cfg.upright_yaw_rad_s
             if self._held(ok, t_ns, cfg.upright_hold_s):
                 self.figures["exit_time_to_upright_s"] = in_phase_s
@@ -384,20 +412,14 @@ class FullRunController:
         """``entry_plan = "ocp"``: plan the entry from ``est`` (cached on disk), warm-start the MPC from
         it. False (and an event) when the OCP has no solution: the entry then runs as "blend"."""
         mpc = self.mpc.mpc
-        target = self.target if self.mu is None else ndesa(self.target_steer_rad, self.target_yaw_rad_s,
-                                                            self.params, mu=self.mu)
-        cfg = self.config.entry_plan_config or EntryPlanConfig.from_mpc(mpc.config)
-        try:
-            plan = plan_entry(self.params, target, est.x, cfg, mu=self.mu)
-        except EntryPlanError as exc:
-            self._pending.append(LoopEvent(t_ns, "entry-plan", f"{exc}; entering by the blend instead"))
+        plan = self._get_plan("entry", t_ns)
+        if plan is None:
             return False
         self.entry_plan = plan
         self.figures["entry_plan_solve_s"] = plan.solve_time_s
         self.figures["entry_plan_cached"] = float(plan.cached)
-        self._pending.append(LoopEvent(t_ns, "entry-plan", f"entry planned over {plan.duration_s:g} s "
-                                       f"({'from the cache' if plan.cached else f'solved in {plan.solve_time_s:.2f} s'}, "
-                                       f"key {plan.key})"))
+        self._pending.append(LoopEvent(t_ns, "entry-plan", f"entry planned over {plan.duration_s:g} s from the "
+                                       f"predicted pre-entry turn ({self._plan_origin(plan)}, key {plan.key})"))
         n, dt = mpc.config.horizon, mpc.config.dt_s
         x, u = plan.sample(np.arange(n + 1) * dt)
         mpc.set_warm_start(x, u[:n])
@@ -436,6 +458,153 @@ class FullRunController:
         self._exit_yaw = yaw
         self._exit_speed = min(max(speed, 0.0), self.entry_speed_m_s)
         self._go("exit", t_ns, why)
+        self._exit_ramp_ns = t_ns
+        self.exit_plan = None
+        self._exit_handover_ns: int | None = None
+        if self.config.exit_plan == "ocp":
+            plan = self._get_plan("exit", t_ns)
+            if plan is not None:
+                self.exit_plan = plan
+                mpc = self.mpc.mpc
+                n, dt = mpc.config.horizon, mpc.config.dt_s
+                x, u = plan.sample(np.arange(n + 1) * dt)
+                mpc.set_warm_start(x, u[:n])  # the MPC's last solve was the drift's: start it from the plan
+                self.figures["exit_plan_solve_s"] = plan.solve_time_s
+                self.figures["exit_plan_cached"] = float(plan.cached)
+
+    def _ramp_s(self) -> float:
+        """The exit's yaw ramp (s): ``exit_ramp_s`` from the drift; none after a planned exit's
+        handover, whose plan has already taken the drift's yaw rate out (the bike then yaws the
+        other way, ~-1 rad/s at -15 deg / 1.5 rad/s, and a ramp from there holds it in that turn:
+        measured 5-8 deg of roll overshoot and 0.3-0.9 s later upright, docs/full_run.md)."""
+        return 0.0 if self._exit_handover_ns is not None else self.config.exit_ramp_s
+
+    def _tracking_exit(self) -> bool:
+        """The exit tracks its plan with the MPC (exit_plan = "ocp", before the handover)."""
+        return self.phase == "exit" and self.exit_plan is not None and self._exit_handover_ns is None
+
+    def _measured_slip(self, est: StateEstimate) -> float:
+        """The rear contact's slip speed (m/s) by the drift model's kinematics from the estimate and
+        the rear wheel's measured speed (the last command where the estimator has none)."""
+        rear = est.rear_wheel_rad_s if math.isfinite(est.rear_wheel_rad_s) else self._rear_cmd
+        return rear_slip_speed(self.params, est.x, rear, self.mu)
+
+    def _exit_handover_check(self, est: StateEstimate, t_ns: int, in_phase_s: float, speed: float) -> None:
+        """Hand the planned exit over to the balance LQR when the measured rear slip is at the plan's
+        floor (the model's rear is then effectively rolling, the LQR's model), when the plan is over,
+        or by the entry/drift failsafe (roll, troubled MPC steps). The handover is an event."""
+        cfg, plan = self.config, self.exit_plan
+        slip = self._measured_slip(est)
+        band = self.exit_plan_margin * plan.slip_floor_m_s
+        recent = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
+        self._fallbacks = recent
+        if slip <= band:
+            why = f"rear slip {slip:.3f} m/s at the plan's floor (<= {band:.3f} m/s)"
+        elif in_phase_s >= plan.duration_s:
+            why = f"the plan's {plan.duration_s:g} s are over (rear slip {slip:.3f} m/s, floor {band:.3f} m/s)"
+        elif abs(est.roll_rad) > cfg.failsafe_roll_rad:
+            why = f"failsafe: |roll| {math.degrees(abs(est.roll_rad)):.1f} deg > {math.degrees(cfg.failsafe_roll_rad):.0f} deg"
+        elif len(recent) >= cfg.fallback_exit_count:
+            why = f"failsafe: {len(recent)} troubled MPC steps within {cfg.fallback_window_s:g} s"
+        else:
+            return
+        self._exit_handover_ns = t_ns
+        self._exit_ramp_ns = t_ns
+        self._exit_yaw = est.yaw_rate_rad_s
+        # Keep the rear wheel at the rear contact's rolling speed now (front speed x cos(steer)): a
+        # jump to another speed would make the rear slide again. Capped at the balance law's design range.
+        self._exit_speed = float(np.clip(speed * math.cos(est.steer_rad), 0.0, SPEED_GRID_M_S[-1]))
+        self.figures["exit_handover_s"] = in_phase_s
+        self.figures["exit_handover_slip_m_s"] = slip
+        self.figures["exit_handover_roll_deg"] = math.degrees(est.roll_rad)
+        self.figures["exit_handover_yaw_rate_rad_s"] = est.yaw_rate_rad_s
+        self._pending.append(LoopEvent(t_ns, "exit-handover", f"planned exit -> balance LQR after {in_phase_s:.2f} s: {why}"))
+
+    def _exit_reference(self, t_ns: int) -> Reference:
+        """The exit's MPC reference: the plan at t, t + dt, ... from the exit's start, its terminal
+        target the plan's state at the horizon's end (held after the plan's end)."""
+        plan = self.exit_plan
+        t = (t_ns - self._phase_ns) / 1e9
+        base = self.mpc.reference_at(t_ns)  # the schedule's revision and mu
+        n, dt = base.horizon, self.mpc.mpc.config.dt_s
+        x, u = plan.sample(t + np.arange(n + 1) * dt)
+        return replace(base, x_ref=x[:n], u_ref=u[:n], x_target=x[n], u_target=u[n])
+
+    def _get_plan(self, kind: str, t_ns: int) -> EntryPlan | None:
+        """The plan solved ahead by :meth:`prepare` (solved here, inside a step, only when prepare was
+        not called: an event says so). None when ipopt has no solution (an event: blend / ramp then)."""
+        if kind not in self._plans:
+            self._pending.append(LoopEvent(t_ns, f"{kind}-plan", f"the {kind} plan was not prepared before the run: "
+                                           "solving it inside this control step (call FullRunController.prepare)"))
+            self.prepare(only=kind)
+        plan = self._plans.get(kind)
+        if plan is None:
+            self._pending.append(LoopEvent(t_ns, f"{kind}-plan", f"{self._plan_errors.get(kind, 'no plan')}; "
+                                           f"{'entering by the blend' if kind == 'entry' else 'exiting by the ramp'} instead"))
+        elif kind == "exit":
+            self._pending.append(LoopEvent(t_ns, "exit-plan", f"exit planned over {plan.duration_s:g} s, handover "
+                                           f"planned at {plan.handover_s:.2f} s ({self._plan_origin(plan)}, key {plan.key})"))
+        return plan
+
+    @staticmethod
+    def _plan_origin(plan: EntryPlan) -> str:
+        return "from the cache" if plan.cached else f"solved in {plan.solve_time_s:.2f} s before the run"
+
+    def predicted_entry_state(self) -> np.ndarray:
+        """The state the entry is planned from (5,): the steady rolling pre-entry turn at the entry
+        speed and W_pre (:func:`~sttw_stack.control.balance.turn_lean`), known before the run. The
+        MPC tracks the plan from the measured state, which differs by the balance law's tracking error."""
+        v, w = self.entry_speed_m_s, self._pre_entry_yaw()
+        roll, steer = turn_lean(self.params, v, w)
+        delta_f = math.atan(math.tan(steer) * math.cos(self.params.caster_rad) / math.cos(roll))
+        return np.array([steer, roll, 0.0, w, -v / (self.params.wheel_radius_m * math.cos(delta_f))])
+
+    def _target_at_mu(self):
+        return self.target if self.mu is None else ndesa(self.target_steer_rad, self.target_yaw_rad_s,
+                                                           self.params, mu=self.mu)
+
+    def prepare(self, announce: Callable[[str], None] | None = None, *, only: str | None = None) -> dict[str, float]:
+        """Solve (or load from the disk cache) every plan this run will track, before the run, so
+        that no control step waits for ipopt: the entry plan (``entry_plan = "ocp"``, from
+        :meth:`predicted_entry_state` to the target equilibrium) and the exit plan (``exit_plan =
+        "ocp"``, from the target equilibrium). ``announce(text)`` hears about each before it starts
+        (a cold exit solve takes 10-60 s). Call after :meth:`set_mu`. Returns kind -> wall time (s)
+        of getting the plan (a cache load: milliseconds). A plan ipopt cannot solve is kept as
+        None with its reason: the run then enters by the blend / exits by the ramp (an event says so)."""
+        mpc_config = self.mpc.mpc.config
+        target = self._target_at_mu()
+        wanted = {"entry": self.config.entry_plan == "ocp", "exit": self.config.exit_plan == "ocp"}
+        times: dict[str, float] = {}
+        for kind, want in wanted.items():
+            if not want or (only is not None and kind != only):
+                continue
+            if announce is not None:
+                announce(f"planning the {kind} (an OCP on the drift model with ipopt: "
+                         f"{'seconds to a minute' if kind == 'exit' else 'about a second'} the first time, then cached)")
+            t0 = time.perf_counter()
+            try:
+                if kind == "entry":
+                    cfg = self.config.entry_plan_config or EntryPlanConfig.from_mpc(mpc_config)
+                    plan = plan_entry(self.params, target, self.predicted_entry_state(), cfg, mu=self.mu)
+                else:
+                    cfg = self.config.exit_plan_config or ExitPlanConfig.from_mpc(mpc_config)
+                    plan = plan_exit(self.params, target, cfg, mu=self.mu)
+            except EntryPlanError as exc:
+                plan = None
+                self._plan_errors[kind] = str(exc)
+            self._plans[kind] = plan
+            times[kind] = time.perf_counter() - t0
+            self.figures[f"{kind}_plan_prepare_s"] = times[kind]
+        return times
+
+    def prepared_plan(self, kind: str) -> EntryPlan | None:
+        """The plan :meth:`prepare` got for ``kind`` ("entry" or "exit"; None: not prepared, or unsolvable)."""
+        return self._plans.get(kind)
+
+    @property
+    def exit_plan_margin(self) -> float:
+        cfg = self.config.exit_plan_config or ExitPlanConfig()
+        return cfg.handover_margin
 
     def _reference_roll(self) -> float:
         ref = self.mpc.last_reference  # its target: a planned entry's stage 0 is on the way there
@@ -447,7 +616,11 @@ class FullRunController:
         ``stopped``: at rest, upright) and ``full_run`` figures: time from rest to a held drift, the
         entry's peak |roll| and |steer| (deg), the MPC's solve times during the entry (ms, wall clock),
         the entry plan's (``entry_plan``: "ocp" or "blend"; with a plan ``entry_plan_solve_s``, its
-        OCP's wall time, 0 from the cache, and ``entry_plan_cached``), the exit's time to upright (s) and its end roll (deg)."""
+        OCP's wall time, 0 from the cache, and ``entry_plan_cached``), the exit's time to upright (s) and its end roll (deg),
+        its peak |roll| (deg) and what it tracked (``exit_plan``: "ocp" or "ramp"; with a plan
+        ``exit_plan_solve_s`` / ``exit_plan_cached``, the handover's time in the exit ``exit_handover_s``,
+        the measured slip, roll and yaw rate then); ``<kind>_plan_prepare_s``: the wall time
+        :meth:`prepare` took to get each plan before the run (a cache load: milliseconds)."""
         start = self._start_ns or 0
         phases = {name: (ns - start) / 1e9 for name, ns in sorted(self.phase_starts_ns.items(), key=lambda kv: kv[1])}
         figures = dict(self.figures)
@@ -459,5 +632,7 @@ class FullRunController:
             figures["entry_solve_ms_max"] = max(self._entry_solve_s) * 1e3
         figures["entry_speed_m_s"] = self.entry_speed_m_s
         figures["entry_plan"] = "ocp" if self.entry_plan is not None else "blend"  # what the entry tracked
+        if "exit" in phases:
+            figures["exit_plan"] = "ocp" if self.exit_plan is not None else "ramp"  # what the exit tracked
         figures["pre_entry_yaw_rate_rad_s"] = self._pre_entry_yaw()
         return {"phases": phases, "stopped": self.stopped_upright and self.phase == "stopped", "full_run": figures}

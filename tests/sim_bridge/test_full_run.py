@@ -279,3 +279,33 @@ def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_sto
     assert len(plans) == 1 and "entry planned over 0.8 s" in plans[0].detail
     # the drift is reached within the entry timeout, and the planned entry is no slower than 2 s
     assert f["entry_duration_s"] < 2.0
+
+
+@pytest.mark.slow
+def test_a_full_run_with_the_planned_exit_hands_over_at_the_slip_floor_and_stops_upright():
+    # [controller] exit_plan = "ocp": the exit's MPC tracks the plan from the drift equilibrium to the
+    # model's lowest-slip state (solved before the run, sttw_stack.control.entry_plan.plan_exit), then
+    # hands over to the balance LQR when the rear slip is at the plan's floor.
+    from sttw_stack.run import run
+
+    out = run(load_config("full-run").with_overrides(controller__exit_plan="ocp", controller__drift_s=6.0))
+    s = out.summary
+    _check_full_run(s, 1.5)
+    f = s["full_run"]
+    assert f["exit_plan"] == "ocp"
+    events = out.sink.messages(Topics.EVENT)
+    plans = [e.detail for e in events if e.kind == "exit-plan"]
+    assert len(plans) == 1 and "not prepared" not in plans[0]
+    assert "from the cache" in plans[0] or "before the run" in plans[0]
+    # the handover is an event, at the floor (on the uniform floor the slip gets there, not a failsafe)
+    handovers = [e.detail for e in events if e.kind == "exit-handover"]
+    assert len(handovers) == 1 and "at the plan's floor" in handovers[0]
+    assert 0.0 < f["exit_handover_s"] < 1.2 and f["exit_handover_slip_m_s"] <= 0.055
+    # the exit criterion: |roll| < 5 deg at the end of the exit, and it stops upright
+    truths = out.sink.messages(Topics.TRUTH)
+    t_braking = truths[0].t_ns + s["phases"]["braking"] * 1e9
+    at_end_of_exit = min(truths, key=lambda t: abs(t.t_ns - t_braking))
+    assert abs(at_end_of_exit.roll_rad) < math.radians(5.0)
+    assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
+    # measured: upright 1.16 s after the exit began (the ramp exit: 2.10 s, docs/full_run.md)
+    assert f["exit_time_to_upright_s"] < 2.0

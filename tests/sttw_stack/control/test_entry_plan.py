@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -107,3 +108,138 @@ def test_a_cli_config_with_a_bad_entry_plan_exits_2_with_one_line(tmp_path, caps
     assert main(["sim", "--scenario", str(path), "--json"]) == 2
     err = capsys.readouterr().err.strip()
     assert "entry_plan" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+# ---------------------------------------------------------------- the exit plan
+#: The drift the exit is planned from in these tests: -10 deg / 1.2 rad/s (its cold solve is the
+#: shorter of the two shipped targets', ~11 s on the loaded machine, so once per module).
+EXIT_TARGET = (math.radians(-10.0), 1.2)
+
+
+@pytest.fixture(scope="module")
+def exit_cache(tmp_path_factory):
+    """A module-wide plan directory holding the exit plan at EXIT_TARGET, solved once (a real ipopt
+    solve). Only the plans' directory moves (not $STTW_CACHE_DIR: the MPC's compiled solver stays warm)."""
+    from sim_bridge.scenarios import scenario_config
+
+    # the vehicle and settings the full run's supervisor plans with (the "extended" model, the MPC's bounds)
+    run_config = scenario_config("full-run", steer_rad=EXIT_TARGET[0], yaw_rate_rad_s=EXIT_TARGET[1])
+    params, cfg = run_config.model_params, ep.ExitPlanConfig.from_mpc(run_config.controller_mpc)
+    path = tmp_path_factory.mktemp("entry_plans")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ep, "plan_cache_dir", lambda: path)
+        eq = ndesa(*EXIT_TARGET, params)
+        plan = ep.plan_exit(params, eq, cfg)
+    return path, params, cfg, eq, plan
+
+
+def test_the_exit_plan_goes_from_the_drift_to_the_slip_floor_upright_on_the_models_dynamics(exit_cache):
+    _, params, cfg, eq, plan = exit_cache
+    assert not plan.cached and plan.solve_time_s > 0
+    assert plan.x.shape == (cfg.steps + 1, 5) and plan.u.shape == (cfg.steps, 2)
+    np.testing.assert_allclose(plan.x[0], np.asarray(eq.state), atol=1e-9)  # it starts in the drift
+    # the drift slides at ~0.9 m/s; the plan gets down to its floor (never below it: a constraint)
+    slip_eq = ep.rear_slip_speed(params, eq.state, eq.input[1])
+    assert slip_eq > 0.5
+    assert np.all(plan.slip_m_s >= cfg.slip_floor_m_s * (1 - 1e-4))
+    assert plan.slip_m_s[-1] == pytest.approx(cfg.slip_floor_m_s, rel=0.05)
+    # the handover is the first stage at the floor, within the plan, and the plan ends upright
+    k = int(round(plan.handover_s / cfg.dt_s))
+    assert 0 < plan.handover_s < plan.duration_s and plan.slip_m_s[k] <= cfg.handover_margin * cfg.slip_floor_m_s
+    assert np.all(plan.slip_m_s[:k] > cfg.handover_margin * cfg.slip_floor_m_s)
+    assert abs(math.degrees(plan.x[-1, 1])) < 1.0 and abs(plan.x[-1, 2]) < 0.1
+    # a trajectory of the model within the MPC's bounds: every interval's RK4 step from the planned
+    # state and input lands on the next planned state (the shooting defects, to ipopt's constraint
+    # tolerance 1e-4; an open-loop rollout of all 30 drifts further: the exit is solved to tol 1e-6)
+    F, p = rk4_function(cfg.dt_s, 1), param_vector(params)
+    for j in range(cfg.steps):
+        np.testing.assert_allclose(np.asarray(F(plan.x[j], plan.u[j], p)).ravel(), plan.x[j + 1], atol=1e-4)
+    assert np.all(plan.u >= np.array(cfg.u_min) - 1e-7) and np.all(plan.u <= np.array(cfg.u_max) + 1e-7)
+    # after its end the plan holds its last state (the MPC's terminal target)
+    xs, us = plan.sample(np.array([plan.duration_s + 0.5]))
+    np.testing.assert_allclose(xs[0], plan.x[-1])
+
+
+def test_the_exit_plan_is_solved_once_then_loaded_and_a_changed_parameter_plans_again(exit_cache, monkeypatch):
+    path, params, cfg, eq, first = exit_cache
+    monkeypatch.setattr(ep, "plan_cache_dir", lambda: path)
+    assert len(list(path.glob("exit_*.npz"))) == 1
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved although the plan is cached")
+
+    monkeypatch.setattr(ep, "_solve_exit", no_solve)
+    again = ep.plan_exit(params, eq, cfg)
+    assert again.cached and again.solve_time_s == 0.0 and again.key == first.key
+    np.testing.assert_array_equal(again.x, first.x)
+    np.testing.assert_array_equal(again.slip_m_s, first.slip_m_s)
+    assert again.handover_s == first.handover_s
+    # another friction, vehicle, target or setting is another key: it plans again
+    heavier = dataclasses.replace(params, mass_kg=params.mass_kg * 1.1)
+    other_target = ndesa(math.radians(-15.0), 1.5, params)
+    keys = {ep.exit_plan_key(params, eq, cfg, mu=0.25), ep.exit_plan_key(heavier, eq, cfg),
+            ep.exit_plan_key(params, other_target, cfg),
+            ep.exit_plan_key(params, eq, dataclasses.replace(cfg, slip_floor_m_s=0.08))}
+    assert first.key == ep.exit_plan_key(params, eq, cfg) and first.key not in keys and len(keys) == 4
+    for args, kwargs in (((heavier, eq, cfg), {}), ((params, eq, cfg), {"mu": 0.25})):
+        with pytest.raises(AssertionError, match="solved although"):
+            ep.plan_exit(*args, **kwargs)
+    # the entry's and the exit's keys never collide
+    assert ep.plan_key(params, eq, np.asarray(eq.state), ep.EntryPlanConfig()) != first.key
+
+
+def test_bad_exit_settings_and_the_exit_plan_key_are_one_line_errors():
+    with pytest.raises(ep.EntryPlanError, match="exit plan slip_floor_m_s: expected a slip speed"):
+        ep.ExitPlanConfig(slip_floor_m_s=0.0)
+    with pytest.raises(ep.EntryPlanError, match="exit plan roll_weight: expected a weight >= 0"):
+        ep.ExitPlanConfig(roll_weight=-1.0)
+    with pytest.raises(ep.EntryPlanError, match="exit plan horizon_s: expected a whole number of dt_s"):
+        ep.ExitPlanConfig(horizon_s=1.21)
+    with pytest.raises(ConfigError, match='exit_plan: expected "ocp" or "ramp", got \'lqr\'') as info:
+        load_config("full-run").with_overrides(controller__exit_plan="lqr")
+    assert "\n" not in str(info.value)
+
+
+def test_a_cli_config_with_a_bad_exit_plan_exits_2_with_one_line(tmp_path, capsys):
+    from pathlib import Path
+
+    import sttw_stack
+    from sttw_stack.cli import main
+
+    base = Path(sttw_stack.__file__).parent / "configs" / "full-run.toml"
+    path = tmp_path / "bad.toml"
+    path.write_text(base.read_text().replace("drift_s = 10.0", 'drift_s = 10.0\nexit_plan = "smooth"', 1))
+    assert main(["sim", "--scenario", str(path), "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "exit_plan" in err and "smooth" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_the_run_prepares_the_exit_plan_before_the_first_control_step(exit_cache, monkeypatch):
+    # build_run solves (here: loads) the plan, so the exit never calls ipopt inside a control step
+    from sim_bridge.scenarios import scenario_config
+    from sttw_stack.control import supervisor as sup
+    from sttw_stack.run import build_run
+
+    path, _, _, _, first = exit_cache
+    monkeypatch.setattr(ep, "plan_cache_dir", lambda: path)
+    said: list[str] = []
+    config = scenario_config("full-run", steer_rad=EXIT_TARGET[0], yaw_rate_rad_s=EXIT_TARGET[1])
+    parts = build_run(config.with_overrides(controller__exit_plan="ocp"), said.append, confirm_arm=lambda: True)
+    try:
+        supervisor = parts.controller
+        assert any("planning the exit" in s for s in said)
+        plan = supervisor.prepared_plan("exit")
+        assert plan is not None and plan.cached and plan.key == first.key
+        assert supervisor.figures["exit_plan_prepare_s"] < 1.0  # a cache load (ms), not a solve (s)
+
+        def solve(*args, **kwargs):
+            raise AssertionError("solved inside a control step")
+
+        # from here nothing may solve: the exit's start (a step's transition) takes the prepared plan
+        monkeypatch.setattr(sup, "plan_exit", solve)
+        supervisor._start_exit(10**9, 1.2, 2.3, "test")
+        assert supervisor.exit_plan is plan and supervisor.phase == "exit"
+        details = [e.detail for e in supervisor._pending if e.kind == "exit-plan"]
+        assert len(details) == 1 and "from the cache" in details[0]
+    finally:
+        parts.close()
