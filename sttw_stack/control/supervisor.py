@@ -78,6 +78,9 @@ STOPPED_LINGER_S = 0.5
 #: turn (from the linear rolling model) yaws ~30 % slower on the MuJoCo bike; the trim removes that.
 YAW_TRIM_TIME_S = 1.0
 YAW_TRIM_MAX_RAD_S = 0.6
+#: The pre-entry yaw band's floor (rad/s): 10 % of W_pre is 0.1 rad/s in the shipped turns, and
+#: nothing when the entry starts from straight riding (``pre_entry_yaw_fraction = 0``).
+PRE_ENTRY_YAW_BAND_MIN_RAD_S = 0.02
 #: Steer held straight (below the balance speed, when stopped): steer rate = -steer / this (s).
 STEER_HOLD_TIME_S = 0.1
 
@@ -112,7 +115,7 @@ class FullRunConfig:
     fallback_exit_count: int = 2
     fallback_window_s: float = 0.5
     failsafe_roll_rad: float = math.radians(40.0)
-    exit_ramp_s: float = 1.5
+    exit_ramp_s: float = 0.5  # 1.5 s until the planned exit was measured against it: docs/full_run.md
     exit_timeout_s: float = 6.0
     upright_roll_rad: float = math.radians(5.0)
     upright_yaw_rad_s: float = 0.1
@@ -342,7 +345,8 @@ class FullRunController:
             # front speed itself at the band's edge, so encoder noise (--io frames) never held it.
             rolling = speed * math.cos(est.steer_rad)
             ok = (abs(rolling - self.entry_speed_m_s) <= cfg.speed_tol * self.entry_speed_m_s
-                  and abs(yaw - w_pre) <= cfg.pre_entry_yaw_tol * abs(w_pre))
+                  # (at least PRE_ENTRY_YAW_BAND_MIN: an entry from straight riding, W_pre = 0)
+                  and abs(yaw - w_pre) <= max(cfg.pre_entry_yaw_tol * abs(w_pre), PRE_ENTRY_YAW_BAND_MIN_RAD_S))
             if self._held(ok, t_ns, cfg.settle_s):
                 self.mpc.reset()
                 self.mpc.start_ns = t_ns

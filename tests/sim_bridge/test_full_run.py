@@ -307,5 +307,5 @@ def test_a_full_run_with_the_planned_exit_hands_over_at_the_slip_floor_and_stops
     at_end_of_exit = min(truths, key=lambda t: abs(t.t_ns - t_braking))
     assert abs(at_end_of_exit.roll_rad) < math.radians(5.0)
     assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
-    # measured: upright 1.16 s after the exit began (the ramp exit: 2.10 s, docs/full_run.md)
+    # measured: upright 1.16 s after the exit began (the 0.5 s ramp exit: 1.12 s, the 1.5 s ramp's 2.10 s)
     assert f["exit_time_to_upright_s"] < 2.0
