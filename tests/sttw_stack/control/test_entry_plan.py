@@ -1,4 +1,4 @@
-"""The entry OCP (sttw_stack.control.entry_plan): reaches the equilibrium, respects the bounds, is cached."""
+"""The entry and exit OCPs (sttw_stack.control.entry_plan): reach their end points, respect the bounds, are cached."""
 
 from __future__ import annotations
 
