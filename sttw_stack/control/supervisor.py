@@ -479,8 +479,8 @@ class FullRunController:
     def _ramp_s(self) -> float:
         """The exit's yaw ramp (s): ``exit_ramp_s`` from the drift; none after a planned exit's
         handover, whose plan has already taken the drift's yaw rate out (the bike then yaws the
-        other way, ~-1 rad/s at -15 deg / 1.5 rad/s, and a ramp from there holds it in that turn:
-        measured 5-8 deg of roll overshoot and 0.3-0.9 s later upright, docs/full_run.md)."""
+        other way, ~-0.9 rad/s at -15 deg / 1.5 rad/s, and a ramp from there holds it in that turn:
+        measured with 0.3-1.5 s ramps, 4.6-7.7 deg of roll overshoot and upright 0.2-1.2 s later)."""
         return 0.0 if self._exit_handover_ns is not None else self.config.exit_ramp_s
 
     def _tracking_exit(self) -> bool:
