@@ -225,9 +225,10 @@ class EmulatedFlightController:
             values = self._last_imu_values
         else:
             dt_s = 0.0 if self._last_imu_ns is None else (t_ns - self._last_imu_ns) * 1e-9
-            gyro, accel = self._noise.apply((imu.gyro_x_rad_s, imu.gyro_y_rad_s, imu.gyro_z_rad_s),
-                                            (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2), dt_s)
-            values = (*accel.tolist(), *gyro.tolist())
+            gx, gy, gz, ax, ay, az = self._noise.apply_values(
+                (imu.gyro_x_rad_s, imu.gyro_y_rad_s, imu.gyro_z_rad_s),
+                (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2), dt_s)
+            values = (ax, ay, az, gx, gy, gz)
         self._last_imu_ns = t_ns
         self._last_imu_values = values
         ax, ay, az, gx, gy, gz = values

@@ -99,6 +99,16 @@ def local_to_frd(vec: Sequence[float]) -> np.ndarray:
     return np.asarray(vec, dtype=float) * _FLIP_YZ
 
 
+_FLIP_YZ_VALUES = tuple(_FLIP_YZ.tolist())
+
+
+def local_to_frd_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`local_to_frd` of one vector given and returned as three floats: the same products, bit
+    for bit, without numpy's per-call cost (for readers that run at a sensor's rate)."""
+    fx, fy, fz = _FLIP_YZ_VALUES
+    return x * fx, y * fy, z * fz
+
+
 def attitude_zxy(rot: np.ndarray) -> tuple[float, float, float]:
     """(yaw, roll, pitch) in MuJoCo signs (rad) from the frame's rotation R = Rz(yaw) Rx(roll) Ry(pitch).
 

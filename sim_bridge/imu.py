@@ -33,7 +33,7 @@ import numpy as np
 from sttw_stack.msgs import AttitudeSample, ImuSample
 
 from sim_bridge.floors import Floor
-from sim_bridge.frames import local_to_frd, paper_attitude
+from sim_bridge.frames import local_to_frd_xyz, paper_attitude
 from sim_bridge.indices import RobotIndex
 from sim_bridge.mjcf import SimOptions
 from sim_bridge.tyre import RearTyre
@@ -107,8 +107,8 @@ class ImuReader:
         """
         sensors = self._evaluate()
         i, a = self.index.gyro_adr, self.index.accel_adr
-        gx, gy, gz = local_to_frd(sensors[i : i + 3]).tolist()
-        ax, ay, az = local_to_frd(sensors[a : a + 3]).tolist()
+        gx, gy, gz = local_to_frd_xyz(*sensors[i : i + 3].tolist())
+        ax, ay, az = local_to_frd_xyz(*sensors[a : a + 3].tolist())
         return ImuSample(t_ns, t_ns, device_id, gx, gy, gz, ax, ay, az)
 
     def attitude(self, t_ns: int, device_id: int = 1) -> AttitudeSample:
@@ -127,5 +127,5 @@ class ImuReader:
         roll, pitch, yaw = paper_attitude(d.xmat[index.frame].reshape(3, 3))
         root = index.vadr["root"]
         # The free joint's angular velocity is in the frame's local axes = the site's.
-        p, q, r = local_to_frd(d.qvel[root + 3 : root + 6]).tolist()
+        p, q, r = local_to_frd_xyz(*d.qvel[root + 3 : root + 6].tolist())
         return AttitudeSample(t_ns, t_ns, device_id, roll, pitch, yaw, p, q, r)

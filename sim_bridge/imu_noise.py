@@ -133,6 +133,7 @@ class ImuNoise:
         self.gyro_bias_rad_s = self._rng.uniform(-1.0, 1.0, 3) * table.gyro_initial_bias_rad_s
         self.accel_bias_m_s2 = self._rng.uniform(-1.0, 1.0, 3) * table.accel_initial_bias_m_s2
         self._sigma = np.array([table.gyro_sigma_rad_s] * 3 + [table.accel_sigma_m_s2] * 3)
+        self._sigma_values = tuple(self._sigma.tolist())
         self._attitude_rng = np.random.default_rng([seed, 1])
         #: ATTITUDE's wandering roll and pitch error now (rad), stationary from the start
         self.attitude_wander_rad = self._attitude_rng.standard_normal(2) * table.attitude_wander_std_rad
@@ -149,13 +150,26 @@ class ImuNoise:
 
         ``dt_s`` drives the bias random walk (0 for the first sample).
         """
+        values = self.apply_values(gyro_rad_s, accel_m_s2, dt_s)
+        return np.array(values[:3]), np.array(values[3:])
+
+    def apply_values(self, gyro_rad_s: Any, accel_m_s2: Any, dt_s: float) -> tuple[float, ...]:
+        """:meth:`apply` as six floats (gyro x, y, z rad/s, then accel x, y, z m/s^2), the same
+        numbers bit for bit: measured = (ideal + bias) + white noise, each in float64, from
+        the same draws. Python floats, because for 3-vectors numpy's call overhead is most of
+        the cost and this runs at the IMU's rate (500 Hz).
+        """
         walk = self.table.gyro_bias_random_walk_rad_s2_sqrt_hz
         if walk > 0.0 and dt_s > 0.0:
             self.gyro_bias_rad_s = self.gyro_bias_rad_s + self._rng.standard_normal(3) * (walk * math.sqrt(dt_s))
-        n = self._rng.standard_normal(6) * self._sigma
-        gyro = np.asarray(gyro_rad_s, dtype=float) + self.gyro_bias_rad_s + n[:3]
-        accel = np.asarray(accel_m_s2, dtype=float) + self.accel_bias_m_s2 + n[3:]
-        return gyro, accel
+        d = self._rng.standard_normal(6).tolist()
+        s = self._sigma_values
+        gx, gy, gz = (float(v) for v in gyro_rad_s)
+        ax, ay, az = (float(v) for v in accel_m_s2)
+        bgx, bgy, bgz = self.gyro_bias_rad_s.tolist()
+        bax, bay, baz = self.accel_bias_m_s2.tolist()
+        return ((gx + bgx) + d[0] * s[0], (gy + bgy) + d[1] * s[1], (gz + bgz) + d[2] * s[2],
+                (ax + bax) + d[3] * s[3], (ay + bay) + d[4] * s[4], (az + baz) + d[5] * s[5])
 
     def apply_attitude(self, roll_pitch_rad: Any, rates_rad_s: Any, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """ATTITUDE's (roll, pitch) and (roll, pitch, yaw) body rates of ideal ones, ``dt_s`` seconds

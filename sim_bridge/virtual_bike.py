@@ -59,10 +59,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import queue
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import can
+import can.interfaces.virtual
 import numpy as np
 
 from drivers import odrive
@@ -275,6 +277,10 @@ class VirtualBike:
     def __init__(self, options: VirtualBikeOptions, bus: can.BusABC, transport: Any) -> None:
         self.options = options
         self.bus = bus
+        #: python-can's ``virtual`` bus keeps its received frames in ``bus.queue`` (a queue.Queue):
+        #: where it does, an empty queue is seen without a ``recv`` call (~3 us each, every physics step)
+        pending = getattr(bus, "queue", None) if isinstance(bus, can.interfaces.virtual.VirtualBus) else None
+        self._bus_queue: queue.Queue | None = pending if isinstance(pending, queue.Queue) else None
         self._transport = _Transport(transport)
         lim = options.limits
         self.plant = Plant(options.params, options.floor, seed=options.seed, timestep_s=0.001,
@@ -583,7 +589,8 @@ class VirtualBike:
         for msg in self._tx.due(t):
             self.bus.send(msg)
             self.frames_sent += 1
-        self._sample_imu(t)
+        if t >= self._next_sample_ns:  # (every other physics step at the default 500 Hz)
+            self._sample_imu(t)
         self.fc.exchange(self._transport, t)
 
     def mark_period(self, index: int) -> None:
@@ -599,7 +606,8 @@ class VirtualBike:
 
     def _receive_can(self, t: int) -> None:
         bus = self.bus
-        while True:
+        # Lock-step, the stack's frames arrive once a period: most physics steps find the bus empty.
+        while self._bus_queue is None or not self._bus_queue.empty():
             msg = bus.recv(timeout=0.0)
             if msg is None:
                 break
