@@ -27,6 +27,7 @@ ints, ``== 8`` is False), so this module always decodes with ``decode_choices=Fa
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from functools import lru_cache
@@ -306,6 +307,43 @@ class _Layout:
     #: by the firmware anyway: it reads signals at fixed offsets and ignores the rest).
     min_length: int
     float_signals: tuple[str, ...]
+    #: the payload as one ``struct`` (see :func:`_struct_of`), None where cantools codes it
+    packer: struct.Struct | None = None
+    #: the packer's fields' signal names, in payload order
+    names: tuple[str, ...] = ()
+    #: every signal is unscaled (scale 1, offset 0, no value table): the packer also codes
+    #: physical values; otherwise only raw ones (``scaling=False``)
+    identity: bool = False
+
+
+#: struct codes of the byte-aligned little-endian signal sizes: (bits, is_float, is_signed) -> code
+_STRUCT_CODES = {(8, False, False): "B", (8, False, True): "b", (16, False, False): "H", (16, False, True): "h",
+                 (32, False, False): "I", (32, False, True): "i", (32, True, True): "f", (32, True, False): "f"}
+
+
+def _struct_of(message) -> tuple[struct.Struct, tuple[str, ...], bool] | None:
+    """A ``struct`` that codes ``message``'s payload exactly as cantools does, derived from the DBC.
+
+    Only for what struct says the same way: every signal little-endian, byte-aligned, 8, 16 or
+    32 bits (float32 for floats), without range limits (cantools' strict encoding checks
+    those); gaps between signals are pad bytes. The DBC stays the one source of the layout;
+    this is a faster way of applying it (~0.3 us a frame against cantools' 1-3 us). None
+    when the message does not qualify (e.g. the heartbeat's 1-bit flags): cantools codes it.
+    """
+    fmt, names, end = "<", [], 0
+    for sig in sorted(message.signals, key=lambda sg: sg.start):
+        code = _STRUCT_CODES.get((sig.length, bool(sig.is_float), bool(sig.is_signed)))
+        if (code is None or sig.byte_order != "little_endian" or sig.start % 8 or sig.start < end
+                or sig.minimum is not None or sig.maximum is not None or sig.is_multiplexer or sig.multiplexer_ids):
+            return None
+        fmt += "x" * ((sig.start - end) // 8) + code
+        names.append(sig.name)
+        end = sig.start + sig.length
+    if not names or end > 8 * message.length:
+        return None
+    fmt += "x" * (message.length - end // 8)
+    identity = all(type(sig.conversion).__name__ == "IdentityConversion" for sig in message.signals)
+    return struct.Struct(fmt), tuple(names), identity
 
 
 @lru_cache(maxsize=1)
@@ -313,9 +351,11 @@ def _layouts() -> dict[int, _Layout]:
     out = {}
     for message in database().messages:
         end_bits = [s.start + s.length for s in message.signals]
+        fast = _struct_of(message)
         out[message.frame_id] = _Layout(
             message, (max(end_bits) + 7) // 8 if end_bits else 0,
-            tuple(s.name for s in message.signals if s.is_float))
+            tuple(s.name for s in message.signals if s.is_float),
+            *(fast if fast is not None else ()))
     return out
 
 
@@ -336,8 +376,13 @@ def _frame(node_id: int, cmd: Cmd, data: bytes = b"") -> can.Message:
 
 
 def _encode(node_id: int, cmd: Cmd, signals: dict, scaling: bool = True) -> can.Message:
-    message = _layouts()[cmd].cantools_message
-    return _frame(node_id, cmd, bytes(message.encode(signals, scaling=scaling)))
+    layout = _layouts()[cmd]
+    if layout.packer is not None and (layout.identity or not scaling) and len(signals) == len(layout.names):
+        try:
+            return _frame(node_id, cmd, layout.packer.pack(*[signals[name] for name in layout.names]))
+        except (struct.error, OverflowError, KeyError, TypeError):
+            pass  # a value struct refuses (too large for float32, a float for an integer, ...): cantools decides
+    return _frame(node_id, cmd, bytes(layout.cantools_message.encode(signals, scaling=scaling)))
 
 
 def _finite(name: str, value: float) -> float:
@@ -506,7 +551,11 @@ def decode(msg: can.Message) -> Decoded | BadFrame:
         if layout.min_length:
             message = layout.cantools_message
             padded = data[: message.length].ljust(message.length, b"\0")
-            signals = message.decode(padded, decode_choices=False, scaling=cmd is not Cmd.SET_INPUT_POS)
+            scaling = cmd is not Cmd.SET_INPUT_POS
+            if layout.packer is not None and (layout.identity or not scaling):
+                signals = dict(zip(layout.names, layout.packer.unpack(padded)))
+            else:
+                signals = message.decode(padded, decode_choices=False, scaling=scaling)
             for name in layout.float_signals:
                 if not math.isfinite(signals[name]):
                     return BadFrame(arb, f"{cmd.name}: {name} is {signals[name]}")
