@@ -1,0 +1,105 @@
+"""Before/after realtime factors of two source trees, interleaved in the same minutes.
+
+The machine is shared, so a factor measured at 06:10 and one at 07:00 are not comparable: this
+runs the same 5 s steady drift through each tree in turn (A B A B ...; the order alternates
+every round), each run in its own process with ``PYTHONPATH`` set to its tree, and prints per
+tree and configuration the median ``realtime_factor`` of the run summary, the frames / direct
+ratio (which the load moves less than the factors) and the load average before and after.
+
+Run (from the repository; the "before" tree can be a git revision, extracted with git archive):
+
+    PYTHONPATH=. MUJOCO_GL=egl python benchmarks/realtime_ab.py --base-rev main --rounds 5
+
+or two trees: ``python benchmarks/realtime_ab.py --base /path/to/old --new /path/to/new``.
+A child prints one JSON line: its realtime factor (the child is this file with ``--child``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+#: (label, [io] backend, [estimator] name)
+CONFIGS = (("direct", "sim", "sensors"), ("frames", "frames", "sensors"), ("frames + EKF", "frames", "ekf"))
+
+
+def _child(io: str, estimator: str, seconds: float) -> None:
+    from dataclasses import replace
+
+    from sim_bridge.scenarios import scenario_config
+    from sttw_stack.run import run
+
+    config = scenario_config("steady-drift", duration_s=seconds)
+    config = config.replace(io=replace(config.io, name=io), estimator=replace(config.estimator, name=estimator))
+    outcome = run(config, confirm_arm=lambda: True)
+    if not outcome.summary["survived"]:
+        raise SystemExit(f"the run did not survive: {outcome.summary['stop_reason']}")
+    print(json.dumps({"realtime_factor": outcome.summary["realtime_factor"]}))
+
+
+def _one(tree: Path, io: str, estimator: str, seconds: float) -> float:
+    env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", io, estimator, str(seconds)],
+                         env=env, capture_output=True, text=True, timeout=600, cwd=str(tree))
+    if out.returncode != 0:
+        raise SystemExit(f"{tree} {io}/{estimator}: exit {out.returncode}: {out.stderr.strip()[-500:]}")
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["realtime_factor"])
+
+
+def _extract(rev: str, into: Path) -> Path:
+    """``git archive rev`` of this repository, unpacked into ``into``."""
+    repo = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--base", type=Path, help="the 'before' source tree")
+    group.add_argument("--base-rev", help="the 'before' git revision of this repository (extracted to a temp dir)")
+    parser.add_argument("--new", type=Path, default=Path(__file__).resolve().parents[1],
+                        help="the 'after' source tree (default: this file's repository)")
+    parser.add_argument("--rounds", type=int, default=5, help="runs per tree and configuration (default 5)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run (default 5)")
+    args = parser.parse_args(argv)
+    if args.rounds < 1 or not args.seconds > 0:
+        parser.error("--rounds must be >= 1 and --seconds > 0")
+    with tempfile.TemporaryDirectory(prefix="sttw-ab-") as tmp:
+        base = args.base.resolve() if args.base else _extract(args.base_rev, Path(tmp))
+        trees = {"before": base, "after": args.new.resolve()}
+        load_start = os.getloadavg()
+        factors: dict[tuple[str, str], list[float]] = {}
+        for k in range(args.rounds):
+            order = list(trees) if k % 2 == 0 else list(reversed(trees))
+            for label, io, estimator in CONFIGS:
+                for name in order:
+                    value = _one(trees[name], io, estimator, args.seconds)
+                    factors.setdefault((name, label), []).append(value)
+                    print(f"round {k + 1} {name:6s} {label:13s} {value:6.3f}x", flush=True)
+        load_end = os.getloadavg()
+    print(f"\nload average (1/5/15 min) at the start {load_start[0]:.1f}/{load_start[1]:.1f}/{load_start[2]:.1f}, "
+          f"at the end {load_end[0]:.1f}/{load_end[1]:.1f}/{load_end[2]:.1f}")
+    print(f"{'':8s}" + "".join(f"{label:>16s}" for label, _, _ in CONFIGS)
+          + f"{'frames/direct':>16s}{'EKF/direct':>14s}")
+    medians = {key: statistics.median(v) for key, v in factors.items()}
+    for name in trees:
+        row = [medians[(name, label)] for label, _, _ in CONFIGS]
+        print(f"{name:8s}" + "".join(f"{v:15.2f}x" for v in row) + f"{row[1] / row[0]:16.3f}{row[2] / row[0]:14.3f}")
+    for label, _, _ in CONFIGS:
+        print(f"after / before, {label}: {medians[('after', label)] / medians[('before', label)]:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        _child(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+    else:
+        raise SystemExit(main())
