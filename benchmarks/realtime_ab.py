@@ -23,6 +23,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 #: (label, [io] backend, [estimator] name)
@@ -35,21 +36,35 @@ def _child(io: str, estimator: str, seconds: float) -> None:
     from sim_bridge.scenarios import scenario_config
     from sttw_stack.run import run
 
+    from sttw_stack.loop import ControlLoop
+
+    loop_run, cpu = ControlLoop.run, {}
+
+    def timed_run(self, *args, **kwargs):  # the loop's CPU time: the wall time's share the load does not add
+        t0 = time.process_time()
+        try:
+            return loop_run(self, *args, **kwargs)
+        finally:
+            cpu["s"] = time.process_time() - t0
+
+    ControlLoop.run = timed_run
     config = scenario_config("steady-drift", duration_s=seconds)
     config = config.replace(io=replace(config.io, name=io), estimator=replace(config.estimator, name=estimator))
     outcome = run(config, confirm_arm=lambda: True)
     if not outcome.summary["survived"]:
         raise SystemExit(f"the run did not survive: {outcome.summary['stop_reason']}")
-    print(json.dumps({"realtime_factor": outcome.summary["realtime_factor"]}))
+    print(json.dumps({"realtime_factor": outcome.summary["realtime_factor"],
+                      "cpu_factor": outcome.summary["duration_s"] / cpu["s"]}))
 
 
-def _one(tree: Path, io: str, estimator: str, seconds: float) -> float:
+def _one(tree: Path, io: str, estimator: str, seconds: float) -> tuple[float, float]:
     env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", io, estimator, str(seconds)],
                          env=env, capture_output=True, text=True, timeout=600, cwd=str(tree))
     if out.returncode != 0:
         raise SystemExit(f"{tree} {io}/{estimator}: exit {out.returncode}: {out.stderr.strip()[-500:]}")
-    return float(json.loads(out.stdout.strip().splitlines()[-1])["realtime_factor"])
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    return float(result["realtime_factor"]), float(result["cpu_factor"])
 
 
 def _extract(rev: str, into: Path) -> Path:
@@ -76,25 +91,28 @@ def main(argv: list[str] | None = None) -> int:
         base = args.base.resolve() if args.base else _extract(args.base_rev, Path(tmp))
         trees = {"before": base, "after": args.new.resolve()}
         load_start = os.getloadavg()
-        factors: dict[tuple[str, str], list[float]] = {}
+        factors: dict[tuple[str, str, str], list[float]] = {}
         for k in range(args.rounds):
             order = list(trees) if k % 2 == 0 else list(reversed(trees))
             for label, io, estimator in CONFIGS:
                 for name in order:
-                    value = _one(trees[name], io, estimator, args.seconds)
-                    factors.setdefault((name, label), []).append(value)
-                    print(f"round {k + 1} {name:6s} {label:13s} {value:6.3f}x", flush=True)
+                    wall, cpu = _one(trees[name], io, estimator, args.seconds)
+                    factors.setdefault(("wall", name, label), []).append(wall)
+                    factors.setdefault(("cpu", name, label), []).append(cpu)
+                    print(f"round {k + 1} {name:6s} {label:13s} realtime {wall:6.3f}x  (CPU {cpu:6.3f}x)", flush=True)
         load_end = os.getloadavg()
     print(f"\nload average (1/5/15 min) at the start {load_start[0]:.1f}/{load_start[1]:.1f}/{load_start[2]:.1f}, "
-          f"at the end {load_end[0]:.1f}/{load_end[1]:.1f}/{load_end[2]:.1f}")
-    print(f"{'':8s}" + "".join(f"{label:>16s}" for label, _, _ in CONFIGS)
-          + f"{'frames/direct':>16s}{'EKF/direct':>14s}")
+          f"at the end {load_end[0]:.1f}/{load_end[1]:.1f}/{load_end[2]:.1f}; medians of {args.rounds} runs")
     medians = {key: statistics.median(v) for key, v in factors.items()}
-    for name in trees:
-        row = [medians[(name, label)] for label, _, _ in CONFIGS]
-        print(f"{name:8s}" + "".join(f"{v:15.2f}x" for v in row) + f"{row[1] / row[0]:16.3f}{row[2] / row[0]:14.3f}")
-    for label, _, _ in CONFIGS:
-        print(f"after / before, {label}: {medians[('after', label)] / medians[('before', label)]:.3f}")
+    for kind, what in (("wall", "realtime factor (the summary's: simulated time / the loop's wall time)"),
+                       ("cpu", "CPU factor (simulated time / the loop's process CPU time: less moved by the load)")):
+        print(f"\n{what}")
+        print(f"{'':8s}" + "".join(f"{label:>14s}" for label, _, _ in CONFIGS) + f"{'frames/direct':>15s}{'EKF/direct':>12s}")
+        for name in trees:
+            row = [medians[(kind, name, label)] for label, _, _ in CONFIGS]
+            print(f"{name:8s}" + "".join(f"{v:13.2f}x" for v in row) + f"{row[1] / row[0]:15.3f}{row[2] / row[0]:12.3f}")
+        print("after / before: " + ", ".join(
+            f"{label} {medians[(kind, 'after', label)] / medians[(kind, 'before', label)]:.3f}" for label, _, _ in CONFIGS))
     return 0
 
 
