@@ -70,7 +70,10 @@ def _one(tree: Path, io: str, estimator: str, seconds: float) -> tuple[float, fl
 def _extract(rev: str, into: Path) -> Path:
     """``git archive rev`` of this repository, unpacked into ``into``."""
     repo = Path(__file__).resolve().parents[1]
-    archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True, check=True)
+    archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True)
+    if archive.returncode != 0:
+        raise SystemExit(f"--base-rev {rev!r}: not a revision of {repo} "
+                         f"({archive.stderr.decode(errors='replace').strip().splitlines()[-1:]})")
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
     return into
 
