@@ -73,7 +73,7 @@ def _extract(rev: str, into: Path) -> Path:
     archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True)
     if archive.returncode != 0:
         raise SystemExit(f"--base-rev {rev!r}: not a revision of {repo} "
-                         f"({archive.stderr.decode(errors='replace').strip().splitlines()[-1:]})")
+                         f"({archive.stderr.decode(errors='replace').strip()})")
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
     return into
 
