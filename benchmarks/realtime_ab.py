@@ -72,8 +72,9 @@ def _extract(rev: str, into: Path) -> Path:
     repo = Path(__file__).resolve().parents[1]
     archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True)
     if archive.returncode != 0:
-        raise SystemExit(f"--base-rev {rev!r}: not a revision of {repo} "
-                         f"({archive.stderr.decode(errors='replace').strip()})")
+        print(f"realtime_ab.py: --base-rev {rev!r}: not a revision of {repo} "
+              f"({archive.stderr.decode(errors='replace').strip()})", file=sys.stderr)
+        raise SystemExit(2)
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
     return into
 
