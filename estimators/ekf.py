@@ -59,7 +59,8 @@ from sttw_stack.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSam
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
-    ACCEL_BIAS, ATTITUDE_ERROR, BIAS, FRONT, MU, MU_BOUNDS, N_STATES, REAR, ROLL, ROLL_RATE, STEER, YAW_RATE, AccelModel, ProcessModel,
+    ACCEL_BIAS, ATTITUDE_ERROR, BIAS, FRONT, MU, MU_BOUNDS, N_STATES, PITCH_ERROR, REAR, ROLL, ROLL_RATE, STEER, YAW_RATE,
+    AccelModel, ProcessModel, UpdateModel,
     attitude_model, direct_model, gyro_model, imu_pair_model,
 )
 
@@ -136,7 +137,14 @@ class EkfOptions:
         steer_rate_noise_rad_s_sqrt_hz: the steer servo's rate error against its command.
         roll_noise_rad_s_sqrt_hz: directly on the roll angle (its kinematics are exact: small).
         roll_accel_noise_rad_s2_sqrt_hz, yaw_accel_noise_rad_s2_sqrt_hz,
-        front_wheel_accel_noise_rad_s2_sqrt_hz: the drift model's acceleration errors.
+        front_wheel_accel_noise_rad_s2_sqrt_hz: the drift model's acceleration errors (the
+            roll and yaw ones: right after a new command, see below).
+        command_noise_hold_s, command_noise_time_s, command_noise_floor: the roll and yaw
+            acceleration noise's variance is held ``hold`` after each new command, then decays
+            as floor + (1 - floor) exp(-(t - hold) / time):
+            the model's rate error comes from the servos' response to the command (the
+            gyro's innovations: 0.03 rad/s per 2 ms in the first 5 ms of a 20 ms period,
+            0.002-0.004 in its last 3 ms; docs/ekf.md, "The rates' process noise").
         rear_wheel_accel_noise_rad_s2_sqrt_hz: the rear servo's error against its lag model.
         gyro_bias_walk_rad_s2_sqrt_hz: the gyro bias' random walk.
         accel_bias_walk_m_s3_sqrt_hz: the accelerometer bias' random walk.
@@ -186,8 +194,11 @@ class EkfOptions:
     imu_height_m: float | None = None
     steer_rate_noise_rad_s_sqrt_hz: float = 0.02
     roll_noise_rad_s_sqrt_hz: float = 1.28e-3
-    roll_accel_noise_rad_s2_sqrt_hz: float = 1.0
-    yaw_accel_noise_rad_s2_sqrt_hz: float = 1.0
+    roll_accel_noise_rad_s2_sqrt_hz: float = 0.66
+    yaw_accel_noise_rad_s2_sqrt_hz: float = 0.38
+    command_noise_hold_s: float = 0.016
+    command_noise_time_s: float = 0.001
+    command_noise_floor: float = 0.05
     front_wheel_accel_noise_rad_s2_sqrt_hz: float = 0.5
     rear_wheel_accel_noise_rad_s2_sqrt_hz: float = 5.0
     gyro_bias_walk_rad_s2_sqrt_hz: float = 1e-4
@@ -225,6 +236,8 @@ class EkfOptions:
         mu0 = self.initial_friction_coefficient
         if mu0 is not None and not MU_BOUNDS[0] <= mu0 <= MU_BOUNDS[1]:
             raise UserError(f"initial_friction_coefficient: expected within {MU_BOUNDS}, got {mu0!r}")
+        if self.command_noise_floor > 1.0:
+            raise UserError(f"command_noise_floor: expected at most 1 (a fraction), got {self.command_noise_floor!r}")
         if self.predict_step_s > 0.02:
             raise UserError(f"predict_step_s: expected at most 0.02 s (one control period), got {self.predict_step_s!r}")
 
@@ -235,9 +248,9 @@ class EkfOptions:
              self.rear_wheel_accel_noise_rad_s2_sqrt_hz] + [self.gyro_bias_walk_rad_s2_sqrt_hz] * 3 + [
              self.friction_walk_per_sqrt_s] + [self.accel_bias_walk_m_s3_sqrt_hz] * 3
         q = np.square(d) * self.predict_step_s
-        # ATTITUDE's roll error, stationary: (1 - a^2) sigma^2 per step, a = exp(-h / tau)
+        # ATTITUDE's roll and pitch errors, stationary: (1 - a^2) sigma^2 per step, a = exp(-h / tau)
         a = math.exp(-self.predict_step_s / self.attitude_wander_time_s)
-        q = np.append(q, (1.0 - a * a) * self.attitude_wander_std_rad**2)
+        q = np.append(q, [(1.0 - a * a) * self.attitude_wander_std_rad**2] * 2)
         return np.diag(q)
 
     def measurement_noise(self, sensor: str) -> np.ndarray:
@@ -322,32 +335,37 @@ class _DriftEKF(ExtendedKalmanFilter):
 
     filterpy's ``update`` recomputes S (already formed for the gate), inverts it with scipy
     and copies z, x and P into its bookkeeping attributes: ~50 us a sample, measured, a third
-    of the filter's cost. :meth:`fuse` is the same Joseph-form update on the caller's H, y, S.
+    of the filter's cost. :meth:`innovate` does the same Joseph-form update in one compiled
+    call (:class:`~estimators.ekf_model.UpdateModel`: S, the NIS for the gate, K, the
+    posterior), :meth:`fuse` takes its posterior when the gate accepts.
     """
 
-    def __init__(self, model: ProcessModel, Q: np.ndarray) -> None:
+    def __init__(self, model: ProcessModel, Q: np.ndarray, updates: dict[int, UpdateModel]) -> None:
         super().__init__(dim_x=N_STATES, dim_z=1)
         self.model = model
         self.Q = Q
         self.x = np.zeros(N_STATES)
+        self._updates = updates
+        self._last: UpdateModel | None = None
 
-    def predict(self, u: Any = None, steps: int = 1) -> None:
-        """``steps`` steps of h with ``u = (steer_rate_rad_s, rear_cmd_rad_s or None)``: x = f(x, u), P = F P F' + Q."""
+    def predict(self, u: Any = None, steps: int = 1, since_command_s: float | None = None) -> None:
+        """``steps`` steps of h with ``u = (steer_rate_rad_s, rear_cmd_rad_s or None)``: x = f(x, u), P = F P F' + Q
+        (the rates' Q after ``since_command_s`` from the last new command: ProcessModel.predict)."""
         steer_rate, rear_cmd = u
-        self.x, self.P = self.model.predict(self.x, self.P, steer_rate, rear_cmd, steps)
+        self.x, self.P = self.model.predict(self.x, self.P, steer_rate, rear_cmd, steps, since_command_s)
 
-    def fuse(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, S_inv: np.ndarray) -> None:
-        """x += K y, P = (I - K H) P (I - K H)' + K R K' (Joseph form), K = P H' S^-1, P symmetrised.
+    def innovate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray) -> float:
+        """The NIS y' S^-1 y of innovation ``y`` (S = H P H' + R); the posterior x + K y,
+        (I - K H) P (I - K H)' + K R K' (Joseph form, K = P H' S^-1, symmetrised) is kept for
+        :meth:`fuse`. While the rear tyre does not slide, mu's row of K is zero (mu held: the
+        Joseph form stays exact for any gain)."""
+        self._last = self._updates[len(y)]
+        return self._last(self.x, self.P, y, H, R, hold=None if self.model.sliding else MU)
 
-        While the rear tyre does not slide, mu's row of K is zero (mu held: the Joseph form
-        stays exact for any gain); mu is clipped to MU_BOUNDS."""
-        K = self.P @ H.T @ S_inv
-        if not self.model.sliding:
-            K[MU] = 0.0
-        self.x = self.x + K @ y
-        I_KH = self._I - K @ H
-        P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
-        self.P = 0.5 * (P + P.T)
+    def fuse(self) -> None:
+        """Take the posterior of the last :meth:`innovate` (mu clipped to MU_BOUNDS)."""
+        self.x = self._last.z.copy()
+        self.P = self._last.P.copy()
         self.x[MU] = min(max(self.x[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
 
 
@@ -378,7 +396,8 @@ class EkfEstimator:
         self._encoder_ns = int(round(o.encoder_period_s * 1e9))
         self._Q = o.process_noise()
         self._model = ProcessModel(self.params, self._h_ns / 1e9, o.rear_wheel_time_constant_s, np.diag(self._Q),
-                                   o.sliding_threshold_m_s, o.attitude_wander_time_s)
+                                   o.sliding_threshold_m_s, o.attitude_wander_time_s,
+                                   (o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor))
         mount = imu_mount_m or (self.params.com_to_rear_contact_m, self.params.com_height_m)
         #: the IMU's mount the accelerometer model uses (m ahead of the rear contact, m above the ground)
         self.imu_mount_m = (mount[0] if o.imu_x_m is None else o.imu_x_m,
@@ -393,6 +412,8 @@ class EkfEstimator:
         self._R["imu_pair"][1, 6] = self._R["imu_pair"][6, 1] = o.gyro_y_extra_std_rad_s**2
         p_tail = chi2.sf(o.gate_sigma**2, 1)
         self._gate = {dof: float(chi2.isf(p_tail, dof)) for dof in (1, 3, 7)}
+        # one compiled update per measurement size (encoders 1; gyro, accel, ATTITUDE 3; the pair 7)
+        self._updates = {dof: UpdateModel(dof) for dof in self._gate}
         self.resets = 0
         self.reset()
 
@@ -410,6 +431,7 @@ class EkfEstimator:
         self._pitch = 0.0
         self._body_y_rate = 0.0  # ATTITUDE's last body y rate (its pitchspeed: the pitch rate is in it)
         self._steer_rate: float | None = None  # the steer encoder's last rate (the steer's model input)
+        self._command_ns: int | None = None  # when the applied command was applied (I/O clock)
         self._latest: dict[str, tuple[int, np.ndarray]] = {}  # before initialisation
         self._offsets: dict[tuple[str, int], tuple[int, int]] = {}  # device clock -> (offset, at t_ns)
         self.health: dict[str, SensorHealth] = {s: SensorHealth() for s in SENSORS}
@@ -499,8 +521,8 @@ class EkfEstimator:
         std = np.array([o.steer_std_rad, math.hypot(o.attitude_roll_std_rad, wander), o.initial_rate_std_rad_s,
                         o.initial_rate_std_rad_s, o.front_wheel_speed_std_rad_s, o.rear_wheel_speed_std_rad_s]
                        + [o.initial_gyro_bias_std_rad_s] * 3 + [o.initial_friction_std]
-                       + [o.initial_accel_bias_std_m_s2] * 3 + [wander])
-        self.ekf = _DriftEKF(self._model, self._Q)
+                       + [o.initial_accel_bias_std_m_s2] * 3 + [wander, wander])
+        self.ekf = _DriftEKF(self._model, self._Q, self._updates)
         self.ekf.x = x
         self.ekf.P = np.diag(std**2)
         # roll starts at ATTITUDE's roll, off by its error: the two errors are correlated
@@ -509,9 +531,13 @@ class EkfEstimator:
         for sensor, (t_ns, _) in self._latest.items():
             self.health[sensor].last_accepted_ns = t_ns
 
+    def _since_command_s(self) -> float | None:
+        """From the applied command's time to the filter's time (s; None before any command)."""
+        return None if self._command_ns is None else (self._k * self._h_ns - self._command_ns) / 1e9
+
     def _predict_to(self, k: int, command: tuple[float, float | None]) -> None:
         if k > self._k:
-            self.ekf.predict(command, k - self._k)
+            self.ekf.predict(command, k - self._k, self._since_command_s())
             self._k = k
 
     def _measure(self, sensor: str) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
@@ -551,9 +577,7 @@ class EkfEstimator:
                 R[1, 6] += pitch_rate2
                 R[6, 1] += pitch_rate2
         y = value - h
-        S = H @ ekf.P @ H.T + R
-        S_inv = 1.0 / S if len(y) == 1 else np.linalg.inv(S)
-        nis = float(y @ S_inv @ y)
+        nis = ekf.innovate(y, H, R)
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -570,13 +594,12 @@ class EkfEstimator:
                 ekf.P[index, index] += var
             if extra_r is not None:
                 R = R + np.diag(extra_r)
-            S = H @ ekf.P @ H.T + R
-            S_inv = 1.0 / S if len(y) == 1 else np.linalg.inv(S)
+            ekf.innovate(y, H, R)
             health.recovered += 1
             if gyro is not None:
                 gyro.recovered += 1
         health.rejected_since_ns = None
-        ekf.fuse(y, H, R, S_inv)
+        ekf.fuse()
         health.accepted += 1
         health.nis_sum += nis
         health.nis_count += 1
@@ -615,6 +638,8 @@ class EkfEstimator:
         """Fuse ``frame``'s samples in time order, the model driven by ``applied`` (held since the
         previous update); the estimate is the filter predicted to ``frame.t_ns`` (None before it started)."""
         rear_cmd = None if applied is None else float(applied.rear_wheel_rad_s)
+        # when the command the model runs on was applied: the rates' process noise decays from it
+        self._command_ns = None if applied is None else int(applied.t_ns)
         if self._steer_rate is None:
             self._steer_rate = 0.0 if applied is None else float(applied.steer_rate_rad_s)
         for k, _, sensor, value, extra in self._samples(frame):
@@ -648,7 +673,7 @@ class EkfEstimator:
         k_now = max(self._k, int(round(now_ns / self._h_ns)))
         x, P = self.ekf.x, self.ekf.P
         if k_now > self._k:
-            x, P = self._model.predict(x, P, *command, steps=k_now - self._k)
+            x, P = self._model.predict(x, P, *command, steps=k_now - self._k, since_command_s=self._since_command_s())
         t_ns = k_now * self._h_ns
         fresh = all(h.last_accepted_ns is not None and t_ns - h.last_accepted_ns <= self._timeout_ns
                     for h in self.health.values())

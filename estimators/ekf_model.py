@@ -1,15 +1,17 @@
 """The EKF's process and measurement models, on the project's drift model (no dynamics re-derived here).
 
-Filter state (14), SI units, the paper's signs:
+Filter state (15), SI units, the paper's signs:
 
-    z = [delta, phi, phidot, psidot, omega_f, omega_r, b_gx, b_gy, b_gz, mu, b_ax, b_ay, b_az, e_att]
-         0      1    2       3       4        5        6     7     8     9   10    11    12    13
+    z = [delta, phi, phidot, psidot, omega_f, omega_r, b_gx, b_gy, b_gz, mu, b_ax, b_ay, b_az, e_att, e_pitch]
+         0      1    2       3       4        5        6     7     8     9   10    11    12    13     14
 
 The first five are the paper's x; omega_r is the rear wheel's realised spin (the model's
 second input); b_g is the gyro's bias (FRD, rad/s); mu the rear tyre's friction coefficient
 (the model's p[MU_INDEX], a random walk while the tyre slides, clipped to MU_BOUNDS); b_a the
 accelerometer's bias (FRD, m/s^2, a random walk); e_att the flight controller's ATTITUDE roll
-error (rad; a first-order Gauss-Markov process, as the sensor table models it).
+error (rad; a first-order Gauss-Markov process, as the sensor table models it); e_pitch its
+pitch error (rad; the same process: the sensor table wanders roll and pitch alike). The
+pitch is not a state of the drift model: the kinematics take ATTITUDE's pitch minus e_pitch.
 
 Process model over one fixed step h (input held over the step):
 
@@ -19,6 +21,7 @@ Process model over one fixed step h (input held over the step):
     mu_k+1        = mu_k
     b_a,k+1       = b_a,k
     e_att,k+1     = a_att e_att,k,   a_att = exp(-h / tau_att)   (Q: (1 - a_att^2) sigma_att^2)
+    e_pitch,k+1   = a_att e_pitch,k                              (the same)
 
 with the exact Jacobian of that step (CasADi, through the model's RK4 with mu from the state),
 built with the covariance product into one compiled function (ProcessModel).
@@ -26,8 +29,8 @@ built with the covariance product into one compiled function (ProcessModel).
 Measurement models (each a function h(z) with its Jacobian H = dh/dz):
 
 - gyro (3): the IMU's FRD rates through the attitude kinematics of R = Rz(psi) Rx(phi)
-  Ry(theta) (see :mod:`estimators.sensors`), pitch theta from the last ATTITUDE, the pitch
-  rate taken as 0 (its variance is part of the y axis' noise), plus the bias:
+  Ry(theta) (see :mod:`estimators.sensors`), pitch theta = the last ATTITUDE's pitch minus
+  e_pitch, the pitch rate taken as 0 (its variance is part of the y axis' noise), plus the bias:
       g_x = cos(th) phidot - sin(th) cos(phi) psidot + b_gx
       g_y = sin(phi) psidot + b_gy
       g_z = sin(th) phidot + cos(th) cos(phi) psidot + b_gz
@@ -59,12 +62,13 @@ from sttw_stack.model.drift import MU_INDEX, PARAM_NAMES, drift_functions, param
 from sttw_stack.params import VehicleParams
 
 #: Filter state size and the index of each component.
-N_STATES = 14
+N_STATES = 15
 STEER, ROLL, ROLL_RATE, YAW_RATE, FRONT, REAR = range(6)
 BIAS = slice(6, 9)
 MU = 9
 ACCEL_BIAS = slice(10, 13)
 ATTITUDE_ERROR = 13
+PITCH_ERROR = 14
 #: Scalars of the predict's input after z and P: steer rate, rear command, a_r, a_att.
 _N_U = 4
 #: The physical range mu is kept in (clipped after every predict and update).
@@ -74,7 +78,7 @@ EKF_STATE_NAMES: tuple[str, ...] = ("steer_rad", "roll_rad", "roll_rate_rad_s", 
                                     "front_wheel_rad_s", "rear_wheel_rad_s",
                                     "gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s",
                                     "friction_coefficient", "accel_bias_x_m_s2", "accel_bias_y_m_s2",
-                                    "accel_bias_z_m_s2", "attitude_roll_error_rad")
+                                    "accel_bias_z_m_s2", "attitude_roll_error_rad", "attitude_pitch_error_rad")
 
 
 def _predict_function(step_s: float) -> ca.Function:
@@ -99,8 +103,9 @@ def _predict_function(step_s: float) -> ca.Function:
     p_mu = ca.vertcat(p[:MU_INDEX], z[MU], p[MU_INDEX + 1:])
     u = ca.vertcat(steer_rate, z[REAR])
     x_next = rk4_function(step_s)(z[:5], u, p_mu)
-    # biases and mu held, ATTITUDE's roll error decays towards 0
-    z_next = ca.vertcat(x_next, a * z[REAR] + (1.0 - a) * rear_cmd, z[REAR + 1:ATTITUDE_ERROR], a_att * z[ATTITUDE_ERROR])
+    # biases and mu held, ATTITUDE's roll and pitch errors decay towards 0
+    z_next = ca.vertcat(x_next, a * z[REAR] + (1.0 - a) * rear_cmd, z[REAR + 1:ATTITUDE_ERROR],
+                        a_att * z[ATTITUDE_ERROR:PITCH_ERROR + 1])
     F = ca.jacobian(z_next, z)
     P_next = ca.mtimes([F, P, F.T]) + ca.diag(q)
     P_next = 0.5 * (P_next + P_next.T)
@@ -130,12 +135,17 @@ class ProcessModel:
         step_s: the step h (s).
         rear_time_constant_s: tau_r of the rear wheel's first-order lag to its command (s).
         process_noise: Q per step, (N,) diagonal.
-        attitude_error_time_s: tau_att of ATTITUDE's roll error (s; None: held, a constant).
+        attitude_error_time_s: tau_att of ATTITUDE's roll and pitch errors (s; None: held, constants).
+        command_noise: (hold, tau_c, floor): the rates' process noise after a new command (the
+            roll and yaw rate entries of ``process_noise`` are their density right after it)
+            scaled by floor + (1 - floor) exp(-max(t - hold, 0) / tau_c), t the time since the
+            command (s; docs/ekf.md, "The rates' process noise"); None: constant.
     """
 
     def __init__(self, params: VehicleParams, step_s: float, rear_time_constant_s: float,
                  process_noise: np.ndarray, sliding_threshold_m_s: float = 0.05,
-                 attitude_error_time_s: float | None = None) -> None:
+                 attitude_error_time_s: float | None = None,
+                 command_noise: tuple[float, float, float] | None = None) -> None:
         n = N_STATES
         self.p = param_vector(params)
         self.step_s = step_s
@@ -148,6 +158,8 @@ class ProcessModel:
         self._q = self._in[n + n * n + _N_U + self.p.size:]  # a view: mu's entry is set per step
         self._q[:] = np.asarray(process_noise, dtype=float).reshape(n)
         self._q_mu = float(self._q[MU])
+        self._q_rates = (float(self._q[ROLL_RATE]), float(self._q[YAW_RATE]))
+        self._command_noise = command_noise
         self._sliding_threshold = sliding_threshold_m_s
         #: the rear slip speed at the last step's start (m/s), and whether it counted as sliding
         self.slip_m_s = math.nan
@@ -157,8 +169,11 @@ class ProcessModel:
         self._buffer.set_res(0, memoryview(self._out))
 
     def predict(self, z: np.ndarray, P: np.ndarray, steer_rate_rad_s: float, rear_cmd_rad_s: float | None,
-                steps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                steps: int = 1, since_command_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(z, P) after ``steps`` steps of h with the input held (new arrays).
+
+        ``since_command_s``: the time from the last new command to the first step's start
+        (s); the rates' process noise decays with it (``command_noise``). None: full noise.
 
         ``rear_cmd_rad_s`` None (no command applied yet): the rear wheel is a random walk.
         mu random-walks only over steps that start with the rear tyre sliding (slip speed
@@ -174,6 +189,11 @@ class ProcessModel:
             if i:
                 buf_in[:n + n * n] = buf_out[:n + n * n]
             self._q[MU] = self._q_mu if self.sliding else 0.0
+            if self._command_noise is not None:
+                hold, tau_c, floor = self._command_noise
+                scale = 1.0 if since_command_s is None else (
+                    floor + (1.0 - floor) * math.exp(-max(since_command_s + (i + 0.5) * self.step_s - hold, 0.0) / tau_c))
+                self._q[ROLL_RATE], self._q[YAW_RATE] = self._q_rates[0] * scale, self._q_rates[1] * scale
             self._eval()
             self.slip_m_s = float(buf_out[-1])
             self.sliding = self.slip_m_s > self._sliding_threshold
@@ -183,20 +203,27 @@ class ProcessModel:
 
 
 def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """(w, H): the FRD body rates (3,) at state ``z`` (pitch rate 0) and their Jacobian (3x9)."""
+    """(w, H): the FRD body rates (3,) at state ``z`` (pitch rate 0) and their Jacobian (3xN).
+
+    ``pitch_rad`` is ATTITUDE's pitch; the kinematics use theta = pitch_rad - e_pitch (its
+    wander, a state): an uncorrected +2.6e-3 rad of pitch wander put +3.8e-3 rad/s of bias
+    into the roll rate through -sin(theta) cos(phi) psidot (docs/ekf.md, "The rates")."""
     phi, phidot, psidot = z[ROLL], z[ROLL_RATE], z[YAW_RATE]
-    cth, sth = math.cos(pitch_rad), math.sin(pitch_rad)
+    theta = pitch_rad - z[PITCH_ERROR]
+    cth, sth = math.cos(theta), math.sin(theta)
     cphi, sphi = math.cos(phi), math.sin(phi)
     w = np.array([cth * phidot - sth * cphi * psidot, sphi * psidot, sth * phidot + cth * cphi * psidot])
     H = np.zeros((3, N_STATES))
     H[0, ROLL], H[0, ROLL_RATE], H[0, YAW_RATE] = sth * sphi * psidot, cth, -sth * cphi
     H[1, ROLL], H[1, YAW_RATE] = cphi * psidot, sphi
     H[2, ROLL], H[2, ROLL_RATE], H[2, YAW_RATE] = -cth * sphi * psidot, sth, cth * cphi
+    # d w / d e_pitch = -d w / d theta
+    H[0, PITCH_ERROR], H[2, PITCH_ERROR] = sth * phidot + cth * cphi * psidot, -cth * phidot + sth * cphi * psidot
     return w, H
 
 
 def gyro_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """(h, H): the gyro's expected FRD reading (3,), body rates plus bias, and its Jacobian (3x9)."""
+    """(h, H): the gyro's expected FRD reading (3,), body rates plus bias, and its Jacobian (3xN)."""
     w, H = body_rates(z, pitch_rad)
     H[:, BIAS] = np.eye(3)
     return w + z[BIAS], H
@@ -204,7 +231,7 @@ def gyro_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]
 
 def attitude_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): ATTITUDE's [roll, roll speed, yaw speed] (3,): phi and the x and z body rates
-    without bias (the flight controller's rates are its bias-corrected gyro), Jacobian (3x9)."""
+    without bias (the flight controller's rates are its bias-corrected gyro), Jacobian (3xN)."""
     w, Hw = body_rates(z, pitch_rad)
     H = np.zeros((3, N_STATES))
     H[0, ROLL] = H[0, ATTITUDE_ERROR] = 1.0
@@ -234,6 +261,8 @@ def imu_pair_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndar
 
 def _accel_function(dynamic: bool = False) -> ca.Function:
     """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major), one flat vector each way.
+
+    ``pitch`` is ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column.
 
     The specific force the accelerometer reads at the IMU's mount: the mount sits at
     ``imu_x`` ahead of the rear contact and ``imu_height`` above the ground (upright), in the
@@ -288,7 +317,7 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     steer_rate, pitch, mx, mh = flat[n], flat[n + 1], flat[n + 2], flat[n + 3]
     pp = flat[n + 4:]
     p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1:])
-    f, omitted = specific(z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch, mx, mh)
+    f, omitted = specific(z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh)
     h = f + z[ACCEL_BIAS]
     H = ca.jacobian(h, z)
     return ca.Function(f"sttw_ekf_accel_{n}{'_dynamic' if dynamic else ''}", [flat],
@@ -334,3 +363,106 @@ class AccelModel:
         self._eval()
         self.omitted_m_s2 = self._out[3 + 3 * n:].copy()
         return self._out[:3].copy(), self._out[3:3 + 3 * n].reshape((3, n), order="F").copy()
+
+
+def _cholesky_solve(S: ca.SX, B: ca.SX) -> ca.SX:
+    """S^-1 B for a symmetric positive definite S (m x m, small), by an unrolled Cholesky
+    factorisation: m^3/6 operations, against a symbolic QR's many more (CasADi's ``solve`` on SX)."""
+    m = S.shape[0]
+    L = [[ca.SX(0)] * m for _ in range(m)]
+    for j in range(m):
+        d = S[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0))
+        L[j][j] = ca.sqrt(d)
+        for i in range(j + 1, m):
+            L[i][j] = (S[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    cols = []
+    for c in range(B.shape[1]):
+        w = [None] * m  # L w = b
+        for i in range(m):
+            w[i] = (B[i, c] - sum((L[i][k] * w[k] for k in range(i)), ca.SX(0))) / L[i][i]
+        v = [None] * m  # L' v = w
+        for i in reversed(range(m)):
+            v[i] = (w[i] - sum((L[k][i] * v[k] for k in range(i + 1, m)), ca.SX(0))) / L[i][i]
+        cols.append(ca.vertcat(*v))
+    return ca.horzcat(*cols)
+
+
+def _update_function(m: int) -> ca.Function:
+    """The Kalman update of an m-dimensional measurement as one function:
+    (z, P, y, H, R, g) -> (z + K y, P_joseph, NIS), one flat vector each way (column-major).
+
+        S = H P H' + R,   NIS = y' S^-1 y,   K = diag(g) P H' S^-1,
+        P+ = (I - K H) P (I - K H)' + K R K'   (Joseph form: exact for any K, so for g's zeroed rows), symmetrised.
+
+    g (N) scales the gain's rows: 1, or 0 for a state held (mu while the rear tyre grips).
+    """
+    n = N_STATES
+    flat = ca.SX.sym("in", n + n * n + m + m * n + m * m + n)
+    i = 0
+
+    def take(rows: int, cols: int = 1) -> ca.SX:
+        nonlocal i
+        block = ca.reshape(flat[i:i + rows * cols], rows, cols)
+        i += rows * cols
+        return block
+
+    z, P, y, H, R, g = take(n), take(n, n), take(m), take(m, n), take(m, m), take(n)
+    PHt = ca.mtimes(P, H.T)
+    S = ca.mtimes(H, PHt) + R
+    S = 0.5 * (S + S.T)
+    Si_y = _cholesky_solve(S, y)
+    nis = ca.dot(y, Si_y)
+    K = ca.diag(g) @ ca.transpose(_cholesky_solve(S, PHt.T))  # P H' S^-1 (S symmetric)
+    A = ca.SX.eye(n) - ca.mtimes(K, H)
+    P_next = ca.mtimes([A, P, A.T]) + ca.mtimes([K, R, K.T])
+    P_next = 0.5 * (P_next + P_next.T)
+    out = ca.vertcat(z + ca.mtimes(K, y), ca.vec(ca.densify(P_next)), nis)
+    return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
+
+
+@lru_cache(maxsize=8)
+def update_function(m: int) -> ca.Function:
+    """:func:`_update_function`, compiled and cached on disk (the CasADi VM without gcc)."""
+    return compiled_function(_update_function(m))
+
+
+class UpdateModel:
+    """One Kalman update of an m-dimensional measurement (:func:`_update_function`) through a
+    FunctionBuffer: one compiled call for S, the NIS, the gain and the Joseph form (~26 updates
+    per 20 ms period; numpy's 14x14 steps and small inverses were ~70 % of the filter's cost).
+
+    Call it with the prior and the measurement; it returns the NIS and keeps the posterior in
+    :attr:`z` and :attr:`P` (views of its output buffer: copy to keep them past the next call).
+    """
+
+    def __init__(self, m: int) -> None:
+        n = N_STATES
+        self.m = m
+        self._in = np.zeros(n + n * n + m + m * n + m * m + n)
+        self._out = np.zeros(n + n * n + 1)
+        o = np.cumsum([0, n, n * n, m, m * n, m * m, n])
+        self._z, self._P, self._y, self._H, self._R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
+        self._g[:] = 1.0
+        self.z = self._out[:n]
+        self.P = self._out[n:n + n * n].reshape((n, n), order="F")
+        self._fn = update_function(m)
+        self._buffer, self._eval = self._fn.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(self, z: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                 hold: int | None = None) -> float:
+        """The NIS of innovation ``y`` (m,) for measurement Jacobian ``H`` (m x N) and noise ``R``
+        (m x m) at the prior (z, P); the posterior goes to :attr:`z`, :attr:`P`. ``hold``: a state
+        index whose gain row is zero (held by the update), or None."""
+        self._z[:] = z
+        self._P[:] = P.ravel(order="F")
+        self._y[:] = y
+        self._H[:] = H.ravel(order="F")
+        self._R[:] = R.ravel(order="F")
+        if hold is not None:
+            self._g[hold] = 0.0
+        self._eval()
+        if hold is not None:
+            self._g[hold] = 1.0
+        return float(self._out[-1])

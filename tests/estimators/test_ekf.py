@@ -11,6 +11,7 @@ import pytest
 from estimators import EkfEstimator
 from drivers.odrive_axis import DEFAULT_AXES
 from estimators.ekf import EkfOptions
+from estimators.ekf_model import BIAS as BIAS_SLICE
 from sim_bridge.imu_noise import NoiseTable
 from sim_bridge.virtual_bike import BikeIoOptions
 from sttw_stack import sensor_noise as sn
@@ -82,13 +83,12 @@ def test_the_ekf_beats_the_sensors_where_it_has_more_than_one_sensor(steady_runs
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (20 s, frames, seed 0): the yaw rate is now better (0.12 % vs 0.175 %), the roll rate worse (5.0e-3 vs "
-    "3.6e-3 rad/s): a +3.8e-3 rad/s bias from ATTITUDE's pitch wander (+2.6e-3 rad) through the gyro model; a "
-    "pitch-error state fixes it but lowers the NEES to 74-79 % within bounds (docs/ekf.md, 'The rates, measured again')"))
 def test_the_ekf_beats_the_sensors_on_the_rates(steady_runs):
-    """The issue's "beats sensor-direct on every state", for the roll and yaw rates (measured:
-    EKF worse, docs/ekf.md)."""
+    """The issue's "beats sensor-direct on every state", for the roll and yaw rates. Measured
+    (20 s, frames, seed 0): roll rate 2.9e-3 against 3.8e-3 rad/s RMS, yaw rate 0.10 % against
+    0.175 %. Before ATTITUDE's pitch error was a state (e_pitch) the roll rate lost (5.0e-3): its
+    pitch wander (+2.6e-3 rad over the run) went through the gyro model into the roll rate as a
+    +3.8e-3 rad/s bias (docs/ekf.md, "The rates")."""
     ekf, sensors = (_errors(o) for o in steady_runs)
     assert ekf["roll_rate_rad_s"] < sensors["roll_rate_rad_s"] and ekf["yaw_rate_rms_pct"] < sensors["yaw_rate_rms_pct"], (
         ekf, sensors)
@@ -345,3 +345,82 @@ def test_the_ekf_defaults_are_the_bikes_sensor_table() -> None:
         table.attitude_white_std_rad, table.attitude_wander_std_rad, table.attitude_wander_time_s)
     assert o.accel_std_m_s2 == pytest.approx(table.accel_sigma_m_s2, rel=1e-12)
     assert o.initial_accel_bias_std_m_s2 == pytest.approx(table.accel_initial_bias_m_s2 / math.sqrt(3.0), rel=1e-12)
+
+
+def test_the_compiled_update_is_the_joseph_form():
+    """UpdateModel (one compiled call per update) against the textbook numpy steps on a random
+    prior, for each measurement size the filter uses, with mu's gain row held and free."""
+    from estimators.ekf_model import MU, N_STATES, UpdateModel
+    rng = np.random.default_rng(3)
+    n = N_STATES
+    for m in (1, 3, 7):
+        update = UpdateModel(m)
+        A = rng.standard_normal((n, n))
+        P = A @ A.T + 0.1 * np.eye(n)
+        H, B = rng.standard_normal((m, n)), rng.standard_normal((m, m))
+        R = B @ B.T + 0.01 * np.eye(m)
+        z, y = rng.standard_normal(n), rng.standard_normal(m)
+        for hold in (None, MU):
+            nis = update(z, P, y, H, R, hold=hold)
+            S_inv = np.linalg.inv(H @ P @ H.T + R)
+            K = P @ H.T @ S_inv
+            if hold is not None:
+                K[hold] = 0.0
+            I_KH = np.eye(n) - K @ H
+            assert nis == pytest.approx(float(y @ S_inv @ y), rel=1e-9)
+            np.testing.assert_allclose(update.z, z + K @ y, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(update.P, I_KH @ P @ I_KH.T + K @ R @ K.T, rtol=1e-8, atol=1e-10)
+            if hold is not None:
+                assert update.z[hold] == z[hold]
+
+
+def test_the_rate_models_take_attitudes_pitch_minus_its_error_state():
+    """The gyro, ATTITUDE and accelerometer models read the pitch as ATTITUDE's minus e_pitch:
+    a state e_pitch equal to ATTITUDE's pitch error gives the model of the true pitch, and
+    H's e_pitch column is the models' derivative (checked against a central difference)."""
+    from estimators.ekf_model import MU, N_STATES, PITCH_ERROR, AccelModel, gyro_model, imu_pair_model
+    z = np.zeros(N_STATES)
+    z[:6] = -0.26, 0.37, 0.05, 1.5, -17.5, -23.4
+    z[MU], z[BIAS_SLICE] = 0.3, (0.001, -0.002, 0.003)
+    true_pitch, wander = 0.02, 2.6e-3
+    zp = z.copy()
+    zp[PITCH_ERROR] = wander
+    np.testing.assert_allclose(gyro_model(zp, true_pitch + wander)[0], gyro_model(z, true_pitch)[0], rtol=0, atol=1e-15)
+    accel = AccelModel(EkfEstimator().params, 0.149, 0.211)
+    np.testing.assert_allclose(accel(zp, 0.1, true_pitch + wander)[0], accel(z, 0.1, true_pitch)[0], atol=1e-12)
+    # the roll-rate reading moves by ~ -d(theta) cos(phi) psidot: the bias the state removes
+    shift = gyro_model(z, true_pitch + wander)[0][0] - gyro_model(z, true_pitch)[0][0]
+    assert shift == pytest.approx(-wander * math.cos(0.37) * 1.5, rel=0.05)
+    d = 1e-7
+    for model in (lambda zz: imu_pair_model(zz, true_pitch), lambda zz: accel(zz, 0.1, true_pitch)):
+        h, H = model(zp)
+        up, down = zp.copy(), zp.copy()
+        up[PITCH_ERROR] += d
+        down[PITCH_ERROR] -= d
+        np.testing.assert_allclose((model(up)[0] - model(down)[0]) / (2 * d), H[:, PITCH_ERROR], rtol=1e-5, atol=1e-8)
+
+
+def test_the_rates_process_noise_follows_the_time_since_the_command():
+    """The roll and yaw rates' Q is the option's density for ``command_noise_hold_s`` after a new
+    command and decays to ``command_noise_floor`` of it later in the period (the model's rate
+    error is the servos' response to the command: docs/ekf.md, "The rates' process noise")."""
+    from estimators.ekf_model import N_STATES, ProcessModel
+    o = EkfOptions()
+    Q = np.diag(o.process_noise())
+    h = o.predict_step_s
+    model = ProcessModel(EkfEstimator().params, h, 0.05, Q, attitude_error_time_s=10.0,
+                         command_noise=(o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor))
+    z = np.zeros(N_STATES)
+    z[4:6] = -10.0, -10.0
+    P = np.eye(N_STATES) * 1e-6
+
+    def growth(since):
+        P1 = model.predict(z, P, 0.0, None, since_command_s=since)[1]
+        return np.array([P1[2, 2], P1[3, 3]]) - 1e-6
+
+    early, late, unknown = growth(0.0), growth(0.05), growth(None)
+    np.testing.assert_allclose(early, Q[[2, 3]], rtol=0.02)  # the density itself (the model adds ~nothing in 1 ms)
+    np.testing.assert_allclose(unknown, early, rtol=1e-9)  # no command yet: the full density
+    np.testing.assert_allclose(late, o.command_noise_floor * Q[[2, 3]], rtol=0.05)
+    with pytest.raises(ConfigError, match=r"command_noise_floor: expected at most 1"):
+        table_from_mapping(EkfOptions, {"command_noise_floor": 2.0}, "estimator")
