@@ -239,12 +239,13 @@ def test_options_are_checked_by_name():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): mu_hat 0.308-0.318 after 3 s on a 0.3 floor, up to "
-    "6 % high against 5 %: mu absorbs the drift model's own error against MuJoCo (NDESA's roll is 2-3 % off "
-    "the simulator's); docs/ekf.md, Known gaps"))
 def test_friction_is_estimated_while_the_rear_tyre_slides():
-    """The steady drift (the floor's mu is 0.3) from a prior of 0.25: within 5 % in 3 s, with a std."""
+    """The steady drift (the floor's mu is 0.3) from a prior of 0.25: within 5 % in 3 s, with a std.
+
+    Measured (seed 0, frames, the bike's sensor noise): mu_hat 0.3056-0.3122 over 3-5 s (up to
+    4.1 % high: the drift model's own error against MuJoCo), std 0.0056-0.0057. Before e_pitch it
+    was a strict xfail at 0.308-0.318: ATTITUDE's pitch wander biased the roll, which mu trades
+    off with (docs/ekf.md, Known gaps)."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=5.0, seed=0)
     config = replace(config, estimator_options={"initial_friction_coefficient": 0.25})
     outcome = run(config, confirm_arm=lambda: True)
@@ -253,8 +254,8 @@ def test_friction_is_estimated_while_the_rear_tyre_slides():
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and e.t_ns >= 3e9]
     mu = np.array([e.friction_coefficient for e in after])
     std = np.array([e.friction_std for e in after])
-    assert np.all(np.abs(mu - 0.3) <= 0.05 * 0.3), (mu.min(), mu.max())  # measured 0.308-0.318
-    assert np.all((std > 0) & (std < 0.05)), (std.min(), std.max())  # from 0.1; measured 0.0094
+    assert np.all(np.abs(mu - 0.3) <= 0.05 * 0.3), (mu.min(), mu.max())  # measured 0.3056-0.3122
+    assert np.all((std > 0) & (std < 0.05)), (std.min(), std.max())  # from 0.1; measured 0.0057
 
 
 def _process_model(mu: float = 0.3):
