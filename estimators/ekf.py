@@ -27,7 +27,8 @@ Robustness (the PX4 EKF2 ideas):
   gate (counted as invalid);
 - a source (gyro, accel, attitude, steer, front, rear) with no accepted sample for ``timeout_s``
   makes the estimate invalid (the loop then sends the safe command);
-- the covariance is updated in Joseph form (filterpy's update), symmetrised after every
+- the covariance is updated in Joseph form (one compiled call per update:
+  :class:`~estimators.ekf_model.UpdateModel`), symmetrised after every
   predict and update, and repaired (eigenvalues clipped) if it ever stops being positive
   definite; a non-finite state resets the filter, which re-initialises from the sensors.
 
@@ -59,7 +60,7 @@ from sttw_stack.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSam
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
-    ACCEL_BIAS, ATTITUDE_ERROR, BIAS, FRONT, MU, MU_BOUNDS, N_STATES, PITCH_ERROR, REAR, ROLL, ROLL_RATE, STEER, YAW_RATE,
+    ACCEL_BIAS, ATTITUDE_ERROR, BIAS, FRONT, MU, MU_BOUNDS, N_STATES, REAR, ROLL, ROLL_RATE, STEER, YAW_RATE,
     AccelModel, ProcessModel, UpdateModel,
     attitude_model, direct_model, gyro_model, imu_pair_model,
 )

@@ -109,8 +109,10 @@ def test_the_ekf_is_consistent(steady_runs):
     """The EKF issue's consistency criterion: the NEES of the 5 reported states within its 95 %
     chi-square bounds (5 dof, 0.831..12.83) at least 80 % of the time on the steady drift (a
     consistent filter: 95 %; 80 % leaves room for the model error's correlation in time).
-    Measured (20 s, seed 0): 97.6 % within, NEES mean 4.66; steer, roll and front wheel carry
-    it (mean (e/sigma)^2 0.99, 2.9, 0.77), the rates are conservative (0.02, 0.008: docs/ekf.md)."""
+    Measured (20 s, seed 0, branch ekf2): 84.0 % within, NEES mean 2.49 (15.9 % below, 0.1 %
+    above); mean (e/sigma)^2 steer 0.99, roll 0.39, roll and yaw rate 0.18 / 0.15, front wheel
+    0.81. With e_pitch and a constant rates' density it was 73.5 %: the rates' process noise
+    follows the command period (docs/ekf.md, "The rates")."""
     _, nees = _normalised_errors(steady_runs[0].sink)
     assert len(nees) > 900
     assert np.mean((nees >= 0.831) & (nees <= 12.83)) >= 0.8, (np.mean(nees), np.median(nees))
@@ -119,8 +121,8 @@ def test_the_ekf_is_consistent(steady_runs):
 @pytest.mark.slow
 def test_no_reported_state_is_overconfident(steady_runs):
     """Per state, the mean of (error / sigma)^2 at most 3 (1 when consistent; measured: steer
-    0.99, roll 2.9, front wheel 0.78, the rates 0.02, i.e. conservative: docs/ekf.md), and the NEES
-    above its upper bound at most 5 % of the time (nominal 2.5 %)."""
+    0.99, roll 0.39, rates 0.18 / 0.15, front wheel 0.81, i.e. conservative: docs/ekf.md), and the
+    NEES above its upper bound at most 5 % of the time (nominal 2.5 %; measured 0.1 %)."""
     z, nees = _normalised_errors(steady_runs[0].sink)
     assert np.all(np.mean(z**2, axis=0) <= 3.0), np.mean(z**2, axis=0)
     assert np.mean(nees > 12.83) <= 0.05, np.mean(nees > 12.83)
