@@ -10,7 +10,10 @@ offset: the references are computed at (delta* + d_delta, psidot* + d_psidot), w
     d/dt d_psidot = (psidot* - psidot_measured) / T_i
 
 clamped (anti-windup) to :data:`MAX_STEER_SHIFT_RAD` and :data:`MAX_YAW_SHIFT_RAD`, and held
-while a solve is not the MPC's own (fallback modes).
+while a solve is not the MPC's own (fallback modes). The references apply the shifts on the
+:data:`SHIFT_GRID` (the integrator itself stays continuous), so a held target's NDESA
+equilibrium and its DARE terminal weight are cached while the integrator creeps instead of
+solved again every period.
 """
 
 from __future__ import annotations
@@ -29,6 +32,12 @@ from sttw_stack.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEs
 #: Largest target shifts the integrator may apply.
 MAX_STEER_SHIFT_RAD = math.radians(10.0)
 MAX_YAW_SHIFT_RAD = 0.5
+#: Step (rad of steer, rad/s of yaw rate) of the shifts the references are computed with. The
+#: integrator moves them by ~1e-4-1e-3 every period (the measured steer's noise over T_i), and
+#: each new value would cost an NDESA solve and a DARE (~1.3 ms of a 20 ms period, measured):
+#: on this grid the target is within 0.03 deg / 5e-4 rad/s (0.03 % of 1.5 rad/s) of the
+#: integrator's, far inside the 5 % the targets are held to.
+SHIFT_GRID = 1e-3
 
 
 class ShiftedSchedule:
@@ -41,7 +50,7 @@ class ShiftedSchedule:
 
     def __call__(self, t_s):
         steer, yaw = self.schedule(t_s)
-        return steer + self.steer_shift_rad, yaw + self.yaw_shift_rad_s
+        return steer + _on_grid(self.steer_shift_rad), yaw + _on_grid(self.yaw_shift_rad_s)
 
     def steer_rate(self, t_s, *args, **kwargs):
         return self.schedule.steer_rate(t_s, *args, **kwargs)
@@ -49,6 +58,11 @@ class ShiftedSchedule:
     @property
     def end_s(self) -> float:
         return self.schedule.end_s
+
+
+def _on_grid(shift: float) -> float:
+    """``shift`` rounded to the nearest multiple of :data:`SHIFT_GRID` (0 stays exactly 0)."""
+    return round(shift / SHIFT_GRID) * SHIFT_GRID
 
 
 def horizon_message(result: Any, dt_s: float) -> PredictedHorizon:

@@ -91,3 +91,22 @@ def test_dare_matches_the_riccati_recursion():
     for _ in range(5000):
         P_iter = Q + A.T @ P_iter @ A - A.T @ P_iter @ B @ np.linalg.solve(R + B.T @ P_iter @ B, B.T @ P_iter @ A)
     np.testing.assert_allclose(P, P_iter, rtol=1e-9)
+
+
+def test_the_integrators_shift_is_applied_on_its_grid_so_a_creeping_target_reuses_the_equilibrium():
+    from sttw_stack.control.loop_controller import SHIFT_GRID, ShiftedSchedule
+
+    shifted = ShiftedSchedule(steady(math.radians(-15.0), 1.5))
+    gen = ReferenceGenerator(shifted, horizon=10, dt_s=0.04)
+    exact = gen.reference(0.0)
+    np.testing.assert_allclose(exact.x_target, ndesa(math.radians(-15.0), 1.5).state, atol=1e-9)  # no shift: exact
+    # The integrator creeps by less than half a grid step: the same (cached) equilibrium.
+    shifted.steer_shift_rad, shifted.yaw_shift_rad_s = 0.3 * SHIFT_GRID, -0.4 * SHIFT_GRID
+    assert gen.reference(0.02).x_target is not None and len(gen._steady_cache) == 1
+    np.testing.assert_array_equal(gen.reference(0.02).x_target, exact.x_target)
+    # A shift past half a step moves the target by one step, to the equilibrium there.
+    shifted.steer_shift_rad, shifted.yaw_shift_rad_s = 2.6 * SHIFT_GRID, -1.2 * SHIFT_GRID
+    moved = gen.reference(0.04)
+    want = ndesa(math.radians(-15.0) + 3 * SHIFT_GRID, 1.5 - SHIFT_GRID)
+    np.testing.assert_allclose(moved.x_target, want.state, atol=1e-9)
+    assert abs(moved.x_target[0] - (math.radians(-15.0) + shifted.steer_shift_rad)) <= SHIFT_GRID / 2 + 1e-12
