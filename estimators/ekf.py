@@ -55,7 +55,7 @@ from scipy.stats import chi2
 from sttw_stack import sensor_noise
 from sttw_stack.config import table_from_mapping
 from sttw_stack.errors import UserError
-from sttw_stack.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, SensorFrame, StateEstimate
+from sttw_stack.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, PhaseState, SensorFrame, StateEstimate
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
@@ -73,6 +73,9 @@ _DIRECT_INDEX = {"steer": STEER, "front": FRONT, "rear": REAR}
 _RECOVERY_STATES = {"attitude": (ROLL, ROLL_RATE, YAW_RATE),
                     "accel": tuple(range(ACCEL_BIAS.start, ACCEL_BIAS.stop))}
 _BIAS_X, _BIAS_Y, _BIAS_Z = range(BIAS.start, BIAS.stop)  # the gyro bias (FRD)
+#: The full-run supervisor's phases (sttw_stack.control.supervisor) in which the rear tyre rolls by
+#: design: mu is held there whatever the estimated slip (docs/ekf.md, "Rolling").
+ROLLING_PHASES = frozenset({"upright", "exit", "braking", "stopped"})
 
 
 def _recovery(sensor: str, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
@@ -144,6 +147,11 @@ class EkfOptions:
         sliding_threshold_m_s: the rear slip speed above which the tyre counts as sliding
             (m/s): below it mu is held (no random walk, no update), as the data does not
             inform it.
+        rolling_slip_m_s: v_eps of the rear tyre's law in the process model, f = -mu N_r s /
+            sqrt(|s|^2 + v_eps^2) (m/s): the drift model's Coulomb law while the tyre slides,
+            a stiff damper (the rolling constraint) below v_eps, so the filter runs through
+            upright riding as well as the drift (docs/ekf.md, "Rolling"; estimators.ekf_model);
+            0: the Coulomb tyre of the drift model alone (always sliding).
     Measurement noise (standard deviation per sample; defaults: the sensor table
     :mod:`sttw_stack.sensor_noise`, the virtual bike's own figures):
         gyro_std_rad_s: white noise per axis (ICM-42688-P: 2.8 mdps/sqrt(Hz) at 500 Hz).
@@ -194,6 +202,7 @@ class EkfOptions:
     accel_bias_walk_m_s3_sqrt_hz: float = 1e-3
     friction_walk_per_sqrt_s: float = 0.01
     sliding_threshold_m_s: float = 0.05
+    rolling_slip_m_s: float = 0.01
     gyro_std_rad_s: float = sensor_noise.GYRO_STD_RAD_S
     gyro_y_extra_std_rad_s: float = 0.02
     accel_std_m_s2: float = sensor_noise.ACCEL_STD_M_S2
@@ -216,6 +225,11 @@ class EkfOptions:
         for f in fields(self):
             value = getattr(self, f.name)
             if value is None and f.name in ("initial_friction_coefficient", "imu_x_m", "imu_height_m"):
+                continue
+            if f.name == "rolling_slip_m_s":  # 0: the drift model's Coulomb tyre unchanged
+                if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                    raise UserError(f"{f.name}: expected 0 (the Coulomb tyre) or a positive slip speed (m/s), "
+                                    f"got {value!r}")
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise UserError(f"{f.name}: expected a positive number, got {value!r}")
@@ -378,7 +392,7 @@ class EkfEstimator:
         self._encoder_ns = int(round(o.encoder_period_s * 1e9))
         self._Q = o.process_noise()
         self._model = ProcessModel(self.params, self._h_ns / 1e9, o.rear_wheel_time_constant_s, np.diag(self._Q),
-                                   o.sliding_threshold_m_s, o.attitude_wander_time_s)
+                                   o.sliding_threshold_m_s, o.attitude_wander_time_s, o.rolling_slip_m_s)
         mount = imu_mount_m or (self.params.com_to_rear_contact_m, self.params.com_height_m)
         #: the IMU's mount the accelerometer model uses (m ahead of the rear contact, m above the ground)
         self.imu_mount_m = (mount[0] if o.imu_x_m is None else o.imu_x_m,
@@ -414,6 +428,21 @@ class EkfEstimator:
         self._offsets: dict[tuple[str, int], tuple[int, int]] = {}  # device clock -> (offset, at t_ns)
         self.health: dict[str, SensorHealth] = {s: SensorHealth() for s in SENSORS}
         self.covariance_repairs = 0
+        self.observe(None)
+
+    def observe(self, msg: Any) -> None:
+        """A message of the controller's (the loop hands over every one it publishes; None: forget).
+
+        The full-run supervisor's :class:`~sttw_stack.msgs.PhaseState`: in a phase where the rear
+        tyre rolls by design (:data:`ROLLING_PHASES`) mu is held whatever the estimated slip, so
+        a slip transient (the launch, the pre-entry turn's start) cannot move it; in ``entry``
+        and ``drift`` the slip decides (``sliding_threshold_m_s``). Other messages are ignored.
+        """
+        if msg is None or isinstance(msg, PhaseState):
+            hold = msg is not None and msg.phase in ROLLING_PHASES
+            self._model.hold_mu = hold
+            if hold:
+                self._model.sliding = False
 
     # -- samples out of a frame -------------------------------------------------------------
 

@@ -13,7 +13,7 @@ error (rad; a first-order Gauss-Markov process, as the sensor table models it).
 
 Process model over one fixed step h (input held over the step):
 
-    x_{k+1}       = F_rk4(x_k, [deltadot_cmd, omega_r,k], p)    (the model's RK4: rk4_function)
+    x_{k+1}       = F_rk4(x_k, [deltadot_cmd, omega_r,k], p)    (the model's xdot, rear tyre law below)
     omega_r,k+1   = a omega_r,k + (1 - a) omega_r,cmd,   a = exp(-h / tau_r)
     b_g,k+1       = b_g,k
     mu_k+1        = mu_k
@@ -22,6 +22,16 @@ Process model over one fixed step h (input held over the step):
 
 with the exact Jacobian of that step (CasADi, through the model's RK4 with mu from the state),
 built with the covariance product into one compiled function (ProcessModel).
+
+The rear tyre (:func:`rolling_friction`): the drift model's Coulomb law, |f| = mu N_r always,
+cannot describe a rolling tyre (at zero slip its direction is undefined). The process model
+runs it with the regularised law f = -mu N_r s / sqrt(|s|^2 + v_eps^2) (s the rear contact's
+slip velocity, v_eps = ``rolling_slip_m_s``, a runtime input of the compiled predict): at a
+drift's slip (~1 m/s) it is the model's Coulomb law (relative change (v_eps / s)^2 / 2, 5e-5 at
+v_eps = 0.01 m/s), below v_eps a stiff lateral and longitudinal damper mu N_r / v_eps that
+holds the slip near zero, i.e. the rolling constraint, as long as the load stays below mu N_r.
+One smooth law covers upright riding, the break-loose, the drift and the regrip
+(docs/ekf.md, "Rolling").
 
 Measurement models (each a function h(z) with its Jacobian H = dh/dz):
 
@@ -54,8 +64,8 @@ import casadi as ca
 import numpy as np
 
 from sttw_stack.compiled import compiled_function
-from sttw_stack.model.discrete import rk4_function
-from sttw_stack.model.drift import MU_INDEX, PARAM_NAMES, drift_functions, param_vector
+from sttw_stack.model.discrete import rk4_steps
+from sttw_stack.model.drift import MU_INDEX, PARAM_NAMES, SLIP_EPS_M_S, drift_functions, param_vector
 from sttw_stack.params import VehicleParams
 
 #: Filter state size and the index of each component.
@@ -65,8 +75,9 @@ BIAS = slice(6, 9)
 MU = 9
 ACCEL_BIAS = slice(10, 13)
 ATTITUDE_ERROR = 13
-#: Scalars of the predict's input after z and P: steer rate, rear command, a_r, a_att.
-_N_U = 4
+#: Scalars of the predict's input after z and P: steer rate, rear command, a_r, a_att, v_eps,
+#: and w (1: the tyre slides, the law's mu is the state's; 0: it rolls, the law's mu is p's, held).
+_N_U = 6
 #: The physical range mu is kept in (clipped after every predict and update).
 MU_BOUNDS = (0.05, 1.5)
 #: The filter state's names (for health records and documents).
@@ -77,13 +88,37 @@ EKF_STATE_NAMES: tuple[str, ...] = ("steer_rad", "roll_rad", "roll_rate_rad_s", 
                                     "accel_bias_z_m_s2", "attitude_roll_error_rad")
 
 
+def rolling_friction(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(p_rolling, slip): the parameters under which the model's Coulomb rear tyre obeys the
+    regularised law f = -mu N_r s / sqrt(|s|^2 + v_eps^2), and the slip speed |s| (m/s).
+
+    The model's force is -mu N_r s / sqrt(|s|^2 + e0^2) (e0 = SLIP_EPS_M_S), with mu entering
+    nowhere else, so replacing mu by mu sqrt((|s|^2 + e0^2) / (|s|^2 + e0^2 + v_eps^2)) gives
+    -mu N_r s / sqrt(|s|^2 + e0^2 + v_eps^2) exactly, with no dynamics re-derived. s is the
+    model's own (v_rx + omega_r r, v_ry) at (x, u); v_eps = 0 is the model unchanged.
+    """
+    _, v_r, _ = drift_functions().kinematics(x, u, p)
+    s2 = (v_r[0] + u[1] * p[PARAM_NAMES.index("wheel_radius_m")]) ** 2 + v_r[1] ** 2
+    r2 = s2 + SLIP_EPS_M_S**2
+    mu = p[MU_INDEX] * ca.sqrt(r2 / (r2 + rolling_slip_m_s**2))
+    return ca.vertcat(p[:MU_INDEX], mu, p[MU_INDEX + 1:]), ca.sqrt(r2)
+
+
+def rolling_xdot(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> ca.SX:
+    """The model's xdot with the rear tyre's regularised law (:func:`rolling_friction`)."""
+    return drift_functions().xdot(x, u, rolling_friction(x, u, p, rolling_slip_m_s)[0])
+
+
 def _predict_function(step_s: float) -> ca.Function:
     """The symbolic predict over one step h: (z, P, u, p, q) -> (z_next, F P F' + diag(q)), flat.
 
-    Input (one vector): z (N), P (N x N, column-major), [steer_rate, rear_cmd, a_r, a_att], p, q (N);
+    Input (one vector): z (N), P (N x N, column-major), [steer_rate, rear_cmd, a_r, a_att, v_eps, w], p, q (N);
     output (one vector): z_next (N), P_next (N x N, column-major, symmetrised), the rear
-    slip speed at z (m/s). p's mu is replaced by the state's. The drift
-    dynamics are the model's own ``xdot`` integrated by :func:`rk4_function` (one RK4 step);
+    slip speed at z (m/s). With w = 1 (sliding) p's mu is replaced by the state's; with w = 0
+    (rolling) the law runs on p's mu (the caller sets it to the state's value), so F has no mu
+    column: the rolling tyre's force is the constraint's, which does not inform mu. The drift
+    dynamics are the model's own ``xdot`` with the rear tyre's regularised law (slip scale v_eps,
+    :func:`rolling_xdot`) integrated by the model's RK4 (:func:`rk4_steps`, one step);
     F is their exact Jacobian (algorithmic differentiation), so one call replaces the
     RK4 call, the Jacobian call and the numpy covariance product.
     """
@@ -92,13 +127,14 @@ def _predict_function(step_s: float) -> ca.Function:
     flat = ca.SX.sym("in", n + n * n + _N_U + n_p + n)
     z = flat[:n]
     P = ca.reshape(flat[n:n + n * n], n, n)
-    steer_rate, rear_cmd, a, a_att = (flat[n + n * n + i] for i in range(_N_U))
+    steer_rate, rear_cmd, a, a_att, v_eps, w = (flat[n + n * n + i] for i in range(_N_U))
     p = flat[n + n * n + _N_U:n + n * n + _N_U + n_p]
     q = flat[n + n * n + _N_U + n_p:]
-    # the model's mu is the filter's state (its Jacobian column comes with the others)
-    p_mu = ca.vertcat(p[:MU_INDEX], z[MU], p[MU_INDEX + 1:])
+    # sliding (w = 1): the model's mu is the filter's state (its Jacobian column comes with the
+    # others); rolling (w = 0): the same value from p, a constant (no column: mu held)
+    p_mu = ca.vertcat(p[:MU_INDEX], w * z[MU] + (1.0 - w) * p[MU_INDEX], p[MU_INDEX + 1:])
     u = ca.vertcat(steer_rate, z[REAR])
-    x_next = rk4_function(step_s)(z[:5], u, p_mu)
+    x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, v_eps), z[:5], u, p_mu, step_s)
     # biases and mu held, ATTITUDE's roll error decays towards 0
     z_next = ca.vertcat(x_next, a * z[REAR] + (1.0 - a) * rear_cmd, z[REAR + 1:ATTITUDE_ERROR], a_att * z[ATTITUDE_ERROR])
     F = ca.jacobian(z_next, z)
@@ -131,11 +167,14 @@ class ProcessModel:
         rear_time_constant_s: tau_r of the rear wheel's first-order lag to its command (s).
         process_noise: Q per step, (N,) diagonal.
         attitude_error_time_s: tau_att of ATTITUDE's roll error (s; None: held, a constant).
+        rolling_slip_m_s: v_eps of the rear tyre's regularised law (m/s; module docstring;
+            0: the drift model's Coulomb tyre unchanged). :attr:`rolling_slip_m_s` may be changed
+            between calls (a runtime input of the compiled predict).
     """
 
     def __init__(self, params: VehicleParams, step_s: float, rear_time_constant_s: float,
                  process_noise: np.ndarray, sliding_threshold_m_s: float = 0.05,
-                 attitude_error_time_s: float | None = None) -> None:
+                 attitude_error_time_s: float | None = None, rolling_slip_m_s: float = 0.0) -> None:
         n = N_STATES
         self.p = param_vector(params)
         self.step_s = step_s
@@ -145,6 +184,7 @@ class ProcessModel:
         self._a_att = 1.0 if attitude_error_time_s is None else math.exp(-step_s / attitude_error_time_s)
         self._out = np.zeros(n + n * n + 1)
         self._in[n + n * n + _N_U:n + n * n + _N_U + self.p.size] = self.p
+        self._p_mu = n + n * n + _N_U + MU_INDEX  # p's mu in the input: the held value while rolling
         self._q = self._in[n + n * n + _N_U + self.p.size:]  # a view: mu's entry is set per step
         self._q[:] = np.asarray(process_noise, dtype=float).reshape(n)
         self._q_mu = float(self._q[MU])
@@ -152,6 +192,10 @@ class ProcessModel:
         #: the rear slip speed at the last step's start (m/s), and whether it counted as sliding
         self.slip_m_s = math.nan
         self.sliding = False
+        self.rolling_slip_m_s = rolling_slip_m_s
+        #: True: the tyre counts as rolling whatever its slip (the controller says it rolls by
+        #: design, e.g. the full-run supervisor's upright riding): mu held, the rolling mode
+        self.hold_mu = False
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
@@ -162,21 +206,25 @@ class ProcessModel:
 
         ``rear_cmd_rad_s`` None (no command applied yet): the rear wheel is a random walk.
         mu random-walks only over steps that start with the rear tyre sliding (slip speed
-        above the threshold); otherwise it is held, its variance too. It is clipped to
-        :data:`MU_BOUNDS`.
+        above the threshold, and :attr:`hold_mu` False); otherwise it is held, its variance
+        too, and the tyre law runs on its value as a constant (the rolling mode: no mu column
+        in F, so no covariance between mu and the states builds up while the data cannot
+        inform it). It is clipped to :data:`MU_BOUNDS`.
         """
         n, buf_in, buf_out = N_STATES, self._in, self._out
         buf_in[:n] = z
         buf_in[n:n + n * n] = P.ravel(order="F")
         a, cmd = (1.0, 0.0) if rear_cmd_rad_s is None else (self._a_rear, rear_cmd_rad_s)
-        buf_in[n + n * n:n + n * n + _N_U] = (steer_rate_rad_s, cmd, a, self._a_att)
+        buf_in[n + n * n:n + n * n + _N_U - 1] = (steer_rate_rad_s, cmd, a, self._a_att, self.rolling_slip_m_s)
+        buf_in[self._p_mu] = z[MU]  # mu is constant over the steps (held, or a walk through Q only)
         for i in range(steps):
             if i:
                 buf_in[:n + n * n] = buf_out[:n + n * n]
             self._q[MU] = self._q_mu if self.sliding else 0.0
+            buf_in[n + n * n + _N_U - 1] = 1.0 if self.sliding else 0.0
             self._eval()
             self.slip_m_s = float(buf_out[-1])
-            self.sliding = self.slip_m_s > self._sliding_threshold
+            self.sliding = self.slip_m_s > self._sliding_threshold and not self.hold_mu
         z_next = buf_out[:n].copy()
         z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
         return z_next, buf_out[n:n + n * n].reshape((n, n), order="F").copy()

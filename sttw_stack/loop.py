@@ -13,7 +13,9 @@ One period of :meth:`ControlLoop.step`:
    starts). A friction estimate whose standard deviation is within ``friction_std_max``
    is handed to the controller (``set_mu``: no rebuild).
 4. ``out = controller.step(estimate, t_ns)``: a command, the controller's statistics and
-   the reference it tracked.
+   the reference it tracked. An estimator with ``observe(msg)`` is handed each of the
+   controller's messages (the full-run supervisor's phase: the EKF holds mu while the tyre
+   rolls by design); it applies from the next update.
 5. ``applied = io.write(out.command)``: what the actuators were given (after clipping).
 6. The loop waits for the next period on the I/O's clock (a no-op in lock-step simulation,
    where ``write`` itself advances time).
@@ -157,6 +159,8 @@ class ControlLoop:
             raise ValueError(f"max_estimate_age_s: expected a positive age, got {max_estimate_age_s!r}")
         self.max_estimate_age_ns = int(round(age * 1e9)) if math.isfinite(age) else None
         self.friction_std_max = friction_std_max
+        # optional: an estimator that listens to the controller's messages (step 4)
+        self._observe: Callable[[Any], None] | None = getattr(estimator, "observe", None)
         self.read_timeout_s = read_timeout_s
         self.sinks = list(sinks)
         self.stop = stop
@@ -258,6 +262,8 @@ class ControlLoop:
                 self._note_mode(t_ns, output.stats)
             for msg in output.messages:
                 self.publish(topic_of(msg), msg)
+                if self._observe is not None:
+                    self._observe(msg)
             for event in output.events:
                 self.events.append(event)
                 self.publish(Topics.EVENT, event)

@@ -22,9 +22,18 @@ def rk4_function(dt_s: float, substeps: int = 1) -> ca.Function:
     SX, so it inlines into the MPC's expression graph (sparsity and structure detection
     see through it).
     """
-    f = drift_functions().xdot
     sym = drift_functions().symbols
     x, u, p = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("p", sym.p.numel())
+    xk = rk4_steps(drift_functions().xdot, x, u, p, dt_s, substeps)
+    return ca.Function("drift_rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+
+def rk4_steps(f, x, u, p, dt_s: float, substeps: int = 1):
+    """x after ``substeps`` explicit RK4 steps of ``f(x, u, p)`` covering ``dt_s`` seconds, u and p held.
+
+    Symbolic (SX) or numeric alike; the one RK4 of the project (:func:`rk4_function`, and the
+    EKF's predict, whose ``f`` wraps the model's ``xdot`` with its rolling-tyre law).
+    """
     h = dt_s / substeps
     xk = x
     for _ in range(substeps):
@@ -33,7 +42,7 @@ def rk4_function(dt_s: float, substeps: int = 1) -> ca.Function:
         k3 = f(xk + 0.5 * h * k2, u, p)
         k4 = f(xk + h * k3, u, p)
         xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("drift_rk4", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+    return xk
 
 
 @lru_cache(maxsize=16)

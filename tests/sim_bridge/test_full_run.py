@@ -265,6 +265,43 @@ def test_full_run_through_frames_with_the_sensor_direct_estimator():
 
 
 @pytest.mark.slow
+def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included():
+    """The whole run through the drivers with the EKF (rolling-tyre mode: docs/full_run.md, "With the
+    EKF"): the drift held within 5 % of the target, exit and stop upright; mu held at its prior while
+    the tyre rolls (upright), estimated in the drift and handed to the controller (its references
+    follow it), held again from the exit on."""
+    out = run_scenario("full-run", io="frames", estimator="ekf", seed=0, drift_s=6.0)
+    s = out.summary
+    assert s["estimator"] == "ekf" and s["friction_std_max"] == 0.02 and s["prearm"]["passed"]
+    _check_full_run(s, 1.5)
+    assert s["failsafe"]["highest_step"] == "normal"
+    truths = out.sink.messages(Topics.TRUTH)
+    assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
+    phases = s["phases"]
+    estimates = [e for e in out.sink.messages(Topics.ESTIMATE) if e.valid]
+
+    def during(name: str, until: str | None = None) -> list:
+        start, end = phases[name], (phases[until] if until else math.inf)
+        return [e for e in estimates if start * 1e9 <= e.t_ns < end * 1e9]
+
+    upright = during("upright", "entry")
+    # held while rolling: the prior exactly (0.3, std 0.1), through the launch and the pre-entry turn
+    assert {(e.friction_coefficient, round(e.friction_std, 12)) for e in upright} == {(0.3, 0.1)}
+    drift = during("drift", "exit")
+    mu_drift = drift[-1].friction_coefficient
+    # estimated: the floor's 0.3 to 8 % (measured 0.312 with a std of 0.009: the model's own error, docs/ekf.md)
+    assert abs(mu_drift - 0.3) < 0.08 * 0.3 and drift[-1].friction_std < 0.02
+    assert len({e.friction_coefficient for e in drift}) > 100  # it moves while the rear slides
+    # held from the exit on (the tyre regrips, then rolls)
+    assert {e.friction_coefficient for e in during("exit")} == {during("exit")[0].friction_coefficient}
+    # the controller planned on the estimate (ADESA references at mu_hat, not the prior)
+    refs = [r for r in out.sink.messages(Topics.REFERENCE) if phases["drift"] * 1e9 <= r.t_ns < phases["exit"] * 1e9]
+    assert refs and abs(refs[-1].friction_coefficient - mu_drift) < 0.005
+    errors = s["estimator_errors"]
+    assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # measured 0.29 deg, 0.84 %
+
+
+@pytest.mark.slow
 def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_stops():
     # [controller] entry_plan = "ocp": the entry's MPC reference is the OCP's plan from the state the
     # entry began in (sttw_stack.control.entry_plan), then the equilibrium; same criteria as the blend's.
