@@ -94,10 +94,10 @@ def test_in_a_rolling_turn_the_rear_force_is_what_the_rolling_constraint_demands
     F = dict(zip(FORCE_NAMES, f_filter))
     limit = params.friction_coefficient * F["N_r"]
     assert slip[0] < V_EPS and slip_stiff[0] < V_EPS / 10.0  # rolling: a creep below v_eps
-    assert math.hypot(F["f_rx"], F["f_ry"]) < 0.7 * limit  # inside the friction circle
+    assert math.hypot(F["f_rx"], F["f_ry"]) < 0.6 * limit  # inside the friction circle (measured 0.42)
     rear = np.array([F["f_rx"], F["f_ry"]])
     stiff = np.array([f_stiff[FORCE_NAMES.index("f_rx")], f_stiff[FORCE_NAMES.index("f_ry")]])
-    assert np.linalg.norm(rear - stiff) < 0.05 * np.linalg.norm(stiff), (rear, stiff)
+    assert np.linalg.norm(rear - stiff) < 0.03 * np.linalg.norm(stiff), (rear, stiff)  # measured 1.1 %
     # the drift model's own tyre at the same state: the full mu N_r, whatever the constraint needs
     g = dict(zip(FORCE_NAMES, np.asarray(drift_functions().forces(x_filter, u, p)).ravel()))
     assert math.hypot(g["f_rx"], g["f_ry"]) == pytest.approx(params.friction_coefficient * g["N_r"], rel=1e-6)

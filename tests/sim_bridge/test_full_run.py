@@ -15,7 +15,7 @@ from sim_bridge.scenarios import ScenarioError, run_scenario, scenario_config
 from sttw_stack.cli import main
 from sttw_stack.config import ConfigError, RunConfig, load_config
 from sttw_stack.control.supervisor import PHASES
-from sttw_stack.msgs import MotorCommand
+from sttw_stack.msgs import MotorCommand, PhaseState, topic_of
 from sttw_stack.params import VehicleParams
 from sttw_stack.telemetry import Topics
 
@@ -277,12 +277,15 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     assert s["failsafe"]["highest_step"] == "normal"
     truths = out.sink.messages(Topics.TRUTH)
     assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
-    phases = s["phases"]
+    # each phase's start on the loop's clock (the summary's phases count from the supervisor's start)
+    starts: dict[str, int] = {}
+    for msg in out.sink.messages(topic_of(PhaseState)):
+        starts.setdefault(msg.phase, msg.t_ns)
     estimates = [e for e in out.sink.messages(Topics.ESTIMATE) if e.valid]
 
     def during(name: str, until: str | None = None) -> list:
-        start, end = phases[name], (phases[until] if until else math.inf)
-        return [e for e in estimates if start * 1e9 <= e.t_ns < end * 1e9]
+        start, end = starts[name], (starts[until] if until else math.inf)
+        return [e for e in estimates if start <= e.t_ns < end]
 
     upright = during("upright", "entry")
     # held while rolling: the prior exactly (0.3, std 0.1), through the launch and the pre-entry turn
@@ -295,7 +298,7 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     # held from the exit on (the tyre regrips, then rolls)
     assert {e.friction_coefficient for e in during("exit")} == {during("exit")[0].friction_coefficient}
     # the controller planned on the estimate (ADESA references at mu_hat, not the prior)
-    refs = [r for r in out.sink.messages(Topics.REFERENCE) if phases["drift"] * 1e9 <= r.t_ns < phases["exit"] * 1e9]
+    refs = [r for r in out.sink.messages(Topics.REFERENCE) if starts["drift"] <= r.t_ns < starts["exit"]]
     assert refs and abs(refs[-1].friction_coefficient - mu_drift) < 0.005
     errors = s["estimator_errors"]
     assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # measured 0.29 deg, 0.84 %

@@ -9,7 +9,8 @@ from estimators import GroundTruthEstimator
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.io import create_io
 from sttw_stack.loop import ControlLoop, ControllerOutput
-from sttw_stack.msgs import AxisFeedback, GroundTruth, ImuSample, MotorCommand, SensorFrame, SolverStats, StateEstimate
+from sttw_stack.msgs import (AxisFeedback, GroundTruth, ImuSample, MotorCommand, PhaseState, SensorFrame, SolverStats,
+                             StateEstimate, topic_of)
 from sttw_stack.telemetry import MemorySink, Topics
 from sttw_stack.errors import UserError
 
@@ -168,6 +169,37 @@ def test_a_confident_friction_estimate_reaches_the_controller(drifting_io):
     assert controller.mu is None  # too uncertain
     loop.step()
     assert controller.mu == 0.27
+
+
+class PhaseController(HoldController):
+    """Publishes a PhaseState every step, as the full-run supervisor does."""
+
+    def step(self, estimate: StateEstimate, t_ns: int) -> ControllerOutput:
+        out = super().step(estimate, t_ns)
+        return ControllerOutput(out.command, out.stats, messages=(PhaseState(t_ns, "upright", t_ns / 1e9, 1.0),))
+
+
+class ObservingEstimator(ScriptedEstimator):
+    """Records what the loop hands to ``observe`` and when (the number of updates before)."""
+
+    def __init__(self, estimates):
+        super().__init__(estimates)
+        self.observed = []
+
+    def observe(self, msg) -> None:
+        self.observed.append((len(self.applied), msg))
+
+
+def test_an_estimator_that_observes_is_handed_the_controllers_messages_after_the_step(drifting_io):
+    io, eq = drifting_io
+    estimator = ObservingEstimator([StateEstimate.from_x(k * 10_000_000, eq.state) for k in range(3)])
+    sink = MemorySink()
+    loop = ControlLoop(io, estimator, PhaseController(eq.rear_wheel_rad_s), 0.01, [sink])
+    for _ in range(3):
+        loop.step()
+    # each period's PhaseState, after that period's update (it applies from the next one), and published too
+    assert [(n, m.phase, m.t_ns) for n, m in estimator.observed] == [(k + 1, "upright", k * 10_000_000) for k in range(3)]
+    assert [m.t_ns for m in sink.messages(topic_of(PhaseState))] == [0, 10_000_000, 20_000_000]
 
 
 class ExplodingController(HoldController):
