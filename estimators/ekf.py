@@ -147,11 +147,11 @@ class EkfOptions:
         sliding_threshold_m_s: the rear slip speed above which the tyre counts as sliding
             (m/s): below it mu is held (no random walk, no update), as the data does not
             inform it.
-        rolling_slip_m_s: v_eps of the rear tyre's law in the process model, f = -mu N_r s /
-            sqrt(|s|^2 + v_eps^2) (m/s): the drift model's Coulomb law while the tyre slides,
-            a stiff damper (the rolling constraint) below v_eps, so the filter runs through
+        rolling_slip_m_s: v_eps of the rear tyre's law while it rolls (slip below
+            ``sliding_threshold_m_s``, or a rolling phase), f = -mu N_r s / sqrt(|s|^2 + v_eps^2)
+            (m/s): a stiff damper (the rolling constraint) below v_eps, so the filter runs through
             upright riding as well as the drift (docs/ekf.md, "Rolling"; estimators.ekf_model);
-            0: the Coulomb tyre of the drift model alone (always sliding).
+            while it slides, the drift model's Coulomb law exactly; 0: the Coulomb law always.
     Measurement noise (standard deviation per sample; defaults: the sensor table
     :mod:`sttw_stack.sensor_noise`, the virtual bike's own figures):
         gyro_std_rad_s: white noise per axis (ICM-42688-P: 2.8 mdps/sqrt(Hz) at 500 Hz).

@@ -23,15 +23,17 @@ Process model over one fixed step h (input held over the step):
 with the exact Jacobian of that step (CasADi, through the model's RK4 with mu from the state),
 built with the covariance product into one compiled function (ProcessModel).
 
-The rear tyre (:func:`rolling_friction`): the drift model's Coulomb law, |f| = mu N_r always,
-cannot describe a rolling tyre (at zero slip its direction is undefined). The process model
-runs it with the regularised law f = -mu N_r s / sqrt(|s|^2 + v_eps^2) (s the rear contact's
-slip velocity, v_eps = ``rolling_slip_m_s``, a runtime input of the compiled predict): at a
-drift's slip (~1 m/s) it is the model's Coulomb law (relative change (v_eps / s)^2 / 2, 5e-5 at
-v_eps = 0.01 m/s), below v_eps a stiff lateral and longitudinal damper mu N_r / v_eps that
-holds the slip near zero, i.e. the rolling constraint, as long as the load stays below mu N_r.
-One smooth law covers upright riding, the break-loose, the drift and the regrip
-(docs/ekf.md, "Rolling").
+The rear tyre has two modes, a runtime flag w of the compiled predict, chosen per step from
+the slip at its start (``sliding_threshold_m_s``) or held at rolling by the controller's phase
+(:attr:`ProcessModel.hold_mu`). Sliding (w = 1): the drift model's Coulomb law, |f| = mu N_r,
+exactly, mu the state's. Rolling (w = 0): the Coulomb law cannot describe a rolling tyre (at
+zero slip its direction is undefined), so the regularised law f = -mu N_r s / sqrt(|s|^2 +
+v_eps^2) (:func:`rolling_friction`; s the rear contact's slip velocity, v_eps =
+``rolling_slip_m_s``): below v_eps a stiff lateral and longitudinal damper mu N_r / v_eps that
+holds the slip near zero, i.e. the rolling constraint, as long as the load stays below mu N_r;
+at the threshold (5 v_eps) within 2 % of the Coulomb law, so the switch is nearly continuous.
+mu enters the rolling law as a constant (its value, no Jacobian column): the constraint's force
+does not inform it (docs/ekf.md, "Rolling").
 
 Measurement models (each a function h(z) with its Jacobian H = dh/dz):
 
@@ -114,11 +116,11 @@ def _predict_function(step_s: float) -> ca.Function:
 
     Input (one vector): z (N), P (N x N, column-major), [steer_rate, rear_cmd, a_r, a_att, v_eps, w], p, q (N);
     output (one vector): z_next (N), P_next (N x N, column-major, symmetrised), the rear
-    slip speed at z (m/s). With w = 1 (sliding) p's mu is replaced by the state's; with w = 0
-    (rolling) the law runs on p's mu (the caller sets it to the state's value), so F has no mu
-    column: the rolling tyre's force is the constraint's, which does not inform mu. The drift
-    dynamics are the model's own ``xdot`` with the rear tyre's regularised law (slip scale v_eps,
-    :func:`rolling_xdot`) integrated by the model's RK4 (:func:`rk4_steps`, one step);
+    slip speed at z (m/s). With w = 1 (sliding) the model's Coulomb tyre with the state's mu;
+    with w = 0 (rolling) the regularised law (slip scale v_eps, :func:`rolling_xdot`) on p's mu
+    (the caller sets it to the state's value), so F has no mu column: the rolling tyre's force
+    is the constraint's, which does not inform mu. The drift dynamics are the model's own
+    ``xdot`` integrated by the model's RK4 (:func:`rk4_steps`, one step);
     F is their exact Jacobian (algorithmic differentiation), so one call replaces the
     RK4 call, the Jacobian call and the numpy covariance product.
     """
@@ -134,7 +136,9 @@ def _predict_function(step_s: float) -> ca.Function:
     # others); rolling (w = 0): the same value from p, a constant (no column: mu held)
     p_mu = ca.vertcat(p[:MU_INDEX], w * z[MU] + (1.0 - w) * p[MU_INDEX], p[MU_INDEX + 1:])
     u = ca.vertcat(steer_rate, z[REAR])
-    x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, v_eps), z[:5], u, p_mu, step_s)
+    # the regularised law in the rolling mode only (sliding: v_eps 0, the model's Coulomb tyre exactly;
+    # always on, its 1e-4 change of the sliding tyre flipped a knife-edge dropout recovery, docs/ekf.md)
+    x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, (1.0 - w) * v_eps), z[:5], u, p_mu, step_s)
     # biases and mu held, ATTITUDE's roll error decays towards 0
     z_next = ca.vertcat(x_next, a * z[REAR] + (1.0 - a) * rear_cmd, z[REAR + 1:ATTITUDE_ERROR], a_att * z[ATTITUDE_ERROR])
     F = ca.jacobian(z_next, z)
@@ -167,8 +171,8 @@ class ProcessModel:
         rear_time_constant_s: tau_r of the rear wheel's first-order lag to its command (s).
         process_noise: Q per step, (N,) diagonal.
         attitude_error_time_s: tau_att of ATTITUDE's roll error (s; None: held, a constant).
-        rolling_slip_m_s: v_eps of the rear tyre's regularised law (m/s; module docstring;
-            0: the drift model's Coulomb tyre unchanged). :attr:`rolling_slip_m_s` may be changed
+        rolling_slip_m_s: v_eps of the rear tyre's regularised law in the rolling mode (m/s;
+            module docstring; 0: the drift model's Coulomb tyre in both modes). :attr:`rolling_slip_m_s` may be changed
             between calls (a runtime input of the compiled predict).
     """
 

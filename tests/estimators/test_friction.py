@@ -86,15 +86,14 @@ def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): falls at 10.3 s of 20 (rear tyre off the ground) while "
-    "the estimate stays accurate (roll error <= 0.17 deg, bias errors < 1.1 mrad/s): the MPC loses its margin on "
-    "the low tiles, as in the wider tiles and the step to 0.2; it held with exact sensors"))
 def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
+    # A strict xfail until the EKF's rolling mode (docs/ekf.md, "Rolling"): it fell at 10.3 s of 20 with
+    # an accurate estimate; with mu decoupled from the dynamics while the rear tyre's slip reads low
+    # (a high tile) it holds (seed 0: 1.447 rad/s, mu_hat 0.283 on 0.290).
     s = _run("variable-friction-ekf").summary  # 20 s; without adaptation it falls at 2.7 s (docs/ekf.md)
     assert s["survived"], s["stop_reason"]
-    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.515
-    assert s["friction"]["mu_hat_final"] == pytest.approx(s["friction"]["mu_true_mean"], rel=0.05)
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.447
+    assert s["friction"]["mu_hat_final"] == pytest.approx(s["friction"]["mu_true_mean"], rel=0.05)  # 2.3 %
 
 
 @pytest.mark.slow
