@@ -301,7 +301,7 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     refs = [r for r in out.sink.messages(Topics.REFERENCE) if starts["drift"] <= r.t_ns < starts["exit"]]
     assert refs and abs(refs[-1].friction_coefficient - mu_drift) < 0.005
     errors = s["estimator_errors"]
-    assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # measured 0.29 deg, 0.84 %
+    assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # the 10 s drift: 0.29 deg, 0.76 %
 
 
 @pytest.mark.slow
