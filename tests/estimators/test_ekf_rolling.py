@@ -170,3 +170,21 @@ def test_the_supervisors_phase_holds_mu_where_the_tyre_rolls_by_design(law, phas
     assert bool(P1[MU, MU] == 1e-4) is held
     est.observe(None)  # forgotten (reset): the slip decides again
     assert not model.hold_mu
+
+
+def test_while_the_tyre_slides_the_predict_is_the_drift_models_exactly(law):
+    """The regularised law is the rolling mode's only: a sliding step is the Coulomb tyre bit for bit."""
+    params, _, _, _ = law
+    eq = ndesa(math.radians(-15.0), 1.5, params)
+    z = np.zeros(N_STATES)
+    z[:5] = eq.steer_rad, eq.roll_rad, 0.0, eq.yaw_rate_rad_s, eq.front_wheel_rad_s
+    z[REAR], z[MU] = eq.rear_wheel_rad_s, 0.3
+    P = np.eye(N_STATES) * 1e-4
+    runs = []
+    for v_eps in (V_EPS, 0.0):
+        model = _model(v_eps)
+        model.predict(z, P, 0.0, eq.rear_wheel_rad_s)  # the first step decides from the state it starts at
+        runs.append(model.predict(z, P, 0.0, eq.rear_wheel_rad_s, steps=20))
+        assert model.sliding
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
