@@ -15,7 +15,7 @@ from sim_bridge.scenarios import ScenarioError, run_scenario, scenario_config
 from sttw_stack.cli import main
 from sttw_stack.config import ConfigError, RunConfig, load_config
 from sttw_stack.control.supervisor import PHASES
-from sttw_stack.msgs import MotorCommand
+from sttw_stack.msgs import MotorCommand, PhaseState, topic_of
 from sttw_stack.params import VehicleParams
 from sttw_stack.telemetry import Topics
 
@@ -262,6 +262,46 @@ def test_full_run_through_frames_with_the_sensor_direct_estimator():
     assert s["failsafe"]["highest_step"] == "normal"
     truths = out.sink.messages(Topics.TRUTH)
     assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
+
+
+@pytest.mark.slow
+def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included():
+    """The whole run through the drivers with the EKF (rolling-tyre mode: docs/full_run.md, "With the
+    EKF"): the drift held within 5 % of the target, exit and stop upright; mu held at its prior while
+    the tyre rolls (upright), estimated in the drift and handed to the controller (its references
+    follow it), held again from the exit on."""
+    out = run_scenario("full-run", io="frames", estimator="ekf", seed=0, drift_s=6.0)
+    s = out.summary
+    assert s["estimator"] == "ekf" and s["friction_std_max"] == 0.02 and s["prearm"]["passed"]
+    _check_full_run(s, 1.5)
+    assert s["failsafe"]["highest_step"] == "normal"
+    truths = out.sink.messages(Topics.TRUTH)
+    assert abs(truths[-1].roll_rad) < math.radians(5.0) and abs(truths[-1].front_wheel_rad_s) * 0.1 < 0.05
+    # each phase's start on the loop's clock (the summary's phases count from the supervisor's start)
+    starts: dict[str, int] = {}
+    for msg in out.sink.messages(topic_of(PhaseState)):
+        starts.setdefault(msg.phase, msg.t_ns)
+    estimates = [e for e in out.sink.messages(Topics.ESTIMATE) if e.valid]
+
+    def during(name: str, until: str | None = None) -> list:
+        start, end = starts[name], (starts[until] if until else math.inf)
+        return [e for e in estimates if start <= e.t_ns < end]
+
+    upright = during("upright", "entry")
+    # held while rolling: the prior exactly (0.3, std 0.1), through the launch and the pre-entry turn
+    assert {(e.friction_coefficient, round(e.friction_std, 12)) for e in upright} == {(0.3, 0.1)}
+    drift = during("drift", "exit")
+    mu_drift = drift[-1].friction_coefficient
+    # estimated: the floor's 0.3 to 8 % (measured 0.312 with a std of 0.009: the model's own error, docs/ekf.md)
+    assert abs(mu_drift - 0.3) < 0.08 * 0.3 and drift[-1].friction_std < 0.02
+    assert len({e.friction_coefficient for e in drift}) > 100  # it moves while the rear slides
+    # held from the exit on (the tyre regrips, then rolls)
+    assert {e.friction_coefficient for e in during("exit")} == {during("exit")[0].friction_coefficient}
+    # the controller planned on the estimate (ADESA references at mu_hat, not the prior)
+    refs = [r for r in out.sink.messages(Topics.REFERENCE) if starts["drift"] <= r.t_ns < starts["exit"]]
+    assert refs and abs(refs[-1].friction_coefficient - mu_drift) < 0.005
+    errors = s["estimator_errors"]
+    assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # the 10 s drift: 0.29 deg, 0.76 %
 
 
 @pytest.mark.slow
