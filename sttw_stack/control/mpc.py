@@ -4,15 +4,18 @@ One solve minimises (the paper's eq. 35; the steady-drift eq. 34 is the special 
 constant reference)
 
     ||x_N - x_target||^2_Qf + sum_{k=0}^{N-1} ||x_k - x_k^ss||^2_Q + ||u_k - u_k^ss||^2_R
+                             + ||u_k - u_{k-1}||^2_S
 
-subject to x_{k+1} = F(x_k, u_k; p) (RK4 of the model's xdot over dt_s, input held),
+(u_{-1}: the command sent the period before; the S term is ours, not the paper's: see
+:attr:`MPCConfig.s_diag`) subject to x_{k+1} = F(x_k, u_k; p) (RK4 of the model's xdot over dt_s, input held),
 x_0 = the measured state, and box bounds on x_1..x_N and u_0..u_{N-1}. Qf defaults to the
 discrete Riccati solution at the terminal target (the infinite-horizon LQR cost-to-go), so
 a short horizon still stabilises the open-loop-unstable drift.
 
 Everything that changes between solves is a parameter of the one compiled problem: the
 measured state (as the bounds of x_0, which fatrop's structure detection wants), the
-stage references, the terminal target and Qf, the stage weights Q and R, and the model's
+stage references, the terminal target and Qf, the stage weights Q, R and S, the previous
+command u_{-1} (with a 0/1 factor on its term: 0 when there is none), and the model's
 full parameter vector p, friction mu among them. Changing mu or the weights never rebuilds
 or recompiles; the horizon, the interval and the solver do (one compile per formulation).
 
@@ -64,6 +67,10 @@ from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
 log = logging.getLogger(__name__)
 
 NX, NU = 5, 2
+#: S of the input-change penalty (steer rate, rear wheel speed; per (rad/s)^2 of change per
+#: period) for Table I; :func:`scaled_mpc_config` scales it like R. Measured in docs/mpc.md
+#: ("The Nyquist alternation").
+S_DIAG_DEFAULT: tuple[float, float] = (0.5, 0.2)
 SolverName = Literal["rti", "fatrop", "ipopt"]
 MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
 
@@ -90,6 +97,13 @@ class MPCConfig:
         integrator_steps: RK4 steps per interval.
         q_diag: diagonal of Q on x - x^ss (5,).
         r_diag: diagonal of R on u - u^ss (2,).
+        s_diag: diagonal of S on the input's change u_k - u_{k-1} (2,; the first stage's
+            against the command sent the period before). Not in the paper's eq. 35: without it
+            the MPC's gain at the loop's Nyquist frequency is held in check only by the steer
+            servo's lag (kv / kp ~ 17 ms for Table I); a servo that follows the rate more
+            closely (the ODrive with the driver's velocity feed-forward, through frames; a
+            stiffer servo directly) alternates at half the control rate and loses the drift
+            at low mu (docs/mpc.md, "The Nyquist alternation"). 0 disables a term.
         terminal: Qf: "riccati" (DARE solution at the terminal target), "stage" (Q) or "none".
         x_min, x_max: state bounds (5,) on x_1..x_N: steer, roll, roll rate, yaw rate, omega_f.
         u_min, u_max: input bounds (2,): steer rate (rad/s), rear wheel speed (rad/s).
@@ -110,6 +124,7 @@ class MPCConfig:
     integrator_steps: int = 1
     q_diag: tuple[float, ...] = (10.0, 200.0, 1.0, 50.0, 0.1)
     r_diag: tuple[float, ...] = (0.1, 0.05)
+    s_diag: tuple[float, ...] = S_DIAG_DEFAULT
     terminal: Literal["riccati", "stage", "none"] = "riccati"
     x_min: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
     x_max: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
@@ -125,13 +140,15 @@ class MPCConfig:
     cflags: tuple[str, ...] = ("-O3", "-march=native")
 
     def __post_init__(self) -> None:
-        for name, n in (("q_diag", NX), ("r_diag", NU), ("x_min", NX), ("x_max", NX), ("u_min", NU), ("u_max", NU)):
+        for name, n in (("q_diag", NX), ("r_diag", NU), ("s_diag", NU), ("x_min", NX), ("x_max", NX), ("u_min", NU), ("u_max", NU)):
             value = tuple(float(v) for v in getattr(self, name))
             if len(value) != n or not all(math.isfinite(v) for v in value):
                 raise MPCConfigError(f"{name}: expected {n} finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, value)
         if any(q < 0 for q in self.q_diag) or any(r <= 0 for r in self.r_diag):
             raise MPCConfigError("q_diag/r_diag: expected Q >= 0 and R > 0")
+        if any(v < 0 for v in self.s_diag):
+            raise MPCConfigError(f"s_diag: expected S >= 0 (0 disables a term), got {self.s_diag!r}")
         if any(lo >= hi for lo, hi in zip(self.x_min + self.u_min, self.x_max + self.u_max)):
             raise MPCConfigError("x_min/x_max/u_min/u_max: every lower bound must be below its upper bound")
         if self.horizon < 1 or self.integrator_steps < 1:
@@ -243,8 +260,9 @@ def _build_nlp(config: MPCConfig, n_p: int) -> tuple[dict, _Layout, int]:
     """The symbolic multiple-shooting NLP. Returns (nlp dict, layout, number of parameters).
 
     NLP parameter vector: [x_ref (N*5, stage-major), u_ref (N*2), x_target (5), Qf (25,
-    column-major), q_diag (5), r_diag (2), p (model parameters, n_p)]. The weights are
-    parameters, so ``config.q_diag`` / ``r_diag`` do not shape the compiled problem.
+    column-major), q_diag (5), r_diag (2), p (model parameters, n_p), s_diag (2), u_prev (2),
+    prev_on (1: 1 weighs u_0 - u_prev, 0 drops that term)]. The weights are parameters, so
+    ``config.q_diag`` / ``r_diag`` / ``s_diag`` do not shape the compiled problem.
     """
     N = config.horizon
     lay = _Layout(N)
@@ -253,7 +271,7 @@ def _build_nlp(config: MPCConfig, n_p: int) -> tuple[dict, _Layout, int]:
     # its derivatives once (small, compiles in seconds). An all-SX graph inlines 30 RK4
     # copies of the model and their second derivatives: a C file gcc needs >10 min for.
     w = ca.MX.sym("w", lay.nw)
-    n_par = N * NX + N * NU + NX + NX * NX + NX + NU + n_p
+    n_par = N * NX + N * NU + NX + NX * NX + NX + NU + n_p + NU + NU + 1
     P = ca.MX.sym("P", n_par)
     o = 0
     x_ref = ca.reshape(P[o : o + N * NX], NX, N)
@@ -269,6 +287,12 @@ def _build_nlp(config: MPCConfig, n_p: int) -> tuple[dict, _Layout, int]:
     r = P[o : o + NU]
     o += NU
     p = P[o : o + n_p]
+    o += n_p
+    sw = P[o : o + NU]
+    o += NU
+    u_prev = P[o : o + NU]
+    o += NU
+    prev_on = P[o]
     nz = NX + NU
     xs = [w[k * nz : k * nz + NX] for k in range(N + 1)]
     us = [w[k * nz + NX : (k + 1) * nz] for k in range(N)]
@@ -279,6 +303,12 @@ def _build_nlp(config: MPCConfig, n_p: int) -> tuple[dict, _Layout, int]:
         du = us[k] - u_ref[:, k]
         cost += ca.dot(q, dx * dx) + ca.dot(r, du * du)
         gaps.append(xs[k + 1] - F(xs[k], us[k], p))
+    # The change of the applied input only (u_0 against the command sent the period before, a
+    # parameter): a term u_k - u_{k-1} between stages would couple the stages' Hessian blocks,
+    # and the RTI's blockwise eigenvalue clipping then no longer converges on the drift
+    # (measured: the nominal closed loop falls with S = 0 in that form).
+    d0 = us[0] - u_prev
+    cost += prev_on * ca.dot(sw, d0 * d0)
     dxN = xs[N] - x_target
     cost += ca.bilin(Qf, dxN, dxN)
     return {"x": w, "p": P, "f": cost, "g": ca.vertcat(*gaps)}, lay, n_par
@@ -345,7 +375,7 @@ _BUILT_SOLVERS: dict[tuple, tuple] = {}
 
 #: MPCConfig fields that do not shape the compiled problem: Python-side settings and the
 #: weights and bounds (runtime parameters / solver arguments).
-RUNTIME_FIELDS = frozenset({"deadline_s", "max_shift_steps", "q_diag", "r_diag", "terminal",
+RUNTIME_FIELDS = frozenset({"deadline_s", "max_shift_steps", "q_diag", "r_diag", "s_diag", "terminal",
                              "x_min", "x_max", "u_min", "u_max"})
 
 
@@ -408,6 +438,7 @@ class DriftMPC:
         self._Q = np.diag(cfg.q_diag)
         self._R = np.diag(cfg.r_diag)
         self._weights = np.concatenate([cfg.q_diag, cfg.r_diag])
+        self._s_diag = np.asarray(cfg.s_diag, dtype=float)
         self._riccati: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         lay = self.layout
         self._lbx = np.empty(lay.nw)
@@ -429,6 +460,8 @@ class DriftMPC:
         self._lam_g: np.ndarray | None = None
         self._revision: int | None = None
         self._pinned = False
+        self._u_prev: np.ndarray | None = None  # the last step's command (sent the period before)
+        self._u_prev_t_ns: int | None = None  # its t_ns (None: the step had no time stamp)
         self.retried = False  # the last step was solved again with RETRY_CONVEXIFY
         self.retries = 0  # how many steps were, since the reset
         self.fallback.reset()
@@ -480,6 +513,7 @@ class DriftMPC:
             t_ns = x0.t_ns if t_ns is None else t_ns
             x0 = x0.x
         x0 = np.asarray(x0, dtype=float).reshape(NX)
+        stamped = t_ns is not None
         t_ns = 0 if t_ns is None else int(t_ns)
         cfg, lay = self.config, self.layout
         N = cfg.horizon
@@ -492,14 +526,16 @@ class DriftMPC:
         if not np.all(np.isfinite(x0)):
             # No solve can use a broken estimate; the fallback runs without feedback.
             u, mode = self.fallback.command(x0, reference.x_ref[0], reference.u_ref[0], mu_value)
+            self._remember_command(u, t_ns, stamped)
             log.warning("MPC step got a non-finite state %s: %s command", x0, mode)
             nan_x, nan_u = np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan)
             return MPCResult(u, mode, False, False, "invalid_state", 0, 0.0, nan_x, nan_u, math.nan, t_ns, cfg.solver)
         p = param_vector(self.params, mu_value)
         Qf = self.terminal_weight(reference, mu_value)
+        u_prev, prev_on = self._previous_command(t_ns, stamped)
         par = np.concatenate(
             [reference.x_ref.ravel(), reference.u_ref.ravel(), reference.x_target, Qf.ravel(order="F"),
-             self._weights, p]
+             self._weights, p, self._s_diag, u_prev, [prev_on]]
         )
         if self._w is None or (reference.revision != self._revision and not self._pinned):
             self._init_from_reference(reference)
@@ -545,6 +581,7 @@ class DriftMPC:
         else:
             # At the deadline the loop only had the older plan; use it (or the LQR) ...
             u, mode = self.fallback.command(x0, x_ss, u_ss, mu_value)
+        self._remember_command(u, t_ns, stamped)
         if success:
             # ... but a late solution is still the best plan for the next steps.
             self.fallback.remember(x_pred, u_pred)
@@ -566,6 +603,25 @@ class DriftMPC:
             t_ns=t_ns,
             solver=cfg.solver,
         )
+
+    # -- the previous command (the S term) -----------------------------------------------
+
+    def _previous_command(self, t_ns: int, stamped: bool) -> tuple[np.ndarray, float]:
+        """(u_prev, prev_on) for a step at ``t_ns``: the last step's command, weighed (1.0) only
+        if it was sent the period before, i.e. its stamp is 0.5-1.5 intervals earlier (unstamped
+        steps follow each other by definition). Otherwise (the first step, after a reset, after a
+        hold or another controller's periods) there is no previous command: (zeros, 0.0)."""
+        if self._u_prev is None or (stamped != (self._u_prev_t_ns is not None)):
+            return np.zeros(NU), 0.0
+        if stamped:
+            gap_s = (t_ns - self._u_prev_t_ns) / 1e9
+            if not 0.5 * self.config.dt_s < gap_s <= 1.5 * self.config.dt_s:
+                return np.zeros(NU), 0.0
+        return self._u_prev, 1.0
+
+    def _remember_command(self, u: np.ndarray, t_ns: int, stamped: bool) -> None:
+        self._u_prev = np.array(u, dtype=float).reshape(NU)
+        self._u_prev_t_ns = t_ns if stamped else None
 
     # -- warm starts ----------------------------------------------------------------------
 
@@ -589,7 +645,7 @@ class DriftMPC:
 
 
 #: The fields :func:`scaled_mpc_config` scales (the rest do not depend on the robot).
-SCALED_FIELDS = ("dt_s", "q_diag", "r_diag", "x_min", "x_max", "u_min", "u_max")
+SCALED_FIELDS = ("dt_s", "q_diag", "r_diag", "s_diag", "x_min", "x_max", "u_min", "u_max")
 #: Which of the 5 states / 2 inputs are rates (rad/s), in the paper's order: x = [delta,
 #: phi, phidot, psidot, omega_f], u = [deltadot, omega_r]. Angles do not scale.
 _STATE_IS_RATE = (False, False, True, True, True)
@@ -610,6 +666,7 @@ def scaled_mpc_config(params: VehicleParams, base: MPCConfig | None = None) -> M
       horizon's duration N dt scales with tau, i.e. with the unstable capsize mode's time constant);
     * weights on rates x s^2 (on angles unchanged): the cost of a scaled trajectory is the
       cost of the original one, so the optimal plans correspond;
+    * ``s_diag`` (on the inputs' change) as ``r_diag``;
     * the steer-rate weight also x J / J_ref, the fork's inertia about the steering axis
       relative to Table I's (:func:`sttw_stack.actuators.steer_inertia_scale`): it weighs the
       fork's kinetic energy J deltadot^2 / 2, so a heavier fork is swung less eagerly
@@ -639,6 +696,7 @@ def scaled_mpc_config(params: VehicleParams, base: MPCConfig | None = None) -> M
         dt_s=float(f"{dt:.6g}"),  # 0.024, not 0.024000000000000004
         q_diag=weights(base.q_diag, _STATE_IS_RATE),
         r_diag=(weights(base.r_diag, _INPUT_IS_RATE)[0] * fork, weights(base.r_diag, _INPUT_IS_RATE)[1]),
+        s_diag=(weights(base.s_diag, _INPUT_IS_RATE)[0] * fork, weights(base.s_diag, _INPUT_IS_RATE)[1]),
         x_min=bounds(base.x_min, _STATE_IS_RATE),
         x_max=bounds(base.x_max, _STATE_IS_RATE),
         u_min=bounds(base.u_min, _INPUT_IS_RATE),

@@ -25,6 +25,7 @@ def test_table_one_gets_exactly_todays_actuators_and_mpc_tuning():
     assert scaled_mpc_config(DEFAULT_PARAMS) == MPCConfig()
     assert MPCConfig().dt_s == 0.02 and MPCConfig().horizon == 30
     assert MPCConfig().q_diag == (10.0, 200.0, 1.0, 50.0, 0.1) and MPCConfig().r_diag == (0.1, 0.05)
+    assert MPCConfig().s_diag == (0.5, 0.2)  # not the paper's: the input-change term (docs/mpc.md)
     config = load_config("steady-drift")
     assert config.controller_mpc == MPCConfig() and config.actuator_limits == TABLE_ONE_ACTUATORS
 
@@ -94,6 +95,8 @@ def test_mpc_scaling_follows_the_capsize_time_scale():
     # the steer rate's weight also grows with the fork's inertia (its kinetic energy)
     fork = big.front_wheel_inertia_kg_m2 / DEFAULT_PARAMS.front_wheel_inertia_kg_m2
     assert cfg.r_diag == pytest.approx([ref.r_diag[0] * s * s * fork, ref.r_diag[1] * s * s])
+    # the penalty on the input's change scales as R (the same inputs)
+    assert cfg.s_diag == pytest.approx([ref.s_diag[0] * s * s * fork, ref.s_diag[1] * s * s])
     assert cfg.u_max == pytest.approx([u / s for u in ref.u_max]) and cfg.x_min[3] == pytest.approx(ref.x_min[3] / s)
     # a taller robot is slower: longer interval, never shorter; a heavier fork is swung less eagerly
     taller = scaled_mpc_config(DEFAULT_PARAMS.replace(com_height_m=0.4))

@@ -11,19 +11,24 @@ from pathlib import Path
 
 import numpy as np
 
-from sttw_stack.control.mpc import RETRY_CONVEXIFY, RTI_CONVEXIFY, solver_stats
+from sttw_stack.control.mpc import NU, RETRY_CONVEXIFY, RTI_CONVEXIFY, solver_stats
 
 STEP = Path(__file__).parent / "data" / "eigen_clip_failure.npz"
+#: Parameters added after the capture: S (2), u_prev (2), the factor on u_0 - u_prev (1).
+_ADDED = 2 * NU + 1
 
 
-def _args() -> dict:
+def _args(n_par: int) -> dict:
     with np.load(STEP) as data:
-        return {key: data[key] for key in data.files}
+        args = {key: data[key] for key in data.files}
+    assert args["p"].size + _ADDED == n_par  # the fixture is the problem of before, zero-padded
+    args["p"] = np.concatenate([np.ravel(args["p"]), np.zeros(_ADDED)])
+    return args
 
 
 def test_the_captured_step_fails_with_eigen_clip_and_steps_when_regularised(rti_mpc):
     assert (RTI_CONVEXIFY, RETRY_CONVEXIFY) == ("eigen-clip", "regularize")
-    args = _args()
+    args = _args(rti_mpc.n_par)
     rti_mpc.solver(**args)
     first = solver_stats(rti_mpc.solver)
     # what the loop saw: no iteration, no plan
