@@ -8,7 +8,9 @@ prior 0.3) with adaptation holds 1.504 rad/s for a 1.5 target, mu_hat ends at 0.
 within 5 % at 0.98 s; without it the rear tyre grips (yaw rate 0.41 rad/s, steer -0.6 deg at 2 s) and the
 robot falls at 2.96 s. friction-step (a step in time, ``[io] floor = "step"``): 0.30 -> 0.27 at
 2 s is held with mu_hat settled in 2.3 s; 0.30 -> 0.25 and -> 0.20 fall (see
-:func:`test_friction_step_settles_and_holds`); docs/ekf.md, "Friction", has the table.
+:func:`test_friction_step_settles_and_holds`); docs/ekf.md, "Friction", has the table. The
+paper's variable friction through frames (tiles 0.25-0.35) holds since the MPC's input-change
+term (docs/mpc.md, "The Nyquist alternation").
 """
 
 from __future__ import annotations
@@ -68,9 +70,9 @@ def test_friction_mismatch_without_adaptation_loses_the_drift():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): the step to 0.27 is survived and the target held, but "
-    "mu_hat ends at 0.2835, 5.0 % high (the drift model's error against MuJoCo, as in the steady drift), so it "
-    "never settles within the 5 % band; docs/ekf.md"))
+    "measured (seed 0, frames, realistic sensor noise): the step to 0.27 is survived, but mu_hat ends at 0.2897, "
+    "7.3 % high (0.2835 before the MPC's input-change term; the drift model's error against MuJoCo, as in the "
+    "steady drift), so it never settles within the 5 % band; docs/ekf.md"))
 def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_target():
     # friction-step with mu_after 0.27: the floor steps at 2 s of the plant's clock.
     outcome = _run("friction-step", duration_s=8.0, mu_after=0.27)
@@ -86,11 +88,9 @@ def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): falls at 10.3 s of 20 (rear tyre off the ground) while "
-    "the estimate stays accurate (roll error <= 0.17 deg, bias errors < 1.1 mrad/s): the MPC loses its margin on "
-    "the low tiles, as in the wider tiles and the step to 0.2; it held with exact sensors"))
 def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
+    # Fell at 10.3 s of 20 (rear tyre off the ground) before the MPC's input-change term: the
+    # period-2 alternation through the drives on the low tiles (docs/mpc.md, "The Nyquist alternation").
     s = _run("variable-friction-ekf").summary  # 20 s; without adaptation it falls at 2.7 s (docs/ekf.md)
     assert s["survived"], s["stop_reason"]
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.515
@@ -99,9 +99,9 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, EKF): tiles wider than the paper's fall with adaptation on (0.18-0.42 at 2.0 s, "
-    "0.22-0.38 at 2.9 s) and off (3.1 s, 2.0 s); with the simulator's truth and no wire (--io direct "
-    "--estimator truth) 0.18-0.42 falls at 5.0 s: the MPC loses the drift on the low tiles, as in the step"))
+    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 7.88 s (2.02 s before the "
+    "MPC's input-change term removed the Nyquist alternation; docs/mpc.md); with the simulator's truth and no "
+    "wire (--io direct --estimator truth) they fell at 5.0 s before it: the MPC loses the drift on the low tiles"))
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -111,14 +111,16 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
     "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the robot falls 0.5-1 s after "
-    "the step in every variant tried: adaptation on (2.96 s; mu_hat only 0.26 by then, walk 0.01/sqrt(s)), "
+    "the step in every variant tried: adaptation on (2.74 s with the MPC's input-change term, which holds a steady "
+    "drift at 0.2 through frames now: the step's transient is what is lost; 2.96 s before it, mu_hat only 0.26 "
+    "by then, walk 0.01/sqrt(s)), "
     "off, a faster mu walk (0.1 and 0.3/sqrt(s) with the gate at 0.04/0.07: mu_hat reaches 0.20 in 0.2 s "
     "but the MPC's swings excite it, 0.10-0.37), the true mu handed to the MPC at once (2.58 s), and the "
     "references' mu rate-limited to 0.2/s (2.74 s; with the truth as the state too, 4.12 s); 0.30 -> 0.25 falls "
-    "at 3.2 s, 0.30 -> 0.27 holds. The cause is below the friction path: a steady drift at mu 0.2 through "
-    "frames, started in its own equilibrium with the truth as the estimate, oscillates at ~25 Hz (steer "
-    "-1 to -24 deg, rear wheel -3 to -30 rad/s, the front tyre unloaded in turns) while --io direct holds "
-    "it to 0.1 deg: the MPC's margin through the drives shrinks with mu (docs/ekf.md, Friction)"))
+    "at 3.2 s, 0.30 -> 0.27 holds. Before the input-change term a steady drift at mu 0.2 through frames, "
+    "started in its own equilibrium with the truth as the estimate, alternated at 25 Hz (steer -10 to +9 deg, "
+    "rear wheel -35 to +11 rad/s); it now holds (steer std 0.97 deg, yaw 1.490 rad/s, docs/mpc.md), so what "
+    "remains is the step's transient (the state must travel a third of the wheel speeds and 7 deg of roll)"))
 def test_friction_step_settles_and_holds():
     s = _run("friction-step").summary
     assert s["survived"], s["stop_reason"]
