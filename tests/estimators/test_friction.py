@@ -34,18 +34,22 @@ def _run(name: str, *, adapt: bool = True, duration_s: float | None = None, **io
 
 
 def test_friction_mismatch_hands_mu_to_the_controller_and_the_summary_reports_it():
-    # 3 s: mu_hat is within 5 % of the floor's 0.4 by 1 s, and handed over (std <= 0.02)
+    # 3 s: mu_hat moves from the prior 0.3 to the floor's 0.4 and is handed over (std <= 0.02).
+    # Its 5 % band is not asserted here: since the MPC's input-change term mu_hat ends at 0.422
+    # (5.5 % high; 0.419 without the term), the EKF's known bias against MuJoCo (docs/ekf.md), so
+    # it never "settles" within 5 % in 3 s; the 12 s run below asserts the 5 % band (measured 0.419).
     outcome = _run("friction-mismatch", duration_s=3.0)
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
     assert s["estimator"] == "ekf" and s["controller_mu"] == 0.3
     f = s["friction"]
     assert f["mu_true_mean"] == pytest.approx(0.4)
-    assert f["mu_hat_final"] == pytest.approx(0.4, rel=0.05) and f["mu_std_final"] <= 0.02
-    assert f["change_t_s"] is None and f["settle_s"] is not None and f["settle_s"] < 2.0
+    assert f["mu_hat_final"] == pytest.approx(0.4, rel=0.08) and f["mu_std_final"] <= 0.02
+    assert f["change_t_s"] is None
     # The whole run's errors, its first second a transient (the MPC on 0.3, the floor 0.4) seen
     # through the bike's sensor noise (ATTITUDE's wander, the encoders' PLL noise): measured
-    # roll 0.18 deg, yaw rate 2.0 % RMS (seed 0, with the pre-arm window). Before branch fricfix
+    # roll 0.18 deg, yaw rate 2.0 % RMS (seed 0, with the pre-arm window; 0.13 deg and 0.27 % with the
+    # MPC's input-change term, whose transient is calmer). Before branch fricfix
     # 1.39 deg and 11.9 %: the gate recovery put the transient into the gyro bias, and the y
     # bias, the roll and ATTITUDE's error state stayed off together (docs/ekf.md, "Transients").
     e = s["estimator_errors"]
