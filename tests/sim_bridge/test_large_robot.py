@@ -96,14 +96,14 @@ def test_large_motorcycle_holds_the_transition_through_frames():
 
 
 @pytest.mark.slow
-def test_large_motorcycle_holds_variable_friction_through_frames_without_a_failed_step():
-    """Yaw rate held and every RTI step solved on the tiles through frames (before the regularised
-    retry: 8 of 833 failed, each moving the steer by 3-5 deg). The steer's std there is 2.9 deg,
-    not below 1 deg: docs/mpc.md "Variable friction" measures why (a slow response to the mean
-    mu under the tyre and a 20.8 Hz alternation through frames), so it is not asserted here."""
+def test_large_motorcycle_holds_variable_friction_through_frames():
+    """Issue 12's criterion through frames on the tiles: yaw within 5 %, steer std below 1 deg, every
+    RTI step solved. Measured (seed 0): 0.65 deg, -0.14 %, 0 failed of 833. Before the MPC's
+    input-change term the steer's std was 2.86 deg, from a 20.8 Hz period-2 alternation through
+    the drives (docs/mpc.md, "The Nyquist alternation"); before the regularised retry 8 of 833
+    steps failed, each moving the steer by 3-5 deg."""
     s = run_scenario("variable-friction", params=BIG, io="frames").summary
-    assert s["survived"], s["stop_reason"]
-    assert abs(s["target_error"]["yaw_rate_error_pct"]) < YAW_TOLERANCE_PCT, s["target_error"]
-    assert s["mpc"]["failures"] == 0, s["mpc"]
+    assert s["io"] == "frames"
+    _assert_holds(s, "variable-friction")
     c = s["io_counters"]
     assert c["can_bad_frames"] == 0 and c["mavlink_bad_frames"] == 0
