@@ -4,9 +4,9 @@ One solve minimises (the paper's eq. 35; the steady-drift eq. 34 is the special 
 constant reference)
 
     ||x_N - x_target||^2_Qf + sum_{k=0}^{N-1} ||x_k - x_k^ss||^2_Q + ||u_k - u_k^ss||^2_R
-                             + ||u_k - u_{k-1}||^2_S
+                            + ||u_0 - u_prev||^2_S
 
-(u_{-1}: the command sent the period before; the S term is ours, not the paper's: see
+(u_prev: the command sent the period before; the S term is ours, not the paper's: see
 :attr:`MPCConfig.s_diag`) subject to x_{k+1} = F(x_k, u_k; p) (RK4 of the model's xdot over dt_s, input held),
 x_0 = the measured state, and box bounds on x_1..x_N and u_0..u_{N-1}. Qf defaults to the
 discrete Riccati solution at the terminal target (the infinite-horizon LQR cost-to-go), so
@@ -15,7 +15,7 @@ a short horizon still stabilises the open-loop-unstable drift.
 Everything that changes between solves is a parameter of the one compiled problem: the
 measured state (as the bounds of x_0, which fatrop's structure detection wants), the
 stage references, the terminal target and Qf, the stage weights Q, R and S, the previous
-command u_{-1} (with a 0/1 factor on its term: 0 when there is none), and the model's
+command u_prev (with a 0/1 factor on its term: 0 when there is none), and the model's
 full parameter vector p, friction mu among them. Changing mu or the weights never rebuilds
 or recompiles; the horizon, the interval and the solver do (one compile per formulation).
 
@@ -97,8 +97,8 @@ class MPCConfig:
         integrator_steps: RK4 steps per interval.
         q_diag: diagonal of Q on x - x^ss (5,).
         r_diag: diagonal of R on u - u^ss (2,).
-        s_diag: diagonal of S on the input's change u_k - u_{k-1} (2,; the first stage's
-            against the command sent the period before). Not in the paper's eq. 35: without it
+        s_diag: diagonal of S on the applied input's change u_0 - u_prev (2,; u_prev the
+            command sent the period before). Not in the paper's eq. 35: without it
             the MPC's gain at the loop's Nyquist frequency is held in check only by the steer
             servo's lag (kv / kp ~ 17 ms for Table I); a servo that follows the rate more
             closely (the ODrive with the driver's velocity feed-forward, through frames; a
