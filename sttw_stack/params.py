@@ -59,8 +59,10 @@ class VehicleParams:
             wheel. Dimensionless, in [0, 1]. Not a Table I figure: the MuJoCo bike has the
             real moment whatever this says (docs/virtual_bike.md measures the difference).
         trail_geometry_factor: 0 (default) puts the front contact at (b, 0) whatever the
-            steer, as the paper does; 1 lets it trail the steering axis' ground point by c
-            along the wheel heading, at (b + c (1 - cos delta_f), -c sin delta_f).
+            steer, as the paper does; 1 takes the fork's exact geometry: the contact trails
+            the steering axis' ground point by c along the wheel heading (b + c (1 - cos
+            delta_f), -c sin delta_f) and moves further with the lean and the frame's
+            pitch, and the heading and the COM's arms follow (docs/drift_model.md).
             Dimensionless, in [0, 1].
     """
 

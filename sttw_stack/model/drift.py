@@ -66,6 +66,77 @@ def param_vector(params: VehicleParams | None = None, mu: float | None = None) -
     return p
 
 
+#: Newton steps of the frame's pitch in :func:`fork_geometry`, from 0: the pitch is ~5 mrad
+#: at 15 deg of steer and 21 deg of roll; one step leaves ~1e-6 rad (a micrometre at the
+#: front contact), two reach ~1e-11.
+PITCH_NEWTON_STEPS = 2
+
+
+def fork_geometry(delta: ca.SX, phi: ca.SX, a: ca.SX, b: ca.SX, c: ca.SX, h: ca.SX, r: ca.SX,
+                  lam: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+    """Exact contact geometry of a knife-edge bike with a caster fork (body frame, z down, m, rad).
+
+    The rear frame pitches by theta about the rear axle and rolls by ``phi`` about the
+    ground line x (the rear contact stays at the origin); the fork turns by ``delta`` about
+    the steering axis, which meets the ground at (b + c, 0, 0) upright and leans back by
+    ``lam``; the front axle is at (b, 0, -r) upright. theta is the pitch that puts the front
+    wheel's lowest point on the ground (Newton, :data:`PITCH_NEWTON_STEPS` steps from 0).
+
+    Returns ``(x_f, y_f, delta_f, r_rg, theta)``: the front contact point, the heading of
+    the front wheel's rolling direction on the ground, the COM position ``r_rg`` (3,) of a
+    COM fixed in the rear frame at (a, 0, -h) upright, and the pitch theta (rad, positive
+    nose up). Unsteered it is the paper's geometry: (b, 0), delta_f = 0, r_rg = (a, h sin
+    phi, -h cos phi), theta = 0. At 15 deg of counter-steer and 21 deg of roll the front
+    contact sits 7.5 mm behind and 1.9 mm beside where the paper's trail formula puts it and
+    the frame pitches 5.4 mrad; MuJoCo's placed bike agrees to 10 um (thin tyres,
+    tests/sim_bridge/test_model_against_mujoco.py).
+
+    Written out by hand (not by symbolic substitution) because the MPC differentiates it
+    twice through the whole horizon: the pitch only turns the fork's spin axis as if the
+    caster were lam + theta, so n = (-sin(delta) cos(lam + theta), cos(delta),
+    sin(delta) sin(lam + theta)) before the roll.
+    """
+    cd, sd = ca.cos(delta), ca.sin(delta)
+    cp, sp = ca.cos(phi), ca.sin(phi)
+    cl, sl = ca.cos(lam), ca.sin(lam)
+    # Front axle relative to the rear axle after the steer, before pitch and roll (Rodrigues
+    # about the steering axis through (b + c, 0, 0), pointing down (sin lam, 0, cos lam)).
+    along = -c * sl - r * cl
+    ax = b + c - c * cd + sl * along * (1 - cd)
+    ay = (r * sl - c * cl) * sd
+    az = r - r * cd + cl * along * (1 - cd)  # + r: relative to the rear axle at height r
+
+    def gap(theta: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Height of the front wheel's lowest point above the ground (z down: <0 is above) and d/dtheta."""
+        ct, st = ca.cos(theta), ca.sin(theta)
+        axle_z = sp * ay + cp * (-r - st * ax + ct * az)
+        n_z = sp * cd + cp * sd * ca.sin(lam + theta)
+        depth = ca.sqrt(1 - n_z**2)
+        return axle_z + r * depth, cp * (-ct * ax - st * az) - r * n_z * cp * sd * ca.cos(lam + theta) / depth
+
+    theta = ca.SX(0)
+    for _ in range(PITCH_NEWTON_STEPS):
+        value, slope = gap(theta)
+        theta = theta - value / slope
+    ct, st = ca.cos(theta), ca.sin(theta)
+
+    def rolled(vx: ca.SX, vy: ca.SX, vz: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+        return vx, cp * vy - sp * vz, sp * vy + cp * vz
+
+    def placed(vx: ca.SX, vz: ca.SX, vy: ca.SX = 0) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """A rear-frame point (relative to the rear axle, upright) pitched, then rolled; origin: rear contact."""
+        return rolled(ct * vx + st * vz, vy, -r - st * vx + ct * vz)
+
+    n_x, n_y, n_z = rolled(-sd * ca.cos(lam + theta), cd, sd * ca.sin(lam + theta))
+    f_x, f_y, f_z = placed(ax, az, ay)
+    depth = ca.sqrt(1 - n_z**2)
+    # lowest point: axle + r (z - n_z n) / |z - n_z n|
+    x_f = f_x - r * n_z * n_x / depth
+    y_f = f_y - r * n_z * n_y / depth
+    delta_f = ca.atan2(-n_x, n_y)  # rolling direction n x z = (n_y, -n_x, 0)
+    return x_f, y_f, delta_f, ca.vertcat(*placed(a, r - h)), theta
+
+
 @dataclass(frozen=True)
 class DriftSymbols:
     """The symbolic model: inputs, intermediate expressions and outputs (CasADi SX)."""
@@ -83,6 +154,9 @@ class DriftSymbols:
     projected_steer: ca.SX  # delta_f
     rear_contact_velocity: ca.SX  # [v_rx, v_ry]
     com_velocity: ca.SX  # v_g in the body frame
+    front_contact: ca.SX  # [x_f, y_f] in the body frame
+    com_position: ca.SX  # r_rg in the body frame
+    pitch: ca.SX  # the frame's pitch of fork_geometry (rad, nose up), times trail_geometry_factor
 
 
 def build_symbols() -> DriftSymbols:
@@ -111,12 +185,28 @@ def build_symbols() -> DriftSymbols:
         return ca.mtimes(ca.jacobian(expr, coords), rates)
 
     # (1) projected steering angle on the ground: tan(delta_f) cos(phi) = tan(delta) cos(lambda)
-    delta_f = ca.atan(ca.tan(delta) * ca.cos(lam) / ca.cos(phi))
-    # Front contact point in the body frame. The paper fixes it at (b, 0); with
-    # trail_geometry_factor = 1 it trails the steering axis' ground point (b + c, 0) by c
-    # along the wheel heading, so steering moves it (an extension, default off).
-    x_f = b + k_trail * c * (1.0 - ca.cos(delta_f))
-    y_f = -k_trail * c * ca.sin(delta_f)
+    delta_f_paper = ca.atan(ca.tan(delta) * ca.cos(lam) / ca.cos(phi))
+    # Front contact, front wheel heading and COM. The paper fixes the contact at (b, 0), the
+    # heading at (1) and the COM at (a, h sin(phi), -h cos(phi)). trail_geometry_factor = k
+    # (an extension, default off) moves the contact by the trail along the heading,
+    # (b + k c (1 - cos(delta_f)), -k c sin(delta_f)), and adds k times what the fork's
+    # exact geometry (fork_geometry: trail, caster, roll, the frame's pitch) has beyond
+    # that. Those remainders (millimetres) enter as values only: they are built on the
+    # stand-in symbols geo (substituted by (delta, phi) at the end), so d_dt does not
+    # differentiate them. Their rates (mm/rad times the steer and roll rates) vanish in a
+    # steady drift; differentiating them twice through the pitch's Newton steps made the
+    # MPC's generated code 6x larger.
+    geo = ca.SX.sym("geo", 2)  # stand-ins for (delta, phi) in the quasi-static remainders
+
+    def frozen(expr: ca.SX) -> ca.SX:
+        return ca.substitute(expr, ca.vertcat(delta, phi), geo)
+
+    exact_x_f, exact_y_f, exact_delta_f, exact_r_rg, pitch = fork_geometry(geo[0], geo[1], a, b, c, h, r, lam)
+    delta_f = delta_f_paper + k_trail * (exact_delta_f - frozen(delta_f_paper))
+    trail_x_f = b + k_trail * c * (1.0 - ca.cos(delta_f))
+    trail_y_f = -k_trail * c * ca.sin(delta_f)
+    x_f = trail_x_f + k_trail * (exact_x_f - frozen(trail_x_f))
+    y_f = trail_y_f + k_trail * (exact_y_f - frozen(trail_y_f))
     # (2)-(3) front wheel pure rolling gives the rear contact velocity in the body frame:
     # v_r + [0, 0, psidot] x [x_f, y_f, 0] = -omega_f r [cos(delta_f), sin(delta_f)]
     v_rx = -omega_f * r * ca.cos(delta_f) + psidot * y_f
@@ -124,14 +214,17 @@ def build_symbols() -> DriftSymbols:
     v_r = ca.vertcat(v_rx, v_ry, 0)
     # (4)-(6) COM position, velocity and acceleration; the body frame yaws at [0, 0, psidot]
     yaw = ca.vertcat(0, 0, psidot)
-    r_rg = ca.vertcat(a, h * ca.sin(phi), -h * ca.cos(phi))
+    r_rg_paper = ca.vertcat(a, h * ca.sin(phi), -h * ca.cos(phi))
+    r_rg = r_rg_paper + k_trail * (exact_r_rg - frozen(r_rg_paper))
+    # The COM's moment arms from the rear contact: ahead, beside (paper: h sin(phi)), above.
+    arm_x, arm_y, arm_z = r_rg[0], r_rg[1], -r_rg[2]
     v_g = v_r + d_dt(r_rg) + ca.cross(yaw, r_rg)
     a_g = d_dt(v_g) + ca.cross(yaw, v_g)
     a_gx, a_gy, a_gz = a_g[0], a_g[1], a_g[2]
     # (11)-(12) normal forces from the z force balance and the pitch moment balance
-    # (x_f = b in the paper's model)
-    N_f = m * (a * (g - a_gz) - h * a_gx * ca.cos(phi)) / x_f
-    N_r = m * ((x_f - a) * (g - a_gz) + h * a_gx * ca.cos(phi)) / x_f
+    # about the rear contact (the paper's: x_f = b and arms a, h cos(phi))
+    N_f = m * (arm_x * (g - a_gz) - arm_z * a_gx) / x_f
+    N_r = m * ((x_f - arm_x) * (g - a_gz) + arm_z * a_gx) / x_f
     # (13)-(18) Coulomb friction at the sliding rear tyre (friction circle (mu N_r)^2),
     # opposing the contact's slip velocity [v_rx + omega_r r, v_ry]; the front force is
     # whatever the x/y force balance requires (the front rolls without slipping)
@@ -148,10 +241,18 @@ def build_symbols() -> DriftSymbols:
     # The front contact's lateral offset y_f (0 in the paper's model) adds the moments of
     # N_f about x and of f_fx about z; its x_f sets f_fy's yaw arm.
     residual = ca.vertcat(
-        Ixx * acc[0] - ((N_f + N_r) * h * ca.sin(phi) - N_f * y_f - (f_ry + f_fy) * h * ca.cos(phi) + gyro),
-        Izz * acc[1] - ((f_fx + f_rx) * h * ca.sin(phi) - f_fx * y_f + f_fy * (x_f - a) - f_ry * a),
+        Ixx * acc[0] - ((N_f + N_r) * arm_y - N_f * y_f - (f_ry + f_fy) * arm_z + gyro),
+        Izz * acc[1] - ((f_fx + f_rx) * arm_y - f_fx * y_f + f_fy * (x_f - arm_x) - f_ry * arm_x),
         I_f * acc[2] - (f_fx * r * ca.cos(delta_f) + f_fy * r * ca.sin(delta_f)),
     )
+
+    def thawed(expr: ca.SX) -> ca.SX:  # the stand-ins back to (delta, phi): every output is in x, u, p
+        return ca.substitute(expr, geo, ca.vertcat(delta, phi))
+
+    residual = thawed(residual)
+    a_g, delta_f, v_rx, v_ry, v_g = thawed(a_g), thawed(delta_f), thawed(v_rx), thawed(v_ry), thawed(v_g)
+    x_f, y_f, r_rg, pitch = thawed(x_f), thawed(y_f), thawed(r_rg), thawed(pitch)
+    N_f, N_r, f_rx, f_ry, f_fx, f_fy = (thawed(e) for e in (N_f, N_r, f_rx, f_ry, f_fx, f_fy))
     zero_acc = ca.DM.zeros(3)
     mass_matrix = ca.substitute(ca.jacobian(residual, acc), acc, zero_acc)
     forcing = -ca.substitute(residual, acc, zero_acc)
@@ -175,6 +276,9 @@ def build_symbols() -> DriftSymbols:
         projected_steer=delta_f,
         rear_contact_velocity=ca.vertcat(v_rx, v_ry),
         com_velocity=v_g,
+        front_contact=ca.vertcat(x_f, y_f),
+        com_position=r_rg,
+        pitch=k_trail * pitch,
     )
 
 
@@ -196,6 +300,13 @@ class DriftFunctions:
             [s.projected_steer, s.rear_contact_velocity, s.com_velocity],
             names,
             ["delta_f", "v_r", "v_g"],
+        )
+        self.geometry = ca.Function(
+            "drift_geometry",
+            args,
+            [s.front_contact, s.com_position, s.pitch],
+            names,
+            ["r_f", "r_g", "pitch"],
         )
         self.jacobians = ca.Function(
             "drift_jacobians",
@@ -262,6 +373,12 @@ class DriftModel:
     def com_acceleration(self, x, u, mu: float | None = None) -> np.ndarray:
         """a_g (3,) of the COM in m/s^2, components along the body axes (z down)."""
         return np.asarray(self.functions.com_acceleration(x, u, self._p(mu))).ravel()
+
+    def geometry(self, x, u=(0.0, 0.0)) -> dict[str, np.ndarray | float]:
+        """Front contact r_f = [x_f, y_f] (2,), COM position r_g (3,) (body frame, m) and the
+        frame's pitch (rad, nose up) the model uses at x (see :func:`fork_geometry`)."""
+        r_f, r_g, pitch = self.functions.geometry(x, u, self.p)
+        return {"r_f": np.asarray(r_f).ravel(), "r_g": np.asarray(r_g).ravel(), "pitch": float(pitch)}
 
     def kinematics(self, x, u=(0.0, 0.0)) -> dict[str, np.ndarray | float]:
         """delta_f (rad), rear contact velocity v_r (2,) and COM velocity v_g (3,) in the body frame (m/s)."""

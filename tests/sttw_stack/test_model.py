@@ -131,15 +131,20 @@ def test_front_gyro_factor_adds_exactly_the_front_wheels_gyroscopic_roll_moment(
 
 
 def test_trail_geometry_moves_the_front_contact_and_keeps_it_rolling(model):
-    """With trail_geometry_factor = 1 the front contact sits at (b + c(1 - cos df), -c sin df) and
-    its velocity still points along the wheel heading at the rolling speed -omega_f r."""
+    """With trail_geometry_factor = 1 the front contact, the heading and the COM follow the fork's
+    exact geometry (its agreement with MuJoCo's placed bike is tests/sim_bridge/
+    test_model_against_mujoco.py); the contact's velocity still points along the wheel heading
+    at the rolling speed -omega_f r, and the front wheel's lowest point is on the ground."""
     p = VehicleParams().replace(trail_geometry_factor=1.0)
     trail = DriftModel(p)
     b, c, r = p.wheelbase_m, p.trail_m, p.wheel_radius_m
     for x, u in sliding_states(5):
         kin = trail.kinematics(x, u)
         df = kin["delta_f"]
-        x_f, y_f = b + c * (1 - np.cos(df)), -c * np.sin(df)
+        x_f, y_f = trail.geometry(x, u)["r_f"]
+        # steering moves the contact back towards the axis' ground point's trail circle, and
+        # towards the turn's outside; the paper's (b, 0) is off by up to the trail
+        assert abs(x_f - b) < c and abs(y_f) < c and np.sign(y_f) == -np.sign(x[0])
         v_front = kin["v_r"] + x[3] * np.array([-y_f, x_f])  # v_r + [0, 0, psidot] x [x_f, y_f, 0]
         np.testing.assert_allclose(v_front, -x[4] * r * np.array([np.cos(df), np.sin(df)]), atol=1e-12)
     # straight ahead with the steer held the trail moves nothing: the paper's model exactly
