@@ -240,9 +240,10 @@ def test_options_are_checked_by_name():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): mu_hat 0.308-0.318 after 3 s on a 0.3 floor, up to "
-    "6 % high against 5 %: mu absorbs the drift model's own error against MuJoCo (NDESA's roll is 2-3 % off "
-    "the simulator's); docs/ekf.md, Known gaps"))
+    "measured (seed 0, frames, realistic sensor noise): mu_hat 0.3014-0.3151 over 3-5 s on a 0.3 floor, its "
+    "highest sample 5.02 % high against 5 % (0.308-0.318 before the model's fork geometry, issue 10): mu still "
+    "absorbs the geometry the model lacks, the tyre's 10 mm width (its contact shifts 0.4 mm towards the lean) "
+    "and the fork's mass moving with the steer (0.35 mm of COM); docs/drift_model.md, Against MuJoCo"))
 def test_friction_is_estimated_while_the_rear_tyre_slides():
     """The steady drift (the floor's mu is 0.3) from a prior of 0.25: within 5 % in 3 s, with a std."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=5.0, seed=0)
@@ -253,7 +254,7 @@ def test_friction_is_estimated_while_the_rear_tyre_slides():
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and e.t_ns >= 3e9]
     mu = np.array([e.friction_coefficient for e in after])
     std = np.array([e.friction_std for e in after])
-    assert np.all(np.abs(mu - 0.3) <= 0.05 * 0.3), (mu.min(), mu.max())  # measured 0.308-0.318
+    assert np.all(np.abs(mu - 0.3) <= 0.05 * 0.3), (mu.min(), mu.max())  # measured 0.3014-0.3151
     assert np.all((std > 0) & (std < 0.05)), (std.min(), std.max())  # from 0.1; measured 0.0094
 
 

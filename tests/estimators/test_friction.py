@@ -67,22 +67,20 @@ def test_friction_mismatch_without_adaptation_loses_the_drift():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, realistic sensor noise): the step to 0.27 is survived and the target held, but "
-    "mu_hat ends at 0.2835, 5.0 % high (the drift model's error against MuJoCo, as in the steady drift), so it "
-    "never settles within the 5 % band; docs/ekf.md"))
 def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_target():
+    # Until issue 10 mu_hat ended at 0.2835 (5.0 % high: the drift model's geometry against
+    # MuJoCo's, docs/drift_model.md "Against MuJoCo") and never settled within the 5 % band.
     # friction-step with mu_after 0.27: the floor steps at 2 s of the plant's clock.
     outcome = _run("friction-step", duration_s=8.0, mu_after=0.27)
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
     f = s["friction"]
     assert f["change_t_s"] == pytest.approx(2.0, abs=0.021) and f["mu_true_mean"] == pytest.approx(0.27)
-    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f  # measured 2.3 s
-    assert f["mu_hat_final"] == pytest.approx(0.27, rel=0.05)
+    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f  # measured 1.08 s
+    assert f["mu_hat_final"] == pytest.approx(0.27, rel=0.05)  # measured 0.2802 (0.269-0.280 over 5-8 s)
     # the controller planned on the estimate: the last reference was computed for mu_hat, not the prior
     assert outcome.sink.messages(Topics.REFERENCE)[-1].friction_coefficient == pytest.approx(f["mu_hat_final"], abs=0.002)
-    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.493
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.487
 
 
 @pytest.mark.slow

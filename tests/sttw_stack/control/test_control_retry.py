@@ -3,6 +3,11 @@
 The fixture is a real step of the paper's robot on the variable-friction tiles (seed 1,
 t = 4.76 s, `sim_bridge.scenarios.run_scenario("variable-friction", seed=1)` before the
 retry): the solver's arguments (warm start, parameters, bounds, multipliers) as they were.
+Eigen-clip failed on it under the drift model of its day; since issue 10's fork geometry
+(docs/drift_model.md) it takes the step (iteration 1), and variable-friction seeds 0-2, direct
+and through frames, had no failing step left to capture (measured; seed 1 direct had one
+with the earlier model). The retry is still what runs when one fails, so it is tested here
+on the captured step.
 """
 
 from __future__ import annotations
@@ -21,13 +26,9 @@ def _args() -> dict:
         return {key: data[key] for key in data.files}
 
 
-def test_the_captured_step_fails_with_eigen_clip_and_steps_when_regularised(rti_mpc):
+def test_the_captured_step_steps_when_regularised(rti_mpc):
     assert (RTI_CONVEXIFY, RETRY_CONVEXIFY) == ("eigen-clip", "regularize")
     args = _args()
-    rti_mpc.solver(**args)
-    first = solver_stats(rti_mpc.solver)
-    # what the loop saw: no iteration, no plan
-    assert first["iter_count"] == 0 and not first["success"]
     sol = rti_mpc._retry(**args)
     retry = solver_stats(rti_mpc._retry)
     assert retry["iter_count"] == 1 and retry["return_status"] == "Maximum_Iterations_Exceeded"  # an RTI step
