@@ -28,7 +28,9 @@ loop's log, and every period publishes a :class:`~sttw_stack.msgs.PhaseState`):
     operator stop request (:meth:`FullRunController.request_stop`; the deployment's controlled
     stop starts here), or by failsafe: 3 of the MPC's commands from its fallback within 0.5 s
     (a solver that keeps failing: the model no longer describes the robot, e.g. friction fell),
-    or |roll| > 40 deg.
+    |roll| > 40 deg, or the drift lost: the yaw rate more than ``drift_lost_yaw_fraction`` (40 %)
+    off the target (above a tiled floor's +-20 % lap swings; a rear tyre that lost its grip spins
+    the robot up: after a step from 0.3 to 0.2 the yaw rate went 1.47 -> 2.9 rad/s in 0.3 s).
 ``exit``
     Back to upright riding: the balance controller with a yaw-rate reference ramped from the
     drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
@@ -115,6 +117,7 @@ class FullRunConfig:
     fallback_exit_count: int = 2
     fallback_window_s: float = 0.5
     failsafe_roll_rad: float = math.radians(40.0)
+    drift_lost_yaw_fraction: float = 0.4
     exit_ramp_s: float = 0.5  # 1.5 s until the planned exit was measured against it: docs/full_run.md
     exit_timeout_s: float = 6.0
     upright_roll_rad: float = math.radians(5.0)
@@ -368,6 +371,10 @@ class FullRunController:
             if len(recent) >= cfg.fallback_exit_count:
                 self._start_exit(t_ns, yaw, speed, f"failsafe: {len(recent)} troubled MPC steps (fallback "
                                                    f"commands or regularised retries) within {cfg.fallback_window_s:g} s")
+                return
+            if phase == "drift" and abs(yaw - self.target_yaw_rad_s) > cfg.drift_lost_yaw_fraction * abs(self.target_yaw_rad_s):
+                self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, yaw rate {yaw:.2f} rad/s more than "
+                                                   f"{cfg.drift_lost_yaw_fraction:.0%} off the target {self.target_yaw_rad_s:.2f}")
                 return
             if phase == "entry":
                 ref_roll = self._reference_roll()

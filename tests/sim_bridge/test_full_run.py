@@ -218,16 +218,23 @@ def test_an_operator_stop_request_mid_drift_exits_and_stops():
 
 
 @pytest.mark.slow
-def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop():
-    out = run_scenario("full-run-friction-step")
+@pytest.mark.parametrize("overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"])
+def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(overrides):
+    # Measured (seed 0): the rear tyre on the 0.2 patch spins the robot up (yaw rate 1.47 -> 2.2
+    # rad/s in 0.1 s); the drift-lost failsafe (40 % off the target) starts the exit at 5.36 s
+    # (direct) / 5.46 s (frames, EKF), stopped upright at 10.1 / 10.2 s. Before it, the run fell
+    # at 5.90 s before the MPC's trouble count reached its threshold.
+    out = run_scenario("full-run-friction-step", **overrides)
     s = out.summary
-    assert s["survived"] and s["stopped"] is True and "drift" in s["phases"]
+    assert s["survived"] and s["stopped"] is True and "drift" in s["phases"], s["stop_reason"]
     exit_event = next(e for e in out.sink.messages(Topics.EVENT) if e.kind == "phase" and "-> exit" in e.detail)
     assert "failsafe" in exit_event.detail
     # the step happened in the drift: the rear tyre was on the 0.2 side after the drift began
     truths = out.sink.messages(Topics.TRUTH)
-    t_drift = s["phases"]["drift"] * 1e9
-    assert any(t.mu_rear == pytest.approx(0.2) for t in truths if t_drift <= t.t_ns <= s["phases"]["exit"] * 1e9)
+    starts: dict[str, int] = {}  # on the loop's clock (the summary's phases count from the supervisor's start)
+    for msg in out.sink.messages(topic_of(PhaseState)):
+        starts.setdefault(msg.phase, msg.t_ns)
+    assert any(t.mu_rear == pytest.approx(0.2) for t in truths if starts["drift"] <= t.t_ns <= starts["exit"])
     assert abs(s["full_run"]["exit_end_roll_deg"]) < 5.0
 
 
