@@ -96,20 +96,6 @@ def test_bad_settings_and_keys_are_one_line_errors(target):
     assert "\n" not in str(info.value)
 
 
-def test_a_cli_config_with_a_bad_entry_plan_exits_2_with_one_line(tmp_path, capsys):
-    from pathlib import Path
-
-    import sttw_stack
-    from sttw_stack.cli import main
-
-    base = Path(sttw_stack.__file__).parent / "configs" / "full-run.toml"
-    path = tmp_path / "bad.toml"
-    path.write_text(base.read_text().replace("drift_s = 10.0", 'drift_s = 10.0\nentry_plan = "fast"', 1))
-    assert main(["sim", "--scenario", str(path), "--json"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "entry_plan" in err and "Traceback" not in err and len(err.splitlines()) == 1
-
-
 # ---------------------------------------------------------------- the exit plan
 #: The drift the exit is planned from in these tests: -10 deg / 1.2 rad/s (its cold solve is the
 #: shorter of the two shipped targets', ~11 s on the loaded machine, so once per module).
@@ -200,7 +186,8 @@ def test_bad_exit_settings_and_the_exit_plan_key_are_one_line_errors():
     assert "\n" not in str(info.value)
 
 
-def test_a_cli_config_with_a_bad_exit_plan_exits_2_with_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("key, bad", [("entry_plan", "fast"), ("exit_plan", "smooth")])
+def test_a_cli_config_with_a_bad_plan_choice_exits_2_with_one_line(tmp_path, capsys, key, bad):
     from pathlib import Path
 
     import sttw_stack
@@ -208,10 +195,10 @@ def test_a_cli_config_with_a_bad_exit_plan_exits_2_with_one_line(tmp_path, capsy
 
     base = Path(sttw_stack.__file__).parent / "configs" / "full-run.toml"
     path = tmp_path / "bad.toml"
-    path.write_text(base.read_text().replace("drift_s = 10.0", 'drift_s = 10.0\nexit_plan = "smooth"', 1))
+    path.write_text(base.read_text().replace("drift_s = 10.0", f'drift_s = 10.0\n{key} = "{bad}"', 1))
     assert main(["sim", "--scenario", str(path), "--json"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "exit_plan" in err and "smooth" in err and "Traceback" not in err and len(err.splitlines()) == 1
+    assert key in err and bad in err and "Traceback" not in err and len(err.splitlines()) == 1
 
 
 def test_the_run_prepares_the_exit_plan_before_the_first_control_step(exit_cache, monkeypatch):
