@@ -266,6 +266,12 @@ class Plausibility:
             return f"velocity jump {vel - ref[2]:+.4g} rad/s in {dt * 1e3:.0f} ms (plausible {limit:.3g})"
         return None
 
+    def forget(self) -> None:
+        """Drop the reference: the next estimate is judged on its own (after frames that sat in a
+        receive queue while nobody read it, e.g. the MPC's build: their positions are stale, and
+        the elapsed time between two frames read at once says nothing about when they were sent)."""
+        self._ref = self._candidate = None
+
     def encoder(self, t_ns: int, pos: float, vel: float) -> str | None:
         """Why the estimate (joint rad, rad/s at ``t_ns``) cannot be physical, else None (accepted)."""
         vmax = VELOCITY_FACTOR * self.config.max_velocity_rad_s
@@ -552,6 +558,11 @@ class OdriveAxes:
             self.foreign_frames += 1
             return []
         return axis.handle(decoded, t_ns)
+
+    def forget_plausibility_references(self) -> None:
+        """Every axis' :meth:`Plausibility.forget` (call after draining a queue of stale frames)."""
+        for axis in self.axes.values():
+            axis.plausibility.forget()
 
     @property
     def implausible_frames(self) -> int:

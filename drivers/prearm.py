@@ -62,7 +62,11 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
     expected = safety.prearm_pose if safety.prearm_pose != "auto" else (pose or DEFAULT_POSE)
     # Empty the receive queue first: while the MPC was built nobody read the bus, and a full
     # socket buffer (~256 frames on udp_multicast) would drop the bus-voltage answers.
-    seen = list(hw.read(0.0).messages)
+    stale = hw.read(0.0).messages
+    # Those frames sat in the queue: judge the first fresh estimate on its own, and count only
+    # the window's refusals as evidence of a corrupting node.
+    hw.axes.forget_plausibility_references()
+    seen = [m for m in stale if not _is_refusal(m)]
     asked_ns = [hw.clock.now_ns()]
 
     def each_frame(frame: Any) -> None:
@@ -94,11 +98,16 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
     return report
 
 
+def _is_refusal(msg: Any) -> bool:
+    """A CAN driver's record of a decoded value refused as implausible."""
+    return (isinstance(msg, SourceHealth) and msg.source == IMPLAUSIBLE_SOURCE and not msg.ok
+            and msg.detail.startswith("implausible"))
+
+
 def plausibility_check(report: CheckReport, messages: list[Any]) -> None:
     """``can: plausibility``: fails when the window holds a CAN value refused as implausible
     (:data:`drivers.odrive_axis.IMPLAUSIBLE_SOURCE` records), naming how many and the first one."""
-    refused = [m for m in messages if isinstance(m, SourceHealth) and m.source == IMPLAUSIBLE_SOURCE
-               and not m.ok and m.detail.startswith("implausible")]
+    refused = [m for m in messages if _is_refusal(m)]
     if refused:
         report.add("can: plausibility", False,
                    f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: {refused[0].detail}")

@@ -75,6 +75,18 @@ def test_a_wrong_reference_does_not_lock_the_stream_out() -> None:
     assert refused(estimate(axes, STEER, 30, -0.26, 0.0)) is None
 
 
+def test_frames_that_sat_in_a_queue_are_forgotten_so_the_first_fresh_one_is_not_a_jump() -> None:
+    # Measured against `sttw bike` in another process: the receive queue filled while the MPC was
+    # built; the pre-arm's drain read its stale rear positions at once, and the first fresh estimate
+    # then read "position jump -183.6 rad in 10 ms" (the wheel had turned for minutes).
+    axes = OdriveAxes([STEER, REAR, FRONT])
+    assert refused(estimate(axes, REAR, 0, 0.0, -25.0)) is None  # a stale frame, read now
+    axes.forget_plausibility_references()
+    assert refused(estimate(axes, REAR, 10, -183.6, -25.0)) is None
+    assert refused(estimate(axes, REAR, 20, -183.85, -25.0)) is None  # and the stream is checked again
+    assert refused(estimate(axes, REAR, 30, -150.0, -25.0)) is not None
+
+
 @pytest.mark.parametrize("axis_error, state, flags, why", [
     (0x96000000, AxisState.CLOSED_LOOP_CONTROL, {}, "axis error bits 0x96000000"),
     (0, 212, {}, "axis state 212"),
