@@ -19,6 +19,7 @@ import dataclasses
 
 import pytest
 
+from estimators.ground_truth import GroundTruthEstimator
 from sim_bridge.scenarios import scenario_config
 from sttw_stack.run import run
 from sttw_stack.telemetry import Topics
@@ -26,8 +27,9 @@ from sttw_stack.telemetry import Topics
 YAW_TARGET = 1.5
 
 
-def _run(name: str, *, adapt: bool = True, duration_s: float | None = None, **io_options):
-    config = scenario_config(name, duration_s=duration_s, adapt=adapt)
+def _run(name: str, *, adapt: bool = True, duration_s: float | None = None, io: str | None = None,
+         estimator: str | None = None, **io_options):
+    config = scenario_config(name, duration_s=duration_s, adapt=adapt, io=io, estimator=estimator)
     if io_options:
         config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, **io_options}))
     return run(config, confirm_arm=lambda: True)
@@ -102,9 +104,11 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 7.88 s (2.02 s before the "
-    "MPC's input-change term removed the Nyquist alternation; docs/mpc.md); with the simulator's truth and no "
-    "wire (--io direct --estimator truth) they fell at 5.0 s before it: the MPC loses the drift on the low tiles"))
+    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.96 s (12.22 s with the mu "
+    "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
+    "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s): the EKF's mu lags the tiles, as "
+    "in the step below; with the truth as the state and that mu but --io direct they still fall at 9.08 s, so "
+    "the low tiles leave little margin even then (docs/ekf.md, \"Friction\")"))
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -113,19 +117,61 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the robot falls 0.5-1 s after "
-    "the step in every variant tried: adaptation on (2.74 s with the MPC's input-change term, which holds a steady "
-    "drift at 0.2 through frames now: the step's transient is what is lost; 2.96 s before it, mu_hat only 0.26 "
-    "by then, walk 0.01/sqrt(s)), "
-    "off, a faster mu walk (0.1 and 0.3/sqrt(s) with the gate at 0.04/0.07: mu_hat reaches 0.20 in 0.2 s "
-    "but the MPC's swings excite it, 0.10-0.37), the true mu handed to the MPC at once (2.58 s), and the "
-    "references' mu rate-limited to 0.2/s (2.74 s; with the truth as the state too, 4.12 s); 0.30 -> 0.25 falls "
-    "at 3.2 s, 0.30 -> 0.27 holds. Before the input-change term a steady drift at mu 0.2 through frames, "
-    "started in its own equilibrium with the truth as the estimate, alternated at 25 Hz (steer -10 to +9 deg, "
-    "rear wheel -35 to +11 rad/s); it now holds (steer std 0.97 deg, yaw 1.490 rad/s, docs/mpc.md), so what "
-    "remains is the step's transient (the state must travel a third of the wheel speeds and 7 deg of roll)"))
+    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the robot falls at 2.78 s with "
+    "adaptation on (2.98 s off). The controller is not the cause: handed the floor's mu at the step it holds "
+    "(test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once; frames + EKF state too, 1.510 rad/s), "
+    "but it needs the new mu within ~0.1 s (0.2 s late falls, test_..._0_2_s_late). The EKF's mu is 0.281 at "
+    "0.1 s, 0.256 at 0.2 s after the step, and the transient the late mu lets through (yaw 1.49 -> 2.44 rad/s in "
+    "0.2 s) pulls it back up to 0.27; a faster walk (0.03-0.1/sqrt(s)) moves sooner but is swung by the same "
+    "transient (0.15-0.45) and falls as fast (2.78-3.00 s); the input-change weight x0.5-x4 and the target "
+    "integrator off move the fall by < 0.1 s; (-15 deg, 1.5 rad/s) is an equilibrium at 0.2. Needs a mu-drop "
+    "detection within ~0.1 s or an MPC robust to the mu error (docs/ekf.md, \"Friction\")"))
 def test_friction_step_settles_and_holds():
     s = _run("friction-step").summary
     assert s["survived"], s["stop_reason"]
     assert s["friction"]["settle_s"] is not None and s["friction"]["settle_s"] <= 3.0
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+
+
+def _truth_with_the_floors_mu(monkeypatch: pytest.MonkeyPatch, lag_s: float) -> None:
+    """The "truth" estimator reports the mu under the rear tyre as a certain estimate (std 0),
+    ``lag_s`` after each change of it: an instrument that separates the controller from the
+    estimator (the real EKF's mu is what the xfails above hand over)."""
+    update = GroundTruthEstimator.update
+
+    def with_mu(self, frame, applied=None):
+        estimate = update(self, frame, applied)
+        truth = self.source.latest_truth()
+        if estimate is None or truth is None:
+            return estimate
+        last = getattr(self, "_mu_change", None)  # (mu now, when it changed, mu reported)
+        if last is None or truth.mu_rear != last[0]:
+            last = (truth.mu_rear, truth.t_ns, last[2] if last else truth.mu_rear)
+        if truth.t_ns - last[1] >= lag_s * 1e9:
+            last = (last[0], last[1], last[0])
+        self._mu_change = last
+        return dataclasses.replace(estimate, friction_coefficient=float(last[2]), friction_std=0.0)
+
+    monkeypatch.setattr(GroundTruthEstimator, "update", with_mu)
+
+
+def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatch):
+    # The controller's side of the 0.30 -> 0.20 step (docs/ekf.md, "Friction"): with the truth
+    # as the state and the floor's mu handed at the step (references and the MPC's parameter
+    # switch at once) the drift holds (measured 1.501 rad/s over the last 5 s of 12, steer
+    # -15 -> -23 deg and back, yaw 1.37-1.57 rad/s); the same through frames with the EKF's
+    # state holds (1.510). Without the hand-off the same run falls at 3.22 s.
+    _truth_with_the_floors_mu(monkeypatch, lag_s=0.0)
+    s = _run("friction-step", duration_s=8.0, io="sim", estimator="truth").summary
+    assert s["survived"], s["stop_reason"]
+    assert s["controller_mu"] == 0.3 and s["friction"]["mu_hat_final"] == pytest.approx(0.2)
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+
+
+def test_the_step_to_0_2_falls_when_the_new_mu_reaches_the_mpc_0_2_s_late(monkeypatch):
+    # The margin: the same hand-off 0.2 s after the step falls (measured 2.90 s; 0.02 s late holds,
+    # 0.05 and 0.1 s fall; through frames with the EKF's state 0.1 s holds, 0.15 s falls). The
+    # EKF's mu is 0.28 at 0.1 s and 0.256 at 0.2 s after the step: too late, hence the xfail above.
+    _truth_with_the_floors_mu(monkeypatch, lag_s=0.2)
+    s = _run("friction-step", duration_s=6.0, io="sim", estimator="truth").summary
+    assert not s["survived"] and s["stop_reason"].startswith("fell"), s
