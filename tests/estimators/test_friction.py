@@ -96,10 +96,17 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
     # A strict xfail until two fixes landed, each enough alone: it fell at 10.3 s of 20 with an
     # accurate estimate; with the MPC's input-change term (docs/mpc.md, "The Nyquist alternation")
     # and with the EKF's rolling mode (docs/ekf.md, "Rolling") it holds.
-    s = _run("variable-friction-ekf").summary  # 20 s; without adaptation it falls at 2.7 s (docs/ekf.md)
+    # and with the model's fork geometry too (all three on main, seed 0): 1.493 rad/s.
+    outcome = _run("variable-friction-ekf")  # 20 s; without adaptation it falls at 2.7 s (docs/ekf.md)
+    s = outcome.summary
     assert s["survived"], s["stop_reason"]
-    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.447
-    assert s["friction"]["mu_hat_final"] == pytest.approx(s["friction"]["mu_true_mean"], rel=0.05)  # 2.3 %
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.493
+    # mu_hat against the mu under the tyre, both over the last 5 s: the tiles change it lap by lap,
+    # so the last sample alone is an instant against a mean (measured: 0.3085 against 0.2921, while
+    # the means are 0.2953 and 0.2921, +1.1 %)
+    estimates = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid]
+    last5 = [e.friction_coefficient for e in estimates if e.t_ns >= estimates[-1].t_ns - 5e9]
+    assert np.mean(last5) == pytest.approx(s["friction"]["mu_true_mean"], rel=0.05)
 
 
 @pytest.mark.slow
