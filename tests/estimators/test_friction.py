@@ -16,6 +16,7 @@ term (docs/mpc.md, "The Nyquist alternation").
 from __future__ import annotations
 
 import dataclasses
+import numpy as np
 
 import pytest
 
