@@ -16,8 +16,8 @@ term (docs/mpc.md, "The Nyquist alternation").
 from __future__ import annotations
 
 import dataclasses
-import numpy as np
 
+import numpy as np
 import pytest
 
 from estimators.ground_truth import GroundTruthEstimator
