@@ -207,7 +207,7 @@ class EkfOptions:
     yaw_accel_noise_rad_s2_sqrt_hz: float = 0.38
     command_noise_hold_s: float = 0.016
     command_noise_time_s: float = 0.001
-    command_noise_floor: float = 0.01
+    command_noise_floor: float = 0.02
     front_wheel_accel_noise_rad_s2_sqrt_hz: float = 0.5
     rear_wheel_accel_noise_rad_s2_sqrt_hz: float = 5.0
     gyro_bias_walk_rad_s2_sqrt_hz: float = 1e-4

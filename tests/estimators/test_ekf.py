@@ -109,7 +109,8 @@ def test_the_ekf_is_consistent(steady_runs):
     """The EKF issue's consistency criterion: the NEES of the 5 reported states within its 95 %
     chi-square bounds (5 dof, 0.831..12.83) at least 80 % of the time on the steady drift (a
     consistent filter: 95 %; 80 % leaves room for the model error's correlation in time).
-    Measured (20 s, seed 0, branch ekf2): 84.0 % within, NEES mean 2.49 (15.9 % below, 0.1 %
+    Measured (20 s, seed 0): 81.1 % within with the merged MPC input-change term and fork
+    geometry and command_noise_floor 2 % (77.4 % with 5 %); on branch ekf2 84.0 % within, NEES mean 2.49 (15.9 % below, 0.1 %
     above); mean (e/sigma)^2 steer 0.99, roll 0.39, roll and yaw rate 0.18 / 0.15, front wheel
     0.81. With e_pitch and a constant rates' density it was 73.5 %: the rates' process noise
     follows the command period (docs/ekf.md, "The rates")."""
