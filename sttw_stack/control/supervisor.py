@@ -26,11 +26,15 @@ loop's log, and every period publishes a :class:`~sttw_stack.msgs.PhaseState`):
 ``drift``
     The same MPC, holding the drift. Ends (-> exit) after ``drift_s`` in the phase, on an
     operator stop request (:meth:`FullRunController.request_stop`; the deployment's controlled
-    stop starts here), or by failsafe: 3 of the MPC's commands from its fallback within 0.5 s
-    (a solver that keeps failing: the model no longer describes the robot, e.g. friction fell),
-    |roll| > 40 deg, or the drift lost: the yaw rate more than ``drift_lost_yaw_fraction`` (40 %)
-    off the target (above a tiled floor's +-20 % lap swings; a rear tyre that lost its grip spins
-    the robot up: after a step from 0.3 to 0.2 the yaw rate went 1.47 -> 2.9 rad/s in 0.3 s).
+    stop starts here), or by failsafe: ``fallback_exit_count`` (2) of
+    the MPC's commands from its fallback within ``fallback_window_s`` (0.5 s) (a solver that keeps
+    failing: the model no longer describes the robot; the RTI's regularised retries produced a
+    plan and count only with ``failsafe_counts_retries``: counted, pairs of retries within 0.5 s
+    ended healthy entries, docs/full_run.md), |roll| > 40 deg, or the drift lost: the yaw rate
+    more than ``drift_lost_yaw_fraction`` (60 %) off the target (above a tiled floor's swings,
+    measured to +48 % at -10 deg / 1.2 rad/s, and one +70 % that the MPC recovered; a rear tyre
+    that lost its grip spins the robot up: after a step from 0.3 to 0.2 the yaw rate went 1.47 ->
+    2.9 rad/s in 0.3 s, and the 60 % exit starts 40 ms after a 40 % one would).
 ``exit``
     Back to upright riding: the balance controller with a yaw-rate reference ramped from the
     drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
@@ -116,8 +120,9 @@ class FullRunConfig:
     entry_timeout_s: float = 8.0
     fallback_exit_count: int = 2
     fallback_window_s: float = 0.5
+    failsafe_counts_retries: bool = False
     failsafe_roll_rad: float = math.radians(40.0)
-    drift_lost_yaw_fraction: float = 0.4
+    drift_lost_yaw_fraction: float = 0.6
     exit_ramp_s: float = 0.5  # 1.5 s until the planned exit was measured against it: docs/full_run.md
     exit_timeout_s: float = 6.0
     upright_roll_rad: float = math.radians(5.0)
@@ -254,10 +259,12 @@ class FullRunController:
                 f["entry_peak_roll_deg"] = max(f["entry_peak_roll_deg"], abs(math.degrees(estimate.roll_rad)))
                 f["entry_peak_steer_deg"] = max(f["entry_peak_steer_deg"], abs(math.degrees(estimate.steer_rad)))
                 self._entry_solve_s.append(stats.solve_time_s)
-            # A troubled step: a fallback command, or a solve the RTI could only make with its
-            # regularised retry (sttw_stack.control.mpc.RETRY_CONVEXIFY): both mean the plan has
-            # lost its footing, and a drift that is being lost shows them in bursts.
-            if stats.mode != MODE_MPC or getattr(self.mpc.mpc, "retried", False):
+            # A troubled step: a fallback command, or (failsafe_counts_retries) a solve the RTI
+            # could only make with its regularised retry (sttw_stack.control.mpc.RETRY_CONVEXIFY).
+            # A retry is not a failure (it produced a plan): counted, single pairs of retries in
+            # healthy entries ended runs; a lost drift is caught by the drift-lost yaw band.
+            if stats.mode != MODE_MPC or (self.config.failsafe_counts_retries
+                                          and getattr(self.mpc.mpc, "retried", False)):
                 self._fallbacks.append(t_ns)
             self._rear_cmd = command.rear_wheel_rad_s
         else:
@@ -271,6 +278,10 @@ class FullRunController:
         return ControllerOutput(command, stats, reference, events=events, messages=(phase_msg,))
 
     # ------------------------------------------------------------------ pieces
+    def _troubled_kinds(self) -> str:
+        """What the troubled-step failsafe counts (``failsafe_counts_retries``), for its event's text."""
+        return "fallback commands or regularised retries" if self.config.failsafe_counts_retries else "fallback commands"
+
     def _pre_entry_yaw(self) -> float:
         """W_pre (rad/s, the drift's sign): 75 % of the target's yaw rate, below 60 % of the rolling grip."""
         mu = self.mu if self.mu is not None else self.params.friction_coefficient
@@ -369,8 +380,8 @@ class FullRunController:
             recent = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
             self._fallbacks = recent
             if len(recent) >= cfg.fallback_exit_count:
-                self._start_exit(t_ns, yaw, speed, f"failsafe: {len(recent)} troubled MPC steps (fallback "
-                                                   f"commands or regularised retries) within {cfg.fallback_window_s:g} s")
+                self._start_exit(t_ns, yaw, speed, f"failsafe: {len(recent)} troubled MPC steps ({self._troubled_kinds()}) "
+                                                   f"within {cfg.fallback_window_s:g} s")
                 return
             if phase == "drift" and abs(yaw - self.target_yaw_rad_s) > cfg.drift_lost_yaw_fraction * abs(self.target_yaw_rad_s):
                 self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, yaw rate {yaw:.2f} rad/s more than "

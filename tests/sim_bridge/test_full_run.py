@@ -204,6 +204,23 @@ def test_full_run_from_rest_into_the_drift_and_back_to_rest(steer_deg, yaw):
 
 
 @pytest.mark.slow
+def test_a_tiles_run_whose_entry_two_regularised_retries_used_to_end_holds_its_drift_and_stops():
+    # Tiles 0.25-0.35, -10 deg / 1.2 rad/s, seed 1 (docs/full_run.md, "Seeds 0-4"): counting the
+    # RTI's regularised retries as troubled steps, 2 of them 20 ms apart ended this entry at 4.56 s
+    # (a plan was solved each time, no fallback); with the 40 % drift-lost band its drift left at a
+    # +42 % tile swing. Now: the drift is reached and held, the swings (to +48 %) inside the 60 % band.
+    from sttw_stack.run import run
+
+    config = scenario_config("full-run", steer_rad=math.radians(-10.0), yaw_rate_rad_s=1.2, seed=1,
+                             friction_min=0.25, friction_max=0.35)
+    out = run(config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "floor": "tiles"})))
+    s = out.summary
+    _check_full_run(s, 1.2)
+    assert s["phases"]["exit"] - s["phases"]["drift"] == pytest.approx(10.0, abs=0.021)  # held the whole drift_s
+    assert not any("failsafe" in e.detail for e in out.sink.messages(Topics.EVENT) if e.kind == "phase")
+
+
+@pytest.mark.slow
 def test_an_operator_stop_request_mid_drift_exits_and_stops():
     config = load_config("full-run").with_overrides(controller__stop_request_at_s=8.0)
     from sttw_stack.run import run
