@@ -32,9 +32,9 @@ loop's log, and every period publishes a :class:`~sttw_stack.msgs.PhaseState`):
     plan and count only with ``failsafe_counts_retries``: counted, pairs of retries within 0.5 s
     ended healthy entries, docs/full_run.md), |roll| > 40 deg, or the drift lost: the yaw rate
     more than ``drift_lost_yaw_fraction`` (60 %) off the target (above a tiled floor's swings,
-    measured to +48 % at -10 deg / 1.2 rad/s, and one +70 % that the MPC recovered; a rear tyre
+    measured to +45-54 % at -10 deg / 1.2 rad/s, and one +70 % that the MPC recovered; a rear tyre
     that lost its grip spins the robot up: after a step from 0.3 to 0.2 the yaw rate went 1.47 ->
-    2.9 rad/s in 0.3 s, and the 60 % exit starts 40 ms after a 40 % one would).
+    2.9 rad/s in 0.3 s, and the 60 % exit starts 40 ms (direct) / 100 ms (frames, EKF) after a 40 % one).
 ``exit``
     Back to upright riding: the balance controller with a yaw-rate reference ramped from the
     drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
