@@ -238,9 +238,9 @@ def test_an_operator_stop_request_mid_drift_exits_and_stops():
 @pytest.mark.parametrize("overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"])
 def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(overrides):
     # Measured (seed 0): the rear tyre on the 0.2 patch spins the robot up (yaw rate 1.47 -> 2.2
-    # rad/s in 0.1 s); the drift-lost failsafe (40 % off the target) starts the exit at 5.36 s
-    # (direct) / 5.46 s (frames, EKF), stopped upright at 10.1 / 10.2 s. Before it, the run fell
-    # at 5.90 s before the MPC's trouble count reached its threshold.
+    # rad/s in 0.1 s); the drift-lost failsafe (60 % off the target) starts the exit at 5.40 s
+    # (direct) / 5.56 s (frames, EKF), stopped upright at 10.2 s. Before it, the run fell at
+    # 5.90 s before the MPC's trouble count reached its threshold.
     out = run_scenario("full-run-friction-step", **overrides)
     s = out.summary
     assert s["survived"] and s["stopped"] is True and "drift" in s["phases"], s["stop_reason"]
