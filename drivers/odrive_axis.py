@@ -26,7 +26,7 @@ from drivers import odrive
 from drivers.odrive import AxisError, AxisState, BadFrame, Cmd, ControlMode, InputMode
 from sttw_stack.actuators import ActuatorLimits
 from sttw_stack.errors import UserError
-from sttw_stack.msgs import AppliedCommand, AxisFeedback, BusVoltage, MotorCommand, SourceHealth
+from sttw_stack.msgs import IMPLAUSIBLE_SOURCE, AppliedCommand, AxisFeedback, BusVoltage, MotorCommand, SourceHealth
 
 TAU = 2.0 * math.pi
 
@@ -209,8 +209,6 @@ class SteerSetpoint:
 # Plausibility of decoded values
 
 
-#: The source of the SourceHealth records of refused values (not "axis/...": those are heartbeats).
-IMPLAUSIBLE_SOURCE = "can"
 #: A measured velocity beyond this many times the axis' limit is refused (the firmware's own
 #: overspeed check trips at vel_limit_tolerance = 1.2; the margin covers the encoder's noise).
 VELOCITY_FACTOR = 1.5

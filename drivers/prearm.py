@@ -38,7 +38,7 @@ from sttw_stack.msgs import CanFrame, SourceHealth
 from drivers.check import Window, ask_bus_voltage, axis_checks, drift_pose_checks, imu_checks, listen, mean_or_nan
 from drivers.hardware_io import HardwareIO
 from drivers.odrive import CMD_MASK, Cmd
-from drivers.odrive_axis import IMPLAUSIBLE_SOURCE, AxisConfig
+from drivers.odrive_axis import AxisConfig
 
 #: How often a bus-voltage request is repeated to a node that has not answered (ns of the I/O clock).
 _REASK_NS = 100_000_000
@@ -99,14 +99,12 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
 
 
 def _is_refusal(msg: Any) -> bool:
-    """A CAN driver's record of a decoded value refused as implausible."""
-    return (isinstance(msg, SourceHealth) and msg.source == IMPLAUSIBLE_SOURCE and not msg.ok
-            and msg.detail.startswith("implausible"))
+    return isinstance(msg, SourceHealth) and msg.is_refused_value
 
 
 def plausibility_check(report: CheckReport, messages: list[Any]) -> None:
     """``can: plausibility``: fails when the window holds a CAN value refused as implausible
-    (:data:`drivers.odrive_axis.IMPLAUSIBLE_SOURCE` records), naming how many and the first one."""
+    (:attr:`SourceHealth.is_refused_value` records), naming how many and the first one."""
     refused = [m for m in messages if _is_refusal(m)]
     if refused:
         report.add("can: plausibility", False,

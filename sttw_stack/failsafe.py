@@ -315,7 +315,7 @@ class Watchdogs:
                 self._nonfinite.append(f"axis/{msg.axis} encoder")
                 return
             self._seen(f"axis/{msg.axis}", msg.t_ns)
-        elif isinstance(msg, SourceHealth) and msg.source == "can" and not msg.ok and msg.detail.startswith("implausible"):
+        elif isinstance(msg, SourceHealth) and msg.is_refused_value:
             # drivers.odrive_axis.Plausibility refused a decoded value (the message is not in the frame)
             self._implausible.append((msg.t_ns, msg.detail))
             self._implausible_new = True

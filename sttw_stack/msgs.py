@@ -496,6 +496,16 @@ class SourceHealth:
     error_flags: int = 0
     detail: str = ""
 
+    @property
+    def is_refused_value(self) -> bool:
+        """A CAN driver's record of a decoded value refused as implausible (source
+        :data:`IMPLAUSIBLE_SOURCE`, not ok, detail "implausible ...": drivers.odrive_axis.Plausibility)."""
+        return self.source == IMPLAUSIBLE_SOURCE and not self.ok and self.detail.startswith("implausible")
+
+
+#: The source of the SourceHealth records of refused CAN values (not "axis/...": those are heartbeats).
+IMPLAUSIBLE_SOURCE = "can"
+
 
 @register("/sensors/bus")
 @dataclass(frozen=True)

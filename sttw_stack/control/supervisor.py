@@ -373,15 +373,9 @@ class FullRunController:
             if self._stop_reason is not None:
                 self._start_exit(t_ns, yaw, speed, self._stop_reason)
                 return
-            if abs(roll) > cfg.failsafe_roll_rad:
-                self._start_exit(t_ns, yaw, speed, f"failsafe: |roll| {math.degrees(abs(roll)):.1f} deg > "
-                                            f"{math.degrees(cfg.failsafe_roll_rad):.0f} deg")
-                return
-            recent = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
-            self._fallbacks = recent
-            if len(recent) >= cfg.fallback_exit_count:
-                self._start_exit(t_ns, yaw, speed, f"failsafe: {len(recent)} troubled MPC steps ({self._troubled_kinds()}) "
-                                                   f"within {cfg.fallback_window_s:g} s")
+            failsafe = self._mpc_failsafe(t_ns, roll)
+            if failsafe is not None:
+                self._start_exit(t_ns, yaw, speed, failsafe)
                 return
             if phase == "drift" and abs(yaw - self.target_yaw_rad_s) > cfg.drift_lost_yaw_fraction * abs(self.target_yaw_rad_s):
                 self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, yaw rate {yaw:.2f} rad/s more than "
@@ -511,23 +505,34 @@ class FullRunController:
         rear = est.rear_wheel_rad_s if math.isfinite(est.rear_wheel_rad_s) else self._rear_cmd
         return rear_slip_speed(self.params, est.x, rear, self.mu)
 
+    def _mpc_failsafe(self, t_ns: int, roll_rad: float) -> str | None:
+        """Why the MPC's phases (entry, drift, a tracked exit) must end now, or None: |roll| beyond
+        ``failsafe_roll_rad``, or ``fallback_exit_count`` troubled steps within ``fallback_window_s``
+        (older ones are forgotten here)."""
+        cfg = self.config
+        if abs(roll_rad) > cfg.failsafe_roll_rad:
+            return (f"failsafe: |roll| {math.degrees(abs(roll_rad)):.1f} deg > "
+                    f"{math.degrees(cfg.failsafe_roll_rad):.0f} deg")
+        self._fallbacks = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
+        if len(self._fallbacks) >= cfg.fallback_exit_count:
+            return (f"failsafe: {len(self._fallbacks)} troubled MPC steps ({self._troubled_kinds()}) "
+                    f"within {cfg.fallback_window_s:g} s")
+        return None
+
     def _exit_handover_check(self, est: StateEstimate, t_ns: int, in_phase_s: float, speed: float) -> None:
         """Hand the planned exit over to the balance LQR when the measured rear slip is at the plan's
         floor (the model's rear is then effectively rolling, the LQR's model), when the plan is over,
         or by the entry/drift failsafe (roll, troubled MPC steps). The handover is an event."""
-        cfg, plan = self.config, self.exit_plan
+        plan = self.exit_plan
         slip = self._measured_slip(est)
         band = self.exit_plan_margin * plan.slip_floor_m_s
-        recent = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
-        self._fallbacks = recent
+        failsafe = self._mpc_failsafe(t_ns, est.roll_rad)
         if slip <= band:
             why = f"rear slip {slip:.3f} m/s at the plan's floor (<= {band:.3f} m/s)"
         elif in_phase_s >= plan.duration_s:
             why = f"the plan's {plan.duration_s:g} s are over (rear slip {slip:.3f} m/s, floor {band:.3f} m/s)"
-        elif abs(est.roll_rad) > cfg.failsafe_roll_rad:
-            why = f"failsafe: |roll| {math.degrees(abs(est.roll_rad)):.1f} deg > {math.degrees(cfg.failsafe_roll_rad):.0f} deg"
-        elif len(recent) >= cfg.fallback_exit_count:
-            why = f"failsafe: {len(recent)} troubled MPC steps within {cfg.fallback_window_s:g} s"
+        elif failsafe is not None:
+            why = failsafe
         else:
             return
         self._exit_handover_ns = t_ns

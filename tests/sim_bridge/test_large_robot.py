@@ -92,27 +92,18 @@ def test_large_motorcycle_holds_every_scenario_directly(name):
 
 
 @pytest.mark.slow
-def test_large_motorcycle_holds_the_transition_through_frames():
-    """The real drivers, CAN frames and MAVLink bytes; the ODrive gains derived from the vehicle.
-    Measured (seed 0, after the drift model's fork geometry): +0.39 %, 0.26 deg, 0 failed of 1250."""
-    s = run_scenario("transition", params=BIG, io="frames").summary
+@pytest.mark.parametrize("name", ["transition", "variable-friction"])
+def test_large_motorcycle_holds_through_frames(name):
+    """The real drivers, CAN frames and MAVLink bytes; the ODrive gains derived from the vehicle;
+    issue 12's criterion (yaw within 5 %, steer std below 1 deg, every RTI step solved).
+    Measured (seed 0, after the drift model's fork geometry): transition +0.39 %, 0.26 deg, 0 failed
+    of 1250; variable friction -0.25 %, 0.48 deg, 0 failed of 833 (0.65 deg, -0.14 % before it).
+    Before the MPC's input-change term the tiles' steer std was 2.86 deg, from a 20.8 Hz period-2
+    alternation through the drives (docs/mpc.md, "The Nyquist alternation"); before the
+    regularised retry 8 of 833 steps failed, each moving the steer by 3-5 deg."""
+    s = run_scenario(name, params=BIG, io="frames").summary
     assert s["io"] == "frames"
-    _assert_holds(s, "transition")
-    c = s["io_counters"]
-    assert c["can_bad_frames"] == 0 and c["mavlink_bad_frames"] == 0
-
-
-@pytest.mark.slow
-def test_large_motorcycle_holds_variable_friction_through_frames():
-    """Issue 12's criterion through frames on the tiles: yaw within 5 %, steer std below 1 deg, every
-    RTI step solved. Measured (seed 0, after the drift model's fork geometry): 0.48 deg, -0.25 %,
-    0 failed of 833 (0.65 deg, -0.14 % before it). Before the MPC's input-change term the steer's
-    std was 2.86 deg, from a 20.8 Hz period-2 alternation through the drives (docs/mpc.md, "The
-    Nyquist alternation"); before the regularised retry 8 of 833 steps failed, each moving the
-    steer by 3-5 deg."""
-    s = run_scenario("variable-friction", params=BIG, io="frames").summary
-    assert s["io"] == "frames"
-    _assert_holds(s, "variable-friction")
+    _assert_holds(s, name)
     c = s["io_counters"]
     assert c["can_bad_frames"] == 0 and c["mavlink_bad_frames"] == 0
 
