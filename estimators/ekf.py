@@ -56,7 +56,8 @@ from scipy.stats import chi2
 from sttw_stack import sensor_noise
 from sttw_stack.config import table_from_mapping
 from sttw_stack.errors import UserError
-from sttw_stack.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, PhaseState, SensorFrame, StateEstimate
+from sttw_stack.msgs import (AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, PhaseState, SensorFrame,
+                             SourceHealth, StateEstimate)
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
@@ -188,6 +189,22 @@ class EkfOptions:
             +-20 mg, the datasheet's tolerance).
         initial_friction_coefficient: mu's prior (None: the model parameters' mu).
         initial_friction_std: its standard deviation.
+    Friction change detection (docs/ekf.md, "Friction changes"; off by default):
+        friction_change_sigma: the threshold on the friction score T, in T's standard deviations
+            (0: no detection). T = sum(dmu) / sqrt(sum(v)) over the gyro's and the gyro + ATTITUDE
+            pair's samples of the last ``friction_change_window_s`` while the rear tyre slides:
+            dmu the mu update each sample's innovation asks for (gated or not), v its variance
+            if mu were right. Beyond the threshold mu jumps by the window's own estimate of the
+            change, P_mu sum(dmu) / sum(v), and its variance grows by that estimate's,
+            P_mu^2 / sum(v); the detection goes into the health record.
+        friction_change_window_s: the score's window (s).
+        friction_change_holdoff_s: after a detection the score restarts only this long after it
+            (s): the transient a step sets off, and the controller's answer to the new mu, are
+            model errors of their own, not friction changes (scored, they swung mu 0.05-0.40).
+        friction_change_max_std: a window whose estimate of the change is less certain than this
+            (its std, P_mu / sqrt(sum(v))) does not count: the rear tyre's force then says little
+            about mu (measured while a drift was lost: a jump to the 1.5 bound with std 1.45; a
+            steady drift's window: 0.02).
     """
 
     predict_step_s: float = 0.001
@@ -232,16 +249,21 @@ class EkfOptions:
     initial_accel_bias_std_m_s2: float = sensor_noise.ACCEL_INITIAL_BIAS_M_S2 / math.sqrt(3.0)
     initial_friction_coefficient: float | None = None
     initial_friction_std: float = 0.1
+    friction_change_sigma: float = 0.0
+    friction_change_window_s: float = 0.02
+    friction_change_holdoff_s: float = 0.5
+    friction_change_max_std: float = 0.05
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if value is None and f.name in ("initial_friction_coefficient", "imu_x_m", "imu_height_m"):
                 continue
-            if f.name == "rolling_slip_m_s":  # 0: the drift model's Coulomb tyre unchanged
+            zero_means = {"rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
+                          "friction_change_sigma": "0 (no friction change detection) or a positive threshold"}
+            if f.name in zero_means:  # 0 is a choice: the drift model's Coulomb tyre, no detection
                 if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                    raise UserError(f"{f.name}: expected 0 (the Coulomb tyre) or a positive slip speed (m/s), "
-                                    f"got {value!r}")
+                    raise UserError(f"{f.name}: expected {zero_means[f.name]}, got {value!r}")
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise UserError(f"{f.name}: expected a positive number, got {value!r}")
@@ -253,6 +275,8 @@ class EkfOptions:
             raise UserError(f"initial_friction_coefficient: expected within {MU_BOUNDS}, got {mu0!r}")
         if self.command_noise_floor > 1.0:
             raise UserError(f"command_noise_floor: expected at most 1 (a fraction), got {self.command_noise_floor!r}")
+        if self.friction_change_window_s > 1.0:
+            raise UserError(f"friction_change_window_s: expected at most 1 s, got {self.friction_change_window_s!r}")
         if self.predict_step_s > 0.02:
             raise UserError(f"predict_step_s: expected at most 0.02 s (one control period), got {self.predict_step_s!r}")
 
@@ -309,6 +333,44 @@ def _paired(samples: list[tuple[int, int, str, np.ndarray, float]]) -> list[tupl
         elif i not in used:
             out.append(s)
     return out  # (a pair's gyro sample comes after its ATTITUDE sample: it is skipped above)
+
+
+#: The sensors whose innovations score a friction change: the rates. A mu error shows at once as a
+#: yaw (and roll) acceleration the model does not have; the accelerometer's mu direction is ~0 (its
+#: R is the equivalent-white 2.0 m/s^2 of a correlated model error) and the encoders' is the servo
+#: models' error (docs/ekf.md, "Friction changes").
+_FRICTION_SCORE_SENSORS = frozenset({"gyro", "imu_pair"})
+#: The ``source`` of the EKF's health records (:class:`~sttw_stack.msgs.SourceHealth`).
+HEALTH_SOURCE = "estimator/ekf"
+
+
+@dataclass(frozen=True)
+class FrictionChange:
+    """A friction change the EKF detected (:attr:`EkfEstimator.friction_changes`).
+
+    Attributes:
+        t_ns: the sample time of the detection (I/O clock, ns).
+        mu_before, std_before: mu's estimate and standard deviation just before it.
+        mu_after, std_after: after the jump (the window's estimate of the change, its variance added).
+        score: the friction score T at the detection (negative: the data ask for a lower mu).
+    """
+
+    t_ns: int
+    mu_before: float
+    std_before: float
+    mu_after: float
+    std_after: float
+    score: float
+
+    def as_dict(self) -> dict:
+        """For summaries: the time in s (I/O clock)."""
+        return {"t_s": self.t_ns / 1e9, "mu_before": self.mu_before, "std_before": self.std_before,
+                "mu_after": self.mu_after, "std_after": self.std_after, "score": self.score}
+
+    def describe(self) -> str:
+        """One line for a person (the health record's detail)."""
+        return (f"friction change detected at {self.t_ns / 1e9:.3f} s: mu {self.mu_before:.3f} -> {self.mu_after:.3f} "
+                f"(std {self.std_before:.3f} -> {self.std_after:.3f}, score {self.score:+.1f})")
 
 
 @dataclass
@@ -452,6 +514,10 @@ class EkfEstimator:
         self._offsets: dict[tuple[str, int], tuple[int, int]] = {}  # device clock -> (offset, at t_ns)
         self.health: dict[str, SensorHealth] = {s: SensorHealth() for s in SENSORS}
         self.covariance_repairs = 0
+        #: the friction changes detected since the last reset, oldest first
+        self.friction_changes: list[FrictionChange] = []
+        self._score_window: list[tuple[int, float, float]] = []  # (t_ns, dmu, v) of the score's samples
+        self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
         self.observe(None)
 
     def observe(self, msg: Any) -> None:
@@ -609,6 +675,8 @@ class EkfEstimator:
                 R[6, 1] += pitch_rate2
         y = value - h
         nis = ekf.innovate(y, H, R)
+        if sensor in _FRICTION_SCORE_SENSORS and self._friction_changed(t_ns):
+            nis = ekf.innovate(y, H, R)  # mu moved: this sample's update from the new prior
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -638,6 +706,68 @@ class EkfEstimator:
         if gyro is not None:
             gyro.accepted += 1
             gyro.last_accepted_ns = t_ns
+
+    def _friction_changed(self, t_ns: int) -> bool:
+        """Score the last innovation's mu direction; on a detected change move mu and its variance (True).
+
+        The last :meth:`_DriftEKF.innovate` (gated or not) asks mu to move by dmu = (K y)_mu; if
+        mu were right, dmu would be zero-mean with variance v = (K S K')_mu,mu = P_mu - P+_mu, and
+        the sum over independent innovations has variance sum(v). So T = sum(dmu) / sqrt(sum(v))
+        over ``friction_change_window_s`` is ~N(0, 1) (narrower: the filter is conservative on the
+        rates); a mu step biases every sample the same way (docs/ekf.md, "Friction changes").
+        While the tyre does not slide mu's gain row is zero (v = 0): nothing is scored.
+        """
+        o, ekf = self.options, self.ekf
+        if not o.friction_change_sigma:
+            return False
+        post = ekf._last
+        v = float(ekf.P[MU, MU] - post.P[MU, MU])
+        if not v > 0.0:
+            return False
+        changes = self.friction_changes
+        if changes and t_ns - changes[-1].t_ns < o.friction_change_holdoff_s * 1e9:
+            return False
+        window = self._score_window
+        window.append((t_ns, float(post.z[MU] - ekf.x[MU]), v))
+        start = t_ns - int(o.friction_change_window_s * 1e9)
+        while window[0][0] <= start:
+            window.pop(0)
+        sum_v = sum(w[2] for w in window)
+        score = sum(w[1] for w in window) / math.sqrt(sum_v)
+        var = float(ekf.P[MU, MU])
+        if abs(score) < o.friction_change_sigma or var / math.sqrt(sum_v) > o.friction_change_max_std:
+            return False
+        # The window's own estimate of the change: each sample's dmu has mean (v / P_mu) e for a mu
+        # error e (the regression of the state's error on mu's, P[:, mu] / P_mu), so the least-squares
+        # e is P_mu sum(dmu) / sum(v), with variance P_mu^2 / sum(v) (T is their ratio). Measured on
+        # the 0.30 -> 0.20 step: -0.103 at 20 ms, mu 0.303 -> 0.200, std 0.018 (docs/ekf.md).
+        mu = float(ekf.x[MU])
+        ekf.x[MU] = min(max(mu + var * sum(w[1] for w in window) / sum_v, MU_BOUNDS[0]), MU_BOUNDS[1])
+        ekf.P[MU, MU] += var**2 / sum_v  # a larger diagonal: P stays positive definite
+        window.clear()
+        change = FrictionChange(t_ns, mu, math.sqrt(var), float(ekf.x[MU]), math.sqrt(ekf.P[MU, MU]), score)
+        changes.append(change)
+        self._messages.append(SourceHealth(t_ns, HEALTH_SOURCE, True, detail=change.describe()))
+        return True
+
+    def drain_messages(self) -> list[SourceHealth]:
+        """The health records since the last call (the loop publishes them): one per detected friction
+        change ("friction change detected at t s: mu a -> b")."""
+        out, self._messages = self._messages, []
+        return out
+
+    def health_summary(self) -> dict:
+        """The health record for a run's summary: per sensor its counts and mean NIS, the filter's
+        resets and covariance repairs, and the friction changes detected (:meth:`FrictionChange.as_dict`)."""
+        return {
+            "sensors": {name: {"accepted": h.accepted, "rejected": h.rejected, "invalid": h.invalid,
+                               "recovered": h.recovered, "late": h.late,
+                               "mean_nis": None if math.isnan(h.mean_nis) else h.mean_nis}
+                        for name, h in self.health.items()},
+            "resets": self.resets,
+            "covariance_repairs": self.covariance_repairs,
+            "friction_changes": [c.as_dict() for c in self.friction_changes],
+        }
 
     def _model_missed(self, sensor: str, y: np.ndarray) -> bool:
         """A rejected gyro + ATTITUDE pair whose two halves agree with each other (x and z rates

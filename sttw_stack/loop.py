@@ -7,7 +7,8 @@ One period of :meth:`ControlLoop.step`:
    A simulator's ground truth comes from ``io.read_truth()`` and goes to its own topic
    (never into the frame).
 2. ``estimate = estimator.update(frame, applied)``, with the command applied last period
-   (an EKF's predict step needs it).
+   (an EKF's predict step needs it). An estimator with ``drain_messages()`` hands over its
+   own records (the EKF's health: a friction change it detected), published under their topics.
 3. The estimate is checked: none yet, older than ``max_estimate_age_s`` or not ``valid``
    means the controller's ``safe_command`` is sent (and an event says so once, when it
    starts). A friction estimate whose standard deviation is within ``friction_std_max``
@@ -161,6 +162,8 @@ class ControlLoop:
         self.friction_std_max = friction_std_max
         # optional: an estimator that listens to the controller's messages (step 4)
         self._observe: Callable[[Any], None] | None = getattr(estimator, "observe", None)
+        # optional: an estimator with records of its own (step 2)
+        self._drain: Callable[[], list] | None = getattr(estimator, "drain_messages", None)
         self.read_timeout_s = read_timeout_s
         self.sinks = list(sinks)
         self.stop = stop
@@ -215,6 +218,8 @@ class ControlLoop:
         estimate = self.estimator.update(frame, self._applied)
         if estimate is not None:
             self.publish(Topics.ESTIMATE, estimate)
+        for msg in self._drain() if self._drain is not None else ():
+            self.publish(topic_of(msg), msg)
         problem = self._unusable(estimate, t_ns)
         step = Step.NORMAL
         if self.ladder is not None:

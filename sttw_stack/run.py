@@ -310,7 +310,8 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
     The summary also says what ran: ``scenario`` (the run's name), ``seed``, ``io``,
     ``estimator``, ``requested_duration_s``, ``controller_model``, ``controller_mu``; with the
     simulator's truth, ``estimator_errors`` (:func:`sttw_stack.summary.estimator_errors`) and
-    ``friction`` (:func:`sttw_stack.summary.friction_summary`). Back-ends with drives add
+    ``friction`` (:func:`sttw_stack.summary.friction_summary`); ``estimator_health``: the
+    estimator's ``health_summary()`` where it has one ({} otherwise). Back-ends with drives add
     ``prearm`` (the pre-arm report, or None), ``dry_run``, ``estop`` (the emergency stop's
     reason and the drives it went to, or None) and ``drives_after_stop`` (each drive's
     reported state once the loop ended: "IDLE" when the disarm or Estop took).
@@ -356,6 +357,8 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
         # how well the estimator did against the truth, and the friction estimate ({} without truth)
         "estimator_errors": estimator_errors(parts.sink),
         "friction": friction_summary(parts.sink),
+        # the estimator's own record (the EKF: sensor counts, friction changes detected; {} without one)
+        "estimator_health": parts.estimator.health_summary() if hasattr(parts.estimator, "health_summary") else {},
         "prearm": parts.prearm.to_dict() if parts.prearm is not None else None,
         "dry_run": dry_run,
         "estop": ({"reason": estop.reason, "sent_to": list(estop.sent_to)}
