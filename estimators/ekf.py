@@ -33,10 +33,14 @@ Robustness (the PX4 EKF2 ideas):
   definite; a non-finite state resets the filter, which re-initialises from the sensors.
 
 The health record is :attr:`EkfEstimator.health` (per sensor: accepted, rejected, invalid,
-recovered, late counts, the last and mean NIS), plus :attr:`EkfEstimator.resets` and
-:attr:`EkfEstimator.covariance_repairs`. The estimate carries the 5x5 covariance of the
+recovered, late counts, the last and mean NIS), plus :attr:`EkfEstimator.resets`,
+:attr:`EkfEstimator.covariance_repairs` and :attr:`EkfEstimator.friction_changes` (each also a
+:class:`~sttw_stack.msgs.SourceHealth` record through :meth:`EkfEstimator.drain_messages`, which
+the loop publishes; :meth:`EkfEstimator.health_summary` for a run's summary). The estimate carries the 5x5 covariance of the
 paper's x, and the friction coefficient mu with its standard deviation (a state: a random walk
-while the rear tyre slides, held otherwise, clipped to its physical range).
+while the rear tyre slides, held otherwise, clipped to its physical range; with
+``friction_change_sigma`` set, a step of it is detected from the rates' innovations and mu jumps
+to the window's estimate of it: :meth:`EkfEstimator._friction_changed`).
 
 A gyro sample and an ATTITUDE sample of the same grid step are fused as one 6-D measurement
 (the "imu pair"): their difference is the gyro bias, so a bias step trips one gate and its

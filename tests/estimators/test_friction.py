@@ -112,11 +112,13 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.96 s (12.22 s with the mu "
+    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.62 s (9.96 s before the last "
+    "merges, 12.22 s with the mu "
     "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
-    "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s): the EKF's mu lags the tiles, as "
-    "in the step below; with the truth as the state and that mu but --io direct they still fall at 9.08 s, so "
-    "the low tiles leave little margin even then (docs/ekf.md, \"Friction\")"))
+    "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
+    "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
+    "5) makes it worse, 5.02 s: its 20 ms estimate of a tile change is off by up to 50 % (0.3135 -> 0.4223 on "
+    "0.22-0.38 tiles), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\")"))
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -124,16 +126,33 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 
 @pytest.mark.slow
+def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
+    # Wider than the paper's 0.25-0.35 (a strict xfail's figure until the rolling mode and the fork
+    # geometry: it fell at 2.88 s). Measured (seed 0, frames, the EKF's mu by its walk, no change
+    # detection): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end. With the
+    # change detection on it falls at 17.8 s (docs/ekf.md, "Friction changes"): the shipped file keeps it off.
+    outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38)
+    s = outcome.summary
+    assert s["survived"], s["stop_reason"]
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+    assert s["estimator_health"]["friction_changes"] == []
+    # mu_hat against the mu under the tyre over the last 5 s, as for the paper's tiles above
+    estimates = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid]
+    last5 = [e.friction_coefficient for e in estimates if e.t_ns >= estimates[-1].t_ns - 5e9]
+    assert np.mean(last5) == pytest.approx(s["friction"]["mu_true_mean"], rel=0.08)
+
+
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the robot falls at 2.78 s with "
-    "adaptation on (2.98 s off). The controller is not the cause: handed the floor's mu at the step it holds "
-    "(test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once; frames + EKF state too, 1.510 rad/s), "
-    "but it needs the new mu within ~0.1 s (0.2 s late falls, test_..._0_2_s_late). The EKF's mu is 0.281 at "
-    "0.1 s, 0.256 at 0.2 s after the step, and the transient the late mu lets through (yaw 1.49 -> 2.44 rad/s in "
-    "0.2 s) pulls it back up to 0.27; a faster walk (0.03-0.1/sqrt(s)) moves sooner but is swung by the same "
-    "transient (0.15-0.45) and falls as fast (2.78-3.00 s); the input-change weight x0.5-x4 and the target "
-    "integrator off move the fall by < 0.1 s; (-15 deg, 1.5 rad/s) is an equilibrium at 0.2. Needs a mu-drop "
-    "detection within ~0.1 s or an MPC robust to the mu error (docs/ekf.md, \"Friction\")"))
+    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the EKF's change detection (on in "
+    "the shipped file) finds the step at 2.020 s and hands mu 0.197 (std 0.022) at 2.04 s, yet the robot falls at "
+    "3.10 s (2.78 s with the walk alone; seeds 1 / 2: 2.96 / 2.78 s, 2.74 / 2.74 without). The MPC's margin is "
+    "the limit: with the floor's mu handed by an oracle (frames, the EKF's state) 0.04 s late it falls at 3.60 s, "
+    "0.1998 0.04 s late holds, 0.02 / 0.06 / 0.1 s late hold, 0.06 s late x0.95 / x1.03 / x1.075 fall and x1.05 "
+    "holds, and seed 2 falls 0.06 s late: the outcome flips on 0.1 % of mu. And the transient after the step "
+    "(yaw 1.5 -> 2.2 rad/s) is a model error that swings the re-estimated mu (0.167-0.214 within 0.1 s) and sets off "
+    "false detections once the 0.5 s hold-off ends (docs/ekf.md, \"Friction changes\"). Needs an MPC robust to "
+    "the mu error (a robust / scenario formulation over mu), not a faster estimate"))
 def test_friction_step_settles_and_holds():
     s = _run("friction-step").summary
     assert s["survived"], s["stop_reason"]
@@ -178,7 +197,7 @@ def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatc
 
 def test_the_step_to_0_2_falls_when_the_new_mu_reaches_the_mpc_0_2_s_late(monkeypatch):
     # The margin: the same hand-off 0.2 s after the step falls (measured 2.90 s; 0.02 s late holds,
-    # 0.05 and 0.1 s fall; through frames with the EKF's state 0.1 s holds, 0.15 s falls). The
+    # 0.05 and 0.1 s fall; through frames with the EKF's state 0.1 s holds, 0.15 s falls). With its walk alone the
     # EKF's mu is 0.28 at 0.1 s and 0.256 at 0.2 s after the step: too late, hence the xfail above.
     _truth_with_the_floors_mu(monkeypatch, lag_s=0.2)
     s = _run("friction-step", duration_s=6.0, io="sim", estimator="truth").summary
