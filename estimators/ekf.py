@@ -209,6 +209,10 @@ class EkfOptions:
             (its std, P_mu / sqrt(sum(v))) does not count: the rear tyre's force then says little
             about mu (measured while a drift was lost: a jump to the 1.5 bound with std 1.45; a
             steady drift's window: 0.02).
+        friction_change_quiet_nis, friction_change_quiet_s: a change counts only if the gyro's mean
+            NIS over the ``quiet_s`` before the window is at most ``quiet_nis`` (0: no such test):
+            a step from a steady drift (NIS 0.05 there), not the model error of a transient (1.8-37
+            after the 0.30 -> 0.20 step, where it set off false detections: mu 0.22 -> 0.39).
     """
 
     predict_step_s: float = 0.001
@@ -257,6 +261,8 @@ class EkfOptions:
     friction_change_window_s: float = 0.02
     friction_change_holdoff_s: float = 0.5
     friction_change_max_std: float = 0.05
+    friction_change_quiet_nis: float = 0.5
+    friction_change_quiet_s: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -264,7 +270,8 @@ class EkfOptions:
             if value is None and f.name in ("initial_friction_coefficient", "imu_x_m", "imu_height_m"):
                 continue
             zero_means = {"rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
-                          "friction_change_sigma": "0 (no friction change detection) or a positive threshold"}
+                          "friction_change_sigma": "0 (no friction change detection) or a positive threshold",
+                          "friction_change_quiet_nis": "0 (no quiet test) or a positive mean NIS"}
             if f.name in zero_means:  # 0 is a choice: the drift model's Coulomb tyre, no detection
                 if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                     raise UserError(f"{f.name}: expected {zero_means[f.name]}, got {value!r}")
@@ -521,6 +528,7 @@ class EkfEstimator:
         #: the friction changes detected since the last reset, oldest first
         self.friction_changes: list[FrictionChange] = []
         self._score_window: list[tuple[int, float, float]] = []  # (t_ns, dmu, v) of the score's samples
+        self._gyro_nis: list[tuple[int, float]] = []  # (t_ns, NIS) of the gyro's samples, for the quiet test
         self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
         self.observe(None)
 
@@ -679,6 +687,8 @@ class EkfEstimator:
                 R[6, 1] += pitch_rate2
         y = value - h
         nis = ekf.innovate(y, H, R)
+        if sensor == "gyro" and self.options.friction_change_sigma:
+            self._note_gyro_nis(t_ns, nis)
         if sensor in _FRICTION_SCORE_SENSORS and self._friction_changed(t_ns):
             nis = ekf.innovate(y, H, R)  # mu moved: this sample's update from the new prior
         health.last_nis = nis
@@ -741,10 +751,15 @@ class EkfEstimator:
         var = float(ekf.P[MU, MU])
         if abs(score) < o.friction_change_sigma or var / math.sqrt(sum_v) > o.friction_change_max_std:
             return False
+        # quiet before the window: a step from a steady drift, not a transient's model error (the
+        # rates' NIS: 0.05 in a steady drift, 1.8-37 in the transient after a step)
+        before = [n for t, n in self._gyro_nis if t <= start]
+        if o.friction_change_quiet_nis and (not before or sum(before) / len(before) > o.friction_change_quiet_nis):
+            return False
         # The window's own estimate of the change: each sample's dmu has mean (v / P_mu) e for a mu
         # error e (the regression of the state's error on mu's, P[:, mu] / P_mu), so the least-squares
         # e is P_mu sum(dmu) / sum(v), with variance P_mu^2 / sum(v) (T is their ratio). Measured on
-        # the 0.30 -> 0.20 step: -0.103 at 20 ms, mu 0.303 -> 0.200, std 0.018 (docs/ekf.md).
+        # the 0.30 -> 0.20 step: -0.106 at 20 ms, mu 0.303 -> 0.197, std 0.022 (docs/ekf.md).
         mu = float(ekf.x[MU])
         ekf.x[MU] = min(max(mu + var * sum(w[1] for w in window) / sum_v, MU_BOUNDS[0]), MU_BOUNDS[1])
         ekf.P[MU, MU] += var**2 / sum_v  # a larger diagonal: P stays positive definite
@@ -753,6 +768,14 @@ class EkfEstimator:
         changes.append(change)
         self._messages.append(SourceHealth(t_ns, HEALTH_SOURCE, True, detail=change.describe()))
         return True
+
+    def _note_gyro_nis(self, t_ns: int, nis: float) -> None:
+        """Keep the gyro's NIS over the friction score's window and the quiet span before it."""
+        o, kept = self.options, self._gyro_nis
+        kept.append((t_ns, nis))
+        oldest = t_ns - int((o.friction_change_window_s + o.friction_change_quiet_s) * 1e9)
+        while kept[0][0] <= oldest:
+            kept.pop(0)
 
     def drain_messages(self) -> list[SourceHealth]:
         """The health records since the last call (the loop publishes them): one per detected friction

@@ -117,8 +117,8 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
     "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
     "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
     "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
-    "5) makes it worse, 5.02 s: its 20 ms estimate of a tile change is off by up to 50 % (0.3135 -> 0.4223 on "
-    "0.22-0.38 tiles), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\")"))
+    "5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on seed 1; its 20 ms estimate of a tile change "
+    "overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\")"))
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -129,8 +129,8 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     # Wider than the paper's 0.25-0.35 (a strict xfail's figure until the rolling mode and the fork
     # geometry: it fell at 2.88 s). Measured (seed 0, frames, the EKF's mu by its walk, no change
-    # detection): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end. With the
-    # change detection on it falls at 17.8 s (docs/ekf.md, "Friction changes"): the shipped file keeps it off.
+    # detection): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end. The change
+    # detection (off in the shipped file) finds nothing here; without its quiet guard it fell at 17.8 s.
     outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38)
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
@@ -146,12 +146,11 @@ def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
 @pytest.mark.xfail(strict=True, reason=(
     "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the EKF's change detection (on in "
     "the shipped file) finds the step at 2.020 s and hands mu 0.197 (std 0.022) at 2.04 s, yet the robot falls at "
-    "3.10 s (2.78 s with the walk alone; seeds 1 / 2: 2.96 / 2.78 s, 2.74 / 2.74 without). The MPC's margin is "
+    "3.22 s (2.78 s with the walk alone; seeds 1 / 2: 2.96 / 2.78 s, 2.74 / 2.74 without). The MPC's margin is "
     "the limit: with the floor's mu handed by an oracle (frames, the EKF's state) 0.04 s late it falls at 3.60 s, "
     "0.1998 0.04 s late holds, 0.02 / 0.06 / 0.1 s late hold, 0.06 s late x0.95 / x1.03 / x1.075 fall and x1.05 "
     "holds, and seed 2 falls 0.06 s late: the outcome flips on 0.1 % of mu. And the transient after the step "
-    "(yaw 1.5 -> 2.2 rad/s) is a model error that swings the re-estimated mu (0.167-0.214 within 0.1 s) and sets off "
-    "false detections once the 0.5 s hold-off ends (docs/ekf.md, \"Friction changes\"). Needs an MPC robust to "
+    "(yaw 1.5 -> 2.2 rad/s) is a model error that swings the re-estimated mu (0.167-0.214 within 0.1 s; docs/ekf.md, \"Friction changes\"). Needs an MPC robust to "
     "the mu error (a robust / scenario formulation over mu), not a faster estimate"))
 def test_friction_step_settles_and_holds():
     s = _run("friction-step").summary

@@ -28,7 +28,7 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     # plant's clock. Measured (seed 0): detected at 2.020 s (score -5.0), mu 0.303 -> 0.197 (std
     # 0.0055 -> 0.022), the estimate 0.200 at 2.04 s; with the walk alone mu was 0.281 at 2.1 s.
     # The loop starts after the 1.1 s pre-arm window: 1.3 s of it ends at 2.38 s, before the hold-off
-    # (0.5 s) ends and before the drift is lost (3.1 s, the xfail in test_friction.py).
+    # (0.5 s) ends and before the drift is lost (3.2 s, the xfail in test_friction.py).
     outcome = _run("friction-step", duration_s=1.3)
     changes = outcome.summary["estimator_health"]["friction_changes"]
     assert len(changes) == 1, changes  # one step, one detection (the hold-off covers the transient)
@@ -75,6 +75,9 @@ def test_a_steady_drift_raises_no_friction_change():
     ({"friction_change_window_s": 2.0}, r"\[estimator\] friction_change_window_s: expected at most 1 s"),
     ({"friction_change_holdoff_s": -0.5}, r"\[estimator\] friction_change_holdoff_s: expected a positive number"),
     ({"friction_change_max_std": 0.0}, r"\[estimator\] friction_change_max_std: expected a positive number"),
+    ({"friction_change_quiet_nis": -1.0}, r"\[estimator\] friction_change_quiet_nis: expected 0 \(no quiet test\) "
+                                          r"or a positive mean NIS, got -1.0"),
+    ({"friction_change_quiet_s": 0.0}, r"\[estimator\] friction_change_quiet_s: expected a positive number"),
 ])
 def test_the_friction_change_options_are_checked_by_name(options, message):
     with pytest.raises(ConfigError, match=message):
