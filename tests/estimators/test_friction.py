@@ -29,8 +29,10 @@ YAW_TARGET = 1.5
 
 
 def _run(name: str, *, adapt: bool = True, duration_s: float | None = None, io: str | None = None,
-         estimator: str | None = None, **io_options):
+         estimator: str | None = None, estimator_options: dict | None = None, **io_options):
     config = scenario_config(name, duration_s=duration_s, adapt=adapt, io=io, estimator=estimator)
+    if estimator_options:
+        config = config.replace(estimator_options={**config.estimator_options, **estimator_options})
     if io_options:
         config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, **io_options}))
     return run(config, confirm_arm=lambda: True)
@@ -127,11 +129,12 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 @pytest.mark.slow
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
-    # Wider than the paper's 0.25-0.35 (a strict xfail's figure until the rolling mode and the fork
-    # geometry: it fell at 2.88 s). Measured (seed 0, frames, the EKF's mu by its walk, no change
-    # detection): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end. The change
-    # detection (off in the shipped file) finds nothing here; without its quiet guard it fell at 17.8 s.
-    outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38)
+    # Wider than the paper's 0.25-0.35 (it fell at 2.88 s before the rolling mode and the fork
+    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end. With the
+    # change detection on (here) it finds no change to act on, so the run is the same; without its
+    # quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
+    outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38,
+                   estimator_options={"friction_change_sigma": 5.0})
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
@@ -144,8 +147,8 @@ def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the EKF's change detection (on in "
-    "the shipped file) finds the step at 2.020 s and hands mu 0.197 (std 0.022) at 2.04 s, yet the robot falls at "
+    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the EKF's change detection "
+    "(friction_change_sigma 5) finds the step at 2.020 s and hands mu 0.197 (std 0.022) at 2.04 s, yet the robot falls at "
     "3.22 s (2.78 s with the walk alone; seeds 1 / 2: 2.96 / 2.78 s, 2.74 / 2.74 without). The MPC's margin is "
     "the limit: with the floor's mu handed by an oracle (frames, the EKF's state) 0.04 s late it falls at 3.60 s, "
     "0.1998 0.04 s late holds, 0.02 / 0.06 / 0.1 s late hold, 0.06 s late x0.95 / x1.03 / x1.075 fall and x1.05 "
@@ -153,7 +156,7 @@ def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     "(yaw 1.5 -> 2.2 rad/s) is a model error that swings the re-estimated mu (0.167-0.214 within 0.1 s; docs/ekf.md, \"Friction changes\"). Needs an MPC robust to "
     "the mu error (a robust / scenario formulation over mu), not a faster estimate"))
 def test_friction_step_settles_and_holds():
-    s = _run("friction-step").summary
+    s = _run("friction-step", estimator_options={"friction_change_sigma": 5.0}).summary
     assert s["survived"], s["stop_reason"]
     assert s["friction"]["settle_s"] is not None and s["friction"]["settle_s"] <= 3.0
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)

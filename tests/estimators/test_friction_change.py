@@ -24,12 +24,12 @@ def _run(name: str, duration_s: float, **estimator_options):
 
 
 def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor():
-    # The shipped friction-step (detection on, 5 sigma): the floor steps 0.30 -> 0.20 at 2 s of the
+    # friction-step with the detection on (5 sigma): the floor steps 0.30 -> 0.20 at 2 s of the
     # plant's clock. Measured (seed 0): detected at 2.020 s (score -5.0), mu 0.303 -> 0.197 (std
     # 0.0055 -> 0.022), the estimate 0.200 at 2.04 s; with the walk alone mu was 0.281 at 2.1 s.
     # The loop starts after the 1.1 s pre-arm window: 1.3 s of it ends at 2.38 s, before the hold-off
     # (0.5 s) ends and before the drift is lost (3.2 s, the xfail in test_friction.py).
-    outcome = _run("friction-step", duration_s=1.3)
+    outcome = _run("friction-step", duration_s=1.3, friction_change_sigma=5.0)
     changes = outcome.summary["estimator_health"]["friction_changes"]
     assert len(changes) == 1, changes  # one step, one detection (the hold-off covers the transient)
     change = changes[0]
@@ -49,9 +49,9 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
 
 
 def test_without_detection_the_same_step_is_followed_by_the_walk_only():
-    # The control for the test above: friction_change_sigma = 0 (the default) detects nothing and mu
+    # The control for the test above: the default (friction_change_sigma = 0) detects nothing and mu
     # follows at the walk's pace (measured 0.303 at 2.02 s, 0.281 at 2.1 s).
-    outcome = _run("friction-step", duration_s=1.1, friction_change_sigma=0.0)  # to 2.18 s
+    outcome = _run("friction-step", duration_s=1.1)  # to 2.18 s
     assert outcome.summary["estimator_health"]["friction_changes"] == []
     assert not [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
     at = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.09e9 <= e.t_ns <= 2.11e9]
