@@ -36,9 +36,10 @@ The health record is :attr:`EkfEstimator.health` (per sensor: accepted, rejected
 recovered, late counts, the last and mean NIS), plus :attr:`EkfEstimator.resets`,
 :attr:`EkfEstimator.covariance_repairs` and :attr:`EkfEstimator.friction_changes` (each also a
 :class:`~sttw_stack.msgs.SourceHealth` record through :meth:`EkfEstimator.drain_messages`, which
-the loop publishes; :meth:`EkfEstimator.health_summary` for a run's summary). The estimate carries the 5x5 covariance of the
-paper's x, and the friction coefficient mu with its standard deviation (a state: a random walk
-while the rear tyre slides, held otherwise, clipped to its physical range; with
+the loop publishes; :meth:`EkfEstimator.health_summary` for a run's summary). The estimate
+carries the 5x5 covariance of the paper's x, and the friction coefficient mu with its standard
+deviation (a state: a random walk while the rear tyre slides, held otherwise, clipped to its
+physical range; with
 ``friction_change_sigma`` set, a step of it is detected from the rates' innovations and mu jumps
 to the window's estimate of it: :meth:`EkfEstimator._friction_changed`).
 
@@ -272,7 +273,7 @@ class EkfOptions:
             zero_means = {"rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
                           "friction_change_sigma": "0 (no friction change detection) or a positive threshold",
                           "friction_change_quiet_nis": "0 (no quiet test) or a positive mean NIS"}
-            if f.name in zero_means:  # 0 is a choice: the drift model's Coulomb tyre, no detection
+            if f.name in zero_means:  # 0 is a choice: the Coulomb tyre, no detection, no quiet test
                 if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                     raise UserError(f"{f.name}: expected {zero_means[f.name]}, got {value!r}")
                 continue

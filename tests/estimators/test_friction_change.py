@@ -40,8 +40,8 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     # the user sees it in the health topic, one line
     records = [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
     assert len(records) == 1 and records[0].ok, records
-    assert re.match(r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", records[0].detail), \
-        records[0].detail
+    detail = records[0].detail
+    assert re.match(r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", detail), detail
     # the estimate handed to the controller: the new floor within 40 ms of the step, under the hand-off gate
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.04e9 <= e.t_ns <= 2.05e9]
     assert after and all(abs(e.friction_coefficient - 0.2) <= 0.02 and e.friction_std <= 0.025 for e in after), \
