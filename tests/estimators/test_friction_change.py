@@ -48,6 +48,32 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
         [(e.friction_coefficient, e.friction_std) for e in after]
 
 
+def _estimator_records(path) -> list[str]:
+    """The details of the EKF's health records in an MCAP log (its /health topic)."""
+    from sttw_stack.telemetry.log_reader import read_messages
+
+    return [m.detail for topic, m in read_messages(path)
+            if topic == topic_of(SourceHealth) and m.source == HEALTH_SOURCE]
+
+
+def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_path, capsys):
+    # The record is the recorded EKF's output: logged, and on a replay (which reruns the EKF on the
+    # logged sensor messages) the new EKF's record alone, not the log's copy beside it.
+    from sttw_stack.cli import main
+
+    scenario = tmp_path / "step.toml"
+    assert main(["sim", "show", "friction-step"]) == 0
+    text = capsys.readouterr().out.replace("[estimator]\n", "[estimator]\nfriction_change_sigma = 5.0\n", 1)
+    scenario.write_text(text)
+    log, again = tmp_path / "step.mcap", tmp_path / "replay.mcap"
+    assert main(["sim", "--scenario", str(scenario), "--duration", "1.3", "--log", str(log), "--json"]) == 0
+    assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
+    capsys.readouterr()
+    recorded, replayed = _estimator_records(log), _estimator_records(again)
+    assert len(recorded) == 1 and recorded[0].startswith("friction change detected at 2.0"), recorded
+    assert replayed == recorded  # the same sensor messages, the same EKF: the same detection, once
+
+
 def test_without_detection_the_same_step_is_followed_by_the_walk_only():
     # The control for the test above: the default (friction_change_sigma = 0) detects nothing and mu
     # follows at the walk's pace (measured 0.303 at 2.02 s, 0.281 at 2.1 s).
