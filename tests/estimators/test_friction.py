@@ -130,10 +130,10 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 @pytest.mark.slow
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     # Wider than the paper's 0.25-0.35 (it fell at 2.88 s before the rolling mode and the fork
-    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): holds the 20 s, 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1:
-    # 1.483 rad/s). With the
-    # change detection on (here) it finds no change to act on, so the run is the same; without its
-    # quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
+    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): holds the 20 s,
+    # 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1: 1.483 rad/s). With the change
+    # detection on (here) it finds no change to act on, so the run is the same; without its quiet
+    # guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
     outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38,
                    estimator_options={"friction_change_sigma": 5.0})
     s = outcome.summary
