@@ -26,8 +26,10 @@ is a scaled copy of the paper's is controlled like it.
 
 Solvers (``MPCConfig.solver``), measured in docs/mpc.md:
 
-- ``"rti"`` (default): real-time iteration, i.e. one SQP iteration per control step
-  (CasADi sqpmethod, max_iter 1, qrqp QP, exact Hessian convexified by eigenvalue
+- ``"rti"`` (default): real-time iteration, i.e. one SQP iteration per control step from the
+  shifted warm start, and up to :data:`RTI_MAX_ITER` when that one leaves the problem
+  unconverged (``tol_pr`` / ``tol_du``: a transient, such as the step after a friction drop)
+  (CasADi sqpmethod, qrqp QP, exact Hessian convexified by eigenvalue
   clipping, Armijo line search on the l1 merit function as globalisation), with the
   problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`). The fastest.
 - ``"ipopt"``: interior point to convergence, compiled the same way; the reference.
@@ -73,9 +75,15 @@ NX, NU = 5, 2
 S_DIAG_DEFAULT: tuple[float, float] = (0.5, 0.2)
 SolverName = Literal["rti", "fatrop", "ipopt"]
 MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
+#: The RTI's iterations per step when :attr:`MPCConfig.max_iter` is None. One iteration from the
+#: shifted warm start converges in a steady drift (to ``tol_pr`` / ``tol_du``: measured 85 % of
+#: the steps of a friction step's run stop after it); a transient gets up to three. With one, the
+#: step 0.30 -> 0.20 fell whenever the new mu reached the MPC 0.05 s or more after the step; with
+#: three it holds up to 0.12 s late (docs/mpc.md, "Iterations in a transient").
+RTI_MAX_ITER = 3
 
-#: Statuses of a usable plan. RTI stops after its one iteration by design, so "maximum
-#: iterations" is its normal outcome, not a failure.
+#: Statuses of a usable plan. RTI stops after its few iterations by design, so "maximum
+#: iterations" is a normal outcome, not a failure.
 _GOOD_STATUS = {
     "rti": {"solve_succeeded", "maximum_iterations_exceeded"},
     "ipopt": {"solve_succeeded", "solved_to_acceptable_level"},
@@ -110,7 +118,11 @@ class MPCConfig:
         solver: "rti", "fatrop" or "ipopt".
         jit: compile the problem (gcc; cached on disk for rti/ipopt). False runs CasADi's
             virtual machine: same numbers, 10-40x slower.
-        max_iter: solver iterations per step (None: 1 for rti, 50 for the others).
+        max_iter: solver iterations per step (None: :data:`RTI_MAX_ITER` for rti, 50 for the others).
+        tol_pr, tol_du: rti only: the step stops iterating once the primal infeasibility (the
+            shooting gaps and bound violations, in the states' units: rad, rad/s) and the dual
+            infeasibility (the Lagrangian's gradient, in the cost's units) are below these, so a
+            converged step costs one iteration and only an unconverged one uses up to ``max_iter``.
         deadline_s: a solve slower than this is "late" and its command is replaced by the
             fallback (None: dt_s).
         max_shift_steps: how many steps the last good plan may be reused before the LQR.
@@ -135,6 +147,8 @@ class MPCConfig:
     solver: SolverName = "rti"
     jit: bool = True
     max_iter: int | None = None
+    tol_pr: float = 1e-3
+    tol_du: float = 1e-1
     deadline_s: float | None = None
     max_shift_steps: int = 5
     cflags: tuple[str, ...] = ("-O3", "-march=native")
@@ -155,6 +169,12 @@ class MPCConfig:
             raise MPCConfigError("horizon/integrator_steps: expected positive integers")
         if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
             raise MPCConfigError(f"dt_s: expected a positive interval in seconds, got {self.dt_s!r}")
+        if self.max_iter is not None and (isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1):
+            raise MPCConfigError(f"max_iter: expected a positive integer (or none for the solver's default), got {self.max_iter!r}")
+        for name in ("tol_pr", "tol_du"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise MPCConfigError(f"{name}: expected a positive tolerance, got {value!r}")
         if self.solver not in MPC_SOLVERS:
             raise MPCConfigError(f"solver: expected one of {', '.join(MPC_SOLVERS)}, got {self.solver!r}")
         if self.terminal not in ("riccati", "stage", "none"):
@@ -165,7 +185,7 @@ class MPCConfig:
         """Iterations allowed per solve."""
         if self.max_iter is not None:
             return int(self.max_iter)
-        return 1 if self.solver == "rti" else 50
+        return RTI_MAX_ITER if self.solver == "rti" else 50
 
     @property
     def deadline(self) -> float:
@@ -330,6 +350,10 @@ def _solver_options(config: MPCConfig, ng: int, convexify: str = RTI_CONVEXIFY) 
     if config.solver == "rti":
         return "sqpmethod", {
             "max_iter": it,
+            # converged after the first iteration (a steady drift): stop there (docs/mpc.md,
+            # "Iterations in a transient")
+            "tol_pr": config.tol_pr,
+            "tol_du": config.tol_du,
             "qpsol": "qrqp",
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
             "hessian_approximation": "exact",

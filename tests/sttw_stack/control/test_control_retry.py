@@ -36,7 +36,9 @@ def test_the_captured_step_steps_when_regularised(rti_mpc):
     args = _args(rti_mpc.n_par)
     sol = rti_mpc._retry(**args)
     retry = solver_stats(rti_mpc._retry)
-    assert retry["iter_count"] == 1 and retry["return_status"] == "Maximum_Iterations_Exceeded"  # an RTI step
+    # an RTI step: at least one iteration taken (up to RTI_MAX_ITER on a step this far from converged)
+    assert 1 <= retry["iter_count"] <= rti_mpc.config.iterations
+    assert retry["return_status"] in ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
     x_pred, u_pred = rti_mpc.layout.split(np.asarray(sol["x"]).ravel())
     assert np.all(np.isfinite(x_pred)) and np.all(np.isfinite(u_pred))
     # the step keeps the pinned initial state and the input bounds
