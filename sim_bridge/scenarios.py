@@ -54,7 +54,9 @@ def scenario_config(
 
     ``steer_rad``/``yaw_rate_rad_s`` replace the targets by a steady drift there (either alone
     keeps the other's first waypoint). ``io`` names the [io] back-end ("sim", "frames"; the
-    floor keys are kept), ``estimator`` the [estimator] name. ``drift_s`` sets a full run's
+    floor keys are kept), ``estimator`` the [estimator] name (a different estimator than the
+    scenario's drops the scenario's own keys for its estimator, such as the EKF's tuning, and
+    keeps the common ones, ``friction_std_max``). ``drift_s`` sets a full run's
     ``[controller] drift_s`` (:class:`ScenarioError` for a scenario whose controller is not
     "full-run"). ``adapt`` turns friction adaptation on (``[estimator] friction_std_max``: the
     scenario's, else :data:`DEFAULT_FRICTION_STD_MAX`) or off (omitted: the controller keeps
@@ -86,8 +88,10 @@ def scenario_config(
         if value is not None:
             io_options[key] = value
     config = config.replace(io=replace(config.io, name=io or config.io.name, options=io_options))
-    if estimator is not None:
-        config = config.replace(estimator=replace(config.estimator, name=estimator))
+    if estimator is not None and estimator != config.estimator.name:
+        # the scenario's tuning of its estimator (e.g. the EKF's friction_change_sigma) is not the
+        # other estimator's: running friction-step with --estimator truth must not be refused for it
+        config = config.replace(estimator=replace(config.estimator, name=estimator), estimator_options={})
     if adapt is not None:
         gate = (config.estimator.friction_std_max or DEFAULT_FRICTION_STD_MAX) if adapt else None
         config = config.replace(estimator=replace(config.estimator, friction_std_max=gate))

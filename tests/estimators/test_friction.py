@@ -7,7 +7,8 @@ prior 0.3) with adaptation holds 1.504 rad/s for a 1.5 target, mu_hat ends at 0.
 0.0096, 4 % high: the model's error against MuJoCo, as 0.31 for 0.3 in docs/ekf.md), settled
 within 5 % at 0.98 s; without it the rear tyre grips (yaw rate 0.41 rad/s, steer -0.6 deg at 2 s) and the
 robot falls at 2.96 s. friction-step (a step in time, ``[io] floor = "step"``): 0.30 -> 0.27 at
-2 s is held with mu_hat settled in 2.3 s; 0.30 -> 0.25 and -> 0.20 fall (see
+2 s is held with mu_hat settled in 2.3 s; 0.30 -> 0.20 (the shipped file) is held since the EKF's
+friction change detection and the MPC's iterations in a transient (see
 :func:`test_friction_step_settles_and_holds`); docs/ekf.md, "Friction", has the table. The
 paper's variable friction through frames (tiles 0.25-0.35) holds since the MPC's input-change
 term (docs/mpc.md, "The Nyquist alternation").
@@ -120,7 +121,9 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
     "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
     "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
     "5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on seed 1; its 20 ms estimate of a tile change "
-    "overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\")"))
+    "overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\"). "
+    "With the MPC's iterations in a transient (docs/mpc.md), which hold the 0.30 -> 0.20 step, the walk's mu still "
+    "falls at 10.12 s"))
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -147,26 +150,30 @@ def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, mu 0.30 -> 0.20 at 2 s of the plant's clock): the EKF's change detection "
-    "(friction_change_sigma 5) finds the step at 2.020 s and hands mu 0.197 (std 0.022) at 2.04 s, yet the robot falls at "
-    "3.22 s (2.78 s with the walk alone; seeds 1 / 2: 2.96 / 2.78 s, 2.74 / 2.74 without). The MPC's margin is "
-    "the limit: with the floor's mu handed by an oracle (frames, the EKF's state) 0.04 s late it falls at 3.60 s, "
-    "0.1998 0.04 s late holds, 0.02 / 0.06 / 0.1 s late hold, 0.06 s late x0.95 / x1.03 / x1.075 fall and x1.05 "
-    "holds, and seed 2 falls 0.06 s late: the outcome flips on 0.1 % of mu. And the transient after the step "
-    "(yaw 1.5 -> 2.2 rad/s) is a model error that swings the re-estimated mu (0.167-0.214 within 0.1 s; docs/ekf.md, \"Friction changes\"). Needs an MPC robust to "
-    "the mu error (a robust / scenario formulation over mu), not a faster estimate"))
 def test_friction_step_settles_and_holds():
-    s = _run("friction-step", estimator_options={"friction_change_sigma": 5.0}).summary
+    # A strict xfail until two changes together (neither alone holds it; docs/ekf.md "Friction
+    # changes", docs/mpc.md "Iterations in a transient"): the EKF's friction change detection (on in
+    # the shipped file) finds the step at 2.020 s and hands mu ~0.2 at 2.04 s, and the MPC iterates up
+    # to 3 times in the transient. Measured (seed 0, 8 s): 1.503 rad/s over the last 5 s, mu_hat 0.204,
+    # settled within 5 % in 1.24 s (seeds 1 / 2: 1.501 / 1.496 rad/s, 1.24 / 1.28 s). With the walk
+    # alone it fell at 2.78 s, with detection and one iteration per step at 3.22 s.
+    outcome = _run("friction-step")
+    s = outcome.summary
     assert s["survived"], s["stop_reason"]
-    assert s["friction"]["settle_s"] is not None and s["friction"]["settle_s"] <= 3.0
+    f = s["friction"]
+    assert f["change_t_s"] == pytest.approx(2.0, abs=0.021)
+    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f
+    assert f["mu_hat_final"] == pytest.approx(0.2, rel=0.05)
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+    # one detection, at the step (not in its transient)
+    changes = s["estimator_health"]["friction_changes"]
+    assert len(changes) == 1, changes
 
 
 def _truth_with_the_floors_mu(monkeypatch: pytest.MonkeyPatch, lag_s: float) -> None:
     """The "truth" estimator reports the mu under the rear tyre as a certain estimate (std 0),
     ``lag_s`` after each change of it: an instrument that separates the controller from the
-    estimator (the real EKF's mu is what the xfails above hand over)."""
+    estimator (the real EKF's mu is what the scenario tests above hand over)."""
     update = GroundTruthEstimator.update
 
     def with_mu(self, frame, applied=None):
@@ -198,10 +205,31 @@ def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatc
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
 
 
+@pytest.mark.parametrize("max_iter, holds", [(None, True), (1, False)], ids=["rti-default", "one-iteration"])
+def test_the_step_to_0_2_is_held_with_the_new_mu_0_1_s_late_because_the_mpc_iterates_in_the_transient(
+        monkeypatch, max_iter, holds):
+    # docs/mpc.md, "Iterations in a transient": with up to 3 RTI iterations per step (the default) the
+    # new mu may reach the MPC up to 0.12 s after the step (measured 0.1 s late: 1.497 rad/s over the
+    # last 5 s of 8); with one iteration per step (the RTI before) it fell 0.05 s late and later (0.1 s:
+    # at 3.06 s), which is why the EKF's mu, 0.04 s after the step at best, needs both.
+    _truth_with_the_floors_mu(monkeypatch, lag_s=0.1)
+    config = scenario_config("friction-step", duration_s=8.0, adapt=True, io="sim", estimator="truth")
+    if max_iter is not None:
+        config = config.replace(controller_mpc=dataclasses.replace(config.controller_mpc, max_iter=max_iter))
+    s = run(config, confirm_arm=lambda: True).summary
+    if holds:
+        assert s["survived"], s["stop_reason"]
+        assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+    else:
+        assert not s["survived"] and s["stop_reason"].startswith("fell"), s
+
+
 def test_the_step_to_0_2_falls_when_the_new_mu_reaches_the_mpc_0_2_s_late(monkeypatch):
-    # The margin: the same hand-off 0.2 s after the step falls (measured 2.90 s; 0.02 s late holds,
-    # 0.05 and 0.1 s fall; through frames with the EKF's state 0.1 s holds, 0.15 s falls). With its walk alone the
-    # EKF's mu is 0.28 at 0.1 s and 0.256 at 0.2 s after the step: too late, hence the xfail above.
+    # The margin: the same hand-off 0.2 s after the step falls (measured 2.92 s with the MPC's
+    # iterations in a transient; 0.12 s late holds, 0.15 s falls; with one iteration per step 0.02 s
+    # late held and 0.05 s fell). With its walk alone the
+    # EKF's mu is 0.28 at 0.1 s and 0.256 at 0.2 s after the step: too late, hence its change
+    # detection in the shipped friction-step (test_friction_step_settles_and_holds).
     _truth_with_the_floors_mu(monkeypatch, lag_s=0.2)
     s = _run("friction-step", duration_s=6.0, io="sim", estimator="truth").summary
     assert not s["survived"] and s["stop_reason"].startswith("fell"), s

@@ -28,7 +28,7 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     # plant's clock. Measured (seed 0): detected at 2.020 s (score -5.0), mu 0.303 -> 0.197 (std
     # 0.0055 -> 0.022), the estimate 0.200 at 2.04 s; with the walk alone mu was 0.281 at 2.1 s.
     # The loop starts after the 1.1 s pre-arm window: 1.3 s of it ends at 2.38 s, before the hold-off
-    # (0.5 s) ends and before the drift is lost (3.2 s, the xfail in test_friction.py).
+    # (0.5 s) ends and before the drift's transient ends.
     outcome = _run("friction-step", duration_s=1.3, friction_change_sigma=5.0)
     changes = outcome.summary["estimator_health"]["friction_changes"]
     assert len(changes) == 1, changes  # one step, one detection (the hold-off covers the transient)
@@ -61,10 +61,7 @@ def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_
     # logged sensor messages) the new EKF's record alone, not the log's copy beside it.
     from sttw_stack.cli import main
 
-    scenario = tmp_path / "step.toml"
-    assert main(["sim", "show", "friction-step"]) == 0
-    text = capsys.readouterr().out.replace("[estimator]\n", "[estimator]\nfriction_change_sigma = 5.0\n", 1)
-    scenario.write_text(text)
+    scenario = "friction-step"  # ships with the detection on (friction_change_sigma = 5)
     log, again = tmp_path / "step.mcap", tmp_path / "replay.mcap"
     assert main(["sim", "--scenario", str(scenario), "--duration", "1.3", "--log", str(log), "--json"]) == 0
     assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
@@ -75,9 +72,10 @@ def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_
 
 
 def test_without_detection_the_same_step_is_followed_by_the_walk_only():
-    # The control for the test above: the default (friction_change_sigma = 0) detects nothing and mu
-    # follows at the walk's pace (measured 0.303 at 2.02 s, 0.281 at 2.1 s).
-    outcome = _run("friction-step", duration_s=1.1)  # to 2.18 s
+    # The control for the test above: the EKF's default (friction_change_sigma = 0; the shipped
+    # friction-step turns it on) detects nothing and mu follows at the walk's pace (measured 0.303 at
+    # 2.02 s, 0.281 at 2.1 s).
+    outcome = _run("friction-step", duration_s=1.1, friction_change_sigma=0.0)  # to 2.18 s
     assert outcome.summary["estimator_health"]["friction_changes"] == []
     assert not [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
     at = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.09e9 <= e.t_ns <= 2.11e9]
