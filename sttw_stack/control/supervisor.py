@@ -30,11 +30,16 @@ loop's log, and every period publishes a :class:`~sttw_stack.msgs.PhaseState`):
     the MPC's commands from its fallback within ``fallback_window_s`` (0.5 s) (a solver that keeps
     failing: the model no longer describes the robot; the RTI's regularised retries produced a
     plan and count only with ``failsafe_counts_retries``: counted, pairs of retries within 0.5 s
-    ended healthy entries, docs/full_run.md), |roll| > 40 deg, or the drift lost: the yaw rate
-    more than ``drift_lost_yaw_fraction`` (60 %) off the target (above a tiled floor's swings,
-    measured to +45-54 % at -10 deg / 1.2 rad/s, and one +70 % that the MPC recovered; a rear tyre
-    that lost its grip spins the robot up: after a step from 0.3 to 0.2 the yaw rate went 1.47 ->
-    2.9 rad/s in 0.3 s, and the 60 % exit starts 40 ms (direct) / 100 ms (frames, EKF) after a 40 % one).
+    ended healthy entries, docs/full_run.md), |roll| > 40 deg, or the drift lost
+    (:meth:`FullRunController._drift_lost`): the yaw rate more than ``drift_lost_yaw_fraction``
+    (60 %) below the target; or more than 60 % above it while still rising (against its value
+    ``drift_lost_trend_s`` = 0.1 s before) although the steer is counter-steered at least as far as
+    the drift's equilibrium: the controller already steers against the spin and the rear tyre no
+    longer holds it (after a step from 0.3 to 0.2 the yaw rate went 1.47 -> 2.9 rad/s in 0.3 s
+    with the counter-steer 3-6 deg beyond the drift's); or more than ``drift_lost_hard_fraction``
+    (100 %) off, whatever the steer. A tiled floor's swings (measured to +70 % at -10 deg / 1.2
+    rad/s, recovered) come while the controller has steered *less* than the drift's counter-steer
+    and are falling again by the time it steers more: they pass.
 ``exit``
     Back to upright riding: the balance controller with a yaw-rate reference ramped from the
     drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
@@ -123,6 +128,8 @@ class FullRunConfig:
     failsafe_counts_retries: bool = False
     failsafe_roll_rad: float = math.radians(40.0)
     drift_lost_yaw_fraction: float = 0.6
+    drift_lost_trend_s: float = 0.1
+    drift_lost_hard_fraction: float = 1.0
     exit_ramp_s: float = 0.5  # 1.5 s until the planned exit was measured against it: docs/full_run.md
     exit_timeout_s: float = 6.0
     upright_roll_rad: float = math.radians(5.0)
@@ -191,6 +198,7 @@ class FullRunController:
         self._stop_reason: str | None = None
         self._entry_solve_s: list[float] = []  # the MPC's solve times (wall, s) during the entry
         self._window: list[tuple[float, float]] = []
+        self._drift_yaws: list[float] = []  # the drift phase's yaw rates of the last drift_lost_trend_s
         self._fallbacks: list[int] = []  # loop times of the MPC's fallback commands in entry/drift
         self._pending: list[LoopEvent] = []
         self.figures: dict[str, float] = {"entry_peak_roll_deg": 0.0, "entry_peak_steer_deg": 0.0}
@@ -344,6 +352,7 @@ class FullRunController:
         self._held_since = None
         self._fallbacks = []
         self._window: list[tuple[float, float]] = []  # (yaw rate, roll) of the entry's last drift_hold_s
+        self._drift_yaws = []
 
     def _transition(self, est: StateEstimate, t_ns: int, speed: float) -> None:
         cfg, phase = self.config, self.phase
@@ -377,9 +386,9 @@ class FullRunController:
             if failsafe is not None:
                 self._start_exit(t_ns, yaw, speed, failsafe)
                 return
-            if phase == "drift" and abs(yaw - self.target_yaw_rad_s) > cfg.drift_lost_yaw_fraction * abs(self.target_yaw_rad_s):
-                self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, yaw rate {yaw:.2f} rad/s more than "
-                                                   f"{cfg.drift_lost_yaw_fraction:.0%} off the target {self.target_yaw_rad_s:.2f}")
+            lost = self._drift_lost(est) if phase == "drift" else None
+            if lost is not None:
+                self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, {lost}")
                 return
             if phase == "entry":
                 ref_roll = self._reference_roll()
@@ -423,6 +432,35 @@ class FullRunController:
                 self.stopped_upright = True
                 self._go("stopped", t_ns, f"speed {speed:.3f} m/s < {cfg.stop_speed_m_s:g} m/s with |roll| "
                          f"{math.degrees(abs(roll)):.1f} deg < {math.degrees(cfg.upright_roll_rad):.0f} deg")
+
+    def _drift_lost(self, est: StateEstimate) -> str | None:
+        """Why the held drift is lost (the yaw-rate failsafe of the module docstring), or None.
+
+        With e = (psidot - psidot*) sign(psidot*) / |psidot*| (> 0: yawing faster than the target,
+        in the drift's direction) and the counter-steer beyond the drift's c = (delta* - delta)
+        sign(psidot*) (rad; > 0: steered further against the turn than the equilibrium): lost when
+        e < -``drift_lost_yaw_fraction``, or e > ``drift_lost_yaw_fraction`` and e has grown over the
+        last ``drift_lost_trend_s`` and c >= 0, or |e| > ``drift_lost_hard_fraction``.
+        """
+        cfg, target = self.config, self.target_yaw_rad_s
+        sign = math.copysign(1.0, target)
+        self._drift_yaws.append(est.yaw_rate_rad_s)
+        del self._drift_yaws[:-(max(1, int(round(cfg.drift_lost_trend_s / self.dt_s))) + 1)]
+        e = (est.yaw_rate_rad_s - target) * sign / abs(target)
+        e_before = (self._drift_yaws[0] - target) * sign / abs(target)
+        counter = (self.target_steer_rad - est.steer_rad) * sign
+        band, hard = cfg.drift_lost_yaw_fraction, cfg.drift_lost_hard_fraction
+        what = f"yaw rate {est.yaw_rate_rad_s:.2f} rad/s ({e:+.0%} of the target {target:.2f})"
+        if abs(e) > hard:
+            return f"{what}: more than {hard:.0%} off"
+        if e < -band:
+            return f"{what}: more than {band:.0%} below it"
+        if e > band and e > e_before and counter >= 0.0:
+            return (f"{what}: more than {band:.0%} above it and rising ({e_before:+.0%} "
+                    f"{cfg.drift_lost_trend_s:g} s before) with the steer {math.degrees(est.steer_rad):.1f} deg, "
+                    f"counter-steered {math.degrees(counter):.1f} deg beyond the drift's "
+                    f"{math.degrees(self.target_steer_rad):.1f}")
+        return None
 
     def _plan_entry(self, est: StateEstimate, t_ns: int) -> bool:
         """``entry_plan = "ocp"``: plan the entry from ``est`` (cached on disk), warm-start the MPC from

@@ -204,20 +204,27 @@ def test_full_run_from_rest_into_the_drift_and_back_to_rest(steer_deg, yaw):
 
 
 @pytest.mark.slow
-def test_a_tiles_run_whose_entry_two_regularised_retries_used_to_end_holds_its_drift_and_stops():
-    # Tiles 0.25-0.35, -10 deg / 1.2 rad/s, seed 1 (docs/full_run.md, "Seeds 0-4"): counting the
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_tiles_run_that_a_failsafe_used_to_end_holds_its_drift_and_stops(seed):
+    # Tiles 0.25-0.35, -10 deg / 1.2 rad/s (docs/full_run.md, "Seeds 0-4"). Seed 1: counting the
     # RTI's regularised retries as troubled steps, 2 of them 20 ms apart ended this entry at 4.56 s
     # (a plan was solved each time, no fallback); with the 40 % drift-lost band its drift left at a
-    # +42 % tile swing. Now: the drift is reached and held, the swings (to +48 %) inside the 60 % band.
+    # +42 % tile swing. Seed 3: the plain 60 % band ended its drift at +5.38 s on a swing to +70 %
+    # that the MPC recovered from (its steer less counter-steered than the drift's while the yaw rate
+    # rose). Now: the drift is reached and held for the whole drift_s, no failsafe.
     from sttw_stack.run import run
 
-    config = scenario_config("full-run", steer_rad=math.radians(-10.0), yaw_rate_rad_s=1.2, seed=1,
+    config = scenario_config("full-run", steer_rad=math.radians(-10.0), yaw_rate_rad_s=1.2, seed=seed,
                              friction_min=0.25, friction_max=0.35)
     out = run(config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "floor": "tiles"})))
     s = out.summary
     _check_full_run(s, 1.2)
     assert s["phases"]["exit"] - s["phases"]["drift"] == pytest.approx(10.0, abs=0.021)  # held the whole drift_s
     assert not any("failsafe" in e.detail for e in out.sink.messages(Topics.EVENT) if e.kind == "phase")
+    if seed == 3:  # the swing the plain band ended it on is still in the run: the test is about it
+        truths = out.sink.messages(Topics.TRUTH)
+        starts = {msg.phase: msg.t_ns for msg in reversed(out.sink.messages(topic_of(PhaseState)))}
+        assert max(t.yaw_rate_rad_s for t in truths if starts["drift"] <= t.t_ns < starts["exit"]) > 1.2 * 1.6
 
 
 @pytest.mark.slow
@@ -238,14 +245,15 @@ def test_an_operator_stop_request_mid_drift_exits_and_stops():
 @pytest.mark.parametrize("overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"])
 def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(overrides):
     # Measured (seed 0): the rear tyre on the 0.2 patch spins the robot up (yaw rate 1.47 -> 2.2
-    # rad/s in 0.1 s); the drift-lost failsafe (60 % off the target) starts the exit at 5.40 s
-    # (direct) / 5.56 s (frames, EKF), stopped upright at 10.2 s. Before it, the run fell at
-    # 5.90 s before the MPC's trouble count reached its threshold.
+    # rad/s in 0.1 s); the drift-lost failsafe (more than 60 % over the target and rising, the steer
+    # counter-steered 3.3 / 6.0 deg beyond the drift's) starts the exit at 5.40 s (direct) / 5.56 s
+    # (frames, EKF), stopped upright at 10.2 s. Before it, the run fell at 5.90 s before the MPC's
+    # trouble count reached its threshold; through frames a band at 65 % or more exits too late and falls.
     out = run_scenario("full-run-friction-step", **overrides)
     s = out.summary
     assert s["survived"] and s["stopped"] is True and "drift" in s["phases"], s["stop_reason"]
     exit_event = next(e for e in out.sink.messages(Topics.EVENT) if e.kind == "phase" and "-> exit" in e.detail)
-    assert "failsafe" in exit_event.detail
+    assert "failsafe: drift lost" in exit_event.detail and "rising" in exit_event.detail
     # the step happened in the drift: the rear tyre was on the 0.2 side after the drift began
     truths = out.sink.messages(Topics.TRUTH)
     starts: dict[str, int] = {}  # on the loop's clock (the summary's phases count from the supervisor's start)
