@@ -29,8 +29,11 @@ from sttw_stack.control.reference import Reference, ScheduleError, ReferenceGene
 from sttw_stack.control.output import ControllerOutput
 from sttw_stack.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
 
-#: Largest target shifts the integrator may apply.
-MAX_STEER_SHIFT_RAD = math.radians(10.0)
+#: Largest target shifts the integrator may apply (anti-windup). The steer's bound is above every
+#: measured steady need (the paper's tiles without a mu estimate: 4.4 deg; uniform floors about
+#: 1 deg); at 10 deg the 0.18-0.42 tiles' counter-steer bias moved a -15 deg target to -5 deg and
+#: that drift was lost (docs/ekf.md, "The controller on wide tiles").
+MAX_STEER_SHIFT_RAD = math.radians(5.0)
 MAX_YAW_SHIFT_RAD = 0.5
 #: Step (rad of steer, rad/s of yaw rate) of the shifts the references are computed with. The
 #: integrator moves them by ~1e-4-1e-3 every period (the measured steer's noise over T_i), and
