@@ -27,8 +27,8 @@ is a scaled copy of the paper's is controlled like it.
 Solvers (``MPCConfig.solver``), measured in docs/mpc.md:
 
 - ``"rti"`` (default): real-time iteration, i.e. one SQP iteration per control step from the
-  shifted warm start, and up to :data:`RTI_MAX_ITER` when that one leaves the problem
-  unconverged (``tol_pr`` / ``tol_du``: a transient, such as the step after a friction drop)
+  shifted warm start (with ``max_iter`` > 1, more while the step is unconverged by ``tol_pr`` /
+  ``tol_du``: a transient, such as the step after a friction drop)
   (CasADi sqpmethod, qrqp QP, exact Hessian convexified by eigenvalue
   clipping, Armijo line search on the l1 merit function as globalisation), with the
   problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`). The fastest.
@@ -75,12 +75,13 @@ NX, NU = 5, 2
 S_DIAG_DEFAULT: tuple[float, float] = (0.5, 0.2)
 SolverName = Literal["rti", "fatrop", "ipopt"]
 MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
-#: The RTI's iterations per step when :attr:`MPCConfig.max_iter` is None. One iteration from the
-#: shifted warm start converges in a steady drift (to ``tol_pr`` / ``tol_du``: measured 85 % of
-#: the steps of a friction step's run stop after it); a transient gets up to three. With one, the
-#: step 0.30 -> 0.20 fell whenever the new mu reached the MPC 0.05 s or more after the step; with
-#: three it holds up to 0.12 s late (docs/mpc.md, "Iterations in a transient").
-RTI_MAX_ITER = 3
+#: The RTI's iterations per step when :attr:`MPCConfig.max_iter` is None: one, the classic RTI.
+#: ``max_iter = 3`` lets a step that one iteration leaves unconverged (``tol_pr`` / ``tol_du``)
+#: iterate again: the friction step 0.30 -> 0.20 then holds with the new mu up to 0.12 s late
+#: instead of 0.02 s (the shipped friction-step sets it), but on tiles and in the full run it
+#: iterates most steps and changes their outcomes, not all for the better, so it is not the
+#: default (docs/mpc.md, "Iterations in a transient").
+RTI_MAX_ITER = 1
 
 #: Statuses of a usable plan. RTI stops after its few iterations by design, so "maximum
 #: iterations" is a normal outcome, not a failure.
@@ -119,10 +120,11 @@ class MPCConfig:
         jit: compile the problem (gcc; cached on disk for rti/ipopt). False runs CasADi's
             virtual machine: same numbers, 10-40x slower.
         max_iter: solver iterations per step (None: :data:`RTI_MAX_ITER` for rti, 50 for the others).
-        tol_pr, tol_du: rti only: the step stops iterating once the primal infeasibility (the
-            shooting gaps and bound violations, in the states' units: rad, rad/s) and the dual
-            infeasibility (the Lagrangian's gradient, in the cost's units) are below these, so a
-            converged step costs one iteration and only an unconverged one uses up to ``max_iter``.
+        tol_pr, tol_du: rti with ``max_iter`` > 1 only: the step stops iterating once the primal
+            infeasibility (the shooting gaps and bound violations, in the states' units: rad,
+            rad/s) and the dual infeasibility (the Lagrangian's gradient, in the cost's units) are
+            below these, so a converged step costs one iteration and only an unconverged one uses
+            up to ``max_iter``. With one iteration the step is always taken (no test).
         deadline_s: a solve slower than this is "late" and its command is replaced by the
             fallback (None: dt_s).
         max_shift_steps: how many steps the last good plan may be reused before the LQR.
@@ -350,10 +352,6 @@ def _solver_options(config: MPCConfig, ng: int, convexify: str = RTI_CONVEXIFY) 
     if config.solver == "rti":
         return "sqpmethod", {
             "max_iter": it,
-            # converged after the first iteration (a steady drift): stop there (docs/mpc.md,
-            # "Iterations in a transient")
-            "tol_pr": config.tol_pr,
-            "tol_du": config.tol_du,
             "qpsol": "qrqp",
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
             "hessian_approximation": "exact",
@@ -367,6 +365,10 @@ def _solver_options(config: MPCConfig, ng: int, convexify: str = RTI_CONVEXIFY) 
             "print_status": False,
             "print_time": False,
             "error_on_fail": False,
+            # More than one iteration: stop once converged (a steady drift converges in its first;
+            # docs/mpc.md, "Iterations in a transient"). One: CasADi's 1e-6 defaults, never met by
+            # a warm start, so the step is always taken, as the RTI always did.
+            **({"tol_pr": config.tol_pr, "tol_du": config.tol_du} if it > 1 else {}),
         }
     if config.solver == "ipopt":
         return "ipopt", {

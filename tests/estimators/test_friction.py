@@ -205,10 +205,10 @@ def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatc
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
 
 
-@pytest.mark.parametrize("max_iter, holds", [(None, True), (1, False)], ids=["rti-default", "one-iteration"])
+@pytest.mark.parametrize("max_iter, holds", [(None, True), (1, False)], ids=["scenario-3-iterations", "one-iteration"])
 def test_the_step_to_0_2_is_held_with_the_new_mu_0_1_s_late_because_the_mpc_iterates_in_the_transient(
         monkeypatch, max_iter, holds):
-    # docs/mpc.md, "Iterations in a transient": with up to 3 RTI iterations per step (the default) the
+    # docs/mpc.md, "Iterations in a transient": with up to 3 RTI iterations per step (friction-step's) the
     # new mu may reach the MPC up to 0.12 s after the step (measured 0.1 s late: 1.497 rad/s over the
     # last 5 s of 8); with one iteration per step (the RTI before) it fell 0.05 s late and later (0.1 s:
     # at 3.06 s), which is why the EKF's mu, 0.04 s after the step at best, needs both.

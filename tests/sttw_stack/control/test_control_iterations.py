@@ -1,5 +1,6 @@
-"""The RTI's iterations: one per step when it converges, up to ``max_iter`` in a transient
-(``MPCConfig.tol_pr`` / ``tol_du``; docs/mpc.md, "Iterations in a transient").
+"""The RTI's iterations with ``max_iter`` > 1: one per step when it converges, up to ``max_iter``
+in a transient (``MPCConfig.tol_pr`` / ``tol_du``; docs/mpc.md, "Iterations in a transient"; the
+shipped friction-step sets 3, the default stays the classic one-iteration RTI).
 
 A step from the shifted warm start of a held drift converges in its one iteration; a step whose
 model has just changed (the friction parameter handed a drop from 0.3 to 0.2, as after a detected
@@ -32,9 +33,8 @@ def _held(mpc, reference, x0, steps=40):
 
 
 def test_a_held_drift_takes_one_iteration_and_a_friction_drop_takes_more(rti_mpc, params, steady_generator):
-    assert rti_mpc.config.iterations == RTI_MAX_ITER == 3
-    mpc = DriftMPC(params, rti_mpc.config)
-    assert mpc.solver is rti_mpc.solver
+    assert rti_mpc.config.iterations == RTI_MAX_ITER == 1
+    mpc = DriftMPC(params, dataclasses.replace(rti_mpc.config, max_iter=3))
     reference = steady_generator.reference(0.0)
     x, last = _held(mpc, reference, reference.x_target + np.array([0.01, -0.01, 0.02, 0.02, 0.1]))
     assert last.success and last.iterations <= 1, last.status
