@@ -63,3 +63,36 @@ def sttw_processes():
     processes = SttwProcesses()
     yield processes
     processes.stop_all()
+
+
+@pytest.fixture
+def floor_mu_oracle(monkeypatch):
+    """``apply(lag_s)``: make the "truth" estimator report the mu under the rear tyre as a certain
+    estimate (std 0), ``lag_s`` after each change of it (held at the previous value until then).
+
+    An instrument that separates the controller from the estimator: what the controller does when
+    handed the floor's mu at once or late, against what the real EKF's mu gives it. Undone with the
+    test's monkeypatch."""
+    import dataclasses
+
+    from estimators.ground_truth import GroundTruthEstimator
+
+    update = GroundTruthEstimator.update
+
+    def apply(lag_s: float) -> None:
+        def with_mu(self, frame, applied=None):
+            estimate = update(self, frame, applied)
+            truth = self.source.latest_truth()
+            if estimate is None or truth is None:
+                return estimate
+            last = getattr(self, "_mu_change", None)  # (mu now, when it changed, mu reported)
+            if last is None or truth.mu_rear != last[0]:
+                last = (truth.mu_rear, truth.t_ns, last[2] if last else truth.mu_rear)
+            if truth.t_ns - last[1] >= lag_s * 1e9:
+                last = (last[0], last[1], last[0])
+            self._mu_change = last
+            return dataclasses.replace(estimate, friction_coefficient=float(last[2]), friction_std=0.0)
+
+        monkeypatch.setattr(GroundTruthEstimator, "update", with_mu)
+
+    return apply

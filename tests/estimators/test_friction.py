@@ -21,7 +21,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimators.ground_truth import GroundTruthEstimator
 from sim_bridge.scenarios import scenario_config
 from sttw_stack.run import run
 from sttw_stack.telemetry import Topics
@@ -170,35 +169,13 @@ def test_friction_step_settles_and_holds():
     assert len(changes) == 1, changes
 
 
-def _truth_with_the_floors_mu(monkeypatch: pytest.MonkeyPatch, lag_s: float) -> None:
-    """The "truth" estimator reports the mu under the rear tyre as a certain estimate (std 0),
-    ``lag_s`` after each change of it: an instrument that separates the controller from the
-    estimator (the real EKF's mu is what the scenario tests above hand over)."""
-    update = GroundTruthEstimator.update
-
-    def with_mu(self, frame, applied=None):
-        estimate = update(self, frame, applied)
-        truth = self.source.latest_truth()
-        if estimate is None or truth is None:
-            return estimate
-        last = getattr(self, "_mu_change", None)  # (mu now, when it changed, mu reported)
-        if last is None or truth.mu_rear != last[0]:
-            last = (truth.mu_rear, truth.t_ns, last[2] if last else truth.mu_rear)
-        if truth.t_ns - last[1] >= lag_s * 1e9:
-            last = (last[0], last[1], last[0])
-        self._mu_change = last
-        return dataclasses.replace(estimate, friction_coefficient=float(last[2]), friction_std=0.0)
-
-    monkeypatch.setattr(GroundTruthEstimator, "update", with_mu)
-
-
-def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatch):
+def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(floor_mu_oracle):
     # The controller's side of the 0.30 -> 0.20 step (docs/ekf.md, "Friction"): with the truth
     # as the state and the floor's mu handed at the step (references and the MPC's parameter
     # switch at once) the drift holds (measured 1.501 rad/s over the last 5 s of 12, steer
     # -15 -> -23 deg and back, yaw 1.37-1.57 rad/s); the same through frames with the EKF's
     # state holds (1.510). Without the hand-off the same run falls at 3.22 s.
-    _truth_with_the_floors_mu(monkeypatch, lag_s=0.0)
+    floor_mu_oracle(0.0)
     s = _run("friction-step", duration_s=8.0, io="sim", estimator="truth").summary
     assert s["survived"], s["stop_reason"]
     assert s["controller_mu"] == 0.3 and s["friction"]["mu_hat_final"] == pytest.approx(0.2)
@@ -207,12 +184,12 @@ def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(monkeypatc
 
 @pytest.mark.parametrize("max_iter, holds", [(None, True), (1, False)], ids=["scenario-3-iterations", "one-iteration"])
 def test_the_step_to_0_2_is_held_with_the_new_mu_0_1_s_late_because_the_mpc_iterates_in_the_transient(
-        monkeypatch, max_iter, holds):
+        floor_mu_oracle, max_iter, holds):
     # docs/mpc.md, "Iterations in a transient": with up to 3 RTI iterations per step (friction-step's) the
     # new mu may reach the MPC up to 0.12 s after the step (measured 0.1 s late: 1.497 rad/s over the
     # last 5 s of 8); with one iteration per step (the RTI before) it fell 0.05 s late and later (0.1 s:
     # at 3.06 s), which is why the EKF's mu, 0.04 s after the step at best, needs both.
-    _truth_with_the_floors_mu(monkeypatch, lag_s=0.1)
+    floor_mu_oracle(0.1)
     config = scenario_config("friction-step", duration_s=8.0, adapt=True, io="sim", estimator="truth")
     if max_iter is not None:
         config = config.replace(controller_mpc=dataclasses.replace(config.controller_mpc, max_iter=max_iter))
@@ -224,12 +201,12 @@ def test_the_step_to_0_2_is_held_with_the_new_mu_0_1_s_late_because_the_mpc_iter
         assert not s["survived"] and s["stop_reason"].startswith("fell"), s
 
 
-def test_the_step_to_0_2_falls_when_the_new_mu_reaches_the_mpc_0_2_s_late(monkeypatch):
+def test_the_step_to_0_2_falls_when_the_new_mu_reaches_the_mpc_0_2_s_late(floor_mu_oracle):
     # The margin: the same hand-off 0.2 s after the step falls (measured 2.92 s with the MPC's
     # iterations in a transient; 0.12 s late holds, 0.15 s falls; with one iteration per step 0.02 s
     # late held and 0.05 s fell). With its walk alone the
     # EKF's mu is 0.28 at 0.1 s and 0.256 at 0.2 s after the step: too late, hence its change
     # detection in the shipped friction-step (test_friction_step_settles_and_holds).
-    _truth_with_the_floors_mu(monkeypatch, lag_s=0.2)
+    floor_mu_oracle(0.2)
     s = _run("friction-step", duration_s=6.0, io="sim", estimator="truth").summary
     assert not s["survived"] and s["stop_reason"].startswith("fell"), s

@@ -3,36 +3,26 @@ handed at once (docs/ekf.md, "The controller on wide tiles"): the target integra
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import sttw_stack.control.loop_controller as loop_controller
-
-
-def _friction_tests():
-    """tests/estimators/test_friction.py, for its instrument ``_truth_with_the_floors_mu`` (the truth
-    estimator reporting the floor's mu under the rear tyre), loaded by path: the test trees are not packages."""
-    path = Path(__file__).parents[2] / "estimators" / "test_friction.py"
-    spec = importlib.util.spec_from_file_location("_friction_tests_for_wide_tiles", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from sim_bridge.scenarios import scenario_config
+from sttw_stack.run import run
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("clamp_deg, holds", [(5.0, True), (10.0, False)], ids=["5deg-now", "10deg-before"])
-def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(monkeypatch, clamp_deg, holds):
+def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(monkeypatch, floor_mu_oracle,
+                                                                                 clamp_deg, holds):
     # Seed 0, -15 deg / 1.5 rad/s, 20 s, direct, truth + instant mu. Measured: with a 10 deg clamp the
     # integrator shifted the target to -5 deg (at the clamp from 8.12 s) and the drift was lost (fell
     # at 9.08 s); with 5 deg it holds, 1.495 rad/s over the last 5 s.
     from sttw_stack.telemetry import Topics
 
-    friction = _friction_tests()
-    friction._truth_with_the_floors_mu(monkeypatch, lag_s=0.0)
+    floor_mu_oracle(0.0)
     monkeypatch.setattr(loop_controller, "MAX_STEER_SHIFT_RAD", math.radians(clamp_deg))
     shifts: list[float] = []
     step = loop_controller.MPCController.step
@@ -43,8 +33,9 @@ def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(m
         return out
 
     monkeypatch.setattr(loop_controller.MPCController, "step", recording)
-    out = friction._run("variable-friction-ekf", duration_s=20.0, io="sim", estimator="truth",
-                        friction_min=0.18, friction_max=0.42)
+    config = scenario_config("variable-friction-ekf", duration_s=20.0, adapt=True, io="sim", estimator="truth",
+                             friction_min=0.18, friction_max=0.42)
+    out = run(config, confirm_arm=lambda: True)
     s = out.summary
     assert max(abs(np.degrees(shifts))) == pytest.approx(clamp_deg, abs=1e-6)  # the clamp acted in both
     mus = {t.mu_rear for t in out.sink.messages(Topics.TRUTH)}
