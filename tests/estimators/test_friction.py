@@ -87,11 +87,11 @@ def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_
     assert s["survived"], s["stop_reason"]
     f = s["friction"]
     assert f["change_t_s"] == pytest.approx(2.0, abs=0.021) and f["mu_true_mean"] == pytest.approx(0.27)
-    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f  # measured 1.08 s
-    assert f["mu_hat_final"] == pytest.approx(0.27, rel=0.05)  # measured 0.2802 (0.269-0.280 over 5-8 s)
+    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f  # measured 0.72 s (1.08 s before the shipped file had max_iter 3)
+    assert f["mu_hat_final"] == pytest.approx(0.27, rel=0.05)  # measured 0.2759
     # the controller planned on the estimate: the last reference was computed for mu_hat, not the prior
     assert outcome.sink.messages(Topics.REFERENCE)[-1].friction_coefficient == pytest.approx(f["mu_hat_final"], abs=0.002)
-    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.487
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.498
 
 
 @pytest.mark.slow
