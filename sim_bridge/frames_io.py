@@ -57,6 +57,9 @@ class FramesIO(TruthSideChannel, VehicleIO):
         return self.bike.start_pose if self.bike is not None else "drift"
 
     def __init__(self, config: Any) -> None:
+        # The [io] keys are checked now, not first in open(): a typo is refused before a run opens
+        # its log (sttw_stack.run) or a sweep starts (sttw_stack.tune.check_trials).
+        VirtualBike.options_from_config(config)
         self.config = config
         self.period_ns = int(round(config.controller_mpc.dt_s * 1e9))
         self.clock = ManualClock()

@@ -353,7 +353,12 @@ class VirtualBike:
     @classmethod
     def from_config(cls, config: Any, bus: can.BusABC, transport: Any,
                     ignore_io_keys: Sequence[str] = (), stand: bool = False) -> "VirtualBike":
-        """The bike a run configuration describes.
+        """The bike a run configuration describes (:meth:`options_from_config`) on ``bus`` and ``transport``."""
+        return cls(cls.options_from_config(config, ignore_io_keys, stand), bus, transport)
+
+    @staticmethod
+    def options_from_config(config: Any, ignore_io_keys: Sequence[str] = (), stand: bool = False) -> VirtualBikeOptions:
+        """The options of the bike a run configuration describes (no bus, no plant: a check of the keys).
 
         Reads ``[vehicle]``, ``[run] seed``, ``[targets]`` (held near the first target's
         NDESA equilibrium, perturbed exactly as :mod:`sim_bridge.sim_config` places the
@@ -412,7 +417,7 @@ class VirtualBike:
             start_state=tuple(float(v) for v in x), start_input=tuple(float(v) for v in u),
             axes=axes, limits=limits, imu_noise=noise, io=bike_io, faults=faults, stand=stand,
             signing_key=signing_key, launch_assist_m_s=sim.launch_assist_m_s)
-        return cls(options, bus, transport)
+        return options
 
     # -- reading ----------------------------------------------------------------------------
 

@@ -134,6 +134,18 @@ def io_from_config(config: RunConfig) -> VehicleIO:
     return backend.from_config(config)
 
 
+def io_and_estimator_from_config(config: RunConfig) -> tuple[VehicleIO, Any]:
+    """The ``[io]`` back-end (not opened) and the ``[estimator]`` built on it.
+
+    Both check their own keys here (the file's parser leaves them to them), so this is also the
+    check a caller makes before it writes anything (a run's log, a sweep's trials). Raises
+    :class:`ConfigError` (or :class:`UserError`) for a refused key or value.
+    """
+    io = io_from_config(config)
+    estimator_cls = resolve(ESTIMATORS, config.estimator.name, "[estimator] name", ConfigError)
+    return io, estimator_cls.from_config(config, io)
+
+
 class NotArmedError(UserError):
     """A run on drives that need arming was not allowed to arm them."""
 
@@ -200,9 +212,12 @@ def build_run(config: RunConfig, announce: Callable[[str], None] | None = None,
     try:
         return _build(config, announce or (lambda _text: None), confirm_arm, dry_run, estop)
     except ConfigError as exc:
-        if str(exc).startswith(f"{config.source}: "):
-            raise
-        raise ConfigError(f"{config.source}: {exc}") from None
+        raise with_source(exc, config.source) from None
+
+
+def with_source(exc: ConfigError, source: str) -> ConfigError:
+    """``exc`` naming the configuration's ``source`` first (unchanged if it already does)."""
+    return exc if str(exc).startswith(f"{source}: ") else ConfigError(f"{source}: {exc}")
 
 
 def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Callable[[], bool] | None,
@@ -213,12 +228,14 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         # A simulated run must not depend on machine load: the deadline is only reported.
         mpc_config = replace(mpc_config, deadline_s=math.inf)
     period_s = mpc_config.dt_s
+    # The I/O and the estimator are built (their [io] / [estimator] keys checked) before any sink:
+    # a refused key must not leave an empty log behind, nor replace the user's earlier log at that path.
+    io, estimator = io_and_estimator_from_config(config)
     extra_sinks: list = []
     try:
         for name in config.telemetry.sinks:
             sink_cls = resolve(SINKS, name, "[telemetry] sinks", ConfigError)
             extra_sinks.append(sink_cls.from_config(config) if hasattr(sink_cls, "from_config") else sink_cls())
-        io = io_from_config(config)
         if dry_run:
             if not io.supports_dry_run:
                 raise UserError(f"--dry-run: [io] backend {config.io.name!r} has no drives to keep silent "
@@ -231,8 +248,6 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         _close_all(extra_sinks)  # a log already opened is finished, a live server stopped
         raise
     try:
-        estimator_cls = resolve(ESTIMATORS, config.estimator.name, "[estimator] name", ConfigError)
-        estimator = estimator_cls.from_config(config, io)
         model_params = config.model_params
         announce("building the MPC (the first build compiles it, about two minutes; later runs load it)")
         references = ReferenceGenerator(schedule, mpc_config.horizon, mpc_config.dt_s, model_params)

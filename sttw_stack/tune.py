@@ -250,12 +250,12 @@ def compiled_keys() -> list[str]:
 
 
 def check_trials(settings: Sequence[Setting], targets: Sequence[Target]) -> None:
-    """Build every trial's configuration (and a scenario's I/O back-end, unopened) before anything runs.
+    """Build every trial's configuration, its I/O back-end (unopened) and its estimator before anything runs.
 
     So a typo in a key (``controller.horizn``), a value of the wrong type or a log that cannot
     be replayed stops the sweep with one line before Ray starts. Cheap: nothing is simulated.
     """
-    from sttw_stack.run import io_from_config
+    from sttw_stack.run import io_and_estimator_from_config, with_source
 
     for target in targets:
         if target.kind == "log":
@@ -264,8 +264,10 @@ def check_trials(settings: Sequence[Setting], targets: Sequence[Target]) -> None
             log_info(target.name)  # a missing or non-MCAP file: one line
         for setting in settings:
             config = trial_config(target, setting)
-            if target.kind == "scenario":
-                io_from_config(config)  # the back-end checks its own [io] keys
+            try:  # the back-end and the estimator check their own [io] / [estimator] keys (nothing is opened)
+                io_and_estimator_from_config(config)
+            except ConfigError as exc:
+                raise with_source(exc, config.source) from None
 
 
 # ----------------------------------------------------------------------------------------

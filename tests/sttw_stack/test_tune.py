@@ -142,6 +142,11 @@ def test_results_files_hold_every_trial_and_the_ranking(tmp_path):
     (["--grid", "controller.mu:0.3", "--scenario", "steady-drift"], "--grid controller.mu:0.3: expected TABLE.KEY"),
     (["--grid", "controller.horizn=10,20", "--scenario", "steady-drift"], "[controller] horizn: unknown key"),
     (["--grid", "io.floor=ice", "--scenario", "steady-drift"], "floor"),
+    # the virtual bike's [io] keys (frames) are checked as early as the direct plant's
+    (["--grid", "io.mu_afterr=0.2", "--scenario", "friction-step"], "[io] mu_afterr"),
+    (["--grid", "estimator.friction_change_sigma=-1", "--scenario", "friction-step"],
+     "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: expected 0"),
+    (["--grid", "controller.max_iter=0", "--scenario", "friction-step"], "[controller] max_iter"),
     (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--cost", "speed"], "--cost speed: unknown cost"),
     (["--grid", "controller.mu=0.3", "--log", "missing.mcap"], "missing.mcap"),
     (["--grid", "controller.mu=0.3", "--scenario", "no-such-scenario"], "no-such-scenario"),

@@ -109,3 +109,34 @@ def test_plot_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and err.startswith("sttw: error: ")
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("edit", [
+    ("friction_change_sigma = 5.0", "friction_change_sigma = -1.0", "[estimator] friction_change_sigma: expected 0"),
+    ("friction_change_sigma = 5.0", "friction_change_sigmaa = 5.0", "[estimator] friction_change_sigmaa: unknown key"),
+    ("mu_after = 0.2", "mu_afterr = 0.2", "[io] mu_afterr"),
+])
+@pytest.mark.parametrize("existing", [False, True])
+def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(edit, existing, tmp_path, capsys):
+    """[io] and [estimator] keys are checked by their back-end and estimator, not by the file's parser:
+    they must still be refused before --log / --rerun open a file (an empty MCAP left behind, or the
+    user's earlier log at that path replaced by one, was the bug)."""
+    from sttw_stack.config import shipped_config_text
+
+    old, new, expected = edit
+    text = shipped_config_text("friction-step")
+    assert old in text
+    config = tmp_path / "mine.toml"
+    config.write_text(text.replace(old, new))
+    log, rrd = tmp_path / "run.mcap", tmp_path / "run.rrd"
+    if existing:
+        log.write_bytes(b"an earlier log")
+        rrd.write_bytes(b"an earlier recording")
+    code, out, err = _run(capsys, "sim", "--scenario", str(config), "--duration", "0.2",
+                          "--log", str(log), "--rerun", str(rrd))
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith(f"sttw: error: {config}: ") and expected in err, err
+    if existing:
+        assert log.read_bytes() == b"an earlier log" and rrd.read_bytes() == b"an earlier recording"
+    else:
+        assert not log.exists() and not rrd.exists()
