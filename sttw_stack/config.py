@@ -36,13 +36,14 @@ The configurations shipped with the package (``sttw sim show NAME`` prints one) 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import types
 import typing
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Iterable, Literal, Mapping
 
 from sttw_stack.errors import UserError
 from sttw_stack.failsafe import FailsafeConfig
@@ -107,8 +108,22 @@ def coerce(kind: Any, value: Any, where: str) -> Any:
             item = typing.get_args(kind)[0]
             return tuple(coerce(item, v, where) for v in value)
     if not ok:
+        if kind is float and isinstance(value, float):  # nan / inf: TOML numbers, but no setting
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
         raise ConfigError(f"{where}: expected {_describe(kind)}, got {value!r}")
     return value
+
+
+def unknown_key_hint(key: str, known: Iterable[str]) -> str:
+    """What to say about an unknown ``key``: the known key it is a typo of (``friction_change_sigmaa``:
+    "did you mean friction_change_sigma?") or the one it is without its unit (``yaw_rate``:
+    ``yaw_rate_rad_s``), else the list of the known keys."""
+    known = sorted(known)
+    with_unit = [k for k in known if k.startswith(f"{key}_")]
+    close = with_unit if len(with_unit) == 1 else difflib.get_close_matches(key, known, n=1, cutoff=0.85)
+    if close:
+        return f"unknown key (did you mean {close[0]}?)"
+    return f"unknown key (expected one of {', '.join(known)})"
 
 
 def table_from_mapping(cls: type, data: Mapping[str, Any], table: str, ignore: tuple[str, ...] = ()) -> Any:
@@ -124,7 +139,7 @@ def table_from_mapping(cls: type, data: Mapping[str, Any], table: str, ignore: t
         if key in ignore:
             continue
         if key not in known:
-            raise ConfigError(f"[{table}] {key}: unknown key (expected one of {', '.join(sorted(known | set(ignore)))})")
+            raise ConfigError(f"[{table}] {key}: {unknown_key_hint(key, known | set(ignore))}")
         values[key] = coerce(hints[key], value, f"[{table}] {key}")
     try:
         return cls(**values)
@@ -289,7 +304,7 @@ class TargetsTable:
         known = {"steer_deg", "yaw_rate_rad_s", "interpolation"}
         for key in data:
             if key not in known:
-                raise ConfigError(f"[targets] {key}: unknown key (expected one of {', '.join(sorted(known))})")
+                raise ConfigError(f"[targets] {key}: {unknown_key_hint(key, known)}")
         values: dict[str, Any] = {}
         if "steer_deg" in data:
             values["steer_rad"] = tuple((t, math.radians(v)) for t, v in _waypoints(data["steer_deg"], "steer_deg"))
@@ -608,7 +623,7 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
     ctl_keys = tuple(f.name for f in fields(ControllerTable))
     for key in ctl_table:
         if key not in mpc_keys + ctl_keys:
-            raise ConfigError(f"[controller] {key}: unknown key (expected one of {', '.join(sorted(mpc_keys + ctl_keys))})")
+            raise ConfigError(f"[controller] {key}: {unknown_key_hint(key, mpc_keys + ctl_keys)}")
     controller = table_from_mapping(ControllerTable, {k: v for k, v in ctl_table.items() if k in ctl_keys}, "controller")
     mpc = table_from_mapping(MPCConfig, {k: v for k, v in ctl_table.items() if k in mpc_keys}, "controller")
     given = frozenset(k for k in ctl_table if k in mpc_keys)

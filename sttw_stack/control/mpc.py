@@ -172,7 +172,7 @@ class MPCConfig:
         if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
             raise MPCConfigError(f"dt_s: expected a positive interval in seconds, got {self.dt_s!r}")
         if self.max_iter is not None and (isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1):
-            raise MPCConfigError(f"max_iter: expected a positive integer (or none for the solver's default), got {self.max_iter!r}")
+            raise MPCConfigError(f"max_iter: expected a positive integer (omit it for the solver's default: 1 for rti, 50 for the others), got {self.max_iter!r}")
         for name in ("tol_pr", "tol_du"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
