@@ -61,8 +61,8 @@ from scipy.stats import chi2
 from sttw_stack import sensor_noise
 from sttw_stack.config import table_from_mapping
 from sttw_stack.errors import UserError
-from sttw_stack.msgs import (AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, PhaseState, SensorFrame,
-                             SourceHealth, StateEstimate)
+from sttw_stack.msgs import (FRICTION_CHANGE_DETAIL, AppliedCommand, AttitudeSample, AxisFeedback, ImuSample,
+                             PhaseState, SensorFrame, SourceHealth, StateEstimate)
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
@@ -381,7 +381,7 @@ class FrictionChange:
 
     def describe(self) -> str:
         """One line for a person (the health record's detail)."""
-        return (f"friction change detected at {self.t_ns / 1e9:.3f} s: mu {self.mu_before:.3f} -> {self.mu_after:.3f} "
+        return (f"{FRICTION_CHANGE_DETAIL} at {self.t_ns / 1e9:.3f} s: mu {self.mu_before:.3f} -> {self.mu_after:.3f} "
                 f"(std {self.std_before:.3f} -> {self.std_after:.3f}, score {self.score:+.1f})")
 
 

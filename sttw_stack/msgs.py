@@ -497,6 +497,12 @@ class SourceHealth:
     detail: str = ""
 
     @property
+    def is_friction_change(self) -> bool:
+        """An estimator's record of a friction change it detected (source "estimator/...", detail
+        starting with :data:`FRICTION_CHANGE_DETAIL`: estimators.ekf.FrictionChange.describe)."""
+        return self.source.startswith("estimator/") and self.detail.startswith(FRICTION_CHANGE_DETAIL)
+
+    @property
     def is_refused_value(self) -> bool:
         """A CAN driver's record of a decoded value refused as implausible (source
         :data:`IMPLAUSIBLE_SOURCE`, not ok, detail "implausible ...": drivers.odrive_axis.Plausibility)."""
@@ -505,6 +511,9 @@ class SourceHealth:
 
 #: The source of the SourceHealth records of refused CAN values (not "axis/...": those are heartbeats).
 IMPLAUSIBLE_SOURCE = "can"
+#: How the detail of an estimator's SourceHealth record of a detected friction change starts
+#: (figures and reports find the detections by it: :attr:`SourceHealth.is_friction_change`).
+FRICTION_CHANGE_DETAIL = "friction change detected"
 
 
 @register("/sensors/bus")

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sttw_stack.fileio import atomic_write
+from sttw_stack.msgs import SourceHealth, topic_of
 from sttw_stack.telemetry import Topics
 
 from sttw_stack.run import RunOutcome
@@ -18,7 +19,8 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
 
     With estimates: the estimate on each state's panel; where they carry a covariance, its
     +-2 sigma band on roll and yaw rate; where they carry friction, mu_hat (+-2 std) against
-    the mu under the rear tyre (its own panel). A full run (its telemetry has the supervisor's
+    the mu under the rear tyre (its own panel), and each friction change the estimator detected
+    (its ``/health`` record) as a dash-dotted line over every panel. A full run (its telemetry has the supervisor's
     :class:`~sttw_stack.msgs.PhaseState`) gets its phases shaded over every panel and a top
     view of the rear contact's path, coloured by phase.
     """
@@ -86,6 +88,7 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
             axes[-1].legend(fontsize=7, loc="best")
         axes[-1].set_ylabel("mu under\nrear tyre", fontsize=8)
         axes[-1].grid(alpha=0.3)
+    _plot_friction_changes(axes, [m for m in result.sink.messages(topic_of(SourceHealth)) if m.is_friction_change])
     axes[-1].set_xlabel("time (s)")
     s = result.summary
     status = "survived" if s["survived"] else s["stop_reason"]
@@ -97,6 +100,20 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     with atomic_write(path, "wb") as handle:
         fig.savefig(handle, format="png", dpi=120)
     plt.close(fig)
+
+
+def _plot_friction_changes(axes, records: list) -> None:
+    """A dash-dotted line at each detected friction change over every panel; the last panel's legend
+    names it with the jump (the record's detail, e.g. "mu 0.303 -> 0.197")."""
+    for i, record in enumerate(records):
+        t = record.t_ns / 1e9
+        jump = record.detail.split(": ", 1)[1].split(" (", 1)[0] if ": " in record.detail else ""
+        for ax in axes:
+            ax.axvline(t, color="C6", ls="-.", lw=1.0, alpha=0.8)
+        axes[-1].plot([], [], color="C6", ls="-.", lw=1.0,
+                      label=f"friction change detected at {t:.3f} s{': ' + jump if jump else ''}" if i < 3 else None)
+    if records:
+        axes[-1].legend(fontsize=7, loc="best")
 
 
 #: Shading colour of each full-run phase (sttw_stack.control.supervisor.PHASES).

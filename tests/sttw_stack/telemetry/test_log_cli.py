@@ -140,3 +140,37 @@ def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(ed
         assert log.read_bytes() == b"an earlier log" and rrd.read_bytes() == b"an earlier recording"
     else:
         assert not log.exists() and not rrd.exists()
+
+
+def test_the_run_figure_marks_each_friction_change_the_estimator_detected(logged_run, tmp_path, monkeypatch):
+    """A detection (the EKF's /health record) is a vertical line on every panel at its time, named with
+    its jump in the last panel's legend; a record of another source with the same words is not one."""
+    import matplotlib.pyplot as plt
+
+    from estimators.ekf import HEALTH_SOURCE, FrictionChange
+    from sttw_stack.msgs import SourceHealth, topic_of
+    from sttw_stack.run_plots import plot_run
+    from sttw_stack.telemetry.log_cli import outcome_from_log
+
+    outcome = outcome_from_log(logged_run.mcap)
+    truths = outcome.sink.messages("/sim/truth")
+    t_ns = truths[len(truths) // 2].t_ns
+    change = FrictionChange(t_ns, 0.303, 0.0055, 0.197, 0.022, -5.0)
+    outcome.sink.write(topic_of(SourceHealth), SourceHealth(t_ns, HEALTH_SOURCE, True, detail=change.describe()))
+    outcome.sink.write(topic_of(SourceHealth), SourceHealth(truths[-1].t_ns, "axis/steer", True, detail=change.describe()))
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
+    plot_run(outcome, tmp_path / "fig.png")
+    (fig,) = figures
+    panels = [ax for ax in fig.axes if ax.get_xlabel() == "time (s)" or ax.get_ylabel()]
+
+    def vertical_lines_at(ax):
+        return sorted(float(line.get_xdata()[0]) for line in ax.get_lines()
+                      if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1])
+
+    assert len(panels) >= 5
+    for ax in panels:
+        assert vertical_lines_at(ax) == [pytest.approx(t_ns / 1e9)], ax.get_ylabel()
+    legend = [text.get_text() for text in panels[-1].get_legend().get_texts()]
+    assert f"friction change detected at {t_ns / 1e9:.3f} s: mu 0.303 -> 0.197" in legend
+    assert (tmp_path / "fig.png").stat().st_size > 0
