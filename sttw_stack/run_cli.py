@@ -127,6 +127,26 @@ def run_config_command(config, plot, as_json: bool, arm: bool = False, dry_run: 
     return 0 if s["survived"] else 1
 
 
+def friction_lines(s: dict) -> list[str]:
+    """The summary's friction estimate (``friction``: mu_hat at the end against the mu under the rear
+    tyre, how long it took to settle) and the friction changes the estimator detected
+    (``estimator_health``), as lines for a person; [] when the run has neither."""
+    lines = []
+    fr = s.get("friction") or {}
+    if fr.get("mu_hat_final") is not None:
+        settle = fr.get("settle_s")
+        since = "the change" if fr.get("change_t_s") is not None else "the start"
+        lines.append(f"friction: mu_hat {fr['mu_hat_final']:.3f} (std {fr['mu_std_final']:.3f}) at the end, "
+                     f"{fr['mu_true_mean']:.3f} under the rear tyre; "
+                     + (f"within 5 % {settle:.2f} s after {since}" if settle is not None else "not settled within 5 %"))
+    changes = (s.get("estimator_health") or {}).get("friction_changes")
+    if changes:  # none is no news (the detection is off by default)
+        lines.append(f"friction changes detected: {len(changes)}" + "".join(
+            f"{'; ' if i else ': '}at {c['t_s']:.3f} s mu {c['mu_before']:.3f} -> {c['mu_after']:.3f}"
+            for i, c in enumerate(changes)))
+    return lines
+
+
 def print_summary(s: dict) -> None:
     if s.get("prearm"):
         checks = s["prearm"]["checks"]
@@ -148,6 +168,8 @@ def print_summary(s: dict) -> None:
         for solver, errs in s[key].items():
             print(f"  {solver.upper()} ({model} model) vs MuJoCo: roll {errs['roll']:.2f} %, "
                   f"front wheel {errs['front_wheel']:.2f} %, rear wheel {errs['rear_wheel']:.2f} %")
+    for line in friction_lines(s):
+        print(f"  {line}")
     f = s.get("failsafe") or {}
     if f.get("highest_step_level"):
         print(f"  failsafe: highest step {f['highest_step']} at {f['reached_at_s']:.2f} s: {f['cause']}")

@@ -241,27 +241,6 @@ def test_options_are_checked_by_name():
     assert isinstance(EkfEstimator(options=EkfOptions(gate_sigma=4.0)), EkfEstimator)
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("friction_change_sigmaa", 5.0, "friction_change_sigmaa: unknown key (did you mean friction_change_sigma?)"),
-    ("friction_change_sigma", -1.0, "friction_change_sigma: expected 0 (no friction change detection) or a positive"),
-    ("friction_change_sigma", math.nan, "friction_change_sigma: expected a finite number, got nan"),
-    ("friction_change_sigma", True, "friction_change_sigma: expected a number, got True"),
-    ("friction_change_sigma", "5", "friction_change_sigma: expected a number, got '5'"),
-    ("friction_change_window_s", 0.0, "friction_change_window_s: expected a positive number"),
-    ("friction_change_window_s", 2.0, "friction_change_window_s: expected at most 1 s"),
-    ("friction_change_holdoff_s", -0.5, "friction_change_holdoff_s: expected a positive number"),
-    ("friction_change_max_std", math.inf, "friction_change_max_std: expected a finite number, got inf"),
-    ("friction_change_quiet_nis", -1.0, "friction_change_quiet_nis: expected 0 (no quiet test) or a positive"),
-    ("friction_change_quiet_s", 0, "friction_change_quiet_s: expected a positive number"),
-])
-def test_the_friction_change_keys_are_checked_by_name(key, value, message):
-    with pytest.raises(ConfigError) as err:
-        table_from_mapping(EkfOptions, {key: value}, "estimator")
-    assert str(err.value) == f"[estimator] {message}" or str(err.value).startswith(f"[estimator] {message}"), err.value
-    # 0 is a choice for the threshold and the quiet test (off), not an error
-    assert table_from_mapping(EkfOptions, {"friction_change_sigma": 0, "friction_change_quiet_nis": 0},
-                              "estimator").friction_change_sigma == 0
-
 
 @pytest.mark.slow
 def test_friction_is_estimated_while_the_rear_tyre_slides():

@@ -14,6 +14,7 @@ from sim_bridge.scenarios import scenario_config
 from sttw_stack.config import ConfigError, table_from_mapping
 from sttw_stack.msgs import SourceHealth, topic_of
 from sttw_stack.run import run
+from sttw_stack.run_cli import friction_lines
 from sttw_stack.telemetry import Topics
 
 
@@ -42,6 +43,9 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     assert len(records) == 1 and records[0].ok, records
     detail = records[0].detail
     assert re.match(r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", detail), detail
+    # and in the text summary (`sttw sim` without --json)
+    assert f"friction changes detected: 1: at {change['t_s']:.3f} s mu {change['mu_before']:.3f} -> " \
+           f"{change['mu_after']:.3f}" in friction_lines(outcome.summary), friction_lines(outcome.summary)
     # the estimate handed to the controller: the new floor within 40 ms of the step, under the hand-off gate
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.04e9 <= e.t_ns <= 2.05e9]
     assert after and all(abs(e.friction_coefficient - 0.2) <= 0.02 and e.friction_std <= 0.025 for e in after), \
@@ -78,6 +82,7 @@ def test_without_detection_the_same_step_is_followed_by_the_walk_only():
     outcome = _run("friction-step", duration_s=1.1, friction_change_sigma=0.0)  # to 2.18 s
     assert outcome.summary["estimator_health"]["friction_changes"] == []
     assert not [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
+    assert not [line for line in friction_lines(outcome.summary) if "detected" in line]  # no news, no line
     at = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.09e9 <= e.t_ns <= 2.11e9]
     assert at and all(e.friction_coefficient > 0.26 for e in at), [e.friction_coefficient for e in at]
 
@@ -102,6 +107,15 @@ def test_a_steady_drift_raises_no_friction_change():
     ({"friction_change_quiet_nis": -1.0}, r"\[estimator\] friction_change_quiet_nis: expected 0 \(no quiet test\) "
                                           r"or a positive mean NIS, got -1.0"),
     ({"friction_change_quiet_s": 0.0}, r"\[estimator\] friction_change_quiet_s: expected a positive number"),
+    # what a file can hold beside a number, and a typo
+    ({"friction_change_sigma": float("nan")}, r"\[estimator\] friction_change_sigma: expected a finite number, got nan"),
+    ({"friction_change_max_std": float("inf")}, r"\[estimator\] friction_change_max_std: expected a finite number, got inf"),
+    ({"friction_change_sigma": True}, r"\[estimator\] friction_change_sigma: expected a number, got True"),
+    ({"friction_change_sigma": "5"}, r"\[estimator\] friction_change_sigma: expected a number, got '5'"),
+    ({"friction_change_sigmaa": 5.0}, r"\[estimator\] friction_change_sigmaa: unknown key \(did you mean "
+                                      r"friction_change_sigma\?\)$"),
+    ({"friction_change_window": 0.02}, r"\[estimator\] friction_change_window: unknown key \(did you mean "
+                                       r"friction_change_window_s\?\)$"),
 ])
 def test_the_friction_change_options_are_checked_by_name(options, message):
     with pytest.raises(ConfigError, match=message):
