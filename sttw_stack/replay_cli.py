@@ -96,9 +96,27 @@ def replay_report(log_path: str | Path, overrides: dict[str, dict[str, Any]] | N
         "io_counters": counters,
         "estimator": config.estimator.name,
         "realtime_factor": outcome.summary.get("realtime_factor"),
+        "friction_changes": friction_changes(log_path, outcome.sink),
         **compare(log_path, outcome.sink),
     }
     return report, outcome
+
+
+def friction_changes(log_path: str | Path, sink: Any) -> dict[str, list[dict[str, Any]]]:
+    """The friction changes the recorded estimator detected (the log's ``/health`` records) and those the
+    replayed one detected (the replay's): ``{"log": [...], "replay": [...]}``, each ``{"t_s", "detail"}``.
+
+    The logged records are not replayed (sttw_stack.replay), so the two lists are the two estimators'.
+    """
+    from sttw_stack.msgs import SourceHealth, topic_of
+    from sttw_stack.telemetry.log_reader import read_messages
+
+    topic = topic_of(SourceHealth)
+
+    def listed(records) -> list[dict[str, Any]]:
+        return [{"t_s": m.t_ns / 1e9, "detail": m.detail} for m in records if m.is_friction_change]
+
+    return {"log": listed(m for _, m in read_messages(log_path, [topic])), "replay": listed(sink.messages(topic))}
 
 
 def _print_report(r: dict[str, Any]) -> None:
@@ -107,6 +125,13 @@ def _print_report(r: dict[str, Any]) -> None:
           f"{r['realtime_factor']:.1f}x real time")
     same = "identical to the log" if r["commands_identical"] else f"differ from the log from period {r['first_different_command']}"
     print(f"  commands {same}")
+    changes = r.get("friction_changes") or {}
+    if changes.get("log") or changes.get("replay"):
+        def listed(found: list) -> str:
+            return f"{len(found)}" + (" (" + ", ".join(f"{c['t_s']:.3f} s" for c in found) + ")" if found else "")
+
+        print(f"  friction changes detected: log {listed(changes.get('log', []))}, "
+              f"replay {listed(changes.get('replay', []))}")
     print(f"  {r['note']}")
     for topic, d in r["differences"].items():
         worst = sorted(d["fields"].items(), key=lambda kv: -kv[1]["max"])[:3]

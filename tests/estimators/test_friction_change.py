@@ -5,6 +5,7 @@ the window's own estimate of the change applied at once, on the virtual bike thr
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 
 import pytest
@@ -68,11 +69,20 @@ def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_
     scenario = "friction-step"  # ships with the detection on (friction_change_sigma = 5)
     log, again = tmp_path / "step.mcap", tmp_path / "replay.mcap"
     assert main(["sim", "--scenario", str(scenario), "--duration", "1.3", "--log", str(log), "--json"]) == 0
-    assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
     capsys.readouterr()
+    assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
     recorded, replayed = _estimator_records(log), _estimator_records(again)
     assert len(recorded) == 1 and recorded[0].startswith("friction change detected at 2.0"), recorded
     assert replayed == recorded  # the same sensor messages, the same EKF: the same detection, once
+    # the report says so: the log's detection and the replay's
+    assert [c["detail"] for c in report["friction_changes"]["log"]] == recorded
+    assert [c["detail"] for c in report["friction_changes"]["replay"]] == recorded
+    # with the detection off, the replayed EKF finds none (the log's is still listed as the log's)
+    assert main(["replay", str(log), "--set", "estimator.friction_change_sigma=0"]) == 0
+    out = capsys.readouterr().out
+    t_s = report["friction_changes"]["log"][0]["t_s"]
+    assert f"  friction changes detected: log 1 ({t_s:.3f} s), replay 0\n" in out, out
 
 
 def test_without_detection_the_same_step_is_followed_by_the_walk_only():
