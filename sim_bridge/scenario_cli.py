@@ -52,8 +52,11 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
                        help="direct (default): the plant behind VehicleIO, no wire; frames: the virtual bike's emulated "
                             "ODrive nodes and flight controller through the real drivers, CAN frames and MAVLink bytes")
     group.add_argument("--estimator", default=None, metavar="NAME",
-                       help="truth (the simulator's state), sensors (each state from its sensor) or any registered "
-                            "estimator (default: the scenario's)")
+                       help="truth (the simulator's state), sensors (each state from its sensor), ekf or any "
+                            "registered estimator (default: the scenario's). Another estimator than the scenario's "
+                            "drops the file's keys for the scenario's own (e.g. the EKF's friction_change_sigma) and "
+                            "keeps friction_std_max; truth and sensors estimate no mu, so the controller keeps its "
+                            "prior (friction-step then falls)")
     group.add_argument("--drift-s", type=finite_float("--drift-s"), default=None, metavar="S",
                        help="full-run: hold the drift this many seconds before the exit (default: the file's "
                             "[controller] drift_s, 10)")

@@ -128,3 +128,20 @@ def test_scenarios_hold_through_frames_with_the_sensor_estimator(name):
     c = s["io_counters"]
     assert c["can_bad_frames"] == 0 and c["mavlink_bad_frames"] == 0 and c["bike_frames_dropped"] == 0
     assert s["mpc"]["failures"] == 0
+
+
+def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_so(capsys):
+    """friction-step ships the EKF's friction_change_sigma: `--estimator sensors|truth` must not hand
+    it to an estimator that refuses it (it is dropped; friction_std_max, the loop's, stays), and
+    `--estimator ekf` (the scenario's own) keeps it. `sttw sim --help` tells the user both."""
+    from sim_bridge.scenarios import scenario_config
+
+    assert scenario_config("friction-step").estimator_options["friction_change_sigma"] == 5.0
+    assert scenario_config("friction-step", estimator="ekf").estimator_options["friction_change_sigma"] == 5.0
+    for name in ("sensors", "truth"):
+        config = scenario_config("friction-step", estimator=name)
+        assert config.estimator.name == name and config.estimator_options == {}
+        assert config.estimator.friction_std_max == 0.02
+    assert main(["sim", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
