@@ -78,6 +78,7 @@ from sttw_stack.control.mpc import MODE_MPC
 from sttw_stack.control.output import ControllerOutput
 from sttw_stack.control.reference import Reference, ScheduleError
 from sttw_stack.equilibrium import ndesa
+from sttw_stack.errors import UserError
 from sttw_stack.msgs import LoopEvent, MotorCommand, PhaseState, StateEstimate
 from sttw_stack.params import VehicleParams
 
@@ -136,6 +137,14 @@ class FullRunConfig:
     upright_yaw_rad_s: float = 0.1
     upright_hold_s: float = 0.5
     stop_speed_m_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        # The drift-lost condition's settings are read mid-run (a NaN trend window would raise inside
+        # the drift phase, a negative band would end every drift at once): refused here, by name.
+        for name in ("drift_lost_yaw_fraction", "drift_lost_trend_s", "drift_lost_hard_fraction"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise UserError(f"FullRunConfig {name}: expected a positive finite number, got {value!r}")
 
 
 class FullRunController:

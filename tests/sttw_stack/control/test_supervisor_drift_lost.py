@@ -90,3 +90,16 @@ def test_a_falling_yaw_rate_over_the_band_is_not_lost_until_it_rises_again(mpc, 
         assert sup._drift_lost(StateEstimate.from_x(k * 20_000_000, [steer, 0.35, 0.0, 1.5 * (1 + excess), -18.0])) is None
     why = sup._drift_lost(StateEstimate.from_x(5 * 20_000_000, [steer, 0.35, 0.0, 1.5 * 1.72, -18.0]))
     assert why is not None and "rising (+68% 0.04 s before)" in why
+
+
+@pytest.mark.parametrize("name", ["drift_lost_yaw_fraction", "drift_lost_trend_s", "drift_lost_hard_fraction"])
+@pytest.mark.parametrize("value", [float("nan"), math.inf, -0.1, 0.0, True, "0.1"])
+def test_the_drift_lost_settings_are_checked_when_the_config_is_made(name, value):
+    # Read first inside the drift phase: a NaN trend window raised there (int(round(nan))), a zero or
+    # negative band would end every drift at once. One line naming the setting, before any run.
+    from sttw_stack.errors import UserError
+
+    with pytest.raises(UserError) as err:
+        FullRunConfig(**{name: value})
+    assert str(err.value) == f"FullRunConfig {name}: expected a positive finite number, got {value!r}"
+    assert FullRunConfig(drift_lost_yaw_fraction=100).drift_lost_yaw_fraction == 100  # the band off, as measured
