@@ -299,3 +299,15 @@ def test_a_trial_that_fails_is_a_record_with_its_error_not_an_exception():
     assert "no_such_key" in record["error"] and "\n" not in record["error"]
     assert record["survived"] is False and all(math.isnan(v) for v in record["costs"].values())
     assert rank([record], "yaw_rate_rms")[0].failures == [f"steady-drift: {record['error']}"]
+
+
+def test_the_help_names_the_compiled_keys_as_the_code_has_them(capsys):
+    # The help said "MPC weights ... are compiled" (they are runtime parameters) and left out the
+    # RTI's iterations (max_iter, tol_pr, tol_du), which are compiled: it is generated from the code now.
+    from sttw_stack.tune import compiled_keys
+
+    assert main(["tune", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert {"controller.max_iter", "controller.tol_pr", "controller.tol_du"} <= set(compiled_keys())
+    assert "Compiled into the MPC's solver: " + ", ".join(compiled_keys()) + " and controller.model;" in text
+    assert "Its weights and bounds, controller.mu, the estimator's keys" in text
