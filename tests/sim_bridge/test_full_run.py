@@ -51,13 +51,12 @@ def test_a_start_at_rest_is_upright_at_the_origin_and_pairs_only_with_the_full_r
     assert io.plant.assist is not None and io.plant.assist.speed_m_s == 0.8
     with pytest.raises(ConfigError, match="does not go with"):
         plant_io_from_config(load_config("steady-drift").with_overrides(controller__name="full-run"))
-    # the virtual bike behind frames pairs them the same way
+    # the virtual bike behind frames pairs them the same way, refused when it is built (before a run
+    # opens its log), not first in open()
     for config in (scenario_config("steady-drift", io="frames").with_overrides(controller__name="full-run"),
                    _frames_full_run(start="equilibrium")):
-        frames = FramesIO.from_config(config)
         with pytest.raises(ConfigError, match="does not go with"):
-            frames.open()
-        frames.close()
+            FramesIO.from_config(config)
 
 
 def _frames_full_run(**io_keys) -> RunConfig:
