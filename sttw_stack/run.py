@@ -33,7 +33,7 @@ from sttw_stack.loop import ControlLoop, RunResult, StepResult
 from sttw_stack.params import VehicleParams
 from sttw_stack.registry import resolve
 from sttw_stack.summary import (estimator_errors, friction_summary, loop_timing, predict_equilibria, run_identity,
-                                steady_state_means, steady_state_source, summarise, target_error)
+                                steady_floor_mu, steady_state_means, steady_state_source, summarise, target_error)
 from sttw_stack.telemetry import MemorySink
 
 #: Estimators by the name ``[estimator] name`` uses.
@@ -353,9 +353,16 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
         steady_state = steady_state_means(parts.sink)
     source = steady_state_source(parts.sink)
     failure = "" if result.stop_reason == FULL_RUN_DONE else result.stop_reason
-    predictions = (predict_equilibria(steady_state, config.vehicle)
+    # The equilibria at the mu the tyre had (friction-step's 0.2, friction-mismatch's 0.4), not at
+    # [vehicle] friction_coefficient: against the wrong mu the errors read ~50 % for a drift the
+    # model predicts within 2 %. On tiles (no one mu) the vehicle's, as before.
+    floor_mu = steady_floor_mu(parts.sink, span) if source == "truth" else None
+    equilibrium_mu = floor_mu if floor_mu is not None else config.vehicle.friction_coefficient
+    predictions = (predict_equilibria(steady_state, config.vehicle.replace(friction_coefficient=equilibrium_mu))
                    if source == "truth" and steady_state and not failure else {})
     summary = summarise(parts.sink, steady_state, predictions, result.duration_s, wall, failure, span)
+    if predictions:
+        summary["equilibrium_mu"] = equilibrium_mu
     # the schedule's clock: the MPC's start (a full run's supervisor restarts it at the drift)
     tracking = parts.controller if isinstance(parts.controller, MPCController) else parts.controller.mpc
     mpc_start_ns = tracking.start_ns

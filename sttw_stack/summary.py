@@ -40,6 +40,13 @@ def steady_window(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> l
     return [t for t in truths if t.t_ns >= truths[-1].t_ns - STEADY_WINDOW_S * 1e9]
 
 
+def steady_floor_mu(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> float | None:
+    """The mu under the rear tyre over the steady-state window (:func:`steady_window`) when it was one
+    value there (a uniform floor, or a step's new floor); None on tiles, across a step, or without truth."""
+    mus = {t.mu_rear for t in steady_window(sink, span_ns) if math.isfinite(getattr(t, "mu_rear", math.nan))}
+    return mus.pop() if len(mus) == 1 else None
+
+
 def target_error(sink: MemorySink, schedule: Schedule, start_ns: int, steady_state: dict,
                  span_ns: tuple[int, int] | None = None) -> dict:
     """The steady state against the schedule's targets over the same window (the last 5 s, of
@@ -172,7 +179,8 @@ def summarise(sink: MemorySink, steady_state: dict, predictions: dict, duration_
     and ``steer_std_last5s_deg`` (the steer's, in degrees), ``steer_spectrum_last5s`` (where that
     spread lies in frequency, :func:`steer_spectrum`: a response to the floor vs a limit cycle), ``equilibrium_error_pct`` (``ndesa`` and ``adesa``: each solver at
     the measured mean steer and yaw rate, relative error of its roll, front and rear wheel
-    speed, %; the paper's RAE, FVE, RVE; on the project's model),
+    speed, %; the paper's RAE, FVE, RVE; on the project's model; ``predictions`` are made by the
+    caller, sttw_stack.run at :func:`steady_floor_mu` where there is one),
     ``equilibrium_error_pct_paper_model`` (the same on the paper's model), ``mpc`` (solve
     time p50/p99 in ms, failures, fallback steps, late solves, mean iterations),
     ``realtime_factor`` (I/O time / wall time), ``mu_rear_mean`` (mean mu under the rear

@@ -145,3 +145,26 @@ def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_
     assert main(["sim", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
+
+
+def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had():
+    # A uniform floor of 0.4 under a [vehicle] friction_coefficient of 0.3 (friction-mismatch's
+    # pair; friction-step's new floor is the same case): the equilibria were predicted at 0.3, so
+    # a drift the model predicts within ~2 % read 23-29 % off (measured; friction-step's ~50 %).
+    # The controller plans on 0.4 so that the 6 s direct drift holds.
+    import dataclasses
+
+    from sim_bridge.scenarios import scenario_config
+    from sttw_stack.run import run
+    from sttw_stack.summary import equilibrium_errors, predict_equilibria
+
+    config = scenario_config("steady-drift", duration_s=6.0)
+    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu": 0.4}),
+                            controller=dataclasses.replace(config.controller, mu=0.4))
+    assert config.vehicle.friction_coefficient == 0.3
+    s = run(config).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["equilibrium_mu"] == 0.4
+    assert max(s["equilibrium_error_pct"]["ndesa"].values()) < 4.0, s["equilibrium_error_pct"]
+    at_vehicle_mu = predict_equilibria(s["steady_state"], config.vehicle)["extended"]["ndesa"]
+    assert min(equilibrium_errors(at_vehicle_mu, s["steady_state"]).values()) > 15.0  # what it used to report
