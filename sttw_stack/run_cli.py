@@ -164,9 +164,10 @@ def print_summary(s: dict) -> None:
         print(f"  steady state (last 5 s): steer {math.degrees(ss['steer_rad']):.2f} deg, "
               f"roll {math.degrees(ss['roll_rad']):.2f} deg, yaw rate {ss['yaw_rate_rad_s']:.3f} rad/s, "
               f"omega_f {ss['front_wheel_rad_s']:.2f}, omega_r {ss['rear_wheel_rad_s']:.2f} rad/s")
+    at_mu = f", mu {s['equilibrium_mu']:.3g}" if s.get("equilibrium_mu") is not None else ""
     for key, model in (("equilibrium_error_pct", "extended"), ("equilibrium_error_pct_paper_model", "paper")):
         for solver, errs in s[key].items():
-            print(f"  {solver.upper()} ({model} model) vs MuJoCo: roll {errs['roll']:.2f} %, "
+            print(f"  {solver.upper()} ({model} model{at_mu}) vs MuJoCo: roll {errs['roll']:.2f} %, "
                   f"front wheel {errs['front_wheel']:.2f} %, rear wheel {errs['rear_wheel']:.2f} %")
     for line in friction_lines(s):
         print(f"  {line}")

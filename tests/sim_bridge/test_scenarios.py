@@ -147,7 +147,7 @@ def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_
     assert "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
 
 
-def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had():
+def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
     # A uniform floor of 0.4 under a [vehicle] friction_coefficient of 0.3 (friction-mismatch's
     # pair; friction-step's new floor is the same case): the equilibria were predicted at 0.3, so
     # a drift the model predicts within ~2 % read 23-29 % off (measured; friction-step's ~50 %).
@@ -168,3 +168,7 @@ def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had():
     assert max(s["equilibrium_error_pct"]["ndesa"].values()) < 4.0, s["equilibrium_error_pct"]
     at_vehicle_mu = predict_equilibria(s["steady_state"], config.vehicle)["extended"]["ndesa"]
     assert min(equilibrium_errors(at_vehicle_mu, s["steady_state"]).values()) > 15.0  # what it used to report
+    from sttw_stack.run_cli import print_summary
+
+    print_summary(s)  # the text summary says at which mu
+    assert "  NDESA (extended model, mu 0.4) vs MuJoCo: roll " in capsys.readouterr().out
