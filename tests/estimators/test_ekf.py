@@ -241,6 +241,7 @@ def test_options_are_checked_by_name():
     assert isinstance(EkfEstimator(options=EkfOptions(gate_sigma=4.0)), EkfEstimator)
 
 
+
 @pytest.mark.slow
 def test_friction_is_estimated_while_the_rear_tyre_slides():
     """The steady drift (the floor's mu is 0.3) from a prior of 0.25: within 5 % in 3 s, with a std.

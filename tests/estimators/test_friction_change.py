@@ -5,6 +5,7 @@ the window's own estimate of the change applied at once, on the virtual bike thr
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 
 import pytest
@@ -14,6 +15,7 @@ from sim_bridge.scenarios import scenario_config
 from sttw_stack.config import ConfigError, table_from_mapping
 from sttw_stack.msgs import SourceHealth, topic_of
 from sttw_stack.run import run
+from sttw_stack.run_cli import friction_lines
 from sttw_stack.telemetry import Topics
 
 
@@ -42,6 +44,9 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     assert len(records) == 1 and records[0].ok, records
     detail = records[0].detail
     assert re.match(r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", detail), detail
+    # and in the text summary (`sttw sim` without --json)
+    assert f"friction changes detected: 1: at {change['t_s']:.3f} s mu {change['mu_before']:.3f} -> " \
+           f"{change['mu_after']:.3f}" in friction_lines(outcome.summary), friction_lines(outcome.summary)
     # the estimate handed to the controller: the new floor within 40 ms of the step, under the hand-off gate
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.04e9 <= e.t_ns <= 2.05e9]
     assert after and all(abs(e.friction_coefficient - 0.2) <= 0.02 and e.friction_std <= 0.025 for e in after), \
@@ -64,11 +69,20 @@ def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_
     scenario = "friction-step"  # ships with the detection on (friction_change_sigma = 5)
     log, again = tmp_path / "step.mcap", tmp_path / "replay.mcap"
     assert main(["sim", "--scenario", str(scenario), "--duration", "1.3", "--log", str(log), "--json"]) == 0
-    assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
     capsys.readouterr()
+    assert main(["replay", str(log), "--log", str(again), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
     recorded, replayed = _estimator_records(log), _estimator_records(again)
     assert len(recorded) == 1 and recorded[0].startswith("friction change detected at 2.0"), recorded
     assert replayed == recorded  # the same sensor messages, the same EKF: the same detection, once
+    # the report says so: the log's detection and the replay's
+    assert [c["detail"] for c in report["friction_changes"]["log"]] == recorded
+    assert [c["detail"] for c in report["friction_changes"]["replay"]] == recorded
+    # with the detection off, the replayed EKF finds none (the log's is still listed as the log's)
+    assert main(["replay", str(log), "--set", "estimator.friction_change_sigma=0"]) == 0
+    out = capsys.readouterr().out
+    t_s = report["friction_changes"]["log"][0]["t_s"]
+    assert f"  friction changes detected: log 1 ({t_s:.3f} s), replay 0\n" in out, out
 
 
 def test_without_detection_the_same_step_is_followed_by_the_walk_only():
@@ -78,6 +92,7 @@ def test_without_detection_the_same_step_is_followed_by_the_walk_only():
     outcome = _run("friction-step", duration_s=1.1, friction_change_sigma=0.0)  # to 2.18 s
     assert outcome.summary["estimator_health"]["friction_changes"] == []
     assert not [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
+    assert not [line for line in friction_lines(outcome.summary) if "detected" in line]  # no news, no line
     at = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.09e9 <= e.t_ns <= 2.11e9]
     assert at and all(e.friction_coefficient > 0.26 for e in at), [e.friction_coefficient for e in at]
 
@@ -102,6 +117,15 @@ def test_a_steady_drift_raises_no_friction_change():
     ({"friction_change_quiet_nis": -1.0}, r"\[estimator\] friction_change_quiet_nis: expected 0 \(no quiet test\) "
                                           r"or a positive mean NIS, got -1.0"),
     ({"friction_change_quiet_s": 0.0}, r"\[estimator\] friction_change_quiet_s: expected a positive number"),
+    # what a file can hold beside a number, and a typo
+    ({"friction_change_sigma": float("nan")}, r"\[estimator\] friction_change_sigma: expected a finite number, got nan"),
+    ({"friction_change_max_std": float("inf")}, r"\[estimator\] friction_change_max_std: expected a finite number, got inf"),
+    ({"friction_change_sigma": True}, r"\[estimator\] friction_change_sigma: expected a number, got True"),
+    ({"friction_change_sigma": "5"}, r"\[estimator\] friction_change_sigma: expected a number, got '5'"),
+    ({"friction_change_sigmaa": 5.0}, r"\[estimator\] friction_change_sigmaa: unknown key \(did you mean "
+                                      r"friction_change_sigma\?\)$"),
+    ({"friction_change_window": 0.02}, r"\[estimator\] friction_change_window: unknown key \(did you mean "
+                                       r"friction_change_window_s\?\)$"),
 ])
 def test_the_friction_change_options_are_checked_by_name(options, message):
     with pytest.raises(ConfigError, match=message):

@@ -128,3 +128,47 @@ def test_scenarios_hold_through_frames_with_the_sensor_estimator(name):
     c = s["io_counters"]
     assert c["can_bad_frames"] == 0 and c["mavlink_bad_frames"] == 0 and c["bike_frames_dropped"] == 0
     assert s["mpc"]["failures"] == 0
+
+
+def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_so(capsys):
+    """friction-step ships the EKF's friction_change_sigma: `--estimator sensors|truth` must not hand
+    it to an estimator that refuses it (it is dropped; friction_std_max, the loop's, stays), and
+    `--estimator ekf` (the scenario's own) keeps it. `sttw sim --help` tells the user both."""
+    from sim_bridge.scenarios import scenario_config
+
+    assert scenario_config("friction-step").estimator_options["friction_change_sigma"] == 5.0
+    assert scenario_config("friction-step", estimator="ekf").estimator_options["friction_change_sigma"] == 5.0
+    for name in ("sensors", "truth"):
+        config = scenario_config("friction-step", estimator=name)
+        assert config.estimator.name == name and config.estimator_options == {}
+        assert config.estimator.friction_std_max == 0.02
+    assert main(["sim", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
+
+
+def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
+    # A uniform floor of 0.4 under a [vehicle] friction_coefficient of 0.3 (friction-mismatch's
+    # pair; friction-step's new floor is the same case): the equilibria were predicted at 0.3, so
+    # a drift the model predicts within ~2 % read 23-29 % off (measured; friction-step's ~50 %).
+    # The controller plans on 0.4 so that the 6 s direct drift holds.
+    import dataclasses
+
+    from sim_bridge.scenarios import scenario_config
+    from sttw_stack.run import run
+    from sttw_stack.summary import equilibrium_errors, predict_equilibria
+
+    config = scenario_config("steady-drift", duration_s=6.0)
+    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu": 0.4}),
+                            controller=dataclasses.replace(config.controller, mu=0.4))
+    assert config.vehicle.friction_coefficient == 0.3
+    s = run(config).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["equilibrium_mu"] == 0.4
+    assert max(s["equilibrium_error_pct"]["ndesa"].values()) < 4.0, s["equilibrium_error_pct"]
+    at_vehicle_mu = predict_equilibria(s["steady_state"], config.vehicle)["extended"]["ndesa"]
+    assert min(equilibrium_errors(at_vehicle_mu, s["steady_state"]).values()) > 15.0  # what it used to report
+    from sttw_stack.run_cli import print_summary
+
+    print_summary(s)  # the text summary says at which mu
+    assert "  NDESA (extended model, mu 0.4) vs MuJoCo: roll " in capsys.readouterr().out

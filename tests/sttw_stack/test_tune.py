@@ -142,6 +142,11 @@ def test_results_files_hold_every_trial_and_the_ranking(tmp_path):
     (["--grid", "controller.mu:0.3", "--scenario", "steady-drift"], "--grid controller.mu:0.3: expected TABLE.KEY"),
     (["--grid", "controller.horizn=10,20", "--scenario", "steady-drift"], "[controller] horizn: unknown key"),
     (["--grid", "io.floor=ice", "--scenario", "steady-drift"], "floor"),
+    # the virtual bike's [io] keys (frames) are checked as early as the direct plant's
+    (["--grid", "io.mu_afterr=0.2", "--scenario", "friction-step"], "[io] mu_afterr"),
+    (["--grid", "estimator.friction_change_sigma=-1", "--scenario", "friction-step"],
+     "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: expected 0"),
+    (["--grid", "controller.max_iter=0", "--scenario", "friction-step"], "[controller] max_iter"),
     (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--cost", "speed"], "--cost speed: unknown cost"),
     (["--grid", "controller.mu=0.3", "--log", "missing.mcap"], "missing.mcap"),
     (["--grid", "controller.mu=0.3", "--scenario", "no-such-scenario"], "no-such-scenario"),
@@ -294,3 +299,15 @@ def test_a_trial_that_fails_is_a_record_with_its_error_not_an_exception():
     assert "no_such_key" in record["error"] and "\n" not in record["error"]
     assert record["survived"] is False and all(math.isnan(v) for v in record["costs"].values())
     assert rank([record], "yaw_rate_rms")[0].failures == [f"steady-drift: {record['error']}"]
+
+
+def test_the_help_names_the_compiled_keys_as_the_code_has_them(capsys):
+    # The help said "MPC weights ... are compiled" (they are runtime parameters) and left out the
+    # RTI's iterations (max_iter, tol_pr, tol_du), which are compiled: it is generated from the code now.
+    from sttw_stack.tune import compiled_keys
+
+    assert main(["tune", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert {"controller.max_iter", "controller.tol_pr", "controller.tol_du"} <= set(compiled_keys())
+    assert "Compiled into the MPC's solver: " + ", ".join(compiled_keys()) + " and controller.model;" in text
+    assert "Its weights and bounds, controller.mu, the estimator's keys" in text
