@@ -531,6 +531,7 @@ class EkfEstimator:
         self._score_window: list[tuple[int, float, float]] = []  # (t_ns, dmu, v) of the score's samples
         self._gyro_nis: list[tuple[int, float]] = []  # (t_ns, NIS) of the gyro's samples, for the quiet test
         self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
+        self._model.reset()  # the tyre's sliding flag too: nothing from before the reset (a replay starts here)
         self.observe(None)
 
     def observe(self, msg: Any) -> None:

@@ -205,16 +205,22 @@ class ProcessModel:
         self._q_rates = (float(self._q[ROLL_RATE]), float(self._q[YAW_RATE]))
         self._command_noise = command_noise
         self._sliding_threshold = sliding_threshold_m_s
-        #: the rear slip speed at the last step's start (m/s), and whether it counted as sliding
-        self.slip_m_s = math.nan
-        self.sliding = False
         self.rolling_slip_m_s = rolling_slip_m_s
-        #: True: the tyre counts as rolling whatever its slip (the controller says it rolls by
-        #: design, e.g. the full-run supervisor's upright riding): mu held, the rolling mode
-        self.hold_mu = False
+        self.reset()
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
+
+    def reset(self) -> None:
+        """Forget the tyre's state (the filter's reset): what the next step knows of the slip comes
+        from its own state, not from before the reset (a replay, whose filter never saw the
+        recorded run's pre-arm window, then predicts the same steps)."""
+        #: the rear slip speed at the last step's start (m/s), and whether it counted as sliding
+        self.slip_m_s = math.nan
+        self.sliding = False
+        #: True: the tyre counts as rolling whatever its slip (the controller says it rolls by
+        #: design, e.g. the full-run supervisor's upright riding): mu held, the rolling mode
+        self.hold_mu = False
 
     def predict(self, z: np.ndarray, P: np.ndarray, steer_rate_rad_s: float, rear_cmd_rad_s: float | None,
                 steps: int = 1, since_command_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -94,11 +94,17 @@ class FramesIO(TruthSideChannel, VehicleIO):
             raise
         self._observe()
 
+    @classmethod
+    def imu_mount_for(cls, config: Any) -> tuple[float, float]:
+        """Where the virtual bike of run configuration ``config`` has its IMU: (ahead of the rear
+        contact, above the ground) with the robot upright, m (the MJCF's ``imu`` site, at the frame
+        body's COM). A replay of this back-end's log asks it too, so its EKF models the same mount."""
+        return imu_mount_m(config.vehicle)
+
     @property
     def imu_mount_m(self) -> tuple[float, float]:
-        """Where the virtual bike's IMU sits: (ahead of the rear contact, above the ground) with
-        the robot upright, m (the MJCF's ``imu`` site, at the frame body's COM)."""
-        return imu_mount_m(self.config.vehicle)
+        """:meth:`imu_mount_for` this back-end's configuration (m)."""
+        return self.imu_mount_for(self.config)
 
     def _advance(self, t_ns: int) -> None:
         self.clock.set(self.bike.advance_to(t_ns))

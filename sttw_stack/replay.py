@@ -33,7 +33,7 @@ from typing import Any, Iterator, Mapping
 from sttw_stack.clock import ManualClock
 from sttw_stack.config import ConfigError, RunConfig, parse_config, table_from_mapping
 from sttw_stack.errors import UserError
-from sttw_stack.io import TruthSideChannel, VehicleIO
+from sttw_stack.io import TruthSideChannel, VehicleIO, available_backends
 from sttw_stack.msgs import (
     AppliedCommand,
     AttitudeSample,
@@ -240,6 +240,19 @@ class ReplayIO(TruthSideChannel, VehicleIO):
         # The schedule starts at the first frame: build_run reads the clock here for the
         # controller's start_ns, as the recorded run did right before its first read.
         self.clock = ManualClock(self._current.t_ns)
+
+    @property
+    def imu_mount_m(self) -> tuple[float, float] | None:
+        """The IMU mount (m) the recorded run's back-end gave its estimator, or None where it gave
+        none (the estimator then used the model's COM, or its ``[estimator]`` keys, as here too).
+
+        The mount is not a configuration key of the log, so without this a replayed EKF modelled
+        the accelerometer at another point than the recorded one and its estimate differed from
+        the first period (a frames log's roll by ~1e-5 rad), though every input was the same."""
+        logged = logged_config(self.path)
+        backend = resolve(available_backends(), logged.io.name, "io backend")
+        mount_for = getattr(backend, "imu_mount_for", None)
+        return None if mount_for is None else mount_for(logged)
 
     def _read_periods(self) -> Iterator[_Period]:
         """The log's periods in order (messages after the last /command/applied are not a period)."""

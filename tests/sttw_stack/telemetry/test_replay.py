@@ -83,6 +83,19 @@ def test_a_frames_log_is_decoded_again_by_the_drivers_and_reproduced(frames_log,
     assert len(logged) > 5000 and replayed == logged
 
 
+def test_a_frames_log_with_the_ekf_replays_bit_for_bit(tmp_path, capsys):
+    """The EKF through frames, replayed without changes: every command identical. Two things used to
+    differ (from the first period, the roll by ~1e-5 rad): the replay's EKF modelled the
+    accelerometer at the model's COM, not at the virtual bike's IMU site that FramesIO gave the
+    recorded one (ReplayIO.imu_mount_m asks the logged back-end now), and the recorded EKF's
+    tyre-sliding flag survived the reset after the pre-arm window, which a replay never has."""
+    log = _sim_log(tmp_path, "ekf", "--io", "frames", "--estimator", "ekf")
+    capsys.readouterr()
+    report = _replay(capsys, str(log))
+    assert report["commands_identical"] is True, report["first_different_command"]
+    assert all(f["max"] == 0.0 for f in report["differences"]["/estimate"]["fields"].values())
+
+
 def test_a_changed_driver_changes_the_replay(frames_log, monkeypatch):
     """Redecoding really runs the drivers: a decoder that drops every HIGHRES_IMU starves the estimator."""
     from drivers import mavlink_imu
