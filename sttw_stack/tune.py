@@ -240,13 +240,24 @@ def compiled_keys() -> list[str]:
 
     Every :class:`~sttw_stack.control.mpc.MPCConfig` field but the runtime ones
     (:data:`~sttw_stack.control.mpc.RUNTIME_FIELDS`: weights, bounds, deadline, shift limit),
-    which the solver's compile key leaves out.
+    which the solver's compile key leaves out, and the solver's own options
+    (:data:`~sttw_stack.control.mpc.SOLVER_OPTION_FIELDS`: a new solver on the same compiled
+    library, :func:`solver_option_keys`).
     """
     from dataclasses import fields
 
-    from sttw_stack.control.mpc import RUNTIME_FIELDS, MPCConfig
+    from sttw_stack.control.mpc import RUNTIME_FIELDS, SOLVER_OPTION_FIELDS, MPCConfig
 
-    return [f"controller.{f.name}" for f in fields(MPCConfig) if f.name not in RUNTIME_FIELDS]
+    return [f"controller.{f.name}" for f in fields(MPCConfig)
+            if f.name not in RUNTIME_FIELDS and f.name not in SOLVER_OPTION_FIELDS]
+
+
+def solver_option_keys() -> list[str]:
+    """The ``controller.*`` keys that are the RTI solver's options: a new value builds a new solver
+    object from the compiled library already on disk (no compile)."""
+    from sttw_stack.control.mpc import SOLVER_OPTION_FIELDS
+
+    return [f"controller.{name}" for name in sorted(SOLVER_OPTION_FIELDS)]
 
 
 def check_trials(settings: Sequence[Setting], targets: Sequence[Target]) -> None:

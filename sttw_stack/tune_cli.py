@@ -112,7 +112,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``tune`` command."""
-    from sttw_stack.tune import COSTS, compiled_keys
+    from sttw_stack.tune import COSTS, compiled_keys, solver_option_keys
 
     costs = "; ".join(f"{c.name} ({c.unit}): {c.help}" for c in COSTS.values())
     paragraphs = [
@@ -129,7 +129,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                   "Ray's object store)"),
         ("costs: ", costs + "."),
         ("", "Compiled into the MPC's solver: " + ", ".join(compiled_keys()) + " and controller.model; each new "
-             "value compiles it once (about two minutes, then cached). Its weights and bounds, controller.mu, the estimator's keys, targets, seeds and friction "
+             "value compiles it once (about two minutes, then cached). " + ", ".join(solver_option_keys()) + " are the "
+             "solver's options: a new solver from the same compiled library, no compile. Its weights and bounds, controller.mu, the estimator's keys, targets, seeds and friction "
              "are runtime values and cost nothing extra. A failed trial is recorded with its error; a setting with a "
              "failed trial or a fall ranks last. Exit 0 when at least one setting has a finite cost, 1 otherwise, "
              "2 for a bad --grid/--random, an unknown key or cost."),

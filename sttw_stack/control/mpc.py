@@ -401,6 +401,9 @@ _BUILT_SOLVERS: dict[tuple, tuple] = {}
 
 #: MPCConfig fields that do not shape the compiled problem: Python-side settings and the
 #: weights and bounds (runtime parameters / solver arguments).
+#: Fields that are options of the solver object, not of its compiled problem functions: a new
+#: value builds a new solver from the same compiled library (no gcc run; milliseconds).
+SOLVER_OPTION_FIELDS = frozenset({"max_iter", "tol_pr", "tol_du"})
 RUNTIME_FIELDS = frozenset({"deadline_s", "max_shift_steps", "q_diag", "r_diag", "s_diag", "terminal",
                              "x_min", "x_max", "u_min", "u_max"})
 

@@ -303,11 +303,14 @@ def test_a_trial_that_fails_is_a_record_with_its_error_not_an_exception():
 
 def test_the_help_names_the_compiled_keys_as_the_code_has_them(capsys):
     # The help said "MPC weights ... are compiled" (they are runtime parameters) and left out the
-    # RTI's iterations (max_iter, tol_pr, tol_du), which are compiled: it is generated from the code now.
-    from sttw_stack.tune import compiled_keys
+    # RTI's iterations (max_iter, tol_pr, tol_du), solver options that build a new solver from the same
+    # compiled library: it is generated from the code now.
+    from sttw_stack.tune import compiled_keys, solver_option_keys
 
     assert main(["tune", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert {"controller.max_iter", "controller.tol_pr", "controller.tol_du"} <= set(compiled_keys())
+    assert set(solver_option_keys()) == {"controller.max_iter", "controller.tol_pr", "controller.tol_du"}
+    assert not set(solver_option_keys()) & set(compiled_keys())
+    assert ", ".join(solver_option_keys()) + " are the solver's options" in text
     assert "Compiled into the MPC's solver: " + ", ".join(compiled_keys()) + " and controller.model;" in text
     assert "Its weights and bounds, controller.mu, the estimator's keys" in text
