@@ -114,7 +114,7 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.62 s (9.96 s before the last "
+    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.74 s (9.62 s with the 10 deg steer clamp, 9.96 s before the last "
     "merges, 12.22 s with the mu "
     "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
     "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
