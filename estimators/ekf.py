@@ -51,6 +51,7 @@ recovery moves the bias, not the rates (docs/ekf.md).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable
 
@@ -61,8 +62,8 @@ from scipy.stats import chi2
 from sttw_stack import sensor_noise
 from sttw_stack.config import table_from_mapping
 from sttw_stack.errors import UserError
-from sttw_stack.msgs import (FRICTION_CHANGE_DETAIL, AppliedCommand, AttitudeSample, AxisFeedback, ImuSample,
-                             PhaseState, SensorFrame, SourceHealth, StateEstimate)
+from sttw_stack.msgs import (ESTIMATOR_SOURCE_PREFIX, FRICTION_CHANGE_DETAIL, AppliedCommand, AttitudeSample,
+                             AxisFeedback, ImuSample, PhaseState, SensorFrame, SourceHealth, StateEstimate)
 from sttw_stack.params import VehicleParams
 
 from estimators.ekf_model import (
@@ -353,7 +354,7 @@ def _paired(samples: list[tuple[int, int, str, np.ndarray, float]]) -> list[tupl
 #: models' error (docs/ekf.md, "Friction changes").
 _FRICTION_SCORE_SENSORS = frozenset({"gyro", "imu_pair"})
 #: The ``source`` of the EKF's health records (:class:`~sttw_stack.msgs.SourceHealth`).
-HEALTH_SOURCE = "estimator/ekf"
+HEALTH_SOURCE = ESTIMATOR_SOURCE_PREFIX + "ekf"
 
 
 @dataclass(frozen=True)
@@ -528,8 +529,8 @@ class EkfEstimator:
         self.covariance_repairs = 0
         #: the friction changes detected since the last reset, oldest first
         self.friction_changes: list[FrictionChange] = []
-        self._score_window: list[tuple[int, float, float]] = []  # (t_ns, dmu, v) of the score's samples
-        self._gyro_nis: list[tuple[int, float]] = []  # (t_ns, NIS) of the gyro's samples, for the quiet test
+        self._score_window: deque[tuple[int, float, float]] = deque()  # (t_ns, dmu, v) of the score's samples
+        self._gyro_nis: deque[tuple[int, float]] = deque()  # (t_ns, NIS) of the gyro's samples, for the quiet test
         self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
         self._model.reset()  # the tyre's sliding flag too: nothing from before the reset (a replay starts here)
         self.observe(None)
@@ -747,9 +748,9 @@ class EkfEstimator:
         window.append((t_ns, float(post.z[MU] - ekf.x[MU]), v))
         start = t_ns - int(o.friction_change_window_s * 1e9)
         while window[0][0] <= start:
-            window.pop(0)
-        sum_v = sum(w[2] for w in window)
-        score = sum(w[1] for w in window) / math.sqrt(sum_v)
+            window.popleft()
+        sum_dmu, sum_v = sum(w[1] for w in window), sum(w[2] for w in window)
+        score = sum_dmu / math.sqrt(sum_v)
         var = float(ekf.P[MU, MU])
         if abs(score) < o.friction_change_sigma or var / math.sqrt(sum_v) > o.friction_change_max_std:
             return False
@@ -763,7 +764,7 @@ class EkfEstimator:
         # e is P_mu sum(dmu) / sum(v), with variance P_mu^2 / sum(v) (T is their ratio). Measured on
         # the 0.30 -> 0.20 step: -0.106 at 20 ms, mu 0.303 -> 0.197, std 0.022 (docs/ekf.md).
         mu = float(ekf.x[MU])
-        ekf.x[MU] = min(max(mu + var * sum(w[1] for w in window) / sum_v, MU_BOUNDS[0]), MU_BOUNDS[1])
+        ekf.x[MU] = min(max(mu + var * sum_dmu / sum_v, MU_BOUNDS[0]), MU_BOUNDS[1])
         ekf.P[MU, MU] += var**2 / sum_v  # a larger diagonal: P stays positive definite
         window.clear()
         change = FrictionChange(t_ns, mu, math.sqrt(var), float(ekf.x[MU]), math.sqrt(ekf.P[MU, MU]), score)
@@ -777,7 +778,7 @@ class EkfEstimator:
         kept.append((t_ns, nis))
         oldest = t_ns - int((o.friction_change_window_s + o.friction_change_quiet_s) * 1e9)
         while kept[0][0] <= oldest:
-            kept.pop(0)
+            kept.popleft()
 
     def drain_messages(self) -> list[SourceHealth]:
         """The health records since the last call (the loop publishes them): one per detected friction

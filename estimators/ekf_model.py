@@ -70,7 +70,8 @@ import numpy as np
 
 from sttw_stack.compiled import compiled_function
 from sttw_stack.model.discrete import rk4_steps
-from sttw_stack.model.drift import MU_INDEX, PARAM_NAMES, SLIP_EPS_M_S, drift_functions, param_vector
+from sttw_stack.model.drift import (MU_INDEX, PARAM_NAMES, SLIP_EPS_M_S, drift_functions, param_vector,
+                                    rear_slip_velocity)
 from sttw_stack.params import VehicleParams
 
 #: Filter state size and the index of each component.
@@ -103,8 +104,8 @@ def rolling_friction(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> t
     -mu N_r s / sqrt(|s|^2 + e0^2 + v_eps^2) exactly, with no dynamics re-derived. s is the
     model's own (v_rx + omega_r r, v_ry) at (x, u); v_eps = 0 is the model unchanged.
     """
-    _, v_r, _ = drift_functions().kinematics(x, u, p)
-    s2 = (v_r[0] + u[1] * p[PARAM_NAMES.index("wheel_radius_m")]) ** 2 + v_r[1] ** 2
+    slip = rear_slip_velocity(x, u, p)
+    s2 = slip[0] ** 2 + slip[1] ** 2
     r2 = s2 + SLIP_EPS_M_S**2
     mu = p[MU_INDEX] * ca.sqrt(r2 / (r2 + rolling_slip_m_s**2))
     return ca.vertcat(p[:MU_INDEX], mu, p[MU_INDEX + 1:]), ca.sqrt(r2)
@@ -129,7 +130,6 @@ def _predict_function(step_s: float) -> ca.Function:
     RK4 call, the Jacobian call and the numpy covariance product.
     """
     n, n_p = N_STATES, len(PARAM_NAMES)
-    functions = drift_functions()
     flat = ca.SX.sym("in", n + n * n + _N_U + n_p + n)
     z = flat[:n]
     P = ca.reshape(flat[n:n + n * n], n, n)
@@ -150,8 +150,8 @@ def _predict_function(step_s: float) -> ca.Function:
     P_next = ca.mtimes([F, P, F.T]) + ca.diag(q)
     P_next = 0.5 * (P_next + P_next.T)
     # the rear tyre's slip speed at the step's start (m/s): mu is informed only while it slides
-    _, v_r, _ = functions.kinematics(z[:5], u, p_mu)
-    slip = ca.sqrt((v_r[0] + z[REAR] * p[PARAM_NAMES.index("wheel_radius_m")]) ** 2 + v_r[1] ** 2)
+    s = rear_slip_velocity(z[:5], u, p_mu)  # u's rear wheel is z[REAR]
+    slip = ca.sqrt(s[0] ** 2 + s[1] ** 2)
     out = ca.vertcat(z_next, ca.vec(ca.densify(P_next)), slip)
     return ca.Function(f"sttw_ekf_predict_{n}", [flat], [ca.densify(out)], {"cse": True})
 

@@ -497,10 +497,15 @@ class SourceHealth:
     detail: str = ""
 
     @property
+    def is_estimators(self) -> bool:
+        """An estimator's own record (source :data:`ESTIMATOR_SOURCE_PREFIX` ...: its output, not a sensor's)."""
+        return self.source.startswith(ESTIMATOR_SOURCE_PREFIX)
+
+    @property
     def is_friction_change(self) -> bool:
         """An estimator's record of a friction change it detected (source "estimator/...", detail
         starting with :data:`FRICTION_CHANGE_DETAIL`: estimators.ekf.FrictionChange.describe)."""
-        return self.source.startswith("estimator/") and self.detail.startswith(FRICTION_CHANGE_DETAIL)
+        return self.is_estimators and self.detail.startswith(FRICTION_CHANGE_DETAIL)
 
     @property
     def is_refused_value(self) -> bool:
@@ -511,6 +516,9 @@ class SourceHealth:
 
 #: The source of the SourceHealth records of refused CAN values (not "axis/...": those are heartbeats).
 IMPLAUSIBLE_SOURCE = "can"
+#: The ``source`` prefix of an estimator's own SourceHealth records (the EKF's "estimator/ekf"): its
+#: output, which a replay reruns rather than replays (sttw_stack.replay).
+ESTIMATOR_SOURCE_PREFIX = "estimator/"
 #: How the detail of an estimator's SourceHealth record of a detected friction change starts
 #: (figures and reports find the detections by it: :attr:`SourceHealth.is_friction_change`).
 FRICTION_CHANGE_DETAIL = "friction change detected"

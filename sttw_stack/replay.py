@@ -54,14 +54,13 @@ from sttw_stack.telemetry.sinks import Topics
 
 #: The message types a VehicleIO puts into a frame (what the loop read): replayed as they are.
 SENSOR_TYPES: tuple[type, ...] = (ImuSample, AttitudeSample, AxisFeedback, SourceHealth, CanFrame, MavlinkBytes)
-#: The ``source`` prefix of an estimator's own health records (the EKF's "estimator/ekf": a friction
-#: change it detected). The loop published them; they are the recorded estimator's output, not
-#: anything the vehicle sent, so a replay, which reruns the estimator, does not replay them.
-ESTIMATOR_SOURCE_PREFIX = "estimator/"
 
 
 def _estimators_record(msg: Any) -> bool:
-    return isinstance(msg, SourceHealth) and msg.source.startswith(ESTIMATOR_SOURCE_PREFIX)
+    """An estimator's own health record (the EKF's "estimator/ekf": a friction change it detected).
+    The loop published it; it is the recorded estimator's output, not anything the vehicle sent, so
+    a replay, which reruns the estimator, does not replay it."""
+    return isinstance(msg, SourceHealth) and msg.is_estimators
 
 
 #: The drivers a replay reruns on raw frames ("module:attribute", imported when used).

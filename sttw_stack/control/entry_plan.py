@@ -59,10 +59,12 @@ import casadi as ca
 import numpy as np
 
 from sttw_stack.compiled import cache_dir
+from sttw_stack.control.mpc import (Q_DIAG_DEFAULT, R_DIAG_DEFAULT, S_DIAG_DEFAULT, U_MAX_DEFAULT, U_MIN_DEFAULT,
+                                     X_MAX_DEFAULT, X_MIN_DEFAULT)
 from sttw_stack.equilibrium import Equilibrium
 from sttw_stack.errors import UserError
 from sttw_stack.model.discrete import rk4_function
-from sttw_stack.model.drift import PARAM_NAMES, drift_functions, param_vector
+from sttw_stack.model.drift import drift_functions, param_vector, rear_slip_velocity
 from sttw_stack.params import VehicleParams
 
 log = logging.getLogger(__name__)
@@ -114,13 +116,13 @@ class EntryPlanConfig:
 
     horizon_s: float = 0.8
     dt_s: float = 0.04
-    q_diag: tuple[float, ...] = (10.0, 200.0, 1.0, 50.0, 0.1)
-    r_diag: tuple[float, ...] = (0.1, 0.05)
-    s_diag: tuple[float, ...] = (0.5, 0.2)
-    x_min: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
-    x_max: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
-    u_min: tuple[float, ...] = (-6.0, -200.0)
-    u_max: tuple[float, ...] = (6.0, 200.0)
+    q_diag: tuple[float, ...] = Q_DIAG_DEFAULT
+    r_diag: tuple[float, ...] = R_DIAG_DEFAULT
+    s_diag: tuple[float, ...] = S_DIAG_DEFAULT
+    x_min: tuple[float, ...] = X_MIN_DEFAULT
+    x_max: tuple[float, ...] = X_MAX_DEFAULT
+    u_min: tuple[float, ...] = U_MIN_DEFAULT
+    u_max: tuple[float, ...] = U_MAX_DEFAULT
     start_round: int = 2
     max_iter: int = 500
     tol: float = 1e-8
@@ -212,10 +214,10 @@ class ExitPlanConfig:
     s_diag: tuple[float, ...] = (0.0, 0.0)
     terminal_slip_weight: float = 500.0
     terminal_roll_weight: float = 200.0
-    x_min: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
-    x_max: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
-    u_min: tuple[float, ...] = (-6.0, -200.0)
-    u_max: tuple[float, ...] = (6.0, 200.0)
+    x_min: tuple[float, ...] = X_MIN_DEFAULT
+    x_max: tuple[float, ...] = X_MAX_DEFAULT
+    u_min: tuple[float, ...] = U_MIN_DEFAULT
+    u_max: tuple[float, ...] = U_MAX_DEFAULT
     handover_margin: float = 1.1
     max_iter: int = 1000
     tol: float = 1e-6  # 1e-8 hit the iteration limit at -10 deg / 1.2 rad/s
@@ -255,11 +257,13 @@ class ExitPlan(EntryPlan):
         handover_s: the first planned time with |s| <= handover_margin x floor (s from the exit's
             start; the plan's end if it never gets there).
         slip_floor_m_s: the floor it was planned with (m/s).
+        handover_margin: the margin it was planned with: the handover is at |s| <= margin x floor.
     """
 
     slip_m_s: np.ndarray
     handover_s: float
     slip_floor_m_s: float
+    handover_margin: float
 
 
 def plan_cache_dir() -> Path:
@@ -378,13 +382,11 @@ def _solve(p: np.ndarray, x_start: np.ndarray, x_t: np.ndarray, u_t: np.ndarray,
 
 @lru_cache(maxsize=1)
 def rear_slip_function() -> ca.Function:
-    """s(x, u, p) -> (2,): the rear contact's slip velocity [v_rx + omega_r r, v_ry] in the body frame
-    (m/s), from the drift model's own kinematics (the velocity its Coulomb force opposes)."""
-    kin = drift_functions().kinematics
-    x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", kin.sx_in(2).numel())
-    v_r = kin(x, u, p)[1]
-    r = p[PARAM_NAMES.index("wheel_radius_m")]
-    return ca.Function("rear_slip", [x, u, p], [ca.vertcat(v_r[0] + u[1] * r, v_r[1])], ["x", "u", "p"], ["s"])
+    """s(x, u, p) -> (2,): the rear contact's slip velocity in the body frame (m/s),
+    :func:`~sttw_stack.model.drift.rear_slip_velocity` as a Function."""
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    p = ca.SX.sym("p", drift_functions().kinematics.sx_in(2).numel())
+    return ca.Function("rear_slip", [x, u, p], [rear_slip_velocity(x, u, p)], ["x", "u", "p"], ["s"])
 
 
 def rear_slip_speed(params: VehicleParams, x: np.ndarray, rear_wheel_rad_s: float, mu: float | None = None) -> float:
@@ -493,4 +495,4 @@ def plan_exit(params: VehicleParams, target: Equilibrium, config: ExitPlanConfig
     at_floor = np.flatnonzero(slip <= cfg.handover_margin * cfg.slip_floor_m_s)
     handover = float(t_s[at_floor[0]]) if at_floor.size else float(t_s[-1])
     return ExitPlan(t_s, x, u, x[-1].copy(), u[-1].copy(), wall, cached, key, cost, slip, handover,
-                    cfg.slip_floor_m_s)
+                    cfg.slip_floor_m_s, cfg.handover_margin)

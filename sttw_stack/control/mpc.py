@@ -73,6 +73,17 @@ NX, NU = 5, 2
 #: period) for Table I; :func:`scaled_mpc_config` scales it like R. Measured in docs/mpc.md
 #: ("The Nyquist alternation").
 S_DIAG_DEFAULT: tuple[float, float] = (0.5, 0.2)
+#: The paper robot's stage weights and bounds (:class:`MPCConfig`'s defaults; the entry and exit
+#: plans' too, sttw_stack.control.entry_plan): Q on (steer, roll, roll rate, yaw rate, omega_f),
+#: R on (steer rate, omega_r), the states' and inputs' box bounds (rad, rad/s).
+Q_DIAG_DEFAULT: tuple[float, ...] = (10.0, 200.0, 1.0, 50.0, 0.1)
+R_DIAG_DEFAULT: tuple[float, ...] = (0.1, 0.05)
+X_MIN_DEFAULT: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
+X_MAX_DEFAULT: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
+# The rear bound is the drives' and the virtual bike's rear speed limit (200 rad/s): the MPC
+# must not plan speeds the drive clips (the pre-arm "limits" check holds a configuration to it).
+U_MIN_DEFAULT: tuple[float, ...] = (-6.0, -200.0)
+U_MAX_DEFAULT: tuple[float, ...] = (6.0, 200.0)
 SolverName = Literal["rti", "fatrop", "ipopt"]
 MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
 #: The RTI's iterations per step when :attr:`MPCConfig.max_iter` is None: one, the classic RTI.
@@ -136,16 +147,14 @@ class MPCConfig:
     horizon: int = 30
     dt_s: float = 0.02
     integrator_steps: int = 1
-    q_diag: tuple[float, ...] = (10.0, 200.0, 1.0, 50.0, 0.1)
-    r_diag: tuple[float, ...] = (0.1, 0.05)
+    q_diag: tuple[float, ...] = Q_DIAG_DEFAULT
+    r_diag: tuple[float, ...] = R_DIAG_DEFAULT
     s_diag: tuple[float, ...] = S_DIAG_DEFAULT
     terminal: Literal["riccati", "stage", "none"] = "riccati"
-    x_min: tuple[float, ...] = (-0.7, -1.2, -10.0, -6.0, -300.0)
-    x_max: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
-    # The rear bound is the drives' and the virtual bike's rear speed limit (200 rad/s): the MPC
-    # must not plan speeds the drive clips (the pre-arm "limits" check holds a configuration to it).
-    u_min: tuple[float, ...] = (-6.0, -200.0)
-    u_max: tuple[float, ...] = (6.0, 200.0)
+    x_min: tuple[float, ...] = X_MIN_DEFAULT
+    x_max: tuple[float, ...] = X_MAX_DEFAULT
+    u_min: tuple[float, ...] = U_MIN_DEFAULT
+    u_max: tuple[float, ...] = U_MAX_DEFAULT
     solver: SolverName = "rti"
     jit: bool = True
     max_iter: int | None = None

@@ -474,19 +474,24 @@ class FullRunController:
     def _plan_entry(self, est: StateEstimate, t_ns: int) -> bool:
         """``entry_plan = "ocp"``: plan the entry from ``est`` (cached on disk), warm-start the MPC from
         it. False (and an event) when the OCP has no solution: the entry then runs as "blend"."""
-        mpc = self.mpc.mpc
         plan = self._get_plan("entry", t_ns)
         if plan is None:
             return False
         self.entry_plan = plan
-        self.figures["entry_plan_solve_s"] = plan.solve_time_s
-        self.figures["entry_plan_cached"] = float(plan.cached)
+        self._warm_start_from("entry", plan)
         self._pending.append(LoopEvent(t_ns, "entry-plan", f"entry planned over {plan.duration_s:g} s from the "
                                        f"predicted pre-entry turn ({self._plan_origin(plan)}, key {plan.key})"))
+        return True
+
+    def _warm_start_from(self, kind: str, plan: EntryPlan) -> None:
+        """Start the MPC's next solve from ``plan``'s first horizon (the MPC's last solve was of
+        another phase) and note the plan's solve figures (``<kind>_plan_solve_s`` / ``_cached``)."""
+        mpc = self.mpc.mpc
         n, dt = mpc.config.horizon, mpc.config.dt_s
         x, u = plan.sample(np.arange(n + 1) * dt)
         mpc.set_warm_start(x, u[:n])
-        return True
+        self.figures[f"{kind}_plan_solve_s"] = plan.solve_time_s
+        self.figures[f"{kind}_plan_cached"] = float(plan.cached)
 
     def _planned_reference(self, t_ns: int) -> Reference | None:
         """The entry's MPC reference: the plan at t, t + dt, ... from the entry's start (then the
@@ -528,12 +533,7 @@ class FullRunController:
             plan = self._get_plan("exit", t_ns)
             if plan is not None:
                 self.exit_plan = plan
-                mpc = self.mpc.mpc
-                n, dt = mpc.config.horizon, mpc.config.dt_s
-                x, u = plan.sample(np.arange(n + 1) * dt)
-                mpc.set_warm_start(x, u[:n])  # the MPC's last solve was the drift's: start it from the plan
-                self.figures["exit_plan_solve_s"] = plan.solve_time_s
-                self.figures["exit_plan_cached"] = float(plan.cached)
+                self._warm_start_from("exit", plan)
 
     def _ramp_s(self) -> float:
         """The exit's yaw ramp (s): ``exit_ramp_s`` from the drift; none after a planned exit's
@@ -572,7 +572,7 @@ class FullRunController:
         or by the entry/drift failsafe (roll, troubled MPC steps). The handover is an event."""
         plan = self.exit_plan
         slip = self._measured_slip(est)
-        band = self.exit_plan_margin * plan.slip_floor_m_s
+        band = plan.handover_margin * plan.slip_floor_m_s
         failsafe = self._mpc_failsafe(t_ns, est.roll_rad)
         if slip <= band:
             why = f"rear slip {slip:.3f} m/s at the plan's floor (<= {band:.3f} m/s)"
@@ -674,11 +674,6 @@ class FullRunController:
     def prepared_plan(self, kind: str) -> EntryPlan | None:
         """The plan :meth:`prepare` got for ``kind`` ("entry" or "exit"; None: not prepared, or unsolvable)."""
         return self._plans.get(kind)
-
-    @property
-    def exit_plan_margin(self) -> float:
-        cfg = self.config.exit_plan_config or ExitPlanConfig()
-        return cfg.handover_margin
 
     def _reference_roll(self) -> float:
         ref = self.mpc.last_reference  # its target: a planned entry's stage 0 is on the way there

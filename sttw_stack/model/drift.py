@@ -328,6 +328,13 @@ def drift_functions() -> DriftFunctions:
     return _FUNCTIONS
 
 
+def rear_slip_velocity(x: ca.SX, u: ca.SX, p: ca.SX) -> ca.SX:
+    """The rear contact's slip velocity [v_rx + omega_r r, v_ry] (2,; body frame, m/s) at (x, u; p),
+    from the model's own kinematics: the velocity its Coulomb rear force opposes (symbolic: SX or MX)."""
+    _, v_r, _ = drift_functions().kinematics(x, u, p)
+    return ca.vertcat(v_r[0] + u[1] * p[PARAM_NAMES.index("wheel_radius_m")], v_r[1])
+
+
 class DriftModel:
     """The drift model bound to one set of vehicle parameters, with fast numeric calls.
 
