@@ -215,13 +215,28 @@ class HardwareIO(VehicleIO):
     # -- frames in ------------------------------------------------------------------------
 
     def _collect(self, t_ns: int) -> list[Any]:
+        """Everything received since the last collect, read at ``t_ns`` (this I/O's clock).
+
+        On the wall clock a CAN frame is stamped with its arrival: the kernel's receive time
+        (python-can's ``timestamp``) on this clock, at most ``t_ns``. Stamping it at the read
+        instead would date every encoder sample up to a period late (the loop reads once a
+        period), while the IMU's samples carry their own sample times: the EKF then fused the
+        encoders too late and took IMU samples arriving after them as late ones. In lock-step
+        the clock is the bike's period markers, which the kernel's time knows nothing of: there
+        the read time stands.
+        """
         out: list[Any] = self._held + self._tx_log
         self._held, self._tx_log = [], []
+        clock = self.clock if isinstance(self.clock, WallClock) else None
+        offset = clock.system_offset_ns() if clock is not None else 0
         for frame in self.can.drain():
+            stamp = t_ns
+            if clock is not None and frame.timestamp:
+                stamp = min(t_ns, clock.from_system_time_s(frame.timestamp, offset))
             if self.options.log_raw:
-                out.append(CanFrame(t_ns, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
+                out.append(CanFrame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
                                     frame.is_extended_id, "rx"))
-            for msg in self.axes.receive(frame, t_ns):
+            for msg in self.axes.receive(frame, stamp):
                 if isinstance(msg, SourceHealth) and msg.source.startswith("axis/"):
                     self.axis_states[msg.source[5:]] = msg.state
                 out.append(msg)

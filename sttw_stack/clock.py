@@ -36,6 +36,21 @@ class WallClock:
     def now_ns(self) -> int:
         return time.monotonic_ns() - self._origin
 
+    def from_system_time_s(self, timestamp_s: float, offset_ns: int | None = None) -> int:
+        """A system (CLOCK_REALTIME) timestamp in seconds, e.g. the kernel's receive time of a CAN
+        frame (python-can's ``msg.timestamp``), on this clock (ns).
+
+        ``offset_ns``: :meth:`system_offset_ns` taken once for a batch of stamps (it costs two
+        clock reads); by default it is taken now. The mapping is exact up to the system clock's
+        own slewing (NTP) between the stamp and the call: microseconds.
+        """
+        offset = self.system_offset_ns() if offset_ns is None else offset_ns
+        return int(round(timestamp_s * 1e9)) - offset
+
+    def system_offset_ns(self) -> int:
+        """System time minus this clock's time, now (ns): :meth:`from_system_time_s`'s offset."""
+        return time.time_ns() - time.monotonic_ns() + self._origin
+
     def sleep_until(self, t_ns: int) -> None:
         # time.sleep overshoots by ~0.1-0.3 ms on a loaded machine, which would make every
         # period long: sleep to just short of the target, then wait out the rest.
