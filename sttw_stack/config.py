@@ -357,6 +357,11 @@ class TelemetryTable:
         rerun_port: the port of that live server (Rerun's default 9876).
         mcap_encoding: "protobuf" (default: typed fields in Foxglove and in Rerun's own MCAP
             import, plus Foxglove's 3D transforms and log) or "json" (JSON Schema channels).
+        memory_history_s: how many seconds of the loop's own messages (states, references,
+            commands, solver statistics, phases, events) the run keeps in memory for its figure
+            (``--plot``) and for callers (s; the summary needs none of them: it is accumulated as
+            the run goes). A longer run plots its last this many seconds; its log has them all.
+            With "memory" among ``sinks`` the run keeps every message of every topic instead.
     """
 
     sinks: tuple[str, ...] = ()
@@ -365,10 +370,15 @@ class TelemetryTable:
     rerun_path: str = ""
     rerun_live: bool = False
     rerun_port: int = 9876
+    memory_history_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not 0 < self.rerun_port < 65536:
             raise ConfigError(f"rerun_port: expected a TCP port in 1..65535, got {self.rerun_port!r}")
+        history = self.memory_history_s
+        if isinstance(history, bool) or not isinstance(history, (int, float)) or not (
+                math.isfinite(history) and history > 0):
+            raise ConfigError(f"memory_history_s: expected a positive number of seconds, got {history!r}")
 
 
 #: The poses the pre-arm check can expect (``[safety] prearm_pose``).

@@ -40,12 +40,15 @@ deterministic.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
+import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Protocol
+from typing import Any, Callable, Iterable, Iterator, Protocol
 
 from sttw_stack.control.output import ControllerOutput
-from sttw_stack.failsafe import ExitManoeuvre, FailsafeConfig, FailsafeLadder, Step
+from sttw_stack.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeLadder, Step
 from sttw_stack.io import VehicleIO
 from sttw_stack.msgs import (
     AppliedCommand,
@@ -57,7 +60,14 @@ from sttw_stack.msgs import (
     StateEstimate,
     topic_of,
 )
+from sttw_stack.streaming import HeadTailLog, LogHistogram
 from sttw_stack.telemetry.sinks import Sink, Topics
+
+#: A young-generation garbage collection runs in a period's slack once this many objects were
+#: allocated since the last (CPython's own gen-0 threshold).
+GC_YOUNG_THRESHOLD = 700
+#: ... and it takes the middle generation along every this many young collections (CPython's).
+GC_MIDDLE_EVERY = 10
 
 
 class Estimator(Protocol):
@@ -101,6 +111,130 @@ class StepResult:
     truths: tuple[GroundTruth, ...] = ()  # the simulator's truth this period (empty on hardware)
 
 
+class PeriodStatistics:
+    """The loop's period on the I/O clock, accumulated as it runs (bounded memory, :mod:`sttw_stack.streaming`).
+
+    ``add(start_ns)`` at the start of every step; :meth:`as_dict` gives p50 of the period and
+    p50/p99 of its jitter |actual - nominal| (ms, to 1 %), the longest period and the overruns
+    (periods longer than ``OVERRUN_FACTOR`` = 1.5 nominal, as the failsafe ladder counts them).
+    A lock-step simulator's clock gives exactly the nominal period (jitter 0); the wall clock
+    shows the machine's real scheduling.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._last_ns: int | None = None
+        self.periods_s = LogHistogram()
+        self.jitter_s = LogHistogram(low=1e-7)
+        self.overruns = 0
+
+    def add(self, start_ns: int) -> None:
+        if self._last_ns is not None:
+            period = (start_ns - self._last_ns) / 1e9
+            self.periods_s.add(period)
+            self.jitter_s.add(abs(period - self.period_s))
+            if period > OVERRUN_FACTOR * self.period_s:
+                self.overruns += 1
+        self._last_ns = start_ns
+
+    def as_dict(self) -> dict:
+        """``period_ms_p50``, ``period_ms_max``, ``jitter_ms_p50``, ``jitter_ms_p99``, ``overruns`` (NaN before two steps)."""
+        def ms(value: float) -> float:
+            return value * 1e3 if value == value and math.isfinite(value) else math.nan
+
+        return {"period_ms_p50": ms(self.periods_s.quantile(50)), "period_ms_max": ms(self.periods_s.max),
+                "jitter_ms_p50": ms(self.jitter_s.quantile(50)), "jitter_ms_p99": ms(self.jitter_s.quantile(99)),
+                "overruns": self.overruns}
+
+
+#: The parts of a period whose CPU time :class:`ComputeBudget` accounts for.
+COMPUTE_PARTS = ("drivers", "estimator", "controller", "failsafe", "telemetry", "gc")
+
+
+class ComputeBudget:
+    """Where a control period's CPU time goes, part by part, accumulated in bounded memory.
+
+    The parts (:data:`COMPUTE_PARTS`): ``drivers`` (the I/O back-end's read and write: decoding
+    and encoding frames; in an in-process simulation also the simulator's own step, which
+    ``write`` advances), ``estimator`` (its update), ``controller`` (its step, hold, safe command
+    or the loop's exit manoeuvre), ``failsafe`` (the watchdogs and the ladder), ``telemetry``
+    (every sink's write) and ``gc`` (the young collections the loop makes in its slack). Times
+    are the loop thread's CPU time (``time.thread_time_ns``): what the computer spends, not the
+    waiting for frames nor the time other processes take the core. :meth:`as_dict` is the
+    summary's ``compute`` object: ``period_ms``, and for each part and for ``total`` (their
+    sum per period) ``p50_ms``, ``p99_ms``, ``max_ms`` (to 1 %, :class:`LogHistogram`).
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.parts = {name: LogHistogram(low=1e-7) for name in (*COMPUTE_PARTS, "total")}
+        self._spent = dict.fromkeys(COMPUTE_PARTS, 0)
+        self._part: str | None = None
+        self._since = 0
+
+    def enter(self, part: str | None) -> str | None:
+        """From now on the time goes to ``part`` (None: to no part); returns the part it went to before."""
+        now = time.thread_time_ns()
+        before = self._part
+        if before is not None:
+            self._spent[before] += now - self._since
+        self._part, self._since = part, now
+        return before
+
+    def end_period(self) -> None:
+        """Close the period: each part's time so far goes into its statistics."""
+        self.enter(None)
+        spent = self._spent
+        total = 0
+        for name, ns in spent.items():
+            self.parts[name].add(ns / 1e9)
+            total += ns
+            spent[name] = 0
+        self.parts["total"].add(total / 1e9)
+
+    def as_dict(self) -> dict:
+        """The summary's ``compute`` object (see the class docstring); NaN before a period."""
+        def stats(h: LogHistogram) -> dict:
+            return {"p50_ms": h.quantile(50) * 1e3, "p99_ms": h.quantile(99) * 1e3,
+                    "max_ms": h.max * 1e3 if h.count else math.nan}
+
+        return {"period_ms": self.period_s * 1e3, "periods": self.parts["total"].count,
+                **{name: stats(h) for name, h in self.parts.items()}}
+
+
+@contextlib.contextmanager
+def collector_outside_the_loop() -> Iterator[None]:
+    """Keep the garbage collector's pauses out of the control loop's periods while inside.
+
+    Python's automatic collection runs wherever an allocation crosses its threshold, and a
+    full (oldest-generation) collection walks every live object: over a run's heap it took
+    18-59 ms here, more than half a period. Inside this context everything alive at the start
+    (the built MPC, the model, the plant: they live for the run) is frozen out of the
+    collector's sight (``gc.freeze``), automatic collection is off, and the loop collects the
+    young generations itself in each period's slack, after the command is written
+    (:meth:`ControlLoop.step`). Cyclic garbage that outlives that reaches the oldest
+    generation, which is collected after the run; the run's own records are freed by
+    reference counting (bounded histories), so nothing piles up there.
+    """
+    enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if enabled:
+            gc.enable()
+
+
+def collect_young_garbage() -> None:
+    """A young (and every :data:`GC_MIDDLE_EVERY`-th time the middle) generation's collection, when due."""
+    young, middle, _ = gc.get_count()
+    if young >= GC_YOUNG_THRESHOLD:
+        gc.collect(1 if middle >= GC_MIDDLE_EVERY else 0)
+
+
 @dataclass
 class RunResult:
     """The outcome of :meth:`ControlLoop.run`."""
@@ -109,9 +243,10 @@ class RunResult:
     duration_s: float  # simulated/robot time covered
     stopped_early: bool
     stop_reason: str
+    #: the run's events (the first and last 500 where there were more: :class:`~sttw_stack.streaming.HeadTailLog`)
     events: list[LoopEvent] = field(default_factory=list)
-    #: the I/O clock at the start of every step (ns): the loop's timing, for jitter statistics
-    step_starts_ns: list[int] = field(default_factory=list)
+    #: the loop's period on the I/O clock (:class:`PeriodStatistics`; None before a run)
+    timing: PeriodStatistics | None = None
     #: the failsafe ladder's report (:meth:`sttw_stack.failsafe.LadderReport.as_dict`; {} without a ladder)
     failsafe: dict = field(default_factory=dict)
 
@@ -167,7 +302,12 @@ class ControlLoop:
         self.read_timeout_s = read_timeout_s
         self.sinks = list(sinks)
         self.stop = stop
-        self.events: list[LoopEvent] = []
+        self.events: HeadTailLog[LoopEvent] = HeadTailLog()
+        #: where each period's CPU time went (the summary's ``compute``)
+        self.compute = ComputeBudget(period_s)
+        #: the loop collects young garbage in each period's slack (set by :meth:`run`: see
+        #: :func:`collector_outside_the_loop`)
+        self.collects_garbage = False
         self._last_mode: str | None = None
         self._holding: str | None = None  # why the safe command is being sent, if it is
         self._applied: AppliedCommand | None = None
@@ -178,8 +318,19 @@ class ControlLoop:
 
     def publish(self, topic: str, msg: Any) -> None:
         """Write ``msg`` under ``topic`` to every sink."""
+        before = self.compute.enter("telemetry")
         for sink in self.sinks:
             sink.write(topic, msg)
+        self.compute.enter(before)
+
+    def _publish_all(self, messages: Iterable[Any]) -> None:
+        """Write each message under its registered topic to every sink (one account for them all)."""
+        before = self.compute.enter("telemetry")
+        for msg in messages:
+            topic = topic_of(msg)
+            for sink in self.sinks:
+                sink.write(topic, msg)
+        self.compute.enter(before)
 
     def _event(self, t_ns: int, kind: str, detail: str) -> None:
         event = LoopEvent(t_ns, kind, detail)
@@ -207,30 +358,43 @@ class ControlLoop:
 
     def step(self) -> StepResult:
         """One control period (see the module docstring)."""
+        compute = self.compute
+        compute.enter("drivers")
+        try:
+            return self._step()
+        finally:
+            compute.end_period()
+
+    def _step(self) -> StepResult:
+        compute = self.compute
         start_ns = self.io.clock.now_ns()
         frame = self.io.read(self.read_timeout_s)
         t_ns = frame.t_ns
-        for msg in frame.messages:
-            self.publish(topic_of(msg), msg)
         truths = self.io.read_truth()
+        self._publish_all(frame.messages)
         for truth in truths:
             self.publish(Topics.TRUTH, truth)
+        compute.enter("estimator")
         estimate = self.estimator.update(frame, self._applied)
+        drained = self._drain() if self._drain is not None else ()
         if estimate is not None:
             self.publish(Topics.ESTIMATE, estimate)
-        for msg in self._drain() if self._drain is not None else ():
-            self.publish(topic_of(msg), msg)
+        self._publish_all(drained)
         problem = self._unusable(estimate, t_ns)
         step = Step.NORMAL
         if self.ladder is not None:
-            for move in self.ladder.observe(t_ns, start_ns, frame, estimate, problem[0] if problem else None,
-                                            self._last_stats):
+            compute.enter("failsafe")
+            moves = list(self.ladder.observe(t_ns, start_ns, frame, estimate, problem[0] if problem else None,
+                                             self._last_stats))
+            for move in moves:
                 self._event(move.t_ns, "failsafe", f"{move.before.label} -> {move.after.label}: {move.cause}")
             step = self.ladder.step
             self.publish(Topics.FAILSAFE, self.ladder.state(t_ns))
         if step == Step.ESTOP:
+            compute.enter("drivers")
             self._estop(t_ns)
             return StepResult(t_ns, estimate, None, self._applied or AppliedCommand(t_ns, 0.0, 0.0), frame, truths)
+        compute.enter("controller")
         output: ControllerOutput | None = None
         if problem is not None:
             if self._holding != problem[0]:
@@ -273,6 +437,7 @@ class ControlLoop:
                 self.events.append(event)
                 self.publish(Topics.EVENT, event)
         self.publish(Topics.COMMAND, command)
+        compute.enter("drivers")
         applied = self.io.write(command)
         self._applied = applied
         self.publish(Topics.APPLIED, applied)
@@ -280,6 +445,10 @@ class ControlLoop:
                 (self.ladder.manoeuvre is not None and self.ladder.manoeuvre.done)
                 or (self._stop_handed and self.ladder.manoeuvre is None and self.controller.finished)):
             self.ladder.ended = f"failsafe: controlled stop complete ({self.ladder.report.highest_cause})"
+        if self.collects_garbage:
+            compute.enter("gc")
+            collect_young_garbage()  # in the slack: the command is out, the next period not yet due
+        compute.enter(None)
         self.io.clock.sleep_until(t_ns + self.period_ns)
         return StepResult(t_ns, estimate, output, applied, frame, truths)
 
@@ -348,21 +517,23 @@ class ControlLoop:
         reason = ""
         done = 0
         ended = "duration reached"
-        starts: list[int] = []
+        timing = PeriodStatistics(self.period_ns / 1e9)
         try:
-            for done in range(1, total + 1):
-                starts.append(self.io.clock.now_ns())
-                result = self.step()
-                if progress is not None:
-                    progress(done, total)
-                if self.ladder is not None and self.ladder.ended:
-                    ended = reason = self.ladder.ended
-                    break
-                if self.stop is not None:
-                    reason = self.stop(result) or ""
-                    if reason:
-                        ended = reason
+            with collector_outside_the_loop():
+                self.collects_garbage = True
+                for done in range(1, total + 1):
+                    timing.add(self.io.clock.now_ns())
+                    result = self.step()
+                    if progress is not None:
+                        progress(done, total)
+                    if self.ladder is not None and self.ladder.ended:
+                        ended = reason = self.ladder.ended
                         break
+                    if self.stop is not None:
+                        reason = self.stop(result) or ""
+                        if reason:
+                            ended = reason
+                            break
         except KeyboardInterrupt:
             ended = reason = "interrupted (Ctrl-C)"
             if self.ladder is not None:
@@ -377,6 +548,7 @@ class ControlLoop:
             ended = reason = f"error: {type(exc).__name__}: {exc}"
             raise
         finally:
+            self.collects_garbage = False
             self.io.safe_stop()
             self._event(self.io.clock.now_ns(), "stop", f"{ended}; vehicle brought to its safe state")
         if self.ladder is not None and self.ladder.step >= Step.STOP and not reason:
@@ -384,4 +556,4 @@ class ControlLoop:
             reason = f"failsafe: {self.ladder.step.label} not complete at the end of the run ({self.ladder.report.highest_cause})"
         elapsed = (self.io.clock.now_ns() - start_ns) / 1e9
         report = self.ladder.report.as_dict(start_ns) if self.ladder is not None else {}
-        return RunResult(done, elapsed, bool(reason), reason, list(self.events), starts, report)
+        return RunResult(done, elapsed, bool(reason), reason, self.events.items(), timing, report)

@@ -32,9 +32,10 @@ from sttw_stack.io import VehicleIO, available_backends
 from sttw_stack.loop import ControlLoop, RunResult, StepResult
 from sttw_stack.params import VehicleParams
 from sttw_stack.registry import resolve
-from sttw_stack.summary import (estimator_errors, friction_summary, loop_timing, predict_equilibria, run_identity,
+from sttw_stack.msgs import SourceHealth, topic_of
+from sttw_stack.summary import (RunStatistics, estimator_errors, friction_summary, predict_equilibria, run_identity,
                                 steady_floor_mu, steady_state_means, steady_state_source, summarise, target_error)
-from sttw_stack.telemetry import MemorySink
+from sttw_stack.telemetry import MemorySink, Topics
 
 #: Estimators by the name ``[estimator] name`` uses.
 ESTIMATORS: dict[str, str] = {
@@ -49,6 +50,22 @@ SINKS: dict[str, str] = {
     "mcap": "sttw_stack.telemetry.mcap_sink:McapSink",
     "rerun": "sttw_stack.telemetry.rerun_sink:RerunSink",
 }
+
+#: The topics a run keeps in its in-memory record (:func:`run_record`): the loop's own, one message
+#: or so a period, which its figure and callers read. Sensor samples, raw frames and the MPC's
+#: predicted horizons (90 % of the bytes: 0.9 of 1.0 MB/s through frames with the EKF) go to the
+#: log and the viewer only.
+RECORD_TOPICS = frozenset({Topics.TRUTH, Topics.ESTIMATE, Topics.REFERENCE, Topics.COMMAND, Topics.APPLIED,
+                           Topics.SOLVER, Topics.EVENT, Topics.PHASE, Topics.FAILSAFE, topic_of(SourceHealth)})
+
+
+def run_record(config: RunConfig) -> MemorySink:
+    """The run's in-memory record: the last ``[telemetry] memory_history_s`` of :data:`RECORD_TOPICS`,
+    or every message when ``[telemetry] sinks`` names "memory" (tests of the logs compare with it)."""
+    if "memory" in config.telemetry.sinks:
+        return MemorySink()
+    return MemorySink(RECORD_TOPICS, config.telemetry.memory_history_s)
+
 
 #: A fall: |roll| at or beyond this.
 FALL_ROLL_RAD = math.radians(60.0)
@@ -97,6 +114,7 @@ class RunAssembly:
     loop: ControlLoop
     sink: MemorySink
     schedule: Schedule
+    stats: RunStatistics
     sinks: list = field(default_factory=list)
     #: the pre-arm checks' report (None: not run: no drives, or ``[safety] prearm = false``)
     prearm: CheckReport | None = None
@@ -235,6 +253,8 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
     try:
         for name in config.telemetry.sinks:
             sink_cls = resolve(SINKS, name, "[telemetry] sinks", ConfigError)
+            if sink_cls is MemorySink:
+                continue  # the run's own record keeps everything then (run_record)
             extra_sinks.append(sink_cls.from_config(config) if hasattr(sink_cls, "from_config") else sink_cls())
         if dry_run:
             if not io.supports_dry_run:
@@ -257,8 +277,9 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         survival = survival_check(config.vehicle, period_s)
         if config.controller.name == "full-run":
             controller, survival = _full_run(config, controller, survival, announce)
-        sink = MemorySink()
-        sinks = [sink, *extra_sinks]
+        sink = run_record(config)
+        stats = RunStatistics()
+        sinks = [sink, stats, *extra_sinks]
         stop = survival if estop is None else (lambda result: estop.stop_reason() or survival(result))
         loop = ControlLoop(io, estimator, controller, period_s, sinks, stop=stop,
                            max_estimate_age_s=config.estimator.max_age_s,
@@ -282,7 +303,7 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         io.close()
         _close_all(extra_sinks)
         raise
-    return RunAssembly(config, io, estimator, controller, loop, sink, schedule, sinks, report)
+    return RunAssembly(config, io, estimator, controller, loop, sink, schedule, stats, sinks, report)
 
 
 #: The loop's stop reason when the full-run supervisor has stopped the bike (a success, not a fall).
@@ -345,22 +366,21 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
         sim_events = list(getattr(parts.io, "sim_events", []))
     finally:
         parts.close()
-    span = None
-    if hasattr(parts.controller, "steady_span_ns"):  # a full run: its drift phase's, none without a drift
-        span = parts.controller.steady_span_ns
-        steady_state = steady_state_means(parts.sink, span) if span is not None else {}
-    else:
-        steady_state = steady_state_means(parts.sink)
-    source = steady_state_source(parts.sink)
+    stats = parts.stats
+    full_run = hasattr(parts.controller, "steady_span_ns")
+    # a full run's steady state is its drift's (the statistics know the phases): none without a drift
+    has_steady = not full_run or parts.controller.steady_span_ns is not None
+    steady_state = steady_state_means(stats) if has_steady else {}
+    source = steady_state_source(stats)
     failure = "" if result.stop_reason == FULL_RUN_DONE else result.stop_reason
     # The equilibria at the mu the tyre had (friction-step's 0.2, friction-mismatch's 0.4), not at
     # [vehicle] friction_coefficient: against the wrong mu the errors read ~50 % for a drift the
     # model predicts within 2 %. On tiles (no one mu) the vehicle's, as before.
-    floor_mu = steady_floor_mu(parts.sink, span) if source == "truth" else None
+    floor_mu = steady_floor_mu(stats) if source == "truth" else None
     equilibrium_mu = floor_mu if floor_mu is not None else config.vehicle.friction_coefficient
     predictions = (predict_equilibria(steady_state, config.vehicle.replace(friction_coefficient=equilibrium_mu))
                    if source == "truth" and steady_state and not failure else {})
-    summary = summarise(parts.sink, steady_state, predictions, result.duration_s, wall, failure, span)
+    summary = summarise(stats, steady_state, predictions, result.duration_s, wall, failure)
     if predictions:
         summary["equilibrium_mu"] = equilibrium_mu
     # the schedule's clock: the MPC's start (a full run's supervisor restarts it at the drift)
@@ -373,12 +393,14 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
         "io_counters": counters,
         # the simulator's own log (the virtual bike's faults, releases, node states), where it has one
         "sim_events": sim_events,
-        "loop": loop_timing(result.step_starts_ns, parts.loop.period_ns / 1e9),
+        "loop": result.timing.as_dict(),
+        # where each period's CPU time went, part by part (sttw_stack.loop.ComputeBudget)
+        "compute": parts.loop.compute.as_dict(),
         # the failsafe ladder: highest step reached, when (s from the run's start) and why; every move
         "failsafe": result.failsafe,
         # how well the estimator did against the truth, and the friction estimate ({} without truth)
-        "estimator_errors": estimator_errors(parts.sink),
-        "friction": friction_summary(parts.sink),
+        "estimator_errors": estimator_errors(stats),
+        "friction": friction_summary(stats),
         # the estimator's own record (the EKF: sensor counts, friction changes detected; {} without one)
         "estimator_health": parts.estimator.health_summary() if hasattr(parts.estimator, "health_summary") else {},
         "prearm": parts.prearm.to_dict() if parts.prearm is not None else None,
@@ -387,7 +409,7 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
                   if estop is not None and estop.reason else None),
         "drives_after_stop": drives,
         # how well the targets were held over the steady-state window ({} without a steady state)
-        "target_error": target_error(parts.sink, parts.schedule, mpc_start_ns, steady_state, span),
+        "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
     })
     if hasattr(parts.controller, "summary"):  # the full-run supervisor: phases, stopped, figures
         summary.update(parts.controller.summary())

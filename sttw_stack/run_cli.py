@@ -177,6 +177,24 @@ def print_summary(s: dict) -> None:
     m = s["mpc"]
     print(f"  MPC ({m['solver']}): solve p50 {m['solve_ms_p50']:.2f} ms, p99 {m['solve_ms_p99']:.2f} ms, "
           f"{m['failures']} failures, {m['fallback_steps']} fallback steps in {m['steps']} steps")
+    for line in compute_lines(s.get("compute") or {}):
+        print(f"  {line}")
+
+
+def compute_lines(compute: dict) -> list[str]:
+    """The summary's ``compute`` object as a table: each part's CPU time per period (p50 / p99 / max, ms)
+    and its p99's share of the period; empty without one."""
+    from sttw_stack.loop import COMPUTE_PARTS
+
+    if not compute.get("periods"):
+        return []
+    period = compute["period_ms"]
+    lines = [f"compute per {period:g} ms period (CPU ms)   p50     p99     max   p99 share"]
+    for part in (*COMPUTE_PARTS, "total"):
+        c = compute[part]
+        lines.append(f"  {part:<36}{c['p50_ms']:7.3f} {c['p99_ms']:7.3f} {c['max_ms']:7.2f}   "
+                     f"{100.0 * c['p99_ms'] / period:5.1f} %")
+    return lines
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

@@ -1,12 +1,14 @@
 """The summary of a run: what a person (and ``--json``) reads after it, from its telemetry alone.
 
-Everything here reads the messages a run recorded (an in-memory sink today, a log later),
-so a live run, a scenario and a replay summarise the same way.
+Everything here reads the statistics a run accumulated as it went (:class:`RunStatistics`,
+one of its sinks; from a log, the same sink fed the log's messages), so a live run, a
+scenario and a replay summarise the same way, in memory that does not grow with the run.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -15,48 +17,244 @@ from sttw_stack.control.reference import Schedule
 from sttw_stack.config import CONTROLLER_MODELS
 from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
-from sttw_stack.failsafe import OVERRUN_FACTOR
+from sttw_stack.msgs import GroundTruth, PhaseState, SolverStats, StateEstimate
 from sttw_stack.params import VehicleParams
-from sttw_stack.telemetry import MemorySink, Topics
+from sttw_stack.streaming import LogHistogram, RmsAccumulator, TimeWindow
+from sttw_stack.telemetry import Topics
 
 #: Steady-state statistics are means over the last this many seconds.
 STEADY_WINDOW_S = 5.0
 #: The summary key holding each controller model's errors.
 ERROR_KEYS = {"extended": "equilibrium_error_pct", "paper": "equilibrium_error_pct_paper_model"}
+#: The full-run supervisor's phase whose last :data:`STEADY_WINDOW_S` is the steady state.
+STEADY_PHASE = "drift"
 
+#: The NEES's 95 % two-sided chi-square bounds for the 5 states (chi2.ppf(0.025 / 0.975, 5)).
+NEES_BOUNDS_5DOF = (0.8312116, 12.8325020)
+#: mu_hat has settled once it stays within this fraction of the mu under the rear tyre.
+FRICTION_SETTLE_FRACTION = 0.05
+#: How far back a truth is kept to be matched with an estimate (s): the estimates of a period
+#: come within a period of its truth.
+_MATCH_WINDOW_S = 1.0
 
 _STEADY_NAMES = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
+_STATE_NAMES = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s")
+_ERROR_NAMES = ("steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
 
 
-def steady_window(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> list:
-    """The states of the last :data:`STEADY_WINDOW_S` of the run (or of its part ``span_ns`` =
-    (start, end), e.g. a full run's drift phase): the simulator's truth, or the valid estimates
-    where there is no truth (a robot, or the virtual bike in another process)."""
-    truths = sink.messages(Topics.TRUTH) or [e for e in sink.messages(Topics.ESTIMATE) if e.valid]
-    if span_ns is not None:
-        truths = [t for t in truths if span_ns[0] <= t.t_ns <= span_ns[1]]
-    if not truths:
-        return []
-    return [t for t in truths if t.t_ns >= truths[-1].t_ns - STEADY_WINDOW_S * 1e9]
+class _SettleTracker:
+    """When mu_hat entered, for good, the band of :data:`FRICTION_SETTLE_FRACTION` around the mu under
+    the tyre, counted from the last change of that mu (or the first truth)."""
+
+    def __init__(self, start_ns: int) -> None:
+        self.start_ns = start_ns
+        self._first_ns: int | None = None  # the first estimate from start_ns on
+        self._outside = False  # the latest estimate was outside the band
+        self._seen_outside = False
+        self._entered_ns: int | None = None  # the estimate after the last one outside
+
+    def add(self, t_ns: int, mu_hat: float, mu_true: float) -> None:
+        if t_ns < self.start_ns:
+            return
+        if self._first_ns is None:
+            self._first_ns = t_ns
+        if abs(mu_hat - mu_true) > FRICTION_SETTLE_FRACTION * mu_true:
+            self._outside = self._seen_outside = True
+        elif self._outside:
+            self._outside = False
+            self._entered_ns = t_ns
+
+    @property
+    def settle_s(self) -> float | None:
+        if self._first_ns is None or self._outside:
+            return None
+        entered = self._entered_ns if self._seen_outside else self._first_ns
+        return (entered - self.start_ns) / 1e9
 
 
-def steady_floor_mu(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> float | None:
+class RunStatistics:
+    """A sink that keeps what a run's summary needs, in memory bounded however long the run lasts.
+
+    It sees every message the loop publishes (it is one of the run's sinks) and keeps:
+
+    - the steady-state window: the states of the last :data:`STEADY_WINDOW_S` (the simulator's
+      truth; the valid estimates where there is no truth, on a robot), within the full-run
+      supervisor's drift phase where there are phases (the drift's last 5 s, frozen when it ends);
+    - the solver's statistics (solve-time percentiles to 1 %, failures, fallbacks, late solves,
+      iterations);
+    - the estimator against the truth: RMS errors and the NEES, each valid estimate matched with
+      the latest truth at or before its time;
+    - the friction estimate against the mu under the tyre: the last change of that mu, when
+      mu_hat settled after it, the last estimate.
+
+    Nothing grows with the run's length (:mod:`sttw_stack.streaming`).
+    """
+
+    def __init__(self) -> None:
+        self._truths: TimeWindow = TimeWindow(STEADY_WINDOW_S)  # the run's last 5 s of truth
+        self._estimates: TimeWindow = TimeWindow(STEADY_WINDOW_S)  # ... of valid estimates
+        self.has_truth = False
+        self.has_valid_estimate = False
+        # the full-run phases: the steady state is the last drift phase's last 5 s
+        self.has_phases = False
+        self._phase: str | None = None
+        self._drift_start_ns: int | None = None
+        self._frozen: tuple[list, list] | None = None  # (truths, estimates) of a drift phase that ended
+        # the solver
+        self.solve_s = LogHistogram()
+        self.solver: str | None = None
+        self.solver_steps = 0
+        self.solver_failures = 0
+        self.fallback_steps = 0
+        self.late_solves = 0
+        self.iterations_total = 0
+        # the estimator against the truth
+        self._recent_truths: TimeWindow = TimeWindow(_MATCH_WINDOW_S)
+        self._errors = {name: RmsAccumulator() for name in _ERROR_NAMES}
+        self.matched = 0
+        self.nees_count = 0
+        self.nees_total = 0.0
+        self.nees_within = 0
+        # the friction
+        self._mu_truths: TimeWindow = TimeWindow(STEADY_WINDOW_S)  # the last 5 s of truths with a finite mu
+        self._last_mu: float | None = None
+        self.mu_change_ns: int | None = None
+        self._settle: _SettleTracker | None = None
+        self.last_friction_estimate: StateEstimate | None = None
+
+    # -- the sink ---------------------------------------------------------------------------
+
+    def write(self, topic: str, msg: Any) -> None:
+        if topic == Topics.TRUTH:
+            self._truth(msg)
+        elif topic == Topics.ESTIMATE:
+            self._estimate(msg)
+        elif topic == Topics.SOLVER:
+            self._solver(msg)
+        elif topic == Topics.PHASE:
+            self._phase_message(msg)
+
+    def close(self) -> None:
+        return None
+
+    def _truth(self, truth: GroundTruth) -> None:
+        self.has_truth = True
+        self._truths.append(truth)
+        self._recent_truths.append(truth)
+        mu = truth.mu_rear
+        if not math.isfinite(mu):
+            return
+        self._mu_truths.append(truth)
+        if self._last_mu is None:
+            self._settle = _SettleTracker(truth.t_ns)
+        elif mu != self._last_mu:
+            self.mu_change_ns = truth.t_ns
+            self._settle = _SettleTracker(truth.t_ns)
+        self._last_mu = mu
+
+    def _truth_at(self, t_ns: int) -> GroundTruth | None:
+        """The latest truth at or before ``t_ns`` (among the last :data:`_MATCH_WINDOW_S`)."""
+        for truth in reversed(self._recent_truths):
+            if truth.t_ns <= t_ns:
+                return truth
+        return None
+
+    def _estimate(self, estimate: StateEstimate) -> None:
+        if not estimate.valid:
+            return
+        self.has_valid_estimate = True
+        self._estimates.append(estimate)
+        truth = self._truth_at(estimate.t_ns) if self.has_truth else None
+        if truth is not None:
+            self.matched += 1
+            for name, errors in self._errors.items():
+                errors.add(getattr(estimate, name), getattr(truth, name))
+            if len(estimate.covariance) == 25:
+                self._nees(estimate, truth)
+        if math.isfinite(estimate.friction_coefficient):
+            self.last_friction_estimate = estimate
+            if truth is not None and self._settle is not None and math.isfinite(truth.mu_rear):
+                self._settle.add(estimate.t_ns, estimate.friction_coefficient, truth.mu_rear)
+
+    def _nees(self, estimate: StateEstimate, truth: GroundTruth) -> None:
+        diff = np.array([getattr(estimate, n) - getattr(truth, n) for n in _STATE_NAMES])
+        try:
+            nees = float(diff @ np.linalg.solve(np.reshape(estimate.covariance, (5, 5)), diff))
+        except np.linalg.LinAlgError:
+            nees = math.inf
+        lo, hi = NEES_BOUNDS_5DOF
+        self.nees_count += 1
+        self.nees_total += nees
+        self.nees_within += lo <= nees <= hi
+
+    def _solver(self, stats: SolverStats) -> None:
+        if self.solver is None:
+            self.solver = stats.solver
+        self.solver_steps += 1
+        self.solve_s.add(stats.solve_time_s)
+        # a failsafe hold tried no solve: not a solver failure
+        self.solver_failures += not stats.success and stats.status != HOLD_STATUS
+        self.fallback_steps += stats.mode != "mpc"
+        self.late_solves += bool(stats.late)
+        self.iterations_total += stats.iterations
+
+    def _phase_message(self, msg: PhaseState) -> None:
+        self.has_phases = True
+        if msg.phase == STEADY_PHASE and self._phase != STEADY_PHASE:
+            self._drift_start_ns = msg.t_ns
+        elif msg.phase != STEADY_PHASE and self._phase == STEADY_PHASE:
+            # the drift ended at this step (its states were written before this message): keep its last 5 s
+            self._frozen = (self._in_drift(self._truths, msg.t_ns), self._in_drift(self._estimates, msg.t_ns))
+            self._drift_start_ns = None
+        self._phase = msg.phase
+
+    def _in_drift(self, window: TimeWindow, end_ns: int) -> list:
+        kept = [m for m in window if self._drift_start_ns <= m.t_ns <= end_ns]
+        return [m for m in kept if m.t_ns >= kept[-1].t_ns - STEADY_WINDOW_S * 1e9] if kept else []
+
+    # -- what the summary reads -------------------------------------------------------------
+
+    def steady_window(self) -> list:
+        """The states of the steady-state window (see the class docstring), oldest first: truths where
+        the run had any, else valid estimates; empty without either (or a full run's drift)."""
+        use_truth = self.has_truth
+        if self.has_phases and (self._drift_start_ns is not None or self._frozen is not None):
+            if self._drift_start_ns is not None:  # drifting at the end
+                window = self._truths if use_truth else self._estimates
+                return [m for m in window if m.t_ns >= self._drift_start_ns]
+            return list(self._frozen[0] if use_truth else self._frozen[1])
+        return list(self._truths if use_truth else self._estimates)
+
+    @property
+    def source(self) -> str:
+        """"truth", "estimate" or "none": what the steady window holds."""
+        return "truth" if self.has_truth else "estimate" if self.has_valid_estimate else "none"
+
+    def error(self, name: str) -> RmsAccumulator:
+        """The estimate's error against the truth in one of the steady states' fields."""
+        return self._errors[name]
+
+
+def steady_window(stats: RunStatistics) -> list:
+    """The states of the steady-state window (:meth:`RunStatistics.steady_window`)."""
+    return stats.steady_window()
+
+
+def steady_floor_mu(stats: RunStatistics) -> float | None:
     """The mu under the rear tyre over the steady-state window (:func:`steady_window`) when it was one
     value there (a uniform floor, or a step's new floor); None on tiles, across a step, or without truth."""
-    mus = {t.mu_rear for t in steady_window(sink, span_ns) if math.isfinite(getattr(t, "mu_rear", math.nan))}
+    mus = {t.mu_rear for t in steady_window(stats) if math.isfinite(getattr(t, "mu_rear", math.nan))}
     return mus.pop() if len(mus) == 1 else None
 
 
-def target_error(sink: MemorySink, schedule: Schedule, start_ns: int, steady_state: dict,
-                 span_ns: tuple[int, int] | None = None) -> dict:
-    """The steady state against the schedule's targets over the same window (the last 5 s, of
-    ``span_ns`` if given: :func:`steady_window`).
+def target_error(stats: RunStatistics, schedule: Schedule, start_ns: int, steady_state: dict) -> dict:
+    """The steady state against the schedule's targets over the same window (:func:`steady_window`).
 
     Keys: ``steer_rad`` and ``yaw_rate_rad_s`` (the targets' means over the window: the
     schedule at each sample's time since ``start_ns``), ``steer_error_deg`` (mean measured
     minus target) and ``yaw_rate_error_pct`` (relative, %). Empty without a steady state.
     """
-    window = steady_window(sink, span_ns)
+    window = steady_window(stats)
     if not window or not steady_state:
         return {}
     t_s = (np.array([m.t_ns for m in window], dtype=np.int64) - start_ns) / 1e9
@@ -70,19 +268,16 @@ def target_error(sink: MemorySink, schedule: Schedule, start_ns: int, steady_sta
     }
 
 
-def steady_state_means(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> dict[str, float]:
-    """Means over the last :data:`STEADY_WINDOW_S` of the run or of ``span_ns`` (of :func:`steady_window`).
-
-    See :func:`steady_state_source` for which states they were.
-    """
-    window = steady_window(sink, span_ns)
+def steady_state_means(stats: RunStatistics) -> dict[str, float]:
+    """Means over the steady-state window (:func:`steady_window`; :func:`steady_state_source` says of what)."""
+    window = steady_window(stats)
     return {n: float(np.mean([getattr(t, n) for t in window])) for n in _STEADY_NAMES} if window else {}
 
 
-def steady_state_std(sink: MemorySink, span_ns: tuple[int, int] | None = None) -> dict[str, float]:
-    """Standard deviations over the last :data:`STEADY_WINDOW_S` or of ``span_ns`` (same states and
-    keys as :func:`steady_state_means`, SI): how still the drift was held (an oscillation shows here)."""
-    window = steady_window(sink, span_ns)
+def steady_state_std(stats: RunStatistics) -> dict[str, float]:
+    """Standard deviations over the steady-state window (same states and keys as
+    :func:`steady_state_means`, SI): how still the drift was held (an oscillation shows here)."""
+    window = steady_window(stats)
     return {n: float(np.std([getattr(t, n) for t in window])) for n in _STEADY_NAMES} if window else {}
 
 
@@ -131,11 +326,9 @@ def steer_spectrum(t_s, steer_rad) -> dict[str, float]:
     }
 
 
-def steady_state_source(sink: MemorySink) -> str:
+def steady_state_source(stats: RunStatistics) -> str:
     """"truth", "estimate" or "none": what :func:`steady_state_means` averaged."""
-    if sink.messages(Topics.TRUTH):
-        return "truth"
-    return "estimate" if any(e.valid for e in sink.messages(Topics.ESTIMATE)) else "none"
+    return stats.source
 
 
 def predict_equilibria(steady_state: dict, params: VehicleParams) -> dict:
@@ -160,41 +353,31 @@ def equilibrium_errors(eq, steady_state: dict) -> dict[str, float]:
     }
 
 
-def _steer_spectrum_of(sink: MemorySink, span_ns: tuple[int, int] | None) -> dict[str, float]:
-    window = steady_window(sink, span_ns)
-    return steer_spectrum([w.t_ns * 1e-9 for w in window], [w.steer_rad for w in window])
-
-
-def _percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(values, q)) if values else float("nan")
-
-
-def summarise(sink: MemorySink, steady_state: dict, predictions: dict, duration_s: float, wall_s: float,
-              stop_reason: str, span_ns: tuple[int, int] | None = None) -> dict:
-    """The JSON summary of a run, from its telemetry, the measured steady state and the predictions there.
+def summarise(stats: RunStatistics, steady_state: dict, predictions: dict, duration_s: float, wall_s: float,
+              stop_reason: str) -> dict:
+    """The JSON summary of a run, from its statistics, the measured steady state and the predictions there.
 
     Keys: ``survived``, ``duration_s`` (I/O time), ``stop_reason``, ``steady_state`` (means
-    over the last 5 s of steer, roll, yaw rate, front and rear wheel speed, from the
-    simulator's truth), ``steady_state_std`` (their standard deviations over the same window)
+    over the steady-state window, :func:`steady_window`: the last 5 s, of the drift phase in
+    a full run, of steer, roll, yaw rate, front and rear wheel speed, from the simulator's
+    truth), ``steady_state_std`` (their standard deviations over the same window)
     and ``steer_std_last5s_deg`` (the steer's, in degrees), ``steer_spectrum_last5s`` (where that
-    spread lies in frequency, :func:`steer_spectrum`: a response to the floor vs a limit cycle), ``equilibrium_error_pct`` (``ndesa`` and ``adesa``: each solver at
+    spread lies in frequency, :func:`steer_spectrum`: a response to the floor vs a limit cycle),
+    ``equilibrium_error_pct`` (``ndesa`` and ``adesa``: each solver at
     the measured mean steer and yaw rate, relative error of its roll, front and rear wheel
     speed, %; the paper's RAE, FVE, RVE; on the project's model; ``predictions`` are made by the
     caller, sttw_stack.run at :func:`steady_floor_mu` where there is one),
     ``equilibrium_error_pct_paper_model`` (the same on the paper's model), ``mpc`` (solve
-    time p50/p99 in ms, failures, fallback steps, late solves, mean iterations),
+    time p50/p99 in ms to 1 %, failures, fallback steps, late solves, mean iterations),
     ``realtime_factor`` (I/O time / wall time), ``mu_rear_mean`` (mean mu under the rear
-    tyre over the steady-state window). ``span_ns``: the steady state's part of the run (a full
-    run's drift phase; see :func:`steady_window`).
+    tyre over the run's last 5 s).
     """
-    truths = sink.messages(Topics.TRUTH)
-    stats = sink.messages(Topics.SOLVER)
-    t_end = truths[-1].t_ns if truths else 0
-    mu_rear = [t.mu_rear for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9 and math.isfinite(t.mu_rear)]
+    mu_rear = [t.mu_rear for t in stats._truths if math.isfinite(t.mu_rear)]
     errors = {model: {label: equilibrium_errors(eq, steady_state) for label, eq in by_solver.items()}
               for model, by_solver in predictions.items()}
-    solve_ms = [s.solve_time_s * 1e3 for s in stats]
-    spread = steady_state_std(sink, span_ns)
+    spread = steady_state_std(stats)
+    window = steady_window(stats)
+    steps = stats.solver_steps
     return {
         "survived": not stop_reason,
         "duration_s": duration_s,
@@ -202,77 +385,24 @@ def summarise(sink: MemorySink, steady_state: dict, predictions: dict, duration_
         "steady_state": steady_state,
         "steady_state_std": spread,
         "steer_std_last5s_deg": math.degrees(spread["steer_rad"]) if spread else float("nan"),
-        "steer_spectrum_last5s": _steer_spectrum_of(sink, span_ns),
+        "steer_spectrum_last5s": steer_spectrum([w.t_ns * 1e-9 for w in window], [w.steer_rad for w in window]),
         **{key: errors.get(model, {}) for model, key in ERROR_KEYS.items()},
         "mpc": {
-            "solve_ms_p50": _percentile(solve_ms, 50),
-            "solve_ms_p99": _percentile(solve_ms, 99),
-            # a failsafe hold tried no solve: not a solver failure
-            "failures": sum(not s.success and s.status != HOLD_STATUS for s in stats),
-            "fallback_steps": sum(s.mode != "mpc" for s in stats),
-            "late": sum(s.late for s in stats),
-            "iterations_mean": float(np.mean([s.iterations for s in stats])) if stats else float("nan"),
-            "solver": stats[0].solver if stats else None,
-            "steps": len(stats),
+            "solve_ms_p50": stats.solve_s.quantile(50) * 1e3,
+            "solve_ms_p99": stats.solve_s.quantile(99) * 1e3,
+            "failures": stats.solver_failures,
+            "fallback_steps": stats.fallback_steps,
+            "late": stats.late_solves,
+            "iterations_mean": stats.iterations_total / steps if steps else float("nan"),
+            "solver": stats.solver,
+            "steps": steps,
         },
         "realtime_factor": duration_s / wall_s if wall_s > 0 else float("inf"),
         "mu_rear_mean": float(np.mean(mu_rear)) if mu_rear else float("nan"),
     }
 
 
-def loop_timing(step_starts_ns: list[int], period_s: float) -> dict:
-    """The loop's period statistics on the I/O clock: p50/p99 of the period and of its jitter
-    |actual - nominal| (ms), and overruns (periods longer than OVERRUN_FACTOR = 1.5 nominal, as the failsafe
-    ladder counts them). A lock-step
-    simulator's clock gives exactly the nominal period (jitter 0); the wall clock shows the
-    machine's real scheduling."""
-    periods = np.diff(np.asarray(step_starts_ns, dtype=np.int64)) / 1e6
-    if periods.size == 0:
-        return {"period_ms_p50": float("nan"), "jitter_ms_p50": float("nan"), "jitter_ms_p99": float("nan"),
-                "overruns": 0}
-    jitter = np.abs(periods - period_s * 1e3)
-    return {"period_ms_p50": float(np.percentile(periods, 50)), "jitter_ms_p50": float(np.percentile(jitter, 50)),
-            "jitter_ms_p99": float(np.percentile(jitter, 99)), "overruns": int(np.sum(periods > OVERRUN_FACTOR * period_s * 1e3))}
-
-
-#: The NEES's 95 % two-sided chi-square bounds for the 5 states (chi2.ppf(0.025 / 0.975, 5)).
-NEES_BOUNDS_5DOF = (0.8312116, 12.8325020)
-#: mu_hat has settled once it stays within this fraction of the mu under the rear tyre.
-FRICTION_SETTLE_FRACTION = 0.05
-_STATE_NAMES = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s")
-
-
-def _truth_at(truths: list, t_ns: np.ndarray) -> np.ndarray:
-    """Index of the latest truth at or before each time (-1 before the first)."""
-    times = np.array([t.t_ns for t in truths], dtype=np.int64)
-    return np.searchsorted(times, t_ns, side="right") - 1
-
-
-def _matched(sink: MemorySink) -> tuple[list, list]:
-    """(estimates, truths) pairs matched by time: each valid estimate with the latest truth at or
-    before its time (the lock-step simulator publishes both at the same instants)."""
-    truths = sink.messages(Topics.TRUTH)
-    estimates = [e for e in sink.messages(Topics.ESTIMATE) if e.valid]
-    if not truths or not estimates:
-        return [], []
-    index = _truth_at(truths, np.array([e.t_ns for e in estimates], dtype=np.int64))
-    pairs = [(e, truths[i]) for e, i in zip(estimates, index) if i >= 0]
-    return [p[0] for p in pairs], [p[1] for p in pairs]
-
-
-def _rms(values) -> float:
-    values = np.asarray(values, dtype=float)
-    values = values[np.isfinite(values)]
-    return float(np.sqrt(np.mean(values ** 2))) if values.size else float("nan")
-
-
-def _rms_pct(estimate: np.ndarray, truth: np.ndarray) -> float:
-    ok = np.isfinite(estimate) & np.isfinite(truth)
-    scale = _rms(truth[ok])
-    return 100.0 * _rms(estimate[ok] - truth[ok]) / scale if ok.any() and scale > 0 else float("nan")
-
-
-def estimator_errors(sink: MemorySink) -> dict:
+def estimator_errors(stats: RunStatistics) -> dict:
     """How well the estimator did, against the simulator's truth over the whole run ({} without both).
 
     Each valid estimate is compared with the latest truth at or before its time. Keys:
@@ -285,39 +415,22 @@ def estimator_errors(sink: MemorySink) -> dict:
     bounds of 5 dof, :data:`NEES_BOUNDS_5DOF`; 95 for a consistent filter); NaN without
     covariances.
     """
-    estimates, truths = _matched(sink)
-    if not estimates:
+    if not stats.matched:
         return {}
-
-    def column(messages, name):
-        return np.array([getattr(m, name) for m in messages], dtype=float)
-
-    err = {name: column(estimates, name) - column(truths, name)
-           for name in ("steer_rad", "roll_rad")}
-    nees = []
-    for e, t in zip(estimates, truths):
-        if len(e.covariance) != 25:
-            continue
-        diff = np.array([getattr(e, n) - getattr(t, n) for n in _STATE_NAMES])
-        try:
-            nees.append(float(diff @ np.linalg.solve(np.reshape(e.covariance, (5, 5)), diff)))
-        except np.linalg.LinAlgError:
-            nees.append(float("inf"))
-    nees = np.array(nees)
-    lo, hi = NEES_BOUNDS_5DOF
+    n = stats.nees_count
     return {
-        "roll_rms_deg": math.degrees(_rms(err["roll_rad"])),
-        "yaw_rate_rms_pct": _rms_pct(column(estimates, "yaw_rate_rad_s"), column(truths, "yaw_rate_rad_s")),
-        "steer_rms_deg": math.degrees(_rms(err["steer_rad"])),
-        "front_wheel_rms_pct": _rms_pct(column(estimates, "front_wheel_rad_s"), column(truths, "front_wheel_rad_s")),
-        "rear_wheel_rms_pct": _rms_pct(column(estimates, "rear_wheel_rad_s"), column(truths, "rear_wheel_rad_s")),
-        "samples": len(estimates),
-        "nees_mean": float(np.mean(nees)) if nees.size else float("nan"),
-        "nees_within_95_pct": float(100.0 * np.mean((nees >= lo) & (nees <= hi))) if nees.size else float("nan"),
+        "roll_rms_deg": math.degrees(stats.error("roll_rad").rms),
+        "yaw_rate_rms_pct": stats.error("yaw_rate_rad_s").rms_pct,
+        "steer_rms_deg": math.degrees(stats.error("steer_rad").rms),
+        "front_wheel_rms_pct": stats.error("front_wheel_rad_s").rms_pct,
+        "rear_wheel_rms_pct": stats.error("rear_wheel_rad_s").rms_pct,
+        "samples": stats.matched,
+        "nees_mean": stats.nees_total / n if n else float("nan"),
+        "nees_within_95_pct": 100.0 * stats.nees_within / n if n else float("nan"),
     }
 
 
-def friction_summary(sink: MemorySink) -> dict:
+def friction_summary(stats: RunStatistics) -> dict:
     """The friction estimate against the mu under the rear tyre ({} without truth).
 
     Keys: ``mu_hat_final`` and ``mu_std_final`` (the last estimate's friction and its std;
@@ -328,35 +441,15 @@ def friction_summary(sink: MemorySink) -> dict:
     :data:`FRICTION_SETTLE_FRACTION` of the mu under the tyre at each estimate's time to the
     end of the run; None if it never does or there is no estimate).
     """
-    truths = [t for t in sink.messages(Topics.TRUTH) if math.isfinite(t.mu_rear)]
-    if not truths:
+    if not stats._mu_truths:
         return {}
-    t_end = truths[-1].t_ns
-    window = [t.mu_rear for t in truths if t.t_ns >= t_end - STEADY_WINDOW_S * 1e9]
-    mus = np.array([t.mu_rear for t in truths])
-    changes = np.flatnonzero(mus[1:] != mus[:-1]) + 1
-    change_ns = truths[changes[-1]].t_ns if changes.size else None
-    start_ns = change_ns if change_ns is not None else truths[0].t_ns
-    estimates = [e for e in sink.messages(Topics.ESTIMATE)
-                 if e.valid and math.isfinite(e.friction_coefficient)]
-    settle_s = None
-    after = [e for e in estimates if e.t_ns >= start_ns]
-    if after:
-        index = _truth_at(truths, np.array([e.t_ns for e in after], dtype=np.int64))
-        true_mu = mus[np.maximum(index, 0)]
-        hat = np.array([e.friction_coefficient for e in after])
-        outside = np.flatnonzero(np.abs(hat - true_mu) > FRICTION_SETTLE_FRACTION * true_mu)
-        if not outside.size:
-            settle_s = (after[0].t_ns - start_ns) / 1e9
-        elif outside[-1] + 1 < len(after):
-            settle_s = (after[outside[-1] + 1].t_ns - start_ns) / 1e9
-    last = estimates[-1] if estimates else None
+    last = stats.last_friction_estimate
     return {
         "mu_hat_final": last.friction_coefficient if last else None,
         "mu_std_final": last.friction_std if last else None,
-        "mu_true_mean": float(np.mean(window)),
-        "change_t_s": change_ns / 1e9 if change_ns is not None else None,
-        "settle_s": settle_s,
+        "mu_true_mean": float(np.mean([t.mu_rear for t in stats._mu_truths])),
+        "change_t_s": stats.mu_change_ns / 1e9 if stats.mu_change_ns is not None else None,
+        "settle_s": stats._settle.settle_s if stats._settle is not None else None,
     }
 
 

@@ -50,21 +50,24 @@ def outcome_from_log(path: str | Path):
     """The :class:`~sttw_stack.run.RunOutcome` of the logged run (see the module docstring)."""
     from sttw_stack.config import parse_config
     from sttw_stack.run import RunOutcome
-    from sttw_stack.summary import run_identity, steady_state_means, steady_state_source, summarise
+    from sttw_stack.summary import RunStatistics, run_identity, steady_state_means, steady_state_source, summarise
 
     document = logged_document(path)  # first: a log without a configuration is refused before reading it all
     config = parse_config(document, str(path))
-    sink = MemorySink()
+    sink, stats = MemorySink(), RunStatistics()
+    first_ns = last_ns = None
     for topic, msg in read_messages(path):
         sink.write(topic, msg)
-    times = [msg.t_ns for _, msg in sink.records]
-    duration_s = (max(times) - min(times)) / 1e9 if times else 0.0
+        stats.write(topic, msg)
+        first_ns = msg.t_ns if first_ns is None else min(first_ns, msg.t_ns)
+        last_ns = msg.t_ns if last_ns is None else max(last_ns, msg.t_ns)
+    duration_s = (last_ns - first_ns) / 1e9 if first_ns is not None else 0.0
     reason = stop_reason(sink)
-    steady = steady_state_means(sink)
-    summary = summarise(sink, steady, {}, duration_s, 0.0, reason)
+    steady = steady_state_means(stats)
+    summary = summarise(stats, steady, {}, duration_s, 0.0, reason)
     summary.update({
         **run_identity(config),
-        "steady_state_source": steady_state_source(sink),
+        "steady_state_source": steady_state_source(stats),
         "realtime_factor": float("nan"),  # the wall time is not in the log
         "from_log": str(path),
     })

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from collections import defaultdict
-from typing import Any, Protocol
+from collections import defaultdict, deque
+from typing import Any, Collection, Protocol
 
 from sttw_stack.msgs import (
     AppliedCommand,
@@ -54,18 +54,46 @@ class Sink(Protocol):
 
 
 class MemorySink:
-    """Keeps every (topic, msg) in order; ``messages(topic)`` lists one topic's messages."""
+    """Keeps (topic, msg) in order; ``messages(topic)`` lists one topic's messages.
 
-    def __init__(self) -> None:
-        self.records: list[tuple[str, Any]] = []
-        self._by_topic: dict[str, list[Any]] = defaultdict(list)
+    Args:
+        topics: keep only these topics (None: every topic).
+        history_s: keep only the last this many seconds of each topic (by the messages' ``t_ns``;
+            None: the whole run). A run's own record is bounded this way so that its memory
+            does not grow with its length (:func:`sttw_stack.run.run_record`); the default keeps
+            everything (tests, replays, sweeps of short runs).
+    """
+
+    def __init__(self, topics: Collection[str] | None = None, history_s: float | None = None) -> None:
+        if history_s is not None and not history_s > 0:
+            raise ValueError(f"history_s: expected a positive number of seconds or None, got {history_s!r}")
+        self.topics_kept = None if topics is None else frozenset(topics)
+        self.history_s = history_s
+        self._history_ns = None if history_s is None else int(round(history_s * 1e9))
+        self._records: deque[tuple[str, Any]] = deque()
+        self._by_topic: dict[str, deque[Any]] = defaultdict(deque)
+
+    @property
+    def records(self) -> list[tuple[str, Any]]:
+        """Every (topic, msg) kept, in the order written."""
+        return list(self._records)
 
     def write(self, topic: str, msg: Any) -> None:
-        self.records.append((topic, msg))
-        self._by_topic[topic].append(msg)
+        if self.topics_kept is not None and topic not in self.topics_kept:
+            return
+        self._records.append((topic, msg))
+        kept = self._by_topic[topic]
+        kept.append(msg)
+        if self._history_ns is not None:
+            oldest = msg.t_ns - self._history_ns
+            while kept[0].t_ns < oldest:
+                kept.popleft()
+            records = self._records
+            while records[0][1].t_ns < oldest:
+                records.popleft()
 
     def messages(self, topic: str) -> list[Any]:
-        """The messages written under ``topic``, oldest first."""
+        """The messages kept under ``topic``, oldest first."""
         return list(self._by_topic.get(topic, ()))
 
     def topics(self) -> list[str]:

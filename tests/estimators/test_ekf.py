@@ -96,9 +96,13 @@ def test_the_ekf_beats_the_sensors_on_the_rates(steady_runs):
 
 def _normalised_errors(sink) -> tuple[np.ndarray, np.ndarray]:
     """(e_i / sigma_i per estimate and state, NEES per estimate) of the 5 reported states, after 0.5 s."""
-    from sttw_stack.summary import _matched
     names = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s")
-    pairs = [(e, t) for e, t in zip(*_matched(sink)) if e.t_ns >= 0.5e9]
+    truths = sink.messages(Topics.TRUTH)
+    times = np.array([t.t_ns for t in truths], dtype=np.int64)
+    estimates = [e for e in sink.messages(Topics.ESTIMATE) if e.valid and e.t_ns >= 0.5e9]
+    # each valid estimate with the latest truth at or before its time, as the summary matches them
+    index = np.searchsorted(times, [e.t_ns for e in estimates], side="right") - 1
+    pairs = [(e, truths[i]) for e, i in zip(estimates, index) if i >= 0]
     E = np.array([[getattr(e, n) - getattr(t, n) for n in names] for e, t in pairs])
     P = np.array([np.reshape(e.covariance, (5, 5)) for e, _ in pairs])
     return E / np.sqrt(np.einsum("kii->ki", P)), np.einsum("ki,ki->k", E, np.linalg.solve(P, E[..., None])[..., 0])
@@ -162,6 +166,7 @@ def test_a_gyro_bias_step_is_absorbed():
 def warm_filter():
     """An EKF that has run 0.6 s of a steady drift through frames, and that run's parts."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=1.0, seed=0)
+    config = config.replace(telemetry=replace(config.telemetry, sinks=("memory",)))  # the IMU samples too
     parts = build_run(config, confirm_arm=lambda: True)
     try:
         for _ in range(30):

@@ -60,7 +60,7 @@ def test_an_estop_reaches_every_axis_and_is_reported_with_its_cause(tmp_path):
     # the rear axis had no fault of its own: it is stopped by the Estop the stack sent
     assert any("[odrive/rear] estop" in e for e in s["sim_events"])
     # the bus-voltage watchdog's input: every axis answers Get_Bus_Voltage_Current, asked every 0.5 s
-    bus = outcome.sink.messages(topic_of(BusVoltage))
+    bus = [m for _, m in read_messages(tmp_path / "m.mcap", [topic_of(BusVoltage)])]  # sensor topics: in the log
     assert {m.source for m in bus} == {"axis/steer", "axis/rear", "axis/front"}
     assert all(m.voltage_v == pytest.approx(24.0) for m in bus)  # the emulated nodes' vbus
     assert 2 <= len([m for m in bus if m.source == "axis/rear"]) <= 3  # 1.1 s of run at 2 Hz

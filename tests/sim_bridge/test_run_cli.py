@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -135,7 +136,9 @@ def test_a_signed_mavlink_link_through_frames(tmp_path, capsys):
     from sttw_stack.msgs import MavlinkBytes
     from sttw_stack.run import run
 
-    outcome = run(load_config(path), confirm_arm=lambda: True)
+    config = load_config(path)
+    config = config.replace(telemetry=replace(config.telemetry, sinks=("memory",)))  # every message, raw bytes too
+    outcome = run(config, confirm_arm=lambda: True)
     received = [m.data for _, m in outcome.sink.records if isinstance(m, MavlinkBytes) and m.direction == "rx"]
     # MAVLink 2 frames start 0xFD, length, incompat_flags: bit 0 set means the frame is signed
     assert received and all(d[0] == 0xFD and d[2] & 0x01 for d in received)

@@ -15,7 +15,8 @@ ROOT = Path(__file__).resolve().parents[2]
 BACK_ENDS = ("drivers", "estimators", "sim_bridge")
 #: Floors of the core, bottom first; a module may import its own floor and those below.
 FLOORS = [
-    {"errors", "msgs", "params", "actuators", "clock", "fileio", "registry", "compiled", "checks", "estop"},
+    {"errors", "msgs", "params", "actuators", "clock", "fileio", "registry", "compiled", "checks", "estop",
+     "streaming"},
     {"model", "io", "telemetry"},
     {"equilibrium"},
     {"control"},

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from sttw_stack.msgs import GroundTruth, StateEstimate
-from sttw_stack.summary import NEES_BOUNDS_5DOF, estimator_errors, friction_summary, steer_spectrum
-from sttw_stack.telemetry import MemorySink, Topics
+from sttw_stack.summary import NEES_BOUNDS_5DOF, RunStatistics, estimator_errors, friction_summary, steer_spectrum
+from sttw_stack.telemetry import Topics
 
 PERIOD_NS = 20_000_000
 
@@ -27,7 +27,7 @@ def _estimate(k: int, *, d=(0.0,) * 6, mu=math.nan, std=math.nan, cov=()) -> Sta
 
 
 def test_estimator_errors_are_rms_against_the_truth_matched_by_time():
-    sink = MemorySink()
+    sink = RunStatistics()
     cov = tuple(np.diag([1e-4] * 5).ravel())
     for k in range(100):
         sink.write(Topics.TRUTH, _truth(k))
@@ -48,7 +48,7 @@ def test_estimator_errors_are_rms_against_the_truth_matched_by_time():
 
 
 def test_nees_counts_the_estimates_inside_the_chi_square_bounds():
-    sink = MemorySink()
+    sink = RunStatistics()
     cov = tuple(np.diag([1e-4] * 5).ravel())
     for k in range(10):
         sink.write(Topics.TRUTH, _truth(k))
@@ -61,7 +61,7 @@ def test_nees_counts_the_estimates_inside_the_chi_square_bounds():
 
 
 def test_no_truth_or_no_estimate_gives_empty_objects_and_no_covariance_gives_nan_nees():
-    sink = MemorySink()
+    sink = RunStatistics()
     assert estimator_errors(sink) == {} and friction_summary(sink) == {}
     sink.write(Topics.TRUTH, _truth(0))
     assert estimator_errors(sink) == {}
@@ -73,7 +73,7 @@ def test_no_truth_or_no_estimate_gives_empty_objects_and_no_covariance_gives_nan
 
 
 def test_friction_settle_time_after_the_last_change_under_the_tyre():
-    sink = MemorySink()
+    sink = RunStatistics()
     # mu 0.3 for 1 s, 0.2 from 1 s on (10 s); mu_hat lags: 0.3 until 1.5 s, then 0.215 (7.5 %
     # off) until 2.0 s, then 0.205 (2.5 %, within 5 %) to the end: settled 1.0 s after the step
     for k in range(500):
@@ -89,13 +89,13 @@ def test_friction_settle_time_after_the_last_change_under_the_tyre():
 
 
 def test_friction_never_settled_or_never_changed():
-    sink = MemorySink()
+    sink = RunStatistics()
     for k in range(100):
         sink.write(Topics.TRUTH, _truth(k, mu=0.4))
         sink.write(Topics.ESTIMATE, _estimate(k, mu=0.3 if k < 99 else 0.5, std=0.01))
     f = friction_summary(sink)
     assert f["change_t_s"] is None and f["settle_s"] is None  # the last estimate is 25 % off
-    sink = MemorySink()
+    sink = RunStatistics()
     for k in range(100):
         sink.write(Topics.TRUTH, _truth(k, mu=0.4))
         sink.write(Topics.ESTIMATE, _estimate(k, mu=0.3 if k < 50 else 0.39, std=0.01))
@@ -132,7 +132,7 @@ def test_steer_spectrum_of_too_few_samples_or_a_constant_steer_is_nan():
 def test_the_summary_reports_the_steer_spectrum_of_the_steady_window():
     from sttw_stack.summary import summarise
 
-    sink = MemorySink()
+    sink = RunStatistics()
     for k in range(500):  # 10 s at 20 ms; the window is the last 5 s
         t = k * PERIOD_NS * 1e-9
         truth = _truth(k)
@@ -142,3 +142,24 @@ def test_the_summary_reports_the_steer_spectrum_of_the_steady_window():
     s = summarise(sink, {}, {}, 10.0, 1.0, "")
     assert s["steer_spectrum_last5s"]["peak_hz"] == pytest.approx(8.0, abs=0.2)
     assert s["steer_spectrum_last5s"]["nyquist_hz"] == pytest.approx(25.0)
+
+
+def test_a_run_keeps_a_bounded_record_and_summarises_all_of_it():
+    """The run's in-memory record holds the loop's own topics of its last ``memory_history_s`` only;
+    the summary, accumulated as the run goes, still covers the whole run."""
+    from dataclasses import replace
+
+    from sim_bridge.scenarios import scenario_config
+    from sttw_stack.run import RECORD_TOPICS, run
+
+    config = scenario_config("steady-drift", duration_s=3.0, io="frames", estimator="ekf")
+    config = config.replace(telemetry=replace(config.telemetry, memory_history_s=1.0))
+    outcome = run(config, confirm_arm=lambda: True)
+    sink, s = outcome.sink, outcome.summary
+    assert s["survived"]
+    assert set(sink.topics()) <= RECORD_TOPICS and Topics.ESTIMATE in sink.topics()
+    estimates = sink.messages(Topics.ESTIMATE)
+    assert (estimates[-1].t_ns - estimates[0].t_ns) / 1e9 == pytest.approx(1.0, abs=0.03)
+    # whole-run statistics: every period's solve, every valid estimate against the truth
+    assert s["mpc"]["steps"] == 150 and s["estimator_errors"]["samples"] > 140
+    assert s["steady_state"] and s["steady_state_source"] == "truth"

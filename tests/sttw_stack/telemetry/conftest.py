@@ -22,13 +22,13 @@ class LoggedRun:
 @pytest.fixture(scope="session")
 def logged_run(tmp_path_factory) -> LoggedRun:
     """steady-drift, 1 s, --io frames, sensor estimator, with --log (default encoding: protobuf) and --rerun
-    (every topic there is)."""
+    (every topic there is), the run's in-memory record keeping every message ("memory") to compare with."""
     from sim_bridge.scenarios import scenario_config
     from sttw_stack.run import run
 
     folder = tmp_path_factory.mktemp("logged-run")
     config = scenario_config("steady-drift", duration_s=1.0, io="frames", estimator="sensors")
-    config = config.replace(telemetry=replace(config.telemetry, sinks=("mcap", "rerun"),
+    config = config.replace(telemetry=replace(config.telemetry, sinks=("memory", "mcap", "rerun"),
                                               mcap_path=str(folder / "run.mcap"), rerun_path=str(folder / "run.rrd")))
     outcome = run(config, confirm_arm=lambda: True)
     return LoggedRun(outcome, folder / "run.mcap", folder / "run.rrd")
