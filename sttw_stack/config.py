@@ -370,7 +370,7 @@ class TelemetryTable:
     rerun_path: str = ""
     rerun_live: bool = False
     rerun_port: int = 9876
-    memory_history_s: float = 60.0
+    memory_history_s: float = 30.0
 
     def __post_init__(self) -> None:
         if not 0 < self.rerun_port < 65536:

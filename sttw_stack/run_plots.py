@@ -94,6 +94,10 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     status = "survived" if s["survived"] else s["stop_reason"]
     if "stopped" in s:
         status += ", stopped at rest upright" if s["stopped"] else ", did not stop"
+    history = result.sink.history_s
+    if history is not None and s["duration_s"] > history:
+        # the run's record holds its last [telemetry] memory_history_s; the log has the whole run
+        status += f" (its last {history:g} s of {s['duration_s']:.0f} s; `sttw log plot` draws all)"
     fig.suptitle(f"{result.name} (seed {s['seed']}): {status}; MPC solve p50 {s['mpc']['solve_ms_p50']:.2f} ms, "
                  f"p99 {s['mpc']['solve_ms_p99']:.2f} ms", fontsize=10)
     fig.tight_layout()
