@@ -203,7 +203,7 @@ class ComputeBudget:
 
 
 @contextlib.contextmanager
-def collector_outside_the_loop() -> Iterator[None]:
+def collector_outside_the_loop(collect_first: bool = True) -> Iterator[None]:
     """Keep the garbage collector's pauses out of the control loop's periods while inside.
 
     Python's automatic collection runs wherever an allocation crosses its threshold, and a
@@ -215,9 +215,13 @@ def collector_outside_the_loop() -> Iterator[None]:
     (:meth:`ControlLoop.step`). Cyclic garbage that outlives that reaches the oldest
     generation, which is collected after the run; the run's own records are freed by
     reference counting (bounded histories), so nothing piles up there.
+
+    ``collect_first``: a full collection before the freeze (what is garbage now would stay
+    frozen); 20-70 ms, so a caller that arms drives makes it before arming and passes False.
     """
     enabled = gc.isenabled()
-    gc.collect()
+    if collect_first:
+        gc.collect()
     gc.freeze()
     gc.disable()
     try:
@@ -505,10 +509,12 @@ class ControlLoop:
         if stats.late:
             self._event(t_ns, "late", f"solve took {stats.solve_time_s * 1e3:.2f} ms, past the deadline")
 
-    def run(self, duration_s: float, progress: Callable[[int, int], None] | None = None) -> RunResult:
+    def run(self, duration_s: float, progress: Callable[[int, int], None] | None = None, *,
+            collect_first: bool = True) -> RunResult:
         """Run for ``duration_s`` of I/O time (or until ``stop`` says so), then ``io.safe_stop()``.
 
-        ``progress(step, total)`` is called every period if given. Whatever ends the run
+        ``progress(step, total)`` is called every period if given. The garbage collector is kept
+        out of the periods (:func:`collector_outside_the_loop`; ``collect_first`` as there). Whatever ends the run
         (an exception and Ctrl-C included, which are re-raised), the vehicle is left in its
         safe state and a "stop" event records why.
         """
@@ -519,7 +525,7 @@ class ControlLoop:
         ended = "duration reached"
         timing = PeriodStatistics(self.period_ns / 1e9)
         try:
-            with collector_outside_the_loop():
+            with collector_outside_the_loop(collect_first):
                 self.collects_garbage = True
                 for done in range(1, total + 1):
                     timing.add(self.io.clock.now_ns())

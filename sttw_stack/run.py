@@ -16,6 +16,7 @@ estimator provides ``from_config(config, ...)``; it validates its own table's ke
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -295,6 +296,7 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
                 if not report.passed and not dry_run:
                     raise PrearmError(config.source, report)
             if not dry_run:
+                gc.collect()  # the loop's full collection (sttw_stack.loop.collector_outside_the_loop), before the drives move
                 announce("arming the drives")
                 io.arm()
             controller.start_ns = io.clock.now_ns()  # the schedule starts when the drives are live
@@ -358,7 +360,9 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
     try:
         wall = time.perf_counter()
         with estop.running() if estop is not None else contextlib.nullcontext():
-            result = parts.loop.run(config.run.duration_s, progress)
+            # a run with drives collected its garbage before arming them (_build)
+            result = parts.loop.run(config.run.duration_s, progress,
+                                    collect_first=not (parts.io.requires_arming and not dry_run))
         wall = time.perf_counter() - wall
         if parts.io.requires_arming and not dry_run:
             drives = parts.io.confirm_idle()  # the loop's safe stop (or the Estop) took: every drive IDLE
