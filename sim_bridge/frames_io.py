@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import time
 from typing import Any
 
 import can
@@ -107,7 +108,9 @@ class FramesIO(TruthSideChannel, VehicleIO):
         return self.imu_mount_for(self.config)
 
     def _advance(self, t_ns: int) -> None:
+        started = time.thread_time_ns()
         self.clock.set(self.bike.advance_to(t_ns))
+        self.simulation_cpu_ns += time.thread_time_ns() - started
 
     def _observe(self) -> None:
         self.record_truth(self.bike.truth())

@@ -17,6 +17,7 @@ frames is a different back-end behind the same interface.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from sttw_stack.clock import ManualClock
@@ -105,7 +106,9 @@ class PlantIO(TruthSideChannel, VehicleIO):
         return SensorFrame(t_ns=self.clock.now_ns(), messages=messages)
 
     def write(self, cmd: MotorCommand) -> AppliedCommand:
+        started = time.thread_time_ns()
         truth = self.plant.step(cmd)
+        self.simulation_cpu_ns += time.thread_time_ns() - started
         self.clock.set(truth.t_ns)
         self._observe(truth)
         return self.plant.last_command

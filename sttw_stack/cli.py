@@ -39,6 +39,8 @@ COMMAND_GROUPS: dict[str, tuple[str, str]] = {
                "sttw_stack.replay_cli:register"),
     "tune": ("grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
              "sttw_stack.tune_cli:register"),
+    "bench": ("will the stack fit on this computer: its CPU time per control period on a fixed workload",
+              "sim_bridge.bench_cli:register"),
     "check": ("bring-up check of a robot or `sttw bike`: listens only, reports nodes, IMU and signs (pass/fail)",
               "drivers.check_cli:register"),
 }

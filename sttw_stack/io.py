@@ -59,6 +59,10 @@ class VehicleIO(ABC):
     #: Send no command frame at all (``sttw run --dry-run``): ``write`` returns what would have
     #: been applied, ``arm``/``safe_stop``/``estop`` send nothing. Only back-ends with drives have it.
     supports_dry_run: bool = False
+    #: CPU time (ns, cumulative) this back-end spent simulating the vehicle inside ``read`` /
+    #: ``write``: an in-process simulator's plant and emulated hardware, which a robot does not
+    #: run; 0 for a real vehicle. The loop's compute budget keeps it apart from the drivers'.
+    simulation_cpu_ns: int = 0
 
     @abstractmethod
     def open(self) -> None:

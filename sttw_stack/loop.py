@@ -158,7 +158,10 @@ class ComputeBudget:
     and encoding frames; in an in-process simulation also the simulator's own step, which
     ``write`` advances), ``estimator`` (its update), ``controller`` (its step, hold, safe command
     or the loop's exit manoeuvre), ``failsafe`` (the watchdogs and the ladder), ``telemetry``
-    (every sink's write) and ``gc`` (the young collections the loop makes in its slack). Times
+    (every sink's write) and ``gc`` (the young collections the loop makes in its slack). An
+    in-process simulator's own CPU time (the plant and the emulated hardware inside the
+    back-end's read and write: :attr:`~sttw_stack.io.VehicleIO.simulation_cpu_ns`) is taken out
+    of ``drivers`` and reported as ``simulator``, outside ``total``: a robot does not run it. Times
     are the loop thread's CPU time (``time.thread_time_ns``): what the computer spends, not the
     waiting for frames nor the time other processes take the core. :meth:`as_dict` is the
     summary's ``compute`` object: ``period_ms``, and for each part and for ``total`` (their
@@ -167,7 +170,8 @@ class ComputeBudget:
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s
-        self.parts = {name: LogHistogram(low=1e-7) for name in (*COMPUTE_PARTS, "total")}
+        self.parts = {name: LogHistogram(low=1e-7) for name in (*COMPUTE_PARTS, "total", "simulator")}
+        self._simulated = 0  # this period's simulator CPU time (ns), already taken out of drivers
         self._spent = dict.fromkeys(COMPUTE_PARTS, 0)
         self._part: str | None = None
         self._since = 0
@@ -181,16 +185,24 @@ class ComputeBudget:
         self._part, self._since = part, now
         return before
 
+    def simulated(self, ns: int) -> None:
+        """``ns`` of this period's ``drivers`` time was the simulator's (the back-end's ``simulation_cpu_ns``:
+        it runs inside read and write)."""
+        self._spent["drivers"] -= ns
+        self._simulated += ns
+
     def end_period(self) -> None:
         """Close the period: each part's time so far goes into its statistics."""
         self.enter(None)
         spent = self._spent
         total = 0
         for name, ns in spent.items():
-            self.parts[name].add(ns / 1e9)
-            total += ns
+            self.parts[name].add(max(ns, 0) / 1e9)
+            total += max(ns, 0)
             spent[name] = 0
         self.parts["total"].add(total / 1e9)
+        self.parts["simulator"].add(self._simulated / 1e9)
+        self._simulated = 0
 
     def as_dict(self) -> dict:
         """The summary's ``compute`` object (see the class docstring); NaN before a period."""
@@ -364,9 +376,12 @@ class ControlLoop:
         """One control period (see the module docstring)."""
         compute = self.compute
         compute.enter("drivers")
+        simulated = self.io.simulation_cpu_ns
         try:
             return self._step()
         finally:
+            # the simulator ran inside read/write (drivers' time): its own account, outside the total
+            compute.simulated(self.io.simulation_cpu_ns - simulated)
             compute.end_period()
 
     def _step(self) -> StepResult:

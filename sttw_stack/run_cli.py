@@ -194,6 +194,10 @@ def compute_lines(compute: dict) -> list[str]:
         c = compute[part]
         lines.append(f"  {part:<36}{c['p50_ms']:7.3f} {c['p99_ms']:7.3f} {c['max_ms']:7.2f}   "
                      f"{100.0 * c['p99_ms'] / period:5.1f} %")
+    sim = compute.get("simulator") or {}
+    if sim.get("max_ms", 0.0) > 0.0:
+        lines.append(f"  (the in-process simulator, not in the total: p50 {sim['p50_ms']:.3f}, "
+                     f"p99 {sim['p99_ms']:.3f} ms)")
     return lines
 
 
