@@ -135,6 +135,12 @@ class EkfOptions:
         gate_recovery_s: a sensor rejected without a break this long is taken to have changed
             (module docstring); must be below ``timeout_s``.
         imu_latency_s: the IMU's delay from sampling to sending (s; the virtual bike's 1 ms).
+        max_backlog_s: samples older than this before the frame's time are not fused (counted
+            as skipped): a loop that fell behind (a long period on a loaded computer, the first
+            period after arming with what arrived meanwhile) fuses the newest data and predicts
+            over the rest, instead of fusing every old sample, which costs more than the time
+            it spans and so makes the next period longer still. A frame of one period never
+            has any (s; keep it above the control period; default ``timeout_s``).
         encoder_period_s: the motor controllers' encoder message period (s; ODrive
             encoder_msg_rate_ms = 10), which dates encoder samples read in a batch.
         rear_wheel_time_constant_s: tau_r of the rear wheel's first-order lag to its command (s).
@@ -222,6 +228,7 @@ class EkfOptions:
     gate_sigma: float = 5.0
     gate_recovery_s: float = 0.05
     imu_latency_s: float = 0.001
+    max_backlog_s: float = 0.1
     encoder_period_s: float = 0.01
     rear_wheel_time_constant_s: float = 0.05
     gyro_range_rad_s: float = math.radians(2000.0)
@@ -396,6 +403,8 @@ class SensorHealth:
         invalid: samples refused before the gate (non-finite, or out of the sensor's range).
         recovered: samples fused after a rejection streak of ``gate_recovery_s`` (covariance inflated).
         late: samples older than the filter's time, fused at the filter's time.
+        skipped: samples more than ``max_backlog_s`` older than their frame, not fused (a loop
+            that fell behind catches up on the newest data).
         last_nis: the NIS of the last sample that reached the gate (NaN before any).
         nis_sum, nis_count: for the mean NIS of accepted samples (about the measurement's
             dimension when the filter is tuned; see docs/ekf.md).
@@ -407,6 +416,7 @@ class SensorHealth:
     invalid: int = 0
     recovered: int = 0
     late: int = 0
+    skipped: int = 0
     last_nis: float = math.nan
     nis_sum: float = 0.0
     nis_count: int = 0
@@ -481,6 +491,7 @@ class EkfEstimator:
         o = self.options
         self._h_ns = int(round(o.predict_step_s * 1e9))
         self._timeout_ns = int(round(o.timeout_s * 1e9))
+        self._backlog_ns = int(round(o.max_backlog_s * 1e9))
         self._recovery_ns = int(round(o.gate_recovery_s * 1e9))
         self._latency_ns = int(round(o.imu_latency_s * 1e9))
         self._encoder_ns = int(round(o.encoder_period_s * 1e9))
@@ -791,7 +802,7 @@ class EkfEstimator:
         resets and covariance repairs, and the friction changes detected (:meth:`FrictionChange.as_dict`)."""
         return {
             "sensors": {name: {"accepted": h.accepted, "rejected": h.rejected, "invalid": h.invalid,
-                               "recovered": h.recovered, "late": h.late,
+                               "recovered": h.recovered, "late": h.late, "skipped": h.skipped,
                                "mean_nis": None if math.isnan(h.mean_nis) else h.mean_nis}
                         for name, h in self.health.items()},
             "resets": self.resets,
@@ -833,7 +844,11 @@ class EkfEstimator:
         self._command_ns = None if applied is None else int(applied.t_ns)
         if self._steer_rate is None:
             self._steer_rate = 0.0 if applied is None else float(applied.steer_rate_rad_s)
+        oldest_k = int(round((frame.t_ns - self._backlog_ns) / self._h_ns))
         for k, _, sensor, value, extra in self._samples(frame):
+            if k < oldest_k:
+                self.health["attitude" if sensor == "imu_pair" else sensor].skipped += 1
+                continue
             t_ns = k * self._h_ns
             if self.ekf is not None:
                 self._predict_to(k, (self._steer_rate, rear_cmd))

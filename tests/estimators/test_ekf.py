@@ -434,3 +434,25 @@ def test_the_rates_process_noise_follows_the_time_since_the_command():
     np.testing.assert_allclose(late, o.command_noise_floor * Q[[2, 3]], rtol=0.05)
     with pytest.raises(ConfigError, match=r"command_noise_floor: expected at most 1"):
         table_from_mapping(EkfOptions, {"command_noise_floor": 2.0}, "estimator")
+
+
+def test_a_backlog_older_than_max_backlog_is_skipped_not_fused(warm_filter):
+    """A frame that holds 0.3 s of IMU samples (a loop that fell behind) fuses only the newest
+    ``max_backlog_s`` (0.1 s) of them: the rest is counted as skipped."""
+    est, result, sink = warm_filter
+    last = sink.messages("/sensors/imu")[-1]
+    step_ns = 2_000_000  # the IMU's 500 Hz
+    backlog = [replace(last, t_ns=last.t_ns + 300_000_000, sample_time_ns=last.sample_time_ns + (k + 1) * step_ns)
+               for k in range(150)]  # 0.3 s of samples, all received at once at its end
+    before = {name: (h.accepted + h.rejected, h.skipped) for name, h in est.health.items()}
+    estimate = est.update(SensorFrame(backlog[-1].t_ns, tuple(backlog)), result.applied)
+    gyro = est.health["gyro"]
+    skipped = gyro.skipped - before["gyro"][1]
+    fused = gyro.accepted + gyro.rejected - before["gyro"][0]
+    # the frame's time is the receive time; its samples' times are mapped onto the I/O clock
+    # (offset, latency), so the cut falls within a sample or two of the 0.2 s of the 0.3 s
+    assert 95 <= skipped <= 105 and skipped + fused == 150, (skipped, fused)
+    # the filter went on from the newest samples (the encoders and ATTITUDE, absent from this
+    # frame for 0.3 s, time out: the estimate says it is not valid, as it should)
+    assert estimate is not None and all(math.isfinite(v) for v in estimate.x)
+    assert gyro.last_accepted_ns is not None and estimate.t_ns - gyro.last_accepted_ns < 5_000_000
