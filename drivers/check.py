@@ -293,7 +293,7 @@ def _hand_checks(report: CheckReport, hw: HardwareIO, interactive: bool, prompt:
         except EOFError:
             report.add(name, None, "skipped by the person")
             continue
-        hw.read(0.0)  # drop what came while waiting for the person
+        hw.catch_up()  # drop what came while waiting for the person (and, lock-step, re-sync the clock)
         w = listen(hw, SIGN_SAMPLE_S, wait)
         if name == "sign: roll":
             roll = [a.roll_rad for a in w.attitude]
@@ -341,6 +341,7 @@ def run_checks(config: Any, duration_s: float = 2.0, interactive: bool = False,
     try:
         print(f"sttw check: listening for {duration_s:g} s (nothing is armed, no setpoint is sent)",
               file=out, flush=True)
+        hw.catch_up()  # measure the vehicle's present, not what queued since the bus was opened
         window = listen(hw, duration_s, wait, on_start=lambda: ask_bus_voltage(hw))
         report = CheckReport()
         axis_checks(report, hw, window, min_bus_voltage_v)

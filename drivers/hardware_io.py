@@ -18,6 +18,13 @@ frames also carry the raw CAN frames and MAVLink bytes, received and sent
 (:class:`~sttw_stack.msgs.CanFrame`, :class:`~sttw_stack.msgs.MavlinkBytes`), for logs and
 replay.
 
+Start-up, whichever of the vehicle and the stack starts first (clock "auto" or "frames"):
+:meth:`HardwareIO.open` waits for the vehicle's first frames (one progress line, bounded by
+``[io] vehicle_timeout_s``, then an error naming the silent link), chooses the clock, and
+waits until the flight controller answered the stream-rate requests. Before its streams are
+measured (the pre-arm checks, ``sttw check``), :meth:`HardwareIO.catch_up` discards what
+queued meanwhile and, in lock-step, brings the clock to the vehicle's present.
+
 ``[io]`` keys (SI; see :class:`HardwareOptions`) and one ``[io.axes.NAME]`` table per axis
 (:class:`~drivers.odrive_axis.AxisConfig`).
 """
@@ -25,6 +32,7 @@ replay.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Literal
@@ -44,10 +52,22 @@ from drivers.odrive_axis import AxisConfig, OdriveAxes, axes_from_tables
 _MARKER_WINDOW_S = 0.2
 #: How long a read waits between polls when it is asked to wait (s).
 _POLL_S = 0.0005
+#: open() says it is waiting for the vehicle only when nothing came this long (wall s): a vehicle
+#: already running is heard within a few ms, and its start must not print a line.
+_QUIET_WAIT_S = 0.5
 
 
 class ArmError(UserError):
     """The robot could not be armed; the message names the axis or device that did not answer."""
+
+
+class VehicleSilentError(ArmError):
+    """open() heard nothing from the vehicle within ``[io] vehicle_timeout_s``; the message names
+    the link(s) that stayed silent."""
+
+
+def _to_stderr(text: str) -> None:
+    print(f"sttw: {text}", file=sys.stderr, flush=True)
 
 
 @dataclass(frozen=True)
@@ -66,10 +86,14 @@ class HardwareOptions:
         log_raw: put the raw CAN frames and MAVLink bytes into the frames (for logs and replay).
         clock: "wall" (the robot: the monotonic clock), "frames" (a lock-step virtual bike:
             time is the bike's, read from its period markers, and a read waits for the next
-            marker), or "auto" (frames if a lock-step marker arrives within the first
-            ``lockstep_timeout_s`` after opening, else wall).
+            marker), or "auto" (frames if a lock-step marker arrives within
+            ``lockstep_timeout_s`` of the vehicle's first frames, else wall).
         lockstep_timeout_s: how long (wall time) a frames-clock read waits for the next
             period marker before it returns what it has.
+        vehicle_timeout_s: with clock "auto" or "frames", how long (wall s) :meth:`HardwareIO.open`
+            waits for the vehicle's first frames (MAVLink from the flight controller and CAN
+            from a configured axis) before it gives up naming what stayed silent: the stack
+            may start before the robot or ``sttw bike``.
         bus_voltage_period_s: while commanding, ask every axis for its bus voltage
             (Get_Bus_Voltage_Current RTR) this often, for the failsafe's bus-voltage watchdog
             (0: never).
@@ -88,10 +112,12 @@ class HardwareOptions:
     log_raw: bool = True
     clock: Literal["auto", "wall", "frames"] = "auto"
     lockstep_timeout_s: float = 2.0
+    vehicle_timeout_s: float = 30.0
     bus_voltage_period_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for key in ("imu_rate_hz", "attitude_rate_hz", "heartbeat_timeout_s", "lockstep_timeout_s"):
+        for key in ("imu_rate_hz", "attitude_rate_hz", "heartbeat_timeout_s", "lockstep_timeout_s",
+                    "vehicle_timeout_s"):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
         if not (math.isfinite(self.bus_voltage_period_s) and self.bus_voltage_period_s >= 0):
@@ -115,6 +141,8 @@ class HardwareIO(VehicleIO):
         can_link: an open bus to use instead of opening ``options.can`` (the in-process
             virtual bike hands its own).
         mavlink_transport: a byte transport to use instead of connecting to ``options.mavlink``.
+        announce: hears progress lines (one while :meth:`open` waits for a silent vehicle);
+            default: printed on stderr as "sttw: ...".
     """
 
     #: The motors stay off until :meth:`arm` (an explicit step: ``sttw run --arm`` or a prompt).
@@ -123,7 +151,7 @@ class HardwareIO(VehicleIO):
 
     def __init__(self, options: HardwareOptions | None = None, axes: list[AxisConfig] | None = None,
                  period_s: float = 0.02, clock: Clock | None = None, can_link: CanLink | None = None,
-                 mavlink_transport: Any = None) -> None:
+                 mavlink_transport: Any = None, announce: Callable[[str], None] | None = None) -> None:
         self.options = options or HardwareOptions()
         self.axis_configs = axes if axes is not None else axes_from_tables(None)
         self.period_s = float(period_s)
@@ -133,6 +161,7 @@ class HardwareIO(VehicleIO):
         self.lockstep = False
         self._given_can = can_link
         self._given_mavlink = mavlink_transport
+        self.announce = announce or _to_stderr
         self.can: CanLink | None = None
         self.mavlink: MavlinkImuLink | None = None
         self.axes = OdriveAxes(self.axis_configs, self.options.heartbeat_timeout_s)
@@ -172,6 +201,10 @@ class HardwareIO(VehicleIO):
     # -- life cycle -----------------------------------------------------------------------
 
     def open(self) -> None:
+        """Open the bus and the link and ask for the stream rates; with clock "auto" or "frames"
+        (and no clock given) also wait for the vehicle, choose the clock and wait for the rate
+        requests' answers (:meth:`_choose_clock`). Raises :class:`VehicleSilentError` when the
+        vehicle stays silent for ``vehicle_timeout_s``; the bus and the link are then closed."""
         self.can = self._given_can or open_can_link(self.options.can)
         try:
             key = load_signing_key(self.options.mavlink_signing_key) if self.options.mavlink_signing_key else None
@@ -182,11 +215,14 @@ class HardwareIO(VehicleIO):
             if self._given_clock is None and self.options.clock != "wall":
                 self._choose_clock()
         except BaseException:
-            self.can.shutdown()
+            self.close()
             raise
 
     def _choose_clock(self) -> None:
-        """Follow a lock-step bike's period markers when there are any (see ``HardwareOptions.clock``)."""
+        """Wait for the vehicle (:meth:`_await_vehicle`), follow a lock-step bike's period markers
+        when there are any (see ``HardwareOptions.clock``), then wait until the flight controller
+        answered the stream-rate requests (:meth:`_await_rates`)."""
+        self._await_vehicle()
         deadline = time.monotonic() + self.options.lockstep_timeout_s
         decoder = self.mavlink.decoder
         first_imu: float | None = None
@@ -195,7 +231,7 @@ class HardwareIO(VehicleIO):
             if first_imu is None and any(isinstance(m, ImuSample) for m in self._held):
                 first_imu = time.monotonic()
             if self.options.clock == "auto" and first_imu is not None and time.monotonic() - first_imu > _MARKER_WINDOW_S:
-                return  # sensors flow without period markers: a real robot (or a bike in real time)
+                break  # sensors flow without period markers: a real robot (or a bike in real time)
             time.sleep(_POLL_S)
         if decoder.lockstep_ns is not None:
             self.clock = ManualClock(decoder.lockstep_ns)
@@ -203,6 +239,85 @@ class HardwareIO(VehicleIO):
         elif self.options.clock == "frames":
             raise ArmError(f"clock = \"frames\": no lock-step marker from the virtual bike within "
                            f"{self.options.lockstep_timeout_s:g} s (is `sttw bike --lockstep` running?)")
+        self._await_rates()
+
+    def _silent_links(self) -> list[str]:
+        """What the vehicle has not been heard on yet: the MAVLink link, the CAN axes (one text each)."""
+        silent = []
+        if self.mavlink.decoder.frames_decoded == 0:
+            silent.append(f"no MAVLink frame from the flight controller on {self.options.mavlink}")
+        drivers = self.axes.axes
+        if all(drivers[c.name].last_heartbeat is None and drivers[c.name].last_feedback is None
+               for c in self.axis_configs):
+            silent.append("no CAN frame from " + ", ".join(f"{c.name} (node {c.node_id})" for c in self.axis_configs)
+                          + f" on {self._can_where()}")
+        return silent
+
+    def _can_where(self) -> str:
+        """The bus as a person finds it: interface and channel (and the port of udp_multicast)."""
+        bus = self.options.can
+        return f"{bus.interface} {bus.channel}" + (f" port {bus.port}" if bus.interface == "udp_multicast" else "")
+
+    def _await_vehicle(self) -> None:
+        """Read (wall clock) until the vehicle is heard on both links: a decoded MAVLink frame and a
+        CAN frame of a configured axis. Whichever starts first, the robot (or ``sttw bike``) or the
+        stack, the stack then measures a running vehicle. After :data:`_QUIET_WAIT_S` of silence
+        one progress line goes to :attr:`announce`; after ``vehicle_timeout_s`` (wall s)
+        :class:`VehicleSilentError` names the silent link(s). What arrives is kept for the next read."""
+        start = time.monotonic()
+        timeout = self.options.vehicle_timeout_s
+        announced = False
+        while True:
+            self._held = self._collect(self.clock.now_ns())
+            silent = self._silent_links()
+            if not silent:
+                break
+            waited = time.monotonic() - start
+            if waited > timeout:
+                raise VehicleSilentError(f"no frames from the vehicle within {timeout:g} s ([io] vehicle_timeout_s): "
+                                         + "; ".join(silent) + " (is `sttw bike` running, the robot powered?)")
+            if not announced and waited > _QUIET_WAIT_S:
+                announced = True
+                self.announce(f"waiting for the vehicle's frames (MAVLink {self.options.mavlink}, CAN "
+                              f"{self._can_where()}; up to {timeout:g} s) ...")
+            time.sleep(_POLL_S)
+        if announced:
+            self.announce(f"the vehicle's frames arrive (after {time.monotonic() - start:.1f} s of waiting)")
+
+    def _await_rates(self) -> None:
+        """Read until the flight controller answered the stream-rate requests (acknowledged, refused,
+        or unanswered after ``rate_attempts`` sends, which the checks report), so that nothing is
+        measured before the streams run at the rates asked for. The requests go out once the
+        flight controller's 1 Hz HEARTBEAT names it, and are resent every second of the I/O
+        clock: in lock-step the reads follow the period markers so that clock moves. Bounded
+        by wall time (the requests' own attempts, plus the lock-step wait for a marker)."""
+        link = self.mavlink
+        deadline = time.monotonic() + (link.rate_attempts + 1) * link.RATE_RETRY_NS / 1e9 + self.options.lockstep_timeout_s
+        while link.rates_pending and time.monotonic() < deadline:
+            if self.lockstep:
+                self._held = list(self._read_period().messages)  # the held messages come back in it
+            else:
+                self._held = self._collect(self.clock.now_ns())
+                time.sleep(_POLL_S)
+
+    def catch_up(self) -> list[Any]:
+        """Bring the reads up to the vehicle's present before its streams are measured; returns what
+        was read (stale: for the record, not for measuring).
+
+        While nobody reads (the MPC is built between :meth:`open` and the pre-arm checks) the
+        receive buffers fill and the kernel drops whatever no longer fits: udp_multicast and UDP
+        keep the oldest ~0.5 s of frames and lose the seconds after. A wall clock does not care.
+        A lock-step clock does: it follows the queued period markers, so the first read after
+        the stale ones would jump it across the lost seconds in one go, and a listening window
+        opened on the stale time would close after that single read, its frames all stamped
+        with its start (measured rates of 0-4 Hz for a 10 Hz heartbeat). So: read everything
+        queued; then, in lock-step, read to the first period marker sent after the queue was
+        emptied, so the clock stands at the vehicle's time and the next read is one live period.
+        """
+        messages = self._collect(self.clock.now_ns())
+        if self.lockstep:
+            messages.extend(self._read_period().messages)
+        return messages
 
     def close(self) -> None:
         if self.mavlink is not None:

@@ -552,6 +552,13 @@ class MavlinkImuLink:
         as a SourceHealth); False while one is pending or after one went unanswered."""
         return not self._rate_requests and not self.rates_unacknowledged
 
+    @property
+    def rates_pending(self) -> bool:
+        """A stream-rate request is still open: not yet sent (the flight controller's HEARTBEAT
+        has not named it), or sent and neither acknowledged nor given up on after
+        ``rate_attempts`` sends. Until then the streams may still change rate."""
+        return bool(self._rate_requests)
+
     def _service_rate_requests(self, t_ns: int) -> list[Message]:
         # One request is outstanding at a time: COMMAND_ACK names the command, not the
         # message id, so an ack received after the outstanding request was sent answers it.

@@ -61,8 +61,10 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
     safety = config.safety
     expected = safety.prearm_pose if safety.prearm_pose != "auto" else (pose or DEFAULT_POSE)
     # Empty the receive queue first: while the MPC was built nobody read the bus, and a full
-    # socket buffer (~256 frames on udp_multicast) would drop the bus-voltage answers.
-    stale = hw.read(0.0).messages
+    # socket buffer (~256 frames on udp_multicast) would drop the bus-voltage answers; and in
+    # lock-step the clock must stand at the vehicle's present before the window opens on it
+    # (HardwareIO.catch_up: the buffers lost the seconds after their oldest frames).
+    stale = hw.catch_up()
     # Those frames sat in the queue: judge the first fresh estimate on its own, and count only
     # the window's refusals as evidence of a corrupting node.
     hw.axes.forget_plausibility_references()
