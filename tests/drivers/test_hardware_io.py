@@ -198,3 +198,32 @@ def test_unknown_hardware_keys_are_named():
     config = parse_config({"io": {"backend": "hardware", "can_chanel": "can0"}}, "r.toml")
     with pytest.raises(ConfigError, match=r"\[io\] can_chanel: unknown key"):
         HardwareIO.from_config(config)
+
+
+def test_open_waits_for_a_silent_vehicle_with_one_line_then_names_each_silent_link(free_udp_port):
+    """Nothing answers on real sockets (udp_multicast on loopback, MAVLink udpin): one progress line,
+    then after [io] vehicle_timeout_s one error naming both links, and the sockets are closed."""
+    import time
+
+    from drivers.hardware_io import VehicleSilentError
+
+    group, can_port, mav_port = "239.74.163.78", free_udp_port(), free_udp_port()
+    options = HardwareOptions(can_interface="udp_multicast", can_channel=group, can_port=can_port,
+                              mavlink=f"udpin:127.0.0.1:{mav_port}", vehicle_timeout_s=0.8)
+    lines: list[str] = []
+    hw = HardwareIO(options, announce=lines.append)
+    start = time.monotonic()
+    with pytest.raises(VehicleSilentError) as exc:
+        hw.open()
+    assert 0.8 <= time.monotonic() - start < 5.0
+    assert lines == [f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, CAN udp_multicast "
+                     f"{group} port {can_port}; up to 0.8 s) ..."]
+    assert str(exc.value) == (
+        f"no frames from the vehicle within 0.8 s ([io] vehicle_timeout_s): no MAVLink frame from the flight "
+        f"controller on udpin:127.0.0.1:{mav_port}; no CAN frame from steer (node 0), rear (node 1), front (node 2) "
+        f"on udp_multicast {group} port {can_port} (is `sttw bike` running, the robot powered?)")
+    assert hw.can is None and hw.mavlink is None  # closed: the port is free again
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", mav_port))
+    with pytest.raises(ConfigError, match="vehicle_timeout_s: expected a positive number"):
+        HardwareOptions(vehicle_timeout_s=0.0)

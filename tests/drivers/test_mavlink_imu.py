@@ -246,9 +246,9 @@ def test_requested_rates_change_the_streams_and_are_acknowledged() -> None:
     fc_end, robot_end = ByteLink.pair()
     link = MavlinkImuLink(robot_end)
     link.request_rates(highres_imu_hz=250, attitude_hz=50)
-    assert not link.rates_acknowledged()
+    assert not link.rates_acknowledged() and link.rates_pending
     run(fc, link, fc_end, 0, 100 * MS)  # heartbeat -> target learned -> requests -> acks
-    assert link.rates_acknowledged()
+    assert link.rates_acknowledged() and not link.rates_pending
     assert fc.imu_rate_hz == pytest.approx(250) and fc.attitude_rate_hz == pytest.approx(50)
     assert [text for _, text in fc.events] == ["HIGHRES_IMU rate 250 Hz (SET_MESSAGE_INTERVAL)",
                                                "ATTITUDE rate 50 Hz (SET_MESSAGE_INTERVAL)"]
@@ -287,6 +287,11 @@ def test_rate_request_waits_for_a_heartbeat_and_is_retried_until_it_gives_up() -
     assert any("no COMMAND_ACK" in h.detail for h in health)
     assert not link.rates_acknowledged() and link.rates_unacknowledged == {105}
     assert [c.confirmation for _, c in sends[:3]] == [0, 1, 2]  # COMMAND_LONG retransmissions
+    assert link.rates_pending  # ATTITUDE's third attempt is still out
+    for t in range(5_000 * MS, 7_100 * MS, 10 * MS):
+        link.poll(t)
+    # both given up on: nothing left to wait for (the checks report the rates they measure)
+    assert not link.rates_pending and link.rates_unacknowledged == {105, 30}
 
 
 def test_heartbeat_loss_is_reported_once() -> None:

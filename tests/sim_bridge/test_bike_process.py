@@ -38,3 +38,85 @@ def test_the_stack_drifts_the_bike_in_another_process_in_lock_step(sttw_processe
     # lock-step: the clock follows the bike's period markers, so every period is exactly 20 ms
     assert s["loop"]["period_ms_p50"] == pytest.approx(20.0) and s["loop"]["jitter_ms_p99"] == pytest.approx(0.0)
     assert "released" in log and "CLOSED_LOOP_CONTROL -> IDLE (requested)" in log  # the run's safe stop
+
+
+# ---------------------------------------------------------------------------------------
+# The README's two-terminal pair, whichever starts first (issue 20): the stack's own pre-arm
+# checks and arming through the real drivers, against `sttw bike --lockstep` in its own process.
+# The MPC is left out (these tests are about the start-up), but not the time its build takes.
+
+#: How long `sttw run` spends between opening the I/O and the pre-arm checks when it loads a
+#: compiled MPC (s): long enough for the receive buffers (~0.5 s of frames) to overflow.
+BUILD_GAP_S = 2.5
+
+
+def _stack_side(group: str, can_port: int, mav_port: int, announce=None):
+    """The stack's I/O and estimator for the shipped virtual-bike configuration on these ports (not open)."""
+    from sttw_stack.run import io_and_estimator_from_config
+
+    config = load_config("virtual-bike")
+    options = dict(config.io.options, can_channel=group, can_port=can_port, mavlink=f"udpin:127.0.0.1:{mav_port}",
+                   vehicle_timeout_s=20.0)
+    config = config.replace(io=replace(config.io, options=options))
+    io, estimator = io_and_estimator_from_config(config)
+    if announce is not None:
+        io.announce = announce
+    return config, io, estimator
+
+
+def _prearm_and_arm(config, io, estimator) -> None:
+    """The run's sequence after open (sttw_stack.run): the build's pause, the pre-arm checks, arming,
+    then the safe stop; asserts each step."""
+    import time
+
+    from sttw_stack.run import prearm_checks
+
+    assert io.lockstep  # the clock follows the bike's period markers
+    time.sleep(BUILD_GAP_S)  # nobody reads while the MPC is loaded
+    report = prearm_checks(config, io, estimator)
+    assert report.passed, report.table()
+    for name in ("steer: heartbeat", "rear: encoder", "imu: HIGHRES_IMU rate"):
+        assert report.by_name(name).status == "pass"
+    io.arm()
+    assert io.armed
+    io.safe_stop()
+    assert io.confirm_idle() == {"steer": "IDLE", "rear": "IDLE", "front": "IDLE"}
+
+
+@pytest.mark.slow
+def test_the_lock_step_bike_started_first_passes_the_prearm_checks_and_arms(sttw_processes, free_udp_port):
+    group, can_port, mav_port = "239.74.163.98", free_udp_port(), free_udp_port()
+    bike = sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))
+    config, io, estimator = _stack_side(group, can_port, mav_port)
+    try:
+        io.open()  # the bike is still starting up: open waits for its frames
+        _prearm_and_arm(config, io, estimator)
+    finally:
+        io.close()
+        log = sttw_processes.stop(bike)
+    assert "[odrive/steer] state IDLE -> CLOSED_LOOP_CONTROL" in log, log[-2000:]
+
+
+@pytest.mark.slow
+def test_the_stack_started_first_waits_for_the_lock_step_bike_then_arms(sttw_processes, free_udp_port):
+    import threading
+
+    group, can_port, mav_port = "239.74.163.99", free_udp_port(), free_udp_port()
+    lines: list[str] = []
+    config, io, estimator = _stack_side(group, can_port, mav_port, announce=lines.append)
+    started = []
+    later = threading.Timer(1.5, lambda: started.append(
+        sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))))
+    later.start()
+    try:
+        io.open()  # waits for the bike's frames
+        _prearm_and_arm(config, io, estimator)
+    finally:
+        later.cancel()
+        later.join()
+        io.close()
+        log = sttw_processes.stop(started[0]) if started else ""
+    assert lines[0].startswith(f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, "
+                               f"CAN udp_multicast {group} port {can_port}; up to 20 s)"), lines
+    assert lines[1].startswith("the vehicle's frames arrive (after "), lines
+    assert "[odrive/rear] state IDLE -> CLOSED_LOOP_CONTROL" in log, log[-2000:]
