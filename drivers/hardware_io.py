@@ -236,6 +236,13 @@ class HardwareIO(VehicleIO):
         if decoder.lockstep_ns is not None:
             self.clock = ManualClock(decoder.lockstep_ns)
             self.lockstep = True
+            # Until now everything was stamped on the wall clock, whose epoch is this object's
+            # creation: seconds ahead of a bike that started after the stack. Start the drivers'
+            # timing over on the bike's clock, and drop what was read only to choose the clock
+            # (its stamps would run backwards into the bike's).
+            self._held = []
+            self.mavlink.restart_clock()
+            self.axes.restart_clock(self.clock.now_ns())
         elif self.options.clock == "frames":
             raise ArmError(f"clock = \"frames\": no lock-step marker from the virtual bike within "
                            f"{self.options.lockstep_timeout_s:g} s (is `sttw bike --lockstep` running?)")
@@ -313,10 +320,14 @@ class HardwareIO(VehicleIO):
         with its start (measured rates of 0-4 Hz for a 10 Hz heartbeat). So: read everything
         queued; then, in lock-step, read to the first period marker sent after the queue was
         emptied, so the clock stands at the vehicle's time and the next read is one live period.
+        No CAN estimate read here is judged against the one before it (``stale``), and the first
+        one after is judged on its own: somewhere between the queue's oldest frames and the live
+        ones lies the lost stretch, and a wheel's travel over it is no jump.
         """
-        messages = self._collect(self.clock.now_ns())
+        messages = self._collect(self.clock.now_ns(), stale=True)
         if self.lockstep:
-            messages.extend(self._read_period().messages)
+            messages.extend(self._read_period(stale=True).messages)
+        self.axes.forget_plausibility_references()
         return messages
 
     def close(self) -> None:
@@ -329,10 +340,18 @@ class HardwareIO(VehicleIO):
 
     # -- frames in ------------------------------------------------------------------------
 
-    def _collect(self, t_ns: int) -> list[Any]:
+    def _collect(self, t_ns: int, stale: bool = False) -> list[Any]:
+        """Everything held and received, decoded and stamped ``t_ns``.
+
+        ``stale``: the queue sat unread (see :meth:`catch_up`): its frames are read at once and
+        the kernel dropped an unknown stretch among them, so no CAN estimate is judged against
+        the one before it (the plausibility references are dropped before each frame; the
+        absolute bounds still hold)."""
         out: list[Any] = self._held + self._tx_log
         self._held, self._tx_log = [], []
         for frame in self.can.drain():
+            if stale:
+                self.axes.forget_plausibility_references()
             if self.options.log_raw:
                 out.append(CanFrame(t_ns, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
                                     frame.is_extended_id, "rx"))
@@ -358,20 +377,21 @@ class HardwareIO(VehicleIO):
                 return SensorFrame(t_ns, tuple(messages))
             time.sleep(_POLL_S)
 
-    def _read_period(self) -> SensorFrame:
-        """Lock-step: everything up to the bike's next period marker; the clock moves to the marker's time."""
+    def _read_period(self, stale: bool = False) -> SensorFrame:
+        """Lock-step: everything up to the bike's next period marker; the clock moves to the marker's
+        time. ``stale``: as for :meth:`_collect`."""
         decoder = self.mavlink.decoder
         seen = decoder.lockstep_markers
         deadline = time.monotonic() + self.options.lockstep_timeout_s
         messages: list[Any] = []
         while decoder.lockstep_markers == seen and time.monotonic() < deadline:
-            messages.extend(self._collect(self.clock.now_ns()))
+            messages.extend(self._collect(self.clock.now_ns(), stale))
             if decoder.lockstep_markers == seen:
                 time.sleep(_POLL_S)
         if decoder.lockstep_markers != seen:
             # The marker went out after the period's CAN frames: take those that arrived meanwhile.
             self.clock.set(max(self.clock.now_ns(), decoder.lockstep_ns))
-            messages.extend(self._collect(self.clock.now_ns()))
+            messages.extend(self._collect(self.clock.now_ns(), stale))
         return SensorFrame(self.clock.now_ns(), tuple(messages))
 
     # -- frames out -----------------------------------------------------------------------

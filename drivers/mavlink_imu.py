@@ -559,6 +559,21 @@ class MavlinkImuLink:
         ``rate_attempts`` sends. Until then the streams may still change rate."""
         return bool(self._rate_requests)
 
+    def restart_clock(self) -> None:
+        """The caller's clock was replaced by one with another epoch (a HardwareIO that found a
+        lock-step bike follows its time from now on): forget every time noted on the old clock,
+        so that nothing waits for a time the new clock reaches only later. The companion
+        HEARTBEAT and the open stream-rate requests go out again at the next poll (attempts
+        kept; a flight controller takes a repeated SET_MESSAGE_INTERVAL as it took the first),
+        and acknowledgements and the flight controller's HEARTBEAT count from then on. The
+        flight controller's address, once learned, is kept."""
+        self._last_heartbeat_sent_ns = None
+        for request in self._rate_requests.values():
+            request[2] = None
+        self.decoder.acks.clear()
+        self.decoder.last_heartbeat_ns = None
+        self._heartbeat_lost = False
+
     def _service_rate_requests(self, t_ns: int) -> list[Message]:
         # One request is outstanding at a time: COMMAND_ACK names the command, not the
         # message id, so an ack received after the outstanding request was sent answers it.

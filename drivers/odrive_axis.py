@@ -403,6 +403,17 @@ class OdriveAxisDriver:
         detail = odrive.state_name(hb.axis_state) + ("" if not problems else ": " + ", ".join(problems))
         return SourceHealth(t_ns, self.source, not problems, hb.axis_state, hb.axis_error, detail)
 
+    def restart_clock(self, t_ns: int) -> None:
+        """The caller's clock was replaced by one with another epoch (a HardwareIO that found a
+        lock-step bike follows its time from now on): a node heard before counts as heard at
+        ``t_ns`` of the new clock, so its silence timeout runs from now and not from a time the
+        new clock reaches only later, and the plausibility reference (a time on the old clock) is
+        dropped."""
+        if self.last_heartbeat_t_ns is not None:
+            self.last_heartbeat_t_ns = t_ns
+        self._stale = False
+        self.plausibility.forget()
+
     def check(self, t_ns: int) -> list[SourceHealth]:
         """A not-ok SourceHealth when the heartbeat has been silent longer than the timeout
         (once per silence; a new heartbeat ends it)."""
@@ -561,6 +572,11 @@ class OdriveAxes:
         """Every axis' :meth:`Plausibility.forget` (call after draining a queue of stale frames)."""
         for axis in self.axes.values():
             axis.plausibility.forget()
+
+    def restart_clock(self, t_ns: int) -> None:
+        """Every axis' :meth:`OdriveAxisDriver.restart_clock` (the clock changed its epoch)."""
+        for axis in self.axes.values():
+            axis.restart_clock(t_ns)
 
     @property
     def implausible_frames(self) -> int:

@@ -65,9 +65,8 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
     # lock-step the clock must stand at the vehicle's present before the window opens on it
     # (HardwareIO.catch_up: the buffers lost the seconds after their oldest frames).
     stale = hw.catch_up()
-    # Those frames sat in the queue: judge the first fresh estimate on its own, and count only
+    # Those frames sat in the queue (catch_up judged none against the one before it): count only
     # the window's refusals as evidence of a corrupting node.
-    hw.axes.forget_plausibility_references()
     seen = [m for m in stale if not _is_refusal(m)]
     asked_ns = [hw.clock.now_ns()]
 

@@ -294,6 +294,25 @@ def test_rate_request_waits_for_a_heartbeat_and_is_retried_until_it_gives_up() -
     assert not link.rates_pending and link.rates_unacknowledged == {105, 30}
 
 
+def test_after_the_clock_changes_its_epoch_requests_and_heartbeats_go_on_on_the_new_clock() -> None:
+    """A HardwareIO that finds a lock-step bike swaps its wall clock (here 5 s since it was made) for
+    the bike's (0.002 s): restart_clock() forgets the old clock's times, or every ack would look
+    older than its request and the companion heartbeat would wait 5 s."""
+    fc = EmulatedFlightController(seed=3)
+    fc_end, robot_end = ByteLink.pair()
+    link = MavlinkImuLink(robot_end)
+    link.request_rates(highres_imu_hz=250, attitude_hz=50)
+    fc.sample(0, IMU, ATT)
+    fc.exchange(fc_end, 0)  # its HEARTBEAT names it
+    link.poll(5_000 * MS)  # on the old clock: the first request and the companion heartbeat go out
+    assert link.heartbeats_sent == 1 and link.rates_pending
+    link.restart_clock()
+    run(fc, link, fc_end, 2 * MS, 100 * MS)
+    assert link.rates_acknowledged() and not link.rates_pending
+    assert fc.imu_rate_hz == pytest.approx(250) and fc.attitude_rate_hz == pytest.approx(50)
+    assert link.heartbeats_sent == 2  # at once on the new clock, not 5 s later
+
+
 def test_heartbeat_loss_is_reported_once() -> None:
     fc_end, robot_end = ByteLink.pair()
     link = MavlinkImuLink(robot_end, heartbeat_timeout_s=0.5)

@@ -72,6 +72,7 @@ def _prearm_and_arm(config, io, estimator) -> None:
     from sttw_stack.run import prearm_checks
 
     assert io.lockstep  # the clock follows the bike's period markers
+    assert io.mavlink.rates_acknowledged()  # open() returned once the stream rates were answered
     time.sleep(BUILD_GAP_S)  # nobody reads while the MPC is loaded
     report = prearm_checks(config, io, estimator)
     assert report.passed, report.table()
@@ -81,6 +82,8 @@ def _prearm_and_arm(config, io, estimator) -> None:
     assert io.armed
     io.safe_stop()
     assert io.confirm_idle() == {"steer": "IDLE", "rear": "IDLE", "front": "IDLE"}
+    # no estimate refused: not across the switch to the bike's clock, nor across the frames the full queue lost
+    assert io.counters["can_implausible_frames"] == 0 and io.counters["can_bad_frames"] == 0
 
 
 @pytest.mark.slow
