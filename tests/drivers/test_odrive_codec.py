@@ -238,6 +238,22 @@ def test_health_reports_leaving_closed_loop_after_arming_and_silence() -> None:
     assert OdriveAxisDriver(FRONT).check(int(0.2e9)) == [] and not OdriveAxisDriver(FRONT).check(int(0.4e9))[0].ok
 
 
+def test_after_the_clock_changes_its_epoch_silence_and_jumps_count_on_the_new_clock() -> None:
+    """A heartbeat and an estimate stamped 5 s on a wall clock, then the clock becomes a bike's that
+    reads 0.1 s: restart_clock(0.1 s) counts the node as heard now, and the next estimate is judged
+    on its own (the wheel turned while the stack waited; against the old stamp it reads as a jump)."""
+    axes = OdriveAxes([REAR], heartbeat_timeout_s=0.3)
+    rear = axes.axes["rear"]
+    axes.receive(odrive.encode_heartbeat(2, 0, 1), 5_000_000_000)
+    axes.receive(odrive.encode_encoder_estimates(2, 0.0, -4.0), 5_000_000_000)
+    axes.restart_clock(100_000_000)
+    assert axes.check(350_000_000) == []  # heard 0.25 s ago on the new clock
+    [out] = axes.receive(odrive.encode_encoder_estimates(2, -8.0, -4.0), 110_000_000)
+    assert isinstance(out, AxisFeedback) and rear.implausible_frames == 0
+    [silent] = axes.check(450_000_000)
+    assert not silent.ok and "no heartbeat for 0.350 s" in silent.detail
+
+
 def test_commands_become_frames_and_report_what_the_wire_carries() -> None:
     axes = OdriveAxes([STEER, REAR, FRONT])
     result = axes.command(MotorCommand(7, 1.0, -30.0), 0.01)
