@@ -3,12 +3,15 @@ sockets: CAN on python-can's udp_multicast (kept on this host), MAVLink 2 on UDP
 
 from __future__ import annotations
 
+import select
+import threading
+import time
 from dataclasses import replace
 
 import pytest
 
 from sttw_stack.config import load_config
-from sttw_stack.run import run
+from sttw_stack.run import io_and_estimator_from_config, prearm_checks, run
 
 
 def _bike_args(group: str, can_port: int, mav_port: int, *extra: str) -> list[str]:
@@ -52,8 +55,6 @@ BUILD_GAP_S = 2.5
 
 def _stack_side(group: str, can_port: int, mav_port: int, announce=None):
     """The stack's I/O and estimator for the shipped virtual-bike configuration on these ports (not open)."""
-    from sttw_stack.run import io_and_estimator_from_config
-
     config = load_config("virtual-bike")
     options = dict(config.io.options, can_channel=group, can_port=can_port, mavlink=f"udpin:127.0.0.1:{mav_port}",
                    vehicle_timeout_s=20.0)
@@ -67,10 +68,6 @@ def _stack_side(group: str, can_port: int, mav_port: int, announce=None):
 def _prearm_and_arm(config, io, estimator) -> None:
     """The run's sequence after open (sttw_stack.run): the build's pause, the pre-arm checks, arming,
     then the safe stop; asserts each step."""
-    import time
-
-    from sttw_stack.run import prearm_checks
-
     assert io.lockstep  # the clock follows the bike's period markers
     assert io.mavlink.rates_acknowledged()  # open() returned once the stream rates were answered
     time.sleep(BUILD_GAP_S)  # nobody reads while the MPC is loaded
@@ -92,7 +89,10 @@ def test_the_lock_step_bike_started_first_passes_the_prearm_checks_and_arms(sttw
     bike = sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))
     config, io, estimator = _stack_side(group, can_port, mav_port)
     try:
-        io.open()  # the bike is still starting up: open waits for its frames
+        # the bike's first line comes once it paces itself and sends (bounded: a bike that hangs fails here)
+        assert select.select([bike.stderr], [], [], 30.0)[0], "sttw bike said nothing within 30 s"
+        assert bike.stderr.readline().startswith("bike: lock-step")
+        io.open()
         _prearm_and_arm(config, io, estimator)
     finally:
         io.close()
@@ -102,8 +102,6 @@ def test_the_lock_step_bike_started_first_passes_the_prearm_checks_and_arms(sttw
 
 @pytest.mark.slow
 def test_the_stack_started_first_waits_for_the_lock_step_bike_then_arms(sttw_processes, free_udp_port):
-    import threading
-
     group, can_port, mav_port = "239.74.163.99", free_udp_port(), free_udp_port()
     lines: list[str] = []
     config, io, estimator = _stack_side(group, can_port, mav_port, announce=lines.append)
