@@ -22,9 +22,10 @@ class LogHistogram:
     Values are counted in logarithmic bins of width ``resolution`` (relative) between ``low``
     and ``high``; values outside land in the end bins, and zero or negative values in the
     lowest. :meth:`quantile` answers within one bin: the bin's geometric centre, so at most
-    ``resolution / 2`` relative error for values inside the range; the exact minimum and
+    ``resolution / 2`` relative error for values inside the range, and exact when the bin's
+    values are all one (each bin keeps its smallest and largest); the exact minimum and
     maximum are kept besides. Memory: ``log(high / low) / log1p(resolution)`` counters
-    (2 090 of them for the defaults, 1 us to 100 s at 1 %: 16 kB).
+    (2 090 bins for the defaults, 1 us to 100 s at 1 %: 50 kB with their extremes).
     """
 
     def __init__(self, low: float = 1e-6, high: float = 100.0, resolution: float = 0.01) -> None:
@@ -37,6 +38,10 @@ class LogHistogram:
         # bin 0: at or below low; the last bin: at or above high; between them the logarithmic bins
         self._inner = int(math.ceil(math.log(high / low) / self._log_step))
         self._bins = np.zeros(self._inner + 2, dtype=np.int64)
+        # each bin's smallest and largest value: a bin of equal values (a lock-step period, always
+        # exactly 20 ms) answers exactly
+        self._bin_min = np.full(self._inner + 2, math.inf)
+        self._bin_max = np.full(self._inner + 2, -math.inf)
         self.count = 0
         self.min = math.inf
         self.max = -math.inf
@@ -52,8 +57,13 @@ class LogHistogram:
             self.min = value
         if value > self.max:
             self.max = value
-        index = 0 if value <= self.low else 1 + int((math.log(value) - self._log_low) / self._log_step)
-        self._bins[min(index, self._inner + 1)] += 1
+        index = 0 if value <= self.low else min(1 + int((math.log(value) - self._log_low) / self._log_step),
+                                                self._inner + 1)
+        self._bins[index] += 1
+        if value < self._bin_min[index]:
+            self._bin_min[index] = value
+        if value > self._bin_max[index]:
+            self._bin_max[index] = value
 
     def quantile(self, q: float) -> float:
         """The ``q``-th percentile (0-100) of the values counted; NaN before the first."""
@@ -70,7 +80,7 @@ class LogHistogram:
         if index > self._inner:
             return self.max
         centre = math.exp(self._log_low + (index - 0.5) * self._log_step)
-        return min(max(centre, self.min), self.max)
+        return min(max(centre, float(self._bin_min[index])), float(self._bin_max[index]))
 
     @property
     def mean(self) -> float:

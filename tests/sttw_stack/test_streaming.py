@@ -92,3 +92,12 @@ def test_collector_outside_the_loop_turns_automatic_collection_off_and_back_on()
             gc.callbacks.remove(watch)
     assert gc.isenabled() and gc.get_freeze_count() == 0
     assert len(seen) == 1 and seen[0][0] <= 1 and seen[0][1] >= 2000  # young generations only, on the loop's call
+
+
+def test_log_histogram_answers_exactly_when_a_bin_holds_one_value():
+    h = LogHistogram()
+    for _ in range(300):
+        h.add(0.020)  # a lock-step period: always exactly 20 ms
+    for late in (0.031, 0.045):
+        h.add(late)
+    assert h.quantile(50) == 0.020 and h.quantile(99.5) == 0.031
