@@ -14,7 +14,8 @@ arming are outside it). Run from the repository:
     MUJOCO_GL=egl python benchmarks/wallclock_pair.py --seeds 1-8 --duration 30
     MUJOCO_GL=egl python benchmarks/wallclock_pair.py --seeds 0 --duration 120 --after 20   # memory
 
-The stack's configuration defaults to the shipped virtual-bike with the EKF (``--estimator``).
+The stack's configuration defaults to the shipped virtual-bike with the EKF (``--estimator``);
+``--tree`` runs another checkout (the baseline) the same way, for a side-by-side figure.
 """
 
 from __future__ import annotations
@@ -63,10 +64,10 @@ def _sttw() -> list[str]:
     return [sys.executable, "-c", "import sys; from sttw_stack.cli import main; sys.exit(main(sys.argv[1:]))"]
 
 
-def _config(estimator: str, folder: Path) -> Path:
-    from sttw_stack.config import shipped_config_text
-
-    text = shipped_config_text("virtual-bike").replace('name = "sensors"', f'name = "{estimator}"', 1)
+def _config(tree: Path, estimator: str, folder: Path) -> Path:
+    """The tree's shipped virtual-bike configuration with ``estimator``, written into ``folder``."""
+    text = (tree / "sttw_stack" / "configs" / "virtual-bike.toml").read_text()
+    text = text.replace('name = "sensors"', f'name = "{estimator}"', 1)
     path = folder / f"virtual-bike-{estimator}.toml"
     path.write_text(text)
     return path
@@ -83,11 +84,11 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(REPO))
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(args.tree))
     bike_cmd = [*_sttw(), "bike", "--seed", str(seed), "--duration", str(args.duration + 30)]
     if args.lockstep:
         bike_cmd.append("--lockstep")
-    config = _config(args.estimator, folder)
+    config = _config(args.tree, args.estimator, folder)
     run_cmd = [*_sttw(), "run", str(config), "--arm", "--json", "--seed", str(seed), "--duration", str(args.duration)]
     bike = subprocess.Popen(bike_cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stack = None
@@ -142,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lockstep", action="store_true", help="the bike in lock-step (default: real time)")
     parser.add_argument("--estimator", default="ekf", help="[estimator] name of the stack (default ekf)")
     parser.add_argument("--json", action="store_true", help="one JSON object per seed")
+    parser.add_argument("--tree", type=Path, default=REPO,
+                        help="the source tree both processes run (default: this repository; another checkout, "
+                             "e.g. `git worktree add /tmp/base 9f1369c`, for a side-by-side figure)")
     args = parser.parse_args(argv)
     held = 0
     seeds = _seeds(args.seeds)
