@@ -90,11 +90,14 @@ def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
         bike_cmd.append("--lockstep")
     config = _config(args.tree, args.estimator, folder)
     run_cmd = [*_sttw(), "run", str(config), "--arm", "--json", "--seed", str(seed), "--duration", str(args.duration)]
-    bike = subprocess.Popen(bike_cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # cwd: `python -c` puts the working directory first on the path, before PYTHONPATH
+    bike = subprocess.Popen(bike_cmd, env=env, cwd=args.tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
     stack = None
     try:
         time.sleep(args.delay)
-        stack = subprocess.Popen(run_cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stack = subprocess.Popen(run_cmd, env=env, cwd=args.tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True)
         started = time.monotonic()
         samples: list[tuple[float, float, float]] = []  # (s since the stack started, RSS MB, CPU s)
         deadline = started + args.duration + 120

@@ -24,6 +24,7 @@ import time
 from dataclasses import fields, replace
 
 from sttw_stack.cli import CliError, add_params_argument, finite_float, params_from_args
+from sttw_stack.scheduling import check_priority, realtime_priority
 
 from sim_bridge.fault_flags import add_fault_argument, with_fault_flags
 
@@ -58,6 +59,11 @@ def run_bike(args: argparse.Namespace) -> int:
         raise CliError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
     if not args.mavlink.startswith(("udpout:127.", "udpout:localhost:")):
         raise CliError(f"--mavlink: expected udpout:127.0.0.1:PORT (the bike sends only to this host), got {args.mavlink!r}")
+    if args.realtime_priority is not None:
+        try:
+            check_priority(args.realtime_priority, "--realtime-priority")
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     config = load_config(args.config)
     if args.params is not None:
         config = config.replace(vehicle=params_from_args(args))
@@ -87,10 +93,13 @@ def run_bike(args: argparse.Namespace) -> int:
         held = {"drift": "in its drift", "upright": "upright at rest (launch stand)"}.get(bike.start_pose, "")
         where = ("on a stand (frame fixed, wheels free)" if args.stand else
                  f"held {held} until the steer and rear axes are armed and commanded")
-        print(f"bike: {mode}, CAN udp_multicast {channel}:{port} (loopback), MAVLink {args.mavlink}; {where}",
-              file=sys.stderr, flush=True)
         pace = _lockstep if args.lockstep else _real_time
-        printed = pace(bike, period_ns, args)
+        priority = config.run.realtime_priority if args.realtime_priority is None else args.realtime_priority
+        # the emulated hardware keeps its pace as hardware would: its own cores, here a real-time priority
+        with realtime_priority(priority) as scheduling:
+            print(f"bike: {mode}, CAN udp_multicast {channel}:{port} (loopback), MAVLink {args.mavlink}; {where}; "
+                  f"scheduler {scheduling}", file=sys.stderr, flush=True)
+            printed = pace(bike, period_ns, args)
     finally:
         transport.close()
         can_link.shutdown()
@@ -175,6 +184,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=None, help="override [run] seed (start perturbation, noise, faults)")
     parser.add_argument("--command-timeout", type=finite_float("--command-timeout"), default=0.5, metavar="S",
                         help="lock-step: advance anyway after S seconds without commands (default 0.5)")
+    parser.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                        help="run the bike under SCHED_FIFO at priority N (1-99; 0: the normal scheduler; default: "
+                             "the config's [run] realtime_priority), so that a busy computer cannot slow the "
+                             "emulated hardware; needs root or CAP_SYS_NICE")
     parser.add_argument("--bus-voltage", type=finite_float("--bus-voltage"), default=None, metavar="V",
                         help="the DC bus voltage every emulated ODrive reports (default 24; [io] bus_voltage_v): "
                              "below [safety] min_bus_voltage_v the stack refuses to arm")

@@ -49,6 +49,7 @@ from sttw_stack.errors import UserError
 from sttw_stack.failsafe import FailsafeConfig
 from sttw_stack.fileio import parse_toml, read_toml
 from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.scheduling import check_priority
 
 #: Tables a run configuration may have.
 TABLES = ("run", "vehicle", "actuators", "io", "estimator", "controller", "targets", "telemetry", "safety")
@@ -161,18 +162,28 @@ class RunTable:
         duration_s: I/O time to run for (s).
         seed: seed of everything random in the run (initial perturbation, friction tiles,
             sensor noise).
+        realtime_priority: run the control loop under SCHED_FIFO at this priority (1-99; 0: the
+            normal scheduler). For a loop on the wall clock (a robot, the virtual bike in its own
+            process): a busy computer's other processes then cannot make its periods late
+            (:mod:`sttw_stack.scheduling`). Needs root or CAP_SYS_NICE; without it the run goes on
+            under the normal scheduler and its summary's ``scheduling`` says so.
     """
 
     name: str = "run"
     description: str = ""
     duration_s: float = 15.0
     seed: int = 0
+    realtime_priority: int = 0
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
             raise ConfigError(f"duration_s: expected a positive number of seconds, got {self.duration_s!r}")
         if self.seed < 0:
             raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        try:
+            check_priority(self.realtime_priority)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 @dataclass(frozen=True)

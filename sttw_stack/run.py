@@ -33,6 +33,7 @@ from sttw_stack.io import VehicleIO, available_backends
 from sttw_stack.loop import ControlLoop, RunResult, StepResult
 from sttw_stack.params import VehicleParams
 from sttw_stack.registry import resolve
+from sttw_stack.scheduling import realtime_priority
 from sttw_stack.msgs import SourceHealth, topic_of
 from sttw_stack.summary import (RunStatistics, estimator_errors, friction_summary, predict_equilibria, run_identity,
                                 steady_floor_mu, steady_state_means, steady_state_source, summarise, target_error)
@@ -359,7 +360,8 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
     drives: dict[str, str] = {}
     try:
         wall = time.perf_counter()
-        with estop.running() if estop is not None else contextlib.nullcontext():
+        with (estop.running() if estop is not None else contextlib.nullcontext(),
+              realtime_priority(config.run.realtime_priority) as scheduling):
             # a run with drives collected its garbage before arming them (_build)
             result = parts.loop.run(config.run.duration_s, progress,
                                     collect_first=not (parts.io.requires_arming and not dry_run))
@@ -400,6 +402,8 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
         "loop": result.timing.as_dict(),
         # where each period's CPU time went, part by part (sttw_stack.loop.ComputeBudget)
         "compute": parts.loop.compute.as_dict(),
+        # the scheduler the loop ran under ([run] realtime_priority; sttw_stack.scheduling)
+        "scheduling": scheduling,
         # the failsafe ladder: highest step reached, when (s from the run's start) and why; every move
         "failsafe": result.failsafe,
         # how well the estimator did against the truth, and the friction estimate ({} without truth)

@@ -177,6 +177,8 @@ def print_summary(s: dict) -> None:
     m = s["mpc"]
     print(f"  MPC ({m['solver']}): solve p50 {m['solve_ms_p50']:.2f} ms, p99 {m['solve_ms_p99']:.2f} ms, "
           f"{m['failures']} failures, {m['fallback_steps']} fallback steps in {m['steps']} steps")
+    if s.get("scheduling", "normal") != "normal":
+        print(f"  scheduler: {s['scheduling']}")
     for line in compute_lines(s.get("compute") or {}):
         print(f"  {line}")
 

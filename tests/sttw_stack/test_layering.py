@@ -16,7 +16,7 @@ BACK_ENDS = ("drivers", "estimators", "sim_bridge")
 #: Floors of the core, bottom first; a module may import its own floor and those below.
 FLOORS = [
     {"errors", "msgs", "params", "actuators", "clock", "fileio", "registry", "compiled", "checks", "estop",
-     "streaming"},
+     "streaming", "scheduling"},
     {"model", "io", "telemetry"},
     {"equilibrium"},
     {"control"},
