@@ -32,6 +32,10 @@ Solvers (``MPCConfig.solver``), measured in docs/mpc.md:
   (CasADi sqpmethod, qrqp QP, exact Hessian convexified by eigenvalue
   clipping, Armijo line search on the l1 merit function as globalisation), with the
   problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`). The fastest.
+- ``"rti-riccati"``: the same RTI step (same problem, Hessian convexification and line search),
+  structure-exploiting: small stage functions mapped over the horizon, a Riccati recursion for
+  the QP (qrqp when a bound is active), compiled in seconds
+  (:mod:`sttw_stack.control.structured_rti`). About 7x faster per step than "rti".
 - ``"ipopt"``: interior point to convergence, compiled the same way; the reference.
 - ``"fatrop"``: structure-exploiting interior point; its structure detection needs the
   symbolic problem, so it uses CasADi's in-process jit (compiled in every process).
@@ -61,6 +65,7 @@ from sttw_stack.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
 from sttw_stack.model.discrete import lqr_gain, rk4_function, rk4_jacobians
 from sttw_stack.control.fallback import MODE_MPC, Fallback
 from sttw_stack.control.reference import Reference
+from sttw_stack.control.structured_rti import StructuredRTI, parameter_count
 from sttw_stack.errors import UserError
 from sttw_stack.model.drift import param_vector
 from sttw_stack.msgs import MotorCommand, SolverStats, StateEstimate
@@ -84,8 +89,10 @@ X_MAX_DEFAULT: tuple[float, ...] = (0.7, 1.2, 10.0, 6.0, 300.0)
 # must not plan speeds the drive clips (the pre-arm "limits" check holds a configuration to it).
 U_MIN_DEFAULT: tuple[float, ...] = (-6.0, -200.0)
 U_MAX_DEFAULT: tuple[float, ...] = (6.0, 200.0)
-SolverName = Literal["rti", "fatrop", "ipopt"]
-MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
+SolverName = Literal["rti", "rti-riccati", "fatrop", "ipopt"]
+MPC_SOLVERS: tuple[str, ...] = ("rti", "rti-riccati", "fatrop", "ipopt")
+#: The real-time-iteration solvers (one iteration per step unless ``max_iter`` says otherwise).
+RTI_SOLVERS = frozenset({"rti", "rti-riccati"})
 #: The RTI's iterations per step when :attr:`MPCConfig.max_iter` is None: one, the classic RTI.
 #: ``max_iter = 3`` lets a step that one iteration leaves unconverged (``tol_pr`` / ``tol_du``)
 #: iterate again: the friction step 0.30 -> 0.20 then holds with the new mu up to 0.12 s late
@@ -98,6 +105,7 @@ RTI_MAX_ITER = 1
 #: iterations" is a normal outcome, not a failure.
 _GOOD_STATUS = {
     "rti": {"solve_succeeded", "maximum_iterations_exceeded"},
+    "rti-riccati": {"solve_succeeded", "maximum_iterations_exceeded"},
     "ipopt": {"solve_succeeded", "solved_to_acceptable_level"},
     "fatrop": {"solve_succeeded", "acceptable"},
 }
@@ -127,7 +135,8 @@ class MPCConfig:
         terminal: Qf: "riccati" (DARE solution at the terminal target), "stage" (Q) or "none".
         x_min, x_max: state bounds (5,) on x_1..x_N: steer, roll, roll rate, yaw rate, omega_f.
         u_min, u_max: input bounds (2,): steer rate (rad/s), rear wheel speed (rad/s).
-        solver: "rti", "fatrop" or "ipopt".
+        solver: "rti", "rti-riccati" (the same RTI, structure-exploiting:
+            :mod:`sttw_stack.control.structured_rti`), "fatrop" or "ipopt".
         jit: compile the problem (gcc; cached on disk for rti/ipopt). False runs CasADi's
             virtual machine: same numbers, 10-40x slower.
         max_iter: solver iterations per step (None: :data:`RTI_MAX_ITER` for rti, 50 for the others).
@@ -196,7 +205,7 @@ class MPCConfig:
         """Iterations allowed per solve."""
         if self.max_iter is not None:
             return int(self.max_iter)
-        return RTI_MAX_ITER if self.solver == "rti" else 50
+        return RTI_MAX_ITER if self.solver in RTI_SOLVERS else 50
 
     @property
     def deadline(self) -> float:
@@ -439,6 +448,12 @@ def _built_solver(cfg: "MPCConfig", n_p: int) -> tuple:
     for the other solvers."""
     key = (tuple((f.name, getattr(cfg, f.name)) for f in fields(cfg) if f.name not in RUNTIME_FIELDS), n_p)
     hit = _BUILT_SOLVERS.get(key)
+    if hit is None and cfg.solver == "rti-riccati":
+        it = cfg.iterations
+        solver = StructuredRTI(cfg.horizon, cfg.dt_s, cfg.integrator_steps, max_iter=it, jit=cfg.jit, flags=tuple(cfg.cflags),
+                               **({"tol_pr": cfg.tol_pr, "tol_du": cfg.tol_du} if it > 1 else {}))
+        hit = _BUILT_SOLVERS[key] = (solver, solver.compiled, _Layout(cfg.horizon), parameter_count(cfg.horizon, n_p),
+                                     cfg.horizon * NX, None)
     if hit is None:
         nlp, layout, n_par = _build_nlp(cfg, n_p)
         ng = int(nlp["g"].numel())
