@@ -1,7 +1,7 @@
 """Drift MPC solve time per step, in closed loop on the nominal model.
 
 Run: ``/work/venv/bin/pytest benchmarks/bench_mpc.py --benchmark-enable`` (add
-``-k rti`` for one solver). Each benchmark round is one MPC step at the state the closed
+``-k rti`` for the two RTIs). Each benchmark round is one MPC step at the state the closed
 loop reached (the loop advances the nominal plant between rounds, so warm starts are
 realistic); pytest-benchmark reports the median, and the p99 of the whole closed loop is
 printed and stored in ``extra_info``. First run per solver compiles (rti/ipopt are then
@@ -20,7 +20,7 @@ from sttw_stack.control.bench import DEFAULT_PERTURBATION, closed_loop_timing
 from sttw_stack.model.drift import param_vector
 from sttw_stack.params import VehicleParams
 
-SOLVERS = ["rti", "fatrop", "ipopt"]
+SOLVERS = ["rti", "rti-riccati", "fatrop", "ipopt"]
 
 
 @pytest.fixture(scope="module", params=SOLVERS)

@@ -47,7 +47,7 @@ class TimingReport:
     def line(self) -> str:
         """One human-readable summary line."""
         return (
-            f"{self.solver:6s} jit={int(self.jit)}  p50 {self.solve_p50_s * 1e3:6.2f} ms  p99 {self.solve_p99_s * 1e3:6.2f} ms  "
+            f"{self.solver:11s} jit={int(self.jit)}  p50 {self.solve_p50_s * 1e3:6.2f} ms  p99 {self.solve_p99_s * 1e3:6.2f} ms  "
             f"max {self.solve_max_s * 1e3:6.2f} ms  iter {self.iterations_mean:4.1f} (max {self.iterations_max})  "
             f"fallback {self.fallback_steps}/{self.steps}  late {self.late_steps}  build {self.build_s:.1f} s  "
             f"final |roll err| {self.final_error[1]:.1e} rad"
@@ -112,12 +112,14 @@ def closed_loop_timing(
     )
 
 
-def compare_solvers(solvers=("rti", "fatrop", "ipopt"), seconds: float = 4.0, **kwargs) -> list[TimingReport]:
+def compare_solvers(solvers=("rti", "rti-riccati", "fatrop", "ipopt"), seconds: float = 4.0, **kwargs) -> list[TimingReport]:
     """:func:`closed_loop_timing` for each solver with the default configuration otherwise."""
     base = kwargs.pop("config", None) or MPCConfig()
     return [closed_loop_timing(replace(base, solver=s), seconds=seconds, **kwargs) for s in solvers]
 
 
-if __name__ == "__main__":  # python -m sttw_stack.control.bench
-    for report in compare_solvers():
+if __name__ == "__main__":  # python -m sttw_stack.control.bench [SOLVER ...]
+    import sys
+
+    for report in compare_solvers(*(tuple(sys.argv[1:]),) if len(sys.argv) > 1 else ()):
         print(report.line())

@@ -11,8 +11,9 @@ sqpmethod on one generated NLP:
   Lagrangian (cost + S term - lambda_k' F) and the stage cost's gradient, evaluated for all N
   stages in one call (``Function.map``: a C loop over one copy of the stage code);
 * each stage's 7 x 7 Hessian block (and the terminal 2 Qf block) is convexified by eigenvalue
-  clipping (``casadi.convexify``, sqpmethod's blockwise ``eigen-clip``; a block already above
-  the margin, found by an LDL' test, is left as it is, which is what clipping does to it);
+  clipping (sqpmethod's blockwise ``eigen-clip``, by a fixed-sweep Jacobi eigen-decomposition
+  that cannot fail; a block already above the margin, found by an LDL' test, is left as it is,
+  which is what clipping does to it);
 * the QP in the step d (min 1/2 d'Hd + grad'd s.t. A_k dx_k + B_k du_k - dx_{k+1} = gap_k,
   dx_0 = 0, bounds) is solved by a Riccati recursion (backward for the cost-to-go, forward for
   the step and the multipliers: O(N), ~10 us); when its step violates a bound, the same QP is
@@ -62,6 +63,9 @@ DEFAULT_HESSIAN = "node"
 LS_MAX_ITER, LS_C1, LS_BETA = 4, 1e-4, 0.8
 #: Eigenvalue clipping margin, the rti solver's ``convexify_margin``.
 CONVEXIFY_MARGIN = 1e-6
+#: Cyclic Jacobi sweeps of the eigenvalue clipping: 6 reach machine precision on 7 x 7 blocks
+#: (measured on 200 random symmetric ones: max error 6e-15 relative to numpy's eigh; 5 sweeps 7e-10).
+JACOBI_SWEEPS = 6
 #: The QP solver of the steps whose Riccati solution violates a bound (docs/mpc.md: measured), and
 #: the options per plugin: HPIPM with its stage structure and residual tolerances well below the
 #: NLP's (its step then within 1e-8 of qrqp's exact active-set solution).
@@ -154,7 +158,7 @@ def problem_functions(N: int, dt_s: float, substeps: int, hessian: str) -> tuple
     * ``srti_lin(w, lam_g, P) -> (gap (5N), J (5 x 7N), H (7 x (7N + 5)), grad (nw), grad_lag (nw),
       cost)``: the linearisation; H holds the stage blocks and then the terminal block
       (unconvexified), grad_lag is the Lagrangian's gradient without the bounds' multipliers;
-    * ``srti_clip(H) -> H``: each block eigenvalue-clipped (``casadi.convexify``);
+    * ``srti_clip(H) -> H``: each block eigenvalue-clipped (:func:`_clipped`);
     * ``srti_fg(w, P) -> (cost, gap)``: the merit function's parts for the line search.
 
     ``gap`` is the NLP's constraint x_{k+1} - F(x_k, u_k), stage-major.
@@ -191,17 +195,42 @@ def problem_functions(N: int, dt_s: float, substeps: int, hessian: str) -> tuple
     Fk2, cost2 = stage_terms(stage_fg.map(N), ca.MX.zeros(NX, N))  # (F and the cost do not use lam)
     fg = ca.Function("srti_fg", [w, P], [ca.sum2(cost2) + ca.bilin(par["Qf"], dxN, dxN), ca.vec(X_next - Fk2)],
                      ["w", "P"], ["cost", "gap"])
-    opts = {"strategy": "eigen-clip", "margin": CONVEXIFY_MARGIN}
-    h7, h5 = ca.MX.sym("h", NZ, NZ), ca.MX.sym("hN", NX, NX)
-    # a block whose eigenvalues are all above the margin is left as it is by the clipping: found by
-    # an LDL' of H - margin I (all pivots positive), the eigenvalue iteration runs only for the rest
-    clip7 = ca.Function("srti_clip7", [h7], [ca.if_else(_positive_definite(h7 - CONVEXIFY_MARGIN * ca.MX.eye(NZ)), h7,
-                                                       ca.convexify(h7, opts), True)]).map(N)
+    h7 = ca.MX.sym("h", NZ, NZ)
+    clip7 = ca.Function("srti_clip7", [h7], [_clipped(h7)]).map(N)
     Hin = ca.MX.sym("H", NZ, N * NZ + NX)
     clip = ca.Function("srti_clip", [Hin], [ca.horzcat(clip7(Hin[:, : N * NZ]), ca.vertcat(
-        ca.Function("srti_clip5", [h5], [ca.convexify(h5, opts)])(Hin[:NX, N * NZ :]), ca.MX.zeros(NU, NX)))],
-        ["H"], ["H_convex"])
+        _clipped(Hin[:NX, N * NZ :]), ca.MX.zeros(NU, NX)))], ["H"], ["H_convex"])
     return lin, clip, fg
+
+
+def _eigen_clip(n: int) -> ca.Function:
+    """H -> V max(Lambda, margin) V' for a symmetric n x n H (SX): sqpmethod's eigen-clip.
+
+    The eigen-decomposition is cyclic Jacobi with a fixed number of sweeps (:data:`JACOBI_SWEEPS`),
+    so it cannot fail: CasADi 3.8.2's own ``convexify`` fails on ordinary blocks of this problem
+    (its eigenvalue iteration stops) and its generated C then returns zeros without an error,
+    which the QP took for the Hessian (docs/mpc.md).
+    """
+    H = ca.SX.sym("H", n, n)
+    A, V = ca.SX(H), ca.SX.eye(n)
+    for _ in range(JACOBI_SWEEPS):
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                # the rotation by the smaller angle that zeroes A[p, q] (t = tan of it, |t| <= 1)
+                apq, d = A[p, q], A[q, q] - A[p, p]
+                t = 2 * apq * ca.if_else(d >= 0, 1, -1) / (ca.fabs(d) + ca.sqrt(d * d + 4 * apq * apq) + 1e-300)
+                c = 1 / ca.sqrt(1 + t * t)
+                G = ca.SX.eye(n)
+                G[p, p], G[q, q], G[p, q], G[q, p] = c, c, t * c, -t * c
+                A, V = G.T @ A @ G, V @ G
+    return ca.Function(f"srti_eigen_clip{n}", [H], [V @ ca.diag(ca.fmax(ca.diag(A), CONVEXIFY_MARGIN)) @ V.T])
+
+
+def _clipped(H: ca.MX) -> ca.MX:
+    """H eigenvalue-clipped (:func:`_eigen_clip`), skipped (short-circuit) when every eigenvalue is
+    already above the margin (H - margin I positive definite): clipping leaves such a block as it is."""
+    n = H.size1()
+    return ca.if_else(_positive_definite(H - CONVEXIFY_MARGIN * ca.MX.eye(n)), H, _eigen_clip(n)(H), True)
 
 
 def _positive_definite(H: ca.MX) -> ca.MX:
@@ -356,12 +385,11 @@ class StructuredRTI:
     below ``tol_pr`` and the Lagrangian's gradient below ``tol_du`` (with one: 1e-6 both, the
     sqpmethod defaults the rti solver leaves, so a step is always taken).
 
-    One iteration is one evaluation of a single MX function (linearise, convexify, the HPIPM
-    QP, the full step's merit) on preallocated buffers; a backtracking line search adds one
-    compiled RK4 sweep per trial. Should that evaluation fail (a non-finite model value, the
-    eigenvalue iteration or the QP failing), the iteration is redone piece by piece to find
-    out which: a failed eigenvalue clipping is then replaced by :func:`regularized` (as the
-    rti solver's retry), anything else fails the step.
+    One iteration is one evaluation of a single MX function (linearise, clip, the Riccati step,
+    the full step's merit) on preallocated buffers; a step that violates a bound adds one
+    bounded QP (:data:`QP_SOLVER`) and a backtracking line search one compiled RK4 sweep per
+    trial. The clipping cannot fail (:func:`_eigen_clip`), so there is no retry; a failed
+    evaluation (a non-finite model value, a failed QP) fails the step ("Iteration_Failed").
     """
 
     def __init__(self, N: int, dt_s: float, substeps: int, *, hessian: str = DEFAULT_HESSIAN, max_iter: int = 1,
@@ -376,7 +404,7 @@ class StructuredRTI:
         self.compiled = bool(jit) and compiler() is not None
         self._Hsp, self._Asp, self._hidx, self._aidx = _qp_structure(N)
         self._qp = ca.conic("srti_qp", QP_SOLVER, {"h": self._Hsp, "a": self._Asp}, dict(QP_OPTIONS[QP_SOLVER](N), error_on_fail=True))
-        self._lin, self._clip, self._fg, self._lqr = (_Buffered(f) for f in (lin, clip, fg, lqr))
+        self._fg = _Buffered(fg)
         self._iteration = _Buffered(self._fused_iteration(lin, clip, lqr, fg))
         self._qp_step = _Buffered(self._qp_function(fg))
         self._stats: dict = {"return_status": "no_status", "iter_count": 0, "success": False, "step": 0.0, "qp": False}
@@ -410,18 +438,6 @@ class StructuredRTI:
         return ca.Function("srti_qp_step", [Hc, J, grad, gap, lbd, ubd, w, P],
                            [sol["x"], -sol["lam_a"], sol["lam_x"], f1, gap1, sol["cost"]])
 
-    def _piecewise(self, w, lam_g, par) -> list[np.ndarray]:
-        """The fused iteration's outputs, evaluated piece by piece (its failure path): a failed
-        eigenvalue clipping is replaced by :func:`regularized`; other failures raise."""
-        gap, J, H, grad, grad_lag, cost = (o.copy() for o in self._lin(w, lam_g, par))
-        try:
-            Hc = self._clip(H)[0].copy()
-        except RuntimeError:
-            Hc = regularized(H.reshape(NZ, -1, order="F"), self.N).ravel(order="F")
-        d, qp_lam_g, qp_lam_x = (o.copy() for o in self._lqr(Hc, J, grad, gap))
-        f1, gap1 = (o.copy() for o in self._fg(w + d, par))
-        return [gap, J, Hc, grad, grad_lag, cost, d, qp_lam_g, qp_lam_x, f1, gap1]
-
     def stats(self) -> dict:
         """The last call's statistics (the nlpsol keys DriftMPC reads, and ``step``, ``qp``)."""
         return dict(self._stats)
@@ -435,10 +451,7 @@ class StructuredRTI:
         iterations, t, status, success, bounded = 0, 0.0, "Maximum_Iterations_Exceeded", False, False
         while True:
             try:
-                try:
-                    out = self._iteration(w, lam_g, par)
-                except RuntimeError:
-                    out = self._piecewise(w, lam_g, par)
+                out = self._iteration(w, lam_g, par)
                 gap, J, Hc, grad, grad_lag, cost, d, qp_lam_g, qp_lam_x, f1, gap1 = out
                 cost = float(cost[0])
                 # sqpmethod's convergence test at the current iterate, before its step
@@ -499,15 +512,3 @@ class StructuredRTI:
     def _failed(self, w, lam_x, lam_g, status: str, iterations: int = 0) -> dict:
         self._stats = {"return_status": status, "iter_count": iterations, "success": False, "step": 0.0}
         return {"x": np.full(w.size, np.nan), "f": math.nan, "lam_x": lam_x, "lam_g": lam_g}
-
-
-def regularized(H: np.ndarray, N: int) -> np.ndarray:
-    """The Hessian blocks (7 x (7N + 5)) plus the multiple of the identity that lifts the whole
-    Hessian's Gershgorin lower bound to the margin (casadi's "regularize" convexification)."""
-    H = np.array(H, dtype=float)
-    blocks = [H[:, k * NZ : (k + 1) * NZ] for k in range(N)] + [H[:NX, N * NZ :]]
-    lb = min(float(np.min(np.diag(b) - (np.sum(np.abs(b), axis=1) - np.abs(np.diag(b))))) for b in blocks)
-    reg = max(0.0, CONVEXIFY_MARGIN - lb)
-    for b in blocks:
-        b[np.diag_indices_from(b)] += reg
-    return H
