@@ -403,15 +403,15 @@ class StructuredRTI:
             lin, clip, fg, lqr = (compiled_function(f, tuple(flags)) for f in (lin, clip, fg, lqr))
         self.compiled = bool(jit) and compiler() is not None
         self._Hsp, self._Asp, self._hidx, self._aidx = _qp_structure(N)
-        self._qp = ca.conic("srti_qp", QP_SOLVER, {"h": self._Hsp, "a": self._Asp}, dict(QP_OPTIONS[QP_SOLVER](N), error_on_fail=True))
+        self._qp = ca.conic("srti_qp", QP_SOLVER, {"h": self._Hsp, "a": self._Asp}, dict(QP_OPTIONS[QP_SOLVER](N), error_on_fail=False))
         self._fg = _Buffered(fg)
         self._iteration = _Buffered(self._fused_iteration(lin, clip, lqr, fg))
-        self._qp_step = _Buffered(self._qp_function(fg))
         self._stats: dict = {"return_status": "no_status", "iter_count": 0, "success": False, "step": 0.0, "qp": False}
 
     def _qp_matrices(self, Hc, J):
-        """The nonzeros of H and A of the QP from the convexified blocks and the stage Jacobians."""
-        return ca.vec(Hc)[self._hidx.tolist()], ca.vertcat(ca.vec(J), -1)[self._aidx.tolist()]
+        """The nonzeros of H and A of the QP from the convexified blocks and the stage Jacobians
+        (the fused function's outputs, flat column-major)."""
+        return np.asarray(Hc).ravel(order="F")[self._hidx], np.append(np.asarray(J).ravel(order="F"), -1.0)[self._aidx]
 
     def _fused_iteration(self, lin: ca.Function, clip: ca.Function, lqr: ca.Function, fg: ca.Function) -> ca.Function:
         """(w, lam_g, P) -> :data:`_ITERATION_OUTPUTS`: the linearisation, its convexification, the
@@ -424,19 +424,23 @@ class StructuredRTI:
         f1, gap1 = fg(w + d, P)
         return ca.Function("srti_iteration", [w, lam, P], [gap, J, Hc, grad, grad_lag, cost, d, qp_lam_g, qp_lam_x, f1, gap1])
 
-    def _qp_function(self, fg: ca.Function) -> ca.Function:
-        """(Hc, J, grad, gap, lbd, ubd, w, P) -> (d, lam_g, lam_x, f, gap at w + d): the step's QP
-        with its bounds, by :data:`QP_SOLVER` (HPIPM's interface writes every output: all are used)."""
-        N, nw = self.N, self.N * NZ + NX
-        Hc, J = ca.MX.sym("Hc", NZ, N * NZ + NX), ca.MX.sym("J", NX, N * NZ)
-        grad, gap, lbd, ubd, w = (ca.MX.sym(n, m) for n, m in (("grad", nw), ("gap", N * NX), ("lbd", nw), ("ubd", nw), ("w", nw)))
-        P = ca.MX.sym("P", fg.nnz_in(1))
+    def _bounded_step(self, Hc, J, grad, gap, lbd, ubd, w, par):
+        """(d, lam_g, lam_x, f, gap at w + d) from the step's QP with its bounds (:data:`QP_SOLVER`).
+
+        An ordinary (converting) call, ~0.3 ms more than a buffered one, on the rare steps with an
+        active bound: it gives the solver's status, where a failure inside a buffered function
+        has none and CasADi prints the whole QP to stderr. Raises RuntimeError when the QP fails
+        (an infeasible QP: rti's sqpmethod would try its elastic mode; here the step fails and
+        DriftMPC's fallback takes over)."""
         nzH, nzA = self._qp_matrices(Hc, J)
-        sol = self._qp(h=ca.MX(self._Hsp, nzH), g=grad, a=ca.MX(self._Asp, nzA), lba=gap, uba=gap, lbx=lbd, ubx=ubd)
-        f1, gap1 = fg(w + sol["x"], P)
+        sol = self._qp(h=ca.DM(self._Hsp, nzH), g=grad, a=ca.DM(self._Asp, nzA), lba=gap, uba=gap, lbx=lbd, ubx=ubd)
+        stats = self._qp.stats()
+        if not stats.get("success", False):
+            raise RuntimeError(f"bounded QP: {stats.get('return_status')}")
+        d = np.asarray(sol["x"], dtype=float).ravel()
+        f1, gap1 = (o.copy() for o in self._fg(w + d, par))
         # the QP's rows are minus the NLP's constraint Jacobian
-        return ca.Function("srti_qp_step", [Hc, J, grad, gap, lbd, ubd, w, P],
-                           [sol["x"], -sol["lam_a"], sol["lam_x"], f1, gap1, sol["cost"]])
+        return d, -np.asarray(sol["lam_a"], dtype=float).ravel(), np.asarray(sol["lam_x"], dtype=float).ravel(), f1, gap1
 
     def stats(self) -> dict:
         """The last call's statistics (the nlpsol keys DriftMPC reads, and ``step``, ``qp``)."""
@@ -465,7 +469,7 @@ class StructuredRTI:
                 lbd, ubd = lbx - w, ubx - w
                 if np.any(d < lbd) or np.any(d > ubd):
                     # a bound is active: the Riccati step is not the QP's solution; solve the QP
-                    d, qp_lam_g, qp_lam_x, f1, gap1, _ = self._qp_step(Hc, J, grad, gap, lbd, ubd, w, par)
+                    d, qp_lam_g, qp_lam_x, f1, gap1 = self._bounded_step(Hc, J, grad, gap, lbd, ubd, w, par)
                     bounded = True
             except RuntimeError as exc:
                 log.debug("rti-riccati iteration failed: %s", str(exc).splitlines()[0] if str(exc) else exc)
