@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -64,10 +65,12 @@ def _sttw() -> list[str]:
     return [sys.executable, "-c", "import sys; from sttw_stack.cli import main; sys.exit(main(sys.argv[1:]))"]
 
 
-def _config(tree: Path, estimator: str, folder: Path) -> Path:
-    """The tree's shipped virtual-bike configuration with ``estimator``, written into ``folder``."""
+def _config(tree: Path, estimator: str, folder: Path, solver: str | None = None) -> Path:
+    """The tree's shipped virtual-bike configuration with ``estimator`` (and ``solver``), written into ``folder``."""
     text = (tree / "sttw_stack" / "configs" / "virtual-bike.toml").read_text()
     text = text.replace('name = "sensors"', f'name = "{estimator}"', 1)
+    if solver is not None:
+        text = re.sub(r'(?m)^solver = "[a-z-]+"', f'solver = "{solver}"', text)
     path = folder / f"virtual-bike-{estimator}.toml"
     path.write_text(text)
     return path
@@ -88,7 +91,7 @@ def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
     bike_cmd = [*_sttw(), "bike", "--seed", str(seed), "--duration", str(args.duration + 30)]
     if args.lockstep:
         bike_cmd.append("--lockstep")
-    config = _config(args.tree, args.estimator, folder)
+    config = _config(args.tree, args.estimator, folder, args.solver)
     run_cmd = [*_sttw(), "run", str(config), "--arm", "--json", "--seed", str(seed), "--duration", str(args.duration)]
     # cwd: `python -c` puts the working directory first on the path, before PYTHONPATH
     bike = subprocess.Popen(bike_cmd, env=env, cwd=args.tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -145,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--delay", type=float, default=2.0, help="seconds between the bike's start and the stack's")
     parser.add_argument("--lockstep", action="store_true", help="the bike in lock-step (default: real time)")
     parser.add_argument("--estimator", default="ekf", help="[estimator] name of the stack (default ekf)")
+    parser.add_argument("--solver", default=None, help="[controller] solver of the stack (default: the file's)")
     parser.add_argument("--json", action="store_true", help="one JSON object per seed")
     parser.add_argument("--tree", type=Path, default=REPO,
                         help="the source tree both processes run (default: this repository; another checkout, "

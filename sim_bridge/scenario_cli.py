@@ -43,8 +43,9 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
                        help="tiles: lowest tile mu (variable-friction: 0.25)")
     group.add_argument("--friction-max", type=finite_float("--friction-max"), default=None,
                        help="tiles: highest tile mu (variable-friction: 0.35)")
-    group.add_argument("--solver", choices=["rti", "fatrop", "ipopt"], default=None,
-                       help="MPC solver (default rti: real-time-iteration SQP, compiled)")
+    group.add_argument("--solver", choices=["rti", "rti-riccati", "fatrop", "ipopt"], default=None,
+                       help="MPC solver (default rti: real-time-iteration SQP, compiled; rti-riccati: the same "
+                            "RTI step on the stage structure with a Riccati QP, ~10x faster, builds in seconds)")
     group.add_argument("--controller-model", choices=["extended", "paper"], default=None,
                        help="the MPC's model: extended (default; adds the front wheel's gyroscopic moment and "
                             "the trail's motion of the front contact, which the bike has) or paper")

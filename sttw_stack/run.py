@@ -25,7 +25,7 @@ from typing import Any, Callable
 from sttw_stack.checks import CheckReport
 from sttw_stack.config import ConfigError, RunConfig
 from sttw_stack.control.loop_controller import MPCController
-from sttw_stack.control.mpc import DriftMPC
+from sttw_stack.control.mpc import BUILD_TIME_NOTE, DriftMPC
 from sttw_stack.control.reference import ReferenceGenerator, Schedule
 from sttw_stack.errors import UserError
 from sttw_stack.estop import EstopSwitch
@@ -271,7 +271,8 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         raise
     try:
         model_params = config.model_params
-        announce("building the MPC (the first build compiles it, about two minutes; later runs load it)")
+        announce(f"building the MPC ({mpc_config.solver}: a first build of a formulation compiles it, "
+                 f"{BUILD_TIME_NOTE.get(mpc_config.solver, 'a while')}; later runs load it)")
         references = ReferenceGenerator(schedule, mpc_config.horizon, mpc_config.dt_s, model_params)
         integral = config.controller.target_integral_time_s or None
         controller = MPCController(DriftMPC(model_params, mpc_config), references, start_ns=io.clock.now_ns(),

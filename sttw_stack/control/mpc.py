@@ -111,6 +111,11 @@ _GOOD_STATUS = {
 }
 
 
+#: What a first build of each solver's formulation costs on a 2-core machine (for the progress line).
+BUILD_TIME_NOTE = {"rti": "several minutes of gcc", "rti-riccati": "10-20 s", "ipopt": "several minutes of gcc",
+                   "fatrop": "a few seconds, in every process"}
+
+
 class MPCConfigError(UserError):
     """An MPC configuration that cannot work; the message names the field."""
 
