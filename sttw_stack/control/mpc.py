@@ -58,7 +58,7 @@ import numpy as np
 
 from sttw_stack.actuators import steer_inertia_scale
 from sttw_stack.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
-from sttw_stack.model.discrete import lqr_gain, rk4_function, rk4_jacobians
+from sttw_stack.model.discrete import WarmDare, rk4_function
 from sttw_stack.control.fallback import MODE_MPC, Fallback
 from sttw_stack.control.reference import Reference
 from sttw_stack.errors import UserError
@@ -472,12 +472,12 @@ class DriftMPC:
         self._p_nominal = param_vector(self.params)
         self.solver, self.compiled, self.layout, self.n_par, self.ng, self._retry = _built_solver(
             cfg, self._p_nominal.size)
-        self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)
         self._Q = np.diag(cfg.q_diag)
         self._R = np.diag(cfg.r_diag)
         self._weights = np.concatenate([cfg.q_diag, cfg.r_diag])
         self._s_diag = np.asarray(cfg.s_diag, dtype=float)
         self._riccati: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._dare = WarmDare(cfg.dt_s, cfg.integrator_steps, self._Q, self._R)
         lay = self.layout
         self._lbx = np.empty(lay.nw)
         self._ubx = np.empty(lay.nw)
@@ -512,12 +512,17 @@ class DriftMPC:
         self._pinned = True  # the next step uses this guess even if the reference is new
 
     def riccati(self, x_ss: np.ndarray, u_ss: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
-        """(K, P): discrete LQR gain and Riccati solution of Q, R at equilibrium (x_ss, u_ss), cached."""
-        key = (tuple(np.round(np.asarray(x_ss, dtype=float), 9)), tuple(np.round(np.asarray(u_ss, dtype=float), 9)), round(float(mu), 12))
+        """(K, P): discrete LQR gain and Riccati solution of Q, R at equilibrium (x_ss, u_ss), cached.
+
+        A point not in the cache (every period when the friction estimate is handed over: the
+        target's equilibrium moves with mu) is solved by :class:`~sttw_stack.model.discrete.WarmDare`:
+        Newton-Kleinman from the previous solution, the full DARE when that does not converge
+        (docs/mpc.md, "Per-period work")."""
+        x_ss, u_ss = np.asarray(x_ss, dtype=float), np.asarray(u_ss, dtype=float)
+        key = (tuple(np.round(x_ss, 9)), tuple(np.round(u_ss, 9)), round(float(mu), 12))
         hit = self._riccati.get(key)
         if hit is None:
-            A, B = self._jac(x_ss, u_ss, param_vector(self.params, mu))
-            hit = lqr_gain(np.asarray(A), np.asarray(B), self._Q, self._R)
+            hit = self._dare(x_ss, u_ss, param_vector(self.params, mu))
             if len(self._riccati) > 256:
                 self._riccati.clear()
             self._riccati[key] = hit

@@ -20,12 +20,19 @@ from typing import Literal, Sequence
 import numpy as np
 
 from sttw_stack.equilibrium import Equilibrium, adesa, ndesa
+from sttw_stack.equilibrium.numerical import NdesaContinuation
 from sttw_stack.errors import UserError
+from sttw_stack.model.drift import param_vector
 from sttw_stack.msgs import ControlReference
 from sttw_stack.params import VehicleParams
 
 Interpolation = Literal["linear", "smoothstep"]
 StageMethod = Literal["adesa", "ndesa", "adesa+ndesa"]
+#: How far (steer rad, yaw rate rad/s, mu) a held target may be from the last one solved for its
+#: equilibrium to be continued from that one's (:class:`~sttw_stack.equilibrium.numerical.NdesaContinuation`)
+#: instead of solved by NDESA from ADESA: the friction estimate moves ~2e-4 per period, the
+#: target integrator's shifts 1e-3 a step.
+CONTINUATION_RADIUS = (0.01, 0.05, 0.01)
 
 
 class ScheduleError(UserError):
@@ -64,14 +71,20 @@ class Reference:
     @classmethod
     def steady(cls, equilibrium: Equilibrium, horizon: int, mu: float, t_s: float = 0.0, revision: int = 0) -> "Reference":
         """A constant reference holding one (scalar) equilibrium over a horizon of N stages."""
-        x = np.asarray(equilibrium.state, dtype=float).reshape(5)
-        u = np.asarray(equilibrium.input, dtype=float).reshape(2)
+        return cls.constant(equilibrium.state, equilibrium.input, horizon, mu, t_s, revision)
+
+    @classmethod
+    def constant(cls, x_ss: np.ndarray, u_ss: np.ndarray, horizon: int, mu: float, t_s: float = 0.0,
+                 revision: int = 0) -> "Reference":
+        """A constant reference holding the state ``x_ss`` (5,) with the input ``u_ss`` (2,)."""
+        x = np.asarray(x_ss, dtype=float).reshape(5)
+        u = np.asarray(u_ss, dtype=float).reshape(2)
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(u)):
             raise ScheduleError("equilibrium: not a finite drift equilibrium (no solution for this target)")
         return cls(
             t_s=t_s,
-            x_ref=np.tile(x, (horizon, 1)),
-            u_ref=np.tile(u, (horizon, 1)),
+            x_ref=np.broadcast_to(x, (horizon, 5)).copy(),
+            u_ref=np.broadcast_to(u, (horizon, 2)).copy(),
             x_target=x.copy(),
             u_target=u.copy(),
             mu=float(mu),
@@ -213,6 +226,11 @@ class ReferenceGenerator:
         self.stage_method = stage_method
         self.revision = 0
         self._steady_cache: dict[tuple[float, float, float], Reference] = {}
+        self._continuation: NdesaContinuation | None = None  # built on the first continuation
+        self._last_steady: tuple[float, float, float, np.ndarray] | None = None  # (steer, yaw, mu, z)
+        #: held targets solved by NDESA / continued from the last one (cache misses)
+        self.solves = 0
+        self.continued = 0
 
     def set_schedule(self, schedule: Schedule) -> None:
         """Switch to a new schedule; the next references carry a new revision (MPC re-warm-starts)."""
@@ -244,8 +262,7 @@ class ReferenceGenerator:
             key = (float(steer[0]), float(yaw[0]), mu_value)
             ref = self._steady_cache.get(key)
             if ref is None:
-                eq = self._solve(ndesa, steer[0:1], yaw[0:1], mu_value).at(0)
-                ref = Reference.steady(eq, N, mu_value, revision=self.revision)
+                ref = self._held(float(steer[0]), float(yaw[0]), mu_value)
                 if len(self._steady_cache) > 64:
                     self._steady_cache.clear()
                 self._steady_cache[key] = ref
@@ -275,6 +292,25 @@ class ReferenceGenerator:
             mu=mu_value,
             revision=self.revision,
         )
+
+    def _held(self, steer: float, yaw: float, mu: float) -> Reference:
+        """The constant reference of a held target: continued from the last held target's root when
+        it is within :data:`CONTINUATION_RADIUS` (and the continuation converges), else NDESA."""
+        z = None
+        last = self._last_steady
+        if last is not None and all(abs(a - b) <= r for a, b, r in zip((steer, yaw, mu), last[:3], CONTINUATION_RADIUS)):
+            if self._continuation is None:
+                self._continuation = NdesaContinuation()
+            z = self._continuation(last[3], steer, yaw, param_vector(self.params, mu))
+        if z is None:
+            eq = self._solve(ndesa, np.array([steer]), np.array([yaw]), mu).at(0)
+            z = np.array([eq.roll_rad, eq.front_wheel_rad_s, eq.rear_wheel_rad_s], dtype=float)
+            self.solves += 1
+        else:
+            self.continued += 1
+        self._last_steady = (steer, yaw, mu, z)
+        return Reference.constant(np.array([steer, z[0], 0.0, yaw, z[1]]), np.array([0.0, z[2]]), self.horizon, mu,
+                                  revision=self.revision)
 
     def steady_reference(self, steer_rad: float, yaw_rate_rad_s: float, mu: float | None = None) -> Reference:
         """A constant NDESA reference for one target (no schedule needed)."""

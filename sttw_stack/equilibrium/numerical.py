@@ -20,6 +20,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from sttw_stack.compiled import compiled_function
 from sttw_stack.equilibrium.analytical import (
     closed_form_pass,
     next_t,
@@ -68,6 +69,26 @@ def equilibrium_state(target: ca.SX, z: ca.SX) -> tuple[ca.SX, ca.SX]:
 
 
 @lru_cache(maxsize=1)
+def _newton_step() -> ca.Function:
+    """ndesa_step(z, target, p) -> (z_next, moved): one damped Newton step on F(z) = 0 (the roll
+    step and the relative wheel-speed steps limited, the direction kept); ``moved`` is 1 when
+    the step's largest |dz_i| / (1 + |z_i|) exceeds 1e-13."""
+    fns = drift_functions()
+    p = fns.symbols.p
+    target = ca.SX.sym("target", 2)
+    z = ca.SX.sym("z", 3)
+    x, u = equilibrium_state(target, z)
+    G = fns.forcing(x, u, p)
+    step = -ca.solve(ca.jacobian(G, z), G)
+    ratio = ca.fmax(1.0, ca.fabs(step[0]) / MAX_ROLL_STEP_RAD)
+    for i in (1, 2):
+        ratio = ca.fmax(ratio, ca.fabs(step[i]) / (MAX_WHEEL_STEP_FRACTION * ca.fmax(ca.fabs(z[i]), 1.0)))
+    z_next = z + step / ratio
+    moved = ca.mmax(ca.fabs(step) / (1.0 + ca.fabs(z))) > 1e-13
+    return ca.Function("ndesa_step", [z, target, p], [z_next, moved])
+
+
+@lru_cache(maxsize=1)
 def _solver_functions() -> tuple[ca.Function, ca.Function]:
     """(solve(target, p), refine(z0, target, p)) -> (z, acc, forces, steps), target = [delta, psidot].
 
@@ -86,16 +107,7 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     def state(zz: ca.SX) -> tuple[ca.SX, ca.SX]:
         return equilibrium_state(target, zz)
 
-    x, u = state(z)
-    G = fns.forcing(x, u, p)
-    step = -ca.solve(ca.jacobian(G, z), G)
-    # Damping: limit the roll step and the relative wheel-speed steps, keeping the direction.
-    ratio = ca.fmax(1.0, ca.fabs(step[0]) / MAX_ROLL_STEP_RAD)
-    for i in (1, 2):
-        ratio = ca.fmax(ratio, ca.fabs(step[i]) / (MAX_WHEEL_STEP_FRACTION * ca.fmax(ca.fabs(z[i]), 1.0)))
-    z_next = z + step / ratio
-    moved = ca.mmax(ca.fabs(step) / (1.0 + ca.fabs(z))) > 1e-13
-    newton_step = ca.Function("ndesa_step", [z, target, p], [z_next, moved])
+    newton_step = _newton_step()
 
     def run(z0: ca.SX) -> list[ca.SX]:
         zk, steps = z0, 0
@@ -241,3 +253,60 @@ def _guess_vector(initial_guess: Equilibrium, shape: tuple[int, ...]) -> np.ndar
             for name in ("roll_rad", "front_wheel_rad_s", "rear_wheel_rad_s")
         ]
     )
+
+
+#: Newton steps of one :class:`NdesaContinuation` call (from the previous period's root, 1e-4
+#: away when mu moved 2.5e-4, Newton's quadratic convergence reaches round-off in two or three).
+CONTINUATION_STEPS = 3
+#: A continuation is taken only if its last step moved z by at most this (relative, as ``moved``):
+#: the root is then round-off away. Otherwise the caller solves by :func:`ndesa`.
+CONTINUATION_TOL = 1e-8
+
+
+@lru_cache(maxsize=1)
+def _continuation_function() -> ca.Function:
+    """in = [z0 (3), target (2), p] -> out = [z (3), last step's max |dz_i| / (1 + |z_i|), the model's
+    accelerations at z (3)]: :data:`CONTINUATION_STEPS` of NDESA's damped Newton steps from z0."""
+    n_p = drift_functions().symbols.p.numel()
+    flat = ca.SX.sym("in", 5 + n_p)
+    z, target, p = flat[:3], flat[3:5], flat[5:]
+    newton_step = _newton_step()
+    z_prev = z
+    for _ in range(CONTINUATION_STEPS):
+        z_prev, z = z, newton_step(z, target, p)[0]
+    x, u = equilibrium_state(target, z)
+    moved = ca.mmax(ca.fabs(z - z_prev) / (1.0 + ca.fabs(z_prev)))
+    out = ca.vertcat(z, moved, drift_functions().xdot(x, u, p)[2:])
+    return ca.Function("sttw_ndesa_continuation", [flat], [out], {"cse": True})
+
+
+class NdesaContinuation:
+    """NDESA's root for a target from a nearby root (the previous period's), in one compiled call.
+
+    :data:`CONTINUATION_STEPS` of NDESA's own Newton steps through a :class:`casadi.FunctionBuffer`
+    (no conversions; the function compiled and cached, :func:`sttw_stack.compiled.compiled_function`).
+    The result is NDESA's root to round-off (measured within 1e-14 of :func:`ndesa`) when the
+    last step was below :data:`CONTINUATION_TOL`, the accelerations below :data:`ACC_TOL` and
+    the root physical; otherwise the call returns None and the caller solves by :func:`ndesa`.
+    """
+
+    def __init__(self) -> None:
+        self._fn = compiled_function(_continuation_function())
+        self._in = np.zeros(self._fn.size1_in(0))
+        self._out = np.zeros(self._fn.size1_out(0))
+        self._buffer, self._eval = self._fn.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(self, z0: np.ndarray, steer_rad: float, yaw_rate_rad_s: float, p: np.ndarray) -> np.ndarray | None:
+        """[roll, omega_f, omega_r] of the root near ``z0`` for the target, model parameters ``p``; or None."""
+        buf_in, out = self._in, self._out
+        buf_in[:3], buf_in[3], buf_in[4], buf_in[5:] = z0, steer_rad, yaw_rate_rad_s, p
+        self._eval()
+        roll, omega_f, omega_r, moved, *acc = out.tolist()
+        converged = moved <= CONTINUATION_TOL and max(abs(a) for a in acc) < ACC_TOL
+        # is_physical, on floats (a tenth of the call's time on arrays)
+        if not (converged and abs(roll) < MAX_ROLL_RAD and -MAX_WHEEL_RAD_S < omega_f < 0.0
+                and -MAX_WHEEL_RAD_S < omega_r < 0.0):
+            return None
+        return np.array([roll, omega_f, omega_r])

@@ -12,6 +12,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from sttw_stack.compiled import compiled_function
 from sttw_stack.model.drift import drift_functions
 
 
@@ -90,3 +91,107 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tupl
     P = dare(A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K, P
+
+
+#: Newton-Kleinman (Hewer) steps of one :class:`WarmDare` call. Each squares the relative error
+#: times ~5 (measured on the drift at mu 0.3): from the previous period's P, 6e-4 away when mu
+#: moved 2.5e-4, the steps leave 2e-6, 2e-11, then round-off (4e-15); from 2.4e-2 away (mu moved
+#: 1e-2) 2.7e-3, 3.2e-5, 3.8e-9, then round-off.
+WARM_DARE_STEPS = 4
+#: A warm solve is taken only if its last step changed P by at most this (relative to max |P|):
+#: the step before was then within ~this of the solution, so the last is ~5 x its square away,
+#: round-off. Otherwise the full :func:`dare` runs.
+WARM_DARE_TOL = 1e-8
+
+
+@lru_cache(maxsize=16)
+def _warm_dare_function(dt_s: float, substeps: int) -> ca.Function:
+    """in = [x (5), u (2), p, P0 (25, column-major), q (5), r (2)] -> out = [A (25), B (10), P (25),
+    K (10), last step's max |change| / max |P|, smallest LDL pivot of P / max |P|], dense.
+
+    A, B: :func:`rk4_jacobians` at (x, u, p). P: :data:`WARM_DARE_STEPS` Newton-Kleinman steps on
+    the DARE of Q = diag(q), R = diag(r) from P0 (each: K from P, then the discrete Lyapunov
+    equation P = Acl' P Acl + Q + K'RK solved as a 25 x 25 linear system); K the gain at P.
+    The pivots tell whether P is positive definite, i.e. (Q > 0) the stabilising solution.
+    """
+    n_p = drift_functions().symbols.p.numel()
+    nx, nu = 5, 2
+    flat = ca.MX.sym("in", nx + nu + n_p + nx * nx + nx + nu)
+    o = np.cumsum([0, nx, nu, n_p, nx * nx, nx, nu])
+    x, u, p, P0, q, r = (flat[o[i]:o[i + 1]] for i in range(6))
+    A, B = (ca.densify(m) for m in rk4_jacobians(dt_s, substeps)(x, u, p))
+    Q, R = ca.diag(q), ca.diag(r)
+
+    def gain(P):
+        return ca.solve(R + B.T @ P @ B, B.T @ P @ A, "qr")
+
+    P = ca.reshape(P0, nx, nx)
+    for _ in range(WARM_DARE_STEPS):
+        K = gain(P)
+        Acl = A - B @ K
+        vec_p = ca.solve(ca.DM.eye(nx * nx) - ca.kron(Acl.T, Acl.T), ca.vec(Q + K.T @ R @ K), "qr")
+        P_prev, P = P, ca.reshape(vec_p, nx, nx)
+        P = 0.5 * (P + P.T)
+    scale = ca.mmax(ca.fabs(P))
+    # LDL' without pivoting: all pivots > 0 iff P is positive definite
+    pivots, S = [], P
+    for i in range(nx):
+        pivots.append(S[i, i])
+        if i < nx - 1:
+            S = S - S[:, i] @ S[i, :] / S[i, i]
+    out = ca.vertcat(ca.vec(A), ca.vec(B), ca.vec(P), ca.vec(gain(P)), ca.mmax(ca.fabs(P - P_prev)) / scale,
+                     ca.mmin(ca.vertcat(*pivots)) / scale)
+    return ca.Function(f"sttw_warm_dare_{substeps}", [flat], [ca.densify(out)])
+
+
+class WarmDare:
+    """(K, P) of the discrete LQR at a linearisation point, warm-started from the previous call's P.
+
+    Per call one compiled function (through a :class:`casadi.FunctionBuffer`, no conversions)
+    evaluates the RK4 Jacobians and :data:`WARM_DARE_STEPS` Newton-Kleinman steps from the last
+    solution. Taken when the last step moved P by at most :data:`WARM_DARE_TOL` and P is positive
+    definite (the stabilising solution); otherwise (the first call, a point that jumped, a start
+    whose gain does not stabilise the new point) the full doubling :func:`dare` solves it from
+    the same A, B. Either way P is the stabilising solution to round-off (measured within 1e-14
+    relative of :func:`dare`; it depends on the previous call's P only at that level).
+    ``warm`` and ``full`` count the two outcomes.
+    """
+
+    def __init__(self, dt_s: float, substeps: int, Q: np.ndarray, R: np.ndarray) -> None:
+        self._Q, self._R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
+        self._fn = compiled_function(_warm_dare_function(float(dt_s), int(substeps)))
+        self._in = np.zeros(self._fn.size1_in(0))
+        self._out = np.zeros(self._fn.size1_out(0))
+        self._in[-7:] = np.concatenate([np.diag(self._Q), np.diag(self._R)])
+        if not (np.allclose(self._Q, np.diag(np.diag(self._Q))) and np.allclose(self._R, np.diag(np.diag(self._R)))):
+            raise ValueError("WarmDare: Q and R must be diagonal")
+        self._buffer, self._eval = self._fn.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+        self._P: np.ndarray | None = None
+        self.warm = 0
+        self.full = 0
+
+    def reset(self) -> None:
+        """Forget the last solution (the next call solves in full)."""
+        self._P = None
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K (2, 5), P (5, 5)) at (x, u, p); new arrays."""
+        buf_in, out = self._in, self._out
+        n_p = p.size
+        buf_in[:5], buf_in[5:7], buf_in[7:7 + n_p] = x, u, p
+        start = self._P is not None
+        buf_in[7 + n_p:32 + n_p] = self._P.ravel(order="F") if start else np.eye(5).ravel()
+        self._eval()
+        step, pivot = out[-2], out[-1]
+        if start and step <= WARM_DARE_TOL and pivot > 0.0:
+            P = out[35:60].reshape((5, 5), order="F").copy()
+            K = out[60:70].reshape((2, 5), order="F").copy()
+            self.warm += 1
+        else:
+            A, B = out[:25].reshape((5, 5), order="F"), out[25:35].reshape((5, 2), order="F")
+            K, P = lqr_gain(A.copy(), B.copy(), self._Q, self._R)
+            self.full += 1
+        self._P = P
+        return K, P
