@@ -58,7 +58,7 @@ import numpy as np
 
 from sttw_stack.actuators import steer_inertia_scale
 from sttw_stack.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
-from sttw_stack.model.discrete import WarmDare, rk4_function
+from sttw_stack.model.discrete import WarmDare, lqr_gain, rk4_function, rk4_jacobians
 from sttw_stack.control.fallback import MODE_MPC, Fallback
 from sttw_stack.control.reference import Reference
 from sttw_stack.errors import UserError
@@ -93,6 +93,12 @@ MPC_SOLVERS: tuple[str, ...] = ("rti", "fatrop", "ipopt")
 #: iterates most steps and changes their outcomes, not all for the better, so it is not the
 #: default (docs/mpc.md, "Iterations in a transient").
 RTI_MAX_ITER = 1
+
+#: The terminal weight's DARE warm-started (:class:`~sttw_stack.model.discrete.WarmDare`: within
+#: 2e-14 of the full solve, ~10x cheaper). False: the full doubling solve on the Jacobians of
+#: CasADi's virtual machine, bit for bit as before the warm start (closed loops on wide tiles
+#: turn on perturbations of 1e-14: docs/mpc.md, "Per-period work").
+WARM_DARE = True
 
 #: Statuses of a usable plan. RTI stops after its few iterations by design, so "maximum
 #: iterations" is a normal outcome, not a failure.
@@ -478,6 +484,7 @@ class DriftMPC:
         self._s_diag = np.asarray(cfg.s_diag, dtype=float)
         self._riccati: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._dare = WarmDare(cfg.dt_s, cfg.integrator_steps, self._Q, self._R)
+        self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)  # the full solve's (WARM_DARE False)
         lay = self.layout
         self._lbx = np.empty(lay.nw)
         self._ubx = np.empty(lay.nw)
@@ -522,7 +529,11 @@ class DriftMPC:
         key = (tuple(np.round(x_ss, 9)), tuple(np.round(u_ss, 9)), round(float(mu), 12))
         hit = self._riccati.get(key)
         if hit is None:
-            hit = self._dare(x_ss, u_ss, param_vector(self.params, mu))
+            if WARM_DARE:
+                hit = self._dare(x_ss, u_ss, param_vector(self.params, mu))
+            else:
+                A, B = self._jac(x_ss, u_ss, param_vector(self.params, mu))
+                hit = lqr_gain(np.asarray(A), np.asarray(B), self._Q, self._R)
             if len(self._riccati) > 256:
                 self._riccati.clear()
             self._riccati[key] = hit

@@ -33,6 +33,9 @@ StageMethod = Literal["adesa", "ndesa", "adesa+ndesa"]
 #: instead of solved by NDESA from ADESA: the friction estimate moves ~2e-4 per period, the
 #: target integrator's shifts 1e-3 a step.
 CONTINUATION_RADIUS = (0.01, 0.05, 0.01)
+#: False: every held target that misses the cache is solved by NDESA from ADESA, bit for bit as
+#: before the continuation (docs/mpc.md, "Per-period work").
+CONTINUATION = True
 
 
 class ScheduleError(UserError):
@@ -298,7 +301,7 @@ class ReferenceGenerator:
         it is within :data:`CONTINUATION_RADIUS` (and the continuation converges), else NDESA."""
         z = None
         last = self._last_steady
-        if last is not None and all(abs(a - b) <= r for a, b, r in zip((steer, yaw, mu), last[:3], CONTINUATION_RADIUS)):
+        if CONTINUATION and last is not None and all(abs(a - b) <= r for a, b, r in zip((steer, yaw, mu), last[:3], CONTINUATION_RADIUS)):
             if self._continuation is None:
                 self._continuation = NdesaContinuation()
             z = self._continuation(last[3], steer, yaw, param_vector(self.params, mu))
