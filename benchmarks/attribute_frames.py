@@ -7,7 +7,13 @@ its share and its calls per period, then the wrapped run's realtime factor (the 
 ~1 us a call, a few per cent of the run: compare shares, not absolute times, with an unwrapped run).
 
 Run: PYTHONPATH=. MUJOCO_GL=egl python benchmarks/attribute_frames.py [--io frames|sim]
-[--estimator ekf|sensors] [--seconds 5]
+[--estimator ekf|sensors] [--seconds 5] [--friction-std-max 0.02] [--full-solves]
+
+``--friction-std-max`` hands the EKF's friction estimate to the controller once its standard
+deviation is within it (``[estimator] friction_std_max``, as the adapting scenarios do; the
+steady-drift scenario never hands it): mu then changes a little every period. ``--full-solves``
+turns the warm DARE and the equilibrium's continuation off (``WARM_DARE`` / ``CONTINUATION``
+False: the full solves every period, as before them; docs/mpc.md, "Per-period work").
 """
 
 from __future__ import annotations
@@ -100,17 +106,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--io", choices=("frames", "sim"), default="frames", help="[io] backend (default frames)")
     parser.add_argument("--estimator", choices=("ekf", "sensors"), default="ekf", help="(default ekf)")
     parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (default 5)")
+    parser.add_argument("--friction-std-max", type=float, default=None,
+                        help="hand the estimated mu to the controller within this std (default: never)")
+    parser.add_argument("--full-solves", action="store_true",
+                        help="the full DARE and NDESA every period (WARM_DARE, CONTINUATION False)")
     args = parser.parse_args(argv)
+    if args.full_solves:
+        import sttw_stack.control.mpc as mpc_module
+        import sttw_stack.control.reference as reference_module
+
+        mpc_module.WARM_DARE = reference_module.CONTINUATION = False
     seconds, calls, loop_time = install()
     from sim_bridge.scenarios import scenario_config
     from sttw_stack.run import run
 
     config = scenario_config("steady-drift", duration_s=args.seconds)
-    config = config.replace(io=replace(config.io, name=args.io), estimator=replace(config.estimator, name=args.estimator))
+    estimator = replace(config.estimator, name=args.estimator, friction_std_max=args.friction_std_max)
+    config = config.replace(io=replace(config.io, name=args.io), estimator=estimator)
     outcome = run(config, confirm_arm=lambda: True)
     periods = outcome.result.steps
     total = sum(seconds.values())
-    print(f"{args.io} + {args.estimator}, {periods} periods; wrapped run's realtime factor "
+    handed = "" if args.friction_std_max is None else f", mu handed within std {args.friction_std_max}"
+    handed += ", full solves" if args.full_solves else ""
+    print(f"{args.io} + {args.estimator}{handed}, {periods} periods; wrapped run's realtime factor "
           f"{outcome.summary['realtime_factor']:.2f}x; loop {loop_time['run'] / periods * 1e3:.2f} ms per period")
     print(f"{'part':52s} {'ms/period':>10s} {'share':>7s} {'calls/period':>13s}")
     for label, value in sorted(seconds.items(), key=lambda kv: -kv[1]):

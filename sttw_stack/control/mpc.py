@@ -485,6 +485,7 @@ class DriftMPC:
         self._riccati: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._dare = WarmDare(cfg.dt_s, cfg.integrator_steps, self._Q, self._R)
         self._jac = rk4_jacobians(cfg.dt_s, cfg.integrator_steps)  # the full solve's (WARM_DARE False)
+        self.dare_solves = 0  # points the terminal weight's cache missed (warm or full)
         lay = self.layout
         self._lbx = np.empty(lay.nw)
         self._ubx = np.empty(lay.nw)
@@ -529,6 +530,7 @@ class DriftMPC:
         key = (tuple(np.round(x_ss, 9)), tuple(np.round(u_ss, 9)), round(float(mu), 12))
         hit = self._riccati.get(key)
         if hit is None:
+            self.dare_solves += 1
             if WARM_DARE:
                 hit = self._dare(x_ss, u_ss, param_vector(self.params, mu))
             else:
