@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import casadi as ca
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -213,3 +214,21 @@ def compiled_nlpsol(
     path = compile_source(f"{name}_nlp", source, flags)
     assert path is not None
     return ca.nlpsol(name, plugin, str(path), opts), True
+
+
+@dataclass
+class BoundFunction:
+    """A one-input, one-output CasADi Function bound to two numpy arrays through a
+    :class:`casadi.FunctionBuffer`: write :attr:`arg`, call :meth:`eval`, read :attr:`res`
+    (no per-call conversions: a few us against ~100 us through the Python interface)."""
+
+    fn: ca.Function
+    arg: np.ndarray = field(init=False)
+    res: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.arg = np.zeros(self.fn.size1_in(0))
+        self.res = np.zeros(self.fn.size1_out(0))
+        self._buffer, self.eval = self.fn.buffer()
+        self._buffer.set_arg(0, memoryview(self.arg))
+        self._buffer.set_res(0, memoryview(self.res))

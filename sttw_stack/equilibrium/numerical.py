@@ -20,7 +20,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.compiled import compiled_function
+from sttw_stack.compiled import BoundFunction, compiled_function
 from sttw_stack.equilibrium.analytical import (
     closed_form_pass,
     next_t,
@@ -291,18 +291,14 @@ class NdesaContinuation:
     """
 
     def __init__(self) -> None:
-        self._fn = compiled_function(_continuation_function())
-        self._in = np.zeros(self._fn.size1_in(0))
-        self._out = np.zeros(self._fn.size1_out(0))
-        self._buffer, self._eval = self._fn.buffer()
-        self._buffer.set_arg(0, memoryview(self._in))
-        self._buffer.set_res(0, memoryview(self._out))
+        self._fn = BoundFunction(compiled_function(_continuation_function()))
+        self._in, self._out = self._fn.arg, self._fn.res
 
     def __call__(self, z0: np.ndarray, steer_rad: float, yaw_rate_rad_s: float, p: np.ndarray) -> np.ndarray | None:
         """[roll, omega_f, omega_r] of the root near ``z0`` for the target, model parameters ``p``; or None."""
         buf_in, out = self._in, self._out
         buf_in[:3], buf_in[3], buf_in[4], buf_in[5:] = z0, steer_rad, yaw_rate_rad_s, p
-        self._eval()
+        self._fn.eval()
         roll, omega_f, omega_r, moved, *acc = out.tolist()
         converged = moved <= CONTINUATION_TOL and max(abs(a) for a in acc) < ACC_TOL
         # is_physical, on floats (a tenth of the call's time on arrays)

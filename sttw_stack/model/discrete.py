@@ -12,7 +12,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.compiled import compiled_function
+from sttw_stack.compiled import BoundFunction, compiled_function
 from sttw_stack.model.drift import drift_functions
 
 
@@ -159,15 +159,11 @@ class WarmDare:
 
     def __init__(self, dt_s: float, substeps: int, Q: np.ndarray, R: np.ndarray) -> None:
         self._Q, self._R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
-        self._fn = compiled_function(_warm_dare_function(float(dt_s), int(substeps)))
-        self._in = np.zeros(self._fn.size1_in(0))
-        self._out = np.zeros(self._fn.size1_out(0))
-        self._in[-7:] = np.concatenate([np.diag(self._Q), np.diag(self._R)])
         if not (np.allclose(self._Q, np.diag(np.diag(self._Q))) and np.allclose(self._R, np.diag(np.diag(self._R)))):
             raise ValueError("WarmDare: Q and R must be diagonal")
-        self._buffer, self._eval = self._fn.buffer()
-        self._buffer.set_arg(0, memoryview(self._in))
-        self._buffer.set_res(0, memoryview(self._out))
+        self._fn = BoundFunction(compiled_function(_warm_dare_function(float(dt_s), int(substeps))))
+        self._in, self._out = self._fn.arg, self._fn.res
+        self._in[-7:] = np.concatenate([np.diag(self._Q), np.diag(self._R)])
         self._P: np.ndarray | None = None
         self.warm = 0
         self.full = 0
@@ -183,7 +179,7 @@ class WarmDare:
         buf_in[:5], buf_in[5:7], buf_in[7:7 + n_p] = x, u, p
         start = self._P is not None
         buf_in[7 + n_p:32 + n_p] = self._P.ravel(order="F") if start else np.eye(5).ravel()
-        self._eval()
+        self._fn.eval()
         step, pivot = out[-2], out[-1]
         if start and step <= WARM_DARE_TOL and pivot > 0.0:
             P = out[35:60].reshape((5, 5), order="F").copy()
