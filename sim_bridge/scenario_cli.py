@@ -44,8 +44,9 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
     group.add_argument("--friction-max", type=finite_float("--friction-max"), default=None,
                        help="tiles: highest tile mu (variable-friction: 0.35)")
     group.add_argument("--solver", choices=["rti", "rti-riccati", "fatrop", "ipopt"], default=None,
-                       help="MPC solver (default rti: real-time-iteration SQP, compiled; rti-riccati: the same "
-                            "RTI step on the stage structure with a Riccati QP, ~10x faster, builds in seconds)")
+                       help="MPC solver (default rti-riccati: the real-time-iteration SQP step on the stage "
+                            "structure with a Riccati QP, builds in seconds; rti: the same step on the whole NLP, "
+                            "its reference, several minutes to build; fatrop, ipopt: to convergence)")
     group.add_argument("--controller-model", choices=["extended", "paper"], default=None,
                        help="the MPC's model: extended (default; adds the front wheel's gyroscopic moment and "
                             "the trail's motion of the front contact, which the bike has) or paper")

@@ -26,16 +26,18 @@ is a scaled copy of the paper's is controlled like it.
 
 Solvers (``MPCConfig.solver``), measured in docs/mpc.md:
 
-- ``"rti"`` (default): real-time iteration, i.e. one SQP iteration per control step from the
+- ``"rti"``: real-time iteration, i.e. one SQP iteration per control step from the
   shifted warm start (with ``max_iter`` > 1, more while the step is unconverged by ``tol_pr`` /
   ``tol_du``: a transient, such as the step after a friction drop)
   (CasADi sqpmethod, qrqp QP, exact Hessian convexified by eigenvalue
   clipping, Armijo line search on the l1 merit function as globalisation), with the
-  problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`). The fastest.
-- ``"rti-riccati"``: the same RTI step (same problem, Hessian convexification and line search),
-  structure-exploiting: small stage functions mapped over the horizon, a Riccati recursion for
-  the QP (qrqp when a bound is active), compiled in seconds
-  (:mod:`sttw_stack.control.structured_rti`). About 7x faster per step than "rti".
+  problem functions compiled by gcc and cached (:mod:`sttw_stack.compiled`); the whole NLP in
+  one generated file, several minutes of gcc per formulation. The reference for "rti-riccati".
+- ``"rti-riccati"`` (default): the same RTI step (same problem, Hessian convexification and line
+  search), structure-exploiting: small stage functions mapped over the horizon, a Riccati
+  recursion for the QP (qrqp when a bound is active), compiled in seconds
+  (:mod:`sttw_stack.control.structured_rti`). 8-12x faster per step than "rti"; the same slow
+  suite holds with either (docs/mpc.md, "A structure-exploiting RTI").
 - ``"ipopt"``: interior point to convergence, compiled the same way; the reference.
 - ``"fatrop"``: structure-exploiting interior point; its structure detection needs the
   symbolic problem, so it uses CasADi's in-process jit (compiled in every process).
@@ -146,8 +148,9 @@ class MPCConfig:
         terminal: Qf: "riccati" (DARE solution at the terminal target), "stage" (Q) or "none".
         x_min, x_max: state bounds (5,) on x_1..x_N: steer, roll, roll rate, yaw rate, omega_f.
         u_min, u_max: input bounds (2,): steer rate (rad/s), rear wheel speed (rad/s).
-        solver: "rti", "rti-riccati" (the same RTI, structure-exploiting:
-            :mod:`sttw_stack.control.structured_rti`), "fatrop" or "ipopt".
+        solver: "rti-riccati" (default: the RTI, structure-exploiting,
+            :mod:`sttw_stack.control.structured_rti`), "rti" (the same RTI on the whole NLP, its
+            reference), "fatrop" or "ipopt".
         jit: compile the problem (gcc; cached on disk for rti/ipopt). False runs CasADi's
             virtual machine: same numbers, 10-40x slower.
         max_iter: solver iterations per step (None: :data:`RTI_MAX_ITER` for rti, 50 for the others).
@@ -175,7 +178,7 @@ class MPCConfig:
     x_max: tuple[float, ...] = X_MAX_DEFAULT
     u_min: tuple[float, ...] = U_MIN_DEFAULT
     u_max: tuple[float, ...] = U_MAX_DEFAULT
-    solver: SolverName = "rti"
+    solver: SolverName = "rti-riccati"
     jit: bool = True
     max_iter: int | None = None
     tol_pr: float = 1e-3

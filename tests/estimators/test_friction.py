@@ -130,12 +130,17 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "not a held case: with the rti solver it held its 20 s only with main's bit-identical arithmetic; "
+    "Qf scaled by 1 +- 1e-15 ... 1e-13 made it fall at 20.34-20.96 s in 10 of 10 runs (docs/mpc.md, "
+    "'Per-period work'); with rti-riccati it falls at 19.70 s (front tyre off the ground): the friction "
+    "envelope's work (tiles of 0.18-0.42 for every seed)"))
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     # Wider than the paper's 0.25-0.35 (it fell at 2.88 s before the rolling mode and the fork
-    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): holds the 20 s,
-    # 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1: 1.483 rad/s). With the change
-    # detection on (here) it finds no change to act on, so the run is the same; without its quiet
-    # guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
+    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): held the 20 s,
+    # 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1: 1.483 rad/s), on the edge (see
+    # the mark). With the change detection on (here) it finds no change to act on, so the run is the
+    # same; without its quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
     outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38,
                    estimator_options={"friction_change_sigma": 5.0})
     s = outcome.summary

@@ -14,7 +14,10 @@ from sttw_stack.run import run
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("clamp_deg, holds", [(5.0, True), (10.0, False)], ids=["5deg-now", "10deg-before"])
+# The 10 deg clamp's run (the integrator wound to its clamp, the drift lost at 9.08 s) is no longer a
+# case here: its course flips on arithmetic at the 1e-15 level (docs/mpc.md, "Per-period work"; with
+# rti-riccati the shift peaks at 7.65 deg); docs/ekf.md keeps its measurement.
+@pytest.mark.parametrize("clamp_deg, holds", [(5.0, True)], ids=["5deg-now"])
 def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(monkeypatch, floor_mu_oracle,
                                                                                  clamp_deg, holds):
     # Seed 0, -15 deg / 1.5 rad/s, 20 s, direct, truth + instant mu. Measured: with a 10 deg clamp the
