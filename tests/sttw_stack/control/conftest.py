@@ -30,7 +30,7 @@ def rti_mpc(params) -> DriftMPC:
     # numbers, slower solves (timing is the benchmark's business, not the tests').
     # No deadline: on shared CPUs a solve can take 20+ ms, and tests must not depend on
     # timing (lateness is tested with an impossible deadline instead).
-    return DriftMPC(params, MPCConfig(cflags=("-O0",), deadline_s=math.inf))
+    return DriftMPC(params, MPCConfig(solver="rti", cflags=("-O0",), deadline_s=math.inf))  # the reference solver
 
 
 @pytest.fixture()
