@@ -350,7 +350,10 @@ def replay_config(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] |
             raise ConfigError(f"{path}: [{table}]: expected a table")
         document[table].update(values)
     document["io"] = io
-    document["telemetry"] = {"sinks": ["mcap"], "mcap_path": str(log_path)} if log_path else {}
+    # "memory": the replay's record keeps every period (compare() sets it against the whole log;
+    # a run's record would keep its last [telemetry] memory_history_s only)
+    document["telemetry"] = ({"sinks": ["memory", "mcap"], "mcap_path": str(log_path)} if log_path
+                             else {"sinks": ["memory"]})
     periods = {t.topic: t.count for t in log_info(path).topics}.get(Topics.APPLIED, 0)
     document.setdefault("run", {})["duration_s"] = max(periods, 1) * logged.controller_mpc.dt_s
     config = parse_config(document, str(path))

@@ -40,7 +40,7 @@ import os
 import tempfile
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -441,6 +441,10 @@ def run_trial(trial: Trial, log_data: bytes | None = None) -> dict[str, Any]:
         from sttw_stack.run import run
 
         config = trial_config(trial.target, trial.setting, copy)
+        # the costs are over the whole run: the record keeps all of it (a run's keeps its last
+        # [telemetry] memory_history_s)
+        history = max(config.telemetry.memory_history_s, config.run.duration_s + 1.0)
+        config = config.replace(telemetry=replace(config.telemetry, memory_history_s=history))
         outcome = run(config, confirm_arm=lambda: True)
         record["survived"] = bool(outcome.summary.get("survived"))
         record["stop_reason"] = outcome.summary.get("stop_reason", "")
