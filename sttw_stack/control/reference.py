@@ -20,7 +20,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from sttw_stack.equilibrium import Equilibrium, adesa, ndesa
-from sttw_stack.equilibrium.numerical import NdesaContinuation
+from sttw_stack.equilibrium.numerical import NdesaContinuation, prepare_ndesa
 from sttw_stack.errors import UserError
 from sttw_stack.model.drift import param_vector
 from sttw_stack.msgs import ControlReference
@@ -229,7 +229,10 @@ class ReferenceGenerator:
         self.stage_method = stage_method
         self.revision = 0
         self._steady_cache: dict[tuple[float, float, float], Reference] = {}
-        self._continuation: NdesaContinuation | None = None  # built on the first continuation
+        # built here, with NDESA's functions, not in a control step (40 ms each: a loop's first
+        # periods were 50 ms long with them built on first use)
+        prepare_ndesa()
+        self._continuation: NdesaContinuation | None = NdesaContinuation() if CONTINUATION else None
         self._last_steady: tuple[float, float, float, np.ndarray] | None = None  # (steer, yaw, mu, z)
         #: held targets solved by NDESA / continued from the last one (cache misses)
         self.solves = 0

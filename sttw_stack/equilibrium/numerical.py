@@ -88,6 +88,12 @@ def _newton_step() -> ca.Function:
     return ca.Function("ndesa_step", [z, target, p], [z_next, moved])
 
 
+def prepare_ndesa() -> None:
+    """Build NDESA's CasADi functions now (once per process; 40 ms), not at the first solve: a
+    control loop's first reference must not pay for it (it made the first period 50 ms long)."""
+    _solver_functions()
+
+
 @lru_cache(maxsize=1)
 def _solver_functions() -> tuple[ca.Function, ca.Function]:
     """(solve(target, p), refine(z0, target, p)) -> (z, acc, forces, steps), target = [delta, psidot].
