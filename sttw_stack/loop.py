@@ -334,16 +334,12 @@ class ControlLoop:
 
     def publish(self, topic: str, msg: Any) -> None:
         """Write ``msg`` under ``topic`` to every sink."""
-        before = self.compute.enter("telemetry")
-        for sink in self.sinks:
-            sink.write(topic, msg)
-        self.compute.enter(before)
+        self._publish_all(((topic, msg),))
 
-    def _publish_all(self, messages: Iterable[Any]) -> None:
-        """Write each message under its registered topic to every sink (one account for them all)."""
+    def _publish_all(self, records: Iterable[tuple[str, Any]]) -> None:
+        """Write each (topic, message) to every sink, the time on the telemetry's account."""
         before = self.compute.enter("telemetry")
-        for msg in messages:
-            topic = topic_of(msg)
+        for topic, msg in records:
             for sink in self.sinks:
                 sink.write(topic, msg)
         self.compute.enter(before)
@@ -390,7 +386,7 @@ class ControlLoop:
         frame = self.io.read(self.read_timeout_s)
         t_ns = frame.t_ns
         truths = self.io.read_truth()
-        self._publish_all(frame.messages)
+        self._publish_all((topic_of(msg), msg) for msg in frame.messages)
         for truth in truths:
             self.publish(Topics.TRUTH, truth)
         compute.enter("estimator")
@@ -398,7 +394,7 @@ class ControlLoop:
         drained = self._drain() if self._drain is not None else ()
         if estimate is not None:
             self.publish(Topics.ESTIMATE, estimate)
-        self._publish_all(drained)
+        self._publish_all((topic_of(msg), msg) for msg in drained)
         problem = self._unusable(estimate, t_ns)
         step = Step.NORMAL
         if self.ladder is not None:

@@ -230,6 +230,24 @@ class RunStatistics:
         """"truth", "estimate" or "none": what the steady window holds."""
         return "truth" if self.has_truth else "estimate" if self.has_valid_estimate else "none"
 
+    def recent_mu_rear(self) -> list[float]:
+        """The finite mu under the rear tyre over the run's last :data:`STEADY_WINDOW_S`."""
+        return [t.mu_rear for t in self._truths if math.isfinite(t.mu_rear)]
+
+    @property
+    def has_friction_truth(self) -> bool:
+        """The truth carried a finite mu under the rear tyre (a simulator's floor)."""
+        return bool(self._mu_truths)
+
+    def mu_true_mean(self) -> float:
+        """Mean mu under the rear tyre over the last :data:`STEADY_WINDOW_S` of truths that carried one."""
+        return float(np.mean([t.mu_rear for t in self._mu_truths]))
+
+    @property
+    def friction_settle_s(self) -> float | None:
+        """When mu_hat settled after the last change of the mu under the tyre (:func:`friction_summary`)."""
+        return self._settle.settle_s if self._settle is not None else None
+
     def error(self, name: str) -> RmsAccumulator:
         """The estimate's error against the truth in one of the steady states' fields."""
         return self._errors[name]
@@ -372,7 +390,7 @@ def summarise(stats: RunStatistics, steady_state: dict, predictions: dict, durat
     ``realtime_factor`` (I/O time / wall time), ``mu_rear_mean`` (mean mu under the rear
     tyre over the run's last 5 s).
     """
-    mu_rear = [t.mu_rear for t in stats._truths if math.isfinite(t.mu_rear)]
+    mu_rear = stats.recent_mu_rear()
     errors = {model: {label: equilibrium_errors(eq, steady_state) for label, eq in by_solver.items()}
               for model, by_solver in predictions.items()}
     spread = steady_state_std(stats)
@@ -441,15 +459,15 @@ def friction_summary(stats: RunStatistics) -> dict:
     :data:`FRICTION_SETTLE_FRACTION` of the mu under the tyre at each estimate's time to the
     end of the run; None if it never does or there is no estimate).
     """
-    if not stats._mu_truths:
+    if not stats.has_friction_truth:
         return {}
     last = stats.last_friction_estimate
     return {
         "mu_hat_final": last.friction_coefficient if last else None,
         "mu_std_final": last.friction_std if last else None,
-        "mu_true_mean": float(np.mean([t.mu_rear for t in stats._mu_truths])),
+        "mu_true_mean": stats.mu_true_mean(),
         "change_t_s": stats.mu_change_ns / 1e9 if stats.mu_change_ns is not None else None,
-        "settle_s": stats._settle.settle_s if stats._settle is not None else None,
+        "settle_s": stats.friction_settle_s,
     }
 
 
