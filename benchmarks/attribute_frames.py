@@ -26,34 +26,34 @@ from dataclasses import replace
 
 #: (module, class, method, the part's name); a name may collect several methods
 PARTS: tuple[tuple[str, str, str, str], ...] = (
-    ("sttw_stack.loop", "ControlLoop", "step", "loop: step itself"),
-    ("sttw_stack.loop", "ControlLoop", "publish", "telemetry: publish to the sinks"),
-    ("sttw_stack.failsafe", "FailsafeLadder", "observe", "failsafe ladder"),
-    ("estimators.ekf", "EkfEstimator", "update", "estimator"),
-    ("estimators.sensors", "SensorDirectEstimator", "update", "estimator"),
+    ("sttw_stack.loop.control_loop", "ControlLoop", "step", "loop: step itself"),
+    ("sttw_stack.loop.control_loop", "ControlLoop", "publish", "telemetry: publish to the sinks"),
+    ("sttw_stack.loop.failsafe", "FailsafeLadder", "observe", "failsafe ladder"),
+    ("estimators.ekf.filter", "EkfEstimator", "update", "estimator"),
+    ("estimators.sensor_direct", "SensorDirectEstimator", "update", "estimator"),
     ("sttw_stack.control.loop_controller", "MPCController", "step", "controller: rest"),
-    ("sttw_stack.control.mpc", "DriftMPC", "step", "MPC: solve and its call"),
-    ("sttw_stack.control.mpc", "DriftMPC", "riccati", "MPC: terminal Riccati (DARE)"),
-    ("sttw_stack.control.reference", "ReferenceGenerator", "reference", "references (NDESA)"),
-    ("sim_bridge.io", "PlantIO", "write", "direct plant: write (rest)"),
-    ("sim_bridge.frames_io", "FramesIO", "_observe", "truth: read and record"),
+    ("sttw_stack.control.mpc.controller", "DriftMPC", "step", "MPC: solve and its call"),
+    ("sttw_stack.control.mpc.controller", "DriftMPC", "riccati", "MPC: terminal Riccati (DARE)"),
+    ("sttw_stack.control.mpc.reference", "ReferenceGenerator", "reference", "references (NDESA)"),
+    ("sim_bridge.plant.sim_io", "PlantIO", "write", "direct plant: write (rest)"),
+    ("sim_bridge.bike.frames_io", "FramesIO", "_observe", "truth: read and record"),
     ("drivers.hardware_io", "HardwareIO", "read", "stack: HardwareIO.read (rest)"),
     ("drivers.hardware_io", "HardwareIO", "write", "stack: HardwareIO.write (rest)"),
-    ("drivers.odrive_axis", "OdriveAxes", "receive", "stack: CAN decode"),
-    ("drivers.odrive_axis", "OdriveAxes", "command", "stack: CAN encode"),
-    ("drivers.mavlink_imu", "MavlinkDecoder", "feed", "MAVLink parse (pymavlink, both sides)"),
-    ("drivers.mavlink_imu", "MavlinkEncoder", "pack", "MAVLink pack (pymavlink)"),
+    ("drivers.odrive.axis", "OdriveAxes", "receive", "stack: CAN decode"),
+    ("drivers.odrive.axis", "OdriveAxes", "command", "stack: CAN encode"),
+    ("drivers.mavlink.imu", "MavlinkDecoder", "feed", "MAVLink parse (pymavlink, both sides)"),
+    ("drivers.mavlink.imu", "MavlinkEncoder", "pack", "MAVLink pack (pymavlink)"),
     ("can.interfaces.virtual", "VirtualBus", "send", "python-can virtual send (both sides)"),
-    ("sim_bridge.virtual_bike", "VirtualBike", "advance_to", "bike: step loop (rest)"),
-    ("sim_bridge.plant", "Plant", "step_physics", "physics: MuJoCo steps + tyre"),
-    ("sim_bridge.plant", "Plant", "hold_physics", "physics: MuJoCo steps + tyre"),
-    ("sim_bridge.virtual_bike", "VirtualBike", "_receive_can", "bike: CAN receive + nodes"),
-    ("sim_bridge.odrive_node", "EmulatedOdrive", "torque_nm", "bike: node torques"),
-    ("sim_bridge.odrive_node", "EmulatedOdrive", "poll", "bike: node polls (+ CAN encode)"),
-    ("sim_bridge.plant", "Plant", "imu_sample", "bike: IMU evaluation (scratch MjData)"),
-    ("sim_bridge.plant", "Plant", "attitude_sample", "bike: attitude sample"),
-    ("sim_bridge.virtual_bike", "VirtualBike", "_sample_imu", "bike: flight controller sample (+ noise, encode)"),
-    ("sim_bridge.flight_controller", "EmulatedFlightController", "exchange", "bike: flight controller exchange"),
+    ("sim_bridge.bike.virtual_bike", "VirtualBike", "advance_to", "bike: step loop (rest)"),
+    ("sim_bridge.plant.mujoco_plant", "Plant", "step_physics", "physics: MuJoCo steps + tyre"),
+    ("sim_bridge.plant.mujoco_plant", "Plant", "hold_physics", "physics: MuJoCo steps + tyre"),
+    ("sim_bridge.bike.virtual_bike", "VirtualBike", "_receive_can", "bike: CAN receive + nodes"),
+    ("sim_bridge.bike.odrive_node", "EmulatedOdrive", "torque_nm", "bike: node torques"),
+    ("sim_bridge.bike.odrive_node", "EmulatedOdrive", "poll", "bike: node polls (+ CAN encode)"),
+    ("sim_bridge.plant.mujoco_plant", "Plant", "imu_sample", "bike: IMU evaluation (scratch MjData)"),
+    ("sim_bridge.plant.mujoco_plant", "Plant", "attitude_sample", "bike: attitude sample"),
+    ("sim_bridge.bike.virtual_bike", "VirtualBike", "_sample_imu", "bike: flight controller sample (+ noise, encode)"),
+    ("sim_bridge.bike.flight_controller", "EmulatedFlightController", "exchange", "bike: flight controller exchange"),
 )
 
 
@@ -85,7 +85,7 @@ def install() -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
     for module, cls_name, method, label in PARTS:
         cls = getattr(importlib.import_module(module), cls_name)
         setattr(cls, method, wrap(cls.__dict__[method], label))
-    loop_cls = importlib.import_module("sttw_stack.loop").ControlLoop
+    loop_cls = importlib.import_module("sttw_stack.loop.control_loop").ControlLoop
     run = loop_cls.run
 
     def timed_run(self, *args, **kwargs):
@@ -112,13 +112,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="the full DARE and NDESA every period (WARM_DARE, CONTINUATION False)")
     args = parser.parse_args(argv)
     if args.full_solves:
-        import sttw_stack.control.mpc as mpc_module
-        import sttw_stack.control.reference as reference_module
+        import sttw_stack.control.mpc.controller as mpc_module
+        import sttw_stack.control.mpc.reference as reference_module
 
         mpc_module.WARM_DARE = reference_module.CONTINUATION = False
     seconds, calls, loop_time = install()
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
 
     config = scenario_config("steady-drift", duration_s=args.seconds)
     estimator = replace(config.estimator, name=args.estimator, friction_std_max=args.friction_std_max)

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from sim_bridge.scenarios import scenario_config
-from sttw_stack.msgs import AttitudeSample, AxisFeedback, ImuSample, SensorFrame
-from sttw_stack.run import build_run
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, SensorFrame
+from sttw_stack.app.run import build_run
 
 PERIOD_NS = 20_000_000
 

@@ -1,4 +1,4 @@
-"""The failsafe ladder's cost per control period (sttw_stack.failsafe).
+"""The failsafe ladder's cost per control period (sttw_stack.loop.failsafe).
 
 Run: PYTHONPATH=. MUJOCO_GL=egl python -m pytest benchmarks/bench_failsafe.py --benchmark-enable -s
 
@@ -10,8 +10,8 @@ Goal: <= 0.1 ms, a small part of the 20 ms period next to the ~15 ms MPC solve.
 
 from __future__ import annotations
 
-from sttw_stack.failsafe import FailsafeConfig, FailsafeLadder
-from sttw_stack.msgs import (AttitudeSample, AxisFeedback, ImuSample, SensorFrame, SolverStats, SourceHealth,
+from sttw_stack.loop.failsafe import FailsafeConfig, FailsafeLadder
+from sttw_stack.core.msgs import (AttitudeSample, AxisFeedback, ImuSample, SensorFrame, SolverStats, SourceHealth,
                              StateEstimate)
 
 PERIOD_NS = 20_000_000

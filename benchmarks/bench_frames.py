@@ -50,7 +50,7 @@ LATENCY_BOUND_S = 20.0
 
 
 def _config(io: str, estimator: str = "sensors"):
-    from sim_bridge.scenarios import scenario_config
+    from sim_bridge.experiments.scenarios import scenario_config
 
     config = scenario_config("steady-drift", duration_s=RUN_S)
     return config.replace(io=replace(config.io, name=io), estimator=replace(config.estimator, name=estimator))
@@ -63,7 +63,7 @@ REALTIME_RUNS = [("sim", "sensors", "direct"), ("frames", "sensors", "frames"), 
 @pytest.mark.parametrize("io, estimator, label", REALTIME_RUNS, ids=[r[2] for r in REALTIME_RUNS])
 def test_realtime_factor(benchmark, record_figure, io: str, estimator: str, label: str) -> None:
     """Simulated time / loop wall time of a 5 s steady drift (the run summary's realtime_factor)."""
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
 
     config = _config(io, estimator)
     factors: list[float] = []
@@ -87,10 +87,10 @@ def test_realtime_factor(benchmark, record_figure, io: str, estimator: str, labe
 def _period_frames():
     """One 20 ms period of what the bike sends: MAVLink datagrams (one per 2 ms physics step,
     as the flight controller's exchange groups them) and CAN frames."""
-    from drivers import odrive
-    from drivers.odrive import AxisState
-    from sim_bridge.flight_controller import EmulatedFlightController
-    from sttw_stack.msgs import AttitudeSample, ImuSample
+    from drivers.odrive import cansimple as odrive
+    from drivers.odrive.cansimple import AxisState
+    from sim_bridge.bike.flight_controller import EmulatedFlightController
+    from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
     imu = ImuSample(0, 0, 1, 0.1, -0.2, 1.0, 0.3, 2.0, -9.7)
     attitude = AttitudeSample(0, 0, 1, 0.3, 0.0, 1.2, 0.1, 0.0, 1.0)
@@ -111,10 +111,10 @@ def _period_frames():
 
 
 def test_stack_decode_encode_period(benchmark, record_figure) -> None:
-    from drivers.mavlink_imu import MavlinkDecoder
-    from drivers.odrive_axis import OdriveAxes
-    from sim_bridge.virtual_bike import default_axes
-    from sttw_stack.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand
+    from drivers.mavlink.imu import MavlinkDecoder
+    from drivers.odrive.axis import OdriveAxes
+    from sim_bridge.bike.virtual_bike import default_axes
+    from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand
 
     datagrams, can_frames = _period_frames()
     decoder = MavlinkDecoder()
@@ -202,8 +202,8 @@ def test_can_udp_multicast_latency(record_figure) -> None:
 
 
 def test_mavlink_udp_latency(record_figure) -> None:
-    from drivers.mavlink_imu import MavlinkDecoder, PymavlinkTransport
-    from sttw_stack.msgs import ImuSample
+    from drivers.mavlink.imu import MavlinkDecoder, PymavlinkTransport
+    from sttw_stack.core.msgs import ImuSample
 
     port = _free_udp_port()
     transport = PymavlinkTransport(f"udpin:127.0.0.1:{port}")
@@ -250,7 +250,7 @@ def _send_can(port: int, count: int) -> None:
 
 
 def _send_mavlink(port: int, count: int) -> None:
-    from drivers.mavlink_imu import GYRO_ACCEL_UPDATED, MavlinkEncoder, PymavlinkTransport
+    from drivers.mavlink.imu import GYRO_ACCEL_UPDATED, MavlinkEncoder, PymavlinkTransport
 
     transport = PymavlinkTransport(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     encoder = MavlinkEncoder(1, 1)

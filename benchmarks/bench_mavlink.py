@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.mavlink_imu import MavlinkDecoder
-from sim_bridge.flight_controller import EmulatedFlightController
-from sttw_stack.msgs import AttitudeSample, ImuSample
+from drivers.mavlink.imu import MavlinkDecoder
+from sim_bridge.bike.flight_controller import EmulatedFlightController
+from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
 PERIOD_NS = 20_000_000
 STEP_NS = 2_000_000

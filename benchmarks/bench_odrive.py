@@ -11,9 +11,9 @@ import struct
 
 import pytest
 
-from drivers import odrive
-from drivers.odrive import AxisState, ControlMode
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import AxisState, ControlMode
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
 
 ENCODER_FRAME = odrive.encode_encoder_estimates(1, 12.5, -3.25)
 ENCODER_BYTES = bytes(ENCODER_FRAME.data)

@@ -7,7 +7,7 @@ measured on frames + EKF: median 2.0e-4, p99 7.8e-4). Two controllers run side b
 steps interleaved (the order alternating every period) so the machine's drifting speed hits both
 alike:
 
-- old: ``WARM_DARE`` and ``CONTINUATION`` False (sttw_stack.control.mpc / .reference): every
+- old: ``WARM_DARE`` and ``CONTINUATION`` False (sttw_stack.control.mpc.controller / .reference): every
   DARE by the full doubling solve on the virtual machine's Jacobians, every held target by NDESA
   from ADESA, bit for bit as before;
 - new: the defaults: the DARE warm-started by Newton-Kleinman in one compiled call
@@ -55,15 +55,15 @@ def measure(periods: int = 500, seed: int = 0) -> dict:
     """Run both controllers for ``periods`` periods; {variant: {part: seconds per period (array)}, ...}."""
     from dataclasses import replace
 
-    import sttw_stack.control.mpc as mpc_module
-    import sttw_stack.control.reference as reference_module
-    from sim_bridge.scenarios import scenario_config
+    import sttw_stack.control.mpc.controller as mpc_module
+    import sttw_stack.control.mpc.reference as reference_module
+    from sim_bridge.experiments.scenarios import scenario_config
     from sttw_stack.control.loop_controller import MPCController
-    from sttw_stack.control.mpc import DriftMPC
-    from sttw_stack.control.reference import ReferenceGenerator
+    from sttw_stack.control.mpc.controller import DriftMPC
+    from sttw_stack.control.mpc.reference import ReferenceGenerator
     from sttw_stack.model.discrete import rk4_function
     from sttw_stack.model.drift import param_vector
-    from sttw_stack.msgs import StateEstimate
+    from sttw_stack.core.msgs import StateEstimate
 
     config = scenario_config("steady-drift")
     params = config.model_params

@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from sttw_stack.msgs import MotorCommand
+from sttw_stack.core.msgs import MotorCommand
 
 from sim_bridge import Plant, TileFloor
 

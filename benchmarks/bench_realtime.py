@@ -5,7 +5,7 @@ F.rrd` would: HardwareIO on the wall clock (the bike in real time, not lock-step
 udp_multicast kept on loopback, MAVLink on UDP, the sensor-direct estimator, the RTI MPC,
 pre-arm checks, arming, and MCAP + Rerun (to a file) sinks. It reports the loop's period
 jitter |actual - nominal| p50/p99 and overruns (periods > 1.5 nominal) from the run's own
-summary (``sttw_stack.summary.loop_timing``); the goal is p99 <= 2 ms.
+summary (``sttw_stack.app.summary.loop_timing``); the goal is p99 <= 2 ms.
 
 Run: PYTHONPATH=. MUJOCO_GL=egl python -m pytest benchmarks/bench_realtime.py --benchmark-enable -s
 A benchmark, not a test: it asserts only that the run happened (armed, disarmed to IDLE, logs
@@ -22,8 +22,8 @@ from dataclasses import replace
 
 import pytest
 
-from sttw_stack.config import load_config
-from sttw_stack.run import run
+from sttw_stack.app.config import load_config
+from sttw_stack.app.run import run
 from tests.conftest import SttwProcesses  # one way to start and always end `sttw` processes
 
 #: seconds of real time per round

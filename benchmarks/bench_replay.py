@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.cli import main
+from sttw_stack.app.cli import main
 
 DURATION_S = 3.0
 
@@ -45,7 +45,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.mark.parametrize("name", ["direct", "frames"])
 def test_replay_realtime_factor(logs, record_figure, name: str) -> None:
-    from sttw_stack.replay_cli import replay_report
+    from sttw_stack.app.commands.replay import replay_report
 
     replay_report(logs[name])  # warm: the compiled MPC loaded once
     best = 0.0
@@ -58,7 +58,7 @@ def test_replay_realtime_factor(logs, record_figure, name: str) -> None:
 
 @pytest.mark.parametrize("name", ["direct", "frames"])
 def test_replay_io_alone(logs, record_figure, name: str) -> None:
-    from sttw_stack.replay import ReplayIO, ReplayOptions
+    from sttw_stack.app.replay import ReplayIO, ReplayOptions
 
     best = 0.0
     for _ in range(3):
@@ -75,6 +75,6 @@ def test_replay_io_alone(logs, record_figure, name: str) -> None:
 
 
 def _command(t_ns: int):
-    from sttw_stack.msgs import MotorCommand
+    from sttw_stack.core.msgs import MotorCommand
 
     return MotorCommand(t_ns, 0.0, 0.0)

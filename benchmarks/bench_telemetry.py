@@ -39,7 +39,7 @@ _MEDIANS: dict[str, float] = {}
 @pytest.fixture(scope="module")
 def periods() -> list[list[tuple[str, object]]]:
     """The run's messages in control periods, CYCLES seconds of them, times shifted per copy."""
-    from sim_bridge.scenarios import run_scenario
+    from sim_bridge.experiments.scenarios import run_scenario
 
     records = run_scenario("steady-drift", io="frames", estimator="sensors", duration_s=1).sink.records
     one: list[list[tuple[str, object]]] = [[]]
@@ -130,7 +130,7 @@ def test_rerun_sink_loop_share(benchmark, periods, tmp_path) -> None:
 
 @pytest.mark.parametrize("scene", [False, True], ids=["series", "series+3d"])
 def test_rerun_sink_worker_share(benchmark, periods, tmp_path, scene: bool) -> None:
-    from sttw_stack.params import DEFAULT_PARAMS
+    from sttw_stack.core.params import DEFAULT_PARAMS
 
     # This test does the sending; "series+3d" adds the 3D bike and its path (the run's sink has them).
     sink = RerunSink(tmp_path / "bench-worker.rrd", send_interval_s=3600.0, vehicle=DEFAULT_PARAMS if scene else None)

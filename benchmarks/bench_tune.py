@@ -20,14 +20,14 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.cli import main
+from sttw_stack.app.cli import main
 
 NOISE = (0.3, 1, 3, 10, 30, 100, 300, 1000)
 
 
 @pytest.fixture(scope="module")
 def trials(tmp_path_factory):
-    from sttw_stack import tune
+    from sttw_stack.app import tune
 
     folder = tmp_path_factory.mktemp("bench-tune")
     logs = []
@@ -42,7 +42,7 @@ def trials(tmp_path_factory):
 
 
 def test_ray_sweep_against_serial(trials, record_figure) -> None:
-    from sttw_stack import tune
+    from sttw_stack.app import tune
 
     tune.run_trial(trials[0])  # warm this process: the compiled MPC and EKF loaded once
     start = time.perf_counter()

@@ -14,12 +14,12 @@ import math
 
 import can
 
-from drivers.mavlink_imu import ByteLink
-from drivers.odrive_axis import OdriveAxes
-from sim_bridge.mjcf import SimOptions
-from sim_bridge.plant import Plant
-from sim_bridge.virtual_bike import VirtualBike, VirtualBikeOptions, default_axes
-from sttw_stack.msgs import MotorCommand
+from drivers.mavlink.imu import ByteLink
+from drivers.odrive.axis import OdriveAxes
+from sim_bridge.plant.mjcf import SimOptions
+from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.bike.virtual_bike import VirtualBike, VirtualBikeOptions, default_axes
+from sttw_stack.core.msgs import MotorCommand
 
 PERIOD_NS = 20_000_000
 START_X = (-math.radians(15.0), 0.33, 0.0, 1.0, -28.4)

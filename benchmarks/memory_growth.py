@@ -37,8 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--after", type=float, default=20.0, help="growth is measured from here (s, default 20)")
     args = parser.parse_args(argv)
 
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
 
     config = scenario_config(args.scenario, duration_s=args.duration, io=args.io, estimator=args.estimator)
     samples: dict[int, float] = {}

@@ -1,5 +1,5 @@
 """Two MPC solvers alternated in one run: the bench's closed loop (nominal model, the kick, 200
-steps; :func:`sttw_stack.control.bench.closed_loop_timing`) ``ROUNDS`` times each, then the
+steps; :func:`sttw_stack.control.mpc.bench.closed_loop_timing`) ``ROUNDS`` times each, then the
 medians of p50 / p99 and their ratios per round (the machine's speed drifts: compare within a
 round). Run: ``python benchmarks/mpc_ab.py [ROUNDS] [SOLVER_A SOLVER_B]`` (default 5 rounds,
 rti against rti-riccati; docs/mpc.md, "A structure-exploiting RTI").
@@ -12,8 +12,8 @@ import sys
 import numpy as np
 
 from sttw_stack.control import DriftMPC, MPCConfig
-from sttw_stack.control.bench import closed_loop_timing
-from sttw_stack.params import VehicleParams
+from sttw_stack.control.mpc.bench import closed_loop_timing
+from sttw_stack.core.params import VehicleParams
 
 
 def main(argv: list[str]) -> None:

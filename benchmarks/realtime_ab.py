@@ -33,10 +33,10 @@ CONFIGS = (("direct", "sim", "sensors"), ("frames", "frames", "sensors"), ("fram
 def _child(io: str, estimator: str, seconds: float) -> None:
     from dataclasses import replace
 
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
 
-    from sttw_stack.loop import ControlLoop
+    from sttw_stack.loop.control_loop import ControlLoop
 
     loop_run, cpu = ControlLoop.run, {}
 

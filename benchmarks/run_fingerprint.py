@@ -60,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--faults", default="", help="an [io.faults] table as JSON (frames only)")
     parser.add_argument("--dump", default="", help="also write the canonical records and summary to this JSON file")
     args = parser.parse_args(argv)
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
 
     config = scenario_config(args.scenario, duration_s=args.seconds)
     options = dict(config.io.options)

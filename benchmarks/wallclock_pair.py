@@ -62,7 +62,7 @@ def _cpu_s(pid: int) -> float | None:
 
 
 def _sttw() -> list[str]:
-    return [sys.executable, "-c", "import sys; from sttw_stack.cli import main; sys.exit(main(sys.argv[1:]))"]
+    return [sys.executable, "-c", "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))"]
 
 
 def _config(tree: Path, estimator: str, folder: Path, solver: str | None = None) -> Path:

@@ -23,7 +23,7 @@ from typing import Any
 
 import can
 
-from sttw_stack.errors import UserError
+from sttw_stack.core.errors import UserError
 
 LOOPBACK_V4 = "127.0.0.1"
 #: python-can's udp_multicast default port.

@@ -1,21 +1,21 @@
 """``HardwareIO``: the robot (or the virtual bike) over CAN motor controllers and a MAVLink IMU.
 
-One :class:`~sttw_stack.io.VehicleIO` back-end (``[io] backend = "hardware"``), the same
+One :class:`~sttw_stack.loop.interfaces.VehicleIO` back-end (``[io] backend = "hardware"``), the same
 class and code path on the robot and against the virtual bike: only the configuration
 differs. It composes
 
 - a python-can bus (:mod:`drivers.can_link`: ``socketcan`` on the robot, ``udp_multicast``
   to a virtual bike in another process, ``virtual`` in one process) with the ODrive axes
-  on it (:mod:`drivers.odrive_axis`: frames <-> :class:`~sttw_stack.msgs.AxisFeedback`,
-  :class:`~sttw_stack.msgs.SourceHealth`, commands -> frames), and
-- a MAVLink link to the flight controller (:mod:`drivers.mavlink_imu`: HIGHRES_IMU and
-  ATTITUDE -> :class:`~sttw_stack.msgs.ImuSample`, :class:`~sttw_stack.msgs.AttitudeSample`;
+  on it (:mod:`drivers.odrive.axis`: frames <-> :class:`~sttw_stack.core.msgs.AxisFeedback`,
+  :class:`~sttw_stack.core.msgs.SourceHealth`, commands -> frames), and
+- a MAVLink link to the flight controller (:mod:`drivers.mavlink.imu`: HIGHRES_IMU and
+  ATTITUDE -> :class:`~sttw_stack.core.msgs.ImuSample`, :class:`~sttw_stack.core.msgs.AttitudeSample`;
   stream rates requested, a companion heartbeat at 1 Hz, optional signing).
 
 Every message is stamped with the receive time on the injected clock (the wall clock's
 monotonic time on hardware; the virtual bike's time in lock-step). With ``log_raw`` the
 frames also carry the raw CAN frames and MAVLink bytes, received and sent
-(:class:`~sttw_stack.msgs.CanFrame`, :class:`~sttw_stack.msgs.MavlinkBytes`), for logs and
+(:class:`~sttw_stack.core.msgs.CanFrame`, :class:`~sttw_stack.core.msgs.MavlinkBytes`), for logs and
 replay.
 
 Start-up, whichever of the vehicle and the stack starts first (clock "auto" or "frames"):
@@ -26,7 +26,7 @@ measured (the pre-arm checks, ``sttw check``), :meth:`HardwareIO.catch_up` disca
 queued meanwhile and, in lock-step, brings the clock to the vehicle's present.
 
 ``[io]`` keys (SI; see :class:`HardwareOptions`) and one ``[io.axes.NAME]`` table per axis
-(:class:`~drivers.odrive_axis.AxisConfig`).
+(:class:`~drivers.odrive.axis.AxisConfig`).
 """
 
 from __future__ import annotations
@@ -37,16 +37,16 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Literal
 
-from sttw_stack.clock import Clock, ManualClock, WallClock
-from sttw_stack.config import ConfigError, table_from_mapping
-from sttw_stack.errors import UserError
-from sttw_stack.io import VehicleIO
-from sttw_stack.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
+from sttw_stack.core.clock import Clock, ManualClock, WallClock
+from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core.errors import UserError
+from sttw_stack.loop.interfaces import VehicleIO
+from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
 
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
-from drivers.mavlink_imu import MavlinkImuLink, load_signing_key
-from drivers.odrive import AxisState, Cmd, state_name
-from drivers.odrive_axis import AxisConfig, OdriveAxes, axes_from_tables
+from drivers.mavlink.imu import MavlinkImuLink, load_signing_key
+from drivers.odrive.cansimple import AxisState, Cmd, state_name
+from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 
 #: With clock = "auto": IMU samples flowing this long (wall s) without a lock-step marker mean wall time.
 _MARKER_WINDOW_S = 0.2
@@ -536,8 +536,8 @@ class HardwareIO(VehicleIO):
 
     def prearm(self, config: Any, on_frame: Callable[[SensorFrame], None] | None = None,
                wait: Callable[[], None] | None = None, pose: str | None = None):
-        """The pre-arm checks (:func:`drivers.prearm.hardware_prearm`): listen, then a CheckReport."""
-        from drivers.prearm import hardware_prearm  # drivers.check imports this module
+        """The pre-arm checks (:func:`drivers.bringup.prearm.hardware_prearm`): listen, then a CheckReport."""
+        from drivers.bringup.prearm import hardware_prearm  # drivers.bringup.check imports this module
 
         return hardware_prearm(self, config, on_frame=on_frame, wait=wait, pose=pose)
 

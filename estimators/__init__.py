@@ -7,11 +7,11 @@
   and the accelerometer (with their biases), ATTITUDE (with its wandering roll error) and the
   encoders (docs/ekf.md).
 
-The composition root (:mod:`sttw_stack.run`) picks one by ``[estimator] name``.
+The composition root (:mod:`sttw_stack.app.run`) picks one by ``[estimator] name``.
 """
 
 from estimators.ground_truth import GroundTruthEstimator
-from estimators.sensors import SensorDirectEstimator
+from estimators.sensor_direct import SensorDirectEstimator
 
 __all__ = ["EkfEstimator", "GroundTruthEstimator", "SensorDirectEstimator"]
 
@@ -20,7 +20,7 @@ def __getattr__(name: str):
     # The EKF needs filterpy (and scipy): imported only when it is asked for, so the other
     # estimators work without them.
     if name == "EkfEstimator":
-        from estimators.ekf import EkfEstimator
+        from estimators.ekf.filter import EkfEstimator
 
         return EkfEstimator
     raise AttributeError(f"module 'estimators' has no attribute {name!r}")

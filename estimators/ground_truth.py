@@ -4,23 +4,23 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from sttw_stack.errors import UserError
-from sttw_stack.io import VehicleIO
-from sttw_stack.msgs import AppliedCommand, GroundTruth, SensorFrame, StateEstimate
+from sttw_stack.core.errors import UserError
+from sttw_stack.loop.interfaces import VehicleIO
+from sttw_stack.core.msgs import AppliedCommand, GroundTruth, SensorFrame, StateEstimate
 
 
 class TruthSource(Protocol):
-    """Where ground truth comes from: a simulator's :class:`~sttw_stack.io.VehicleIO`."""
+    """Where ground truth comes from: a simulator's :class:`~sttw_stack.loop.interfaces.VehicleIO`."""
 
     def latest_truth(self) -> GroundTruth | None: ...
 
 
 class GroundTruthEstimator:
-    """Reports the simulator's newest :class:`~sttw_stack.msgs.GroundTruth` as the estimate.
+    """Reports the simulator's newest :class:`~sttw_stack.core.msgs.GroundTruth` as the estimate.
 
     Ground truth never travels in the sensor frame, so this estimator is handed the I/O
     itself (an explicit choice, for the simulator only). ``update`` returns None until the
-    source has truth; construction raises :class:`~sttw_stack.errors.UserError` for an I/O
+    source has truth; construction raises :class:`~sttw_stack.core.errors.UserError` for an I/O
     that has none (real hardware).
 
     Args:

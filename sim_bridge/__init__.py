@@ -5,9 +5,9 @@ drift model wrong. Public API:
 
 - :func:`build_model` (MJCF from VehicleParams, compiled), :func:`robot_xml`, :func:`scene_xml`
 - :class:`Plant` (the plant in the paper's frames and signs; its truth is
-  :class:`sttw_stack.msgs.GroundTruth`, its ideal IMU :class:`sttw_stack.msgs.ImuSample`
-  and :class:`sttw_stack.msgs.AttitudeSample`)
-- :mod:`sim_bridge.frames`: MuJoCo world vs the paper's world, the Z-X-Y attitude, FRD
+  :class:`sttw_stack.core.msgs.GroundTruth`, its ideal IMU :class:`sttw_stack.core.msgs.ImuSample`
+  and :class:`sttw_stack.core.msgs.AttitudeSample`)
+- :mod:`sim_bridge.plant.frames`: MuJoCo world vs the paper's world, the Z-X-Y attitude, FRD
 - floors: :class:`UniformFloor`, :class:`TileFloor`, :class:`PatchFloor`, :class:`TimedFloor` (in time)
 - :class:`ActuatorLimits`, :class:`SimOptions`, :func:`measure_table_one`
 """
@@ -18,11 +18,13 @@ import os
 # (pictures, no windows), and EGL works on CPUs without a display; a user's own setting wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sim_bridge import floors, frames  # noqa: E402
-from sim_bridge.floors import Floor, PatchFloor, TileFloor, TimedFloor, UniformFloor  # noqa: E402
-from sim_bridge.measure import measure_table_one  # noqa: E402
-from sim_bridge.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml  # noqa: E402
-from sim_bridge.plant import Plant  # noqa: E402
+from sim_bridge.plant import floors  # noqa: E402
+
+from sim_bridge.plant import frames  # noqa: E402
+from sim_bridge.plant.floors import Floor, PatchFloor, TileFloor, TimedFloor, UniformFloor  # noqa: E402
+from sim_bridge.plant.measure import measure_table_one  # noqa: E402
+from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml  # noqa: E402
+from sim_bridge.plant.mujoco_plant import Plant  # noqa: E402
 
 __all__ = [
     "ActuatorLimits",

@@ -1,6 +1,6 @@
-"""The sim_bridge's user-mistake exception (a :class:`~sttw_stack.errors.UserError`)."""
+"""The sim_bridge's user-mistake exception (a :class:`~sttw_stack.core.errors.UserError`)."""
 
-from sttw_stack.errors import UserError
+from sttw_stack.core.errors import UserError
 
 
 class SimConfigError(UserError):

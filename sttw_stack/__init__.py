@@ -6,7 +6,7 @@ right, positive roll leans right, positive steer turns the front wheel right; fo
 rolling wheel speeds are negative); integer nanosecond timestamps from an injected clock.
 """
 
-from sttw_stack.params import ParamsError, VehicleParams, load_params
+from sttw_stack.core.params import ParamsError, VehicleParams, load_params
 
 __all__ = ["ParamsError", "VehicleParams", "load_params"]
 __version__ = "0.1.0"

@@ -32,7 +32,7 @@ class SttwProcesses:
         self._started: list[subprocess.Popen] = []
 
     def start(self, *args: str, **popen_kwargs) -> subprocess.Popen:
-        code = "import sys; from sttw_stack.cli import main; sys.exit(main(sys.argv[1:]))"
+        code = "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))"
         env = dict(os.environ, MUJOCO_GL="egl")
         # stdout/stderr are pipes unless the caller redirects them (e.g. stderr to a file read while it runs)
         streams = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **popen_kwargs}

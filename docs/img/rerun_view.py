@@ -89,7 +89,7 @@ class _FileHandler(http.server.SimpleHTTPRequestHandler):
 
 def record(path: Path) -> None:
     """A variable-friction run (tiles, EKF: the estimate's bike differs from the truth's) into ``path``."""
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     code = main(["sim", "--scenario", "variable-friction", "--duration", "8", "--estimator", "ekf",
                  "--rerun", str(path), "--json"])

@@ -9,9 +9,9 @@ Typical use (one control step every ``config.dt_s``)::
 """
 
 from sttw_stack.model.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
-from sttw_stack.control.fallback import MODE_LQR, MODE_MPC, MODE_SHIFTED_PLAN, Fallback
-from sttw_stack.control.mpc import MPC_SOLVERS, DriftMPC, MPCConfig, MPCConfigError, MPCResult, scaled_mpc_config
-from sttw_stack.control.reference import (
+from sttw_stack.control.mpc.fallback import MODE_LQR, MODE_MPC, MODE_SHIFTED_PLAN, Fallback
+from sttw_stack.control.mpc.controller import MPC_SOLVERS, DriftMPC, MPCConfig, MPCConfigError, MPCResult, scaled_mpc_config
+from sttw_stack.control.mpc.reference import (
     Reference,
     ScheduleError,
     ReferenceGenerator,

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.control.fallback import HOLD_STATUS
-from sttw_stack.control.mpc import MODE_MPC, DriftMPC
-from sttw_stack.control.reference import Reference, ScheduleError, ReferenceGenerator, Schedule
+from sttw_stack.control.mpc.fallback import HOLD_STATUS
+from sttw_stack.control.mpc.controller import MODE_MPC, DriftMPC
+from sttw_stack.control.mpc.reference import Reference, ScheduleError, ReferenceGenerator, Schedule
 from sttw_stack.control.output import ControllerOutput
-from sttw_stack.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
+from sttw_stack.core.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
 
 #: Largest target shifts the integrator may apply (anti-windup). The steer's bound is above every
 #: measured steady need (the paper's tiles without a mu estimate: 4.4 deg; uniform floors about
@@ -44,7 +44,7 @@ SHIFT_GRID = 1e-3
 
 
 class ShiftedSchedule:
-    """A :class:`~sttw_stack.control.reference.Schedule` with constant offsets on both targets."""
+    """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets."""
 
     def __init__(self, schedule: Schedule, steer_shift_rad: float = 0.0, yaw_shift_rad_s: float = 0.0):
         self.schedule = schedule
@@ -69,7 +69,7 @@ def _on_grid(shift: float) -> float:
 
 
 def horizon_message(result: Any, dt_s: float) -> PredictedHorizon:
-    """The plan of an MPC step (:class:`~sttw_stack.control.mpc.MPCResult`) as a message (state
+    """The plan of an MPC step (:class:`~sttw_stack.control.mpc.controller.MPCResult`) as a message (state
     columns in the paper's order x = [steer, roll, roll rate, yaw rate, front wheel])."""
     x, u = np.asarray(result.x_pred, dtype=float), np.asarray(result.u_pred, dtype=float)
     return PredictedHorizon(result.t_ns, float(dt_s), *(tuple(x[:, i].tolist()) for i in range(5)),
@@ -80,8 +80,8 @@ class MPCController:
     """Each step: the reference for now (ADESA/NDESA over the horizon), then one MPC solve.
 
     Args:
-        mpc: a built :class:`~sttw_stack.control.mpc.DriftMPC`.
-        references: the schedule's :class:`~sttw_stack.control.reference.ReferenceGenerator`
+        mpc: a built :class:`~sttw_stack.control.mpc.controller.DriftMPC`.
+        references: the schedule's :class:`~sttw_stack.control.mpc.reference.ReferenceGenerator`
             (same horizon and interval as the MPC).
         start_ns: the loop time at which the schedule's t = 0 falls.
         mu: friction coefficient assumed by references and MPC (None: the vehicle's);
@@ -175,7 +175,7 @@ class MPCController:
         """The failsafe ladder's hold: no solve, the MPC's fallback about the last good reference.
 
         The shifted last good plan with LQR feedback, then the LQR at the reference equilibrium
-        (:class:`~sttw_stack.control.fallback.Fallback`), with ``estimate`` as the feedback
+        (:class:`~sttw_stack.control.mpc.fallback.Fallback`), with ``estimate`` as the feedback
         (None: no usable estimate, feed-forward only). The reference is frozen at the last one
         a step used, the target integrator holds; ``stats.status`` is :data:`HOLD_STATUS`.
         """

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from typing import Any
 
-from sttw_stack.msgs import ControlReference, LoopEvent, MotorCommand, SolverStats
+from sttw_stack.core.msgs import ControlReference, LoopEvent, MotorCommand, SolverStats
 
 
 @dataclass(frozen=True)
@@ -15,7 +15,7 @@ class ControllerOutput:
 
     ``events`` go to the loop's event log (e.g. a supervisor's phase changes); ``messages``
     are further registered messages the loop publishes under their own topics (e.g.
-    :class:`~sttw_stack.msgs.PhaseState`).
+    :class:`~sttw_stack.core.msgs.PhaseState`).
     """
 
     command: MotorCommand

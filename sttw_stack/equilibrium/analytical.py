@@ -56,7 +56,7 @@ from sttw_stack.equilibrium.types import (
     validate_scalar_targets,
     validate_targets,
 )  # fmt: skip
-from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 
 SCHEMES = ("newton", "published")
 #: Points per chunk of a batch: every temporary of a chunk (a few dozen arrays of CHUNK

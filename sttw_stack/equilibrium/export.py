@@ -196,7 +196,7 @@ def write_c(directory: str | Path, with_ndesa_residual: bool = False) -> list[Pa
     Each file is written whole or not at all (a temporary file moved into place). Returns
     the paths written. Raises ``NotADirectoryError`` when ``directory`` is an existing file.
     """
-    from sttw_stack.fileio import atomic_write
+    from sttw_stack.core.fileio import atomic_write
 
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
@@ -220,12 +220,12 @@ def compiled_adesa_batch() -> Callable[[np.ndarray, np.ndarray, np.ndarray, floa
 
     The generated code plus ``sttw_adesa_batch`` (CasADi's serial map of ``sttw_adesa``
     over :data:`BATCH_POINTS` targets, p and tol shared) is compiled with gcc -O2 once and
-    cached (:func:`sttw_stack.compiled.compile_source`). The returned
+    cached (:func:`sttw_stack.model.compiled.compile_source`). The returned
     ``solve(steer, yaw, p, tol)`` takes 1-D float arrays (rad, rad/s), the parameter vector
     (:func:`sttw_stack.model.drift.param_vector`) and tol (rad), and returns an (n, 9) array
     of :data:`ADESA_OUTPUTS`. For benchmarks and tests: the project itself uses :func:`adesa`.
     """
-    from sttw_stack.compiled import compile_source
+    from sttw_stack.model.compiled import compile_source
 
     single = adesa_function()
     generator = ca.CodeGenerator(f"{C_NAME}.c", CODEGEN_OPTIONS)

@@ -20,7 +20,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.compiled import BoundFunction, compiled_function
+from sttw_stack.model.compiled import BoundFunction, compiled_function
 from sttw_stack.equilibrium.analytical import (
     closed_form_pass,
     next_t,
@@ -41,7 +41,7 @@ from sttw_stack.model.drift import (
     drift_functions,
     param_vector,
 )
-from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 
 #: Largest |roll| (rad) of a physical equilibrium; beyond it the robot lies on the floor.
 MAX_ROLL_RAD = math.radians(80.0)
@@ -290,7 +290,7 @@ class NdesaContinuation:
     """NDESA's root for a target from a nearby root (the previous period's), in one compiled call.
 
     :data:`CONTINUATION_STEPS` of NDESA's own Newton steps through a :class:`casadi.FunctionBuffer`
-    (no conversions; the function compiled and cached, :func:`sttw_stack.compiled.compiled_function`).
+    (no conversions; the function compiled and cached, :func:`sttw_stack.model.compiled.compiled_function`).
     The result is NDESA's root to round-off (measured within 1e-14 of :func:`ndesa`) when the
     last step was below :data:`CONTINUATION_TOL`, the accelerations below :data:`ACC_TOL` and
     the root physical; otherwise the call returns None and the caller solves by :func:`ndesa`.

@@ -8,7 +8,7 @@ import numpy as np
 
 from sttw_stack.equilibrium.sweeps import Branch, Comparison
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
-from sttw_stack.fileio import atomic_write
+from sttw_stack.core.fileio import atomic_write
 
 
 def _pyplot():

@@ -14,7 +14,7 @@ import numpy as np
 
 from sttw_stack.equilibrium.types import Equilibrium
 from sttw_stack.model.drift import drift_functions, param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 #: State indices kept free in the linearisation: phi, phidot, psidot, omega_f.
 FREE_STATES = [1, 2, 3, 4]

@@ -18,7 +18,7 @@ from sttw_stack.equilibrium.analytical import adesa
 from sttw_stack.equilibrium.numerical import ndesa
 from sttw_stack.equilibrium.stability import equilibrium_eigenvalues
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES, Equilibrium
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 BRANCHES = ("counter-steer", "positive-steer")
 #: The quantities the paper compares (Fig. 5: RAE, FVE, RVE).

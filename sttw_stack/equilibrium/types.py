@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
-from sttw_stack.errors import UserError
+from sttw_stack.core.errors import UserError
 
 ArrayOrFloat = Any  # float for scalar calls, numpy array for array calls
 

@@ -12,7 +12,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.compiled import BoundFunction, compiled_function
+from sttw_stack.model.compiled import BoundFunction, compiled_function
 from sttw_stack.model.drift import drift_functions
 
 

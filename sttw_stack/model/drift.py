@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from sttw_stack.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 
 #: Order of the runtime parameter vector p (SI; the caster angle in radians).
 PARAM_NAMES: tuple[str, ...] = (

@@ -9,14 +9,14 @@ MCAP sink writes on topics of their own:
 
   - once, ``map`` -> ``world``: a half turn about x, because the paper's world frame has z
     down and Foxglove's scene z up (pick ``map`` as the display frame and the bike stands up);
-  - per :class:`~sttw_stack.msgs.GroundTruth`: ``world`` -> ``body``, the paper's body frame
+  - per :class:`~sttw_stack.core.msgs.GroundTruth`: ``world`` -> ``body``, the paper's body frame
     (origin at the rear contact ``x_m, y_m``, yawed by ``heading_rad`` about world z, not
     rolled), and ``body`` -> ``frame``, the bike's frame rolled by ``roll_rad`` about body x;
-  - per :class:`~sttw_stack.msgs.StateEstimate`: ``body`` -> ``frame_estimate``, the
+  - per :class:`~sttw_stack.core.msgs.StateEstimate`: ``body`` -> ``frame_estimate``, the
     estimate's roll about body x (an estimate has no position: it leans on the truth's body
     frame, so truth and estimate lean side by side).
 
-- :data:`LOG_TOPIC` (``/log``), ``foxglove.Log``: each :class:`~sttw_stack.msgs.LoopEvent`
+- :data:`LOG_TOPIC` (``/log``), ``foxglove.Log``: each :class:`~sttw_stack.core.msgs.LoopEvent`
   as ``"<kind>: <detail>"`` (name ``sttw.loop``), WARNING for the kinds in
   :data:`~sttw_stack.telemetry.sinks.WARNING_EVENTS`, INFO otherwise.
 
@@ -34,7 +34,7 @@ from google.protobuf import descriptor_pb2
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
-from sttw_stack.msgs import GroundTruth, LoopEvent, StateEstimate
+from sttw_stack.core.msgs import GroundTruth, LoopEvent, StateEstimate
 from sttw_stack.telemetry.sinks import WARNING_EVENTS
 
 TF_TOPIC = "/tf"

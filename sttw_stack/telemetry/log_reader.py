@@ -11,7 +11,7 @@ record. Both are readable here:
   at the cut; mcap's indexed reader refuses such a file outright.
 
 Messages come back in file order (the order the loop wrote them), decoded with
-:func:`~sttw_stack.msgs.from_dict` into the registered message types; a channel's type is
+:func:`~sttw_stack.core.msgs.from_dict` into the registered message types; a channel's type is
 found from its schema name (``sttw.<ClassName>``). :func:`recover` rewrites whatever a
 truncated log holds into a complete, indexed one (written to a temporary file and renamed,
 so a reader never sees half of it).
@@ -30,9 +30,9 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from sttw_stack.errors import UserError
-from sttw_stack.fileio import atomic_write, check_output_path
-from sttw_stack.msgs import REGISTRY, from_dict
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.fileio import atomic_write, check_output_path
+from sttw_stack.core.msgs import REGISTRY, from_dict
 from sttw_stack.telemetry.mcap_sink import LIBRARY, RUN_METADATA, SCHEMA_PREFIX
 
 #: The bytes an MCAP file starts and (when complete) ends with.

@@ -1,12 +1,12 @@
 """The MCAP log sink: every message of a run into one ``.mcap`` file, typed by the message registry.
 
 Encoding: one channel per topic and one schema per message type, derived from the registry
-(:mod:`sttw_stack.msgs`), so a new message type is logged without code here. ``protobuf``
+(:mod:`sttw_stack.core.msgs`), so a new message type is logged without code here. ``protobuf``
 (default): message encoding ``protobuf``, schema a ``FileDescriptorSet`` built at runtime from
 the field types (:mod:`sttw_stack.telemetry.protobuf_codec`); Foxglove and Rerun's own MCAP
 import (``rerun mcap convert``) both show it as typed fields. ``json``: message encoding
-``json`` with a ``jsonschema`` schema (:func:`~sttw_stack.msgs.to_dict`,
-:func:`~sttw_stack.msgs.schema`); Foxglove types it, Rerun's import keeps it as raw bytes.
+``json`` with a ``jsonschema`` schema (:func:`~sttw_stack.core.msgs.to_dict`,
+:func:`~sttw_stack.core.msgs.schema`); Foxglove types it, Rerun's import keeps it as raw bytes.
 See docs/telemetry.md for the measurements behind the choice.
 
 Times: ``log_time`` and ``publish_time`` are the message's ``t_ns`` (the I/O source's clock,
@@ -37,9 +37,9 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
-from sttw_stack.errors import UserError
-from sttw_stack.fileio import check_output_path
-from sttw_stack.msgs import field_types, schema, to_dict
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.fileio import check_output_path
+from sttw_stack.core.msgs import field_types, schema, to_dict
 
 #: The message encodings the sink writes: ``json`` (jsonschema schemas) and ``protobuf``
 #: (descriptors built at runtime, :mod:`sttw_stack.telemetry.protobuf_codec`; needs ``protobuf``).
@@ -79,7 +79,7 @@ def _jsonable(obj: Any) -> Any:
 
 
 def run_metadata(config: Any) -> dict[str, str]:
-    """The ``sttw/run`` metadata of a run configuration (a :class:`~sttw_stack.config.RunConfig`).
+    """The ``sttw/run`` metadata of a run configuration (a :class:`~sttw_stack.app.config.RunConfig`).
 
     Keys: ``name`` ([run] name), ``source`` (the file or shipped name it came from),
     ``config`` (the resolved configuration, every table, as JSON), ``document`` (the same as
@@ -109,7 +109,7 @@ class McapSink:
     """Writes every (topic, msg) to an MCAP file at ``path`` as it comes (see the module docstring).
 
     Args:
-        path: the ``.mcap`` file; its folder must exist (:class:`~sttw_stack.errors.UserError`
+        path: the ``.mcap`` file; its folder must exist (:class:`~sttw_stack.core.errors.UserError`
             otherwise, before anything is written). An existing file is replaced.
         metadata: extra metadata records, name -> {key: value} (strings only), written at the start.
         flush_interval_s: the longest time between flushes (message or wall time, seconds).

@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from sttw_stack.msgs import field_types
+from sttw_stack.core.msgs import field_types
 
 #: The protobuf package of every message (schema names are ``sttw.<ClassName>``).
 PACKAGE = "sttw"

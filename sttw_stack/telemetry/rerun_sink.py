@@ -3,11 +3,11 @@
 Layout, derived from the message registry (no per-type code): each ``int``/``float``/``bool``
 field of a message on ``topic`` is a scalar series at entity ``<topic>/<field>`` (bools as
 0/1), on the timeline ``t`` (the message's ``t_ns`` as a duration). A message whose second
-field is a string (the first after ``t_ns``: :class:`~sttw_stack.msgs.AxisFeedback`'s ``axis``,
-:class:`~sttw_stack.msgs.SourceHealth`'s ``source``) names one of several sources on the same
+field is a string (the first after ``t_ns``: :class:`~sttw_stack.core.msgs.AxisFeedback`'s ``axis``,
+:class:`~sttw_stack.core.msgs.SourceHealth`'s ``source``) names one of several sources on the same
 topic, so its series go under ``<topic>/<that value>/<field>`` and three axes do not mix
 into one line. Other strings, bytes and tuples (the covariance) are not plotted; the MCAP log
-keeps everything. :class:`~sttw_stack.msgs.LoopEvent` is a ``TextLog`` at ``/loop/event``.
+keeps everything. :class:`~sttw_stack.core.msgs.LoopEvent` is a ``TextLog`` at ``/loop/event``.
 Topics under ``/raw/`` (CAN frames, MAVLink bytes) are left out by default: their numbers
 (identifiers, flags) are no time series. A default blueprint puts each state and input
 beside its reference and the truth (one time-series view per quantity) and the events below.
@@ -18,7 +18,7 @@ paper's world frame (X forward, Y right, Z down: ``ViewCoordinates.FRD``),
 - ``/world/truth`` and ``/world/estimate``: the bike -- frame (a box from the rear to the front
   axle), body (an ellipsoid at the centre of mass), rear wheel, and ``fork`` (the steering axis
   with the caster angle, turned by the steer angle; the front wheel on it) -- sized from
-  :class:`~sttw_stack.params.VehicleParams` (wheelbase, trail, wheel radius, COM, caster).
+  :class:`~sttw_stack.core.params.VehicleParams` (wheelbase, trail, wheel radius, COM, caster).
   The truth's is placed by the simulator's pose (rear contact ``x_m``, ``y_m``, heading, roll,
   steer). The estimate has no position: it is drawn at the truth's position and heading of the
   same period where there is truth (so the two bikes differ by the estimated roll and steer),
@@ -53,11 +53,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sttw_stack.errors import UserError
-from sttw_stack.fileio import check_output_path
-from sttw_stack.msgs import (INPUT_FIELDS, REGISTRY, STATE_FIELDS, GroundTruth, LoopEvent, PredictedHorizon,
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.fileio import check_output_path
+from sttw_stack.core.msgs import (INPUT_FIELDS, REGISTRY, STATE_FIELDS, GroundTruth, LoopEvent, PredictedHorizon,
                              SourceHealth, StateEstimate, field_types, topic_of)
-from sttw_stack.registry import resolve
+from sttw_stack.core.registry import resolve
 
 #: Longest wall time (s) between two sends of the buffer to Rerun.
 SEND_INTERVAL_S = 0.2
@@ -76,8 +76,8 @@ _NUMERIC = (int, float, bool)
 
 #: Back-ends whose floor a viewer can draw: ``[io] backend`` -> "module:function(config) -> rectangles".
 FLOOR_VIEWS: dict[str, str] = {
-    "sim": "sim_bridge.floor_view:floor_rectangles",
-    "frames": "sim_bridge.floor_view:floor_rectangles",
+    "sim": "sim_bridge.plant.floor_view:floor_rectangles",
+    "frames": "sim_bridge.plant.floor_view:floor_rectangles",
 }
 #: Spacing (m) of the path trail's points.
 PATH_SPACING_M = 0.05
@@ -292,7 +292,7 @@ class RerunSink:
         recording_name: shown by the viewer (e.g. the run's name).
         send_interval_s: the longest wall time between two sends of the buffer.
         excluded_prefixes: topics starting with these are not sent.
-        vehicle: the vehicle's parameters (:class:`~sttw_stack.params.VehicleParams`): with them,
+        vehicle: the vehicle's parameters (:class:`~sttw_stack.core.params.VehicleParams`): with them,
             the 3D scene (the bike, its path; the module docstring) is drawn; None: series only.
         floor: the friction regions to draw under the bike, ``(centre X, centre Y, half X, half Y,
             mu)`` in the paper's world frame (m), or None.

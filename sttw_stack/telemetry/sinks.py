@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import defaultdict, deque
 from typing import Any, Collection, Protocol
 
-from sttw_stack.msgs import (
+from sttw_stack.core.msgs import (
     AppliedCommand,
     ControlReference,
     FailsafeState,
@@ -20,9 +20,9 @@ from sttw_stack.msgs import (
 
 
 class Topics:
-    """Topic names of the loop's own messages (from the message registry, :mod:`sttw_stack.msgs`).
+    """Topic names of the loop's own messages (from the message registry, :mod:`sttw_stack.core.msgs`).
 
-    Sensor messages are published under their registered topics too (:func:`~sttw_stack.msgs.topic_of`).
+    Sensor messages are published under their registered topics too (:func:`~sttw_stack.core.msgs.topic_of`).
     """
 
     TRUTH = topic_of(GroundTruth)  # simulator state (sim only)
@@ -60,7 +60,7 @@ class MemorySink:
         topics: keep only these topics (None: every topic).
         history_s: keep only the last this many seconds of each topic (by the messages' ``t_ns``;
             None: the whole run). A run's own record is bounded this way so that its memory
-            does not grow with its length (:func:`sttw_stack.run.run_record`); the default keeps
+            does not grow with its length (:func:`sttw_stack.app.run.run_record`); the default keeps
             everything (tests, replays, sweeps of short runs).
     """
 

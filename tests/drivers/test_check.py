@@ -15,14 +15,14 @@ import can
 import pytest
 
 from drivers.can_link import CanLink
-from drivers.check import CheckError, CheckReport, run_checks
+from drivers.bringup.check import CheckError, CheckReport, run_checks
 from drivers.hardware_io import HardwareIO, HardwareOptions
-from drivers.mavlink_imu import ByteLink
-from drivers.odrive import AxisState
-from drivers.odrive_axis import axes_from_tables
-from sim_bridge.virtual_bike import VirtualBike
-from sttw_stack.clock import ManualClock
-from sttw_stack.config import load_config, shipped_config_text, table_from_mapping
+from drivers.mavlink.imu import ByteLink
+from drivers.odrive.cansimple import AxisState
+from drivers.odrive.axis import axes_from_tables
+from sim_bridge.bike.virtual_bike import VirtualBike
+from sttw_stack.core.clock import ManualClock
+from sttw_stack.app.config import load_config, shipped_config_text, table_from_mapping
 
 _channels = itertools.count()
 _HARDWARE_KEYS = tuple(f.name for f in fields(HardwareOptions))
@@ -177,7 +177,7 @@ def test_a_configuration_without_a_hardware_backend_is_a_one_line_error():
 
 
 def test_the_cli_refuses_an_unknown_configuration_with_exit_code_2(capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     assert main(["check", "/nonexistent/robot.toml"]) == 2
     err = capsys.readouterr().err

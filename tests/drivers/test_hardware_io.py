@@ -13,16 +13,16 @@ import pytest
 
 from drivers.can_link import CanBusOptions, CanConfigError, CanLink, open_can_link
 from drivers.hardware_io import ArmError, HardwareIO, HardwareOptions
-from drivers.odrive_axis import OdriveConfigError, axes_from_tables
-from drivers.mavlink_imu import ByteLink
-from drivers.odrive import AxisState
-from drivers.odrive_axis import joint_to_motor, motor_to_joint
-from sim_bridge.flight_controller import EmulatedFlightController
-from sim_bridge.imu_noise import NoiseTable
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sttw_stack.clock import ManualClock
-from sttw_stack.config import ConfigError
-from sttw_stack.msgs import AttitudeSample, AxisFeedback, CanFrame, ImuSample, MotorCommand, SourceHealth
+from drivers.odrive.axis import OdriveConfigError, axes_from_tables
+from drivers.mavlink.imu import ByteLink
+from drivers.odrive.cansimple import AxisState
+from drivers.odrive.axis import joint_to_motor, motor_to_joint
+from sim_bridge.bike.flight_controller import EmulatedFlightController
+from sim_bridge.bike.imu_noise import NoiseTable
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sttw_stack.core.clock import ManualClock
+from sttw_stack.app.config import ConfigError
+from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, CanFrame, ImuSample, MotorCommand, SourceHealth
 
 _channels = itertools.count()
 QUIET = NoiseTable(0.0, 0.0, 0.0, 0.0, latency_ns=0, attitude_wander_std_rad=0.0, attitude_white_std_rad=0.0,
@@ -183,7 +183,7 @@ def test_multicast_bus_stays_on_this_host_and_drops_its_own_frames():
 
 
 def test_the_shipped_robot_and_virtual_bike_configurations_build_a_hardware_io():
-    from sttw_stack.config import load_config
+    from sttw_stack.app.config import load_config
 
     robot = HardwareIO.from_config(load_config("robot"))
     assert robot.options.can_interface == "socketcan" and robot.period_s == 0.02
@@ -193,7 +193,7 @@ def test_the_shipped_robot_and_virtual_bike_configurations_build_a_hardware_io()
 
 
 def test_unknown_hardware_keys_are_named():
-    from sttw_stack.config import parse_config
+    from sttw_stack.app.config import parse_config
 
     config = parse_config({"io": {"backend": "hardware", "can_chanel": "can0"}}, "r.toml")
     with pytest.raises(ConfigError, match=r"\[io\] can_chanel: unknown key"):

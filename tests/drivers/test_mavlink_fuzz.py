@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from drivers.mavlink_imu import GYRO_ACCEL_UPDATED, MavlinkDecoder
-from sttw_stack.msgs import AttitudeSample, ImuSample, SourceHealth
+from drivers.mavlink.imu import GYRO_ACCEL_UPDATED, MavlinkDecoder
+from sttw_stack.core.msgs import AttitudeSample, ImuSample, SourceHealth
 
 T_NS = 777
 BLOB = 96

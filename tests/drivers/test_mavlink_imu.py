@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from drivers.mavlink_imu import (
+from drivers.mavlink.imu import (
     GYRO_ACCEL_UPDATED,
     ByteLink,
     MavlinkConfigError,
@@ -19,9 +19,9 @@ from drivers.mavlink_imu import (
     PymavlinkTransport,
     load_signing_key,
 )
-from sim_bridge.flight_controller import EmulatedFlightController
-from sttw_stack.errors import UserError
-from sttw_stack.msgs import AttitudeSample, ImuSample, MavlinkBytes, SourceHealth
+from sim_bridge.bike.flight_controller import EmulatedFlightController
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AttitudeSample, ImuSample, MavlinkBytes, SourceHealth
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

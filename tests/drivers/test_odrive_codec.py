@@ -8,12 +8,12 @@ import struct
 import can
 import pytest
 
-from drivers import odrive
-from drivers.odrive import AxisState, BadFrame, Cmd, ControlMode, InputMode
-from drivers.odrive_axis import (AxisConfig, OdriveAxes, OdriveAxisDriver, OdriveConfigError, SteerSetpoint,
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import AxisState, BadFrame, Cmd, ControlMode, InputMode
+from drivers.odrive.axis import (AxisConfig, OdriveAxes, OdriveAxisDriver, OdriveConfigError, SteerSetpoint,
                                  joint_to_motor, motor_to_joint)
-from sttw_stack.errors import UserError
-from sttw_stack.msgs import AxisFeedback, MotorCommand, SourceHealth
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AxisFeedback, MotorCommand, SourceHealth
 
 STEER = AxisConfig("steer", 1, 10.0, -1, "position", max_velocity_rad_s=5.0, max_angle_rad=0.5)
 REAR = AxisConfig("rear", 2, 2.0, 1, "velocity", max_velocity_rad_s=60.0)

@@ -13,10 +13,10 @@ import can
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from drivers import odrive
-from drivers.odrive import BadFrame
-from drivers.odrive_axis import AxisConfig, OdriveAxes
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import BadFrame
+from drivers.odrive.axis import AxisConfig, OdriveAxes
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
 
 MIN_FRAMES = 100_000
 EXAMPLES = 200

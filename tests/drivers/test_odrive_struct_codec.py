@@ -1,6 +1,6 @@
 """The ODrive codec's struct fast path (built from the DBC) against cantools on the same DBC.
 
-drivers/odrive.py codes the byte-aligned CAN Simple messages (encoder estimates, setpoints,
+drivers/odrive/cansimple.py codes the byte-aligned CAN Simple messages (encoder estimates, setpoints,
 limits, Iq, bus voltage, ...) with a ``struct`` derived from the DBC instead of cantools, for
 speed. A user relies on the wire staying what the DBC says: every payload must be the bytes
 cantools makes, every decoded signal the value cantools reads, for any input, and an input
@@ -16,8 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import odrive
-from drivers.odrive import Cmd, _layouts
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import Cmd, _layouts
 
 FAST = sorted(cmd for cmd, layout in _layouts().items() if layout.packer is not None)
 

@@ -25,8 +25,8 @@ from typing import NamedTuple
 import can
 import pytest
 
-from drivers import odrive
-from drivers.odrive import Cmd
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import Cmd
 
 
 class Sig(NamedTuple):

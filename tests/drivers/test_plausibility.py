@@ -1,4 +1,4 @@
-"""The CAN driver's plausibility checks (drivers.odrive_axis.Plausibility): decoded values a frame
+"""The CAN driver's plausibility checks (drivers.odrive.axis.Plausibility): decoded values a frame
 corrupted past the CRC can carry, refused against the axis' own limits; real streams pass.
 
 Frames are built with the real codec (cantools, the DBC) and fed to the real driver; values in
@@ -11,10 +11,10 @@ import math
 
 import pytest
 
-from drivers import odrive
-from drivers.odrive import AxisError, AxisState
-from drivers.odrive_axis import IMPLAUSIBLE_SOURCE, AxisConfig, OdriveAxes, joint_to_motor
-from sttw_stack.msgs import AxisFeedback, SourceHealth
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import AxisError, AxisState
+from drivers.odrive.axis import IMPLAUSIBLE_SOURCE, AxisConfig, OdriveAxes, joint_to_motor
+from sttw_stack.core.msgs import AxisFeedback, SourceHealth
 
 MS = 1_000_000
 STEER = AxisConfig("steer", 0, 10.0, 1, "position", max_velocity_rad_s=6.0, max_angle_rad=0.785,
@@ -107,7 +107,7 @@ def test_a_real_drive_fault_is_still_reported_as_one() -> None:
 
 
 def test_the_acceleration_key_is_validated() -> None:
-    from drivers.odrive_axis import OdriveConfigError
+    from drivers.odrive.axis import OdriveConfigError
     with pytest.raises(OdriveConfigError, match="max_accel_rad_s2 must be a number > 0"):
         AxisConfig("front", 2, 1.0, -1, "encoder", max_accel_rad_s2=0.0)
     assert math.isinf(AxisConfig("front", 2, 1.0, -1, "encoder").max_accel_rad_s2)  # off unless set

@@ -16,11 +16,11 @@ from dataclasses import replace
 
 import pytest
 
-from drivers.odrive import AxisError, AxisState
-from sttw_stack.config import ConfigError, load_config, parse_config
-from sttw_stack.estop import EstopSwitch, KeyReader
-from sttw_stack.registry import resolve
-from sttw_stack.run import ESTIMATORS, io_from_config, prearm_checks
+from drivers.odrive.cansimple import AxisError, AxisState
+from sttw_stack.app.config import ConfigError, load_config, parse_config
+from sttw_stack.loop.estop import EstopSwitch, KeyReader
+from sttw_stack.core.registry import resolve
+from sttw_stack.app.run import ESTIMATORS, io_from_config, prearm_checks
 
 AXES = ("steer", "rear", "front")
 
@@ -167,7 +167,7 @@ def test_estop_idles_every_node_and_latches_until_cleared(frames):
 
 
 def test_a_dry_run_sends_no_command_frame_and_still_runs_the_controller():
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
     from sttw_stack.telemetry.sinks import Topics
 
     config = _frames_config().with_overrides(run__duration_s=0.5)
@@ -223,7 +223,7 @@ def test_the_key_reader_does_nothing_for_another_key():
 
 
 def test_sttw_run_refuses_to_arm_with_one_reason_per_line_and_exit_3(tmp_path, capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     doc_path = tmp_path / "tilted.toml"
     text = ('[run]\nname = "tilted"\nduration_s = 1.0\n[io]\nbackend = "frames"\n'
@@ -242,7 +242,7 @@ def test_sttw_run_refuses_to_arm_with_one_reason_per_line_and_exit_3(tmp_path, c
 
 
 def test_a_dry_run_on_a_back_end_without_drives_is_a_one_line_error(capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     assert main(["run", "steady-drift", "--dry-run", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip()

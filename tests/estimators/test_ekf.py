@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 
 from estimators import EkfEstimator
-from drivers.odrive_axis import DEFAULT_AXES
-from estimators.ekf import EkfOptions
-from estimators.ekf_model import BIAS as BIAS_SLICE
-from sim_bridge.imu_noise import NoiseTable
-from sim_bridge.virtual_bike import BikeIoOptions
-from sttw_stack import sensor_noise as sn
-from sim_bridge.fault_flags import with_fault_flags
-from sim_bridge.scenarios import run_scenario, scenario_config
-from sttw_stack.config import ConfigError, table_from_mapping
-from sttw_stack.msgs import ImuSample, SensorFrame
-from sttw_stack.run import build_run, run
+from drivers.odrive.axis import DEFAULT_AXES
+from estimators.ekf.filter import EkfOptions
+from estimators.ekf.process_model import BIAS as BIAS_SLICE
+from sim_bridge.bike.imu_noise import NoiseTable
+from sim_bridge.bike.virtual_bike import BikeIoOptions
+from sttw_stack.core import sensor_noise as sn
+from sim_bridge.bike.fault_flags import with_fault_flags
+from sim_bridge.experiments.scenarios import run_scenario, scenario_config
+from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core.msgs import ImuSample, SensorFrame
+from sttw_stack.app.run import build_run, run
 from sttw_stack.telemetry import Topics
 
 RMS_FIELDS = ("roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
@@ -268,7 +268,7 @@ def test_friction_is_estimated_while_the_rear_tyre_slides():
 
 
 def _process_model(mu: float = 0.3):
-    from estimators.ekf_model import MU, N_STATES, ProcessModel
+    from estimators.ekf.process_model import MU, N_STATES, ProcessModel
     est = EkfEstimator()
     model = ProcessModel(est.params, 0.001, 0.05, np.diag(est.options.process_noise()))
     return model, MU, N_STATES
@@ -314,9 +314,9 @@ def test_the_accelerometer_model_predicts_the_drifts_specific_force(turn):
     test_imu), while gravity alone misses by more than 2 m/s^2.
     """
     from sim_bridge import Plant
-    from sim_bridge.mjcf import imu_mount_m
+    from sim_bridge.plant.mjcf import imu_mount_m
     from sttw_stack.equilibrium import ndesa
-    from estimators.ekf_model import ACCEL_BIAS, MU, N_STATES, AccelModel
+    from estimators.ekf.process_model import ACCEL_BIAS, MU, N_STATES, AccelModel
 
     eq = ndesa(math.radians(-15 if turn == "right" else 15), 1.5 if turn == "right" else -1.5)
     plant = Plant()
@@ -360,7 +360,7 @@ def test_the_ekf_defaults_are_the_bikes_sensor_table() -> None:
 def test_the_compiled_update_is_the_joseph_form():
     """UpdateModel (one compiled call per update) against the textbook numpy steps on a random
     prior, for each measurement size the filter uses, with mu's gain row held and free."""
-    from estimators.ekf_model import MU, N_STATES, UpdateModel
+    from estimators.ekf.process_model import MU, N_STATES, UpdateModel
     rng = np.random.default_rng(3)
     n = N_STATES
     for m in (1, 3, 7):
@@ -388,7 +388,7 @@ def test_the_rate_models_take_attitudes_pitch_minus_its_error_state():
     """The gyro, ATTITUDE and accelerometer models read the pitch as ATTITUDE's minus e_pitch:
     a state e_pitch equal to ATTITUDE's pitch error gives the model of the true pitch, and
     H's e_pitch column is the models' derivative (checked against a central difference)."""
-    from estimators.ekf_model import MU, N_STATES, PITCH_ERROR, AccelModel, gyro_model, imu_pair_model
+    from estimators.ekf.process_model import MU, N_STATES, PITCH_ERROR, AccelModel, gyro_model, imu_pair_model
     z = np.zeros(N_STATES)
     z[:6] = -0.26, 0.37, 0.05, 1.5, -17.5, -23.4
     z[MU], z[BIAS_SLICE] = 0.3, (0.001, -0.002, 0.003)
@@ -414,7 +414,7 @@ def test_the_rates_process_noise_follows_the_time_since_the_command():
     """The roll and yaw rates' Q is the option's density for ``command_noise_hold_s`` after a new
     command and decays to ``command_noise_floor`` of it later in the period (the model's rate
     error is the servos' response to the command: docs/ekf.md, "The rates' process noise")."""
-    from estimators.ekf_model import N_STATES, ProcessModel
+    from estimators.ekf.process_model import N_STATES, ProcessModel
     o = EkfOptions()
     Q = np.diag(o.process_noise())
     h = o.predict_step_s

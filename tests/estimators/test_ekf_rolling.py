@@ -1,4 +1,4 @@
-"""The EKF's rolling-tyre mode (estimators.ekf_model.rolling_friction, ProcessModel): one smooth rear
+"""The EKF's rolling-tyre mode (estimators.ekf.process_model.rolling_friction, ProcessModel): one smooth rear
 tyre law for upright riding and the drift, and mu held while the tyre rolls (docs/ekf.md, "Rolling")."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from estimators.ekf import EkfEstimator, EkfOptions
-from estimators.ekf_model import MU, N_STATES, REAR, ProcessModel, rolling_friction, rolling_xdot
-from sttw_stack.config import ConfigError, table_from_mapping
+from estimators.ekf.filter import EkfEstimator, EkfOptions
+from estimators.ekf.process_model import MU, N_STATES, REAR, ProcessModel, rolling_friction, rolling_xdot
+from sttw_stack.app.config import ConfigError, table_from_mapping
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.model.discrete import rk4_steps
 from sttw_stack.model.drift import FORCE_NAMES, drift_functions, param_vector
@@ -154,7 +154,7 @@ def test_the_rolling_slip_option_is_checked(value, ok):
 def test_the_supervisors_phase_holds_mu_where_the_tyre_rolls_by_design(law, phase, held):
     """EkfEstimator.observe(PhaseState): in upright riding, the exit, braking and at rest mu is held even
     where the estimated slip says the tyre slides (a launch or turn-in transient); entry and drift: the slip decides."""
-    from sttw_stack.msgs import PhaseState
+    from sttw_stack.core.msgs import PhaseState
 
     params, _, _, _ = law
     est = EkfEstimator()

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import pytest
 
-from sim_bridge.fault_flags import with_fault_flags
-from sim_bridge.scenarios import scenario_config
-from sttw_stack.run import build_run, run
+from sim_bridge.bike.fault_flags import with_fault_flags
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.run import build_run, run
 from sttw_stack.telemetry import Topics
 
 YAW_TARGET = 1.5

@@ -21,8 +21,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sim_bridge.scenarios import scenario_config
-from sttw_stack.run import run
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.run import run
 from sttw_stack.telemetry import Topics
 
 YAW_TARGET = 1.5

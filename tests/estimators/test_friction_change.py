@@ -10,12 +10,12 @@ import re
 
 import pytest
 
-from estimators.ekf import HEALTH_SOURCE, EkfOptions
-from sim_bridge.scenarios import scenario_config
-from sttw_stack.config import ConfigError, table_from_mapping
-from sttw_stack.msgs import SourceHealth, topic_of
-from sttw_stack.run import run
-from sttw_stack.run_cli import friction_lines
+from estimators.ekf.filter import HEALTH_SOURCE, EkfOptions
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core.msgs import SourceHealth, topic_of
+from sttw_stack.app.run import run
+from sttw_stack.app.commands.run import friction_lines
 from sttw_stack.telemetry import Topics
 
 
@@ -64,7 +64,7 @@ def _estimator_records(path) -> list[str]:
 def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_path, capsys):
     # The record is the recorded EKF's output: logged, and on a replay (which reruns the EKF on the
     # logged sensor messages) the new EKF's record alone, not the log's copy beside it.
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     scenario = "friction-step"  # ships with the detection on (friction_change_sigma = 5)
     log, again = tmp_path / "step.mcap", tmp_path / "replay.mcap"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from sttw_stack.cli import main
-from sttw_stack.loop import COMPUTE_PARTS
+from sttw_stack.app.cli import main
+from sttw_stack.loop.control_loop import COMPUTE_PARTS
 
 
 def test_bench_stack_reports_every_part_of_the_period_and_a_verdict(capsys):

@@ -10,8 +10,8 @@ from dataclasses import replace
 
 import pytest
 
-from sttw_stack.config import load_config
-from sttw_stack.run import io_and_estimator_from_config, prearm_checks, run
+from sttw_stack.app.config import load_config
+from sttw_stack.app.run import io_and_estimator_from_config, prearm_checks, run
 
 
 def _bike_args(group: str, can_port: int, mav_port: int, *extra: str) -> list[str]:
@@ -69,7 +69,7 @@ def _stack_side(group: str, can_port: int, mav_port: int, announce=None):
 
 
 def _prearm_and_arm(config, io, estimator) -> None:
-    """The run's sequence after open (sttw_stack.run): the build's pause, the pre-arm checks, arming,
+    """The run's sequence after open (sttw_stack.app.run): the build's pause, the pre-arm checks, arming,
     then the safe stop; asserts each step."""
     assert io.lockstep  # the clock follows the bike's period markers
     assert io.mavlink.rates_acknowledged()  # open() returned once the stream rates were answered

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.cli import main
+from sttw_stack.app.cli import main
 
 
 def test_sim_without_subcommand_prints_help(capsys) -> None:
@@ -37,7 +37,7 @@ def test_xml_bad_mu_is_one_line(tmp_path: Path, capsys) -> None:
 
 def _run_sttw(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
     # A fresh interpreter: MuJoCo picks its GL back-end from MUJOCO_GL when first imported.
-    code = "import sys; from sttw_stack.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))"
     return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=120)
 
 

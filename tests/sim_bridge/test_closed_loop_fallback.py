@@ -5,14 +5,14 @@ import math
 import numpy as np
 
 from estimators import GroundTruthEstimator
-from sim_bridge.io import PlantIO
-from sim_bridge.plant import Plant
+from sim_bridge.plant.sim_io import PlantIO
+from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.control.loop_controller import MPCController
-from sttw_stack.control.mpc import DriftMPC, MPCConfig
-from sttw_stack.control.reference import ReferenceGenerator, steady
+from sttw_stack.control.mpc.controller import DriftMPC, MPCConfig
+from sttw_stack.control.mpc.reference import ReferenceGenerator, steady
 from sttw_stack.equilibrium import ndesa
-from sttw_stack.loop import ControlLoop
-from sttw_stack.params import VehicleParams
+from sttw_stack.loop.control_loop import ControlLoop
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.telemetry import MemorySink, Topics
 
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from drivers.can_link import CanBusOptions, open_can_link
-from drivers.odrive import CMD_MASK, Cmd
-from sim_bridge.virtual_bike import OWN_CHANNEL
-from sttw_stack.config import load_config, shipped_config_text
+from drivers.odrive.cansimple import CMD_MASK, Cmd
+from sim_bridge.bike.virtual_bike import OWN_CHANNEL
+from sttw_stack.app.config import load_config, shipped_config_text
 
 AXES = ("steer", "rear", "front")
 #: frames that command a drive: setpoints, state requests, controller modes, Estop
@@ -114,7 +114,7 @@ def test_a_low_bus_voltage_on_the_bike_refuses_arming_with_exit_3_and_the_bike_s
 @pytest.mark.slow
 def test_a_dry_run_puts_no_command_frame_on_the_bus_and_still_logs_estimates_and_commands(
         sttw_processes, free_udp_port):
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
     from sttw_stack.telemetry.sinks import Topics
 
     group, can_port, mav_port = "239.74.163.94", free_udp_port(), free_udp_port()

@@ -1,7 +1,7 @@
 """The failsafe fault-injection suite through the virtual bike: each fault -> its documented outcome.
 
 In one process, lock-step and deterministic (``[io] backend = "frames"``: real CAN frames on
-a python-can ``virtual`` bus, real MAVLink 2 bytes, the real drivers; sim_bridge.failsafe_suite
+a python-can ``virtual`` bus, real MAVLink 2 bytes, the real drivers; sim_bridge.experiments.failsafe_suite
 holds the cases and their documented outcomes, which README's table prints); and across
 processes for the stack killed with SIGKILL while ``sttw bike`` runs: the emulated ODrive
 watchdog must stop the axes.
@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from sim_bridge.failsafe_suite import CASES, case, check, run_case
-from sttw_stack.config import shipped_config_text
-from sttw_stack.msgs import BusVoltage, topic_of
+from sim_bridge.experiments.failsafe_suite import CASES, case, check, run_case
+from sttw_stack.app.config import shipped_config_text
+from sttw_stack.core.msgs import BusVoltage, topic_of
 from sttw_stack.telemetry.log_reader import log_info, read_messages
 from sttw_stack.telemetry.sinks import Topics
 
@@ -49,8 +49,8 @@ def test_each_fault_ends_as_documented(name, tmp_path):
 
 def test_an_estop_reaches_every_axis_and_is_reported_with_its_cause(tmp_path):
     c = case("motor-error")
-    from sim_bridge.failsafe_suite import config_for
-    from sttw_stack.run import run
+    from sim_bridge.experiments.failsafe_suite import config_for
+    from sttw_stack.app.run import run
 
     outcome = run(config_for(c, duration_s=1.5, mcap_path=str(tmp_path / "m.mcap")), confirm_arm=lambda: True)
     s = outcome.summary

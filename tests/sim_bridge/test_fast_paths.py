@@ -16,12 +16,12 @@ import can
 import numpy as np
 import pytest
 
-from drivers import odrive
-from drivers.mavlink_imu import ByteLink
-from drivers.odrive import Cmd
-from sim_bridge.frames import local_to_frd, local_to_frd_xyz
-from sim_bridge.imu_noise import ImuNoise, NoiseTable
-from sim_bridge.virtual_bike import VirtualBike, VirtualBikeOptions
+from drivers.odrive import cansimple as odrive
+from drivers.mavlink.imu import ByteLink
+from drivers.odrive.cansimple import Cmd
+from sim_bridge.plant.frames import local_to_frd, local_to_frd_xyz
+from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
+from sim_bridge.bike.virtual_bike import VirtualBike, VirtualBikeOptions
 
 MS = 1_000_000
 

@@ -11,10 +11,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim_bridge.errors import SimConfigError
-from sim_bridge.flight_controller import EmulatedFlightController
-from sim_bridge.imu_noise import ImuNoiseError, NoiseTable
-from sttw_stack.errors import UserError
-from sttw_stack.msgs import AttitudeSample, ImuSample
+from sim_bridge.bike.flight_controller import EmulatedFlightController
+from sim_bridge.bike.imu_noise import ImuNoiseError, NoiseTable
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
 MS = 1_000_000
 IMU = ImuSample(0, 0, 0, 0.1, -0.2, 0.3, 0.4, -0.5, -9.81)

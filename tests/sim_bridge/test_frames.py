@@ -1,4 +1,4 @@
-"""sim_bridge.frames: the MuJoCo <-> paper conversions, the Z-X-Y attitude and its rates."""
+"""sim_bridge.plant.frames: the MuJoCo <-> paper conversions, the Z-X-Y attitude and its rates."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from sim_bridge.frames import (
+from sim_bridge.plant.frames import (
     attitude_zxy,
     body_rates_from_euler,
     local_to_frd,

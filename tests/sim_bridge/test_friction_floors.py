@@ -9,11 +9,11 @@ import pytest
 
 from sim_bridge import Plant
 from sim_bridge.errors import SimConfigError
-from sim_bridge.floors import TimedFloor, UniformFloor
-from sim_bridge.scenarios import DEFAULT_FRICTION_STD_MAX, scenario_config
-from sim_bridge.sim_config import SimIoOptions, start_equilibrium
-from sttw_stack.config import ConfigError, load_config, table_from_mapping
-from sttw_stack.msgs import MotorCommand
+from sim_bridge.plant.floors import TimedFloor, UniformFloor
+from sim_bridge.experiments.scenarios import DEFAULT_FRICTION_STD_MAX, scenario_config
+from sim_bridge.plant.sim_config import SimIoOptions, start_equilibrium
+from sttw_stack.app.config import ConfigError, load_config, table_from_mapping
+from sttw_stack.core.msgs import MotorCommand
 
 
 def test_a_step_floor_changes_at_its_time_only():
@@ -118,7 +118,7 @@ def test_adaptation_is_switched_on_and_off_by_the_scenario_overrides():
 
 @pytest.mark.parametrize("flag, gate", [("--no-adapt", None), ("--adapt", 0.02)])
 def test_sim_adapt_flags_switch_the_hand_off_and_the_summary_says_so(flag, gate, capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     code = main(["sim", "--scenario", "friction-mismatch", flag, "--duration", "0.4", "--json"])
     summary = json.loads(capsys.readouterr().out)

@@ -9,14 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.frames_io import FramesIO
-from sim_bridge.plant import Plant
-from sim_bridge.scenarios import ScenarioError, run_scenario, scenario_config
-from sttw_stack.cli import main
-from sttw_stack.config import ConfigError, RunConfig, load_config
-from sttw_stack.control.supervisor import PHASES
-from sttw_stack.msgs import MotorCommand, PhaseState, topic_of
-from sttw_stack.params import VehicleParams
+from sim_bridge.bike.frames_io import FramesIO
+from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.experiments.scenarios import ScenarioError, run_scenario, scenario_config
+from sttw_stack.app.cli import main
+from sttw_stack.app.config import ConfigError, RunConfig, load_config
+from sttw_stack.control.full_run.supervisor import PHASES
+from sttw_stack.core.msgs import MotorCommand, PhaseState, topic_of
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.telemetry import Topics
 
 ORDER = ["upright", "entry", "drift", "exit", "braking", "stopped"]
@@ -42,7 +42,7 @@ def test_the_launch_assist_holds_the_bike_at_rest_and_lets_go_above_its_speed():
 
 
 def test_a_start_at_rest_is_upright_at_the_origin_and_pairs_only_with_the_full_run():
-    from sim_bridge.sim_config import plant_io_from_config
+    from sim_bridge.plant.sim_config import plant_io_from_config
 
     io = plant_io_from_config(load_config("full-run").with_overrides(run__seed=3))
     truth = io.plant.truth()
@@ -92,7 +92,7 @@ def _ride_frames(io: FramesIO, seconds: float, rear_rad_s: float = 0.0) -> list:
 
 
 def test_the_virtual_bike_starts_at_rest_held_still_until_armed_then_the_launch_assist_holds_it(frames_io):
-    from sim_bridge.sim_config import plant_io_from_config
+    from sim_bridge.plant.sim_config import plant_io_from_config
 
     io = frames_io(_frames_full_run())
     bike = io.bike
@@ -128,8 +128,8 @@ def test_without_the_launch_assist_the_bike_at_rest_falls_once_released(frames_i
 
 
 def test_the_prearm_pose_of_a_start_at_rest_is_upright_and_a_tilted_start_fails_it(frames_io):
-    from sttw_stack.registry import resolve
-    from sttw_stack.run import ESTIMATORS, prearm_checks
+    from sttw_stack.core.registry import resolve
+    from sttw_stack.app.run import ESTIMATORS, prearm_checks
 
     config = _frames_full_run()
     estimator = resolve(ESTIMATORS, "sensors", "e").from_config(config)
@@ -211,7 +211,7 @@ def test_a_tiles_run_that_a_failsafe_used_to_end_holds_its_drift_and_stops(seed)
     # +42 % tile swing. Seed 3: the plain 60 % band ended its drift at +5.38 s on a swing to +70 %
     # that the MPC recovered from (its steer less counter-steered than the drift's while the yaw rate
     # rose). Now: the drift is reached and held for the whole drift_s, no failsafe.
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
 
     config = scenario_config("full-run", steer_rad=math.radians(-10.0), yaw_rate_rad_s=1.2, seed=seed,
                              friction_min=0.25, friction_max=0.35)
@@ -229,7 +229,7 @@ def test_a_tiles_run_that_a_failsafe_used_to_end_holds_its_drift_and_stops(seed)
 @pytest.mark.slow
 def test_an_operator_stop_request_mid_drift_exits_and_stops():
     config = load_config("full-run").with_overrides(controller__stop_request_at_s=8.0)
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
 
     out = run(config)
     s = out.summary
@@ -266,7 +266,7 @@ def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(o
 def test_the_failsafe_ladders_controlled_stop_is_the_supervisors_exit_and_braking_to_rest():
     # A roll limit below the drift's (about 21 deg) makes the ladder ask for a controlled stop
     # during the entry; the supervisor performs it: exit to upright riding, braking, stopped.
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
 
     config = load_config("full-run")
     config = config.replace(safety=dataclasses.replace(config.safety, roll_limit_deg=15.0))
@@ -338,8 +338,8 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
 @pytest.mark.slow
 def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_stops():
     # [controller] entry_plan = "ocp": the entry's MPC reference is the OCP's plan from the state the
-    # entry began in (sttw_stack.control.entry_plan), then the equilibrium; same criteria as the blend's.
-    from sttw_stack.run import run
+    # entry began in (sttw_stack.control.full_run.entry_plan), then the equilibrium; same criteria as the blend's.
+    from sttw_stack.app.run import run
 
     out = run(load_config("full-run").with_overrides(controller__entry_plan="ocp", controller__drift_s=6.0))
     s = out.summary
@@ -355,9 +355,9 @@ def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_sto
 @pytest.mark.slow
 def test_a_full_run_with_the_planned_exit_hands_over_at_the_slip_floor_and_stops_upright():
     # [controller] exit_plan = "ocp": the exit's MPC tracks the plan from the drift equilibrium to the
-    # model's lowest-slip state (solved before the run, sttw_stack.control.entry_plan.plan_exit), then
+    # model's lowest-slip state (solved before the run, sttw_stack.control.full_run.entry_plan.plan_exit), then
     # hands over to the balance LQR when the rear slip is at the plan's floor.
-    from sttw_stack.run import run
+    from sttw_stack.app.run import run
 
     out = run(load_config("full-run").with_overrides(controller__exit_plan="ocp", controller__drift_s=6.0))
     s = out.summary

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from sttw_stack.equilibrium import ndesa
-from sttw_stack.msgs import GroundTruth, ImuSample, MotorCommand
+from sttw_stack.core.msgs import GroundTruth, ImuSample, MotorCommand
 
 from sim_bridge import Plant, SimOptions, TileFloor
-from sim_bridge.frames import local_to_frd, paper_attitude, rot_x, rot_y, world_to_body_xy
+from sim_bridge.plant.frames import local_to_frd, paper_attitude, rot_x, rot_y, world_to_body_xy
 
 G = 9.81
 #: Counter-steered drifts, turning right (leaning right) and left.

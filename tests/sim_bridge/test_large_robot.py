@@ -9,13 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from drivers.odrive_axis import axes_from_tables
-from sim_bridge.plant import Plant
-from sim_bridge.scenarios import SCENARIOS, run_scenario
-from sim_bridge.virtual_bike import TORQUE_CONSTANT_NM_A, VirtualBikeOptions, odrive_gains
-from sttw_stack.actuators import TABLE_ONE_ACTUATORS, derive_actuator_limits
-from sttw_stack.config import load_config
-from sttw_stack.params import DEFAULT_PARAMS, load_params
+from drivers.odrive.axis import axes_from_tables
+from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.experiments.scenarios import SCENARIOS, run_scenario
+from sim_bridge.bike.virtual_bike import TORQUE_CONSTANT_NM_A, VirtualBikeOptions, odrive_gains
+from sttw_stack.core.actuators import TABLE_ONE_ACTUATORS, derive_actuator_limits
+from sttw_stack.app.config import load_config
+from sttw_stack.core.params import DEFAULT_PARAMS, load_params
 from sttw_stack.telemetry import Topics
 
 BIG = load_params("large-motorcycle")

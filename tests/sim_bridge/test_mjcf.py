@@ -8,13 +8,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
-from sttw_stack.msgs import MotorCommand
+from sttw_stack.core.msgs import MotorCommand
 
 from sim_bridge import PatchFloor, SimOptions, TileFloor, UniformFloor, build_model, measure_table_one
 from sim_bridge.errors import SimConfigError
-from sim_bridge.plant import Plant
+from sim_bridge.plant.mujoco_plant import Plant
 
 TABLE_ONE_KEYS = [
     "mass_kg", "com_to_rear_contact_m", "com_height_m", "ixx_kg_m2", "izz_kg_m2",

@@ -1,5 +1,5 @@
 """The drift model's contact geometry against MuJoCo's placed bike (an independent computation:
-MuJoCo's own ellipsoid-plane collision and the placement's contact solve, sim_bridge.placement).
+MuJoCo's own ellipsoid-plane collision and the placement's contact solve, sim_bridge.plant.placement).
 
 The extended model (``trail_geometry_factor = 1``) puts the front contact, the frame's pitch
 and the COM where the fork's exact knife-edge geometry says (:func:`sttw_stack.model.drift.fork_geometry`).
@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from sttw_stack.model import DriftModel
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
-from sim_bridge.frames import attitude_zxy
-from sim_bridge.measure import tire_contact_point
-from sim_bridge.mjcf import SimOptions
-from sim_bridge.plant import Plant
+from sim_bridge.plant.frames import attitude_zxy
+from sim_bridge.plant.measure import tire_contact_point
+from sim_bridge.plant.mjcf import SimOptions
+from sim_bridge.plant.mujoco_plant import Plant
 
 #: (steer, roll) rad: the steady drift's -15 deg / 21 deg, both turn directions, steer alone, roll alone.
 POSES = [(-0.265, 0.375), (0.265, -0.375), (0.2, 0.3), (-0.4, 0.45), (0.3, 0.0), (0.0, 0.4)]

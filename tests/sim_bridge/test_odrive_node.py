@@ -15,13 +15,13 @@ import can
 import cantools
 import pytest
 
-from drivers import odrive
-from drivers.odrive import AxisError, AxisState, Cmd, ControlMode
-from drivers.odrive_axis import AxisConfig, OdriveAxes, joint_to_motor
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.cansimple import AxisError, AxisState, Cmd, ControlMode
+from drivers.odrive.axis import AxisConfig, OdriveAxes, joint_to_motor
 from sim_bridge.errors import SimConfigError
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sttw_stack.errors import UserError
-from sttw_stack.msgs import AxisFeedback, MotorCommand, SourceHealth
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AxisFeedback, MotorCommand, SourceHealth
 
 MS = 1_000_000
 NODE = 3
@@ -257,7 +257,7 @@ def test_client_written_like_odrives_examples_drives_the_emulated_axis() -> None
     client_bus = can.interface.Bus(channel=channel, interface="virtual")
     node_bus = can.interface.Bus(channel=channel, interface="virtual")
     try:
-        with resources.as_file(resources.files("drivers") / "odrive_cansimple.dbc") as path:
+        with resources.as_file(resources.files("drivers.odrive") / "odrive_cansimple.dbc") as path:
             db = cantools.database.load_file(str(path))
         node_id = 7
         node = EmulatedOdrive(node_id)

@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.msgs import MotorCommand
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.msgs import MotorCommand
+from sttw_stack.core.params import VehicleParams
 
 from sim_bridge import Plant, SimOptions, TileFloor
-from sttw_stack.msgs import GroundTruth
-from sim_bridge.measure import tire_contact_point
+from sttw_stack.core.msgs import GroundTruth
+from sim_bridge.plant.measure import tire_contact_point
 
 
 @dataclass(frozen=True)
@@ -194,7 +194,7 @@ def test_without_front_gyroscope_mujoco_matches_the_model() -> None:
     from sttw_stack.equilibrium import ndesa
     from sttw_stack.model import DriftModel
 
-    from sim_bridge.fidelity import probe
+    from sim_bridge.experiments.fidelity import probe
 
     p = VehicleParams(front_wheel_inertia_kg_m2=2e-4, trail_m=1e-4)
     eq = ndesa(-math.radians(15), 1.0, p)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.cli import main
-from sttw_stack.config import shipped_config_text
+from sttw_stack.app.cli import main
+from sttw_stack.app.config import shipped_config_text
 
 
 def _short_copy(tmp_path: Path, name: str = "steady-drift", duration: float = 1.0) -> Path:
@@ -73,7 +73,7 @@ def test_params_reach_every_sim_subcommand_at_either_level(tmp_path, capsys):
         assert main(args) == 0
     for folder in ("a", "b"):
         assert "'wheel_radius_m': 0.14" in (tmp_path / folder / "robot.xml").read_text()
-    from sttw_stack.cli import build_parser
+    from sttw_stack.app.cli import build_parser
 
     for sub in (["xml", "--out", "x"], ["render", "--out", "x.png"], ["fidelity"], ["compare-equilibria"]):
         for args in (["sim", "--params", "P", *sub], ["sim", *sub, "--params", "P"]):
@@ -81,7 +81,7 @@ def test_params_reach_every_sim_subcommand_at_either_level(tmp_path, capsys):
 
 
 def test_equilibrium_commands_do_not_import_mujoco():
-    code = ("import sys; from sttw_stack.cli import main; "
+    code = ("import sys; from sttw_stack.app.cli import main; "
             "code = main(['equilibrium', 'point', '--steer-deg', '-15', '--yaw-rate', '1.5', '--json']); "
             "assert 'mujoco' not in sys.modules, 'mujoco was imported'; sys.exit(code)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -89,7 +89,7 @@ def test_equilibrium_commands_do_not_import_mujoco():
 
 
 def test_a_real_error_inside_a_command_group_is_not_hidden_as_unavailable(monkeypatch):
-    from sttw_stack import cli
+    from sttw_stack.app import cli
 
     monkeypatch.setitem(cli.COMMAND_GROUPS, "broken", ("a broken group", "sttw_stack.no_such_module:register"))
     with pytest.raises(ModuleNotFoundError):
@@ -132,9 +132,9 @@ def test_a_signed_mavlink_link_through_frames(tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["survived"] and s["io_counters"]["mavlink_frames_decoded"] > 500
     assert s["io_counters"]["mavlink_bad_frames"] == 0
-    from sttw_stack.config import load_config
-    from sttw_stack.msgs import MavlinkBytes
-    from sttw_stack.run import run
+    from sttw_stack.app.config import load_config
+    from sttw_stack.core.msgs import MavlinkBytes
+    from sttw_stack.app.run import run
 
     config = load_config(path)
     config = config.replace(telemetry=replace(config.telemetry, sinks=("memory",)))  # every message, raw bytes too

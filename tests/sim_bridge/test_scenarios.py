@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.scenarios import SCENARIOS, ScenarioError, run_scenario
-from sttw_stack.config import load_config
-from sttw_stack.run import survival_check
-from sttw_stack.cli import main
-from sttw_stack.loop import StepResult
-from sttw_stack.msgs import AppliedCommand, GroundTruth, SensorFrame
-from sttw_stack.params import VehicleParams
+from sim_bridge.experiments.scenarios import SCENARIOS, ScenarioError, run_scenario
+from sttw_stack.app.config import load_config
+from sttw_stack.app.run import survival_check
+from sttw_stack.app.cli import main
+from sttw_stack.loop.control_loop import StepResult
+from sttw_stack.core.msgs import AppliedCommand, GroundTruth, SensorFrame
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.telemetry import Topics
 
 SUMMARY_KEYS = {"survived", "duration_s", "steady_state", "equilibrium_error_pct", "mpc", "realtime_factor"}
@@ -134,7 +134,7 @@ def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_
     """friction-step ships the EKF's friction_change_sigma: `--estimator sensors|truth` must not hand
     it to an estimator that refuses it (it is dropped; friction_std_max, the loop's, stays), and
     `--estimator ekf` (the scenario's own) keeps it. `sttw sim --help` tells the user both."""
-    from sim_bridge.scenarios import scenario_config
+    from sim_bridge.experiments.scenarios import scenario_config
 
     assert scenario_config("friction-step").estimator_options["friction_change_sigma"] == 5.0
     assert scenario_config("friction-step", estimator="ekf").estimator_options["friction_change_sigma"] == 5.0
@@ -154,9 +154,9 @@ def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
     # The controller plans on 0.4 so that the 6 s direct drift holds.
     import dataclasses
 
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
-    from sttw_stack.summary import equilibrium_errors, predict_equilibria
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
+    from sttw_stack.app.summary import equilibrium_errors, predict_equilibria
 
     config = scenario_config("steady-drift", duration_s=6.0)
     config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu": 0.4}),
@@ -168,7 +168,7 @@ def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
     assert max(s["equilibrium_error_pct"]["ndesa"].values()) < 4.0, s["equilibrium_error_pct"]
     at_vehicle_mu = predict_equilibria(s["steady_state"], config.vehicle)["extended"]["ndesa"]
     assert min(equilibrium_errors(at_vehicle_mu, s["steady_state"]).values()) > 15.0  # what it used to report
-    from sttw_stack.run_cli import print_summary
+    from sttw_stack.app.commands.run import print_summary
 
     print_summary(s)  # the text summary says at which mu
     assert "  NDESA (extended model, mu 0.4) vs MuJoCo: roll " in capsys.readouterr().out

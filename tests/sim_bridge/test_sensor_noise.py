@@ -1,4 +1,4 @@
-"""The virtual bike's ATTITUDE and encoder noise, against the one sensor table (sttw_stack.sensor_noise)."""
+"""The virtual bike's ATTITUDE and encoder noise, against the one sensor table (sttw_stack.core.sensor_noise)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from drivers import odrive
+from drivers.odrive import cansimple as odrive
 from sim_bridge.errors import SimConfigError
-from sim_bridge.imu_noise import ImuNoise, NoiseTable
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sim_bridge.virtual_bike import BikeIoOptions
-from sttw_stack import sensor_noise as sn
-from sttw_stack.config import ConfigError, table_from_mapping
+from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sim_bridge.bike.virtual_bike import BikeIoOptions
+from sttw_stack.core import sensor_noise as sn
+from sttw_stack.app.config import ConfigError, table_from_mapping
 
 
 def test_the_attitude_error_wanders_and_has_white_noise_as_the_table_says() -> None:

@@ -1,8 +1,8 @@
 """The frame-speaking virtual bike against the robot side's own drivers.
 
 Real MuJoCo, real python-can ``virtual`` buses (a unique channel per test, always shut
-down), real pymavlink bytes over ByteLink. The "robot" is drivers.odrive_axis.OdriveAxes
-and drivers.mavlink_imu.MavlinkImuLink, exactly as HardwareIO drives them.
+down), real pymavlink bytes over ByteLink. The "robot" is drivers.odrive.axis.OdriveAxes
+and drivers.mavlink.imu.MavlinkImuLink, exactly as HardwareIO drives them.
 """
 
 from __future__ import annotations
@@ -15,18 +15,18 @@ import can
 import numpy as np
 import pytest
 
-from drivers import odrive
-from drivers.mavlink_imu import ByteLink, MavlinkImuLink
-from drivers.odrive import AxisError, AxisState
-from drivers.odrive_axis import OdriveAxes
-from sim_bridge.bike_faults import BikeFaultError, BikeFaults
-from sim_bridge.imu_noise import NoiseTable
-from sim_bridge.mjcf import SimOptions
-from sim_bridge.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sim_bridge.plant import Plant
-from sim_bridge.virtual_bike import BikeIoOptions, VirtualBike, VirtualBikeOptions, default_axes, odrive_gains
-from sttw_stack.config import ConfigError, RunConfig, NamedTable
-from sttw_stack.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand, SourceHealth
+from drivers.odrive import cansimple as odrive
+from drivers.mavlink.imu import ByteLink, MavlinkImuLink
+from drivers.odrive.cansimple import AxisError, AxisState
+from drivers.odrive.axis import OdriveAxes
+from sim_bridge.bike.faults import BikeFaultError, BikeFaults
+from sim_bridge.bike.imu_noise import NoiseTable
+from sim_bridge.plant.mjcf import SimOptions
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.bike.virtual_bike import BikeIoOptions, VirtualBike, VirtualBikeOptions, default_axes, odrive_gains
+from sttw_stack.app.config import ConfigError, RunConfig, NamedTable
+from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand, SourceHealth
 
 PERIOD_NS = 20_000_000
 MS = 1_000_000
@@ -486,7 +486,7 @@ def test_fault_validation_names_the_key() -> None:
 
 
 def test_from_config_places_like_the_direct_plant() -> None:
-    from sim_bridge.io import PlantIO
+    from sim_bridge.plant.sim_io import PlantIO
 
     config = RunConfig(io=NamedTable("sim", {"axes": {"rear": {"node_id": 5}}, "imu_rate_hz": 250.0,
                                              "imu": {"latency_ns": 0}}))

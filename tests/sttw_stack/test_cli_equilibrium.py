@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from sttw_stack.cli import main
+from sttw_stack.app.cli import main
 from sttw_stack.equilibrium import ndesa
 
 EQ_KEYS = {"steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s",
@@ -70,7 +70,7 @@ def test_point_errors_are_one_line_with_exit_code_2(capsys, argv, needle):
 
 
 def test_console_script_reports_errors_without_traceback():
-    proc = subprocess.run([sys.executable, "-m", "sttw_stack.cli", "equilibrium", "point", "--steer-deg", "5",
+    proc = subprocess.run([sys.executable, "-m", "sttw_stack.app.cli", "equilibrium", "point", "--steer-deg", "5",
                            "--yaw-rate", "0"], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("sttw: error: --yaw-rate") and "Traceback" not in proc.stderr

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.config import ConfigError, load_config, parse_config, shipped_config_text, shipped_configs
+from sttw_stack.app.config import ConfigError, load_config, parse_config, shipped_config_text, shipped_configs
 
 
 def test_every_shipped_configuration_parses_and_names_itself():

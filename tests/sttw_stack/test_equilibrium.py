@@ -5,7 +5,7 @@ import pytest
 
 from sttw_stack.equilibrium import EquilibriumInputError, adesa, ndesa, with_stability
 from sttw_stack.model import DriftModel
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 # The paper's comparison range: counter-steer 5-15 deg, yaw rates 0.6-1.5 rad/s.
 CS_STEER_DEG = np.linspace(5.0, 15.0, 11)

@@ -12,7 +12,7 @@ from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.export import ADESA_OUTPUTS, ADESA_PASSES, GeneratedFunction, write_c
 from sttw_stack.model import DriftModel
 from sttw_stack.model.drift import param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler (cc)")
 

@@ -1,4 +1,4 @@
-"""sttw_stack.failsafe: the watchdogs, the ladder's rules, the exit manoeuvre and the [safety] table."""
+"""sttw_stack.loop.failsafe: the watchdogs, the ladder's rules, the exit manoeuvre and the [safety] table."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from sttw_stack.config import ConfigError, parse_config
-from sttw_stack.failsafe import (OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeConfigError, FailsafeLadder,
+from sttw_stack.app.config import ConfigError, parse_config
+from sttw_stack.loop.failsafe import (OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeConfigError, FailsafeLadder,
                                  Request, Step)
-from sttw_stack.msgs import (AxisFeedback, BusVoltage, FailsafeState, ImuSample, SensorFrame, SolverStats, SourceHealth,
+from sttw_stack.core.msgs import (AxisFeedback, BusVoltage, FailsafeState, ImuSample, SensorFrame, SolverStats, SourceHealth,
                              StateEstimate, from_dict, to_dict, topic_of)
 
 PERIOD_S = 0.02
@@ -230,7 +230,7 @@ def test_the_failsafe_state_is_a_registered_message():
 
 
 def test_sttw_run_refuses_a_bad_safety_key_with_one_line_and_exit_2(tmp_path, capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     path = tmp_path / "bad.toml"
     path.write_text("[safety]\nroll_limit_deg = 120\n")
@@ -240,7 +240,7 @@ def test_sttw_run_refuses_a_bad_safety_key_with_one_line_and_exit_2(tmp_path, ca
 
 
 def implausible(t_ns: int, detail: str = "implausible axis/steer encoder estimate: position jump +0.243 rad") -> SourceHealth:
-    """What drivers.odrive_axis.Plausibility emits in place of a refused frame."""
+    """What drivers.odrive.axis.Plausibility emits in place of a refused frame."""
     return SourceHealth(t_ns, "can", False, -1, 0, detail)
 
 

@@ -5,8 +5,8 @@ import stat
 
 import pytest
 
-from sttw_stack.errors import UserError
-from sttw_stack.fileio import atomic_write
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.fileio import atomic_write
 
 
 def test_failed_write_leaves_nothing_and_keeps_the_old_file(tmp_path):

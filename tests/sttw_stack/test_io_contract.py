@@ -1,7 +1,7 @@
 """The VehicleIO contract, run against every registered back-end (python-can's back-to-back idea).
 
 A new back-end (hardware CAN + MAVLink, the virtual bike's frames, MCAP replay) registers in
-``sttw_stack.io.IO_BACKENDS`` and gets these tests; ``CONTRACT_KWARGS`` gives the arguments
+``sttw_stack.loop.interfaces.IO_BACKENDS`` and gets these tests; ``CONTRACT_KWARGS`` gives the arguments
 that let it run here (a virtual bus, a test log, ...).
 """
 
@@ -9,14 +9,14 @@ from typing import Callable
 
 import pytest
 
-from sttw_stack.config import load_config
-from sttw_stack.io import VehicleIO, available_backends, create_io
-from sttw_stack.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame, topic_of
+from sttw_stack.app.config import load_config
+from sttw_stack.loop.interfaces import VehicleIO, available_backends, create_io
+from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame, topic_of
 
 def _hardware_kwargs() -> dict:
     """A HardwareIO on its own virtual bus and byte link, with no robot on the far end: no lock-step."""
     from drivers.hardware_io import HardwareOptions
-    from drivers.mavlink_imu import ByteLink
+    from drivers.mavlink.imu import ByteLink
 
     _hardware_kwargs.count = getattr(_hardware_kwargs, "count", 0) + 1
     return {"options": HardwareOptions(can_interface="virtual", can_channel=f"contract-{_hardware_kwargs.count}",
@@ -30,8 +30,8 @@ def _replay_kwargs() -> dict:
     from dataclasses import replace
     from pathlib import Path
 
-    from sttw_stack.replay import ReplayOptions
-    from sttw_stack.run import run
+    from sttw_stack.app.replay import ReplayOptions
+    from sttw_stack.app.run import run
 
     path = getattr(_replay_kwargs, "path", None)
     if path is None:

@@ -7,12 +7,12 @@ import pytest
 
 from estimators import GroundTruthEstimator
 from sttw_stack.equilibrium import ndesa
-from sttw_stack.io import create_io
-from sttw_stack.loop import ControlLoop, ControllerOutput
-from sttw_stack.msgs import (AxisFeedback, GroundTruth, ImuSample, MotorCommand, PhaseState, SensorFrame, SolverStats,
+from sttw_stack.loop.interfaces import create_io
+from sttw_stack.loop.control_loop import ControlLoop, ControllerOutput
+from sttw_stack.core.msgs import (AxisFeedback, GroundTruth, ImuSample, MotorCommand, PhaseState, SensorFrame, SolverStats,
                              StateEstimate, topic_of)
 from sttw_stack.telemetry import MemorySink, Topics
-from sttw_stack.errors import UserError
+from sttw_stack.core.errors import UserError
 
 
 @dataclass

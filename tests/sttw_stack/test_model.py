@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sttw_stack.model import DriftModel, param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 RNG = np.random.default_rng(7)
 

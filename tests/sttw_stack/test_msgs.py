@@ -6,8 +6,8 @@ import typing
 
 import pytest
 
-from sttw_stack import msgs
-from sttw_stack.msgs import REGISTRY, from_dict, message_type, schema, to_dict, topic_of
+from sttw_stack.core import msgs
+from sttw_stack.core.msgs import REGISTRY, from_dict, message_type, schema, to_dict, topic_of
 
 
 def _sample(cls, k: int = 1):

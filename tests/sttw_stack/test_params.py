@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from sttw_stack.params import ParamsError, VehicleParams, load_params
+from sttw_stack.core.params import ParamsError, VehicleParams, load_params
 
 
 def test_defaults_are_table_one():

@@ -8,11 +8,11 @@ import math
 
 import pytest
 
-from sttw_stack.actuators import (TABLE_ONE_ACTUATORS, ActuatorError, ActuatorLimits, actuator_limits_from_mapping,
+from sttw_stack.core.actuators import (TABLE_ONE_ACTUATORS, ActuatorError, ActuatorLimits, actuator_limits_from_mapping,
                                   derive_actuator_limits)
-from sttw_stack.config import ConfigError, load_config, parse_config
-from sttw_stack.control.mpc import SCALED_FIELDS, MPCConfig, scaled_mpc_config
-from sttw_stack.params import DEFAULT_PARAMS, ParamsError, load_params, shipped_robots
+from sttw_stack.app.config import ConfigError, load_config, parse_config
+from sttw_stack.control.mpc.controller import SCALED_FIELDS, MPCConfig, scaled_mpc_config
+from sttw_stack.core.params import DEFAULT_PARAMS, ParamsError, load_params, shipped_robots
 
 BIG = "large-motorcycle"
 

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from sttw_stack.config import ConfigError, load_config
-from sttw_stack.scheduling import check_priority, realtime_priority, set_realtime_priority
+from sttw_stack.app.config import ConfigError, load_config
+from sttw_stack.loop.scheduling import check_priority, realtime_priority, set_realtime_priority
 
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="SCHED_FIFO is Linux's")
 
@@ -42,7 +42,7 @@ def test_inside_the_context_the_process_runs_sched_fifo_and_normal_after():
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root")
 def test_an_unprivileged_process_is_told_and_goes_on():
     """A real refusal: a child that gave up root asks for SCHED_FIFO and hears why not."""
-    code = ("import os; from sttw_stack.scheduling import set_realtime_priority; "
+    code = ("import os; from sttw_stack.loop.scheduling import set_realtime_priority; "
             "os.setgid(65534); os.setuid(65534); print(set_realtime_priority(10))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))

@@ -1,4 +1,4 @@
-"""Bounded-memory statistics (sttw_stack.streaming) and the loop's garbage-collector discipline."""
+"""Bounded-memory statistics (sttw_stack.core.running_stats) and the loop's garbage-collector discipline."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.streaming import HeadTailLog, LogHistogram, RmsAccumulator, TimeWindow
+from sttw_stack.core.running_stats import HeadTailLog, LogHistogram, RmsAccumulator, TimeWindow
 
 
 def test_log_histogram_quantiles_are_within_its_resolution_of_the_exact_ones():
@@ -69,7 +69,7 @@ def test_head_tail_log_keeps_the_start_and_the_end():
 
 
 def test_collector_outside_the_loop_turns_automatic_collection_off_and_back_on():
-    from sttw_stack.loop import collect_young_garbage, collector_outside_the_loop
+    from sttw_stack.loop.control_loop import collect_young_garbage, collector_outside_the_loop
 
     seen: list[tuple[int, int]] = []  # (generation, objects collected) of every collection
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.msgs import GroundTruth, StateEstimate
-from sttw_stack.summary import NEES_BOUNDS_5DOF, RunStatistics, estimator_errors, friction_summary, steer_spectrum
+from sttw_stack.core.msgs import GroundTruth, StateEstimate
+from sttw_stack.app.summary import NEES_BOUNDS_5DOF, RunStatistics, estimator_errors, friction_summary, steer_spectrum
 from sttw_stack.telemetry import Topics
 
 PERIOD_NS = 20_000_000
@@ -130,7 +130,7 @@ def test_steer_spectrum_of_too_few_samples_or_a_constant_steer_is_nan():
 
 
 def test_the_summary_reports_the_steer_spectrum_of_the_steady_window():
-    from sttw_stack.summary import summarise
+    from sttw_stack.app.summary import summarise
 
     sink = RunStatistics()
     for k in range(500):  # 10 s at 20 ms; the window is the last 5 s
@@ -149,8 +149,8 @@ def test_a_run_keeps_a_bounded_record_and_summarises_all_of_it():
     the summary, accumulated as the run goes, still covers the whole run."""
     from dataclasses import replace
 
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import RECORD_TOPICS, run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import RECORD_TOPICS, run
 
     config = scenario_config("steady-drift", duration_s=3.0, io="frames", estimator="ekf")
     config = config.replace(telemetry=replace(config.telemetry, memory_history_s=1.0))

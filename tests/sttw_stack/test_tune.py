@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.cli import main
-from sttw_stack.tune import (COSTS, Ranked, TuneError, build_settings, compiled_keys, parse_grid, parse_random, rank,
+from sttw_stack.app.cli import main
+from sttw_stack.app.tune import (COSTS, Ranked, TuneError, build_settings, compiled_keys, parse_grid, parse_random, rank,
                              targets_from, write_results)
 
 
@@ -237,7 +237,7 @@ def two_logs(tmp_path_factory) -> list[Path]:
 @pytest.mark.slow
 def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_them(two_logs, tmp_path, capsys,
                                                                                      monkeypatch):
-    import sttw_stack.tune as tune
+    import sttw_stack.app.tune as tune
 
     seen: list[list[str]] = []
     niceness: set[int] = set()
@@ -291,7 +291,7 @@ def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_th
 
 
 def test_a_trial_that_fails_is_a_record_with_its_error_not_an_exception():
-    from sttw_stack.tune import Trial, run_trial
+    from sttw_stack.app.tune import Trial, run_trial
 
     target = targets_from([], ["steady-drift"], duration_s=0.1)[0]
     # Valid for the configuration parser; the EKF refuses the key when the run builds it.
@@ -305,7 +305,7 @@ def test_the_help_names_the_compiled_keys_as_the_code_has_them(capsys):
     # The help said "MPC weights ... are compiled" (they are runtime parameters) and left out the
     # RTI's iterations (max_iter, tol_pr, tol_du), solver options that build a new solver from the same
     # compiled library: it is generated from the code now.
-    from sttw_stack.tune import compiled_keys, solver_option_keys
+    from sttw_stack.app.tune import compiled_keys, solver_option_keys
 
     assert main(["tune", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())

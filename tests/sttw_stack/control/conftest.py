@@ -10,7 +10,7 @@ import pytest
 
 from sttw_stack.control import DriftMPC, MPCConfig, ReferenceGenerator, rk4_function, steady
 from sttw_stack.model.drift import param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 #: The paper's default steady drift: counter-steer 15 deg, yaw rate 1.5 rad/s (right turn).
 STEER_RAD = math.radians(-15.0)

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.control.balance import (SPEED_GRID_M_S, BalanceController, expm, rolling_bike_matrices,
+from sttw_stack.control.full_run.balance import (SPEED_GRID_M_S, BalanceController, expm, rolling_bike_matrices,
                                         turn_lean, zoh)
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 
 def test_the_lqr_stabilises_the_linear_rolling_bike_at_every_design_speed():
@@ -42,8 +42,8 @@ def test_it_steers_into_the_fall_and_a_right_turn_leans_right():
 
 @pytest.mark.parametrize("speed", [1.2, 2.4, 3.4])
 def test_the_mujoco_bike_rides_upright_on_its_rolling_rear_tyre(speed):
-    from sim_bridge.plant import Plant
-    from sttw_stack.msgs import MotorCommand
+    from sim_bridge.plant.mujoco_plant import Plant
+    from sttw_stack.core.msgs import MotorCommand
 
     params = VehicleParams()
     r = params.wheel_radius_m

@@ -1,4 +1,4 @@
-"""sttw_stack.compiled: compiled == uncompiled, the disk cache, the no-compiler fallback."""
+"""sttw_stack.model.compiled: compiled == uncompiled, the disk cache, the no-compiler fallback."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from sttw_stack import compiled
+from sttw_stack.model import compiled
 from sttw_stack.model.drift import drift_functions, param_vector
 
 
@@ -71,7 +71,7 @@ def test_casadi_jit_scratch_files_stay_out_of_the_working_directory(tmp_path, mo
     """CasADi's shell-compiler jit writes jit_tmp*.c etc.; they must not land in the user's folder."""
     import casadi as ca
 
-    from sttw_stack.compiled import keep_casadi_scratch_in_cache
+    from sttw_stack.model.compiled import keep_casadi_scratch_in_cache
 
     monkeypatch.chdir(tmp_path / ".")
     monkeypatch.setenv("STTW_CACHE_DIR", str(tmp_path / "cache"))

@@ -15,10 +15,10 @@ import math
 import numpy as np
 import pytest
 
-from sim_bridge.scenarios import scenario_config
+from sim_bridge.experiments.scenarios import scenario_config
 from sttw_stack.control import DriftMPC
-from sttw_stack.control.mpc import MPCConfig, MPCConfigError
-from sttw_stack.run import run
+from sttw_stack.control.mpc.controller import MPCConfig, MPCConfigError
+from sttw_stack.app.run import run
 from sttw_stack.telemetry import Topics
 
 DT_NS = 20_000_000

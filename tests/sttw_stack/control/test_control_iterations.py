@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sttw_stack.control import DriftMPC
-from sttw_stack.control.mpc import RTI_MAX_ITER, MPCConfig, MPCConfigError
+from sttw_stack.control.mpc.controller import RTI_MAX_ITER, MPCConfig, MPCConfigError
 
 DT_NS = 20_000_000
 

@@ -1,7 +1,7 @@
 """The RTI step whose eigenvalue clipping fails is solved again, regularised (issue 12).
 
 The fixture is a real step of the paper's robot on the variable-friction tiles (seed 1,
-t = 4.76 s, `sim_bridge.scenarios.run_scenario("variable-friction", seed=1)` before the
+t = 4.76 s, `sim_bridge.experiments.scenarios.run_scenario("variable-friction", seed=1)` before the
 retry): the solver's arguments (warm start, parameters, bounds, multipliers) as they were.
 Eigen-clip failed on it under the drift model of its day; since issue 10's fork geometry
 (docs/drift_model.md) it takes the step (iteration 1), and variable-friction seeds 0-2, direct
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sttw_stack.control.mpc import NU, RETRY_CONVEXIFY, RTI_CONVEXIFY, solver_stats
+from sttw_stack.control.mpc.controller import NU, RETRY_CONVEXIFY, RTI_CONVEXIFY, solver_stats
 
 STEP = Path(__file__).parent / "data" / "eigen_clip_failure.npz"
 #: Parameters added after the capture: S (2), u_prev (2), the factor on u_0 - u_prev (1).

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sttw_stack.control import MODE_MPC, DriftMPC, MPCConfig
-from sttw_stack.control.mpc import MPCConfigError
+from sttw_stack.control.mpc.controller import MPCConfigError
 
 from .conftest import NominalPlant
 from .test_control_closed_loop import run

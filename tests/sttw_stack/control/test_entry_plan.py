@@ -1,4 +1,4 @@
-"""The entry and exit OCPs (sttw_stack.control.entry_plan): reach their end points, respect the bounds, are cached."""
+"""The entry and exit OCPs (sttw_stack.control.full_run.entry_plan): reach their end points, respect the bounds, are cached."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.config import ConfigError, load_config
-from sttw_stack.control import entry_plan as ep
-from sttw_stack.control.mpc import MPCConfig
+from sttw_stack.app.config import ConfigError, load_config
+from sttw_stack.control.full_run import entry_plan as ep
+from sttw_stack.control.mpc.controller import MPCConfig
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.model.discrete import rk4_function
 from sttw_stack.model.drift import param_vector
-from sttw_stack.params import VehicleParams
+from sttw_stack.core.params import VehicleParams
 
 PARAMS = VehicleParams()
 #: The state the MuJoCo bike's entry began in at -15 deg / 1.5 rad/s (the pre-entry turn, seed 0,
@@ -106,7 +106,7 @@ EXIT_TARGET = (math.radians(-10.0), 1.2)
 def exit_cache(tmp_path_factory):
     """A module-wide plan directory holding the exit plan at EXIT_TARGET, solved once (a real ipopt
     solve). Only the plans' directory moves (not $STTW_CACHE_DIR: the MPC's compiled solver stays warm)."""
-    from sim_bridge.scenarios import scenario_config
+    from sim_bridge.experiments.scenarios import scenario_config
 
     # the vehicle and settings the full run's supervisor plans with (the "extended" model, the MPC's bounds)
     run_config = scenario_config("full-run", steer_rad=EXIT_TARGET[0], yaw_rate_rad_s=EXIT_TARGET[1])
@@ -191,7 +191,7 @@ def test_a_cli_config_with_a_bad_plan_choice_exits_2_with_one_line(tmp_path, cap
     from pathlib import Path
 
     import sttw_stack
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     base = Path(sttw_stack.__file__).parent / "configs" / "full-run.toml"
     path = tmp_path / "bad.toml"
@@ -203,9 +203,9 @@ def test_a_cli_config_with_a_bad_plan_choice_exits_2_with_one_line(tmp_path, cap
 
 def test_the_run_prepares_the_exit_plan_before_the_first_control_step(exit_cache, monkeypatch):
     # build_run solves (here: loads) the plan, so the exit never calls ipopt inside a control step
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.control import supervisor as sup
-    from sttw_stack.run import build_run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.control.full_run import supervisor as sup
+    from sttw_stack.app.run import build_run
 
     path, _, _, _, first = exit_cache
     monkeypatch.setattr(ep, "plan_cache_dir", lambda: path)

@@ -96,7 +96,7 @@ def test_a_held_target_continued_from_the_last_root_is_ndesa_within_1e_10_and_ju
 
 
 def test_a_continuation_that_does_not_converge_falls_back_to_ndesa(params, monkeypatch):
-    import sttw_stack.control.reference as reference
+    import sttw_stack.control.mpc.reference as reference
 
     gen = ReferenceGenerator(steady(STEER_RAD, YAW_RATE_RAD_S), 30, 0.02, params)
     gen.reference(0.0, 0.3)

@@ -19,8 +19,8 @@ import pytest
 
 from sttw_stack.control import ReferenceGenerator, steady
 from sttw_stack.control.loop_controller import MPCController
-from sttw_stack.control.supervisor import FullRunConfig, FullRunController
-from sttw_stack.msgs import StateEstimate
+from sttw_stack.control.full_run.supervisor import FullRunConfig, FullRunController
+from sttw_stack.core.msgs import StateEstimate
 
 TRACES = np.load(Path(__file__).parent / "data" / "drift_lost_traces.npz")
 DT_S = 0.02
@@ -97,7 +97,7 @@ def test_a_falling_yaw_rate_over_the_band_is_not_lost_until_it_rises_again(mpc, 
 def test_the_drift_lost_settings_are_checked_when_the_config_is_made(name, value):
     # Read first inside the drift phase: a NaN trend window raised there (int(round(nan))), a zero or
     # negative band would end every drift at once. One line naming the setting, before any run.
-    from sttw_stack.errors import UserError
+    from sttw_stack.core.errors import UserError
 
     with pytest.raises(UserError) as err:
         FullRunConfig(**{name: value})

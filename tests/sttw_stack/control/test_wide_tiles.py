@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import sttw_stack.control.loop_controller as loop_controller
-from sim_bridge.scenarios import scenario_config
-from sttw_stack.run import run
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.run import run
 
 
 @pytest.mark.slow

@@ -14,7 +14,7 @@ os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 
 @dataclass
 class LoggedRun:
-    outcome: object  # sttw_stack.run.RunOutcome
+    outcome: object  # sttw_stack.app.run.RunOutcome
     mcap: Path
     rrd: Path
 
@@ -23,8 +23,8 @@ class LoggedRun:
 def logged_run(tmp_path_factory) -> LoggedRun:
     """steady-drift, 1 s, --io frames, sensor estimator, with --log (default encoding: protobuf) and --rerun
     (every topic there is), the run's in-memory record keeping every message ("memory") to compare with."""
-    from sim_bridge.scenarios import scenario_config
-    from sttw_stack.run import run
+    from sim_bridge.experiments.scenarios import scenario_config
+    from sttw_stack.app.run import run
 
     folder = tmp_path_factory.mktemp("logged-run")
     config = scenario_config("steady-drift", duration_s=1.0, io="frames", estimator="sensors")

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from sttw_stack.cli import main
+from sttw_stack.app.cli import main
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -62,12 +62,12 @@ def test_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys):
 
 @pytest.mark.parametrize("flag", ["--log", "--rerun"])
 def test_a_run_with_an_output_in_a_missing_folder_is_refused_before_it_starts(flag, tmp_path, capsys, monkeypatch):
-    import sttw_stack.run
+    import sttw_stack.app.run
 
     def no_run(*args, **kwargs):
         raise AssertionError("the run started")
 
-    monkeypatch.setattr(sttw_stack.run, "run", no_run)
+    monkeypatch.setattr(sttw_stack.app.run, "run", no_run)
     code, _, err = _run(capsys, "sim", "--scenario", "steady-drift", "--duration", "1", flag,
                         str(tmp_path / "missing" / "out.file"))
     assert code == 2 and err.count("\n") == 1 and "does not exist" in err
@@ -78,8 +78,8 @@ def test_plot_from_the_log_alone_is_the_scenario_figure(logged_run, tmp_path, ca
     draws the very figure a direct plot of the run draws: same pixels."""
     import matplotlib.image
 
-    from sttw_stack.run_plots import plot_run
-    from sttw_stack.telemetry.log_cli import outcome_from_log
+    from sttw_stack.app.run_plots import plot_run
+    from sttw_stack.app.commands.log import outcome_from_log
 
     direct, logged = tmp_path / "direct.png", tmp_path / "logged.png"
     plot_run(logged_run.outcome, direct)
@@ -94,7 +94,7 @@ def test_plot_from_the_log_alone_is_the_scenario_figure(logged_run, tmp_path, ca
 
 @pytest.mark.parametrize("case", ["missing", "no-metadata", "out-folder-missing"])
 def test_plot_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys):
-    from sttw_stack.msgs import LoopEvent
+    from sttw_stack.core.msgs import LoopEvent
     from sttw_stack.telemetry.mcap_sink import McapSink
 
     bare = tmp_path / "bare.mcap"
@@ -121,7 +121,7 @@ def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(ed
     """[io] and [estimator] keys are checked by their back-end and estimator, not by the file's parser:
     they must still be refused before --log / --rerun open a file (an empty MCAP left behind, or the
     user's earlier log at that path replaced by one, was the bug)."""
-    from sttw_stack.config import shipped_config_text
+    from sttw_stack.app.config import shipped_config_text
 
     old, new, expected = edit
     text = shipped_config_text("friction-step")
@@ -147,10 +147,10 @@ def test_the_run_figure_marks_each_friction_change_the_estimator_detected(logged
     its jump in the last panel's legend; a record of another source with the same words is not one."""
     import matplotlib.pyplot as plt
 
-    from estimators.ekf import HEALTH_SOURCE, FrictionChange
-    from sttw_stack.msgs import SourceHealth, topic_of
-    from sttw_stack.run_plots import plot_run
-    from sttw_stack.telemetry.log_cli import outcome_from_log
+    from estimators.ekf.filter import HEALTH_SOURCE, FrictionChange
+    from sttw_stack.core.msgs import SourceHealth, topic_of
+    from sttw_stack.app.run_plots import plot_run
+    from sttw_stack.app.commands.log import outcome_from_log
 
     outcome = outcome_from_log(logged_run.mcap)
     truths = outcome.sink.messages("/sim/truth")

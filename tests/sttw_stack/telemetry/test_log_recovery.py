@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[3]
 #: which is the same clock in every process, so the parent can compare with its kill time.
 WRITER = textwrap.dedent("""
     import sys, time
-    from sttw_stack.msgs import StateEstimate
+    from sttw_stack.core.msgs import StateEstimate
     from sttw_stack.telemetry.mcap_sink import McapSink
     sink = McapSink(sys.argv[1], foxglove=False)  # the run's own messages only: counts compare 1:1
     print("ready", flush=True)

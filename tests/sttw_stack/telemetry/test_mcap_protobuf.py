@@ -13,7 +13,7 @@ pytest.importorskip("google.protobuf")
 
 from mcap.reader import make_reader  # noqa: E402
 
-from sttw_stack.msgs import REGISTRY, field_types, to_dict  # noqa: E402
+from sttw_stack.core.msgs import REGISTRY, field_types, to_dict  # noqa: E402
 from sttw_stack.telemetry import protobuf_codec  # noqa: E402
 from sttw_stack.telemetry.log_reader import LogError, TYPES_BY_SCHEMA, log_info, read_messages  # noqa: E402
 from sttw_stack.telemetry.mcap_sink import McapSink  # noqa: E402
@@ -81,7 +81,7 @@ def test_a_logged_schema_that_does_not_match_this_version_is_a_one_line_error(tm
     from google.protobuf import descriptor_pb2
     from mcap.writer import Writer
 
-    from sttw_stack.msgs import MotorCommand
+    from sttw_stack.core.msgs import MotorCommand
 
     other = protobuf_codec.file_descriptor(MotorCommand)  # a "LoopEvent" with a MotorCommand's fields
     other.message_type[0].name = "LoopEvent"
@@ -101,7 +101,7 @@ def test_a_logged_schema_that_does_not_match_this_version_is_a_one_line_error(tm
 
 
 def test_an_unknown_encoding_is_refused():
-    from sttw_stack.errors import UserError
+    from sttw_stack.core.errors import UserError
 
     with pytest.raises(UserError, match="expected one of json, protobuf"):
         McapSink("/tmp/never.mcap", encoding="cbor")

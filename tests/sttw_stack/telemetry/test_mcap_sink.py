@@ -9,7 +9,7 @@ from collections import Counter
 import pytest
 from mcap.reader import make_reader
 
-from sttw_stack.msgs import REGISTRY, field_types, schema, to_dict
+from sttw_stack.core.msgs import REGISTRY, field_types, schema, to_dict
 from sttw_stack.telemetry.log_reader import TYPES_BY_SCHEMA, log_info, read_messages
 from sttw_stack.telemetry.mcap_sink import RUN_METADATA, McapSink, software_version
 
@@ -81,7 +81,7 @@ def test_every_registered_type_round_trips_through_a_log(tmp_path, encoding):
 
 def test_an_open_log_is_flushed_every_quarter_second_of_message_time(tmp_path):
     """While the writer is still running, the file already holds all but the last 0.25 s."""
-    from sttw_stack.msgs import LoopEvent
+    from sttw_stack.core.msgs import LoopEvent
 
     path = tmp_path / "open.mcap"
     sink = McapSink(path, flush_interval_s=0.25, foxglove=False)  # only the events: counts compare 1:1
@@ -99,7 +99,7 @@ def test_an_open_log_is_flushed_every_quarter_second_of_message_time(tmp_path):
 
 
 def test_write_after_close_is_refused(tmp_path):
-    from sttw_stack.msgs import LoopEvent
+    from sttw_stack.core.msgs import LoopEvent
 
     sink = McapSink(tmp_path / "x.mcap")
     sink.close()

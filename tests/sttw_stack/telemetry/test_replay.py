@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from sttw_stack.cli import main
-from sttw_stack.config import RunConfig, load_config, parse_config, shipped_configs
+from sttw_stack.app.cli import main
+from sttw_stack.app.config import RunConfig, load_config, parse_config, shipped_configs
 
 
 def _sim_log(folder: Path, name: str, *extra: str) -> Path:
@@ -98,8 +98,8 @@ def test_a_frames_log_with_the_ekf_replays_bit_for_bit(tmp_path, capsys):
 
 def test_a_changed_driver_changes_the_replay(frames_log, monkeypatch):
     """Redecoding really runs the drivers: a decoder that drops every HIGHRES_IMU starves the estimator."""
-    from drivers import mavlink_imu
-    from sttw_stack.replay_cli import replay_report
+    from drivers.mavlink import imu as mavlink_imu
+    from sttw_stack.app.commands.replay import replay_report
 
     handlers = dict(mavlink_imu.IMU_HANDLERS)
     handlers["HIGHRES_IMU"] = lambda dec, m, t_ns: None
@@ -111,7 +111,7 @@ def test_a_changed_driver_changes_the_replay(frames_log, monkeypatch):
 
 
 def test_bad_inputs_are_one_line_errors(direct_log, capsys, tmp_path):
-    from sttw_stack.msgs import MotorCommand
+    from sttw_stack.core.msgs import MotorCommand
     from sttw_stack.telemetry.mcap_sink import McapSink
 
     bare = tmp_path / "bare.mcap"

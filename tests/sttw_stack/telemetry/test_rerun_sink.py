@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sttw_stack.errors import UserError
-from sttw_stack.msgs import AxisFeedback, LoopEvent, StateEstimate
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AxisFeedback, LoopEvent, StateEstimate
 from sttw_stack.telemetry.rerun_sink import RerunSink, layout
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -57,7 +57,7 @@ def test_layout_keys_messages_by_a_leading_string_field():
 
 
 def test_cli_run_writes_both_files(tmp_path, capsys):
-    from sttw_stack.cli import main
+    from sttw_stack.app.cli import main
 
     code = main(["sim", "--scenario", "steady-drift", "--duration", "0.2", "--json",
                  "--log", str(tmp_path / "a.mcap"), "--rerun", str(tmp_path / "a.rrd")])
@@ -194,16 +194,16 @@ def test_the_pose_quaternions_follow_the_papers_signs():
 
 
 def test_the_floor_drawn_is_the_floor_driven_on(tmp_path):
-    from sim_bridge.floor_view import floor_rectangles
-    from sim_bridge.floors import TileFloor
-    from sttw_stack.config import load_config
+    from sim_bridge.plant.floor_view import floor_rectangles
+    from sim_bridge.plant.floors import TileFloor
+    from sttw_stack.app.config import load_config
 
     config = load_config("variable-friction")
     rects = floor_rectangles(config)
     options = config.io.options
     floor = TileFloor(tile_m=options.get("tile_m", 0.5), mu_min=options.get("friction_min", 0.25),
                       mu_max=options.get("friction_max", 0.35), seed=config.run.seed)
-    from sim_bridge.floor_view import VIEW_HALF_WIDTH_M
+    from sim_bridge.plant.floor_view import VIEW_HALF_WIDTH_M
 
     assert len(rects) == (2 * VIEW_HALF_WIDTH_M / floor.tile_m) ** 2  # the tiles around the start
     for cx, cy, hx, hy, mu in rects[:: max(1, len(rects) // 50)]:
@@ -212,7 +212,7 @@ def test_the_floor_drawn_is_the_floor_driven_on(tmp_path):
 
 
 def test_without_truth_the_estimate_is_dead_reckoned_from_its_yaw_rate(tmp_path):
-    from sttw_stack.params import DEFAULT_PARAMS
+    from sttw_stack.core.params import DEFAULT_PARAMS
 
     path = tmp_path / "est.rrd"
     sink = RerunSink(path, vehicle=DEFAULT_PARAMS)
@@ -228,7 +228,7 @@ def test_without_truth_the_estimate_is_dead_reckoned_from_its_yaw_rate(tmp_path)
 
 
 def test_every_successful_mpc_step_plan_is_in_the_recording_from_the_state_it_solved_for(logged_run):
-    from sttw_stack.msgs import PredictedHorizon, topic_of
+    from sttw_stack.core.msgs import PredictedHorizon, topic_of
     from sttw_stack.telemetry.rerun_sink import PLAN_FIELDS
 
     sink = logged_run.outcome.sink

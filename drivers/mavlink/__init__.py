@@ -1,0 +1,2 @@
+"""The flight controller over MAVLink: the IMU streams decoded into SI-unit messages.
+"""

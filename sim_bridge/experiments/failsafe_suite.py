@@ -1,0 +1,303 @@
+"""The failsafe fault-injection suite: each fault of the virtual bike -> the ladder's outcome -> when.
+
+Every case runs the shipped ``steady-drift`` scenario through real frames in one process
+(``[io] backend = "frames"``: the MuJoCo bike behind emulated ODrives and an emulated flight
+controller, the stack behind the real drivers; lock-step, deterministic) with the
+``sensors`` estimator, injects its fault at ``fault_at_s`` on the bike's clock and records
+what the failsafe ladder (:mod:`sttw_stack.loop.failsafe`) did: the highest step, how long after
+the fault it got there, how the run ended, the axes' states at the end, the largest roll
+after the fault and how much of the run the MCAP log holds.
+
+``python -m sim_bridge.experiments.failsafe_suite`` prints the table of the README (``--json`` for the
+rows; ``--case NAME`` for some). The tests (``tests/sim_bridge/test_failsafe_faults.py``)
+run the same cases and check each against its documented outcome (:attr:`FaultCase.expect`).
+The process-kill case needs two processes and lives in the tests only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from sttw_stack.loop.failsafe import Step
+
+#: The ODrive AxisState numbers the outcome reports (drivers.odrive.cansimple.AxisState).
+_IDLE, _CLOSED_LOOP = 1, 8
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One fault and its documented outcome.
+
+    Attributes:
+        name: short name (``--case``).
+        fault: what is injected, for the table.
+        faults: ``[io.faults]`` keys of the virtual bike.
+        controller: ``[controller]`` overrides (the MPC failure hook: a deadline no solve meets).
+        safety: ``[safety]`` overrides.
+        interrupt_at_s: raise KeyboardInterrupt (Ctrl-C) in the loop at this bike time.
+        fault_at_s: when the fault starts (s from the run's start; config_for moves it past the pre-arm window on the bike's clock); frame faults act from 0.
+        expect: the highest ladder step the documented outcome allows (and requires, see ``exact``).
+        exact: the ladder must reach exactly ``expect`` (False: at most ``expect``).
+        within_s: the step must be reached within this long after the fault.
+        recovers: the ladder ends at normal (it stepped back down) and the run survives.
+        falls: the bike falls before the run ends (measured and documented, not wished away).
+        duration_s: bike time the case runs for.
+    """
+
+    name: str
+    fault: str
+    faults: dict = field(default_factory=dict)
+    controller: dict = field(default_factory=dict)
+    safety: dict = field(default_factory=dict)
+    interrupt_at_s: float | None = None
+    fault_at_s: float = 1.0
+    expect: Step = Step.NORMAL
+    exact: bool = True
+    within_s: float = math.inf
+    recovers: bool = False
+    falls: bool = False
+    duration_s: float = 3.0
+
+
+#: The suite. Times count from the run's start (after the pre-arm window; see prearm_lead_s).
+CASES: tuple[FaultCase, ...] = (
+    FaultCase("frame-loss", "CAN frame loss 10 % (both directions, from t = 0)", {"frame_loss_percent": 10.0},
+              fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
+    FaultCase("frame-delay", "CAN frames delayed 10 ms (both directions)", {"frame_delay_ms": 10.0},
+              fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
+    # Both directions: corrupted setpoints reach the drives (a real bus' CRC would refuse them) and act
+    # there clamped to the drives' limits, as the firmware does. The driver refuses the implausible
+    # values it receives (drivers.odrive.axis.Plausibility); the first one is a controlled stop on the
+    # IMU's roll. The case measures the ladder once armed (corrupted arming frames can fail the arming,
+    # and the pre-arm checks are skipped: the case is about the run).
+    FaultCase("corruption", "CAN payload corruption 5 % (one byte flipped, both directions, past the CRC)",
+              {"corrupt_percent": 5.0}, fault_at_s=0.0, expect=Step.STOP, within_s=1.0, duration_s=8.0,
+              safety={"prearm": False}),
+    FaultCase("silent-node", "rear ODrive stops sending at 1 s", {"silent_node": "rear", "silent_at_s": 1.0},
+              expect=Step.STOP, within_s=0.6, duration_s=5.0),
+    FaultCase("motor-error", "steer motor error (DRV_FAULT) at 1 s", {"motor_error_node": "steer", "motor_error_at_s": 1.0},
+              expect=Step.ESTOP, within_s=0.15),
+    FaultCase("imu-dropout", "IMU dropout 200 ms at 1 s", {"imu_dropout_at_s": 1.0, "imu_dropout_s": 0.2},
+              expect=Step.HOLD, within_s=0.15, recovers=True),
+    # No trusted roll: the exit manoeuvre runs open loop and the unstable drift wins. A roll propagated
+    # by the model from the last trusted state (measured steer and front wheel) was tried: it leaves
+    # the truth within 0.3 s of the stop and the bike falls sooner than open loop (docs/deploy.md).
+    FaultCase("imu-stuck", "IMU stuck (repeats its last sample) from 1 s", {"imu_stuck_at_s": 1.0},
+              expect=Step.STOP, within_s=0.15, falls=True),
+    FaultCase("gyro-bias", "gyro bias step 0.02 rad/s (z) at 1 s",
+              {"gyro_bias_step_at_s": 1.0, "gyro_bias_step_rad_s": [0.0, 0.0, 0.02]},
+              expect=Step.WARN, exact=False, recovers=True),
+    # The MAVLink driver refuses non-finite values (bad frames), so the ladder sees a silent IMU.
+    FaultCase("imu-nan", "HIGHRES_IMU gyro NaN for 100 ms at 1 s", {"imu_nan_at_s": 1.0, "imu_nan_s": 0.1},
+              expect=Step.WARN, within_s=0.07, recovers=True),
+    FaultCase("mpc-failure", "every MPC solve late (deadline_s = 1 ns, enforced) from the start",
+              controller={"enforce_deadline": True, "deadline_s": 1e-9}, fault_at_s=0.0,
+              expect=Step.STOP, within_s=1.5, duration_s=5.0),
+    FaultCase("ctrl-c", "Ctrl-C (KeyboardInterrupt in the loop) at 1 s", interrupt_at_s=1.0,
+              expect=Step.ESTOP, within_s=0.03),
+)
+
+
+def case(name: str) -> FaultCase:
+    """The case called ``name`` (KeyError naming the known ones)."""
+    for c in CASES:
+        if c.name == name:
+            return c
+    raise KeyError(f"no fault case {name!r} (known: {', '.join(c.name for c in CASES)})")
+
+
+@dataclass
+class FaultOutcome:
+    """What one case did (times in s on the bike's clock unless said otherwise)."""
+
+    name: str
+    fault: str
+    highest_step: str
+    highest_level: int
+    reached_after_s: float | None  # from the fault to the highest step
+    final_step: str
+    stop_reason: str
+    survived: bool
+    interrupted: bool
+    axis_states: dict  # axis -> ODrive AxisState number at the end
+    axes_idle: bool  # every commanded axis out of closed loop at the end
+    max_roll_after_fault_deg: float
+    final_roll_deg: float  # the truth's roll when the run ended
+    final_speed_m_s: float  # the rear contact's forward speed when the run ended
+    run_end_s: float
+    log_end_s: float  # the last message in the MCAP log
+    transitions: list = field(default_factory=list)
+    counters: dict = field(default_factory=dict)  # the I/O's frame counters (stack and bike side)
+
+    @property
+    def log_loss_s(self) -> float:
+        """How much of the run's end the MCAP log does not hold."""
+        return self.run_end_s - self.log_end_s
+
+
+def prearm_lead_s(config: Any) -> float:
+    """How long the bike's clock runs before the loop's first period: the pre-arm checks'
+    listening window (the bike's faults are on its clock, sim_bridge.bike.faults; the cases'
+    times count from the run's start, so the suite moves them by this)."""
+    return config.safety.prearm_window_s if config.safety.prearm else 0.0
+
+
+def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: str = "") -> Any:
+    """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if asked)."""
+    from sim_bridge.experiments.scenarios import scenario_config
+
+    config = scenario_config("steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator="sensors")
+    io = dict(config.io.options)
+    lead_s = prearm_lead_s(config)
+    io["faults"] = {key: value + lead_s if key.endswith("_at_s") else value for key, value in c.faults.items()}
+    config = config.replace(io=replace(config.io, options=io))
+    if c.controller:
+        mpc = {k: v for k, v in c.controller.items() if k != "enforce_deadline"}
+        config = config.replace(controller_mpc=replace(config.controller_mpc, **mpc))
+        if "enforce_deadline" in c.controller:
+            config = config.with_overrides(controller__enforce_deadline=c.controller["enforce_deadline"])
+    if c.safety:
+        config = config.replace(safety=replace(config.safety, **c.safety))
+    if mcap_path:
+        config = config.replace(telemetry=replace(config.telemetry, sinks=("mcap",), mcap_path=mcap_path))
+    return config
+
+
+def run_case(c: FaultCase, duration_s: float | None = None, seed: int = 0, mcap_path: str | None = None) -> FaultOutcome:
+    """Run case ``c`` for ``duration_s`` of bike time (None: the case's) and measure its outcome
+    (an MCAP log at ``mcap_path``, or in a temporary folder)."""
+    duration_s = c.duration_s if duration_s is None else duration_s
+    from sttw_stack.app.run import build_run, survival_check
+    from sttw_stack.telemetry.log_reader import log_info
+    from sttw_stack.telemetry.sinks import Topics
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = mcap_path or str(Path(tmp) / f"{c.name}.mcap")
+        config = config_for(c, duration_s, seed, path)
+        parts = build_run(config, confirm_arm=lambda: True)
+        loop, io = parts.loop, parts.io
+        fell = survival_check(config.vehicle, config.controller_mpc.dt_s)
+        lead_s = prearm_lead_s(config)
+        interrupt_ns = None if c.interrupt_at_s is None else int(round((c.interrupt_at_s + lead_s) * 1e9))
+
+        def stop(result):
+            if interrupt_ns is not None and result.t_ns >= interrupt_ns:
+                raise KeyboardInterrupt  # what Ctrl-C raises in the loop's thread
+            return fell(result)
+
+        loop.stop = stop
+        interrupted = False
+        stop_reason = ""
+        try:
+            result = loop.run(config.run.duration_s)
+            stop_reason = result.stop_reason
+        except KeyboardInterrupt:
+            interrupted = True
+            stop_reason = "interrupted (Ctrl-C)"
+        finally:
+            run_end_ns = io.clock.now_ns()
+            bike = io.bike
+            counters = dict(io.counters)
+            parts.close()
+        states = {name: int(node.axis_state) for name, node in bike.nodes.items()}
+        commanded = [a.name for a in bike.options.axes if a.commanded]
+        fault_ns = int(round((c.fault_at_s + lead_s) * 1e9))
+        truths = [t for t in parts.sink.messages(Topics.TRUTH) if t.t_ns >= fault_ns]
+        max_roll = max((abs(t.roll_rad) for t in truths), default=math.nan)
+        report = loop.ladder.report
+        info = log_info(path)
+    reached = None if report.highest_t_ns is None else (report.highest_t_ns - fault_ns) / 1e9
+    return FaultOutcome(
+        c.name, c.fault, report.highest.label, int(report.highest), reached, loop.ladder.step.label, stop_reason,
+        not stop_reason, interrupted, states, all(states[a] != _CLOSED_LOOP for a in commanded),
+        math.degrees(max_roll), math.degrees(truths[-1].roll_rad) if truths else math.nan,
+        truths[-1].rear_contact_vx_m_s if truths else math.nan, run_end_ns / 1e9, info.end_ns / 1e9,
+        [(tr.t_ns / 1e9, tr.before.label, tr.after.label, tr.cause) for tr in report.transitions], counters)
+
+
+def check(c: FaultCase, o: FaultOutcome) -> list[str]:
+    """Where outcome ``o`` breaks case ``c``'s documented outcome (empty: it holds)."""
+    problems = []
+    if c.exact and o.highest_level != int(c.expect):
+        problems.append(f"highest step {o.highest_step}, documented {c.expect.label}")
+    if not c.exact and o.highest_level > int(c.expect):
+        problems.append(f"highest step {o.highest_step}, documented at most {c.expect.label}")
+    if o.highest_level and c.exact and not (o.reached_after_s is not None and o.reached_after_s <= c.within_s):
+        problems.append(f"{o.highest_step} {o.reached_after_s} s after the fault, documented within {c.within_s:g} s")
+    if c.recovers and (o.final_step != Step.NORMAL.label or not o.survived):
+        problems.append(f"documented to recover; ended at {o.final_step}: {o.stop_reason or 'ran to the end'}")
+    if c.falls != o.stop_reason.startswith("fell"):
+        problems.append(f"documented {'to fall' if c.falls else 'not to fall'}; ended: {o.stop_reason or 'ran to the end'}")
+    if "corrupt_percent" not in c.faults and o.counters.get("can_implausible_frames", 0):
+        problems.append(f"{o.counters['can_implausible_frames']} CAN values refused as implausible on a bus that "
+                        f"corrupts nothing (a false alarm of the plausibility checks)")
+    if not o.axes_idle:
+        problems.append(f"axes still in closed loop at the end: {o.axis_states}")
+    if o.log_loss_s > 0.5:
+        problems.append(f"the MCAP log ends {o.log_loss_s:.3f} s before the run")
+    return problems
+
+
+def table(outcomes: list[FaultOutcome]) -> str:
+    """The README's markdown table: fault -> outcome -> time."""
+    lines = ["| fault | highest step | reached after the fault | end of the run | run ended at | max roll after the fault "
+             "| roll, speed at the end |",
+             "|---|---|---|---|---|---|---|"]
+    for o in outcomes:
+        after = "-" if o.reached_after_s is None or not o.highest_level else f"{o.reached_after_s:.2f} s"
+        if o.highest_level and o.final_step == Step.NORMAL.label:
+            end = "recovered (back to normal), survived"
+        elif o.survived:
+            end = "survived"
+        else:
+            end = o.stop_reason
+        end = end.replace("|", "\\|")  # a cell's own bars ("|roll|") must not split it
+        lines.append(f"| {o.fault} | {o.highest_step} | {after} | {end} | {o.run_end_s:.2f} s "
+                     f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, {o.final_speed_m_s:.2f} m/s |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim_bridge.experiments.failsafe_suite", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--case", action="append", choices=[c.name for c in CASES], help="run only these cases")
+    parser.add_argument("--duration", type=float, default=None, help="bike time per case (s; default: the case's)")
+    parser.add_argument("--safety", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a [safety] key in every case (e.g. stop_decel_rad_s2=10); repeatable")
+    parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
+    args = parser.parse_args(argv)
+    from sim_bridge.bike.fault_flags import parse_fault_flag
+    from sttw_stack.loop.failsafe import FailsafeConfig
+    from sttw_stack.core.errors import UserError
+
+    try:
+        safety = dict(parse_fault_flag(flag) for flag in args.safety)
+        FailsafeConfig(**safety)
+    except (UserError, TypeError) as exc:
+        parser.error(f"--safety: {exc}")
+    chosen = [case(n) for n in args.case] if args.case else list(CASES)
+    chosen = [replace(c, safety={**c.safety, **safety}) for c in chosen]
+    outcomes, failed = [], 0
+    for c in chosen:
+        o = run_case(c, args.duration)
+        outcomes.append(o)
+        problems = check(c, o)
+        failed += bool(problems)
+        if args.json:
+            print(json.dumps({**asdict(o), "log_loss_s": o.log_loss_s, "problems": problems}))
+        else:
+            print(f"{c.name}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
+                  + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)), file=sys.stderr)
+    if not args.json:
+        print(table(outcomes))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,2 @@
+"""The ``sttw`` sub-commands, one module per command group; each has ``register(subparsers)``.
+"""

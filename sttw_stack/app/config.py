@@ -1,0 +1,691 @@
+"""The run configuration: one TOML file describes a whole run, validated with one-line errors.
+
+Tables (every one optional; defaults are the paper's setup on the virtual bike)::
+
+    [run]         name, description, duration_s, seed
+    [vehicle]     the vehicle parameters (sttw_stack.core.params; the paper's Table I by default)
+    [io]          backend = "sim" | ... (sttw_stack.loop.interfaces registry), plus that back-end's own keys
+    [estimator]   name = "truth" | ... (sttw_stack.app.run registry), friction_std_max, plus its keys
+    [controller]  name = "mpc" | "full-run", model = "extended" | "paper", mu, enforce_deadline,
+                  target_integral_time_s, full-run's drift_s, entry_speed_m_s, stop_request_at_s, entry_plan,
+                  exit_plan,
+                  and every MPCConfig field (horizon, dt_s, q_diag, r_diag, solver, ...); the
+                  interval, weights and bounds not given are scaled from [vehicle]
+                  (sttw_stack.control.mpc.controller.scaled_mpc_config; the paper's tuning for Table I)
+    [actuators]   servo gains and limits (sttw_stack.core.actuators.ActuatorLimits keys); those not
+                  given are derived from [vehicle] (derive_actuator_limits)
+    [targets]     steer_deg and yaw_rate_rad_s: a number (hold it) or [[t_s, value], ...]
+                  waypoints; interpolation = "linear" | "smoothstep"
+    [telemetry]   sinks = [...] (names of telemetry sinks beyond the in-memory one: "mcap", "rerun"),
+                  mcap_path, rerun_path, rerun_live, rerun_port
+    [safety]      the pre-arm checks (prearm, prearm_window_s, prearm_pose, limits), the
+                  emergency-stop key, and the watchdogs' and failsafe ladder's thresholds
+                  (stale_warn_s, hold_max_s, roll_limit_deg, deadline_miss_streak,
+                  min_bus_voltage_v, odrive_watchdog_timeout_s, ...) (:class:`SafetyTable`;
+                  docs/deploy.md)
+
+Keys are SI with their unit in the name; degrees only where the key says ``_deg``. An
+unknown table or key, a wrong type or an impossible value raises :class:`ConfigError`
+whose message starts with the file, table and key: ``steady.toml: [controller] horizon:
+expected an integer, got 'x'``.
+
+The configurations shipped with the package (``sttw sim show NAME`` prints one) live in
+``sttw_stack/configs/NAME.toml``; :func:`load_config` takes a shipped name or a path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterable, Literal, Mapping
+
+from sttw_stack.core.errors import UserError
+from sttw_stack.loop.failsafe import FailsafeConfig
+from sttw_stack.core.fileio import parse_toml, read_toml
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.loop.scheduling import check_priority
+
+#: Tables a run configuration may have.
+TABLES = ("run", "vehicle", "actuators", "io", "estimator", "controller", "targets", "telemetry", "safety")
+
+
+class ConfigError(UserError):
+    """A run configuration was refused; the message names the file, table and key."""
+
+
+# ----------------------------------------------------------------------------------------
+# Typed tables from TOML mappings
+
+
+def _describe(kind: Any) -> str:
+    if kind is float:
+        return "a number"
+    if kind is int:
+        return "an integer"
+    if kind is bool:
+        return "true or false"
+    if kind is str:
+        return "a string"
+    origin = typing.get_origin(kind)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(kind))
+    if origin is tuple:
+        return f"a list of {_describe(typing.get_args(kind)[0]).replace('a ', '', 1).replace('an ', '', 1)}s"
+    return repr(kind)
+
+
+def coerce(kind: Any, value: Any, where: str) -> Any:
+    """``value`` as a value of the annotated type ``kind``; ConfigError naming ``where`` otherwise.
+
+    Accepts int for float, a list for a tuple, None only where the annotation allows it.
+    """
+    origin = typing.get_origin(kind)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(kind)
+        if value is None and type(None) in options:
+            return None
+        inner = [o for o in options if o is not type(None)]
+        if len(inner) == 1:
+            return coerce(inner[0], value, where)
+    ok = True
+    if kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        value = float(value) if ok else value
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind is bool or kind is str:
+        ok = isinstance(value, kind)
+    elif origin is Literal:
+        ok = value in typing.get_args(kind)
+    elif origin is tuple:
+        ok = isinstance(value, (list, tuple))
+        if ok:
+            item = typing.get_args(kind)[0]
+            return tuple(coerce(item, v, where) for v in value)
+    if not ok:
+        if kind is float and isinstance(value, float):  # nan / inf: TOML numbers, but no setting
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        raise ConfigError(f"{where}: expected {_describe(kind)}, got {value!r}")
+    return value
+
+
+def unknown_key_hint(key: str, known: Iterable[str]) -> str:
+    """What to say about an unknown ``key``: the known key it is a typo of (``friction_change_sigmaa``:
+    "did you mean friction_change_sigma?") or the one it is without its unit (``yaw_rate``:
+    ``yaw_rate_rad_s``), else the list of the known keys."""
+    known = sorted(known)
+    with_unit = [k for k in known if k.startswith(f"{key}_")]
+    close = with_unit if len(with_unit) == 1 else difflib.get_close_matches(key, known, n=1, cutoff=0.85)
+    if close:
+        return f"unknown key (did you mean {close[0]}?)"
+    return f"unknown key (expected one of {', '.join(known)})"
+
+
+def table_from_mapping(cls: type, data: Mapping[str, Any], table: str, ignore: tuple[str, ...] = ()) -> Any:
+    """An instance of dataclass ``cls`` from the keys of ``[table]`` (``ignore``: keys handled elsewhere).
+
+    Unknown keys and wrong types are refused by name; the dataclass' own validation
+    (:class:`~sttw_stack.core.errors.UserError` from ``__post_init__``) is prefixed with the table.
+    """
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in fields(cls) if f.init}
+    values = {}
+    for key, value in data.items():
+        if key in ignore:
+            continue
+        if key not in known:
+            raise ConfigError(f"[{table}] {key}: {unknown_key_hint(key, known | set(ignore))}")
+        values[key] = coerce(hints[key], value, f"[{table}] {key}")
+    try:
+        return cls(**values)
+    except UserError as exc:  # the dataclass' own validation names the key; add the table
+        raise ConfigError(f"[{table}] {exc}") from None
+
+
+# ----------------------------------------------------------------------------------------
+# The tables
+
+
+@dataclass(frozen=True)
+class RunTable:
+    """``[run]``: what the run is and how long it lasts.
+
+    Attributes:
+        name: a short name for summaries and logs.
+        description: one line for people.
+        duration_s: I/O time to run for (s).
+        seed: seed of everything random in the run (initial perturbation, friction tiles,
+            sensor noise).
+        realtime_priority: run the control loop under SCHED_FIFO at this priority (1-99; 0: the
+            normal scheduler). For a loop on the wall clock (a robot, the virtual bike in its own
+            process): a busy computer's other processes then cannot make its periods late
+            (:mod:`sttw_stack.loop.scheduling`). Needs root or CAP_SYS_NICE; without it the run goes on
+            under the normal scheduler and its summary's ``scheduling`` says so.
+    """
+
+    name: str = "run"
+    description: str = ""
+    duration_s: float = 15.0
+    seed: int = 0
+    realtime_priority: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0:
+            raise ConfigError(f"duration_s: expected a positive number of seconds, got {self.duration_s!r}")
+        if self.seed < 0:
+            raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        try:
+            check_priority(self.realtime_priority)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+
+@dataclass(frozen=True)
+class NamedTable:
+    """A table that picks an implementation from a registry by name and passes it the rest.
+
+    Attributes:
+        name: the registry name (``[io] backend``, ``[estimator] name``).
+        options: the table's other keys; the implementation validates them (its own
+            dataclass through :func:`table_from_mapping`).
+    """
+
+    name: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EstimatorTable:
+    """``[estimator]`` keys the loop itself reads (the rest belong to the named estimator).
+
+    Attributes:
+        name: the estimator ("truth": the simulator's ground truth; more in sttw_stack.app.run).
+        friction_std_max: an estimated friction reaches the controller only when its
+            standard deviation is at most this; omitted: the controller keeps its prior.
+        max_age_s: an estimate older than this is stale and the safe command is sent
+            (omitted: three control periods).
+    """
+
+    name: str = "truth"
+    friction_std_max: float | None = None
+    max_age_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in ("friction_std_max", "max_age_s"):
+            value = getattr(self, key)
+            if value is not None and not value > 0:
+                raise ConfigError(f"{key}: expected a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ControllerTable:
+    """``[controller]`` keys beyond the MPC's own (which are :class:`~sttw_stack.control.mpc.controller.MPCConfig`'s).
+
+    Attributes:
+        model: the controller's model: "extended" (adds the front wheel's gyroscopic moment
+            and the trail's motion of the front contact, which the bike has) or "paper".
+        mu: the friction coefficient the controller assumes at the start (omitted: the
+            vehicle's ``friction_coefficient``).
+        enforce_deadline: replace late solves (wall time > dt_s) by the fallback; makes a
+            simulated run depend on machine load.
+        target_integral_time_s: T_i of the offset-free target integrator (omitted or 0:
+            none, the paper's plain tracking).
+        name: the controller: "mpc" (the drift MPC from a start in the drift) or "full-run"
+            (the phase supervisor of sttw_stack.control.full_run.supervisor: from rest into the drift
+            and out again; the MPC's keys still configure its drift phases).
+        drift_s: full-run: how long the drift phase holds the drift (s).
+        entry_speed_m_s: full-run: the speed to accelerate to before the entry (omitted: the
+            target equilibrium's front-contact speed).
+        stop_request_at_s: full-run: a (simulated) operator stop request at this run time (s).
+        entry_plan: full-run: the entry's reference: "blend" (default: the target equilibrium, the
+            MPC warm-started from a straight blend of the riding state into it) or "ocp" (a
+            trajectory planned once per target and start by an OCP on the drift model, cached on
+            disk, tracked by the MPC: sttw_stack.control.full_run.entry_plan; docs/full_run.md compares them).
+        exit_plan: full-run: the exit: "ramp" (the balance LQR with the yaw reference ramped to 0)
+            or "ocp" (the MPC tracks a plan from the drift equilibrium to the model's lowest-slip
+            state, solved before the run and cached, then hands over to the balance LQR when the
+            rear slip is at the plan's floor; docs/full_run.md compares them).
+    """
+
+    model: Literal["extended", "paper"] = "extended"
+    mu: float | None = None
+    enforce_deadline: bool = False
+    target_integral_time_s: float | None = 2.0
+    name: Literal["mpc", "full-run"] = "mpc"
+    drift_s: float = 10.0
+    entry_speed_m_s: float | None = None
+    stop_request_at_s: float | None = None
+    entry_plan: Literal["ocp", "blend"] = "blend"
+    exit_plan: Literal["ocp", "ramp"] = "ramp"
+
+    def __post_init__(self) -> None:
+        if self.entry_plan not in ("ocp", "blend"):
+            raise ConfigError(f"entry_plan: expected \"ocp\" or \"blend\", got {self.entry_plan!r}")
+        if self.exit_plan not in ("ocp", "ramp"):
+            raise ConfigError(f"exit_plan: expected \"ocp\" or \"ramp\", got {self.exit_plan!r}")
+        if not (math.isfinite(self.drift_s) and self.drift_s > 0):
+            raise ConfigError(f"drift_s: expected a positive number of seconds, got {self.drift_s!r}")
+        if self.entry_speed_m_s is not None and not 0.8 <= self.entry_speed_m_s <= 4.0:
+            raise ConfigError(f"entry_speed_m_s: expected a speed in [0.8, 4] m/s, got {self.entry_speed_m_s!r}")
+        if self.stop_request_at_s is not None and not self.stop_request_at_s >= 0:
+            raise ConfigError(f"stop_request_at_s: expected a time >= 0 s, got {self.stop_request_at_s!r}")
+        if self.mu is not None and not 0.0 < self.mu <= 2.0:
+            raise ConfigError(f"mu: expected a friction coefficient in (0, 2], got {self.mu!r}")
+        if self.target_integral_time_s is not None and self.target_integral_time_s < 0:
+            raise ConfigError(f"target_integral_time_s: expected a time >= 0, got {self.target_integral_time_s!r}")
+
+
+#: The controller model choices as overrides of the vehicle parameters.
+CONTROLLER_MODELS: dict[str, dict[str, float]] = {
+    "extended": {"front_gyro_factor": 1.0, "trail_geometry_factor": 1.0},
+    "paper": {"front_gyro_factor": 0.0, "trail_geometry_factor": 0.0},
+}
+
+Waypoints = tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class TargetsTable:
+    """``[targets]``: the steer and yaw-rate schedule, SI inside.
+
+    Attributes:
+        steer_rad: ((t_s, steer_rad), ...) waypoints (from ``steer_deg`` in the file).
+        yaw_rate_rad_s: ((t_s, yaw_rate_rad_s), ...) waypoints.
+        interpolation: "linear" (the paper's ramps) or "smoothstep".
+    """
+
+    steer_rad: Waypoints = ((0.0, math.radians(-15.0)),)
+    yaw_rate_rad_s: Waypoints = ((0.0, 1.5),)
+    interpolation: Literal["linear", "smoothstep"] = "linear"
+
+    def schedule(self):
+        """The :class:`~sttw_stack.control.mpc.reference.Schedule` (validated: ScheduleError names the field)."""
+        from sttw_stack.control.mpc.reference import Schedule
+
+        return Schedule(steer=self.steer_rad, yaw_rate=self.yaw_rate_rad_s, interpolation=self.interpolation)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> "TargetsTable":
+        known = {"steer_deg", "yaw_rate_rad_s", "interpolation"}
+        for key in data:
+            if key not in known:
+                raise ConfigError(f"[targets] {key}: {unknown_key_hint(key, known)}")
+        values: dict[str, Any] = {}
+        if "steer_deg" in data:
+            values["steer_rad"] = tuple((t, math.radians(v)) for t, v in _waypoints(data["steer_deg"], "steer_deg"))
+        if "yaw_rate_rad_s" in data:
+            values["yaw_rate_rad_s"] = _waypoints(data["yaw_rate_rad_s"], "yaw_rate_rad_s")
+        if "interpolation" in data:
+            values["interpolation"] = coerce(Literal["linear", "smoothstep"], data["interpolation"],
+                                             "[targets] interpolation")
+        targets = cls(**values)
+        for key, points in (("steer_deg", targets.steer_rad), ("yaw_rate_rad_s", targets.yaw_rate_rad_s)):
+            if key == "steer_deg" and any(abs(v) >= math.pi / 2 for _, v in points):
+                raise ConfigError("[targets] steer_deg: expected |steer| < 90 deg")
+        try:
+            targets.schedule()
+        except UserError as exc:
+            raise ConfigError(f"[targets] {exc}") from None
+        return targets
+
+    def as_toml_values(self) -> dict[str, Any]:
+        """The table as the file writes it (degrees for the steer)."""
+        return {"steer_deg": [[t, math.degrees(v)] for t, v in self.steer_rad],
+                "yaw_rate_rad_s": [[t, v] for t, v in self.yaw_rate_rad_s],
+                "interpolation": self.interpolation}
+
+
+def _waypoints(value: Any, key: str) -> Waypoints:
+    """A number (held from t = 0) or a list of [t_s, value] pairs."""
+    where = f"[targets] {key}"
+    if not isinstance(value, (list, tuple)):
+        return ((0.0, coerce(float, value, where)),)
+    points = []
+    for item in value:
+        if not (isinstance(item, (list, tuple)) and len(item) == 2):
+            raise ConfigError(f"{where}: expected a number or a list of [t_s, value] pairs, got {item!r}")
+        points.append((coerce(float, item[0], where), coerce(float, item[1], where)))
+    if not points:
+        raise ConfigError(f"{where}: expected at least one [t_s, value] pair")
+    return tuple(points)
+
+
+@dataclass(frozen=True)
+class TelemetryTable:
+    """``[telemetry]``: where messages go besides the run's in-memory record.
+
+    Attributes:
+        sinks: names of telemetry sinks (``sttw_stack.app.run.SINKS``: "mcap", "rerun", "memory").
+        mcap_path: the "mcap" sink's log file (``.mcap``; its folder must exist).
+        rerun_path: the "rerun" sink's recording file (``.rrd``; "" for none).
+        rerun_live: the "rerun" sink also serves the recording live (gRPC on 127.0.0.1 only).
+        rerun_port: the port of that live server (Rerun's default 9876).
+        mcap_encoding: "protobuf" (default: typed fields in Foxglove and in Rerun's own MCAP
+            import, plus Foxglove's 3D transforms and log) or "json" (JSON Schema channels).
+        memory_history_s: how many seconds of the loop's own messages (states, references,
+            commands, solver statistics, phases, events) the run keeps in memory for its figure
+            (``--plot``) and for callers (s; the summary needs none of them: it is accumulated as
+            the run goes). A longer run plots its last this many seconds; its log has them all.
+            With "memory" among ``sinks`` the run keeps every message of every topic instead.
+    """
+
+    sinks: tuple[str, ...] = ()
+    mcap_path: str = ""
+    mcap_encoding: Literal["protobuf", "json"] = "protobuf"
+    rerun_path: str = ""
+    rerun_live: bool = False
+    rerun_port: int = 9876
+    memory_history_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.rerun_port < 65536:
+            raise ConfigError(f"rerun_port: expected a TCP port in 1..65535, got {self.rerun_port!r}")
+        history = self.memory_history_s
+        if isinstance(history, bool) or not isinstance(history, (int, float)) or not (
+                math.isfinite(history) and history > 0):
+            raise ConfigError(f"memory_history_s: expected a positive number of seconds, got {history!r}")
+
+
+#: The poses the pre-arm check can expect (``[safety] prearm_pose``).
+PREARM_POSES = ("auto", "upright", "stand", "drift", "any")
+
+
+@dataclass(frozen=True)
+class SafetyTable(FailsafeConfig):
+    """``[safety]``: what must hold before the drives are armed, how a person stops them, and
+    (inherited from :class:`~sttw_stack.loop.failsafe.FailsafeConfig`) the loop's watchdog and
+    failsafe-ladder thresholds, ``min_bus_voltage_v`` among them (one key for both uses: the
+    pre-arm check and the running watchdog refuse the same voltage).
+
+    The pre-arm keys are read by the run layer (``sttw run``) for back-ends with drives
+    (``requires_arming``); every pre-arm check and its reason text is listed in docs/deploy.md.
+
+    Attributes:
+        prearm: run the pre-arm checks before arming (false: arm without them; for a bench
+            that knowingly lacks a sensor, never on a robot that can fall).
+        prearm_window_s: how long the checks listen (s, I/O clock) before arming.
+        prearm_pose: the pose the robot must be in when it is armed: "auto" (the back-end's
+            known start: the in-process virtual bike is held in its drift, or upright for a start
+            at rest; a robot or a bike in another process is expected "upright"), "upright" (|roll| within
+            ``prearm_max_roll_rad``, body rates and wheel speeds near zero: standing still,
+            held or on its stand), "stand" (upright and the frame still, the wheels free and
+            not checked: on a bring-up stand), "drift" (held in the configured start drift:
+            roll into the turn, counter-steer, both wheels rolling forward; the virtual bike's
+            start) or "any" (no pose check).
+        prearm_max_roll_rad: |roll| limit of "upright" and "stand" (rad).
+        prearm_max_rate_rad_s: |roll rate| and |yaw rate| (gyro) limit of "upright" and "stand" (rad/s).
+        prearm_max_wheel_rad_s: |wheel speed| limit of "upright" (rad/s).
+        min_bus_voltage_v: (inherited) every node's bus voltage (Get_Bus_Voltage_Current) must
+            be above this (V) to arm, and stay above it while running.
+        imu_rate_tolerance: measured HIGHRES_IMU / ATTITUDE rates within this fraction of the
+            requested ones.
+        steer_range_rad: the fork's mechanical range (+-, rad): the steer axis' ``max_angle_rad``
+            must lie within it.
+        estop_key: a key that sends Estop when pressed at the terminal running ``sttw run``
+            (stdin a TTY; "" disables it). Ctrl-C and SIGTERM always do.
+    """
+
+    prearm: bool = True
+    prearm_window_s: float = 1.0
+    prearm_pose: Literal["auto", "upright", "stand", "drift", "any"] = "auto"
+    prearm_max_roll_rad: float = 0.087
+    prearm_max_rate_rad_s: float = 0.2
+    prearm_max_wheel_rad_s: float = 1.0
+    imu_rate_tolerance: float = 0.2
+    steer_range_rad: float = 0.7854  # 45 deg, the virtual bike's fork (sim_bridge.plant.mjcf.ActuatorLimits)
+    estop_key: str = "e"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key in ("prearm_window_s", "prearm_max_roll_rad", "prearm_max_rate_rad_s", "prearm_max_wheel_rad_s",
+                    "steer_range_rad"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
+        if not 0 < self.imu_rate_tolerance < 1:
+            raise ConfigError(f"imu_rate_tolerance: expected a fraction in (0, 1), got {self.imu_rate_tolerance!r}")
+        if self.prearm_pose not in PREARM_POSES:
+            raise ConfigError(f"prearm_pose: expected one of {', '.join(PREARM_POSES)}, got {self.prearm_pose!r}")
+        if len(self.estop_key) > 1 or self.estop_key in ("\x03", "\x04", "\n", "\r"):
+            raise ConfigError(f"estop_key: expected one printable key or \"\" (none), got {self.estop_key!r}")
+
+
+# ----------------------------------------------------------------------------------------
+# The whole configuration
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A validated run configuration (see the module docstring for its tables).
+
+    ``controller_mpc`` is an :class:`~sttw_stack.control.mpc.controller.MPCConfig`, built from the
+    ``[controller]`` keys that are its fields; those of its
+    :data:`~sttw_stack.control.mpc.controller.SCALED_FIELDS` not given (not in ``mpc_keys``) are scaled
+    from the vehicle (:func:`~sttw_stack.control.mpc.controller.scaled_mpc_config`), again whenever
+    :meth:`replace` changes the vehicle. ``actuators`` holds the ``[actuators]`` overrides;
+    :attr:`actuator_limits` lays them over the limits derived from the vehicle.
+    """
+
+    run: RunTable = field(default_factory=RunTable)
+    vehicle: VehicleParams = DEFAULT_PARAMS
+    io: NamedTable = field(default_factory=lambda: NamedTable("sim"))
+    estimator: EstimatorTable = field(default_factory=EstimatorTable)
+    estimator_options: Mapping[str, Any] = field(default_factory=dict)
+    controller: ControllerTable = field(default_factory=ControllerTable)
+    controller_mpc: Any = None
+    targets: TargetsTable = field(default_factory=TargetsTable)
+    telemetry: TelemetryTable = field(default_factory=TelemetryTable)
+    safety: SafetyTable = field(default_factory=SafetyTable)
+    source: str = "<defaults>"
+    actuators: Mapping[str, float] = field(default_factory=dict)
+    #: the MPCConfig fields the configuration gave explicitly (never rescaled with the vehicle)
+    mpc_keys: frozenset[str] = field(default=frozenset(), compare=False)
+
+    def __post_init__(self) -> None:
+        if self.controller_mpc is None:
+            from sttw_stack.control.mpc.controller import MPCConfig
+
+            object.__setattr__(self, "controller_mpc", _mpc_for_vehicle(MPCConfig(), self.vehicle, self.mpc_keys))
+
+    @property
+    def actuator_limits(self):
+        """The robot's :class:`~sttw_stack.core.actuators.ActuatorLimits`: derived from ``[vehicle]``,
+        overridden by ``[actuators]``."""
+        from sttw_stack.core.actuators import actuator_limits_from_mapping
+
+        return actuator_limits_from_mapping(self.vehicle, self.actuators)
+
+    @property
+    def model_params(self) -> VehicleParams:
+        """The controller's model: the vehicle with the ``[controller] model`` choice applied."""
+        return self.vehicle.replace(**CONTROLLER_MODELS[self.controller.model])
+
+    def replace(self, **tables: Any) -> "RunConfig":
+        """A copy with whole tables replaced; a new ``vehicle`` (without a new ``controller_mpc``)
+        rescales the MPC fields the configuration did not give (``mpc_keys``)."""
+        if "vehicle" in tables and "controller_mpc" not in tables:
+            tables["controller_mpc"] = _mpc_for_vehicle(self.controller_mpc, tables["vehicle"], self.mpc_keys)
+        return dataclasses.replace(self, **tables)
+
+    def to_document(self) -> dict[str, Any]:
+        """The configuration as a TOML-like document: ``parse_config(doc, self.source) == self``.
+
+        Every table, every key (SI, degrees only for ``[targets] steer_deg``), lists for
+        tuples; keys whose value is None are left out (their default is None), except
+        ``[controller] target_integral_time_s``, where TOML has no None and 0 means "none"
+        (the run treats both alike). ``source`` is not part of the document. Logs store it
+        (``sttw/run`` metadata, key ``document``) so a replay rebuilds the run exactly.
+        """
+        def table(obj: Any) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            for f in fields(obj):
+                value = getattr(obj, f.name)
+                if value is None:
+                    continue
+                out[f.name] = list(value) if isinstance(value, tuple) else value
+            return out
+
+        controller = table(self.controller)
+        if self.controller.target_integral_time_s is None:
+            controller["target_integral_time_s"] = 0.0
+        controller.update(table(self.controller_mpc))
+        targets = {"steer_deg": [[t, _degrees_exact(v)] for t, v in self.targets.steer_rad],
+                   "yaw_rate_rad_s": [[t, v] for t, v in self.targets.yaw_rate_rad_s],
+                   "interpolation": self.targets.interpolation}
+        return {
+            "run": table(self.run),
+            "vehicle": self.vehicle.as_dict(),
+            "actuators": dict(self.actuators),
+            "io": {"backend": self.io.name, **_plain(self.io.options)},
+            "estimator": {**table(self.estimator), **_plain(self.estimator_options)},
+            "controller": controller,
+            "targets": targets,
+            "telemetry": table(self.telemetry),
+            "safety": table(self.safety),
+        }
+
+    def with_overrides(self, **changes: Any) -> "RunConfig":
+        """A copy with ``table__key=value`` overrides (e.g. ``run__seed=3``), validated as in a file."""
+        config = self
+        for name, value in changes.items():
+            table, _, key = name.partition("__")
+            current = getattr(config, table)
+            try:
+                config = config.replace(**{table: dataclasses.replace(current, **{key: value})})
+            except UserError as exc:
+                raise ConfigError(f"[{table}] {exc}") from None
+            if table == "controller_mpc":
+                config = dataclasses.replace(config, mpc_keys=config.mpc_keys | {key})
+        return config
+
+
+def _mpc_for_vehicle(current: Any, vehicle: VehicleParams, explicit: frozenset[str]) -> Any:
+    """``current`` (an MPCConfig) with its scaled fields not in ``explicit`` scaled for ``vehicle``."""
+    from sttw_stack.control.mpc.controller import SCALED_FIELDS, scaled_mpc_config
+
+    scaled = scaled_mpc_config(vehicle)
+    return dataclasses.replace(current, **{f: getattr(scaled, f) for f in SCALED_FIELDS if f not in explicit})
+
+
+def _plain(value: Any) -> Any:
+    """Mappings as dicts and tuples as lists, recursively (what a TOML or JSON document holds)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _degrees_exact(rad: float) -> float:
+    """Degrees ``d`` with ``math.radians(d) == rad`` exactly, where one exists near ``degrees(rad)``.
+
+    ``degrees(radians(x))`` is not always ``x`` to the last bit, and a document must parse
+    back into the very same radians: a value that came from a file (``radians(d)``) is
+    found among the few floats next to ``degrees(rad)``. Anything else gets the nearest.
+    """
+    guess = math.degrees(rad)
+    candidates = [guess]
+    up = down = guess
+    for _ in range(4):
+        up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+        candidates += [up, down]
+    for d in candidates:
+        if math.radians(d) == rad:
+            return d
+    return guess
+
+
+def parse_config(document: Mapping[str, Any], source: str = "<config>") -> RunConfig:
+    """A :class:`RunConfig` from a parsed TOML document (errors prefixed with ``source``)."""
+    try:
+        return _parse(document, source)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _table(document: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    table = document.get(name, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}]: expected a table, got {table!r}")
+    return table
+
+
+def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
+    from sttw_stack.control.mpc.controller import MPCConfig
+
+    for name in document:
+        if name not in TABLES:
+            raise ConfigError(f"[{name}]: unknown table (expected {', '.join(f'[{t}]' for t in TABLES)})")
+    run = table_from_mapping(RunTable, _table(document, "run"), "run")
+    try:
+        vehicle = VehicleParams.from_mapping(_table(document, "vehicle"))
+    except UserError as exc:
+        raise ConfigError(f"[vehicle] {exc}") from None
+    from sttw_stack.core.actuators import actuator_limits_from_mapping, check_actuator_keys
+
+    try:
+        actuators = check_actuator_keys(_table(document, "actuators"))
+        actuator_limits_from_mapping(vehicle, actuators)  # refuse an impossible set now, by name
+    except UserError as exc:
+        raise ConfigError(f"[actuators] {exc}") from None
+    io_table = dict(_table(document, "io"))
+    backend = coerce(str, io_table.pop("backend", "sim"), "[io] backend")
+    est_table = dict(_table(document, "estimator"))
+    est_keys = tuple(f.name for f in fields(EstimatorTable))
+    estimator = table_from_mapping(EstimatorTable, {k: v for k, v in est_table.items() if k in est_keys}, "estimator")
+    estimator_options = {k: v for k, v in est_table.items() if k not in est_keys}
+    ctl_table = _table(document, "controller")
+    mpc_keys = tuple(f.name for f in fields(MPCConfig))
+    ctl_keys = tuple(f.name for f in fields(ControllerTable))
+    for key in ctl_table:
+        if key not in mpc_keys + ctl_keys:
+            raise ConfigError(f"[controller] {key}: {unknown_key_hint(key, mpc_keys + ctl_keys)}")
+    controller = table_from_mapping(ControllerTable, {k: v for k, v in ctl_table.items() if k in ctl_keys}, "controller")
+    mpc = table_from_mapping(MPCConfig, {k: v for k, v in ctl_table.items() if k in mpc_keys}, "controller")
+    given = frozenset(k for k in ctl_table if k in mpc_keys)
+    try:
+        mpc = _mpc_for_vehicle(mpc, vehicle, given)
+    except UserError as exc:  # e.g. a given x_max below the scaled x_min
+        raise ConfigError(f"[controller] {exc}") from None
+    targets = TargetsTable.from_mapping(_table(document, "targets"))
+    telemetry = table_from_mapping(TelemetryTable, _table(document, "telemetry"), "telemetry")
+    safety = table_from_mapping(SafetyTable, _table(document, "safety"), "safety")
+    try:
+        safety.check_period(mpc.dt_s)
+    except UserError as exc:
+        raise ConfigError(f"[safety] {exc} ([controller] dt_s = {mpc.dt_s:g} s)") from None
+    return RunConfig(run=run, vehicle=vehicle, io=NamedTable(backend, io_table), estimator=estimator,
+                     estimator_options=estimator_options, controller=controller, controller_mpc=mpc,
+                     targets=targets, telemetry=telemetry, safety=safety, source=source, actuators=actuators,
+                     mpc_keys=given)
+
+
+def shipped_configs() -> list[str]:
+    """Names of the configurations shipped with the package (``sttw sim show NAME``)."""
+    folder = resources.files("sttw_stack").joinpath("configs")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def shipped_config_text(name: str) -> str:
+    """The text of a shipped configuration (comments included)."""
+    if name not in shipped_configs():
+        raise ConfigError(f"{name}: no shipped configuration of that name (expected one of {', '.join(shipped_configs())} "
+                          "or a path to a .toml file)")
+    return resources.files("sttw_stack").joinpath("configs", f"{name}.toml").read_text(encoding="utf-8")
+
+
+def load_config(name_or_path: str | Path) -> RunConfig:
+    """A shipped configuration by name, or a TOML file by path (a name ending in .toml is a path)."""
+    text_name = str(name_or_path)
+    if not text_name.endswith(".toml") and Path(text_name).suffix == "" and text_name in shipped_configs():
+        return parse_config(parse_toml(shipped_config_text(text_name), text_name, ConfigError), text_name)
+    path = Path(name_or_path)
+    if not text_name.endswith(".toml") and not path.exists():
+        shipped_config_text(text_name)  # raises naming the shipped ones
+    return parse_config(read_toml(path, "configuration file", ConfigError), str(path))
+

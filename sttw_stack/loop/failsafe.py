@@ -1,0 +1,562 @@
+"""Watchdogs and the failsafe ladder: normal -> warn -> hold -> controlled stop -> Estop.
+
+Every control period the loop hands the ladder what it saw (:meth:`FailsafeLadder.observe`:
+the sensor frame, the estimate and whether the loop could use it, the previous period's
+solver statistics, the period's start time). The watchdogs turn that into *requests*, each a
+step of the ladder with its cause; the ladder moves to the highest request:
+
+======================  ============================================  =====================
+watchdog                trips when                                    requests
+======================  ============================================  =====================
+sensor staleness        the IMU or an axis' encoder (each source      warn > stale_warn_s,
+                        seen once) is silent                          hold > stale_hold_s,
+                                                                      stop > stale_stop_s
+non-finite sample       an IMU / attitude / encoder value is NaN/inf  hold (that period)
+implausible CAN value   the CAN driver refused a decoded value that   warn; implausible_stop_count
+                        cannot be physical (drivers.odrive.axis.      within implausible_window_s:
+                        Plausibility: a jump beyond the axis'         stop
+                        limits, undefined heartbeat bits)
+stuck IMU               HIGHRES_IMU repeats bit-identical values for  stop
+                        imu_stuck_s (a real IMU's noise never does)
+estimator               no usable estimate (none, invalid, stale,     hold
+                        non-finite) once there has been one
+MPC deadline            deadline_miss_streak late solves in a row     hold (a single: warn)
+MPC failures            solver_failure_streak failed solves in a row  hold (a single: warn)
+command rate            a period longer than OVERRUN_FACTOR x         warn; overrun_streak
+                        nominal (the loop's own overrun)              in a row: hold
+axis error              axis_error_heartbeats heartbeats in a row     Estop (a single
+                        carry axis error bits or error flags, or      one: hold)
+                        show an armed axis out of closed loop
+bus voltage             a Get_Bus_Voltage_Current answer below        warn < bus_voltage_warn_v,
+                        bus_voltage_warn_v / min_bus_voltage_v        stop < min_bus_voltage_v
+roll                    the estimate's |roll| beyond roll_limit_deg   stop
+operator                Ctrl-C (KeyboardInterrupt) during the run     Estop
+======================  ============================================  =====================
+
+The ladder (:class:`Step`):
+
+- **warn**: the command is unchanged; an event says why.
+- **hold**: no MPC solve; the controller's fallback (the shifted last good plan with LQR
+  feedback, then the LQR) about the last good reference (:meth:`MPCController.hold`),
+  with the estimate as feedback when it is usable, feed-forward only when it is not.
+  Held longer than ``hold_max_s`` it becomes a controlled stop.
+- **controlled stop** (latched): the exit manoeuvre (:class:`ExitManoeuvre`): the steer
+  follows a balance law on the measured roll (steering into the lean, out of the drift's
+  counter-steer, toward upright; open-loop release toward zero when the IMU is not
+  trusted) and the rear wheel speed is ramped down at ``stop_decel_rad_s2``. Once it is
+  down to ``stop_end_rear_rad_s`` (and, steering on a roll, upright within
+  ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
+  takes longer than ``stop_max_s``: Estop.
+- **Estop** (latched): every axis gets Estop (``io.estop()``, or the safe stop where the
+  back-end has none) and the run ends with the cause (the CLI exits non-zero).
+
+Stepping down: warn and hold step down, to the highest step still asked for (normal when
+none is), once every request has been below them for ``clear_periods`` periods in a row
+(one period with a request at their level resets the count); controlled stop and Estop
+never step down. Every transition is a
+:class:`~sttw_stack.core.msgs.LoopEvent` of kind ``"failsafe"`` (detail: ``"warn -> hold: imu
+silent for 0.120 s (stale_hold_s 0.1 s)"``) and a :class:`~sttw_stack.core.msgs.FailsafeState` on
+``/failsafe/state``; the run's summary reports the highest step reached, when and why.
+
+All times are on the I/O clock (integer ns), like the loop's: the ladder is deterministic
+in lock-step simulation and replay.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any, Iterable
+
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import (AttitudeSample, AxisFeedback, BusVoltage, FailsafeState, ImuSample, MotorCommand,
+                             SensorFrame, SolverStats, SourceHealth, StateEstimate)
+
+#: A loop period longer than this many nominal periods is an overrun (the summary counts the same).
+OVERRUN_FACTOR = 1.5
+
+
+class Step(IntEnum):
+    """The ladder's steps, in order of severity."""
+
+    NORMAL = 0
+    WARN = 1
+    HOLD = 2
+    STOP = 3  # controlled stop (latched)
+    ESTOP = 4  # latched
+
+    @property
+    def label(self) -> str:
+        return {0: "normal", 1: "warn", 2: "hold", 3: "controlled stop", 4: "Estop"}[int(self)]
+
+
+class FailsafeConfigError(UserError):
+    """A refused ``[safety]`` key; the message names it."""
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """The ladder's ``[safety]`` keys (SI; degrees only where the key says ``_deg``).
+
+    Attributes:
+        stale_warn_s, stale_hold_s, stale_stop_s: a sensor source (the IMU, each axis'
+            encoder) silent this long requests warn / hold / controlled stop.
+        imu_stuck_s: HIGHRES_IMU values bit-identical this long: controlled stop.
+        implausible_stop_count, implausible_window_s: this many CAN values refused as
+            implausible (a frame corrupted past the CRC: a buggy node) within this long request
+            a controlled stop; a single one warns. A bus that corrupts what the drives send
+            corrupts what they receive too, which the stack cannot see: the setpoints a drive
+            acts on are no longer the ones sent, so the stack stops while its IMU keeps it up.
+        hold_max_s: the longest hold; then a controlled stop.
+        axis_error_heartbeats: heartbeats in a row reporting a drive fault before Estop (a
+            drive's error is latched and repeats with every heartbeat; a lone one is a
+            corrupted frame: hold until the next heartbeat tells).
+        clear_periods: periods without a request before warn / hold step back to normal.
+        deadline_miss_streak: late MPC solves in a row that request hold.
+        solver_failure_streak: failed MPC solves in a row that request hold.
+        overrun_streak: loop period overruns in a row that request hold (one: warn).
+        roll_limit_deg: |estimated roll| beyond this requests a controlled stop.
+        bus_voltage_warn_v, min_bus_voltage_v: a drive's bus voltage below these requests
+            warn / a controlled stop (0 disables).
+        stop_roll_gain, stop_roll_rate_gain, stop_steer_time_constant_s, stop_steer_rate_rad_s:
+            the exit manoeuvre's balance law (:class:`ExitManoeuvre`): steer target per roll
+            (rad/rad) and per roll rate (s), how fast the steer follows it (s), and its rate
+            limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike).
+        stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
+        stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
+        stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
+        stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
+            within this (it keeps balancing at that speed until it is, or until stop_max_s).
+        stop_max_s: the longest controlled stop; then Estop.
+        odrive_watchdog_timeout_s: the drives' own watchdog (ODrive ``axis.config.watchdog_timeout``
+            with ``enable_watchdog = True``, set with odrivetool; the emulated nodes of the
+            virtual bike use it unless ``[io] watchdog_timeout_s`` is set). The stack sends
+            every commanded axis a setpoint every period, which feeds it; if the stack dies
+            the motors stop on their own after this long. The loop refuses a control period
+            that is not at most half of it.
+    """
+
+    stale_warn_s: float = 0.05
+    stale_hold_s: float = 0.1
+    stale_stop_s: float = 0.5
+    imu_stuck_s: float = 0.1
+    implausible_stop_count: int = 1
+    implausible_window_s: float = 1.0
+    hold_max_s: float = 1.0
+    axis_error_heartbeats: int = 2
+    clear_periods: int = 10
+    deadline_miss_streak: int = 3
+    solver_failure_streak: int = 3
+    overrun_streak: int = 5
+    roll_limit_deg: float = 45.0
+    bus_voltage_warn_v: float = 0.0
+    min_bus_voltage_v: float = 10.0
+    stop_roll_gain: float = 2.0
+    stop_roll_rate_gain: float = 0.5
+    stop_steer_time_constant_s: float = 0.05
+    stop_steer_rate_rad_s: float = 6.0
+    stop_release_rate_rad_s: float = 0.2
+    stop_decel_rad_s2: float = 5.0
+    stop_end_rear_rad_s: float = 8.0
+    stop_end_roll_deg: float = 10.0
+    stop_max_s: float = 8.0
+    odrive_watchdog_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for key in ("stale_warn_s", "stale_hold_s", "stale_stop_s", "imu_stuck_s", "implausible_window_s", "hold_max_s",
+                    "stop_steer_time_constant_s", "stop_steer_rate_rad_s", "stop_release_rate_rad_s",
+                    "stop_decel_rad_s2", "stop_max_s", "odrive_watchdog_timeout_s"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
+        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_end_rear_rad_s"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
+        if not self.stale_warn_s <= self.stale_hold_s <= self.stale_stop_s:
+            raise FailsafeConfigError(f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
+                                      f"{self.stale_warn_s!r}, {self.stale_hold_s!r}, {self.stale_stop_s!r}")
+        for key in ("clear_periods", "deadline_miss_streak", "solver_failure_streak", "overrun_streak",
+                    "axis_error_heartbeats", "implausible_stop_count"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
+        if not (isinstance(self.stop_end_roll_deg, (int, float)) and 0 < self.stop_end_roll_deg < 90):
+            raise FailsafeConfigError(f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}")
+        if not 0 < self.roll_limit_deg < 90:
+            raise FailsafeConfigError(f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}")
+        for key in ("bus_voltage_warn_v", "min_bus_voltage_v"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise FailsafeConfigError(f"{key}: expected a voltage >= 0 (0 disables), got {value!r}")
+
+    def check_period(self, period_s: float) -> None:
+        """Refuse a control period the drives' watchdog would not survive (one lost frame must not trip it)."""
+        if not period_s <= self.odrive_watchdog_timeout_s / 2:
+            raise FailsafeConfigError(
+                f"odrive_watchdog_timeout_s: expected at least two control periods ({2 * period_s:g} s), "
+                f"got {self.odrive_watchdog_timeout_s!r}")
+
+
+@dataclass(frozen=True)
+class Request:
+    """One watchdog's verdict this period: the step it asks for and why."""
+
+    step: Step
+    cause: str
+
+
+@dataclass
+class Transition:
+    """A move of the ladder (also published as a LoopEvent and a FailsafeState)."""
+
+    t_ns: int
+    before: Step
+    after: Step
+    cause: str
+
+
+class Watchdogs:
+    """The watchdogs of the module docstring; :meth:`observe` once per period, then :meth:`requests`."""
+
+    def __init__(self, config: FailsafeConfig, period_s: float) -> None:
+        self.config = config
+        self.period_ns = int(round(period_s * 1e9))
+        s = lambda v: int(round(v * 1e9))  # noqa: E731 -- seconds to ns, read once
+        self._warn_ns, self._hold_ns, self._stop_ns = s(config.stale_warn_s), s(config.stale_hold_s), s(config.stale_stop_s)
+        self._stuck_ns = s(config.imu_stuck_s)
+        #: source ("imu", "axis/steer", ...) -> receive time of its newest sample
+        self.last_seen: dict[str, int] = {}
+        #: the first period's time: staleness counts from here at the earliest, because samples
+        #: buffered before the run (while the drives armed, or a lock-step bike waited) carry
+        #: the older times of the build, not a silent sensor
+        self._first_ns: int | None = None
+        #: the newest finite measurements the exit manoeuvre steers on: the steer angle, the rear
+        #: wheel speed (rad/s) and the attitude (roll and roll rate finite)
+        self.steer_rad = math.nan
+        self.rear_rad_s = math.nan
+        self.attitude: AttitudeSample | None = None
+        self._imu_values: tuple[float, ...] | None = None
+        self._imu_same_since: int | None = None
+        self._nonfinite: list[str] = []
+        self._implausible: list[tuple[int, str]] = []  # (time, detail) of refused CAN values in the window
+        self._implausible_new = False
+        #: CAN values refused as implausible during the run
+        self.implausible_count = 0
+        self._axis_faults: dict[str, tuple[int, str]] = {}  # source -> (bad heartbeats in a row, last detail)
+        self._bus_v: dict[str, float] = {}
+        self._had_estimate = False
+        self._estimate_problem: str | None = None
+        self._roll_rad: float | None = None
+        self.late_streak = 0
+        self.failure_streak = 0
+        self._last_stats: SolverStats | None = None
+        self.overruns = 0
+        self.overrun_streak = 0
+        self._last_start: int | None = None
+        self._t_ns = 0
+
+    def observe(self, t_ns: int, start_ns: int, frame: SensorFrame, estimate: StateEstimate | None,
+                unusable: str | None, stats: SolverStats | None) -> None:
+        """Take one period: its read time ``t_ns``, its start ``start_ns``, the frame, the estimate,
+        why the loop could not use it (None: usable), the previous period's solver statistics."""
+        self._t_ns = t_ns
+        if self._first_ns is None:
+            self._first_ns = t_ns
+        self._nonfinite = []
+        self._implausible_new = False
+        for msg in frame.messages:
+            self._sample(msg)
+        window_ns = int(round(self.config.implausible_window_s * 1e9))
+        self._implausible = [(t, d) for t, d in self._implausible if t_ns - t <= window_ns]
+        if estimate is not None and unusable is None and not all(math.isfinite(v) for v in estimate.x):
+            unusable = "non-finite estimate"
+        if unusable is None and estimate is not None:
+            self._had_estimate = True
+            self._roll_rad = estimate.roll_rad
+        self._estimate_problem = unusable if self._had_estimate else None
+        self._solver(stats)
+        if self._last_start is not None:
+            if start_ns - self._last_start > OVERRUN_FACTOR * self.period_ns:
+                self.overruns += 1
+                self.overrun_streak += 1
+            else:
+                self.overrun_streak = 0
+        self._last_start = start_ns
+
+    def _sample(self, msg: Any) -> None:
+        if isinstance(msg, ImuSample):
+            values = (msg.gyro_x_rad_s, msg.gyro_y_rad_s, msg.gyro_z_rad_s,
+                      msg.accel_x_m_s2, msg.accel_y_m_s2, msg.accel_z_m_s2)
+            if not all(math.isfinite(v) for v in values):
+                self._nonfinite.append(f"imu {msg.device_id}")
+                return  # a broken sample does not count as the source being alive
+            self._seen("imu", msg.t_ns)
+            if values == self._imu_values:
+                if self._imu_same_since is None:
+                    self._imu_same_since = msg.t_ns
+            else:
+                self._imu_values, self._imu_same_since = values, None
+        elif isinstance(msg, AttitudeSample):
+            if math.isfinite(msg.roll_rad) and math.isfinite(msg.roll_rate_rad_s):
+                self.attitude = msg
+            if not all(math.isfinite(v) for v in (msg.roll_rad, msg.pitch_rad, msg.roll_rate_rad_s, msg.yaw_rate_rad_s)):
+                self._nonfinite.append(f"attitude {msg.device_id}")
+        elif isinstance(msg, AxisFeedback):
+            if msg.axis == "steer" and math.isfinite(msg.position_rad):
+                self.steer_rad = msg.position_rad
+            elif msg.axis == "rear" and math.isfinite(msg.velocity_rad_s):
+                self.rear_rad_s = msg.velocity_rad_s
+            # A wheel's angle is no state of the paper's model and some back-ends leave it NaN
+            # (not measured); the steer's angle and every velocity are states.
+            if not math.isfinite(msg.velocity_rad_s) or math.isinf(msg.position_rad) or (
+                    msg.axis == "steer" and not math.isfinite(msg.position_rad)):
+                self._nonfinite.append(f"axis/{msg.axis} encoder")
+                return
+            self._seen(f"axis/{msg.axis}", msg.t_ns)
+        elif isinstance(msg, SourceHealth) and msg.is_refused_value:
+            # drivers.odrive.axis.Plausibility refused a decoded value (the message is not in the frame)
+            self._implausible.append((msg.t_ns, msg.detail))
+            self._implausible_new = True
+            self.implausible_count += 1
+        elif isinstance(msg, SourceHealth) and msg.source.startswith("axis/"):
+            # A silent heartbeat is the staleness watchdog's (the encoder stream shows it);
+            # anything else not ok is a drive fault: error bits, error flags, left closed loop.
+            if msg.detail.startswith("silent"):
+                return
+            count, _ = self._axis_faults.get(msg.source, (0, ""))
+            self._axis_faults[msg.source] = (count + 1, f"{msg.source}: {msg.detail}") if not msg.ok else (0, "")
+        elif isinstance(msg, BusVoltage):
+            self._bus_v[msg.source] = msg.voltage_v
+
+    def _seen(self, source: str, t_ns: int) -> None:
+        # The newest time, not the last message's: a frame's messages come grouped by link,
+        # not sorted by time.
+        self.last_seen[source] = max(t_ns, self.last_seen.get(source, t_ns))
+
+    def imu_trusted(self) -> bool:
+        """The IMU is neither stuck (identical samples) nor silent past ``stale_hold_s`` now."""
+        seen = self.last_seen.get("imu")
+        return seen is not None and self._t_ns - seen <= self._hold_ns and self._imu_same_since is None
+
+    def _solver(self, stats: SolverStats | None) -> None:
+        if stats is None or stats is self._last_stats:
+            return
+        self._last_stats = stats
+        self.late_streak = self.late_streak + 1 if stats.late else 0
+        self.failure_streak = self.failure_streak + 1 if not stats.success else 0
+
+    def requests(self) -> list[Request]:
+        """What the watchdogs ask for this period (empty: all is well)."""
+        cfg, t, out = self.config, self._t_ns, []
+        for source, seen in self.last_seen.items():
+            age = t - max(seen, self._first_ns if self._first_ns is not None else seen)
+            for limit, step, key in ((self._stop_ns, Step.STOP, "stale_stop_s"), (self._hold_ns, Step.HOLD, "stale_hold_s"),
+                                     (self._warn_ns, Step.WARN, "stale_warn_s")):
+                if age > limit:
+                    out.append(Request(step, f"{source} silent for {age / 1e9:.3f} s ({key} {limit / 1e9:g} s)"))
+                    break
+        if self._imu_same_since is not None and self.last_seen.get("imu", 0) - self._imu_same_since >= self._stuck_ns:
+            out.append(Request(Step.STOP, f"imu stuck: identical samples for "
+                                          f"{(self.last_seen['imu'] - self._imu_same_since) / 1e9:.3f} s "
+                                          f"(imu_stuck_s {cfg.imu_stuck_s:g} s)"))
+        if len(self._implausible) >= cfg.implausible_stop_count:
+            n = len(self._implausible)
+            out.append(Request(Step.STOP, f"{n} implausible CAN value{'s' if n > 1 else ''} within "
+                                          f"{cfg.implausible_window_s:g} s (implausible_stop_count "
+                                          f"{cfg.implausible_stop_count}: a node corrupts frames past the CRC, "
+                                          f"its setpoints may be too): {self._implausible[-1][1]}"))
+        elif self._implausible_new:
+            out.append(Request(Step.WARN, self._implausible[-1][1]))
+        if self._nonfinite:
+            out.append(Request(Step.HOLD, "non-finite sample from " + ", ".join(sorted(set(self._nonfinite)))))
+        if self._estimate_problem is not None:
+            out.append(Request(Step.HOLD, f"no usable estimate ({self._estimate_problem})"))
+        for streak, limit, what, key in ((self.late_streak, cfg.deadline_miss_streak, "late MPC solves", "deadline_miss_streak"),
+                                         (self.failure_streak, cfg.solver_failure_streak, "failed MPC solves",
+                                          "solver_failure_streak")):
+            if streak >= limit:
+                out.append(Request(Step.HOLD, f"{streak} {what} in a row ({key} {limit})"))
+            elif streak:
+                out.append(Request(Step.WARN, f"{streak} {what} in a row"))
+        if self.overrun_streak >= cfg.overrun_streak:
+            out.append(Request(Step.HOLD, f"{self.overrun_streak} loop period overruns in a row "
+                                          f"(overrun_streak {cfg.overrun_streak})"))
+        elif self.overrun_streak:
+            out.append(Request(Step.WARN, f"loop period overrun (> {OVERRUN_FACTOR:g} periods)"))
+        for count, detail in self._axis_faults.values():
+            if count >= cfg.axis_error_heartbeats:
+                out.append(Request(Step.ESTOP, f"{detail} ({count} heartbeats)"))
+            elif count:
+                out.append(Request(Step.HOLD, f"{detail} (unconfirmed: {count} heartbeat)"))
+        for source, volts in self._bus_v.items():
+            if cfg.min_bus_voltage_v and volts < cfg.min_bus_voltage_v:
+                out.append(Request(Step.STOP, f"{source} bus voltage {volts:.2f} V (min_bus_voltage_v {cfg.min_bus_voltage_v:g})"))
+            elif cfg.bus_voltage_warn_v and volts < cfg.bus_voltage_warn_v:
+                out.append(Request(Step.WARN, f"{source} bus voltage {volts:.2f} V (bus_voltage_warn_v "
+                                              f"{cfg.bus_voltage_warn_v:g})"))
+        if self._roll_rad is not None and abs(self._roll_rad) > math.radians(cfg.roll_limit_deg):
+            out.append(Request(Step.STOP, f"|roll| {math.degrees(abs(self._roll_rad)):.1f} deg "
+                                          f"(roll_limit_deg {cfg.roll_limit_deg:g})"))
+        return out
+
+
+class ExitManoeuvre:
+    """The controlled stop's command: upright by steering into the lean, rear wheel ramped down.
+
+    With a trusted roll measurement (the flight controller's attitude, or a usable estimate)
+    the steer follows a bicycle's balance law, steering into the lean:
+
+        delta_des = stop_roll_gain * phi + stop_roll_rate_gain * phidot
+        deltadot  = clip((delta_des - delta) / stop_steer_time_constant_s, +-stop_steer_rate_rad_s)
+
+    which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a right
+    turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward
+    zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped
+    toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
+    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the
+    drives go idle and the wheels coast) and, while it steers on a roll measurement, the
+    robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at that
+    speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is
+    in docs/deploy.md.
+
+    Args:
+        config: the ``[safety]`` keys.
+        period_s: the control period.
+        steer_rad: the steer angle at the start (rad; NaN: unknown, the steer is held).
+        rear_wheel_rad_s: the rear wheel speed at the start (the last command applied).
+    """
+
+    def __init__(self, config: FailsafeConfig, period_s: float, steer_rad: float, rear_wheel_rad_s: float) -> None:
+        self.config = config
+        self.dt = period_s
+        self.steer_rad = steer_rad
+        self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
+        self.feedback_periods = 0  # periods steered on a roll measurement (the rest: open loop)
+        self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
+
+    def command(self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None) -> MotorCommand:
+        """The command for this period, given the newest measured steer (None/NaN: integrate our
+        own) and (roll rad, roll rate rad/s) when a trusted measurement is there."""
+        cfg = self.config
+        measured = steer_rad is not None and math.isfinite(steer_rad)
+        if measured:
+            self.steer_rad = steer_rad
+        rate = 0.0
+        if math.isfinite(self.steer_rad):
+            if roll is not None and all(math.isfinite(v) for v in roll):
+                self.roll_rad = roll[0]
+                target = cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
+                limit, wanted = cfg.stop_steer_rate_rad_s, (target - self.steer_rad) / cfg.stop_steer_time_constant_s
+                self.feedback_periods += 1
+            else:
+                self.roll_rad = math.nan
+                # Reach zero within this period at most, never faster than the release rate.
+                limit, wanted = cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt
+            rate = max(-limit, min(limit, wanted))
+            if not measured:
+                self.steer_rad += rate * self.dt
+        step = cfg.stop_decel_rad_s2 * self.dt
+        end = cfg.stop_end_rear_rad_s
+        if abs(self.rear) > end:
+            self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
+        return MotorCommand(t_ns, rate, self.rear)
+
+    @property
+    def done(self) -> bool:
+        """The rear wheel is commanded down to ``stop_end_rear_rad_s`` and the roll it steers on (if
+        any) is within ``stop_end_roll_deg``."""
+        upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(self.config.stop_end_roll_deg)
+        return abs(self.rear) <= self.config.stop_end_rear_rad_s and upright
+
+
+@dataclass
+class LadderReport:
+    """The summary of a run's ladder: the highest step reached, when and why, and every transition."""
+
+    highest: Step = Step.NORMAL
+    highest_t_ns: int | None = None
+    highest_cause: str = ""
+    transitions: list[Transition] = field(default_factory=list)
+
+    def as_dict(self, start_ns: int = 0) -> dict:
+        """JSON-ready: ``highest_step``, ``highest_step_level``, ``reached_at_s`` (from ``start_ns``),
+        ``cause``, ``transitions`` (each ``{t_s, from, to, cause}``)."""
+        at = None if self.highest_t_ns is None else (self.highest_t_ns - start_ns) / 1e9
+        return {"highest_step": self.highest.label, "highest_step_level": int(self.highest), "reached_at_s": at,
+                "cause": self.highest_cause,
+                "transitions": [{"t_s": (tr.t_ns - start_ns) / 1e9, "from": tr.before.label, "to": tr.after.label,
+                                 "cause": tr.cause} for tr in self.transitions]}
+
+
+class FailsafeLadder:
+    """The ladder: watchdog requests in, the step to act on out (see the module docstring).
+
+    Args:
+        config: the ``[safety]`` keys.
+        period_s: the control period (refused when the drives' watchdog would not survive it).
+    """
+
+    def __init__(self, config: FailsafeConfig, period_s: float) -> None:
+        config.check_period(period_s)
+        self.config = config
+        self.period_s = period_s
+        self.watchdogs = Watchdogs(config, period_s)
+        self.step = Step.NORMAL
+        self.report = LadderReport()
+        self._since_ns: int | None = None  # when the current step was entered
+        self._clear = 0
+        self._causes = ""
+        self.manoeuvre: ExitManoeuvre | None = None
+        self.ended: str | None = None  # why the ladder ended the run (controlled stop complete, Estop)
+
+    def observe(self, t_ns: int, start_ns: int, frame: SensorFrame, estimate: StateEstimate | None,
+                unusable: str | None, stats: SolverStats | None) -> list[Transition]:
+        """One period's observations (see :meth:`Watchdogs.observe`); returns the transitions it caused."""
+        self.watchdogs.observe(t_ns, start_ns, frame, estimate, unusable, stats)
+        return self.decide(t_ns, self.watchdogs.requests())
+
+    def decide(self, t_ns: int, requests: Iterable[Request]) -> list[Transition]:
+        """Move the ladder for ``requests`` at ``t_ns`` (the rules of the module docstring)."""
+        requests = sorted(requests, key=lambda r: -int(r.step))
+        top = requests[0] if requests else Request(Step.NORMAL, "")
+        # Every cause at the top step, not only the first (two silent sources are both named).
+        top = Request(top.step, "; ".join(r.cause for r in requests if r.step == top.step)) if requests else top
+        moves: list[Transition] = []
+        if self.step == Step.HOLD and top.step <= Step.HOLD and self._since_ns is not None \
+                and t_ns - self._since_ns > self.config.hold_max_s * 1e9:
+            top = Request(Step.STOP, f"held for {(t_ns - self._since_ns) / 1e9:.2f} s (hold_max_s "
+                                     f"{self.config.hold_max_s:g}): {self._causes}")
+        if self.step == Step.STOP and self._since_ns is not None and top.step < Step.ESTOP \
+                and t_ns - self._since_ns > self.config.stop_max_s * 1e9:
+            top = Request(Step.ESTOP, f"controlled stop not complete after {self.config.stop_max_s:g} s (stop_max_s)")
+        if top.step > self.step:
+            moves.append(self._move(t_ns, top.step, top.cause))
+        elif top.step < self.step and self.step in (Step.WARN, Step.HOLD):
+            self._clear += 1
+            if self._clear >= self.config.clear_periods:
+                # Down to what is still asked for (a hold whose cause cleared while a warning stays: warn).
+                cleared = f"{self.step.label} causes clear for {self._clear} periods"
+                moves.append(self._move(t_ns, top.step, cleared if top.step == Step.NORMAL else f"{cleared}; still {top.cause}"))
+        else:
+            self._clear = 0
+        return moves
+
+    def _move(self, t_ns: int, step: Step, cause: str) -> Transition:
+        transition = Transition(t_ns, self.step, step, cause)
+        self.step, self._since_ns, self._clear = step, t_ns, 0
+        if step >= Step.WARN:
+            self._causes = cause
+        if step > self.report.highest:
+            self.report.highest, self.report.highest_t_ns, self.report.highest_cause = step, t_ns, cause
+        self.report.transitions.append(transition)
+        return transition
+
+    def force(self, t_ns: int, step: Step, cause: str) -> Transition | None:
+        """Move to ``step`` at once (an operator's Ctrl-C); nothing if the ladder is already there or higher."""
+        return self._move(t_ns, step, cause) if step > self.step else None
+
+    def state(self, t_ns: int) -> FailsafeState:
+        """The ladder's state as a message (the ``/failsafe/state`` topic)."""
+        return FailsafeState(t_ns, int(self.step), self.step.label, self._causes if self.step else "")
