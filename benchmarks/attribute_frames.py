@@ -52,8 +52,18 @@ PARTS: tuple[tuple[str, str, str, str], ...] = (
     ("sim_bridge.bike.odrive_node", "EmulatedOdrive", "poll", "bike: node polls (+ CAN encode)"),
     ("sim_bridge.plant.mujoco_plant", "Plant", "imu_sample", "bike: IMU evaluation (scratch MjData)"),
     ("sim_bridge.plant.mujoco_plant", "Plant", "attitude_sample", "bike: attitude sample"),
-    ("sim_bridge.bike.virtual_bike", "VirtualBike", "_sample_imu", "bike: flight controller sample (+ noise, encode)"),
-    ("sim_bridge.bike.flight_controller", "EmulatedFlightController", "exchange", "bike: flight controller exchange"),
+    (
+        "sim_bridge.bike.virtual_bike",
+        "VirtualBike",
+        "_sample_imu",
+        "bike: flight controller sample (+ noise, encode)",
+    ),
+    (
+        "sim_bridge.bike.flight_controller",
+        "EmulatedFlightController",
+        "exchange",
+        "bike: flight controller exchange",
+    ),
 )
 
 
@@ -80,6 +90,7 @@ def install() -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
                 calls[label] += 1
                 if inner:
                     inner[-1] += dt
+
         return timed
 
     for module, cls_name, method, label in PARTS:
@@ -103,13 +114,22 @@ def install() -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--io", choices=("frames", "sim"), default="frames", help="[io] backend (default frames)")
+    parser.add_argument(
+        "--io", choices=("frames", "sim"), default="frames", help="[io] backend (default frames)"
+    )
     parser.add_argument("--estimator", choices=("ekf", "sensors"), default="ekf", help="(default ekf)")
     parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (default 5)")
-    parser.add_argument("--friction-std-max", type=float, default=None,
-                        help="hand the estimated mu to the controller within this std (default: never)")
-    parser.add_argument("--full-solves", action="store_true",
-                        help="the full DARE and NDESA every period (WARM_DARE, CONTINUATION False)")
+    parser.add_argument(
+        "--friction-std-max",
+        type=float,
+        default=None,
+        help="hand the estimated mu to the controller within this std (default: never)",
+    )
+    parser.add_argument(
+        "--full-solves",
+        action="store_true",
+        help="the full DARE and NDESA every period (WARM_DARE, CONTINUATION False)",
+    )
     args = parser.parse_args(argv)
     if args.full_solves:
         import sttw_stack.control.mpc.controller as mpc_module
@@ -128,11 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     total = sum(seconds.values())
     handed = "" if args.friction_std_max is None else f", mu handed within std {args.friction_std_max}"
     handed += ", full solves" if args.full_solves else ""
-    print(f"{args.io} + {args.estimator}{handed}, {periods} periods; wrapped run's realtime factor "
-          f"{outcome.summary['realtime_factor']:.2f}x; loop {loop_time['run'] / periods * 1e3:.2f} ms per period")
+    print(
+        f"{args.io} + {args.estimator}{handed}, {periods} periods; wrapped run's realtime factor "
+        f"{outcome.summary['realtime_factor']:.2f}x; loop {loop_time['run'] / periods * 1e3:.2f} ms per period"
+    )
     print(f"{'part':52s} {'ms/period':>10s} {'share':>7s} {'calls/period':>13s}")
     for label, value in sorted(seconds.items(), key=lambda kv: -kv[1]):
-        print(f"{label:52s} {value / periods * 1e3:10.3f} {100 * value / total:6.1f}% {calls[label] / periods:13.1f}")
+        print(
+            f"{label:52s} {value / periods * 1e3:10.3f} {100 * value / total:6.1f}% {calls[label] / periods:13.1f}"
+        )
     print(f"{'sum (the rest of the loop is outside every part)':52s} {total / periods * 1e3:10.3f}")
     return 0
 

@@ -17,8 +17,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 from sim_bridge.experiments.scenarios import scenario_config
-from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, SensorFrame
 from sttw_stack.app.run import build_run
+from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, SensorFrame
 
 PERIOD_NS = 20_000_000
 
@@ -42,8 +42,14 @@ def test_ekf_update_per_period(benchmark, record_figure) -> None:
     finally:
         parts.close()
     est, frame, applied = parts.estimator, result.frame, result.applied
-    kinds = [type(m).__name__ for m in frame.messages if isinstance(m, (ImuSample, AttitudeSample, AxisFeedback))]
-    assert (kinds.count("ImuSample"), kinds.count("AttitudeSample"), kinds.count("AxisFeedback")) == (10, 2, 6), kinds
+    kinds = [
+        type(m).__name__ for m in frame.messages if isinstance(m, (ImuSample, AttitudeSample, AxisFeedback))
+    ]
+    assert (kinds.count("ImuSample"), kinds.count("AttitudeSample"), kinds.count("AxisFeedback")) == (
+        10,
+        2,
+        6,
+    ), kinds
     counter = iter(range(1, 10**9))
 
     def setup():
@@ -56,12 +62,18 @@ def test_ekf_update_per_period(benchmark, record_figure) -> None:
     # the replayed samples are fused, not gated away (the cost measured is the accepted path); the
     # same frame replayed while the model moves on is not a drift, and late in a period the rates'
     # process noise is small, so a rare gyro sample fails the gate (measured: 1 of 3100)
-    assert estimate.valid and est.health["gyro"].rejected - rejected <= 0.01 * 310 * 10 and est.health["accel"].accepted > 0
+    assert (
+        estimate.valid
+        and est.health["gyro"].rejected - rejected <= 0.01 * 310 * 10
+        and est.health["accel"].accepted > 0
+    )
     stats = getattr(benchmark, "stats", None)
     if stats is not None:  # None under --benchmark-disable
         median = stats.stats.median
-        print(f"\nEKF update, one 20 ms period (10 IMU + 2 ATTITUDE + 6 encoders): median {median * 1e3:.3f} ms, "
-              f"{median / 0.02 * 100:.1f} % of a core at 50 Hz")
+        print(
+            f"\nEKF update, one 20 ms period (10 IMU + 2 ATTITUDE + 6 encoders): median {median * 1e3:.3f} ms, "
+            f"{median / 0.02 * 100:.1f} % of a core at 50 Hz"
+        )
         record_figure("EKF update per 20 ms period, ms (median)", median * 1e3)
         record_figure("EKF share of one core at 50 Hz, %", median / 0.02 * 100)
 

@@ -10,16 +10,25 @@ Goal: <= 0.1 ms, a small part of the 20 ms period next to the ~15 ms MPC solve.
 
 from __future__ import annotations
 
+from sttw_stack.core.msgs import (
+    AttitudeSample,
+    AxisFeedback,
+    ImuSample,
+    SensorFrame,
+    SolverStats,
+    SourceHealth,
+    StateEstimate,
+)
 from sttw_stack.loop.failsafe import FailsafeConfig, FailsafeLadder
-from sttw_stack.core.msgs import (AttitudeSample, AxisFeedback, ImuSample, SensorFrame, SolverStats, SourceHealth,
-                             StateEstimate)
 
 PERIOD_NS = 20_000_000
 
 
 def _frame(k: int) -> SensorFrame:
     t = k * PERIOD_NS
-    msgs = [ImuSample(t + i * 2_000_000, t, 1, 0.01 * i + 1e-6 * k, 0.0, 1.5, 0.1, 3.0, -9.8) for i in range(10)]
+    msgs = [
+        ImuSample(t + i * 2_000_000, t, 1, 0.01 * i + 1e-6 * k, 0.0, 1.5, 0.1, 3.0, -9.8) for i in range(10)
+    ]
     msgs += [AttitudeSample(t + i * 10_000_000, t, 1, 0.37, 0.0, 0.1 * k, 0.0, 0.0, 1.5) for i in range(2)]
     for axis in ("steer", "rear", "front"):
         msgs += [AxisFeedback(t + i * 10_000_000, axis, -0.26, 0.0, 8, 0) for i in range(2)]
@@ -37,7 +46,9 @@ def test_ladder_observe_one_period(benchmark, record_median):
         frame = frames[k]
         t = frame.t_ns + (state["k"] // len(frames)) * len(frames) * PERIOD_NS
         stats = SolverStats(t, 0.015, 1, "ok", True, False, "mpc", "rti")
-        ladder.observe(t, t - PERIOD_NS + 1, frame, StateEstimate(t, -0.26, 0.37, 0.0, 1.5, -18.0), None, stats)
+        ladder.observe(
+            t, t - PERIOD_NS + 1, frame, StateEstimate(t, -0.26, 0.37, 0.0, 1.5, -18.0), None, stats
+        )
         state["k"] += 1
 
     benchmark(one_period)

@@ -57,7 +57,11 @@ def _config(io: str, estimator: str = "sensors"):
 
 
 #: (I/O back-end, estimator, the figure's name)
-REALTIME_RUNS = [("sim", "sensors", "direct"), ("frames", "sensors", "frames"), ("frames", "ekf", "frames + EKF")]
+REALTIME_RUNS = [
+    ("sim", "sensors", "direct"),
+    ("frames", "sensors", "frames"),
+    ("frames", "ekf", "frames + EKF"),
+]
 
 
 @pytest.mark.parametrize("io, estimator, label", REALTIME_RUNS, ids=[r[2] for r in REALTIME_RUNS])
@@ -105,7 +109,9 @@ def _period_frames():
             datagrams.append(data)
     can_frames = []
     for node in (0, 1, 2):
-        can_frames.append(odrive.encode_heartbeat(node, 0, AxisState.CLOSED_LOOP_CONTROL, trajectory_done=True))
+        can_frames.append(
+            odrive.encode_heartbeat(node, 0, AxisState.CLOSED_LOOP_CONTROL, trajectory_done=True)
+        )
         can_frames += [odrive.encode_encoder_estimates(node, 1.5 + k, -2.5) for k in range(2)]
     return datagrams, can_frames
 
@@ -134,7 +140,9 @@ def test_stack_decode_encode_period(benchmark, record_figure) -> None:
 
     out = benchmark(period)
     kinds = [type(m) for m in out]
-    assert kinds.count(ImuSample) == 10 and kinds.count(AttitudeSample) == 2 and kinds.count(AxisFeedback) == 6
+    assert (
+        kinds.count(ImuSample) == 10 and kinds.count(AttitudeSample) == 2 and kinds.count(AxisFeedback) == 6
+    )
     assert decoder.bad_frames == 0 and axes.bad_frames == 0
     stats = getattr(benchmark, "stats", None)
     if stats is not None:  # None under --benchmark-disable
@@ -152,10 +160,18 @@ def _free_udp_port() -> int:
 
 
 def _start_sender(kind: str, port: int) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]),
-                                                        os.environ.get("PYTHONPATH", "")]))
-    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), kind, str(port), str(LATENCY_COUNT)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(
+            [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]
+        ),
+    )
+    return subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), kind, str(port), str(LATENCY_COUNT)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _stop(proc: subprocess.Popen) -> str:
@@ -170,7 +186,9 @@ def _stop(proc: subprocess.Popen) -> str:
 
 
 def _percentiles(record_figure, name: str, latencies_ns: list[int]) -> None:
-    assert len(latencies_ns) >= LATENCY_COUNT // 2, f"{name}: only {len(latencies_ns)} of {LATENCY_COUNT} frames arrived"
+    assert len(latencies_ns) >= LATENCY_COUNT // 2, (
+        f"{name}: only {len(latencies_ns)} of {LATENCY_COUNT} frames arrived"
+    )
     q = statistics.quantiles(latencies_ns, n=100)
     record_figure(f"{name} one-way latency p50 (us)", q[49] / 1e3)
     record_figure(f"{name} one-way latency p99 (us)", q[98] / 1e3)
@@ -235,15 +253,19 @@ def test_mavlink_udp_latency(record_figure) -> None:
 
 
 def _send_can(port: int, count: int) -> None:
-    from drivers.can_link import CanBusOptions, open_can_link
     import can
+
+    from drivers.can_link import CanBusOptions, open_can_link
 
     link = open_can_link(CanBusOptions("udp_multicast", GROUP, port=port), tag="bench-frames-tx")
     try:
         time.sleep(0.2)  # the receiver is open already; let this socket settle
         for _ in range(count):
-            link.send(can.Message(arbitration_id=0x29, is_extended_id=False,
-                                  data=struct.pack("<Q", time.monotonic_ns())))
+            link.send(
+                can.Message(
+                    arbitration_id=0x29, is_extended_id=False, data=struct.pack("<Q", time.monotonic_ns())
+                )
+            )
             time.sleep(LATENCY_PACE_S)
     finally:
         link.shutdown()
@@ -257,8 +279,24 @@ def _send_mavlink(port: int, count: int) -> None:
     try:
         time.sleep(0.2)
         for _ in range(count):
-            msg = encoder.mav.highres_imu_encode(time.monotonic_ns() // 1000, 0.3, 2.0, -9.7, 0.1, -0.2, 1.0,
-                                                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, GYRO_ACCEL_UPDATED, 0)
+            msg = encoder.mav.highres_imu_encode(
+                time.monotonic_ns() // 1000,
+                0.3,
+                2.0,
+                -9.7,
+                0.1,
+                -0.2,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                GYRO_ACCEL_UPDATED,
+                0,
+            )
             transport.write(encoder.pack(msg))
             time.sleep(LATENCY_PACE_S)
     finally:

@@ -27,8 +27,9 @@ ATT = AttitudeSample(0, 0, 0, 0.3, 0.0, 1.2, 0.1, 0.0, 1.0)
 
 def period_frames(signing_key: bytes | None) -> list[bytes]:
     """The frames of one 20 ms period (heartbeat excluded), one bytes object per frame."""
-    fc = EmulatedFlightController(seed=1, signing_key=signing_key, signing_timestamp=1000,
-                                  boot_time_ns=-10 * PERIOD_NS)
+    fc = EmulatedFlightController(
+        seed=1, signing_key=signing_key, signing_timestamp=1000, boot_time_ns=-10 * PERIOD_NS
+    )
     fc.sample(0, IMU, ATT)
     fc.outgoing()  # the first heartbeat and the latency's first step
     frames = []

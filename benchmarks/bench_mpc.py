@@ -17,8 +17,8 @@ import pytest
 
 from sttw_stack.control import DriftMPC, MPCConfig, ReferenceGenerator, rk4_function, steady
 from sttw_stack.control.mpc.bench import DEFAULT_PERTURBATION, closed_loop_timing
-from sttw_stack.model.drift import param_vector
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.drift import param_vector
 
 SOLVERS = ["rti", "rti-riccati", "fatrop", "ipopt"]
 

@@ -48,6 +48,7 @@ def _timed(record: list[float], fn):
             return fn(*args, **kwargs)
         finally:
             record.append(time.perf_counter() - t0)
+
     return wrapper
 
 
@@ -61,9 +62,9 @@ def measure(periods: int = 500, seed: int = 0) -> dict:
     from sttw_stack.control.loop_controller import MPCController
     from sttw_stack.control.mpc.controller import DriftMPC
     from sttw_stack.control.mpc.reference import ReferenceGenerator
+    from sttw_stack.core.msgs import StateEstimate
     from sttw_stack.model.discrete import rk4_function
     from sttw_stack.model.drift import param_vector
-    from sttw_stack.core.msgs import StateEstimate
 
     config = scenario_config("steady-drift")
     params = config.model_params
@@ -80,7 +81,9 @@ def measure(periods: int = 500, seed: int = 0) -> dict:
         switch(name)
         references = ReferenceGenerator(schedule, mpc_config.horizon, mpc_config.dt_s, params)
         mpc = DriftMPC(params, mpc_config)
-        controller = MPCController(mpc, references, mu=params.friction_coefficient, target_integral_time_s=integral)
+        controller = MPCController(
+            mpc, references, mu=params.friction_coefficient, target_integral_time_s=integral
+        )
         times = {part: [] for part in PARTS}
         qf: list[np.ndarray] = []
         refs: list[np.ndarray] = []
@@ -125,13 +128,25 @@ def measure(periods: int = 500, seed: int = 0) -> dict:
             loop["x"] = x
     switch(NEW)
     result = {name: {part: np.array(v) for part, v in loop["times"].items()} for name, loop in loops.items()}
-    result["solves"] = {name: (loop["controller"].mpc.dare_solves, loop["controller"].mpc._dare.warm,
-                               loop["controller"].references.solves, loop["controller"].references.continued)
-                        for name, loop in loops.items()}
+    result["solves"] = {
+        name: (
+            loop["controller"].mpc.dare_solves,
+            loop["controller"].mpc._dare.warm,
+            loop["controller"].references.solves,
+            loop["controller"].references.continued,
+        )
+        for name, loop in loops.items()
+    }
     n = min(len(loops[OLD]["qf"]), len(loops[NEW]["qf"]))
-    result["max_qf_difference"] = max(np.max(np.abs(a - b)) / np.max(np.abs(a)) for a, b in zip(loops[OLD]["qf"][:n], loops[NEW]["qf"][:n]))
-    result["max_reference_difference"] = max(np.max(np.abs(a - b)) for a, b in zip(loops[OLD]["refs"], loops[NEW]["refs"]))
-    result["max_command_difference"] = np.max(np.abs(np.array(loops[OLD]["u"]) - np.array(loops[NEW]["u"])), axis=0)
+    result["max_qf_difference"] = max(
+        np.max(np.abs(a - b)) / np.max(np.abs(a)) for a, b in zip(loops[OLD]["qf"][:n], loops[NEW]["qf"][:n])
+    )
+    result["max_reference_difference"] = max(
+        np.max(np.abs(a - b)) for a, b in zip(loops[OLD]["refs"], loops[NEW]["refs"])
+    )
+    result["max_command_difference"] = np.max(
+        np.abs(np.array(loops[OLD]["u"]) - np.array(loops[NEW]["u"])), axis=0
+    )
     return result
 
 
@@ -140,16 +155,27 @@ def report(result: dict) -> str:
     for part in PARTS:
         old, new = result[OLD][part], result[NEW][part]
         for name, t in ((OLD, old), (NEW, new)):
-            ratio = (f"{np.median(old) / np.median(new):12.1f} {np.percentile(old, 99) / np.percentile(new, 99):5.1f}"
-                     if name == NEW else "")
-            lines.append(f"{part:22s} {name:14s} {np.median(t) * 1e3:10.3f} {np.percentile(t, 99) * 1e3:8.3f} {ratio}")
+            ratio = (
+                f"{np.median(old) / np.median(new):12.1f} {np.percentile(old, 99) / np.percentile(new, 99):5.1f}"
+                if name == NEW
+                else ""
+            )
+            lines.append(
+                f"{part:22s} {name:14s} {np.median(t) * 1e3:10.3f} {np.percentile(t, 99) * 1e3:8.3f} {ratio}"
+            )
     for name, (dares, warm, solves, continued) in result["solves"].items():
-        lines.append(f"{name}: {dares} DAREs ({warm} warm-started), {solves + continued} held-target equilibria "
-                     f"({continued} continued) in {len(result[name]['MPCController.step'])} periods")
-    lines.append(f"largest difference between the two loops: Qf {result['max_qf_difference']:.2e} (relative), "
-                 f"references {result['max_reference_difference']:.2e}")
+        lines.append(
+            f"{name}: {dares} DAREs ({warm} warm-started), {solves + continued} held-target equilibria "
+            f"({continued} continued) in {len(result[name]['MPCController.step'])} periods"
+        )
+    lines.append(
+        f"largest difference between the two loops: Qf {result['max_qf_difference']:.2e} (relative), "
+        f"references {result['max_reference_difference']:.2e}"
+    )
     steer, rear = result["max_command_difference"]
-    lines.append(f"largest command difference between the two loops: steer rate {steer:.2e} rad/s, rear wheel {rear:.2e} rad/s")
+    lines.append(
+        f"largest command difference between the two loops: steer rate {steer:.2e} rad/s, rear wheel {rear:.2e} rad/s"
+    )
     return "\n".join(lines)
 
 
@@ -158,7 +184,9 @@ def test_period_work(benchmark):
     for part in PARTS:
         for name in (OLD, NEW):
             benchmark.extra_info[f"{part}, {name}, median ms"] = float(np.median(result[name][part]) * 1e3)
-            benchmark.extra_info[f"{part}, {name}, p99 ms"] = float(np.percentile(result[name][part], 99) * 1e3)
+            benchmark.extra_info[f"{part}, {name}, p99 ms"] = float(
+                np.percentile(result[name][part], 99) * 1e3
+            )
     print("\n" + report(result))
     assert np.median(result[NEW]["MPCController.step"]) < np.median(result[OLD]["MPCController.step"])
 

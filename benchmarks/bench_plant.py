@@ -11,9 +11,8 @@ import math
 
 import pytest
 
-from sttw_stack.core.msgs import MotorCommand
-
 from sim_bridge import Plant, TileFloor
+from sttw_stack.core.msgs import MotorCommand
 
 
 class _Eq:

@@ -38,9 +38,18 @@ def _free_udp_port() -> int:
 
 
 def _start_bike(processes: SttwProcesses, group: str, can_port: int, mav_port: int) -> subprocess.Popen:
-    return processes.start("bike", "--can-channel", group, "--can-port", str(can_port),
-                           "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--duration", "300",
-                           stdout=subprocess.DEVNULL)
+    return processes.start(
+        "bike",
+        "--can-channel",
+        group,
+        "--can-port",
+        str(can_port),
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--duration",
+        "300",
+        stdout=subprocess.DEVNULL,
+    )
 
 
 def _wait_ready(proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
@@ -68,20 +77,36 @@ def test_realtime_50hz_loop_jitter_with_telemetry(benchmark, tmp_path, record_fi
             _wait_ready(bike)
             n = len(results)
             config = load_config("virtual-bike").with_overrides(run__duration_s=DURATION_S)
-            options = dict(config.io.options, can_channel=group, can_port=can_port,
-                           mavlink=f"udpin:127.0.0.1:{mav_port}", clock="wall")
+            options = dict(
+                config.io.options,
+                can_channel=group,
+                can_port=can_port,
+                mavlink=f"udpin:127.0.0.1:{mav_port}",
+                clock="wall",
+            )
             config = config.replace(io=replace(config.io, options=options))
             if telemetry == "mcap+rerun":
-                config = config.replace(telemetry=replace(
-                    config.telemetry, sinks=("mcap", "rerun"),
-                    mcap_path=str(tmp_path / f"run{n}.mcap"), rerun_path=str(tmp_path / f"run{n}.rrd")))
+                config = config.replace(
+                    telemetry=replace(
+                        config.telemetry,
+                        sinks=("mcap", "rerun"),
+                        mcap_path=str(tmp_path / f"run{n}.mcap"),
+                        rerun_path=str(tmp_path / f"run{n}.rrd"),
+                    )
+                )
             outcome = run(config, confirm_arm=lambda: True)
         finally:
             processes.stop(bike)
         s = outcome.summary
-        assert s["prearm"]["passed"] and s["drives_after_stop"] == {"steer": "IDLE", "rear": "IDLE", "front": "IDLE"}
+        assert s["prearm"]["passed"] and s["drives_after_stop"] == {
+            "steer": "IDLE",
+            "rear": "IDLE",
+            "front": "IDLE",
+        }
         if telemetry == "mcap+rerun":
-            assert (tmp_path / f"run{n}.mcap").stat().st_size > 0 and (tmp_path / f"run{n}.rrd").stat().st_size > 0
+            assert (tmp_path / f"run{n}.mcap").stat().st_size > 0 and (
+                tmp_path / f"run{n}.rrd"
+            ).stat().st_size > 0
         results.append(s)
 
     try:
@@ -90,14 +115,22 @@ def test_realtime_50hz_loop_jitter_with_telemetry(benchmark, tmp_path, record_fi
         processes.stop_all()
     for i, s in enumerate(results):
         loop, mpc = s["loop"], s["mpc"]
-        print(f"\nround {i}: survived {s['survived']} ({s['stop_reason'] or 'duration'}), "
-              f"period p50 {loop['period_ms_p50']:.3f} ms, jitter p50 {loop['jitter_ms_p50']:.3f} ms, "
-              f"p99 {loop['jitter_ms_p99']:.3f} ms, overruns {loop['overruns']}, "
-              f"MPC solve p50 {mpc['solve_ms_p50']:.2f} ms p99 {mpc['solve_ms_p99']:.2f} ms, late {mpc['late']}, "
-              f"fallback steps {mpc['fallback_steps']}")
+        print(
+            f"\nround {i}: survived {s['survived']} ({s['stop_reason'] or 'duration'}), "
+            f"period p50 {loop['period_ms_p50']:.3f} ms, jitter p50 {loop['jitter_ms_p50']:.3f} ms, "
+            f"p99 {loop['jitter_ms_p99']:.3f} ms, overruns {loop['overruns']}, "
+            f"MPC solve p50 {mpc['solve_ms_p50']:.2f} ms p99 {mpc['solve_ms_p99']:.2f} ms, late {mpc['late']}, "
+            f"fallback steps {mpc['fallback_steps']}"
+        )
     med = sorted(results, key=lambda s: s["loop"]["jitter_ms_p99"])[len(results) // 2]
     steps = med["mpc"]["steps"]
-    record_figure(f"realtime 50 Hz, telemetry {telemetry}: jitter p50 (ms), median round", med["loop"]["jitter_ms_p50"])
-    record_figure(f"realtime 50 Hz, telemetry {telemetry}: jitter p99 (ms), median round", med["loop"]["jitter_ms_p99"])
-    record_figure(f"realtime 50 Hz, telemetry {telemetry}: overruns per period (%), median round",
-                  100.0 * med["loop"]["overruns"] / max(1, steps))
+    record_figure(
+        f"realtime 50 Hz, telemetry {telemetry}: jitter p50 (ms), median round", med["loop"]["jitter_ms_p50"]
+    )
+    record_figure(
+        f"realtime 50 Hz, telemetry {telemetry}: jitter p99 (ms), median round", med["loop"]["jitter_ms_p99"]
+    )
+    record_figure(
+        f"realtime 50 Hz, telemetry {telemetry}: overruns per period (%), median round",
+        100.0 * med["loop"]["overruns"] / max(1, steps),
+    )

@@ -38,8 +38,22 @@ def logs(tmp_path_factory) -> dict[str, Path]:
     out = {}
     for name, extra in (("direct", []), ("frames", ["--io", "frames", "--estimator", "sensors"])):
         out[name] = folder / f"{name}.mcap"
-        assert main(["sim", "--scenario", "steady-drift", "--duration", str(DURATION_S), *extra,
-                     "--log", str(out[name]), "--json"]) == 0
+        assert (
+            main(
+                [
+                    "sim",
+                    "--scenario",
+                    "steady-drift",
+                    "--duration",
+                    str(DURATION_S),
+                    *extra,
+                    "--log",
+                    str(out[name]),
+                    "--json",
+                ]
+            )
+            == 0
+        )
     return out
 
 

@@ -49,7 +49,11 @@ def periods() -> list[list[tuple[str, object]]]:
             one.append([])
     one = [p for p in one if p]
     span_ns = max(m.t_ns for _, m in records) + int(PERIOD_S * 1e9)
-    return [[(t, dataclasses.replace(m, t_ns=m.t_ns + k * span_ns)) for t, m in p] for k in range(CYCLES) for p in one]
+    return [
+        [(t, dataclasses.replace(m, t_ns=m.t_ns + k * span_ns)) for t, m in p]
+        for k in range(CYCLES)
+        for p in one
+    ]
 
 
 def _report(benchmark, name: str, per_period: float | None = None) -> float | None:
@@ -73,6 +77,7 @@ def test_mcap_sink_one_period(benchmark, periods, tmp_path, variant) -> None:
     feed = iter(periods)  # one pass: message time only moves forward
     path = tmp_path / f"bench.{variant}.mcap"
     with McapSink(path, encoding=encoding, foxglove="foxglove" in variant) as sink:
+
         def write() -> None:
             for topic, msg in next(feed):
                 sink.write(topic, msg)
@@ -82,9 +87,11 @@ def test_mcap_sink_one_period(benchmark, periods, tmp_path, variant) -> None:
     median = _report(benchmark, name)
     if median is not None:
         per_period = sum(len(p) for p in periods) / len(periods)
-        print(f"MCAP {variant} write rate: {per_period / median:,.0f} messages/s ({per_period:.1f} messages a "
-              f"period, {median / per_period * 1e6:.1f} us a message); {CYCLES} s file: "
-              f"{path.stat().st_size / 1e3:.0f} kB")
+        print(
+            f"MCAP {variant} write rate: {per_period / median:,.0f} messages/s ({per_period:.1f} messages a "
+            f"period, {median / per_period * 1e6:.1f} us a message); {CYCLES} s file: "
+            f"{path.stat().st_size / 1e3:.0f} kB"
+        )
 
 
 @pytest.mark.parametrize("encoding", ["json", "protobuf"])
@@ -109,15 +116,18 @@ def test_mcap_encode_one_message(benchmark, periods, encoding) -> None:
     benchmark(encode)
     stats = getattr(benchmark, "stats", None)
     if stats is not None:
-        print(f"\n{encoding} encode: {stats.stats.median / len(second) * 1e6:.2f} us a message "
-              f"({len(second)} messages, mean payload "
-              f"{sum(len(encoders[type(m)](m)) for m in second) / len(second):.0f} B uncompressed)")
+        print(
+            f"\n{encoding} encode: {stats.stats.median / len(second) * 1e6:.2f} us a message "
+            f"({len(second)} messages, mean payload "
+            f"{sum(len(encoders[type(m)](m)) for m in second) / len(second):.0f} B uncompressed)"
+        )
 
 
 def test_rerun_sink_loop_share(benchmark, periods, tmp_path) -> None:
     sink = RerunSink(tmp_path / "bench.rrd")
     feed = itertools.cycle(periods)
     try:
+
         def write() -> None:
             for topic, msg in next(feed):
                 sink.write(topic, msg)
@@ -133,13 +143,15 @@ def test_rerun_sink_worker_share(benchmark, periods, tmp_path, scene: bool) -> N
     from sttw_stack.core.params import DEFAULT_PARAMS
 
     # This test does the sending; "series+3d" adds the 3D bike and its path (the run's sink has them).
-    sink = RerunSink(tmp_path / "bench-worker.rrd", send_interval_s=3600.0, vehicle=DEFAULT_PARAMS if scene else None)
+    sink = RerunSink(
+        tmp_path / "bench-worker.rrd", send_interval_s=3600.0, vehicle=DEFAULT_PARAMS if scene else None
+    )
     second = len(periods) // CYCLES
     feed = itertools.cycle(range(CYCLES))
 
     def fill() -> None:
         k = next(feed)
-        for period in periods[k * second:(k + 1) * second]:
+        for period in periods[k * second : (k + 1) * second]:
             for topic, msg in period:
                 sink.write(topic, msg)
 
@@ -148,9 +160,16 @@ def test_rerun_sink_worker_share(benchmark, periods, tmp_path, scene: bool) -> N
     finally:
         sink.close()
     stats = getattr(benchmark, "stats", None)
-    median = _report(benchmark, f"Rerun sink, worker thread (send_columns{', 3D scene' if scene else ''}), per period",
-                     None if stats is None else stats.stats.median / second)
-    loop = _MEDIANS.get("MCAP sink, one period", 0.0) + _MEDIANS.get("Rerun sink, loop thread (queue), one period", 0.0)
+    median = _report(
+        benchmark,
+        f"Rerun sink, worker thread (send_columns{', 3D scene' if scene else ''}), per period",
+        None if stats is None else stats.stats.median / second,
+    )
+    loop = _MEDIANS.get("MCAP sink, one period", 0.0) + _MEDIANS.get(
+        "Rerun sink, loop thread (queue), one period", 0.0
+    )
     if median is not None and loop:
-        print(f"loop thread, both sinks: {loop * 1e6:.0f} us per period ({loop / PERIOD_S * 100:.2f} %; goal "
-              f"<= {GOAL_S / PERIOD_S * 100:.0f} %)")
+        print(
+            f"loop thread, both sinks: {loop * 1e6:.0f} us per period ({loop / PERIOD_S * 100:.2f} %; goal "
+            f"<= {GOAL_S / PERIOD_S * 100:.0f} %)"
+        )

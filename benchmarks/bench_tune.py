@@ -16,7 +16,6 @@ decides how much a second worker gains).
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 
@@ -33,11 +32,27 @@ def trials(tmp_path_factory):
     logs = []
     for seed in (0, 1):
         path = folder / f"seed{seed}.mcap"
-        assert main(["sim", "--scenario", "steady-drift", "--duration", "2", "--seed", str(seed),
-                     "--log", str(path), "--json"]) == 0
+        assert (
+            main(
+                [
+                    "sim",
+                    "--scenario",
+                    "steady-drift",
+                    "--duration",
+                    "2",
+                    "--seed",
+                    str(seed),
+                    "--log",
+                    str(path),
+                    "--json",
+                ]
+            )
+            == 0
+        )
         logs.append(str(path))
-    settings = tune.build_settings(["estimator.name=ekf",
-                                    "estimator.yaw_accel_noise_rad_s2_sqrt_hz=" + ",".join(map(str, NOISE))])
+    settings = tune.build_settings(
+        ["estimator.name=ekf", "estimator.yaw_accel_noise_rad_s2_sqrt_hz=" + ",".join(map(str, NOISE))]
+    )
     return tune.make_trials(settings, tune.targets_from(logs))
 
 
@@ -56,7 +71,9 @@ def test_ray_sweep_against_serial(trials, record_figure) -> None:
     ray_start_s = time.perf_counter() - start
     assert not any(r["error"] for r in serial + on_ray)
     cost = "yaw_rate_estimate_rms"
-    assert [r.setting_index for r in tune.rank(serial, cost)] == [r.setting_index for r in tune.rank(on_ray, cost)]
+    assert [r.setting_index for r in tune.rank(serial, cost)] == [
+        r.setting_index for r in tune.rank(on_ray, cost)
+    ]
     record_figure("tune 8x2 trials, serial in-process wall s", serial_s)
     record_figure("tune 8x2 trials, Ray 2 workers wall s (start included)", ray_s)
     record_figure("tune Ray local instance start + shutdown s", ray_start_s)

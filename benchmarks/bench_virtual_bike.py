@@ -16,9 +16,9 @@ import can
 
 from drivers.mavlink.imu import ByteLink
 from drivers.odrive.axis import OdriveAxes
+from sim_bridge.bike.virtual_bike import VirtualBike, VirtualBikeOptions, default_axes
 from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
-from sim_bridge.bike.virtual_bike import VirtualBike, VirtualBikeOptions, default_axes
 from sttw_stack.core.msgs import MotorCommand
 
 PERIOD_NS = 20_000_000
@@ -59,13 +59,18 @@ def test_bare_plant_20_steps(benchmark) -> None:
 
 def test_virtual_bike_period(benchmark) -> None:
     channel = f"bench-virtual-bike-{next(_channels)}"
-    bike_bus, robot_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    bike_bus, robot_bus = (
+        can.Bus(interface="virtual", channel=channel),
+        can.Bus(interface="virtual", channel=channel),
+    )
     fc_end, robot_end = ByteLink.pair()
     axes = OdriveAxes(default_axes())
     state = {"bike": None, "t": 0}
 
     def fresh() -> None:
-        state["bike"] = VirtualBike(VirtualBikeOptions(start_state=START_X, start_input=START_U), bike_bus, fc_end)
+        state["bike"] = VirtualBike(
+            VirtualBikeOptions(start_state=START_X, start_input=START_U), bike_bus, fc_end
+        )
         state["t"] = 0
         drain()
         for f in axes.arm_frames():

@@ -34,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--io", default="frames")
     parser.add_argument("--estimator", default="ekf")
     parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds (default 120)")
-    parser.add_argument("--after", type=float, default=20.0, help="growth is measured from here (s, default 20)")
+    parser.add_argument(
+        "--after", type=float, default=20.0, help="growth is measured from here (s, default 20)"
+    )
     args = parser.parse_args(argv)
 
     from sim_bridge.experiments.scenarios import scenario_config
@@ -48,15 +50,25 @@ def main(argv: list[str] | None = None) -> int:
         if step % per_second == 0:
             samples[step // per_second] = rss_mb()
             if step // per_second % 10 == 0:
-                print(f"  {step // per_second:4d} s: RSS {samples[step // per_second]:.1f} MB", file=sys.stderr)
+                print(
+                    f"  {step // per_second:4d} s: RSS {samples[step // per_second]:.1f} MB", file=sys.stderr
+                )
 
     outcome = run(config, progress=progress, confirm_arm=lambda: True)
     after = samples.get(int(args.after))
     end = samples[max(samples)]
-    print(json.dumps({"survived": outcome.summary["survived"], "duration_s": outcome.summary["duration_s"],
-                      "rss_mb_after": after, "rss_mb_end": end,
-                      "rss_growth_pct": 100.0 * (end / after - 1.0) if after else None,
-                      "rss_mb_per_min": (end - after) / (max(samples) - args.after) * 60.0 if after else None}))
+    print(
+        json.dumps(
+            {
+                "survived": outcome.summary["survived"],
+                "duration_s": outcome.summary["duration_s"],
+                "rss_mb_after": after,
+                "rss_mb_end": end,
+                "rss_growth_pct": 100.0 * (end / after - 1.0) if after else None,
+                "rss_mb_per_min": (end - after) / (max(samples) - args.after) * 60.0 if after else None,
+            }
+        )
+    )
     return 0
 
 

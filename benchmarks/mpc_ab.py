@@ -31,7 +31,9 @@ def main(argv: list[str]) -> None:
         print(f"{s:12s} median over {rounds} rounds: p50 {p50:.3f} ms  p99 {p99:.3f} ms")
     for name in ("solve_p50_s", "solve_p99_s"):
         ratios = [getattr(x, name) / getattr(y, name) for x, y in zip(reports[a], reports[b])]
-        print(f"{name[6:9]} ratio {a} / {b} per round: {np.round(ratios, 1)} (median {np.median(ratios):.1f})")
+        print(
+            f"{name[6:9]} ratio {a} / {b} per round: {np.round(ratios, 1)} (median {np.median(ratios):.1f})"
+        )
 
 
 if __name__ == "__main__":

@@ -44,8 +44,11 @@ def canonical(value: Any) -> Any:
 
 def _without_wall_time(summary: Any) -> Any:
     if isinstance(summary, dict):
-        return {k: _without_wall_time(v) for k, v in summary.items()
-                if k != "realtime_factor" and not k.startswith("solve_ms")}
+        return {
+            k: _without_wall_time(v)
+            for k, v in summary.items()
+            if k != "realtime_factor" and not k.startswith("solve_ms")
+        }
     if isinstance(summary, list):
         return [_without_wall_time(v) for v in summary]
     return summary
@@ -58,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--io", default="frames")
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--faults", default="", help="an [io.faults] table as JSON (frames only)")
-    parser.add_argument("--dump", default="", help="also write the canonical records and summary to this JSON file")
+    parser.add_argument(
+        "--dump", default="", help="also write the canonical records and summary to this JSON file"
+    )
     args = parser.parse_args(argv)
     from sim_bridge.experiments.scenarios import scenario_config
     from sttw_stack.app.run import run
@@ -67,16 +72,22 @@ def main(argv: list[str] | None = None) -> int:
     options = dict(config.io.options)
     if args.faults:
         options["faults"] = json.loads(args.faults)
-    config = config.replace(io=replace(config.io, name=args.io, options=options),
-                            estimator=replace(config.estimator, name=args.estimator))
+    config = config.replace(
+        io=replace(config.io, name=args.io, options=options),
+        estimator=replace(config.estimator, name=args.estimator),
+    )
     outcome = run(config, confirm_arm=lambda: True)
     records = [[topic, canonical(msg)] for topic, msg in outcome.sink.records]
-    blob = json.dumps({"records": records, "summary": _without_wall_time(canonical(outcome.summary))}, sort_keys=True)
+    blob = json.dumps(
+        {"records": records, "summary": _without_wall_time(canonical(outcome.summary))}, sort_keys=True
+    )
     if args.dump:
         with open(args.dump, "w", encoding="utf-8") as f:
             f.write(blob)
-    print(f"{hashlib.sha256(blob.encode()).hexdigest()}  {len(records)} records, {args.scenario} {args.io} "
-          f"{args.estimator} {args.seconds:g} s{' faults ' + args.faults if args.faults else ''}")
+    print(
+        f"{hashlib.sha256(blob.encode()).hexdigest()}  {len(records)} records, {args.scenario} {args.io} "
+        f"{args.estimator} {args.seconds:g} s{' faults ' + args.faults if args.faults else ''}"
+    )
     return 0
 
 

@@ -62,7 +62,11 @@ def _cpu_s(pid: int) -> float | None:
 
 
 def _sttw() -> list[str]:
-    return [sys.executable, "-c", "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))"]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))",
+    ]
 
 
 def _config(tree: Path, estimator: str, folder: Path, solver: str | None = None) -> Path:
@@ -92,15 +96,27 @@ def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
     if args.lockstep:
         bike_cmd.append("--lockstep")
     config = _config(args.tree, args.estimator, folder, args.solver)
-    run_cmd = [*_sttw(), "run", str(config), "--arm", "--json", "--seed", str(seed), "--duration", str(args.duration)]
+    run_cmd = [
+        *_sttw(),
+        "run",
+        str(config),
+        "--arm",
+        "--json",
+        "--seed",
+        str(seed),
+        "--duration",
+        str(args.duration),
+    ]
     # cwd: `python -c` puts the working directory first on the path, before PYTHONPATH
-    bike = subprocess.Popen(bike_cmd, env=env, cwd=args.tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    bike = subprocess.Popen(
+        bike_cmd, env=env, cwd=args.tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     stack = None
     try:
         time.sleep(args.delay)
-        stack = subprocess.Popen(run_cmd, env=env, cwd=args.tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True)
+        stack = subprocess.Popen(
+            run_cmd, env=env, cwd=args.tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         started = time.monotonic()
         samples: list[tuple[float, float, float]] = []  # (s since the stack started, RSS MB, CPU s)
         deadline = started + args.duration + 120
@@ -125,15 +141,25 @@ def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
     t_end = samples[-1][0] if samples else 0.0
     run_start = t_end - duration
     after = [s for s in samples if s[0] >= run_start + args.after]
-    result = {"seed": seed, "survived": summary["survived"], "stop_reason": summary["stop_reason"],
-              "overruns": summary["loop"]["overruns"], "period_ms_max": summary["loop"].get("period_ms_max"),
-              "jitter_ms_p99": summary["loop"]["jitter_ms_p99"], "estimator": summary["estimator"]}
+    result = {
+        "seed": seed,
+        "survived": summary["survived"],
+        "stop_reason": summary["stop_reason"],
+        "overruns": summary["loop"]["overruns"],
+        "period_ms_max": summary["loop"].get("period_ms_max"),
+        "jitter_ms_p99": summary["loop"]["jitter_ms_p99"],
+        "estimator": summary["estimator"],
+    }
     if len(after) >= 2:
         (t0, rss0, cpu0), (t1, rss1, cpu1) = after[0], after[-1]
         periods = (t1 - t0) / 0.02
-        result.update(rss_mb_after=rss0, rss_mb_end=rss1, rss_growth_pct=100.0 * (rss1 / rss0 - 1.0),
-                      cpu_ms_per_period=1e3 * (cpu1 - cpu0) / periods if periods > 0 else None,
-                      measured_s=t1 - t0)
+        result.update(
+            rss_mb_after=rss0,
+            rss_mb_end=rss1,
+            rss_growth_pct=100.0 * (rss1 / rss0 - 1.0),
+            cpu_ms_per_period=1e3 * (cpu1 - cpu0) / periods if periods > 0 else None,
+            measured_s=t1 - t0,
+        )
     if "compute" in summary:
         result["compute"] = summary["compute"]
     return result
@@ -143,16 +169,28 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", default="1-8", help="seeds, e.g. 1-8 or 0,3,5 (default 1-8)")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds of each run (default 30)")
-    parser.add_argument("--after", type=float, default=5.0,
-                        help="memory and CPU are measured from this many seconds into the run (default 5)")
-    parser.add_argument("--delay", type=float, default=2.0, help="seconds between the bike's start and the stack's")
+    parser.add_argument(
+        "--after",
+        type=float,
+        default=5.0,
+        help="memory and CPU are measured from this many seconds into the run (default 5)",
+    )
+    parser.add_argument(
+        "--delay", type=float, default=2.0, help="seconds between the bike's start and the stack's"
+    )
     parser.add_argument("--lockstep", action="store_true", help="the bike in lock-step (default: real time)")
     parser.add_argument("--estimator", default="ekf", help="[estimator] name of the stack (default ekf)")
-    parser.add_argument("--solver", default=None, help="[controller] solver of the stack (default: the file's)")
+    parser.add_argument(
+        "--solver", default=None, help="[controller] solver of the stack (default: the file's)"
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object per seed")
-    parser.add_argument("--tree", type=Path, default=REPO,
-                        help="the source tree both processes run (default: this repository; another checkout, "
-                             "e.g. `git worktree add /tmp/base 9f1369c`, for a side-by-side figure)")
+    parser.add_argument(
+        "--tree",
+        type=Path,
+        default=REPO,
+        help="the source tree both processes run (default: this repository; another checkout, "
+        "e.g. `git worktree add /tmp/base 9f1369c`, for a side-by-side figure)",
+    )
     args = parser.parse_args(argv)
     held = 0
     seeds = _seeds(args.seeds)
@@ -163,10 +201,17 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:
                 print(json.dumps(r), flush=True)
             else:
-                mem = (f"RSS {r['rss_mb_after']:.0f} -> {r['rss_mb_end']:.0f} MB ({r['rss_growth_pct']:+.1f} %), "
-                       f"CPU {r['cpu_ms_per_period']:.2f} ms/period" if "rss_mb_after" in r else "")
-                print(f"seed {seed}: {'held' if r['survived'] else 'FAILED: ' + r['stop_reason'][:120]}; "
-                      f"overruns {r.get('overruns')}, longest period {r.get('period_ms_max')} ms; {mem}", flush=True)
+                mem = (
+                    f"RSS {r['rss_mb_after']:.0f} -> {r['rss_mb_end']:.0f} MB ({r['rss_growth_pct']:+.1f} %), "
+                    f"CPU {r['cpu_ms_per_period']:.2f} ms/period"
+                    if "rss_mb_after" in r
+                    else ""
+                )
+                print(
+                    f"seed {seed}: {'held' if r['survived'] else 'FAILED: ' + r['stop_reason'][:120]}; "
+                    f"overruns {r.get('overruns')}, longest period {r.get('period_ms_max')} ms; {mem}",
+                    flush=True,
+                )
     print(f"{held} of {len(seeds)} held", file=sys.stderr)
     return 0 if held == len(seeds) else 1
 

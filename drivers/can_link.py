@@ -58,8 +58,10 @@ class CanBusOptions:
             except ValueError:
                 group = None
             if not (isinstance(group, ipaddress.IPv4Address) and group.is_multicast):
-                raise CanConfigError(f"can_channel: udp_multicast needs an IPv4 multicast group such as "
-                                     f"239.74.163.2 (kept on loopback), got {self.channel!r}")
+                raise CanConfigError(
+                    f"can_channel: udp_multicast needs an IPv4 multicast group such as "
+                    f"239.74.163.2 (kept on loopback), got {self.channel!r}"
+                )
         if not 0 < self.port < 65536:
             raise CanConfigError(f"can_port: expected a UDP port 1-65535, got {self.port!r}")
 
@@ -71,7 +73,9 @@ def _keep_on_loopback(bus: Any, group: str) -> None:
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK_V4))
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
     group_b = socket.inet_aton(group)
-    sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group_b + struct.pack("@I", socket.INADDR_ANY))
+    sock.setsockopt(
+        socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group_b + struct.pack("@I", socket.INADDR_ANY)
+    )
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group_b + socket.inet_aton(LOOPBACK_V4))
 
 
@@ -137,8 +141,9 @@ def open_can_link(options: CanBusOptions, tag: str | None = None) -> CanLink:
     try:
         bus = can.Bus(interface=options.interface, channel=options.channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise CanConfigError(f"can_interface {options.interface!r} channel {options.channel!r}: "
-                             f"cannot open the bus ({exc})") from None
+        raise CanConfigError(
+            f"can_interface {options.interface!r} channel {options.channel!r}: cannot open the bus ({exc})"
+        ) from None
     if options.interface == "udp_multicast":
         _keep_on_loopback(bus, options.channel)
         return CanLink(bus, tag or f"sttw-{id(bus):x}")

@@ -34,19 +34,19 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Literal
-
-from sttw_stack.core.clock import Clock, ManualClock, WallClock
-from sttw_stack.app.config import ConfigError, table_from_mapping
-from sttw_stack.core.errors import UserError
-from sttw_stack.loop.interfaces import VehicleIO
-from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
+from typing import Any, Literal
 
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
 from drivers.mavlink.imu import MavlinkImuLink, load_signing_key
-from drivers.odrive.cansimple import AxisState, Cmd, state_name
 from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
+from drivers.odrive.cansimple import AxisState, Cmd, state_name
+from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core.clock import Clock, ManualClock, WallClock
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
+from sttw_stack.loop.interfaces import VehicleIO
 
 #: With clock = "auto": IMU samples flowing this long (wall s) without a lock-step marker mean wall time.
 _MARKER_WINDOW_S = 0.2
@@ -116,12 +116,19 @@ class HardwareOptions:
     bus_voltage_period_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for key in ("imu_rate_hz", "attitude_rate_hz", "heartbeat_timeout_s", "lockstep_timeout_s",
-                    "vehicle_timeout_s"):
+        for key in (
+            "imu_rate_hz",
+            "attitude_rate_hz",
+            "heartbeat_timeout_s",
+            "lockstep_timeout_s",
+            "vehicle_timeout_s",
+        ):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
         if not (math.isfinite(self.bus_voltage_period_s) and self.bus_voltage_period_s >= 0):
-            raise ConfigError(f"bus_voltage_period_s: expected a number >= 0 (0: never), got {self.bus_voltage_period_s!r}")
+            raise ConfigError(
+                f"bus_voltage_period_s: expected a number >= 0 (0: never), got {self.bus_voltage_period_s!r}"
+            )
         if not 1 <= self.mavlink_system_id <= 255:
             raise ConfigError(f"mavlink_system_id: expected 1-255, got {self.mavlink_system_id!r}")
 
@@ -149,9 +156,16 @@ class HardwareIO(VehicleIO):
     requires_arming = True
     supports_dry_run = True
 
-    def __init__(self, options: HardwareOptions | None = None, axes: list[AxisConfig] | None = None,
-                 period_s: float = 0.02, clock: Clock | None = None, can_link: CanLink | None = None,
-                 mavlink_transport: Any = None, announce: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        options: HardwareOptions | None = None,
+        axes: list[AxisConfig] | None = None,
+        period_s: float = 0.02,
+        clock: Clock | None = None,
+        can_link: CanLink | None = None,
+        mavlink_transport: Any = None,
+        announce: Callable[[str], None] | None = None,
+    ) -> None:
         self.options = options or HardwareOptions()
         self.axis_configs = axes if axes is not None else axes_from_tables(None)
         self.period_s = float(period_s)
@@ -187,7 +201,7 @@ class HardwareIO(VehicleIO):
         return out["steer_rate_rad_s"], out["rear_wheel_rad_s"]
 
     @classmethod
-    def from_config(cls, config: Any) -> "HardwareIO":
+    def from_config(cls, config: Any) -> HardwareIO:
         """``[io] backend = "hardware"``: the keys of :class:`HardwareOptions` plus ``[io.axes.NAME]`` tables."""
         table = dict(config.io.options)
         try:
@@ -207,10 +221,17 @@ class HardwareIO(VehicleIO):
         vehicle stays silent for ``vehicle_timeout_s``; the bus and the link are then closed."""
         self.can = self._given_can or open_can_link(self.options.can)
         try:
-            key = load_signing_key(self.options.mavlink_signing_key) if self.options.mavlink_signing_key else None
-            self.mavlink = MavlinkImuLink(self._given_mavlink or self.options.mavlink,
-                                          source_system=self.options.mavlink_system_id, signing_key=key,
-                                          log_raw=self.options.log_raw)
+            key = (
+                load_signing_key(self.options.mavlink_signing_key)
+                if self.options.mavlink_signing_key
+                else None
+            )
+            self.mavlink = MavlinkImuLink(
+                self._given_mavlink or self.options.mavlink,
+                source_system=self.options.mavlink_system_id,
+                signing_key=key,
+                log_raw=self.options.log_raw,
+            )
             self.mavlink.request_rates(self.options.imu_rate_hz, self.options.attitude_rate_hz)
             if self._given_clock is None and self.options.clock != "wall":
                 self._choose_clock()
@@ -230,7 +251,11 @@ class HardwareIO(VehicleIO):
             self._held = self._collect(self.clock.now_ns())
             if first_imu is None and any(isinstance(m, ImuSample) for m in self._held):
                 first_imu = time.monotonic()
-            if self.options.clock == "auto" and first_imu is not None and time.monotonic() - first_imu > _MARKER_WINDOW_S:
+            if (
+                self.options.clock == "auto"
+                and first_imu is not None
+                and time.monotonic() - first_imu > _MARKER_WINDOW_S
+            ):
                 break  # sensors flow without period markers: a real robot (or a bike in real time)
             time.sleep(_POLL_S)
         if decoder.lockstep_ns is not None:
@@ -244,8 +269,10 @@ class HardwareIO(VehicleIO):
             self.mavlink.restart_clock()
             self.axes.restart_clock(self.clock.now_ns())
         elif self.options.clock == "frames":
-            raise ArmError(f"clock = \"frames\": no lock-step marker from the virtual bike within "
-                           f"{self.options.lockstep_timeout_s:g} s (is `sttw bike --lockstep` running?)")
+            raise ArmError(
+                f'clock = "frames": no lock-step marker from the virtual bike within '
+                f"{self.options.lockstep_timeout_s:g} s (is `sttw bike --lockstep` running?)"
+            )
         self._await_rates()
 
     def _silent_links(self) -> list[str]:
@@ -254,16 +281,23 @@ class HardwareIO(VehicleIO):
         if self.mavlink.decoder.frames_decoded == 0:
             silent.append(f"no MAVLink frame from the flight controller on {self.options.mavlink}")
         drivers = self.axes.axes
-        if all(drivers[c.name].last_heartbeat is None and drivers[c.name].last_feedback is None
-               for c in self.axis_configs):
-            silent.append("no CAN frame from " + ", ".join(f"{c.name} (node {c.node_id})" for c in self.axis_configs)
-                          + f" on {self._can_where()}")
+        if all(
+            drivers[c.name].last_heartbeat is None and drivers[c.name].last_feedback is None
+            for c in self.axis_configs
+        ):
+            silent.append(
+                "no CAN frame from "
+                + ", ".join(f"{c.name} (node {c.node_id})" for c in self.axis_configs)
+                + f" on {self._can_where()}"
+            )
         return silent
 
     def _can_where(self) -> str:
         """The bus as a person finds it: interface and channel (and the port of udp_multicast)."""
         bus = self.options.can
-        return f"{bus.interface} {bus.channel}" + (f" port {bus.port}" if bus.interface == "udp_multicast" else "")
+        return f"{bus.interface} {bus.channel}" + (
+            f" port {bus.port}" if bus.interface == "udp_multicast" else ""
+        )
 
     def _await_vehicle(self) -> None:
         """Read (wall clock) until the vehicle is heard on both links: a decoded MAVLink frame and a
@@ -281,12 +315,17 @@ class HardwareIO(VehicleIO):
                 break
             waited = time.monotonic() - start
             if waited > timeout:
-                raise VehicleSilentError(f"no frames from the vehicle within {timeout:g} s ([io] vehicle_timeout_s): "
-                                         + "; ".join(silent) + " (is `sttw bike` running, the robot powered?)")
+                raise VehicleSilentError(
+                    f"no frames from the vehicle within {timeout:g} s ([io] vehicle_timeout_s): "
+                    + "; ".join(silent)
+                    + " (is `sttw bike` running, the robot powered?)"
+                )
             if not announced and waited > _QUIET_WAIT_S:
                 announced = True
-                self.announce(f"waiting for the vehicle's frames (MAVLink {self.options.mavlink}, CAN "
-                              f"{self._can_where()}; up to {timeout:g} s) ...")
+                self.announce(
+                    f"waiting for the vehicle's frames (MAVLink {self.options.mavlink}, CAN "
+                    f"{self._can_where()}; up to {timeout:g} s) ..."
+                )
             time.sleep(_POLL_S)
         if announced:
             self.announce(f"the vehicle's frames arrive (after {time.monotonic() - start:.1f} s of waiting)")
@@ -299,7 +338,11 @@ class HardwareIO(VehicleIO):
         clock: in lock-step the reads follow the period markers so that clock moves. Bounded
         by wall time (the requests' own attempts, plus the lock-step wait for a marker)."""
         link = self.mavlink
-        deadline = time.monotonic() + (link.rate_attempts + 1) * link.RATE_RETRY_NS / 1e9 + self.options.lockstep_timeout_s
+        deadline = (
+            time.monotonic()
+            + (link.rate_attempts + 1) * link.RATE_RETRY_NS / 1e9
+            + self.options.lockstep_timeout_s
+        )
         while link.rates_pending and time.monotonic() < deadline:
             if self.lockstep:
                 self._held = list(self._read_period().messages)  # the held messages come back in it
@@ -366,8 +409,16 @@ class HardwareIO(VehicleIO):
             if stale:
                 self.axes.forget_plausibility_references()
             if self.options.log_raw:
-                out.append(CanFrame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
-                                    frame.is_extended_id, "rx"))
+                out.append(
+                    CanFrame(
+                        stamp,
+                        frame.arbitration_id,
+                        bytes(frame.data),
+                        frame.is_remote_frame,
+                        frame.is_extended_id,
+                        "rx",
+                    )
+                )
             for msg in self.axes.receive(frame, stamp):
                 if isinstance(msg, SourceHealth) and msg.source.startswith("axis/"):
                     self.axis_states[msg.source[5:]] = msg.state
@@ -418,8 +469,16 @@ class HardwareIO(VehicleIO):
             self.can.send(frame)
             self.frames_sent += 1
             if self.options.log_raw:
-                self._tx_log.append(CanFrame(t_ns, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
-                                             frame.is_extended_id, "tx"))
+                self._tx_log.append(
+                    CanFrame(
+                        t_ns,
+                        frame.arbitration_id,
+                        bytes(frame.data),
+                        frame.is_remote_frame,
+                        frame.is_extended_id,
+                        "tx",
+                    )
+                )
 
     def write(self, cmd: MotorCommand) -> AppliedCommand:
         """Send ``cmd`` as the axes' setpoints; return it as the wire carries it (clamped, float32, 0.001 steps)."""
@@ -466,19 +525,38 @@ class HardwareIO(VehicleIO):
                 arrived = self._collect(self.clock.now_ns())  # takes (and empties) what was held
                 self._held = arrived
 
-        until(self.has_encoders, lambda: "no encoder estimates from " + ", ".join(
-            f"axis {c.name!r} (node {c.node_id})" for c in self.axis_configs
-            if self.axes.axes[c.name].last_feedback is None))
+        until(
+            self.has_encoders,
+            lambda: (
+                "no encoder estimates from "
+                + ", ".join(
+                    f"axis {c.name!r} (node {c.node_id})"
+                    for c in self.axis_configs
+                    if self.axes.axes[c.name].last_feedback is None
+                )
+            ),
+        )
         self.send_arm_frames()
-        until(lambda: self.armed, lambda: "not in closed-loop control: " + ", ".join(
-            f"axis {c.name!r} (state {self.axis_states.get(c.name, 'unknown')})" for c in self.axis_configs
-            if c.commanded and self.axis_states.get(c.name) != AxisState.CLOSED_LOOP_CONTROL))
+        until(
+            lambda: self.armed,
+            lambda: (
+                "not in closed-loop control: "
+                + ", ".join(
+                    f"axis {c.name!r} (state {self.axis_states.get(c.name, 'unknown')})"
+                    for c in self.axis_configs
+                    if c.commanded and self.axis_states.get(c.name) != AxisState.CLOSED_LOOP_CONTROL
+                )
+            ),
+        )
 
     @property
     def armed(self) -> bool:
         """Every commanded axis' last heartbeat reports closed-loop control."""
-        return all(self.axis_states.get(c.name) == AxisState.CLOSED_LOOP_CONTROL
-                   for c in self.axis_configs if c.commanded)
+        return all(
+            self.axis_states.get(c.name) == AxisState.CLOSED_LOOP_CONTROL
+            for c in self.axis_configs
+            if c.commanded
+        )
 
     def has_encoders(self) -> bool:
         """Every axis has reported an encoder estimate (arm only then: the steer holds its angle)."""
@@ -528,14 +606,22 @@ class HardwareIO(VehicleIO):
             wait()
             arrived = self._collect(self.clock.now_ns())
             for msg in arrived:
-                if isinstance(msg, SourceHealth) and msg.source.startswith("axis/") \
-                        and not msg.detail.startswith("silent:"):  # a heartbeat, not a timeout
+                if (
+                    isinstance(msg, SourceHealth)
+                    and msg.source.startswith("axis/")
+                    and not msg.detail.startswith("silent:")
+                ):  # a heartbeat, not a timeout
                     seen[msg.source[5:]] = msg.state
             self._held = arrived
         return {c.name: state_name(seen[c.name]) if c.name in seen else "unknown" for c in self.axis_configs}
 
-    def prearm(self, config: Any, on_frame: Callable[[SensorFrame], None] | None = None,
-               wait: Callable[[], None] | None = None, pose: str | None = None):
+    def prearm(
+        self,
+        config: Any,
+        on_frame: Callable[[SensorFrame], None] | None = None,
+        wait: Callable[[], None] | None = None,
+        pose: str | None = None,
+    ):
         """The pre-arm checks (:func:`drivers.bringup.prearm.hardware_prearm`): listen, then a CheckReport."""
         from drivers.bringup.prearm import hardware_prearm  # drivers.bringup.check imports this module
 
@@ -545,10 +631,14 @@ class HardwareIO(VehicleIO):
     def counters(self) -> dict[str, int]:
         """Frames received / bad / implausible (decoded, refused by the plausibility checks) / sent on
         CAN, and the MAVLink link's counters."""
-        out = {"can_frames": self.axes.frames, "can_bad_frames": self.axes.bad_frames,
-               "can_implausible_frames": self.axes.implausible_frames, "can_foreign_frames": self.axes.foreign_frames, "can_frames_sent": self.frames_sent,
-               "can_frames_withheld": self.frames_withheld}
+        out = {
+            "can_frames": self.axes.frames,
+            "can_bad_frames": self.axes.bad_frames,
+            "can_implausible_frames": self.axes.implausible_frames,
+            "can_foreign_frames": self.axes.foreign_frames,
+            "can_frames_sent": self.frames_sent,
+            "can_frames_withheld": self.frames_withheld,
+        }
         if self.mavlink is not None:
             out.update({f"mavlink_{k}": v for k, v in self.mavlink.stats.items()})
         return out
-

@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 from sttw_stack.core.errors import UserError
-from sttw_stack.loop.interfaces import VehicleIO
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, SensorFrame, StateEstimate
+from sttw_stack.loop.interfaces import VehicleIO
 
 
 class TruthSource(Protocol):
@@ -31,15 +31,19 @@ class GroundTruthEstimator:
 
     def __init__(self, source: TruthSource) -> None:
         if isinstance(source, VehicleIO) and type(source).latest_truth is VehicleIO.latest_truth:
-            raise UserError(f'[estimator] name = "truth": the I/O {type(source).__name__} has no ground truth '
-                            '(it is for the simulator; choose "sensors" or "ekf")')
+            raise UserError(
+                f'[estimator] name = "truth": the I/O {type(source).__name__} has no ground truth '
+                '(it is for the simulator; choose "sensors" or "ekf")'
+            )
         self.source = source
 
     @classmethod
-    def from_config(cls, config: Any, io: TruthSource) -> "GroundTruthEstimator":
+    def from_config(cls, config: Any, io: TruthSource) -> GroundTruthEstimator:
         """``[estimator] name = "truth"`` (it has no options of its own)."""
         if config.estimator_options:
-            raise UserError(f"[estimator] {sorted(config.estimator_options)[0]}: unknown key for the truth estimator")
+            raise UserError(
+                f"[estimator] {sorted(config.estimator_options)[0]}: unknown key for the truth estimator"
+            )
         return cls(io)
 
     def reset(self) -> None:

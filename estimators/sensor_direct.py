@@ -27,7 +27,14 @@ from typing import Any
 
 from sttw_stack.app.config import table_from_mapping
 from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import AppliedCommand, AttitudeSample, AxisFeedback, ImuSample, SensorFrame, StateEstimate
+from sttw_stack.core.msgs import (
+    AppliedCommand,
+    AttitudeSample,
+    AxisFeedback,
+    ImuSample,
+    SensorFrame,
+    StateEstimate,
+)
 
 
 @dataclass(frozen=True)
@@ -56,7 +63,7 @@ class SensorDirectEstimator:
         self.reset()
 
     @classmethod
-    def from_config(cls, config: Any, io: Any = None) -> "SensorDirectEstimator":
+    def from_config(cls, config: Any, io: Any = None) -> SensorDirectEstimator:
         return cls(table_from_mapping(SensorEstimatorOptions, config.estimator_options, "estimator"))
 
     def reset(self) -> None:
@@ -87,6 +94,11 @@ class SensorDirectEstimator:
         newest = max(s.t_ns for s in sources)
         oldest = min(s.t_ns for s in sources)
         values = (steer.position_rad, roll, roll_rate, yaw_rate, front.velocity_rad_s)
-        valid = newest - oldest <= self._timeout_ns and frame.t_ns - oldest <= self._timeout_ns and all(
-            math.isfinite(v) for v in values)
-        return StateEstimate(newest, *values, rear_wheel_rad_s=rear.velocity_rad_s if rear else math.nan, valid=valid)
+        valid = (
+            newest - oldest <= self._timeout_ns
+            and frame.t_ns - oldest <= self._timeout_ns
+            and all(math.isfinite(v) for v in values)
+        )
+        return StateEstimate(
+            newest, *values, rear_wheel_rad_s=rear.velocity_rad_s if rear else math.nan, valid=valid
+        )

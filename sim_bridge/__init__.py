@@ -18,9 +18,10 @@ import os
 # (pictures, no windows), and EGL works on CPUs without a display; a user's own setting wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sim_bridge.plant import floors  # noqa: E402
-
-from sim_bridge.plant import frames  # noqa: E402
+from sim_bridge.plant import (
+    floors,  # noqa: E402
+    frames,  # noqa: E402
+)
 from sim_bridge.plant.floors import Floor, PatchFloor, TileFloor, TimedFloor, UniformFloor  # noqa: E402
 from sim_bridge.plant.measure import measure_table_one  # noqa: E402
 from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, build_model, robot_xml, scene_xml  # noqa: E402

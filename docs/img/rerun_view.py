@@ -44,10 +44,21 @@ WIDTH, HEIGHT = 1600, 900
 SETTLE_S = 25.0
 #: Where the viewer draws the time line at this viewport: near its right end, and its height (pixels).
 TIMELINE_END_X, TIMELINE_Y = 1388, 886
-CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader",
-                  "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
-                  "--disable-sync", "--no-first-run", "--disable-default-apps", "--disable-extensions",
-                  "--remote-debugging-address=127.0.0.1")
+CHROMIUM_FLAGS = (
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-default-apps",
+    "--disable-extensions",
+    "--remote-debugging-address=127.0.0.1",
+)
 
 
 def _end_group(process: subprocess.Popen, sig: int) -> None:
@@ -91,16 +102,28 @@ def record(path: Path) -> None:
     """A variable-friction run (tiles, EKF: the estimate's bike differs from the truth's) into ``path``."""
     from sttw_stack.app.cli import main
 
-    code = main(["sim", "--scenario", "variable-friction", "--duration", "8", "--estimator", "ekf",
-                 "--rerun", str(path), "--json"])
+    code = main(
+        [
+            "sim",
+            "--scenario",
+            "variable-friction",
+            "--duration",
+            "8",
+            "--estimator",
+            "ekf",
+            "--rerun",
+            str(path),
+            "--json",
+        ]
+    )
     if code != 0:
         raise SystemExit(f"the run failed (exit {code})")
 
 
 def screenshot(rrd: Path, out: Path, work: Path) -> None:
     """Serve ``rrd`` to the web viewer, render it in headless Chromium, save a 256-colour PNG at ``out``."""
-    from websockets.sync.client import connect
     from PIL import Image
+    from websockets.sync.client import connect
 
     rerun = Path(sys.executable).with_name("rerun")
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -111,31 +134,64 @@ def screenshot(rrd: Path, out: Path, work: Path) -> None:
     # The sink sends small chunks as the run goes (a few per series and 0.2 s); merged, the web
     # viewer ingests the file in a few frames instead of thousands (it is slow on SwiftShader).
     optimized = work / "view.optimized.rrd"
-    subprocess.run([str(rerun), "rrd", "optimize", str(rrd), "-o", str(optimized)], check=True, env=env,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+    subprocess.run(
+        [str(rerun), "rrd", "optimize", str(rrd), "-o", str(optimized)],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        timeout=300,
+    )
     rrd = optimized
     processes: list[subprocess.Popen] = []
     # The .rrd over HTTP: the web viewer loads a file URL whole (much faster than streaming it over gRPC).
-    files = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_FileHandler, directory=str(rrd.parent)))
+    files = http.server.ThreadingHTTPServer(
+        ("127.0.0.1", 0), functools.partial(_FileHandler, directory=str(rrd.parent))
+    )
     threading.Thread(target=files.serve_forever, daemon=True).start()
     try:
         # Its own process group: the `rerun` script runs the viewer binary as a child, which a
         # signal to the script alone would leave behind.
-        processes.append(subprocess.Popen(
-            [str(rerun), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
-             "--port", str(grpc_port)], stdout=subprocess.DEVNULL, stderr=open(work / "rerun.log", "w"), env=env,
-            start_new_session=True))
+        processes.append(
+            subprocess.Popen(
+                [
+                    str(rerun),
+                    "--serve-web",
+                    "--bind",
+                    "127.0.0.1",
+                    "--web-viewer-port",
+                    str(web_port),
+                    "--port",
+                    str(grpc_port),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=open(work / "rerun.log", "w"),
+                env=env,
+                start_new_session=True,
+            )
+        )
         _wait_for(f"http://127.0.0.1:{web_port}/", 30)
-        processes.append(subprocess.Popen(
-            [chromium, *CHROMIUM_FLAGS, f"--remote-debugging-port={devtools_port}", f"--user-data-dir={work / 'profile'}",
-             f"--window-size={WIDTH},{HEIGHT}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=open(work / "chromium.log", "w"), start_new_session=True))
+        processes.append(
+            subprocess.Popen(
+                [
+                    chromium,
+                    *CHROMIUM_FLAGS,
+                    f"--remote-debugging-port={devtools_port}",
+                    f"--user-data-dir={work / 'profile'}",
+                    f"--window-size={WIDTH},{HEIGHT}",
+                    "about:blank",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=open(work / "chromium.log", "w"),
+                start_new_session=True,
+            )
+        )
         _wait_for(f"http://127.0.0.1:{devtools_port}/json/version", 30)
         pages = json.loads(_wait_for(f"http://127.0.0.1:{devtools_port}/json/list", 10))
         page = next(p for p in pages if p.get("type") == "page")
         recording = f"http://127.0.0.1:{files.server_address[1]}/{urllib.parse.quote(rrd.name)}"
         viewer = f"http://127.0.0.1:{web_port}/?url=" + urllib.parse.quote(recording, safe="")
-        with connect(page["webSocketDebuggerUrl"], max_size=64 * 2 ** 20) as ws:
+        with connect(page["webSocketDebuggerUrl"], max_size=64 * 2**20) as ws:
             counter = iter(range(1, 1 << 30))
 
             def call(method: str, **params) -> dict:
@@ -148,7 +204,13 @@ def screenshot(rrd: Path, out: Path, work: Path) -> None:
                             raise RuntimeError(f"{method}: {reply['error']}")
                         return reply.get("result", {})
 
-            call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=HEIGHT, deviceScaleFactor=1, mobile=False)
+            call(
+                "Emulation.setDeviceMetricsOverride",
+                width=WIDTH,
+                height=HEIGHT,
+                deviceScaleFactor=1,
+                mobile=False,
+            )
             call("Page.navigate", url=viewer)
             time.sleep(SETTLE_S)
             # Pause the playback (space), then click the time line near its right end (the end of the run).
@@ -156,7 +218,14 @@ def screenshot(rrd: Path, out: Path, work: Path) -> None:
                 call("Input.dispatchKeyEvent", type=kind, key=" ", code="Space", windowsVirtualKeyCode=32)
             time.sleep(1.0)
             for kind in ("mousePressed", "mouseReleased"):
-                call("Input.dispatchMouseEvent", type=kind, x=TIMELINE_END_X, y=TIMELINE_Y, button="left", clickCount=1)
+                call(
+                    "Input.dispatchMouseEvent",
+                    type=kind,
+                    x=TIMELINE_END_X,
+                    y=TIMELINE_Y,
+                    button="left",
+                    clickCount=1,
+                )
             time.sleep(8.0)  # a few (slow, software-rendered) frames at the new time
             data = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
     finally:
@@ -178,7 +247,9 @@ def screenshot(rrd: Path, out: Path, work: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).with_suffix(".png")))
-    parser.add_argument("--rrd", default=None, help="the recording to screenshot (recorded there first if missing)")
+    parser.add_argument(
+        "--rrd", default=None, help="the recording to screenshot (recorded there first if missing)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="sttw-rerun-view-") as tmp:
         work = Path(tmp)

@@ -1,2 +1,1 @@
-"""Bring-up of a robot: the listening check (``sttw check``) and the pre-arm checks.
-"""
+"""Bring-up of a robot: the listening check (``sttw check``) and the pre-arm checks."""

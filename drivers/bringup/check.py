@@ -31,17 +31,17 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 import can
 
+from drivers.hardware_io import HardwareIO
+from drivers.odrive.cansimple import Cmd, describe_axis_error, state_name
 from sttw_stack.core.checks import CheckReport, CheckResult, Status  # noqa: F401 -- the report types live in the core
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, SourceHealth
-
-from drivers.hardware_io import HardwareIO
-from drivers.odrive.cansimple import Cmd, describe_axis_error, state_name
 
 GRAVITY_M_S2 = 9.81
 #: Pass thresholds (see the module docstring).
@@ -55,6 +55,7 @@ SIGN_WHEEL_RAD_S = 1.0
 SIGN_SAMPLE_S = 1.0
 #: The poses ``expect_pose`` knows.
 POSES = ("drift",)
+
 
 class CheckError(UserError):
     """The check could not start (bad configuration, unreachable bus); one line, exit code 2."""
@@ -107,9 +108,13 @@ class Window:
         return min(per_window, (len(times) - 1) / ((times[-1] - times[0]) / 1e9))
 
 
-def listen(hw: HardwareIO, duration_s: float, wait: Callable[[], None] | None,
-           on_start: Callable[[], None] | None = None,
-           on_frame: Callable[[Any], None] | None = None) -> Window:
+def listen(
+    hw: HardwareIO,
+    duration_s: float,
+    wait: Callable[[], None] | None,
+    on_start: Callable[[], None] | None = None,
+    on_frame: Callable[[Any], None] | None = None,
+) -> Window:
     """Read for ``duration_s`` of the HardwareIO's clock (bounded by wall time too).
 
     ``on_start()`` runs once the window is open; ``on_frame(frame)`` sees every SensorFrame read
@@ -138,16 +143,20 @@ def listen(hw: HardwareIO, duration_s: float, wait: Callable[[], None] | None,
 def _open(config: Any) -> HardwareIO:
     backend = getattr(config.io, "name", "")
     if backend != "hardware":
-        raise CheckError(f"[io] backend: `sttw check` talks to a robot or `sttw bike`: expected \"hardware\", got {backend!r}")
+        raise CheckError(
+            f'[io] backend: `sttw check` talks to a robot or `sttw bike`: expected "hardware", got {backend!r}'
+        )
     hw = HardwareIO.from_config(config)
     try:
         hw.open()
     except UserError:
         raise
     except (OSError, can.CanError) as exc:
-        raise CheckError(f"cannot open the robot's bus or link ([io] can_interface {hw.options.can_interface!r}, "
-                         f"can_channel {hw.options.can_channel!r}, mavlink {hw.options.mavlink!r}): "
-                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise CheckError(
+            f"cannot open the robot's bus or link ([io] can_interface {hw.options.can_interface!r}, "
+            f"can_channel {hw.options.can_channel!r}, mavlink {hw.options.mavlink!r}): "
+            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from None
     return hw
 
 
@@ -162,8 +171,13 @@ def mean_or_nan(values: list[float]) -> float:
     return sum(values) / len(values) if values else math.nan
 
 
-def axis_checks(report: CheckReport, hw: HardwareIO, w: Window, min_bus_voltage_v: float,
-                require_bus_voltage: bool = False) -> None:
+def axis_checks(
+    report: CheckReport,
+    hw: HardwareIO,
+    w: Window,
+    min_bus_voltage_v: float,
+    require_bus_voltage: bool = False,
+) -> None:
     """Per axis: heartbeat rate, state and error bits, encoder rate, bus voltage (see the module docstring).
 
     ``require_bus_voltage``: a live node that does not answer Get_Bus_Voltage_Current fails
@@ -174,32 +188,57 @@ def axis_checks(report: CheckReport, hw: HardwareIO, w: Window, min_bus_voltage_
         where = f"node {cfg.node_id}"
         beats = w.heartbeats.get(name, [])
         hz = w.rate_hz(beats)
-        report.add(f"{name}: heartbeat", hz >= MIN_HEARTBEAT_HZ,
-                   f"{hz:.1f} Hz from {where} (expect 10, pass >= {MIN_HEARTBEAT_HZ:g})" if beats
-                   else f"no heartbeat from {where} (check node_id, wiring, termination, bitrate)")
+        report.add(
+            f"{name}: heartbeat",
+            hz >= MIN_HEARTBEAT_HZ,
+            f"{hz:.1f} Hz from {where} (expect 10, pass >= {MIN_HEARTBEAT_HZ:g})"
+            if beats
+            else f"no heartbeat from {where} (check node_id, wiring, termination, bitrate)",
+        )
         hb = driver.last_heartbeat
         if hb is None:
             report.add(f"{name}: state", False, f"unknown: no heartbeat from {where}")
         else:
-            flags = [n for n, on in (("motor", hb.motor_error_flag), ("encoder", hb.encoder_error_flag),
-                                     ("controller", hb.controller_error_flag)) if on]
+            flags = [
+                n
+                for n, on in (
+                    ("motor", hb.motor_error_flag),
+                    ("encoder", hb.encoder_error_flag),
+                    ("controller", hb.controller_error_flag),
+                )
+                if on
+            ]
             problems = ([f"axis error {describe_axis_error(hb.axis_error)}"] if hb.axis_error else []) + (
-                [f"{'/'.join(flags)} error flag"] if flags else [])
-            report.add(f"{name}: state", not problems,
-                       f"{state_name(hb.axis_state)}, " + (", ".join(problems) if problems else "no errors"))
+                [f"{'/'.join(flags)} error flag"] if flags else []
+            )
+            report.add(
+                f"{name}: state",
+                not problems,
+                f"{state_name(hb.axis_state)}, " + (", ".join(problems) if problems else "no errors"),
+            )
         fb = w.feedback.get(name, [])
         hz = w.rate_hz(fb)
-        report.add(f"{name}: encoder", hz >= MIN_ENCODER_HZ,
-                   f"{hz:.1f} Hz of encoder estimates (expect 100, pass >= {MIN_ENCODER_HZ:g}); "
-                   f"at {fb[-1].position_rad:+.3f} rad, {fb[-1].velocity_rad_s:+.3f} rad/s" if fb
-                   else f"no encoder estimates from {where}")
+        report.add(
+            f"{name}: encoder",
+            hz >= MIN_ENCODER_HZ,
+            f"{hz:.1f} Hz of encoder estimates (expect 100, pass >= {MIN_ENCODER_HZ:g}); "
+            f"at {fb[-1].position_rad:+.3f} rad, {fb[-1].velocity_rad_s:+.3f} rad/s"
+            if fb
+            else f"no encoder estimates from {where}",
+        )
         bus = driver.last_bus
         if bus is not None:
-            report.add(f"{name}: bus voltage", bus.voltage_v > min_bus_voltage_v,
-                       f"{bus.voltage_v:.2f} V, {bus.current_a:+.2f} A (pass > {min_bus_voltage_v:g} V)")
+            report.add(
+                f"{name}: bus voltage",
+                bus.voltage_v > min_bus_voltage_v,
+                f"{bus.voltage_v:.2f} V, {bus.current_a:+.2f} A (pass > {min_bus_voltage_v:g} V)",
+            )
         elif beats:
-            report.add(f"{name}: bus voltage", False if require_bus_voltage else None,
-                       "no answer to Get_Bus_Voltage_Current (firmware without RTR answers?)")
+            report.add(
+                f"{name}: bus voltage",
+                False if require_bus_voltage else None,
+                "no answer to Get_Bus_Voltage_Current (firmware without RTR answers?)",
+            )
         else:
             report.add(f"{name}: bus voltage", False, f"no answer: {where} is silent")
 
@@ -207,20 +246,36 @@ def axis_checks(report: CheckReport, hw: HardwareIO, w: Window, min_bus_voltage_
 def imu_checks(report: CheckReport, hw: HardwareIO, w: Window, tolerance: float = RATE_TOLERANCE) -> None:
     """The flight controller: HEARTBEAT, stream rates within ``tolerance`` of the requested ones, signing, gravity."""
     opts = hw.options
-    report.add("imu: heartbeat", bool(w.fc_heartbeats),
-               w.fc_heartbeats[-1].detail if w.fc_heartbeats else f"no flight-controller HEARTBEAT on {opts.mavlink}")
+    report.add(
+        "imu: heartbeat",
+        bool(w.fc_heartbeats),
+        w.fc_heartbeats[-1].detail
+        if w.fc_heartbeats
+        else f"no flight-controller HEARTBEAT on {opts.mavlink}",
+    )
     settle = min(0.5, w.span_s / 4)  # the flight controller changes its stream rates on our request
-    for label, items, wanted in (("HIGHRES_IMU", w.imu, opts.imu_rate_hz), ("ATTITUDE", w.attitude, opts.attitude_rate_hz)):
+    for label, items, wanted in (
+        ("HIGHRES_IMU", w.imu, opts.imu_rate_hz),
+        ("ATTITUDE", w.attitude, opts.attitude_rate_hz),
+    ):
         hz = w.rate_hz(items, settle, device_time=True)
-        report.add(f"imu: {label} rate", abs(hz - wanted) <= tolerance * wanted,
-                   f"{hz:.1f} Hz, requested {wanted:g} Hz (pass within {tolerance:.0%})")
+        report.add(
+            f"imu: {label} rate",
+            abs(hz - wanted) <= tolerance * wanted,
+            f"{hz:.1f} Hz, requested {wanted:g} Hz (pass within {tolerance:.0%})",
+        )
     stats = hw.mavlink.stats if hw.mavlink is not None else {}
     bad = stats.get("bad_frames", 0)
     if opts.mavlink_signing_key:
         ok = stats.get("frames_decoded", 0) > 0
         reason = hw.mavlink.decoder.last_bad_reason if hw.mavlink is not None else ""
-        report.add("imu: signing", ok, f"signed: {stats.get('frames_decoded', 0)} frames accepted, {bad} refused" if ok
-                   else f"no signed frame accepted ({bad} refused{': ' + reason if reason else ''}); same key on both ends?")
+        report.add(
+            "imu: signing",
+            ok,
+            f"signed: {stats.get('frames_decoded', 0)} frames accepted, {bad} refused"
+            if ok
+            else f"no signed frame accepted ({bad} refused{': ' + reason if reason else ''}); same key on both ends?",
+        )
     else:
         report.add("imu: signing", True, "unsigned (no [io] mavlink_signing_key): info, not a failure")
     if not w.imu:
@@ -230,8 +285,12 @@ def imu_checks(report: CheckReport, hw: HardwareIO, w: Window, tolerance: float 
     norm = math.sqrt(ax * ax + ay * ay + az * az)
     ok = abs(norm - GRAVITY_M_S2) <= GRAVITY_TOLERANCE * GRAVITY_M_S2 and az < 0
     hint = "" if az < 0 else " (z must be negative, FRD: is the IMU mounted upside down?)"
-    report.add("imu: gravity", ok, f"|f| = {norm:.2f} m/s^2 (pass within {GRAVITY_TOLERANCE:.0%} of 9.81), "
-               f"f = ({ax:+.2f}, {ay:+.2f}, {az:+.2f}){hint}")
+    report.add(
+        "imu: gravity",
+        ok,
+        f"|f| = {norm:.2f} m/s^2 (pass within {GRAVITY_TOLERANCE:.0%} of 9.81), "
+        f"f = ({ax:+.2f}, {ay:+.2f}, {az:+.2f}){hint}",
+    )
 
 
 def _named_axis(hw: HardwareIO, name: str) -> str | None:
@@ -253,37 +312,59 @@ def drift_pose_checks(report: CheckReport, hw: HardwareIO, w: Window, config: An
     s = 1.0 if yaw > 0 else -1.0
     turn = "right" if yaw > 0 else "left"
     roll = mean_or_nan([a.roll_rad for a in w.attitude])
-    report.add("pose: roll", bool(w.attitude) and s * roll > SIGN_ANGLE_RAD,
-               f"{math.degrees(roll):+.1f} deg; drifting {turn} ({yaw:+g} rad/s) leans {turn}: expect "
-               f"{'+' if s > 0 else '-'} beyond {math.degrees(SIGN_ANGLE_RAD):g} deg" if w.attitude else "no ATTITUDE")
+    report.add(
+        "pose: roll",
+        bool(w.attitude) and s * roll > SIGN_ANGLE_RAD,
+        f"{math.degrees(roll):+.1f} deg; drifting {turn} ({yaw:+g} rad/s) leans {turn}: expect "
+        f"{'+' if s > 0 else '-'} beyond {math.degrees(SIGN_ANGLE_RAD):g} deg"
+        if w.attitude
+        else "no ATTITUDE",
+    )
     steer = _named_axis(hw, "steer")
     fb = w.feedback.get(steer or "", [])
     delta = mean_or_nan([f.position_rad for f in fb])
     ok = bool(fb) and -s * delta > SIGN_ANGLE_RAD
-    report.add("pose: steer", ok,
-               f"{math.degrees(delta):+.1f} deg; counter-steer: expect {'-' if s > 0 else '+'} beyond "
-               f"{math.degrees(SIGN_ANGLE_RAD):g} deg" + ("" if ok else _flip("steer")) if fb
-               else "no steer encoder estimates")
+    report.add(
+        "pose: steer",
+        ok,
+        f"{math.degrees(delta):+.1f} deg; counter-steer: expect {'-' if s > 0 else '+'} beyond "
+        f"{math.degrees(SIGN_ANGLE_RAD):g} deg" + ("" if ok else _flip("steer"))
+        if fb
+        else "no steer encoder estimates",
+    )
     for what, axis in (("rear wheel", "rear"), ("front wheel", "front")):
         fb = w.feedback.get(_named_axis(hw, axis) or "", [])
         speed = mean_or_nan([f.velocity_rad_s for f in fb])
         ok = bool(fb) and speed < -SIGN_WHEEL_RAD_S
-        report.add(f"pose: {what}", ok,
-                   f"{speed:+.2f} rad/s; rolling forward: expect < -{SIGN_WHEEL_RAD_S:g}"
-                   + ("" if ok else _flip(axis)) if fb else f"no {axis} encoder estimates")
+        report.add(
+            f"pose: {what}",
+            ok,
+            f"{speed:+.2f} rad/s; rolling forward: expect < -{SIGN_WHEEL_RAD_S:g}"
+            + ("" if ok else _flip(axis))
+            if fb
+            else f"no {axis} encoder estimates",
+        )
 
 
 #: The hand sign checks: (name, instruction, what must hold).
 HAND_CHECKS = (
     ("sign: roll", "Lean the robot RIGHT and hold it, then press Enter", "roll > +3 deg"),
     ("sign: steer", "Turn the handlebars RIGHT and hold them, then press Enter", "steer > +3 deg"),
-    ("sign: rear wheel", "Roll the rear wheel FORWARD by hand and keep it turning, then press Enter",
-     "rear speed < -1 rad/s"),
+    (
+        "sign: rear wheel",
+        "Roll the rear wheel FORWARD by hand and keep it turning, then press Enter",
+        "rear speed < -1 rad/s",
+    ),
 )
 
 
-def _hand_checks(report: CheckReport, hw: HardwareIO, interactive: bool, prompt: Callable[[str], Any],
-                 wait: Callable[[], None] | None) -> None:
+def _hand_checks(
+    report: CheckReport,
+    hw: HardwareIO,
+    interactive: bool,
+    prompt: Callable[[str], Any],
+    wait: Callable[[], None] | None,
+) -> None:
     for name, text, rule in HAND_CHECKS:
         if not interactive:
             report.add(name, None, f"needs a person ({rule}): run with --interactive at a terminal")
@@ -297,25 +378,46 @@ def _hand_checks(report: CheckReport, hw: HardwareIO, interactive: bool, prompt:
         w = listen(hw, SIGN_SAMPLE_S, wait)
         if name == "sign: roll":
             roll = [a.roll_rad for a in w.attitude]
-            report.add(name, bool(roll) and mean_or_nan(roll) > SIGN_ANGLE_RAD,
-                       f"roll {math.degrees(mean_or_nan(roll)):+.1f} deg ({rule}; else the IMU's mounting or its "
-                       f"roll sign is wrong)" if roll else "no ATTITUDE")
+            report.add(
+                name,
+                bool(roll) and mean_or_nan(roll) > SIGN_ANGLE_RAD,
+                f"roll {math.degrees(mean_or_nan(roll)):+.1f} deg ({rule}; else the IMU's mounting or its "
+                f"roll sign is wrong)"
+                if roll
+                else "no ATTITUDE",
+            )
         elif name == "sign: steer":
             fb = [f.position_rad for f in w.feedback.get("steer", [])]
-            report.add(name, bool(fb) and mean_or_nan(fb) > SIGN_ANGLE_RAD,
-                       f"steer {math.degrees(mean_or_nan(fb)):+.1f} deg ({rule}; else flip [io.axes.steer] direction)"
-                       if fb else "no steer encoder estimates")
+            report.add(
+                name,
+                bool(fb) and mean_or_nan(fb) > SIGN_ANGLE_RAD,
+                f"steer {math.degrees(mean_or_nan(fb)):+.1f} deg ({rule}; else flip [io.axes.steer] direction)"
+                if fb
+                else "no steer encoder estimates",
+            )
         else:
             fb = [f.velocity_rad_s for f in w.feedback.get("rear", [])]
-            report.add(name, bool(fb) and min(fb) < -SIGN_WHEEL_RAD_S,
-                       f"rear speed reached {min(fb):+.2f} rad/s ({rule}; else flip [io.axes.rear] direction)"
-                       if fb else "no rear encoder estimates")
+            report.add(
+                name,
+                bool(fb) and min(fb) < -SIGN_WHEEL_RAD_S,
+                f"rear speed reached {min(fb):+.2f} rad/s ({rule}; else flip [io.axes.rear] direction)"
+                if fb
+                else "no rear encoder estimates",
+            )
 
 
-def run_checks(config: Any, duration_s: float = 2.0, interactive: bool = False,
-               prompt: Callable[[str], Any] = input, out: TextIO | None = None, *,
-               min_bus_voltage_v: float = 10.0, expect_pose: str | None = None,
-               hardware: HardwareIO | None = None, wait: Callable[[], None] | None = None) -> CheckReport:
+def run_checks(
+    config: Any,
+    duration_s: float = 2.0,
+    interactive: bool = False,
+    prompt: Callable[[str], Any] = input,
+    out: TextIO | None = None,
+    *,
+    min_bus_voltage_v: float = 10.0,
+    expect_pose: str | None = None,
+    hardware: HardwareIO | None = None,
+    wait: Callable[[], None] | None = None,
+) -> CheckReport:
     """Listen to the robot for ``duration_s`` and check what it sends (see the module docstring).
 
     Args:
@@ -339,8 +441,11 @@ def run_checks(config: Any, duration_s: float = 2.0, interactive: bool = False,
         raise CheckError(f"expect_pose: expected one of {', '.join(POSES)}, got {expect_pose!r}")
     hw = hardware if hardware is not None else _open(config)
     try:
-        print(f"sttw check: listening for {duration_s:g} s (nothing is armed, no setpoint is sent)",
-              file=out, flush=True)
+        print(
+            f"sttw check: listening for {duration_s:g} s (nothing is armed, no setpoint is sent)",
+            file=out,
+            flush=True,
+        )
         hw.catch_up()  # measure the vehicle's present, not what queued since the bus was opened
         window = listen(hw, duration_s, wait, on_start=lambda: ask_bus_voltage(hw))
         report = CheckReport()

@@ -30,15 +30,23 @@ The estimator's own check (``estimator``) is added by the run layer (it owns the
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
+from drivers.bringup.check import (
+    Window,
+    ask_bus_voltage,
+    axis_checks,
+    drift_pose_checks,
+    imu_checks,
+    listen,
+    mean_or_nan,
+)
+from drivers.hardware_io import HardwareIO
+from drivers.odrive.axis import AxisConfig
+from drivers.odrive.cansimple import CMD_MASK, Cmd
 from sttw_stack.core.checks import CheckReport, CheckResult
 from sttw_stack.core.msgs import CanFrame, SourceHealth
-
-from drivers.bringup.check import Window, ask_bus_voltage, axis_checks, drift_pose_checks, imu_checks, listen, mean_or_nan
-from drivers.hardware_io import HardwareIO
-from drivers.odrive.cansimple import CMD_MASK, Cmd
-from drivers.odrive.axis import AxisConfig
 
 #: How often a bus-voltage request is repeated to a node that has not answered (ns of the I/O clock).
 _REASK_NS = 100_000_000
@@ -47,8 +55,14 @@ _REASK_NS = 100_000_000
 DEFAULT_POSE = "upright"
 
 
-def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], None] | None = None,
-                    wait: Callable[[], None] | None = None, pose: str | None = None) -> CheckReport:
+def hardware_prearm(
+    hw: HardwareIO,
+    config: Any,
+    *,
+    on_frame: Callable[[Any], None] | None = None,
+    wait: Callable[[], None] | None = None,
+    pose: str | None = None,
+) -> CheckReport:
     """Listen ``config.safety.prearm_window_s`` on ``hw`` (open, not armed) and check it (module docstring).
 
     Args:
@@ -81,7 +95,9 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
                 if hw.axes.axes[cfg.name].last_bus is None:
                     hw.can.send(hw.axes.axes[cfg.name].request_frame(Cmd.GET_BUS_VOLTAGE_CURRENT))
 
-    window = listen(hw, safety.prearm_window_s, wait, on_start=lambda: ask_bus_voltage(hw), on_frame=each_frame)
+    window = listen(
+        hw, safety.prearm_window_s, wait, on_start=lambda: ask_bus_voltage(hw), on_frame=each_frame
+    )
     # Each axis' last heartbeat (its raw frame and what it decoded to) goes to the run's first
     # read: the log then starts from the drivers' state (a replay that redecodes it decodes the
     # same axis states), without handing the estimator a second of pre-run samples.
@@ -91,8 +107,12 @@ def hardware_prearm(hw: HardwareIO, config: Any, *, on_frame: Callable[[Any], No
     imu_checks(report, hw, window, safety.imu_rate_tolerance)
     if expected in ("drift", "any"):
         # |f| = g only at rest: held in a drift the accelerometer also reads the turn's centripetal part
-        report.checks = [CheckResult(c.name, "skip", f"not at rest (prearm_pose {expected!r}): {c.detail}")
-                         if c.name == "imu: gravity" else c for c in report.checks]
+        report.checks = [
+            CheckResult(c.name, "skip", f"not at rest (prearm_pose {expected!r}): {c.detail}")
+            if c.name == "imu: gravity"
+            else c
+            for c in report.checks
+        ]
     pose_checks(report, hw, window, config, expected)
     limit_checks(report, hw.axis_configs, config)
     plausibility_check(report, seen)
@@ -108,8 +128,11 @@ def plausibility_check(report: CheckReport, messages: list[Any]) -> None:
     (:attr:`SourceHealth.is_refused_value` records), naming how many and the first one."""
     refused = [m for m in messages if _is_refusal(m)]
     if refused:
-        report.add("can: plausibility", False,
-                   f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: {refused[0].detail}")
+        report.add(
+            "can: plausibility",
+            False,
+            f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: {refused[0].detail}",
+        )
     else:
         report.add("can: plausibility", True, "no decoded value refused")
 
@@ -121,7 +144,11 @@ def _last_heartbeats(messages: list[Any]) -> list[Any]:
     for msg in messages:
         if isinstance(msg, CanFrame) and msg.direction == "rx":
             raw = msg
-        elif isinstance(msg, SourceHealth) and msg.source.startswith("axis/") and not msg.detail.startswith("silent:"):
+        elif (
+            isinstance(msg, SourceHealth)
+            and msg.source.startswith("axis/")
+            and not msg.detail.startswith("silent:")
+        ):
             if raw is not None and raw.t_ns == msg.t_ns and raw.arbitration_id & CMD_MASK == Cmd.HEARTBEAT:
                 last[msg.source] = (raw, msg)
     return [m for pair in last.values() for m in pair]
@@ -135,7 +162,7 @@ def pose_checks(report: CheckReport, hw: HardwareIO, w: Window, config: Any, pos
     """The ``pose: ...`` checks for ``pose`` ("upright", "stand", "drift", "any"; see the module docstring)."""
     safety = config.safety
     if pose == "any":
-        report.add("pose", None, "[safety] prearm_pose = \"any\": the pose is not checked")
+        report.add("pose", None, '[safety] prearm_pose = "any": the pose is not checked')
         return
     if pose == "drift":
         drift_pose_checks(report, hw, w, config)
@@ -143,31 +170,50 @@ def pose_checks(report: CheckReport, hw: HardwareIO, w: Window, config: Any, pos
     where = f"[safety] prearm_pose = {pose!r}"
     roll = mean_or_nan([a.roll_rad for a in w.attitude])
     limit = safety.prearm_max_roll_rad
-    report.add("pose: roll", bool(w.attitude) and abs(roll) <= limit,
-               f"roll {math.degrees(roll):+.1f} deg (pass |roll| <= {math.degrees(limit):.1f} deg, {where}: "
-               f"tilted, stand it up or hold it upright)" if w.attitude and abs(roll) > limit else
-               f"roll {math.degrees(roll):+.1f} deg (pass |roll| <= {math.degrees(limit):.1f} deg)" if w.attitude
-               else "no ATTITUDE from the flight controller: roll unknown")
+    report.add(
+        "pose: roll",
+        bool(w.attitude) and abs(roll) <= limit,
+        f"roll {math.degrees(roll):+.1f} deg (pass |roll| <= {math.degrees(limit):.1f} deg, {where}: "
+        f"tilted, stand it up or hold it upright)"
+        if w.attitude and abs(roll) > limit
+        else f"roll {math.degrees(roll):+.1f} deg (pass |roll| <= {math.degrees(limit):.1f} deg)"
+        if w.attitude
+        else "no ATTITUDE from the flight controller: roll unknown",
+    )
     rates = [(s.gyro_x_rad_s, s.gyro_z_rad_s) for s in w.imu]
     roll_rate, yaw_rate = _rms([r[0] for r in rates]), _rms([r[1] for r in rates])
     moving = max(roll_rate, yaw_rate) > safety.prearm_max_rate_rad_s
-    report.add("pose: body rates", bool(rates) and not moving,
-               f"RMS roll rate {roll_rate:.3f}, yaw rate {yaw_rate:.3f} rad/s (pass <= "
-               f"{safety.prearm_max_rate_rad_s:g}{'; the robot is moving: hold it still' if moving else ''})"
-               if rates else "no HIGHRES_IMU from the flight controller: body rates unknown")
+    report.add(
+        "pose: body rates",
+        bool(rates) and not moving,
+        f"RMS roll rate {roll_rate:.3f}, yaw rate {yaw_rate:.3f} rad/s (pass <= "
+        f"{safety.prearm_max_rate_rad_s:g}{'; the robot is moving: hold it still' if moving else ''})"
+        if rates
+        else "no HIGHRES_IMU from the flight controller: body rates unknown",
+    )
     if pose == "stand":
         report.add("pose: wheels", None, "on a stand the wheels are free: not checked")
         return
-    speeds = {c.name: mean_or_nan([f.velocity_rad_s for f in w.feedback.get(c.name, [])])
-              for c in hw.axis_configs if c.control_mode != "position"}
+    speeds = {
+        c.name: mean_or_nan([f.velocity_rad_s for f in w.feedback.get(c.name, [])])
+        for c in hw.axis_configs
+        if c.control_mode != "position"
+    }
     unknown = [n for n, v in speeds.items() if not math.isfinite(v)]
     fast = {n: v for n, v in speeds.items() if math.isfinite(v) and abs(v) > safety.prearm_max_wheel_rad_s}
     text = ", ".join(f"{n} {v:+.2f}" for n, v in speeds.items() if math.isfinite(v))
-    report.add("pose: wheels", not unknown and not fast,
-               f"no encoder estimates from {', '.join(unknown)}: wheel speed unknown" if unknown else
-               f"{text} rad/s (pass |speed| <= {safety.prearm_max_wheel_rad_s:g}"
-               + (f"; {', '.join(fast)} turning: stop the wheels, or {where} is not how the robot stands)" if fast
-                  else ")"))
+    report.add(
+        "pose: wheels",
+        not unknown and not fast,
+        f"no encoder estimates from {', '.join(unknown)}: wheel speed unknown"
+        if unknown
+        else f"{text} rad/s (pass |speed| <= {safety.prearm_max_wheel_rad_s:g}"
+        + (
+            f"; {', '.join(fast)} turning: stop the wheels, or {where} is not how the robot stands)"
+            if fast
+            else ")"
+        ),
+    )
 
 
 def _axis_for(axes: list[AxisConfig], command_field: str) -> AxisConfig | None:
@@ -195,17 +241,28 @@ def limit_checks(report: CheckReport, axes: list[AxisConfig], config: Any) -> No
         target = max(abs(v) for _, v in config.targets.steer_rad)
         problems = []
         if steer.max_angle_rad > fork:
-            problems.append(f"[io.axes.{steer.name}] max_angle_rad {steer.max_angle_rad:.3f} rad is beyond the fork's "
-                            f"range ([safety] steer_range_rad {fork:.3f})")
+            problems.append(
+                f"[io.axes.{steer.name}] max_angle_rad {steer.max_angle_rad:.3f} rad is beyond the fork's "
+                f"range ([safety] steer_range_rad {fork:.3f})"
+            )
         if bound > steer.max_angle_rad:
-            problems.append(f"the MPC's steer bound ([controller] x_min/x_max) {bound:.3f} rad is beyond "
-                            f"[io.axes.{steer.name}] max_angle_rad {steer.max_angle_rad:.3f}")
+            problems.append(
+                f"the MPC's steer bound ([controller] x_min/x_max) {bound:.3f} rad is beyond "
+                f"[io.axes.{steer.name}] max_angle_rad {steer.max_angle_rad:.3f}"
+            )
         if target >= bound:
-            problems.append(f"the steer target {math.degrees(target):.1f} deg is not inside the MPC's bound "
-                            f"{math.degrees(bound):.1f} deg")
-        report.add("limits: steer angle", not problems, "; ".join(problems) if problems else
-                   f"target {math.degrees(target):.1f} < MPC {math.degrees(bound):.1f} <= drive "
-                   f"{math.degrees(steer.max_angle_rad):.1f} <= fork {math.degrees(fork):.1f} deg")
+            problems.append(
+                f"the steer target {math.degrees(target):.1f} deg is not inside the MPC's bound "
+                f"{math.degrees(bound):.1f} deg"
+            )
+        report.add(
+            "limits: steer angle",
+            not problems,
+            "; ".join(problems)
+            if problems
+            else f"target {math.degrees(target):.1f} < MPC {math.degrees(bound):.1f} <= drive "
+            f"{math.degrees(steer.max_angle_rad):.1f} <= fork {math.degrees(fork):.1f} deg",
+        )
     for label, axis, index, unit in (("steer rate", steer, 0, "rad/s"), ("rear wheel", rear, 1, "rad/s")):
         name = f"limits: {label}"
         if axis is None:
@@ -214,6 +271,11 @@ def limit_checks(report: CheckReport, axes: list[AxisConfig], config: Any) -> No
         bound = max(abs(mpc.u_min[index]), abs(mpc.u_max[index]))
         limit = axis.max_velocity_rad_s
         ok = 0 < limit and bound <= limit
-        report.add(name, ok, f"MPC bound {bound:g} <= drive limit {limit:g} {unit}" if ok else
-                   f"the MPC's {label} bound ([controller] u_min/u_max) {bound:g} {unit} exceeds "
-                   f"[io.axes.{axis.name}] max_velocity_rad_s {limit:g}: the drive would clip the plan")
+        report.add(
+            name,
+            ok,
+            f"MPC bound {bound:g} <= drive limit {limit:g} {unit}"
+            if ok
+            else f"the MPC's {label} bound ([controller] u_min/u_max) {bound:g} {unit} exceeds "
+            f"[io.axes.{axis.name}] max_velocity_rad_s {limit:g}: the drive would clip the plan",
+        )

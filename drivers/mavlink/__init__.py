@@ -1,2 +1,1 @@
-"""The flight controller over MAVLink: the IMU streams decoded into SI-unit messages.
-"""
+"""The flight controller over MAVLink: the IMU streams decoded into SI-unit messages."""

@@ -41,8 +41,12 @@ Message = Union[ImuSample, AttitudeSample, SourceHealth, MavlinkBytes]
 
 #: HIGHRES_IMU fields_updated bits of the accelerometer and gyro axes (bits 0-5).
 GYRO_ACCEL_UPDATED = (
-    mavlink2.HIGHRES_IMU_UPDATED_XACC | mavlink2.HIGHRES_IMU_UPDATED_YACC | mavlink2.HIGHRES_IMU_UPDATED_ZACC
-    | mavlink2.HIGHRES_IMU_UPDATED_XGYRO | mavlink2.HIGHRES_IMU_UPDATED_YGYRO | mavlink2.HIGHRES_IMU_UPDATED_ZGYRO
+    mavlink2.HIGHRES_IMU_UPDATED_XACC
+    | mavlink2.HIGHRES_IMU_UPDATED_YACC
+    | mavlink2.HIGHRES_IMU_UPDATED_ZACC
+    | mavlink2.HIGHRES_IMU_UPDATED_XGYRO
+    | mavlink2.HIGHRES_IMU_UPDATED_YGYRO
+    | mavlink2.HIGHRES_IMU_UPDATED_ZGYRO
 )
 
 #: The signing timestamp's epoch (MAVLink 2 signing: 10 us units since 2015-01-01 UTC).
@@ -82,7 +86,8 @@ def load_signing_key(path: str | Path) -> bytes:
         except (UnicodeDecodeError, ValueError):
             pass
     raise MavlinkConfigError(
-        f"signing key file {path}: expected 32 raw bytes or 64 hex characters, got {len(data)} bytes")
+        f"signing key file {path}: expected 32 raw bytes or 64 hex characters, got {len(data)} bytes"
+    )
 
 
 def signing_timestamp_now() -> int:
@@ -95,8 +100,9 @@ def signing_timestamp_now() -> int:
     return int(max(time.time() - _SIGNING_EPOCH_S, 0.0) * 100_000)
 
 
-def _setup_signing(mav: mavlink2.MAVLink, key: bytes, *, sign_outgoing: bool, link_id: int,
-                   initial_timestamp: int | None) -> None:
+def _setup_signing(
+    mav: mavlink2.MAVLink, key: bytes, *, sign_outgoing: bool, link_id: int, initial_timestamp: int | None
+) -> None:
     # Mirrors mavutil.mavfile.setup_signing, for a bare MAVLink object (no connection).
     if not isinstance(key, (bytes, bytearray)) or len(key) != 32:
         got = f"{len(key)} bytes" if isinstance(key, (bytes, bytearray)) else type(key).__name__
@@ -131,7 +137,9 @@ class MavlinkEncoder:
         ``initial_timestamp``: the first signing timestamp (10 us units since 2015-01-01);
         None takes the wall clock (the protocol's replay protection expects real time).
         """
-        _setup_signing(self.mav, key, sign_outgoing=True, link_id=link_id, initial_timestamp=initial_timestamp)
+        _setup_signing(
+            self.mav, key, sign_outgoing=True, link_id=link_id, initial_timestamp=initial_timestamp
+        )
 
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """The frame of ``msg`` (MAVLink 2, signed if signing is set up)."""
@@ -152,7 +160,7 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def _on_highres_imu(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | None:
+def _on_highres_imu(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
     if dec.imu_instance is not None and m.id != dec.imu_instance:
         return None
     # fields_updated says which fields hold a new reading; a frame that does not flag all
@@ -162,18 +170,32 @@ def _on_highres_imu(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] |
         return None
     if not _finite(m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc):
         raise BadFrame("HIGHRES_IMU with a non-finite gyro or accel value")
-    return [ImuSample(t_ns, m.time_usec * 1000, m.get_srcSystem(),
-                      m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc)]
+    return [
+        ImuSample(
+            t_ns, m.time_usec * 1000, m.get_srcSystem(), m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc
+        )
+    ]
 
 
-def _on_attitude(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | None:
+def _on_attitude(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
     if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
         raise BadFrame("ATTITUDE with a non-finite value")
-    return [AttitudeSample(t_ns, m.time_boot_ms * 1_000_000, m.get_srcSystem(),
-                           m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)]
+    return [
+        AttitudeSample(
+            t_ns,
+            m.time_boot_ms * 1_000_000,
+            m.get_srcSystem(),
+            m.roll,
+            m.pitch,
+            m.yaw,
+            m.rollspeed,
+            m.pitchspeed,
+            m.yawspeed,
+        )
+    ]
 
 
-def _on_heartbeat(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | None:
+def _on_heartbeat(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
     if m.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
         return None  # a GCS or companion computer, not a flight controller
     dec.flight_controller = (m.get_srcSystem(), m.get_srcComponent())
@@ -183,11 +205,20 @@ def _on_heartbeat(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | N
     return [SourceHealth(t_ns, dec.source, ok, m.system_status, 0, detail)]
 
 
-def _on_command_ack(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | None:
+def _on_command_ack(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
     dec.acks[m.command] = (m.result, t_ns)
     if m.result == mavlink2.MAV_RESULT_ACCEPTED:
         return []
-    return [SourceHealth(t_ns, dec.source, False, -1, 0, f"flight controller refused command {m.command} (MAV_RESULT {m.result})")]
+    return [
+        SourceHealth(
+            t_ns,
+            dec.source,
+            False,
+            -1,
+            0,
+            f"flight controller refused command {m.command} (MAV_RESULT {m.result})",
+        )
+    ]
 
 
 #: NAMED_VALUE_INT name with which the virtual bike in lock-step announces that it finished
@@ -197,7 +228,7 @@ def _on_command_ack(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] |
 LOCKSTEP_MARKER = "sttw_step"
 
 
-def _on_named_value_int(dec: "MavlinkDecoder", m: Any, t_ns: int) -> list[Message] | None:
+def _on_named_value_int(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
     name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
     if name.rstrip("\x00") != LOCKSTEP_MARKER:
         return None
@@ -242,8 +273,14 @@ class MavlinkDecoder:
     functions; the emulated flight controller reuses the decoder with its own.
     """
 
-    def __init__(self, *, handlers: Mapping[str, Handler] | None = None, system_id: int | None = None,
-                 imu_instance: int | None = 0, source: str = "imu") -> None:
+    def __init__(
+        self,
+        *,
+        handlers: Mapping[str, Handler] | None = None,
+        system_id: int | None = None,
+        imu_instance: int | None = 0,
+        source: str = "imu",
+    ) -> None:
         """``system_id``: accept frames from this MAVLink system only (None: any);
         ``imu_instance``: the HIGHRES_IMU ``id`` to emit (None: all); ``source``: the name
         in the emitted :class:`SourceHealth` records."""
@@ -367,7 +404,7 @@ class ByteLink:
         self.closed = False
 
     @classmethod
-    def pair(cls, *, datagram: bool = True) -> tuple["ByteLink", "ByteLink"]:
+    def pair(cls, *, datagram: bool = True) -> tuple[ByteLink, ByteLink]:
         """Two connected ends: what one sends, the other receives."""
         a, b = cls(datagram=datagram), cls(datagram=datagram)
         a._peer, b._peer = b, a
@@ -400,15 +437,21 @@ class PymavlinkTransport:
     #: Bytes asked of a stream (serial) per recv; a UDP recv returns one whole datagram.
     CHUNK = 4096
 
-    def __init__(self, url: str, *, source_system: int = 1,
-                 source_component: int = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        source_system: int = 1,
+        source_component: int = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
+    ) -> None:
         """``url``: as pymavlink takes it: ``udpin:127.0.0.1:14550``, ``udpout:HOST:PORT``,
         ``tcp:HOST:PORT``, ``/dev/ttyACM0,921600`` (serial needs pyserial)."""
         from pymavlink import mavutil  # imported here: the in-memory path needs no sockets
 
         try:
-            self.conn = mavutil.mavlink_connection(url, source_system=source_system,
-                                                   source_component=source_component, autoreconnect=False)
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=source_component, autoreconnect=False
+            )
         except Exception as err:  # noqa: BLE001 -- pymavlink raises many kinds; one line for the user
             raise MavlinkConfigError(f"MAVLink connection {url!r}: {err}") from None
         self.url = url
@@ -448,12 +491,22 @@ class MavlinkImuLink:
     HEARTBEAT_PERIOD_NS = 1_000_000_000
     RATE_RETRY_NS = 1_000_000_000
 
-    def __init__(self, transport: ByteTransport | str, *, source_system: int = 1,
-                 source_component: int = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
-                 target_system: int | None = None, target_component: int | None = None,
-                 signing_key: bytes | None = None, link_id: int = 1,
-                 signing_timestamp: int | None = None, heartbeat_timeout_s: float = 3.0,
-                 rate_attempts: int = 5, log_raw: bool = False, imu_instance: int | None = 0) -> None:
+    def __init__(
+        self,
+        transport: ByteTransport | str,
+        *,
+        source_system: int = 1,
+        source_component: int = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
+        target_system: int | None = None,
+        target_component: int | None = None,
+        signing_key: bytes | None = None,
+        link_id: int = 1,
+        signing_timestamp: int | None = None,
+        heartbeat_timeout_s: float = 3.0,
+        rate_attempts: int = 5,
+        log_raw: bool = False,
+        imu_instance: int | None = 0,
+    ) -> None:
         """
         Args:
             transport: a :class:`ByteTransport`, or a pymavlink connection string.
@@ -473,9 +526,14 @@ class MavlinkImuLink:
             imu_instance: the HIGHRES_IMU ``id`` to use (None: all).
         """
         if heartbeat_timeout_s <= 0 or not math.isfinite(heartbeat_timeout_s):
-            raise MavlinkConfigError(f"heartbeat_timeout_s: expected a positive number, got {heartbeat_timeout_s}")
-        self.transport: ByteTransport = PymavlinkTransport(
-            transport, source_system=source_system, source_component=source_component) if isinstance(transport, str) else transport
+            raise MavlinkConfigError(
+                f"heartbeat_timeout_s: expected a positive number, got {heartbeat_timeout_s}"
+            )
+        self.transport: ByteTransport = (
+            PymavlinkTransport(transport, source_system=source_system, source_component=source_component)
+            if isinstance(transport, str)
+            else transport
+        )
         self.decoder = MavlinkDecoder(system_id=target_system, imu_instance=imu_instance)
         self.encoder = MavlinkEncoder(source_system, source_component)
         if signing_key is not None:
@@ -502,8 +560,15 @@ class MavlinkImuLink:
         """(system, component) the commands go to: configured, else from the last HEARTBEAT."""
         if self.target_system is not None:
             learned = self.decoder.flight_controller
-            comp = self.target_component if self.target_component is not None else (
-                learned[1] if learned and learned[0] == self.target_system else mavlink2.MAV_COMP_ID_AUTOPILOT1)
+            comp = (
+                self.target_component
+                if self.target_component is not None
+                else (
+                    learned[1]
+                    if learned and learned[0] == self.target_system
+                    else mavlink2.MAV_COMP_ID_AUTOPILOT1
+                )
+            )
             return self.target_system, comp
         return self.decoder.flight_controller
 
@@ -524,10 +589,21 @@ class MavlinkImuLink:
         if last is not None and t_ns - last < self.HEARTBEAT_PERIOD_NS:
             return False
         # Keep the 1 Hz phase when polled on time; re-anchor after a long gap.
-        self._last_heartbeat_sent_ns = t_ns if last is None or t_ns - last >= 2 * self.HEARTBEAT_PERIOD_NS \
+        self._last_heartbeat_sent_ns = (
+            t_ns
+            if last is None or t_ns - last >= 2 * self.HEARTBEAT_PERIOD_NS
             else last + self.HEARTBEAT_PERIOD_NS
-        self._send(self.encoder.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE), t_ns)
+        )
+        self._send(
+            self.encoder.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            ),
+            t_ns,
+        )
         self.heartbeats_sent += 1
         return True
 
@@ -538,10 +614,14 @@ class MavlinkImuLink:
         in microseconds, -1 to disable) by :meth:`poll` once the target is known, and resent
         every second until acknowledged (at most ``rate_attempts`` times each).
         """
-        for msg_id, hz in ((mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, highres_imu_hz),
-                           (mavlink2.MAVLINK_MSG_ID_ATTITUDE, attitude_hz)):
+        for msg_id, hz in (
+            (mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, highres_imu_hz),
+            (mavlink2.MAVLINK_MSG_ID_ATTITUDE, attitude_hz),
+        ):
             if not math.isfinite(hz) or hz < 0:
-                raise MavlinkConfigError(f"stream rate of message {msg_id}: expected a rate >= 0 Hz, got {hz}")
+                raise MavlinkConfigError(
+                    f"stream rate of message {msg_id}: expected a rate >= 0 Hz, got {hz}"
+                )
             interval_us = -1 if hz == 0 else max(1, round(1e6 / hz))
             self._rate_requests[msg_id] = [interval_us, 0, None]
             self.rates_unacknowledged.discard(msg_id)
@@ -590,16 +670,37 @@ class MavlinkImuLink:
                 if attempts >= self.rate_attempts:
                     del self._rate_requests[msg_id]
                     self.rates_unacknowledged.add(msg_id)
-                    out.append(SourceHealth(t_ns, self.decoder.source, False, -1, 0,
-                                            f"no COMMAND_ACK to SET_MESSAGE_INTERVAL of message {msg_id} "
-                                            f"after {attempts} attempts"))
+                    out.append(
+                        SourceHealth(
+                            t_ns,
+                            self.decoder.source,
+                            False,
+                            -1,
+                            0,
+                            f"no COMMAND_ACK to SET_MESSAGE_INTERVAL of message {msg_id} "
+                            f"after {attempts} attempts",
+                        )
+                    )
                     continue
             target = self.target
             if target is None:
                 break
-            self._send(self.encoder.mav.command_long_encode(
-                target[0], target[1], mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, attempts,
-                float(msg_id), float(interval_us), 0, 0, 0, 0, 0), t_ns)
+            self._send(
+                self.encoder.mav.command_long_encode(
+                    target[0],
+                    target[1],
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    attempts,
+                    float(msg_id),
+                    float(interval_us),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                ),
+                t_ns,
+            )
             self._rate_requests[msg_id] = [interval_us, attempts + 1, t_ns]
             break
         return out
@@ -625,8 +726,16 @@ class MavlinkImuLink:
         if last is not None:
             lost = t_ns - last > self.heartbeat_timeout_ns
             if lost and not self._heartbeat_lost:
-                out.append(SourceHealth(t_ns, self.decoder.source, False, -1, 0,
-                                        f"no HEARTBEAT from the flight controller for {(t_ns - last) / 1e9:.1f} s"))
+                out.append(
+                    SourceHealth(
+                        t_ns,
+                        self.decoder.source,
+                        False,
+                        -1,
+                        0,
+                        f"no HEARTBEAT from the flight controller for {(t_ns - last) / 1e9:.1f} s",
+                    )
+                )
             self._heartbeat_lost = lost
         self.heartbeat(t_ns)
         out.extend(self._service_rate_requests(t_ns))
@@ -639,14 +748,18 @@ class MavlinkImuLink:
     def stats(self) -> dict[str, int]:
         """Counters: frames decoded, bad frames, ignored frames, heartbeats sent."""
         d = self.decoder
-        return {"frames_decoded": d.frames_decoded, "bad_frames": d.bad_frames,
-                "ignored": d.ignored, "heartbeats_sent": self.heartbeats_sent}
+        return {
+            "frames_decoded": d.frames_decoded,
+            "bad_frames": d.bad_frames,
+            "ignored": d.ignored,
+            "heartbeats_sent": self.heartbeats_sent,
+        }
 
     def close(self) -> None:
         """Close the transport."""
         self.transport.close()
 
-    def __enter__(self) -> "MavlinkImuLink":
+    def __enter__(self) -> MavlinkImuLink:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -17,8 +17,9 @@ Time is always the caller's ``t_ns`` (the I/O source's injected clock), never th
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
-from typing import Any, Iterable
+from typing import Any
 
 import can
 
@@ -26,7 +27,14 @@ from drivers.odrive import cansimple as odrive
 from drivers.odrive.cansimple import AxisError, AxisState, BadFrame, Cmd, ControlMode, InputMode
 from sttw_stack.core.actuators import ActuatorLimits
 from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import IMPLAUSIBLE_SOURCE, AppliedCommand, AxisFeedback, BusVoltage, MotorCommand, SourceHealth
+from sttw_stack.core.msgs import (
+    IMPLAUSIBLE_SOURCE,
+    AppliedCommand,
+    AxisFeedback,
+    BusVoltage,
+    MotorCommand,
+    SourceHealth,
+)
 
 TAU = 2.0 * math.pi
 
@@ -83,40 +91,69 @@ class AxisConfig:
         where = f"axis {self.name!r}"
         if not isinstance(self.name, str) or not self.name:
             raise OdriveConfigError(f"axis name must be a non-empty string, got {self.name!r}")
-        if not isinstance(self.node_id, int) or isinstance(self.node_id, bool) or not 0 <= self.node_id <= odrive.MAX_NODE_ID:
-            raise OdriveConfigError(f"{where}: node_id must be an integer 0..{odrive.MAX_NODE_ID}, got {self.node_id!r}")
+        if (
+            not isinstance(self.node_id, int)
+            or isinstance(self.node_id, bool)
+            or not 0 <= self.node_id <= odrive.MAX_NODE_ID
+        ):
+            raise OdriveConfigError(
+                f"{where}: node_id must be an integer 0..{odrive.MAX_NODE_ID}, got {self.node_id!r}"
+            )
         if not _is_number(self.gear_ratio) or not math.isfinite(self.gear_ratio) or self.gear_ratio <= 0:
-            raise OdriveConfigError(f"{where}: gear_ratio must be a finite number > 0 (motor turns per joint turn), got {self.gear_ratio!r}")
+            raise OdriveConfigError(
+                f"{where}: gear_ratio must be a finite number > 0 (motor turns per joint turn), got {self.gear_ratio!r}"
+            )
         if self.direction not in (1, -1) or isinstance(self.direction, bool):
             raise OdriveConfigError(f"{where}: direction must be +1 or -1, got {self.direction!r}")
         if self.control_mode not in CONTROL_MODES:
-            raise OdriveConfigError(f"{where}: control_mode must be one of {', '.join(CONTROL_MODES)}, got {self.control_mode!r}")
+            raise OdriveConfigError(
+                f"{where}: control_mode must be one of {', '.join(CONTROL_MODES)}, got {self.control_mode!r}"
+            )
         commanded = self.control_mode != "encoder"
-        if not _is_number(self.max_velocity_rad_s) or not self.max_velocity_rad_s > 0 or (
-                commanded and not math.isfinite(self.max_velocity_rad_s)):
+        if (
+            not _is_number(self.max_velocity_rad_s)
+            or not self.max_velocity_rad_s > 0
+            or (commanded and not math.isfinite(self.max_velocity_rad_s))
+        ):
             need = "a finite number > 0" if commanded else "a number > 0"
-            raise OdriveConfigError(f"{where}: max_velocity_rad_s must be {need}, got {self.max_velocity_rad_s!r}")
+            raise OdriveConfigError(
+                f"{where}: max_velocity_rad_s must be {need}, got {self.max_velocity_rad_s!r}"
+            )
         if self.control_mode == "position":
-            if not _is_number(self.max_angle_rad) or not math.isfinite(self.max_angle_rad) or self.max_angle_rad <= 0:
-                raise OdriveConfigError(f"{where}: max_angle_rad must be a finite number > 0 for a position axis, got {self.max_angle_rad!r}")
+            if (
+                not _is_number(self.max_angle_rad)
+                or not math.isfinite(self.max_angle_rad)
+                or self.max_angle_rad <= 0
+            ):
+                raise OdriveConfigError(
+                    f"{where}: max_angle_rad must be a finite number > 0 for a position axis, got {self.max_angle_rad!r}"
+                )
         field_ = CONTROL_MODES[self.control_mode][1] if self.command_field is None else self.command_field
         if commanded and field_ not in _COMMAND_FIELDS:
-            raise OdriveConfigError(f"{where}: command_field must be one of {', '.join(_COMMAND_FIELDS)}, got {field_!r}")
+            raise OdriveConfigError(
+                f"{where}: command_field must be one of {', '.join(_COMMAND_FIELDS)}, got {field_!r}"
+            )
         if not commanded and field_:
             raise OdriveConfigError(f"{where}: an encoder axis takes no command_field, got {field_!r}")
         object.__setattr__(self, "command_field", field_)
         if not _is_number(self.max_accel_rad_s2) or not self.max_accel_rad_s2 > 0:
-            raise OdriveConfigError(f"{where}: max_accel_rad_s2 must be a number > 0 (inf: no check), got {self.max_accel_rad_s2!r}")
+            raise OdriveConfigError(
+                f"{where}: max_accel_rad_s2 must be a number > 0 (inf: no check), got {self.max_accel_rad_s2!r}"
+            )
         if self.input_mode not in tuple(InputMode) or isinstance(self.input_mode, bool):
-            raise OdriveConfigError(f"{where}: input_mode must be an ODrive InputMode 0..8, got {self.input_mode!r}")
+            raise OdriveConfigError(
+                f"{where}: input_mode must be an ODrive InputMode 0..8, got {self.input_mode!r}"
+            )
 
     @classmethod
-    def from_dict(cls, name: str, table: dict) -> "AxisConfig":
+    def from_dict(cls, name: str, table: dict) -> AxisConfig:
         """Build from a configuration table (e.g. TOML ``[io.axes.steer]``); unknown keys are refused."""
         known = {f.name for f in fields(cls)} - {"name"}
         unknown = sorted(set(table) - known)
         if unknown:
-            raise OdriveConfigError(f"axis {name!r}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+            raise OdriveConfigError(
+                f"axis {name!r}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})"
+            )
         try:
             return cls(name=name, **table)
         except TypeError as exc:  # a missing required key
@@ -196,7 +233,9 @@ class SteerSetpoint:
     def step(self, rate_rad_s: float, dt_s: float) -> SetpointStep:
         """Advance by ``dt_s`` seconds at ``rate_rad_s``; ValueError for non-finite inputs or dt < 0."""
         if not math.isfinite(rate_rad_s) or not math.isfinite(dt_s) or dt_s < 0:
-            raise ValueError(f"SteerSetpoint.step: rate {rate_rad_s!r} and dt {dt_s!r} must be finite, dt >= 0")
+            raise ValueError(
+                f"SteerSetpoint.step: rate {rate_rad_s!r} and dt {dt_s!r} must be finite, dt >= 0"
+            )
         rate = _clamp(rate_rad_s, self.max_rate_rad_s)
         start = self._setpoint
         target = start + rate * dt_s
@@ -255,7 +294,9 @@ class Plausibility:
     def _problem(self, ref: tuple[int, float, float], t_ns: int, pos: float, vel: float) -> str | None:
         cfg = self.config
         dt = max(t_ns - ref[0], self.sample_period_ns) / 1e9
-        speed = cfg.max_velocity_rad_s if math.isfinite(cfg.max_velocity_rad_s) else max(abs(vel), abs(ref[2]))
+        speed = (
+            cfg.max_velocity_rad_s if math.isfinite(cfg.max_velocity_rad_s) else max(abs(vel), abs(ref[2]))
+        )
         limit = JUMP_FACTOR * speed * dt + POSITION_SLACK_RAD
         if math.isfinite(pos) and math.isfinite(ref[1]) and abs(pos - ref[1]) > limit:
             return f"position jump {pos - ref[1]:+.4g} rad in {dt * 1e3:.0f} ms (plausible {limit:.3g})"
@@ -276,7 +317,11 @@ class Plausibility:
         if abs(vel) > vmax:
             return f"velocity {vel:.4g} rad/s beyond {vmax:.4g} ({VELOCITY_FACTOR:g} x max_velocity_rad_s)"
         problem = None if self._ref is None else self._problem(self._ref, t_ns, pos, vel)
-        if problem is not None and self._candidate is not None and self._problem(self._candidate, t_ns, pos, vel) is None:
+        if (
+            problem is not None
+            and self._candidate is not None
+            and self._problem(self._candidate, t_ns, pos, vel) is None
+        ):
             problem = None  # two in a row agree: the reference was the corrupted one
         if problem is None:
             self._ref, self._candidate = (t_ns, pos, vel), None
@@ -332,7 +377,9 @@ class OdriveAxisDriver:
     the latest heartbeat's axis state and error; each heartbeat becomes a SourceHealth.
     """
 
-    def __init__(self, config: AxisConfig, heartbeat_timeout_s: float = 0.3, sample_period_s: float = 0.01) -> None:
+    def __init__(
+        self, config: AxisConfig, heartbeat_timeout_s: float = 0.3, sample_period_s: float = 0.01
+    ) -> None:
         self.config = config
         self.heartbeat_timeout_ns = int(heartbeat_timeout_s * 1e9)
         self.plausibility = Plausibility(config, sample_period_s)
@@ -360,11 +407,16 @@ class OdriveAxisDriver:
         estimate, a heartbeat's health, a Get_Bus_Voltage_Current answer's BusVoltage."""
         if isinstance(msg, odrive.EncoderEstimates):
             hb = self.last_heartbeat
-            pos, vel = motor_to_joint(self.config, msg.pos_turns), motor_to_joint(self.config, msg.vel_turns_s)
+            pos, vel = (
+                motor_to_joint(self.config, msg.pos_turns),
+                motor_to_joint(self.config, msg.vel_turns_s),
+            )
             problem = self.plausibility.encoder(t_ns, pos, vel)
             if problem is not None:
                 return [self._implausible(t_ns, "encoder estimate", problem)]
-            feedback = AxisFeedback(t_ns, self.config.name, pos, vel, hb.axis_state if hb else -1, hb.axis_error if hb else 0)
+            feedback = AxisFeedback(
+                t_ns, self.config.name, pos, vel, hb.axis_state if hb else -1, hb.axis_error if hb else 0
+            )
             self.last_feedback = feedback
             return [feedback]
         if isinstance(msg, odrive.Heartbeat):
@@ -384,15 +436,24 @@ class OdriveAxisDriver:
     def _implausible(self, t_ns: int, what: str, problem: str) -> SourceHealth:
         """The record of a refused frame: source ``"can"``, not ok, detail ``"implausible axis/steer ..."``."""
         self.implausible_frames += 1
-        return SourceHealth(t_ns, IMPLAUSIBLE_SOURCE, False, -1, 0, f"implausible {self.source} {what}: {problem}")
+        return SourceHealth(
+            t_ns, IMPLAUSIBLE_SOURCE, False, -1, 0, f"implausible {self.source} {what}: {problem}"
+        )
 
     def _health(self, hb: odrive.Heartbeat, t_ns: int) -> SourceHealth:
         self.last_heartbeat, self.last_heartbeat_t_ns, self._stale = hb, t_ns, False
         closed = hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
         if closed and self._armed_requested:
             self._expect_closed_loop = True
-        flags = [name for name, on in (("motor", hb.motor_error_flag), ("encoder", hb.encoder_error_flag),
-                                       ("controller", hb.controller_error_flag)) if on]
+        flags = [
+            name
+            for name, on in (
+                ("motor", hb.motor_error_flag),
+                ("encoder", hb.encoder_error_flag),
+                ("controller", hb.controller_error_flag),
+            )
+            if on
+        ]
         problems = []
         if hb.axis_error:
             problems.append(f"axis error {odrive.describe_axis_error(hb.axis_error)}")
@@ -444,18 +505,24 @@ class OdriveAxisDriver:
         value = 0.0 if substituted else float(value)
         if self.setpoint is not None:
             step = self.setpoint.step(value, dt_s)
-            frame, sat = odrive.encode_set_input_pos(cfg.node_id, joint_to_motor(cfg, step.send_rad),
-                                                     joint_to_motor(cfg, step.rate_rad_s), 0.0)
+            frame, sat = odrive.encode_set_input_pos(
+                cfg.node_id, joint_to_motor(cfg, step.send_rad), joint_to_motor(cfg, step.rate_rad_s), 0.0
+            )
             wire = odrive.decode(frame)
-            return AxisCommand((frame,), motor_to_joint(cfg, wire.vel_ff_turns_s),
-                               motor_to_joint(cfg, wire.pos_turns),
-                               clamped=step.clamped or abs(value) > cfg.max_velocity_rad_s,
-                               saturated=sat.any, substituted=substituted)
+            return AxisCommand(
+                (frame,),
+                motor_to_joint(cfg, wire.vel_ff_turns_s),
+                motor_to_joint(cfg, wire.pos_turns),
+                clamped=step.clamped or abs(value) > cfg.max_velocity_rad_s,
+                saturated=sat.any,
+                substituted=substituted,
+            )
         speed = _clamp(value, cfg.max_velocity_rad_s)
         frame = odrive.encode_set_input_vel(cfg.node_id, joint_to_motor(cfg, speed), 0.0)
         wire = odrive.decode(frame)
-        return AxisCommand((frame,), motor_to_joint(cfg, wire.vel_turns_s), clamped=speed != value,
-                           substituted=substituted)
+        return AxisCommand(
+            (frame,), motor_to_joint(cfg, wire.vel_turns_s), clamped=speed != value, substituted=substituted
+        )
 
     def arm_frames(self) -> list[can.Message]:
         """Set_Controller_Mode, a zero/hold setpoint, then Set_Axis_State CLOSED_LOOP_CONTROL.
@@ -534,8 +601,9 @@ class OdriveAxes:
     drives' ``encoder_rate_ms`` (the plausibility bounds' shortest elapsed time).
     """
 
-    def __init__(self, configs: Iterable[AxisConfig], heartbeat_timeout_s: float = 0.3,
-                 sample_period_s: float = 0.01) -> None:
+    def __init__(
+        self, configs: Iterable[AxisConfig], heartbeat_timeout_s: float = 0.3, sample_period_s: float = 0.01
+    ) -> None:
         configs = list(configs)
         for attr, what in (("name", "name"), ("node_id", "node id")):
             values = [getattr(c, attr) for c in configs]
@@ -546,8 +614,9 @@ class OdriveAxes:
         dupes = sorted({f for f in fields_ if fields_.count(f) > 1})
         if dupes:
             raise OdriveConfigError(f"axes: command_field {dupes[0]!r} drives more than one axis")
-        self.axes: dict[str, OdriveAxisDriver] = {c.name: OdriveAxisDriver(c, heartbeat_timeout_s, sample_period_s)
-                                                  for c in configs}
+        self.axes: dict[str, OdriveAxisDriver] = {
+            c.name: OdriveAxisDriver(c, heartbeat_timeout_s, sample_period_s) for c in configs
+        }
         self._by_node = {d.config.node_id: d for d in self.axes.values()}
         self.frames = 0
         self.bad_frames = 0
@@ -631,11 +700,30 @@ class OdriveAxes:
 #: 6x (rear) and 8x (front) the fastest change measured on the virtual bike's drift, exit
 #: manoeuvre and braking (760, 350 and 66 rad/s^2 from one 10 ms estimate to the next).
 DEFAULT_AXES: dict[str, dict[str, Any]] = {
-    "steer": {"node_id": 0, "gear_ratio": 10.0, "direction": 1, "control_mode": "position",
-              "max_velocity_rad_s": 6.0, "max_angle_rad": math.radians(45.0), "max_accel_rad_s2": 3000.0},
-    "rear": {"node_id": 1, "gear_ratio": 5.0, "direction": -1, "control_mode": "velocity",
-             "max_velocity_rad_s": 200.0, "max_accel_rad_s2": 2000.0},
-    "front": {"node_id": 2, "gear_ratio": 1.0, "direction": -1, "control_mode": "encoder", "max_accel_rad_s2": 500.0},
+    "steer": {
+        "node_id": 0,
+        "gear_ratio": 10.0,
+        "direction": 1,
+        "control_mode": "position",
+        "max_velocity_rad_s": 6.0,
+        "max_angle_rad": math.radians(45.0),
+        "max_accel_rad_s2": 3000.0,
+    },
+    "rear": {
+        "node_id": 1,
+        "gear_ratio": 5.0,
+        "direction": -1,
+        "control_mode": "velocity",
+        "max_velocity_rad_s": 200.0,
+        "max_accel_rad_s2": 2000.0,
+    },
+    "front": {
+        "node_id": 2,
+        "gear_ratio": 1.0,
+        "direction": -1,
+        "control_mode": "encoder",
+        "max_accel_rad_s2": 500.0,
+    },
 }
 
 
@@ -649,13 +737,18 @@ def default_axis_tables(limits: ActuatorLimits | None = None) -> dict[str, dict[
     """
     tables = {name: dict(values) for name, values in DEFAULT_AXES.items()}
     if limits is not None:
-        tables["steer"].update(max_velocity_rad_s=limits.steer_rate_max_rad_s, max_angle_rad=limits.steer_max_rad)
+        tables["steer"].update(
+            max_velocity_rad_s=limits.steer_rate_max_rad_s, max_angle_rad=limits.steer_max_rad
+        )
         tables["rear"].update(max_velocity_rad_s=limits.rear_wheel_max_rad_s)
     return tables
 
 
-def axes_from_tables(tables: dict[str, Any] | None, allowed: tuple[str, ...] | None = None,
-                     limits: ActuatorLimits | None = None) -> list[AxisConfig]:
+def axes_from_tables(
+    tables: dict[str, Any] | None,
+    allowed: tuple[str, ...] | None = None,
+    limits: ActuatorLimits | None = None,
+) -> list[AxisConfig]:
     """``[io.axes.NAME]`` tables, each laid over :func:`default_axis_tables` of ``limits`` (None:
     :data:`DEFAULT_AXES`, the paper's robot) of that name, as AxisConfigs.
 

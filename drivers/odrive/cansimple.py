@@ -271,8 +271,18 @@ class BadFrame:
 
 
 Decoded = Union[
-    Heartbeat, EncoderEstimates, BusVoltageCurrent, Iq, Estop, ClearErrors, SetAxisState,
-    SetControllerMode, SetInputPos, SetInputVel, SetLimits, Request,
+    Heartbeat,
+    EncoderEstimates,
+    BusVoltageCurrent,
+    Iq,
+    Estop,
+    ClearErrors,
+    SetAxisState,
+    SetControllerMode,
+    SetInputPos,
+    SetInputVel,
+    SetLimits,
+    Request,
 ]
 
 
@@ -317,8 +327,16 @@ class _Layout:
 
 
 #: struct codes of the byte-aligned little-endian signal sizes: (bits, is_float, is_signed) -> code
-_STRUCT_CODES = {(8, False, False): "B", (8, False, True): "b", (16, False, False): "H", (16, False, True): "h",
-                 (32, False, False): "I", (32, False, True): "i", (32, True, True): "f", (32, True, False): "f"}
+_STRUCT_CODES = {
+    (8, False, False): "B",
+    (8, False, True): "b",
+    (16, False, False): "H",
+    (16, False, True): "h",
+    (32, False, False): "I",
+    (32, False, True): "i",
+    (32, True, True): "f",
+    (32, True, False): "f",
+}
 
 
 def _struct_of(message) -> tuple[struct.Struct, tuple[str, ...], bool] | None:
@@ -333,8 +351,16 @@ def _struct_of(message) -> tuple[struct.Struct, tuple[str, ...], bool] | None:
     fmt, names, end = "<", [], 0
     for sig in sorted(message.signals, key=lambda sg: sg.start):
         code = _STRUCT_CODES.get((sig.length, bool(sig.is_float), bool(sig.is_signed)))
-        if (code is None or sig.byte_order != "little_endian" or sig.start % 8 or sig.start < end
-                or sig.minimum is not None or sig.maximum is not None or sig.is_multiplexer or sig.multiplexer_ids):
+        if (
+            code is None
+            or sig.byte_order != "little_endian"
+            or sig.start % 8
+            or sig.start < end
+            or sig.minimum is not None
+            or sig.maximum is not None
+            or sig.is_multiplexer
+            or sig.multiplexer_ids
+        ):
             return None
         fmt += "x" * ((sig.start - end) // 8) + code
         names.append(sig.name)
@@ -353,9 +379,11 @@ def _layouts() -> dict[int, _Layout]:
         end_bits = [s.start + s.length for s in message.signals]
         fast = _struct_of(message)
         out[message.frame_id] = _Layout(
-            message, (max(end_bits) + 7) // 8 if end_bits else 0,
+            message,
+            (max(end_bits) + 7) // 8 if end_bits else 0,
             tuple(s.name for s in message.signals if s.is_float),
-            *(fast if fast is not None else ()))
+            *(fast if fast is not None else ()),
+        )
     return out
 
 
@@ -410,9 +438,13 @@ def encode_set_axis_state(node_id: int, state: int) -> can.Message:
     return _encode(node_id, Cmd.SET_AXIS_STATE, {"Axis_Requested_State": int(state)})
 
 
-def encode_set_controller_mode(node_id: int, control_mode: int, input_mode: int = InputMode.PASSTHROUGH) -> can.Message:
+def encode_set_controller_mode(
+    node_id: int, control_mode: int, input_mode: int = InputMode.PASSTHROUGH
+) -> can.Message:
     """Set_Controller_Mode (0x0B)."""
-    return _encode(node_id, Cmd.SET_CONTROLLER_MODE, {"Control_Mode": int(control_mode), "Input_Mode": int(input_mode)})
+    return _encode(
+        node_id, Cmd.SET_CONTROLLER_MODE, {"Control_Mode": int(control_mode), "Input_Mode": int(input_mode)}
+    )
 
 
 def quantize_ff(value: float) -> tuple[int, bool]:
@@ -423,8 +455,9 @@ def quantize_ff(value: float) -> tuple[int, bool]:
     return clamped, clamped != raw
 
 
-def encode_set_input_pos(node_id: int, pos_turns: float, vel_ff_turns_s: float = 0.0,
-                         torque_ff_nm: float = 0.0) -> tuple[can.Message, Saturation]:
+def encode_set_input_pos(
+    node_id: int, pos_turns: float, vel_ff_turns_s: float = 0.0, torque_ff_nm: float = 0.0
+) -> tuple[can.Message, Saturation]:
     """Set_Input_Pos (0x0C) and which feed-forwards saturated.
 
     ``pos_turns`` travels as float32; the feed-forwards as int16 x 0.001, clamped to
@@ -433,49 +466,86 @@ def encode_set_input_pos(node_id: int, pos_turns: float, vel_ff_turns_s: float =
     vel_raw, vel_sat = quantize_ff(vel_ff_turns_s)
     torque_raw, torque_sat = quantize_ff(torque_ff_nm)
     # scaling=False: the raw counts go in exactly (the float signal has scale 1).
-    frame = _encode(node_id, Cmd.SET_INPUT_POS,
-                    {"Input_Pos": _finite("pos_turns", pos_turns), "Vel_FF": vel_raw, "Torque_FF": torque_raw},
-                    scaling=False)
+    frame = _encode(
+        node_id,
+        Cmd.SET_INPUT_POS,
+        {"Input_Pos": _finite("pos_turns", pos_turns), "Vel_FF": vel_raw, "Torque_FF": torque_raw},
+        scaling=False,
+    )
     return frame, Saturation(vel_sat, torque_sat)
 
 
 def encode_set_input_vel(node_id: int, vel_turns_s: float, torque_ff_nm: float = 0.0) -> can.Message:
     """Set_Input_Vel (0x0D): float32 velocity (turns/s) and torque feed-forward (Nm)."""
-    return _encode(node_id, Cmd.SET_INPUT_VEL, {"Input_Vel": _finite("vel_turns_s", vel_turns_s),
-                                                "Input_Torque_FF": _finite("torque_ff_nm", torque_ff_nm)})
+    return _encode(
+        node_id,
+        Cmd.SET_INPUT_VEL,
+        {
+            "Input_Vel": _finite("vel_turns_s", vel_turns_s),
+            "Input_Torque_FF": _finite("torque_ff_nm", torque_ff_nm),
+        },
+    )
 
 
 def encode_set_limits(node_id: int, velocity_limit_turns_s: float, current_limit_a: float) -> can.Message:
     """Set_Limits (0x0F)."""
-    return _encode(node_id, Cmd.SET_LIMITS, {"Velocity_Limit": _finite("velocity_limit", velocity_limit_turns_s),
-                                             "Current_Limit": _finite("current_limit", current_limit_a)})
+    return _encode(
+        node_id,
+        Cmd.SET_LIMITS,
+        {
+            "Velocity_Limit": _finite("velocity_limit", velocity_limit_turns_s),
+            "Current_Limit": _finite("current_limit", current_limit_a),
+        },
+    )
 
 
 def encode_request(node_id: int, cmd: Cmd) -> can.Message:
     """An RTR frame requesting ``cmd`` (Get_Encoder_Estimates, Get_Iq, Get_Bus_Voltage_Current)."""
     if cmd not in REQUESTABLE:
-        raise ValueError(f"cmd {Cmd(cmd).name} cannot be requested (requestable: {sorted(c.name for c in REQUESTABLE)})")
-    return can.Message(arbitration_id=arbitration_id(node_id, cmd), is_extended_id=False,
-                       is_remote_frame=True, dlc=_layouts()[cmd].cantools_message.length)
+        raise ValueError(
+            f"cmd {Cmd(cmd).name} cannot be requested (requestable: {sorted(c.name for c in REQUESTABLE)})"
+        )
+    return can.Message(
+        arbitration_id=arbitration_id(node_id, cmd),
+        is_extended_id=False,
+        is_remote_frame=True,
+        dlc=_layouts()[cmd].cantools_message.length,
+    )
 
 
 # ----------------------------------------------------------------------------------------
 # Encoding (axis -> master): used by the emulated node
 
 
-def encode_heartbeat(node_id: int, axis_error: int, axis_state: int, motor_error_flag: bool = False,
-                     encoder_error_flag: bool = False, controller_error_flag: bool = False,
-                     trajectory_done: bool = False) -> can.Message:
+def encode_heartbeat(
+    node_id: int,
+    axis_error: int,
+    axis_state: int,
+    motor_error_flag: bool = False,
+    encoder_error_flag: bool = False,
+    controller_error_flag: bool = False,
+    trajectory_done: bool = False,
+) -> can.Message:
     """Heartbeat (0x01)."""
-    return _encode(node_id, Cmd.HEARTBEAT, {
-        "Axis_Error": int(axis_error) & 0xFFFFFFFF, "Axis_State": int(axis_state) & 0xFF,
-        "Motor_Error_Flag": int(motor_error_flag), "Encoder_Error_Flag": int(encoder_error_flag),
-        "Controller_Error_Flag": int(controller_error_flag), "Trajectory_Done_Flag": int(trajectory_done)})
+    return _encode(
+        node_id,
+        Cmd.HEARTBEAT,
+        {
+            "Axis_Error": int(axis_error) & 0xFFFFFFFF,
+            "Axis_State": int(axis_state) & 0xFF,
+            "Motor_Error_Flag": int(motor_error_flag),
+            "Encoder_Error_Flag": int(encoder_error_flag),
+            "Controller_Error_Flag": int(controller_error_flag),
+            "Trajectory_Done_Flag": int(trajectory_done),
+        },
+    )
 
 
 def encode_encoder_estimates(node_id: int, pos_turns: float, vel_turns_s: float) -> can.Message:
     """Get_Encoder_Estimates (0x09) data frame."""
-    return _encode(node_id, Cmd.GET_ENCODER_ESTIMATES, {"Pos_Estimate": pos_turns, "Vel_Estimate": vel_turns_s})
+    return _encode(
+        node_id, Cmd.GET_ENCODER_ESTIMATES, {"Pos_Estimate": pos_turns, "Vel_Estimate": vel_turns_s}
+    )
 
 
 def encode_iq(node_id: int, setpoint_a: float, measured_a: float) -> can.Message:
@@ -493,8 +563,15 @@ def encode_bus_voltage_current(node_id: int, voltage_v: float, current_a: float)
 
 
 def _heartbeat(n: int, s: dict) -> Heartbeat:
-    return Heartbeat(n, int(s["Axis_Error"]), int(s["Axis_State"]), bool(s["Motor_Error_Flag"]),
-                     bool(s["Encoder_Error_Flag"]), bool(s["Controller_Error_Flag"]), bool(s["Trajectory_Done_Flag"]))
+    return Heartbeat(
+        n,
+        int(s["Axis_Error"]),
+        int(s["Axis_State"]),
+        bool(s["Motor_Error_Flag"]),
+        bool(s["Encoder_Error_Flag"]),
+        bool(s["Controller_Error_Flag"]),
+        bool(s["Trajectory_Done_Flag"]),
+    )
 
 
 #: cmd -> (signals dict -> message). Set_Input_Pos is decoded unscaled (raw counts) and
@@ -506,7 +583,9 @@ _BUILDERS = {
     Cmd.SET_AXIS_STATE: lambda n, s: SetAxisState(n, int(s["Axis_Requested_State"])),
     Cmd.GET_ENCODER_ESTIMATES: lambda n, s: EncoderEstimates(n, s["Pos_Estimate"], s["Vel_Estimate"]),
     Cmd.SET_CONTROLLER_MODE: lambda n, s: SetControllerMode(n, int(s["Control_Mode"]), int(s["Input_Mode"])),
-    Cmd.SET_INPUT_POS: lambda n, s: SetInputPos(n, s["Input_Pos"], s["Vel_FF"] * FF_SCALE, s["Torque_FF"] * FF_SCALE),
+    Cmd.SET_INPUT_POS: lambda n, s: SetInputPos(
+        n, s["Input_Pos"], s["Vel_FF"] * FF_SCALE, s["Torque_FF"] * FF_SCALE
+    ),
     Cmd.SET_INPUT_VEL: lambda n, s: SetInputVel(n, s["Input_Vel"], s["Input_Torque_FF"]),
     Cmd.SET_LIMITS: lambda n, s: SetLimits(n, s["Velocity_Limit"], s["Current_Limit"]),
     Cmd.GET_IQ: lambda n, s: Iq(n, s["Iq_Setpoint"], s["Iq_Measured"]),

@@ -52,25 +52,51 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from sttw_stack.core import sensor_noise
-from sttw_stack.app.config import table_from_mapping
-from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import (ESTIMATOR_SOURCE_PREFIX, FRICTION_CHANGE_DETAIL, AppliedCommand, AttitudeSample,
-                             AxisFeedback, ImuSample, PhaseState, SensorFrame, SourceHealth, StateEstimate)
-from sttw_stack.core.params import VehicleParams
-
 from estimators.ekf.process_model import (
-    ACCEL_BIAS, ATTITUDE_ERROR, BIAS, FRONT, MU, MU_BOUNDS, N_STATES, REAR, ROLL, ROLL_RATE, STEER, YAW_RATE,
-    AccelModel, ProcessModel, UpdateModel,
-    attitude_model, direct_model, gyro_model, imu_pair_model,
+    ACCEL_BIAS,
+    ATTITUDE_ERROR,
+    BIAS,
+    FRONT,
+    MU,
+    MU_BOUNDS,
+    N_STATES,
+    REAR,
+    ROLL,
+    ROLL_RATE,
+    STEER,
+    YAW_RATE,
+    AccelModel,
+    ProcessModel,
+    UpdateModel,
+    attitude_model,
+    direct_model,
+    gyro_model,
+    imu_pair_model,
 )
+from sttw_stack.app.config import table_from_mapping
+from sttw_stack.core import sensor_noise
+from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import (
+    ESTIMATOR_SOURCE_PREFIX,
+    FRICTION_CHANGE_DETAIL,
+    AppliedCommand,
+    AttitudeSample,
+    AxisFeedback,
+    ImuSample,
+    PhaseState,
+    SensorFrame,
+    SourceHealth,
+    StateEstimate,
+)
+from sttw_stack.core.params import VehicleParams
 
 #: The sensors the filter fuses, by the names its health record and options use.
 SENSORS: tuple[str, ...] = ("gyro", "accel", "attitude", "steer", "front", "rear")
@@ -79,8 +105,10 @@ _DIRECT_INDEX = {"steer": STEER, "front": FRONT, "rear": REAR}
 #: What a sensor's lasting disagreement inflates (in its measurement's order): ATTITUDE's
 #: roll and the rates it reads; the accelerometer's bias; a direct sensor, the state it reads.
 #: The gyro and the gyro + ATTITUDE pair: see :func:`_recovery`.
-_RECOVERY_STATES = {"attitude": (ROLL, ROLL_RATE, YAW_RATE),
-                    "accel": tuple(range(ACCEL_BIAS.start, ACCEL_BIAS.stop))}
+_RECOVERY_STATES = {
+    "attitude": (ROLL, ROLL_RATE, YAW_RATE),
+    "accel": tuple(range(ACCEL_BIAS.start, ACCEL_BIAS.stop)),
+}
 _BIAS_X, _BIAS_Y, _BIAS_Z = range(BIAS.start, BIAS.stop)  # the gyro bias (FRD)
 #: The full-run supervisor's phases (sttw_stack.control.full_run.supervisor) in which the rear tyre rolls by
 #: design: mu is held there whatever the estimated slip (docs/ekf.md, "Rolling").
@@ -109,10 +137,21 @@ def _recovery(sensor: str, y: np.ndarray) -> tuple[list[tuple[int, float]], np.n
     if sensor == "gyro":
         return [(ROLL_RATE, y[0] ** 2), (YAW_RATE, y[2] ** 2)], np.array([0.0, y[1] ** 2, 0.0])
     if sensor == "imu_pair":
-        return ([(_BIAS_X, (y[0] - y[4]) ** 2), (_BIAS_Y, (y[1] - y[6]) ** 2), (_BIAS_Z, (y[2] - y[5]) ** 2),
-                 (ROLL, y[3] ** 2), (ROLL_RATE, y[4] ** 2), (YAW_RATE, y[5] ** 2)], None)
+        return (
+            [
+                (_BIAS_X, (y[0] - y[4]) ** 2),
+                (_BIAS_Y, (y[1] - y[6]) ** 2),
+                (_BIAS_Z, (y[2] - y[5]) ** 2),
+                (ROLL, y[3] ** 2),
+                (ROLL_RATE, y[4] ** 2),
+                (YAW_RATE, y[5] ** 2),
+            ],
+            None,
+        )
     indices = _RECOVERY_STATES.get(sensor) or (_DIRECT_INDEX[sensor],)
     return [(index, y[i] ** 2) for i, index in enumerate(indices)], None
+
+
 #: The order of samples at the same grid time: ATTITUDE first, so the gyro uses its pitch;
 #: the steer before the accelerometer, whose model moves the steer at the steer's measured rate.
 _ORDER = {"attitude": 0, "steer": 1, "front": 2, "rear": 3, "gyro": 4, "accel": 5}
@@ -278,9 +317,11 @@ class EkfOptions:
             value = getattr(self, f.name)
             if value is None and f.name in ("initial_friction_coefficient", "imu_x_m", "imu_height_m"):
                 continue
-            zero_means = {"rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
-                          "friction_change_sigma": "0 (no friction change detection) or a positive threshold",
-                          "friction_change_quiet_nis": "0 (no quiet test) or a positive mean NIS"}
+            zero_means = {
+                "rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
+                "friction_change_sigma": "0 (no friction change detection) or a positive threshold",
+                "friction_change_quiet_nis": "0 (no quiet test) or a positive mean NIS",
+            }
             if f.name in zero_means:  # 0 is a choice: the Coulomb tyre, no detection, no quiet test
                 if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                     raise UserError(f"{f.name}: expected {zero_means[f.name]}, got {value!r}")
@@ -288,24 +329,41 @@ class EkfOptions:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise UserError(f"{f.name}: expected a positive number, got {value!r}")
         if self.gate_recovery_s >= self.timeout_s:
-            raise UserError(f"gate_recovery_s: expected less than timeout_s ({self.timeout_s!r}), "
-                            f"got {self.gate_recovery_s!r}")
+            raise UserError(
+                f"gate_recovery_s: expected less than timeout_s ({self.timeout_s!r}), "
+                f"got {self.gate_recovery_s!r}"
+            )
         mu0 = self.initial_friction_coefficient
         if mu0 is not None and not MU_BOUNDS[0] <= mu0 <= MU_BOUNDS[1]:
             raise UserError(f"initial_friction_coefficient: expected within {MU_BOUNDS}, got {mu0!r}")
         if self.command_noise_floor > 1.0:
-            raise UserError(f"command_noise_floor: expected at most 1 (a fraction), got {self.command_noise_floor!r}")
+            raise UserError(
+                f"command_noise_floor: expected at most 1 (a fraction), got {self.command_noise_floor!r}"
+            )
         if self.friction_change_window_s > 1.0:
-            raise UserError(f"friction_change_window_s: expected at most 1 s, got {self.friction_change_window_s!r}")
+            raise UserError(
+                f"friction_change_window_s: expected at most 1 s, got {self.friction_change_window_s!r}"
+            )
         if self.predict_step_s > 0.02:
-            raise UserError(f"predict_step_s: expected at most 0.02 s (one control period), got {self.predict_step_s!r}")
+            raise UserError(
+                f"predict_step_s: expected at most 0.02 s (one control period), got {self.predict_step_s!r}"
+            )
 
     def process_noise(self) -> np.ndarray:
         """Q per step (N x N, diagonal; mu's entry applies only while the rear tyre slides): density^2 * h of each state (module docstring of ekf_model)."""
-        d = [self.steer_rate_noise_rad_s_sqrt_hz, self.roll_noise_rad_s_sqrt_hz, self.roll_accel_noise_rad_s2_sqrt_hz,
-             self.yaw_accel_noise_rad_s2_sqrt_hz, self.front_wheel_accel_noise_rad_s2_sqrt_hz,
-             self.rear_wheel_accel_noise_rad_s2_sqrt_hz] + [self.gyro_bias_walk_rad_s2_sqrt_hz] * 3 + [
-             self.friction_walk_per_sqrt_s] + [self.accel_bias_walk_m_s3_sqrt_hz] * 3
+        d = (
+            [
+                self.steer_rate_noise_rad_s_sqrt_hz,
+                self.roll_noise_rad_s_sqrt_hz,
+                self.roll_accel_noise_rad_s2_sqrt_hz,
+                self.yaw_accel_noise_rad_s2_sqrt_hz,
+                self.front_wheel_accel_noise_rad_s2_sqrt_hz,
+                self.rear_wheel_accel_noise_rad_s2_sqrt_hz,
+            ]
+            + [self.gyro_bias_walk_rad_s2_sqrt_hz] * 3
+            + [self.friction_walk_per_sqrt_s]
+            + [self.accel_bias_walk_m_s3_sqrt_hz] * 3
+        )
         q = np.square(d) * self.predict_step_s
         # ATTITUDE's roll and pitch errors, stationary: (1 - a^2) sigma^2 per step, a = exp(-h / tau)
         a = math.exp(-self.predict_step_s / self.attitude_wander_time_s)
@@ -322,15 +380,20 @@ class EkfOptions:
         if sensor == "accel":
             var = self.accel_std_m_s2**2 + self.accel_model_std_m_s2**2
             return np.diag([var, var, var + self.accel_z_extra_std_m_s2**2])
-        std = {"steer": self.steer_std_rad, "front": self.front_wheel_speed_std_rad_s,
-               "rear": self.rear_wheel_speed_std_rad_s}[sensor]
+        std = {
+            "steer": self.steer_std_rad,
+            "front": self.front_wheel_speed_std_rad_s,
+            "rear": self.rear_wheel_speed_std_rad_s,
+        }[sensor]
         return np.array([[std**2]])
 
 
 _RATE_MODELS = {"gyro": gyro_model, "attitude": attitude_model, "imu_pair": imu_pair_model}
 
 
-def _paired(samples: list[tuple[int, int, str, np.ndarray, float]]) -> list[tuple[int, int, str, np.ndarray, float]]:
+def _paired(
+    samples: list[tuple[int, int, str, np.ndarray, float]],
+) -> list[tuple[int, int, str, np.ndarray, float]]:
     """``samples`` (sorted) with each ATTITUDE sample and a gyro sample of the same grid step
     merged into one "imu_pair" sample ([gyro, ATTITUDE], at ATTITUDE's place, its pitch).
 
@@ -384,13 +447,21 @@ class FrictionChange:
 
     def as_dict(self) -> dict:
         """For summaries: the time in s (I/O clock)."""
-        return {"t_s": self.t_ns / 1e9, "mu_before": self.mu_before, "std_before": self.std_before,
-                "mu_after": self.mu_after, "std_after": self.std_after, "score": self.score}
+        return {
+            "t_s": self.t_ns / 1e9,
+            "mu_before": self.mu_before,
+            "std_before": self.std_before,
+            "mu_after": self.mu_after,
+            "std_after": self.std_after,
+            "score": self.score,
+        }
 
     def describe(self) -> str:
         """One line for a person (the health record's detail)."""
-        return (f"{FRICTION_CHANGE_DETAIL} at {self.t_ns / 1e9:.3f} s: mu {self.mu_before:.3f} -> {self.mu_after:.3f} "
-                f"(std {self.std_before:.3f} -> {self.std_after:.3f}, score {self.score:+.1f})")
+        return (
+            f"{FRICTION_CHANGE_DETAIL} at {self.t_ns / 1e9:.3f} s: mu {self.mu_before:.3f} -> {self.mu_after:.3f} "
+            f"(std {self.std_before:.3f} -> {self.std_after:.3f}, score {self.score:+.1f})"
+        )
 
 
 @dataclass
@@ -481,8 +552,12 @@ class EkfEstimator:
 
     name = "ekf"
 
-    def __init__(self, params: VehicleParams | None = None, options: EkfOptions | None = None,
-                 imu_mount_m: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        params: VehicleParams | None = None,
+        options: EkfOptions | None = None,
+        imu_mount_m: tuple[float, float] | None = None,
+    ) -> None:
         from sttw_stack.app.config import CONTROLLER_MODELS
         from sttw_stack.core.params import DEFAULT_PARAMS
 
@@ -496,14 +571,22 @@ class EkfEstimator:
         self._latency_ns = int(round(o.imu_latency_s * 1e9))
         self._encoder_ns = int(round(o.encoder_period_s * 1e9))
         self._Q = o.process_noise()
-        self._model = ProcessModel(self.params, self._h_ns / 1e9, o.rear_wheel_time_constant_s, np.diag(self._Q),
-                                   o.sliding_threshold_m_s, o.attitude_wander_time_s,
-                                   (o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor),
-                                   o.rolling_slip_m_s)
+        self._model = ProcessModel(
+            self.params,
+            self._h_ns / 1e9,
+            o.rear_wheel_time_constant_s,
+            np.diag(self._Q),
+            o.sliding_threshold_m_s,
+            o.attitude_wander_time_s,
+            (o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor),
+            o.rolling_slip_m_s,
+        )
         mount = imu_mount_m or (self.params.com_to_rear_contact_m, self.params.com_height_m)
         #: the IMU's mount the accelerometer model uses (m ahead of the rear contact, m above the ground)
-        self.imu_mount_m = (mount[0] if o.imu_x_m is None else o.imu_x_m,
-                            mount[1] if o.imu_height_m is None else o.imu_height_m)
+        self.imu_mount_m = (
+            mount[0] if o.imu_x_m is None else o.imu_x_m,
+            mount[1] if o.imu_height_m is None else o.imu_height_m,
+        )
         self._accel = AccelModel(self.params, *self.imu_mount_m)
         self._R = {s: o.measurement_noise(s) for s in SENSORS}
         # [gyro (3), ATTITUDE (3), ATTITUDE's body y rate]: the two y rates share the model's
@@ -520,11 +603,14 @@ class EkfEstimator:
         self.reset()
 
     @classmethod
-    def from_config(cls, config: Any, io: Any = None) -> "EkfEstimator":
+    def from_config(cls, config: Any, io: Any = None) -> EkfEstimator:
         """``[estimator] name = "ekf"`` with the :class:`EkfOptions` keys; the model is ``config.model_params``;
         the IMU's mount, where the keys leave it open, is ``io.imu_mount_m`` if the I/O has one."""
-        return cls(config.model_params, table_from_mapping(EkfOptions, config.estimator_options, "estimator"),
-                   imu_mount_m=getattr(io, "imu_mount_m", None))
+        return cls(
+            config.model_params,
+            table_from_mapping(EkfOptions, config.estimator_options, "estimator"),
+            imu_mount_m=getattr(io, "imu_mount_m", None),
+        )
 
     def reset(self) -> None:
         """Forget everything (the filter re-initialises from the next samples); counters restart."""
@@ -541,7 +627,9 @@ class EkfEstimator:
         #: the friction changes detected since the last reset, oldest first
         self.friction_changes: list[FrictionChange] = []
         self._score_window: deque[tuple[int, float, float]] = deque()  # (t_ns, dmu, v) of the score's samples
-        self._gyro_nis: deque[tuple[int, float]] = deque()  # (t_ns, NIS) of the gyro's samples, for the quiet test
+        self._gyro_nis: deque[tuple[int, float]] = (
+            deque()
+        )  # (t_ns, NIS) of the gyro's samples, for the quiet test
         self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
         self._model.reset()  # the tyre's sliding flag too: nothing from before the reset (a replay starts here)
         self.observe(None)
@@ -587,7 +675,11 @@ class EkfEstimator:
         following: dict[str, int] = {}
         for msg in reversed(frame.messages):
             if isinstance(msg, AxisFeedback):
-                t_ns = msg.t_ns if msg.axis not in following else min(msg.t_ns, following[msg.axis] - self._encoder_ns)
+                t_ns = (
+                    msg.t_ns
+                    if msg.axis not in following
+                    else min(msg.t_ns, following[msg.axis] - self._encoder_ns)
+                )
                 times[id(msg)] = following[msg.axis] = t_ns
         return times
 
@@ -603,22 +695,48 @@ class EkfEstimator:
                 gyro = np.array([msg.gyro_x_rad_s, msg.gyro_y_rad_s, msg.gyro_z_rad_s], dtype=float)
                 accel = np.array([msg.accel_x_m_s2, msg.accel_y_m_s2, msg.accel_z_m_s2], dtype=float)
                 candidates = [
-                    ("gyro", t_ns, gyro, math.nan,
-                     bool(np.all(np.isfinite(gyro))) and float(np.max(np.abs(gyro))) <= o.gyro_range_rad_s),
-                    ("accel", t_ns, accel, math.nan,
-                     bool(np.all(np.isfinite(accel))) and float(np.max(np.abs(accel))) <= o.accel_range_m_s2)]
+                    (
+                        "gyro",
+                        t_ns,
+                        gyro,
+                        math.nan,
+                        bool(np.all(np.isfinite(gyro))) and float(np.max(np.abs(gyro))) <= o.gyro_range_rad_s,
+                    ),
+                    (
+                        "accel",
+                        t_ns,
+                        accel,
+                        math.nan,
+                        bool(np.all(np.isfinite(accel)))
+                        and float(np.max(np.abs(accel))) <= o.accel_range_m_s2,
+                    ),
+                ]
             elif isinstance(msg, AttitudeSample):
                 value = np.array([msg.roll_rad, msg.roll_rate_rad_s, msg.yaw_rate_rad_s], dtype=float)
                 pitch = float(msg.pitch_rad)
                 y_rate = float(msg.pitch_rate_rad_s)
                 ok = bool(np.all(np.isfinite(value))) and math.isfinite(pitch) and abs(msg.roll_rad) < math.pi
-                candidates = [("attitude", self._device_time(msg), value,
-                               (pitch, y_rate if math.isfinite(y_rate) else 0.0), ok)]
+                candidates = [
+                    (
+                        "attitude",
+                        self._device_time(msg),
+                        value,
+                        (pitch, y_rate if math.isfinite(y_rate) else 0.0),
+                        ok,
+                    )
+                ]
             elif isinstance(msg, AxisFeedback) and msg.axis in _DIRECT_INDEX:
                 reading = msg.position_rad if msg.axis == "steer" else msg.velocity_rad_s
                 rate = float(msg.velocity_rad_s)
-                candidates = [(msg.axis, encoder_times[id(msg)], np.array([reading], dtype=float), rate,
-                               math.isfinite(reading) and math.isfinite(rate))]
+                candidates = [
+                    (
+                        msg.axis,
+                        encoder_times[id(msg)],
+                        np.array([reading], dtype=float),
+                        rate,
+                        math.isfinite(reading) and math.isfinite(rate),
+                    )
+                ]
             else:
                 continue
             for sensor, t_ns, value, extra, ok in candidates:
@@ -641,15 +759,25 @@ class EkfEstimator:
         mu0 = o.initial_friction_coefficient
         x[MU] = self.params.friction_coefficient if mu0 is None else mu0
         wander = o.attitude_wander_std_rad
-        std = np.array([o.steer_std_rad, math.hypot(o.attitude_roll_std_rad, wander), o.initial_rate_std_rad_s,
-                        o.initial_rate_std_rad_s, o.front_wheel_speed_std_rad_s, o.rear_wheel_speed_std_rad_s]
-                       + [o.initial_gyro_bias_std_rad_s] * 3 + [o.initial_friction_std]
-                       + [o.initial_accel_bias_std_m_s2] * 3 + [wander, wander])
+        std = np.array(
+            [
+                o.steer_std_rad,
+                math.hypot(o.attitude_roll_std_rad, wander),
+                o.initial_rate_std_rad_s,
+                o.initial_rate_std_rad_s,
+                o.front_wheel_speed_std_rad_s,
+                o.rear_wheel_speed_std_rad_s,
+            ]
+            + [o.initial_gyro_bias_std_rad_s] * 3
+            + [o.initial_friction_std]
+            + [o.initial_accel_bias_std_m_s2] * 3
+            + [wander, wander]
+        )
         self.ekf = _DriftEKF(self._model, self._Q, self._updates)
         self.ekf.x = x
         self.ekf.P = np.diag(std**2)
         # roll starts at ATTITUDE's roll, off by its error: the two errors are correlated
-        self.ekf.P[ROLL, ATTITUDE_ERROR] = self.ekf.P[ATTITUDE_ERROR, ROLL] = -wander**2
+        self.ekf.P[ROLL, ATTITUDE_ERROR] = self.ekf.P[ATTITUDE_ERROR, ROLL] = -(wander**2)
         self._k = k
         for sensor, (t_ns, _) in self._latest.items():
             self.health[sensor].last_accepted_ns = t_ns
@@ -768,7 +896,9 @@ class EkfEstimator:
         # quiet before the window: a step from a steady drift, not a transient's model error (the
         # rates' NIS: 0.05 in a steady drift, 1.8-37 in the transient after a step)
         before = [n for t, n in self._gyro_nis if t <= start]
-        if o.friction_change_quiet_nis and (not before or sum(before) / len(before) > o.friction_change_quiet_nis):
+        if o.friction_change_quiet_nis and (
+            not before or sum(before) / len(before) > o.friction_change_quiet_nis
+        ):
             return False
         # The window's own estimate of the change: each sample's dmu has mean (v / P_mu) e for a mu
         # error e (the regression of the state's error on mu's, P[:, mu] / P_mu), so the least-squares
@@ -801,10 +931,18 @@ class EkfEstimator:
         """The health record for a run's summary: per sensor its counts and mean NIS, the filter's
         resets and covariance repairs, and the friction changes detected (:meth:`FrictionChange.as_dict`)."""
         return {
-            "sensors": {name: {"accepted": h.accepted, "rejected": h.rejected, "invalid": h.invalid,
-                               "recovered": h.recovered, "late": h.late, "skipped": h.skipped,
-                               "mean_nis": None if math.isnan(h.mean_nis) else h.mean_nis}
-                        for name, h in self.health.items()},
+            "sensors": {
+                name: {
+                    "accepted": h.accepted,
+                    "rejected": h.rejected,
+                    "invalid": h.invalid,
+                    "recovered": h.recovered,
+                    "late": h.late,
+                    "skipped": h.skipped,
+                    "mean_nis": None if math.isnan(h.mean_nis) else h.mean_nis,
+                }
+                for name, h in self.health.items()
+            },
             "resets": self.resets,
             "covariance_repairs": self.covariance_repairs,
             "friction_changes": [c.as_dict() for c in self.friction_changes],
@@ -879,14 +1017,24 @@ class EkfEstimator:
         k_now = max(self._k, int(round(now_ns / self._h_ns)))
         x, P = self.ekf.x, self.ekf.P
         if k_now > self._k:
-            x, P = self._model.predict(x, P, *command, steps=k_now - self._k, since_command_s=self._since_command_s())
+            x, P = self._model.predict(
+                x, P, *command, steps=k_now - self._k, since_command_s=self._since_command_s()
+            )
         t_ns = k_now * self._h_ns
-        fresh = all(h.last_accepted_ns is not None and t_ns - h.last_accepted_ns <= self._timeout_ns
-                    for h in self.health.values())
+        fresh = all(
+            h.last_accepted_ns is not None and t_ns - h.last_accepted_ns <= self._timeout_ns
+            for h in self.health.values()
+        )
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0))
-        return StateEstimate.from_x(t_ns, x[:5], rear_wheel_rad_s=float(x[REAR]), valid=fresh and finite,
-                                    covariance=tuple(float(v) for v in P[:5, :5].ravel()),
-                                    friction_coefficient=float(x[MU]), friction_std=float(math.sqrt(P[MU, MU])))
+        return StateEstimate.from_x(
+            t_ns,
+            x[:5],
+            rear_wheel_rad_s=float(x[REAR]),
+            valid=fresh and finite,
+            covariance=tuple(float(v) for v in P[:5, :5].ravel()),
+            friction_coefficient=float(x[MU]),
+            friction_std=float(math.sqrt(P[MU, MU])),
+        )
 
     @property
     def gyro_bias_rad_s(self) -> np.ndarray:

@@ -62,17 +62,22 @@ Measurement models (each a function h(z) with its Jacobian H = dh/dz):
 from __future__ import annotations
 
 import math
-
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.model.compiled import compiled_function
 from sttw_stack.model.discrete import rk4_steps
-from sttw_stack.model.drift import (MU_INDEX, PARAM_NAMES, SLIP_EPS_M_S, drift_functions, param_vector,
-                                    rear_slip_velocity)
-from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.drift import (
+    MU_INDEX,
+    PARAM_NAMES,
+    SLIP_EPS_M_S,
+    drift_functions,
+    param_vector,
+    rear_slip_velocity,
+)
 
 #: Filter state size and the index of each component.
 N_STATES = 15
@@ -88,11 +93,23 @@ _N_U = 6
 #: The physical range mu is kept in (clipped after every predict and update).
 MU_BOUNDS = (0.05, 1.5)
 #: The filter state's names (for health records and documents).
-EKF_STATE_NAMES: tuple[str, ...] = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s",
-                                    "front_wheel_rad_s", "rear_wheel_rad_s",
-                                    "gyro_bias_x_rad_s", "gyro_bias_y_rad_s", "gyro_bias_z_rad_s",
-                                    "friction_coefficient", "accel_bias_x_m_s2", "accel_bias_y_m_s2",
-                                    "accel_bias_z_m_s2", "attitude_roll_error_rad", "attitude_pitch_error_rad")
+EKF_STATE_NAMES: tuple[str, ...] = (
+    "steer_rad",
+    "roll_rad",
+    "roll_rate_rad_s",
+    "yaw_rate_rad_s",
+    "front_wheel_rad_s",
+    "rear_wheel_rad_s",
+    "gyro_bias_x_rad_s",
+    "gyro_bias_y_rad_s",
+    "gyro_bias_z_rad_s",
+    "friction_coefficient",
+    "accel_bias_x_m_s2",
+    "accel_bias_y_m_s2",
+    "accel_bias_z_m_s2",
+    "attitude_roll_error_rad",
+    "attitude_pitch_error_rad",
+)
 
 
 def rolling_friction(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -108,7 +125,7 @@ def rolling_friction(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> t
     s2 = slip[0] ** 2 + slip[1] ** 2
     r2 = s2 + SLIP_EPS_M_S**2
     mu = p[MU_INDEX] * ca.sqrt(r2 / (r2 + rolling_slip_m_s**2))
-    return ca.vertcat(p[:MU_INDEX], mu, p[MU_INDEX + 1:]), ca.sqrt(r2)
+    return ca.vertcat(p[:MU_INDEX], mu, p[MU_INDEX + 1 :]), ca.sqrt(r2)
 
 
 def rolling_xdot(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> ca.SX:
@@ -132,20 +149,24 @@ def _predict_function(step_s: float) -> ca.Function:
     n, n_p = N_STATES, len(PARAM_NAMES)
     flat = ca.SX.sym("in", n + n * n + _N_U + n_p + n)
     z = flat[:n]
-    P = ca.reshape(flat[n:n + n * n], n, n)
+    P = ca.reshape(flat[n : n + n * n], n, n)
     steer_rate, rear_cmd, a, a_att, v_eps, w = (flat[n + n * n + i] for i in range(_N_U))
-    p = flat[n + n * n + _N_U:n + n * n + _N_U + n_p]
-    q = flat[n + n * n + _N_U + n_p:]
+    p = flat[n + n * n + _N_U : n + n * n + _N_U + n_p]
+    q = flat[n + n * n + _N_U + n_p :]
     # sliding (w = 1): the model's mu is the filter's state (its Jacobian column comes with the
     # others); rolling (w = 0): the same value from p, a constant (no column: mu held)
-    p_mu = ca.vertcat(p[:MU_INDEX], w * z[MU] + (1.0 - w) * p[MU_INDEX], p[MU_INDEX + 1:])
+    p_mu = ca.vertcat(p[:MU_INDEX], w * z[MU] + (1.0 - w) * p[MU_INDEX], p[MU_INDEX + 1 :])
     u = ca.vertcat(steer_rate, z[REAR])
     # the regularised law in the rolling mode only (sliding: v_eps 0, the model's Coulomb tyre exactly;
     # always on, its 1e-4 change of the sliding tyre flipped a knife-edge dropout recovery, docs/ekf.md)
     x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, (1.0 - w) * v_eps), z[:5], u, p_mu, step_s)
     # biases and mu held, ATTITUDE's roll and pitch errors decay towards 0
-    z_next = ca.vertcat(x_next, a * z[REAR] + (1.0 - a) * rear_cmd, z[REAR + 1:ATTITUDE_ERROR],
-                        a_att * z[ATTITUDE_ERROR:PITCH_ERROR + 1])
+    z_next = ca.vertcat(
+        x_next,
+        a * z[REAR] + (1.0 - a) * rear_cmd,
+        z[REAR + 1 : ATTITUDE_ERROR],
+        a_att * z[ATTITUDE_ERROR : PITCH_ERROR + 1],
+    )
     F = ca.jacobian(z_next, z)
     P_next = ca.mtimes([F, P, F.T]) + ca.diag(q)
     P_next = 0.5 * (P_next + P_next.T)
@@ -185,10 +206,17 @@ class ProcessModel:
             between calls (a runtime input of the compiled predict).
     """
 
-    def __init__(self, params: VehicleParams, step_s: float, rear_time_constant_s: float,
-                 process_noise: np.ndarray, sliding_threshold_m_s: float = 0.05,
-                 attitude_error_time_s: float | None = None,
-                 command_noise: tuple[float, float, float] | None = None, rolling_slip_m_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        params: VehicleParams,
+        step_s: float,
+        rear_time_constant_s: float,
+        process_noise: np.ndarray,
+        sliding_threshold_m_s: float = 0.05,
+        attitude_error_time_s: float | None = None,
+        command_noise: tuple[float, float, float] | None = None,
+        rolling_slip_m_s: float = 0.0,
+    ) -> None:
         n = N_STATES
         self.p = param_vector(params)
         self.step_s = step_s
@@ -197,9 +225,9 @@ class ProcessModel:
         self._in = np.zeros(n + n * n + _N_U + self.p.size + n)
         self._a_att = 1.0 if attitude_error_time_s is None else math.exp(-step_s / attitude_error_time_s)
         self._out = np.zeros(n + n * n + 1)
-        self._in[n + n * n + _N_U:n + n * n + _N_U + self.p.size] = self.p
+        self._in[n + n * n + _N_U : n + n * n + _N_U + self.p.size] = self.p
         self._p_mu = n + n * n + _N_U + MU_INDEX  # p's mu in the input: the held value while rolling
-        self._q = self._in[n + n * n + _N_U + self.p.size:]  # a view: mu's entry is set per step
+        self._q = self._in[n + n * n + _N_U + self.p.size :]  # a view: mu's entry is set per step
         self._q[:] = np.asarray(process_noise, dtype=float).reshape(n)
         self._q_mu = float(self._q[MU])
         self._q_rates = (float(self._q[ROLL_RATE]), float(self._q[YAW_RATE]))
@@ -222,8 +250,15 @@ class ProcessModel:
         #: design, e.g. the full-run supervisor's upright riding): mu held, the rolling mode
         self.hold_mu = False
 
-    def predict(self, z: np.ndarray, P: np.ndarray, steer_rate_rad_s: float, rear_cmd_rad_s: float | None,
-                steps: int = 1, since_command_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def predict(
+        self,
+        z: np.ndarray,
+        P: np.ndarray,
+        steer_rate_rad_s: float,
+        rear_cmd_rad_s: float | None,
+        steps: int = 1,
+        since_command_s: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(z, P) after ``steps`` steps of h with the input held (new arrays).
 
         ``since_command_s``: the time from the last new command to the first step's start
@@ -238,18 +273,31 @@ class ProcessModel:
         """
         n, buf_in, buf_out = N_STATES, self._in, self._out
         buf_in[:n] = z
-        buf_in[n:n + n * n] = P.ravel(order="F")
+        buf_in[n : n + n * n] = P.ravel(order="F")
         a, cmd = (1.0, 0.0) if rear_cmd_rad_s is None else (self._a_rear, rear_cmd_rad_s)
-        buf_in[n + n * n:n + n * n + _N_U - 1] = (steer_rate_rad_s, cmd, a, self._a_att, self.rolling_slip_m_s)
+        buf_in[n + n * n : n + n * n + _N_U - 1] = (
+            steer_rate_rad_s,
+            cmd,
+            a,
+            self._a_att,
+            self.rolling_slip_m_s,
+        )
         buf_in[self._p_mu] = z[MU]  # mu is constant over the steps (held, or a walk through Q only)
         for i in range(steps):
             if i:
-                buf_in[:n + n * n] = buf_out[:n + n * n]
+                buf_in[: n + n * n] = buf_out[: n + n * n]
             self._q[MU] = self._q_mu if self.sliding else 0.0
             if self._command_noise is not None:
                 hold, tau_c, floor = self._command_noise
-                scale = 1.0 if since_command_s is None else (
-                    floor + (1.0 - floor) * math.exp(-max(since_command_s + (i + 0.5) * self.step_s - hold, 0.0) / tau_c))
+                scale = (
+                    1.0
+                    if since_command_s is None
+                    else (
+                        floor
+                        + (1.0 - floor)
+                        * math.exp(-max(since_command_s + (i + 0.5) * self.step_s - hold, 0.0) / tau_c)
+                    )
+                )
                 self._q[ROLL_RATE], self._q[YAW_RATE] = self._q_rates[0] * scale, self._q_rates[1] * scale
             buf_in[n + n * n + _N_U - 1] = 1.0 if self.sliding else 0.0
             self._eval()
@@ -257,7 +305,7 @@ class ProcessModel:
             self.sliding = self.slip_m_s > self._sliding_threshold and not self.hold_mu
         z_next = buf_out[:n].copy()
         z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
-        return z_next, buf_out[n:n + n * n].reshape((n, n), order="F").copy()
+        return z_next, buf_out[n : n + n * n].reshape((n, n), order="F").copy()
 
 
 def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -276,7 +324,10 @@ def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]
     H[1, ROLL], H[1, YAW_RATE] = cphi * psidot, sphi
     H[2, ROLL], H[2, ROLL_RATE], H[2, YAW_RATE] = -cth * sphi * psidot, sth, cth * cphi
     # d w / d e_pitch = -d w / d theta
-    H[0, PITCH_ERROR], H[2, PITCH_ERROR] = sth * phidot + cth * cphi * psidot, -cth * phidot + sth * cphi * psidot
+    H[0, PITCH_ERROR], H[2, PITCH_ERROR] = (
+        sth * phidot + cth * cphi * psidot,
+        -cth * phidot + sth * cphi * psidot,
+    )
     return w, H
 
 
@@ -373,13 +424,17 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     flat = ca.SX.sym("in", n + 4 + n_p)
     z = flat[:n]
     steer_rate, pitch, mx, mh = flat[n], flat[n + 1], flat[n + 2], flat[n + 3]
-    pp = flat[n + 4:]
-    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1:])
+    pp = flat[n + 4 :]
+    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1 :])
     f, omitted = specific(z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh)
     h = f + z[ACCEL_BIAS]
     H = ca.jacobian(h, z)
-    return ca.Function(f"sttw_ekf_accel_{n}{'_dynamic' if dynamic else ''}", [flat],
-                       [ca.densify(ca.vertcat(h, ca.vec(ca.densify(H)), omitted))], {"cse": True})
+    return ca.Function(
+        f"sttw_ekf_accel_{n}{'_dynamic' if dynamic else ''}",
+        [flat],
+        [ca.densify(ca.vertcat(h, ca.vec(ca.densify(H)), omitted))],
+        {"cse": True},
+    )
 
 
 @lru_cache(maxsize=2)
@@ -398,12 +453,14 @@ class AccelModel:
         dynamic: with the model's accelerations (:func:`_accel_function`; the filter: without).
     """
 
-    def __init__(self, params: VehicleParams, imu_x_m: float, imu_height_m: float, dynamic: bool = False) -> None:
+    def __init__(
+        self, params: VehicleParams, imu_x_m: float, imu_height_m: float, dynamic: bool = False
+    ) -> None:
         n = N_STATES
         p = param_vector(params)
         self._in = np.zeros(n + 4 + p.size)
-        self._in[n + 2:n + 4] = imu_x_m, imu_height_m
-        self._in[n + 4:] = p
+        self._in[n + 2 : n + 4] = imu_x_m, imu_height_m
+        self._in[n + 4 :] = p
         self._out = np.zeros(3 + 3 * n + 3)
         #: at the last call: what the model's own accelerations would add to h (FRD, m/s^2);
         #: the quasi-steady h leaves it out, the filter counts it as measurement noise
@@ -413,14 +470,16 @@ class AccelModel:
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
 
-    def __call__(self, z: np.ndarray, steer_rate_rad_s: float, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(
+        self, z: np.ndarray, steer_rate_rad_s: float, pitch_rad: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(h (3,), H (3 x N)) at state ``z`` with the steer moving at ``steer_rate_rad_s``."""
         n = N_STATES
         self._in[:n] = z
         self._in[n], self._in[n + 1] = steer_rate_rad_s, pitch_rad
         self._eval()
-        self.omitted_m_s2 = self._out[3 + 3 * n:].copy()
-        return self._out[:3].copy(), self._out[3:3 + 3 * n].reshape((3, n), order="F").copy()
+        self.omitted_m_s2 = self._out[3 + 3 * n :].copy()
+        return self._out[:3].copy(), self._out[3 : 3 + 3 * n].reshape((3, n), order="F").copy()
 
 
 def _cholesky_solve(S: ca.SX, B: ca.SX) -> ca.SX:
@@ -460,7 +519,7 @@ def _update_function(m: int) -> ca.Function:
 
     def take(rows: int, cols: int = 1) -> ca.SX:
         nonlocal i
-        block = ca.reshape(flat[i:i + rows * cols], rows, cols)
+        block = ca.reshape(flat[i : i + rows * cols], rows, cols)
         i += rows * cols
         return block
 
@@ -502,14 +561,21 @@ class UpdateModel:
         self._z, self._P, self._y, self._H, self._R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
         self._g[:] = 1.0
         self.z = self._out[:n]
-        self.P = self._out[n:n + n * n].reshape((n, n), order="F")
+        self.P = self._out[n : n + n * n].reshape((n, n), order="F")
         self._fn = update_function(m)
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
 
-    def __call__(self, z: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
-                 hold: int | None = None) -> float:
+    def __call__(
+        self,
+        z: np.ndarray,
+        P: np.ndarray,
+        y: np.ndarray,
+        H: np.ndarray,
+        R: np.ndarray,
+        hold: int | None = None,
+    ) -> float:
         """The NIS of innovation ``y`` (m,) for measurement Jacobian ``H`` (m x N) and noise ``R``
         (m x m) at the prior (z, P); the posterior goes to :attr:`z`, :attr:`P`. ``hold``: a state
         index whose gain row is zero (held by the update), or None."""

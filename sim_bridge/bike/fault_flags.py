@@ -47,8 +47,13 @@ def with_fault_flags(config: Any, flags: list[str] | None) -> Any:
 
 def add_fault_argument(parser) -> None:
     """The repeatable ``--fault KEY=VALUE`` option."""
-    parser.add_argument("--fault", action="append", default=None, metavar="KEY=VALUE",
-                        help="inject a virtual-bike fault ([io.faults] keys: frame_loss_percent, frame_delay_ms, "
-                             "corrupt_percent, silent_node + silent_at_s, motor_error_node + motor_error_at_s, "
-                             "imu_dropout_at_s + imu_dropout_s, imu_stuck_at_s, imu_nan_at_s + imu_nan_s, gyro_bias_step_at_s + "
-                             "gyro_bias_step_rad_s); repeatable")
+    parser.add_argument(
+        "--fault",
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="inject a virtual-bike fault ([io.faults] keys: frame_loss_percent, frame_delay_ms, "
+        "corrupt_percent, silent_node + silent_at_s, motor_error_node + motor_error_at_s, "
+        "imu_dropout_at_s + imu_dropout_s, imu_stuck_at_s, imu_nan_at_s + imu_nan_s, gyro_bias_step_at_s + "
+        "gyro_bias_step_rad_s); repeatable",
+    )

@@ -87,19 +87,32 @@ class BikeFaults:
             value = getattr(self, key)
             if value not in ("", *AXIS_NAMES):
                 raise BikeFaultError(f"{key}: expected one of {', '.join(AXIS_NAMES)}, got {value!r}")
-        for key in ("silent_at_s", "motor_error_at_s", "imu_dropout_at_s", "imu_stuck_at_s", "imu_nan_at_s",
-                    "gyro_bias_step_at_s"):
+        for key in (
+            "silent_at_s",
+            "motor_error_at_s",
+            "imu_dropout_at_s",
+            "imu_stuck_at_s",
+            "imu_nan_at_s",
+            "gyro_bias_step_at_s",
+        ):
             _check_time(key, getattr(self, key))
-        if isinstance(self.motor_error_bits, bool) or not isinstance(self.motor_error_bits, int) \
-                or not 0 < self.motor_error_bits < 1 << 32:
-            raise BikeFaultError(f"motor_error_bits: expected non-zero u32 MotorError bits, got {self.motor_error_bits!r}")
+        if (
+            isinstance(self.motor_error_bits, bool)
+            or not isinstance(self.motor_error_bits, int)
+            or not 0 < self.motor_error_bits < 1 << 32
+        ):
+            raise BikeFaultError(
+                f"motor_error_bits: expected non-zero u32 MotorError bits, got {self.motor_error_bits!r}"
+            )
         if self.imu_dropout_at_s is not None:
             _check_time("imu_dropout_s", self.imu_dropout_s, positive=True)
         if self.imu_nan_at_s is not None:
             _check_time("imu_nan_s", self.imu_nan_s, positive=True)
         bias = self.gyro_bias_step_rad_s
         if len(bias) != 3 or not all(isinstance(b, (int, float)) and math.isfinite(b) for b in bias):
-            raise BikeFaultError(f"gyro_bias_step_rad_s: expected 3 finite values (rad/s, FRD), got {list(bias)!r}")
+            raise BikeFaultError(
+                f"gyro_bias_step_rad_s: expected 3 finite values (rad/s, FRD), got {list(bias)!r}"
+            )
 
 
 class CanImpairment:
@@ -123,7 +136,12 @@ class CanImpairment:
         if self.loss > 0.0 and self.rng.random() * 100.0 < self.loss:
             self.dropped += 1
             return
-        if self.corrupt > 0.0 and self.rng.random() * 100.0 < self.corrupt and msg.dlc > 0 and not msg.is_remote_frame:
+        if (
+            self.corrupt > 0.0
+            and self.rng.random() * 100.0 < self.corrupt
+            and msg.dlc > 0
+            and not msg.is_remote_frame
+        ):
             data = bytearray(msg.data)
             data[int(self.rng.integers(len(data)))] ^= int(self.rng.integers(1, 256))
             msg.data = data

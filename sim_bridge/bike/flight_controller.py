@@ -29,9 +29,15 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from drivers.mavlink.imu import GYRO_ACCEL_UPDATED, LOCKSTEP_MARKER, ByteTransport, MavlinkDecoder, MavlinkEncoder
-from sim_bridge.errors import SimConfigError
+from drivers.mavlink.imu import (
+    GYRO_ACCEL_UPDATED,
+    LOCKSTEP_MARKER,
+    ByteTransport,
+    MavlinkDecoder,
+    MavlinkEncoder,
+)
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
+from sim_bridge.errors import SimConfigError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
 _STREAMS = {mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: "HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE"}
@@ -82,10 +88,20 @@ class EmulatedFlightController:
         :meth:`gyro_bias_step`: the gyro bias jumps by a vector.
     """
 
-    def __init__(self, *, noise: NoiseTable | None = None, seed: int = 0, imu_rate_hz: float = 500.0,
-                 attitude_rate_hz: float = 100.0, system_id: int = 1,
-                 component_id: int = mavlink2.MAV_COMP_ID_AUTOPILOT1, boot_time_ns: int = 0,
-                 signing_key: bytes | None = None, link_id: int = 0, signing_timestamp: int | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        noise: NoiseTable | None = None,
+        seed: int = 0,
+        imu_rate_hz: float = 500.0,
+        attitude_rate_hz: float = 100.0,
+        system_id: int = 1,
+        component_id: int = mavlink2.MAV_COMP_ID_AUTOPILOT1,
+        boot_time_ns: int = 0,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
+        signing_timestamp: int | None = None,
+    ) -> None:
         """
         Args:
             noise: the IMU's error table (default: ICM-42688-P figures, see NoiseTable).
@@ -110,9 +126,11 @@ class EmulatedFlightController:
         self._attitude = _Stream(att_period, att_period)
         self._heartbeat = _Stream(_HEARTBEAT_PERIOD_NS, _HEARTBEAT_PERIOD_NS)
         self.encoder = MavlinkEncoder(system_id, component_id)
-        self.decoder = MavlinkDecoder(handlers={"COMMAND_LONG": self._on_command_long,
-                                                "HEARTBEAT": self._on_heartbeat},
-                                      imu_instance=None, source="companion")
+        self.decoder = MavlinkDecoder(
+            handlers={"COMMAND_LONG": self._on_command_long, "HEARTBEAT": self._on_heartbeat},
+            imu_instance=None,
+            source="companion",
+        )
         if signing_key is not None:
             self.encoder.setup_signing(signing_key, link_id=link_id, initial_timestamp=signing_timestamp)
             self.decoder.setup_signing(signing_key, initial_timestamp=signing_timestamp)
@@ -123,7 +141,7 @@ class EmulatedFlightController:
         # Messages are packed when they leave, not when they are made: the sequence number
         # and the signing timestamp must grow in the order frames go out (a signing
         # receiver rejects a timestamp older than the last), and latency reorders them.
-        self._now_msgs: list[Any] = []                       # heartbeats and acks: sent at once
+        self._now_msgs: list[Any] = []  # heartbeats and acks: sent at once
         self._sensor_msgs: deque[tuple[int, Any]] = deque()  # (release t_ns, message): after the latency
         self._last_imu_ns: int | None = None
         self._last_imu_values: tuple[float, ...] | None = None
@@ -204,9 +222,15 @@ class EmulatedFlightController:
         t_ns = int(t_ns)
         self._now_ns = t_ns
         if self._heartbeat.due(t_ns):
-            self._now_msgs.append(self.encoder.mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_GROUND_ROVER, mavlink2.MAV_AUTOPILOT_PX4,
-                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE))
+            self._now_msgs.append(
+                self.encoder.mav.heartbeat_encode(
+                    mavlink2.MAV_TYPE_GROUND_ROVER,
+                    mavlink2.MAV_AUTOPILOT_PX4,
+                    mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE,
+                )
+            )
         imu_due = imu is not None and self._imu.due(t_ns)
         attitude_due = attitude is not None and self._attitude.due(t_ns)
         if self._dropout_until_ns is not None:
@@ -227,7 +251,9 @@ class EmulatedFlightController:
             dt_s = 0.0 if self._last_imu_ns is None else (t_ns - self._last_imu_ns) * 1e-9
             gx, gy, gz, ax, ay, az = self._noise.apply_values(
                 (imu.gyro_x_rad_s, imu.gyro_y_rad_s, imu.gyro_z_rad_s),
-                (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2), dt_s)
+                (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2),
+                dt_s,
+            )
             values = (ax, ay, az, gx, gy, gz)
         self._last_imu_ns = t_ns
         self._last_imu_values = values
@@ -235,8 +261,23 @@ class EmulatedFlightController:
         if self.nan_until_ns is not None and t_ns < self.nan_until_ns:
             gx = gy = gz = math.nan  # a broken sensor: the frame is valid MAVLink, its values are not
         return self.encoder.mav.highres_imu_encode(
-            self._boot_us(t_ns), ax, ay, az, gx, gy, gz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            GYRO_ACCEL_UPDATED, 0)
+            self._boot_us(t_ns),
+            ax,
+            ay,
+            az,
+            gx,
+            gy,
+            gz,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            GYRO_ACCEL_UPDATED,
+            0,
+        )
 
     def _attitude_msg(self, t_ns: int, a: AttitudeSample) -> Any:
         if self._stuck and self._last_attitude_values is not None:
@@ -244,7 +285,8 @@ class EmulatedFlightController:
         else:
             dt_s = 0.0 if self._last_attitude_ns is None else (t_ns - self._last_attitude_ns) * 1e-9
             (roll, pitch), rates = self._noise.apply_attitude(
-                (a.roll_rad, a.pitch_rad), (a.roll_rate_rad_s, a.pitch_rate_rad_s, a.yaw_rate_rad_s), dt_s)
+                (a.roll_rad, a.pitch_rad), (a.roll_rate_rad_s, a.pitch_rate_rad_s, a.yaw_rate_rad_s), dt_s
+            )
             values = (float(roll), float(pitch), a.yaw_rad, *(float(r) for r in rates))
         self._last_attitude_ns = t_ns
         self._last_attitude_values = values
@@ -254,8 +296,11 @@ class EmulatedFlightController:
         """Announce the end of lock-step period ``index`` at ``t_ns`` (NAMED_VALUE_INT
         :data:`~drivers.mavlink.imu.LOCKSTEP_MARKER`), after every frame due by then."""
         self._now_ns = max(int(t_ns), self._now_ns or 0)
-        self._now_msgs.append(self.encoder.mav.named_value_int_encode(
-            self._boot_us(t_ns) // 1000, LOCKSTEP_MARKER.encode("ascii"), int(index)))
+        self._now_msgs.append(
+            self.encoder.mav.named_value_int_encode(
+                self._boot_us(t_ns) // 1000, LOCKSTEP_MARKER.encode("ascii"), int(index)
+            )
+        )
 
     def outgoing(self) -> bytes:
         """The frames due by the latest ``sample``/``incoming`` time, concatenated (whole frames)."""
@@ -298,14 +343,21 @@ class EmulatedFlightController:
         result = mavlink2.MAV_RESULT_UNSUPPORTED
         if m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_message_interval(m.param1, m.param2, t_ns)
-        self._now_msgs.append(self.encoder.mav.command_ack_encode(
-            m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        self._now_msgs.append(
+            self.encoder.mav.command_ack_encode(
+                m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            )
+        )
         return []
 
     def _set_message_interval(self, param1: float, param2: float, t_ns: int) -> int:
         # MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 interval in us
         # (-1: disable the stream, 0: its default rate).
-        if not (math.isfinite(param1) and math.isfinite(param2)) or int(param1) not in _STREAMS or param1 != int(param1):
+        if (
+            not (math.isfinite(param1) and math.isfinite(param2))
+            or int(param1) not in _STREAMS
+            or param1 != int(param1)
+        ):
             return mavlink2.MAV_RESULT_DENIED
         stream = self._imu if int(param1) == mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU else self._attitude
         if param2 == -1:

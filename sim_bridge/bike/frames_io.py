@@ -24,14 +24,13 @@ import can
 
 from drivers.can_link import CanLink
 from drivers.hardware_io import HardwareIO, HardwareOptions
-from drivers.odrive.cansimple import AxisState
 from drivers.mavlink.imu import ByteLink
-from sttw_stack.core.clock import ManualClock
-from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
-from sttw_stack.core.msgs import AppliedCommand, MotorCommand, SensorFrame
-
-from sim_bridge.plant.mjcf import imu_mount_m
+from drivers.odrive.cansimple import AxisState
 from sim_bridge.bike.virtual_bike import VirtualBike
+from sim_bridge.plant.mjcf import imu_mount_m
+from sttw_stack.core.clock import ManualClock
+from sttw_stack.core.msgs import AppliedCommand, MotorCommand, SensorFrame
+from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
 
 _channels = itertools.count()
 #: One physics step: how far the bike moves between polls while arming.
@@ -50,6 +49,7 @@ class FramesIO(TruthSideChannel, VehicleIO):
 
     requires_arming = True
     supports_dry_run = True
+
     @property
     def start_pose(self) -> str:
         """``[safety] prearm_pose = "auto"``: the pose the in-process bike is held in
@@ -70,7 +70,7 @@ class FramesIO(TruthSideChannel, VehicleIO):
         self._dry_run = False
 
     @classmethod
-    def from_config(cls, config: Any) -> "FramesIO":
+    def from_config(cls, config: Any) -> FramesIO:
         return cls(config)
 
     def open(self) -> None:
@@ -82,11 +82,20 @@ class FramesIO(TruthSideChannel, VehicleIO):
         try:
             self.bike = VirtualBike.from_config(self.config, bike_bus, link_bike)
             io = self.bike.options.io
-            options = HardwareOptions(imu_rate_hz=io.imu_rate_hz, attitude_rate_hz=io.attitude_rate_hz,
-                                      mavlink_signing_key=self.config.io.options.get("mavlink_signing_key", ""))
+            options = HardwareOptions(
+                imu_rate_hz=io.imu_rate_hz,
+                attitude_rate_hz=io.attitude_rate_hz,
+                mavlink_signing_key=self.config.io.options.get("mavlink_signing_key", ""),
+            )
             self.clock = ManualClock(self.bike.t_ns)
-            self.hardware = HardwareIO(options, list(self.bike.options.axes), self.period_ns / 1e9, self.clock,
-                                       can_link=CanLink(stack_bus), mavlink_transport=link_stack)
+            self.hardware = HardwareIO(
+                options,
+                list(self.bike.options.axes),
+                self.period_ns / 1e9,
+                self.clock,
+                can_link=CanLink(stack_bus),
+                mavlink_transport=link_stack,
+            )
             self.command_resolution = self.hardware.command_resolution
             self.hardware.dry_run = self._dry_run
             self.hardware.open()
@@ -180,8 +189,10 @@ class FramesIO(TruthSideChannel, VehicleIO):
         send()
         start = self.clock.now_ns()
         commanded = [a.name for a in self.bike.options.axes if a.commanded]
-        while any(self.bike.nodes[n].axis_state == AxisState.CLOSED_LOOP_CONTROL for n in commanded) \
-                and self.clock.now_ns() - start < _STOP_WAIT_NS:
+        while (
+            any(self.bike.nodes[n].axis_state == AxisState.CLOSED_LOOP_CONTROL for n in commanded)
+            and self.clock.now_ns() - start < _STOP_WAIT_NS
+        ):
             self._advance(self.clock.now_ns() + _TICK_NS)
             if (self.clock.now_ns() - start) % self.period_ns == 0:
                 send()
@@ -191,16 +202,23 @@ class FramesIO(TruthSideChannel, VehicleIO):
     @property
     def sim_events(self) -> list[str]:
         """The bike's event log (release, faults, node state changes), one line each, in time order."""
-        return [f"{t_ns / 1e9:.3f} s [{source}] {text}" for t_ns, source, text in (self.bike.events if self.bike else [])]
+        return [
+            f"{t_ns / 1e9:.3f} s [{source}] {text}"
+            for t_ns, source, text in (self.bike.events if self.bike else [])
+        ]
 
     @property
     def counters(self) -> dict[str, int]:
         """The stack side's frame counters and the bike's (sent, received, bad, dropped, corrupted)."""
         out = dict(self.hardware.counters) if self.hardware else {}
         if self.bike is not None:
-            out.update(bike_frames_sent=self.bike.frames_sent, bike_frames_received=self.bike.frames_received,
-                       bike_bad_frames=self.bike.bad_frames, bike_frames_dropped=self.bike.frames_dropped,
-                       bike_frames_corrupted=self.bike.frames_corrupted)
+            out.update(
+                bike_frames_sent=self.bike.frames_sent,
+                bike_frames_received=self.bike.frames_received,
+                bike_bad_frames=self.bike.bad_frames,
+                bike_frames_dropped=self.bike.frames_dropped,
+                bike_frames_corrupted=self.bike.frames_corrupted,
+            )
         return out
 
     def close(self) -> None:
@@ -211,4 +229,3 @@ class FramesIO(TruthSideChannel, VehicleIO):
         for bus in self._buses:
             bus.shutdown()
         self._buses = []
-

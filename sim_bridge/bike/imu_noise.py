@@ -99,7 +99,7 @@ class NoiseTable:
                 raise ImuNoiseError(f"imu noise {f.name}: expected a number {bound}, got {value!r}")
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any]) -> "NoiseTable":
+    def from_mapping(cls, table: Mapping[str, Any]) -> NoiseTable:
         """A table from a configuration mapping (e.g. a TOML table); unset fields keep the
         defaults, unknown keys are refused by name."""
         known = {f.name for f in fields(cls)}
@@ -161,24 +161,40 @@ class ImuNoise:
         """
         walk = self.table.gyro_bias_random_walk_rad_s2_sqrt_hz
         if walk > 0.0 and dt_s > 0.0:
-            self.gyro_bias_rad_s = self.gyro_bias_rad_s + self._rng.standard_normal(3) * (walk * math.sqrt(dt_s))
+            self.gyro_bias_rad_s = self.gyro_bias_rad_s + self._rng.standard_normal(3) * (
+                walk * math.sqrt(dt_s)
+            )
         d = self._rng.standard_normal(6).tolist()
         s = self._sigma_values
         gx, gy, gz = (float(v) for v in gyro_rad_s)
         ax, ay, az = (float(v) for v in accel_m_s2)
         bgx, bgy, bgz = self.gyro_bias_rad_s.tolist()
         bax, bay, baz = self.accel_bias_m_s2.tolist()
-        return ((gx + bgx) + d[0] * s[0], (gy + bgy) + d[1] * s[1], (gz + bgz) + d[2] * s[2],
-                (ax + bax) + d[3] * s[3], (ay + bay) + d[4] * s[4], (az + baz) + d[5] * s[5])
+        return (
+            (gx + bgx) + d[0] * s[0],
+            (gy + bgy) + d[1] * s[1],
+            (gz + bgz) + d[2] * s[2],
+            (ax + bax) + d[3] * s[3],
+            (ay + bay) + d[4] * s[4],
+            (az + baz) + d[5] * s[5],
+        )
 
-    def apply_attitude(self, roll_pitch_rad: Any, rates_rad_s: Any, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def apply_attitude(
+        self, roll_pitch_rad: Any, rates_rad_s: Any, dt_s: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """ATTITUDE's (roll, pitch) and (roll, pitch, yaw) body rates of ideal ones, ``dt_s`` seconds
         after its previous sample (0 for the first): the wander moves on, then white noise is added."""
         t = self.table
         draw = self._attitude_rng.standard_normal(7)
         if dt_s > 0.0 and t.attitude_wander_std_rad > 0.0:
             a = math.exp(-dt_s / t.attitude_wander_time_s)
-            self.attitude_wander_rad = a * self.attitude_wander_rad + math.sqrt(1.0 - a * a) * t.attitude_wander_std_rad * draw[:2]
-        angles = np.asarray(roll_pitch_rad, dtype=float) + self.attitude_wander_rad + draw[2:4] * t.attitude_white_std_rad
+            self.attitude_wander_rad = (
+                a * self.attitude_wander_rad + math.sqrt(1.0 - a * a) * t.attitude_wander_std_rad * draw[:2]
+            )
+        angles = (
+            np.asarray(roll_pitch_rad, dtype=float)
+            + self.attitude_wander_rad
+            + draw[2:4] * t.attitude_white_std_rad
+        )
         rates = np.asarray(rates_rad_s, dtype=float) + draw[4:] * t.attitude_rate_std_rad_s
         return angles, rates

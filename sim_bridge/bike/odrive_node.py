@@ -60,9 +60,16 @@ from sttw_stack.core import sensor_noise
 
 #: Requests the firmware completes by itself and returns to IDLE; the emulated motor and
 #: encoder need no calibration, so they complete at once.
-_INSTANT_STATES = frozenset({AxisState.STARTUP_SEQUENCE, AxisState.FULL_CALIBRATION_SEQUENCE,
-                             AxisState.MOTOR_CALIBRATION, AxisState.ENCODER_INDEX_SEARCH,
-                             AxisState.ENCODER_OFFSET_CALIBRATION, AxisState.ENCODER_DIR_FIND})
+_INSTANT_STATES = frozenset(
+    {
+        AxisState.STARTUP_SEQUENCE,
+        AxisState.FULL_CALIBRATION_SEQUENCE,
+        AxisState.MOTOR_CALIBRATION,
+        AxisState.ENCODER_INDEX_SEARCH,
+        AxisState.ENCODER_OFFSET_CALIBRATION,
+        AxisState.ENCODER_DIR_FIND,
+    }
+)
 #: The firmware's anti-windup: the velocity integrator's decay per update while torque-limited.
 _INTEGRATOR_DECAY = 0.99
 
@@ -102,11 +109,19 @@ class OdriveNodeConfig:
     encoder_bandwidth_rad_s: float = sensor_noise.ENCODER_BANDWIDTH_RAD_S
 
     def __post_init__(self) -> None:
-        if isinstance(self.encoder_cpr, bool) or not isinstance(self.encoder_cpr, int) or self.encoder_cpr < 0:
-            raise SimConfigError(f"odrive node: encoder_cpr must be an integer >= 0 (0: exact), got {self.encoder_cpr!r}")
+        if (
+            isinstance(self.encoder_cpr, bool)
+            or not isinstance(self.encoder_cpr, int)
+            or self.encoder_cpr < 0
+        ):
+            raise SimConfigError(
+                f"odrive node: encoder_cpr must be an integer >= 0 (0: exact), got {self.encoder_cpr!r}"
+            )
         if not (math.isfinite(self.encoder_bandwidth_rad_s) and self.encoder_bandwidth_rad_s > 0):
-            raise SimConfigError(f"odrive node: encoder_bandwidth_rad_s must be a finite number > 0, "
-                                 f"got {self.encoder_bandwidth_rad_s!r}")
+            raise SimConfigError(
+                f"odrive node: encoder_bandwidth_rad_s must be a finite number > 0, "
+                f"got {self.encoder_bandwidth_rad_s!r}"
+            )
         if self.encoder_cpr:
             try:
                 sensor_noise.encoder_noise_covariance(self.encoder_cpr, self.encoder_bandwidth_rad_s)
@@ -115,7 +130,9 @@ class OdriveNodeConfig:
         for name in ("heartbeat_rate_ms", "encoder_rate_ms"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise SimConfigError(f"odrive node: {name} must be an integer >= 0 (ms; 0 disables), got {value!r}")
+                raise SimConfigError(
+                    f"odrive node: {name} must be an integer >= 0 (ms; 0 disables), got {value!r}"
+                )
         for name in ("watchdog_timeout_s", "pos_gain", "vel_gain", "vel_integrator_gain"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
@@ -125,9 +142,13 @@ class OdriveNodeConfig:
             if not math.isfinite(value) or value <= 0:
                 raise SimConfigError(f"odrive node: {name} must be a finite number > 0, got {value!r}")
         if self.control_mode not in tuple(ControlMode):
-            raise SimConfigError(f"odrive node: control_mode must be 0..3 (ODrive ControlMode), got {self.control_mode!r}")
+            raise SimConfigError(
+                f"odrive node: control_mode must be 0..3 (ODrive ControlMode), got {self.control_mode!r}"
+            )
         if self.input_mode not in tuple(InputMode):
-            raise SimConfigError(f"odrive node: input_mode must be 0..8 (ODrive InputMode), got {self.input_mode!r}")
+            raise SimConfigError(
+                f"odrive node: input_mode must be 0..8 (ODrive InputMode), got {self.input_mode!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -151,10 +172,14 @@ class NodeState:
 class EmulatedOdrive:
     """One emulated ODrive axis on CAN Simple (see the module docstring for the behaviour)."""
 
-    def __init__(self, node_id: int, config: OdriveNodeConfig | None = None, t_ns: int = 0, seed: int = 0) -> None:
+    def __init__(
+        self, node_id: int, config: OdriveNodeConfig | None = None, t_ns: int = 0, seed: int = 0
+    ) -> None:
         """``seed`` seeds the encoder noise (module docstring)."""
         if not isinstance(node_id, int) or not 0 <= node_id <= odrive.MAX_NODE_ID:
-            raise SimConfigError(f"odrive node: node_id must be an integer 0..{odrive.MAX_NODE_ID}, got {node_id!r}")
+            raise SimConfigError(
+                f"odrive node: node_id must be an integer 0..{odrive.MAX_NODE_ID}, got {node_id!r}"
+            )
         self.node_id = node_id
         self.config = config or OdriveNodeConfig()
         cfg = self.config
@@ -184,8 +209,14 @@ class EmulatedOdrive:
         self._silent = False
         self._encoder_rng = np.random.default_rng(seed)
         # lower Cholesky factor of the [pos turns, vel turns/s] noise covariance (None: exact)
-        self._encoder_noise = None if not cfg.encoder_cpr else np.linalg.cholesky(
-            sensor_noise.encoder_noise_covariance(cfg.encoder_cpr, cfg.encoder_bandwidth_rad_s) / (2.0 * math.pi) ** 2)
+        self._encoder_noise = (
+            None
+            if not cfg.encoder_cpr
+            else np.linalg.cholesky(
+                sensor_noise.encoder_noise_covariance(cfg.encoder_cpr, cfg.encoder_bandwidth_rad_s)
+                / (2.0 * math.pi) ** 2
+            )
+        )
 
     # -- caller-side fault hooks --------------------------------------------------------
 
@@ -259,7 +290,10 @@ class EmulatedOdrive:
         self.pos_estimate, self.vel_estimate = float(position_turns), float(velocity_turns_s)
         dt = 0.0 if self._last_torque_t_ns is None else (self._t_ns - self._last_torque_t_ns) * 1e-9
         self._last_torque_t_ns = self._t_ns
-        if self.axis_state != AxisState.CLOSED_LOOP_CONTROL or self.control_mode == ControlMode.VOLTAGE_CONTROL:
+        if (
+            self.axis_state != AxisState.CLOSED_LOOP_CONTROL
+            or self.control_mode == ControlMode.VOLTAGE_CONTROL
+        ):
             self._integrator = 0.0
             return self._set_torque(0.0)
         cfg = self.config
@@ -281,9 +315,20 @@ class EmulatedOdrive:
 
     def state(self) -> NodeState:
         """A snapshot of everything a frame can change."""
-        return NodeState(self.axis_state, self.axis_error, self.motor_error, self.control_mode, self.input_mode,
-                         self.input_pos, self.input_vel, self.input_torque, self.vel_limit, self.current_lim,
-                         self._watchdog_fed_t_ns, len(self._pending))
+        return NodeState(
+            self.axis_state,
+            self.axis_error,
+            self.motor_error,
+            self.control_mode,
+            self.input_mode,
+            self.input_pos,
+            self.input_vel,
+            self.input_torque,
+            self.vel_limit,
+            self.current_lim,
+            self._watchdog_fed_t_ns,
+            len(self._pending),
+        )
 
     @property
     def bus_current_a(self) -> float:
@@ -301,8 +346,11 @@ class EmulatedOdrive:
             raise ValueError(f"EmulatedOdrive: time cannot run backwards ({t_ns} < {self._t_ns})")
         self._t_ns = t_ns
         timeout_ns = self._watchdog_timeout_ns
-        if (timeout_ns > 0 and self.axis_state == AxisState.CLOSED_LOOP_CONTROL
-                and t_ns - self._watchdog_fed_t_ns > timeout_ns):
+        if (
+            timeout_ns > 0
+            and self.axis_state == AxisState.CLOSED_LOOP_CONTROL
+            and t_ns - self._watchdog_fed_t_ns > timeout_ns
+        ):
             # Stamp the expiry when it happened, not when it was noticed.
             self._t_ns = self._watchdog_fed_t_ns + timeout_ns
             self.axis_error |= AxisError.WATCHDOG_TIMER_EXPIRED
@@ -332,8 +380,13 @@ class EmulatedOdrive:
         self._set_torque(0.0)
 
     def _heartbeat(self) -> can.Message:
-        return odrive.encode_heartbeat(self.node_id, self.axis_error, self.axis_state,
-                                       motor_error_flag=self.motor_error != 0, trajectory_done=True)
+        return odrive.encode_heartbeat(
+            self.node_id,
+            self.axis_error,
+            self.axis_state,
+            motor_error_flag=self.motor_error != 0,
+            trajectory_done=True,
+        )
 
     def _answer(self, cmd: Cmd) -> can.Message:
         if cmd == Cmd.GET_ENCODER_ESTIMATES:
@@ -355,14 +408,18 @@ class EmulatedOdrive:
 
     def _on_clear_errors(self, _: odrive.ClearErrors) -> None:
         if self.axis_error or self.motor_error:
-            self._event(f"errors cleared (axis {odrive.describe_axis_error(self.axis_error)}, motor 0x{self.motor_error:x})")
+            self._event(
+                f"errors cleared (axis {odrive.describe_axis_error(self.axis_error)}, motor 0x{self.motor_error:x})"
+            )
         self.axis_error = self.motor_error = 0
 
     def _on_set_axis_state(self, msg: odrive.SetAxisState) -> None:
         requested = msg.requested_state
         if requested == AxisState.CLOSED_LOOP_CONTROL:
             if self.axis_error or self.motor_error:
-                self._event(f"closed loop refused: error latched ({odrive.describe_axis_error(self.axis_error)})")
+                self._event(
+                    f"closed loop refused: error latched ({odrive.describe_axis_error(self.axis_error)})"
+                )
                 return
             if self.axis_state != AxisState.CLOSED_LOOP_CONTROL:
                 self._event("state IDLE -> CLOSED_LOOP_CONTROL")
@@ -385,13 +442,19 @@ class EmulatedOdrive:
             self._event(f"controller mode refused: control {msg.control_mode}, input {msg.input_mode}")
             return
         if (msg.control_mode, msg.input_mode) != (self.control_mode, self.input_mode):
-            self._event(f"controller mode {ControlMode(msg.control_mode).name}, input {InputMode(msg.input_mode).name}"
-                        + ("" if msg.input_mode == InputMode.PASSTHROUGH else " (emulated as PASSTHROUGH)"))
+            self._event(
+                f"controller mode {ControlMode(msg.control_mode).name}, input {InputMode(msg.input_mode).name}"
+                + ("" if msg.input_mode == InputMode.PASSTHROUGH else " (emulated as PASSTHROUGH)")
+            )
         self.control_mode, self.input_mode = msg.control_mode, msg.input_mode
 
     def _on_set_input_pos(self, msg: odrive.SetInputPos) -> None:
         if self.axis_state == AxisState.CLOSED_LOOP_CONTROL:
-            self.input_pos, self.input_vel, self.input_torque = msg.pos_turns, msg.vel_ff_turns_s, msg.torque_ff_nm
+            self.input_pos, self.input_vel, self.input_torque = (
+                msg.pos_turns,
+                msg.vel_ff_turns_s,
+                msg.torque_ff_nm,
+            )
 
     def _on_set_input_vel(self, msg: odrive.SetInputVel) -> None:
         if self.axis_state == AxisState.CLOSED_LOOP_CONTROL:

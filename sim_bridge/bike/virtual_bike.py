@@ -60,30 +60,36 @@ from __future__ import annotations
 import dataclasses
 import math
 import queue
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import can
 import can.interfaces.virtual
 import numpy as np
 
-from drivers.odrive import cansimple as odrive
-from drivers.odrive.cansimple import AxisState, Cmd, ControlMode
 from drivers.mavlink.imu import load_signing_key
-from drivers.odrive.axis import AxisConfig, OdriveConfigError, axes_from_tables, joint_to_motor, motor_to_joint
-from sttw_stack.core import sensor_noise
+from drivers.odrive import cansimple as odrive
+from drivers.odrive.axis import (
+    AxisConfig,
+    OdriveConfigError,
+    axes_from_tables,
+    joint_to_motor,
+    motor_to_joint,
+)
+from drivers.odrive.cansimple import AxisState, Cmd, ControlMode
+from sim_bridge.bike.faults import AXIS_NAMES, DRV_FAULT, BikeFaultError, BikeFaults, CanImpairment
+from sim_bridge.bike.flight_controller import EmulatedFlightController
+from sim_bridge.bike.imu_noise import NoiseTable
+from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sim_bridge.errors import SimConfigError
+from sim_bridge.plant.floors import Floor
+from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, derive_actuator_limits
+from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core import sensor_noise
 from sttw_stack.core.msgs import GroundTruth
 from sttw_stack.core.params import VehicleParams
-
-from sim_bridge.bike.faults import AXIS_NAMES, DRV_FAULT, BikeFaultError, BikeFaults, CanImpairment
-from sim_bridge.errors import SimConfigError
-from sim_bridge.bike.flight_controller import EmulatedFlightController
-from sim_bridge.plant.floors import Floor
-from sim_bridge.bike.imu_noise import NoiseTable
-from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, derive_actuator_limits
-from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sim_bridge.plant.mujoco_plant import Plant
 
 __all__ = ["BikeIoOptions", "VirtualBike", "VirtualBikeOptions", "default_axes", "odrive_gains"]
 
@@ -146,11 +152,21 @@ class BikeIoOptions:
         for key in ("heartbeat_rate_ms", "encoder_rate_ms"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise VirtualBikeConfigError(f"{key}: expected an integer >= 0 (ms; 0 disables), got {value!r}")
-        if isinstance(self.encoder_cpr, bool) or not isinstance(self.encoder_cpr, int) or self.encoder_cpr < 0:
-            raise VirtualBikeConfigError(f"encoder_cpr: expected an integer >= 0 (counts/rev; 0: exact), got {self.encoder_cpr!r}")
+                raise VirtualBikeConfigError(
+                    f"{key}: expected an integer >= 0 (ms; 0 disables), got {value!r}"
+                )
+        if (
+            isinstance(self.encoder_cpr, bool)
+            or not isinstance(self.encoder_cpr, int)
+            or self.encoder_cpr < 0
+        ):
+            raise VirtualBikeConfigError(
+                f"encoder_cpr: expected an integer >= 0 (counts/rev; 0: exact), got {self.encoder_cpr!r}"
+            )
         if self.encoder_cpr and not self.encoder_bandwidth_rad_s > 0:
-            raise VirtualBikeConfigError(f"encoder_bandwidth_rad_s: expected a number > 0, got {self.encoder_bandwidth_rad_s!r}")
+            raise VirtualBikeConfigError(
+                f"encoder_bandwidth_rad_s: expected a number > 0, got {self.encoder_bandwidth_rad_s!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -198,31 +214,48 @@ class VirtualBikeOptions:
     launch_assist_m_s: float | None = None
 
     def __post_init__(self) -> None:
-        if self.launch_assist_m_s is not None and not (math.isfinite(self.launch_assist_m_s)
-                                                       and self.launch_assist_m_s > 0):
-            raise VirtualBikeConfigError(f"launch_assist_m_s: expected a speed > 0 (m/s) or None, "
-                                         f"got {self.launch_assist_m_s!r}")
+        if self.launch_assist_m_s is not None and not (
+            math.isfinite(self.launch_assist_m_s) and self.launch_assist_m_s > 0
+        ):
+            raise VirtualBikeConfigError(
+                f"launch_assist_m_s: expected a speed > 0 (m/s) or None, got {self.launch_assist_m_s!r}"
+            )
         if self.limits is None:
             object.__setattr__(self, "limits", derive_actuator_limits(self.params))
         names = tuple(a.name for a in self.axes)
         if sorted(names) != sorted(AXIS_NAMES) or len(names) != len(AXIS_NAMES):
-            raise VirtualBikeConfigError(f"axes: expected exactly the axes {', '.join(AXIS_NAMES)}, got {', '.join(names)}")
+            raise VirtualBikeConfigError(
+                f"axes: expected exactly the axes {', '.join(AXIS_NAMES)}, got {', '.join(names)}"
+            )
         ids = [a.node_id for a in self.axes]
         if len(set(ids)) != len(ids):
             raise VirtualBikeConfigError(f"axes: node ids must differ, got {ids}")
-        if len(self.start_state) != 5 or len(self.start_input) != 2 or not all(
-                math.isfinite(v) for v in (*self.start_state, *self.start_input)):
-            raise VirtualBikeConfigError("start_state/start_input: expected 5 and 2 finite values (x and u of the paper)")
+        if (
+            len(self.start_state) != 5
+            or len(self.start_input) != 2
+            or not all(math.isfinite(v) for v in (*self.start_state, *self.start_input))
+        ):
+            raise VirtualBikeConfigError(
+                "start_state/start_input: expected 5 and 2 finite values (x and u of the paper)"
+            )
         if not (math.isfinite(self.torque_constant_nm_a) and self.torque_constant_nm_a > 0):
-            raise VirtualBikeConfigError(f"torque_constant_nm_a: expected a number > 0, got {self.torque_constant_nm_a!r}")
+            raise VirtualBikeConfigError(
+                f"torque_constant_nm_a: expected a number > 0, got {self.torque_constant_nm_a!r}"
+            )
 
     def axis(self, name: str) -> AxisConfig:
         """The axis called ``name``."""
         return next(a for a in self.axes if a.name == name)
 
 
-def odrive_gains(kp_nm_rad: float, kv_nms_rad: float, gear_ratio: float, torque_max_nm: float,
-                 speed_max_rad_s: float, torque_constant_nm_a: float = TORQUE_CONSTANT_NM_A) -> dict[str, float]:
+def odrive_gains(
+    kp_nm_rad: float,
+    kv_nms_rad: float,
+    gear_ratio: float,
+    torque_max_nm: float,
+    speed_max_rad_s: float,
+    torque_constant_nm_a: float = TORQUE_CONSTANT_NM_A,
+) -> dict[str, float]:
     """ODrive gains and limits (motor units) that behave like a joint PD servo behind a gear.
 
     Joint servo: tau = kp (q_in - q) + kv (qdot_in - qdot), |tau| <= torque_max_nm,
@@ -283,12 +316,21 @@ class VirtualBike:
         self._bus_queue: queue.Queue | None = pending if isinstance(pending, queue.Queue) else None
         self._transport = _Transport(transport)
         lim = options.limits
-        self.plant = Plant(options.params, options.floor, seed=options.seed, timestep_s=0.001,
-                           control_period_s=0.001, limits=lim, options=SimOptions(actuation="motor"))
+        self.plant = Plant(
+            options.params,
+            options.floor,
+            seed=options.seed,
+            timestep_s=0.001,
+            control_period_s=0.001,
+            limits=lim,
+            options=SimOptions(actuation="motor"),
+        )
         if options.stand:  # a bring-up stand: frame fixed upright, wheels in the air (start state unused)
             self.plant.mount_on_stand()
         else:
-            self.plant.set_state(np.array(options.start_state, dtype=float), np.array(options.start_input, dtype=float))
+            self.plant.set_state(
+                np.array(options.start_state, dtype=float), np.array(options.start_input, dtype=float)
+            )
             # Kept across the hold: the assist only acts in integrated steps (after the release).
             self.plant.set_launch_assist(options.launch_assist_m_s)
         self._dt_ns = self.plant.timestep_ns
@@ -302,7 +344,12 @@ class VirtualBike:
         self.axes: dict[str, AxisConfig] = {a.name: a for a in options.axes}
         self.nodes: dict[str, EmulatedOdrive] = {}
         servo = {
-            "steer": (lim.steer_kp_nm_rad, lim.steer_kv_nms_rad, lim.steer_torque_max_nm, lim.steer_rate_max_rad_s),
+            "steer": (
+                lim.steer_kp_nm_rad,
+                lim.steer_kv_nms_rad,
+                lim.steer_torque_max_nm,
+                lim.steer_rate_max_rad_s,
+            ),
             "rear": (0.0, lim.rear_kv_nms_rad, lim.rear_torque_max_nm, lim.rear_wheel_max_rad_s),
             # The front wheel has no motor: its node only reports; gains as the rear's, never used.
             "front": (0.0, lim.rear_kv_nms_rad, lim.rear_torque_max_nm, lim.rear_wheel_max_rad_s),
@@ -312,21 +359,33 @@ class VirtualBike:
             kp, kv, torque_max, speed_max = servo[name]
             gains = odrive_gains(kp, kv, axis.gear_ratio, torque_max, speed_max, options.torque_constant_nm_a)
             mode = axis.odrive_control_mode or ControlMode.POSITION_CONTROL
-            config = OdriveNodeConfig(heartbeat_rate_ms=io.heartbeat_rate_ms, encoder_rate_ms=io.encoder_rate_ms,
-                                      watchdog_timeout_s=io.watchdog_timeout_s,
-                                      torque_constant=options.torque_constant_nm_a, control_mode=int(mode),
-                                      encoder_cpr=io.encoder_cpr, encoder_bandwidth_rad_s=io.encoder_bandwidth_rad_s,
-                                      vbus_voltage=io.bus_voltage_v,
-                                      **gains)
+            config = OdriveNodeConfig(
+                heartbeat_rate_ms=io.heartbeat_rate_ms,
+                encoder_rate_ms=io.encoder_rate_ms,
+                watchdog_timeout_s=io.watchdog_timeout_s,
+                torque_constant=options.torque_constant_nm_a,
+                control_mode=int(mode),
+                encoder_cpr=io.encoder_cpr,
+                encoder_bandwidth_rad_s=io.encoder_bandwidth_rad_s,
+                vbus_voltage=io.bus_voltage_v,
+                **gains,
+            )
             self.nodes[name] = EmulatedOdrive(axis.node_id, config, t0, seed=encoder_seed + axis.node_id)
         self._by_node_id = {self.axes[n].node_id: n for n in AXIS_NAMES}
         index = self.plant.index
         #: (axis name, node, axis config, qpos address, qvel address) of each node's joint
-        self._joints = tuple((name, self.nodes[name], self.axes[name], index.qadr[joint], index.vadr[joint])
-                             for name, joint in (("steer", "steer"), ("rear", "rear_spin"), ("front", "front_spin")))
-        self.fc = EmulatedFlightController(noise=options.imu_noise, seed=fc_seed, imu_rate_hz=io.imu_rate_hz,
-                                           attitude_rate_hz=io.attitude_rate_hz, boot_time_ns=t0,
-                                           signing_key=options.signing_key)
+        self._joints = tuple(
+            (name, self.nodes[name], self.axes[name], index.qadr[joint], index.vadr[joint])
+            for name, joint in (("steer", "steer"), ("rear", "rear_spin"), ("front", "front_spin"))
+        )
+        self.fc = EmulatedFlightController(
+            noise=options.imu_noise,
+            seed=fc_seed,
+            imu_rate_hz=io.imu_rate_hz,
+            attitude_rate_hz=io.attitude_rate_hz,
+            boot_time_ns=t0,
+            signing_key=options.signing_key,
+        )
         can_rng = np.random.default_rng(can_seed)
         self._rx = CanImpairment(can_rng)
         self._tx = CanImpairment(can_rng)
@@ -345,19 +404,32 @@ class VirtualBike:
             self.released = True  # the stand holds the frame; steer and wheels answer their motors at once
             self._event("on the stand: frame fixed upright, wheels off the floor and free")
         else:
-            self._event(f"held in the start state (steer {options.start_state[0]:.4f} rad, "
-                        f"roll {options.start_state[1]:.4f} rad, omega_r {options.start_input[1]:.3f} rad/s)"
-                        + (f"; launch assist below {options.launch_assist_m_s:g} m/s once released"
-                           if options.launch_assist_m_s is not None else ""))
+            self._event(
+                f"held in the start state (steer {options.start_state[0]:.4f} rad, "
+                f"roll {options.start_state[1]:.4f} rad, omega_r {options.start_input[1]:.3f} rad/s)"
+                + (
+                    f"; launch assist below {options.launch_assist_m_s:g} m/s once released"
+                    if options.launch_assist_m_s is not None
+                    else ""
+                )
+            )
 
     @classmethod
-    def from_config(cls, config: Any, bus: can.BusABC, transport: Any,
-                    ignore_io_keys: Sequence[str] = (), stand: bool = False) -> "VirtualBike":
+    def from_config(
+        cls,
+        config: Any,
+        bus: can.BusABC,
+        transport: Any,
+        ignore_io_keys: Sequence[str] = (),
+        stand: bool = False,
+    ) -> VirtualBike:
         """The bike a run configuration describes (:meth:`options_from_config`) on ``bus`` and ``transport``."""
         return cls(cls.options_from_config(config, ignore_io_keys, stand), bus, transport)
 
     @staticmethod
-    def options_from_config(config: Any, ignore_io_keys: Sequence[str] = (), stand: bool = False) -> VirtualBikeOptions:
+    def options_from_config(
+        config: Any, ignore_io_keys: Sequence[str] = (), stand: bool = False
+    ) -> VirtualBikeOptions:
         """The options of the bike a run configuration describes (no bus, no plant: a check of the keys).
 
         Reads ``[vehicle]``, ``[run] seed``, ``[targets]`` (held near the first target's
@@ -389,9 +461,11 @@ class VirtualBike:
         if full_run != (sim.start == "rest"):
             # As for the direct plant (sim_config.plant_io_from_config): the drift MPC cannot ride
             # off from rest, and the supervisor starts in its upright phase.
-            raise ConfigError(f"[io] start: {sim.start!r} does not go with [controller] name = "
-                              f"{config.controller.name!r} (a full run starts at rest: start = \"rest\"; the drift "
-                              "MPC starts in the drift: start = \"equilibrium\")")
+            raise ConfigError(
+                f"[io] start: {sim.start!r} does not go with [controller] name = "
+                f'{config.controller.name!r} (a full run starts at rest: start = "rest"; the drift '
+                'MPC starts in the drift: start = "equilibrium")'
+            )
         if "watchdog_timeout_s" not in io:
             # The drives' watchdog is a [safety] key (what the robot's ODrives are configured to).
             bike_io = dataclasses.replace(bike_io, watchdog_timeout_s=config.safety.odrive_watchdog_timeout_s)
@@ -413,10 +487,20 @@ class VirtualBike:
         else:
             x, u = start_point(start_equilibrium(config), sim.perturb, rng)
         options = VirtualBikeOptions(
-            params=config.vehicle, floor=sim.build_floor(config.vehicle.friction_coefficient, seed), seed=seed,
-            start_state=tuple(float(v) for v in x), start_input=tuple(float(v) for v in u),
-            axes=axes, limits=limits, imu_noise=noise, io=bike_io, faults=faults, stand=stand,
-            signing_key=signing_key, launch_assist_m_s=sim.launch_assist_m_s)
+            params=config.vehicle,
+            floor=sim.build_floor(config.vehicle.friction_coefficient, seed),
+            seed=seed,
+            start_state=tuple(float(v) for v in x),
+            start_input=tuple(float(v) for v in u),
+            axes=axes,
+            limits=limits,
+            imu_noise=noise,
+            io=bike_io,
+            faults=faults,
+            stand=stand,
+            signing_key=signing_key,
+            launch_assist_m_s=sim.launch_assist_m_s,
+        )
         return options
 
     # -- reading ----------------------------------------------------------------------------
@@ -431,7 +515,6 @@ class VirtualBike:
         at_rest = self.options.start_state[4] == 0.0 and self.options.start_input[1] == 0.0
         return "upright" if at_rest else "drift"
 
-
     @property
     def t_ns(self) -> int:
         """The bike's time (the plant's clock, integer ns)."""
@@ -441,8 +524,11 @@ class VirtualBike:
         """The plant's ground truth (for the side channel), with ``steer_setpoint_rad`` the
         steer node's position setpoint in joint radians (NaN unless it is in closed loop)."""
         node = self.nodes["steer"]
-        setpoint = motor_to_joint(self.axes["steer"], node.input_pos) \
-            if node.axis_state == AxisState.CLOSED_LOOP_CONTROL else math.nan
+        setpoint = (
+            motor_to_joint(self.axes["steer"], node.input_pos)
+            if node.axis_state == AxisState.CLOSED_LOOP_CONTROL
+            else math.nan
+        )
         return dataclasses.replace(self.plant.truth(), steer_setpoint_rad=setpoint)
 
     @property
@@ -527,6 +613,7 @@ class VirtualBike:
 
     def _fault_schedule(self, f: BikeFaults) -> list[tuple[int, Any]]:
         """(t_ns, action) of the configured faults, in time order (stable for equal times)."""
+
         def at(seconds: float) -> int:
             return int(round(seconds * 1e9))
 
@@ -540,7 +627,12 @@ class VirtualBike:
         if f.silent_node:
             plan.append((at(f.silent_at_s), lambda: self.silence_node(f.silent_node)))
         if f.motor_error_node:
-            plan.append((at(f.motor_error_at_s), lambda: self.inject_motor_error(f.motor_error_node, f.motor_error_bits)))
+            plan.append(
+                (
+                    at(f.motor_error_at_s),
+                    lambda: self.inject_motor_error(f.motor_error_node, f.motor_error_bits),
+                )
+            )
         if f.imu_dropout_at_s is not None:
             plan.append((at(f.imu_dropout_at_s), lambda: self.imu_dropout(f.imu_dropout_s)))
         if f.imu_stuck_at_s is not None:
@@ -579,12 +671,16 @@ class VirtualBike:
         self._receive_can(t)
         plant, qpos, qvel = self.plant, self.plant.data.qpos, self.plant.data.qvel
         for name, node, axis, qadr, vadr in self._joints:
-            motor_nm = node.torque_nm(joint_to_motor(axis, float(qpos[qadr])), joint_to_motor(axis, float(qvel[vadr])), t)
+            motor_nm = node.torque_nm(
+                joint_to_motor(axis, float(qpos[qadr])), joint_to_motor(axis, float(qvel[vadr])), t
+            )
             # Joint torque = motor torque x gear ratio x direction (the same factor as turns).
             self._torques[name] = motor_nm * axis.gear_ratio * axis.direction
         if not self.released and self._ready():
             self.released = True
-            self._event("released: steer and rear in closed loop with their first setpoints; physics runs free")
+            self._event(
+                "released: steer and rear in closed loop with their first setpoints; physics runs free"
+            )
         if self.released:
             plant.apply_joint_torques(self._torques["steer"], self._torques["rear"])
         for node in self.nodes.values():
@@ -642,13 +738,19 @@ class VirtualBike:
             if node.axis_state == AxisState.CLOSED_LOOP_CONTROL and was != AxisState.CLOSED_LOOP_CONTROL:
                 # (Re-)armed: the release waits for a setpoint sent after this.
                 self._setpoint_seen[self._by_node_id[node.node_id]] = False
-        if watched is not None and was_closed and watched.bad_frames == bad_before \
-                and watched.axis_state == AxisState.CLOSED_LOOP_CONTROL:
+        if (
+            watched is not None
+            and was_closed
+            and watched.bad_frames == bad_before
+            and watched.axis_state == AxisState.CLOSED_LOOP_CONTROL
+        ):
             self._setpoint_seen[name] = True
 
     def _ready(self) -> bool:
-        return all(self.nodes[n].axis_state == AxisState.CLOSED_LOOP_CONTROL and self._setpoint_seen[n]
-                   for n in ("steer", "rear"))
+        return all(
+            self.nodes[n].axis_state == AxisState.CLOSED_LOOP_CONTROL and self._setpoint_seen[n]
+            for n in ("steer", "rear")
+        )
 
     def _sample_imu(self, t: int) -> None:
         """Feed the plant's ideal samples to the flight controller when a stream can be due.
@@ -664,8 +766,11 @@ class VirtualBike:
         periods = [1e9] + [1e9 / r for r in (fc.imu_rate_hz, fc.attitude_rate_hz) if r > 0]
         step = max(1, int(min(periods) // self._dt_ns)) * self._dt_ns
         imu_due, attitude_due = fc.streams_due(t)
-        fc.sample(t, plant.imu_sample(fc.system_id) if imu_due else None,
-                  plant.attitude_sample(fc.system_id) if attitude_due else None)
+        fc.sample(
+            t,
+            plant.imu_sample(fc.system_id) if imu_due else None,
+            plant.attitude_sample(fc.system_id) if attitude_due else None,
+        )
         self._next_sample_ns = t + step
 
     def _event(self, text: str) -> None:
@@ -683,7 +788,9 @@ def _table(io: Mapping[str, Any], key: str) -> Mapping[str, Any]:
     return value
 
 
-def _axes_from_tables(tables: Mapping[str, Any], limits: ActuatorLimits | None = None) -> tuple[AxisConfig, ...]:
+def _axes_from_tables(
+    tables: Mapping[str, Any], limits: ActuatorLimits | None = None
+) -> tuple[AxisConfig, ...]:
     """The three axes: each ``[io.axes.NAME]`` over the defaults of ``limits``
     (:func:`drivers.odrive.axis.axes_from_tables`)."""
     try:

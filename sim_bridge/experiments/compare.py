@@ -13,22 +13,19 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from sttw_stack.equilibrium import adesa, ndesa
+from sim_bridge.experiments.scenarios import run_scenario
+from sttw_stack.app.config import CONTROLLER_MODELS
+from sttw_stack.app.summary import ERROR_KEYS
 from sttw_stack.core.fileio import atomic_write
 from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
-
-from sttw_stack.app.config import CONTROLLER_MODELS
+from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
-from sttw_stack.app.summary import ERROR_KEYS
-
-from sim_bridge.experiments.scenarios import run_scenario
-
 
 
 @dataclass
@@ -49,8 +46,12 @@ class EquilibriumComparison:
                         "mean": float(np.nanmean(values)) if values else float("nan"),
                         "max": float(np.nanmax(values)) if values else float("nan"),
                     }
-        return {"rows": self.rows, "error_pct": stats, "solve_time_s": self.solve_time_s,
-                "all_survived": all(r["survived"] for r in self.rows)}
+        return {
+            "rows": self.rows,
+            "error_pct": stats,
+            "solve_time_s": self.solve_time_s,
+            "all_survived": all(r["survived"] for r in self.rows),
+        }
 
 
 def compare_equilibria(
@@ -68,14 +69,27 @@ def compare_equilibria(
         for w in yaw_rates:
             if progress:
                 progress(f"steady drift at counter-steer {s:g} deg, {w:g} rad/s ...")
-            result = run_scenario("steady-drift", duration_s=duration_s, seed=seed, steer_rad=-math.radians(s),
-                                  yaw_rate_rad_s=w, params=params)
+            result = run_scenario(
+                "steady-drift",
+                duration_s=duration_s,
+                seed=seed,
+                steer_rad=-math.radians(s),
+                yaw_rate_rad_s=w,
+                params=params,
+            )
             summary = result.summary
-            row = {"target_steer_deg": s, "target_yaw_rate_rad_s": w, "survived": summary["survived"],
-                   "mujoco": summary["steady_state"], "error_pct": {}, "predicted": {}}
+            row = {
+                "target_steer_deg": s,
+                "target_yaw_rate_rad_s": w,
+                "survived": summary["survived"],
+                "mujoco": summary["steady_state"],
+                "error_pct": {},
+                "predicted": {},
+            }
             for model, key in ERROR_KEYS.items():
                 row["error_pct"][model] = summary[key] or {
-                    label: {q: float("nan") for q in ERROR_QUANTITIES} for label in ("ndesa", "adesa")}
+                    label: {q: float("nan") for q in ERROR_QUANTITIES} for label in ("ndesa", "adesa")
+                }
                 row["predicted"][model] = {
                     label: {a: float(getattr(eq, a)) for a in ERROR_QUANTITIES.values()}
                     for label, eq in result.predictions.get(model, {}).items()
@@ -104,19 +118,34 @@ def plot_comparison(comparison: EquilibriumComparison, path: str | Path) -> None
 
     rows = [r for r in comparison.rows if r["survived"]]
     fig, axes = plt.subplots(1, 4, figsize=(17, 4))
-    panels = [("rear_wheel_rad_s", "rear wheel (rad/s)", 1.0), ("roll_rad", "roll (deg)", 180 / math.pi),
-              ("front_wheel_rad_s", "front wheel (rad/s)", 1.0)]
+    panels = [
+        ("rear_wheel_rad_s", "rear wheel (rad/s)", 1.0),
+        ("roll_rad", "roll (deg)", 180 / math.pi),
+        ("front_wheel_rad_s", "front wheel (rad/s)", 1.0),
+    ]
     markers = "osD^v<>"
     for ax, (attr, label, scale) in zip(axes[:3], panels):
         for i, s in enumerate(sorted({r["target_steer_deg"] for r in rows})):
             sel = [r for r in rows if r["target_steer_deg"] == s]
             w = [r["mujoco"]["yaw_rate_rad_s"] for r in sel]
-            ax.plot(w, [r["mujoco"][attr] * scale for r in sel], "k-", marker=markers[i % len(markers)],
-                    label=f"MuJoCo (MS), CS {s:g} deg")
+            ax.plot(
+                w,
+                [r["mujoco"][attr] * scale for r in sel],
+                "k-",
+                marker=markers[i % len(markers)],
+                label=f"MuJoCo (MS), CS {s:g} deg",
+            )
             for model, style in (("extended", "-"), ("paper", ":")):
                 for solver, colour in (("ndesa", "C3"), ("adesa", "C0")):
-                    ax.plot(w, [r["predicted"][model][solver][attr] * scale for r in sel], style, color=colour,
-                            marker=markers[i % len(markers)], markersize=3, label=f"{solver.upper()} ({model} model)")
+                    ax.plot(
+                        w,
+                        [r["predicted"][model][solver][attr] * scale for r in sel],
+                        style,
+                        color=colour,
+                        marker=markers[i % len(markers)],
+                        markersize=3,
+                        label=f"{solver.upper()} ({model} model)",
+                    )
         ax.set_xlabel("measured yaw rate (rad/s)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -127,14 +156,17 @@ def plot_comparison(comparison: EquilibriumComparison, path: str | Path) -> None
     labels = [f"{solver.upper()}\n{model}" for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")]
     x = np.arange(len(labels))
     for i, (q, name) in enumerate((("roll", "RAE"), ("rear_wheel", "RVE"), ("front_wheel", "FVE"))):
-        vals = [summary[model][solver][q]["mean"] for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")]
+        vals = [
+            summary[model][solver][q]["mean"] for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")
+        ]
         axes[3].bar(x + (i - 1) * 0.25, vals, 0.25, label=name)
     axes[3].set_xticks(x, labels, fontsize=8)
     axes[3].set_ylabel("mean error vs MuJoCo (%)")
     axes[3].legend(fontsize=8)
     times = comparison.solve_time_s
-    axes[3].set_title(f"T: NDESA {times['ndesa'] * 1e6:.0f} us, ADESA {times['adesa'] * 1e6:.0f} us per solve",
-                      fontsize=9)
+    axes[3].set_title(
+        f"T: NDESA {times['ndesa'] * 1e6:.0f} us, ADESA {times['adesa'] * 1e6:.0f} us per solve", fontsize=9
+    )
     axes[3].grid(axis="y", alpha=0.3)
     fig.suptitle("Drifting equilibria: MuJoCo steady states (MPC in the loop) against NDESA and ADESA")
     fig.tight_layout()

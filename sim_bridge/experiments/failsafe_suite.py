@@ -68,40 +68,106 @@ class FaultCase:
 
 #: The suite. Times count from the run's start (after the pre-arm window; see prearm_lead_s).
 CASES: tuple[FaultCase, ...] = (
-    FaultCase("frame-loss", "CAN frame loss 10 % (both directions, from t = 0)", {"frame_loss_percent": 10.0},
-              fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
-    FaultCase("frame-delay", "CAN frames delayed 10 ms (both directions)", {"frame_delay_ms": 10.0},
-              fault_at_s=0.0, expect=Step.WARN, exact=False, recovers=True),
+    FaultCase(
+        "frame-loss",
+        "CAN frame loss 10 % (both directions, from t = 0)",
+        {"frame_loss_percent": 10.0},
+        fault_at_s=0.0,
+        expect=Step.WARN,
+        exact=False,
+        recovers=True,
+    ),
+    FaultCase(
+        "frame-delay",
+        "CAN frames delayed 10 ms (both directions)",
+        {"frame_delay_ms": 10.0},
+        fault_at_s=0.0,
+        expect=Step.WARN,
+        exact=False,
+        recovers=True,
+    ),
     # Both directions: corrupted setpoints reach the drives (a real bus' CRC would refuse them) and act
     # there clamped to the drives' limits, as the firmware does. The driver refuses the implausible
     # values it receives (drivers.odrive.axis.Plausibility); the first one is a controlled stop on the
     # IMU's roll. The case measures the ladder once armed (corrupted arming frames can fail the arming,
     # and the pre-arm checks are skipped: the case is about the run).
-    FaultCase("corruption", "CAN payload corruption 5 % (one byte flipped, both directions, past the CRC)",
-              {"corrupt_percent": 5.0}, fault_at_s=0.0, expect=Step.STOP, within_s=1.0, duration_s=8.0,
-              safety={"prearm": False}),
-    FaultCase("silent-node", "rear ODrive stops sending at 1 s", {"silent_node": "rear", "silent_at_s": 1.0},
-              expect=Step.STOP, within_s=0.6, duration_s=5.0),
-    FaultCase("motor-error", "steer motor error (DRV_FAULT) at 1 s", {"motor_error_node": "steer", "motor_error_at_s": 1.0},
-              expect=Step.ESTOP, within_s=0.15),
-    FaultCase("imu-dropout", "IMU dropout 200 ms at 1 s", {"imu_dropout_at_s": 1.0, "imu_dropout_s": 0.2},
-              expect=Step.HOLD, within_s=0.15, recovers=True),
+    FaultCase(
+        "corruption",
+        "CAN payload corruption 5 % (one byte flipped, both directions, past the CRC)",
+        {"corrupt_percent": 5.0},
+        fault_at_s=0.0,
+        expect=Step.STOP,
+        within_s=1.0,
+        duration_s=8.0,
+        safety={"prearm": False},
+    ),
+    FaultCase(
+        "silent-node",
+        "rear ODrive stops sending at 1 s",
+        {"silent_node": "rear", "silent_at_s": 1.0},
+        expect=Step.STOP,
+        within_s=0.6,
+        duration_s=5.0,
+    ),
+    FaultCase(
+        "motor-error",
+        "steer motor error (DRV_FAULT) at 1 s",
+        {"motor_error_node": "steer", "motor_error_at_s": 1.0},
+        expect=Step.ESTOP,
+        within_s=0.15,
+    ),
+    FaultCase(
+        "imu-dropout",
+        "IMU dropout 200 ms at 1 s",
+        {"imu_dropout_at_s": 1.0, "imu_dropout_s": 0.2},
+        expect=Step.HOLD,
+        within_s=0.15,
+        recovers=True,
+    ),
     # No trusted roll: the exit manoeuvre runs open loop and the unstable drift wins. A roll propagated
     # by the model from the last trusted state (measured steer and front wheel) was tried: it leaves
     # the truth within 0.3 s of the stop and the bike falls sooner than open loop (docs/deploy.md).
-    FaultCase("imu-stuck", "IMU stuck (repeats its last sample) from 1 s", {"imu_stuck_at_s": 1.0},
-              expect=Step.STOP, within_s=0.15, falls=True),
-    FaultCase("gyro-bias", "gyro bias step 0.02 rad/s (z) at 1 s",
-              {"gyro_bias_step_at_s": 1.0, "gyro_bias_step_rad_s": [0.0, 0.0, 0.02]},
-              expect=Step.WARN, exact=False, recovers=True),
+    FaultCase(
+        "imu-stuck",
+        "IMU stuck (repeats its last sample) from 1 s",
+        {"imu_stuck_at_s": 1.0},
+        expect=Step.STOP,
+        within_s=0.15,
+        falls=True,
+    ),
+    FaultCase(
+        "gyro-bias",
+        "gyro bias step 0.02 rad/s (z) at 1 s",
+        {"gyro_bias_step_at_s": 1.0, "gyro_bias_step_rad_s": [0.0, 0.0, 0.02]},
+        expect=Step.WARN,
+        exact=False,
+        recovers=True,
+    ),
     # The MAVLink driver refuses non-finite values (bad frames), so the ladder sees a silent IMU.
-    FaultCase("imu-nan", "HIGHRES_IMU gyro NaN for 100 ms at 1 s", {"imu_nan_at_s": 1.0, "imu_nan_s": 0.1},
-              expect=Step.WARN, within_s=0.07, recovers=True),
-    FaultCase("mpc-failure", "every MPC solve late (deadline_s = 1 ns, enforced) from the start",
-              controller={"enforce_deadline": True, "deadline_s": 1e-9}, fault_at_s=0.0,
-              expect=Step.STOP, within_s=1.5, duration_s=5.0),
-    FaultCase("ctrl-c", "Ctrl-C (KeyboardInterrupt in the loop) at 1 s", interrupt_at_s=1.0,
-              expect=Step.ESTOP, within_s=0.03),
+    FaultCase(
+        "imu-nan",
+        "HIGHRES_IMU gyro NaN for 100 ms at 1 s",
+        {"imu_nan_at_s": 1.0, "imu_nan_s": 0.1},
+        expect=Step.WARN,
+        within_s=0.07,
+        recovers=True,
+    ),
+    FaultCase(
+        "mpc-failure",
+        "every MPC solve late (deadline_s = 1 ns, enforced) from the start",
+        controller={"enforce_deadline": True, "deadline_s": 1e-9},
+        fault_at_s=0.0,
+        expect=Step.STOP,
+        within_s=1.5,
+        duration_s=5.0,
+    ),
+    FaultCase(
+        "ctrl-c",
+        "Ctrl-C (KeyboardInterrupt in the loop) at 1 s",
+        interrupt_at_s=1.0,
+        expect=Step.ESTOP,
+        within_s=0.03,
+    ),
 )
 
 
@@ -153,10 +219,14 @@ def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: 
     """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if asked)."""
     from sim_bridge.experiments.scenarios import scenario_config
 
-    config = scenario_config("steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator="sensors")
+    config = scenario_config(
+        "steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator="sensors"
+    )
     io = dict(config.io.options)
     lead_s = prearm_lead_s(config)
-    io["faults"] = {key: value + lead_s if key.endswith("_at_s") else value for key, value in c.faults.items()}
+    io["faults"] = {
+        key: value + lead_s if key.endswith("_at_s") else value for key, value in c.faults.items()
+    }
     config = config.replace(io=replace(config.io, options=io))
     if c.controller:
         mpc = {k: v for k, v in c.controller.items() if k != "enforce_deadline"}
@@ -170,7 +240,9 @@ def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: 
     return config
 
 
-def run_case(c: FaultCase, duration_s: float | None = None, seed: int = 0, mcap_path: str | None = None) -> FaultOutcome:
+def run_case(
+    c: FaultCase, duration_s: float | None = None, seed: int = 0, mcap_path: str | None = None
+) -> FaultOutcome:
     """Run case ``c`` for ``duration_s`` of bike time (None: the case's) and measure its outcome
     (an MCAP log at ``mcap_path``, or in a temporary folder)."""
     duration_s = c.duration_s if duration_s is None else duration_s
@@ -215,11 +287,25 @@ def run_case(c: FaultCase, duration_s: float | None = None, seed: int = 0, mcap_
         info = log_info(path)
     reached = None if report.highest_t_ns is None else (report.highest_t_ns - fault_ns) / 1e9
     return FaultOutcome(
-        c.name, c.fault, report.highest.label, int(report.highest), reached, loop.ladder.step.label, stop_reason,
-        not stop_reason, interrupted, states, all(states[a] != _CLOSED_LOOP for a in commanded),
-        math.degrees(max_roll), math.degrees(truths[-1].roll_rad) if truths else math.nan,
-        truths[-1].rear_contact_vx_m_s if truths else math.nan, run_end_ns / 1e9, info.end_ns / 1e9,
-        [(tr.t_ns / 1e9, tr.before.label, tr.after.label, tr.cause) for tr in report.transitions], counters)
+        c.name,
+        c.fault,
+        report.highest.label,
+        int(report.highest),
+        reached,
+        loop.ladder.step.label,
+        stop_reason,
+        not stop_reason,
+        interrupted,
+        states,
+        all(states[a] != _CLOSED_LOOP for a in commanded),
+        math.degrees(max_roll),
+        math.degrees(truths[-1].roll_rad) if truths else math.nan,
+        truths[-1].rear_contact_vx_m_s if truths else math.nan,
+        run_end_ns / 1e9,
+        info.end_ns / 1e9,
+        [(tr.t_ns / 1e9, tr.before.label, tr.after.label, tr.cause) for tr in report.transitions],
+        counters,
+    )
 
 
 def check(c: FaultCase, o: FaultOutcome) -> list[str]:
@@ -229,15 +315,27 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
         problems.append(f"highest step {o.highest_step}, documented {c.expect.label}")
     if not c.exact and o.highest_level > int(c.expect):
         problems.append(f"highest step {o.highest_step}, documented at most {c.expect.label}")
-    if o.highest_level and c.exact and not (o.reached_after_s is not None and o.reached_after_s <= c.within_s):
-        problems.append(f"{o.highest_step} {o.reached_after_s} s after the fault, documented within {c.within_s:g} s")
+    if (
+        o.highest_level
+        and c.exact
+        and not (o.reached_after_s is not None and o.reached_after_s <= c.within_s)
+    ):
+        problems.append(
+            f"{o.highest_step} {o.reached_after_s} s after the fault, documented within {c.within_s:g} s"
+        )
     if c.recovers and (o.final_step != Step.NORMAL.label or not o.survived):
-        problems.append(f"documented to recover; ended at {o.final_step}: {o.stop_reason or 'ran to the end'}")
+        problems.append(
+            f"documented to recover; ended at {o.final_step}: {o.stop_reason or 'ran to the end'}"
+        )
     if c.falls != o.stop_reason.startswith("fell"):
-        problems.append(f"documented {'to fall' if c.falls else 'not to fall'}; ended: {o.stop_reason or 'ran to the end'}")
+        problems.append(
+            f"documented {'to fall' if c.falls else 'not to fall'}; ended: {o.stop_reason or 'ran to the end'}"
+        )
     if "corrupt_percent" not in c.faults and o.counters.get("can_implausible_frames", 0):
-        problems.append(f"{o.counters['can_implausible_frames']} CAN values refused as implausible on a bus that "
-                        f"corrupts nothing (a false alarm of the plausibility checks)")
+        problems.append(
+            f"{o.counters['can_implausible_frames']} CAN values refused as implausible on a bus that "
+            f"corrupts nothing (a false alarm of the plausibility checks)"
+        )
     if not o.axes_idle:
         problems.append(f"axes still in closed loop at the end: {o.axis_states}")
     if o.log_loss_s > 0.5:
@@ -247,9 +345,11 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
 
 def table(outcomes: list[FaultOutcome]) -> str:
     """The README's markdown table: fault -> outcome -> time."""
-    lines = ["| fault | highest step | reached after the fault | end of the run | run ended at | max roll after the fault "
-             "| roll, speed at the end |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| fault | highest step | reached after the fault | end of the run | run ended at | max roll after the fault "
+        "| roll, speed at the end |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for o in outcomes:
         after = "-" if o.reached_after_s is None or not o.highest_level else f"{o.reached_after_s:.2f} s"
         if o.highest_level and o.final_step == Step.NORMAL.label:
@@ -259,22 +359,35 @@ def table(outcomes: list[FaultOutcome]) -> str:
         else:
             end = o.stop_reason
         end = end.replace("|", "\\|")  # a cell's own bars ("|roll|") must not split it
-        lines.append(f"| {o.fault} | {o.highest_step} | {after} | {end} | {o.run_end_s:.2f} s "
-                     f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, {o.final_speed_m_s:.2f} m/s |")
+        lines.append(
+            f"| {o.fault} | {o.highest_step} | {after} | {end} | {o.run_end_s:.2f} s "
+            f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, {o.final_speed_m_s:.2f} m/s |"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sim_bridge.experiments.failsafe_suite", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--case", action="append", choices=[c.name for c in CASES], help="run only these cases")
-    parser.add_argument("--duration", type=float, default=None, help="bike time per case (s; default: the case's)")
-    parser.add_argument("--safety", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a [safety] key in every case (e.g. stop_decel_rad_s2=10); repeatable")
+    parser = argparse.ArgumentParser(
+        prog="python -m sim_bridge.experiments.failsafe_suite", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--case", action="append", choices=[c.name for c in CASES], help="run only these cases"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="bike time per case (s; default: the case's)"
+    )
+    parser.add_argument(
+        "--safety",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a [safety] key in every case (e.g. stop_decel_rad_s2=10); repeatable",
+    )
     parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
     args = parser.parse_args(argv)
     from sim_bridge.bike.fault_flags import parse_fault_flag
-    from sttw_stack.loop.failsafe import FailsafeConfig
     from sttw_stack.core.errors import UserError
+    from sttw_stack.loop.failsafe import FailsafeConfig
 
     try:
         safety = dict(parse_fault_flag(flag) for flag in args.safety)
@@ -292,8 +405,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             print(json.dumps({**asdict(o), "log_loss_s": o.log_loss_s, "problems": problems}))
         else:
-            print(f"{c.name}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
-                  + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)), file=sys.stderr)
+            print(
+                f"{c.name}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
+                + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)),
+                file=sys.stderr,
+            )
     if not args.json:
         print(table(outcomes))
     return 1 if failed else 0

@@ -30,11 +30,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sttw_stack.core.params import VehicleParams
-
 from sim_bridge.plant.frames import attitude_zxy, rates_zxy, rot_z
 from sim_bridge.plant.mjcf import REAR_FRICTION_MODELS, SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
+from sttw_stack.core.params import VehicleParams
 
 #: Armature (kg m^2) that freezes a joint's acceleration for the probe (vs ~1e-2 inertias).
 _HOLD_ARMATURE = 1e6
@@ -135,8 +134,14 @@ def probe(plant: Plant, model, u: np.ndarray, window_s: float = DEFAULT_WINDOW_S
     duration = steps * plant.timestep_ns * 1e-9
     window = (truth.state[2:] - start[2:]) / duration
     as3 = lambda v: tuple(float(x) for x in v)  # noqa: E731
-    return Probe(as3(instant), as3(model_instant), as3(window), as3(model_sum / steps),
-                 float(normal_instant), float(normal_sum / steps / weight))
+    return Probe(
+        as3(instant),
+        as3(model_instant),
+        as3(window),
+        as3(model_sum / steps),
+        float(normal_instant),
+        float(normal_sum / steps / weight),
+    )
 
 
 @dataclass(frozen=True)
@@ -177,7 +182,11 @@ def equilibrium_table(
                 continue
             plant.reset_to_equilibrium(eq)
             result = probe(plant, model, np.array([0.0, eq.rear_wheel_rad_s]), window_s)
-            rows.append(EquilibriumRow(angle, rate, True, eq.roll_rad, eq.front_wheel_rad_s, eq.rear_wheel_rad_s, result))
+            rows.append(
+                EquilibriumRow(
+                    angle, rate, True, eq.roll_rad, eq.front_wheel_rad_s, eq.rear_wheel_rad_s, result
+                )
+            )
     return rows
 
 
@@ -240,9 +249,12 @@ def sliding_comparison(
         return rms([tuple(np.subtract(getattr(q, a), getattr(q, b))) for q in probes])
 
     return SlidingComparison(
-        samples, seed,
-        rms([q.model_instant for q in probes]), diff("mujoco_instant", "model_instant"),
-        rms([q.model_window for q in probes]), diff("mujoco_window", "model_window"),
+        samples,
+        seed,
+        rms([q.model_instant for q in probes]),
+        diff("mujoco_instant", "model_instant"),
+        rms([q.model_window for q in probes]),
+        diff("mujoco_window", "model_window"),
         probes,
     )
 
@@ -265,4 +277,7 @@ def fidelity_report(
 
 
 def as_json(report: dict[str, tuple[list[EquilibriumRow], SlidingComparison]]) -> dict:
-    return {mode: {"equilibria": [asdict(r) for r in rows], "sliding": asdict(sl)} for mode, (rows, sl) in report.items()}
+    return {
+        mode: {"equilibria": [asdict(r) for r in rows], "sliding": asdict(sl)}
+        for mode, (rows, sl) in report.items()
+    }

@@ -11,15 +11,15 @@ thing takes the seed, and the MPC's wall-clock deadline is not enforced unless a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
 
 from sttw_stack.app.config import ConfigError, RunConfig, TargetsTable, load_config
+from sttw_stack.app.run import RunOutcome, run
 from sttw_stack.control.mpc.controller import MPCConfig
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.params import VehicleParams
-from sttw_stack.app.run import RunOutcome, run
 
 #: The friction hand-off gate ``adapt=True`` uses when the scenario sets none (the shipped
 #: friction scenarios' value: the EKF's mu std settles at ~0.01 while the rear tyre slides).
@@ -67,10 +67,17 @@ def scenario_config(
     except ConfigError as exc:
         raise ScenarioError(f"--scenario: {exc}") from None
     if drift_s is not None and config.controller.name != "full-run":
-        raise ScenarioError(f"--drift-s: only for a full run ([controller] name = \"full-run\"); scenario "
-                            f"{name} has [controller] name = {config.controller.name!r}")
-    overrides = {"run__duration_s": duration_s, "run__seed": seed, "controller__model": controller_model,
-                 "controller__enforce_deadline": enforce_deadline, "controller__drift_s": drift_s}
+        raise ScenarioError(
+            f'--drift-s: only for a full run ([controller] name = "full-run"); scenario '
+            f"{name} has [controller] name = {config.controller.name!r}"
+        )
+    overrides = {
+        "run__duration_s": duration_s,
+        "run__seed": seed,
+        "controller__model": controller_model,
+        "controller__enforce_deadline": enforce_deadline,
+        "controller__drift_s": drift_s,
+    }
     try:
         config = config.with_overrides(**{k: v for k, v in overrides.items() if v is not None})
     except ConfigError as exc:
@@ -98,7 +105,9 @@ def scenario_config(
     return config
 
 
-def run_scenario(name: str | Path, *, progress: Callable[[int, int], None] | None = None, **overrides) -> RunOutcome:
+def run_scenario(
+    name: str | Path, *, progress: Callable[[int, int], None] | None = None, **overrides
+) -> RunOutcome:
     """Run scenario ``name`` (see :func:`scenario_config` for the overrides) and summarise it.
 
     The summary's keys are :func:`sttw_stack.app.summary.summarise`'s plus what ran (see
@@ -109,4 +118,3 @@ def run_scenario(name: str | Path, *, progress: Callable[[int, int], None] | Non
         return run(config, progress, confirm_arm=lambda: True)  # a simulation: arming moves nothing real
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
-

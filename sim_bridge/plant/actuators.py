@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import mujoco
 
-from sttw_stack.core.msgs import AppliedCommand, MotorCommand
-
 from sim_bridge.plant.indices import RobotIndex
 from sim_bridge.plant.mjcf import ActuatorLimits
+from sttw_stack.core.msgs import AppliedCommand, MotorCommand
 
 
 def clip_command(command: MotorCommand, limits: ActuatorLimits) -> AppliedCommand:
     """``command`` clipped to +-``steer_rate_max_rad_s`` and +-``rear_wheel_max_rad_s`` (same t_ns, paper signs)."""
-    rate = min(max(float(command.steer_rate_rad_s), -limits.steer_rate_max_rad_s), limits.steer_rate_max_rad_s)
-    omega = min(max(float(command.rear_wheel_rad_s), -limits.rear_wheel_max_rad_s), limits.rear_wheel_max_rad_s)
+    rate = min(
+        max(float(command.steer_rate_rad_s), -limits.steer_rate_max_rad_s), limits.steer_rate_max_rad_s
+    )
+    omega = min(
+        max(float(command.rear_wheel_rad_s), -limits.rear_wheel_max_rad_s), limits.rear_wheel_max_rad_s
+    )
     return AppliedCommand(command.t_ns, rate, omega)
 
 

@@ -44,7 +44,9 @@ class LaunchAssist:
         active: whether the last :meth:`apply` held the frame.
     """
 
-    def __init__(self, data: mujoco.MjData, index: RobotIndex, wheel_radius_m: float, speed_m_s: float) -> None:
+    def __init__(
+        self, data: mujoco.MjData, index: RobotIndex, wheel_radius_m: float, speed_m_s: float
+    ) -> None:
         if not (math.isfinite(speed_m_s) and speed_m_s > 0.0):
             raise ValueError(f"speed_m_s: expected a positive speed, got {speed_m_s!r}")
         self.speed_m_s = speed_m_s
@@ -69,7 +71,7 @@ class LaunchAssist:
         fwd /= max(np.linalg.norm(fwd), 1e-9)
         # Paper roll (right lean positive) = the frame's left (+y local) axis rising: sin(phi) = R[2, 1].
         roll = math.asin(max(-1.0, min(1.0, float(rot[2, 1]))))
-        omega_world = rot @ self._qvel[self._root_dof + 3:self._root_dof + 6]
+        omega_world = rot @ self._qvel[self._root_dof + 3 : self._root_dof + 6]
         roll_rate = float(omega_world @ fwd)
         # A positive rotation about the forward axis is a right lean (both worlds share x forward).
         self._xfrc[3:6] = -(ASSIST_STIFFNESS_NM_RAD * roll + ASSIST_DAMPING_NMS_RAD * roll_rate) * fwd

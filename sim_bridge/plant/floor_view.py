@@ -38,9 +38,16 @@ def floor_rectangles(config: Any) -> list[Rectangle]:
     if isinstance(floor, TileFloor):
         half, x0, n = 0.5 * floor.tile_m, floor.origin_m, floor.tiles_per_side
         mu = floor.mu_grid
-        centres = [(i, j, x0 + (i + 0.5) * floor.tile_m, x0 + (j + 0.5) * floor.tile_m) for i in range(n) for j in range(n)]
-        return [(cx, -cy, half, half, float(mu[i, j])) for i, j, cx, cy in centres
-                if abs(cx) - half < w and abs(cy) - half < w]
+        centres = [
+            (i, j, x0 + (i + 0.5) * floor.tile_m, x0 + (j + 0.5) * floor.tile_m)
+            for i in range(n)
+            for j in range(n)
+        ]
+        return [
+            (cx, -cy, half, half, float(mu[i, j]))
+            for i, j, cx, cy in centres
+            if abs(cx) - half < w and abs(cy) - half < w
+        ]
     if isinstance(floor, PatchFloor):
         e, line = min(floor.extent_m, w), floor.line_x_m
         if not -e < line < e:  # the line is outside the drawn square: one region

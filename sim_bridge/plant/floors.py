@@ -70,7 +70,9 @@ def _check_mu(name: str, value: float) -> float:
     return value
 
 
-def _box_xml(name: str, cls: str, center_x: float, center_y: float, half_x: float, half_y: float, rgba: str) -> str:
+def _box_xml(
+    name: str, cls: str, center_x: float, center_y: float, half_x: float, half_y: float, rgba: str
+) -> str:
     return (
         f'<geom name="{name}" class="{cls}" type="box" pos="{center_x:.9g} {center_y:.9g} {-_SLAB_HALF_THICKNESS_M}" '
         f'size="{half_x:.9g} {half_y:.9g} {_SLAB_HALF_THICKNESS_M}" rgba="{rgba}"/>'
@@ -194,8 +196,13 @@ class TileFloor:
                 mu = float(self._mu[i, j])
                 lines.append(
                     _box_xml(
-                        f"tile_{i}_{j}", "floor_visual", x0 + (i + 0.5) * self.tile_m, x0 + (j + 0.5) * self.tile_m,
-                        half, half, _grey(mu, self.mu_min, self.mu_max),
+                        f"tile_{i}_{j}",
+                        "floor_visual",
+                        x0 + (i + 0.5) * self.tile_m,
+                        x0 + (j + 0.5) * self.tile_m,
+                        half,
+                        half,
+                        _grey(mu, self.mu_min, self.mu_max),
                     )
                 )
         return "\n".join(lines)
@@ -238,10 +245,24 @@ class PatchFloor:
         after_half = 0.5 * (e - line)
         return "\n".join(
             [
-                _box_xml("patch_before", "floor_visual", -e + before_half, 0.0, before_half, e,
-                         _grey(self.mu_before, lo, hi)),
-                _box_xml("patch_after", "floor_visual", line + after_half, 0.0, after_half, e,
-                         _grey(self.mu_after, lo, hi)),
+                _box_xml(
+                    "patch_before",
+                    "floor_visual",
+                    -e + before_half,
+                    0.0,
+                    before_half,
+                    e,
+                    _grey(self.mu_before, lo, hi),
+                ),
+                _box_xml(
+                    "patch_after",
+                    "floor_visual",
+                    line + after_half,
+                    0.0,
+                    after_half,
+                    e,
+                    _grey(self.mu_after, lo, hi),
+                ),
             ]
         )
 
@@ -270,12 +291,16 @@ class TimedFloor:
         if not changes:
             raise SimConfigError("changes: expected at least one (start_s, floor) change")
         times = [t for t, _ in changes]
-        if not all(math.isfinite(t) and t > 0.0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
-            raise SimConfigError(f"changes: expected positive, strictly increasing start times (s), got {times}")
+        if not all(math.isfinite(t) and t > 0.0 for t in times) or any(
+            b <= a for a, b in zip(times, times[1:])
+        ):
+            raise SimConfigError(
+                f"changes: expected positive, strictly increasing start times (s), got {times}"
+            )
         object.__setattr__(self, "changes", changes)
 
     @classmethod
-    def step(cls, mu_before: float, mu_after: float, step_at_s: float) -> "TimedFloor":
+    def step(cls, mu_before: float, mu_after: float, step_at_s: float) -> TimedFloor:
         """A uniform floor whose mu steps from ``mu_before`` to ``mu_after`` at ``step_at_s``."""
         if not (math.isfinite(step_at_s) and step_at_s > 0.0):
             raise SimConfigError(f"mu_step_at_s: expected a positive time (s), got {step_at_s!r}")

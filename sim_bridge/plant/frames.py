@@ -52,7 +52,7 @@ operation so trajectories and truths stay bit-identical.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -155,11 +155,13 @@ def body_rates_from_euler(
     """
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
-    return np.array([
-        cp * roll_rate - sp * cr * yaw_rate,
-        sr * yaw_rate + pitch_rate,
-        sp * roll_rate + cp * cr * yaw_rate,
-    ])
+    return np.array(
+        [
+            cp * roll_rate - sp * cr * yaw_rate,
+            sr * yaw_rate + pitch_rate,
+            sp * roll_rate + cp * cr * yaw_rate,
+        ]
+    )
 
 
 def world_to_body_xy(vec: Sequence[float], yaw: float) -> tuple[float, float]:

@@ -30,13 +30,12 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from sttw_stack.core.msgs import AttitudeSample, ImuSample
-
 from sim_bridge.plant.floors import Floor
 from sim_bridge.plant.frames import local_to_frd_xyz, paper_attitude
 from sim_bridge.plant.indices import RobotIndex
 from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.tyre import RearTyre
+from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -65,7 +64,9 @@ class ImuReader:
         options: SimOptions,
     ) -> None:
         site = index.imu_site
-        if int(model.site_bodyid[site]) != index.frame or not np.array_equal(model.site_quat[site], [1.0, 0.0, 0.0, 0.0]):
+        if int(model.site_bodyid[site]) != index.frame or not np.array_equal(
+            model.site_quat[site], [1.0, 0.0, 0.0, 0.0]
+        ):
             raise RuntimeError("the imu site must be on the frame body with the frame's axes")
         self.model, self.data, self.index, self._tyre = model, data, index, tyre
         self._scratch = mujoco.MjData(model)
@@ -93,7 +94,7 @@ class ImuReader:
         mujoco.mj_forwardSkip(m, s, mujoco.mjtStage.mjSTAGE_VEL, 0)
         if self.fixed_frame:
             v = self.index.vadr["root"]
-            s.qacc[v:v + 6] = 0.0
+            s.qacc[v : v + 6] = 0.0
             mujoco.mj_rnePostConstraint(m, s)  # body accelerations from the held frame's qacc
             mujoco.mj_sensorAcc(m, s)
         return s.sensordata

@@ -50,7 +50,7 @@ class RobotIndex:
     quat_adr: int
 
     @classmethod
-    def of(cls, model: mujoco.MjModel) -> "RobotIndex":
+    def of(cls, model: mujoco.MjModel) -> RobotIndex:
         """Look everything up in ``model``.
 
         Raises:

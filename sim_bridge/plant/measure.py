@@ -40,11 +40,13 @@ def tire_contact_point(model: mujoco.MjModel, data: mujoco.MjData, geom: int) ->
     k = 1.0 / math.sqrt(lx * ex + ly * ey + lz * ez)
     ex, ey, ez = ex * k, ey * k, ez * k
     cx, cy, cz = data.geom_xpos[geom].tolist()
-    return np.array([
-        cx + rot[0] * ex + rot[1] * ey + rot[2] * ez,
-        cy + rot[3] * ex + rot[4] * ey + rot[5] * ez,
-        cz + rot[6] * ex + rot[7] * ey + rot[8] * ez,
-    ])
+    return np.array(
+        [
+            cx + rot[0] * ex + rot[1] * ey + rot[2] * ez,
+            cy + rot[3] * ex + rot[4] * ey + rot[5] * ez,
+            cz + rot[6] * ex + rot[7] * ey + rot[8] * ez,
+        ]
+    )
 
 
 def measure_table_one(model: mujoco.MjModel) -> dict[str, float]:
@@ -63,7 +65,9 @@ def measure_table_one(model: mujoco.MjModel) -> dict[str, float]:
     inertia = np.zeros((3, 3))
     for b in bodies:
         d = data.xipos[b] - com
-        inertia += _world_inertia(model, data, b) + model.body_mass[b] * (float(d @ d) * np.eye(3) - np.outer(d, d))
+        inertia += _world_inertia(model, data, b) + model.body_mass[b] * (
+            float(d @ d) * np.eye(3) - np.outer(d, d)
+        )
 
     def geom(name: str) -> int:
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)

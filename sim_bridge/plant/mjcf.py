@@ -31,11 +31,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sttw_stack.core.actuators import ActuatorLimits, derive_actuator_limits
-from sttw_stack.core.params import VehicleParams
-
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import FLOOR_PRIORITY, Floor, UniformFloor
+from sttw_stack.core.actuators import ActuatorLimits, derive_actuator_limits
+from sttw_stack.core.params import VehicleParams
 
 #: Geom priorities: rear tyre < floor < front tyre (MuJoCo uses the higher priority's
 #: friction and condim for a contact). Front vs floor -> grip. The rear tyre meets the
@@ -105,12 +104,20 @@ class SimOptions:
 
     def __post_init__(self) -> None:
         if self.actuation not in ACTUATION_MODES:
-            raise SimConfigError(f"actuation: expected one of {', '.join(ACTUATION_MODES)}, got {self.actuation!r}")
+            raise SimConfigError(
+                f"actuation: expected one of {', '.join(ACTUATION_MODES)}, got {self.actuation!r}"
+            )
         if self.rear_friction not in REAR_FRICTION_MODELS:
             raise SimConfigError(
                 f"rear_friction: expected one of {', '.join(REAR_FRICTION_MODELS)}, got {self.rear_friction!r}"
             )
-        for name in ("timestep_s", "impratio", "tire_half_width_m", "coulomb_slip_eps_m_s", "rear_friction_damping_1_s"):
+        for name in (
+            "timestep_s",
+            "impratio",
+            "tire_half_width_m",
+            "coulomb_slip_eps_m_s",
+            "rear_friction_damping_1_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise SimConfigError(f"{name}: expected a positive finite value, got {value!r}")
@@ -206,7 +213,9 @@ def _mass_layout(params: VehicleParams, scale: float) -> MassLayout:
     fork_len = 2.0 * r
     fork_perp = m_fork * fork_len**2 / 12.0
     fork_along = 0.5 * m_fork * (0.1 * r) ** 2
-    fork = BodyMass(m_fork, up * r, fork_perp * (np.eye(3) - np.outer(up, up)) + fork_along * np.outer(up, up))
+    fork = BodyMass(
+        m_fork, up * r, fork_perp * (np.eye(3) - np.outer(up, up)) + fork_along * np.outer(up, up)
+    )
 
     m_frame = m_total - 2.0 * m_wheel - m_fork
     com_total = np.array([params.com_to_rear_contact_m, 0.0, params.com_height_m])
@@ -453,4 +462,6 @@ def build_model(
     p = params or VehicleParams()
     fl = floor if floor is not None else UniformFloor(p.friction_coefficient)
     robot = robot_xml(p, limits, options).encode()
-    return mujoco.MjModel.from_xml_string(scene_xml(fl, options, visuals=visuals), assets={"robot.xml": robot})
+    return mujoco.MjModel.from_xml_string(
+        scene_xml(fl, options, visuals=visuals), assets={"robot.xml": robot}
+    )

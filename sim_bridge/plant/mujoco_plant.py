@@ -31,12 +31,9 @@ from typing import Any, Protocol
 import mujoco
 import numpy as np
 
-from sttw_stack.core.msgs import AppliedCommand, AttitudeSample, GroundTruth, ImuSample, MotorCommand
-from sttw_stack.core.params import VehicleParams
-
+from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.actuators import clip_command, write_controls
 from sim_bridge.plant.assist import LaunchAssist
-from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import Floor, TimedFloor, UniformFloor
 from sim_bridge.plant.frames import attitude_zxy, rates_zxy
 from sim_bridge.plant.imu import ImuReader
@@ -46,6 +43,8 @@ from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, build_model, deriv
 from sim_bridge.plant.placement import place
 from sim_bridge.plant.truth import read_truth
 from sim_bridge.plant.tyre import RearTyre, floor_mu
+from sttw_stack.core.msgs import AppliedCommand, AttitudeSample, GroundTruth, ImuSample, MotorCommand
+from sttw_stack.core.params import VehicleParams
 
 __all__ = ["EquilibriumLike", "Plant", "attitude_zxy"]
 
@@ -189,8 +188,8 @@ class Plant:
             step2(m, d)
             tyre.normal_n = float(sensordata[adr])
             if stand is not None:  # on the stand: the frame stays put, steer and wheels move
-                d.qpos[root_q:root_q + 7] = stand
-                d.qvel[root_v:root_v + 6] = 0.0
+                d.qpos[root_q : root_q + 7] = stand
+                d.qvel[root_v : root_v + 6] = 0.0
         # mj_step2 leaves the position/velocity-derived quantities (xpos, xmat, cvel) at the
         # state *before* its integration; bring them to the new state for truth(). The
         # contact forces stay those of the last physics step (computed at its start).
@@ -203,8 +202,11 @@ class Plant:
         """Hold the frame upright below ``speed_m_s`` of forward speed (:class:`~sim_bridge.plant.assist.LaunchAssist`);
         None removes the assist. Kept across :meth:`set_state`."""
         self.data.xfrc_applied[self.index.frame] = 0.0
-        self.assist = None if speed_m_s is None else LaunchAssist(self.data, self.index, self.params.wheel_radius_m,
-                                                                   speed_m_s)
+        self.assist = (
+            None
+            if speed_m_s is None
+            else LaunchAssist(self.data, self.index, self.params.wheel_radius_m, speed_m_s)
+        )
 
     def _apply_floor_changes(self) -> None:
         """Make the timeline's floor for :attr:`t_ns` the active one (tyre, IMU and truth read it)."""
@@ -232,7 +234,7 @@ class Plant:
         self.set_state(np.zeros(5), np.zeros(2))
         q = self.index.qadr["root"]
         self.data.qpos[q + 2] += lift_m
-        self._stand_qpos = self.data.qpos[q:q + 7].copy()
+        self._stand_qpos = self.data.qpos[q : q + 7].copy()
         self._imu.fixed_frame = True
         self.data.qvel[:] = 0.0
         self.forward()

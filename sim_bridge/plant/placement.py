@@ -94,7 +94,9 @@ def place(
         if np.max(np.abs(res)) < _POSE_TOL_M:
             break
         eps = _POSE_FD_STEP
-        jac = np.column_stack([(residual(z + eps, theta) - res) / eps, (residual(z, theta + eps) - res) / eps])
+        jac = np.column_stack(
+            [(residual(z + eps, theta) - res) / eps, (residual(z, theta + eps) - res) / eps]
+        )
         z, theta = np.array([z, theta]) - np.linalg.solve(jac, res)
     else:
         raise RuntimeError("set_state: could not place both tyres on the floor")

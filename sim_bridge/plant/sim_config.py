@@ -32,11 +32,10 @@ from typing import Literal
 
 import numpy as np
 
-from sttw_stack.app.config import ConfigError, RunConfig, table_from_mapping
-from sttw_stack.equilibrium import ndesa
-
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import PatchFloor, TileFloor, TimedFloor, UniformFloor
+from sttw_stack.app.config import ConfigError, RunConfig, table_from_mapping
+from sttw_stack.equilibrium import ndesa
 
 #: Initial perturbation scale (1 sigma) drawn from the seed: roll, roll rate, yaw rate, omega_f.
 PERTURBATION_SIGMA = (0.01, 0.02, 0.03, 0.3)
@@ -60,17 +59,23 @@ class SimIoOptions:
 
     def __post_init__(self) -> None:
         if self.launch_assist_m_s is not None and not 0.0 < self.launch_assist_m_s <= 3.0:
-            raise ConfigError(f"launch_assist_m_s: expected a speed in (0, 3] m/s, got {self.launch_assist_m_s!r}")
+            raise ConfigError(
+                f"launch_assist_m_s: expected a speed in (0, 3] m/s, got {self.launch_assist_m_s!r}"
+            )
         if not 0.0 < self.friction_min <= self.friction_max <= 2.0:
-            raise ConfigError(f"friction_min/friction_max: expected 0 < min <= max <= 2, got "
-                              f"{self.friction_min:g} and {self.friction_max:g}")
+            raise ConfigError(
+                f"friction_min/friction_max: expected 0 < min <= max <= 2, got "
+                f"{self.friction_min:g} and {self.friction_max:g}"
+            )
 
     def build_floor(self, default_mu: float, seed: int):
         """The floor these options describe (tiles drawn with ``seed``)."""
         mu = self.mu if self.mu is not None else default_mu
         try:
             if self.floor == "tiles":
-                return TileFloor(tile_m=self.tile_m, mu_min=self.friction_min, mu_max=self.friction_max, seed=seed)
+                return TileFloor(
+                    tile_m=self.tile_m, mu_min=self.friction_min, mu_max=self.friction_max, seed=seed
+                )
             if self.floor == "patch":
                 return PatchFloor(mu_before=mu, mu_after=self.mu_after, line_x_m=self.line_x_m)
             if self.floor == "step":
@@ -87,28 +92,36 @@ def start_equilibrium(config: RunConfig):
     if not start.converged:
         raise ConfigError(
             f"[targets] steer_deg/yaw_rate_rad_s: no drift equilibrium at {math.degrees(float(steer[0])):.2f} deg, "
-            f"{float(yaw[0]):.3f} rad/s (counter-steer: sign(steer) = -sign(yaw rate))")
+            f"{float(yaw[0]):.3f} rad/s (counter-steer: sign(steer) = -sign(yaw rate))"
+        )
     return start
 
 
 def plant_io_from_config(config: RunConfig):
     """A :class:`~sim_bridge.plant.sim_io.PlantIO` for ``config``: the plant built from ``[vehicle]`` and ``[actuators]``, its floor
     from ``[io]``, stepped at ``[controller] dt_s``, placed near the first target's equilibrium."""
-    from sim_bridge.plant.sim_io import PlantIO
     from sim_bridge.plant.mujoco_plant import Plant
+    from sim_bridge.plant.sim_io import PlantIO
 
     options = table_from_mapping(SimIoOptions, config.io.options, "io")
     full_run = config.controller.name == "full-run"
     if full_run != (options.start == "rest"):
         # The drift MPC cannot ride off from rest, and the supervisor starts in its upright phase.
-        raise ConfigError(f"[io] start: {options.start!r} does not go with [controller] name = "
-                          f"{config.controller.name!r} (a full run starts at rest: start = \"rest\"; the drift MPC "
-                          "starts in the drift: start = \"equilibrium\")")
+        raise ConfigError(
+            f"[io] start: {options.start!r} does not go with [controller] name = "
+            f'{config.controller.name!r} (a full run starts at rest: start = "rest"; the drift MPC '
+            'starts in the drift: start = "equilibrium")'
+        )
     start = start_equilibrium(config)
     seed = config.run.seed
     floor = options.build_floor(config.vehicle.friction_coefficient, seed)
-    plant = Plant(config.vehicle, floor, seed=seed, control_period_s=config.controller_mpc.dt_s,
-                  limits=config.actuator_limits)
+    plant = Plant(
+        config.vehicle,
+        floor,
+        seed=seed,
+        control_period_s=config.controller_mpc.dt_s,
+        limits=config.actuator_limits,
+    )
     plant.set_launch_assist(options.launch_assist_m_s)
     if options.start == "rest":
         plant.set_state(*rest_point(options.perturb, plant.rng))

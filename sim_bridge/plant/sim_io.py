@@ -20,11 +20,10 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from sttw_stack.core.clock import ManualClock
-from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
-from sttw_stack.core.msgs import AppliedCommand, AxisFeedback, GroundTruth, MotorCommand, SensorFrame
-
 from sim_bridge.plant.mujoco_plant import Plant
+from sttw_stack.core.clock import ManualClock
+from sttw_stack.core.msgs import AppliedCommand, AxisFeedback, GroundTruth, MotorCommand, SensorFrame
+from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
 
 #: ODrive's AxisState.CLOSED_LOOP_CONTROL: the direct plant's servos are always engaged.
 CLOSED_LOOP_CONTROL = 8
@@ -61,7 +60,7 @@ class PlantIO(TruthSideChannel, VehicleIO):
         self._pending: list[Any] = []
 
     @classmethod
-    def from_config(cls, config: Any) -> "PlantIO":
+    def from_config(cls, config: Any) -> PlantIO:
         """The simulator described by a run configuration's ``[io]`` table (see :mod:`sim_bridge.plant.sim_config`)."""
         from sim_bridge.plant.sim_config import plant_io_from_config
 

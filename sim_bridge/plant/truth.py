@@ -15,13 +15,12 @@ import math
 import mujoco
 import numpy as np
 
-from sttw_stack.core.msgs import GroundTruth
-
 from sim_bridge.plant.floors import Floor
 from sim_bridge.plant.frames import attitude_zxy, rates_zxy, world_to_body_xy
 from sim_bridge.plant.indices import RobotIndex
 from sim_bridge.plant.measure import tire_contact_point
 from sim_bridge.plant.tyre import RearTyre, floor_mu
+from sttw_stack.core.msgs import GroundTruth
 
 
 def point_velocity(model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray) -> np.ndarray:

@@ -19,30 +19,49 @@ import argparse
 import importlib
 import math
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.params import VehicleParams, load_params
 
 #: name -> (one line of help, "module:register"); a group's module is imported only when it is used.
 COMMAND_GROUPS: dict[str, tuple[str, str]] = {
-    "equilibrium": ("drifting equilibria: NDESA/ADESA points, curves, comparisons, C code",
-                    "sttw_stack.app.commands.equilibrium:register"),
-    "sim": ("MuJoCo virtual bike: closed-loop scenarios, shipped configurations, MJCF, render, model fidelity",
-            "sttw_stack.app.commands.sim:register"),
-    "run": ("run a run configuration (TOML): simulator, virtual bike or robot", "sttw_stack.app.commands.run:register"),
-    "bike": ("the virtual bike as its own process: emulated ODrives on CAN, a flight controller on MAVLink",
-             "sttw_stack.app.commands.bike:register"),
-    "log": ("MCAP logs: what a log holds (info), its figure (plot), recovering a truncated one (recover)",
-            "sttw_stack.app.commands.log:register"),
-    "replay": ("rerun a logged run's estimator and controller on its recorded sensors, compare with the log",
-               "sttw_stack.app.commands.replay:register"),
-    "tune": ("grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
-             "sttw_stack.app.commands.tune:register"),
-    "bench": ("will the stack fit on this computer: its CPU time per control period on a fixed workload",
-              "sttw_stack.app.commands.bench:register"),
-    "check": ("bring-up check of a robot or `sttw bike`: listens only, reports nodes, IMU and signs (pass/fail)",
-              "sttw_stack.app.commands.check:register"),
+    "equilibrium": (
+        "drifting equilibria: NDESA/ADESA points, curves, comparisons, C code",
+        "sttw_stack.app.commands.equilibrium:register",
+    ),
+    "sim": (
+        "MuJoCo virtual bike: closed-loop scenarios, shipped configurations, MJCF, render, model fidelity",
+        "sttw_stack.app.commands.sim:register",
+    ),
+    "run": (
+        "run a run configuration (TOML): simulator, virtual bike or robot",
+        "sttw_stack.app.commands.run:register",
+    ),
+    "bike": (
+        "the virtual bike as its own process: emulated ODrives on CAN, a flight controller on MAVLink",
+        "sttw_stack.app.commands.bike:register",
+    ),
+    "log": (
+        "MCAP logs: what a log holds (info), its figure (plot), recovering a truncated one (recover)",
+        "sttw_stack.app.commands.log:register",
+    ),
+    "replay": (
+        "rerun a logged run's estimator and controller on its recorded sensors, compare with the log",
+        "sttw_stack.app.commands.replay:register",
+    ),
+    "tune": (
+        "grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
+        "sttw_stack.app.commands.tune:register",
+    ),
+    "bench": (
+        "will the stack fit on this computer: its CPU time per control period on a fixed workload",
+        "sttw_stack.app.commands.bench:register",
+    ),
+    "check": (
+        "bring-up check of a robot or `sttw bike`: listens only, reports nodes, IMU and signs (pass/fail)",
+        "sttw_stack.app.commands.check:register",
+    ),
 }
 #: Our own packages: a missing module among these is a bug, not a missing optional dependency.
 _OWN_PACKAGES = frozenset({"sttw_stack", "drivers", "estimators", "sim_bridge"})
@@ -95,7 +114,7 @@ def add_params_argument(parser: argparse.ArgumentParser, *, inherit: bool = Fals
         metavar="FILE",
         default=argparse.SUPPRESS if inherit else None,
         help="TOML file whose [vehicle] table overrides the paper's Table I parameters, or a shipped "
-             "robot's name (large-motorcycle); actuators and MPC tuning follow the vehicle",
+        "robot's name (large-motorcycle); actuators and MPC tuning follow the vehicle",
     )
 
 
@@ -134,7 +153,9 @@ def _load_group(name: str, target: str) -> Callable[[argparse._SubParsersAction]
         missing = (exc.name or "").split(".")[0]
         if not missing or missing in _OWN_PACKAGES:
             raise  # a bug in the project, not a missing optional dependency
-        return _unavailable_group(name, f"missing the {missing!r} package (install the project's dependencies)")
+        return _unavailable_group(
+            name, f"missing the {missing!r} package (install the project's dependencies)"
+        )
     return getattr(module, func_name)
 
 

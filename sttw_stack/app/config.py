@@ -40,15 +40,16 @@ import difflib
 import math
 import types
 import typing
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping
+from typing import Any, Literal
 
 from sttw_stack.core.errors import UserError
-from sttw_stack.loop.failsafe import FailsafeConfig
 from sttw_stack.core.fileio import parse_toml, read_toml
 from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.loop.failsafe import FailsafeConfig
 from sttw_stack.loop.scheduling import check_priority
 
 #: Tables a run configuration may have.
@@ -266,19 +267,23 @@ class ControllerTable:
 
     def __post_init__(self) -> None:
         if self.entry_plan not in ("ocp", "blend"):
-            raise ConfigError(f"entry_plan: expected \"ocp\" or \"blend\", got {self.entry_plan!r}")
+            raise ConfigError(f'entry_plan: expected "ocp" or "blend", got {self.entry_plan!r}')
         if self.exit_plan not in ("ocp", "ramp"):
-            raise ConfigError(f"exit_plan: expected \"ocp\" or \"ramp\", got {self.exit_plan!r}")
+            raise ConfigError(f'exit_plan: expected "ocp" or "ramp", got {self.exit_plan!r}')
         if not (math.isfinite(self.drift_s) and self.drift_s > 0):
             raise ConfigError(f"drift_s: expected a positive number of seconds, got {self.drift_s!r}")
         if self.entry_speed_m_s is not None and not 0.8 <= self.entry_speed_m_s <= 4.0:
-            raise ConfigError(f"entry_speed_m_s: expected a speed in [0.8, 4] m/s, got {self.entry_speed_m_s!r}")
+            raise ConfigError(
+                f"entry_speed_m_s: expected a speed in [0.8, 4] m/s, got {self.entry_speed_m_s!r}"
+            )
         if self.stop_request_at_s is not None and not self.stop_request_at_s >= 0:
             raise ConfigError(f"stop_request_at_s: expected a time >= 0 s, got {self.stop_request_at_s!r}")
         if self.mu is not None and not 0.0 < self.mu <= 2.0:
             raise ConfigError(f"mu: expected a friction coefficient in (0, 2], got {self.mu!r}")
         if self.target_integral_time_s is not None and self.target_integral_time_s < 0:
-            raise ConfigError(f"target_integral_time_s: expected a time >= 0, got {self.target_integral_time_s!r}")
+            raise ConfigError(
+                f"target_integral_time_s: expected a time >= 0, got {self.target_integral_time_s!r}"
+            )
 
 
 #: The controller model choices as overrides of the vehicle parameters.
@@ -311,19 +316,22 @@ class TargetsTable:
         return Schedule(steer=self.steer_rad, yaw_rate=self.yaw_rate_rad_s, interpolation=self.interpolation)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> "TargetsTable":
+    def from_mapping(cls, data: Mapping[str, Any]) -> TargetsTable:
         known = {"steer_deg", "yaw_rate_rad_s", "interpolation"}
         for key in data:
             if key not in known:
                 raise ConfigError(f"[targets] {key}: {unknown_key_hint(key, known)}")
         values: dict[str, Any] = {}
         if "steer_deg" in data:
-            values["steer_rad"] = tuple((t, math.radians(v)) for t, v in _waypoints(data["steer_deg"], "steer_deg"))
+            values["steer_rad"] = tuple(
+                (t, math.radians(v)) for t, v in _waypoints(data["steer_deg"], "steer_deg")
+            )
         if "yaw_rate_rad_s" in data:
             values["yaw_rate_rad_s"] = _waypoints(data["yaw_rate_rad_s"], "yaw_rate_rad_s")
         if "interpolation" in data:
-            values["interpolation"] = coerce(Literal["linear", "smoothstep"], data["interpolation"],
-                                             "[targets] interpolation")
+            values["interpolation"] = coerce(
+                Literal["linear", "smoothstep"], data["interpolation"], "[targets] interpolation"
+            )
         targets = cls(**values)
         for key, points in (("steer_deg", targets.steer_rad), ("yaw_rate_rad_s", targets.yaw_rate_rad_s)):
             if key == "steer_deg" and any(abs(v) >= math.pi / 2 for _, v in points):
@@ -336,9 +344,11 @@ class TargetsTable:
 
     def as_toml_values(self) -> dict[str, Any]:
         """The table as the file writes it (degrees for the steer)."""
-        return {"steer_deg": [[t, math.degrees(v)] for t, v in self.steer_rad],
-                "yaw_rate_rad_s": [[t, v] for t, v in self.yaw_rate_rad_s],
-                "interpolation": self.interpolation}
+        return {
+            "steer_deg": [[t, math.degrees(v)] for t, v in self.steer_rad],
+            "yaw_rate_rad_s": [[t, v] for t, v in self.yaw_rate_rad_s],
+            "interpolation": self.interpolation,
+        }
 
 
 def _waypoints(value: Any, key: str) -> Waypoints:
@@ -387,8 +397,11 @@ class TelemetryTable:
         if not 0 < self.rerun_port < 65536:
             raise ConfigError(f"rerun_port: expected a TCP port in 1..65535, got {self.rerun_port!r}")
         history = self.memory_history_s
-        if isinstance(history, bool) or not isinstance(history, (int, float)) or not (
-                math.isfinite(history) and history > 0):
+        if (
+            isinstance(history, bool)
+            or not isinstance(history, (int, float))
+            or not (math.isfinite(history) and history > 0)
+        ):
             raise ConfigError(f"memory_history_s: expected a positive number of seconds, got {history!r}")
 
 
@@ -443,16 +456,25 @@ class SafetyTable(FailsafeConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for key in ("prearm_window_s", "prearm_max_roll_rad", "prearm_max_rate_rad_s", "prearm_max_wheel_rad_s",
-                    "steer_range_rad"):
+        for key in (
+            "prearm_window_s",
+            "prearm_max_roll_rad",
+            "prearm_max_rate_rad_s",
+            "prearm_max_wheel_rad_s",
+            "steer_range_rad",
+        ):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
         if not 0 < self.imu_rate_tolerance < 1:
-            raise ConfigError(f"imu_rate_tolerance: expected a fraction in (0, 1), got {self.imu_rate_tolerance!r}")
+            raise ConfigError(
+                f"imu_rate_tolerance: expected a fraction in (0, 1), got {self.imu_rate_tolerance!r}"
+            )
         if self.prearm_pose not in PREARM_POSES:
-            raise ConfigError(f"prearm_pose: expected one of {', '.join(PREARM_POSES)}, got {self.prearm_pose!r}")
+            raise ConfigError(
+                f"prearm_pose: expected one of {', '.join(PREARM_POSES)}, got {self.prearm_pose!r}"
+            )
         if len(self.estop_key) > 1 or self.estop_key in ("\x03", "\x04", "\n", "\r"):
-            raise ConfigError(f"estop_key: expected one printable key or \"\" (none), got {self.estop_key!r}")
+            raise ConfigError(f'estop_key: expected one printable key or "" (none), got {self.estop_key!r}')
 
 
 # ----------------------------------------------------------------------------------------
@@ -490,7 +512,9 @@ class RunConfig:
         if self.controller_mpc is None:
             from sttw_stack.control.mpc.controller import MPCConfig
 
-            object.__setattr__(self, "controller_mpc", _mpc_for_vehicle(MPCConfig(), self.vehicle, self.mpc_keys))
+            object.__setattr__(
+                self, "controller_mpc", _mpc_for_vehicle(MPCConfig(), self.vehicle, self.mpc_keys)
+            )
 
     @property
     def actuator_limits(self):
@@ -505,7 +529,7 @@ class RunConfig:
         """The controller's model: the vehicle with the ``[controller] model`` choice applied."""
         return self.vehicle.replace(**CONTROLLER_MODELS[self.controller.model])
 
-    def replace(self, **tables: Any) -> "RunConfig":
+    def replace(self, **tables: Any) -> RunConfig:
         """A copy with whole tables replaced; a new ``vehicle`` (without a new ``controller_mpc``)
         rescales the MPC fields the configuration did not give (``mpc_keys``)."""
         if "vehicle" in tables and "controller_mpc" not in tables:
@@ -521,6 +545,7 @@ class RunConfig:
         (the run treats both alike). ``source`` is not part of the document. Logs store it
         (``sttw/run`` metadata, key ``document``) so a replay rebuilds the run exactly.
         """
+
         def table(obj: Any) -> dict[str, Any]:
             out: dict[str, Any] = {}
             for f in fields(obj):
@@ -534,9 +559,11 @@ class RunConfig:
         if self.controller.target_integral_time_s is None:
             controller["target_integral_time_s"] = 0.0
         controller.update(table(self.controller_mpc))
-        targets = {"steer_deg": [[t, _degrees_exact(v)] for t, v in self.targets.steer_rad],
-                   "yaw_rate_rad_s": [[t, v] for t, v in self.targets.yaw_rate_rad_s],
-                   "interpolation": self.targets.interpolation}
+        targets = {
+            "steer_deg": [[t, _degrees_exact(v)] for t, v in self.targets.steer_rad],
+            "yaw_rate_rad_s": [[t, v] for t, v in self.targets.yaw_rate_rad_s],
+            "interpolation": self.targets.interpolation,
+        }
         return {
             "run": table(self.run),
             "vehicle": self.vehicle.as_dict(),
@@ -549,7 +576,7 @@ class RunConfig:
             "safety": table(self.safety),
         }
 
-    def with_overrides(self, **changes: Any) -> "RunConfig":
+    def with_overrides(self, **changes: Any) -> RunConfig:
         """A copy with ``table__key=value`` overrides (e.g. ``run__seed=3``), validated as in a file."""
         config = self
         for name, value in changes.items():
@@ -637,7 +664,9 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
     backend = coerce(str, io_table.pop("backend", "sim"), "[io] backend")
     est_table = dict(_table(document, "estimator"))
     est_keys = tuple(f.name for f in fields(EstimatorTable))
-    estimator = table_from_mapping(EstimatorTable, {k: v for k, v in est_table.items() if k in est_keys}, "estimator")
+    estimator = table_from_mapping(
+        EstimatorTable, {k: v for k, v in est_table.items() if k in est_keys}, "estimator"
+    )
     estimator_options = {k: v for k, v in est_table.items() if k not in est_keys}
     ctl_table = _table(document, "controller")
     mpc_keys = tuple(f.name for f in fields(MPCConfig))
@@ -645,7 +674,9 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
     for key in ctl_table:
         if key not in mpc_keys + ctl_keys:
             raise ConfigError(f"[controller] {key}: {unknown_key_hint(key, mpc_keys + ctl_keys)}")
-    controller = table_from_mapping(ControllerTable, {k: v for k, v in ctl_table.items() if k in ctl_keys}, "controller")
+    controller = table_from_mapping(
+        ControllerTable, {k: v for k, v in ctl_table.items() if k in ctl_keys}, "controller"
+    )
     mpc = table_from_mapping(MPCConfig, {k: v for k, v in ctl_table.items() if k in mpc_keys}, "controller")
     given = frozenset(k for k in ctl_table if k in mpc_keys)
     try:
@@ -659,10 +690,21 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
         safety.check_period(mpc.dt_s)
     except UserError as exc:
         raise ConfigError(f"[safety] {exc} ([controller] dt_s = {mpc.dt_s:g} s)") from None
-    return RunConfig(run=run, vehicle=vehicle, io=NamedTable(backend, io_table), estimator=estimator,
-                     estimator_options=estimator_options, controller=controller, controller_mpc=mpc,
-                     targets=targets, telemetry=telemetry, safety=safety, source=source, actuators=actuators,
-                     mpc_keys=given)
+    return RunConfig(
+        run=run,
+        vehicle=vehicle,
+        io=NamedTable(backend, io_table),
+        estimator=estimator,
+        estimator_options=estimator_options,
+        controller=controller,
+        controller_mpc=mpc,
+        targets=targets,
+        telemetry=telemetry,
+        safety=safety,
+        source=source,
+        actuators=actuators,
+        mpc_keys=given,
+    )
 
 
 def shipped_configs() -> list[str]:
@@ -674,8 +716,10 @@ def shipped_configs() -> list[str]:
 def shipped_config_text(name: str) -> str:
     """The text of a shipped configuration (comments included)."""
     if name not in shipped_configs():
-        raise ConfigError(f"{name}: no shipped configuration of that name (expected one of {', '.join(shipped_configs())} "
-                          "or a path to a .toml file)")
+        raise ConfigError(
+            f"{name}: no shipped configuration of that name (expected one of {', '.join(shipped_configs())} "
+            "or a path to a .toml file)"
+        )
     return resources.files("sttw_stack").joinpath("configs", f"{name}.toml").read_text(encoding="utf-8")
 
 
@@ -688,4 +732,3 @@ def load_config(name_or_path: str | Path) -> RunConfig:
     if not text_name.endswith(".toml") and not path.exists():
         shipped_config_text(text_name)  # raises naming the shipped ones
     return parse_config(read_toml(path, "configuration file", ConfigError), str(path))
-

@@ -26,14 +26,14 @@ new run against the log.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
-from sttw_stack.core.clock import ManualClock
 from sttw_stack.app.config import ConfigError, RunConfig, parse_config, table_from_mapping
+from sttw_stack.core.clock import ManualClock
 from sttw_stack.core.errors import UserError
-from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO, available_backends
 from sttw_stack.core.msgs import (
     AppliedCommand,
     AttitudeSample,
@@ -49,11 +49,19 @@ from sttw_stack.core.msgs import (
     topic_of,
 )
 from sttw_stack.core.registry import resolve
+from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO, available_backends
 from sttw_stack.telemetry.log_reader import log_info, logged_document, read_messages
 from sttw_stack.telemetry.sinks import Topics
 
 #: The message types a VehicleIO puts into a frame (what the loop read): replayed as they are.
-SENSOR_TYPES: tuple[type, ...] = (ImuSample, AttitudeSample, AxisFeedback, SourceHealth, CanFrame, MavlinkBytes)
+SENSOR_TYPES: tuple[type, ...] = (
+    ImuSample,
+    AttitudeSample,
+    AxisFeedback,
+    SourceHealth,
+    CanFrame,
+    MavlinkBytes,
+)
 
 
 def _estimators_record(msg: Any) -> bool:
@@ -70,13 +78,21 @@ DRIVERS: dict[str, str] = {
     "mavlink_decoder": "drivers.mavlink.imu:MavlinkDecoder",
 }
 #: Topics of the loop's outputs that the comparison measures (in this order).
-OUTPUT_TOPICS: tuple[str, ...] = (Topics.ESTIMATE, Topics.REFERENCE, Topics.SOLVER, Topics.COMMAND, Topics.APPLIED)
+OUTPUT_TOPICS: tuple[str, ...] = (
+    Topics.ESTIMATE,
+    Topics.REFERENCE,
+    Topics.SOLVER,
+    Topics.COMMAND,
+    Topics.APPLIED,
+)
 #: Fields not compared: wall time of a solve differs between any two runs by nature.
 UNCOMPARED_FIELDS: frozenset[str] = frozenset({"t_ns", "solve_time_s"})
 #: What a replay is not (said in every report).
-OPEN_LOOP_NOTE = ("open loop: the sensor messages are the recorded run's and the recorded vehicle does not react "
-                  "to the replayed commands; differences show what the new estimator/controller computes on the "
-                  "same measurements, not how the robot would have moved")
+OPEN_LOOP_NOTE = (
+    "open loop: the sensor messages are the recorded run's and the recorded vehicle does not react "
+    "to the replayed commands; differences show what the new estimator/controller computes on the "
+    "same measurements, not how the robot would have moved"
+)
 
 
 class ReplayError(UserError):
@@ -154,12 +170,16 @@ class _Redecoder:
 
     def _decoded(self, msg: Any) -> bool:
         """A message this redecoder regenerates (so the logged one is dropped)."""
-        if self.axes is not None and (isinstance(msg, AxisFeedback)
-                                      or isinstance(msg, SourceHealth) and msg.source.startswith("axis/")):
+        if self.axes is not None and (
+            isinstance(msg, AxisFeedback) or isinstance(msg, SourceHealth) and msg.source.startswith("axis/")
+        ):
             return True
-        return self.decoder is not None and (isinstance(msg, (ImuSample, AttitudeSample))
-                                             or isinstance(msg, SourceHealth) and msg.source == self.decoder.source
-                                             and not msg.detail.startswith("no HEARTBEAT"))
+        return self.decoder is not None and (
+            isinstance(msg, (ImuSample, AttitudeSample))
+            or isinstance(msg, SourceHealth)
+            and msg.source == self.decoder.source
+            and not msg.detail.startswith("no HEARTBEAT")
+        )
 
     def period(self, messages: list[Any], t_ns: int) -> list[Any]:
         import can
@@ -170,8 +190,13 @@ class _Redecoder:
                 continue
             out.append(msg)
             if isinstance(msg, CanFrame) and msg.direction == "rx" and self.axes is not None:
-                frame = can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_remote_frame=msg.is_remote_frame,
-                                    is_extended_id=msg.is_extended_id, timestamp=msg.t_ns / 1e9)
+                frame = can.Message(
+                    arbitration_id=msg.arbitration_id,
+                    data=msg.data,
+                    is_remote_frame=msg.is_remote_frame,
+                    is_extended_id=msg.is_extended_id,
+                    timestamp=msg.t_ns / 1e9,
+                )
                 out.extend(self.axes.receive(frame, msg.t_ns))
                 self.can_frames += 1
             elif isinstance(msg, MavlinkBytes) and msg.direction == "rx" and self.decoder is not None:
@@ -214,7 +239,7 @@ class ReplayIO(TruthSideChannel, VehicleIO):
         self.redecoder: _Redecoder | None = None
 
     @classmethod
-    def from_config(cls, config: Any) -> "ReplayIO":
+    def from_config(cls, config: Any) -> ReplayIO:
         """``[io] backend = "replay"``: the keys of :class:`ReplayOptions`."""
         return cls(table_from_mapping(ReplayOptions, config.io.options, "io"))
 
@@ -299,7 +324,9 @@ class ReplayIO(TruthSideChannel, VehicleIO):
             raise ReplayError(f"{self.path}: write past the log's last period")
         self._current = next(self._periods, None) if self._periods is not None else None
         self._consumed = False
-        self.clock.set(max(self.clock.now_ns(), self._current.t_ns if self._current else period.t_ns + self.period_ns))
+        self.clock.set(
+            max(self.clock.now_ns(), self._current.t_ns if self._current else period.t_ns + self.period_ns)
+        )
         return period.applied
 
     def safe_stop(self) -> None:
@@ -309,11 +336,18 @@ class ReplayIO(TruthSideChannel, VehicleIO):
     @property
     def counters(self) -> dict[str, int]:
         """Periods read of the log's total, messages handed out, raw frames decoded again."""
-        out = {"periods": self.periods, "periods_replayed": self.periods_read,
-               "messages_replayed": self.messages_replayed}
+        out = {
+            "periods": self.periods,
+            "periods_replayed": self.periods_read,
+            "messages_replayed": self.messages_replayed,
+        }
         if self.redecoder is not None:
-            out.update({"can_frames_redecoded": self.redecoder.can_frames,
-                        "mavlink_chunks_redecoded": self.redecoder.mavlink_chunks})
+            out.update(
+                {
+                    "can_frames_redecoded": self.redecoder.can_frames,
+                    "mavlink_chunks_redecoded": self.redecoder.mavlink_chunks,
+                }
+            )
         return out
 
 
@@ -321,8 +355,9 @@ class ReplayIO(TruthSideChannel, VehicleIO):
 # A replay run's configuration
 
 
-def replay_config(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                  log_path: str | None = None) -> RunConfig:
+def replay_config(
+    path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None, log_path: str | None = None
+) -> RunConfig:
     """The logged run as a replay: ``[io]`` the replay of ``path``, ``overrides`` applied.
 
     ``overrides``: table -> {key: value}, applied to the logged document as a file's keys
@@ -342,7 +377,9 @@ def replay_config(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] |
         if table == "io":
             unknown = sorted(set(values) - {"redecode"})
             if unknown:
-                raise ConfigError(f"{path}: [io] {unknown[0]}: a replay's [io] is the log (only redecode may be set)")
+                raise ConfigError(
+                    f"{path}: [io] {unknown[0]}: a replay's [io] is the log (only redecode may be set)"
+                )
             io.update(values)
             continue
         document.setdefault(table, {})
@@ -352,14 +389,16 @@ def replay_config(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] |
     document["io"] = io
     # "memory": the replay's record keeps every period (compare() sets it against the whole log;
     # a run's record would keep its last [telemetry] memory_history_s only)
-    document["telemetry"] = ({"sinks": ["memory", "mcap"], "mcap_path": str(log_path)} if log_path
-                             else {"sinks": ["memory"]})
+    document["telemetry"] = (
+        {"sinks": ["memory", "mcap"], "mcap_path": str(log_path)} if log_path else {"sinks": ["memory"]}
+    )
     periods = {t.topic: t.count for t in log_info(path).topics}.get(Topics.APPLIED, 0)
     document.setdefault("run", {})["duration_s"] = max(periods, 1) * logged.controller_mpc.dt_s
     config = parse_config(document, str(path))
     if config.controller_mpc.dt_s != logged.controller_mpc.dt_s:
-        raise ConfigError(f"{path}: [controller] dt_s: a replay keeps the log's period "
-                          f"({logged.controller_mpc.dt_s:g} s)")
+        raise ConfigError(
+            f"{path}: [controller] dt_s: a replay keeps the log's period ({logged.controller_mpc.dt_s:g} s)"
+        )
     return config
 
 
@@ -388,8 +427,10 @@ def _difference(old: list[Any], new: list[Any]) -> dict[str, Any]:
                 diffs.append(abs(x - y))
             else:
                 nan_mismatch += 1  # NaN or infinite on one side only: no number measures it
-        entry: dict[str, Any] = {"rms": math.sqrt(sum(d * d for d in diffs) / len(diffs)) if diffs else 0.0,
-                                 "max": max(diffs, default=0.0)}
+        entry: dict[str, Any] = {
+            "rms": math.sqrt(sum(d * d for d in diffs) / len(diffs)) if diffs else 0.0,
+            "max": max(diffs, default=0.0),
+        }
         if nan_mismatch:
             entry["non_finite_mismatches"] = nan_mismatch
         out["fields"][name] = entry

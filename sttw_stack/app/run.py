@@ -19,24 +19,35 @@ import contextlib
 import gc
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from typing import Any
 
-from sttw_stack.core.checks import CheckReport
 from sttw_stack.app.config import ConfigError, RunConfig
+from sttw_stack.app.summary import (
+    RunStatistics,
+    estimator_errors,
+    friction_summary,
+    predict_equilibria,
+    run_identity,
+    steady_floor_mu,
+    steady_state_means,
+    steady_state_source,
+    summarise,
+    target_error,
+)
 from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc.controller import BUILD_TIME_NOTE, DriftMPC
 from sttw_stack.control.mpc.reference import ReferenceGenerator, Schedule
+from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
-from sttw_stack.loop.estop import EstopSwitch
-from sttw_stack.loop.interfaces import VehicleIO, available_backends
-from sttw_stack.loop.control_loop import ControlLoop, RunResult, StepResult
+from sttw_stack.core.msgs import SourceHealth, topic_of
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.core.registry import resolve
+from sttw_stack.loop.control_loop import ControlLoop, RunResult, StepResult
+from sttw_stack.loop.estop import EstopSwitch
+from sttw_stack.loop.interfaces import VehicleIO, available_backends
 from sttw_stack.loop.scheduling import realtime_priority
-from sttw_stack.core.msgs import SourceHealth, topic_of
-from sttw_stack.app.summary import (RunStatistics, estimator_errors, friction_summary, predict_equilibria, run_identity,
-                                steady_floor_mu, steady_state_means, steady_state_source, summarise, target_error)
 from sttw_stack.telemetry import MemorySink, Topics
 
 #: Estimators by the name ``[estimator] name`` uses.
@@ -57,8 +68,20 @@ SINKS: dict[str, str] = {
 #: or so a period, which its figure and callers read. Sensor samples, raw frames and the MPC's
 #: predicted horizons (90 % of the bytes: 0.9 of 1.0 MB/s through frames with the EKF) go to the
 #: log and the viewer only.
-RECORD_TOPICS = frozenset({Topics.TRUTH, Topics.ESTIMATE, Topics.REFERENCE, Topics.COMMAND, Topics.APPLIED,
-                           Topics.SOLVER, Topics.EVENT, Topics.PHASE, Topics.FAILSAFE, topic_of(SourceHealth)})
+RECORD_TOPICS = frozenset(
+    {
+        Topics.TRUTH,
+        Topics.ESTIMATE,
+        Topics.REFERENCE,
+        Topics.COMMAND,
+        Topics.APPLIED,
+        Topics.SOLVER,
+        Topics.EVENT,
+        Topics.PHASE,
+        Topics.FAILSAFE,
+        topic_of(SourceHealth),
+    }
+)
 
 
 def run_record(config: RunConfig) -> MemorySink:
@@ -179,8 +202,10 @@ class PrearmError(UserError):
     def __init__(self, source: str, report: CheckReport) -> None:
         self.report = report
         self.reasons = report.failures()
-        super().__init__(f"{source}: arming refused: {len(self.reasons)} pre-arm check(s) failed: "
-                         + "; ".join(self.reasons))
+        super().__init__(
+            f"{source}: arming refused: {len(self.reasons)} pre-arm check(s) failed: "
+            + "; ".join(self.reasons)
+        )
 
 
 def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Any) -> CheckReport:
@@ -202,20 +227,35 @@ def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Any) -> CheckRepo
     if last is None:
         report.add("estimator", False, f"{name!r}: no estimate from {len(estimates)} frames in {window:g} s")
     elif not last.valid:
-        report.add("estimator", False, f"{name!r}: its estimate is flagged invalid after {window:g} s of frames")
+        report.add(
+            "estimator", False, f"{name!r}: its estimate is flagged invalid after {window:g} s of frames"
+        )
     elif not all(math.isfinite(v) for v in last.x):
-        report.add("estimator", False, f"{name!r}: its estimate is not finite ({', '.join(f'{v:g}' for v in last.x)})")
+        report.add(
+            "estimator",
+            False,
+            f"{name!r}: its estimate is not finite ({', '.join(f'{v:g}' for v in last.x)})",
+        )
     else:
-        report.add("estimator", True, f"{name!r}: valid; roll {math.degrees(last.roll_rad):+.1f} deg, steer "
-                   f"{math.degrees(last.steer_rad):+.1f} deg, yaw rate {last.yaw_rate_rad_s:+.2f} rad/s")
+        report.add(
+            "estimator",
+            True,
+            f"{name!r}: valid; roll {math.degrees(last.roll_rad):+.1f} deg, steer "
+            f"{math.degrees(last.steer_rad):+.1f} deg, yaw rate {last.yaw_rate_rad_s:+.2f} rad/s",
+        )
     if hasattr(estimator, "reset"):
         estimator.reset()
     return report
 
 
-def build_run(config: RunConfig, announce: Callable[[str], None] | None = None,
-              confirm_arm: Callable[[], bool] | None = None, *, dry_run: bool = False,
-              estop: EstopSwitch | None = None) -> RunAssembly:
+def build_run(
+    config: RunConfig,
+    announce: Callable[[str], None] | None = None,
+    confirm_arm: Callable[[], bool] | None = None,
+    *,
+    dry_run: bool = False,
+    estop: EstopSwitch | None = None,
+) -> RunAssembly:
     """Build every part of ``config``'s run; the I/O is opened (the vehicle placed, the link up).
 
     ``announce(text)`` hears about slow steps before they start (the first MPC build
@@ -240,8 +280,13 @@ def with_source(exc: ConfigError, source: str) -> ConfigError:
     return exc if str(exc).startswith(f"{source}: ") else ConfigError(f"{source}: {exc}")
 
 
-def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Callable[[], bool] | None,
-           dry_run: bool = False, estop: EstopSwitch | None = None) -> RunAssembly:
+def _build(
+    config: RunConfig,
+    announce: Callable[[str], None],
+    confirm_arm: Callable[[], bool] | None,
+    dry_run: bool = False,
+    estop: EstopSwitch | None = None,
+) -> RunAssembly:
     schedule = config.targets.schedule()
     mpc_config = config.controller_mpc
     if not config.controller.enforce_deadline:
@@ -257,11 +302,15 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
             sink_cls = resolve(SINKS, name, "[telemetry] sinks", ConfigError)
             if sink_cls is MemorySink:
                 continue  # the run's own record keeps everything then (run_record)
-            extra_sinks.append(sink_cls.from_config(config) if hasattr(sink_cls, "from_config") else sink_cls())
+            extra_sinks.append(
+                sink_cls.from_config(config) if hasattr(sink_cls, "from_config") else sink_cls()
+            )
         if dry_run:
             if not io.supports_dry_run:
-                raise UserError(f"--dry-run: [io] backend {config.io.name!r} has no drives to keep silent "
-                                "(expected a back-end with drives: hardware, frames)")
+                raise UserError(
+                    f"--dry-run: [io] backend {config.io.name!r} has no drives to keep silent "
+                    "(expected a back-end with drives: hardware, frames)"
+                )
             io.dry_run = True  # before open: not even an arming frame can leave
         io.open()
         if estop is not None:
@@ -271,12 +320,19 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         raise
     try:
         model_params = config.model_params
-        announce(f"building the MPC ({mpc_config.solver}: a first build of a formulation compiles it, "
-                 f"{BUILD_TIME_NOTE.get(mpc_config.solver, 'a while')}; later runs load it)")
+        announce(
+            f"building the MPC ({mpc_config.solver}: a first build of a formulation compiles it, "
+            f"{BUILD_TIME_NOTE.get(mpc_config.solver, 'a while')}; later runs load it)"
+        )
         references = ReferenceGenerator(schedule, mpc_config.horizon, mpc_config.dt_s, model_params)
         integral = config.controller.target_integral_time_s or None
-        controller = MPCController(DriftMPC(model_params, mpc_config), references, start_ns=io.clock.now_ns(),
-                                   mu=config.controller.mu, target_integral_time_s=integral)
+        controller = MPCController(
+            DriftMPC(model_params, mpc_config),
+            references,
+            start_ns=io.clock.now_ns(),
+            mu=config.controller.mu,
+            target_integral_time_s=integral,
+        )
         survival = survival_check(config.vehicle, period_s)
         if config.controller.name == "full-run":
             controller, survival = _full_run(config, controller, survival, announce)
@@ -284,14 +340,24 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
         stats = RunStatistics()
         sinks = [sink, stats, *extra_sinks]
         stop = survival if estop is None else (lambda result: estop.stop_reason() or survival(result))
-        loop = ControlLoop(io, estimator, controller, period_s, sinks, stop=stop,
-                           max_estimate_age_s=config.estimator.max_age_s,
-                           friction_std_max=config.estimator.friction_std_max, failsafe=config.safety)
+        loop = ControlLoop(
+            io,
+            estimator,
+            controller,
+            period_s,
+            sinks,
+            stop=stop,
+            max_estimate_age_s=config.estimator.max_age_s,
+            friction_std_max=config.estimator.friction_std_max,
+            failsafe=config.safety,
+        )
         report = None
         if io.requires_arming:
             if not dry_run and (confirm_arm is None or not confirm_arm()):
-                raise NotArmedError(f"{config.source}: the drives were not armed (pass --arm once the robot is "
-                                    "safe to move, or answer the prompt)")
+                raise NotArmedError(
+                    f"{config.source}: the drives were not armed (pass --arm once the robot is "
+                    "safe to move, or answer the prompt)"
+                )
             if config.safety.prearm:
                 announce(f"pre-arm checks ({config.safety.prearm_window_s:g} s of listening)")
                 report = prearm_checks(config, io, estimator)
@@ -314,8 +380,12 @@ def _build(config: RunConfig, announce: Callable[[str], None], confirm_arm: Call
 FULL_RUN_DONE = "full run done: stopped at rest, upright"
 
 
-def _full_run(config: RunConfig, mpc: MPCController, survival: Callable[[StepResult], str | None],
-              announce: Callable[[str], None]):
+def _full_run(
+    config: RunConfig,
+    mpc: MPCController,
+    survival: Callable[[StepResult], str | None],
+    announce: Callable[[str], None],
+):
     """``[controller] name = "full-run"``: the phase supervisor around the MPC, and a stop condition
     that also ends the run once the supervisor has stopped (sttw_stack.control.full_run.supervisor). The
     planned entry / exit (``entry_plan`` / ``exit_plan = "ocp"``) are solved (or loaded from the
@@ -323,10 +393,18 @@ def _full_run(config: RunConfig, mpc: MPCController, survival: Callable[[StepRes
     from sttw_stack.control.full_run.supervisor import FullRunConfig, FullRunController
 
     ctl = config.controller
-    supervisor = FullRunController(mpc, config.model_params, config.controller_mpc.dt_s,
-                                   FullRunConfig(drift_s=ctl.drift_s, entry_speed_m_s=ctl.entry_speed_m_s,
-                                                 stop_request_at_s=ctl.stop_request_at_s,
-                                                 entry_plan=ctl.entry_plan, exit_plan=ctl.exit_plan))
+    supervisor = FullRunController(
+        mpc,
+        config.model_params,
+        config.controller_mpc.dt_s,
+        FullRunConfig(
+            drift_s=ctl.drift_s,
+            entry_speed_m_s=ctl.entry_speed_m_s,
+            stop_request_at_s=ctl.stop_request_at_s,
+            entry_plan=ctl.entry_plan,
+            exit_plan=ctl.exit_plan,
+        ),
+    )
     if ctl.mu is not None:
         supervisor.set_mu(ctl.mu)
     supervisor.prepare(announce)
@@ -342,9 +420,15 @@ def _close_all(sinks: list) -> None:
         sink.close()
 
 
-def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
-        announce: Callable[[str], None] | None = None, confirm_arm: Callable[[], bool] | None = None, *,
-        dry_run: bool = False, estop: EstopSwitch | None = None) -> RunOutcome:
+def run(
+    config: RunConfig,
+    progress: Callable[[int, int], None] | None = None,
+    announce: Callable[[str], None] | None = None,
+    confirm_arm: Callable[[], bool] | None = None,
+    *,
+    dry_run: bool = False,
+    estop: EstopSwitch | None = None,
+) -> RunOutcome:
     """Build and run ``config`` for ``[run] duration_s``; summarise (see :func:`sttw_stack.app.summary.summarise`).
 
     The summary also says what ran: ``scenario`` (the run's name), ``seed``, ``io``,
@@ -361,11 +445,14 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
     drives: dict[str, str] = {}
     try:
         wall = time.perf_counter()
-        with (estop.running() if estop is not None else contextlib.nullcontext(),
-              realtime_priority(config.run.realtime_priority) as scheduling):
+        with (
+            estop.running() if estop is not None else contextlib.nullcontext(),
+            realtime_priority(config.run.realtime_priority) as scheduling,
+        ):
             # a run with drives collected its garbage before arming them (_build)
-            result = parts.loop.run(config.run.duration_s, progress,
-                                    collect_first=not (parts.io.requires_arming and not dry_run))
+            result = parts.loop.run(
+                config.run.duration_s, progress, collect_first=not (parts.io.requires_arming and not dry_run)
+            )
         wall = time.perf_counter() - wall
         if parts.io.requires_arming and not dry_run:
             drives = parts.io.confirm_idle()  # the loop's safe stop (or the Estop) took: every drive IDLE
@@ -385,41 +472,51 @@ def run(config: RunConfig, progress: Callable[[int, int], None] | None = None,
     # model predicts within 2 %. On tiles (no one mu) the vehicle's, as before.
     floor_mu = steady_floor_mu(stats) if source == "truth" else None
     equilibrium_mu = floor_mu if floor_mu is not None else config.vehicle.friction_coefficient
-    predictions = (predict_equilibria(steady_state, config.vehicle.replace(friction_coefficient=equilibrium_mu))
-                   if source == "truth" and steady_state and not failure else {})
+    predictions = (
+        predict_equilibria(steady_state, config.vehicle.replace(friction_coefficient=equilibrium_mu))
+        if source == "truth" and steady_state and not failure
+        else {}
+    )
     summary = summarise(stats, steady_state, predictions, result.duration_s, wall, failure)
     if predictions:
         summary["equilibrium_mu"] = equilibrium_mu
     # the schedule's clock: the MPC's start (a full run's supervisor restarts it at the drift)
     tracking = parts.controller if isinstance(parts.controller, MPCController) else parts.controller.mpc
     mpc_start_ns = tracking.start_ns
-    summary.update({
-        **run_identity(config),
-        # frames received, bad, sent, dropped on the wire (back-ends that have a wire)
-        "steady_state_source": source,
-        "io_counters": counters,
-        # the simulator's own log (the virtual bike's faults, releases, node states), where it has one
-        "sim_events": sim_events,
-        "loop": result.timing.as_dict(),
-        # where each period's CPU time went, part by part (sttw_stack.loop.control_loop.ComputeBudget)
-        "compute": parts.loop.compute.as_dict(),
-        # the scheduler the loop ran under ([run] realtime_priority; sttw_stack.loop.scheduling)
-        "scheduling": scheduling,
-        # the failsafe ladder: highest step reached, when (s from the run's start) and why; every move
-        "failsafe": result.failsafe,
-        # how well the estimator did against the truth, and the friction estimate ({} without truth)
-        "estimator_errors": estimator_errors(stats),
-        "friction": friction_summary(stats),
-        # the estimator's own record (the EKF: sensor counts, friction changes detected; {} without one)
-        "estimator_health": parts.estimator.health_summary() if hasattr(parts.estimator, "health_summary") else {},
-        "prearm": parts.prearm.to_dict() if parts.prearm is not None else None,
-        "dry_run": dry_run,
-        "estop": ({"reason": estop.reason, "sent_to": list(estop.sent_to)}
-                  if estop is not None and estop.reason else None),
-        "drives_after_stop": drives,
-        # how well the targets were held over the steady-state window ({} without a steady state)
-        "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
-    })
+    summary.update(
+        {
+            **run_identity(config),
+            # frames received, bad, sent, dropped on the wire (back-ends that have a wire)
+            "steady_state_source": source,
+            "io_counters": counters,
+            # the simulator's own log (the virtual bike's faults, releases, node states), where it has one
+            "sim_events": sim_events,
+            "loop": result.timing.as_dict(),
+            # where each period's CPU time went, part by part (sttw_stack.loop.control_loop.ComputeBudget)
+            "compute": parts.loop.compute.as_dict(),
+            # the scheduler the loop ran under ([run] realtime_priority; sttw_stack.loop.scheduling)
+            "scheduling": scheduling,
+            # the failsafe ladder: highest step reached, when (s from the run's start) and why; every move
+            "failsafe": result.failsafe,
+            # how well the estimator did against the truth, and the friction estimate ({} without truth)
+            "estimator_errors": estimator_errors(stats),
+            "friction": friction_summary(stats),
+            # the estimator's own record (the EKF: sensor counts, friction changes detected; {} without one)
+            "estimator_health": parts.estimator.health_summary()
+            if hasattr(parts.estimator, "health_summary")
+            else {},
+            "prearm": parts.prearm.to_dict() if parts.prearm is not None else None,
+            "dry_run": dry_run,
+            "estop": (
+                {"reason": estop.reason, "sent_to": list(estop.sent_to)}
+                if estop is not None and estop.reason
+                else None
+            ),
+            "drives_after_stop": drives,
+            # how well the targets were held over the steady-state window ({} without a steady state)
+            "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
+        }
+    )
     if hasattr(parts.controller, "summary"):  # the full-run supervisor: phases, stopped, figures
         summary.update(parts.controller.summary())
     return RunOutcome(config, summary, parts.sink, parts.schedule, result, predictions)

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sttw_stack.app.run import RunOutcome
 from sttw_stack.core.fileio import atomic_write
 from sttw_stack.core.msgs import SourceHealth, topic_of
 from sttw_stack.telemetry import Topics
-
-from sttw_stack.app.run import RunOutcome
 
 
 def plot_run(result: RunOutcome, path: str | Path) -> None:
@@ -65,7 +64,9 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     if estimates:
         _plot_estimates(axes, t_est, estimates)
     if len(applied):
-        axes[4].plot(t_cmd, [m.rear_wheel_rad_s for m in applied], color="C2", lw=0.6, alpha=0.6, label="commanded")
+        axes[4].plot(
+            t_cmd, [m.rear_wheel_rad_s for m in applied], color="C2", lw=0.6, alpha=0.6, label="commanded"
+        )
     # The user's targets (the schedule); the references above are shifted by the offset-free
     # integrator so that the robot ends up at these.
     if len(t):
@@ -76,19 +77,30 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     axes[0].legend(fontsize=7, loc="best")
     axes[4].legend(fontsize=7, loc="best")
     if varying_mu or friction:
-        axes[-1].step(t, [m.mu_rear for m in truths], where="post", color="C4", lw=0.8, label="under the rear tyre")
-        axes[-1].axhline(result.summary.get("controller_mu", np.nan), color="grey", ls=":", lw=0.8,
-                         label="controller prior")
+        axes[-1].step(
+            t, [m.mu_rear for m in truths], where="post", color="C4", lw=0.8, label="under the rear tyre"
+        )
+        axes[-1].axhline(
+            result.summary.get("controller_mu", np.nan),
+            color="grey",
+            ls=":",
+            lw=0.8,
+            label="controller prior",
+        )
         if friction:
             t_mu = np.array([e.t_ns for e in friction]) / 1e9
             mu = np.array([e.friction_coefficient for e in friction])
             std = np.array([e.friction_std for e in friction])
             axes[-1].plot(t_mu, mu, color="C1", lw=1.0, label="mu_hat")
-            axes[-1].fill_between(t_mu, mu - 2 * std, mu + 2 * std, color="C1", alpha=0.25, lw=0, label="+-2 std")
+            axes[-1].fill_between(
+                t_mu, mu - 2 * std, mu + 2 * std, color="C1", alpha=0.25, lw=0, label="+-2 std"
+            )
             axes[-1].legend(fontsize=7, loc="best")
         axes[-1].set_ylabel("mu under\nrear tyre", fontsize=8)
         axes[-1].grid(alpha=0.3)
-    _plot_friction_changes(axes, [m for m in result.sink.messages(topic_of(SourceHealth)) if m.is_friction_change])
+    _plot_friction_changes(
+        axes, [m for m in result.sink.messages(topic_of(SourceHealth)) if m.is_friction_change]
+    )
     axes[-1].set_xlabel("time (s)")
     s = result.summary
     status = "survived" if s["survived"] else s["stop_reason"]
@@ -98,8 +110,11 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     if history is not None and s["duration_s"] > history:
         # the run's record holds its last [telemetry] memory_history_s; the log has the whole run
         status += f" (its last {history:g} s of {s['duration_s']:.0f} s; `sttw log plot` draws all)"
-    fig.suptitle(f"{result.name} (seed {s['seed']}): {status}; MPC solve p50 {s['mpc']['solve_ms_p50']:.2f} ms, "
-                 f"p99 {s['mpc']['solve_ms_p99']:.2f} ms", fontsize=10)
+    fig.suptitle(
+        f"{result.name} (seed {s['seed']}): {status}; MPC solve p50 {s['mpc']['solve_ms_p50']:.2f} ms, "
+        f"p99 {s['mpc']['solve_ms_p99']:.2f} ms",
+        fontsize=10,
+    )
     fig.tight_layout()
     with atomic_write(path, "wb") as handle:
         fig.savefig(handle, format="png", dpi=120)
@@ -114,14 +129,27 @@ def _plot_friction_changes(axes, records: list) -> None:
         jump = record.detail.split(": ", 1)[1].split(" (", 1)[0] if ": " in record.detail else ""
         for ax in axes:
             ax.axvline(t, color="C6", ls="-.", lw=1.0, alpha=0.8)
-        axes[-1].plot([], [], color="C6", ls="-.", lw=1.0,
-                      label=f"friction change detected at {t:.3f} s{': ' + jump if jump else ''}" if i < 3 else None)
+        axes[-1].plot(
+            [],
+            [],
+            color="C6",
+            ls="-.",
+            lw=1.0,
+            label=f"friction change detected at {t:.3f} s{': ' + jump if jump else ''}" if i < 3 else None,
+        )
     if records:
         axes[-1].legend(fontsize=7, loc="best")
 
 
 #: Shading colour of each full-run phase (sttw_stack.control.full_run.supervisor.PHASES).
-_PHASE_COLOURS = {"upright": "C0", "entry": "C1", "drift": "C3", "exit": "C2", "braking": "C4", "stopped": "C7"}
+_PHASE_COLOURS = {
+    "upright": "C0",
+    "entry": "C1",
+    "drift": "C3",
+    "exit": "C2",
+    "braking": "C4",
+    "stopped": "C7",
+}
 
 
 def _phase_spans(states: list) -> list[tuple[str, float, float]]:
@@ -145,8 +173,15 @@ def _plot_phases(axes, top, spans: list[tuple[str, float, float]], truths: list)
         for phase, t0, t1 in spans:
             ax.axvspan(t0, t1, color=_PHASE_COLOURS.get(phase, "grey"), alpha=0.12, lw=0)
     for phase, t0, t1 in spans:
-        axes[0].text(0.5 * (t0 + t1), 1.02, phase, transform=axes[0].get_xaxis_transform(), ha="center",
-                     fontsize=7, color=_PHASE_COLOURS.get(phase, "grey"))
+        axes[0].text(
+            0.5 * (t0 + t1),
+            1.02,
+            phase,
+            transform=axes[0].get_xaxis_transform(),
+            ha="center",
+            fontsize=7,
+            color=_PHASE_COLOURS.get(phase, "grey"),
+        )
     t = np.array([m.t_ns for m in truths]) / 1e9
     x = np.array([m.x_m for m in truths])
     y = np.array([m.y_m for m in truths])
@@ -166,8 +201,13 @@ def _plot_phases(axes, top, spans: list[tuple[str, float, float]], truths: list)
 
 
 #: (panel, state name, scale to the panel's unit) for the estimate's overlay; roll and yaw rate get the band.
-_ESTIMATE_PANELS = ((0, "steer_rad", np.degrees), (1, "roll_rad", np.degrees), (2, "yaw_rate_rad_s", None),
-                    (3, "front_wheel_rad_s", None), (4, "rear_wheel_rad_s", None))
+_ESTIMATE_PANELS = (
+    (0, "steer_rad", np.degrees),
+    (1, "roll_rad", np.degrees),
+    (2, "yaw_rate_rad_s", None),
+    (3, "front_wheel_rad_s", None),
+    (4, "rear_wheel_rad_s", None),
+)
 #: The covariance's index of each banded state (x = [delta, phi, phidot, psidot, omega_f]).
 _BANDED = {"roll_rad": 1, "yaw_rate_rad_s": 3}
 
@@ -181,8 +221,19 @@ def _plot_estimates(axes, t_est: np.ndarray, estimates: list) -> None:
         axes[panel].plot(t_est, convert(value), color="C1", lw=0.8, alpha=0.9, label="estimate")
         if name in _BANDED and any(with_cov):
             i = _BANDED[name]
-            sigma = np.array([math.sqrt(max(e.covariance[6 * i], 0.0)) if ok else np.nan
-                              for e, ok in zip(estimates, with_cov)])
-            axes[panel].fill_between(t_est, convert(value - 2 * sigma), convert(value + 2 * sigma),
-                                     color="C1", alpha=0.25, lw=0, label="estimate +-2 sigma")
+            sigma = np.array(
+                [
+                    math.sqrt(max(e.covariance[6 * i], 0.0)) if ok else np.nan
+                    for e, ok in zip(estimates, with_cov)
+                ]
+            )
+            axes[panel].fill_between(
+                t_est,
+                convert(value - 2 * sigma),
+                convert(value + 2 * sigma),
+                color="C1",
+                alpha=0.25,
+                lw=0,
+                label="estimate +-2 sigma",
+            )
         axes[panel].legend(fontsize=7, loc="best")

@@ -12,14 +12,14 @@ from typing import Any
 
 import numpy as np
 
+from sttw_stack.app.config import CONTROLLER_MODELS
 from sttw_stack.control.mpc.fallback import HOLD_STATUS
 from sttw_stack.control.mpc.reference import Schedule
-from sttw_stack.app.config import CONTROLLER_MODELS
-from sttw_stack.equilibrium import adesa, ndesa
-from sttw_stack.equilibrium.types import ERROR_QUANTITIES
 from sttw_stack.core.msgs import GroundTruth, PhaseState, SolverStats, StateEstimate
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.core.running_stats import LogHistogram, RmsAccumulator, TimeWindow
+from sttw_stack.equilibrium import adesa, ndesa
+from sttw_stack.equilibrium.types import ERROR_QUANTITIES
 from sttw_stack.telemetry import Topics
 
 #: Steady-state statistics are means over the last this many seconds.
@@ -227,7 +227,7 @@ class RunStatistics:
 
     @property
     def source(self) -> str:
-        """"truth", "estimate" or "none": what the steady window holds."""
+        """ "truth", "estimate" or "none": what the steady window holds."""
         return "truth" if self.has_truth else "estimate" if self.has_valid_estimate else "none"
 
     def recent_mu_rear(self) -> list[float]:
@@ -321,7 +321,12 @@ def steer_spectrum(t_s, steer_rad) -> dict[str, float]:
     """
     t = np.asarray(t_s, dtype=float)
     x = np.asarray(steer_rad, dtype=float)
-    nan = {"peak_hz": math.nan, "share_below_1hz": math.nan, "share_above_5hz": math.nan, "nyquist_hz": math.nan}
+    nan = {
+        "peak_hz": math.nan,
+        "share_below_1hz": math.nan,
+        "share_above_5hz": math.nan,
+        "nyquist_hz": math.nan,
+    }
     if t.size < 8 or t.size != x.size or not np.ptp(x) > 0:
         return nan
     dt = float(np.median(np.diff(t)))
@@ -345,7 +350,7 @@ def steer_spectrum(t_s, steer_rad) -> dict[str, float]:
 
 
 def steady_state_source(stats: RunStatistics) -> str:
-    """"truth", "estimate" or "none": what :func:`steady_state_means` averaged."""
+    """ "truth", "estimate" or "none": what :func:`steady_state_means` averaged."""
     return stats.source
 
 
@@ -356,7 +361,9 @@ def predict_equilibria(steady_state: dict, params: VehicleParams) -> dict:
     """
     return {
         model: {
-            label: solver(steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params.replace(**overrides))
+            label: solver(
+                steady_state["steer_rad"], steady_state["yaw_rate_rad_s"], params.replace(**overrides)
+            )
             for label, solver in (("ndesa", ndesa), ("adesa", adesa))
         }
         for model, overrides in CONTROLLER_MODELS.items()
@@ -371,8 +378,14 @@ def equilibrium_errors(eq, steady_state: dict) -> dict[str, float]:
     }
 
 
-def summarise(stats: RunStatistics, steady_state: dict, predictions: dict, duration_s: float, wall_s: float,
-              stop_reason: str) -> dict:
+def summarise(
+    stats: RunStatistics,
+    steady_state: dict,
+    predictions: dict,
+    duration_s: float,
+    wall_s: float,
+    stop_reason: str,
+) -> dict:
     """The JSON summary of a run, from its statistics, the measured steady state and the predictions there.
 
     Keys: ``survived``, ``duration_s`` (I/O time), ``stop_reason``, ``steady_state`` (means
@@ -391,8 +404,10 @@ def summarise(stats: RunStatistics, steady_state: dict, predictions: dict, durat
     tyre over the run's last 5 s).
     """
     mu_rear = stats.recent_mu_rear()
-    errors = {model: {label: equilibrium_errors(eq, steady_state) for label, eq in by_solver.items()}
-              for model, by_solver in predictions.items()}
+    errors = {
+        model: {label: equilibrium_errors(eq, steady_state) for label, eq in by_solver.items()}
+        for model, by_solver in predictions.items()
+    }
     spread = steady_state_std(stats)
     window = steady_window(stats)
     steps = stats.solver_steps
@@ -403,7 +418,9 @@ def summarise(stats: RunStatistics, steady_state: dict, predictions: dict, durat
         "steady_state": steady_state,
         "steady_state_std": spread,
         "steer_std_last5s_deg": math.degrees(spread["steer_rad"]) if spread else float("nan"),
-        "steer_spectrum_last5s": steer_spectrum([w.t_ns * 1e-9 for w in window], [w.steer_rad for w in window]),
+        "steer_spectrum_last5s": steer_spectrum(
+            [w.t_ns * 1e-9 for w in window], [w.steer_rad for w in window]
+        ),
         **{key: errors.get(model, {}) for model, key in ERROR_KEYS.items()},
         "mpc": {
             "solve_ms_p50": stats.solve_s.quantile(50) * 1e3,

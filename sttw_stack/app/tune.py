@@ -40,9 +40,10 @@ import os
 import tempfile
 import time
 import tomllib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -67,8 +68,10 @@ def _split_key(spec: str, flag: str) -> tuple[str, str, str]:
     table, dot, key = name.strip().partition(".")
     if not sep or not dot or not table or not key or "." in key or not rest.strip():
         example = "controller.mu=0.3,0.4" if flag == "--grid" else "controller.mu=0.25:0.5"
-        raise TuneError(f"{flag} {spec}: expected TABLE.KEY={'v1,v2,...' if flag == '--grid' else 'lo:hi'} "
-                        f"(e.g. {example})")
+        raise TuneError(
+            f"{flag} {spec}: expected TABLE.KEY={'v1,v2,...' if flag == '--grid' else 'lo:hi'} "
+            f"(e.g. {example})"
+        )
     if table not in TABLES:
         raise TuneError(f"{flag} {spec}: unknown table [{table}] (expected one of {', '.join(TABLES)})")
     return table, key, rest.strip()
@@ -115,14 +118,21 @@ def parse_random(spec: str) -> tuple[str, float | int, float | int]:
     table, key, rest = _split_key(spec, "--random")
     lo_text, sep, hi_text = rest.partition(":")
     bounds = [_toml_value(lo_text), _toml_value(hi_text)] if sep else []
-    if (len(bounds) != 2 or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)
-            or not all(math.isfinite(b) for b in bounds) or not bounds[0] < bounds[1]):
-        raise TuneError(f"--random {spec}: expected TABLE.KEY=lo:hi with finite numbers lo < hi (e.g. controller.mu=0.25:0.5)")
+    if (
+        len(bounds) != 2
+        or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)
+        or not all(math.isfinite(b) for b in bounds)
+        or not bounds[0] < bounds[1]
+    ):
+        raise TuneError(
+            f"--random {spec}: expected TABLE.KEY=lo:hi with finite numbers lo < hi (e.g. controller.mu=0.25:0.5)"
+        )
     return f"{table}.{key}", bounds[0], bounds[1]
 
 
-def build_settings(grid: Sequence[str] = (), random: Sequence[str] = (), samples: int = 0,
-                   seed: int = 0) -> list[Setting]:
+def build_settings(
+    grid: Sequence[str] = (), random: Sequence[str] = (), samples: int = 0, seed: int = 0
+) -> list[Setting]:
     """Every setting of the search space (see the module docstring), in a reproducible order.
 
     The grid's product varies its last ``--grid`` fastest. Random draws: ``samples`` per grid
@@ -139,7 +149,9 @@ def build_settings(grid: Sequence[str] = (), random: Sequence[str] = (), samples
     if ranges and samples <= 0:
         raise TuneError(f"--samples: expected a positive number of random draws for --random, got {samples}")
     if not grids and not ranges:
-        raise TuneError("nothing to tune: give at least one --grid TABLE.KEY=v1,v2,... or --random TABLE.KEY=lo:hi")
+        raise TuneError(
+            "nothing to tune: give at least one --grid TABLE.KEY=v1,v2,... or --random TABLE.KEY=lo:hi"
+        )
     points = [dict(zip([n for n, _ in grids], combo)) for combo in itertools.product(*[v for _, v in grids])]
     if not ranges:
         return points
@@ -200,8 +212,9 @@ class Target:
     duration_s: float | None = None
 
 
-def targets_from(logs: Iterable[str] = (), scenarios: Iterable[str] = (),
-                 duration_s: float | None = None) -> list[Target]:
+def targets_from(
+    logs: Iterable[str] = (), scenarios: Iterable[str] = (), duration_s: float | None = None
+) -> list[Target]:
     """Targets for ``--log`` files and ``--scenario`` names; TuneError if there are none or one is repeated."""
     named = [("log", str(Path(p).resolve()), Path(p).name) for p in logs]
     named += [("scenario", s, Path(s).stem) for s in scenarios]
@@ -212,8 +225,15 @@ def targets_from(logs: Iterable[str] = (), scenarios: Iterable[str] = (),
     if twice:
         raise TuneError(f"{twice[0]}: given more than once as a target")
     labels = [label for *_, label in named]
-    return [Target(kind, name, label if labels.count(label) == 1 else name,
-                   duration_s if kind == "scenario" else None) for kind, name, label in named]
+    return [
+        Target(
+            kind,
+            name,
+            label if labels.count(label) == 1 else name,
+            duration_s if kind == "scenario" else None,
+        )
+        for kind, name, label in named
+    ]
 
 
 def trial_config(target: Target, setting: Mapping[str, Any], log_path: str | None = None) -> RunConfig:
@@ -248,8 +268,11 @@ def compiled_keys() -> list[str]:
 
     from sttw_stack.control.mpc.controller import RUNTIME_FIELDS, SOLVER_OPTION_FIELDS, MPCConfig
 
-    return [f"controller.{f.name}" for f in fields(MPCConfig)
-            if f.name not in RUNTIME_FIELDS and f.name not in SOLVER_OPTION_FIELDS]
+    return [
+        f"controller.{f.name}"
+        for f in fields(MPCConfig)
+        if f.name not in RUNTIME_FIELDS and f.name not in SOLVER_OPTION_FIELDS
+    ]
 
 
 def solver_option_keys() -> list[str]:
@@ -322,8 +345,11 @@ def _tracking(field_name: str) -> Callable[[Any, Target, str | None], float]:
         from sttw_stack.telemetry import Topics
 
         refs = {m.t_ns: getattr(m, field_name) for m in outcome.sink.messages(Topics.REFERENCE)}
-        return _rms(getattr(m, field_name) - refs[m.t_ns] for m in outcome.sink.messages(Topics.ESTIMATE)
-                    if m.t_ns in refs and m.valid)
+        return _rms(
+            getattr(m, field_name) - refs[m.t_ns]
+            for m in outcome.sink.messages(Topics.ESTIMATE)
+            if m.t_ns in refs and m.valid
+        )
 
     return cost
 
@@ -337,8 +363,11 @@ def _estimate_error(field_name: str) -> Callable[[Any, Target, str | None], floa
         truths = {m.t_ns: getattr(m, field_name) for m in outcome.sink.messages(Topics.TRUTH)}
         if not truths:
             raise CostNotApplicable("no truth")
-        return _rms(getattr(m, field_name) - truths[m.t_ns] for m in outcome.sink.messages(Topics.ESTIMATE)
-                    if m.t_ns in truths)
+        return _rms(
+            getattr(m, field_name) - truths[m.t_ns]
+            for m in outcome.sink.messages(Topics.ESTIMATE)
+            if m.t_ns in truths
+        )
 
     return cost
 
@@ -373,19 +402,46 @@ def _solve_p99(outcome: Any, _target: Target, _log: str | None) -> float:
 #: The costs by name. Tracking costs compare the estimate (what the controller regulates) with the
 #: reference; on a log, only the estimator's settings move the estimate and the controller's move
 #: the reference and the commands.
-COSTS: dict[str, Cost] = {c.name: c for c in (
-    Cost("yaw_rate_rms", "rad/s", "RMS of estimated minus reference yaw rate", _tracking("yaw_rate_rad_s")),
-    Cost("roll_rms", "rad", "RMS of estimated minus reference roll", _tracking("roll_rad")),
-    Cost("steer_rms", "rad", "RMS of estimated minus reference steer", _tracking("steer_rad")),
-    Cost("command_diff_rms", "rad/s", "logs only: RMS of the replayed minus the logged command (steer rate and "
-         "rear wheel together)", _command_diff),
-    Cost("steer_rate_std", "rad/s", "standard deviation of the commanded steer rate (chatter)", _steer_rate_std),
-    Cost("yaw_rate_estimate_rms", "rad/s", "runs with truth: RMS of estimated minus true yaw rate (estimator tuning)",
-         _estimate_error("yaw_rate_rad_s")),
-    Cost("roll_estimate_rms", "rad", "runs with truth: RMS of estimated minus true roll", _estimate_error("roll_rad")),
-    Cost("solve_time_p99_ms", "ms", "99th percentile of the MPC's solve time (depends on the machine's load)",
-         _solve_p99),
-)}
+COSTS: dict[str, Cost] = {
+    c.name: c
+    for c in (
+        Cost(
+            "yaw_rate_rms", "rad/s", "RMS of estimated minus reference yaw rate", _tracking("yaw_rate_rad_s")
+        ),
+        Cost("roll_rms", "rad", "RMS of estimated minus reference roll", _tracking("roll_rad")),
+        Cost("steer_rms", "rad", "RMS of estimated minus reference steer", _tracking("steer_rad")),
+        Cost(
+            "command_diff_rms",
+            "rad/s",
+            "logs only: RMS of the replayed minus the logged command (steer rate and rear wheel together)",
+            _command_diff,
+        ),
+        Cost(
+            "steer_rate_std",
+            "rad/s",
+            "standard deviation of the commanded steer rate (chatter)",
+            _steer_rate_std,
+        ),
+        Cost(
+            "yaw_rate_estimate_rms",
+            "rad/s",
+            "runs with truth: RMS of estimated minus true yaw rate (estimator tuning)",
+            _estimate_error("yaw_rate_rad_s"),
+        ),
+        Cost(
+            "roll_estimate_rms",
+            "rad",
+            "runs with truth: RMS of estimated minus true roll",
+            _estimate_error("roll_rad"),
+        ),
+        Cost(
+            "solve_time_p99_ms",
+            "ms",
+            "99th percentile of the MPC's solve time (depends on the machine's load)",
+            _solve_p99,
+        ),
+    )
+}
 
 
 def check_cost(name: str) -> Cost:
@@ -411,15 +467,27 @@ class Trial:
 
 def make_trials(settings: Sequence[Setting], targets: Sequence[Target]) -> list[Trial]:
     """Every setting on every target, setting-major."""
-    return [Trial(i * len(targets) + j, i, dict(s), t) for i, s in enumerate(settings) for j, t in enumerate(targets)]
+    return [
+        Trial(i * len(targets) + j, i, dict(s), t)
+        for i, s in enumerate(settings)
+        for j, t in enumerate(targets)
+    ]
 
 
 def _empty_record(trial: Trial, error: str = "") -> dict[str, Any]:
     """A trial's record before (or without) its run: every cost NaN, not survived."""
-    return {"index": trial.index, "setting_index": trial.setting_index, "setting": trial.setting,
-            "target": trial.target.label, "target_kind": trial.target.kind,
-            "costs": {name: math.nan for name in COSTS}, "survived": False, "stop_reason": "", "error": error,
-            "wall_s": math.nan if error else 0.0}
+    return {
+        "index": trial.index,
+        "setting_index": trial.setting_index,
+        "setting": trial.setting,
+        "target": trial.target.label,
+        "target_kind": trial.target.kind,
+        "costs": {name: math.nan for name in COSTS},
+        "survived": False,
+        "stop_reason": "",
+        "error": error,
+        "wall_s": math.nan if error else 0.0,
+    }
 
 
 def run_trial(trial: Trial, log_data: bytes | None = None) -> dict[str, Any]:
@@ -479,7 +547,11 @@ def run_serial(trials: Sequence[Trial], progress: ProgressFn | None = None) -> l
 #: the loopback one (Ray's servers then bind 127.0.0.1 only; see :func:`_loopback_ray`); and the
 #: workers at the driver's priority: Ray starts them at nice 15, and on a machine shared with other
 #: work they then starve (measured: 4-34 s per trial against 0.5-1.6 s in this process).
-RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_worker_niceness": "0"}
+RAY_ENV = {
+    "RAY_USAGE_STATS_ENABLED": "0",
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+    "RAY_worker_niceness": "0",
+}
 
 
 def _loopback_ray() -> Any:
@@ -500,8 +572,9 @@ def _loopback_ray() -> Any:
     return ray
 
 
-def run_on_ray(trials: Sequence[Trial], workers: int = 2, address: str | None = None,
-               progress: ProgressFn | None = None) -> list[dict[str, Any]]:
+def run_on_ray(
+    trials: Sequence[Trial], workers: int = 2, address: str | None = None, progress: ProgressFn | None = None
+) -> list[dict[str, Any]]:
     """Every trial on Ray, at most ``workers`` at a time; records in trial order.
 
     ``address`` None: a local instance with ``workers`` CPUs on 127.0.0.1, shut down at the end
@@ -518,8 +591,10 @@ def run_on_ray(trials: Sequence[Trial], workers: int = 2, address: str | None = 
         node_ip = ray.util.get_node_ip_address()
         if node_ip != "127.0.0.1":
             ray.shutdown()
-            raise TuneError(f"Ray chose the node address {node_ip}, not 127.0.0.1: refusing to run a sweep that "
-                            "listens on other interfaces")
+            raise TuneError(
+                f"Ray chose the node address {node_ip}, not 127.0.0.1: refusing to run a sweep that "
+                "listens on other interfaces"
+            )
     else:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         import ray
@@ -530,8 +605,9 @@ def run_on_ray(trials: Sequence[Trial], workers: int = 2, address: str | None = 
             raise TuneError(f"--address {address}: cannot join the Ray cluster ({exc})") from None
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
-        data = {t.target.name: ray.put(Path(t.target.name).read_bytes())
-                for t in trials if t.target.kind == "log"}
+        data = {
+            t.target.name: ray.put(Path(t.target.name).read_bytes()) for t in trials if t.target.kind == "log"
+        }
         pending = list(trials)
         running: dict[Any, Trial] = {}
         records: dict[int, dict[str, Any]] = {}
@@ -599,25 +675,48 @@ def rank(records: Sequence[dict[str, Any]], cost: str) -> list[Ranked]:
                 failures.append(f"{r['target']}: {cost} not applicable")
         mean = float(np.mean(list(costs.values()))) if not failures else math.inf
         rows.append(Ranked(0, index, group[0]["setting"], mean, costs, failures))
-    rows.sort(key=lambda r: (not math.isfinite(r.mean_cost), r.mean_cost if math.isfinite(r.mean_cost) else 0.0,
-                             r.setting_index))
+    rows.sort(
+        key=lambda r: (
+            not math.isfinite(r.mean_cost),
+            r.mean_cost if math.isfinite(r.mean_cost) else 0.0,
+            r.setting_index,
+        )
+    )
     for i, row in enumerate(rows, 1):
         row.rank = i
     return rows
 
 
-def results_document(records: Sequence[dict[str, Any]], ranking: Sequence[Ranked], cost: str,
-                     extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def results_document(
+    records: Sequence[dict[str, Any]],
+    ranking: Sequence[Ranked],
+    cost: str,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """The JSON results: the cost, the ranking (best first) and every trial's record."""
     return {
         "cost": cost,
         "unit": COSTS[cost].unit,
         **(extra or {}),
-        "ranking": [{"rank": r.rank, "setting_index": r.setting_index, "setting": r.setting,
-                     "mean_cost": _json_number(r.mean_cost), "costs": {k: _json_number(v) for k, v in r.costs.items()},
-                     "failures": r.failures} for r in ranking],
-        "trials": [{**rec, "costs": {k: _json_number(v) for k, v in rec["costs"].items()},
-                    "wall_s": _json_number(rec["wall_s"])} for rec in records],
+        "ranking": [
+            {
+                "rank": r.rank,
+                "setting_index": r.setting_index,
+                "setting": r.setting,
+                "mean_cost": _json_number(r.mean_cost),
+                "costs": {k: _json_number(v) for k, v in r.costs.items()},
+                "failures": r.failures,
+            }
+            for r in ranking
+        ],
+        "trials": [
+            {
+                **rec,
+                "costs": {k: _json_number(v) for k, v in rec["costs"].items()},
+                "wall_s": _json_number(rec["wall_s"]),
+            }
+            for rec in records
+        ],
     }
 
 
@@ -626,8 +725,13 @@ def _json_number(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def write_results(path: str | Path, records: Sequence[dict[str, Any]], ranking: Sequence[Ranked], cost: str,
-                  extra: Mapping[str, Any] | None = None) -> Path:
+def write_results(
+    path: str | Path,
+    records: Sequence[dict[str, Any]],
+    ranking: Sequence[Ranked],
+    cost: str,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
     """Write the results to ``path``: ``.json`` (:func:`results_document`) or ``.csv`` (one row per trial).
 
     CSV columns: ``rank``, ``setting_index``, one per tuned key, ``target``, ``target_kind``,
@@ -648,14 +752,40 @@ def write_results(path: str | Path, records: Sequence[dict[str, Any]], ranking: 
         keys = list(dict.fromkeys(k for rec in records for k in rec["setting"]))
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(["rank", "setting_index", *keys, "target", "target_kind", "mean_cost", "cost", *COSTS,
-                         "survived", "stop_reason", "error", "wall_s"])
+        writer.writerow(
+            [
+                "rank",
+                "setting_index",
+                *keys,
+                "target",
+                "target_kind",
+                "mean_cost",
+                "cost",
+                *COSTS,
+                "survived",
+                "stop_reason",
+                "error",
+                "wall_s",
+            ]
+        )
         for rec in sorted(records, key=lambda r: (places[r["setting_index"]].rank, r["index"])):
             place = places[rec["setting_index"]]
-            writer.writerow([place.rank, rec["setting_index"], *[_text(rec["setting"].get(k, "")) for k in keys],
-                             rec["target"], rec["target_kind"], repr(place.mean_cost), repr(rec["costs"][cost]),
-                             *[repr(rec["costs"][name]) for name in COSTS], rec["survived"], rec["stop_reason"],
-                             rec["error"], f"{rec['wall_s']:.3f}"])
+            writer.writerow(
+                [
+                    place.rank,
+                    rec["setting_index"],
+                    *[_text(rec["setting"].get(k, "")) for k in keys],
+                    rec["target"],
+                    rec["target_kind"],
+                    repr(place.mean_cost),
+                    repr(rec["costs"][cost]),
+                    *[repr(rec["costs"][name]) for name in COSTS],
+                    rec["survived"],
+                    rec["stop_reason"],
+                    rec["error"],
+                    f"{rec['wall_s']:.3f}",
+                ]
+            )
         text = buffer.getvalue()
     else:
         raise TuneError(f"--out {path}: expected a .csv or .json file")

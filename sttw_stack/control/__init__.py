@@ -8,17 +8,24 @@ Typical use (one control step every ``config.dt_s``)::
     io.write(result.motor_command); sink.write("mpc/stats", result.stats)
 """
 
-from sttw_stack.model.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
+from sttw_stack.control.mpc.controller import (
+    MPC_SOLVERS,
+    DriftMPC,
+    MPCConfig,
+    MPCConfigError,
+    MPCResult,
+    scaled_mpc_config,
+)
 from sttw_stack.control.mpc.fallback import MODE_LQR, MODE_MPC, MODE_SHIFTED_PLAN, Fallback
-from sttw_stack.control.mpc.controller import MPC_SOLVERS, DriftMPC, MPCConfig, MPCConfigError, MPCResult, scaled_mpc_config
 from sttw_stack.control.mpc.reference import (
     Reference,
-    ScheduleError,
     ReferenceGenerator,
     Schedule,
+    ScheduleError,
     paper_transition_schedule,
     steady,
 )
+from sttw_stack.model.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
 
 __all__ = [
     "MODE_LQR",

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.control.mpc.fallback import HOLD_STATUS
 from sttw_stack.control.mpc.controller import MODE_MPC, DriftMPC
-from sttw_stack.control.mpc.reference import Reference, ScheduleError, ReferenceGenerator, Schedule
+from sttw_stack.control.mpc.fallback import HOLD_STATUS
+from sttw_stack.control.mpc.reference import Reference, ReferenceGenerator, Schedule, ScheduleError
 from sttw_stack.control.output import ControllerOutput
 from sttw_stack.core.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
 
@@ -72,8 +72,12 @@ def horizon_message(result: Any, dt_s: float) -> PredictedHorizon:
     """The plan of an MPC step (:class:`~sttw_stack.control.mpc.controller.MPCResult`) as a message (state
     columns in the paper's order x = [steer, roll, roll rate, yaw rate, front wheel])."""
     x, u = np.asarray(result.x_pred, dtype=float), np.asarray(result.u_pred, dtype=float)
-    return PredictedHorizon(result.t_ns, float(dt_s), *(tuple(x[:, i].tolist()) for i in range(5)),
-                            *(tuple(u[:, i].tolist()) for i in range(2)))
+    return PredictedHorizon(
+        result.t_ns,
+        float(dt_s),
+        *(tuple(x[:, i].tolist()) for i in range(5)),
+        *(tuple(u[:, i].tolist()) for i in range(2)),
+    )
 
 
 class MPCController:
@@ -102,7 +106,9 @@ class MPCController:
         if references.horizon != mpc.config.horizon or abs(references.dt_s - mpc.config.dt_s) > 1e-12:
             raise ValueError("references: horizon and dt_s must match the MPC's configuration")
         if target_integral_time_s is not None and not target_integral_time_s > 0:
-            raise ValueError(f"target_integral_time_s: expected a positive time or None, got {target_integral_time_s!r}")
+            raise ValueError(
+                f"target_integral_time_s: expected a positive time or None, got {target_integral_time_s!r}"
+            )
         self.mpc = mpc
         self.references = references
         self.schedule = references.schedule
@@ -153,12 +159,24 @@ class MPCController:
         steer_target, yaw_target = self.schedule(np.array([self._schedule_time(t_ns)]))
         gain = dt / self.integral_time_s
         s = self.shifted
-        s.steer_shift_rad = float(np.clip(s.steer_shift_rad + gain * (steer_target[0] - estimate.steer_rad),
-                                          -MAX_STEER_SHIFT_RAD, MAX_STEER_SHIFT_RAD))
-        s.yaw_shift_rad_s = float(np.clip(s.yaw_shift_rad_s + gain * (yaw_target[0] - estimate.yaw_rate_rad_s),
-                                          -MAX_YAW_SHIFT_RAD, MAX_YAW_SHIFT_RAD))
+        s.steer_shift_rad = float(
+            np.clip(
+                s.steer_shift_rad + gain * (steer_target[0] - estimate.steer_rad),
+                -MAX_STEER_SHIFT_RAD,
+                MAX_STEER_SHIFT_RAD,
+            )
+        )
+        s.yaw_shift_rad_s = float(
+            np.clip(
+                s.yaw_shift_rad_s + gain * (yaw_target[0] - estimate.yaw_rate_rad_s),
+                -MAX_YAW_SHIFT_RAD,
+                MAX_YAW_SHIFT_RAD,
+            )
+        )
 
-    def step(self, estimate: StateEstimate, t_ns: int, reference: Reference | None = None) -> ControllerOutput:
+    def step(
+        self, estimate: StateEstimate, t_ns: int, reference: Reference | None = None
+    ) -> ControllerOutput:
         """One solve against ``reference`` (None: the schedule's, :meth:`reference_at`; the full run's
         planned entry passes its own, a continuation of the schedule's: same revision and target)."""
         if reference is None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 from typing import Any
 
 from sttw_stack.core.msgs import ControlReference, LoopEvent, MotorCommand, SolverStats

@@ -35,8 +35,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
@@ -69,12 +70,17 @@ class ActuatorLimits:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    math.isfinite(value) and value > 0.0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0.0)
+            ):
                 raise ActuatorError(f"{f.name}: expected a positive finite value, got {value!r}")
             object.__setattr__(self, f.name, float(value))
         if self.steer_max_rad >= math.radians(80.0):
-            raise ActuatorError(f"steer_max_rad: expected below 80 deg (1.396 rad), got {self.steer_max_rad!r}")
+            raise ActuatorError(
+                f"steer_max_rad: expected below 80 deg (1.396 rad), got {self.steer_max_rad!r}"
+            )
 
     def as_dict(self) -> dict[str, float]:
         """The values as ``{key: value}``, keys as in an ``[actuators]`` table."""
@@ -110,8 +116,11 @@ def derive_actuator_limits(params: VehicleParams) -> ActuatorLimits:
     steer = steer_inertia_scale(params)
     rate = 1.0 / time_scale_ratio(params)
     load = (params.friction_coefficient * params.mass_kg * params.gravity_m_s2 * params.wheel_radius_m) / (
-        DEFAULT_PARAMS.friction_coefficient * DEFAULT_PARAMS.mass_kg * DEFAULT_PARAMS.gravity_m_s2
-        * DEFAULT_PARAMS.wheel_radius_m)
+        DEFAULT_PARAMS.friction_coefficient
+        * DEFAULT_PARAMS.mass_kg
+        * DEFAULT_PARAMS.gravity_m_s2
+        * DEFAULT_PARAMS.wheel_radius_m
+    )
     rear = params.rear_wheel_inertia_kg_m2 / DEFAULT_PARAMS.rear_wheel_inertia_kg_m2
     return ActuatorLimits(
         steer_max_rad=ref.steer_max_rad,
@@ -135,13 +144,19 @@ def check_actuator_keys(table: Mapping[str, Any]) -> dict[str, float]:
     for key, value in table.items():
         if key not in known:
             raise ActuatorError(f"{key}: unknown actuator key (expected one of {', '.join(sorted(known))})")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not (math.isfinite(value) and value > 0)
+        ):
             raise ActuatorError(f"{key}: expected a positive finite number, got {value!r}")
         out[key] = float(value)
     return out
 
 
-def actuator_limits_from_mapping(params: VehicleParams, overrides: Mapping[str, Any] | None = None) -> ActuatorLimits:
+def actuator_limits_from_mapping(
+    params: VehicleParams, overrides: Mapping[str, Any] | None = None
+) -> ActuatorLimits:
     """:func:`derive_actuator_limits` of ``params`` with ``overrides`` (an ``[actuators]`` table) laid over it."""
     derived = derive_actuator_limits(params)
     return dataclasses.replace(derived, **check_actuator_keys(overrides or {}))

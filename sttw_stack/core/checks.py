@@ -60,6 +60,8 @@ class CheckReport:
         lines.insert(1, f"{'-' * w0}  {'-' * w1}  {'-' * 6}")
         fails = sum(c.status == "fail" for c in self.checks)
         skips = sum(c.status == "skip" for c in self.checks)
-        lines.append(f"{'PASSED' if self.passed else 'FAILED'}: {len(self.checks) - fails - skips} passed, "
-                     f"{fails} failed, {skips} skipped")
+        lines.append(
+            f"{'PASSED' if self.passed else 'FAILED'}: {len(self.checks) - fails - skips} passed, "
+            f"{fails} failed, {skips} skipped"
+        )
         return "\n".join(lines)

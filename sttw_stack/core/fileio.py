@@ -6,8 +6,9 @@ import contextlib
 import os
 import tempfile
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 from sttw_stack.core.errors import UserError
 

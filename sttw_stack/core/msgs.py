@@ -18,7 +18,7 @@ import base64
 import math
 import typing
 from dataclasses import dataclass, fields
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,13 @@ import numpy as np
 NAN = math.nan
 
 #: Names of the paper's state vector x, in order (the one place it is spelled out).
-STATE_FIELDS: tuple[str, ...] = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s")
+STATE_FIELDS: tuple[str, ...] = (
+    "steer_rad",
+    "roll_rad",
+    "roll_rate_rad_s",
+    "yaw_rate_rad_s",
+    "front_wheel_rad_s",
+)
 #: Names of the paper's input vector u, in order.
 INPUT_FIELDS: tuple[str, ...] = ("steer_rate_rad_s", "rear_wheel_rad_s")
 
@@ -87,7 +93,7 @@ _JSON_TYPES: dict[Any, dict] = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def field_types(cls: type) -> tuple[tuple[str, Any], ...]:
     """(name, python type) of each field of message type ``cls``, in order."""
     hints = typing.get_type_hints(cls)
@@ -103,7 +109,7 @@ def _check_fields(cls: type) -> None:
             raise TypeError(f"{cls.__name__}.{name}: type {kind!r} is not an encodable field type")
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema(cls: type) -> dict:
     """JSON Schema (draft 2020-12) of message type ``cls``, derived from its fields.
 
@@ -116,7 +122,10 @@ def schema(cls: type) -> dict:
         if kind is float:
             frag = {"anyOf": [frag, {"enum": ["NaN", "Infinity", "-Infinity"]}]}
         elif kind == tuple[float, ...]:
-            frag = {"type": "array", "items": {"anyOf": [{"type": "number"}, {"enum": ["NaN", "Infinity", "-Infinity"]}]}}
+            frag = {
+                "type": "array",
+                "items": {"anyOf": [{"type": "number"}, {"enum": ["NaN", "Infinity", "-Infinity"]}]},
+            }
         props[name] = frag
     names = [name for name, _ in field_types(cls)]
     return {
@@ -137,8 +146,11 @@ def _float_out(value: float) -> float | str:
 
 
 def _float_in(value: float | str) -> float:
-    return float(value) if not isinstance(value, str) else float({"NaN": "nan", "Infinity": "inf",
-                                                                 "-Infinity": "-inf"}[value])
+    return (
+        float(value)
+        if not isinstance(value, str)
+        else float({"NaN": "nan", "Infinity": "inf", "-Infinity": "-inf"}[value])
+    )
 
 
 def to_dict(msg: Any) -> dict:
@@ -164,7 +176,9 @@ def from_dict(cls: type, data: dict) -> Any:
     types = dict(field_types(cls))
     if set(data) != set(types):
         missing, extra = set(types) - set(data), set(data) - set(types)
-        raise ValueError(f"{cls.__name__}: fields do not match (missing {sorted(missing)}, unknown {sorted(extra)})")
+        raise ValueError(
+            f"{cls.__name__}: fields do not match (missing {sorted(missing)}, unknown {sorted(extra)})"
+        )
     values = {}
     for name, kind in types.items():
         value = data[name]
@@ -250,7 +264,7 @@ class StateEstimate:
         return state_vector(self)
 
     @classmethod
-    def from_x(cls, t_ns: int, x, **extra: Any) -> "StateEstimate":
+    def from_x(cls, t_ns: int, x, **extra: Any) -> StateEstimate:
         """Build from a state vector in the paper's order (``extra``: the optional fields)."""
         v = [float(value) for value in np.asarray(x, dtype=float).reshape(len(STATE_FIELDS))]
         return cls(int(t_ns), *v, **extra)

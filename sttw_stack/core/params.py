@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import read_toml
-
 
 #: Model options among the parameters that may be zero (fractions in [0, 1]).
 _FRACTIONS = frozenset({"front_gyro_factor", "trail_geometry_factor"})
@@ -126,7 +126,7 @@ class VehicleParams:
         """
         return math.sqrt(self.com_height_m / self.gravity_m_s2)
 
-    def replace(self, **changes: float) -> "VehicleParams":
+    def replace(self, **changes: float) -> VehicleParams:
         """A copy with some fields changed (validated like the constructor)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
@@ -138,22 +138,26 @@ class VehicleParams:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any]) -> "VehicleParams":
+    def from_mapping(cls, table: Mapping[str, Any]) -> VehicleParams:
         """Defaults overridden by ``table`` (the contents of a ``[vehicle]`` table)."""
         known = {f.name for f in fields(cls)}
         for key in table:
             if key not in known:
-                raise ParamsError(f"{key}: unknown vehicle parameter (expected one of {', '.join(sorted(known))})")
+                raise ParamsError(
+                    f"{key}: unknown vehicle parameter (expected one of {', '.join(sorted(known))})"
+                )
         return cls(**dict(table))
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "VehicleParams":
+    def from_toml(cls, path: str | Path) -> VehicleParams:
         """Load a TOML file whose ``[vehicle]`` table overrides the defaults."""
         path = Path(path)
         document = read_toml(path, "parameter file", ParamsError)
         unknown_tables = set(document) - {"vehicle"}
         if unknown_tables:
-            raise ParamsError(f"{path}: unknown table or key {sorted(unknown_tables)[0]!r} (expected [vehicle])")
+            raise ParamsError(
+                f"{path}: unknown table or key {sorted(unknown_tables)[0]!r} (expected [vehicle])"
+            )
         table = document.get("vehicle", {})
         if not isinstance(table, dict):
             raise ParamsError(f"{path}: 'vehicle' must be a table")
@@ -188,7 +192,9 @@ def load_params(path: str | Path | None) -> VehicleParams:
         from importlib import resources
 
         if text not in shipped_robots():
-            raise ParamsError(f"{text}: no such parameter file or shipped robot (shipped: {', '.join(shipped_robots())})")
+            raise ParamsError(
+                f"{text}: no such parameter file or shipped robot (shipped: {', '.join(shipped_robots())})"
+            )
         with resources.as_file(resources.files("sttw_stack").joinpath("robots", f"{text}.toml")) as file:
             return VehicleParams.from_toml(file)
     return VehicleParams.from_toml(path)

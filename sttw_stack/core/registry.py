@@ -21,5 +21,7 @@ def resolve(registry: dict[str, str], name: str, what: str, error: type[UserErro
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        raise error(f"{what} {name!r}: cannot import {module_name} ({exc}; install its dependencies)") from None
+        raise error(
+            f"{what} {name!r}: cannot import {module_name} ({exc}; install its dependencies)"
+        ) from None
     return getattr(module, attribute)

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any, Callable, Generic, Iterator, TypeVar
+from collections.abc import Callable, Iterator
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -30,8 +31,10 @@ class LogHistogram:
 
     def __init__(self, low: float = 1e-6, high: float = 100.0, resolution: float = 0.01) -> None:
         if not (0 < low < high and resolution > 0):
-            raise ValueError(f"LogHistogram: expected 0 < low < high and resolution > 0, got {low!r}, {high!r}, "
-                             f"{resolution!r}")
+            raise ValueError(
+                f"LogHistogram: expected 0 < low < high and resolution > 0, got {low!r}, {high!r}, "
+                f"{resolution!r}"
+            )
         self.low = low
         self._log_low = math.log(low)
         self._log_step = math.log1p(resolution)
@@ -57,8 +60,11 @@ class LogHistogram:
             self.min = value
         if value > self.max:
             self.max = value
-        index = 0 if value <= self.low else min(1 + int((math.log(value) - self._log_low) / self._log_step),
-                                                self._inner + 1)
+        index = (
+            0
+            if value <= self.low
+            else min(1 + int((math.log(value) - self._log_low) / self._log_step), self._inner + 1)
+        )
         self._bins[index] += 1
         if value < self._bin_min[index]:
             self._bin_min[index] = value

@@ -84,8 +84,12 @@ def _pll_covariance(cpr: int, bandwidth_rad_s: float, loop_rate_hz: float) -> tu
     return float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
 
 
-def encoder_noise_covariance(cpr: int = ENCODER_CPR, bandwidth_rad_s: float = ENCODER_BANDWIDTH_RAD_S,
-                             loop_rate_hz: float = ENCODER_LOOP_RATE_HZ, gear_ratio: float = 1.0) -> np.ndarray:
+def encoder_noise_covariance(
+    cpr: int = ENCODER_CPR,
+    bandwidth_rad_s: float = ENCODER_BANDWIDTH_RAD_S,
+    loop_rate_hz: float = ENCODER_LOOP_RATE_HZ,
+    gear_ratio: float = 1.0,
+) -> np.ndarray:
     """The joint covariance (2x2) of an ODrive encoder's [position, velocity] estimate errors,
     in **joint** units (rad, rad/s) behind ``gear_ratio`` motor turns per joint turn.
 
@@ -93,14 +97,18 @@ def encoder_noise_covariance(cpr: int = ENCODER_CPR, bandwidth_rad_s: float = EN
     bandwidth the loop rate cannot run (|eigenvalue| >= 1).
     """
     if not (isinstance(cpr, int) and cpr > 0 and bandwidth_rad_s > 0 and loop_rate_hz > 0 and gear_ratio > 0):
-        raise ValueError(f"encoder noise: expected cpr > 0 (integer), bandwidth, loop rate and gear ratio > 0, "
-                         f"got {cpr!r}, {bandwidth_rad_s!r}, {loop_rate_hz!r}, {gear_ratio!r}")
+        raise ValueError(
+            f"encoder noise: expected cpr > 0 (integer), bandwidth, loop rate and gear ratio > 0, "
+            f"got {cpr!r}, {bandwidth_rad_s!r}, {loop_rate_hz!r}, {gear_ratio!r}"
+        )
     pp, pv, vv = _pll_covariance(cpr, float(bandwidth_rad_s), float(loop_rate_hz))
     scale = 2.0 * math.pi / gear_ratio  # motor turns -> joint rad
     return np.array([[pp, pv], [pv, vv]]) * scale**2
 
 
-def encoder_std(axis: str, cpr: int = ENCODER_CPR, bandwidth_rad_s: float = ENCODER_BANDWIDTH_RAD_S) -> tuple[float, float]:
+def encoder_std(
+    axis: str, cpr: int = ENCODER_CPR, bandwidth_rad_s: float = ENCODER_BANDWIDTH_RAD_S
+) -> tuple[float, float]:
     """(position std rad, velocity std rad/s) of the default robot's ``axis`` ("steer", "rear", "front")."""
     c = encoder_noise_covariance(cpr, bandwidth_rad_s, gear_ratio=DEFAULT_GEAR_RATIOS[axis])
     return math.sqrt(c[0, 0]), math.sqrt(c[1, 1])

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
 from sttw_stack.equilibrium.types import (
     ArrayOrFloat,
@@ -56,7 +57,6 @@ from sttw_stack.equilibrium.types import (
     validate_scalar_targets,
     validate_targets,
 )  # fmt: skip
-from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 
 SCHEMES = ("newton", "published")
 #: Points per chunk of a batch: every temporary of a chunk (a few dozen arrays of CHUNK
@@ -104,7 +104,8 @@ def adesa(
     values = _vehicle_values_cached(params, mu_value)
     # type() first: np.ndim costs about 1 us per call, a tenth of a scalar solve
     if (type(steer_rad) in _SCALARS or np.ndim(steer_rad) == 0) and (
-            type(yaw_rate_rad_s) in _SCALARS or np.ndim(yaw_rate_rad_s) == 0):
+        type(yaw_rate_rad_s) in _SCALARS or np.ndim(yaw_rate_rad_s) == 0
+    ):
         steer_f, yaw_f = validate_scalar_targets(steer_rad, yaw_rate_rad_s)
         return _adesa_scalar(steer_f, yaw_f, values, tol, max_iter, alpha, scheme)
     steer, yaw, scalar = validate_targets(steer_rad, yaw_rate_rad_s)
@@ -118,8 +119,12 @@ def adesa(
             res, iterations[part] = _solve_chunk(steer[part], yaw[part], values, tol, max_iter, alpha, scheme)
             for name, value in assemble(res, yaw[part], tol, ARRAY_OPS).items():
                 out[name][part] = value
-    return finish(scalar, **{k: v.reshape(shape) for k, v in out.items()},
-                  iterations=iterations.reshape(shape), method="adesa")
+    return finish(
+        scalar,
+        **{k: v.reshape(shape) for k, v in out.items()},
+        iterations=iterations.reshape(shape),
+        method="adesa",
+    )
 
 
 #: The :class:`Equilibrium` fields :func:`assemble` fills.
@@ -162,7 +167,9 @@ def vehicle_values_of_vector(p: Any, param_names: tuple[str, ...], ops) -> dict[
     (the drift model's :data:`~sttw_stack.model.drift.PARAM_NAMES`, caster in radians).
     For CasADi symbols this is how a generated function takes the vehicle at run time."""
     named = {name: p[i] for i, name in enumerate(param_names)}
-    return {name: ops.cos(named["caster_rad"]) if name == "cos_caster" else named[name] for name in VEHICLE_FIELDS}
+    return {
+        name: ops.cos(named["caster_rad"]) if name == "cos_caster" else named[name] for name in VEHICLE_FIELDS
+    }
 
 
 # --- the closed forms (eqs. 28-33), once, for numpy, floats and CasADi -------------------
@@ -302,7 +309,9 @@ def assemble(res: dict, yaw, tol: float, ops) -> dict:
     Returns the :class:`Equilibrium` fields but ``iterations`` and ``method``.
     """
     turn = ops.sign(yaw)
-    physical = ops.logical_and(ops.logical_and(res["delta_r"] > 0.0, res["delta_r"] < math.pi), ops.isfinite(res["phi"]))
+    physical = ops.logical_and(
+        ops.logical_and(res["delta_r"] > 0.0, res["delta_r"] < math.pi), ops.isfinite(res["phi"])
+    )
     nan = ops.where(physical, 1.0, math.nan)
     return {
         "steer_rad": turn * res["delta"] * nan,
@@ -319,8 +328,9 @@ def assemble(res: dict, yaw, tol: float, ops) -> dict:
 # --- Algorithm 1, three ways ------------------------------------------------------------
 
 
-def _adesa_scalar(steer: float, yaw: float, v: Mapping[str, float], tol: float, max_iter: int,
-                  alpha: float, scheme: str) -> Equilibrium:
+def _adesa_scalar(
+    steer: float, yaw: float, v: Mapping[str, float], tol: float, max_iter: int, alpha: float, scheme: str
+) -> Equilibrium:
     """One target with Python floats: the same passes, update and stopping test as the array path."""
     ops = FLOAT_OPS
     c = signed_constants(steer, yaw, v, ops)
@@ -336,11 +346,20 @@ def _adesa_scalar(steer: float, yaw: float, v: Mapping[str, float], tol: float, 
 
 def _subset(c: RightTurnConstants, keep: np.ndarray) -> RightTurnConstants:
     """The constants of the points selected by ``keep`` (per-point arrays are indexed, scalars kept)."""
-    return RightTurnConstants(**{f.name: (v[keep] if np.ndim(v := getattr(c, f.name)) else v) for f in fields(c)})
+    return RightTurnConstants(
+        **{f.name: (v[keep] if np.ndim(v := getattr(c, f.name)) else v) for f in fields(c)}
+    )
 
 
-def _solve_chunk(steer: np.ndarray, yaw: np.ndarray, v: Mapping[str, float], tol: float, max_iter: int,
-                 alpha: float, scheme: str) -> tuple[dict[str, np.ndarray], np.ndarray | int]:
+def _solve_chunk(
+    steer: np.ndarray,
+    yaw: np.ndarray,
+    v: Mapping[str, float],
+    tol: float,
+    max_iter: int,
+    alpha: float,
+    scheme: str,
+) -> tuple[dict[str, np.ndarray], np.ndarray | int]:
     """Algorithm 1 on one chunk of numpy targets: (:data:`RESULTS`, passes of each point).
 
     Each point stops on its own as soon as |delta - delta_target| < tol (:func:`stops`), has
@@ -373,7 +392,9 @@ def _solve_chunk(steer: np.ndarray, yaw: np.ndarray, v: Mapping[str, float], tol
                 out = {name: np.empty(steer.size) for name in RESULTS}
             finished_at = active[done]
             passes[finished_at] = k
-            for name, values in results(t[done], {key: x[done] for key, x in s.items()}, _subset(c, done), ops).items():
+            for name, values in results(
+                t[done], {key: x[done] for key, x in s.items()}, _subset(c, done), ops
+            ).items():
                 out[name][finished_at] = values
             keep = ~done
             active, t, c = active[keep], t[keep], _subset(c, keep)

@@ -33,9 +33,9 @@ import ctypes
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -84,14 +84,19 @@ def adesa_function(passes: int = ADESA_PASSES) -> ca.Function:
     names = [f.name for f in fields(RightTurnConstants)]
     target, p, tol = ca.SX.sym("target", 2), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("tol")
     c = signed_constants(target[0], target[1], vehicle_values_of_vector(p, PARAM_NAMES, ops), ops)
-    constants = ca.Function("sttw_adesa_constants", [target, p], [ca.vertcat(*(getattr(c, n) for n in names))])
+    constants = ca.Function(
+        "sttw_adesa_constants", [target, p], [ca.vertcat(*(getattr(c, n) for n in names))]
+    )
 
     packed, t, tan_tol = ca.SX.sym("c", len(names)), ca.SX.sym("t"), ca.SX.sym("tan_tol")
     c = RightTurnConstants(**{n: packed[i] for i, n in enumerate(names)})
     s = closed_form_pass(t, c, ops)
     stop = stops(s, tan_tol, ops)
-    step = ca.Function("sttw_adesa_step", [t, packed, tan_tol],
-                       [ca.vertcat(ops.where(stop, t, next_t(t, s, c, "newton", 1.0, ops)), stop)])
+    step = ca.Function(
+        "sttw_adesa_step",
+        [t, packed, tan_tol],
+        [ca.vertcat(ops.where(stop, t, next_t(t, s, c, "newton", 1.0, ops)), stop)],
+    )
     hold = ca.Function("sttw_adesa_hold", [t, packed, tan_tol], [ca.vertcat(t, 1.0)])
     # One Switch called on every pass (an if_else per pass would be a copy of the step each):
     # the step where the point still runs, else its delta_f held with "stopped".
@@ -100,31 +105,56 @@ def adesa_function(passes: int = ADESA_PASSES) -> ca.Function:
     valid = ops.logical_and(ops.logical_and(valid[0], valid[1]), ops.logical_and(valid[2], valid[3]))
     out = assemble(results(t, s, c, ops), target[1], tol, ops)
     out["converged"] = ops.logical_and(valid, out["converged"])  # invalid targets: NaN, not converged
-    finish = ca.Function("sttw_adesa_finish", [t, packed, target, tol],
-                         [ca.vertcat(*(out[n] if n == "converged" else out[n] * ops.where(valid, 1.0, math.nan)
-                                       for n in ADESA_OUTPUTS[:-1]))])
+    finish = ca.Function(
+        "sttw_adesa_finish",
+        [t, packed, target, tol],
+        [
+            ca.vertcat(
+                *(
+                    out[n] if n == "converged" else out[n] * ops.where(valid, 1.0, math.nan)
+                    for n in ADESA_OUTPUTS[:-1]
+                )
+            )
+        ],
+    )
 
     target, p, tol = ca.MX.sym("target", 2), ca.MX.sym("p", len(PARAM_NAMES)), ca.MX.sym("tol")
     cm = constants(target, p)
     tan_tol = ca.tan(tol)
-    t, running, iterations = cm[names.index("T_target")], ca.MX(1.0), ca.MX(1.0)  # start: delta_f = delta_target
+    t, running, iterations = (
+        cm[names.index("T_target")],
+        ca.MX(1.0),
+        ca.MX(1.0),
+    )  # start: delta_f = delta_target
     for _ in range(passes - 1):
         stepped = guarded_step(running, t, cm, tan_tol)
         t, running = stepped[0], ca.logic_and(running, ca.logic_not(stepped[1]))
         iterations = iterations + running
-    return ca.Function("sttw_adesa", [target, p, tol], [ca.vertcat(finish(t, cm, target, tol), iterations)],
-                       ["target", "p", "tol"], ["eq"])
+    return ca.Function(
+        "sttw_adesa",
+        [target, p, tol],
+        [ca.vertcat(finish(t, cm, target, tol), iterations)],
+        ["target", "p", "tol"],
+        ["eq"],
+    )
 
 
 def ndesa_residual_function() -> ca.Function:
     """``sttw_ndesa_residual(target, z, p) -> (acc, jac)`` (see the module docstring)."""
-    from sttw_stack.equilibrium.numerical import equilibrium_state  # numerical imports casadi solvers; only here
+    from sttw_stack.equilibrium.numerical import (
+        equilibrium_state,  # numerical imports casadi solvers; only here
+    )
 
     target, z, p = ca.SX.sym("target", 2), ca.SX.sym("z", 3), ca.SX.sym("p", len(PARAM_NAMES))
     x, u = equilibrium_state(target, z)
     acc = drift_functions().xdot(x, u, p)[2:]
-    return ca.Function("sttw_ndesa_residual", [target, z, p], [ca.densify(acc), ca.densify(ca.jacobian(acc, z))],
-                       ["target", "z", "p"], ["acc", "jac"])
+    return ca.Function(
+        "sttw_ndesa_residual",
+        [target, z, p],
+        [ca.densify(acc), ca.densify(ca.jacobian(acc, z))],
+        ["target", "z", "p"],
+        ["acc", "jac"],
+    )
 
 
 def functions(with_ndesa_residual: bool = False) -> list[ca.Function]:
@@ -185,8 +215,10 @@ def generate_c_source(with_ndesa_residual: bool = False) -> dict[str, str]:
         generator.generate(f"{tmp}{os.sep}")
         files = {name: (Path(tmp) / name).read_text() for name in (f"{C_NAME}.c", f"{C_NAME}.h")}
     names = ", ".join(fn.name() for fn in functions(with_ndesa_residual))
-    banner = (f"/* {names}: ADESA of the STTW drift stack, generated by CasADi {ca.__version__} "
-              f"(sttw equilibrium codegen).\n   Inputs, outputs and units: README.txt beside this file. */\n")
+    banner = (
+        f"/* {names}: ADESA of the STTW drift stack, generated by CasADi {ca.__version__} "
+        f"(sttw equilibrium codegen).\n   Inputs, outputs and units: README.txt beside this file. */\n"
+    )
     return {name: banner + text for name, text in files.items()} | {"README.txt": readme(with_ndesa_residual)}
 
 
@@ -248,14 +280,22 @@ def compiled_adesa_batch() -> Callable[[np.ndarray, np.ndarray, np.ndarray, floa
         out = np.empty((padded, len(ADESA_OUTPUTS)))
         p, tol_in = np.ascontiguousarray(p, dtype=float), np.array([tol])
         for lo in range(0, padded, BATCH_POINTS):
-            batch([targets[lo:lo + BATCH_POINTS], p, tol_in], [out[lo:lo + BATCH_POINTS]])
+            batch([targets[lo : lo + BATCH_POINTS], p, tol_in], [out[lo : lo + BATCH_POINTS]])
         return out[:n]
 
     return solve
 
 
-__all__ = ["ADESA_OUTPUTS", "ADESA_PASSES", "GeneratedFunction", "adesa_function", "compiled_adesa_batch",
-           "generate_c_source", "ndesa_residual_function", "write_c"]
+__all__ = [
+    "ADESA_OUTPUTS",
+    "ADESA_PASSES",
+    "GeneratedFunction",
+    "adesa_function",
+    "compiled_adesa_batch",
+    "generate_c_source",
+    "ndesa_residual_function",
+    "write_c",
+]
 
 
 class GeneratedFunction:
@@ -291,6 +331,14 @@ class GeneratedFunction:
             self._arg[i] = x.ctypes.data
         for i, y in enumerate(outputs):
             self._res[i] = y.ctypes.data
-        if self._fn(self._arg, self._res, self._iw.ctypes.data_as(ctypes.c_void_p),
-                    self._w.ctypes.data_as(ctypes.c_void_p), 0) != 0:
+        if (
+            self._fn(
+                self._arg,
+                self._res,
+                self._iw.ctypes.data_as(ctypes.c_void_p),
+                self._w.ctypes.data_as(ctypes.c_void_p),
+                0,
+            )
+            != 0
+        ):
             raise RuntimeError(f"{self.name} returned an error")

@@ -20,7 +20,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from sttw_stack.model.compiled import BoundFunction, compiled_function
+from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 from sttw_stack.equilibrium.analytical import (
     closed_form_pass,
     next_t,
@@ -35,13 +35,13 @@ from sttw_stack.equilibrium.types import (
     finish,
     validate_targets,
 )
+from sttw_stack.model.compiled import BoundFunction, compiled_function
 from sttw_stack.model.drift import (
     FORCE_NAMES,
     PARAM_NAMES,
     drift_functions,
     param_vector,
 )
-from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
 
 #: Largest |roll| (rad) of a physical equilibrium; beyond it the robot lies on the floor.
 MAX_ROLL_RAD = math.radians(80.0)
@@ -126,7 +126,9 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     # The warm start: ADESA's Newton passes on the same closed forms, without its stop test
     # or its masking of non-drifts (Newton may still find a root from a point ADESA rejects).
     turn = ca.sign(target[1])
-    consts = signed_constants(target[0], target[1], vehicle_values_of_vector(p, PARAM_NAMES, CASADI_OPS), CASADI_OPS)
+    consts = signed_constants(
+        target[0], target[1], vehicle_values_of_vector(p, PARAM_NAMES, CASADI_OPS), CASADI_OPS
+    )
     t = consts.T_target
     for _ in range(ADESA_PASSES):
         t = next_t(t, closed_form_pass(t, consts, CASADI_OPS), consts, "newton", 1.0, CASADI_OPS)
@@ -135,12 +137,19 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     # One packed output (z, acc, forces, steps: OUT_ROWS rows) costs one conversion per call.
     solve = ca.Function("ndesa_solve", [target, p], [ca.vertcat(*run(z_adesa))], ["target", "p"], ["out"])
     z0 = ca.SX.sym("z0", 3)
-    refine = ca.Function("ndesa_refine", [z0, target, p], [ca.vertcat(*run(z0))], ["z0", "target", "p"], ["out"])
+    refine = ca.Function(
+        "ndesa_refine", [z0, target, p], [ca.vertcat(*run(z0))], ["z0", "target", "p"], ["out"]
+    )
     return solve, refine
 
 
 #: Row slices of the solver functions' packed output.
-Z_ROWS, ACC_ROWS, FORCE_ROWS, STEP_ROW = slice(0, 3), slice(3, 6), slice(6, 6 + len(FORCE_NAMES)), 6 + len(FORCE_NAMES)
+Z_ROWS, ACC_ROWS, FORCE_ROWS, STEP_ROW = (
+    slice(0, 3),
+    slice(3, 6),
+    slice(6, 6 + len(FORCE_NAMES)),
+    6 + len(FORCE_NAMES),
+)
 
 
 def _unpack(out: ca.DM, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -300,7 +309,9 @@ class NdesaContinuation:
         self._fn = BoundFunction(compiled_function(_continuation_function()))
         self._in, self._out = self._fn.arg, self._fn.res
 
-    def __call__(self, z0: np.ndarray, steer_rad: float, yaw_rate_rad_s: float, p: np.ndarray) -> np.ndarray | None:
+    def __call__(
+        self, z0: np.ndarray, steer_rad: float, yaw_rate_rad_s: float, p: np.ndarray
+    ) -> np.ndarray | None:
         """[roll, omega_f, omega_r] of the root near ``z0`` for the target, model parameters ``p``; or None."""
         buf_in, out = self._in, self._out
         buf_in[:3], buf_in[3], buf_in[4], buf_in[5:] = z0, steer_rad, yaw_rate_rad_s, p
@@ -308,7 +319,11 @@ class NdesaContinuation:
         roll, omega_f, omega_r, moved, *acc = out.tolist()
         converged = moved <= CONTINUATION_TOL and max(abs(a) for a in acc) < ACC_TOL
         # is_physical, on floats (a tenth of the call's time on arrays)
-        if not (converged and abs(roll) < MAX_ROLL_RAD and -MAX_WHEEL_RAD_S < omega_f < 0.0
-                and -MAX_WHEEL_RAD_S < omega_r < 0.0):
+        if not (
+            converged
+            and abs(roll) < MAX_ROLL_RAD
+            and -MAX_WHEEL_RAD_S < omega_f < 0.0
+            and -MAX_WHEEL_RAD_S < omega_r < 0.0
+        ):
             return None
         return np.array([roll, omega_f, omega_r])

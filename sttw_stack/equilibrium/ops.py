@@ -19,7 +19,12 @@ class ArrayOps:
     """numpy operations for the array path (NaN where the math has no value)."""
 
     # staticmethod: numpy's dispatching wrappers are plain functions and would bind as methods
-    sqrt, cos, sin, tan = staticmethod(np.sqrt), staticmethod(np.cos), staticmethod(np.sin), staticmethod(np.tan)
+    sqrt, cos, sin, tan = (
+        staticmethod(np.sqrt),
+        staticmethod(np.cos),
+        staticmethod(np.sin),
+        staticmethod(np.tan),
+    )
     arctan, arctan2, where = staticmethod(np.arctan), staticmethod(np.arctan2), staticmethod(np.where)
     isfinite, sign = staticmethod(np.isfinite), staticmethod(np.sign)
     logical_and, logical_or = staticmethod(np.logical_and), staticmethod(np.logical_or)
@@ -37,7 +42,12 @@ class ArrayOps:
 class FloatOps:
     """The same operations on Python floats."""
 
-    cos, sin, tan, arctan = staticmethod(math.cos), staticmethod(math.sin), staticmethod(math.tan), staticmethod(math.atan)
+    cos, sin, tan, arctan = (
+        staticmethod(math.cos),
+        staticmethod(math.sin),
+        staticmethod(math.tan),
+        staticmethod(math.atan),
+    )
     arctan2, isfinite = staticmethod(math.atan2), staticmethod(math.isfinite)
 
     @staticmethod
@@ -80,9 +90,18 @@ class CasadiOps:
     generated ADESA (:mod:`sttw_stack.equilibrium.export`) agrees with numpy to rounding.
     """
 
-    sqrt, cos, sin, tan = staticmethod(ca.sqrt), staticmethod(ca.cos), staticmethod(ca.sin), staticmethod(ca.tan)
+    sqrt, cos, sin, tan = (
+        staticmethod(ca.sqrt),
+        staticmethod(ca.cos),
+        staticmethod(ca.sin),
+        staticmethod(ca.tan),
+    )
     arctan, arctan2, sign = staticmethod(ca.atan), staticmethod(ca.atan2), staticmethod(ca.sign)
-    logical_and, logical_or, logical_not = staticmethod(ca.logic_and), staticmethod(ca.logic_or), staticmethod(ca.logic_not)
+    logical_and, logical_or, logical_not = (
+        staticmethod(ca.logic_and),
+        staticmethod(ca.logic_or),
+        staticmethod(ca.logic_not),
+    )
 
     @staticmethod
     def where(cond, a, b):

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sttw_stack.core.fileio import atomic_write
 from sttw_stack.equilibrium.sweeps import Branch, Comparison
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
-from sttw_stack.core.fileio import atomic_write
 
 
 def _pyplot():
@@ -40,17 +40,30 @@ def plot_curves(branches: list[Branch], path: str | Path) -> None:
         for br in branches:
             style = "-" if br.branch == "counter-steer" else "--"
             tag = "CS" if br.branch == "counter-steer" else "PS"
-            ax.plot(br.yaw_rates, convert(br.values(name)), style, color=colours[br.steer_deg],
-                    label=f"{tag} {br.steer_deg:g} deg")
+            ax.plot(
+                br.yaw_rates,
+                convert(br.values(name)),
+                style,
+                color=colours[br.steer_deg],
+                label=f"{tag} {br.steer_deg:g} deg",
+            )
         ax.set_xlabel("yaw rate $\\dot\\psi$ (rad/s)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].axhline(90.0, color="grey", lw=0.8, ls=":")
-    axes[0].annotate("90 deg: pure rolling", (axes[0].get_xlim()[0], 90.0), fontsize=8, color="grey",
-                     xytext=(4, 3), textcoords="offset points")
+    axes[0].annotate(
+        "90 deg: pure rolling",
+        (axes[0].get_xlim()[0], 90.0),
+        fontsize=8,
+        color="grey",
+        xytext=(4, 3),
+        textcoords="offset points",
+    )
     axes[0].legend(fontsize=8, ncol=2)
-    fig.suptitle("Steady-state drifting equilibria (NDESA, right turns; left turns mirror). "
-                 "CS: counter-steer, PS: positive steer")
+    fig.suptitle(
+        "Steady-state drifting equilibria (NDESA, right turns; left turns mirror). "
+        "CS: counter-steer, PS: positive steer"
+    )
     _save(fig, path)
     plt.close(fig)
 
@@ -77,8 +90,12 @@ def plot_comparison(comparison: Comparison, path: str | Path) -> None:
     ax_t.set_yscale("log")
     ax_t.set_ylabel("time per solve (s, median)")
     for i, t in enumerate(times):
-        ax_t.annotate(f"{t * 1e6:.3g} us", (i, t), ha="center", xytext=(0, 3), textcoords="offset points", fontsize=8)
+        ax_t.annotate(
+            f"{t * 1e6:.3g} us", (i, t), ha="center", xytext=(0, 3), textcoords="offset points", fontsize=8
+        )
     ax_t.grid(axis="y", alpha=0.3)
-    fig.suptitle("ADESA against NDESA (model vs model; the MuJoCo comparison is `sttw sim compare-equilibria`)")
+    fig.suptitle(
+        "ADESA against NDESA (model vs model; the MuJoCo comparison is `sttw sim compare-equilibria`)"
+    )
     _save(fig, path)
     plt.close(fig)

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium.analytical import adesa
 from sttw_stack.equilibrium.numerical import ndesa
 from sttw_stack.equilibrium.stability import equilibrium_eigenvalues
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES, Equilibrium
-from sttw_stack.core.params import VehicleParams
 
 BRANCHES = ("counter-steer", "positive-steer")
 #: The quantities the paper compares (Fig. 5: RAE, FVE, RVE).
@@ -185,7 +185,9 @@ def compare_solvers(
     nd = ndesa(steer, W, params)
     ad = adesa(steer, W, params)
     with np.errstate(invalid="ignore"):
-        errors = {k: np.abs(getattr(ad, a) / getattr(nd, a) - 1.0) * 100.0 for k, a in ERROR_QUANTITIES.items()}
+        errors = {
+            k: np.abs(getattr(ad, a) / getattr(nd, a) - 1.0) * 100.0 for k, a in ERROR_QUANTITIES.items()
+        }
     targets = list(zip(steer.ravel().tolist(), W.ravel().tolist()))
     reps = max(1, batch_size // steer.size)
     big_steer, big_w = np.tile(steer.ravel(), reps), np.tile(W.ravel(), reps)

@@ -8,15 +8,18 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
 from sttw_stack.core.errors import UserError
+from sttw_stack.equilibrium.ops import ARRAY_OPS, FLOAT_OPS
 
 ArrayOrFloat = Any  # float for scalar calls, numpy array for array calls
 
 #: The quantities an equilibrium's accuracy is judged on, the paper's RAE, FVE and RVE:
 #: name -> Equilibrium attribute (roll, front and rear wheel speed).
-ERROR_QUANTITIES: dict[str, str] = {"roll": "roll_rad", "front_wheel": "front_wheel_rad_s",
-                                    "rear_wheel": "rear_wheel_rad_s"}
+ERROR_QUANTITIES: dict[str, str] = {
+    "roll": "roll_rad",
+    "front_wheel": "front_wheel_rad_s",
+    "rear_wheel": "rear_wheel_rad_s",
+}
 
 
 class EquilibriumInputError(UserError):
@@ -34,8 +37,14 @@ def target_checks(steer: Any, yaw: Any, ops: Any) -> tuple[Any, Any, Any, Any]:
     return ops.isfinite(steer), ops.isfinite(yaw), abs(steer) < MAX_STEER_RAD, yaw != 0.0
 
 
-def _refuse_bad_targets(steer_finite: bool, yaw_finite: bool, steer_in_range: bool, yaw_nonzero: bool,
-                        steer_rad: Any, yaw_rate_rad_s: Any) -> None:
+def _refuse_bad_targets(
+    steer_finite: bool,
+    yaw_finite: bool,
+    steer_in_range: bool,
+    yaw_nonzero: bool,
+    steer_rad: Any,
+    yaw_rate_rad_s: Any,
+) -> None:
     """Raise the one-line error for the first failed check (the same words for scalars and arrays)."""
     if not steer_finite:
         raise EquilibriumInputError(f"steer_rad: expected finite numbers, got {steer_rad!r}")
@@ -49,7 +58,8 @@ def _refuse_bad_targets(steer_finite: bool, yaw_finite: bool, steer_in_range: bo
 
 def _not_numbers(steer_rad: Any, yaw_rate_rad_s: Any) -> EquilibriumInputError:
     return EquilibriumInputError(
-        f"steer_rad/yaw_rate_rad_s: expected numbers, got {steer_rad!r} and {yaw_rate_rad_s!r}")
+        f"steer_rad/yaw_rate_rad_s: expected numbers, got {steer_rad!r} and {yaw_rate_rad_s!r}"
+    )
 
 
 def validate_scalar_targets(steer_rad: Any, yaw_rate_rad_s: Any) -> tuple[float, float]:
@@ -79,15 +89,18 @@ def broadcast_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> 
         ) from None
 
 
-def validate_targets(steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat) -> tuple[np.ndarray, np.ndarray, bool]:
+def validate_targets(
+    steer_rad: ArrayOrFloat, yaw_rate_rad_s: ArrayOrFloat
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """Broadcast the targets to float arrays, refusing NaN, |steer| >= 90 deg and zero yaw rate.
 
     Returns ``(steer, yaw_rate, scalar)`` (copies) where ``scalar`` tells whether both inputs were scalars.
     """
     scalar = np.ndim(steer_rad) == 0 and np.ndim(yaw_rate_rad_s) == 0
     steer, yaw = broadcast_targets(steer_rad, yaw_rate_rad_s)
-    _refuse_bad_targets(*(bool(np.all(check)) for check in target_checks(steer, yaw, ARRAY_OPS)),
-                        steer_rad, yaw_rate_rad_s)
+    _refuse_bad_targets(
+        *(bool(np.all(check)) for check in target_checks(steer, yaw, ARRAY_OPS)), steer_rad, yaw_rate_rad_s
+    )
     return steer.astype(float, copy=True), yaw.astype(float, copy=True), scalar
 
 
@@ -146,7 +159,13 @@ class Equilibrium:
     def xi(self) -> np.ndarray:
         """The paper's equilibrium vector xi = [delta, phi, psidot, omega_f, omega_r]."""
         return np.array(
-            [self.steer_rad, self.roll_rad, self.yaw_rate_rad_s, self.front_wheel_rad_s, self.rear_wheel_rad_s]
+            [
+                self.steer_rad,
+                self.roll_rad,
+                self.yaw_rate_rad_s,
+                self.front_wheel_rad_s,
+                self.rear_wheel_rad_s,
+            ]
         )
 
     @property
@@ -168,7 +187,9 @@ class Equilibrium:
             if f.name == "method":
                 values[f.name] = value
             elif f.name == "eigenvalues":
-                values[f.name] = None if value is None else np.asarray(value).reshape(-1, value.shape[-1])[index]
+                values[f.name] = (
+                    None if value is None else np.asarray(value).reshape(-1, value.shape[-1])[index]
+                )
             else:
                 values[f.name] = np.asarray(value).reshape(-1)[index].item()
         return Equilibrium(**values)

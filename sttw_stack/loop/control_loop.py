@@ -44,12 +44,11 @@ import contextlib
 import gc
 import math
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Protocol
+from typing import Any, Protocol
 
 from sttw_stack.control.output import ControllerOutput
-from sttw_stack.loop.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeLadder, Step
-from sttw_stack.loop.interfaces import VehicleIO
 from sttw_stack.core.msgs import (
     AppliedCommand,
     GroundTruth,
@@ -61,6 +60,8 @@ from sttw_stack.core.msgs import (
     topic_of,
 )
 from sttw_stack.core.running_stats import HeadTailLog, LogHistogram
+from sttw_stack.loop.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeLadder, Step
+from sttw_stack.loop.interfaces import VehicleIO
 from sttw_stack.telemetry.sinks import Sink, Topics
 
 #: A young-generation garbage collection runs in a period's slack once this many objects were
@@ -139,12 +140,17 @@ class PeriodStatistics:
 
     def as_dict(self) -> dict:
         """``period_ms_p50``, ``period_ms_max``, ``jitter_ms_p50``, ``jitter_ms_p99``, ``overruns`` (NaN before two steps)."""
+
         def ms(value: float) -> float:
             return value * 1e3 if value == value and math.isfinite(value) else math.nan
 
-        return {"period_ms_p50": ms(self.periods_s.quantile(50)), "period_ms_max": ms(self.periods_s.max),
-                "jitter_ms_p50": ms(self.jitter_s.quantile(50)), "jitter_ms_p99": ms(self.jitter_s.quantile(99)),
-                "overruns": self.overruns}
+        return {
+            "period_ms_p50": ms(self.periods_s.quantile(50)),
+            "period_ms_max": ms(self.periods_s.max),
+            "jitter_ms_p50": ms(self.jitter_s.quantile(50)),
+            "jitter_ms_p99": ms(self.jitter_s.quantile(99)),
+            "overruns": self.overruns,
+        }
 
 
 #: The parts of a period whose CPU time :class:`ComputeBudget` accounts for.
@@ -206,12 +212,19 @@ class ComputeBudget:
 
     def as_dict(self) -> dict:
         """The summary's ``compute`` object (see the class docstring); NaN before a period."""
-        def stats(h: LogHistogram) -> dict:
-            return {"p50_ms": h.quantile(50) * 1e3, "p99_ms": h.quantile(99) * 1e3,
-                    "max_ms": h.max * 1e3 if h.count else math.nan}
 
-        return {"period_ms": self.period_s * 1e3, "periods": self.parts["total"].count,
-                **{name: stats(h) for name, h in self.parts.items()}}
+        def stats(h: LogHistogram) -> dict:
+            return {
+                "p50_ms": h.quantile(50) * 1e3,
+                "p99_ms": h.quantile(99) * 1e3,
+                "max_ms": h.max * 1e3 if h.count else math.nan,
+            }
+
+        return {
+            "period_ms": self.period_s * 1e3,
+            "periods": self.parts["total"].count,
+            **{name: stats(h) for name, h in self.parts.items()},
+        }
 
 
 @contextlib.contextmanager
@@ -356,8 +369,10 @@ class ControlLoop:
         if not estimate.valid:
             return "invalid-estimate", "the estimator flags its estimate invalid: sending the safe command"
         if self.max_estimate_age_ns is not None and t_ns - estimate.t_ns > self.max_estimate_age_ns:
-            return "stale-estimate", (f"estimate is {(t_ns - estimate.t_ns) / 1e6:.0f} ms old "
-                                      f"(limit {self.max_estimate_age_ns / 1e6:.0f} ms): sending the safe command")
+            return "stale-estimate", (
+                f"estimate is {(t_ns - estimate.t_ns) / 1e6:.0f} ms old "
+                f"(limit {self.max_estimate_age_ns / 1e6:.0f} ms): sending the safe command"
+            )
         return None
 
     def _hand_friction(self, estimate: StateEstimate) -> None:
@@ -399,8 +414,11 @@ class ControlLoop:
         step = Step.NORMAL
         if self.ladder is not None:
             compute.enter("failsafe")
-            moves = list(self.ladder.observe(t_ns, start_ns, frame, estimate, problem[0] if problem else None,
-                                             self._last_stats))
+            moves = list(
+                self.ladder.observe(
+                    t_ns, start_ns, frame, estimate, problem[0] if problem else None, self._last_stats
+                )
+            )
             for move in moves:
                 self._event(move.t_ns, "failsafe", f"{move.before.label} -> {move.after.label}: {move.cause}")
             step = self.ladder.step
@@ -408,7 +426,9 @@ class ControlLoop:
         if step == Step.ESTOP:
             compute.enter("drivers")
             self._estop(t_ns)
-            return StepResult(t_ns, estimate, None, self._applied or AppliedCommand(t_ns, 0.0, 0.0), frame, truths)
+            return StepResult(
+                t_ns, estimate, None, self._applied or AppliedCommand(t_ns, 0.0, 0.0), frame, truths
+            )
         compute.enter("controller")
         output: ControllerOutput | None = None
         if problem is not None:
@@ -456,9 +476,14 @@ class ControlLoop:
         applied = self.io.write(command)
         self._applied = applied
         self.publish(Topics.APPLIED, applied)
-        if step == Step.STOP and self.ladder.ended is None and (
+        if (
+            step == Step.STOP
+            and self.ladder.ended is None
+            and (
                 (self.ladder.manoeuvre is not None and self.ladder.manoeuvre.done)
-                or (self._stop_handed and self.ladder.manoeuvre is None and self.controller.finished)):
+                or (self._stop_handed and self.ladder.manoeuvre is None and self.controller.finished)
+            )
+        ):
             self.ladder.ended = f"failsafe: controlled stop complete ({self.ladder.report.highest_cause})"
         if self.collects_garbage:
             compute.enter("gc")
@@ -470,8 +495,11 @@ class ControlLoop:
     def _controller_stops(self) -> bool:
         """The controller does the controlled stop itself (``request_stop`` and ``finished``), unless the
         loop's exit manoeuvre has already taken over (an estimate lost during the stop)."""
-        return (hasattr(self.controller, "request_stop") and hasattr(self.controller, "finished")
-                and self.ladder.manoeuvre is None)
+        return (
+            hasattr(self.controller, "request_stop")
+            and hasattr(self.controller, "finished")
+            and self.ladder.manoeuvre is None
+        )
 
     def _exit_command(self, t_ns: int, estimate: StateEstimate | None) -> MotorCommand:
         """The controlled stop's command: from the measured steer and the last rear command, on the
@@ -513,15 +541,23 @@ class ControlLoop:
         """An event whenever the command's source changes (MPC <-> fallback), and for late solves."""
         if stats.mode != self._last_mode:
             if self._last_mode is not None or stats.mode != "mpc":
-                self._event(t_ns, "fallback" if stats.mode != "mpc" else "recovered",
-                            f"command source {self._last_mode or 'start'} -> {stats.mode} "
-                            f"(solver status {stats.status!r})")
+                self._event(
+                    t_ns,
+                    "fallback" if stats.mode != "mpc" else "recovered",
+                    f"command source {self._last_mode or 'start'} -> {stats.mode} "
+                    f"(solver status {stats.status!r})",
+                )
             self._last_mode = stats.mode
         if stats.late:
             self._event(t_ns, "late", f"solve took {stats.solve_time_s * 1e3:.2f} ms, past the deadline")
 
-    def run(self, duration_s: float, progress: Callable[[int, int], None] | None = None, *,
-            collect_first: bool = True) -> RunResult:
+    def run(
+        self,
+        duration_s: float,
+        progress: Callable[[int, int], None] | None = None,
+        *,
+        collect_first: bool = True,
+    ) -> RunResult:
         """Run for ``duration_s`` of I/O time (or until ``stop`` says so), then ``io.safe_stop()``.
 
         ``progress(step, total)`` is called every period if given. The garbage collector is kept

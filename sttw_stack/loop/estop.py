@@ -34,7 +34,8 @@ import os
 import select
 import signal
 import threading
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 
 class EmergencyStop(BaseException):

@@ -65,13 +65,24 @@ in lock-step simulation and replay.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Any, Iterable
+from typing import Any
 
 from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import (AttitudeSample, AxisFeedback, BusVoltage, FailsafeState, ImuSample, MotorCommand,
-                             SensorFrame, SolverStats, SourceHealth, StateEstimate)
+from sttw_stack.core.msgs import (
+    AttitudeSample,
+    AxisFeedback,
+    BusVoltage,
+    FailsafeState,
+    ImuSample,
+    MotorCommand,
+    SensorFrame,
+    SolverStats,
+    SourceHealth,
+    StateEstimate,
+)
 
 #: A loop period longer than this many nominal periods is an overrun (the summary counts the same).
 OVERRUN_FACTOR = 1.5
@@ -164,9 +175,20 @@ class FailsafeConfig:
     odrive_watchdog_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for key in ("stale_warn_s", "stale_hold_s", "stale_stop_s", "imu_stuck_s", "implausible_window_s", "hold_max_s",
-                    "stop_steer_time_constant_s", "stop_steer_rate_rad_s", "stop_release_rate_rad_s",
-                    "stop_decel_rad_s2", "stop_max_s", "odrive_watchdog_timeout_s"):
+        for key in (
+            "stale_warn_s",
+            "stale_hold_s",
+            "stale_stop_s",
+            "imu_stuck_s",
+            "implausible_window_s",
+            "hold_max_s",
+            "stop_steer_time_constant_s",
+            "stop_steer_rate_rad_s",
+            "stop_release_rate_rad_s",
+            "stop_decel_rad_s2",
+            "stop_max_s",
+            "odrive_watchdog_timeout_s",
+        ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
@@ -175,17 +197,29 @@ class FailsafeConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
         if not self.stale_warn_s <= self.stale_hold_s <= self.stale_stop_s:
-            raise FailsafeConfigError(f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
-                                      f"{self.stale_warn_s!r}, {self.stale_hold_s!r}, {self.stale_stop_s!r}")
-        for key in ("clear_periods", "deadline_miss_streak", "solver_failure_streak", "overrun_streak",
-                    "axis_error_heartbeats", "implausible_stop_count"):
+            raise FailsafeConfigError(
+                f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
+                f"{self.stale_warn_s!r}, {self.stale_hold_s!r}, {self.stale_stop_s!r}"
+            )
+        for key in (
+            "clear_periods",
+            "deadline_miss_streak",
+            "solver_failure_streak",
+            "overrun_streak",
+            "axis_error_heartbeats",
+            "implausible_stop_count",
+        ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
         if not (isinstance(self.stop_end_roll_deg, (int, float)) and 0 < self.stop_end_roll_deg < 90):
-            raise FailsafeConfigError(f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}")
+            raise FailsafeConfigError(
+                f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}"
+            )
         if not 0 < self.roll_limit_deg < 90:
-            raise FailsafeConfigError(f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}")
+            raise FailsafeConfigError(
+                f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}"
+            )
         for key in ("bus_voltage_warn_v", "min_bus_voltage_v"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
@@ -196,7 +230,8 @@ class FailsafeConfig:
         if not period_s <= self.odrive_watchdog_timeout_s / 2:
             raise FailsafeConfigError(
                 f"odrive_watchdog_timeout_s: expected at least two control periods ({2 * period_s:g} s), "
-                f"got {self.odrive_watchdog_timeout_s!r}")
+                f"got {self.odrive_watchdog_timeout_s!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -224,7 +259,11 @@ class Watchdogs:
         self.config = config
         self.period_ns = int(round(period_s * 1e9))
         s = lambda v: int(round(v * 1e9))  # noqa: E731 -- seconds to ns, read once
-        self._warn_ns, self._hold_ns, self._stop_ns = s(config.stale_warn_s), s(config.stale_hold_s), s(config.stale_stop_s)
+        self._warn_ns, self._hold_ns, self._stop_ns = (
+            s(config.stale_warn_s),
+            s(config.stale_hold_s),
+            s(config.stale_stop_s),
+        )
         self._stuck_ns = s(config.imu_stuck_s)
         #: source ("imu", "axis/steer", ...) -> receive time of its newest sample
         self.last_seen: dict[str, int] = {}
@@ -257,8 +296,15 @@ class Watchdogs:
         self._last_start: int | None = None
         self._t_ns = 0
 
-    def observe(self, t_ns: int, start_ns: int, frame: SensorFrame, estimate: StateEstimate | None,
-                unusable: str | None, stats: SolverStats | None) -> None:
+    def observe(
+        self,
+        t_ns: int,
+        start_ns: int,
+        frame: SensorFrame,
+        estimate: StateEstimate | None,
+        unusable: str | None,
+        stats: SolverStats | None,
+    ) -> None:
         """Take one period: its read time ``t_ns``, its start ``start_ns``, the frame, the estimate,
         why the loop could not use it (None: usable), the previous period's solver statistics."""
         self._t_ns = t_ns
@@ -287,8 +333,14 @@ class Watchdogs:
 
     def _sample(self, msg: Any) -> None:
         if isinstance(msg, ImuSample):
-            values = (msg.gyro_x_rad_s, msg.gyro_y_rad_s, msg.gyro_z_rad_s,
-                      msg.accel_x_m_s2, msg.accel_y_m_s2, msg.accel_z_m_s2)
+            values = (
+                msg.gyro_x_rad_s,
+                msg.gyro_y_rad_s,
+                msg.gyro_z_rad_s,
+                msg.accel_x_m_s2,
+                msg.accel_y_m_s2,
+                msg.accel_z_m_s2,
+            )
             if not all(math.isfinite(v) for v in values):
                 self._nonfinite.append(f"imu {msg.device_id}")
                 return  # a broken sample does not count as the source being alive
@@ -301,7 +353,10 @@ class Watchdogs:
         elif isinstance(msg, AttitudeSample):
             if math.isfinite(msg.roll_rad) and math.isfinite(msg.roll_rate_rad_s):
                 self.attitude = msg
-            if not all(math.isfinite(v) for v in (msg.roll_rad, msg.pitch_rad, msg.roll_rate_rad_s, msg.yaw_rate_rad_s)):
+            if not all(
+                math.isfinite(v)
+                for v in (msg.roll_rad, msg.pitch_rad, msg.roll_rate_rad_s, msg.yaw_rate_rad_s)
+            ):
                 self._nonfinite.append(f"attitude {msg.device_id}")
         elif isinstance(msg, AxisFeedback):
             if msg.axis == "steer" and math.isfinite(msg.position_rad):
@@ -310,8 +365,11 @@ class Watchdogs:
                 self.rear_rad_s = msg.velocity_rad_s
             # A wheel's angle is no state of the paper's model and some back-ends leave it NaN
             # (not measured); the steer's angle and every velocity are states.
-            if not math.isfinite(msg.velocity_rad_s) or math.isinf(msg.position_rad) or (
-                    msg.axis == "steer" and not math.isfinite(msg.position_rad)):
+            if (
+                not math.isfinite(msg.velocity_rad_s)
+                or math.isinf(msg.position_rad)
+                or (msg.axis == "steer" and not math.isfinite(msg.position_rad))
+            ):
                 self._nonfinite.append(f"axis/{msg.axis} encoder")
                 return
             self._seen(f"axis/{msg.axis}", msg.t_ns)
@@ -326,7 +384,9 @@ class Watchdogs:
             if msg.detail.startswith("silent"):
                 return
             count, _ = self._axis_faults.get(msg.source, (0, ""))
-            self._axis_faults[msg.source] = (count + 1, f"{msg.source}: {msg.detail}") if not msg.ok else (0, "")
+            self._axis_faults[msg.source] = (
+                (count + 1, f"{msg.source}: {msg.detail}") if not msg.ok else (0, "")
+            )
         elif isinstance(msg, BusVoltage):
             self._bus_v[msg.source] = msg.voltage_v
 
@@ -352,37 +412,63 @@ class Watchdogs:
         cfg, t, out = self.config, self._t_ns, []
         for source, seen in self.last_seen.items():
             age = t - max(seen, self._first_ns if self._first_ns is not None else seen)
-            for limit, step, key in ((self._stop_ns, Step.STOP, "stale_stop_s"), (self._hold_ns, Step.HOLD, "stale_hold_s"),
-                                     (self._warn_ns, Step.WARN, "stale_warn_s")):
+            for limit, step, key in (
+                (self._stop_ns, Step.STOP, "stale_stop_s"),
+                (self._hold_ns, Step.HOLD, "stale_hold_s"),
+                (self._warn_ns, Step.WARN, "stale_warn_s"),
+            ):
                 if age > limit:
-                    out.append(Request(step, f"{source} silent for {age / 1e9:.3f} s ({key} {limit / 1e9:g} s)"))
+                    out.append(
+                        Request(step, f"{source} silent for {age / 1e9:.3f} s ({key} {limit / 1e9:g} s)")
+                    )
                     break
-        if self._imu_same_since is not None and self.last_seen.get("imu", 0) - self._imu_same_since >= self._stuck_ns:
-            out.append(Request(Step.STOP, f"imu stuck: identical samples for "
-                                          f"{(self.last_seen['imu'] - self._imu_same_since) / 1e9:.3f} s "
-                                          f"(imu_stuck_s {cfg.imu_stuck_s:g} s)"))
+        if (
+            self._imu_same_since is not None
+            and self.last_seen.get("imu", 0) - self._imu_same_since >= self._stuck_ns
+        ):
+            out.append(
+                Request(
+                    Step.STOP,
+                    f"imu stuck: identical samples for "
+                    f"{(self.last_seen['imu'] - self._imu_same_since) / 1e9:.3f} s "
+                    f"(imu_stuck_s {cfg.imu_stuck_s:g} s)",
+                )
+            )
         if len(self._implausible) >= cfg.implausible_stop_count:
             n = len(self._implausible)
-            out.append(Request(Step.STOP, f"{n} implausible CAN value{'s' if n > 1 else ''} within "
-                                          f"{cfg.implausible_window_s:g} s (implausible_stop_count "
-                                          f"{cfg.implausible_stop_count}: a node corrupts frames past the CRC, "
-                                          f"its setpoints may be too): {self._implausible[-1][1]}"))
+            out.append(
+                Request(
+                    Step.STOP,
+                    f"{n} implausible CAN value{'s' if n > 1 else ''} within "
+                    f"{cfg.implausible_window_s:g} s (implausible_stop_count "
+                    f"{cfg.implausible_stop_count}: a node corrupts frames past the CRC, "
+                    f"its setpoints may be too): {self._implausible[-1][1]}",
+                )
+            )
         elif self._implausible_new:
             out.append(Request(Step.WARN, self._implausible[-1][1]))
         if self._nonfinite:
-            out.append(Request(Step.HOLD, "non-finite sample from " + ", ".join(sorted(set(self._nonfinite)))))
+            out.append(
+                Request(Step.HOLD, "non-finite sample from " + ", ".join(sorted(set(self._nonfinite))))
+            )
         if self._estimate_problem is not None:
             out.append(Request(Step.HOLD, f"no usable estimate ({self._estimate_problem})"))
-        for streak, limit, what, key in ((self.late_streak, cfg.deadline_miss_streak, "late MPC solves", "deadline_miss_streak"),
-                                         (self.failure_streak, cfg.solver_failure_streak, "failed MPC solves",
-                                          "solver_failure_streak")):
+        for streak, limit, what, key in (
+            (self.late_streak, cfg.deadline_miss_streak, "late MPC solves", "deadline_miss_streak"),
+            (self.failure_streak, cfg.solver_failure_streak, "failed MPC solves", "solver_failure_streak"),
+        ):
             if streak >= limit:
                 out.append(Request(Step.HOLD, f"{streak} {what} in a row ({key} {limit})"))
             elif streak:
                 out.append(Request(Step.WARN, f"{streak} {what} in a row"))
         if self.overrun_streak >= cfg.overrun_streak:
-            out.append(Request(Step.HOLD, f"{self.overrun_streak} loop period overruns in a row "
-                                          f"(overrun_streak {cfg.overrun_streak})"))
+            out.append(
+                Request(
+                    Step.HOLD,
+                    f"{self.overrun_streak} loop period overruns in a row "
+                    f"(overrun_streak {cfg.overrun_streak})",
+                )
+            )
         elif self.overrun_streak:
             out.append(Request(Step.WARN, f"loop period overrun (> {OVERRUN_FACTOR:g} periods)"))
         for count, detail in self._axis_faults.values():
@@ -392,13 +478,27 @@ class Watchdogs:
                 out.append(Request(Step.HOLD, f"{detail} (unconfirmed: {count} heartbeat)"))
         for source, volts in self._bus_v.items():
             if cfg.min_bus_voltage_v and volts < cfg.min_bus_voltage_v:
-                out.append(Request(Step.STOP, f"{source} bus voltage {volts:.2f} V (min_bus_voltage_v {cfg.min_bus_voltage_v:g})"))
+                out.append(
+                    Request(
+                        Step.STOP,
+                        f"{source} bus voltage {volts:.2f} V (min_bus_voltage_v {cfg.min_bus_voltage_v:g})",
+                    )
+                )
             elif cfg.bus_voltage_warn_v and volts < cfg.bus_voltage_warn_v:
-                out.append(Request(Step.WARN, f"{source} bus voltage {volts:.2f} V (bus_voltage_warn_v "
-                                              f"{cfg.bus_voltage_warn_v:g})"))
+                out.append(
+                    Request(
+                        Step.WARN,
+                        f"{source} bus voltage {volts:.2f} V (bus_voltage_warn_v {cfg.bus_voltage_warn_v:g})",
+                    )
+                )
         if self._roll_rad is not None and abs(self._roll_rad) > math.radians(cfg.roll_limit_deg):
-            out.append(Request(Step.STOP, f"|roll| {math.degrees(abs(self._roll_rad)):.1f} deg "
-                                          f"(roll_limit_deg {cfg.roll_limit_deg:g})"))
+            out.append(
+                Request(
+                    Step.STOP,
+                    f"|roll| {math.degrees(abs(self._roll_rad)):.1f} deg "
+                    f"(roll_limit_deg {cfg.roll_limit_deg:g})",
+                )
+            )
         return out
 
 
@@ -428,7 +528,9 @@ class ExitManoeuvre:
         rear_wheel_rad_s: the rear wheel speed at the start (the last command applied).
     """
 
-    def __init__(self, config: FailsafeConfig, period_s: float, steer_rad: float, rear_wheel_rad_s: float) -> None:
+    def __init__(
+        self, config: FailsafeConfig, period_s: float, steer_rad: float, rear_wheel_rad_s: float
+    ) -> None:
         self.config = config
         self.dt = period_s
         self.steer_rad = steer_rad
@@ -436,7 +538,9 @@ class ExitManoeuvre:
         self.feedback_periods = 0  # periods steered on a roll measurement (the rest: open loop)
         self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
-    def command(self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None) -> MotorCommand:
+    def command(
+        self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None
+    ) -> MotorCommand:
         """The command for this period, given the newest measured steer (None/NaN: integrate our
         own) and (roll rad, roll rate rad/s) when a trusted measurement is there."""
         cfg = self.config
@@ -448,7 +552,10 @@ class ExitManoeuvre:
             if roll is not None and all(math.isfinite(v) for v in roll):
                 self.roll_rad = roll[0]
                 target = cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
-                limit, wanted = cfg.stop_steer_rate_rad_s, (target - self.steer_rad) / cfg.stop_steer_time_constant_s
+                limit, wanted = (
+                    cfg.stop_steer_rate_rad_s,
+                    (target - self.steer_rad) / cfg.stop_steer_time_constant_s,
+                )
                 self.feedback_periods += 1
             else:
                 self.roll_rad = math.nan
@@ -467,7 +574,9 @@ class ExitManoeuvre:
     def done(self) -> bool:
         """The rear wheel is commanded down to ``stop_end_rear_rad_s`` and the roll it steers on (if
         any) is within ``stop_end_roll_deg``."""
-        upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(self.config.stop_end_roll_deg)
+        upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(
+            self.config.stop_end_roll_deg
+        )
         return abs(self.rear) <= self.config.stop_end_rear_rad_s and upright
 
 
@@ -484,10 +593,21 @@ class LadderReport:
         """JSON-ready: ``highest_step``, ``highest_step_level``, ``reached_at_s`` (from ``start_ns``),
         ``cause``, ``transitions`` (each ``{t_s, from, to, cause}``)."""
         at = None if self.highest_t_ns is None else (self.highest_t_ns - start_ns) / 1e9
-        return {"highest_step": self.highest.label, "highest_step_level": int(self.highest), "reached_at_s": at,
-                "cause": self.highest_cause,
-                "transitions": [{"t_s": (tr.t_ns - start_ns) / 1e9, "from": tr.before.label, "to": tr.after.label,
-                                 "cause": tr.cause} for tr in self.transitions]}
+        return {
+            "highest_step": self.highest.label,
+            "highest_step_level": int(self.highest),
+            "reached_at_s": at,
+            "cause": self.highest_cause,
+            "transitions": [
+                {
+                    "t_s": (tr.t_ns - start_ns) / 1e9,
+                    "from": tr.before.label,
+                    "to": tr.after.label,
+                    "cause": tr.cause,
+                }
+                for tr in self.transitions
+            ],
+        }
 
 
 class FailsafeLadder:
@@ -511,8 +631,15 @@ class FailsafeLadder:
         self.manoeuvre: ExitManoeuvre | None = None
         self.ended: str | None = None  # why the ladder ended the run (controlled stop complete, Estop)
 
-    def observe(self, t_ns: int, start_ns: int, frame: SensorFrame, estimate: StateEstimate | None,
-                unusable: str | None, stats: SolverStats | None) -> list[Transition]:
+    def observe(
+        self,
+        t_ns: int,
+        start_ns: int,
+        frame: SensorFrame,
+        estimate: StateEstimate | None,
+        unusable: str | None,
+        stats: SolverStats | None,
+    ) -> list[Transition]:
         """One period's observations (see :meth:`Watchdogs.observe`); returns the transitions it caused."""
         self.watchdogs.observe(t_ns, start_ns, frame, estimate, unusable, stats)
         return self.decide(t_ns, self.watchdogs.requests())
@@ -522,15 +649,30 @@ class FailsafeLadder:
         requests = sorted(requests, key=lambda r: -int(r.step))
         top = requests[0] if requests else Request(Step.NORMAL, "")
         # Every cause at the top step, not only the first (two silent sources are both named).
-        top = Request(top.step, "; ".join(r.cause for r in requests if r.step == top.step)) if requests else top
+        top = (
+            Request(top.step, "; ".join(r.cause for r in requests if r.step == top.step)) if requests else top
+        )
         moves: list[Transition] = []
-        if self.step == Step.HOLD and top.step <= Step.HOLD and self._since_ns is not None \
-                and t_ns - self._since_ns > self.config.hold_max_s * 1e9:
-            top = Request(Step.STOP, f"held for {(t_ns - self._since_ns) / 1e9:.2f} s (hold_max_s "
-                                     f"{self.config.hold_max_s:g}): {self._causes}")
-        if self.step == Step.STOP and self._since_ns is not None and top.step < Step.ESTOP \
-                and t_ns - self._since_ns > self.config.stop_max_s * 1e9:
-            top = Request(Step.ESTOP, f"controlled stop not complete after {self.config.stop_max_s:g} s (stop_max_s)")
+        if (
+            self.step == Step.HOLD
+            and top.step <= Step.HOLD
+            and self._since_ns is not None
+            and t_ns - self._since_ns > self.config.hold_max_s * 1e9
+        ):
+            top = Request(
+                Step.STOP,
+                f"held for {(t_ns - self._since_ns) / 1e9:.2f} s (hold_max_s "
+                f"{self.config.hold_max_s:g}): {self._causes}",
+            )
+        if (
+            self.step == Step.STOP
+            and self._since_ns is not None
+            and top.step < Step.ESTOP
+            and t_ns - self._since_ns > self.config.stop_max_s * 1e9
+        ):
+            top = Request(
+                Step.ESTOP, f"controlled stop not complete after {self.config.stop_max_s:g} s (stop_max_s)"
+            )
         if top.step > self.step:
             moves.append(self._move(t_ns, top.step, top.cause))
         elif top.step < self.step and self.step in (Step.WARN, Step.HOLD):
@@ -538,7 +680,13 @@ class FailsafeLadder:
             if self._clear >= self.config.clear_periods:
                 # Down to what is still asked for (a hold whose cause cleared while a warning stays: warn).
                 cleared = f"{self.step.label} causes clear for {self._clear} periods"
-                moves.append(self._move(t_ns, top.step, cleared if top.step == Step.NORMAL else f"{cleared}; still {top.cause}"))
+                moves.append(
+                    self._move(
+                        t_ns,
+                        top.step,
+                        cleared if top.step == Step.NORMAL else f"{cleared}; still {top.cause}",
+                    )
+                )
         else:
             self._clear = 0
         return moves

@@ -11,13 +11,14 @@ or pymavlink -- the pattern python-can uses for its bus interfaces.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from importlib import metadata
-from typing import Any, Callable
+from typing import Any
 
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import Clock
-from sttw_stack.core.registry import resolve
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame
+from sttw_stack.core.registry import resolve
 
 #: name -> "module:Class" of the built-in back-ends.
 IO_BACKENDS: dict[str, str] = {
@@ -122,7 +123,7 @@ class VehicleIO(ABC):
         """The newest ground truth (None for real hardware), without consuming anything."""
         return None
 
-    def __enter__(self) -> "VehicleIO":
+    def __enter__(self) -> VehicleIO:
         self.open()
         return self
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from typing import Iterator
+from collections.abc import Iterator
 
 #: The highest SCHED_FIFO priority a user may ask for (Linux's range is 1-99).
 MAX_PRIORITY = 99
@@ -28,8 +28,10 @@ MAX_PRIORITY = 99
 def check_priority(priority: int, name: str = "realtime_priority") -> int:
     """``priority`` if it is 0 (off) or a SCHED_FIFO priority 1-99; ValueError naming ``name`` otherwise."""
     if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= MAX_PRIORITY:
-        raise ValueError(f"{name}: expected 0 (the normal scheduler) or a real-time priority 1-{MAX_PRIORITY}, "
-                         f"got {priority!r}")
+        raise ValueError(
+            f"{name}: expected 0 (the normal scheduler) or a real-time priority 1-{MAX_PRIORITY}, "
+            f"got {priority!r}"
+        )
     return priority
 
 

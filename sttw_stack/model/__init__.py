@@ -1,6 +1,7 @@
 """The drifting dynamics model (paper Section II) in CasADi (:mod:`sttw_stack.model.drift`), its
 discretisation and linearisation (:mod:`sttw_stack.model.discrete`), shared by the MPC and the estimators."""
 
+from sttw_stack.model.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
 from sttw_stack.model.drift import (
     FORCE_NAMES,
     INPUT_NAMES,
@@ -13,7 +14,6 @@ from sttw_stack.model.drift import (
     drift_functions,
     param_vector,
 )
-from sttw_stack.model.discrete import dare, lqr_gain, rk4_function, rk4_jacobians
 
 __all__ = [
     "FORCE_NAMES",

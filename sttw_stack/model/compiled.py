@@ -25,10 +25,11 @@ import platform
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -171,7 +172,9 @@ def _warn_uncompiled(what: str) -> None:
     global _warned_no_compiler
     STATS.uncompiled += 1
     if not _warned_no_compiler:
-        log.warning("no C compiler (%s) found: %s runs uncompiled (slower)", os.environ.get("CC", "gcc"), what)
+        log.warning(
+            "no C compiler (%s) found: %s runs uncompiled (slower)", os.environ.get("CC", "gcc"), what
+        )
         _warned_no_compiler = True
 
 

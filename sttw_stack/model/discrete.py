@@ -52,10 +52,14 @@ def rk4_jacobians(dt_s: float, substeps: int = 1) -> ca.Function:
     F = rk4_function(dt_s, substeps)
     x, u, p = (F.sx_in(i) for i in range(3))
     xn = F(x, u, p)
-    return ca.Function("drift_rk4_jac", [x, u, p], [ca.jacobian(xn, x), ca.jacobian(xn, u)], ["x", "u", "p"], ["A", "B"])
+    return ca.Function(
+        "drift_rk4_jac", [x, u, p], [ca.jacobian(xn, x), ca.jacobian(xn, u)], ["x", "u", "p"], ["A", "B"]
+    )
 
 
-def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = 1e-10, max_iter: int = 200) -> np.ndarray:
+def dare(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = 1e-10, max_iter: int = 200
+) -> np.ndarray:
     """Stabilising solution P of the discrete algebraic Riccati equation (numpy only).
 
     P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA, by the structured doubling algorithm
@@ -118,7 +122,7 @@ def _warm_dare_function(dt_s: float, substeps: int) -> ca.Function:
     nx, nu = 5, 2
     flat = ca.MX.sym("in", nx + nu + n_p + nx * nx + nx + nu)
     o = np.cumsum([0, nx, nu, n_p, nx * nx, nx, nu])
-    x, u, p, P0, q, r = (flat[o[i]:o[i + 1]] for i in range(6))
+    x, u, p, P0, q, r = (flat[o[i] : o[i + 1]] for i in range(6))
     A, B = (ca.densify(m) for m in rk4_jacobians(dt_s, substeps)(x, u, p))
     Q, R = ca.diag(q), ca.diag(r)
 
@@ -139,8 +143,14 @@ def _warm_dare_function(dt_s: float, substeps: int) -> ca.Function:
         pivots.append(S[i, i])
         if i < nx - 1:
             S = S - S[:, i] @ S[i, :] / S[i, i]
-    out = ca.vertcat(ca.vec(A), ca.vec(B), ca.vec(P), ca.vec(gain(P)), ca.mmax(ca.fabs(P - P_prev)) / scale,
-                     ca.mmin(ca.vertcat(*pivots)) / scale)
+    out = ca.vertcat(
+        ca.vec(A),
+        ca.vec(B),
+        ca.vec(P),
+        ca.vec(gain(P)),
+        ca.mmax(ca.fabs(P - P_prev)) / scale,
+        ca.mmin(ca.vertcat(*pivots)) / scale,
+    )
     return ca.Function(f"sttw_warm_dare_{substeps}", [flat], [ca.densify(out)])
 
 
@@ -159,7 +169,10 @@ class WarmDare:
 
     def __init__(self, dt_s: float, substeps: int, Q: np.ndarray, R: np.ndarray) -> None:
         self._Q, self._R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
-        if not (np.allclose(self._Q, np.diag(np.diag(self._Q))) and np.allclose(self._R, np.diag(np.diag(self._R)))):
+        if not (
+            np.allclose(self._Q, np.diag(np.diag(self._Q)))
+            and np.allclose(self._R, np.diag(np.diag(self._R)))
+        ):
             raise ValueError("WarmDare: Q and R must be diagonal")
         self._fn = BoundFunction(compiled_function(_warm_dare_function(float(dt_s), int(substeps))))
         self._in, self._out = self._fn.arg, self._fn.res
@@ -176,9 +189,9 @@ class WarmDare:
         """(K (2, 5), P (5, 5)) at (x, u, p); new arrays."""
         buf_in, out = self._in, self._out
         n_p = p.size
-        buf_in[:5], buf_in[5:7], buf_in[7:7 + n_p] = x, u, p
+        buf_in[:5], buf_in[5:7], buf_in[7 : 7 + n_p] = x, u, p
         start = self._P is not None
-        buf_in[7 + n_p:32 + n_p] = self._P.ravel(order="F") if start else np.eye(5).ravel()
+        buf_in[7 + n_p : 32 + n_p] = self._P.ravel(order="F") if start else np.eye(5).ravel()
         self._fn.eval()
         step, pivot = out[-2], out[-1]
         if start and step <= WARM_DARE_TOL and pivot > 0.0:

@@ -20,6 +20,7 @@ the acceleration dropped by hand.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 
@@ -46,7 +47,13 @@ PARAM_NAMES: tuple[str, ...] = (
 MU_INDEX = PARAM_NAMES.index("friction_coefficient")
 
 #: Names of the state and input components, in order.
-STATE_NAMES: tuple[str, ...] = ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s")
+STATE_NAMES: tuple[str, ...] = (
+    "steer_rad",
+    "roll_rad",
+    "roll_rate_rad_s",
+    "yaw_rate_rad_s",
+    "front_wheel_rad_s",
+)
 INPUT_NAMES: tuple[str, ...] = ("steer_rate_rad_s", "rear_wheel_rad_s")
 #: Names of the contact forces returned by the ``forces`` function, in order (N).
 FORCE_NAMES: tuple[str, ...] = ("N_f", "N_r", "f_rx", "f_ry", "f_fx", "f_fy")
@@ -72,8 +79,9 @@ def param_vector(params: VehicleParams | None = None, mu: float | None = None) -
 PITCH_NEWTON_STEPS = 2
 
 
-def fork_geometry(delta: ca.SX, phi: ca.SX, a: ca.SX, b: ca.SX, c: ca.SX, h: ca.SX, r: ca.SX,
-                  lam: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+def fork_geometry(
+    delta: ca.SX, phi: ca.SX, a: ca.SX, b: ca.SX, c: ca.SX, h: ca.SX, r: ca.SX, lam: ca.SX
+) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
     """Exact contact geometry of a knife-edge bike with a caster fork (body frame, z down, m, rad).
 
     The rear frame pitches by theta about the rear axle and rolls by ``phi`` about the
@@ -237,7 +245,9 @@ def build_symbols() -> DriftSymbols:
     # (19)-(21) roll, yaw and front-wheel equations, as residuals E = lhs - rhs. The paper's
     # roll equation has the rear wheel's gyroscopic moment only; front_gyro_factor = 1 adds
     # the front wheel's, whose spin axis is turned by delta_f (an extension, default off).
-    gyro = I_r * omega_r * psidot * ca.cos(phi) + k_gyro_f * I_f * omega_f * psidot * ca.cos(delta_f) * ca.cos(phi)
+    gyro = I_r * omega_r * psidot * ca.cos(phi) + k_gyro_f * I_f * omega_f * psidot * ca.cos(
+        delta_f
+    ) * ca.cos(phi)
     # The front contact's lateral offset y_f (0 in the paper's model) adds the moments of
     # N_f about x and of f_fx about z; its x_f sets f_fy's yaw arm.
     residual = ca.vertcat(

@@ -28,11 +28,12 @@ with :data:`SCHEMA_PREFIX`), so a log still reads back as the run's record.
 from __future__ import annotations
 
 import math
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
-from google.protobuf import descriptor_pb2
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from google.protobuf import descriptor_pb2
 
 from sttw_stack.core.msgs import GroundTruth, LoopEvent, StateEstimate
 from sttw_stack.telemetry.sinks import WARNING_EVENTS
@@ -104,13 +105,25 @@ class FoxgloveViews:
             self._world_sent = True
             yield TF_TOPIC, t_ns, _transform(t_ns, MAP, WORLD, quat=(1.0, 0.0, 0.0, 0.0))
         if isinstance(msg, GroundTruth):
-            yield TF_TOPIC, t_ns, _transform(t_ns, WORLD, BODY, (_finite(msg.x_m), _finite(msg.y_m), 0.0),
-                                             _about_z(_finite(msg.heading_rad)))
+            yield (
+                TF_TOPIC,
+                t_ns,
+                _transform(
+                    t_ns,
+                    WORLD,
+                    BODY,
+                    (_finite(msg.x_m), _finite(msg.y_m), 0.0),
+                    _about_z(_finite(msg.heading_rad)),
+                ),
+            )
             yield TF_TOPIC, t_ns, _transform(t_ns, BODY, FRAME, quat=_about_x(_finite(msg.roll_rad)))
         elif isinstance(msg, StateEstimate):
             yield TF_TOPIC, t_ns, _transform(t_ns, BODY, FRAME_ESTIMATE, quat=_about_x(_finite(msg.roll_rad)))
         elif isinstance(msg, LoopEvent):
-            log = Log(level=Log.WARNING if msg.kind in WARNING_EVENTS else Log.INFO,
-                      message=f"{msg.kind}: {msg.detail}", name="sttw.loop")
+            log = Log(
+                level=Log.WARNING if msg.kind in WARNING_EVENTS else Log.INFO,
+                message=f"{msg.kind}: {msg.detail}",
+                name="sttw.loop",
+            )
             log.timestamp.seconds, log.timestamp.nanos = divmod(t_ns, 1_000_000_000)
             yield LOG_TOPIC, t_ns, log.SerializeToString()

@@ -20,9 +20,10 @@ so a reader never sees half of it).
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
@@ -101,8 +102,10 @@ def message_class(schema_name: str, topic: str, path: Path | str = "") -> type:
     """The registered message type a channel's schema names; :class:`LogError` for an unknown one."""
     cls = TYPES_BY_SCHEMA.get(schema_name)
     if cls is None:
-        raise LogError(f"{path}: channel {topic}: schema {schema_name!r} is not a message type of this version "
-                       f"(known: {', '.join(sorted(TYPES_BY_SCHEMA))})")
+        raise LogError(
+            f"{path}: channel {topic}: schema {schema_name!r} is not a message type of this version "
+            f"(known: {', '.join(sorted(TYPES_BY_SCHEMA))})"
+        )
     return cls
 
 
@@ -123,18 +126,22 @@ def _decoder(path: Path, schema: Schema | None, channel: Channel) -> Callable[[b
         return _skip
     cls = message_class(schema_name, channel.topic, path)
     if channel.message_encoding == "json":
+
         def decode(data: bytes, sequence: int) -> Any:
             try:
                 return from_dict(cls, json.loads(data))
             except ValueError as exc:  # json.JSONDecodeError included
                 raise LogError(f"{path}: {channel.topic} message {sequence}: {exc}") from None
+
         return decode
     if channel.message_encoding == "protobuf":
         try:
             from sttw_stack.telemetry import protobuf_codec
         except ImportError as exc:
-            raise LogError(f"{path}: channel {channel.topic} is protobuf-encoded; reading it needs the protobuf "
-                           f"package ({exc})") from None
+            raise LogError(
+                f"{path}: channel {channel.topic} is protobuf-encoded; reading it needs the protobuf "
+                f"package ({exc})"
+            ) from None
         try:
             to_message = protobuf_codec.decoder(cls, bytes(schema.data), schema_name)
         except ValueError as exc:
@@ -144,11 +151,16 @@ def _decoder(path: Path, schema: Schema | None, channel: Channel) -> Callable[[b
             try:
                 return to_message(data)
             except Exception as exc:  # noqa: BLE001 - protobuf's DecodeError and friends
-                raise LogError(f"{path}: {channel.topic} message {sequence}: not a valid {schema_name} "
-                               f"protobuf message ({exc})") from None
+                raise LogError(
+                    f"{path}: {channel.topic} message {sequence}: not a valid {schema_name} "
+                    f"protobuf message ({exc})"
+                ) from None
+
         return decode
-    raise LogError(f"{path}: channel {channel.topic}: message encoding {channel.message_encoding!r} is not one "
-                   "this version reads (json, protobuf)")
+    raise LogError(
+        f"{path}: channel {channel.topic}: message encoding {channel.message_encoding!r} is not one "
+        "this version reads (json, protobuf)"
+    )
 
 
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, Any]]:
@@ -165,7 +177,8 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
         if complete:
             reader = make_reader(f)
             for schema, channel, message in reader.iter_messages(
-                    topics=None if wanted is None else sorted(wanted), log_time_order=False):
+                topics=None if wanted is None else sorted(wanted), log_time_order=False
+            ):
                 decode = decoders.get(channel.id)
                 if decode is None:
                     decode = decoders[channel.id] = _decoder(path, schema, channel)
@@ -252,11 +265,24 @@ class LogInfo:
             except json.JSONDecodeError:
                 pass  # keep the text as it was written
         return {
-            "path": self.path, "complete": self.complete, "cut": self.cut,
-            "message_count": self.message_count, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "path": self.path,
+            "complete": self.complete,
+            "cut": self.cut,
+            "message_count": self.message_count,
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
             "duration_s": self.duration_s,
-            "topics": [{"topic": t.topic, "schema": t.schema, "count": t.count, "first_ns": t.first_ns,
-                        "last_ns": t.last_ns, "rate_hz": t.rate_hz} for t in self.topics],
+            "topics": [
+                {
+                    "topic": t.topic,
+                    "schema": t.schema,
+                    "count": t.count,
+                    "first_ns": t.first_ns,
+                    "last_ns": t.last_ns,
+                    "rate_hz": t.rate_hz,
+                }
+                for t in self.topics
+            ],
             "run": run,
             "metadata": {k: v for k, v in self.metadata.items() if k != RUN_METADATA},
         }
@@ -288,8 +314,11 @@ def log_info(path: str | Path) -> LogInfo:
                 topics.setdefault(record.topic, [schema_names.get(record.schema_id, ""), 0, 2**64, 0])
             elif isinstance(record, Metadata):
                 metadata[record.name] = dict(record.metadata)
-    infos = tuple(TopicInfo(topic, schema, n, first, last) for topic, (schema, n, first, last) in sorted(topics.items())
-                  if n)
+    infos = tuple(
+        TopicInfo(topic, schema, n, first, last)
+        for topic, (schema, n, first, last) in sorted(topics.items())
+        if n
+    )
     total = sum(t.count for t in infos)
     start = min((t.first_ns for t in infos), default=0)
     end = max((t.last_ns for t in infos), default=0)
@@ -348,17 +377,27 @@ def recover(src: str | Path, dst: str | Path | None = None) -> Recovery:
             elif isinstance(record, Channel):
                 if record.id not in channel_ids:
                     channel_ids[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, schema_ids[record.schema_id], dict(record.metadata))
+                        record.topic,
+                        record.message_encoding,
+                        schema_ids[record.schema_id],
+                        dict(record.metadata),
+                    )
             elif isinstance(record, Message):
-                writer.add_message(channel_ids[record.channel_id], log_time=record.log_time, data=record.data,
-                                   publish_time=record.publish_time, sequence=record.sequence)
+                writer.add_message(
+                    channel_ids[record.channel_id],
+                    log_time=record.log_time,
+                    data=record.data,
+                    publish_time=record.publish_time,
+                    sequence=record.sequence,
+                )
                 messages += 1
                 end_ns = max(end_ns, record.log_time)
             elif isinstance(record, Metadata):
                 writer.add_metadata(record.name, dict(record.metadata))
             elif isinstance(record, Attachment):
-                writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
-                                      record.data)
+                writer.add_attachment(
+                    record.create_time, record.log_time, record.name, record.media_type, record.data
+                )
         writer.finish()
     return Recovery(str(src), str(dst), messages, end_ns, scan.cut)
 
@@ -367,8 +406,10 @@ def logged_document(path: str | Path) -> dict[str, Any]:
     """The run-configuration document of the log's ``sttw/run`` metadata; :class:`LogError` without one."""
     text = log_info(path).run.get("document", "")
     if not text:
-        raise LogError(f"{path}: the log holds no run configuration (metadata sttw/run document); "
-                       "it was not written by `--log` of this version")
+        raise LogError(
+            f"{path}: the log holds no run configuration (metadata sttw/run document); "
+            "it was not written by `--log` of this version"
+        )
     try:
         document = json.loads(text)
     except json.JSONDecodeError as exc:

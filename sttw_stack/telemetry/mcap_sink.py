@@ -93,9 +93,11 @@ def run_metadata(config: Any) -> dict[str, str]:
         "config": json.dumps(_jsonable(config), default=str, sort_keys=True),
         # The configuration as a document parse_config turns back into the same RunConfig
         # (``RunConfig.to_document``): what `sttw replay` rebuilds the run from.
-        "document": json.dumps(config.to_document(), sort_keys=True) if hasattr(config, "to_document") else "",
+        "document": json.dumps(config.to_document(), sort_keys=True)
+        if hasattr(config, "to_document")
+        else "",
         "version": software_version(),
-        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
 
 
@@ -122,9 +124,14 @@ class McapSink:
     Not thread-safe: one writer thread (the control loop's).
     """
 
-    def __init__(self, path: str | Path, metadata: dict[str, dict[str, str]] | None = None,
-                 flush_interval_s: float = FLUSH_INTERVAL_S, encoding: str = DEFAULT_ENCODING,
-                 foxglove: bool | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: dict[str, dict[str, str]] | None = None,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+        encoding: str = DEFAULT_ENCODING,
+        foxglove: bool | None = None,
+    ) -> None:
         if encoding not in ENCODINGS:
             raise UserError(f"mcap encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
         self.encoding = encoding
@@ -133,16 +140,20 @@ class McapSink:
             try:
                 from sttw_stack.telemetry import protobuf_codec
             except ImportError as exc:
-                raise UserError(f"mcap encoding 'protobuf' needs the protobuf package ({exc}); "
-                                "pip install protobuf, or use the json encoding") from None
+                raise UserError(
+                    f"mcap encoding 'protobuf' needs the protobuf package ({exc}); "
+                    "pip install protobuf, or use the json encoding"
+                ) from None
             self._protobuf = protobuf_codec
         self._views = None
         if foxglove if foxglove is not None else encoding == "protobuf":
             try:
                 from sttw_stack.telemetry.foxglove_views import FoxgloveViews
             except ImportError as exc:
-                raise UserError(f"the MCAP log's Foxglove views need foxglove-schemas-protobuf ({exc}); "
-                                "pip install foxglove-schemas-protobuf") from None
+                raise UserError(
+                    f"the MCAP log's Foxglove views need foxglove-schemas-protobuf ({exc}); "
+                    "pip install foxglove-schemas-protobuf"
+                ) from None
             self._views = FoxgloveViews()
         self._view_channels: dict[str, int] = {}
         self.path = check_output_path(path)
@@ -164,11 +175,13 @@ class McapSink:
         self._writer.flush()
 
     @classmethod
-    def from_config(cls, config: Any) -> "McapSink":
+    def from_config(cls, config: Any) -> McapSink:
         """The sink ``[telemetry] mcap_path`` names, with the configuration as ``sttw/run`` metadata."""
         path = getattr(config.telemetry, "mcap_path", "")
         if not path:
-            raise UserError(f"{config.source}: [telemetry] mcap_path: the mcap sink needs a file name (or pass --log FILE.mcap)")
+            raise UserError(
+                f"{config.source}: [telemetry] mcap_path: the mcap sink needs a file name (or pass --log FILE.mcap)"
+            )
         encoding = getattr(config.telemetry, "mcap_encoding", DEFAULT_ENCODING)
         return cls(path, metadata={RUN_METADATA: run_metadata(config)}, encoding=encoding)
 
@@ -186,10 +199,14 @@ class McapSink:
                     data = json.dumps(schema(cls)).encode("utf-8")
                     self._encoders[cls] = _json_encode
                 schema_id = self._writer.register_schema(
-                    name=SCHEMA_PREFIX + cls.__name__, encoding="protobuf" if self.encoding == "protobuf" else "jsonschema",
-                    data=data)
+                    name=SCHEMA_PREFIX + cls.__name__,
+                    encoding="protobuf" if self.encoding == "protobuf" else "jsonschema",
+                    data=data,
+                )
                 self._schemas[cls] = schema_id
-            channel = self._writer.register_channel(topic=topic, message_encoding=self.encoding, schema_id=schema_id)
+            channel = self._writer.register_channel(
+                topic=topic, message_encoding=self.encoding, schema_id=schema_id
+            )
             self._channels[key] = channel
             self._sequence[channel] = 0
         return channel
@@ -211,8 +228,10 @@ class McapSink:
         self._pending += 1
         if self._flushed_msg_ns is None:
             self._flushed_msg_ns = t_ns
-        if (t_ns - self._flushed_msg_ns >= self.flush_interval_ns
-                or time.monotonic_ns() - self._flushed_wall_ns >= self.flush_interval_ns):
+        if (
+            t_ns - self._flushed_msg_ns >= self.flush_interval_ns
+            or time.monotonic_ns() - self._flushed_wall_ns >= self.flush_interval_ns
+        ):
             self.flush()
 
     def _write_view(self, topic: str, t_ns: int, data: bytes) -> None:
@@ -222,7 +241,9 @@ class McapSink:
 
             name, schema_data = CHANNELS[topic]
             schema_id = self._writer.register_schema(name=name, encoding="protobuf", data=schema_data)
-            channel = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
+            channel = self._writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=schema_id
+            )
             self._view_channels[topic] = channel
             self._sequence[channel] = 0
         sequence = self._sequence[channel]
@@ -248,7 +269,7 @@ class McapSink:
         finally:
             file.close()
 
-    def __enter__(self) -> "McapSink":
+    def __enter__(self) -> McapSink:
         return self
 
     def __exit__(self, *exc: object) -> None:

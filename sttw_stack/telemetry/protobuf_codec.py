@@ -25,8 +25,9 @@ Needs the ``protobuf`` package, imported here only: ``import sttw_stack`` works 
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import Any, Callable
+from collections.abc import Callable
+from functools import cache, lru_cache
+from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
@@ -49,8 +50,9 @@ PROTO_TYPES: dict[Any, tuple[int, int]] = {
 
 def file_descriptor(cls: type) -> descriptor_pb2.FileDescriptorProto:
     """The ``.proto`` file (as a descriptor) of message type ``cls``."""
-    file = descriptor_pb2.FileDescriptorProto(name=f"{PACKAGE}/{cls.__name__}.proto", package=PACKAGE,
-                                              syntax="proto3")
+    file = descriptor_pb2.FileDescriptorProto(
+        name=f"{PACKAGE}/{cls.__name__}.proto", package=PACKAGE, syntax="proto3"
+    )
     message = file.message_type.add(name=cls.__name__)
     for number, (name, kind) in enumerate(field_types(cls), start=1):
         proto_type, label = PROTO_TYPES[kind]
@@ -58,7 +60,7 @@ def file_descriptor(cls: type) -> descriptor_pb2.FileDescriptorProto:
     return file
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema_data(cls: type) -> bytes:
     """The MCAP schema data of ``cls``: a serialized ``FileDescriptorSet`` holding its one file."""
     return descriptor_pb2.FileDescriptorSet(file=[file_descriptor(cls)]).SerializeToString()
@@ -73,7 +75,7 @@ def _message_class(data: bytes, name: str) -> type:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
 
 
-@lru_cache(maxsize=None)
+@cache
 def encoder(cls: type) -> Callable[[Any], bytes]:
     """A function turning a ``cls`` message into its protobuf bytes."""
     pb_class = _message_class(schema_data(cls), f"{PACKAGE}.{cls.__name__}")
@@ -102,16 +104,24 @@ def decoder(cls: type, data: bytes, schema_name: str) -> Callable[[bytes], Any]:
     except Exception as exc:  # noqa: BLE001 - a corrupt or foreign descriptor, whatever protobuf raises
         raise ValueError(f"schema {schema_name!r}: not a usable protobuf descriptor ({exc})") from None
     logged = [(f.name, f.type, _repeated(f)) for f in pb_class.DESCRIPTOR.fields]
-    expected = [(name, PROTO_TYPES[kind][0], PROTO_TYPES[kind][1] == _FDP.LABEL_REPEATED)
-                for name, kind in field_types(cls)]
+    expected = [
+        (name, PROTO_TYPES[kind][0], PROTO_TYPES[kind][1] == _FDP.LABEL_REPEATED)
+        for name, kind in field_types(cls)
+    ]
     if logged != expected:
-        raise ValueError(f"schema {schema_name!r}: its fields {[f[0] for f in logged]} are not those of "
-                         f"{cls.__name__} in this version {[f[0] for f in expected]}")
+        raise ValueError(
+            f"schema {schema_name!r}: its fields {[f[0] for f in logged]} are not those of "
+            f"{cls.__name__} in this version {[f[0] for f in expected]}"
+        )
     kinds = field_types(cls)
 
     def decode(payload: bytes) -> Any:
         pb = pb_class.FromString(payload)
-        return cls(**{name: tuple(getattr(pb, name)) if kind == tuple[float, ...] else getattr(pb, name)
-                      for name, kind in kinds})
+        return cls(
+            **{
+                name: tuple(getattr(pb, name)) if kind == tuple[float, ...] else getattr(pb, name)
+                for name, kind in kinds
+            }
+        )
 
     return decode

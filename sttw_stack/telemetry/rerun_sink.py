@@ -45,7 +45,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import defaultdict
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +55,18 @@ import rerun.blueprint as rrb
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import check_output_path
-from sttw_stack.core.msgs import (INPUT_FIELDS, REGISTRY, STATE_FIELDS, GroundTruth, LoopEvent, PredictedHorizon,
-                             SourceHealth, StateEstimate, field_types, topic_of)
+from sttw_stack.core.msgs import (
+    INPUT_FIELDS,
+    REGISTRY,
+    STATE_FIELDS,
+    GroundTruth,
+    LoopEvent,
+    PredictedHorizon,
+    SourceHealth,
+    StateEstimate,
+    field_types,
+    topic_of,
+)
 from sttw_stack.core.registry import resolve
 
 #: Longest wall time (s) between two sends of the buffer to Rerun.
@@ -95,7 +105,7 @@ def live_url(port: int = DEFAULT_PORT) -> str:
     return f"rerun+http://{LIVE_BIND_IP}:{port}/proxy"
 
 
-@lru_cache(maxsize=None)
+@cache
 def layout(cls: type) -> tuple[str | None, tuple[str, ...]]:
     """(key field or None, numeric fields) of message type ``cls`` (see the module docstring)."""
     types = field_types(cls)
@@ -114,17 +124,29 @@ def _path(*parts: str) -> str:
 
 #: Time-series views beyond the states and inputs: (name, entity paths; "/**" for every source of a topic).
 EXTRA_SERIES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("mu: estimate vs under the tyre", (f"{Topics.ESTIMATE}/friction_coefficient", f"{Topics.TRUTH}/mu_rear",
-                                        f"{Topics.REFERENCE}/friction_coefficient")),
+    (
+        "mu: estimate vs under the tyre",
+        (
+            f"{Topics.ESTIMATE}/friction_coefficient",
+            f"{Topics.TRUTH}/mu_rear",
+            f"{Topics.REFERENCE}/friction_coefficient",
+        ),
+    ),
     ("solver time (s)", (f"{Topics.SOLVER}/solve_time_s",)),
     ("solver iterations", (f"{Topics.SOLVER}/iterations",)),
-    ("estimator health", (f"{Topics.ESTIMATE}/valid", f"{Topics.ESTIMATE}/friction_std", f"{topic_of(SourceHealth)}/**")),
+    (
+        "estimator health",
+        (f"{Topics.ESTIMATE}/valid", f"{Topics.ESTIMATE}/friction_std", f"{topic_of(SourceHealth)}/**"),
+    ),
 )
 
 
 #: The MPC plan's states drawn (the ones of similar scale, rad and rad/s) and their colours.
 PLAN_FIELDS: tuple[tuple[str, tuple[int, int, int]], ...] = (
-    ("steer_rad", (66, 133, 244)), ("roll_rad", (219, 68, 55)), ("yaw_rate_rad_s", (15, 157, 88)))
+    ("steer_rad", (66, 133, 244)),
+    ("roll_rad", (219, 68, 55)),
+    ("yaw_rate_rad_s", (15, 157, 88)),
+)
 
 
 def default_blueprint(scene: bool = True) -> rrb.Blueprint:
@@ -132,22 +154,33 @@ def default_blueprint(scene: bool = True) -> rrb.Blueprint:
     carries it: estimate, reference, truth), friction, solver and estimator health; events below."""
     views = []
     for name in (*STATE_FIELDS, *INPUT_FIELDS):
-        contents = [_path(topic, name) for topic, cls in sorted(REGISTRY.items())
-                    if not topic.startswith(EXCLUDED_PREFIXES) and layout(cls)[0] is None and name in layout(cls)[1]]
+        contents = [
+            _path(topic, name)
+            for topic, cls in sorted(REGISTRY.items())
+            if not topic.startswith(EXCLUDED_PREFIXES) and layout(cls)[0] is None and name in layout(cls)[1]
+        ]
         views.append(rrb.TimeSeriesView(name=name, origin="/", contents=contents))
-    views += [rrb.TimeSeriesView(name=name, origin="/", contents=list(contents)) for name, contents in EXTRA_SERIES]
-    views.append(rrb.Spatial2DView(name="MPC plan: steer, roll (rad), yaw rate (rad/s) vs s ahead",
-                                   origin=_path(topic_of(PredictedHorizon))))
+    views += [
+        rrb.TimeSeriesView(name=name, origin="/", contents=list(contents)) for name, contents in EXTRA_SERIES
+    ]
+    views.append(
+        rrb.Spatial2DView(
+            name="MPC plan: steer, roll (rad), yaw rate (rad/s) vs s ahead",
+            origin=_path(topic_of(PredictedHorizon)),
+        )
+    )
     series = rrb.Grid(*views)
     events = rrb.TextLogView(name="events", origin=_path("/loop/event"))
     top: Any = series
     if scene:
         # An orbit camera behind and above the start, looking at where a right-turning drift circle
         # (yaw rate > 0, every shipped target; radius ~1-2 m) lies; z is down, so "up" is -Z.
-        eye = rrb.EyeControls3D(kind="Orbital", position=[-2.3, 0.9, -2.0], look_target=[0.3, 0.9, 0.0],
-                                eye_up=[0.0, 0.0, -1.0])
-        top = rrb.Horizontal(rrb.Spatial3DView(name="bike", origin=WORLD, eye_controls=eye), series,
-                             column_shares=[2, 3])
+        eye = rrb.EyeControls3D(
+            kind="Orbital", position=[-2.3, 0.9, -2.0], look_target=[0.3, 0.9, 0.0], eye_up=[0.0, 0.0, -1.0]
+        )
+        top = rrb.Horizontal(
+            rrb.Spatial3DView(name="bike", origin=WORLD, eye_controls=eye), series, column_shares=[2, 3]
+        )
     return rrb.Blueprint(rrb.Vertical(top, events, row_shares=[4, 1]), collapse_panels=True)
 
 
@@ -193,26 +226,61 @@ class _Scene:
         if floor:
             rect = np.asarray(floor, dtype=float)
             # A thin slab just below the ground (z down: positive z is below).
-            log(f"{WORLD}/floor", rr.Boxes3D(
-                centers=np.column_stack([rect[:, 0], rect[:, 1], np.full(len(rect), 0.002)]),
-                half_sizes=np.column_stack([rect[:, 2] * 0.98, rect[:, 3] * 0.98, np.full(len(rect), 0.001)]),
-                colors=_mu_colours(rect[:, 4]), fill_mode="solid",
-                labels=[f"mu {m:.3f}" for m in rect[:, 4]], show_labels=False), static=True)
+            log(
+                f"{WORLD}/floor",
+                rr.Boxes3D(
+                    centers=np.column_stack([rect[:, 0], rect[:, 1], np.full(len(rect), 0.002)]),
+                    half_sizes=np.column_stack(
+                        [rect[:, 2] * 0.98, rect[:, 3] * 0.98, np.full(len(rect), 0.001)]
+                    ),
+                    colors=_mu_colours(rect[:, 4]),
+                    fill_mode="solid",
+                    labels=[f"mu {m:.3f}" for m in rect[:, 4]],
+                    show_labels=False,
+                ),
+                static=True,
+            )
         stem_top = -2.2 * r * self.steer_axis  # up the steering axis from its foot on the ground
         for name, rgba in (("truth", TRUTH_RGBA), ("estimate", ESTIMATE_RGBA)):
             base = f"{WORLD}/{name}"
-            log(f"{base}/frame", rr.Boxes3D(centers=[[b / 2, 0.0, -r]], half_sizes=[[b / 2, 0.012, 0.02]],
-                                            colors=[rgba], fill_mode="solid"), static=True)
-            log(f"{base}/body", rr.Ellipsoids3D(centers=[[a, 0.0, -h]], half_sizes=[[0.09, 0.045, 0.05]],
-                                                colors=[rgba], fill_mode="solid"), static=True)
-            log(f"{base}/rear_wheel", rr.Ellipsoids3D(centers=[[0.0, 0.0, -r]], half_sizes=[[r, 0.012, r]],
-                                                      colors=[rgba], fill_mode="solid"), static=True)
+            log(
+                f"{base}/frame",
+                rr.Boxes3D(
+                    centers=[[b / 2, 0.0, -r]],
+                    half_sizes=[[b / 2, 0.012, 0.02]],
+                    colors=[rgba],
+                    fill_mode="solid",
+                ),
+                static=True,
+            )
+            log(
+                f"{base}/body",
+                rr.Ellipsoids3D(
+                    centers=[[a, 0.0, -h]], half_sizes=[[0.09, 0.045, 0.05]], colors=[rgba], fill_mode="solid"
+                ),
+                static=True,
+            )
+            log(
+                f"{base}/rear_wheel",
+                rr.Ellipsoids3D(
+                    centers=[[0.0, 0.0, -r]], half_sizes=[[r, 0.012, r]], colors=[rgba], fill_mode="solid"
+                ),
+                static=True,
+            )
             # The fork's frame sits where the steering axis meets the ground, the trail c ahead of the front contact.
             log(f"{base}/fork", rr.Transform3D(translation=[b + c, 0.0, 0.0]), static=True)
-            log(f"{base}/fork/steer/stem", rr.LineStrips3D([[[-c, 0.0, -r], stem_top.tolist()]], radii=[0.008],
-                                                           colors=[rgba]), static=True)
-            log(f"{base}/fork/steer/wheel", rr.Ellipsoids3D(centers=[[-c, 0.0, -r]], half_sizes=[[r, 0.012, r]],
-                                                            colors=[rgba], fill_mode="solid"), static=True)
+            log(
+                f"{base}/fork/steer/stem",
+                rr.LineStrips3D([[[-c, 0.0, -r], stem_top.tolist()]], radii=[0.008], colors=[rgba]),
+                static=True,
+            )
+            log(
+                f"{base}/fork/steer/wheel",
+                rr.Ellipsoids3D(
+                    centers=[[-c, 0.0, -r]], half_sizes=[[r, 0.012, r]], colors=[rgba], fill_mode="solid"
+                ),
+                static=True,
+            )
 
     def send(self, truths: list[GroundTruth], estimates: list[StateEstimate]) -> None:
         """Poses of this batch's truth and estimate, and the path trails up to now."""
@@ -226,7 +294,9 @@ class _Scene:
                 roll = np.nan_to_num(np.array([m.roll_rad for m in truths], dtype=float))
                 steer = np.nan_to_num(np.array([m.steer_rad for m in truths], dtype=float))
                 self._pose("truth", t[ok], x[ok], y[ok], heading[ok], roll[ok], steer[ok])
-                for ti, xi, yi, hi in zip(t[ok].tolist(), x[ok].tolist(), y[ok].tolist(), heading[ok].tolist()):
+                for ti, xi, yi, hi in zip(
+                    t[ok].tolist(), x[ok].tolist(), y[ok].tolist(), heading[ok].tolist()
+                ):
                     self.truth_pose[ti] = (xi, yi, hi)
         if estimates:
             self._estimates(estimates)
@@ -256,20 +326,44 @@ class _Scene:
             rows.append((m.t_ns, *pose, m.roll_rad, m.steer_rad))
         if rows:
             data = np.array(rows, dtype=float)
-            self._pose("estimate", data[:, 0].astype(np.int64), data[:, 1], data[:, 2], data[:, 3],
-                       np.nan_to_num(data[:, 4]), np.nan_to_num(data[:, 5]))
+            self._pose(
+                "estimate",
+                data[:, 0].astype(np.int64),
+                data[:, 1],
+                data[:, 2],
+                data[:, 3],
+                np.nan_to_num(data[:, 4]),
+                np.nan_to_num(data[:, 5]),
+            )
 
-    def _pose(self, name: str, t: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray, roll: np.ndarray,
-              steer: np.ndarray) -> None:
+    def _pose(
+        self,
+        name: str,
+        t: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        heading: np.ndarray,
+        roll: np.ndarray,
+        steer: np.ndarray,
+    ) -> None:
         send = self.recording.send_columns
         times = [rr.TimeColumn(TIMELINE, duration=t.astype("timedelta64[ns]"))]
         base = f"{WORLD}/{name}"
-        send(base, indexes=times, columns=rr.Transform3D.columns(
-            translation=np.column_stack([x, y, np.zeros_like(x)]), quaternion=_pose_quaternions(heading, roll)))
-        send(f"{base}/fork/steer", indexes=times,
-             columns=rr.Transform3D.columns(quaternion=_axis_quaternions(self.steer_axis, steer)))
+        send(
+            base,
+            indexes=times,
+            columns=rr.Transform3D.columns(
+                translation=np.column_stack([x, y, np.zeros_like(x)]),
+                quaternion=_pose_quaternions(heading, roll),
+            ),
+        )
+        send(
+            f"{base}/fork/steer",
+            indexes=times,
+            columns=rr.Transform3D.columns(quaternion=_axis_quaternions(self.steer_axis, steer)),
+        )
         path = self.paths[name]
-        spacing2 = PATH_SPACING_M ** 2
+        spacing2 = PATH_SPACING_M**2
         for xi, yi in zip(x.tolist(), y.tolist()):  # Python floats: numpy scalars are ~10x slower here
             if not path or (xi - path[-1][0]) ** 2 + (yi - path[-1][1]) ** 2 >= spacing2:
                 path.append((xi, yi))
@@ -277,8 +371,12 @@ class _Scene:
             # The whole trail so far at the batch's last time (the viewer shows the latest strip).
             strip = np.column_stack([np.asarray(path), np.full(len(path), -0.003)])
             self.recording.set_time(TIMELINE, duration=np.timedelta64(int(t[-1]), "ns"))
-            self.recording.log(f"{WORLD}/path/{name}", rr.LineStrips3D(
-                [strip], radii=[0.01], colors=[TRUTH_RGBA if name == "truth" else ESTIMATE_RGBA]))
+            self.recording.log(
+                f"{WORLD}/path/{name}",
+                rr.LineStrips3D(
+                    [strip], radii=[0.01], colors=[TRUTH_RGBA if name == "truth" else ESTIMATE_RGBA]
+                ),
+            )
 
 
 class RerunSink:
@@ -301,12 +399,22 @@ class RerunSink:
     An error while sending is raised by the next ``write`` or by ``close``.
     """
 
-    def __init__(self, path: str | Path | None = None, live: bool = False, port: int | None = None, *,
-                 recording_name: str = "", send_interval_s: float = SEND_INTERVAL_S,
-                 excluded_prefixes: tuple[str, ...] = EXCLUDED_PREFIXES, vehicle: Any = None,
-                 floor: list | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        live: bool = False,
+        port: int | None = None,
+        *,
+        recording_name: str = "",
+        send_interval_s: float = SEND_INTERVAL_S,
+        excluded_prefixes: tuple[str, ...] = EXCLUDED_PREFIXES,
+        vehicle: Any = None,
+        floor: list | None = None,
+    ) -> None:
         if path is None and not live:
-            raise UserError("the rerun sink needs a recording file (--rerun FILE.rrd) or a live viewer (--rerun-live)")
+            raise UserError(
+                "the rerun sink needs a recording file (--rerun FILE.rrd) or a live viewer (--rerun-live)"
+            )
         self.path = None if path is None else check_output_path(path)
         self.port = DEFAULT_PORT if port is None else int(port)
         self.send_interval_s = send_interval_s
@@ -340,17 +448,25 @@ class RerunSink:
         self._worker.start()
 
     @classmethod
-    def from_config(cls, config: Any) -> "RerunSink":
+    def from_config(cls, config: Any) -> RerunSink:
         """The sink ``[telemetry] rerun_path`` / ``rerun_live`` / ``rerun_port`` describe."""
         table = config.telemetry
         if not table.rerun_path and not table.rerun_live:
-            raise UserError(f"{config.source}: [telemetry] the rerun sink needs rerun_path or rerun_live = true "
-                            "(or pass --rerun FILE.rrd / --rerun-live)")
+            raise UserError(
+                f"{config.source}: [telemetry] the rerun sink needs rerun_path or rerun_live = true "
+                "(or pass --rerun FILE.rrd / --rerun-live)"
+            )
         floor = None
         if config.io.name in FLOOR_VIEWS:
             floor = resolve(FLOOR_VIEWS, config.io.name, "floor view", UserError)(config)
-        return cls(table.rerun_path or None, table.rerun_live, table.rerun_port, recording_name=config.run.name,
-                   vehicle=config.vehicle, floor=floor)
+        return cls(
+            table.rerun_path or None,
+            table.rerun_live,
+            table.rerun_port,
+            recording_name=config.run.name,
+            vehicle=config.vehicle,
+            floor=floor,
+        )
 
     def write(self, topic: str, msg: Any) -> None:
         """Queue ``msg`` for the next send (cheap: the loop's cost is one append)."""
@@ -394,20 +510,32 @@ class RerunSink:
             if cls is PredictedHorizon:
                 self._plans(topic, msgs)
                 continue
-            times = rr.TimeColumn(TIMELINE, duration=np.array([m.t_ns for m in msgs], dtype="timedelta64[ns]"))
+            times = rr.TimeColumn(
+                TIMELINE, duration=np.array([m.t_ns for m in msgs], dtype="timedelta64[ns]")
+            )
             if cls is LoopEvent:
-                send(_path(topic), indexes=[times], columns=rr.TextLog.columns(
-                    text=[f"{m.kind}: {m.detail}" for m in msgs],
-                    level=["WARN" if m.kind in WARNING_EVENTS else "INFO" for m in msgs]))
+                send(
+                    _path(topic),
+                    indexes=[times],
+                    columns=rr.TextLog.columns(
+                        text=[f"{m.kind}: {m.detail}" for m in msgs],
+                        level=["WARN" if m.kind in WARNING_EVENTS else "INFO" for m in msgs],
+                    ),
+                )
                 continue
             base = _path(topic) if key_value is None else _path(topic, str(key_value))
             for name in layout(cls)[1]:
                 values = np.fromiter((getattr(m, name) for m in msgs), dtype=np.float64, count=len(msgs))
-                send(f"{base}/{rr.escape_entity_path_part(name)}", indexes=[times],
-                     columns=rr.Scalars.columns(scalars=values))
+                send(
+                    f"{base}/{rr.escape_entity_path_part(name)}",
+                    indexes=[times],
+                    columns=rr.Scalars.columns(scalars=values),
+                )
         if self._scene is not None:
-            self._scene.send([m for topic, m in batch if isinstance(m, GroundTruth)],
-                             [m for topic, m in batch if topic == Topics.ESTIMATE and isinstance(m, StateEstimate)])
+            self._scene.send(
+                [m for topic, m in batch if isinstance(m, GroundTruth)],
+                [m for topic, m in batch if topic == Topics.ESTIMATE and isinstance(m, StateEstimate)],
+            )
 
     def _plans(self, topic: str, plans: list[PredictedHorizon]) -> None:
         """Each MPC plan as line strips (seconds ahead, value) of the states :data:`PLAN_FIELDS`, at
@@ -417,8 +545,10 @@ class RerunSink:
             ahead = np.arange(len(plan.steer_rad)) * plan.dt_s
             for name, colour in PLAN_FIELDS:
                 values = np.asarray(getattr(plan, name), dtype=np.float64)
-                self.recording.log(_path(topic, name), rr.LineStrips2D([np.column_stack([ahead, values])],
-                                                                       colors=[colour], labels=[name]))
+                self.recording.log(
+                    _path(topic, name),
+                    rr.LineStrips2D([np.column_stack([ahead, values])], colors=[colour], labels=[name]),
+                )
 
     def close(self) -> None:
         """Send the rest, flush the recording, end it (the file is then complete); idempotent."""
@@ -438,7 +568,7 @@ class RerunSink:
         if self._error is not None:
             raise RuntimeError(f"rerun sink: sending failed: {self._error}") from self._error
 
-    def __enter__(self) -> "RerunSink":
+    def __enter__(self) -> RerunSink:
         return self
 
     def __exit__(self, *exc: object) -> None:

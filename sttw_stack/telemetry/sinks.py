@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from collections import defaultdict, deque
-from typing import Any, Collection, Protocol
+from collections.abc import Collection
+from typing import Any, Protocol
 
 from sttw_stack.core.msgs import (
     AppliedCommand,
@@ -11,8 +12,8 @@ from sttw_stack.core.msgs import (
     FailsafeState,
     GroundTruth,
     LoopEvent,
-    PhaseState,
     MotorCommand,
+    PhaseState,
     SolverStats,
     StateEstimate,
     topic_of,
@@ -38,7 +39,9 @@ class Topics:
 
 #: Loop event kinds a viewer shows as warnings (the rest as information): the Rerun sink's
 #: TextLog levels and the MCAP log's foxglove.Log levels.
-WARNING_EVENTS = frozenset({"fallback", "late", "no-estimate", "stale-estimate", "invalid-estimate", "failsafe"})
+WARNING_EVENTS = frozenset(
+    {"fallback", "late", "no-estimate", "stale-estimate", "invalid-estimate", "failsafe"}
+)
 
 
 class Sink(Protocol):

@@ -14,15 +14,15 @@ from dataclasses import fields, replace
 import can
 import pytest
 
-from drivers.can_link import CanLink
 from drivers.bringup.check import CheckError, CheckReport, run_checks
+from drivers.can_link import CanLink
 from drivers.hardware_io import HardwareIO, HardwareOptions
 from drivers.mavlink.imu import ByteLink
-from drivers.odrive.cansimple import AxisState
 from drivers.odrive.axis import axes_from_tables
+from drivers.odrive.cansimple import AxisState
 from sim_bridge.bike.virtual_bike import VirtualBike
-from sttw_stack.core.clock import ManualClock
 from sttw_stack.app.config import load_config, shipped_config_text, table_from_mapping
+from sttw_stack.core.clock import ManualClock
 
 _channels = itertools.count()
 _HARDWARE_KEYS = tuple(f.name for f in fields(HardwareOptions))
@@ -45,7 +45,9 @@ class Rig:
         channel = f"test-check-{os.getpid()}-{next(_channels)}"
         self.buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
         link_stack, link_bike = ByteLink.pair()
-        self.bike = VirtualBike.from_config(bike_config, self.buses[0], link_bike, ignore_io_keys=_HARDWARE_KEYS)
+        self.bike = VirtualBike.from_config(
+            bike_config, self.buses[0], link_bike, ignore_io_keys=_HARDWARE_KEYS
+        )
         self.clock = ManualClock(self.bike.t_ns)
         table = dict(stack_config.io.options)
         axes = axes_from_tables(table.pop("axes", None))
@@ -59,8 +61,14 @@ class Rig:
             send(msg)
 
         self.can_link.send = recording_send  # type: ignore[method-assign]
-        self.hw = HardwareIO(options, axes, stack_config.controller_mpc.dt_s, self.clock,
-                             can_link=self.can_link, mavlink_transport=link_stack)
+        self.hw = HardwareIO(
+            options,
+            axes,
+            stack_config.controller_mpc.dt_s,
+            self.clock,
+            can_link=self.can_link,
+            mavlink_transport=link_stack,
+        )
         self.hw.open()
         self.config = stack_config
 
@@ -171,7 +179,9 @@ def test_a_signed_link_passes_the_signing_check_and_a_wrong_key_fails_it(rig_fac
 
 def test_a_configuration_without_a_hardware_backend_is_a_one_line_error():
     with pytest.raises(CheckError, match="backend"):
-        run_checks(load_config("virtual-bike").replace(io=replace(load_config("virtual-bike").io, name="sim")))
+        run_checks(
+            load_config("virtual-bike").replace(io=replace(load_config("virtual-bike").io, name="sim"))
+        )
     with pytest.raises(CheckError, match="duration"):
         run_checks(load_config("virtual-bike"), duration_s=0.0)
 
@@ -192,19 +202,34 @@ def test_the_cli_refuses_an_unknown_configuration_with_exit_code_2(capsys):
 def test_sttw_check_passes_against_sttw_bike_in_another_process(tmp_path, sttw_processes, free_udp_port):
     group, can_port, mav_port = "239.74.163.97", free_udp_port(), free_udp_port()
     config = tmp_path / "bike.toml"
-    config.write_text(shipped_config_text("virtual-bike")
-                      .replace('can_channel = "239.74.163.2"', f'can_channel = "{group}"')
-                      .replace("can_port = 43113", f"can_port = {can_port}")
-                      .replace('mavlink = "udpin:127.0.0.1:14550"', f'mavlink = "udpin:127.0.0.1:{mav_port}"'))
-    bike = sttw_processes.start("bike", "--can-channel", group, "--can-port", str(can_port),
-                                "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--duration", "60")
-    check = sttw_processes.start("check", str(config), "--expect-pose", "drift", "--json", "--duration", "2",
-                                 stdin=subprocess.DEVNULL)
+    config.write_text(
+        shipped_config_text("virtual-bike")
+        .replace('can_channel = "239.74.163.2"', f'can_channel = "{group}"')
+        .replace("can_port = 43113", f"can_port = {can_port}")
+        .replace('mavlink = "udpin:127.0.0.1:14550"', f'mavlink = "udpin:127.0.0.1:{mav_port}"')
+    )
+    bike = sttw_processes.start(
+        "bike",
+        "--can-channel",
+        group,
+        "--can-port",
+        str(can_port),
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--duration",
+        "60",
+    )
+    check = sttw_processes.start(
+        "check", str(config), "--expect-pose", "drift", "--json", "--duration", "2", stdin=subprocess.DEVNULL
+    )
     out, err = check.communicate(timeout=90)
     log = sttw_processes.stop(bike)
     report = json.loads(out)
     failed = [c for c in report["checks"] if c["status"] == "fail"]
     assert check.returncode == 0 and report["passed"] and not failed, (failed, err[-1000:], log[-1000:])
     assert {c["name"] for c in report["checks"] if c["status"] == "skip"} == {
-        "sign: roll", "sign: steer", "sign: rear wheel"}
+        "sign: roll",
+        "sign: steer",
+        "sign: rear wheel",
+    }
     assert "released" not in log  # nothing was armed: the bike stayed held

@@ -4,7 +4,6 @@ virtual bus and real MAVLink 2 bytes (no plant: a scripted rig stands in for the
 from __future__ import annotations
 
 import itertools
-import math
 import socket
 import struct
 
@@ -13,20 +12,27 @@ import pytest
 
 from drivers.can_link import CanBusOptions, CanConfigError, CanLink, open_can_link
 from drivers.hardware_io import ArmError, HardwareIO, HardwareOptions
-from drivers.odrive.axis import OdriveConfigError, axes_from_tables
 from drivers.mavlink.imu import ByteLink
+from drivers.odrive.axis import OdriveConfigError, axes_from_tables, joint_to_motor, motor_to_joint
 from drivers.odrive.cansimple import AxisState
-from drivers.odrive.axis import joint_to_motor, motor_to_joint
 from sim_bridge.bike.flight_controller import EmulatedFlightController
 from sim_bridge.bike.imu_noise import NoiseTable
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
-from sttw_stack.core.clock import ManualClock
 from sttw_stack.app.config import ConfigError
+from sttw_stack.core.clock import ManualClock
 from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, CanFrame, ImuSample, MotorCommand, SourceHealth
 
 _channels = itertools.count()
-QUIET = NoiseTable(0.0, 0.0, 0.0, 0.0, latency_ns=0, attitude_wander_std_rad=0.0, attitude_white_std_rad=0.0,
-                   attitude_rate_std_rad_s=0.0)
+QUIET = NoiseTable(
+    0.0,
+    0.0,
+    0.0,
+    0.0,
+    latency_ns=0,
+    attitude_wander_std_rad=0.0,
+    attitude_white_std_rad=0.0,
+    attitude_rate_std_rad_s=0.0,
+)
 
 
 class Rig:
@@ -43,7 +49,9 @@ class Rig:
         config = OdriveNodeConfig(vel_limit=1000.0, current_lim=50.0)
         self.axes = {c.name: c for c in axes}
         self.nodes = {c.name: EmulatedOdrive(c.node_id, config) for c in axes}
-        self.joint = {name: [0.3 if name == "steer" else 0.0, -20.0 if name != "steer" else 0.0] for name in self.nodes}
+        self.joint = {
+            name: [0.3 if name == "steer" else 0.0, -20.0 if name != "steer" else 0.0] for name in self.nodes
+        }
         self.fc = EmulatedFlightController(noise=QUIET, imu_rate_hz=500, attitude_rate_hz=100)
         self.link_hw, self.link_fc = ByteLink.pair()
         self.clock = ManualClock()
@@ -84,8 +92,14 @@ class Rig:
 def rig():
     axes = axes_from_tables(None)
     r = Rig(axes)
-    hw = HardwareIO(HardwareOptions(), axes, period_s=0.02, clock=r.clock, can_link=CanLink(r.hw_bus),
-                    mavlink_transport=r.link_hw)
+    hw = HardwareIO(
+        HardwareOptions(),
+        axes,
+        period_s=0.02,
+        clock=r.clock,
+        can_link=CanLink(r.hw_bus),
+        mavlink_transport=r.link_hw,
+    )
     hw.open()
     yield r, hw
     hw.close()
@@ -157,7 +171,9 @@ def test_a_garbled_frame_is_counted_and_changes_nothing(rig):
 
 
 def test_bad_axis_and_bus_configurations_are_one_line_errors():
-    with pytest.raises(OdriveConfigError, match=r"\[io.axes.steer\] axis .steer.: direction must be \+1 or -1"):
+    with pytest.raises(
+        OdriveConfigError, match=r"\[io.axes.steer\] axis .steer.: direction must be \+1 or -1"
+    ):
         axes_from_tables({"steer": {"direction": 2}})
     with pytest.raises(CanConfigError, match="can_channel: udp_multicast needs an IPv4 multicast group"):
         CanBusOptions("udp_multicast", "ff02::1")
@@ -189,7 +205,9 @@ def test_the_shipped_robot_and_virtual_bike_configurations_build_a_hardware_io()
     assert robot.options.can_interface == "socketcan" and robot.period_s == 0.02
     assert {c.name: c.node_id for c in robot.axis_configs} == {"steer": 0, "rear": 1, "front": 2}
     bike = HardwareIO.from_config(load_config("virtual-bike"))
-    assert bike.options.can.interface == "udp_multicast" and bike.options.mavlink.startswith("udpin:127.0.0.1")
+    assert bike.options.can.interface == "udp_multicast" and bike.options.mavlink.startswith(
+        "udpin:127.0.0.1"
+    )
 
 
 def test_unknown_hardware_keys_are_named():
@@ -208,20 +226,28 @@ def test_open_waits_for_a_silent_vehicle_with_one_line_then_names_each_silent_li
     from drivers.hardware_io import VehicleSilentError
 
     group, can_port, mav_port = "239.74.163.78", free_udp_port(), free_udp_port()
-    options = HardwareOptions(can_interface="udp_multicast", can_channel=group, can_port=can_port,
-                              mavlink=f"udpin:127.0.0.1:{mav_port}", vehicle_timeout_s=0.8)
+    options = HardwareOptions(
+        can_interface="udp_multicast",
+        can_channel=group,
+        can_port=can_port,
+        mavlink=f"udpin:127.0.0.1:{mav_port}",
+        vehicle_timeout_s=0.8,
+    )
     lines: list[str] = []
     hw = HardwareIO(options, announce=lines.append)
     start = time.monotonic()
     with pytest.raises(VehicleSilentError) as exc:
         hw.open()
     assert 0.8 <= time.monotonic() - start < 5.0
-    assert lines == [f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, CAN udp_multicast "
-                     f"{group} port {can_port}; up to 0.8 s) ..."]
+    assert lines == [
+        f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, CAN udp_multicast "
+        f"{group} port {can_port}; up to 0.8 s) ..."
+    ]
     assert str(exc.value) == (
         f"no frames from the vehicle within 0.8 s ([io] vehicle_timeout_s): no MAVLink frame from the flight "
         f"controller on udpin:127.0.0.1:{mav_port}; no CAN frame from steer (node 0), rear (node 1), front (node 2) "
-        f"on udp_multicast {group} port {can_port} (is `sttw bike` running, the robot powered?)")
+        f"on udp_multicast {group} port {can_port} (is `sttw bike` running, the robot powered?)"
+    )
     assert hw.can is None and hw.mavlink is None  # closed: the port is free again
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", mav_port))

@@ -31,7 +31,7 @@ def build_chunk(b: bytes) -> tuple[str, bytes, object | None]:
     """
     kind = ("valid", "random", "truncated", "flipped")[b[0] % 4]
     if kind == "random":
-        return kind, b[1:2 + b[1] % (BLOB - 2)], None
+        return kind, b[1 : 2 + b[1] % (BLOB - 2)], None
     sys_id = 1 + b[1] % 254
     m = mavlink2.MAVLink(None, srcSystem=sys_id, srcComponent=1)
     m.seq = b[2]
@@ -43,11 +43,15 @@ def build_chunk(b: bytes) -> tuple[str, bytes, object | None]:
         t_us = int.from_bytes(b[4:12], "little")
         frame = m.highres_imu_encode(t_us, *v, GYRO_ACCEL_UPDATED, 0).pack(m)  # acc, gyro, 7 unused
         acc, gyr = v[0:3], v[3:6]
-        expected = ImuSample(T_NS, t_us * 1000, sys_id, *gyr, *acc) if all(map(math.isfinite, acc + gyr)) else None
+        expected = (
+            ImuSample(T_NS, t_us * 1000, sys_id, *gyr, *acc) if all(map(math.isfinite, acc + gyr)) else None
+        )
     elif msg == 1:
         t_ms = int.from_bytes(b[4:8], "little")
         frame = m.attitude_encode(t_ms, *v[:6]).pack(m)
-        expected = AttitudeSample(T_NS, t_ms * 1_000_000, sys_id, *v[:6]) if all(map(math.isfinite, v[:6])) else None
+        expected = (
+            AttitudeSample(T_NS, t_ms * 1_000_000, sys_id, *v[:6]) if all(map(math.isfinite, v[:6])) else None
+        )
     else:
         status = b[67] % 9
         frame = m.heartbeat_encode(b[68] % 40, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, status).pack(m)
@@ -55,9 +59,9 @@ def build_chunk(b: bytes) -> tuple[str, bytes, object | None]:
     if kind == "valid":
         return kind, frame, expected
     if kind == "truncated":
-        return kind, frame[:1 + int.from_bytes(b[69:71], "little") % (len(frame) - 1)], None
+        return kind, frame[: 1 + int.from_bytes(b[69:71], "little") % (len(frame) - 1)], None
     data = bytearray(frame)
-    for i in {p % len(data) for p in b[71:71 + 1 + b[74] % 3]}:  # 1-3 distinct bytes
+    for i in {p % len(data) for p in b[71 : 71 + 1 + b[74] % 3]}:  # 1-3 distinct bytes
         data[i] ^= b[75] or 0xFF  # a nonzero XOR: the byte always changes
     return kind, bytes(data), None
 
@@ -74,9 +78,13 @@ def same(a: object, b: object) -> bool:
 
 
 FED = {"chunks": 0}
-SETTINGS = settings(max_examples=1700, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                           HealthCheck.large_base_example])
+SETTINGS = settings(
+    max_examples=1700,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.large_base_example],
+)
 
 
 @SETTINGS
@@ -89,7 +97,11 @@ def _datagrams(stream: list) -> None:
         out = dec.feed(data, T_NS, datagram=True)
         FED["chunks"] += 1
         emitted += out
-        decoded, bad, ignored = (dec.frames_decoded - before[0], dec.bad_frames - before[1], dec.ignored - before[2])
+        decoded, bad, ignored = (
+            dec.frames_decoded - before[0],
+            dec.bad_frames - before[1],
+            dec.ignored - before[2],
+        )
         if kind == "valid":
             if exp is None:  # a non-finite value: bad, nothing emitted
                 assert (decoded, bad, ignored, out) == (0, 1, 0, [])

@@ -38,17 +38,26 @@ def vendor(sys_id: int = 1, comp: int = 1) -> mavlink2.MAVLink:
     return mavlink2.MAVLink(None, srcSystem=sys_id, srcComponent=comp)
 
 
-def highres(m: mavlink2.MAVLink, time_usec=123_456_789, gyro=(0.1, -0.2, 0.3), accel=(0.5, -0.25, -9.81),
-            fields=GYRO_ACCEL_UPDATED, imu_id=0) -> bytes:
-    return m.highres_imu_encode(time_usec, *accel, *gyro, 0.2, 0.0, 0.4, 1013.0, 0.0, 12.0, 25.0,
-                                fields, imu_id).pack(m)
+def highres(
+    m: mavlink2.MAVLink,
+    time_usec=123_456_789,
+    gyro=(0.1, -0.2, 0.3),
+    accel=(0.5, -0.25, -9.81),
+    fields=GYRO_ACCEL_UPDATED,
+    imu_id=0,
+) -> bytes:
+    return m.highres_imu_encode(
+        time_usec, *accel, *gyro, 0.2, 0.0, 0.4, 1013.0, 0.0, 12.0, 25.0, fields, imu_id
+    ).pack(m)
 
 
 def attitude(m: mavlink2.MAVLink, t_ms=4321, values=(0.3, -0.05, 1.5, 0.7, 0.01, -1.2)) -> bytes:
     return m.attitude_encode(t_ms, *values).pack(m)
 
 
-def heartbeat(m: mavlink2.MAVLink, autopilot=mavlink2.MAV_AUTOPILOT_PX4, status=mavlink2.MAV_STATE_ACTIVE) -> bytes:
+def heartbeat(
+    m: mavlink2.MAVLink, autopilot=mavlink2.MAV_AUTOPILOT_PX4, status=mavlink2.MAV_STATE_ACTIVE
+) -> bytes:
     return m.heartbeat_encode(mavlink2.MAV_TYPE_GROUND_ROVER, autopilot, 0, 0, status).pack(m)
 
 
@@ -66,7 +75,9 @@ def test_highres_imu_from_the_vendor_encoder_becomes_an_imu_sample_in_si_units()
     assert frame[7] | frame[8] << 8 | frame[9] << 16 == 105  # HIGHRES_IMU's id in the header
     dec = MavlinkDecoder()
     out = dec.feed(frame, t_ns=42)
-    assert out == [ImuSample(42, 123_456_789_000, 7, f32(0.1), f32(-0.2), f32(0.3), f32(0.5), f32(-0.25), f32(-9.81))]
+    assert out == [
+        ImuSample(42, 123_456_789_000, 7, f32(0.1), f32(-0.2), f32(0.3), f32(0.5), f32(-0.25), f32(-9.81))
+    ]
     assert (dec.frames_decoded, dec.bad_frames, dec.ignored) == (1, 0, 0)
 
 
@@ -80,12 +91,19 @@ def test_flight_controller_heartbeat_is_health_and_teaches_its_address() -> None
     dec = MavlinkDecoder()
     out = dec.feed(heartbeat(vendor(sys_id=2, comp=1)), t_ns=9)
     assert len(out) == 1 and isinstance(out[0], SourceHealth)
-    assert (out[0].source, out[0].ok, out[0].state, out[0].t_ns) == ("imu", True, mavlink2.MAV_STATE_ACTIVE, 9)
+    assert (out[0].source, out[0].ok, out[0].state, out[0].t_ns) == (
+        "imu",
+        True,
+        mavlink2.MAV_STATE_ACTIVE,
+        9,
+    )
     assert dec.flight_controller == (2, 1) and dec.last_heartbeat_ns == 9
     bad = dec.feed(heartbeat(vendor(), status=mavlink2.MAV_STATE_CRITICAL), t_ns=10)
     assert not bad[0].ok and bad[0].state == mavlink2.MAV_STATE_CRITICAL
     # A ground station's (or our own) heartbeat is not a flight controller's.
-    assert dec.feed(heartbeat(vendor(sys_id=255, comp=190), autopilot=mavlink2.MAV_AUTOPILOT_INVALID), 11) == []
+    assert (
+        dec.feed(heartbeat(vendor(sys_id=255, comp=190), autopilot=mavlink2.MAV_AUTOPILOT_INVALID), 11) == []
+    )
     assert dec.ignored == 1 and dec.flight_controller == (1, 1)
 
 
@@ -93,7 +111,9 @@ def test_fields_updated_without_fresh_gyro_and_accel_is_ignored() -> None:
     dec = MavlinkDecoder()
     only_mag = mavlink2.HIGHRES_IMU_UPDATED_XMAG | mavlink2.HIGHRES_IMU_UPDATED_YMAG
     assert dec.feed(highres(vendor(), fields=only_mag), 0) == []
-    assert dec.feed(highres(vendor(), fields=GYRO_ACCEL_UPDATED & ~mavlink2.HIGHRES_IMU_UPDATED_ZGYRO), 0) == []
+    assert (
+        dec.feed(highres(vendor(), fields=GYRO_ACCEL_UPDATED & ~mavlink2.HIGHRES_IMU_UPDATED_ZGYRO), 0) == []
+    )
     assert (dec.frames_decoded, dec.bad_frames, dec.ignored) == (0, 0, 2)
     # Extra bits (mag, baro, temperature) next to gyro+accel are fine.
     assert len(dec.feed(highres(vendor(), fields=0x1FFF), 0)) == 1
@@ -108,7 +128,9 @@ def test_non_finite_payload_is_a_bad_frame_and_not_emitted(bad: float) -> None:
     assert "non-finite" in dec.last_bad_reason
     # Non-finite values in fields the driver does not use do not matter.
     m = vendor()
-    frame = m.highres_imu_encode(1, 0, 0, -9.8, 0, 0, 0, bad, bad, bad, bad, 0, 0, 0, GYRO_ACCEL_UPDATED).pack(m)
+    frame = m.highres_imu_encode(
+        1, 0, 0, -9.8, 0, 0, 0, bad, bad, bad, bad, 0, 0, 0, GYRO_ACCEL_UPDATED
+    ).pack(m)
     assert len(dec.feed(frame, 0)) == 1
 
 
@@ -128,7 +150,7 @@ def test_frames_split_at_every_byte_decode_the_same() -> None:
     stream = highres(m) + attitude(m) + heartbeat(m) + highres(m, time_usec=5)
     whole = MavlinkDecoder().feed(stream, 1)
     dec = MavlinkDecoder()
-    pieces = [msg for i in range(len(stream)) for msg in dec.feed(stream[i:i + 1], 1)]
+    pieces = [msg for i in range(len(stream)) for msg in dec.feed(stream[i : i + 1], 1)]
     assert pieces == whole and len(whole) == 4 and dec.bad_frames == 0
 
 
@@ -212,8 +234,14 @@ def test_missing_key_file(tmp_path) -> None:
 # The link against the emulated flight controller (in memory, lock-step)
 
 
-def run(fc: EmulatedFlightController, link: MavlinkImuLink, fc_end: ByteLink, t_from_ns: int, t_to_ns: int,
-        step_ns: int = 2 * MS) -> list:
+def run(
+    fc: EmulatedFlightController,
+    link: MavlinkImuLink,
+    fc_end: ByteLink,
+    t_from_ns: int,
+    t_to_ns: int,
+    step_ns: int = 2 * MS,
+) -> list:
     out = []
     for t in range(t_from_ns, t_to_ns, step_ns):
         fc.sample(t, IMU, ATT)
@@ -250,8 +278,10 @@ def test_requested_rates_change_the_streams_and_are_acknowledged() -> None:
     run(fc, link, fc_end, 0, 100 * MS)  # heartbeat -> target learned -> requests -> acks
     assert link.rates_acknowledged() and not link.rates_pending
     assert fc.imu_rate_hz == pytest.approx(250) and fc.attitude_rate_hz == pytest.approx(50)
-    assert [text for _, text in fc.events] == ["HIGHRES_IMU rate 250 Hz (SET_MESSAGE_INTERVAL)",
-                                               "ATTITUDE rate 50 Hz (SET_MESSAGE_INTERVAL)"]
+    assert [text for _, text in fc.events] == [
+        "HIGHRES_IMU rate 250 Hz (SET_MESSAGE_INTERVAL)",
+        "ATTITUDE rate 50 Hz (SET_MESSAGE_INTERVAL)",
+    ]
     out = run(fc, link, fc_end, 100 * MS, 1100 * MS)
     assert sum(isinstance(m, ImuSample) for m in out) == 250
     assert sum(isinstance(m, AttitudeSample) for m in out) == 50
@@ -279,8 +309,13 @@ def test_rate_request_waits_for_a_heartbeat_and_is_retried_until_it_gives_up() -
         health += [m for m in link.poll(t) if isinstance(m, SourceHealth) and not m.ok]
         sends += [(t, c) for c in commands(t)]
     # One request outstanding at a time: HIGHRES_IMU three times, then ATTITUDE.
-    assert [(t, c.param1) for t, c in sends] == [(10 * MS, 105.0), (1010 * MS, 105.0), (2010 * MS, 105.0),
-                                                  (3010 * MS, 30.0), (4010 * MS, 30.0)]
+    assert [(t, c.param1) for t, c in sends] == [
+        (10 * MS, 105.0),
+        (1010 * MS, 105.0),
+        (2010 * MS, 105.0),
+        (3010 * MS, 30.0),
+        (4010 * MS, 30.0),
+    ]
     c = sends[0][1]
     assert (c.get_msgId(), c.command, c.param1, c.param2) == (76, 511, 105.0, 2000.0)
     assert (c.target_system, c.target_component) == (4, 1)
@@ -385,8 +420,9 @@ def test_udp_round_trip_between_the_emulated_fc_and_the_driver() -> None:
         deadline = time.monotonic() + 10.0
         k = 0
         # Sim time runs as fast as the loop; the test waits on real arrivals, bounded in time.
-        while time.monotonic() < deadline and not (link.rates_acknowledged() and
-                                                    sum(isinstance(m, ImuSample) for m in received) >= 200):
+        while time.monotonic() < deadline and not (
+            link.rates_acknowledged() and sum(isinstance(m, ImuSample) for m in received) >= 200
+        ):
             t = k * 2 * MS
             fc.sample(t, IMU, ATT)
             fc.exchange(fc_transport, t)

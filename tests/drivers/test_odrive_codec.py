@@ -9,9 +9,16 @@ import can
 import pytest
 
 from drivers.odrive import cansimple as odrive
+from drivers.odrive.axis import (
+    AxisConfig,
+    OdriveAxes,
+    OdriveAxisDriver,
+    OdriveConfigError,
+    SteerSetpoint,
+    joint_to_motor,
+    motor_to_joint,
+)
 from drivers.odrive.cansimple import AxisState, BadFrame, Cmd, ControlMode, InputMode
-from drivers.odrive.axis import (AxisConfig, OdriveAxes, OdriveAxisDriver, OdriveConfigError, SteerSetpoint,
-                                 joint_to_motor, motor_to_joint)
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AxisFeedback, MotorCommand, SourceHealth
 
@@ -31,17 +38,33 @@ def f32(x: float) -> float:
 @pytest.mark.parametrize("node_id", [0, 1, 37, 63])
 def test_every_message_round_trips_through_its_frame(node_id: int) -> None:
     cases = [
-        (odrive.encode_heartbeat(node_id, 0x4800, 8, True, False, True, True),
-         odrive.Heartbeat(node_id, 0x4800, 8, True, False, True, True)),
-        (odrive.encode_encoder_estimates(node_id, 12.5, -3.25), odrive.EncoderEstimates(node_id, 12.5, -3.25)),
+        (
+            odrive.encode_heartbeat(node_id, 0x4800, 8, True, False, True, True),
+            odrive.Heartbeat(node_id, 0x4800, 8, True, False, True, True),
+        ),
+        (
+            odrive.encode_encoder_estimates(node_id, 12.5, -3.25),
+            odrive.EncoderEstimates(node_id, 12.5, -3.25),
+        ),
         (odrive.encode_iq(node_id, 1.5, -0.5), odrive.Iq(node_id, 1.5, -0.5)),
-        (odrive.encode_bus_voltage_current(node_id, 24.0, 0.75), odrive.BusVoltageCurrent(node_id, 24.0, 0.75)),
+        (
+            odrive.encode_bus_voltage_current(node_id, 24.0, 0.75),
+            odrive.BusVoltageCurrent(node_id, 24.0, 0.75),
+        ),
         (odrive.encode_estop(node_id), odrive.Estop(node_id)),
         (odrive.encode_clear_errors(node_id), odrive.ClearErrors(node_id)),
-        (odrive.encode_set_axis_state(node_id, AxisState.CLOSED_LOOP_CONTROL), odrive.SetAxisState(node_id, 8)),
-        (odrive.encode_set_controller_mode(node_id, ControlMode.VELOCITY_CONTROL, InputMode.VEL_RAMP),
-         odrive.SetControllerMode(node_id, 2, 2)),
-        (odrive.encode_set_input_pos(node_id, 0.5, 1.234, -0.5)[0], odrive.SetInputPos(node_id, 0.5, 1.234, -0.5)),
+        (
+            odrive.encode_set_axis_state(node_id, AxisState.CLOSED_LOOP_CONTROL),
+            odrive.SetAxisState(node_id, 8),
+        ),
+        (
+            odrive.encode_set_controller_mode(node_id, ControlMode.VELOCITY_CONTROL, InputMode.VEL_RAMP),
+            odrive.SetControllerMode(node_id, 2, 2),
+        ),
+        (
+            odrive.encode_set_input_pos(node_id, 0.5, 1.234, -0.5)[0],
+            odrive.SetInputPos(node_id, 0.5, 1.234, -0.5),
+        ),
         (odrive.encode_set_input_vel(node_id, -7.5, 0.25), odrive.SetInputVel(node_id, -7.5, 0.25)),
         (odrive.encode_set_limits(node_id, 10.0, 20.0), odrive.SetLimits(node_id, 10.0, 20.0)),
         (odrive.encode_request(node_id, Cmd.GET_IQ), odrive.Request(node_id, Cmd.GET_IQ)),
@@ -67,16 +90,28 @@ def test_floats_travel_as_float32() -> None:
     assert est.vel_turns_s == f32(1 / 3)
 
 
-@pytest.mark.parametrize("value, raw, saturated", [
-    (32.767, 32767, False), (-32.768, -32768, False), (32.768, 32767, True), (40.0, 32767, True),
-    (-40.0, -32768, True), (1e9, 32767, True), (0.0004, 0, False), (0.0006, 1, False), (-1.2345, -1234, False),
-])
+@pytest.mark.parametrize(
+    "value, raw, saturated",
+    [
+        (32.767, 32767, False),
+        (-32.768, -32768, False),
+        (32.768, 32767, True),
+        (40.0, 32767, True),
+        (-40.0, -32768, True),
+        (1e9, 32767, True),
+        (0.0004, 0, False),
+        (0.0006, 1, False),
+        (-1.2345, -1234, False),
+    ],
+)
 def test_feed_forwards_saturate_instead_of_wrapping(value: float, raw: int, saturated: bool) -> None:
     frame, sat = odrive.encode_set_input_pos(4, 1.0, value, -value)
     vel_raw, torque_raw = struct.unpack_from("<hh", frame.data, 4)
     assert vel_raw == raw and sat.vel_ff is saturated
     assert torque_raw == min(max(round(-value * 1000), -32768), 32767)
-    assert sat.torque_ff is (abs(round(-value * 1000)) > 32767 + (value > 0))  # -32.768 fits, +32.768 does not
+    assert sat.torque_ff is (
+        abs(round(-value * 1000)) > 32767 + (value > 0)
+    )  # -32.768 fits, +32.768 does not
     assert sat.any is (sat.vel_ff or sat.torque_ff)
     decoded = odrive.decode(frame)
     assert decoded.vel_ff_turns_s == pytest.approx(raw * 0.001)
@@ -100,20 +135,23 @@ def _msg(arb: int, data: bytes = b"", **kw) -> can.Message:
     return can.Message(arbitration_id=arb, data=data, is_extended_id=kw.pop("is_extended_id", False), **kw)
 
 
-@pytest.mark.parametrize("frame, reason", [
-    (_msg(0x29, bytes(8), is_extended_id=True), "extended"),
-    (_msg(0x23, bytes(8)), "unknown cmd"),  # 0x03 Get_Motor_Error is not in our subset
-    (_msg(0x3F, bytes(8)), "unknown cmd"),
-    (_msg(0x29, bytes(7)), "7 bytes"),
-    (_msg(0x21, b""), "0 bytes"),
-    (_msg(0x27, bytes(3)), "3 bytes"),
-    (_msg(0x29, struct.pack("<ff", math.nan, 0.0)), "Pos_Estimate is nan"),
-    (_msg(0x2D, struct.pack("<ff", 1.0, math.inf)), "Input_Torque_FF is inf"),
-    (_msg(0x2D, bytes(8), is_remote_frame=True), "not a Get_"),
-    (_msg(0x2D, bytes(12)), "at most 8"),
-    (_msg(0x2D, bytes(12), is_fd=True), "FD"),
-    (_msg(0x2D, bytes(8), is_error_frame=True), "error frame"),
-])
+@pytest.mark.parametrize(
+    "frame, reason",
+    [
+        (_msg(0x29, bytes(8), is_extended_id=True), "extended"),
+        (_msg(0x23, bytes(8)), "unknown cmd"),  # 0x03 Get_Motor_Error is not in our subset
+        (_msg(0x3F, bytes(8)), "unknown cmd"),
+        (_msg(0x29, bytes(7)), "7 bytes"),
+        (_msg(0x21, b""), "0 bytes"),
+        (_msg(0x27, bytes(3)), "3 bytes"),
+        (_msg(0x29, struct.pack("<ff", math.nan, 0.0)), "Pos_Estimate is nan"),
+        (_msg(0x2D, struct.pack("<ff", 1.0, math.inf)), "Input_Torque_FF is inf"),
+        (_msg(0x2D, bytes(8), is_remote_frame=True), "not a Get_"),
+        (_msg(0x2D, bytes(12)), "at most 8"),
+        (_msg(0x2D, bytes(12), is_fd=True), "FD"),
+        (_msg(0x2D, bytes(8), is_error_frame=True), "error frame"),
+    ],
+)
 def test_bad_frames_are_results_with_a_reason_never_exceptions(frame: can.Message, reason: str) -> None:
     result = odrive.decode(frame)
     assert isinstance(result, BadFrame) and reason in result.reason
@@ -141,26 +179,57 @@ def test_describe_axis_error_names_bits() -> None:
 # Axis configuration and conversions
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"node_id": 64}, "node_id"), ({"node_id": True}, "node_id"), ({"node_id": 1.0}, "node_id"),
-    ({"gear_ratio": 0.0}, "gear_ratio"), ({"gear_ratio": math.inf}, "gear_ratio"), ({"gear_ratio": "10"}, "gear_ratio"),
-    ({"direction": 0}, "direction"), ({"control_mode": "torque"}, "control_mode"),
-    ({"max_velocity_rad_s": math.inf}, "max_velocity_rad_s"), ({"max_velocity_rad_s": -1.0}, "max_velocity_rad_s"),
-    ({"max_angle_rad": math.nan}, "max_angle_rad"), ({"max_angle_rad": 0.0}, "max_angle_rad"),
-    ({"command_field": "t_ns"}, "command_field"), ({"input_mode": 9}, "input_mode"), ({"name": ""}, "name"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"node_id": 64}, "node_id"),
+        ({"node_id": True}, "node_id"),
+        ({"node_id": 1.0}, "node_id"),
+        ({"gear_ratio": 0.0}, "gear_ratio"),
+        ({"gear_ratio": math.inf}, "gear_ratio"),
+        ({"gear_ratio": "10"}, "gear_ratio"),
+        ({"direction": 0}, "direction"),
+        ({"control_mode": "torque"}, "control_mode"),
+        ({"max_velocity_rad_s": math.inf}, "max_velocity_rad_s"),
+        ({"max_velocity_rad_s": -1.0}, "max_velocity_rad_s"),
+        ({"max_angle_rad": math.nan}, "max_angle_rad"),
+        ({"max_angle_rad": 0.0}, "max_angle_rad"),
+        ({"command_field": "t_ns"}, "command_field"),
+        ({"input_mode": 9}, "input_mode"),
+        ({"name": ""}, "name"),
+    ],
+)
 def test_axis_config_refusals_are_one_line_user_errors_naming_the_field(change: dict, field: str) -> None:
-    base = dict(name="steer", node_id=1, gear_ratio=10.0, direction=-1, control_mode="position",
-                max_velocity_rad_s=5.0, max_angle_rad=0.5)
+    base = dict(
+        name="steer",
+        node_id=1,
+        gear_ratio=10.0,
+        direction=-1,
+        control_mode="position",
+        max_velocity_rad_s=5.0,
+        max_angle_rad=0.5,
+    )
     with pytest.raises(OdriveConfigError) as err:
         AxisConfig(**{**base, **change})
     assert isinstance(err.value, UserError) and field in str(err.value) and "\n" not in str(err.value)
 
 
 def test_axis_config_from_dict_and_role_defaults() -> None:
-    cfg = AxisConfig.from_dict("rear", {"node_id": 2, "gear_ratio": 2.0, "direction": 1, "control_mode": "velocity",
-                                        "max_velocity_rad_s": 60.0})
-    assert cfg == REAR and cfg.command_field == "rear_wheel_rad_s" and cfg.odrive_control_mode == ControlMode.VELOCITY_CONTROL
+    cfg = AxisConfig.from_dict(
+        "rear",
+        {
+            "node_id": 2,
+            "gear_ratio": 2.0,
+            "direction": 1,
+            "control_mode": "velocity",
+            "max_velocity_rad_s": 60.0,
+        },
+    )
+    assert (
+        cfg == REAR
+        and cfg.command_field == "rear_wheel_rad_s"
+        and cfg.odrive_control_mode == ControlMode.VELOCITY_CONTROL
+    )
     assert STEER.command_field == "steer_rate_rad_s" and FRONT.command_field == "" and not FRONT.commanded
     with pytest.raises(OdriveConfigError, match="unknown key 'gear'"):
         AxisConfig.from_dict("rear", {"gear": 2})
@@ -207,7 +276,8 @@ def test_steer_setpoint_integrates_clamps_and_zeroes_feed_forward_at_the_limit()
 def test_driver_turns_frames_into_feedback_and_health_in_joint_units() -> None:
     axes = OdriveAxes([STEER, REAR, FRONT])
     assert axes.receive(odrive.encode_encoder_estimates(2, 1.0, -4.0), 5) == [
-        AxisFeedback(5, "rear", math.pi, -4 * math.pi, -1, 0)]  # no heartbeat yet: state unknown
+        AxisFeedback(5, "rear", math.pi, -4 * math.pi, -1, 0)
+    ]  # no heartbeat yet: state unknown
     [health] = axes.receive(odrive.encode_heartbeat(2, 0, AxisState.CLOSED_LOOP_CONTROL), 10)
     assert health == SourceHealth(10, "axis/rear", True, 8, 0, "CLOSED_LOOP_CONTROL")
     [fb] = axes.receive(odrive.encode_encoder_estimates(1, -2.5, 10.0), 20)
@@ -221,21 +291,30 @@ def test_driver_turns_frames_into_feedback_and_health_in_joint_units() -> None:
     axes.receive(odrive.encode_iq(1, 2.0, 1.5), 50)
     assert axes.axes["steer"].last_iq == odrive.Iq(1, 2.0, 1.5)
     assert axes.receive(odrive.encode_encoder_estimates(9, 1.0, 1.0), 60) == [] and axes.foreign_frames == 1
-    assert axes.receive(_msg(0x21, bytes(3)), 70) == [] and axes.bad_frames == 1 and "3 bytes" in axes.last_bad.reason
+    assert (
+        axes.receive(_msg(0x21, bytes(3)), 70) == []
+        and axes.bad_frames == 1
+        and "3 bytes" in axes.last_bad.reason
+    )
     assert axes.frames == 8
 
 
 def test_health_reports_leaving_closed_loop_after_arming_and_silence() -> None:
     driver = OdriveAxisDriver(REAR, heartbeat_timeout_s=0.3)
     driver.arm_frames()
-    assert driver.handle(odrive.Heartbeat(2, 0, 1, False, False, False, True), 0).pop().ok  # not armed yet: fine
+    assert (
+        driver.handle(odrive.Heartbeat(2, 0, 1, False, False, False, True), 0).pop().ok
+    )  # not armed yet: fine
     assert driver.handle(odrive.Heartbeat(2, 0, 8, False, False, False, True), 100_000_000).pop().ok
     health = driver.handle(odrive.Heartbeat(2, 0, 1, False, False, False, True), 200_000_000).pop()
     assert not health.ok and "left closed loop" in health.detail
     assert driver.check(500_000_000) == []
     [silent] = driver.check(600_000_000)
     assert not silent.ok and "silent" in silent.detail and driver.check(700_000_000) == []  # once per silence
-    assert OdriveAxisDriver(FRONT).check(int(0.2e9)) == [] and not OdriveAxisDriver(FRONT).check(int(0.4e9))[0].ok
+    assert (
+        OdriveAxisDriver(FRONT).check(int(0.2e9)) == []
+        and not OdriveAxisDriver(FRONT).check(int(0.4e9))[0].ok
+    )
 
 
 def test_after_the_clock_changes_its_epoch_silence_and_jumps_count_on_the_new_clock() -> None:
@@ -259,11 +338,19 @@ def test_commands_become_frames_and_report_what_the_wire_carries() -> None:
     result = axes.command(MotorCommand(7, 1.0, -30.0), 0.01)
     pos, vel = (odrive.decode(f) for f in result.frames)
     assert isinstance(pos, odrive.SetInputPos) and pos.node_id == 1 and isinstance(vel, odrive.SetInputVel)
-    assert pos.pos_turns == f32(joint_to_motor(STEER, 0.005))  # the midpoint of the 0.01 rad step (SteerSetpoint)
-    assert pos.vel_ff_turns_s == pytest.approx(round(joint_to_motor(STEER, 1.0) * 1000) / 1000) and pos.torque_ff_nm == 0
+    assert pos.pos_turns == f32(
+        joint_to_motor(STEER, 0.005)
+    )  # the midpoint of the 0.01 rad step (SteerSetpoint)
+    assert (
+        pos.vel_ff_turns_s == pytest.approx(round(joint_to_motor(STEER, 1.0) * 1000) / 1000)
+        and pos.torque_ff_nm == 0
+    )
     # Applied: the rate as its 0.001-turn/s feed-forward carries it; the speed as float32.
     assert result.applied.t_ns == 7
-    assert result.applied.steer_rate_rad_s == pytest.approx(1.0, abs=1e-3) and result.applied.steer_rate_rad_s != 1.0
+    assert (
+        result.applied.steer_rate_rad_s == pytest.approx(1.0, abs=1e-3)
+        and result.applied.steer_rate_rad_s != 1.0
+    )
     assert result.applied.rear_wheel_rad_s == motor_to_joint(REAR, f32(joint_to_motor(REAR, -30.0)))
     assert result.clamped == () and result.saturated == ()
     result = axes.command(MotorCommand(8, 9.0, -100.0), 0.01)  # both over their limits
@@ -288,14 +375,21 @@ def test_arm_disarm_and_service_frames() -> None:
     axes.receive(odrive.encode_encoder_estimates(1, -0.5, 0.0), 0)  # steer at +0.05 turn = 0.314 rad
     frames = [odrive.decode(f) for f in axes.arm_frames()]
     assert frames[0] == odrive.SetControllerMode(1, ControlMode.POSITION_CONTROL, InputMode.PASSTHROUGH)
-    assert isinstance(frames[1], odrive.SetInputPos) and frames[1].pos_turns == pytest.approx(-0.5)  # hold, no snap
+    assert isinstance(frames[1], odrive.SetInputPos) and frames[1].pos_turns == pytest.approx(
+        -0.5
+    )  # hold, no snap
     assert frames[2] == odrive.SetAxisState(1, AxisState.CLOSED_LOOP_CONTROL)
     assert frames[3] == odrive.SetControllerMode(2, ControlMode.VELOCITY_CONTROL, InputMode.PASSTHROUGH)
     assert frames[4] == odrive.SetInputVel(2, 0.0, 0.0) and frames[5] == odrive.SetAxisState(2, 8)
     assert len(frames) == 6  # the encoder axis is never armed
-    assert [odrive.decode(f) for f in axes.disarm_frames()] == [odrive.SetAxisState(1, 1), odrive.SetAxisState(2, 1)]
+    assert [odrive.decode(f) for f in axes.disarm_frames()] == [
+        odrive.SetAxisState(1, 1),
+        odrive.SetAxisState(2, 1),
+    ]
     assert [odrive.decode(f) for f in axes.estop_frames()] == [odrive.Estop(n) for n in (1, 2, 3)]
-    assert [odrive.decode(f) for f in axes.clear_errors_frames()] == [odrive.ClearErrors(n) for n in (1, 2, 3)]
+    assert [odrive.decode(f) for f in axes.clear_errors_frames()] == [
+        odrive.ClearErrors(n) for n in (1, 2, 3)
+    ]
     requests = axes.request_frames(Cmd.GET_BUS_VOLTAGE_CURRENT)
     assert all(f.is_remote_frame and f.dlc == 8 for f in requests)
     with pytest.raises(ValueError, match="encoder axis"):

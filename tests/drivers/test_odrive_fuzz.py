@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from drivers.odrive import cansimple as odrive
-from drivers.odrive.cansimple import BadFrame
 from drivers.odrive.axis import AxisConfig, OdriveAxes
+from drivers.odrive.cansimple import BadFrame
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
 
 MIN_FRAMES = 100_000
@@ -28,8 +28,16 @@ node = st.sampled_from(NODES + (0, 9, 63))
 
 #: Well-formed frames of every message, to be sent whole and truncated.
 valid_frames = st.one_of(
-    st.builds(odrive.encode_heartbeat, node, st.integers(0, 2**32 - 1), st.integers(0, 255),
-              st.booleans(), st.booleans(), st.booleans(), st.booleans()),
+    st.builds(
+        odrive.encode_heartbeat,
+        node,
+        st.integers(0, 2**32 - 1),
+        st.integers(0, 255),
+        st.booleans(),
+        st.booleans(),
+        st.booleans(),
+        st.booleans(),
+    ),
     st.builds(odrive.encode_encoder_estimates, node, f32, f32),
     st.builds(odrive.encode_iq, node, f32, f32),
     st.builds(odrive.encode_bus_voltage_current, node, f32, f32),
@@ -37,7 +45,9 @@ valid_frames = st.one_of(
     st.builds(odrive.encode_clear_errors, node),
     st.builds(odrive.encode_set_axis_state, node, st.integers(0, 2**32 - 1)),
     st.builds(odrive.encode_set_controller_mode, node, st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
-    st.builds(lambda *a: odrive.encode_set_input_pos(*a)[0], node, f32, st.floats(-40, 40), st.floats(-40, 40)),
+    st.builds(
+        lambda *a: odrive.encode_set_input_pos(*a)[0], node, f32, st.floats(-40, 40), st.floats(-40, 40)
+    ),
     st.builds(odrive.encode_set_input_vel, node, f32, f32),
     st.builds(odrive.encode_set_limits, node, f32, f32),
     st.builds(odrive.encode_request, node, st.sampled_from(sorted(odrive.REQUESTABLE))),
@@ -54,12 +64,23 @@ def _raw_frame(arb: int, extended: bool, rtr: bool, fd: bool, data: bytes) -> ca
 
 raw_frames = st.builds(
     _raw_frame,
-    st.one_of(st.integers(0, 0x7FF), st.integers(0, 0x1FFFFFFF),
-              st.builds(lambda n, c: n << 5 | c, st.sampled_from(NODES), st.integers(0, 31))),
-    st.booleans(), st.booleans(), st.booleans(),
-    st.one_of(st.binary(max_size=8), st.binary(min_size=9, max_size=64),
-              st.builds(lambda a, b: a + b, st.sampled_from([b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f"]),
-                        st.binary(min_size=4, max_size=4))),  # NaN / inf in a float slot
+    st.one_of(
+        st.integers(0, 0x7FF),
+        st.integers(0, 0x1FFFFFFF),
+        st.builds(lambda n, c: n << 5 | c, st.sampled_from(NODES), st.integers(0, 31)),
+    ),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+    st.one_of(
+        st.binary(max_size=8),
+        st.binary(min_size=9, max_size=64),
+        st.builds(
+            lambda a, b: a + b,
+            st.sampled_from([b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f"]),
+            st.binary(min_size=4, max_size=4),
+        ),
+    ),  # NaN / inf in a float slot
 )
 
 
@@ -67,8 +88,10 @@ def variants(msg: can.Message) -> list[can.Message]:
     """The frame, every truncation of its payload, and its extended-id and RTR twins."""
     data = bytes(msg.data)
     out = [msg]
-    out += [_raw_frame(msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_fd, data[:k])
-            for k in range(len(data))]
+    out += [
+        _raw_frame(msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_fd, data[:k])
+        for k in range(len(data))
+    ]
     out.append(_raw_frame(msg.arbitration_id, not msg.is_extended_id, msg.is_remote_frame, msg.is_fd, data))
     out.append(_raw_frame(msg.arbitration_id, msg.is_extended_id, not msg.is_remote_frame, msg.is_fd, data))
     return out
@@ -85,18 +108,33 @@ def _signal_mask(cmd: int) -> bytes:
 
 #: decoded type -> the encoder that produced such a frame (the oracle re-encodes with it).
 REENCODE = {
-    odrive.Heartbeat: lambda m: odrive.encode_heartbeat(m.node_id, m.axis_error, m.axis_state, m.motor_error_flag,
-                                                        m.encoder_error_flag, m.controller_error_flag, m.trajectory_done),
+    odrive.Heartbeat: lambda m: odrive.encode_heartbeat(
+        m.node_id,
+        m.axis_error,
+        m.axis_state,
+        m.motor_error_flag,
+        m.encoder_error_flag,
+        m.controller_error_flag,
+        m.trajectory_done,
+    ),
     odrive.EncoderEstimates: lambda m: odrive.encode_encoder_estimates(m.node_id, m.pos_turns, m.vel_turns_s),
     odrive.Iq: lambda m: odrive.encode_iq(m.node_id, m.setpoint_a, m.measured_a),
-    odrive.BusVoltageCurrent: lambda m: odrive.encode_bus_voltage_current(m.node_id, m.voltage_v, m.current_a),
+    odrive.BusVoltageCurrent: lambda m: odrive.encode_bus_voltage_current(
+        m.node_id, m.voltage_v, m.current_a
+    ),
     odrive.Estop: lambda m: odrive.encode_estop(m.node_id),
     odrive.ClearErrors: lambda m: odrive.encode_clear_errors(m.node_id),
     odrive.SetAxisState: lambda m: odrive.encode_set_axis_state(m.node_id, m.requested_state),
-    odrive.SetControllerMode: lambda m: odrive.encode_set_controller_mode(m.node_id, m.control_mode, m.input_mode),
-    odrive.SetInputPos: lambda m: odrive.encode_set_input_pos(m.node_id, m.pos_turns, m.vel_ff_turns_s, m.torque_ff_nm)[0],
+    odrive.SetControllerMode: lambda m: odrive.encode_set_controller_mode(
+        m.node_id, m.control_mode, m.input_mode
+    ),
+    odrive.SetInputPos: lambda m: odrive.encode_set_input_pos(
+        m.node_id, m.pos_turns, m.vel_ff_turns_s, m.torque_ff_nm
+    )[0],
     odrive.SetInputVel: lambda m: odrive.encode_set_input_vel(m.node_id, m.vel_turns_s, m.torque_ff_nm),
-    odrive.SetLimits: lambda m: odrive.encode_set_limits(m.node_id, m.velocity_limit_turns_s, m.current_limit_a),
+    odrive.SetLimits: lambda m: odrive.encode_set_limits(
+        m.node_id, m.velocity_limit_turns_s, m.current_limit_a
+    ),
     odrive.Request: lambda m: odrive.encode_request(m.node_id, m.cmd),
 }
 
@@ -120,9 +158,17 @@ def assert_decoded_correctly(frame: can.Message, result) -> None:
 
 
 def driver_state(axes: OdriveAxes) -> tuple:
-    per_axis = tuple(sorted((name, tuple(sorted((k, v.setpoint_rad if k == "setpoint" and v else v)
-                                                for k, v in vars(d).items())))
-                            for name, d in axes.axes.items()))
+    per_axis = tuple(
+        sorted(
+            (
+                name,
+                tuple(
+                    sorted((k, v.setpoint_rad if k == "setpoint" and v else v) for k, v in vars(d).items())
+                ),
+            )
+            for name, d in axes.axes.items()
+        )
+    )
     return per_axis, axes.foreign_frames
 
 
@@ -137,8 +183,13 @@ class Totals:
 
 
 def make_targets() -> tuple[OdriveAxes, EmulatedOdrive]:
-    axes = OdriveAxes([AxisConfig("steer", 1, 10.0, -1, "position", 5.0, 0.5),
-                       AxisConfig("rear", 2, 1.0, 1, "velocity", 50.0), AxisConfig("front", 3, 1.0, 1, "encoder")])
+    axes = OdriveAxes(
+        [
+            AxisConfig("steer", 1, 10.0, -1, "position", 5.0, 0.5),
+            AxisConfig("rear", 2, 1.0, 1, "velocity", 50.0),
+            AxisConfig("front", 3, 1.0, 1, "encoder"),
+        ]
+    )
     # The watchdog off: time advances per frame and must not change state on its own here.
     return axes, EmulatedOdrive(1, OdriveNodeConfig(watchdog_timeout_s=0.0))
 
@@ -148,9 +199,14 @@ def test_random_and_truncated_frames_are_decoded_or_counted_and_change_nothing()
 
     # No shrink phase: shrinking a 400-frame batch takes minutes; instead every assertion
     # names the offending frame, which is the minimal example anyway.
-    @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
-              phases=[Phase.explicit, Phase.generate],
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @settings(
+        max_examples=EXAMPLES,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        phases=[Phase.explicit, Phase.generate],
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     @given(st.lists(st.one_of(valid_frames, raw_frames), min_size=60, max_size=80))
     def feed(batch: list[can.Message]) -> None:
         axes, node = make_targets()

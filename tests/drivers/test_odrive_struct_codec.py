@@ -22,8 +22,11 @@ from drivers.odrive.cansimple import Cmd, _layouts
 FAST = sorted(cmd for cmd, layout in _layouts().items() if layout.packer is not None)
 
 #: any double: float32-representable or not, beyond float32's range, NaN, inf, -0.0, subnormal
-doubles = st.one_of(st.floats(), st.floats(width=32), st.sampled_from([0.0, -0.0, 3.4028235e38, 3.4028236e38,
-                                                                       1e39, -1e39, 1e-46, math.inf, -math.inf]))
+doubles = st.one_of(
+    st.floats(),
+    st.floats(width=32),
+    st.sampled_from([0.0, -0.0, 3.4028235e38, 3.4028236e38, 1e39, -1e39, 1e-46, math.inf, -math.inf]),
+)
 ints = st.one_of(st.integers(-(2**33), 2**33), st.integers(-40_000, 40_000), st.booleans())
 
 
@@ -65,7 +68,7 @@ def test_encode_equals_cantools(cmd: int, data) -> None:
 def test_decode_equals_cantools(cmd: int, payload: bytes) -> None:
     layout = _layouts()[cmd]
     message = layout.cantools_message
-    for scaling in ((True, False) if layout.identity else (False,)):
+    for scaling in (True, False) if layout.identity else (False,):
         expected = message.decode(payload, decode_choices=False, scaling=scaling)
         fast = dict(zip(layout.names, layout.packer.unpack(payload)))
         assert fast.keys() == expected.keys()

@@ -12,19 +12,22 @@ import math
 import pytest
 
 from drivers.odrive import cansimple as odrive
-from drivers.odrive.cansimple import AxisError, AxisState
 from drivers.odrive.axis import IMPLAUSIBLE_SOURCE, AxisConfig, OdriveAxes, joint_to_motor
+from drivers.odrive.cansimple import AxisError, AxisState
 from sttw_stack.core.msgs import AxisFeedback, SourceHealth
 
 MS = 1_000_000
-STEER = AxisConfig("steer", 0, 10.0, 1, "position", max_velocity_rad_s=6.0, max_angle_rad=0.785,
-                   max_accel_rad_s2=3000.0)
+STEER = AxisConfig(
+    "steer", 0, 10.0, 1, "position", max_velocity_rad_s=6.0, max_angle_rad=0.785, max_accel_rad_s2=3000.0
+)
 REAR = AxisConfig("rear", 1, 5.0, -1, "velocity", max_velocity_rad_s=200.0, max_accel_rad_s2=2000.0)
 FRONT = AxisConfig("front", 2, 1.0, -1, "encoder", max_accel_rad_s2=500.0)
 
 
 def estimate(axes: OdriveAxes, cfg: AxisConfig, t_ms: float, pos_rad: float, vel_rad_s: float) -> list:
-    frame = odrive.encode_encoder_estimates(cfg.node_id, joint_to_motor(cfg, pos_rad), joint_to_motor(cfg, vel_rad_s))
+    frame = odrive.encode_encoder_estimates(
+        cfg.node_id, joint_to_motor(cfg, pos_rad), joint_to_motor(cfg, vel_rad_s)
+    )
     return axes.receive(frame, int(t_ms * MS))
 
 
@@ -60,7 +63,9 @@ def test_a_velocity_beyond_the_drives_limit_or_a_jump_beyond_its_acceleration_is
     # the front wheel has no velocity limit: its acceleration bounds it (2 x 500 rad/s^2 x 10 ms + 1)
     assert refused(estimate(axes, FRONT, 0, 0.0, -16.8)) is None
     assert refused(estimate(axes, FRONT, 10, -0.17, -26.0)) is None  # 9.2 rad/s in 10 ms: within 11
-    assert "velocity jump" in refused(estimate(axes, FRONT, 20, -0.43, -39.5))  # 13.5 rad/s: a corrupted float
+    assert "velocity jump" in refused(
+        estimate(axes, FRONT, 20, -0.43, -39.5)
+    )  # 13.5 rad/s: a corrupted float
     # and its position jump is bounded by its measured speed
     assert "position jump" in refused(estimate(axes, FRONT, 30, 97.0, -26.2))
 
@@ -87,11 +92,19 @@ def test_frames_that_sat_in_a_queue_are_forgotten_so_the_first_fresh_one_is_not_
     assert refused(estimate(axes, REAR, 30, -150.0, -25.0)) is not None
 
 
-@pytest.mark.parametrize("axis_error, state, flags, why", [
-    (0x96000000, AxisState.CLOSED_LOOP_CONTROL, {}, "axis error bits 0x96000000"),
-    (0, 212, {}, "axis state 212"),
-    (0, AxisState.CLOSED_LOOP_CONTROL, {"motor_error_flag": True}, "error flag without an axis error bit"),
-])
+@pytest.mark.parametrize(
+    "axis_error, state, flags, why",
+    [
+        (0x96000000, AxisState.CLOSED_LOOP_CONTROL, {}, "axis error bits 0x96000000"),
+        (0, 212, {}, "axis state 212"),
+        (
+            0,
+            AxisState.CLOSED_LOOP_CONTROL,
+            {"motor_error_flag": True},
+            "error flag without an axis error bit",
+        ),
+    ],
+)
 def test_a_heartbeat_no_firmware_sends_is_refused(axis_error, state, flags, why) -> None:
     axes = OdriveAxes([STEER, REAR, FRONT])
     out = axes.receive(odrive.encode_heartbeat(0, axis_error, state, **flags), 0)
@@ -101,13 +114,18 @@ def test_a_heartbeat_no_firmware_sends_is_refused(axis_error, state, flags, why)
 
 def test_a_real_drive_fault_is_still_reported_as_one() -> None:
     axes = OdriveAxes([STEER, REAR, FRONT])
-    out = axes.receive(odrive.encode_heartbeat(0, AxisError.MOTOR_FAILED, AxisState.IDLE, motor_error_flag=True), 0)
-    assert len(out) == 1 and out[0].source == "axis/steer" and not out[0].ok and "MOTOR_FAILED" in out[0].detail
+    out = axes.receive(
+        odrive.encode_heartbeat(0, AxisError.MOTOR_FAILED, AxisState.IDLE, motor_error_flag=True), 0
+    )
+    assert (
+        len(out) == 1 and out[0].source == "axis/steer" and not out[0].ok and "MOTOR_FAILED" in out[0].detail
+    )
     assert axes.implausible_frames == 0
 
 
 def test_the_acceleration_key_is_validated() -> None:
     from drivers.odrive.axis import OdriveConfigError
+
     with pytest.raises(OdriveConfigError, match="max_accel_rad_s2 must be a number > 0"):
         AxisConfig("front", 2, 1.0, -1, "encoder", max_accel_rad_s2=0.0)
     assert math.isinf(AxisConfig("front", 2, 1.0, -1, "encoder").max_accel_rad_s2)  # off unless set

@@ -12,15 +12,14 @@ import json
 import os
 import pty
 import time
-from dataclasses import replace
 
 import pytest
 
 from drivers.odrive.cansimple import AxisError, AxisState
 from sttw_stack.app.config import ConfigError, load_config, parse_config
-from sttw_stack.loop.estop import EstopSwitch, KeyReader
-from sttw_stack.core.registry import resolve
 from sttw_stack.app.run import ESTIMATORS, io_from_config, prearm_checks
+from sttw_stack.core.registry import resolve
+from sttw_stack.loop.estop import EstopSwitch, KeyReader
 
 AXES = ("steer", "rear", "front")
 
@@ -67,9 +66,20 @@ def test_every_prearm_check_passes_against_the_bike_held_in_its_drift(frames):
     report = prearm_checks(config, io, estimator)
     assert report.passed, report.table()
     names = [c.name for c in report.checks]
-    for name in ("steer: heartbeat", "rear: state", "front: bus voltage", "imu: HIGHRES_IMU rate",
-                 "imu: ATTITUDE rate", "pose: roll", "pose: steer", "limits: steer angle", "limits: steer rate",
-                 "limits: rear wheel", "can: plausibility", "estimator"):
+    for name in (
+        "steer: heartbeat",
+        "rear: state",
+        "front: bus voltage",
+        "imu: HIGHRES_IMU rate",
+        "imu: ATTITUDE rate",
+        "pose: roll",
+        "pose: steer",
+        "limits: steer angle",
+        "limits: steer rate",
+        "limits: rear wheel",
+        "can: plausibility",
+        "estimator",
+    ):
         assert name in names
     # "auto" on the in-process bike means its held drift: the drift's signs were checked
     assert "counter-steer" in report.by_name("pose: steer").detail
@@ -78,19 +88,62 @@ def test_every_prearm_check_passes_against_the_bike_held_in_its_drift(frames):
     json.dumps(report.to_dict())
 
 
-@pytest.mark.parametrize("io_keys, safety, controller, check, reason", [
-    ({"faults": {"silent_node": "rear", "silent_at_s": 0.0}}, {}, {}, "rear: heartbeat", "no heartbeat from node 1"),
-    ({"faults": {"motor_error_node": "steer", "motor_error_at_s": 0.0}}, {}, {}, "steer: state",
-     "motor error flag"),
-    ({"bus_voltage_v": 9.0}, {}, {}, "front: bus voltage", "9.00 V"),
-    ({"faults": {"imu_dropout_at_s": 0.3, "imu_dropout_s": 0.5}}, {}, {}, "imu: HIGHRES_IMU rate", "requested 500 Hz"),
-    ({}, {"prearm_pose": "upright"}, {}, "pose: roll", "tilted"),
-    ({"axes": {"steer": {"max_angle_rad": 1.0}}}, {}, {}, "limits: steer angle", "beyond the fork's range"),
-    ({}, {}, {"u_min": [-6.0, -300.0], "u_max": [6.0, 300.0]}, "limits: rear wheel", "the drive would clip the plan"),
-    ({"faults": {"corrupt_percent": 20.0}}, {}, {}, "can: plausibility", "refused as implausible"),
-], ids=["silent-node", "motor-error", "low-bus-voltage", "imu-dropout", "tilted", "steer-beyond-fork",
-        "mpc-beyond-drive", "corrupting-bus"])
-def test_each_fault_fails_its_own_prearm_check_with_its_reason(frames, io_keys, safety, controller, check, reason):
+@pytest.mark.parametrize(
+    "io_keys, safety, controller, check, reason",
+    [
+        (
+            {"faults": {"silent_node": "rear", "silent_at_s": 0.0}},
+            {},
+            {},
+            "rear: heartbeat",
+            "no heartbeat from node 1",
+        ),
+        (
+            {"faults": {"motor_error_node": "steer", "motor_error_at_s": 0.0}},
+            {},
+            {},
+            "steer: state",
+            "motor error flag",
+        ),
+        ({"bus_voltage_v": 9.0}, {}, {}, "front: bus voltage", "9.00 V"),
+        (
+            {"faults": {"imu_dropout_at_s": 0.3, "imu_dropout_s": 0.5}},
+            {},
+            {},
+            "imu: HIGHRES_IMU rate",
+            "requested 500 Hz",
+        ),
+        ({}, {"prearm_pose": "upright"}, {}, "pose: roll", "tilted"),
+        (
+            {"axes": {"steer": {"max_angle_rad": 1.0}}},
+            {},
+            {},
+            "limits: steer angle",
+            "beyond the fork's range",
+        ),
+        (
+            {},
+            {},
+            {"u_min": [-6.0, -300.0], "u_max": [6.0, 300.0]},
+            "limits: rear wheel",
+            "the drive would clip the plan",
+        ),
+        ({"faults": {"corrupt_percent": 20.0}}, {}, {}, "can: plausibility", "refused as implausible"),
+    ],
+    ids=[
+        "silent-node",
+        "motor-error",
+        "low-bus-voltage",
+        "imu-dropout",
+        "tilted",
+        "steer-beyond-fork",
+        "mpc-beyond-drive",
+        "corrupting-bus",
+    ],
+)
+def test_each_fault_fails_its_own_prearm_check_with_its_reason(
+    frames, io_keys, safety, controller, check, reason
+):
     config = _frames_config(io_keys, safety, controller)
     io, estimator = frames(config)
     report = prearm_checks(config, io, estimator)
@@ -180,7 +233,9 @@ def test_a_dry_run_sends_no_command_frame_and_still_runs_the_controller():
     # watchdog's periodic ones (HardwareIO lets only RTR frames out in a dry run), nothing else
     assert c["bike_frames_received"] == 3 + c["can_frames_sent"]
     assert not any("CLOSED_LOOP" in str(event) for event in s["sim_events"]), s["sim_events"]
-    assert len(outcome.sink.messages(Topics.ESTIMATE)) > 10 and len(outcome.sink.messages(Topics.COMMAND)) == 25
+    assert (
+        len(outcome.sink.messages(Topics.ESTIMATE)) > 10 and len(outcome.sink.messages(Topics.COMMAND)) == 25
+    )
     assert s["mpc"]["steps"] > 0
 
 
@@ -226,8 +281,10 @@ def test_sttw_run_refuses_to_arm_with_one_reason_per_line_and_exit_3(tmp_path, c
     from sttw_stack.app.cli import main
 
     doc_path = tmp_path / "tilted.toml"
-    text = ('[run]\nname = "tilted"\nduration_s = 1.0\n[io]\nbackend = "frames"\n'
-            '[safety]\nprearm_pose = "upright"\n')
+    text = (
+        '[run]\nname = "tilted"\nduration_s = 1.0\n[io]\nbackend = "frames"\n'
+        '[safety]\nprearm_pose = "upright"\n'
+    )
     doc_path.write_text(text)
     code = main(["run", str(doc_path), "--arm", "--json"])
     out, err = capsys.readouterr()
@@ -246,7 +303,9 @@ def test_a_dry_run_on_a_back_end_without_drives_is_a_one_line_error(capsys):
 
     assert main(["run", "steady-drift", "--dry-run", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == ("sttw: error: --dry-run: [io] backend 'sim' has no drives to keep silent "
-                   "(expected a back-end with drives: hardware, frames)")
+    assert err == (
+        "sttw: error: --dry-run: [io] backend 'sim' has no drives to keep silent "
+        "(expected a back-end with drives: hardware, frames)"
+    )
     assert main(["run", "virtual-bike", "--dry-run", "--arm"]) == 2
     assert "a dry run never arms" in capsys.readouterr().err

@@ -8,18 +8,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from estimators import EkfEstimator
 from drivers.odrive.axis import DEFAULT_AXES
+from estimators import EkfEstimator
 from estimators.ekf.filter import EkfOptions
 from estimators.ekf.process_model import BIAS as BIAS_SLICE
+from sim_bridge.bike.fault_flags import with_fault_flags
 from sim_bridge.bike.imu_noise import NoiseTable
 from sim_bridge.bike.virtual_bike import BikeIoOptions
-from sttw_stack.core import sensor_noise as sn
-from sim_bridge.bike.fault_flags import with_fault_flags
 from sim_bridge.experiments.scenarios import run_scenario, scenario_config
 from sttw_stack.app.config import ConfigError, table_from_mapping
-from sttw_stack.core.msgs import ImuSample, SensorFrame
 from sttw_stack.app.run import build_run, run
+from sttw_stack.core import sensor_noise as sn
+from sttw_stack.core.msgs import ImuSample, SensorFrame
 from sttw_stack.telemetry import Topics
 
 RMS_FIELDS = ("roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s")
@@ -45,8 +45,9 @@ STEADY_RUN_S = 20.0
 @pytest.fixture(scope="module")
 def steady_runs():
     kwargs = dict(io="frames", duration_s=STEADY_RUN_S, seed=0)
-    return run_scenario("steady-drift", estimator="ekf", **kwargs), run_scenario("steady-drift", estimator="sensors",
-                                                                                 **kwargs)
+    return run_scenario("steady-drift", estimator="ekf", **kwargs), run_scenario(
+        "steady-drift", estimator="sensors", **kwargs
+    )
 
 
 @pytest.mark.slow
@@ -64,7 +65,10 @@ def test_the_drift_holds_on_the_ekf(steady_runs):
 
 def _errors(outcome) -> dict[str, float]:
     """The run summary's ``estimator_errors`` and the roll rate's RMS (rad/s, not in the summary)."""
-    return {**outcome.summary["estimator_errors"], "roll_rate_rad_s": rms_errors(outcome.sink)["roll_rate_rad_s"]}
+    return {
+        **outcome.summary["estimator_errors"],
+        "roll_rate_rad_s": rms_errors(outcome.sink)["roll_rate_rad_s"],
+    }
 
 
 @pytest.mark.slow
@@ -90,8 +94,10 @@ def test_the_ekf_beats_the_sensors_on_the_rates(steady_runs):
     pitch wander (+2.6e-3 rad over the run) went through the gyro model into the roll rate as a
     +3.8e-3 rad/s bias (docs/ekf.md, "The rates")."""
     ekf, sensors = (_errors(o) for o in steady_runs)
-    assert ekf["roll_rate_rad_s"] < sensors["roll_rate_rad_s"] and ekf["yaw_rate_rms_pct"] < sensors["yaw_rate_rms_pct"], (
-        ekf, sensors)
+    assert (
+        ekf["roll_rate_rad_s"] < sensors["roll_rate_rad_s"]
+        and ekf["yaw_rate_rms_pct"] < sensors["yaw_rate_rms_pct"]
+    ), (ekf, sensors)
 
 
 def _normalised_errors(sink) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +111,9 @@ def _normalised_errors(sink) -> tuple[np.ndarray, np.ndarray]:
     pairs = [(e, truths[i]) for e, i in zip(estimates, index) if i >= 0]
     E = np.array([[getattr(e, n) - getattr(t, n) for n in names] for e, t in pairs])
     P = np.array([np.reshape(e.covariance, (5, 5)) for e, _ in pairs])
-    return E / np.sqrt(np.einsum("kii->ki", P)), np.einsum("ki,ki->k", E, np.linalg.solve(P, E[..., None])[..., 0])
+    return E / np.sqrt(np.einsum("kii->ki", P)), np.einsum(
+        "ki,ki->k", E, np.linalg.solve(P, E[..., None])[..., 0]
+    )
 
 
 @pytest.mark.slow
@@ -152,7 +160,9 @@ def test_a_gyro_bias_step_is_absorbed():
         parts.close()
     assert any("bias" in e for e in events), events
     # flagged: the pair disagreed and was taken as a change (not ignored, not an invalid estimate)
-    assert est.health["attitude"].rejected > pair_before[0] and est.health["attitude"].recovered > pair_before[1]
+    assert (
+        est.health["attitude"].rejected > pair_before[0] and est.health["attitude"].recovered > pair_before[1]
+    )
     assert all(r.estimate is not None and r.estimate.valid for r in results if r.t_ns > 1e9)
     # absorbed: the bias estimate moved by the step (+-10 %), the other axes stayed
     np.testing.assert_allclose(est.gyro_bias_rad_s - bias_before, [0.0, 0.0, 0.02], atol=0.002)
@@ -180,19 +190,33 @@ def _imu_after(sink, gyro, accel=None) -> ImuSample:
     """The last IMU sample 2 ms later with ``gyro`` (and ``accel``; None: the last one's)."""
     last = sink.messages("/sensors/imu")[-1]
     accel = (last.accel_x_m_s2, last.accel_y_m_s2, last.accel_z_m_s2) if accel is None else accel
-    return replace(last, t_ns=last.t_ns + 2_000_000, sample_time_ns=last.sample_time_ns + 2_000_000,
-                   gyro_x_rad_s=gyro[0], gyro_y_rad_s=gyro[1], gyro_z_rad_s=gyro[2],
-                   accel_x_m_s2=accel[0], accel_y_m_s2=accel[1], accel_z_m_s2=accel[2])
+    return replace(
+        last,
+        t_ns=last.t_ns + 2_000_000,
+        sample_time_ns=last.sample_time_ns + 2_000_000,
+        gyro_x_rad_s=gyro[0],
+        gyro_y_rad_s=gyro[1],
+        gyro_z_rad_s=gyro[2],
+        accel_x_m_s2=accel[0],
+        accel_y_m_s2=accel[1],
+        accel_z_m_s2=accel[2],
+    )
 
 
 _NAN3 = (math.nan,) * 3
 
 
-@pytest.mark.parametrize("sensor, values, counter", [
-    ("gyro", (0.0, 0.5, 5.0), "rejected"), ("gyro", (math.nan, 0.5, 1.4), "invalid"),
-    ("gyro", (0.0, 0.5, math.inf), "invalid"),
-    # 30 m/s^2 sideways (~100 sigma of its R) is gated; 20 g is beyond the sensor's range
-    ("accel", "sideways", "rejected"), ("accel", (0.0, 0.0, -200.0), "invalid")])
+@pytest.mark.parametrize(
+    "sensor, values, counter",
+    [
+        ("gyro", (0.0, 0.5, 5.0), "rejected"),
+        ("gyro", (math.nan, 0.5, 1.4), "invalid"),
+        ("gyro", (0.0, 0.5, math.inf), "invalid"),
+        # 30 m/s^2 sideways (~100 sigma of its R) is gated; 20 g is beyond the sensor's range
+        ("accel", "sideways", "rejected"),
+        ("accel", (0.0, 0.0, -200.0), "invalid"),
+    ],
+)
 def test_a_corrupted_or_non_finite_imu_sample_changes_nothing(warm_filter, sensor, values, counter):
     """A gyro or accelerometer reading that is corrupted (gated) or not finite / out of range
     (refused) leaves the state as it was; the sample's other half is NaN (refused too)."""
@@ -223,14 +247,18 @@ def test_a_plausible_gyro_sample_is_fused(warm_filter):
     without = est.update(SensorFrame(sample.t_ns, ()), result.applied)
     with_sample = est.update(SensorFrame(sample.t_ns, (sample,)), result.applied)
     assert est.health["gyro"].accepted == accepted + 1
-    assert abs(with_sample.yaw_rate_rad_s - without.yaw_rate_rad_s) > 1e-4  # fused: the state moved towards it
+    assert (
+        abs(with_sample.yaw_rate_rad_s - without.yaw_rate_rad_s) > 1e-4
+    )  # fused: the state moved towards it
     assert est.health["gyro"].last_nis < 25.0
 
 
 def test_silence_makes_the_estimate_invalid(warm_filter):
     est, result, _ = warm_filter
     t = result.t_ns
-    assert est.update(SensorFrame(t + 50_000_000, ()), result.applied).valid  # 50 ms: within the 0.1 s timeout
+    assert est.update(
+        SensorFrame(t + 50_000_000, ()), result.applied
+    ).valid  # 50 ms: within the 0.1 s timeout
     late = est.update(SensorFrame(t + 150_000_000, ()), result.applied)
     assert late is not None and not late.valid
     assert late.covariance_matrix.shape == (5, 5) and np.all(np.linalg.eigvalsh(late.covariance_matrix) > 0)
@@ -244,7 +272,6 @@ def test_options_are_checked_by_name():
     with pytest.raises(ConfigError, match=r"gate_recovery_s: expected less than timeout_s"):
         table_from_mapping(EkfOptions, {"gate_recovery_s": 0.2}, "estimator")
     assert isinstance(EkfEstimator(options=EkfOptions(gate_sigma=4.0)), EkfEstimator)
-
 
 
 @pytest.mark.slow
@@ -269,6 +296,7 @@ def test_friction_is_estimated_while_the_rear_tyre_slides():
 
 def _process_model(mu: float = 0.3):
     from estimators.ekf.process_model import MU, N_STATES, ProcessModel
+
     est = EkfEstimator()
     model = ProcessModel(est.params, 0.001, 0.05, np.diag(est.options.process_noise()))
     return model, MU, N_STATES
@@ -313,10 +341,10 @@ def test_the_accelerometer_model_predicts_the_drifts_specific_force(turn):
     1 m/s^2 (MuJoCo's robot is not in equilibrium at the model's NDESA state: ~0.7 m/s^2,
     test_imu), while gravity alone misses by more than 2 m/s^2.
     """
+    from estimators.ekf.process_model import ACCEL_BIAS, MU, N_STATES, AccelModel
     from sim_bridge import Plant
     from sim_bridge.plant.mjcf import imu_mount_m
     from sttw_stack.equilibrium import ndesa
-    from estimators.ekf.process_model import ACCEL_BIAS, MU, N_STATES, AccelModel
 
     eq = ndesa(math.radians(-15 if turn == "right" else 15), 1.5 if turn == "right" else -1.5)
     plant = Plant()
@@ -324,8 +352,14 @@ def test_the_accelerometer_model_predicts_the_drifts_specific_force(turn):
     sample = plant.imu_sample()
     measured = np.array([sample.accel_x_m_s2, sample.accel_y_m_s2, sample.accel_z_m_s2])
     z = np.zeros(N_STATES)
-    z[:6] = (truth.steer_rad, truth.roll_rad, truth.roll_rate_rad_s, truth.yaw_rate_rad_s,
-             truth.front_wheel_rad_s, truth.rear_wheel_rad_s)
+    z[:6] = (
+        truth.steer_rad,
+        truth.roll_rad,
+        truth.roll_rate_rad_s,
+        truth.yaw_rate_rad_s,
+        truth.front_wheel_rad_s,
+        truth.rear_wheel_rad_s,
+    )
     z[MU] = 0.3
     model = AccelModel(EkfEstimator().params, *imu_mount_m())
     h, H = model(z, 0.0, truth.pitch_rad)
@@ -337,7 +371,9 @@ def test_the_accelerometer_model_predicts_the_drifts_specific_force(turn):
     np.testing.assert_allclose(H[:, ACCEL_BIAS], np.eye(3))
     dz = np.zeros(N_STATES)
     dz[3] = 1e-6
-    np.testing.assert_allclose((model(z + dz, 0.0, truth.pitch_rad)[0] - h) / 1e-6, H[:, 3], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(
+        (model(z + dz, 0.0, truth.pitch_rad)[0] - h) / 1e-6, H[:, 3], rtol=1e-4, atol=1e-6
+    )
 
 
 def test_the_ekf_defaults_are_the_bikes_sensor_table() -> None:
@@ -347,20 +383,31 @@ def test_the_ekf_defaults_are_the_bikes_sensor_table() -> None:
     assert o.attitude_rate_std_rad_s == table.attitude_rate_std_rad_s
     for axis in ("steer", "rear", "front"):
         assert DEFAULT_AXES[axis]["gear_ratio"] == sn.DEFAULT_GEAR_RATIOS[axis]
-        cov = sn.encoder_noise_covariance(io.encoder_cpr, io.encoder_bandwidth_rad_s,
-                                          gear_ratio=DEFAULT_AXES[axis]["gear_ratio"])
-        std = {"steer": o.steer_std_rad, "rear": o.rear_wheel_speed_std_rad_s, "front": o.front_wheel_speed_std_rad_s}[axis]
+        cov = sn.encoder_noise_covariance(
+            io.encoder_cpr, io.encoder_bandwidth_rad_s, gear_ratio=DEFAULT_AXES[axis]["gear_ratio"]
+        )
+        std = {
+            "steer": o.steer_std_rad,
+            "rear": o.rear_wheel_speed_std_rad_s,
+            "front": o.front_wheel_speed_std_rad_s,
+        }[axis]
         assert std == pytest.approx(math.sqrt(cov[0, 0] if axis == "steer" else cov[1, 1]), rel=1e-12)
     assert (o.attitude_roll_std_rad, o.attitude_wander_std_rad, o.attitude_wander_time_s) == (
-        table.attitude_white_std_rad, table.attitude_wander_std_rad, table.attitude_wander_time_s)
+        table.attitude_white_std_rad,
+        table.attitude_wander_std_rad,
+        table.attitude_wander_time_s,
+    )
     assert o.accel_std_m_s2 == pytest.approx(table.accel_sigma_m_s2, rel=1e-12)
-    assert o.initial_accel_bias_std_m_s2 == pytest.approx(table.accel_initial_bias_m_s2 / math.sqrt(3.0), rel=1e-12)
+    assert o.initial_accel_bias_std_m_s2 == pytest.approx(
+        table.accel_initial_bias_m_s2 / math.sqrt(3.0), rel=1e-12
+    )
 
 
 def test_the_compiled_update_is_the_joseph_form():
     """UpdateModel (one compiled call per update) against the textbook numpy steps on a random
     prior, for each measurement size the filter uses, with mu's gain row held and free."""
     from estimators.ekf.process_model import MU, N_STATES, UpdateModel
+
     rng = np.random.default_rng(3)
     n = N_STATES
     for m in (1, 3, 7):
@@ -389,15 +436,20 @@ def test_the_rate_models_take_attitudes_pitch_minus_its_error_state():
     a state e_pitch equal to ATTITUDE's pitch error gives the model of the true pitch, and
     H's e_pitch column is the models' derivative (checked against a central difference)."""
     from estimators.ekf.process_model import MU, N_STATES, PITCH_ERROR, AccelModel, gyro_model, imu_pair_model
+
     z = np.zeros(N_STATES)
     z[:6] = -0.26, 0.37, 0.05, 1.5, -17.5, -23.4
     z[MU], z[BIAS_SLICE] = 0.3, (0.001, -0.002, 0.003)
     true_pitch, wander = 0.02, 2.6e-3
     zp = z.copy()
     zp[PITCH_ERROR] = wander
-    np.testing.assert_allclose(gyro_model(zp, true_pitch + wander)[0], gyro_model(z, true_pitch)[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        gyro_model(zp, true_pitch + wander)[0], gyro_model(z, true_pitch)[0], rtol=0, atol=1e-15
+    )
     accel = AccelModel(EkfEstimator().params, 0.149, 0.211)
-    np.testing.assert_allclose(accel(zp, 0.1, true_pitch + wander)[0], accel(z, 0.1, true_pitch)[0], atol=1e-12)
+    np.testing.assert_allclose(
+        accel(zp, 0.1, true_pitch + wander)[0], accel(z, 0.1, true_pitch)[0], atol=1e-12
+    )
     # the roll-rate reading moves by ~ -d(theta) cos(phi) psidot: the bias the state removes
     shift = gyro_model(z, true_pitch + wander)[0][0] - gyro_model(z, true_pitch)[0][0]
     assert shift == pytest.approx(-wander * math.cos(0.37) * 1.5, rel=0.05)
@@ -407,7 +459,9 @@ def test_the_rate_models_take_attitudes_pitch_minus_its_error_state():
         up, down = zp.copy(), zp.copy()
         up[PITCH_ERROR] += d
         down[PITCH_ERROR] -= d
-        np.testing.assert_allclose((model(up)[0] - model(down)[0]) / (2 * d), H[:, PITCH_ERROR], rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(
+            (model(up)[0] - model(down)[0]) / (2 * d), H[:, PITCH_ERROR], rtol=1e-5, atol=1e-8
+        )
 
 
 def test_the_rates_process_noise_follows_the_time_since_the_command():
@@ -415,11 +469,18 @@ def test_the_rates_process_noise_follows_the_time_since_the_command():
     command and decays to ``command_noise_floor`` of it later in the period (the model's rate
     error is the servos' response to the command: docs/ekf.md, "The rates' process noise")."""
     from estimators.ekf.process_model import N_STATES, ProcessModel
+
     o = EkfOptions()
     Q = np.diag(o.process_noise())
     h = o.predict_step_s
-    model = ProcessModel(EkfEstimator().params, h, 0.05, Q, attitude_error_time_s=10.0,
-                         command_noise=(o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor))
+    model = ProcessModel(
+        EkfEstimator().params,
+        h,
+        0.05,
+        Q,
+        attitude_error_time_s=10.0,
+        command_noise=(o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor),
+    )
     z = np.zeros(N_STATES)
     z[4:6] = -10.0, -10.0
     P = np.eye(N_STATES) * 1e-6
@@ -429,7 +490,9 @@ def test_the_rates_process_noise_follows_the_time_since_the_command():
         return np.array([P1[2, 2], P1[3, 3]]) - 1e-6
 
     early, late, unknown = growth(0.0), growth(0.05), growth(None)
-    np.testing.assert_allclose(early, Q[[2, 3]], rtol=0.02)  # the density itself (the model adds ~nothing in 1 ms)
+    np.testing.assert_allclose(
+        early, Q[[2, 3]], rtol=0.02
+    )  # the density itself (the model adds ~nothing in 1 ms)
     np.testing.assert_allclose(unknown, early, rtol=1e-9)  # no command yet: the full density
     np.testing.assert_allclose(late, o.command_noise_floor * Q[[2, 3]], rtol=0.05)
     with pytest.raises(ConfigError, match=r"command_noise_floor: expected at most 1"):
@@ -442,8 +505,10 @@ def test_a_backlog_older_than_max_backlog_is_skipped_not_fused(warm_filter):
     est, result, sink = warm_filter
     last = sink.messages("/sensors/imu")[-1]
     step_ns = 2_000_000  # the IMU's 500 Hz
-    backlog = [replace(last, t_ns=last.t_ns + 300_000_000, sample_time_ns=last.sample_time_ns + (k + 1) * step_ns)
-               for k in range(150)]  # 0.3 s of samples, all received at once at its end
+    backlog = [
+        replace(last, t_ns=last.t_ns + 300_000_000, sample_time_ns=last.sample_time_ns + (k + 1) * step_ns)
+        for k in range(150)
+    ]  # 0.3 s of samples, all received at once at its end
     before = {name: (h.accepted + h.rejected, h.skipped) for name, h in est.health.items()}
     estimate = est.update(SensorFrame(backlog[-1].t_ns, tuple(backlog)), result.applied)
     gyro = est.health["gyro"]

@@ -42,7 +42,11 @@ def _rolling_turn(params, p) -> tuple[np.ndarray, float]:
     omega_f, phi = -v / params.wheel_radius_m, math.atan(v * yaw / params.gravity_m_s2)
 
     def lateral(delta: float) -> float:
-        return float(np.asarray(drift_functions().kinematics([delta, phi, 0.0, yaw, omega_f], [0.0, 0.0], p)[1]).ravel()[1])
+        return float(
+            np.asarray(
+                drift_functions().kinematics([delta, phi, 0.0, yaw, omega_f], [0.0, 0.0], p)[1]
+            ).ravel()[1]
+        )
 
     delta = brentq(lateral, 0.0, 0.5)
     v_r = np.asarray(drift_functions().kinematics([delta, phi, 0.0, yaw, omega_f], [0.0, 0.0], p)[1]).ravel()
@@ -60,7 +64,10 @@ def _settle(xdot, x0, u, p, v_eps: float, step_s: float, duration_s: float = 0.0
 def test_while_the_tyre_slides_the_law_is_the_drift_models_coulomb_tyre(law):
     params, p, forces, xdot = law
     eq = ndesa(math.radians(-15.0), 1.5, params)
-    x, u = [eq.steer_rad, eq.roll_rad, 0.0, eq.yaw_rate_rad_s, eq.front_wheel_rad_s], [0.0, eq.rear_wheel_rad_s]
+    x, u = (
+        [eq.steer_rad, eq.roll_rad, 0.0, eq.yaw_rate_rad_s, eq.front_wheel_rad_s],
+        [0.0, eq.rear_wheel_rad_s],
+    )
     f_law, slip = (np.asarray(v).ravel() for v in forces(x, u, p, V_EPS))
     f_coulomb = np.asarray(drift_functions().forces(x, u, p)).ravel()
     assert slip[0] > 1.0  # the paper's drift: the rear slides at 1.2 m/s
@@ -68,13 +75,17 @@ def test_while_the_tyre_slides_the_law_is_the_drift_models_coulomb_tyre(law):
     F = dict(zip(FORCE_NAMES, f_law))
     s = slip[0]
     assert math.hypot(F["f_rx"], F["f_ry"]) == pytest.approx(
-        params.friction_coefficient * F["N_r"] * s / math.sqrt(s * s + V_EPS**2), rel=1e-12)
+        params.friction_coefficient * F["N_r"] * s / math.sqrt(s * s + V_EPS**2), rel=1e-12
+    )
     # a relative change of (v_eps / s)^2 / 2 = 3e-5 in the tyre; every force within 1e-4 of the model's
     np.testing.assert_allclose(f_law, f_coulomb, rtol=1e-4)
     # the model's equilibrium stays one: accelerations below 1e-3 rad/s^2 (measured 7.7e-4; the
     # filter's process noise there is 1 rad/s^2/sqrt(Hz))
-    np.testing.assert_allclose(np.asarray(xdot(x, u, p, V_EPS)).ravel(), np.asarray(drift_functions().xdot(x, u, p)).ravel(),
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(xdot(x, u, p, V_EPS)).ravel(),
+        np.asarray(drift_functions().xdot(x, u, p)).ravel(),
+        atol=1e-3,
+    )
     # and v_eps = 0 is the model unchanged, exactly
     np.testing.assert_array_equal(np.asarray(forces(x, u, p, 0.0)[0]).ravel(), f_coulomb)
 
@@ -105,7 +116,9 @@ def test_in_a_rolling_turn_the_rear_force_is_what_the_rolling_constraint_demands
 
 def _model(v_eps: float = V_EPS) -> ProcessModel:
     est = EkfEstimator()
-    return ProcessModel(est.params, STEP_S, 0.05, np.diag(est.options.process_noise()), rolling_slip_m_s=v_eps)
+    return ProcessModel(
+        est.params, STEP_S, 0.05, np.diag(est.options.process_noise()), rolling_slip_m_s=v_eps
+    )
 
 
 def test_mu_and_its_covariance_are_held_while_the_tyre_rolls(law):
@@ -143,14 +156,25 @@ def test_mu_is_coupled_to_the_states_while_the_tyre_slides(law):
 @pytest.mark.parametrize("value, ok", [(0.0, True), (0.02, True), (-0.01, False), (math.nan, False)])
 def test_the_rolling_slip_option_is_checked(value, ok):
     if ok:
-        assert table_from_mapping(EkfOptions, {"rolling_slip_m_s": value}, "estimator").rolling_slip_m_s == value
+        assert (
+            table_from_mapping(EkfOptions, {"rolling_slip_m_s": value}, "estimator").rolling_slip_m_s == value
+        )
     else:
         with pytest.raises(ConfigError, match=r"rolling_slip_m_s: expected"):
             table_from_mapping(EkfOptions, {"rolling_slip_m_s": value}, "estimator")
 
 
-@pytest.mark.parametrize("phase, held", [("upright", True), ("entry", False), ("drift", False), ("exit", True),
-                                         ("braking", True), ("stopped", True)])
+@pytest.mark.parametrize(
+    "phase, held",
+    [
+        ("upright", True),
+        ("entry", False),
+        ("drift", False),
+        ("exit", True),
+        ("braking", True),
+        ("stopped", True),
+    ],
+)
 def test_the_supervisors_phase_holds_mu_where_the_tyre_rolls_by_design(law, phase, held):
     """EkfEstimator.observe(PhaseState): in upright riding, the exit, braking and at rest mu is held even
     where the estimated slip says the tyre slides (a launch or turn-in transient); entry and drift: the slip decides."""

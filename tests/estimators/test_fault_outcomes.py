@@ -55,7 +55,11 @@ def test_an_imu_dropout_of_200_ms_invalidates_the_estimate_during_the_gap_and_re
     assert t_gap < gap_end and t_gap - gap_health["steer"] < 0.03e9, (t_gap, gap_health)
     # ... so the estimate is invalid from the timeout on, and valid everywhere else.
     invalid = [r.t_ns for r in results if r.estimate is None or not r.estimate.valid]
-    assert invalid and min(invalid) >= gap_start + timeout_ns - 20_000_000 and max(invalid) <= gap_end + 40_000_000
+    assert (
+        invalid
+        and min(invalid) >= gap_start + timeout_ns - 20_000_000
+        and max(invalid) <= gap_end + 40_000_000
+    )
     assert all(r.estimate.valid for r in results if r.t_ns > gap_end + 40_000_000)
     kinds = [(e.kind, e.t_ns) for e in events]
     assert ("invalid-estimate" in [k for k, _ in kinds]) and ("estimate-ok" in [k for k, _ in kinds]), kinds
@@ -66,8 +70,10 @@ def test_an_imu_dropout_of_200_ms_invalidates_the_estimate_during_the_gap_and_re
 
 @pytest.mark.slow  # ~8 s alone, 18 s measured on the shared machine
 def test_a_gyro_bias_step_of_0_02_rad_s_is_absorbed_and_the_drift_holds():
-    s = run(_config(5.0, f"gyro_bias_step_at_s={FAULT_AT_S}", "gyro_bias_step_rad_s=[0, 0, 0.02]"),
-            confirm_arm=lambda: True)
+    s = run(
+        _config(5.0, f"gyro_bias_step_at_s={FAULT_AT_S}", "gyro_bias_step_rad_s=[0, 0, 0.02]"),
+        confirm_arm=lambda: True,
+    )
     summary = s.summary
     assert summary["survived"], summary["stop_reason"]
     assert any("gyro bias step" in e for e in summary["sim_events"]), summary["sim_events"]
@@ -87,6 +93,8 @@ def test_ten_percent_can_frame_loss_is_survived_and_counted():
     s = run(_config(5.0, "frame_loss_percent=10"), confirm_arm=lambda: True).summary
     counters = s["io_counters"]
     # the loss shows in the bike's counter (about 10 % of what it sent and received)
-    assert counters["bike_frames_dropped"] >= 0.05 * (counters["bike_frames_sent"] + counters["bike_frames_received"])
+    assert counters["bike_frames_dropped"] >= 0.05 * (
+        counters["bike_frames_sent"] + counters["bike_frames_received"]
+    )
     assert s["survived"], s["stop_reason"]
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)

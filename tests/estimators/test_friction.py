@@ -28,13 +28,23 @@ from sttw_stack.telemetry import Topics
 YAW_TARGET = 1.5
 
 
-def _run(name: str, *, adapt: bool = True, duration_s: float | None = None, io: str | None = None,
-         estimator: str | None = None, estimator_options: dict | None = None, **io_options):
+def _run(
+    name: str,
+    *,
+    adapt: bool = True,
+    duration_s: float | None = None,
+    io: str | None = None,
+    estimator: str | None = None,
+    estimator_options: dict | None = None,
+    **io_options,
+):
     config = scenario_config(name, duration_s=duration_s, adapt=adapt, io=io, estimator=estimator)
     if estimator_options:
         config = config.replace(estimator_options={**config.estimator_options, **estimator_options})
     if io_options:
-        config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, **io_options}))
+        config = config.replace(
+            io=dataclasses.replace(config.io, options={**config.io.options, **io_options})
+        )
     return run(config, confirm_arm=lambda: True)
 
 
@@ -87,10 +97,14 @@ def test_a_friction_step_in_time_to_a_lower_mu_settles_within_3_s_and_holds_the_
     assert s["survived"], s["stop_reason"]
     f = s["friction"]
     assert f["change_t_s"] == pytest.approx(2.0, abs=0.021) and f["mu_true_mean"] == pytest.approx(0.27)
-    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, f  # measured 0.72 s (1.08 s before the shipped file had max_iter 3)
+    assert f["settle_s"] is not None and f["settle_s"] <= 3.0, (
+        f
+    )  # measured 0.72 s (1.08 s before the shipped file had max_iter 3)
     assert f["mu_hat_final"] == pytest.approx(0.27, rel=0.05)  # measured 0.2759
     # the controller planned on the estimate: the last reference was computed for mu_hat, not the prior
-    assert outcome.sink.messages(Topics.REFERENCE)[-1].friction_coefficient == pytest.approx(f["mu_hat_final"], abs=0.002)
+    assert outcome.sink.messages(Topics.REFERENCE)[-1].friction_coefficient == pytest.approx(
+        f["mu_hat_final"], abs=0.002
+    )
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)  # measured 1.498
 
 
@@ -113,16 +127,20 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.74 s (9.62 s with the 10 deg steer clamp, 9.96 s before the last "
-    "merges, 12.22 s with the mu "
-    "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
-    "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
-    "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
-    "5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on seed 1; its 20 ms estimate of a tile change "
-    "overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, \"Friction changes\"). "
-    "With the MPC's iterations in a transient (docs/mpc.md), which hold the 0.30 -> 0.20 step, the walk's mu still "
-    "falls at 10.12 s"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.74 s (9.62 s with the 10 deg steer clamp, 9.96 s before the last "
+        "merges, 12.22 s with the mu "
+        "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
+        "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
+        "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
+        "5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on seed 1; its 20 ms estimate of a tile change "
+        'overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, "Friction changes"). '
+        "With the MPC's iterations in a transient (docs/mpc.md), which hold the 0.30 -> 0.20 step, the walk's mu still "
+        "falls at 10.12 s"
+    ),
+)
 def test_wider_tiles_than_the_papers_hold_with_adaptation():
     s = _run("variable-friction-ekf", friction_min=0.18, friction_max=0.42).summary
     assert s["survived"], s["stop_reason"]
@@ -130,19 +148,27 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "not a held case: with the rti solver it held its 20 s only with main's bit-identical arithmetic; "
-    "Qf scaled by 1 +- 1e-15 ... 1e-13 made it fall at 20.34-20.96 s in 10 of 10 runs (docs/mpc.md, "
-    "'Per-period work'); with rti-riccati it falls at 19.70 s (front tyre off the ground): the friction "
-    "envelope's work (tiles of 0.18-0.42 for every seed)"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "not a held case: with the rti solver it held its 20 s only with main's bit-identical arithmetic; "
+        "Qf scaled by 1 +- 1e-15 ... 1e-13 made it fall at 20.34-20.96 s in 10 of 10 runs (docs/mpc.md, "
+        "'Per-period work'); with rti-riccati it falls at 19.70 s (front tyre off the ground): the friction "
+        "envelope's work (tiles of 0.18-0.42 for every seed)"
+    ),
+)
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     # Wider than the paper's 0.25-0.35 (it fell at 2.88 s before the rolling mode and the fork
     # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): held the 20 s,
     # 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1: 1.483 rad/s), on the edge (see
     # the mark). With the change detection on (here) it finds no change to act on, so the run is the
     # same; without its quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
-    outcome = _run("variable-friction-ekf", friction_min=0.22, friction_max=0.38,
-                   estimator_options={"friction_change_sigma": 5.0})
+    outcome = _run(
+        "variable-friction-ekf",
+        friction_min=0.22,
+        friction_max=0.38,
+        estimator_options={"friction_change_sigma": 5.0},
+    )
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
@@ -187,9 +213,12 @@ def test_the_step_to_0_2_is_held_when_the_mpc_gets_the_new_mu_at_once(floor_mu_o
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
 
 
-@pytest.mark.parametrize("max_iter, holds", [(None, True), (1, False)], ids=["scenario-3-iterations", "one-iteration"])
+@pytest.mark.parametrize(
+    "max_iter, holds", [(None, True), (1, False)], ids=["scenario-3-iterations", "one-iteration"]
+)
 def test_the_step_to_0_2_is_held_with_the_new_mu_0_1_s_late_because_the_mpc_iterates_in_the_transient(
-        floor_mu_oracle, max_iter, holds):
+    floor_mu_oracle, max_iter, holds
+):
     # docs/mpc.md, "Iterations in a transient": with up to 3 RTI iterations per step (friction-step's) the
     # new mu may reach the MPC up to 0.12 s after the step (measured 0.1 s late: 1.497 rad/s over the
     # last 5 s of 8); with one iteration per step (the RTI before) it fell 0.05 s late and later (0.1 s:

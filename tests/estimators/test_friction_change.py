@@ -12,10 +12,10 @@ import pytest
 
 from estimators.ekf.filter import HEALTH_SOURCE, EkfOptions
 from sim_bridge.experiments.scenarios import scenario_config
-from sttw_stack.app.config import ConfigError, table_from_mapping
-from sttw_stack.core.msgs import SourceHealth, topic_of
-from sttw_stack.app.run import run
 from sttw_stack.app.commands.run import friction_lines
+from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.app.run import run
+from sttw_stack.core.msgs import SourceHealth, topic_of
 from sttw_stack.telemetry import Topics
 
 
@@ -43,22 +43,30 @@ def test_a_friction_drop_is_detected_within_30_ms_and_mu_jumps_to_the_new_floor(
     records = [m for m in outcome.sink.messages(topic_of(SourceHealth)) if m.source == HEALTH_SOURCE]
     assert len(records) == 1 and records[0].ok, records
     detail = records[0].detail
-    assert re.match(r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", detail), detail
+    assert re.match(
+        r"friction change detected at 2\.0\d\d s: mu 0\.[23]\d\d -> 0\.(18|19|20|21)\d ", detail
+    ), detail
     # and in the text summary (`sttw sim` without --json)
-    assert f"friction changes detected: 1: at {change['t_s']:.3f} s mu {change['mu_before']:.3f} -> " \
-           f"{change['mu_after']:.3f}" in friction_lines(outcome.summary), friction_lines(outcome.summary)
+    assert (
+        f"friction changes detected: 1: at {change['t_s']:.3f} s mu {change['mu_before']:.3f} -> "
+        f"{change['mu_after']:.3f}" in friction_lines(outcome.summary)
+    ), friction_lines(outcome.summary)
     # the estimate handed to the controller: the new floor within 40 ms of the step, under the hand-off gate
     after = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid and 2.04e9 <= e.t_ns <= 2.05e9]
-    assert after and all(abs(e.friction_coefficient - 0.2) <= 0.02 and e.friction_std <= 0.025 for e in after), \
-        [(e.friction_coefficient, e.friction_std) for e in after]
+    assert after and all(
+        abs(e.friction_coefficient - 0.2) <= 0.02 and e.friction_std <= 0.025 for e in after
+    ), [(e.friction_coefficient, e.friction_std) for e in after]
 
 
 def _estimator_records(path) -> list[str]:
     """The details of the EKF's health records in an MCAP log (its /health topic)."""
     from sttw_stack.telemetry.log_reader import read_messages
 
-    return [m.detail for topic, m in read_messages(path)
-            if topic == topic_of(SourceHealth) and m.source == HEALTH_SOURCE]
+    return [
+        m.detail
+        for topic, m in read_messages(path)
+        if topic == topic_of(SourceHealth) and m.source == HEALTH_SOURCE
+    ]
 
 
 def test_a_replay_reruns_the_detection_and_does_not_replay_the_recorded_one(tmp_path, capsys):
@@ -107,26 +115,62 @@ def test_a_steady_drift_raises_no_friction_change():
     assert outcome.summary["estimator_health"]["sensors"]["gyro"]["accepted"] > 1000
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"friction_change_sigma": -1.0}, r"\[estimator\] friction_change_sigma: expected 0 \(no friction change "
-                                      r"detection\) or a positive threshold, got -1.0"),
-    ({"friction_change_window_s": 0.0}, r"\[estimator\] friction_change_window_s: expected a positive number"),
-    ({"friction_change_window_s": 2.0}, r"\[estimator\] friction_change_window_s: expected at most 1 s"),
-    ({"friction_change_holdoff_s": -0.5}, r"\[estimator\] friction_change_holdoff_s: expected a positive number"),
-    ({"friction_change_max_std": 0.0}, r"\[estimator\] friction_change_max_std: expected a positive number"),
-    ({"friction_change_quiet_nis": -1.0}, r"\[estimator\] friction_change_quiet_nis: expected 0 \(no quiet test\) "
-                                          r"or a positive mean NIS, got -1.0"),
-    ({"friction_change_quiet_s": 0.0}, r"\[estimator\] friction_change_quiet_s: expected a positive number"),
-    # what a file can hold beside a number, and a typo
-    ({"friction_change_sigma": float("nan")}, r"\[estimator\] friction_change_sigma: expected a finite number, got nan"),
-    ({"friction_change_max_std": float("inf")}, r"\[estimator\] friction_change_max_std: expected a finite number, got inf"),
-    ({"friction_change_sigma": True}, r"\[estimator\] friction_change_sigma: expected a number, got True"),
-    ({"friction_change_sigma": "5"}, r"\[estimator\] friction_change_sigma: expected a number, got '5'"),
-    ({"friction_change_sigmaa": 5.0}, r"\[estimator\] friction_change_sigmaa: unknown key \(did you mean "
-                                      r"friction_change_sigma\?\)$"),
-    ({"friction_change_window": 0.02}, r"\[estimator\] friction_change_window: unknown key \(did you mean "
-                                       r"friction_change_window_s\?\)$"),
-])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (
+            {"friction_change_sigma": -1.0},
+            r"\[estimator\] friction_change_sigma: expected 0 \(no friction change "
+            r"detection\) or a positive threshold, got -1.0",
+        ),
+        (
+            {"friction_change_window_s": 0.0},
+            r"\[estimator\] friction_change_window_s: expected a positive number",
+        ),
+        ({"friction_change_window_s": 2.0}, r"\[estimator\] friction_change_window_s: expected at most 1 s"),
+        (
+            {"friction_change_holdoff_s": -0.5},
+            r"\[estimator\] friction_change_holdoff_s: expected a positive number",
+        ),
+        (
+            {"friction_change_max_std": 0.0},
+            r"\[estimator\] friction_change_max_std: expected a positive number",
+        ),
+        (
+            {"friction_change_quiet_nis": -1.0},
+            r"\[estimator\] friction_change_quiet_nis: expected 0 \(no quiet test\) "
+            r"or a positive mean NIS, got -1.0",
+        ),
+        (
+            {"friction_change_quiet_s": 0.0},
+            r"\[estimator\] friction_change_quiet_s: expected a positive number",
+        ),
+        # what a file can hold beside a number, and a typo
+        (
+            {"friction_change_sigma": float("nan")},
+            r"\[estimator\] friction_change_sigma: expected a finite number, got nan",
+        ),
+        (
+            {"friction_change_max_std": float("inf")},
+            r"\[estimator\] friction_change_max_std: expected a finite number, got inf",
+        ),
+        (
+            {"friction_change_sigma": True},
+            r"\[estimator\] friction_change_sigma: expected a number, got True",
+        ),
+        ({"friction_change_sigma": "5"}, r"\[estimator\] friction_change_sigma: expected a number, got '5'"),
+        (
+            {"friction_change_sigmaa": 5.0},
+            r"\[estimator\] friction_change_sigmaa: unknown key \(did you mean "
+            r"friction_change_sigma\?\)$",
+        ),
+        (
+            {"friction_change_window": 0.02},
+            r"\[estimator\] friction_change_window: unknown key \(did you mean "
+            r"friction_change_window_s\?\)$",
+        ),
+    ],
+)
 def test_the_friction_change_options_are_checked_by_name(options, message):
     with pytest.raises(ConfigError, match=message):
         table_from_mapping(EkfOptions, options, "estimator")

@@ -15,8 +15,18 @@ from sttw_stack.app.run import io_and_estimator_from_config, prearm_checks, run
 
 
 def _bike_args(group: str, can_port: int, mav_port: int, *extra: str) -> list[str]:
-    return ["bike", "--can-channel", group, "--can-port", str(can_port), "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}", "--duration", "60", *extra]
+    return [
+        "bike",
+        "--can-channel",
+        group,
+        "--can-port",
+        str(can_port),
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--duration",
+        "60",
+        *extra,
+    ]
 
 
 @pytest.mark.slow
@@ -25,8 +35,13 @@ def test_the_stack_drifts_the_bike_in_another_process_in_lock_step(sttw_processe
     bike = sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))
     try:
         config = load_config("virtual-bike").with_overrides(run__duration_s=6.0)
-        options = dict(config.io.options, can_channel=group, can_port=can_port,
-                       mavlink=f"udpin:127.0.0.1:{mav_port}", lockstep_timeout_s=15.0)
+        options = dict(
+            config.io.options,
+            can_channel=group,
+            can_port=can_port,
+            mavlink=f"udpin:127.0.0.1:{mav_port}",
+            lockstep_timeout_s=15.0,
+        )
         outcome = run(config.replace(io=replace(config.io, options=options)), confirm_arm=lambda: True)
     finally:
         log = sttw_processes.stop(bike)
@@ -59,8 +74,13 @@ BUILD_GAP_S = 2.5
 def _stack_side(group: str, can_port: int, mav_port: int, announce=None):
     """The stack's I/O and estimator for the shipped virtual-bike configuration on these ports (not open)."""
     config = load_config("virtual-bike")
-    options = dict(config.io.options, can_channel=group, can_port=can_port, mavlink=f"udpin:127.0.0.1:{mav_port}",
-                   vehicle_timeout_s=20.0)
+    options = dict(
+        config.io.options,
+        can_channel=group,
+        can_port=can_port,
+        mavlink=f"udpin:127.0.0.1:{mav_port}",
+        vehicle_timeout_s=20.0,
+    )
     config = config.replace(io=replace(config.io, options=options))
     io, estimator = io_and_estimator_from_config(config)
     if announce is not None:
@@ -109,8 +129,10 @@ def test_the_stack_started_first_waits_for_the_lock_step_bike_then_arms(sttw_pro
     lines: list[str] = []
     config, io, estimator = _stack_side(group, can_port, mav_port, announce=lines.append)
     started = []
-    later = threading.Timer(1.5, lambda: started.append(
-        sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))))
+    later = threading.Timer(
+        1.5,
+        lambda: started.append(sttw_processes.start(*_bike_args(group, can_port, mav_port, "--lockstep"))),
+    )
     later.start()
     try:
         io.open()  # waits for the bike's frames
@@ -120,7 +142,9 @@ def test_the_stack_started_first_waits_for_the_lock_step_bike_then_arms(sttw_pro
         later.join()
         io.close()
         log = sttw_processes.stop(started[0]) if started else ""
-    assert lines[0].startswith(f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, "
-                               f"CAN udp_multicast {group} port {can_port}; up to 20 s)"), lines
+    assert lines[0].startswith(
+        f"waiting for the vehicle's frames (MAVLink udpin:127.0.0.1:{mav_port}, "
+        f"CAN udp_multicast {group} port {can_port}; up to 20 s)"
+    ), lines
     assert lines[1].startswith("the vehicle's frames arrive (after "), lines
     assert "[odrive/rear] state IDLE -> CLOSED_LOOP_CONTROL" in log, log[-2000:]

@@ -38,13 +38,17 @@ def test_xml_bad_mu_is_one_line(tmp_path: Path, capsys) -> None:
 def _run_sttw(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
     # A fresh interpreter: MuJoCo picks its GL back-end from MUJOCO_GL when first imported.
     code = "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))"
-    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 def test_render_writes_a_png_of_the_requested_size(tmp_path: Path) -> None:
     out = tmp_path / "bike.png"
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    result = _run_sttw(["sim", "render", "--out", str(out), "--width", "320", "--height", "240", "--floor", "tiles"], env)
+    result = _run_sttw(
+        ["sim", "render", "--out", str(out), "--width", "320", "--height", "240", "--floor", "tiles"], env
+    )
     if result.returncode == 2 and "offscreen rendering unavailable" in result.stderr:
         pytest.skip(f"no EGL offscreen context here: {result.stderr.strip()}")
     assert result.returncode == 0, result.stderr
@@ -64,7 +68,12 @@ def test_render_bad_size_is_one_line(tmp_path: Path, capsys) -> None:
 
 
 def test_fidelity_json_runs_for_one_model(capsys) -> None:
-    assert main(["sim", "fidelity", "--json", "--samples", "2", "--rear-friction", "coulomb", "--window-ms", "10"]) == 0
+    assert (
+        main(
+            ["sim", "fidelity", "--json", "--samples", "2", "--rear-friction", "coulomb", "--window-ms", "10"]
+        )
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     assert list(report) == ["coulomb"]
     rows = report["coulomb"]["equilibria"]

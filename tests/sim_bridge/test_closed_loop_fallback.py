@@ -5,14 +5,14 @@ import math
 import numpy as np
 
 from estimators import GroundTruthEstimator
-from sim_bridge.plant.sim_io import PlantIO
 from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.plant.sim_io import PlantIO
 from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc.controller import DriftMPC, MPCConfig
 from sttw_stack.control.mpc.reference import ReferenceGenerator, steady
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.loop.control_loop import ControlLoop
-from sttw_stack.core.params import VehicleParams
 from sttw_stack.telemetry import MemorySink, Topics
 
 
@@ -26,7 +26,9 @@ def test_solver_failure_mid_run_sends_the_fallback_and_reports_it():
     io = PlantIO(plant)
     io.open()
     mpc = DriftMPC(params, config)
-    controller = MPCController(mpc, ReferenceGenerator(steady(steer, yaw), config.horizon, config.dt_s, params))
+    controller = MPCController(
+        mpc, ReferenceGenerator(steady(steer, yaw), config.horizon, config.dt_s, params)
+    )
     sink = MemorySink()
     loop = ControlLoop(io, GroundTruthEstimator(io), controller, config.dt_s, [sink])
     for _ in range(25):

@@ -30,8 +30,9 @@ ESTOP_REQUESTED = 0x4000
 QUICK = ("imu-dropout", "imu-nan", "motor-error", "imu-stuck", "mpc-failure", "ctrl-c")
 
 
-@pytest.mark.parametrize("name", [c.name if c.name in QUICK else pytest.param(c.name, marks=pytest.mark.slow)
-                                  for c in CASES])
+@pytest.mark.parametrize(
+    "name", [c.name if c.name in QUICK else pytest.param(c.name, marks=pytest.mark.slow) for c in CASES]
+)
 def test_each_fault_ends_as_documented(name, tmp_path):
     c = case(name)
     path = tmp_path / f"{name}.mcap"
@@ -60,7 +61,9 @@ def test_an_estop_reaches_every_axis_and_is_reported_with_its_cause(tmp_path):
     # the rear axis had no fault of its own: it is stopped by the Estop the stack sent
     assert any("[odrive/rear] estop" in e for e in s["sim_events"])
     # the bus-voltage watchdog's input: every axis answers Get_Bus_Voltage_Current, asked every 0.5 s
-    bus = [m for _, m in read_messages(tmp_path / "m.mcap", [topic_of(BusVoltage)])]  # sensor topics: in the log
+    bus = [
+        m for _, m in read_messages(tmp_path / "m.mcap", [topic_of(BusVoltage)])
+    ]  # sensor topics: in the log
     assert {m.source for m in bus} == {"axis/steer", "axis/rear", "axis/front"}
     assert all(m.voltage_v == pytest.approx(24.0) for m in bus)  # the emulated nodes' vbus
     assert 2 <= len([m for m in bus if m.source == "axis/rear"]) <= 3  # 1.1 s of run at 2 Hz
@@ -90,10 +93,12 @@ def _wait_for(lines: list[tuple[float, str]], text: str, timeout_s: float) -> fl
 def test_killing_the_stack_lets_the_odrive_watchdog_stop_the_axes(sttw_processes, free_udp_port, tmp_path):
     group, can_port, mav_port = "239.74.163.92", free_udp_port(), free_udp_port()
     log = tmp_path / "killed.mcap"
-    text = (shipped_config_text("virtual-bike")
-            .replace('can_channel = "239.74.163.2"', f'can_channel = "{group}"')
-            .replace("can_port = 43113", f"can_port = {can_port}")
-            .replace('mavlink = "udpin:127.0.0.1:14550"', f'mavlink = "udpin:127.0.0.1:{mav_port}"'))
+    text = (
+        shipped_config_text("virtual-bike")
+        .replace('can_channel = "239.74.163.2"', f'can_channel = "{group}"')
+        .replace("can_port = 43113", f"can_port = {can_port}")
+        .replace('mavlink = "udpin:127.0.0.1:14550"', f'mavlink = "udpin:127.0.0.1:{mav_port}"')
+    )
     # One configuration for both: the bike's emulated ODrives take the stack's [safety] watchdog
     # timeout. 1 s, not 0.5: on a loaded machine the gap from arming to the first setpoint
     # (the first MPC solve) can come near 0.5 s, and this test is about the stack dying later.
@@ -102,8 +107,19 @@ def test_killing_the_stack_lets_the_odrive_watchdog_stop_the_axes(sttw_processes
     text += f'\n[telemetry]\nsinks = ["mcap"]\nmcap_path = "{log}"\n'
     config = tmp_path / "killed.toml"
     config.write_text(text)
-    bike = sttw_processes.start("bike", "--config", str(config), "--can-channel", group, "--can-port", str(can_port),
-                                "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--duration", "120")
+    bike = sttw_processes.start(
+        "bike",
+        "--config",
+        str(config),
+        "--can-channel",
+        group,
+        "--can-port",
+        str(can_port),
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--duration",
+        "120",
+    )
     bike_lines: list[tuple[float, str]] = []
     _reader(bike.stderr, bike_lines)
     stack = sttw_processes.start("run", str(config), "--arm", "--duration", "60")

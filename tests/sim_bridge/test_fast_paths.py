@@ -16,12 +16,12 @@ import can
 import numpy as np
 import pytest
 
-from drivers.odrive import cansimple as odrive
 from drivers.mavlink.imu import ByteLink
+from drivers.odrive import cansimple as odrive
 from drivers.odrive.cansimple import Cmd
-from sim_bridge.plant.frames import local_to_frd, local_to_frd_xyz
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
 from sim_bridge.bike.virtual_bike import VirtualBike, VirtualBikeOptions
+from sim_bridge.plant.frames import local_to_frd, local_to_frd_xyz
 
 MS = 1_000_000
 
@@ -61,7 +61,10 @@ def test_a_frame_sent_between_steps_reaches_the_bike_at_the_next_step() -> None:
     """The empty-queue shortcut must not delay a frame: an RTR request sent after a step is
     delivered at the next physics step and answered there (frames out in the same step)."""
     channel = "test-fast-paths-bike"
-    bike_bus, robot_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    bike_bus, robot_bus = (
+        can.Bus(interface="virtual", channel=channel),
+        can.Bus(interface="virtual", channel=channel),
+    )
     fc_end, _robot_end = ByteLink.pair()
     try:
         bike = VirtualBike(VirtualBikeOptions(), bike_bus, fc_end)

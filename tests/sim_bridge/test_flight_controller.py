@@ -10,18 +10,25 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim_bridge.errors import SimConfigError
 from sim_bridge.bike.flight_controller import EmulatedFlightController
 from sim_bridge.bike.imu_noise import ImuNoiseError, NoiseTable
+from sim_bridge.errors import SimConfigError
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample
 
 MS = 1_000_000
 IMU = ImuSample(0, 0, 0, 0.1, -0.2, 0.3, 0.4, -0.5, -9.81)
 ATT = AttitudeSample(0, 0, 0, 0.2, -0.1, 1.0, 0.3, 0.0, -0.4)
-QUIET = NoiseTable(gyro_noise_density_rad_s_sqrt_hz=0.0, accel_noise_density_m_s2_sqrt_hz=0.0,
-                   gyro_initial_bias_rad_s=0.0, accel_initial_bias_m_s2=0.0, latency_ns=0,
-                   attitude_wander_std_rad=0.0, attitude_white_std_rad=0.0, attitude_rate_std_rad_s=0.0)
+QUIET = NoiseTable(
+    gyro_noise_density_rad_s_sqrt_hz=0.0,
+    accel_noise_density_m_s2_sqrt_hz=0.0,
+    gyro_initial_bias_rad_s=0.0,
+    accel_initial_bias_m_s2=0.0,
+    latency_ns=0,
+    attitude_wander_std_rad=0.0,
+    attitude_white_std_rad=0.0,
+    attitude_rate_std_rad_s=0.0,
+)
 
 
 def f32(x: float) -> float:
@@ -36,8 +43,14 @@ def parse(data: bytes, key: bytes | None = None) -> list:
     return m.parse_buffer(data) or []
 
 
-def drive(fc: EmulatedFlightController, t_from_ns: int, t_to_ns: int, step_ns: int = MS,
-          imu: ImuSample = IMU, att: AttitudeSample = ATT) -> list:
+def drive(
+    fc: EmulatedFlightController,
+    t_from_ns: int,
+    t_to_ns: int,
+    step_ns: int = MS,
+    imu: ImuSample = IMU,
+    att: AttitudeSample = ATT,
+) -> list:
     msgs = []
     for t in range(t_from_ns, t_to_ns, step_ns):
         fc.sample(t, imu, att)
@@ -52,7 +65,11 @@ def of(msgs: list, name: str) -> list:
 def test_frames_are_mavlink2_with_the_vendor_ids_units_and_boot_clock() -> None:
     fc = EmulatedFlightController(noise=QUIET, boot_time_ns=-5_000 * MS)  # booted 5 s before t=0
     msgs = drive(fc, 0, 1000 * MS)
-    assert {m.get_type(): m.get_msgId() for _, m in msgs} == {"HEARTBEAT": 0, "HIGHRES_IMU": 105, "ATTITUDE": 30}
+    assert {m.get_type(): m.get_msgId() for _, m in msgs} == {
+        "HEARTBEAT": 0,
+        "HIGHRES_IMU": 105,
+        "ATTITUDE": 30,
+    }
     assert all(m.get_msgbuf()[0] == 0xFD for _, m in msgs)  # MAVLink 2 magic
     assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, 1) for _, m in msgs)
     seqs = [m.get_seq() for _, m in msgs]
@@ -65,10 +82,14 @@ def test_frames_are_mavlink2_with_the_vendor_ids_units_and_boot_clock() -> None:
     att = of(msgs, "ATTITUDE")[0]
     assert att.time_boot_ms == 5000
     assert (att.roll, att.pitch, att.yaw, att.rollspeed, att.pitchspeed, att.yawspeed) == tuple(
-        f32(v) for v in (0.2, -0.1, 1.0, 0.3, 0.0, -0.4))
+        f32(v) for v in (0.2, -0.1, 1.0, 0.3, 0.0, -0.4)
+    )
     hb = of(msgs, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot, hb.system_status) == (
-        mavlink2.MAV_TYPE_GROUND_ROVER, mavlink2.MAV_AUTOPILOT_PX4, mavlink2.MAV_STATE_ACTIVE)
+        mavlink2.MAV_TYPE_GROUND_ROVER,
+        mavlink2.MAV_AUTOPILOT_PX4,
+        mavlink2.MAV_STATE_ACTIVE,
+    )
 
 
 def test_default_rates_500_100_and_1_hz_from_a_1_khz_plant() -> None:
@@ -123,9 +144,13 @@ def test_the_same_seed_gives_the_same_bytes_another_seed_does_not() -> None:
 
 def test_bias_random_walk_grows_like_sqrt_time() -> None:
     walk = 1e-3
-    table = NoiseTable(gyro_noise_density_rad_s_sqrt_hz=0.0, accel_noise_density_m_s2_sqrt_hz=0.0,
-                       gyro_initial_bias_rad_s=0.0, accel_initial_bias_m_s2=0.0,
-                       gyro_bias_random_walk_rad_s2_sqrt_hz=walk)
+    table = NoiseTable(
+        gyro_noise_density_rad_s_sqrt_hz=0.0,
+        accel_noise_density_m_s2_sqrt_hz=0.0,
+        gyro_initial_bias_rad_s=0.0,
+        accel_initial_bias_m_s2=0.0,
+        gyro_bias_random_walk_rad_s2_sqrt_hz=walk,
+    )
     finals = []
     for seed in range(200):
         fc = EmulatedFlightController(noise=table, seed=seed)
@@ -183,8 +208,9 @@ def test_latency_delays_each_frame_by_the_table_value() -> None:
     assert [t for t, m in msgs if m.get_type() == "HEARTBEAT"] == [0]  # not delayed
 
 
-def command(target_system=1, target_component=1, command=mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-            p1=105.0, p2=4000.0) -> bytes:
+def command(
+    target_system=1, target_component=1, command=mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, p1=105.0, p2=4000.0
+) -> bytes:
     m = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
     return m.command_long_encode(target_system, target_component, command, 0, p1, p2, 0, 0, 0, 0, 0).pack(m)
 
@@ -208,8 +234,10 @@ def test_set_message_interval_is_applied_and_acknowledged() -> None:
     assert fc.attitude_rate_hz == pytest.approx(100)
     fc.incoming(command(p1=0.0, p2=1000.0), 101 * MS)  # HEARTBEAT's rate is not ours to change
     fc.incoming(command(command=mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, p1=1.0), 101 * MS)
-    assert acks(fc) == [(511, mavlink2.MAV_RESULT_DENIED, 191),
-                        (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_UNSUPPORTED, 191)]
+    assert acks(fc) == [
+        (511, mavlink2.MAV_RESULT_DENIED, 191),
+        (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_UNSUPPORTED, 191),
+    ]
     fc.incoming(command(target_system=9), 102 * MS)  # someone else's
     assert acks(fc) == [] and fc.decoder.ignored == 1
     assert fc.events[0] == (1 * MS, "HIGHRES_IMU rate 250 Hz (SET_MESSAGE_INTERVAL)")
@@ -229,8 +257,13 @@ def test_signed_output_and_only_signed_commands() -> None:
 
 
 def test_noise_table_validation_is_one_line_naming_the_field() -> None:
-    cases = {"gyro_noise_density_rad_s_sqrt_hz": -1.0, "accel_initial_bias_m_s2": math.nan,
-             "sample_rate_hz": 0.0, "latency_ns": 1.5, "gyro_bias_random_walk_rad_s2_sqrt_hz": True}
+    cases = {
+        "gyro_noise_density_rad_s_sqrt_hz": -1.0,
+        "accel_initial_bias_m_s2": math.nan,
+        "sample_rate_hz": 0.0,
+        "latency_ns": 1.5,
+        "gyro_bias_random_walk_rad_s2_sqrt_hz": True,
+    }
     for name, value in cases.items():
         with pytest.raises(ImuNoiseError) as err:
             NoiseTable(**{name: value})

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -27,7 +27,9 @@ RNG_ANGLES = np.random.default_rng(7).uniform([-math.pi, -1.2, -0.6], [math.pi, 
 
 def test_world_flip_and_frd_flip() -> None:
     np.testing.assert_array_equal(mujoco_to_paper_world([1.0, 2.0, 3.0]), [1.0, -2.0, -3.0])
-    np.testing.assert_array_equal(paper_to_mujoco_world(mujoco_to_paper_world([0.3, -0.4, 5.0])), [0.3, -0.4, 5.0])
+    np.testing.assert_array_equal(
+        paper_to_mujoco_world(mujoco_to_paper_world([0.3, -0.4, 5.0])), [0.3, -0.4, 5.0]
+    )
     # MuJoCo's gravity (z up world: 0, 0, -g) points along the paper's +Z (down).
     np.testing.assert_array_equal(mujoco_to_paper_world([0.0, 0.0, -9.81]), [0.0, 0.0, 9.81])
     # Frame-local "left, up" is FRD "-right, -down".
@@ -70,14 +72,19 @@ def test_rates_match_a_differentiated_rotation(yaw: float, roll: float, pitch: f
     assert rates_zxy(omega_world, rot(0.0)) == pytest.approx((yawdot, rolldot, pitchdot), abs=1e-8)
     # FRD body rates: the frame-local angular velocity with y and z flipped; Euler rates in paper signs.
     frd = local_to_frd(rot(0.0).T @ omega_world)
-    np.testing.assert_allclose(body_rates_from_euler(roll, -pitch, rolldot, -pitchdot, -yawdot), frd, atol=1e-8)
+    np.testing.assert_allclose(
+        body_rates_from_euler(roll, -pitch, rolldot, -pitchdot, -yawdot), frd, atol=1e-8
+    )
 
 
 def test_body_rates_of_a_rolled_yawing_frame() -> None:
     """Zero pitch: (phidot, psidot sin phi, psidot cos phi), the relation the drift test relies on."""
     phi, psidot = 0.4, 1.5
-    np.testing.assert_allclose(body_rates_from_euler(phi, 0.0, 0.0, 0.0, psidot),
-                               [0.0, psidot * math.sin(phi), psidot * math.cos(phi)], atol=1e-15)
+    np.testing.assert_allclose(
+        body_rates_from_euler(phi, 0.0, 0.0, 0.0, psidot),
+        [0.0, psidot * math.sin(phi), psidot * math.cos(phi)],
+        atol=1e-15,
+    )
 
 
 def test_world_to_body_xy() -> None:

@@ -9,8 +9,8 @@ import pytest
 
 from sim_bridge import Plant
 from sim_bridge.errors import SimConfigError
-from sim_bridge.plant.floors import TimedFloor, UniformFloor
 from sim_bridge.experiments.scenarios import DEFAULT_FRICTION_STD_MAX, scenario_config
+from sim_bridge.plant.floors import TimedFloor, UniformFloor
 from sim_bridge.plant.sim_config import SimIoOptions, start_equilibrium
 from sttw_stack.app.config import ConfigError, load_config, table_from_mapping
 from sttw_stack.core.msgs import MotorCommand
@@ -23,12 +23,15 @@ def test_a_step_floor_changes_at_its_time_only():
     assert floor.mu_at(5.0, -3.0) == 0.3  # the Floor protocol describes the floor at t = 0
 
 
-@pytest.mark.parametrize("changes, match", [
-    ((), "at least one"),
-    (((0.0, UniformFloor(0.2)),), "positive, strictly increasing"),
-    (((2.0, UniformFloor(0.2)), (1.0, UniformFloor(0.25))), "positive, strictly increasing"),
-    (((math.nan, UniformFloor(0.2)),), "positive, strictly increasing"),
-])
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ((), "at least one"),
+        (((0.0, UniformFloor(0.2)),), "positive, strictly increasing"),
+        (((2.0, UniformFloor(0.2)), (1.0, UniformFloor(0.25))), "positive, strictly increasing"),
+        (((math.nan, UniformFloor(0.2)),), "positive, strictly increasing"),
+    ],
+)
 def test_a_timed_floor_refuses_bad_change_times(changes, match):
     with pytest.raises(SimConfigError, match=match):
         TimedFloor(UniformFloor(0.3), changes)
@@ -91,7 +94,9 @@ def test_held_time_counts_toward_the_change():
 
 
 def test_io_floor_step_builds_a_timed_floor_and_names_a_bad_key():
-    options = table_from_mapping(SimIoOptions, {"floor": "step", "mu": 0.3, "mu_after": 0.2, "mu_step_at_s": 2.5}, "io")
+    options = table_from_mapping(
+        SimIoOptions, {"floor": "step", "mu": 0.3, "mu_after": 0.2, "mu_step_at_s": 2.5}, "io"
+    )
     assert options.build_floor(0.3, 0) == TimedFloor.step(0.3, 0.2, 2.5)
     bad = table_from_mapping(SimIoOptions, {"floor": "step", "mu_step_at_s": -1.0}, "io")
     with pytest.raises(ConfigError, match=r"^\[io\] mu_step_at_s: expected a positive time"):

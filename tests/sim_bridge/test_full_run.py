@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from sim_bridge.bike.frames_io import FramesIO
-from sim_bridge.plant.mujoco_plant import Plant
 from sim_bridge.experiments.scenarios import ScenarioError, run_scenario, scenario_config
+from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.cli import main
 from sttw_stack.app.config import ConfigError, RunConfig, load_config
 from sttw_stack.control.full_run.supervisor import PHASES
@@ -53,8 +53,10 @@ def test_a_start_at_rest_is_upright_at_the_origin_and_pairs_only_with_the_full_r
         plant_io_from_config(load_config("steady-drift").with_overrides(controller__name="full-run"))
     # the virtual bike behind frames pairs them the same way, refused when it is built (before a run
     # opens its log), not first in open()
-    for config in (scenario_config("steady-drift", io="frames").with_overrides(controller__name="full-run"),
-                   _frames_full_run(start="equilibrium")):
+    for config in (
+        scenario_config("steady-drift", io="frames").with_overrides(controller__name="full-run"),
+        _frames_full_run(start="equilibrium"),
+    ):
         with pytest.raises(ConfigError, match="does not go with"):
             FramesIO.from_config(config)
 
@@ -128,8 +130,8 @@ def test_without_the_launch_assist_the_bike_at_rest_falls_once_released(frames_i
 
 
 def test_the_prearm_pose_of_a_start_at_rest_is_upright_and_a_tilted_start_fails_it(frames_io):
-    from sttw_stack.core.registry import resolve
     from sttw_stack.app.run import ESTIMATORS, prearm_checks
+    from sttw_stack.core.registry import resolve
 
     config = _frames_full_run()
     estimator = resolve(ESTIMATORS, "sensors", "e").from_config(config)
@@ -213,12 +215,22 @@ def test_a_tiles_run_that_a_failsafe_used_to_end_holds_its_drift_and_stops(seed)
     # rose). Now: the drift is reached and held for the whole drift_s, no failsafe.
     from sttw_stack.app.run import run
 
-    config = scenario_config("full-run", steer_rad=math.radians(-10.0), yaw_rate_rad_s=1.2, seed=seed,
-                             friction_min=0.25, friction_max=0.35)
-    out = run(config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "floor": "tiles"})))
+    config = scenario_config(
+        "full-run",
+        steer_rad=math.radians(-10.0),
+        yaw_rate_rad_s=1.2,
+        seed=seed,
+        friction_min=0.25,
+        friction_max=0.35,
+    )
+    out = run(
+        config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "floor": "tiles"}))
+    )
     s = out.summary
     _check_full_run(s, 1.2)
-    assert s["phases"]["exit"] - s["phases"]["drift"] == pytest.approx(10.0, abs=0.021)  # held the whole drift_s
+    assert s["phases"]["exit"] - s["phases"]["drift"] == pytest.approx(
+        10.0, abs=0.021
+    )  # held the whole drift_s
     assert not any("failsafe" in e.detail for e in out.sink.messages(Topics.EVENT) if e.kind == "phase")
     if seed == 3:  # the swing the plain band ended it on is still in the run: the test is about it
         truths = out.sink.messages(Topics.TRUTH)
@@ -234,14 +246,19 @@ def test_an_operator_stop_request_mid_drift_exits_and_stops():
     out = run(config)
     s = out.summary
     assert s["survived"] and s["stopped"] is True
-    assert s["phases"]["exit"] == pytest.approx(8.0, abs=0.021) and s["phases"]["exit"] - s["phases"]["drift"] < 10.0
+    assert (
+        s["phases"]["exit"] == pytest.approx(8.0, abs=0.021)
+        and s["phases"]["exit"] - s["phases"]["drift"] < 10.0
+    )
     assert abs(s["full_run"]["exit_end_roll_deg"]) < 5.0
     kinds = [e.kind for e in out.sink.messages(Topics.EVENT)]
     assert "stop-request" in kinds
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"])
+@pytest.mark.parametrize(
+    "overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"]
+)
 def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(overrides):
     # Measured (seed 0): the rear tyre on the 0.2 patch spins the robot up (yaw rate 1.47 -> 2.2
     # rad/s in 0.1 s); the drift-lost failsafe (more than 60 % over the target and rising, the steer
@@ -251,11 +268,15 @@ def test_a_friction_step_during_the_drift_ends_in_the_failsafe_exit_and_a_stop(o
     out = run_scenario("full-run-friction-step", **overrides)
     s = out.summary
     assert s["survived"] and s["stopped"] is True and "drift" in s["phases"], s["stop_reason"]
-    exit_event = next(e for e in out.sink.messages(Topics.EVENT) if e.kind == "phase" and "-> exit" in e.detail)
+    exit_event = next(
+        e for e in out.sink.messages(Topics.EVENT) if e.kind == "phase" and "-> exit" in e.detail
+    )
     assert "failsafe: drift lost" in exit_event.detail and "rising" in exit_event.detail
     # the step happened in the drift: the rear tyre was on the 0.2 side after the drift began
     truths = out.sink.messages(Topics.TRUTH)
-    starts: dict[str, int] = {}  # on the loop's clock (the summary's phases count from the supervisor's start)
+    starts: dict[
+        str, int
+    ] = {}  # on the loop's clock (the summary's phases count from the supervisor's start)
     for msg in out.sink.messages(topic_of(PhaseState)):
         starts.setdefault(msg.phase, msg.t_ns)
     assert any(t.mu_rear == pytest.approx(0.2) for t in truths if starts["drift"] <= t.t_ns <= starts["exit"])
@@ -332,7 +353,9 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     refs = [r for r in out.sink.messages(Topics.REFERENCE) if starts["drift"] <= r.t_ns < starts["exit"]]
     assert refs and abs(refs[-1].friction_coefficient - mu_drift) < 0.005
     errors = s["estimator_errors"]
-    assert errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0  # the 10 s drift: 0.29 deg, 0.76 %
+    assert (
+        errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0
+    )  # the 10 s drift: 0.29 deg, 0.76 %
 
 
 @pytest.mark.slow

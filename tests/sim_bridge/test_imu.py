@@ -8,11 +8,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.equilibrium import ndesa
-from sttw_stack.core.msgs import GroundTruth, ImuSample, MotorCommand
-
 from sim_bridge import Plant, SimOptions, TileFloor
 from sim_bridge.plant.frames import local_to_frd, paper_attitude, rot_x, rot_y, world_to_body_xy
+from sttw_stack.core.msgs import GroundTruth, ImuSample, MotorCommand
+from sttw_stack.equilibrium import ndesa
 
 G = 9.81
 #: Counter-steered drifts, turning right (leaning right) and left.
@@ -69,8 +68,11 @@ def test_a_sample_is_the_current_state_as_the_next_physics_step_computes_it(rear
 
 
 def _rollout(rear_friction: str, sample_every_step: bool) -> list[GroundTruth]:
-    plant = Plant(floor=TileFloor(extent_m=6.0, seed=4), control_period_s=0.02,
-                  options=SimOptions(rear_friction=rear_friction))
+    plant = Plant(
+        floor=TileFloor(extent_m=6.0, seed=4),
+        control_period_s=0.02,
+        options=SimOptions(rear_friction=rear_friction),
+    )
     plant.reset_to_equilibrium(RIGHT)
     out = []
     for k in range(25):  # 0.5 s at ~2 m/s: the rear contact crosses several 0.5 m tiles
@@ -102,7 +104,9 @@ def test_drift_gyro_is_the_yaw_rate_split_by_the_roll(plant: Plant, eq) -> None:
     """
     truth = plant.reset_to_equilibrium(eq)
     phi, theta, psidot = truth.roll_rad, truth.pitch_rad, truth.yaw_rate_rad_s
-    expected = psidot * np.array([-math.sin(theta) * math.cos(phi), math.sin(phi), math.cos(theta) * math.cos(phi)])
+    expected = psidot * np.array(
+        [-math.sin(theta) * math.cos(phi), math.sin(phi), math.cos(theta) * math.cos(phi)]
+    )
     gyro = _gyro(plant.imu_sample())
     np.testing.assert_allclose(gyro, expected, atol=1e-9, rtol=0)
     # Signs: y and z have the yaw rate's sign times that of the roll (right drift: both +).
@@ -135,7 +139,9 @@ def test_gyro_in_free_motion_follows_the_euler_rates(plant: Plant) -> None:
             math.sin(phi) * psidot + thetadot,
             math.sin(theta) * phidot + math.cos(theta) * math.cos(phi) * psidot,
         ]
-        np.testing.assert_allclose(gyro, expected, atol=3e-4, rtol=0)  # measured <= 1e-4; without the pitch terms 5e-3
+        np.testing.assert_allclose(
+            gyro, expected, atol=3e-4, rtol=0
+        )  # measured <= 1e-4; without the pitch terms 5e-3
         previous = now
 
 
@@ -196,7 +202,9 @@ def test_drift_specific_force_is_gravity_plus_the_centripetal_term(plant: Plant,
     # Lateral + vertical magnitude (roll-invariant, the FRD y-z plane): sqrt(a_lat^2 + g^2),
     # within the transient's y-z part (~0.5 m/s^2).
     sample = plant.imu_sample()
-    assert math.hypot(sample.accel_y_m_s2, sample.accel_z_m_s2) == pytest.approx(math.hypot(centripetal[1], G), abs=0.6)
+    assert math.hypot(sample.accel_y_m_s2, sample.accel_z_m_s2) == pytest.approx(
+        math.hypot(centripetal[1], G), abs=0.6
+    )
 
 
 def test_attitude_sample_is_the_truths_attitude_with_body_rates() -> None:
@@ -208,11 +216,15 @@ def test_attitude_sample_is_the_truths_attitude_with_body_rates() -> None:
     assert (att.roll_rad, att.pitch_rad, att.yaw_rad) == (truth.roll_rad, truth.pitch_rad, truth.heading_rad)
     assert (att.t_ns, att.sample_time_ns, att.device_id) == (truth.t_ns, truth.t_ns, 2)
     # Body rates = the gyro (MuJoCo's sensor from cvel vs the free joint's qvel: rounding only).
-    np.testing.assert_allclose([att.roll_rate_rad_s, att.pitch_rate_rad_s, att.yaw_rate_rad_s], _gyro(imu), atol=1e-12)
+    np.testing.assert_allclose(
+        [att.roll_rate_rad_s, att.pitch_rate_rad_s, att.yaw_rate_rad_s], _gyro(imu), atol=1e-12
+    )
     assert att.yaw_rate_rad_s != pytest.approx(truth.yaw_rate_rad_s, rel=0.02)  # cos(phi) psidot, not psidot
     # The MJCF's framequat sensor of the same state (after the next step's mj_step1) agrees.
     plant.step_physics(1)
     quat = plant.data.sensordata[plant.index.quat_adr : plant.index.quat_adr + 4]
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, quat)
-    assert paper_attitude(rot.reshape(3, 3)) == pytest.approx((att.roll_rad, att.pitch_rad, att.yaw_rad), abs=1e-12)
+    assert paper_attitude(rot.reshape(3, 3)) == pytest.approx(
+        (att.roll_rad, att.pitch_rad, att.yaw_rad), abs=1e-12
+    )

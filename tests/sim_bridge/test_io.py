@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import math
 
-from sttw_stack.equilibrium import ndesa
-from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand
-
 from sim_bridge import Plant
 from sim_bridge.plant.sim_io import IMU_DEVICE_ID, PlantIO
+from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand
+from sttw_stack.equilibrium import ndesa
 
 EQ = ndesa(math.radians(-15), 1.5)
 

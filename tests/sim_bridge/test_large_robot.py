@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from drivers.odrive.axis import axes_from_tables
-from sim_bridge.plant.mujoco_plant import Plant
-from sim_bridge.experiments.scenarios import SCENARIOS, run_scenario
 from sim_bridge.bike.virtual_bike import TORQUE_CONSTANT_NM_A, VirtualBikeOptions, odrive_gains
-from sttw_stack.core.actuators import TABLE_ONE_ACTUATORS, derive_actuator_limits
+from sim_bridge.experiments.scenarios import SCENARIOS, run_scenario
+from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.config import load_config
+from sttw_stack.core.actuators import TABLE_ONE_ACTUATORS, derive_actuator_limits
 from sttw_stack.core.params import DEFAULT_PARAMS, load_params
 from sttw_stack.telemetry import Topics
 
@@ -39,9 +39,17 @@ def test_every_actuator_model_uses_the_derived_limits():
     options = VirtualBikeOptions(params=BIG)
     assert options.limits == lim
     steer_axis = options.axis("steer")
-    gains = odrive_gains(lim.steer_kp_nm_rad, lim.steer_kv_nms_rad, steer_axis.gear_ratio, lim.steer_torque_max_nm,
-                         lim.steer_rate_max_rad_s, TORQUE_CONSTANT_NM_A)
-    assert gains["pos_gain"] == pytest.approx(TABLE_ONE_ACTUATORS.steer_kp_nm_rad / TABLE_ONE_ACTUATORS.steer_kv_nms_rad)
+    gains = odrive_gains(
+        lim.steer_kp_nm_rad,
+        lim.steer_kv_nms_rad,
+        steer_axis.gear_ratio,
+        lim.steer_torque_max_nm,
+        lim.steer_rate_max_rad_s,
+        TORQUE_CONSTANT_NM_A,
+    )
+    assert gains["pos_gain"] == pytest.approx(
+        TABLE_ONE_ACTUATORS.steer_kp_nm_rad / TABLE_ONE_ACTUATORS.steer_kv_nms_rad
+    )
     # the robot's axes clamp where the servos do
     axes = {a.name: a for a in axes_from_tables(None, limits=lim)}
     assert axes["steer"].max_velocity_rad_s == lim.steer_rate_max_rad_s
@@ -60,11 +68,14 @@ def test_summary_reports_the_steady_state_spread_and_target_error():
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
     truths = outcome.sink.messages(Topics.TRUTH)
-    assert s["steer_std_last5s_deg"] == pytest.approx(math.degrees(np.std([t.steer_rad for t in truths])), rel=1e-9)
+    assert s["steer_std_last5s_deg"] == pytest.approx(
+        math.degrees(np.std([t.steer_rad for t in truths])), rel=1e-9
+    )
     assert set(s["steady_state_std"]) == set(s["steady_state"])
     assert s["target_error"]["yaw_rate_rad_s"] == pytest.approx(1.5)
     assert s["target_error"]["yaw_rate_error_pct"] == pytest.approx(
-        (s["steady_state"]["yaw_rate_rad_s"] / 1.5 - 1) * 100, rel=1e-9)
+        (s["steady_state"]["yaw_rate_rad_s"] / 1.5 - 1) * 100, rel=1e-9
+    )
 
 
 def _assert_holds(s: dict, name: str, *, steer_std: bool = True) -> None:
@@ -120,7 +131,9 @@ def test_large_motorcycle_variable_friction_seed_2_spread_is_forced_not_an_oscil
     seeds 0 and 1 0.30-0.34 deg: seed 2's excess is all slow) below the same 1 deg, and a fast
     band (> 5 Hz) with under 1 % of the power (measured 4e-5 / 6e-5; the 20.8 Hz alternation
     through frames before the input-change term put 12-18 % above 8 Hz)."""
-    s = run_scenario("variable-friction", params=BIG, seed=2, **({"io": io} if io == "frames" else {})).summary
+    s = run_scenario(
+        "variable-friction", params=BIG, seed=2, **({"io": io} if io == "frames" else {})
+    ).summary
     assert s["io"] == {"direct": "sim", "frames": "frames"}[io]  # the summary names the direct plant "sim"
     assert s["seed"] == 2
     _assert_holds(s, "variable-friction", steer_std=False)

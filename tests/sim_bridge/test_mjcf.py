@@ -8,24 +8,33 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.core.params import VehicleParams
-
-from sttw_stack.core.msgs import MotorCommand
-
 from sim_bridge import PatchFloor, SimOptions, TileFloor, UniformFloor, build_model, measure_table_one
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.mujoco_plant import Plant
+from sttw_stack.core.msgs import MotorCommand
+from sttw_stack.core.params import VehicleParams
 
 TABLE_ONE_KEYS = [
-    "mass_kg", "com_to_rear_contact_m", "com_height_m", "ixx_kg_m2", "izz_kg_m2",
-    "front_wheel_inertia_kg_m2", "rear_wheel_inertia_kg_m2", "wheel_radius_m",
-    "wheelbase_m", "trail_m", "caster_deg",
+    "mass_kg",
+    "com_to_rear_contact_m",
+    "com_height_m",
+    "ixx_kg_m2",
+    "izz_kg_m2",
+    "front_wheel_inertia_kg_m2",
+    "rear_wheel_inertia_kg_m2",
+    "wheel_radius_m",
+    "wheelbase_m",
+    "trail_m",
+    "caster_deg",
 ]
 
 
 @pytest.mark.parametrize(
     "params",
-    [VehicleParams(), VehicleParams(mass_kg=6.0, com_height_m=0.22, wheelbase_m=0.45, caster_deg=20.0, ixx_kg_m2=0.04)],
+    [
+        VehicleParams(),
+        VehicleParams(mass_kg=6.0, com_height_m=0.22, wheelbase_m=0.45, caster_deg=20.0, ixx_kg_m2=0.04),
+    ],
     ids=["table1", "modified"],
 )
 def test_table_one_figures_within_one_percent(params: VehicleParams) -> None:
@@ -117,8 +126,9 @@ def test_floor_is_one_collision_geom_and_tiles_are_visual_only() -> None:
 def _sliding_on(plant: Plant, x: float, y: float):
     """Rear wheel spinning at -40 rad/s while rolling at 2 m/s: ~2 m/s longitudinal slip."""
     # Paper world Y = -MuJoCo y; the rear contact at MuJoCo (x, y).
-    return plant.set_state(np.array([0.0, 0.05, 0.0, 0.2, -20.0]), np.array([0.0, -40.0]),
-                           position_m=(x, -y), heading_rad=0.3)
+    return plant.set_state(
+        np.array([0.0, 0.05, 0.0, 0.2, -20.0]), np.array([0.0, -40.0]), position_m=(x, -y), heading_rad=0.3
+    )
 
 
 def _friction_ratio(truth) -> float:
@@ -139,7 +149,9 @@ def test_tile_under_rear_tyre_sets_its_friction(tile: tuple[int, int]) -> None:
     expected = float(floor.mu_grid[i, j])
     previous = _sliding_on(plant, *centre)
     # Regularisation |s| / sqrt(|s|^2 + eps^2) at ~2 m/s slip: 3e-6 relative.
-    assert previous.mu_rear == pytest.approx(expected) and _friction_ratio(previous) == pytest.approx(expected, rel=1e-4)
+    assert previous.mu_rear == pytest.approx(expected) and _friction_ratio(previous) == pytest.approx(
+        expected, rel=1e-4
+    )
     for _ in range(10):  # 10 ms, 2 cm: the same tile
         truth = plant.step(MotorCommand(0, 0.0, -40.0))
         force = math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n)
@@ -173,7 +185,9 @@ def test_patch_floor_changes_across_the_line() -> None:
     plant = Plant(floor=floor)
     for x, mu in [(2.0, 0.1), (0.0, 0.3)]:
         truth = _sliding_on(plant, x, 0.0)
-        assert math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) / truth.rear_normal_n == pytest.approx(mu, rel=1e-3)
+        assert math.hypot(
+            truth.rear_friction_x_n, truth.rear_friction_y_n
+        ) / truth.rear_normal_n == pytest.approx(mu, rel=1e-3)
 
 
 def test_set_state_off_the_floor_is_refused() -> None:

@@ -14,13 +14,12 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.model import DriftModel
-from sttw_stack.core.params import VehicleParams
-
 from sim_bridge.plant.frames import attitude_zxy
 from sim_bridge.plant.measure import tire_contact_point
 from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
+from sttw_stack.core.params import VehicleParams
+from sttw_stack.model import DriftModel
 
 #: (steer, roll) rad: the steady drift's -15 deg / 21 deg, both turn directions, steer alone, roll alone.
 POSES = [(-0.265, 0.375), (0.265, -0.375), (0.2, 0.3), (-0.4, 0.45), (0.3, 0.0), (0.0, 0.4)]

@@ -16,10 +16,10 @@ import cantools
 import pytest
 
 from drivers.odrive import cansimple as odrive
-from drivers.odrive.cansimple import AxisError, AxisState, Cmd, ControlMode
 from drivers.odrive.axis import AxisConfig, OdriveAxes, joint_to_motor
-from sim_bridge.errors import SimConfigError
+from drivers.odrive.cansimple import AxisError, AxisState, Cmd, ControlMode
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sim_bridge.errors import SimConfigError
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AxisFeedback, MotorCommand, SourceHealth
 
@@ -124,15 +124,27 @@ def test_rtr_requests_are_answered_with_data_frames_at_the_next_poll() -> None:
         node.receive(odrive.encode_request(NODE, cmd), 2 * MS)
     enc, iq, bus = decoded(node.poll(2 * MS))
     assert enc == odrive.EncoderEstimates(NODE, 0.25, 0.5)
-    assert iq.setpoint_a == pytest.approx(torque / node.config.torque_constant) and iq.measured_a == iq.setpoint_a
-    assert bus.voltage_v == 36.0 and bus.current_a == pytest.approx(torque * 0.5 * 2 * math.pi / 36.0, rel=1e-6)
+    assert (
+        iq.setpoint_a == pytest.approx(torque / node.config.torque_constant)
+        and iq.measured_a == iq.setpoint_a
+    )
+    assert bus.voltage_v == 36.0 and bus.current_a == pytest.approx(
+        torque * 0.5 * 2 * math.pi / 36.0, rel=1e-6
+    )
     assert node.poll(3 * MS) == []  # answered once; cyclic frames disabled
-    node.receive(can.Message(arbitration_id=NODE << 5 | Cmd.SET_INPUT_VEL, is_remote_frame=True, is_extended_id=False), 4 * MS)
+    node.receive(
+        can.Message(arbitration_id=NODE << 5 | Cmd.SET_INPUT_VEL, is_remote_frame=True, is_extended_id=False),
+        4 * MS,
+    )
     assert node.bad_frames == 1 and node.poll(5 * MS) == []  # an RTR for a command is no request
 
 
-@pytest.mark.parametrize("heartbeat_ms, encoder_ms, n_hb, n_enc", [(100, 10, 10, 100), (20, 5, 50, 200), (0, 10, 0, 100)])
-def test_cyclic_rates_over_one_simulated_second(heartbeat_ms: int, encoder_ms: int, n_hb: int, n_enc: int) -> None:
+@pytest.mark.parametrize(
+    "heartbeat_ms, encoder_ms, n_hb, n_enc", [(100, 10, 10, 100), (20, 5, 50, 200), (0, 10, 0, 100)]
+)
+def test_cyclic_rates_over_one_simulated_second(
+    heartbeat_ms: int, encoder_ms: int, n_hb: int, n_enc: int
+) -> None:
     node = EmulatedOdrive(NODE, OdriveNodeConfig(heartbeat_rate_ms=heartbeat_ms, encoder_rate_ms=encoder_ms))
     frames = [f for t in range(1000) for f in node.poll(t * MS)]  # polled every 1 ms for 1 s
     cmds = [f.arbitration_id & 0x1F for f in frames]
@@ -160,8 +172,15 @@ def test_vel_ff_past_its_range_arrives_saturated_not_wrapped() -> None:
     assert wrapped - 0x10000 == -25536
 
 
-def simulate_rotor(node: EmulatedOdrive, seconds: float, inertia: float, friction: float = 0.0,
-                   t0_ns: int = 0, pos: float = 0.0, vel: float = 0.0) -> tuple[float, float, list[float]]:
+def simulate_rotor(
+    node: EmulatedOdrive,
+    seconds: float,
+    inertia: float,
+    friction: float = 0.0,
+    t0_ns: int = 0,
+    pos: float = 0.0,
+    vel: float = 0.0,
+) -> tuple[float, float, list[float]]:
     """Explicit-Euler 1-DOF rotor (turns, turns/s) driven by the node at 1 kHz."""
     torques = []
     for k in range(int(seconds * 1000)):
@@ -214,8 +233,12 @@ def test_silent_and_injected_errors_are_faults_with_events() -> None:
     arm(node, 700 * MS)
     assert node.axis_state == AxisState.IDLE
     texts = [text for _, text in node.events]
-    assert texts[2:6] == ["fault: silent (stops sending)", "fault cleared: sending again",
-                          "fault: motor error 0x1000 injected", "state CLOSED_LOOP_CONTROL -> IDLE (motor error)"]
+    assert texts[2:6] == [
+        "fault: silent (stops sending)",
+        "fault cleared: sending again",
+        "fault: motor error 0x1000 injected",
+        "state CLOSED_LOOP_CONTROL -> IDLE (motor error)",
+    ]
 
 
 def test_unknown_requested_state_latches_invalid_state_and_calibration_completes() -> None:
@@ -270,7 +293,9 @@ def test_client_written_like_odrives_examples_drives_the_emulated_axis() -> None
         def send(name: str, signals: dict) -> None:
             msg = db.get_message_by_name(name)
             data = msg.encode(signals)
-            client_bus.send(can.Message(arbitration_id=msg.frame_id | node_id << 5, is_extended_id=False, data=data))
+            client_bus.send(
+                can.Message(arbitration_id=msg.frame_id | node_id << 5, is_extended_id=False, data=data)
+            )
 
         def step() -> list[can.Message]:
             """One simulated millisecond: the node, the rotor, and what the client receives."""
@@ -306,7 +331,9 @@ def test_client_written_like_odrives_examples_drives_the_emulated_axis() -> None
                 send("Axis0_Set_Input_Vel", {"Input_Vel": target, "Input_Torque_FF": 0.0})
             for msg in step():
                 if msg.arbitration_id == encoder_id:
-                    velocities.append(db.decode_message("Axis0_Get_Encoder_Estimates", msg.data)["Vel_Estimate"])
+                    velocities.append(
+                        db.decode_message("Axis0_Get_Encoder_Estimates", msg.data)["Vel_Estimate"]
+                    )
         assert len(velocities) == pytest.approx(150, abs=2)  # 10 ms cyclic encoder frames
         assert velocities[-1] == pytest.approx(target, rel=0.01)
         assert all(v == pytest.approx(target, rel=0.02) for v in velocities[-50:])
@@ -315,7 +342,9 @@ def test_client_written_like_odrives_examples_drives_the_emulated_axis() -> None
         for _ in range(700):
             step()
         wait_for_state("IDLE")
-        error = db.decode_message("Axis0_Heartbeat", node.poll(t_ns + 100 * MS)[0].data, decode_choices=False)["Axis_Error"]
+        error = db.decode_message(
+            "Axis0_Heartbeat", node.poll(t_ns + 100 * MS)[0].data, decode_choices=False
+        )["Axis_Error"]
         assert error == 0x800
     finally:
         client_bus.shutdown()
@@ -326,14 +355,17 @@ def test_our_driver_against_emulated_nodes_on_a_virtual_bus() -> None:
     steer = AxisConfig("steer", 1, 8.0, -1, "position", max_velocity_rad_s=4.0, max_angle_rad=0.6)
     rear = AxisConfig("rear", 2, 1.0, 1, "velocity", max_velocity_rad_s=60.0)
     axes = OdriveAxes([steer, rear])
-    nodes = {1: EmulatedOdrive(1, OdriveNodeConfig(vel_limit=40.0, current_lim=40.0)),
-             2: EmulatedOdrive(2, OdriveNodeConfig(vel_limit=40.0, current_lim=40.0))}
+    nodes = {
+        1: EmulatedOdrive(1, OdriveNodeConfig(vel_limit=40.0, current_lim=40.0)),
+        2: EmulatedOdrive(2, OdriveNodeConfig(vel_limit=40.0, current_lim=40.0)),
+    }
     rotor = {1: [0.0, 0.0], 2: [0.0, 0.0]}
     channel = f"odrive-{uuid.uuid4()}"
     host_bus = can.Bus(channel=channel, interface="virtual")
     node_bus = can.Bus(channel=channel, interface="virtual")
     received: list = []
     try:
+
         def tick(t_ns: int) -> None:
             while (msg := node_bus.recv(0)) is not None:
                 for node in nodes.values():
@@ -392,6 +424,10 @@ def test_a_setpoint_beyond_the_limits_is_clamped_by_the_cascade_as_the_firmware_
     assert node.state().input_vel == pytest.approx(-2.8e7)  # taken as it came
     # vel_des clamped to -vel_limit: vel_gain * (-10 - 9.9) = -3.3 Nm > the 0.2 Nm limit -> -0.2
     assert node.torque_nm(0.0, 9.9, 1 * MS) == pytest.approx(-0.2)
-    assert node.torque_nm(0.0, -9.99, 2 * MS) == pytest.approx(cfg.vel_gain * -0.01, abs=1e-9)  # at the limit: ~0
+    assert node.torque_nm(0.0, -9.99, 2 * MS) == pytest.approx(
+        cfg.vel_gain * -0.01, abs=1e-9
+    )  # at the limit: ~0
     node.receive(odrive.encode_set_input_vel(NODE, 0.0, torque_ff_nm=27.9), 3 * MS)
-    assert node.torque_nm(0.0, 0.0, 4 * MS) == pytest.approx(0.2)  # a wild torque feed-forward: the current limit
+    assert node.torque_nm(0.0, 0.0, 4 * MS) == pytest.approx(
+        0.2
+    )  # a wild torque feed-forward: the current limit

@@ -9,12 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from sttw_stack.core.msgs import MotorCommand
-from sttw_stack.core.params import VehicleParams
-
 from sim_bridge import Plant, SimOptions, TileFloor
-from sttw_stack.core.msgs import GroundTruth
 from sim_bridge.plant.measure import tire_contact_point
+from sttw_stack.core.msgs import GroundTruth, MotorCommand
+from sttw_stack.core.params import VehicleParams
 
 
 @dataclass(frozen=True)
@@ -139,12 +137,18 @@ def test_coulomb_force_opposes_the_slip_and_enters_as_jacobian_transpose(plant: 
     truth = plant.reset_to_equilibrium(RIGHT_DRIFT)
     m, d = plant.model, plant.data
     # Paper body axes: the force points along the slip angle (opposing the material slip).
-    assert math.atan2(truth.rear_friction_y_n, truth.rear_friction_x_n) == pytest.approx(truth.rear_slip_angle_rad, abs=1e-9)
-    assert math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) == pytest.approx(0.3 * truth.rear_normal_n, rel=1e-5)
+    assert math.atan2(truth.rear_friction_y_n, truth.rear_friction_x_n) == pytest.approx(
+        truth.rear_slip_angle_rad, abs=1e-9
+    )
+    assert math.hypot(truth.rear_friction_x_n, truth.rear_friction_y_n) == pytest.approx(
+        0.3 * truth.rear_normal_n, rel=1e-5
+    )
     # The closed-form generalized force equals MuJoCo's own J(p)^T f at the contact point.
     expected = np.zeros(m.nv)
     point = tire_contact_point(m, d, plant.index.rear_geom)
-    mujoco.mj_applyFT(m, d, np.array([*plant.tyre.force_xy, 0.0]), np.zeros(3), point, plant.index.rear_body, expected)
+    mujoco.mj_applyFT(
+        m, d, np.array([*plant.tyre.force_xy, 0.0]), np.zeros(3), point, plant.index.rear_body, expected
+    )
     np.testing.assert_allclose(d.qfrc_applied, expected, atol=1e-12)
 
 
@@ -191,10 +195,9 @@ def test_without_front_gyroscope_mujoco_matches_the_model() -> None:
     better than 1.5 rad/s^2 (measured: 0.3, 0.9, 0.4), where the full robot differs by
     7, 6, 3 rad/s^2. Guards the Coulomb rear tyre and the placement.
     """
+    from sim_bridge.experiments.fidelity import probe
     from sttw_stack.equilibrium import ndesa
     from sttw_stack.model import DriftModel
-
-    from sim_bridge.experiments.fidelity import probe
 
     p = VehicleParams(front_wheel_inertia_kg_m2=2e-4, trail_m=1e-4)
     eq = ndesa(-math.radians(15), 1.0, p)

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from sim_bridge.experiments.scenarios import SCENARIOS, ScenarioError, run_scenario
+from sttw_stack.app.cli import main
 from sttw_stack.app.config import load_config
 from sttw_stack.app.run import survival_check
-from sttw_stack.app.cli import main
-from sttw_stack.loop.control_loop import StepResult
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, SensorFrame
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.loop.control_loop import StepResult
 from sttw_stack.telemetry import Topics
 
 SUMMARY_KEYS = {"survived", "duration_s", "steady_state", "equilibrium_error_pct", "mpc", "realtime_factor"}
@@ -46,12 +46,16 @@ def test_runs_are_deterministic(short_run):
     b = [(t.roll_rad, t.yaw_rate_rad_s, t.rear_wheel_rad_s) for t in again.sink.messages(Topics.TRUTH)]
     assert a == b
     other_seed = run_scenario("steady-drift", duration_s=0.5, seed=2)
-    assert other_seed.sink.messages(Topics.TRUTH)[0].roll_rad != short_run.sink.messages(Topics.TRUTH)[0].roll_rad
+    assert (
+        other_seed.sink.messages(Topics.TRUTH)[0].roll_rad
+        != short_run.sink.messages(Topics.TRUTH)[0].roll_rad
+    )
 
 
 def _frame(roll=0.3, front_n=20.0, rear_n=33.0, t_ns=0):
-    truth = GroundTruth(t_ns, -0.26, roll, 0.0, 1.5, -17.8, -23.6, rear_normal_n=rear_n, front_normal_n=front_n,
-                        mu_rear=0.3)
+    truth = GroundTruth(
+        t_ns, -0.26, roll, 0.0, 1.5, -17.8, -23.6, rear_normal_n=rear_n, front_normal_n=front_n, mu_rear=0.3
+    )
     return StepResult(t_ns, None, None, AppliedCommand(t_ns, 0.0, 0.0), SensorFrame(t_ns), (truth,))
 
 
@@ -63,7 +67,9 @@ def test_survival_check_detects_falls_and_lifted_tyres():
     results = [check(_frame(front_n=0.0, t_ns=k * 20_000_000)) for k in range(5)]
     assert results[:4] == [None] * 4 and "front tyre off the ground" in results[4]  # 5 x 20 ms = 0.1 s
     check = survival_check(VehicleParams(), 0.02)
-    assert all(check(_frame(front_n=0.0 if k % 2 else 20.0)) is None for k in range(20))  # bounces are not lifts
+    assert all(
+        check(_frame(front_n=0.0 if k % 2 else 20.0)) is None for k in range(20)
+    )  # bounces are not lifts
 
 
 def test_bad_scenario_inputs_are_user_errors():
@@ -98,7 +104,9 @@ def test_every_scenario_survives_its_full_duration(name, seed):
     allowed = 0 if name != "variable-friction" else s["mpc"]["steps"] // 100
     assert s["mpc"]["failures"] <= allowed
     ss = s["steady_state"]
-    target_steer, target_yaw = (math.radians(-5.0), 0.6) if name == "transition" else (math.radians(-15.0), 1.5)
+    target_steer, target_yaw = (
+        (math.radians(-5.0), 0.6) if name == "transition" else (math.radians(-15.0), 1.5)
+    )
     # offset-free targets: the robot drifts at the steer and yaw rate it was asked for
     assert abs(ss["yaw_rate_rad_s"] - target_yaw) < 0.03
     assert abs(ss["steer_rad"] - target_steer) < math.radians(1.5)
@@ -122,7 +130,9 @@ def test_scenarios_hold_through_frames_with_the_sensor_estimator(name):
     assert s["survived"], s["stop_reason"]
     assert s["io"] == "frames" and s["estimator"] == "sensors"
     ss = s["steady_state"]
-    target_steer, target_yaw = (math.radians(-5.0), 0.6) if name == "transition" else (math.radians(-15.0), 1.5)
+    target_steer, target_yaw = (
+        (math.radians(-5.0), 0.6) if name == "transition" else (math.radians(-15.0), 1.5)
+    )
     assert abs(ss["yaw_rate_rad_s"] - target_yaw) < 0.03
     assert abs(ss["steer_rad"] - target_steer) < math.radians(1.5)
     c = s["io_counters"]
@@ -144,7 +154,9 @@ def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_
         assert config.estimator.friction_std_max == 0.02
     assert main(["sim", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
+    assert (
+        "drops the file's keys for the scenario's own" in text and "truth and sensors estimate no mu" in text
+    )
 
 
 def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
@@ -159,8 +171,10 @@ def test_the_equilibrium_errors_are_at_the_mu_the_rear_tyre_had(capsys):
     from sttw_stack.app.summary import equilibrium_errors, predict_equilibria
 
     config = scenario_config("steady-drift", duration_s=6.0)
-    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu": 0.4}),
-                            controller=dataclasses.replace(config.controller, mu=0.4))
+    config = config.replace(
+        io=dataclasses.replace(config.io, options={**config.io.options, "mu": 0.4}),
+        controller=dataclasses.replace(config.controller, mu=0.4),
+    )
     assert config.vehicle.friction_coefficient == 0.3
     s = run(config).summary
     assert s["survived"], s["stop_reason"]

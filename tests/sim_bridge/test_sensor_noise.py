@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from drivers.odrive import cansimple as odrive
-from sim_bridge.errors import SimConfigError
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
 from sim_bridge.bike.virtual_bike import BikeIoOptions
-from sttw_stack.core import sensor_noise as sn
+from sim_bridge.errors import SimConfigError
 from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core import sensor_noise as sn
 
 
 def test_the_attitude_error_wanders_and_has_white_noise_as_the_table_says() -> None:
@@ -30,9 +30,13 @@ def test_the_attitude_error_wanders_and_has_white_noise_as_the_table_says() -> N
     np.testing.assert_allclose(err.std(axis=0), total, rtol=0.1)
     # consecutive samples: the wander moves by sqrt(2 (1 - a)) sigma_w, the white part by sqrt(2) sigma
     a = math.exp(-dt / table.attitude_wander_time_s)
-    step = math.sqrt(2.0 * (1.0 - a) * table.attitude_wander_std_rad**2 + 2.0 * table.attitude_white_std_rad**2)
+    step = math.sqrt(
+        2.0 * (1.0 - a) * table.attitude_wander_std_rad**2 + 2.0 * table.attitude_white_std_rad**2
+    )
     np.testing.assert_allclose(np.diff(err, axis=0).std(axis=0), step, rtol=0.05)
-    np.testing.assert_allclose((rates - (0.5, 0.0, 1.5)).std(axis=0), table.attitude_rate_std_rad_s, rtol=0.05)
+    np.testing.assert_allclose(
+        (rates - (0.5, 0.0, 1.5)).std(axis=0), table.attitude_rate_std_rad_s, rtol=0.05
+    )
     # seeded: the same seed gives the same numbers
     again = ImuNoise(table, seed=3)
     assert np.array_equal(again.apply_attitude((0.1, -0.02), (0.5, 0.0, 1.5), 0.0)[0], angles[0])

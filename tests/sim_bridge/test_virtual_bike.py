@@ -15,17 +15,23 @@ import can
 import numpy as np
 import pytest
 
-from drivers.odrive import cansimple as odrive
 from drivers.mavlink.imu import ByteLink, MavlinkImuLink
-from drivers.odrive.cansimple import AxisError, AxisState
+from drivers.odrive import cansimple as odrive
 from drivers.odrive.axis import OdriveAxes
+from drivers.odrive.cansimple import AxisError, AxisState
 from sim_bridge.bike.faults import BikeFaultError, BikeFaults
 from sim_bridge.bike.imu_noise import NoiseTable
-from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
+from sim_bridge.bike.virtual_bike import (
+    BikeIoOptions,
+    VirtualBike,
+    VirtualBikeOptions,
+    default_axes,
+    odrive_gains,
+)
+from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
-from sim_bridge.bike.virtual_bike import BikeIoOptions, VirtualBike, VirtualBikeOptions, default_axes, odrive_gains
-from sttw_stack.app.config import ConfigError, RunConfig, NamedTable
+from sttw_stack.app.config import ConfigError, NamedTable, RunConfig
 from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand, SourceHealth
 
 PERIOD_NS = 20_000_000
@@ -36,9 +42,15 @@ DRIFT_U = (0.0, -31.9)
 #: Upright, rolling forward slowly (forward rolling: negative wheel spins).
 ROLL_X = (0.0, 0.0, 0.0, 0.0, -10.0)
 ROLL_U = (0.0, -10.0)
-ZERO_NOISE = NoiseTable(gyro_noise_density_rad_s_sqrt_hz=0.0, accel_noise_density_m_s2_sqrt_hz=0.0,
-                        gyro_initial_bias_rad_s=0.0, accel_initial_bias_m_s2=0.0,
-                        attitude_wander_std_rad=0.0, attitude_white_std_rad=0.0, attitude_rate_std_rad_s=0.0)
+ZERO_NOISE = NoiseTable(
+    gyro_noise_density_rad_s_sqrt_hz=0.0,
+    accel_noise_density_m_s2_sqrt_hz=0.0,
+    gyro_initial_bias_rad_s=0.0,
+    accel_initial_bias_m_s2=0.0,
+    attitude_wander_std_rad=0.0,
+    attitude_white_std_rad=0.0,
+    attitude_rate_std_rad_s=0.0,
+)
 #: exact encoder estimates (no PLL noise): with ZERO_NOISE, sensors that read the truth
 EXACT_IO = BikeIoOptions(encoder_cpr=0)
 _channels = itertools.count()
@@ -117,7 +129,11 @@ class Rig:
         return frames
 
     def of(self, kind: type, **match) -> list:
-        return [m for m in self.messages if isinstance(m, kind) and all(getattr(m, k) == v for k, v in match.items())]
+        return [
+            m
+            for m in self.messages
+            if isinstance(m, kind) and all(getattr(m, k) == v for k, v in match.items())
+        ]
 
     def close(self) -> None:
         for bus in (self.bike_bus, self.robot_bus, self.spy):
@@ -170,8 +186,12 @@ def test_hold_physics_advances_only_time_and_wheel_angles() -> None:
     assert plant.t_ns == 10 * MS
     _assert_same_state(after, before)
     q = plant.index.qadr
-    assert plant.data.qpos[q["rear_spin"]] - qpos[q["rear_spin"]] == pytest.approx(DRIFT_U[1] * 0.01, rel=1e-12)
-    assert plant.data.qpos[q["front_spin"]] - qpos[q["front_spin"]] == pytest.approx(DRIFT_X[4] * 0.01, rel=1e-6)
+    assert plant.data.qpos[q["rear_spin"]] - qpos[q["rear_spin"]] == pytest.approx(
+        DRIFT_U[1] * 0.01, rel=1e-12
+    )
+    assert plant.data.qpos[q["front_spin"]] - qpos[q["front_spin"]] == pytest.approx(
+        DRIFT_X[4] * 0.01, rel=1e-6
+    )
 
 
 def test_odrive_gains_reproduce_the_joint_servo() -> None:
@@ -270,8 +290,14 @@ def test_motor_plant_tracks_like_the_servo_plant(rig_factory) -> None:
         b, s = rig.bike.truth(), servo.step(cmd)
         # the driver sends each period's midpoint (SteerSetpoint), half a step behind the servo's end value
         assert b.steer_setpoint_rad + 0.5 * rate * 0.02 == pytest.approx(s.steer_setpoint_rad, abs=1e-6)
-        errors.append((b.steer_rad - s.steer_setpoint_rad, s.steer_rad - s.steer_setpoint_rad,
-                       b.rear_wheel_rad_s, s.rear_wheel_rad_s))
+        errors.append(
+            (
+                b.steer_rad - s.steer_setpoint_rad,
+                s.steer_rad - s.steer_setpoint_rad,
+                b.rear_wheel_rad_s,
+                s.rear_wheel_rad_s,
+            )
+        )
     e = np.array(errors)
     ramp, held = e[3:15], e[16:]
     assert np.all(ramp[:, 1] < -(0.5 / 60.0 - 5e-4))  # the servo's lag rate kv / kp, at least
@@ -305,11 +331,16 @@ def test_feedback_agrees_with_truth_to_wire_precision(rig_factory) -> None:
                     continue
                 axis = rig.axes.axes[m.axis].config
                 res = 2.0 * math.pi / axis.gear_ratio * 2.0**-23  # float32 spacing per motor turn
-                joint = {"steer": (truth.steer_rad, truth.steer_rate_rad_s),
-                         "rear": (math.nan, truth.rear_wheel_rad_s), "front": (math.nan, truth.front_wheel_rad_s)}
+                joint = {
+                    "steer": (truth.steer_rad, truth.steer_rate_rad_s),
+                    "rear": (math.nan, truth.rear_wheel_rad_s),
+                    "front": (math.nan, truth.front_wheel_rad_s),
+                }
                 pos, vel = joint[m.axis]
                 scale = axis.gear_ratio / (2 * math.pi)
-                assert m.velocity_rad_s == pytest.approx(f32(vel * scale * axis.direction) / scale / axis.direction, rel=1e-12)
+                assert m.velocity_rad_s == pytest.approx(
+                    f32(vel * scale * axis.direction) / scale / axis.direction, rel=1e-12
+                )
                 assert m.velocity_rad_s == pytest.approx(vel, rel=1e-6, abs=res)
                 if m.axis == "steer":
                     assert m.position_rad == pytest.approx(pos, abs=res * max(1.0, abs(pos * scale)) * 2)
@@ -319,7 +350,14 @@ def test_feedback_agrees_with_truth_to_wire_precision(rig_factory) -> None:
     assert len(imu) > 50
     for m in imu:
         ref, att_ref, truth = ideal[m.sample_time_ns]
-        for axis_name in ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2"):
+        for axis_name in (
+            "gyro_x_rad_s",
+            "gyro_y_rad_s",
+            "gyro_z_rad_s",
+            "accel_x_m_s2",
+            "accel_y_m_s2",
+            "accel_z_m_s2",
+        ):
             assert getattr(m, axis_name) == f32(getattr(ref, axis_name))
     for m in rig.of(AttitudeSample):
         _, att_ref, truth = ideal[m.sample_time_ns]
@@ -338,8 +376,15 @@ def test_noise_stays_within_its_table(rig_factory) -> None:
 
     rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
     rig.run(200 * MS)
-    gyro = np.array([[m.gyro_x_rad_s - ideal[m.sample_time_ns].gyro_x_rad_s,
-                      m.gyro_z_rad_s - ideal[m.sample_time_ns].gyro_z_rad_s] for m in rig.of(ImuSample)])
+    gyro = np.array(
+        [
+            [
+                m.gyro_x_rad_s - ideal[m.sample_time_ns].gyro_x_rad_s,
+                m.gyro_z_rad_s - ideal[m.sample_time_ns].gyro_z_rad_s,
+            ]
+            for m in rig.of(ImuSample)
+        ]
+    )
     assert np.all(np.abs(gyro) <= table.gyro_initial_bias_rad_s + 5 * table.gyro_sigma_rad_s)
     assert np.std(gyro[:, 0]) == pytest.approx(table.gyro_sigma_rad_s, rel=0.3)
 
@@ -413,14 +458,25 @@ def test_motor_error(rig_factory) -> None:
     rig = rig_factory(faults=BikeFaults(motor_error_node="steer", motor_error_at_s=0.3))
     _armed_and_commanded(rig, 600 * MS)
     last = rig.axes.axes["steer"].last_heartbeat
-    assert last.axis_state == AxisState.IDLE and last.axis_error & AxisError.MOTOR_FAILED and last.motor_error_flag
+    assert (
+        last.axis_state == AxisState.IDLE
+        and last.axis_error & AxisError.MOTOR_FAILED
+        and last.motor_error_flag
+    )
     assert rig.axes.axes["rear"].last_heartbeat.axis_state == AxisState.CLOSED_LOOP_CONTROL
-    assert any(e[1] == "bike" and e[0] == 300 * MS and "motor error 0x8 on steer" in e[2] for e in rig.bike.events)
+    assert any(
+        e[1] == "bike" and e[0] == 300 * MS and "motor error 0x8 on steer" in e[2] for e in rig.bike.events
+    )
 
 
 def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
-    faults = BikeFaults(imu_dropout_at_s=0.1, imu_dropout_s=0.05, gyro_bias_step_at_s=0.2,
-                        gyro_bias_step_rad_s=(0.0, 0.0, 0.1), imu_stuck_at_s=0.3)
+    faults = BikeFaults(
+        imu_dropout_at_s=0.1,
+        imu_dropout_s=0.05,
+        gyro_bias_step_at_s=0.2,
+        gyro_bias_step_rad_s=(0.0, 0.0, 0.1),
+        imu_stuck_at_s=0.3,
+    )
     rig = rig_factory(imu_noise=ZERO_NOISE, io=EXACT_IO, faults=faults)
     ideal: dict[int, ImuSample] = {}
     sample = rig.bike.fc.sample
@@ -444,8 +500,11 @@ def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
     assert len(stuck) > 10 and len({(m.gyro_x_rad_s, m.accel_y_m_s2) for m in stuck}) == 1
     assert len({m.sample_time_ns for m in stuck}) == len(stuck)  # times still advance
     texts = [e[2] for e in rig.bike.events if e[1] == "bike"]
-    assert any("IMU dropout" in t for t in texts) and any("gyro bias step" in t for t in texts) \
+    assert (
+        any("IMU dropout" in t for t in texts)
+        and any("gyro bias step" in t for t in texts)
         and any("IMU stuck" in t for t in texts)
+    )
 
 
 def test_watchdog_trips_when_the_master_goes_silent(rig_factory) -> None:
@@ -488,8 +547,11 @@ def test_fault_validation_names_the_key() -> None:
 def test_from_config_places_like_the_direct_plant() -> None:
     from sim_bridge.plant.sim_io import PlantIO
 
-    config = RunConfig(io=NamedTable("sim", {"axes": {"rear": {"node_id": 5}}, "imu_rate_hz": 250.0,
-                                             "imu": {"latency_ns": 0}}))
+    config = RunConfig(
+        io=NamedTable(
+            "sim", {"axes": {"rear": {"node_id": 5}}, "imu_rate_hz": 250.0, "imu": {"latency_ns": 0}}
+        )
+    )
     config = config.with_overrides(run__seed=7)
     bus = can.Bus(interface="virtual", channel=f"test-virtual-bike-{next(_channels)}")
     try:
@@ -498,15 +560,25 @@ def test_from_config_places_like_the_direct_plant() -> None:
         direct = PlantIO.from_config(config.replace(io=NamedTable("sim", {})))
         direct.open()
         b, d = bike.truth(), direct.latest_truth()
-        for key in ("steer_rad", "roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s"):
+        for key in (
+            "steer_rad",
+            "roll_rad",
+            "roll_rate_rad_s",
+            "yaw_rate_rad_s",
+            "front_wheel_rad_s",
+            "rear_wheel_rad_s",
+        ):
             assert getattr(b, key) == getattr(d, key)
         assert bike.nodes["rear"].node_id == 5 and bike.axes["rear"].gear_ratio == 5.0
         assert bike.fc.imu_rate_hz == 250.0 and bike.fc.noise_table.latency_ns == 0
         with pytest.raises(ConfigError, match=r"^\[io\] imu_rate: unknown key"):
-            VirtualBike.from_config(RunConfig(io=NamedTable("sim", {"imu_rate": 1.0})), bus, ByteLink.pair()[0])
+            VirtualBike.from_config(
+                RunConfig(io=NamedTable("sim", {"imu_rate": 1.0})), bus, ByteLink.pair()[0]
+            )
         with pytest.raises(ConfigError, match=r"^\[io.axes.steer\] axis 'steer': unknown key 'gear'"):
-            VirtualBike.from_config(RunConfig(io=NamedTable("sim", {"axes": {"steer": {"gear": 3}}})), bus,
-                                    ByteLink.pair()[0])
+            VirtualBike.from_config(
+                RunConfig(io=NamedTable("sim", {"axes": {"steer": {"gear": 3}}})), bus, ByteLink.pair()[0]
+            )
     finally:
         bus.shutdown()
 
@@ -515,7 +587,11 @@ def _scripted_run(rig_factory, seed: int) -> tuple[list, list, tuple]:
     rig = rig_factory(seed=seed, faults=BikeFaults(frame_loss_percent=10.0, corrupt_percent=5.0))
     _armed_and_commanded(rig, 400 * MS)
     rig.run(600 * MS, command=MotorCommand(0, 0.3, -30.0))
-    return rig.spied(), list(rig.mav_bytes), (rig.bike.truth(), rig.bike.frames_dropped, rig.bike.frames_corrupted)
+    return (
+        rig.spied(),
+        list(rig.mav_bytes),
+        (rig.bike.truth(), rig.bike.frames_dropped, rig.bike.frames_corrupted),
+    )
 
 
 def test_determinism_for_a_seed(rig_factory) -> None:
@@ -535,10 +611,13 @@ def test_on_the_stand_the_frame_stays_and_the_steer_and_wheels_answer_their_moto
     rig.run(rig.t + 50 * PERIOD_NS, command=MotorCommand(0, 0.2, -20.0))  # 1 s
     truth = rig.bike.truth()
     assert (truth.x_m, truth.y_m, truth.roll_rad, truth.heading_rad) == pytest.approx(
-        (start.x_m, start.y_m, 0.0, start.heading_rad), abs=1e-9)  # the frame did not move
+        (start.x_m, start.y_m, 0.0, start.heading_rad), abs=1e-9
+    )  # the frame did not move
     assert truth.rear_wheel_rad_s == pytest.approx(-20.0, rel=1e-3)  # a free wheel reaches its speed
     assert truth.steer_rad == pytest.approx(0.2 * 1.0, abs=0.01)  # 1 s at 0.2 rad/s from straight
     assert truth.rear_normal_n == 0.0 and truth.front_normal_n == 0.0  # no tyre touches the floor
     imu = rig.of(ImuSample)[-1]
-    assert (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2) == pytest.approx((0.0, 0.0, -9.81), abs=0.05)
+    assert (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2) == pytest.approx(
+        (0.0, 0.0, -9.81), abs=0.05
+    )
     assert any("on the stand" in text for _, _, text in rig.bike.events)

@@ -11,8 +11,18 @@ import pytest
 from sttw_stack.app.cli import main
 from sttw_stack.equilibrium import ndesa
 
-EQ_KEYS = {"steer_rad", "roll_rad", "yaw_rate_rad_s", "front_wheel_rad_s", "rear_wheel_rad_s",
-           "rear_slip_angle_rad", "converged", "residual", "solve_time_s", "eigenvalues"}
+EQ_KEYS = {
+    "steer_rad",
+    "roll_rad",
+    "yaw_rate_rad_s",
+    "front_wheel_rad_s",
+    "rear_wheel_rad_s",
+    "rear_slip_angle_rad",
+    "converged",
+    "residual",
+    "solve_time_s",
+    "eigenvalues",
+}
 
 
 def run(capsys, *argv):
@@ -23,8 +33,18 @@ def run(capsys, *argv):
 
 @pytest.mark.parametrize("method", ["ndesa", "adesa"])
 def test_point_json_has_the_equilibrium_keys_and_values(capsys, method):
-    code, out, err = run(capsys, "equilibrium", "point", "--steer-deg", "-15", "--yaw-rate", "1.5",
-                         "--method", method, "--json")
+    code, out, err = run(
+        capsys,
+        "equilibrium",
+        "point",
+        "--steer-deg",
+        "-15",
+        "--yaw-rate",
+        "1.5",
+        "--method",
+        method,
+        "--json",
+    )
     assert code == 0
     record = json.loads(out)
     assert EQ_KEYS <= set(record)
@@ -41,11 +61,13 @@ def test_point_uses_the_params_file(capsys, tmp_path):
     f = tmp_path / "bike.toml"
     f.write_text("[vehicle]\nfriction_coefficient = 0.2\n")
     _, out, _ = run(capsys, "equilibrium", "point", "--steer-deg", "-10", "--yaw-rate", "1", "--json")
-    _, out_file, _ = run(capsys, "equilibrium", "point", "--steer-deg", "-10", "--yaw-rate", "1", "--json",
-                         "--params", str(f))
+    _, out_file, _ = run(
+        capsys, "equilibrium", "point", "--steer-deg", "-10", "--yaw-rate", "1", "--json", "--params", str(f)
+    )
     assert json.loads(out_file)["front_wheel_rad_s"] != json.loads(out)["front_wheel_rad_s"]
     assert json.loads(out_file)["front_wheel_rad_s"] == pytest.approx(
-        ndesa(math.radians(-10.0), 1.0, mu=0.2).front_wheel_rad_s, rel=1e-12)
+        ndesa(math.radians(-10.0), 1.0, mu=0.2).front_wheel_rad_s, rel=1e-12
+    )
 
 
 @pytest.mark.parametrize(
@@ -70,16 +92,42 @@ def test_point_errors_are_one_line_with_exit_code_2(capsys, argv, needle):
 
 
 def test_console_script_reports_errors_without_traceback():
-    proc = subprocess.run([sys.executable, "-m", "sttw_stack.app.cli", "equilibrium", "point", "--steer-deg", "5",
-                           "--yaw-rate", "0"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sttw_stack.app.cli",
+            "equilibrium",
+            "point",
+            "--steer-deg",
+            "5",
+            "--yaw-rate",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("sttw: error: --yaw-rate") and "Traceback" not in proc.stderr
 
 
 def test_curves_write_png_and_csv(capsys, tmp_path):
     png, table = tmp_path / "curves.png", tmp_path / "curves.csv"
-    code, out, _ = run(capsys, "equilibrium", "curves", "--out", str(png), "--csv", str(table),
-                       "--yaw-min", "0.6", "--yaw-max", "1.6", "--yaw-step", "0.1")
+    code, out, _ = run(
+        capsys,
+        "equilibrium",
+        "curves",
+        "--out",
+        str(png),
+        "--csv",
+        str(table),
+        "--yaw-min",
+        "0.6",
+        "--yaw-max",
+        "1.6",
+        "--yaw-step",
+        "0.1",
+    )
     assert code == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader(table.open()))
@@ -87,8 +135,13 @@ def test_curves_write_png_and_csv(capsys, tmp_path):
     cs15 = [r for r in rows if r["branch"] == "counter-steer" and float(r["steer_deg"]) == 15.0]
     assert all(r["converged"] == "True" for r in cs15)
     # positive steer 15 deg has no drift below about 1.45 rad/s (the paper's Fig. 4 remark)
-    ps15_low = [r for r in rows if r["branch"] == "positive-steer" and float(r["steer_deg"]) == 15.0
-                and float(r["yaw_rate_rad_s"]) < 1.3]
+    ps15_low = [
+        r
+        for r in rows
+        if r["branch"] == "positive-steer"
+        and float(r["steer_deg"]) == 15.0
+        and float(r["yaw_rate_rad_s"]) < 1.3
+    ]
     assert ps15_low and all(r["converged"] == "False" for r in ps15_low)
 
 
@@ -100,16 +153,20 @@ def test_curves_refuse_a_missing_output_folder_and_write_nothing(capsys, tmp_pat
 
 def test_compare_json_reports_errors_and_timings(capsys, tmp_path):
     plot = tmp_path / "cmp.png"
-    code, out, _ = run(capsys, "equilibrium", "compare", "--json", "--repeats", "1", "--yaw-count", "4",
-                       "--plot", str(plot))
+    code, out, _ = run(
+        capsys, "equilibrium", "compare", "--json", "--repeats", "1", "--yaw-count", "4", "--plot", str(plot)
+    )
     assert code == 0 and plot.exists()
     summary = json.loads(out)
     assert summary["all_converged"]
     assert set(summary["error_pct_max"]) == {"roll", "front_wheel", "rear_wheel"}
     assert max(summary["error_pct_max"].values()) < 6.0
     assert summary["ndesa_solve_s"] > 0 and summary["adesa_batched_point_s"] > 0
-    for key, ratio in (("adesa_solve_s", "ratio_adesa"), ("adesa_batched_point_s", "ratio_adesa_batched"),
-                       ("adesa_batched_c_point_s", "ratio_adesa_batched_c")):  # every ADESA figure, its ratio
+    for key, ratio in (
+        ("adesa_solve_s", "ratio_adesa"),
+        ("adesa_batched_point_s", "ratio_adesa_batched"),
+        ("adesa_batched_c_point_s", "ratio_adesa_batched_c"),
+    ):  # every ADESA figure, its ratio
         assert summary[key] > 0 and summary[ratio] == pytest.approx(summary["ndesa_solve_s"] / summary[key])
 
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import EquilibriumInputError, adesa, ndesa, with_stability
 from sttw_stack.model import DriftModel
-from sttw_stack.core.params import VehicleParams
 
 # The paper's comparison range: counter-steer 5-15 deg, yaw rates 0.6-1.5 rad/s.
 CS_STEER_DEG = np.linspace(5.0, 15.0, 11)
@@ -75,12 +75,16 @@ def test_adesa_uses_the_papers_closed_forms():
     eq = adesa(np.radians(-15.0), 1.5)
     R_r = p.friction_coefficient * p.gravity_m_s2 / 1.5**2
     V = 1.5 * R_r
-    assert eq.rear_wheel_rad_s == pytest.approx(-V / (p.wheel_radius_m * np.sin(eq.rear_slip_angle_rad)), rel=1e-12)
+    assert eq.rear_wheel_rad_s == pytest.approx(
+        -V / (p.wheel_radius_m * np.sin(eq.rear_slip_angle_rad)), rel=1e-12
+    )
     delta_f = np.arctan(np.tan(eq.steer_rad) * np.cos(p.caster_rad) / np.cos(eq.roll_rad))
     assert eq.front_wheel_rad_s == pytest.approx(
-        -V * np.sin(eq.rear_slip_angle_rad) / (p.wheel_radius_m * np.cos(delta_f)), rel=1e-12)
+        -V * np.sin(eq.rear_slip_angle_rad) / (p.wheel_radius_m * np.cos(delta_f)), rel=1e-12
+    )
     assert eq.rear_slip_angle_rad == pytest.approx(
-        np.pi / 2 + delta_f - np.arcsin(p.wheelbase_m * np.cos(delta_f) / R_r), rel=1e-12)
+        np.pi / 2 + delta_f - np.arcsin(p.wheelbase_m * np.cos(delta_f) / R_r), rel=1e-12
+    )
 
 
 def test_scalars_in_scalars_out_arrays_keep_their_shape():
@@ -111,8 +115,13 @@ def test_continuation_guess_extends_a_branch():
 
 @pytest.mark.parametrize(
     "steer, yaw, name",
-    [(np.nan, 1.0, "steer_rad"), (0.1, np.nan, "yaw_rate_rad_s"), (np.pi / 2, 1.0, "steer_rad"),
-     (0.1, 0.0, "yaw_rate_rad_s"), ("abc", 1.0, "steer_rad")],
+    [
+        (np.nan, 1.0, "steer_rad"),
+        (0.1, np.nan, "yaw_rate_rad_s"),
+        (np.pi / 2, 1.0, "steer_rad"),
+        (0.1, 0.0, "yaw_rate_rad_s"),
+        ("abc", 1.0, "steer_rad"),
+    ],
 )
 @pytest.mark.parametrize("solver", [ndesa, adesa])
 def test_invalid_targets_are_refused_by_name(solver, steer, yaw, name):
@@ -124,7 +133,9 @@ def test_stability_is_reported_and_mirror_invariant():
     right = with_stability(ndesa(np.radians(-15.0), 1.5))
     left = with_stability(ndesa(np.radians(15.0), -1.5))
     assert right.eigenvalues.shape == (4,)
-    np.testing.assert_allclose(np.sort_complex(right.eigenvalues), np.sort_complex(left.eigenvalues), rtol=1e-9)
+    np.testing.assert_allclose(
+        np.sort_complex(right.eigenvalues), np.sort_complex(left.eigenvalues), rtol=1e-9
+    )
     # open loop, an STTW drift is unstable: the capsize mode has a positive real part
     assert right.stable is False and right.eigenvalues[0].real > 0.0
     arr = with_stability(ndesa(np.radians([-15.0, -5.0]), [1.5, 0.6]))
@@ -165,7 +176,9 @@ def test_adesa_points_do_not_depend_on_their_batch_mates():
 
 
 @pytest.mark.parametrize("scheme", ["newton", "published"])
-@pytest.mark.parametrize("params", [VehicleParams(), VehicleParams(front_gyro_factor=1.0, friction_coefficient=0.4)])
+@pytest.mark.parametrize(
+    "params", [VehicleParams(), VehicleParams(front_gyro_factor=1.0, friction_coefficient=0.4)]
+)
 def test_adesa_scalar_path_equals_the_array_path(scheme, params):
     """Scalars take a float fast path; it must give what a one-element array gives (to rounding:
     libm's and numpy's tan/atan may differ by an ulp)."""

@@ -8,16 +8,20 @@ import subprocess
 import numpy as np
 import pytest
 
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.export import ADESA_OUTPUTS, ADESA_PASSES, GeneratedFunction, write_c
 from sttw_stack.model import DriftModel
 from sttw_stack.model.drift import param_vector
-from sttw_stack.core.params import VehicleParams
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler (cc)")
 
-PARAMS = [VehicleParams(), VehicleParams(mass_kg=3.2, com_height_m=0.15, wheelbase_m=0.33, wheel_radius_m=0.08,
-                                         front_gyro_factor=1.0)]
+PARAMS = [
+    VehicleParams(),
+    VehicleParams(
+        mass_kg=3.2, com_height_m=0.15, wheelbase_m=0.33, wheel_radius_m=0.08, front_gyro_factor=1.0
+    ),
+]
 
 
 @pytest.fixture(scope="module")
@@ -26,12 +30,29 @@ def library(tmp_path_factory):
     folder = tmp_path_factory.mktemp("codegen")
     write_c(folder, with_ndesa_residual=True)
     lib = folder / "libsttw_adesa.so"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Werror", "-O2", "-shared", "-fPIC", str(folder / "sttw_adesa.c"),
-                    "-o", str(lib), "-lm"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            "cc",
+            "-std=c99",
+            "-Wall",
+            "-Werror",
+            "-O2",
+            "-shared",
+            "-fPIC",
+            str(folder / "sttw_adesa.c"),
+            "-o",
+            str(lib),
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+    )
     return folder, lib
 
 
-def _c_adesa(fn: GeneratedFunction, steer: float, yaw: float, p: np.ndarray, tol: float = 1e-12) -> np.ndarray:
+def _c_adesa(
+    fn: GeneratedFunction, steer: float, yaw: float, p: np.ndarray, tol: float = 1e-12
+) -> np.ndarray:
     out = np.empty(len(ADESA_OUTPUTS))
     fn([np.array([steer, yaw]), p, np.array([tol])], [out])
     return out

@@ -7,10 +7,28 @@ import math
 import pytest
 
 from sttw_stack.app.config import ConfigError, parse_config
-from sttw_stack.loop.failsafe import (OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeConfigError, FailsafeLadder,
-                                 Request, Step)
-from sttw_stack.core.msgs import (AxisFeedback, BusVoltage, FailsafeState, ImuSample, SensorFrame, SolverStats, SourceHealth,
-                             StateEstimate, from_dict, to_dict, topic_of)
+from sttw_stack.core.msgs import (
+    AxisFeedback,
+    BusVoltage,
+    FailsafeState,
+    ImuSample,
+    SensorFrame,
+    SolverStats,
+    SourceHealth,
+    StateEstimate,
+    from_dict,
+    to_dict,
+    topic_of,
+)
+from sttw_stack.loop.failsafe import (
+    OVERRUN_FACTOR,
+    ExitManoeuvre,
+    FailsafeConfig,
+    FailsafeConfigError,
+    FailsafeLadder,
+    Request,
+    Step,
+)
 
 PERIOD_S = 0.02
 MS = 1_000_000
@@ -39,16 +57,19 @@ class Feed:
     def period(self, messages=(), est=None, unusable=None, stats=None, start_ns=None):
         self.t_ns += int(PERIOD_S * 1e9)
         start = self.t_ns if start_ns is None else start_ns
-        self.moves += self.ladder.observe(self.t_ns, start, SensorFrame(self.t_ns, tuple(messages)), est,
-                                          unusable, stats)
+        self.moves += self.ladder.observe(
+            self.t_ns, start, SensorFrame(self.t_ns, tuple(messages)), est, unusable, stats
+        )
         return self.ladder.step
 
     def healthy(self, n: int = 1, gz: float | None = None):
         for i in range(n):
             t = self.t_ns + int(PERIOD_S * 1e9)
             # a noisy IMU: never two identical samples
-            self.period([imu(t, 0.1 + 1e-6 * (t // MS) if gz is None else gz), encoder(t), encoder(t, "rear", 0.0)],
-                        estimate(t))
+            self.period(
+                [imu(t, 0.1 + 1e-6 * (t // MS) if gz is None else gz), encoder(t), encoder(t, "rear", 0.0)],
+                estimate(t),
+            )
         return self.ladder.step
 
 
@@ -104,7 +125,9 @@ def test_a_drive_fault_needs_two_heartbeats_for_estop():
     feed.healthy(2)
     bad = SourceHealth(feed.t_ns + 20 * MS, "axis/steer", False, 1, 0x40, "IDLE: axis error MOTOR_FAILED")
     feed.period([bad, imu(feed.t_ns + 20 * MS)], estimate(feed.t_ns + 20 * MS))
-    assert feed.ladder.step == Step.HOLD and "unconfirmed" in feed.moves[-1].cause  # could be a corrupted frame
+    assert (
+        feed.ladder.step == Step.HOLD and "unconfirmed" in feed.moves[-1].cause
+    )  # could be a corrupted frame
     feed.period([bad, imu(feed.t_ns + 20 * MS, 0.2)], estimate(feed.t_ns + 20 * MS))
     assert feed.ladder.step == Step.ESTOP and "MOTOR_FAILED" in feed.moves[-1].cause
     # a lone bad heartbeat followed by a good one is no fault
@@ -117,8 +140,10 @@ def test_a_drive_fault_needs_two_heartbeats_for_estop():
     # a silent heartbeat is the staleness watchdog's, not a drive fault
     feed = Feed()
     feed.healthy(2)
-    feed.period([SourceHealth(feed.t_ns + 20 * MS, "axis/rear", False, 8, 0, "silent: no heartbeat for 0.310 s")],
-                estimate(feed.t_ns + 20 * MS))
+    feed.period(
+        [SourceHealth(feed.t_ns + 20 * MS, "axis/rear", False, 8, 0, "silent: no heartbeat for 0.310 s")],
+        estimate(feed.t_ns + 20 * MS),
+    )
     assert feed.ladder.report.highest <= Step.WARN
 
 
@@ -164,7 +189,9 @@ def test_estimator_mpc_roll_and_bus_voltage_watchdogs():
     t = feed.t_ns + 20 * MS
     feed.period([imu(t, 0.6), BusVoltage(t, "axis/rear", 20.5, 3.0)], estimate(t))
     assert feed.ladder.step == Step.WARN
-    feed.period([imu(t + 20 * MS, 0.7), BusVoltage(t + 20 * MS, "axis/rear", 17.5, 3.0)], estimate(t + 20 * MS))
+    feed.period(
+        [imu(t + 20 * MS, 0.7), BusVoltage(t + 20 * MS, "axis/rear", 17.5, 3.0)], estimate(t + 20 * MS)
+    )
     assert feed.ladder.step == Step.STOP and "17.50 V" in feed.moves[-1].cause
 
 
@@ -176,13 +203,21 @@ def test_loop_overruns_feed_the_command_rate_watchdog():
     for i in range(3):
         start += long
         feed.t_ns = start
-        feed.period([imu(start, 1.0 + i), encoder(start), encoder(start, "rear", 0.0)], estimate(start), start_ns=start)
+        feed.period(
+            [imu(start, 1.0 + i), encoder(start), encoder(start, "rear", 0.0)],
+            estimate(start),
+            start_ns=start,
+        )
     assert feed.ladder.watchdogs.overruns == 3
-    assert [m.after for m in feed.moves] == [Step.WARN, Step.HOLD] and "3 loop period overruns" in feed.moves[-1].cause
+    assert [m.after for m in feed.moves] == [Step.WARN, Step.HOLD] and "3 loop period overruns" in feed.moves[
+        -1
+    ].cause
 
 
 def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
-    cfg = FailsafeConfig()  # roll gain 2, roll-rate gain 0.5 s, tau 0.05 s, 6 rad/s; release 0.2 rad/s; 5 rad/s^2
+    cfg = (
+        FailsafeConfig()
+    )  # roll gain 2, roll-rate gain 0.5 s, tau 0.05 s, 6 rad/s; release 0.2 rad/s; 5 rad/s^2
     m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=-0.26, rear_wheel_rad_s=-24.0)
     # the drift: counter-steer -0.26 rad at roll +0.37 rad; the balance law wants +0.74: steer right, rate-limited
     first = m.command(0, -0.26, (0.37, 0.0))
@@ -212,10 +247,13 @@ def test_the_safety_table_is_validated_with_one_line_errors():
     config = parse_config({"safety": {"hold_max_s": 2.0, "roll_limit_deg": 40}}, "x.toml")
     assert config.safety.hold_max_s == 2.0 and config.safety.roll_limit_deg == 40.0
     assert parse_config(config.to_document(), "x.toml").safety == config.safety
-    for table, key in (({"hold_max_s": -1.0}, "[safety] hold_max_s"), ({"nonsense": 1}, "[safety] nonsense"),
-                       ({"stale_warn_s": 0.2}, "stale_warn_s <= stale_hold_s"),
-                       ({"clear_periods": 0}, "[safety] clear_periods"),
-                       ({"odrive_watchdog_timeout_s": 0.03}, "[safety] odrive_watchdog_timeout_s")):
+    for table, key in (
+        ({"hold_max_s": -1.0}, "[safety] hold_max_s"),
+        ({"nonsense": 1}, "[safety] nonsense"),
+        ({"stale_warn_s": 0.2}, "stale_warn_s <= stale_hold_s"),
+        ({"clear_periods": 0}, "[safety] clear_periods"),
+        ({"odrive_watchdog_timeout_s": 0.03}, "[safety] odrive_watchdog_timeout_s"),
+    ):
         with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")) as err:
             parse_config({"safety": table}, "x.toml")
         assert str(err.value).startswith("x.toml: ") and "\n" not in str(err.value)
@@ -236,10 +274,14 @@ def test_sttw_run_refuses_a_bad_safety_key_with_one_line_and_exit_2(tmp_path, ca
     path.write_text("[safety]\nroll_limit_deg = 120\n")
     assert main(["run", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "[safety] roll_limit_deg: expected an angle in (0, 90) deg, got 120.0" in err
+    assert (
+        err.count("\n") == 0 and "[safety] roll_limit_deg: expected an angle in (0, 90) deg, got 120.0" in err
+    )
 
 
-def implausible(t_ns: int, detail: str = "implausible axis/steer encoder estimate: position jump +0.243 rad") -> SourceHealth:
+def implausible(
+    t_ns: int, detail: str = "implausible axis/steer encoder estimate: position jump +0.243 rad"
+) -> SourceHealth:
     """What drivers.odrive.axis.Plausibility emits in place of a refused frame."""
     return SourceHealth(t_ns, "can", False, -1, 0, detail)
 
@@ -249,7 +291,10 @@ def test_an_implausible_can_value_requests_a_controlled_stop():
     feed.healthy(3)
     t = feed.t_ns + 20 * MS
     assert feed.period([imu(t, 0.3), encoder(t), implausible(t)], estimate(t)) == Step.STOP
-    assert "1 implausible CAN value within 1 s (implausible_stop_count 1: a node corrupts" in feed.moves[-1].cause
+    assert (
+        "1 implausible CAN value within 1 s (implausible_stop_count 1: a node corrupts"
+        in feed.moves[-1].cause
+    )
     assert "position jump +0.243 rad" in feed.moves[-1].cause and feed.ladder.watchdogs.implausible_count == 1
 
 

@@ -5,13 +5,14 @@ A new back-end (hardware CAN + MAVLink, the virtual bike's frames, MCAP replay) 
 that let it run here (a virtual bus, a test log, ...).
 """
 
-from typing import Callable
+from collections.abc import Callable
 
 import pytest
 
 from sttw_stack.app.config import load_config
-from sttw_stack.loop.interfaces import VehicleIO, available_backends, create_io
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame, topic_of
+from sttw_stack.loop.interfaces import VehicleIO, available_backends, create_io
+
 
 def _hardware_kwargs() -> dict:
     """A HardwareIO on its own virtual bus and byte link, with no robot on the far end: no lock-step."""
@@ -19,9 +20,12 @@ def _hardware_kwargs() -> dict:
     from drivers.mavlink.imu import ByteLink
 
     _hardware_kwargs.count = getattr(_hardware_kwargs, "count", 0) + 1
-    return {"options": HardwareOptions(can_interface="virtual", can_channel=f"contract-{_hardware_kwargs.count}",
-                                       clock="wall"),
-            "mavlink_transport": ByteLink.pair()[0]}
+    return {
+        "options": HardwareOptions(
+            can_interface="virtual", can_channel=f"contract-{_hardware_kwargs.count}", clock="wall"
+        ),
+        "mavlink_transport": ByteLink.pair()[0],
+    }
 
 
 def _replay_kwargs() -> dict:
@@ -54,6 +58,7 @@ CONTRACT_KWARGS: dict[str, dict | Callable[[], dict]] = {
 def _kwargs(name: str) -> dict:
     made = CONTRACT_KWARGS.get(name, {})
     return made() if callable(made) else made
+
 
 BACKENDS = sorted(available_backends())
 

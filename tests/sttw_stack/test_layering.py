@@ -49,7 +49,9 @@ def placement(module: str) -> tuple[int, str]:
     best: tuple[int, str] | None = None
     for level, entries in enumerate(FLOORS):
         for entry in entries:
-            if (module == entry or module.startswith(entry + ".")) and (best is None or len(entry) > len(best[1])):
+            if (module == entry or module.startswith(entry + ".")) and (
+                best is None or len(entry) > len(best[1])
+            ):
                 best = (level, entry)
     if best is None:
         raise AssertionError(f"{module}: on no floor of this test (place its folder)")
@@ -66,9 +68,12 @@ def imports(path: Path) -> list[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             found.append(node.module)
             # ``from package import module`` imports the module
-            found += [f"{node.module}.{alias.name}" for alias in node.names
-                      if (ROOT / node.module.replace(".", "/") / f"{alias.name}.py").exists()
-                      or (ROOT / node.module.replace(".", "/") / alias.name / "__init__.py").exists()]
+            found += [
+                f"{node.module}.{alias.name}"
+                for alias in node.names
+                if (ROOT / node.module.replace(".", "/") / f"{alias.name}.py").exists()
+                or (ROOT / node.module.replace(".", "/") / alias.name / "__init__.py").exists()
+            ]
     return [name for name in found if name.split(".")[0] in PACKAGES]
 
 
@@ -115,7 +120,8 @@ def test_each_module_imports_only_downward(path: Path):
             continue
         assert floor < own_floor, (
             f"{own} (floor {own_floor}, {own_entry}) imports {other} (floor {floor}, {entry}): "
-            "a module imports only from floors below its own")
+            "a module imports only from floors below its own"
+        )
 
 
 def _cycle() -> list[str] | None:
@@ -128,7 +134,7 @@ def _cycle() -> list[str] | None:
         stack.append(node)
         for nxt in GRAPH.get(node, []):
             if state.get(nxt) == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state and (found := visit(nxt)):
                 return found
         stack.pop()
@@ -148,9 +154,11 @@ def test_no_import_circles():
 
 
 def test_importing_the_stack_pulls_in_no_simulator_hardware_or_ray():
-    code = ("import sys, sttw_stack, sttw_stack.app.cli; "
-            "print(' '.join(m for m in ('mujoco', 'ray', 'can', 'pymavlink', 'rerun', 'sim_bridge', 'drivers') "
-            "if m in sys.modules))")
+    code = (
+        "import sys, sttw_stack, sttw_stack.app.cli; "
+        "print(' '.join(m for m in ('mujoco', 'ray', 'can', 'pymavlink', 'rerun', 'sim_bridge', 'drivers') "
+        "if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ""

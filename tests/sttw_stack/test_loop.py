@@ -6,13 +6,22 @@ import numpy as np
 import pytest
 
 from estimators import GroundTruthEstimator
-from sttw_stack.equilibrium import ndesa
-from sttw_stack.loop.interfaces import create_io
-from sttw_stack.loop.control_loop import ControlLoop, ControllerOutput
-from sttw_stack.core.msgs import (AxisFeedback, GroundTruth, ImuSample, MotorCommand, PhaseState, SensorFrame, SolverStats,
-                             StateEstimate, topic_of)
-from sttw_stack.telemetry import MemorySink, Topics
 from sttw_stack.core.errors import UserError
+from sttw_stack.core.msgs import (
+    AxisFeedback,
+    GroundTruth,
+    ImuSample,
+    MotorCommand,
+    PhaseState,
+    SensorFrame,
+    SolverStats,
+    StateEstimate,
+    topic_of,
+)
+from sttw_stack.equilibrium import ndesa
+from sttw_stack.loop.control_loop import ControllerOutput, ControlLoop
+from sttw_stack.loop.interfaces import create_io
+from sttw_stack.telemetry import MemorySink, Topics
 
 
 @dataclass
@@ -80,8 +89,13 @@ def test_applied_command_is_clipped_to_the_actuator_limits(drifting_io):
 def test_stop_condition_ends_the_run_and_is_reported(drifting_io):
     io, eq = drifting_io
     # without a controller the drift is unstable: stop when |roll| passes 0.5 rad
-    loop = ControlLoop(io, GroundTruthEstimator(io), HoldController(eq.rear_wheel_rad_s), 0.01,
-                       stop=lambda r: "fell" if r.estimate and abs(r.estimate.roll_rad) > 0.5 else None)
+    loop = ControlLoop(
+        io,
+        GroundTruthEstimator(io),
+        HoldController(eq.rear_wheel_rad_s),
+        0.01,
+        stop=lambda r: "fell" if r.estimate and abs(r.estimate.roll_rad) > 0.5 else None,
+    )
     result = loop.run(5.0)
     assert result.stopped_early and result.stop_reason == "fell" and result.steps < 500
     assert result.events[-1].kind == "stop"
@@ -161,8 +175,10 @@ def test_stale_invalid_and_missing_estimates_send_the_safe_command_once_each(dri
 
 def test_a_confident_friction_estimate_reaches_the_controller(drifting_io):
     io, eq = drifting_io
-    estimates = [StateEstimate.from_x(0, eq.state, friction_coefficient=0.25, friction_std=0.2),
-                 StateEstimate.from_x(10_000_000, eq.state, friction_coefficient=0.27, friction_std=0.01)]
+    estimates = [
+        StateEstimate.from_x(0, eq.state, friction_coefficient=0.25, friction_std=0.2),
+        StateEstimate.from_x(10_000_000, eq.state, friction_coefficient=0.27, friction_std=0.01),
+    ]
     controller = HoldController(eq.rear_wheel_rad_s)
     loop = ControlLoop(io, ScriptedEstimator(estimates), controller, 0.01, friction_std_max=0.05)
     loop.step()
@@ -176,7 +192,9 @@ class PhaseController(HoldController):
 
     def step(self, estimate: StateEstimate, t_ns: int) -> ControllerOutput:
         out = super().step(estimate, t_ns)
-        return ControllerOutput(out.command, out.stats, messages=(PhaseState(t_ns, "upright", t_ns / 1e9, 1.0),))
+        return ControllerOutput(
+            out.command, out.stats, messages=(PhaseState(t_ns, "upright", t_ns / 1e9, 1.0),)
+        )
 
 
 class ObservingEstimator(ScriptedEstimator):
@@ -198,7 +216,9 @@ def test_an_estimator_that_observes_is_handed_the_controllers_messages_after_the
     for _ in range(3):
         loop.step()
     # each period's PhaseState, after that period's update (it applies from the next one), and published too
-    assert [(n, m.phase, m.t_ns) for n, m in estimator.observed] == [(k + 1, "upright", k * 10_000_000) for k in range(3)]
+    assert [(n, m.phase, m.t_ns) for n, m in estimator.observed] == [
+        (k + 1, "upright", k * 10_000_000) for k in range(3)
+    ]
     assert [m.t_ns for m in sink.messages(topic_of(PhaseState))] == [0, 10_000_000, 20_000_000]
 
 

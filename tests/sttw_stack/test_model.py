@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sttw_stack.model import DriftModel, param_vector
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model import DriftModel, param_vector
 
 RNG = np.random.default_rng(7)
 
@@ -12,13 +12,15 @@ RNG = np.random.default_rng(7)
 def sliding_states(n: int):
     """Random drifting states and inputs (rear wheel spinning faster than the ground)."""
     for _ in range(n):
-        x = np.array([
-            RNG.uniform(-0.4, 0.4),  # delta
-            RNG.uniform(-0.5, 0.5),  # phi
-            RNG.uniform(-1.0, 1.0),  # phidot
-            RNG.uniform(-2.0, 2.0),  # psidot
-            RNG.uniform(-40.0, -10.0),  # omega_f
-        ])
+        x = np.array(
+            [
+                RNG.uniform(-0.4, 0.4),  # delta
+                RNG.uniform(-0.5, 0.5),  # phi
+                RNG.uniform(-1.0, 1.0),  # phidot
+                RNG.uniform(-2.0, 2.0),  # psidot
+                RNG.uniform(-40.0, -10.0),  # omega_f
+            ]
+        )
         u = np.array([RNG.uniform(-1.0, 1.0), RNG.uniform(-50.0, -10.0)])
         yield x, u
 
@@ -75,7 +77,9 @@ def test_contact_forces_satisfy_newton_euler_balances(model):
         assert f["f_fx"] + f["f_rx"] == pytest.approx(m * a_g[0], abs=1e-9)
         assert f["f_fy"] + f["f_ry"] == pytest.approx(m * a_g[1], abs=1e-9)
         assert f["N_f"] + f["N_r"] == pytest.approx(m * (g - a_g[2]), abs=1e-9)
-        assert f["N_f"] * (b - a) + (f["f_fx"] + f["f_rx"]) * h * np.cos(phi) == pytest.approx(f["N_r"] * a, abs=1e-9)
+        assert f["N_f"] * (b - a) + (f["f_fx"] + f["f_rx"]) * h * np.cos(phi) == pytest.approx(
+            f["N_r"] * a, abs=1e-9
+        )
         # friction circle (mu N_r)^2 (the paper's squared mu is a typo), opposing the slip
         assert np.hypot(f["f_rx"], f["f_ry"]) == pytest.approx(mu * f["N_r"], rel=1e-12)
         v_r = model.kinematics(x, u)["v_r"]
@@ -87,8 +91,12 @@ def test_jacobians_match_finite_differences(model):
     eps = 1e-6
     for x, u in sliding_states(5):
         A, B = model.jacobians(x, u)
-        A_fd = np.column_stack([(model.xdot(x + eps * e, u) - model.xdot(x - eps * e, u)) / (2 * eps) for e in np.eye(5)])
-        B_fd = np.column_stack([(model.xdot(x, u + eps * e) - model.xdot(x, u - eps * e)) / (2 * eps) for e in np.eye(2)])
+        A_fd = np.column_stack(
+            [(model.xdot(x + eps * e, u) - model.xdot(x - eps * e, u)) / (2 * eps) for e in np.eye(5)]
+        )
+        B_fd = np.column_stack(
+            [(model.xdot(x, u + eps * e) - model.xdot(x, u - eps * e)) / (2 * eps) for e in np.eye(2)]
+        )
         np.testing.assert_allclose(A, A_fd, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(B, B_fd, rtol=1e-5, atol=1e-6)
 
@@ -98,7 +106,9 @@ def test_mirror_symmetry(model):
     flip_x = np.array([-1, -1, -1, -1, 1])
     flip_u = np.array([-1, 1])
     for x, u in sliding_states(10):
-        np.testing.assert_allclose(model.xdot(flip_x * x, flip_u * u), flip_x * model.xdot(x, u), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(
+            model.xdot(flip_x * x, flip_u * u), flip_x * model.xdot(x, u), rtol=1e-11, atol=1e-11
+        )
 
 
 def test_upright_robot_falls_towards_its_lean(model):
@@ -154,4 +164,6 @@ def test_trail_geometry_moves_the_front_contact_and_keeps_it_rolling(model):
     # and it is mirror-symmetric like the rest of the model
     flip_x, flip_u = np.array([-1, -1, -1, -1, 1]), np.array([-1, 1])
     for x, u in sliding_states(3):
-        np.testing.assert_allclose(trail.xdot(flip_x * x, flip_u * u), flip_x * trail.xdot(x, u), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(
+            trail.xdot(flip_x * x, flip_u * u), flip_x * trail.xdot(x, u), rtol=1e-11, atol=1e-11
+        )

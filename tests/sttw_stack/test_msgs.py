@@ -36,7 +36,9 @@ def _same(a, b) -> bool:
             if not math.isnan(y):
                 return False
         elif kind == tuple[float, ...]:
-            if len(x) != len(y) or any(not (u == v or (math.isnan(u) and math.isnan(v))) for u, v in zip(x, y)):
+            if len(x) != len(y) or any(
+                not (u == v or (math.isnan(u) and math.isnan(v))) for u, v in zip(x, y)
+            ):
                 return False
         elif x != y or type(x) is not type(y):
             return False

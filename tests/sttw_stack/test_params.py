@@ -13,7 +13,12 @@ def test_defaults_are_table_one():
     assert (p.front_wheel_inertia_kg_m2, p.rear_wheel_inertia_kg_m2) == (2.03e-2, 2.17e-2)
     assert (p.friction_coefficient, p.com_to_rear_contact_m, p.wheelbase_m) == (0.3, 0.164, 0.402)
     assert (p.trail_m, p.com_height_m, p.wheel_radius_m, p.caster_deg, p.gravity_m_s2) == (
-        0.023, 0.195, 0.100, 25.0, 9.81)
+        0.023,
+        0.195,
+        0.100,
+        25.0,
+        9.81,
+    )
     assert p.caster_rad == pytest.approx(math.radians(25.0))
 
 

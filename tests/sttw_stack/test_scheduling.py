@@ -23,7 +23,10 @@ def test_priority_zero_leaves_the_scheduler_alone():
 
 @pytest.mark.parametrize("bad", [-1, 100, 1.5, True, "10"])
 def test_a_bad_priority_is_refused_naming_the_key(bad):
-    with pytest.raises(ValueError, match=r"realtime_priority: expected 0 \(the normal scheduler\) or a real-time priority 1-99"):
+    with pytest.raises(
+        ValueError,
+        match=r"realtime_priority: expected 0 \(the normal scheduler\) or a real-time priority 1-99",
+    ):
         check_priority(bad)
     with pytest.raises(ConfigError, match="realtime_priority"):
         load_config("steady-drift").with_overrides(run__realtime_priority=bad)
@@ -42,10 +45,17 @@ def test_inside_the_context_the_process_runs_sched_fifo_and_normal_after():
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root")
 def test_an_unprivileged_process_is_told_and_goes_on():
     """A real refusal: a child that gave up root asks for SCHED_FIFO and hears why not."""
-    code = ("import os; from sttw_stack.loop.scheduling import set_realtime_priority; "
-            "os.setgid(65534); os.setuid(65534); print(set_realtime_priority(10))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    code = (
+        "import os; from sttw_stack.loop.scheduling import set_realtime_priority; "
+        "os.setgid(65534); os.setuid(65534); print(set_realtime_priority(10))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().startswith("normal (SCHED_FIFO 10 refused: ") and "CAP_SYS_NICE" in out.stdout
 

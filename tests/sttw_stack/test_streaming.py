@@ -91,7 +91,9 @@ def test_collector_outside_the_loop_turns_automatic_collection_off_and_back_on()
         finally:
             gc.callbacks.remove(watch)
     assert gc.isenabled() and gc.get_freeze_count() == 0
-    assert len(seen) == 1 and seen[0][0] <= 1 and seen[0][1] >= 2000  # young generations only, on the loop's call
+    assert (
+        len(seen) == 1 and seen[0][0] <= 1 and seen[0][1] >= 2000
+    )  # young generations only, on the loop's call
 
 
 def test_log_histogram_answers_exactly_when_a_bin_holds_one_value():

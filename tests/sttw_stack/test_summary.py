@@ -7,23 +7,46 @@ import math
 import numpy as np
 import pytest
 
+from sttw_stack.app.summary import (
+    NEES_BOUNDS_5DOF,
+    RunStatistics,
+    estimator_errors,
+    friction_summary,
+    steer_spectrum,
+)
 from sttw_stack.core.msgs import GroundTruth, StateEstimate
-from sttw_stack.app.summary import NEES_BOUNDS_5DOF, RunStatistics, estimator_errors, friction_summary, steer_spectrum
 from sttw_stack.telemetry import Topics
 
 PERIOD_NS = 20_000_000
 
 
 def _truth(k: int, mu: float = 0.3) -> GroundTruth:
-    return GroundTruth(k * PERIOD_NS, steer_rad=-0.26, roll_rad=0.36, roll_rate_rad_s=0.0, yaw_rate_rad_s=1.5,
-                       front_wheel_rad_s=-17.5, rear_wheel_rad_s=-23.4, mu_rear=mu)
+    return GroundTruth(
+        k * PERIOD_NS,
+        steer_rad=-0.26,
+        roll_rad=0.36,
+        roll_rate_rad_s=0.0,
+        yaw_rate_rad_s=1.5,
+        front_wheel_rad_s=-17.5,
+        rear_wheel_rad_s=-23.4,
+        mu_rear=mu,
+    )
 
 
 def _estimate(k: int, *, d=(0.0,) * 6, mu=math.nan, std=math.nan, cov=()) -> StateEstimate:
     t = _truth(k)
-    return StateEstimate(k * PERIOD_NS, t.steer_rad + d[0], t.roll_rad + d[1], t.roll_rate_rad_s + d[2],
-                         t.yaw_rate_rad_s + d[3], t.front_wheel_rad_s + d[4], t.rear_wheel_rad_s + d[5],
-                         covariance=cov, friction_coefficient=mu, friction_std=std)
+    return StateEstimate(
+        k * PERIOD_NS,
+        t.steer_rad + d[0],
+        t.roll_rad + d[1],
+        t.roll_rate_rad_s + d[2],
+        t.yaw_rate_rad_s + d[3],
+        t.front_wheel_rad_s + d[4],
+        t.rear_wheel_rad_s + d[5],
+        covariance=cov,
+        friction_coefficient=mu,
+        friction_std=std,
+    )
 
 
 def test_estimator_errors_are_rms_against_the_truth_matched_by_time():
@@ -43,7 +66,7 @@ def test_estimator_errors_are_rms_against_the_truth_matched_by_time():
     assert s["front_wheel_rms_pct"] == pytest.approx(2.0)
     assert s["rear_wheel_rms_pct"] == pytest.approx(1.0)
     # e' P^-1 e = (0.002^2 + 0.01^2 + 0.0225^2 + 0.35^2) / 1e-4, far outside the bounds
-    assert s["nees_mean"] == pytest.approx((0.002 ** 2 + 0.01 ** 2 + 0.0225 ** 2 + 0.35 ** 2) / 1e-4)
+    assert s["nees_mean"] == pytest.approx((0.002**2 + 0.01**2 + 0.0225**2 + 0.35**2) / 1e-4)
     assert s["nees_within_95_pct"] == 0.0
 
 
@@ -116,7 +139,9 @@ def test_steer_spectrum_tells_a_limit_cycle_from_a_slow_response():
     assert s["share_above_5hz"] > 0.99 and s["share_below_1hz"] < 0.01
     assert s["nyquist_hz"] == pytest.approx(0.5 / 0.024)
     # a steer wandering with the friction under the tyre (0.3 Hz), a little 20.8 Hz alternation on top
-    t, x = _steer_window(lambda t: -0.26 + 0.03 * np.sin(2 * np.pi * 0.3 * t) + 0.001 * (-1.0) ** np.arange(t.size))
+    t, x = _steer_window(
+        lambda t: -0.26 + 0.03 * np.sin(2 * np.pi * 0.3 * t) + 0.001 * (-1.0) ** np.arange(t.size)
+    )
     s = steer_spectrum(t, x)
     assert s["peak_hz"] < 1.0
     assert s["share_below_1hz"] > 0.95
@@ -136,9 +161,19 @@ def test_the_summary_reports_the_steer_spectrum_of_the_steady_window():
     for k in range(500):  # 10 s at 20 ms; the window is the last 5 s
         t = k * PERIOD_NS * 1e-9
         truth = _truth(k)
-        sink.write(Topics.TRUTH, GroundTruth(truth.t_ns, steer_rad=-0.26 + 0.01 * math.sin(2 * math.pi * 8.0 * t),
-                                             roll_rad=truth.roll_rad, roll_rate_rad_s=0.0, yaw_rate_rad_s=1.5,
-                                             front_wheel_rad_s=-17.5, rear_wheel_rad_s=-23.4, mu_rear=0.3))
+        sink.write(
+            Topics.TRUTH,
+            GroundTruth(
+                truth.t_ns,
+                steer_rad=-0.26 + 0.01 * math.sin(2 * math.pi * 8.0 * t),
+                roll_rad=truth.roll_rad,
+                roll_rate_rad_s=0.0,
+                yaw_rate_rad_s=1.5,
+                front_wheel_rad_s=-17.5,
+                rear_wheel_rad_s=-23.4,
+                mu_rear=0.3,
+            ),
+        )
     s = summarise(sink, {}, {}, 10.0, 1.0, "")
     assert s["steer_spectrum_last5s"]["peak_hz"] == pytest.approx(8.0, abs=0.2)
     assert s["steer_spectrum_last5s"]["nyquist_hz"] == pytest.approx(25.0)

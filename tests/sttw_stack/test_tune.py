@@ -12,9 +12,18 @@ from pathlib import Path
 import pytest
 
 from sttw_stack.app.cli import main
-from sttw_stack.app.tune import (COSTS, Ranked, TuneError, build_settings, compiled_keys, parse_grid, parse_random, rank,
-                             targets_from, write_results)
-
+from sttw_stack.app.tune import (
+    COSTS,
+    Ranked,
+    TuneError,
+    build_settings,
+    compiled_keys,
+    parse_grid,
+    parse_random,
+    rank,
+    targets_from,
+    write_results,
+)
 
 # ----------------------------------------------------------------------------------------
 # The search space
@@ -23,18 +32,23 @@ from sttw_stack.app.tune import (COSTS, Ranked, TuneError, build_settings, compi
 def test_a_grid_spec_reads_its_values_as_toml_and_keeps_lists_whole():
     assert parse_grid("controller.mu=0.3,0.4") == ("controller.mu", [0.3, 0.4])
     assert parse_grid("controller.q_diag=[10,200,1,50,0.1],[10,300,1,50,0.1]") == (
-        "controller.q_diag", [[10, 200, 1, 50, 0.1], [10, 300, 1, 50, 0.1]])
+        "controller.q_diag",
+        [[10, 200, 1, 50, 0.1], [10, 300, 1, 50, 0.1]],
+    )
     assert parse_grid("estimator.name=ekf,sensors") == ("estimator.name", ["ekf", "sensors"])
     assert parse_grid('run.name="a,b",c') == ("run.name", ["a,b", "c"])
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("controller.mu", "expected TABLE.KEY=v1,v2"),
-    ("mu=0.3", "expected TABLE.KEY=v1,v2"),
-    ("controller.mu=", "expected TABLE.KEY=v1,v2"),
-    ("controller.mu=0.3,,0.4", "an empty value"),
-    ("control.mu=0.3", "unknown table [control]"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("controller.mu", "expected TABLE.KEY=v1,v2"),
+        ("mu=0.3", "expected TABLE.KEY=v1,v2"),
+        ("controller.mu=", "expected TABLE.KEY=v1,v2"),
+        ("controller.mu=0.3,,0.4", "an empty value"),
+        ("control.mu=0.3", "unknown table [control]"),
+    ],
+)
 def test_a_bad_grid_spec_is_one_line_naming_it(spec, message):
     with pytest.raises(TuneError, match=re.escape(message)) as info:
         parse_grid(spec)
@@ -57,8 +71,12 @@ def test_the_grid_is_the_product_with_the_last_grid_fastest():
 
 
 def test_random_draws_are_reproducible_in_range_and_shared_by_every_grid_point():
-    a = build_settings(["run.seed=0,1"], ["controller.mu=0.25:0.5", "controller.horizon=10:12"], samples=5, seed=3)
-    b = build_settings(["run.seed=0,1"], ["controller.mu=0.25:0.5", "controller.horizon=10:12"], samples=5, seed=3)
+    a = build_settings(
+        ["run.seed=0,1"], ["controller.mu=0.25:0.5", "controller.horizon=10:12"], samples=5, seed=3
+    )
+    b = build_settings(
+        ["run.seed=0,1"], ["controller.mu=0.25:0.5", "controller.horizon=10:12"], samples=5, seed=3
+    )
     assert a == b and len(a) == 10
     assert all(0.25 <= s["controller.mu"] <= 0.5 and s["controller.horizon"] in (10, 11, 12) for s in a)
     assert all(isinstance(s["controller.horizon"], int) for s in a)
@@ -82,7 +100,9 @@ def test_an_empty_or_ambiguous_space_is_refused():
 def test_the_horizon_is_known_to_be_compiled_and_the_weights_and_mu_are_not():
     keys = compiled_keys()
     assert "controller.horizon" in keys and "controller.dt_s" in keys and "controller.solver" in keys
-    assert not {"controller.q_diag", "controller.r_diag", "controller.mu", "controller.deadline_s"} & set(keys)
+    assert not {"controller.q_diag", "controller.r_diag", "controller.mu", "controller.deadline_s"} & set(
+        keys
+    )
 
 
 # ----------------------------------------------------------------------------------------
@@ -92,16 +112,31 @@ def test_the_horizon_is_known_to_be_compiled_and_the_weights_and_mu_are_not():
 def _record(index, setting_index, target, cost, error="", survived=True):
     costs = {name: math.nan for name in COSTS}
     costs["yaw_rate_rms"] = cost
-    return {"index": index, "setting_index": setting_index, "setting": {"controller.mu": 0.1 * (setting_index + 1)},
-            "target": target, "target_kind": "log", "costs": costs, "survived": survived,
-            "stop_reason": "" if survived else "fell: |roll| 61 deg", "error": error, "wall_s": 1.0}
+    return {
+        "index": index,
+        "setting_index": setting_index,
+        "setting": {"controller.mu": 0.1 * (setting_index + 1)},
+        "target": target,
+        "target_kind": "log",
+        "costs": costs,
+        "survived": survived,
+        "stop_reason": "" if survived else "fell: |roll| 61 deg",
+        "error": error,
+        "wall_s": 1.0,
+    }
 
 
 def _records():
-    return [_record(0, 0, "a", 0.3), _record(1, 0, "b", 0.5),   # mean 0.4
-            _record(2, 1, "a", 0.1), _record(3, 1, "b", 0.5),   # mean 0.3: best on the mean, not on b
-            _record(4, 2, "a", 0.01), _record(5, 2, "b", math.nan, error="RuntimeError: boom"),
-            _record(6, 3, "a", 0.02), _record(7, 3, "b", 0.02, survived=False)]
+    return [
+        _record(0, 0, "a", 0.3),
+        _record(1, 0, "b", 0.5),  # mean 0.4
+        _record(2, 1, "a", 0.1),
+        _record(3, 1, "b", 0.5),  # mean 0.3: best on the mean, not on b
+        _record(4, 2, "a", 0.01),
+        _record(5, 2, "b", math.nan, error="RuntimeError: boom"),
+        _record(6, 3, "a", 0.02),
+        _record(7, 3, "b", 0.02, survived=False),
+    ]
 
 
 def test_the_ranking_is_the_mean_over_targets_with_failures_last():
@@ -111,7 +146,9 @@ def test_the_ranking_is_the_mean_over_targets_with_failures_last():
     assert ranking[0].mean_cost == pytest.approx(0.3) and ranking[1].mean_cost == pytest.approx(0.4)
     assert ranking[0].costs == {"a": 0.1, "b": 0.5}
     assert math.isinf(ranking[2].mean_cost) and ranking[2].failures == ["b: RuntimeError: boom"]
-    assert ranking[3].failures == ["b: fell: |roll| 61 deg"]  # a fall is no good setting, however low its cost
+    assert ranking[3].failures == [
+        "b: fell: |roll| 61 deg"
+    ]  # a fall is no good setting, however low its cost
 
 
 def test_results_files_hold_every_trial_and_the_ranking(tmp_path):
@@ -138,22 +175,36 @@ def test_results_files_hold_every_trial_and_the_ranking(tmp_path):
 # The command's errors: one line, exit 2, before anything runs
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--grid", "controller.mu:0.3", "--scenario", "steady-drift"], "--grid controller.mu:0.3: expected TABLE.KEY"),
-    (["--grid", "controller.horizn=10,20", "--scenario", "steady-drift"], "[controller] horizn: unknown key"),
-    (["--grid", "io.floor=ice", "--scenario", "steady-drift"], "floor"),
-    # the virtual bike's [io] keys (frames) are checked as early as the direct plant's
-    (["--grid", "io.mu_afterr=0.2", "--scenario", "friction-step"], "[io] mu_afterr"),
-    (["--grid", "estimator.friction_change_sigma=-1", "--scenario", "friction-step"],
-     "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: expected 0"),
-    (["--grid", "controller.max_iter=0", "--scenario", "friction-step"], "[controller] max_iter"),
-    (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--cost", "speed"], "--cost speed: unknown cost"),
-    (["--grid", "controller.mu=0.3", "--log", "missing.mcap"], "missing.mcap"),
-    (["--grid", "controller.mu=0.3", "--scenario", "no-such-scenario"], "no-such-scenario"),
-    (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--out", "r.txt"], "--out"),
-    (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--workers", "0"], "--workers"),
-    (["--random", "controller.mu=0.2:0.3", "--scenario", "steady-drift"], "--samples"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["--grid", "controller.mu:0.3", "--scenario", "steady-drift"],
+            "--grid controller.mu:0.3: expected TABLE.KEY",
+        ),
+        (
+            ["--grid", "controller.horizn=10,20", "--scenario", "steady-drift"],
+            "[controller] horizn: unknown key",
+        ),
+        (["--grid", "io.floor=ice", "--scenario", "steady-drift"], "floor"),
+        # the virtual bike's [io] keys (frames) are checked as early as the direct plant's
+        (["--grid", "io.mu_afterr=0.2", "--scenario", "friction-step"], "[io] mu_afterr"),
+        (
+            ["--grid", "estimator.friction_change_sigma=-1", "--scenario", "friction-step"],
+            "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: expected 0",
+        ),
+        (["--grid", "controller.max_iter=0", "--scenario", "friction-step"], "[controller] max_iter"),
+        (
+            ["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--cost", "speed"],
+            "--cost speed: unknown cost",
+        ),
+        (["--grid", "controller.mu=0.3", "--log", "missing.mcap"], "missing.mcap"),
+        (["--grid", "controller.mu=0.3", "--scenario", "no-such-scenario"], "no-such-scenario"),
+        (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--out", "r.txt"], "--out"),
+        (["--grid", "controller.mu=0.3", "--scenario", "steady-drift", "--workers", "0"], "--workers"),
+        (["--random", "controller.mu=0.2:0.3", "--scenario", "steady-drift"], "--samples"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(args, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["tune", *args]) == 2
@@ -228,15 +279,31 @@ def two_logs(tmp_path_factory) -> list[Path]:
     paths = []
     for seed in (0, 1):
         path = folder / f"seed{seed}.mcap"
-        assert main(["sim", "--scenario", "steady-drift", "--duration", "2", "--seed", str(seed),
-                     "--log", str(path), "--json"]) == 0
+        assert (
+            main(
+                [
+                    "sim",
+                    "--scenario",
+                    "steady-drift",
+                    "--duration",
+                    "2",
+                    "--seed",
+                    str(seed),
+                    "--log",
+                    str(path),
+                    "--json",
+                ]
+            )
+            == 0
+        )
         paths.append(path)
     return paths
 
 
 @pytest.mark.slow
-def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_them(two_logs, tmp_path, capsys,
-                                                                                     monkeypatch):
+def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_them(
+    two_logs, tmp_path, capsys, monkeypatch
+):
     import sttw_stack.app.tune as tune
 
     seen: list[list[str]] = []
@@ -259,9 +326,27 @@ def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_th
 
     monkeypatch.setattr(tune, "run_on_ray", run_on_ray)
     noise = "0.3,1,3,10,30,100,300,1000"
-    code = main(["tune", "--grid", "estimator.name=ekf", "--grid", f"estimator.yaw_accel_noise_rad_s2_sqrt_hz={noise}",
-                 "--log", str(two_logs[0]), "--log", str(two_logs[1]), "--cost", "yaw_rate_estimate_rms",
-                 "--workers", "2", "--out", str(tmp_path / "r.csv"), "--out", str(tmp_path / "r.json")])
+    code = main(
+        [
+            "tune",
+            "--grid",
+            "estimator.name=ekf",
+            "--grid",
+            f"estimator.yaw_accel_noise_rad_s2_sqrt_hz={noise}",
+            "--log",
+            str(two_logs[0]),
+            "--log",
+            str(two_logs[1]),
+            "--cost",
+            "yaw_rate_estimate_rms",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path / "r.csv"),
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "16/16 trials" in err and progress_calls == list(range(1, 17))
@@ -275,11 +360,16 @@ def test_a_sweep_of_8_settings_on_2_logs_runs_on_ray_with_2_workers_and_ranks_th
     doc = json.loads((tmp_path / "r.json").read_text())
     assert len(doc["trials"]) == 16 and not any(t["error"] for t in doc["trials"])
     assert {(t["setting_index"], t["target"]) for t in doc["trials"]} == {
-        (i, p.name) for i in range(8) for p in two_logs}
+        (i, p.name) for i in range(8) for p in two_logs
+    }
     means = [r["mean_cost"] for r in doc["ranking"]]
     assert len(means) == 8 and means == sorted(means) and all(m > 0 for m in means)
     for row in doc["ranking"]:  # the mean is over both logs' trials of that setting
-        trials = [t["costs"]["yaw_rate_estimate_rms"] for t in doc["trials"] if t["setting_index"] == row["setting_index"]]
+        trials = [
+            t["costs"]["yaw_rate_estimate_rms"]
+            for t in doc["trials"]
+            if t["setting_index"] == row["setting_index"]
+        ]
         assert row["mean_cost"] == pytest.approx(sum(trials) / 2, rel=1e-12)
     assert len(set(means)) > 1  # the noise density matters to the estimate
     with open(tmp_path / "r.csv", newline="") as f:

@@ -1,2 +1,1 @@
-"""The ``sttw`` sub-commands, one module per command group; each has ``register(subparsers)``.
-"""
+"""The ``sttw`` sub-commands, one module per command group; each has ``register(subparsers)``."""

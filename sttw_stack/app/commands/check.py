@@ -14,9 +14,8 @@ from sttw_stack.app.cli import CliError, finite_float
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sttw_stack.app.config import load_config
-
     from drivers.bringup.check import POSES, run_checks
+    from sttw_stack.app.config import load_config
 
     if not args.duration > 0:
         raise CliError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
@@ -25,8 +24,14 @@ def _run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     # The hand checks need a person: asked for (--interactive), or a terminal and no --json.
     interactive = args.interactive or (not args.json and sys.stdin.isatty())
-    report = run_checks(config, args.duration, interactive=interactive, out=sys.stderr,
-                        min_bus_voltage_v=args.min_bus_voltage, expect_pose=args.expect_pose)
+    report = run_checks(
+        config,
+        args.duration,
+        interactive=interactive,
+        out=sys.stderr,
+        min_bus_voltage_v=args.min_bus_voltage,
+        expect_pose=args.expect_pose,
+    )
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
     else:
@@ -36,22 +41,47 @@ def _run(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "check", help="bring-up check: listen to the robot (nothing moves) and report what works",
+        "check",
+        help="bring-up check: listen to the robot (nothing moves) and report what works",
         description=(
             "Listen to the robot (or `sttw bike`) through the configuration's [io] and report every ODrive "
             "node (heartbeat rate, axis state, errors, encoder rate, bus voltage), the IMU (message rates "
             "against the requested ones, signing, gravity) and the sign checks. Nothing is armed and no "
             "setpoint is sent. Exit 0 when every check that ran passed, 1 when one failed, 2 for a bad "
-            "configuration or an unreachable bus."))
-    parser.add_argument("config", help="a run configuration (TOML path or shipped name) with [io] backend = \"hardware\"")
-    parser.add_argument("--duration", type=finite_float("--duration"), default=2.0, metavar="S",
-                        help="how long to listen (s, default 2)")
-    parser.add_argument("--json", action="store_true",
-                        help="one JSON object on stdout (checks, passed); hand checks are skipped unless --interactive")
-    parser.add_argument("--interactive", action="store_true",
-                        help="offer the hand sign checks (lean right, bars right, rear wheel forward) even without a terminal")
-    parser.add_argument("--expect-pose", choices=("drift",), default=None,
-                        help="also check the signs against a known pose: 'drift' = the virtual bike held in its start drift")
-    parser.add_argument("--min-bus-voltage", type=finite_float("--min-bus-voltage"), default=10.0, metavar="V",
-                        help="the bus-voltage check passes above this (V, default 10)")
+            "configuration or an unreachable bus."
+        ),
+    )
+    parser.add_argument(
+        "config", help='a run configuration (TOML path or shipped name) with [io] backend = "hardware"'
+    )
+    parser.add_argument(
+        "--duration",
+        type=finite_float("--duration"),
+        default=2.0,
+        metavar="S",
+        help="how long to listen (s, default 2)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object on stdout (checks, passed); hand checks are skipped unless --interactive",
+    )
+    parser.add_argument(
+        "--interactive",
+        action="store_true",
+        help="offer the hand sign checks (lean right, bars right, rear wheel forward) even without a terminal",
+    )
+    parser.add_argument(
+        "--expect-pose",
+        choices=("drift",),
+        default=None,
+        help="also check the signs against a known pose: 'drift' = the virtual bike held in its start drift",
+    )
+    parser.add_argument(
+        "--min-bus-voltage",
+        type=finite_float("--min-bus-voltage"),
+        default=10.0,
+        metavar="V",
+        help="the bus-voltage check passes above this (V, default 10)",
+    )
     parser.set_defaults(func=_run)

@@ -50,7 +50,13 @@ def outcome_from_log(path: str | Path):
     """The :class:`~sttw_stack.app.run.RunOutcome` of the logged run (see the module docstring)."""
     from sttw_stack.app.config import parse_config
     from sttw_stack.app.run import RunOutcome
-    from sttw_stack.app.summary import RunStatistics, run_identity, steady_state_means, steady_state_source, summarise
+    from sttw_stack.app.summary import (
+        RunStatistics,
+        run_identity,
+        steady_state_means,
+        steady_state_source,
+        summarise,
+    )
 
     document = logged_document(path)  # first: a log without a configuration is refused before reading it all
     config = parse_config(document, str(path))
@@ -65,12 +71,14 @@ def outcome_from_log(path: str | Path):
     reason = stop_reason(sink)
     steady = steady_state_means(stats)
     summary = summarise(stats, steady, {}, duration_s, 0.0, reason)
-    summary.update({
-        **run_identity(config),
-        "steady_state_source": steady_state_source(stats),
-        "realtime_factor": float("nan"),  # the wall time is not in the log
-        "from_log": str(path),
-    })
+    summary.update(
+        {
+            **run_identity(config),
+            "steady_state_source": steady_state_source(stats),
+            "realtime_factor": float("nan"),  # the wall time is not in the log
+            "from_log": str(path),
+        }
+    )
     return RunOutcome(config, summary, sink, config.targets.schedule())
 
 
@@ -81,8 +89,10 @@ def plot_log(path: str | Path, out: str | Path) -> Any:
     out = check_output_path(out)  # before reading the log: a bad --out costs nothing
     outcome = outcome_from_log(path)
     if not outcome.sink.messages(Topics.TRUTH):
-        raise UserError(f"{path}: the log has no {Topics.TRUTH} messages (not a simulator run): "
-                        "the run figure plots the simulator's state against the references")
+        raise UserError(
+            f"{path}: the log has no {Topics.TRUTH} messages (not a simulator run): "
+            "the run figure plots the simulator's state against the references"
+        )
     plot_run(outcome, out)
     return outcome
 
@@ -93,13 +103,19 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info.to_dict()))
         return 0
     run = info.run
-    state = "complete" if info.complete else f"TRUNCATED ({info.cut}); `sttw log recover {info.path}` repairs it"
+    state = (
+        "complete" if info.complete else f"TRUNCATED ({info.cut}); `sttw log recover {info.path}` repairs it"
+    )
     print(f"{info.path}: {state}")
     if run:
-        print(f"  run {run.get('name', '?')} from {run.get('source', '?')}, sttw {run.get('version', '?')}, "
-              f"started {run.get('created_utc', '?')}")
-    print(f"  {info.message_count} messages, {info.duration_s:.3f} s "
-          f"(t = {info.start_ns / 1e9:.3f} .. {info.end_ns / 1e9:.3f} s)")
+        print(
+            f"  run {run.get('name', '?')} from {run.get('source', '?')}, sttw {run.get('version', '?')}, "
+            f"started {run.get('created_utc', '?')}"
+        )
+    print(
+        f"  {info.message_count} messages, {info.duration_s:.3f} s "
+        f"(t = {info.start_ns / 1e9:.3f} .. {info.end_ns / 1e9:.3f} s)"
+    )
     width = max((len(t.topic) for t in info.topics), default=5)
     for t in info.topics:
         print(f"  {t.topic:<{width}}  {t.count:>8}  {t.rate_hz:9.1f} Hz  {t.schema}")
@@ -124,25 +140,37 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``log`` group (``info``, ``recover``, ``plot``)."""
     parser = subparsers.add_parser(
-        "log", help="MCAP logs: what a log holds, recovering a truncated one, plotting the logged run",
+        "log",
+        help="MCAP logs: what a log holds, recovering a truncated one, plotting the logged run",
         description="Look into MCAP logs written by `--log FILE.mcap` (or the [telemetry] mcap sink). "
-                    "Exit 2 for a missing file or one that is not MCAP.")
+        "Exit 2 for a missing file or one that is not MCAP.",
+    )
     commands = parser.add_subparsers(dest="log_command", metavar="COMMAND", parser_class=type(parser))
-    info = commands.add_parser("info", help="topics, message counts, rates, duration and the run's configuration")
+    info = commands.add_parser(
+        "info", help="topics, message counts, rates, duration and the run's configuration"
+    )
     info.add_argument("file", metavar="FILE.mcap")
-    info.add_argument("--json", action="store_true", help="print one JSON object (the full configuration included)")
+    info.add_argument(
+        "--json", action="store_true", help="print one JSON object (the full configuration included)"
+    )
     info.set_defaults(func=_cmd_info)
     rec = commands.add_parser(
-        "recover", help="rewrite a truncated log (a killed writer) into a complete, indexed one",
+        "recover",
+        help="rewrite a truncated log (a killed writer) into a complete, indexed one",
         description="Copy every whole chunk of FILE (up to where a killed writer stopped) into a new, "
-                    "complete log; the output is written whole or not at all.")
+        "complete log; the output is written whole or not at all.",
+    )
     rec.add_argument("file", metavar="FILE.mcap")
     rec.add_argument("--out", metavar="FILE.mcap", default=None, help="output (default: FILE.recovered.mcap)")
     rec.set_defaults(func=_cmd_recover)
     plot = commands.add_parser(
-        "plot", help="the logged run's figure (states against references and targets), from the log alone",
+        "plot",
+        help="the logged run's figure (states against references and targets), from the log alone",
         description="Draw the figure `sttw sim --scenario ... --plot` draws, rebuilt from FILE: its messages "
-                    "and the run configuration in its sttw/run metadata (a simulator run's log).")
+        "and the run configuration in its sttw/run metadata (a simulator run's log).",
+    )
     plot.add_argument("file", metavar="FILE.mcap")
-    plot.add_argument("--out", metavar="FILE.png", required=True, help="the PNG to write (its folder must exist)")
+    plot.add_argument(
+        "--out", metavar="FILE.png", required=True, help="the PNG to write (its folder must exist)"
+    )
     plot.set_defaults(func=_cmd_plot)

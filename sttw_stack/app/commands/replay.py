@@ -59,12 +59,18 @@ def plot_replay(log_path: str | Path, sink: Any, path: str | Path) -> None:
     old: dict[str, list] = {Topics.ESTIMATE: [], Topics.COMMAND: []}
     for topic, msg in read_messages(log_path, old):
         old[topic].append(msg)
-    panels = [(Topics.ESTIMATE, name) for name in STATE_FIELDS] + [(Topics.COMMAND, name) for name in INPUT_FIELDS]
+    panels = [(Topics.ESTIMATE, name) for name in STATE_FIELDS] + [
+        (Topics.COMMAND, name) for name in INPUT_FIELDS
+    ]
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 1.6 * len(panels)), sharex=True)
     for ax, (topic, name) in zip(axes, panels):
-        for msgs, label, style in ((old[topic], "log", dict(color="C0", lw=1.4)),
-                                   (sink.messages(topic), "replay", dict(color="C3", lw=1.0, ls="--"))):
-            ax.plot(np.array([m.t_ns for m in msgs]) / 1e9, [getattr(m, name) for m in msgs], label=label, **style)
+        for msgs, label, style in (
+            (old[topic], "log", dict(color="C0", lw=1.4)),
+            (sink.messages(topic), "replay", dict(color="C3", lw=1.0, ls="--")),
+        ):
+            ax.plot(
+                np.array([m.t_ns for m in msgs]) / 1e9, [getattr(m, name) for m in msgs], label=label, **style
+            )
         ax.set_ylabel(f"{topic}\n{name}", fontsize=7)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
@@ -76,8 +82,9 @@ def plot_replay(log_path: str | Path, sink: Any, path: str | Path) -> None:
     plt.close(fig)
 
 
-def replay_report(log_path: str | Path, overrides: dict[str, dict[str, Any]] | None = None,
-                  out_log: str | None = None) -> tuple[dict[str, Any], Any]:
+def replay_report(
+    log_path: str | Path, overrides: dict[str, dict[str, Any]] | None = None, out_log: str | None = None
+) -> tuple[dict[str, Any], Any]:
     """Replay ``log_path`` with ``overrides``; (the report, the run's outcome)."""
     from sttw_stack.app.replay import OPEN_LOOP_NOTE, compare, replay_config
     from sttw_stack.app.run import run
@@ -116,22 +123,36 @@ def friction_changes(log_path: str | Path, sink: Any) -> dict[str, list[dict[str
     def listed(records) -> list[dict[str, Any]]:
         return [{"t_s": m.t_ns / 1e9, "detail": m.detail} for m in records if m.is_friction_change]
 
-    return {"log": listed(m for _, m in read_messages(log_path, [topic])), "replay": listed(sink.messages(topic))}
+    return {
+        "log": listed(m for _, m in read_messages(log_path, [topic])),
+        "replay": listed(sink.messages(topic)),
+    }
 
 
 def _print_report(r: dict[str, Any]) -> None:
-    print(f"replay of {r['log']}: {r['periods']} periods, {r['messages_replayed']} messages"
-          f"{' (raw frames decoded again)' if r['redecoded'] else ''}, estimator {r['estimator']}, "
-          f"{r['realtime_factor']:.1f}x real time")
-    same = "identical to the log" if r["commands_identical"] else f"differ from the log from period {r['first_different_command']}"
+    print(
+        f"replay of {r['log']}: {r['periods']} periods, {r['messages_replayed']} messages"
+        f"{' (raw frames decoded again)' if r['redecoded'] else ''}, estimator {r['estimator']}, "
+        f"{r['realtime_factor']:.1f}x real time"
+    )
+    same = (
+        "identical to the log"
+        if r["commands_identical"]
+        else f"differ from the log from period {r['first_different_command']}"
+    )
     print(f"  commands {same}")
     changes = r.get("friction_changes") or {}
     if changes.get("log") or changes.get("replay"):
-        def listed(found: list) -> str:
-            return f"{len(found)}" + (" (" + ", ".join(f"{c['t_s']:.3f} s" for c in found) + ")" if found else "")
 
-        print(f"  friction changes detected: log {listed(changes.get('log', []))}, "
-              f"replay {listed(changes.get('replay', []))}")
+        def listed(found: list) -> str:
+            return f"{len(found)}" + (
+                " (" + ", ".join(f"{c['t_s']:.3f} s" for c in found) + ")" if found else ""
+            )
+
+        print(
+            f"  friction changes detected: log {listed(changes.get('log', []))}, "
+            f"replay {listed(changes.get('replay', []))}"
+        )
     print(f"  {r['note']}")
     for topic, d in r["differences"].items():
         worst = sorted(d["fields"].items(), key=lambda kv: -kv[1]["max"])[:3]
@@ -165,17 +186,27 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``replay`` command."""
     parser = subparsers.add_parser(
-        "replay", help="rerun a logged run's estimator and controller on its recorded sensors (open loop)",
+        "replay",
+        help="rerun a logged run's estimator and controller on its recorded sensors (open loop)",
         description="Rebuild the run configuration from FILE.mcap, apply --set overrides, replay the recorded "
-                    "sensor messages period by period (raw CAN/MAVLink frames decoded again by the drivers when "
-                    "the log has them; --set io.redecode=false replays the decoded messages instead) and compare "
-                    "the new estimate, reference and commands with the log. Open loop: the recorded vehicle does "
-                    "not react. Exit 2 for a missing log, a log without its configuration or a bad --set.")
+        "sensor messages period by period (raw CAN/MAVLink frames decoded again by the drivers when "
+        "the log has them; --set io.redecode=false replays the decoded messages instead) and compare "
+        "the new estimate, reference and commands with the log. Open loop: the recorded vehicle does "
+        "not react. Exit 2 for a missing log, a log without its configuration or a bad --set.",
+    )
     parser.add_argument("file", metavar="FILE.mcap")
-    parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
-                        help="override a key of the logged configuration, value as TOML "
-                             "(controller.q_diag=[10,300,1,50,0.1], estimator.name=sensors); repeatable")
-    parser.add_argument("--log", metavar="OUT.mcap", default=None, help="log the replay itself to an MCAP file")
-    parser.add_argument("--plot", metavar="FILE.png", default=None, help="the log's estimate and command against the replay's")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="TABLE.KEY=VALUE",
+        help="override a key of the logged configuration, value as TOML "
+        "(controller.q_diag=[10,300,1,50,0.1], estimator.name=sensors); repeatable",
+    )
+    parser.add_argument(
+        "--log", metavar="OUT.mcap", default=None, help="log the replay itself to an MCAP file"
+    )
+    parser.add_argument(
+        "--plot", metavar="FILE.png", default=None, help="the log's estimate and command against the replay's"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON report")
     parser.set_defaults(func=_cmd_replay)

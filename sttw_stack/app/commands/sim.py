@@ -34,12 +34,24 @@ def _floor_from_args(args: argparse.Namespace, default_mu: float):
 
 
 def _add_floor_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--floor", choices=["uniform", "tiles", "patch"], default="uniform", help="friction floor")
-    parser.add_argument("--mu", type=finite_float("--mu"), default=None,
-                        help="uniform floor mu (patch: mu before the line); default: params' friction_coefficient")
-    parser.add_argument("--mu-after", type=finite_float("--mu-after"), default=0.2, help="patch floor: mu beyond x = 2 m")
-    parser.add_argument("--friction-min", type=finite_float("--friction-min"), default=0.25, help="tiles: lower mu bound")
-    parser.add_argument("--friction-max", type=finite_float("--friction-max"), default=0.35, help="tiles: upper mu bound")
+    parser.add_argument(
+        "--floor", choices=["uniform", "tiles", "patch"], default="uniform", help="friction floor"
+    )
+    parser.add_argument(
+        "--mu",
+        type=finite_float("--mu"),
+        default=None,
+        help="uniform floor mu (patch: mu before the line); default: params' friction_coefficient",
+    )
+    parser.add_argument(
+        "--mu-after", type=finite_float("--mu-after"), default=0.2, help="patch floor: mu beyond x = 2 m"
+    )
+    parser.add_argument(
+        "--friction-min", type=finite_float("--friction-min"), default=0.25, help="tiles: lower mu bound"
+    )
+    parser.add_argument(
+        "--friction-max", type=finite_float("--friction-max"), default=0.35, help="tiles: upper mu bound"
+    )
     parser.add_argument("--seed", type=int, default=0, help="tiles: seed of the mu draw")
 
 
@@ -82,7 +94,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
     out = check_output_path(args.out)
     params = params_from_args(args)
     plant = Plant(params, _floor_from_args(args, params.friction_coefficient))
-    plant.set_state(np.array([math.radians(args.steer_deg), math.radians(args.roll_deg), 0.0, 0.0, 0.0]), np.zeros(2))
+    plant.set_state(
+        np.array([math.radians(args.steer_deg), math.radians(args.roll_deg), 0.0, 0.0, 0.0]), np.zeros(2)
+    )
     if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
         raise CliError(f"--width/--height: expected 16 to 4096 pixels, got {args.width}x{args.height}")
     # The plant's physics model has no visual floor tiles: draw its pose in the full model.
@@ -140,32 +154,44 @@ _ACC_NAMES = ("phiddot", "psiddot", "omegadot_f")
 
 def _print_fidelity(mode: str, rows, sliding, window_ms: float) -> None:
     print(f"=== rear tyre: {mode} ===")
-    print(f"MuJoCo accelerations (rad/s^2) at NDESA equilibria (the model says 0 at the placed state); "
-          f"window = mean over the first {window_ms:g} ms, model = its accelerations along that trajectory;")
+    print(
+        f"MuJoCo accelerations (rad/s^2) at NDESA equilibria (the model says 0 at the placed state); "
+        f"window = mean over the first {window_ms:g} ms, model = its accelerations along that trajectory;"
+    )
     print("N/mg = (N_f + N_r) / (m g)")
-    print(f"{'steer':>5} {'yaw':>4} | {'instant phidd psidd  wfdot':>26} | {'window phidd psidd  wfdot':>25} |"
-          f" {'model phidd psidd  wfdot':>24} | {'N/mg inst':>9} {'window':>6}")
+    print(
+        f"{'steer':>5} {'yaw':>4} | {'instant phidd psidd  wfdot':>26} | {'window phidd psidd  wfdot':>25} |"
+        f" {'model phidd psidd  wfdot':>24} | {'N/mg inst':>9} {'window':>6}"
+    )
     for r in rows:
         if r.probe is None:
             print(f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f}   (NDESA failed)")
             continue
         q = r.probe
         fmt = lambda v: " ".join(f"{x:6.2f}" for x in v)  # noqa: E731
-        print(f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f} | {'':5}{fmt(q.mujoco_instant)} | {'':4}{fmt(q.mujoco_window)} |"
-              f" {'':3}{fmt(q.model_window)} | {q.normal_instant:9.3f} {q.normal_window:6.3f}")
+        print(
+            f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f} | {'':5}{fmt(q.mujoco_instant)} | {'':4}{fmt(q.mujoco_window)} |"
+            f" {'':3}{fmt(q.model_window)} | {q.normal_instant:9.3f} {q.normal_window:6.3f}"
+        )
     ok = [r.probe for r in rows if r.probe is not None]
     if ok:
         gap = np.array([np.subtract(q.mujoco_window, q.model_window) for q in ok])
         inst = np.array([q.mujoco_instant for q in ok])
-        print("  mean |MuJoCo - model|: instant " + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(inst).mean(0)))
-              + "; window " + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(gap).mean(0))))
+        print(
+            "  mean |MuJoCo - model|: instant "
+            + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(inst).mean(0)))
+            + "; window "
+            + " ".join(f"{n} {v:.2f}" for n, v in zip(_ACC_NAMES, np.abs(gap).mean(0)))
+        )
     print(f"Random sliding states ({sliding.samples}, seed {sliding.seed}): RMS over samples")
     rel_i = sliding.relative(sliding.rms_difference_instant, sliding.rms_model_instant)
     rel_w = sliding.relative(sliding.rms_difference_window, sliding.rms_model_window)
     for k, name in enumerate(_ACC_NAMES):
-        print(f"  {name:10s} instant: model {sliding.rms_model_instant[k]:6.2f} diff {sliding.rms_difference_instant[k]:6.2f}"
-              f" ({100 * rel_i[k]:3.0f} %)   window: model {sliding.rms_model_window[k]:6.2f}"
-              f" diff {sliding.rms_difference_window[k]:6.2f} ({100 * rel_w[k]:3.0f} %)")
+        print(
+            f"  {name:10s} instant: model {sliding.rms_model_instant[k]:6.2f} diff {sliding.rms_difference_instant[k]:6.2f}"
+            f" ({100 * rel_i[k]:3.0f} %)   window: model {sliding.rms_model_window[k]:6.2f}"
+            f" diff {sliding.rms_difference_window[k]:6.2f} ({100 * rel_w[k]:3.0f} %)"
+        )
     print()
 
 
@@ -184,8 +210,15 @@ def _plot_fidelity(path: Path, report) -> None:
             for n, angle in enumerate(sorted({r.steer_deg for r in rows})):
                 sel = [r for r in rows if r.steer_deg == angle and r.probe is not None]
                 gap = [r.probe.mujoco_window[k] - r.probe.model_window[k] for r in sel]
-                ax.plot([r.yaw_rate_rad_s for r in sel], gap, styles.get(mode, ":"), marker="o", ms=3,
-                        color=f"C{n}", label=f"{mode} {angle:g} deg")
+                ax.plot(
+                    [r.yaw_rate_rad_s for r in sel],
+                    gap,
+                    styles.get(mode, ":"),
+                    marker="o",
+                    ms=3,
+                    color=f"C{n}",
+                    label=f"{mode} {angle:g} deg",
+                )
             ax = axes[1, k]
             a = np.array([q.mujoco_window[k] for q in sliding.probes])
             b = np.array([q.model_window[k] for q in sliding.probes])
@@ -193,7 +226,11 @@ def _plot_fidelity(path: Path, report) -> None:
     for k in range(3):
         ax = axes[0, k]
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.set(title=f"{titles[k]}\nMuJoCo - model, NDESA eq. (window)", xlabel="yaw rate rad/s", ylabel="rad/s^2")
+        ax.set(
+            title=f"{titles[k]}\nMuJoCo - model, NDESA eq. (window)",
+            xlabel="yaw rate rad/s",
+            ylabel="rad/s^2",
+        )
         ax.legend(fontsize=7)
         ax = axes[1, k]
         lo, hi = ax.get_xlim()
@@ -206,15 +243,21 @@ def _plot_fidelity(path: Path, report) -> None:
     plt.close(fig)
 
 
-from sttw_stack.app.commands.sim_scenario import add_scenario_arguments, run_compare_command, run_scenario_command  # noqa: E402
+from sttw_stack.app.commands.sim_scenario import (  # noqa: E402
+    add_scenario_arguments,
+    run_compare_command,
+    run_scenario_command,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` command group."""
     sim = subparsers.add_parser(
-        "sim", help="MuJoCo virtual bike: closed-loop scenarios, MJCF, render, model fidelity",
+        "sim",
+        help="MuJoCo virtual bike: closed-loop scenarios, MJCF, render, model fidelity",
         description="The MuJoCo virtual bike. Run a closed-loop scenario with --scenario NAME, "
-                    "or use a sub-command.")
+        "or use a sub-command.",
+    )
     add_scenario_arguments(sim)
     add_params_argument(sim)
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", parser_class=type(sim))
@@ -229,11 +272,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.set_defaults(func=no_subcommand)
 
     show = sim_sub.add_parser(
-        "show", help="print a shipped run configuration (the starting point for your own)",
+        "show",
+        help="print a shipped run configuration (the starting point for your own)",
         description="Print a shipped run configuration with its comments. Save it, edit it, and run it with "
-                    "`sttw run FILE.toml` or `sttw sim --scenario FILE.toml`.")
-    show.add_argument("name", nargs="?", default=None, metavar="NAME",
-                      help="a shipped configuration (omit to list them)")
+        "`sttw run FILE.toml` or `sttw sim --scenario FILE.toml`.",
+    )
+    show.add_argument(
+        "name", nargs="?", default=None, metavar="NAME", help="a shipped configuration (omit to list them)"
+    )
     show.set_defaults(func=_cmd_show)
 
     xml = sim_sub.add_parser("xml", help="write robot.xml and scene.xml (built from --params)")
@@ -244,23 +290,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     render = sim_sub.add_parser("render", help="offscreen PNG of the robot (MUJOCO_GL=egl)")
     render.add_argument("--out", required=True, metavar="FILE.png")
-    render.add_argument("--steer-deg", type=finite_float("--steer-deg"), default=-15.0, help="steer angle, degrees")
-    render.add_argument("--roll-deg", type=finite_float("--roll-deg"), default=15.0, help="roll angle, degrees")
+    render.add_argument(
+        "--steer-deg", type=finite_float("--steer-deg"), default=-15.0, help="steer angle, degrees"
+    )
+    render.add_argument(
+        "--roll-deg", type=finite_float("--roll-deg"), default=15.0, help="roll angle, degrees"
+    )
     render.add_argument("--width", type=int, default=960)
     render.add_argument("--height", type=int, default=720)
     add_params_argument(render, inherit=True)
     _add_floor_arguments(render)
     render.set_defaults(func=_cmd_render)
 
-    fid = sim_sub.add_parser("fidelity", help="MuJoCo vs the drift model: accelerations at equilibria and sliding states")
+    fid = sim_sub.add_parser(
+        "fidelity", help="MuJoCo vs the drift model: accelerations at equilibria and sliding states"
+    )
     fid.add_argument("--plot", metavar="FILE.png", default=None)
     fid.add_argument("--json", action="store_true", help="machine-readable output")
     fid.add_argument("--samples", type=int, default=60, help="random sliding states")
     fid.add_argument("--seed", type=int, default=0)
-    fid.add_argument("--rear-friction", choices=["coulomb", "contact", "both"], default="both",
-                     help="rear tyre friction model(s) to measure (SimOptions.rear_friction)")
-    fid.add_argument("--window-ms", type=finite_float("--window-ms"), default=30.0,
-                     help="averaging window after placement, ms")
+    fid.add_argument(
+        "--rear-friction",
+        choices=["coulomb", "contact", "both"],
+        default="both",
+        help="rear tyre friction model(s) to measure (SimOptions.rear_friction)",
+    )
+    fid.add_argument(
+        "--window-ms",
+        type=finite_float("--window-ms"),
+        default=30.0,
+        help="averaging window after placement, ms",
+    )
     add_params_argument(fid, inherit=True)
     fid.set_defaults(func=_cmd_fidelity)
 
@@ -268,12 +328,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "compare-equilibria",
         help="the paper's Fig. 5: MuJoCo's steady drifts (MPC in the loop) against NDESA and ADESA",
         description="Hold counter-steer at several yaw rates in closed loop, record MuJoCo's steady states, "
-                    "and compare NDESA and ADESA there (errors and solve times).")
-    cmp.add_argument("--steer-deg", type=finite_float("--steer-deg"), nargs="+", default=[15.0], metavar="D",
-                     help="counter-steer magnitudes in degrees (default: 15)")
-    cmp.add_argument("--yaw-rates", type=finite_float("--yaw-rates"), nargs="+", default=[0.6, 0.8, 1.0, 1.2, 1.5],
-                     metavar="W", help="target yaw rates in rad/s (default: 0.6 0.8 1.0 1.2 1.5)")
-    cmp.add_argument("--duration", type=finite_float("--duration"), default=12.0, help="seconds per run (default 12)")
+        "and compare NDESA and ADESA there (errors and solve times).",
+    )
+    cmp.add_argument(
+        "--steer-deg",
+        type=finite_float("--steer-deg"),
+        nargs="+",
+        default=[15.0],
+        metavar="D",
+        help="counter-steer magnitudes in degrees (default: 15)",
+    )
+    cmp.add_argument(
+        "--yaw-rates",
+        type=finite_float("--yaw-rates"),
+        nargs="+",
+        default=[0.6, 0.8, 1.0, 1.2, 1.5],
+        metavar="W",
+        help="target yaw rates in rad/s (default: 0.6 0.8 1.0 1.2 1.5)",
+    )
+    cmp.add_argument(
+        "--duration", type=finite_float("--duration"), default=12.0, help="seconds per run (default 12)"
+    )
     cmp.add_argument("--seed", type=int, default=0)
     cmp.add_argument("--plot", metavar="FILE.png", default=None)
     cmp.add_argument("--json", action="store_true", help="print one JSON object")

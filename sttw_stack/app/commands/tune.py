@@ -39,7 +39,11 @@ class Progress:
             return
         value = record["costs"].get(self.cost, math.nan)
         what = f"error: {record['error']}" if record["error"] else f"{self.cost} {value:.4g}"
-        print(f"tune {bar}: {record['target']} {describe(record['setting'])}: {what}", file=self.stream, flush=True)
+        print(
+            f"tune {bar}: {record['target']} {describe(record['setting'])}: {what}",
+            file=self.stream,
+            flush=True,
+        )
 
 
 def print_ranking(ranking: list, cost: str, unit: str, top: int) -> None:
@@ -49,7 +53,9 @@ def print_ranking(ranking: list, cost: str, unit: str, top: int) -> None:
     if not ranking:
         return
     targets = list(ranking[0].costs)
-    head = f"{'rank':>4}  {'mean ' + cost:>{max(14, len(cost) + 5)}}  " + "  ".join(f"{t[:18]:>18}" for t in targets)
+    head = f"{'rank':>4}  {'mean ' + cost:>{max(14, len(cost) + 5)}}  " + "  ".join(
+        f"{t[:18]:>18}" for t in targets
+    )
     print(f"ranking by {cost} ({unit}), mean over {len(targets)} target(s); lower is better")
     print(f"{head}  setting")
     width = max(14, len(cost) + 5)
@@ -83,10 +89,20 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     trials = tune.make_trials(settings, targets)
     compiled = sorted({k for s in settings for k in s} & set(tune.compiled_keys()))
     if compiled:
-        print(f"tune: {', '.join(compiled)} is compiled into the MPC: each new value compiles it once "
-              "(about two minutes, then cached)", file=sys.stderr)
-    where = "this process" if args.serial else (args.address or f"a local Ray instance ({args.workers} workers, 127.0.0.1)")
-    print(f"tune: {len(settings)} settings x {len(targets)} targets = {len(trials)} trials on {where}", file=sys.stderr)
+        print(
+            f"tune: {', '.join(compiled)} is compiled into the MPC: each new value compiles it once "
+            "(about two minutes, then cached)",
+            file=sys.stderr,
+        )
+    where = (
+        "this process"
+        if args.serial
+        else (args.address or f"a local Ray instance ({args.workers} workers, 127.0.0.1)")
+    )
+    print(
+        f"tune: {len(settings)} settings x {len(targets)} targets = {len(trials)} trials on {where}",
+        file=sys.stderr,
+    )
     progress = Progress(cost.name)
     start = time.perf_counter()
     if args.serial:
@@ -95,9 +111,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         records = tune.run_on_ray(trials, args.workers, args.address, progress)
     wall = time.perf_counter() - start
     ranking = tune.rank(records, cost.name)
-    extra = {"targets": [{"kind": t.kind, "name": t.name, "label": t.label} for t in targets],
-             "settings": len(settings), "trials_failed": sum(bool(r["error"]) for r in records),
-             "wall_s": wall, "backend": "serial" if args.serial else "ray", "workers": 1 if args.serial else args.workers}
+    extra = {
+        "targets": [{"kind": t.kind, "name": t.name, "label": t.label} for t in targets],
+        "settings": len(settings),
+        "trials_failed": sum(bool(r["error"]) for r in records),
+        "wall_s": wall,
+        "backend": "serial" if args.serial else "ray",
+        "workers": 1 if args.serial else args.workers,
+    }
     for path in outs:
         tune.write_results(path, records, ranking, cost.name, extra)
     if args.json:
@@ -116,48 +137,105 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     costs = "; ".join(f"{c.name} ({c.unit}): {c.help}" for c in COSTS.values())
     paragraphs = [
-        ("", "Try every setting of a search space on every target and rank the settings by the mean of a named "
-             "cost over the targets."),
-        ("targets: ", "--log FILE.mcap (the log is replayed with the setting: open loop, it scores what the "
-                      "estimator/controller compute on the recorded measurements) and/or --scenario NAME|FILE.toml "
-                      "(a closed-loop run; e.g. seeds x friction x targets: --grid run.seed=0,1,2 --grid io.mu=0.3,0.5 "
-                      "--grid targets.yaw_rate_rad_s=1.2,1.5)"),
-        ("space: ", "--grid TABLE.KEY=v1,v2,... (product of all grids) and/or --random TABLE.KEY=lo:hi --samples N "
-                    "--seed S (uniform; integers when both bounds are)"),
-        ("Ray: ", "a local instance on 127.0.0.1 with --workers CPUs (no dashboard, no usage statistics), or --address "
-                  "HOST:PORT of an existing cluster (its nodes need this project installed; logs are shipped through "
-                  "Ray's object store)"),
+        (
+            "",
+            "Try every setting of a search space on every target and rank the settings by the mean of a named "
+            "cost over the targets.",
+        ),
+        (
+            "targets: ",
+            "--log FILE.mcap (the log is replayed with the setting: open loop, it scores what the "
+            "estimator/controller compute on the recorded measurements) and/or --scenario NAME|FILE.toml "
+            "(a closed-loop run; e.g. seeds x friction x targets: --grid run.seed=0,1,2 --grid io.mu=0.3,0.5 "
+            "--grid targets.yaw_rate_rad_s=1.2,1.5)",
+        ),
+        (
+            "space: ",
+            "--grid TABLE.KEY=v1,v2,... (product of all grids) and/or --random TABLE.KEY=lo:hi --samples N "
+            "--seed S (uniform; integers when both bounds are)",
+        ),
+        (
+            "Ray: ",
+            "a local instance on 127.0.0.1 with --workers CPUs (no dashboard, no usage statistics), or --address "
+            "HOST:PORT of an existing cluster (its nodes need this project installed; logs are shipped through "
+            "Ray's object store)",
+        ),
         ("costs: ", costs + "."),
-        ("", "Compiled into the MPC's solver: " + ", ".join(compiled_keys()) + " and controller.model; each new "
-             "value compiles it once (about two minutes, then cached). " + ", ".join(solver_option_keys()) + " are the "
-             "solver's options: a new solver from the same compiled library, no compile. Its weights and bounds, controller.mu, the estimator's keys, targets, seeds and friction "
-             "are runtime values and cost nothing extra. A failed trial is recorded with its error; a setting with a "
-             "failed trial or a fall ranks last. Exit 0 when at least one setting has a finite cost, 1 otherwise, "
-             "2 for a bad --grid/--random, an unknown key or cost."),
+        (
+            "",
+            "Compiled into the MPC's solver: "
+            + ", ".join(compiled_keys())
+            + " and controller.model; each new "
+            "value compiles it once (about two minutes, then cached). "
+            + ", ".join(solver_option_keys())
+            + " are the "
+            "solver's options: a new solver from the same compiled library, no compile. Its weights and bounds, controller.mu, the estimator's keys, targets, seeds and friction "
+            "are runtime values and cost nothing extra. A failed trial is recorded with its error; a setting with a "
+            "failed trial or a fall ranks last. Exit 0 when at least one setting has a finite cost, 1 otherwise, "
+            "2 for a bad --grid/--random, an unknown key or cost.",
+        ),
     ]
-    description = "\n\n".join(textwrap.fill(text, width=100, initial_indent=head, subsequent_indent=" " * len(head))
-                                for head, text in paragraphs)
+    description = "\n\n".join(
+        textwrap.fill(text, width=100, initial_indent=head, subsequent_indent=" " * len(head))
+        for head, text in paragraphs
+    )
     parser = subparsers.add_parser(
-        "tune", help="grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
-        formatter_class=argparse.RawDescriptionHelpFormatter, description=description)
-    parser.add_argument("--grid", action="append", metavar="TABLE.KEY=v1,v2,...",
-                        help="values to try, as TOML (controller.mu=0.3,0.4; controller.q_diag=[10,200,1,50,0.1],"
-                             "[10,300,1,50,0.1]); repeatable")
-    parser.add_argument("--random", action="append", metavar="TABLE.KEY=lo:hi",
-                        help="a uniform range to draw --samples values from; repeatable")
+        "tune",
+        help="grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=description,
+    )
+    parser.add_argument(
+        "--grid",
+        action="append",
+        metavar="TABLE.KEY=v1,v2,...",
+        help="values to try, as TOML (controller.mu=0.3,0.4; controller.q_diag=[10,200,1,50,0.1],"
+        "[10,300,1,50,0.1]); repeatable",
+    )
+    parser.add_argument(
+        "--random",
+        action="append",
+        metavar="TABLE.KEY=lo:hi",
+        help="a uniform range to draw --samples values from; repeatable",
+    )
     parser.add_argument("--samples", type=int, default=0, metavar="N", help="random draws (with --random)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random draws (default 0)")
-    parser.add_argument("--log", action="append", metavar="FILE.mcap", help="a log to replay with each setting; repeatable")
-    parser.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
-                        help="a run configuration to run closed loop with each setting; repeatable")
-    parser.add_argument("--duration", type=finite_float("--duration"), default=None, metavar="S",
-                        help="seconds of each scenario run (default: the scenario's); logs are replayed whole")
-    parser.add_argument("--cost", default="yaw_rate_rms", metavar="NAME", help="the ranking cost (default yaw_rate_rms)")
-    parser.add_argument("--workers", type=int, default=2, help="trials at a time (local Ray: its CPUs; default 2)")
-    parser.add_argument("--address", default=None, metavar="HOST:PORT", help="an existing Ray cluster to run on")
-    parser.add_argument("--serial", action="store_true", help="run the trials one by one in this process (no Ray)")
-    parser.add_argument("--out", action="append", metavar="FILE.csv|FILE.json",
-                        help="write the results (CSV: one row per trial; JSON: ranking and trials); repeatable")
-    parser.add_argument("--top", type=int, default=10, metavar="N", help="rows of the printed ranking (default 10)")
+    parser.add_argument(
+        "--log", action="append", metavar="FILE.mcap", help="a log to replay with each setting; repeatable"
+    )
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        metavar="NAME|FILE.toml",
+        help="a run configuration to run closed loop with each setting; repeatable",
+    )
+    parser.add_argument(
+        "--duration",
+        type=finite_float("--duration"),
+        default=None,
+        metavar="S",
+        help="seconds of each scenario run (default: the scenario's); logs are replayed whole",
+    )
+    parser.add_argument(
+        "--cost", default="yaw_rate_rms", metavar="NAME", help="the ranking cost (default yaw_rate_rms)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="trials at a time (local Ray: its CPUs; default 2)"
+    )
+    parser.add_argument(
+        "--address", default=None, metavar="HOST:PORT", help="an existing Ray cluster to run on"
+    )
+    parser.add_argument(
+        "--serial", action="store_true", help="run the trials one by one in this process (no Ray)"
+    )
+    parser.add_argument(
+        "--out",
+        action="append",
+        metavar="FILE.csv|FILE.json",
+        help="write the results (CSV: one row per trial; JSON: ranking and trials); repeatable",
+    )
+    parser.add_argument(
+        "--top", type=int, default=10, metavar="N", help="rows of the printed ranking (default 10)"
+    )
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
     parser.set_defaults(func=_cmd_tune)

@@ -37,8 +37,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from sttw_stack.model.discrete import lqr_gain
+
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.discrete import lqr_gain
 
 #: Speeds (m/s) at which the LQR is designed; below the first one the law is not used.
 SPEED_GRID_M_S = tuple(np.round(np.arange(0.6, 4.01, 0.2), 6))
@@ -65,13 +66,17 @@ def rolling_bike_matrices(params: VehicleParams, speed_m_s: float) -> tuple[np.n
 
     z = [phi (rad), phidot (rad/s), delta (rad)], input deltadot (rad/s).
     """
-    m, h, a, b, g = params.mass_kg, params.com_height_m, params.com_to_rear_contact_m, params.wheelbase_m, params.gravity_m_s2
+    m, h, a, b, g = (
+        params.mass_kg,
+        params.com_height_m,
+        params.com_to_rear_contact_m,
+        params.wheelbase_m,
+        params.gravity_m_s2,
+    )
     J = params.ixx_kg_m2 + m * h * h
     c = math.cos(params.caster_rad)
     v = speed_m_s
-    A = np.array([[0.0, 1.0, 0.0],
-                  [m * g * h / J, 0.0, -m * h * v * v * c / (b * J)],
-                  [0.0, 0.0, 0.0]])
+    A = np.array([[0.0, 1.0, 0.0], [m * g * h / J, 0.0, -m * h * v * v * c / (b * J)], [0.0, 0.0, 0.0]])
     B = np.array([[0.0], [-m * h * a * v * c / (b * J)], [1.0]])
     return A, B
 
@@ -123,8 +128,13 @@ class BalanceController:
         gains: (len(SPEED_GRID_M_S), 3) LQR gains K (deltadot = -K (z - z_ref)) per grid speed.
     """
 
-    def __init__(self, params: VehicleParams | None = None, dt_s: float = 0.02,
-                 weights: BalanceWeights | None = None, steer_rate_max_rad_s: float = 6.0) -> None:
+    def __init__(
+        self,
+        params: VehicleParams | None = None,
+        dt_s: float = 0.02,
+        weights: BalanceWeights | None = None,
+        steer_rate_max_rad_s: float = 6.0,
+    ) -> None:
         self.params = params or VehicleParams()
         self.dt_s = dt_s
         self.weights = weights or BalanceWeights()
@@ -149,8 +159,14 @@ class BalanceController:
         grid = np.asarray(SPEED_GRID_M_S)
         return np.array([np.interp(speed_m_s, grid, self.gains[:, i]) for i in range(3)])
 
-    def steer_rate(self, roll_rad: float, roll_rate_rad_s: float, steer_rad: float, speed_m_s: float,
-                   yaw_rate_ref_rad_s: float = 0.0) -> float:
+    def steer_rate(
+        self,
+        roll_rad: float,
+        roll_rate_rad_s: float,
+        steer_rad: float,
+        speed_m_s: float,
+        yaw_rate_ref_rad_s: float = 0.0,
+    ) -> float:
         """The steer-rate command (rad/s) that balances the bike at ``speed_m_s`` riding a turn at
         ``yaw_rate_ref_rad_s`` (0: straight), clipped to +-``steer_rate_max_rad_s``."""
         roll_ref, steer_ref = turn_lean(self.params, speed_m_s, yaw_rate_ref_rad_s)

@@ -58,14 +58,21 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from sttw_stack.model.compiled import cache_dir
-from sttw_stack.control.mpc.controller import (Q_DIAG_DEFAULT, R_DIAG_DEFAULT, S_DIAG_DEFAULT, U_MAX_DEFAULT, U_MIN_DEFAULT,
-                                     X_MAX_DEFAULT, X_MIN_DEFAULT)
-from sttw_stack.equilibrium import Equilibrium
+from sttw_stack.control.mpc.controller import (
+    Q_DIAG_DEFAULT,
+    R_DIAG_DEFAULT,
+    S_DIAG_DEFAULT,
+    U_MAX_DEFAULT,
+    U_MIN_DEFAULT,
+    X_MAX_DEFAULT,
+    X_MIN_DEFAULT,
+)
 from sttw_stack.core.errors import UserError
+from sttw_stack.core.params import VehicleParams
+from sttw_stack.equilibrium import Equilibrium
+from sttw_stack.model.compiled import cache_dir
 from sttw_stack.model.discrete import rk4_function
 from sttw_stack.model.drift import drift_functions, param_vector, rear_slip_velocity
-from sttw_stack.core.params import VehicleParams
 
 log = logging.getLogger(__name__)
 
@@ -91,11 +98,17 @@ def _check_settings(cfg, what: str, vectors: tuple[tuple[str, int], ...]) -> Non
             raise EntryPlanError(f"{what} {name}: expected {n} finite numbers, got {getattr(cfg, name)!r}")
         object.__setattr__(cfg, name, value)
     if not (cfg.dt_s > 0 and cfg.horizon_s > 0 and math.isfinite(cfg.horizon_s)):
-        raise EntryPlanError(f"{what} horizon_s/dt_s: expected positive seconds, got {cfg.horizon_s!r}/{cfg.dt_s!r}")
+        raise EntryPlanError(
+            f"{what} horizon_s/dt_s: expected positive seconds, got {cfg.horizon_s!r}/{cfg.dt_s!r}"
+        )
     if abs(cfg.horizon_s / cfg.dt_s - round(cfg.horizon_s / cfg.dt_s)) > 1e-9:
-        raise EntryPlanError(f"{what} horizon_s: expected a whole number of dt_s ({cfg.dt_s:g} s), got {cfg.horizon_s:g}")
+        raise EntryPlanError(
+            f"{what} horizon_s: expected a whole number of dt_s ({cfg.dt_s:g} s), got {cfg.horizon_s:g}"
+        )
     if any(lo >= hi for lo, hi in zip(cfg.x_min + cfg.u_min, cfg.x_max + cfg.u_max)):
-        raise EntryPlanError(f"{what} x_min/x_max/u_min/u_max: every lower bound must be below its upper bound")
+        raise EntryPlanError(
+            f"{what} x_min/x_max/u_min/u_max: every lower bound must be below its upper bound"
+        )
 
 
 @dataclass(frozen=True)
@@ -136,10 +149,16 @@ class EntryPlanConfig:
         return int(round(self.horizon_s / self.dt_s))
 
     @classmethod
-    def from_mpc(cls, mpc_config, **overrides) -> "EntryPlanConfig":
+    def from_mpc(cls, mpc_config, **overrides) -> EntryPlanConfig:
         """Defaults with the MPC's bounds and stage weights (an MPCConfig), then ``overrides``."""
-        base = dict(q_diag=mpc_config.q_diag, r_diag=mpc_config.r_diag, x_min=mpc_config.x_min,
-                    x_max=mpc_config.x_max, u_min=mpc_config.u_min, u_max=mpc_config.u_max)
+        base = dict(
+            q_diag=mpc_config.q_diag,
+            r_diag=mpc_config.r_diag,
+            x_min=mpc_config.x_min,
+            x_max=mpc_config.x_max,
+            u_min=mpc_config.u_min,
+            u_max=mpc_config.u_max,
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -224,15 +243,25 @@ class ExitPlanConfig:
 
     def __post_init__(self) -> None:
         _check_settings(self, "exit plan", (("s_diag", NU),))
-        for name in ("slip_weight", "roll_weight", "yaw_weight", "steer_rate_weight", "terminal_slip_weight",
-                     "terminal_roll_weight"):
+        for name in (
+            "slip_weight",
+            "roll_weight",
+            "yaw_weight",
+            "steer_rate_weight",
+            "terminal_slip_weight",
+            "terminal_roll_weight",
+        ):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise EntryPlanError(f"exit plan {name}: expected a weight >= 0, got {getattr(self, name)!r}")
         if not 0.005 <= self.slip_floor_m_s <= 0.5:
-            raise EntryPlanError(f"exit plan slip_floor_m_s: expected a slip speed in [0.005, 0.5] m/s, "
-                                 f"got {self.slip_floor_m_s!r}")
+            raise EntryPlanError(
+                f"exit plan slip_floor_m_s: expected a slip speed in [0.005, 0.5] m/s, "
+                f"got {self.slip_floor_m_s!r}"
+            )
         if not self.handover_margin >= 1.0:
-            raise EntryPlanError(f"exit plan handover_margin: expected a factor >= 1, got {self.handover_margin!r}")
+            raise EntryPlanError(
+                f"exit plan handover_margin: expected a factor >= 1, got {self.handover_margin!r}"
+            )
 
     @property
     def steps(self) -> int:
@@ -240,9 +269,11 @@ class ExitPlanConfig:
         return int(round(self.horizon_s / self.dt_s))
 
     @classmethod
-    def from_mpc(cls, mpc_config, **overrides) -> "ExitPlanConfig":
+    def from_mpc(cls, mpc_config, **overrides) -> ExitPlanConfig:
         """Defaults with the MPC's bounds (an MPCConfig), then ``overrides``."""
-        base = dict(x_min=mpc_config.x_min, x_max=mpc_config.x_max, u_min=mpc_config.u_min, u_max=mpc_config.u_max)
+        base = dict(
+            x_min=mpc_config.x_min, x_max=mpc_config.x_max, u_min=mpc_config.u_min, u_max=mpc_config.u_max
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -279,25 +310,40 @@ def _code_version() -> str:
 
 def _key(params: VehicleParams, target: Equilibrium, config, mu: float | None, **extra) -> str:
     """sha256 over the parameter vector (mu included), the target, ``extra``, the settings, the code version."""
-    blob = json.dumps({
-        "p": np.round(param_vector(params, mu), 12).tolist(),
-        "x_target": np.round(np.asarray(target.state, dtype=float), 9).tolist(),
-        "u_target": np.round(np.asarray(target.input, dtype=float), 9).tolist(),
-        **extra,
-        "config": asdict(config),
-        "code": _code_version(),
-    }, sort_keys=True)
+    blob = json.dumps(
+        {
+            "p": np.round(param_vector(params, mu), 12).tolist(),
+            "x_target": np.round(np.asarray(target.state, dtype=float), 9).tolist(),
+            "u_target": np.round(np.asarray(target.input, dtype=float), 9).tolist(),
+            **extra,
+            "config": asdict(config),
+            "code": _code_version(),
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
-def plan_key(params: VehicleParams, target: Equilibrium, x_start: np.ndarray, config: EntryPlanConfig,
-             mu: float | None = None) -> str:
+def plan_key(
+    params: VehicleParams,
+    target: Equilibrium,
+    x_start: np.ndarray,
+    config: EntryPlanConfig,
+    mu: float | None = None,
+) -> str:
     """The entry's cache key: sha256 over the parameter vector, the target, the rounded start, settings, code version."""
-    return _key(params, target, config, mu,
-                x_start=np.round(np.asarray(x_start, dtype=float), config.start_round).tolist())
+    return _key(
+        params,
+        target,
+        config,
+        mu,
+        x_start=np.round(np.asarray(x_start, dtype=float), config.start_round).tolist(),
+    )
 
 
-def exit_plan_key(params: VehicleParams, target: Equilibrium, config: ExitPlanConfig, mu: float | None = None) -> str:
+def exit_plan_key(
+    params: VehicleParams, target: Equilibrium, config: ExitPlanConfig, mu: float | None = None
+) -> str:
     """The exit's cache key: sha256 over the parameter vector, the target (its start), settings, code version."""
     return _key(params, target, config, mu, kind="exit")
 
@@ -324,8 +370,11 @@ def _store(path: Path, **arrays: np.ndarray) -> None:
 
 def _run_ipopt(opti: ca.Opti, cfg) -> tuple[ca.OptiSol, float, str]:
     """Solve ``opti`` with ipopt (quiet, ``cfg.max_iter`` / ``cfg.tol``): (solution, wall time s, status)."""
-    opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
-                {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter, "tol": cfg.tol})
+    opti.solver(
+        "ipopt",
+        {"print_time": False, "error_on_fail": False},
+        {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter, "tol": cfg.tol},
+    )
     t0 = time.perf_counter()
     sol = opti.solve_limited()
     return sol, time.perf_counter() - t0, str(opti.stats().get("return_status", "unknown"))
@@ -354,8 +403,9 @@ def _input_change_cost(U, u_first: ca.DM, S: ca.DM):
     return cost
 
 
-def _solve(p: np.ndarray, x_start: np.ndarray, x_t: np.ndarray, u_t: np.ndarray,
-           cfg: EntryPlanConfig) -> tuple[np.ndarray, np.ndarray, float, float, str]:
+def _solve(
+    p: np.ndarray, x_start: np.ndarray, x_t: np.ndarray, u_t: np.ndarray, cfg: EntryPlanConfig
+) -> tuple[np.ndarray, np.ndarray, float, float, str]:
     """The entry OCP of the module docstring with ipopt. Returns (x, u, cost, wall time, status)."""
     N = cfg.steps
     opti = ca.Opti()
@@ -376,8 +426,13 @@ def _solve(p: np.ndarray, x_start: np.ndarray, x_t: np.ndarray, u_t: np.ndarray,
     u0[0] = (x_t[0] - x_start[0]) / cfg.horizon_s
     opti.set_initial(U, u0)
     sol, wall, status = _run_ipopt(opti, cfg)
-    return (np.asarray(sol.value(X)).T.reshape(N + 1, NX), np.asarray(sol.value(U)).T.reshape(N, NU),
-            float(sol.value(cost)), wall, status)
+    return (
+        np.asarray(sol.value(X)).T.reshape(N + 1, NX),
+        np.asarray(sol.value(U)).T.reshape(N, NU),
+        float(sol.value(cost)),
+        wall,
+        status,
+    )
 
 
 @lru_cache(maxsize=1)
@@ -389,36 +444,52 @@ def rear_slip_function() -> ca.Function:
     return ca.Function("rear_slip", [x, u, p], [rear_slip_velocity(x, u, p)], ["x", "u", "p"], ["s"])
 
 
-def rear_slip_speed(params: VehicleParams, x: np.ndarray, rear_wheel_rad_s: float, mu: float | None = None) -> float:
+def rear_slip_speed(
+    params: VehicleParams, x: np.ndarray, rear_wheel_rad_s: float, mu: float | None = None
+) -> float:
     """|s| (m/s): the rear contact's slip speed at state ``x`` (5,) with the rear wheel at
     ``rear_wheel_rad_s`` (paper sign), by the drift model's kinematics (0 when rolling)."""
-    s = rear_slip_function()(np.asarray(x, dtype=float), np.array([0.0, rear_wheel_rad_s]), param_vector(params, mu))
+    s = rear_slip_function()(
+        np.asarray(x, dtype=float), np.array([0.0, rear_wheel_rad_s]), param_vector(params, mu)
+    )
     return float(np.linalg.norm(np.asarray(s).ravel()))
 
 
-def _solve_exit(p: np.ndarray, x_t: np.ndarray, u_t: np.ndarray,
-                cfg: ExitPlanConfig) -> tuple[np.ndarray, np.ndarray, float, float, str]:
+def _solve_exit(
+    p: np.ndarray, x_t: np.ndarray, u_t: np.ndarray, cfg: ExitPlanConfig
+) -> tuple[np.ndarray, np.ndarray, float, float, str]:
     """The exit OCP of the module docstring with ipopt. Returns (x, u, cost, wall time, status)."""
     N, slip = cfg.steps, rear_slip_function()
     opti = ca.Opti()
     X, U = _shooting(opti, cfg, p, x_t)
     cost = _input_change_cost(U, ca.DM(u_t), ca.DM(np.diag(cfg.s_diag)))
-    floor2 = cfg.slip_floor_m_s ** 2
+    floor2 = cfg.slip_floor_m_s**2
     for k in range(N + 1):
         s = slip(X[:, k], U[:, min(k, N - 1)], p)  # stage N: the last input held
         opti.subject_to(ca.sumsqr(s) >= floor2)
         if k < N:
-            cost += (cfg.slip_weight * ca.sumsqr(s) + cfg.roll_weight * X[1, k] ** 2 + cfg.yaw_weight * X[3, k] ** 2
-                     + cfg.steer_rate_weight * U[0, k] ** 2)
+            cost += (
+                cfg.slip_weight * ca.sumsqr(s)
+                + cfg.roll_weight * X[1, k] ** 2
+                + cfg.yaw_weight * X[3, k] ** 2
+                + cfg.steer_rate_weight * U[0, k] ** 2
+            )
         else:
-            cost += cfg.terminal_slip_weight * ca.sumsqr(s) + cfg.terminal_roll_weight * (X[1, k] ** 2 + X[2, k] ** 2)
+            cost += cfg.terminal_slip_weight * ca.sumsqr(s) + cfg.terminal_roll_weight * (
+                X[1, k] ** 2 + X[2, k] ** 2
+            )
     opti.minimize(cost)
     # Initial guess: the drift held (feasible for the floor: its slip is ~1 m/s).
     opti.set_initial(X, np.tile(x_t[:, None], (1, N + 1)))
     opti.set_initial(U, np.tile(u_t[:, None], (1, N)))
     sol, wall, status = _run_ipopt(opti, cfg)
-    return (np.asarray(sol.value(X)).T.reshape(N + 1, NX), np.asarray(sol.value(U)).T.reshape(N, NU),
-            float(sol.value(cost)), wall, status)
+    return (
+        np.asarray(sol.value(X)).T.reshape(N + 1, NX),
+        np.asarray(sol.value(U)).T.reshape(N, NU),
+        float(sol.value(cost)),
+        wall,
+        status,
+    )
 
 
 def _target_arrays(target: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
@@ -427,9 +498,15 @@ def _target_arrays(target: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
     return x_t, u_t
 
 
-def plan_entry(params: VehicleParams, target: Equilibrium, x_start: np.ndarray,
-               config: EntryPlanConfig | None = None, *, mu: float | None = None,
-               use_cache: bool = True) -> EntryPlan:
+def plan_entry(
+    params: VehicleParams,
+    target: Equilibrium,
+    x_start: np.ndarray,
+    config: EntryPlanConfig | None = None,
+    *,
+    mu: float | None = None,
+    use_cache: bool = True,
+) -> EntryPlan:
     """The entry plan from ``x_start`` (5,) to ``target`` (an NDESA :class:`Equilibrium`), from the
     disk cache when it holds one for the same key (:func:`plan_key`), else solved and stored.
 
@@ -441,7 +518,9 @@ def plan_entry(params: VehicleParams, target: Equilibrium, x_start: np.ndarray,
     x_start = np.asarray(x_start, dtype=float).reshape(NX)
     x_t, u_t = _target_arrays(target)
     if not (np.all(np.isfinite(x_start)) and np.all(np.isfinite(x_t)) and np.all(np.isfinite(u_t))):
-        raise EntryPlanError(f"entry plan: expected a finite start state and target, got {x_start!r} -> {x_t!r}")
+        raise EntryPlanError(
+            f"entry plan: expected a finite start state and target, got {x_start!r} -> {x_t!r}"
+        )
     key = plan_key(params, target, x_start, cfg, mu)
     path = plan_cache_dir() / f"entry_{key}.npz"
     t_s = np.arange(cfg.steps + 1) * cfg.dt_s
@@ -451,16 +530,24 @@ def plan_entry(params: VehicleParams, target: Equilibrium, x_start: np.ndarray,
     x0 = np.round(x_start, cfg.start_round)
     x, u, cost, wall, status = _solve(param_vector(params, mu), x0, x_t, u_t, cfg)
     if not (status in SOLVED and np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
-        raise EntryPlanError(f"entry plan: ipopt did not solve the entry OCP from {np.round(x0, 3).tolist()} to "
-                             f"{np.round(x_t, 3).tolist()} ({status})")
+        raise EntryPlanError(
+            f"entry plan: ipopt did not solve the entry OCP from {np.round(x0, 3).tolist()} to "
+            f"{np.round(x_t, 3).tolist()} ({status})"
+        )
     if use_cache:
         _store(path, x=x, u=u, cost=cost)
     log.info("entry plan solved in %.3f s (%s), cached as %s", wall, status, path.name)
     return EntryPlan(t_s, x, u, x_t, u_t, wall, False, key, cost)
 
 
-def plan_exit(params: VehicleParams, target: Equilibrium, config: ExitPlanConfig | None = None, *,
-              mu: float | None = None, use_cache: bool = True) -> ExitPlan:
+def plan_exit(
+    params: VehicleParams,
+    target: Equilibrium,
+    config: ExitPlanConfig | None = None,
+    *,
+    mu: float | None = None,
+    use_cache: bool = True,
+) -> ExitPlan:
     """The exit plan from the drift equilibrium ``target`` to the model's lowest-slip state (the
     module docstring), from the disk cache when it holds one (:func:`exit_plan_key`: per target,
     vehicle, mu, settings and code), else solved (seconds to a minute: do it before the run) and stored.
@@ -480,8 +567,10 @@ def plan_exit(params: VehicleParams, target: Equilibrium, config: ExitPlanConfig
     else:
         x, u, cost, wall, status = _solve_exit(param_vector(params, mu), x_t, u_t, cfg)
         if not (status in SOLVED and np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
-            raise EntryPlanError(f"exit plan: ipopt did not solve the exit OCP from {np.round(x_t, 3).tolist()} "
-                                 f"with a {cfg.slip_floor_m_s:g} m/s slip floor ({status})")
+            raise EntryPlanError(
+                f"exit plan: ipopt did not solve the exit OCP from {np.round(x_t, 3).tolist()} "
+                f"with a {cfg.slip_floor_m_s:g} m/s slip floor ({status})"
+            )
         if use_cache:
             _store(path, x=x, u=u, cost=cost)
         cached = False
@@ -489,10 +578,24 @@ def plan_exit(params: VehicleParams, target: Equilibrium, config: ExitPlanConfig
     p = param_vector(params, mu)
     slip_fn = rear_slip_function()
     n = len(u)
-    slip = np.array([float(np.linalg.norm(np.asarray(slip_fn(x[k], u[min(k, n - 1)], p)).ravel()))
-                     for k in range(n + 1)])
+    slip = np.array(
+        [float(np.linalg.norm(np.asarray(slip_fn(x[k], u[min(k, n - 1)], p)).ravel())) for k in range(n + 1)]
+    )
     t_s = np.arange(n + 1) * cfg.dt_s
     at_floor = np.flatnonzero(slip <= cfg.handover_margin * cfg.slip_floor_m_s)
     handover = float(t_s[at_floor[0]]) if at_floor.size else float(t_s[-1])
-    return ExitPlan(t_s, x, u, x[-1].copy(), u[-1].copy(), wall, cached, key, cost, slip, handover,
-                    cfg.slip_floor_m_s, cfg.handover_margin)
+    return ExitPlan(
+        t_s,
+        x,
+        u,
+        x[-1].copy(),
+        u[-1].copy(),
+        wall,
+        cached,
+        key,
+        cost,
+        slip,
+        handover,
+        cfg.slip_floor_m_s,
+        cfg.handover_margin,
+    )

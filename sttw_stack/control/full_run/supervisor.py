@@ -65,22 +65,32 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
 from sttw_stack.control.full_run.balance import SPEED_GRID_M_S, BalanceController, turn_lean
-from sttw_stack.control.full_run.entry_plan import (ENTRY_PLANS, EXIT_PLANS, EntryPlan, EntryPlanConfig, EntryPlanError,
-                                           ExitPlan, ExitPlanConfig, plan_entry, plan_exit, rear_slip_speed)
+from sttw_stack.control.full_run.entry_plan import (
+    ENTRY_PLANS,
+    EXIT_PLANS,
+    EntryPlan,
+    EntryPlanConfig,
+    EntryPlanError,
+    ExitPlan,
+    ExitPlanConfig,
+    plan_entry,
+    plan_exit,
+    rear_slip_speed,
+)
 from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc.controller import MODE_MPC
-from sttw_stack.control.output import ControllerOutput
 from sttw_stack.control.mpc.reference import Reference, ScheduleError
-from sttw_stack.equilibrium import ndesa
+from sttw_stack.control.output import ControllerOutput
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import LoopEvent, MotorCommand, PhaseState, StateEstimate
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.equilibrium import ndesa
 
 PHASES = ("upright", "entry", "drift", "exit", "braking", "stopped")
 
@@ -143,7 +153,11 @@ class FullRunConfig:
         # the drift phase, a negative band would end every drift at once): refused here, by name.
         for name in ("drift_lost_yaw_fraction", "drift_lost_trend_s", "drift_lost_hard_fraction"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
                 raise UserError(f"FullRunConfig {name}: expected a positive finite number, got {value!r}")
 
 
@@ -166,27 +180,42 @@ class FullRunController:
         ScheduleError: if the schedule's first target has no drift equilibrium.
     """
 
-    def __init__(self, mpc: MPCController, params: VehicleParams, dt_s: float,
-                 config: FullRunConfig | None = None, steer_rate_max_rad_s: float = 6.0) -> None:
+    def __init__(
+        self,
+        mpc: MPCController,
+        params: VehicleParams,
+        dt_s: float,
+        config: FullRunConfig | None = None,
+        steer_rate_max_rad_s: float = 6.0,
+    ) -> None:
         self.mpc = mpc
         self.params = params
         self.dt_s = dt_s
         self.config = config or FullRunConfig()
         if self.config.entry_plan not in ENTRY_PLANS:
-            raise EntryPlanError(f"entry_plan: expected one of {', '.join(ENTRY_PLANS)}, got {self.config.entry_plan!r}")
+            raise EntryPlanError(
+                f"entry_plan: expected one of {', '.join(ENTRY_PLANS)}, got {self.config.entry_plan!r}"
+            )
         if self.config.exit_plan not in EXIT_PLANS:
-            raise EntryPlanError(f"exit_plan: expected one of {', '.join(EXIT_PLANS)}, got {self.config.exit_plan!r}")
+            raise EntryPlanError(
+                f"exit_plan: expected one of {', '.join(EXIT_PLANS)}, got {self.config.exit_plan!r}"
+            )
         self.balance = BalanceController(params, dt_s, steer_rate_max_rad_s=steer_rate_max_rad_s)
         steer, yaw = mpc.schedule(np.array([0.0]))
         self.target_steer_rad, self.target_yaw_rad_s = float(steer[0]), float(yaw[0])
         target = ndesa(self.target_steer_rad, self.target_yaw_rad_s, params)
         if not target.converged:
-            raise ScheduleError(f"[targets]: no drift equilibrium at {math.degrees(self.target_steer_rad):.2f} deg, "
-                                f"{self.target_yaw_rad_s:.3f} rad/s for the full run")
+            raise ScheduleError(
+                f"[targets]: no drift equilibrium at {math.degrees(self.target_steer_rad):.2f} deg, "
+                f"{self.target_yaw_rad_s:.3f} rad/s for the full run"
+            )
         self.target = target
         r = params.wheel_radius_m
-        self.entry_speed_m_s = (self.config.entry_speed_m_s if self.config.entry_speed_m_s is not None
-                                else abs(target.front_wheel_rad_s) * r)
+        self.entry_speed_m_s = (
+            self.config.entry_speed_m_s
+            if self.config.entry_speed_m_s is not None
+            else abs(target.front_wheel_rad_s) * r
+        )
         self.mu: float | None = None
         self._plans: dict[str, EntryPlan | None] = {}  # "entry" / "exit" -> the plan solved ahead
         self._plan_errors: dict[str, str] = {}
@@ -267,29 +296,41 @@ class FullRunController:
         self._transition(estimate, t_ns, speed)
         stats = reference = None
         if self.phase in ("entry", "drift") or self._tracking_exit():
-            planned = (self._planned_reference(t_ns) if self.phase == "entry"
-                       else self._exit_reference(t_ns) if self.phase == "exit" else None)
+            planned = (
+                self._planned_reference(t_ns)
+                if self.phase == "entry"
+                else self._exit_reference(t_ns)
+                if self.phase == "exit"
+                else None
+            )
             out = self.mpc.step(estimate, t_ns, planned)
             command, stats, reference = out.command, out.stats, out.reference
             if self.phase == "entry":
                 f = self.figures
                 f["entry_peak_roll_deg"] = max(f["entry_peak_roll_deg"], abs(math.degrees(estimate.roll_rad)))
-                f["entry_peak_steer_deg"] = max(f["entry_peak_steer_deg"], abs(math.degrees(estimate.steer_rad)))
+                f["entry_peak_steer_deg"] = max(
+                    f["entry_peak_steer_deg"], abs(math.degrees(estimate.steer_rad))
+                )
                 self._entry_solve_s.append(stats.solve_time_s)
             # A troubled step: a fallback command, or (failsafe_counts_retries) a solve the RTI
             # could only make with its regularised retry (sttw_stack.control.mpc.controller.RETRY_CONVEXIFY).
             # A retry is not a failure (it produced a plan): counted, single pairs of retries in
             # healthy entries ended runs; a lost drift is caught by the drift-lost yaw band.
-            if stats.mode != MODE_MPC or (self.config.failsafe_counts_retries
-                                          and getattr(self.mpc.mpc, "retried", False)):
+            if stats.mode != MODE_MPC or (
+                self.config.failsafe_counts_retries and getattr(self.mpc.mpc, "retried", False)
+            ):
                 self._fallbacks.append(t_ns)
             self._rear_cmd = command.rear_wheel_rad_s
         else:
-            command = MotorCommand(t_ns, self._balance_rate(estimate, speed, self._yaw_reference(t_ns, estimate)),
-                                   self._rear_command(speed))
+            command = MotorCommand(
+                t_ns,
+                self._balance_rate(estimate, speed, self._yaw_reference(t_ns, estimate)),
+                self._rear_command(speed),
+            )
         if self.phase == "exit":
-            self.figures["exit_peak_roll_deg"] = max(self.figures.get("exit_peak_roll_deg", 0.0),
-                                                     abs(math.degrees(estimate.roll_rad)))
+            self.figures["exit_peak_roll_deg"] = max(
+                self.figures.get("exit_peak_roll_deg", 0.0), abs(math.degrees(estimate.roll_rad))
+            )
         events, self._pending = tuple(self._pending), []
         phase_msg = PhaseState(t_ns, self.phase, (t_ns - self._phase_ns) / 1e9, speed)
         return ControllerOutput(command, stats, reference, events=events, messages=(phase_msg,))
@@ -297,14 +338,19 @@ class FullRunController:
     # ------------------------------------------------------------------ pieces
     def _troubled_kinds(self) -> str:
         """What the troubled-step failsafe counts (``failsafe_counts_retries``), for its event's text."""
-        return "fallback commands or regularised retries" if self.config.failsafe_counts_retries else "fallback commands"
+        return (
+            "fallback commands or regularised retries"
+            if self.config.failsafe_counts_retries
+            else "fallback commands"
+        )
 
     def _pre_entry_yaw(self) -> float:
         """W_pre (rad/s, the drift's sign): 75 % of the target's yaw rate, below 60 % of the rolling grip."""
         mu = self.mu if self.mu is not None else self.params.friction_coefficient
         grip = self.config.pre_entry_grip_fraction * mu * self.params.gravity_m_s2 / self.entry_speed_m_s
-        return math.copysign(min(self.config.pre_entry_yaw_fraction * abs(self.target_yaw_rad_s), grip),
-                             self.target_yaw_rad_s)
+        return math.copysign(
+            min(self.config.pre_entry_yaw_fraction * abs(self.target_yaw_rad_s), grip), self.target_yaw_rad_s
+        )
 
     def _yaw_reference(self, t_ns: int, est: StateEstimate) -> float:
         """The yaw rate the balance law rides now (rad/s): the pre-entry turn (plus its integral trim),
@@ -314,8 +360,13 @@ class FullRunController:
             if not reached:
                 return 0.0
             w_pre = self._pre_entry_yaw()
-            self._yaw_trim = float(np.clip(self._yaw_trim + self.dt_s / YAW_TRIM_TIME_S * (w_pre - est.yaw_rate_rad_s),
-                                           -YAW_TRIM_MAX_RAD_S, YAW_TRIM_MAX_RAD_S))
+            self._yaw_trim = float(
+                np.clip(
+                    self._yaw_trim + self.dt_s / YAW_TRIM_TIME_S * (w_pre - est.yaw_rate_rad_s),
+                    -YAW_TRIM_MAX_RAD_S,
+                    YAW_TRIM_MAX_RAD_S,
+                )
+            )
             return w_pre + self._yaw_trim
         if self.phase == "exit":
             ramp_s = self._ramp_s()
@@ -376,16 +427,22 @@ class FullRunController:
             # the front contact runs 1 / cos(steer) faster (2.8 % at its 13 deg), which left the
             # front speed itself at the band's edge, so encoder noise (--io frames) never held it.
             rolling = speed * math.cos(est.steer_rad)
-            ok = (abs(rolling - self.entry_speed_m_s) <= cfg.speed_tol * self.entry_speed_m_s
-                  # (at least PRE_ENTRY_YAW_BAND_MIN: an entry from straight riding, W_pre = 0)
-                  and abs(yaw - w_pre) <= max(cfg.pre_entry_yaw_tol * abs(w_pre), PRE_ENTRY_YAW_BAND_MIN_RAD_S))
+            ok = (
+                abs(rolling - self.entry_speed_m_s) <= cfg.speed_tol * self.entry_speed_m_s
+                # (at least PRE_ENTRY_YAW_BAND_MIN: an entry from straight riding, W_pre = 0)
+                and abs(yaw - w_pre) <= max(cfg.pre_entry_yaw_tol * abs(w_pre), PRE_ENTRY_YAW_BAND_MIN_RAD_S)
+            )
             if self._held(ok, t_ns, cfg.settle_s):
                 self.mpc.reset()
                 self.mpc.start_ns = t_ns
-                self._go("entry", t_ns, f"rolling speed {rolling:.2f} m/s (front {speed:.2f} x cos(steer)) within "
-                         f"{cfg.speed_tol:.0%} of the entry speed "
-                         f"{self.entry_speed_m_s:.2f} m/s and yaw rate {yaw:.2f} rad/s within "
-                         f"{cfg.pre_entry_yaw_tol:.0%} of the pre-entry turn's {w_pre:.2f} for {cfg.settle_s:g} s")
+                self._go(
+                    "entry",
+                    t_ns,
+                    f"rolling speed {rolling:.2f} m/s (front {speed:.2f} x cos(steer)) within "
+                    f"{cfg.speed_tol:.0%} of the entry speed "
+                    f"{self.entry_speed_m_s:.2f} m/s and yaw rate {yaw:.2f} rad/s within "
+                    f"{cfg.pre_entry_yaw_tol:.0%} of the pre-entry turn's {w_pre:.2f} for {cfg.settle_s:g} s",
+                )
                 self._warm_start_entry(est, t_ns)
         elif phase in ("entry", "drift"):
             if self._stop_reason is not None:
@@ -407,16 +464,25 @@ class FullRunController:
                 keep = max(1, int(round(cfg.drift_hold_s / self.dt_s)))
                 del self._window[:-keep]
                 yaw_m, roll_m = (float(np.mean(v)) for v in zip(*self._window))
-                ok = (len(self._window) == keep and in_phase_s >= cfg.drift_hold_s
-                      and abs(yaw_m - self.target_yaw_rad_s) <= cfg.drift_yaw_tol * abs(self.target_yaw_rad_s)
-                      and abs(roll_m - ref_roll) <= cfg.drift_roll_tol_rad)
+                ok = (
+                    len(self._window) == keep
+                    and in_phase_s >= cfg.drift_hold_s
+                    and abs(yaw_m - self.target_yaw_rad_s) <= cfg.drift_yaw_tol * abs(self.target_yaw_rad_s)
+                    and abs(roll_m - ref_roll) <= cfg.drift_roll_tol_rad
+                )
                 if ok:
-                    self._go("drift", t_ns, f"yaw rate {yaw_m:.3f} rad/s within {cfg.drift_yaw_tol:.0%} of the target "
-                             f"{self.target_yaw_rad_s:.3f} and roll {math.degrees(roll_m):.1f} deg within "
-                             f"{math.degrees(cfg.drift_roll_tol_rad):.0f} deg of the reference's "
-                             f"{math.degrees(ref_roll):.1f} (means over {cfg.drift_hold_s:g} s)")
+                    self._go(
+                        "drift",
+                        t_ns,
+                        f"yaw rate {yaw_m:.3f} rad/s within {cfg.drift_yaw_tol:.0%} of the target "
+                        f"{self.target_yaw_rad_s:.3f} and roll {math.degrees(roll_m):.1f} deg within "
+                        f"{math.degrees(cfg.drift_roll_tol_rad):.0f} deg of the reference's "
+                        f"{math.degrees(ref_roll):.1f} (means over {cfg.drift_hold_s:g} s)",
+                    )
                 elif in_phase_s >= cfg.entry_timeout_s:
-                    self._start_exit(t_ns, yaw, speed, f"failsafe: no drift after {cfg.entry_timeout_s:g} s of entry")
+                    self._start_exit(
+                        t_ns, yaw, speed, f"failsafe: no drift after {cfg.entry_timeout_s:g} s of entry"
+                    )
             elif in_phase_s >= cfg.drift_s:
                 self._start_exit(t_ns, yaw, speed, f"drift held for {cfg.drift_s:g} s")
         elif phase == "exit":
@@ -428,19 +494,30 @@ class FullRunController:
             if self._held(ok, t_ns, cfg.upright_hold_s):
                 self.figures["exit_time_to_upright_s"] = in_phase_s
                 self.figures["exit_end_roll_deg"] = math.degrees(roll)
-                self._go("braking", t_ns, f"upright: |roll| {math.degrees(abs(roll)):.1f} deg < "
-                         f"{math.degrees(cfg.upright_roll_rad):.0f} deg and |yaw rate| {abs(yaw):.2f} < "
-                         f"{cfg.upright_yaw_rad_s:g} rad/s for {cfg.upright_hold_s:g} s")
+                self._go(
+                    "braking",
+                    t_ns,
+                    f"upright: |roll| {math.degrees(abs(roll)):.1f} deg < "
+                    f"{math.degrees(cfg.upright_roll_rad):.0f} deg and |yaw rate| {abs(yaw):.2f} < "
+                    f"{cfg.upright_yaw_rad_s:g} rad/s for {cfg.upright_hold_s:g} s",
+                )
             elif in_phase_s >= cfg.exit_timeout_s:
                 self.figures["exit_time_to_upright_s"] = math.nan
                 self.figures["exit_end_roll_deg"] = math.degrees(roll)
-                self._go("braking", t_ns, f"exit timeout after {cfg.exit_timeout_s:g} s (|roll| "
-                         f"{math.degrees(abs(roll)):.1f} deg)")
+                self._go(
+                    "braking",
+                    t_ns,
+                    f"exit timeout after {cfg.exit_timeout_s:g} s (|roll| {math.degrees(abs(roll)):.1f} deg)",
+                )
         elif phase == "braking":
             if speed < cfg.stop_speed_m_s and abs(roll) < cfg.upright_roll_rad:
                 self.stopped_upright = True
-                self._go("stopped", t_ns, f"speed {speed:.3f} m/s < {cfg.stop_speed_m_s:g} m/s with |roll| "
-                         f"{math.degrees(abs(roll)):.1f} deg < {math.degrees(cfg.upright_roll_rad):.0f} deg")
+                self._go(
+                    "stopped",
+                    t_ns,
+                    f"speed {speed:.3f} m/s < {cfg.stop_speed_m_s:g} m/s with |roll| "
+                    f"{math.degrees(abs(roll)):.1f} deg < {math.degrees(cfg.upright_roll_rad):.0f} deg",
+                )
 
     def _drift_lost(self, est: StateEstimate) -> str | None:
         """Why the held drift is lost (the yaw-rate failsafe of the module docstring), or None.
@@ -454,7 +531,7 @@ class FullRunController:
         cfg, target = self.config, self.target_yaw_rad_s
         sign = math.copysign(1.0, target)
         self._drift_yaws.append(est.yaw_rate_rad_s)
-        del self._drift_yaws[:-(max(1, int(round(cfg.drift_lost_trend_s / self.dt_s))) + 1)]
+        del self._drift_yaws[: -(max(1, int(round(cfg.drift_lost_trend_s / self.dt_s))) + 1)]
         e = (est.yaw_rate_rad_s - target) * sign / abs(target)
         e_before = (self._drift_yaws[0] - target) * sign / abs(target)
         counter = (self.target_steer_rad - est.steer_rad) * sign
@@ -465,10 +542,12 @@ class FullRunController:
         if e < -band:
             return f"{what}: more than {band:.0%} below it"
         if e > band and e > e_before and counter >= 0.0:
-            return (f"{what}: more than {band:.0%} above it and rising ({e_before:+.0%} "
-                    f"{cfg.drift_lost_trend_s:g} s before) with the steer {math.degrees(est.steer_rad):.1f} deg, "
-                    f"counter-steered {math.degrees(counter):.1f} deg beyond the drift's "
-                    f"{math.degrees(self.target_steer_rad):.1f}")
+            return (
+                f"{what}: more than {band:.0%} above it and rising ({e_before:+.0%} "
+                f"{cfg.drift_lost_trend_s:g} s before) with the steer {math.degrees(est.steer_rad):.1f} deg, "
+                f"counter-steered {math.degrees(counter):.1f} deg beyond the drift's "
+                f"{math.degrees(self.target_steer_rad):.1f}"
+            )
         return None
 
     def _plan_entry(self, est: StateEstimate, t_ns: int) -> bool:
@@ -479,8 +558,14 @@ class FullRunController:
             return False
         self.entry_plan = plan
         self._warm_start_from("entry", plan)
-        self._pending.append(LoopEvent(t_ns, "entry-plan", f"entry planned over {plan.duration_s:g} s from the "
-                                       f"predicted pre-entry turn ({self._plan_origin(plan)}, key {plan.key})"))
+        self._pending.append(
+            LoopEvent(
+                t_ns,
+                "entry-plan",
+                f"entry planned over {plan.duration_s:g} s from the "
+                f"predicted pre-entry turn ({self._plan_origin(plan)}, key {plan.key})",
+            )
+        )
         return True
 
     def _warm_start_from(self, kind: str, plan: EntryPlan) -> None:
@@ -558,12 +643,16 @@ class FullRunController:
         (older ones are forgotten here)."""
         cfg = self.config
         if abs(roll_rad) > cfg.failsafe_roll_rad:
-            return (f"failsafe: |roll| {math.degrees(abs(roll_rad)):.1f} deg > "
-                    f"{math.degrees(cfg.failsafe_roll_rad):.0f} deg")
+            return (
+                f"failsafe: |roll| {math.degrees(abs(roll_rad)):.1f} deg > "
+                f"{math.degrees(cfg.failsafe_roll_rad):.0f} deg"
+            )
         self._fallbacks = [t for t in self._fallbacks if t_ns - t <= cfg.fallback_window_s * 1e9]
         if len(self._fallbacks) >= cfg.fallback_exit_count:
-            return (f"failsafe: {len(self._fallbacks)} troubled MPC steps ({self._troubled_kinds()}) "
-                    f"within {cfg.fallback_window_s:g} s")
+            return (
+                f"failsafe: {len(self._fallbacks)} troubled MPC steps ({self._troubled_kinds()}) "
+                f"within {cfg.fallback_window_s:g} s"
+            )
         return None
 
     def _exit_handover_check(self, est: StateEstimate, t_ns: int, in_phase_s: float, speed: float) -> None:
@@ -577,7 +666,9 @@ class FullRunController:
         if slip <= band:
             why = f"rear slip {slip:.3f} m/s at the plan's floor (<= {band:.3f} m/s)"
         elif in_phase_s >= plan.duration_s:
-            why = f"the plan's {plan.duration_s:g} s are over (rear slip {slip:.3f} m/s, floor {band:.3f} m/s)"
+            why = (
+                f"the plan's {plan.duration_s:g} s are over (rear slip {slip:.3f} m/s, floor {band:.3f} m/s)"
+            )
         elif failsafe is not None:
             why = failsafe
         else:
@@ -592,7 +683,9 @@ class FullRunController:
         self.figures["exit_handover_slip_m_s"] = slip
         self.figures["exit_handover_roll_deg"] = math.degrees(est.roll_rad)
         self.figures["exit_handover_yaw_rate_rad_s"] = est.yaw_rate_rad_s
-        self._pending.append(LoopEvent(t_ns, "exit-handover", f"planned exit -> balance LQR after {in_phase_s:.2f} s: {why}"))
+        self._pending.append(
+            LoopEvent(t_ns, "exit-handover", f"planned exit -> balance LQR after {in_phase_s:.2f} s: {why}")
+        )
 
     def _exit_reference(self, t_ns: int) -> Reference:
         """The exit's MPC reference: the plan at t, t + dt, ... from the exit's start, its terminal
@@ -608,16 +701,34 @@ class FullRunController:
         """The plan solved ahead by :meth:`prepare` (solved here, inside a step, only when prepare was
         not called: an event says so). None when ipopt has no solution (an event: blend / ramp then)."""
         if kind not in self._plans:
-            self._pending.append(LoopEvent(t_ns, f"{kind}-plan", f"the {kind} plan was not prepared before the run: "
-                                           "solving it inside this control step (call FullRunController.prepare)"))
+            self._pending.append(
+                LoopEvent(
+                    t_ns,
+                    f"{kind}-plan",
+                    f"the {kind} plan was not prepared before the run: "
+                    "solving it inside this control step (call FullRunController.prepare)",
+                )
+            )
             self.prepare(only=kind)
         plan = self._plans.get(kind)
         if plan is None:
-            self._pending.append(LoopEvent(t_ns, f"{kind}-plan", f"{self._plan_errors.get(kind, 'no plan')}; "
-                                           f"{'entering by the blend' if kind == 'entry' else 'exiting by the ramp'} instead"))
+            self._pending.append(
+                LoopEvent(
+                    t_ns,
+                    f"{kind}-plan",
+                    f"{self._plan_errors.get(kind, 'no plan')}; "
+                    f"{'entering by the blend' if kind == 'entry' else 'exiting by the ramp'} instead",
+                )
+            )
         elif kind == "exit":
-            self._pending.append(LoopEvent(t_ns, "exit-plan", f"exit planned over {plan.duration_s:g} s, handover "
-                                           f"planned at {plan.handover_s:.2f} s ({self._plan_origin(plan)}, key {plan.key})"))
+            self._pending.append(
+                LoopEvent(
+                    t_ns,
+                    "exit-plan",
+                    f"exit planned over {plan.duration_s:g} s, handover "
+                    f"planned at {plan.handover_s:.2f} s ({self._plan_origin(plan)}, key {plan.key})",
+                )
+            )
         return plan
 
     @staticmethod
@@ -634,10 +745,15 @@ class FullRunController:
         return np.array([steer, roll, 0.0, w, -v / (self.params.wheel_radius_m * math.cos(delta_f))])
 
     def _target_at_mu(self):
-        return self.target if self.mu is None else ndesa(self.target_steer_rad, self.target_yaw_rad_s,
-                                                           self.params, mu=self.mu)
+        return (
+            self.target
+            if self.mu is None
+            else ndesa(self.target_steer_rad, self.target_yaw_rad_s, self.params, mu=self.mu)
+        )
 
-    def prepare(self, announce: Callable[[str], None] | None = None, *, only: str | None = None) -> dict[str, float]:
+    def prepare(
+        self, announce: Callable[[str], None] | None = None, *, only: str | None = None
+    ) -> dict[str, float]:
         """Solve (or load from the disk cache) every plan this run will track, before the run, so
         that no control step waits for ipopt: the entry plan (``entry_plan = "ocp"``, from
         :meth:`predicted_entry_state` to the target equilibrium) and the exit plan (``exit_plan =
@@ -653,8 +769,10 @@ class FullRunController:
             if not want or (only is not None and kind != only):
                 continue
             if announce is not None:
-                announce(f"planning the {kind} (an OCP on the drift model with ipopt: "
-                         f"{'seconds to a minute' if kind == 'exit' else 'about a second'} the first time, then cached)")
+                announce(
+                    f"planning the {kind} (an OCP on the drift model with ipopt: "
+                    f"{'seconds to a minute' if kind == 'exit' else 'about a second'} the first time, then cached)"
+                )
             t0 = time.perf_counter()
             try:
                 if kind == "entry":
@@ -691,7 +809,10 @@ class FullRunController:
         the measured slip, roll and yaw rate then); ``<kind>_plan_prepare_s``: the wall time
         :meth:`prepare` took to get each plan before the run (a cache load: milliseconds)."""
         start = self._start_ns or 0
-        phases = {name: (ns - start) / 1e9 for name, ns in sorted(self.phase_starts_ns.items(), key=lambda kv: kv[1])}
+        phases = {
+            name: (ns - start) / 1e9
+            for name, ns in sorted(self.phase_starts_ns.items(), key=lambda kv: kv[1])
+        }
         figures = dict(self.figures)
         if "drift" in phases:
             figures["time_to_drift_s"] = phases["drift"]
@@ -704,4 +825,8 @@ class FullRunController:
         if "exit" in phases:
             figures["exit_plan"] = "ocp" if self.exit_plan is not None else "ramp"  # what the exit tracked
         figures["pre_entry_yaw_rate_rad_s"] = self._pre_entry_yaw()
-        return {"phases": phases, "stopped": self.stopped_upright and self.phase == "stopped", "full_run": figures}
+        return {
+            "phases": phases,
+            "stopped": self.stopped_upright and self.phase == "stopped",
+            "full_run": figures,
+        }

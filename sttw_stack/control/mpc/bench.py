@@ -14,11 +14,11 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from sttw_stack.model.discrete import rk4_function
 from sttw_stack.control.mpc.controller import DriftMPC, MPCConfig
 from sttw_stack.control.mpc.reference import ReferenceGenerator, Schedule, steady
-from sttw_stack.model.drift import param_vector
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.discrete import rk4_function
+from sttw_stack.model.drift import param_vector
 
 #: Default initial perturbation of [delta, phi, phidot, psidot, omega_f] from the equilibrium.
 DEFAULT_PERTURBATION = (0.0, 0.05, 0.0, 0.1, 1.0)
@@ -112,7 +112,9 @@ def closed_loop_timing(
     )
 
 
-def compare_solvers(solvers=("rti", "rti-riccati", "fatrop", "ipopt"), seconds: float = 4.0, **kwargs) -> list[TimingReport]:
+def compare_solvers(
+    solvers=("rti", "rti-riccati", "fatrop", "ipopt"), seconds: float = 4.0, **kwargs
+) -> list[TimingReport]:
     """:func:`closed_loop_timing` for each solver with the default configuration otherwise."""
     base = kwargs.pop("config", None) or MPCConfig()
     return [closed_loop_timing(replace(base, solver=s), seconds=seconds, **kwargs) for s in solvers]

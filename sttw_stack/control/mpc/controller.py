@@ -62,16 +62,16 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from sttw_stack.core.actuators import steer_inertia_scale
-from sttw_stack.model.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
-from sttw_stack.model.discrete import WarmDare, lqr_gain, rk4_function, rk4_jacobians
 from sttw_stack.control.mpc.fallback import MODE_MPC, Fallback
 from sttw_stack.control.mpc.reference import Reference
 from sttw_stack.control.mpc.structured_rti import StructuredRTI, parameter_count
+from sttw_stack.core.actuators import steer_inertia_scale
 from sttw_stack.core.errors import UserError
-from sttw_stack.model.drift import param_vector
 from sttw_stack.core.msgs import MotorCommand, SolverStats, StateEstimate
 from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.model.compiled import compiled_nlpsol, keep_casadi_scratch_in_cache
+from sttw_stack.model.discrete import WarmDare, lqr_gain, rk4_function, rk4_jacobians
+from sttw_stack.model.drift import param_vector
 
 log = logging.getLogger(__name__)
 
@@ -120,8 +120,12 @@ _GOOD_STATUS = {
 
 
 #: What a first build of each solver's formulation costs on a 2-core machine (for the progress line).
-BUILD_TIME_NOTE = {"rti": "several minutes of gcc", "rti-riccati": "10-20 s", "ipopt": "several minutes of gcc",
-                   "fatrop": "a few seconds, in every process"}
+BUILD_TIME_NOTE = {
+    "rti": "several minutes of gcc",
+    "rti-riccati": "10-20 s",
+    "ipopt": "several minutes of gcc",
+    "fatrop": "a few seconds, in every process",
+}
 
 
 class MPCConfigError(UserError):
@@ -188,7 +192,15 @@ class MPCConfig:
     cflags: tuple[str, ...] = ("-O3", "-march=native")
 
     def __post_init__(self) -> None:
-        for name, n in (("q_diag", NX), ("r_diag", NU), ("s_diag", NU), ("x_min", NX), ("x_max", NX), ("u_min", NU), ("u_max", NU)):
+        for name, n in (
+            ("q_diag", NX),
+            ("r_diag", NU),
+            ("s_diag", NU),
+            ("x_min", NX),
+            ("x_max", NX),
+            ("u_min", NU),
+            ("u_max", NU),
+        ):
             value = tuple(float(v) for v in getattr(self, name))
             if len(value) != n or not all(math.isfinite(v) for v in value):
                 raise MPCConfigError(f"{name}: expected {n} finite numbers, got {getattr(self, name)!r}")
@@ -203,8 +215,12 @@ class MPCConfig:
             raise MPCConfigError("horizon/integrator_steps: expected positive integers")
         if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
             raise MPCConfigError(f"dt_s: expected a positive interval in seconds, got {self.dt_s!r}")
-        if self.max_iter is not None and (isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1):
-            raise MPCConfigError(f"max_iter: expected a positive integer (omit it for the solver's default: 1 for rti, 50 for the others), got {self.max_iter!r}")
+        if self.max_iter is not None and (
+            isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1
+        ):
+            raise MPCConfigError(
+                f"max_iter: expected a positive integer (omit it for the solver's default: 1 for rti, 50 for the others), got {self.max_iter!r}"
+            )
         for name in ("tol_pr", "tol_du"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -385,7 +401,12 @@ def _solver_options(config: MPCConfig, ng: int, convexify: str = RTI_CONVEXIFY) 
         return "sqpmethod", {
             "max_iter": it,
             "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
+            "qpsol_options": {
+                "print_iter": False,
+                "print_header": False,
+                "print_info": False,
+                "error_on_fail": False,
+            },
             "hessian_approximation": "exact",
             # The exact Hessian of the drift Lagrangian is indefinite away from the solution;
             # a Gauss-Newton Hessian diverged (probe), so clip its negative eigenvalues blockwise.
@@ -421,7 +442,13 @@ def _solver_options(config: MPCConfig, ng: int, convexify: str = RTI_CONVEXIFY) 
         "error_on_fail": False,
     }
     if config.jit:
-        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": list(config.cflags), "verbose": False}})
+        opts.update(
+            {
+                "jit": True,
+                "compiler": "shell",
+                "jit_options": {"flags": list(config.cflags), "verbose": False},
+            }
+        )
     return "fatrop", opts
 
 
@@ -436,8 +463,20 @@ _BUILT_SOLVERS: dict[tuple, tuple] = {}
 #: Fields that are options of the solver object, not of its compiled problem functions: a new
 #: value builds a new solver from the same compiled library (no gcc run; milliseconds).
 SOLVER_OPTION_FIELDS = frozenset({"max_iter", "tol_pr", "tol_du"})
-RUNTIME_FIELDS = frozenset({"deadline_s", "max_shift_steps", "q_diag", "r_diag", "s_diag", "terminal",
-                             "x_min", "x_max", "u_min", "u_max"})
+RUNTIME_FIELDS = frozenset(
+    {
+        "deadline_s",
+        "max_shift_steps",
+        "q_diag",
+        "r_diag",
+        "s_diag",
+        "terminal",
+        "x_min",
+        "x_max",
+        "u_min",
+        "u_max",
+    }
+)
 
 
 def solver_stats(solver: ca.Function) -> dict:
@@ -453,7 +492,7 @@ def solver_stats(solver: ca.Function) -> dict:
         return {"return_status": "no_status", "iter_count": 0, "success": False}
 
 
-def _built_solver(cfg: "MPCConfig", n_p: int) -> tuple:
+def _built_solver(cfg: MPCConfig, n_p: int) -> tuple:
     """(solver, compiled, layout, n_par, ng, retry) for ``cfg``; the fields in :data:`RUNTIME_FIELDS`
     are parameters or solver arguments, so configurations differing only there share one solver.
 
@@ -464,10 +503,23 @@ def _built_solver(cfg: "MPCConfig", n_p: int) -> tuple:
     hit = _BUILT_SOLVERS.get(key)
     if hit is None and cfg.solver == "rti-riccati":
         it = cfg.iterations
-        solver = StructuredRTI(cfg.horizon, cfg.dt_s, cfg.integrator_steps, max_iter=it, jit=cfg.jit, flags=tuple(cfg.cflags),
-                               **({"tol_pr": cfg.tol_pr, "tol_du": cfg.tol_du} if it > 1 else {}))
-        hit = _BUILT_SOLVERS[key] = (solver, solver.compiled, _Layout(cfg.horizon), parameter_count(cfg.horizon, n_p),
-                                     cfg.horizon * NX, None)
+        solver = StructuredRTI(
+            cfg.horizon,
+            cfg.dt_s,
+            cfg.integrator_steps,
+            max_iter=it,
+            jit=cfg.jit,
+            flags=tuple(cfg.cflags),
+            **({"tol_pr": cfg.tol_pr, "tol_du": cfg.tol_du} if it > 1 else {}),
+        )
+        hit = _BUILT_SOLVERS[key] = (
+            solver,
+            solver.compiled,
+            _Layout(cfg.horizon),
+            parameter_count(cfg.horizon, n_p),
+            cfg.horizon * NX,
+            None,
+        )
     if hit is None:
         nlp, layout, n_par = _build_nlp(cfg, n_p)
         ng = int(nlp["g"].numel())
@@ -500,7 +552,8 @@ class DriftMPC:
         cfg = self.config
         self._p_nominal = param_vector(self.params)
         self.solver, self.compiled, self.layout, self.n_par, self.ng, self._retry = _built_solver(
-            cfg, self._p_nominal.size)
+            cfg, self._p_nominal.size
+        )
         self._Q = np.diag(cfg.q_diag)
         self._R = np.diag(cfg.r_diag)
         self._weights = np.concatenate([cfg.q_diag, cfg.r_diag])
@@ -578,7 +631,14 @@ class DriftMPC:
 
     # -- the control step -----------------------------------------------------------------
 
-    def step(self, x0: np.ndarray | StateEstimate, reference: Reference, mu: float | None = None, *, t_ns: int | None = None) -> MPCResult:
+    def step(
+        self,
+        x0: np.ndarray | StateEstimate,
+        reference: Reference,
+        mu: float | None = None,
+        *,
+        t_ns: int | None = None,
+    ) -> MPCResult:
         """One MPC step from the measured state ``x0`` (5,) (or a StateEstimate).
 
         ``mu`` defaults to ``reference.mu`` (the friction the references were computed
@@ -608,13 +668,24 @@ class DriftMPC:
             self._remember_command(u, t_ns, stamped)
             log.warning("MPC step got a non-finite state %s: %s command", x0, mode)
             nan_x, nan_u = np.full((N + 1, NX), np.nan), np.full((N, NU), np.nan)
-            return MPCResult(u, mode, False, False, "invalid_state", 0, 0.0, nan_x, nan_u, math.nan, t_ns, cfg.solver)
+            return MPCResult(
+                u, mode, False, False, "invalid_state", 0, 0.0, nan_x, nan_u, math.nan, t_ns, cfg.solver
+            )
         p = param_vector(self.params, mu_value)
         Qf = self.terminal_weight(reference, mu_value)
         u_prev, prev_on = self._previous_command(t_ns, stamped)
         par = np.concatenate(
-            [reference.x_ref.ravel(), reference.u_ref.ravel(), reference.x_target, Qf.ravel(order="F"),
-             self._weights, p, self._s_diag, u_prev, [prev_on]]
+            [
+                reference.x_ref.ravel(),
+                reference.u_ref.ravel(),
+                reference.x_target,
+                Qf.ravel(order="F"),
+                self._weights,
+                p,
+                self._s_diag,
+                u_prev,
+                [prev_on],
+            ]
         )
         if self._w is None or (reference.revision != self._revision and not self._pinned):
             self._init_from_reference(reference)
@@ -624,13 +695,25 @@ class DriftMPC:
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[lay.ix[0]] = x0
         ubx[lay.ix[0]] = x0
-        args = dict(x0=w0, p=par, lbx=lbx, ubx=ubx, lbg=self._zeros_g, ubg=self._zeros_g, lam_x0=self._lam_x,
-                    lam_g0=self._lam_g)
+        args = dict(
+            x0=w0,
+            p=par,
+            lbx=lbx,
+            ubx=ubx,
+            lbg=self._zeros_g,
+            ubg=self._zeros_g,
+            lam_x0=self._lam_x,
+            lam_g0=self._lam_g,
+        )
         t0 = time.perf_counter()
         sol = self.solver(**args)
         stats = solver_stats(self.solver)
         self.retried = False
-        if self._retry is not None and int(stats.get("iter_count", 0)) == 0 and not stats.get("success", False):
+        if (
+            self._retry is not None
+            and int(stats.get("iter_count", 0)) == 0
+            and not stats.get("success", False)
+        ):
             # the convexification failed before the first QP: the same step, regularised
             # (RETRY_CONVEXIFY); its time counts against the deadline like the first try's
             sol = self._retry(**args)
@@ -666,7 +749,13 @@ class DriftMPC:
             self.fallback.remember(x_pred, u_pred)
             self._shift(w, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), reference)
         else:
-            log.warning("MPC %s solve failed (%s after %d iterations): %s command", cfg.solver, status, iterations, mode)
+            log.warning(
+                "MPC %s solve failed (%s after %d iterations): %s command",
+                cfg.solver,
+                status,
+                iterations,
+                mode,
+            )
             self._w = None  # restart from the reference trajectory next time
         return MPCResult(
             u=np.asarray(u, dtype=float),

@@ -15,8 +15,8 @@ Commands are clipped to the input bounds.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -71,7 +71,9 @@ class Fallback:
         self.plan = Plan(np.array(x, dtype=float), np.array(u, dtype=float))
         self.consecutive_failures = 0
 
-    def command(self, x0: np.ndarray, x_ss: np.ndarray, u_ss: np.ndarray, mu: float) -> tuple[np.ndarray, str]:
+    def command(
+        self, x0: np.ndarray, x_ss: np.ndarray, u_ss: np.ndarray, mu: float
+    ) -> tuple[np.ndarray, str]:
         """(u (2,), mode) for a step whose solve is not usable, at measured state ``x0``.
 
         ``x_ss``, ``u_ss`` are the current reference equilibrium (stage 0 of the reference).

@@ -14,17 +14,18 @@ roll is a few percent off, which would otherwise leave a steady-state offset).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
-from sttw_stack.equilibrium import Equilibrium, adesa, ndesa
-from sttw_stack.equilibrium.numerical import NdesaContinuation, prepare_ndesa
 from sttw_stack.core.errors import UserError
-from sttw_stack.model.drift import param_vector
 from sttw_stack.core.msgs import ControlReference
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.equilibrium import Equilibrium, adesa, ndesa
+from sttw_stack.equilibrium.numerical import NdesaContinuation, prepare_ndesa
+from sttw_stack.model.drift import param_vector
 
 Interpolation = Literal["linear", "smoothstep"]
 StageMethod = Literal["adesa", "ndesa", "adesa+ndesa"]
@@ -72,13 +73,16 @@ class Reference:
         return int(self.x_ref.shape[0])
 
     @classmethod
-    def steady(cls, equilibrium: Equilibrium, horizon: int, mu: float, t_s: float = 0.0, revision: int = 0) -> "Reference":
+    def steady(
+        cls, equilibrium: Equilibrium, horizon: int, mu: float, t_s: float = 0.0, revision: int = 0
+    ) -> Reference:
         """A constant reference holding one (scalar) equilibrium over a horizon of N stages."""
         return cls.constant(equilibrium.state, equilibrium.input, horizon, mu, t_s, revision)
 
     @classmethod
-    def constant(cls, x_ss: np.ndarray, u_ss: np.ndarray, horizon: int, mu: float, t_s: float = 0.0,
-                 revision: int = 0) -> "Reference":
+    def constant(
+        cls, x_ss: np.ndarray, u_ss: np.ndarray, horizon: int, mu: float, t_s: float = 0.0, revision: int = 0
+    ) -> Reference:
         """A constant reference holding the state ``x_ss`` (5,) with the input ``u_ss`` (2,)."""
         x = np.asarray(x_ss, dtype=float).reshape(5)
         u = np.asarray(u_ss, dtype=float).reshape(2)
@@ -131,7 +135,9 @@ class Schedule:
 
     def __post_init__(self) -> None:
         if self.interpolation not in ("linear", "smoothstep"):
-            raise ScheduleError(f"interpolation: expected 'linear' or 'smoothstep', got {self.interpolation!r}")
+            raise ScheduleError(
+                f"interpolation: expected 'linear' or 'smoothstep', got {self.interpolation!r}"
+            )
         arrays = {}
         for name in ("steer", "yaw_rate"):
             points = tuple((float(t), float(v)) for t, v in getattr(self, name))
@@ -304,7 +310,11 @@ class ReferenceGenerator:
         it is within :data:`CONTINUATION_RADIUS` (and the continuation converges), else NDESA."""
         z = None
         last = self._last_steady
-        if CONTINUATION and last is not None and all(abs(a - b) <= r for a, b, r in zip((steer, yaw, mu), last[:3], CONTINUATION_RADIUS)):
+        if (
+            CONTINUATION
+            and last is not None
+            and all(abs(a - b) <= r for a, b, r in zip((steer, yaw, mu), last[:3], CONTINUATION_RADIUS))
+        ):
             if self._continuation is None:
                 self._continuation = NdesaContinuation()
             z = self._continuation(last[3], steer, yaw, param_vector(self.params, mu))
@@ -315,8 +325,13 @@ class ReferenceGenerator:
         else:
             self.continued += 1
         self._last_steady = (steer, yaw, mu, z)
-        return Reference.constant(np.array([steer, z[0], 0.0, yaw, z[1]]), np.array([0.0, z[2]]), self.horizon, mu,
-                                  revision=self.revision)
+        return Reference.constant(
+            np.array([steer, z[0], 0.0, yaw, z[1]]),
+            np.array([0.0, z[2]]),
+            self.horizon,
+            mu,
+            revision=self.revision,
+        )
 
     def steady_reference(self, steer_rad: float, yaw_rate_rad_s: float, mu: float | None = None) -> Reference:
         """A constant NDESA reference for one target (no schedule needed)."""

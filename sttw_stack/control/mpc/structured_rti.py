@@ -72,8 +72,13 @@ JACOBI_SWEEPS = 6
 QP_SOLVER = "qrqp"
 QP_OPTIONS = {
     "qrqp": lambda N: {"print_iter": False, "print_header": False, "print_info": False},
-    "hpipm": lambda N: {"N": N, "nx": [NX] * (N + 1), "nu": [NU] * N + [0], "ng": [0] * (N + 1),
-                        "hpipm": {"iter_max": 50, "res_g_max": 1e-8, "res_b_max": 1e-8, "res_d_max": 1e-8, "res_m_max": 1e-8}},
+    "hpipm": lambda N: {
+        "N": N,
+        "nx": [NX] * (N + 1),
+        "nu": [NU] * N + [0],
+        "ng": [0] * (N + 1),
+        "hpipm": {"iter_max": 50, "res_g_max": 1e-8, "res_b_max": 1e-8, "res_d_max": 1e-8, "res_m_max": 1e-8},
+    },
 }
 
 
@@ -84,7 +89,9 @@ def rk4_with_jacobian(x: ca.SX, u: ca.SX, p: ca.SX, dt_s: float, substeps: int =
     expanded step: 17.5k against 24.4k with the node Hessian, after common subexpressions)."""
     xdot = drift_functions().xdot
     xs, us, ps = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", p.numel())
-    f_jac = ca.Function("f_jac", [xs, us, ps], [xdot(xs, us, ps), ca.jacobian(xdot(xs, us, ps), ca.vertcat(xs, us))])
+    f_jac = ca.Function(
+        "f_jac", [xs, us, ps], [xdot(xs, us, ps), ca.jacobian(xdot(xs, us, ps), ca.vertcat(xs, us))]
+    )
     du_dz = ca.horzcat(ca.DM.zeros(NU, NX), ca.DM.eye(NU))
     h = dt_s / substeps
     xk, dxk = x, ca.horzcat(ca.DM.eye(NX), ca.DM.zeros(NX, NU))
@@ -116,7 +123,12 @@ def stage_functions(dt_s: float, substeps: int, hessian: str) -> tuple[ca.Functi
         raise ValueError(f"hessian: expected one of {HESSIANS}, got {hessian!r}")
     n_p = drift_functions().symbols.p.numel()
     z, lam, p = ca.SX.sym("z", NZ), ca.SX.sym("lam", NX), ca.SX.sym("p", n_p)
-    ref, qr, s, u_prev = ca.SX.sym("ref", NZ), ca.SX.sym("qr", NZ), ca.SX.sym("s", NU), ca.SX.sym("u_prev", NU)
+    ref, qr, s, u_prev = (
+        ca.SX.sym("ref", NZ),
+        ca.SX.sym("qr", NZ),
+        ca.SX.sym("s", NU),
+        ca.SX.sym("u_prev", NU),
+    )
     x, u = z[:NX], z[NX:]
     xn, J = rk4_with_jacobian(x, u, p, dt_s, substeps)
     dz, du = z - ref, u - u_prev
@@ -135,8 +147,18 @@ def stage_functions(dt_s: float, substeps: int, hessian: str) -> tuple[ca.Functi
 
 def _unpack(P: ca.MX, N: int, n_p: int) -> dict[str, ca.MX]:
     """The MPC's parameter vector (mpc._build_nlp's layout) split into its named parts."""
-    sizes = (("x_ref", N * NX), ("u_ref", N * NU), ("x_target", NX), ("Qf", NX * NX), ("q", NX), ("r", NU),
-             ("p", n_p), ("s", NU), ("u_prev", NU), ("prev_on", 1))
+    sizes = (
+        ("x_ref", N * NX),
+        ("u_ref", N * NU),
+        ("x_target", NX),
+        ("Qf", NX * NX),
+        ("q", NX),
+        ("r", NU),
+        ("p", n_p),
+        ("s", NU),
+        ("u_prev", NU),
+        ("prev_on", 1),
+    )
     parts, o = {}, 0
     for name, n in sizes:
         parts[name] = P[o : o + n]
@@ -152,7 +174,9 @@ def parameter_count(N: int, n_p: int) -> int:
     return N * (NX + NU) + NX + NX * NX + NX + NU + n_p + NU + NU + 1
 
 
-def problem_functions(N: int, dt_s: float, substeps: int, hessian: str) -> tuple[ca.Function, ca.Function, ca.Function]:
+def problem_functions(
+    N: int, dt_s: float, substeps: int, hessian: str
+) -> tuple[ca.Function, ca.Function, ca.Function]:
     """The three functions one iteration evaluates (compiled by :class:`StructuredRTI`):
 
     * ``srti_lin(w, lam_g, P) -> (gap (5N), J (5 x 7N), H (7 x (7N + 5)), grad (nw), grad_lag (nw),
@@ -187,19 +211,37 @@ def problem_functions(N: int, dt_s: float, substeps: int, hessian: str) -> tuple
     gap = ca.vec(X_next - Fk)
     grad_w = ca.vertcat(ca.vec(grad), Qf2 @ dxN)
     # the Lagrangian's gradient grad f + (d gap / dw)' lam_g: stage k's rows are x_{k+1} - J_k z_k
-    jt_lam = ca.vertcat(ca.vec(-ca.horzcat(*[J[:, k * NZ : (k + 1) * NZ].T @ lam_k[:, k] for k in range(N)])), ca.MX.zeros(NX))
-    jt_lam = jt_lam + ca.vertcat(ca.MX.zeros(NZ), ca.vec(ca.vertcat(lam_k[:, : N - 1], ca.MX.zeros(NU, N - 1))), lam_k[:, N - 1])
-    lin = ca.Function("srti_lin", [w, lam, P],
-                      [gap, J, ca.horzcat(H, ca.vertcat(Qf2, ca.MX.zeros(NU, NX))), grad_w, grad_w + jt_lam, total],
-                      ["w", "lam_g", "P"], ["gap", "J", "H", "grad", "grad_lag", "cost"])
+    jt_lam = ca.vertcat(
+        ca.vec(-ca.horzcat(*[J[:, k * NZ : (k + 1) * NZ].T @ lam_k[:, k] for k in range(N)])), ca.MX.zeros(NX)
+    )
+    jt_lam = jt_lam + ca.vertcat(
+        ca.MX.zeros(NZ), ca.vec(ca.vertcat(lam_k[:, : N - 1], ca.MX.zeros(NU, N - 1))), lam_k[:, N - 1]
+    )
+    lin = ca.Function(
+        "srti_lin",
+        [w, lam, P],
+        [gap, J, ca.horzcat(H, ca.vertcat(Qf2, ca.MX.zeros(NU, NX))), grad_w, grad_w + jt_lam, total],
+        ["w", "lam_g", "P"],
+        ["gap", "J", "H", "grad", "grad_lag", "cost"],
+    )
     Fk2, cost2 = stage_terms(stage_fg.map(N), ca.MX.zeros(NX, N))  # (F and the cost do not use lam)
-    fg = ca.Function("srti_fg", [w, P], [ca.sum2(cost2) + ca.bilin(par["Qf"], dxN, dxN), ca.vec(X_next - Fk2)],
-                     ["w", "P"], ["cost", "gap"])
+    fg = ca.Function(
+        "srti_fg",
+        [w, P],
+        [ca.sum2(cost2) + ca.bilin(par["Qf"], dxN, dxN), ca.vec(X_next - Fk2)],
+        ["w", "P"],
+        ["cost", "gap"],
+    )
     h7 = ca.MX.sym("h", NZ, NZ)
     clip7 = ca.Function("srti_clip7", [h7], [_clipped(h7)]).map(N)
     Hin = ca.MX.sym("H", NZ, N * NZ + NX)
-    clip = ca.Function("srti_clip", [Hin], [ca.horzcat(clip7(Hin[:, : N * NZ]), ca.vertcat(
-        _clipped(Hin[:NX, N * NZ :]), ca.MX.zeros(NU, NX)))], ["H"], ["H_convex"])
+    clip = ca.Function(
+        "srti_clip",
+        [Hin],
+        [ca.horzcat(clip7(Hin[:, : N * NZ]), ca.vertcat(_clipped(Hin[:NX, N * NZ :]), ca.MX.zeros(NU, NX)))],
+        ["H"],
+        ["H_convex"],
+    )
     return lin, clip, fg
 
 
@@ -218,7 +260,12 @@ def _eigen_clip(n: int) -> ca.Function:
             for q in range(p + 1, n):
                 # the rotation by the smaller angle that zeroes A[p, q] (t = tan of it, |t| <= 1)
                 apq, d = A[p, q], A[q, q] - A[p, p]
-                t = 2 * apq * ca.if_else(d >= 0, 1, -1) / (ca.fabs(d) + ca.sqrt(d * d + 4 * apq * apq) + 1e-300)
+                t = (
+                    2
+                    * apq
+                    * ca.if_else(d >= 0, 1, -1)
+                    / (ca.fabs(d) + ca.sqrt(d * d + 4 * apq * apq) + 1e-300)
+                )
                 c = 1 / ca.sqrt(1 + t * t)
                 G = ca.SX.eye(n)
                 G[p, p], G[q, q], G[p, q], G[q, p] = c, c, t * c, -t * c
@@ -270,7 +317,9 @@ def _riccati_steps() -> tuple[ca.Function, ca.Function]:
     Rinv = ca.inv(Rt)  # 2 x 2, positive definite (convexified blocks)
     K, kff = -Rinv @ St, -Rinv @ rt
     P = Qt + St.T @ K
-    backward = ca.Function("srti_riccati_back", [Pn, pn, H, g, J, c], [0.5 * (P + P.T), qt + St.T @ kff, K, kff])
+    backward = ca.Function(
+        "srti_riccati_back", [Pn, pn, H, g, J, c], [0.5 * (P + P.T), qt + St.T @ kff, K, kff]
+    )
     dx, Kk, kk = ca.SX.sym("dx", NX), ca.SX.sym("K", NU, NX), ca.SX.sym("k", NU)
     du = Kk @ dx + kk
     dxn = A @ dx + B @ du + c
@@ -308,8 +357,13 @@ def riccati_function(N: int) -> ca.Function:
     # x_0's bound multipliers: the rest of the stationarity in x_0 (dx_0 = 0)
     lam_x0 = -(Hk[0][:NX, NX:] @ parts[1] + gk[0][:NX] + Jk[0][:, :NX].T @ lam_a[0])
     lam_x = ca.vertcat(lam_x0, ca.MX.zeros(nw - NX))
-    return ca.Function("srti_lqr", [H, J, grad, gap], [d, -ca.vertcat(*lam_a), lam_x],
-                       ["H", "J", "grad", "gap"], ["d", "lam_g", "lam_x"])
+    return ca.Function(
+        "srti_lqr",
+        [H, J, grad, gap],
+        [d, -ca.vertcat(*lam_a), lam_x],
+        ["H", "J", "grad", "gap"],
+        ["d", "lam_g", "lam_x"],
+    )
 
 
 def _qp_structure(N: int) -> tuple[ca.Sparsity, ca.Sparsity, np.ndarray, np.ndarray]:
@@ -392,9 +446,19 @@ class StructuredRTI:
     evaluation (a non-finite model value, a failed QP) fails the step ("Iteration_Failed").
     """
 
-    def __init__(self, N: int, dt_s: float, substeps: int, *, hessian: str = DEFAULT_HESSIAN, max_iter: int = 1,
-                 tol_pr: float = 1e-6, tol_du: float = 1e-6, jit: bool = True,
-                 flags: tuple[str, ...] = ("-O3", "-march=native")) -> None:
+    def __init__(
+        self,
+        N: int,
+        dt_s: float,
+        substeps: int,
+        *,
+        hessian: str = DEFAULT_HESSIAN,
+        max_iter: int = 1,
+        tol_pr: float = 1e-6,
+        tol_du: float = 1e-6,
+        jit: bool = True,
+        flags: tuple[str, ...] = ("-O3", "-march=native"),
+    ) -> None:
         self.N, self.hessian = N, hessian
         self.max_iter, self.tol_pr, self.tol_du = int(max_iter), float(tol_pr), float(tol_du)
         lin, clip, fg = problem_functions(N, dt_s, substeps, hessian)
@@ -403,17 +467,32 @@ class StructuredRTI:
             lin, clip, fg, lqr = (compiled_function(f, tuple(flags)) for f in (lin, clip, fg, lqr))
         self.compiled = bool(jit) and compiler() is not None
         self._Hsp, self._Asp, self._hidx, self._aidx = _qp_structure(N)
-        self._qp = ca.conic("srti_qp", QP_SOLVER, {"h": self._Hsp, "a": self._Asp}, dict(QP_OPTIONS[QP_SOLVER](N), error_on_fail=False))
+        self._qp = ca.conic(
+            "srti_qp",
+            QP_SOLVER,
+            {"h": self._Hsp, "a": self._Asp},
+            dict(QP_OPTIONS[QP_SOLVER](N), error_on_fail=False),
+        )
         self._fg = _Buffered(fg)
         self._iteration = _Buffered(self._fused_iteration(lin, clip, lqr, fg))
-        self._stats: dict = {"return_status": "no_status", "iter_count": 0, "success": False, "step": 0.0, "qp": False}
+        self._stats: dict = {
+            "return_status": "no_status",
+            "iter_count": 0,
+            "success": False,
+            "step": 0.0,
+            "qp": False,
+        }
 
     def _qp_matrices(self, Hc, J):
         """The nonzeros of H and A of the QP from the convexified blocks and the stage Jacobians
         (the fused function's outputs, flat column-major)."""
-        return np.asarray(Hc).ravel(order="F")[self._hidx], np.append(np.asarray(J).ravel(order="F"), -1.0)[self._aidx]
+        return np.asarray(Hc).ravel(order="F")[self._hidx], np.append(np.asarray(J).ravel(order="F"), -1.0)[
+            self._aidx
+        ]
 
-    def _fused_iteration(self, lin: ca.Function, clip: ca.Function, lqr: ca.Function, fg: ca.Function) -> ca.Function:
+    def _fused_iteration(
+        self, lin: ca.Function, clip: ca.Function, lqr: ca.Function, fg: ca.Function
+    ) -> ca.Function:
         """(w, lam_g, P) -> :data:`_ITERATION_OUTPUTS`: the linearisation, its convexification, the
         Riccati step and the full step's merit in one evaluation (for the buffers)."""
         nw = self.N * NZ + NX
@@ -422,7 +501,9 @@ class StructuredRTI:
         Hc = clip(H)
         d, qp_lam_g, qp_lam_x = lqr(Hc, J, grad, gap)
         f1, gap1 = fg(w + d, P)
-        return ca.Function("srti_iteration", [w, lam, P], [gap, J, Hc, grad, grad_lag, cost, d, qp_lam_g, qp_lam_x, f1, gap1])
+        return ca.Function(
+            "srti_iteration", [w, lam, P], [gap, J, Hc, grad, grad_lag, cost, d, qp_lam_g, qp_lam_x, f1, gap1]
+        )
 
     def _bounded_step(self, Hc, J, grad, gap, lbd, ubd, w, par):
         """(d, lam_g, lam_x, f, gap at w + d) from the step's QP with its bounds (:data:`QP_SOLVER`).
@@ -433,14 +514,22 @@ class StructuredRTI:
         (an infeasible QP: rti's sqpmethod would try its elastic mode; here the step fails and
         DriftMPC's fallback takes over)."""
         nzH, nzA = self._qp_matrices(Hc, J)
-        sol = self._qp(h=ca.DM(self._Hsp, nzH), g=grad, a=ca.DM(self._Asp, nzA), lba=gap, uba=gap, lbx=lbd, ubx=ubd)
+        sol = self._qp(
+            h=ca.DM(self._Hsp, nzH), g=grad, a=ca.DM(self._Asp, nzA), lba=gap, uba=gap, lbx=lbd, ubx=ubd
+        )
         stats = self._qp.stats()
         if not stats.get("success", False):
             raise RuntimeError(f"bounded QP: {stats.get('return_status')}")
         d = np.asarray(sol["x"], dtype=float).ravel()
         f1, gap1 = (o.copy() for o in self._fg(w + d, par))
         # the QP's rows are minus the NLP's constraint Jacobian
-        return d, -np.asarray(sol["lam_a"], dtype=float).ravel(), np.asarray(sol["lam_x"], dtype=float).ravel(), f1, gap1
+        return (
+            d,
+            -np.asarray(sol["lam_a"], dtype=float).ravel(),
+            np.asarray(sol["lam_x"], dtype=float).ravel(),
+            f1,
+            gap1,
+        )
 
     def stats(self) -> dict:
         """The last call's statistics (the nlpsol keys DriftMPC reads, and ``step``, ``qp``)."""
@@ -476,8 +565,9 @@ class StructuredRTI:
                 return self._failed(w, lam_x, lam_g, "Iteration_Failed", iterations)
             iterations += 1
             lam_max = max(float(np.max(np.abs(qp_lam_x))), float(np.max(np.abs(qp_lam_g))))
-            t, w_new, f_new = self._line_search(w, d, par, lbx, ubx, float(np.sum(viol)), gap, grad, cost, lam_max,
-                                                float(f1[0]), gap1)
+            t, w_new, f_new = self._line_search(
+                w, d, par, lbx, ubx, float(np.sum(viol)), gap, grad, cost, lam_max, float(f1[0]), gap1
+            )
             if t == 0.0:
                 return self._failed(w, lam_x, lam_g, "Line_Search_Failed", iterations)
             w, cost = w_new, f_new
@@ -485,7 +575,13 @@ class StructuredRTI:
             lam_g = (1.0 - t) * lam_g + t * qp_lam_g
             if iterations >= self.max_iter:
                 break
-        self._stats = {"return_status": status, "iter_count": iterations, "success": success, "step": t, "qp": bounded}
+        self._stats = {
+            "return_status": status,
+            "iter_count": iterations,
+            "success": success,
+            "step": t,
+            "qp": bounded,
+        }
         return {"x": w, "f": cost, "lam_x": lam_x, "lam_g": lam_g}
 
     def _line_search(self, w, d, par, lbx, ubx, bound_viol, gap, grad, cost, lam_max, f1, gap1):
@@ -505,7 +601,9 @@ class StructuredRTI:
                     f_out, gap_out = np.array([math.nan]), gap1
                 f1, gap1 = float(f_out[0]), gap_out
             if math.isfinite(f1) and bool(np.all(np.isfinite(gap1))):
-                viol = float(np.sum(np.maximum(lbx - cand, 0.0) + np.maximum(cand - ubx, 0.0)) + np.sum(np.abs(gap1)))
+                viol = float(
+                    np.sum(np.maximum(lbx - cand, 0.0) + np.maximum(cand - ubx, 0.0)) + np.sum(np.abs(gap1))
+                )
                 if f1 + sigma * viol <= l1 + t * LS_C1 * slope or trial == LS_MAX_ITER:
                     return t, cand, f1
             elif trial == LS_MAX_ITER:

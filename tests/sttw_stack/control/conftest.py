@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from sttw_stack.control import DriftMPC, MPCConfig, ReferenceGenerator, rk4_function, steady
-from sttw_stack.model.drift import param_vector
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.drift import param_vector
 
 #: The paper's default steady drift: counter-steer 15 deg, yaw rate 1.5 rad/s (right turn).
 STEER_RAD = math.radians(-15.0)
@@ -30,7 +30,9 @@ def rti_mpc(params) -> DriftMPC:
     # numbers, slower solves (timing is the benchmark's business, not the tests').
     # No deadline: on shared CPUs a solve can take 20+ ms, and tests must not depend on
     # timing (lateness is tested with an impossible deadline instead).
-    return DriftMPC(params, MPCConfig(solver="rti", cflags=("-O0",), deadline_s=math.inf))  # the reference solver
+    return DriftMPC(
+        params, MPCConfig(solver="rti", cflags=("-O0",), deadline_s=math.inf)
+    )  # the reference solver
 
 
 @pytest.fixture()

@@ -7,8 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.control.full_run.balance import (SPEED_GRID_M_S, BalanceController, expm, rolling_bike_matrices,
-                                        turn_lean, zoh)
+from sttw_stack.control.full_run.balance import (
+    SPEED_GRID_M_S,
+    BalanceController,
+    expm,
+    rolling_bike_matrices,
+    turn_lean,
+    zoh,
+)
 from sttw_stack.core.params import VehicleParams
 
 
@@ -48,7 +54,9 @@ def test_the_mujoco_bike_rides_upright_on_its_rolling_rear_tyre(speed):
     params = VehicleParams()
     r = params.wheel_radius_m
     plant = Plant(params, control_period_s=0.02)
-    truth = plant.set_state(np.array([0.0, math.radians(2.0), 0.0, 0.0, -speed / r]), np.array([0.0, -speed / r]))
+    truth = plant.set_state(
+        np.array([0.0, math.radians(2.0), 0.0, 0.0, -speed / r]), np.array([0.0, -speed / r])
+    )
     ctl = BalanceController(params, dt_s=0.02)
     steer, roll, slip = [], [], []
     for _ in range(300):  # 6 s

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.model import compiled
 from sttw_stack.control import MODE_MPC, ReferenceGenerator, paper_transition_schedule
 from sttw_stack.equilibrium import ndesa
+from sttw_stack.model import compiled
 
 from .conftest import CONTROL_DT_S, NominalPlant
 

@@ -28,11 +28,15 @@ def test_compiled_function_equals_uncompiled_and_is_cached(cache):
     before = dataclass_copy(compiled.STATS)
     fast = compiled.compiled_function(fn)
     assert compiled.STATS.compiles == before.compiles + 1
-    np.testing.assert_allclose(np.asarray(fast(*_inputs())), np.asarray(fn(*_inputs())), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(fast(*_inputs())), np.asarray(fn(*_inputs())), rtol=1e-12, atol=1e-12
+    )
     again = compiled.compiled_function(fn)
     assert compiled.STATS.compiles == before.compiles + 1  # no second gcc run
     assert compiled.STATS.hits == before.hits + 1
-    np.testing.assert_allclose(np.asarray(again(*_inputs())), np.asarray(fn(*_inputs())), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(again(*_inputs())), np.asarray(fn(*_inputs())), rtol=1e-12, atol=1e-12
+    )
     libraries = list(cache.glob("*.so"))
     assert len(libraries) == 1 and not list(cache.glob(".*"))  # no temporary left behind
 
@@ -52,7 +56,19 @@ def test_without_a_compiler_the_uncompiled_function_is_returned(cache, monkeypat
     assert compiled.compiled_function(fn) is fn
     assert compiled.STATS.uncompiled == uncompiled + 1
     x = ca.SX.sym("x")
-    solver, was_compiled = compiled.compiled_nlpsol("t", "sqpmethod", {"x": x, "f": (x - 1) ** 2}, {"print_time": False, "qpsol": "qrqp", "print_header": False, "print_iteration": False, "print_status": False, "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}})
+    solver, was_compiled = compiled.compiled_nlpsol(
+        "t",
+        "sqpmethod",
+        {"x": x, "f": (x - 1) ** 2},
+        {
+            "print_time": False,
+            "qpsol": "qrqp",
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False},
+        },
+    )
     assert not was_compiled
     assert float(solver(x0=0)["x"]) == pytest.approx(1.0)
 
@@ -80,9 +96,12 @@ def test_casadi_jit_scratch_files_stay_out_of_the_working_directory(tmp_path, mo
         scratch = keep_casadi_scratch_in_cache()
         x = ca.SX.sym("x")
         # jit_cleanup off keeps the scratch files (as a killed compile would), so we see where they went
-        f = ca.Function("scratch_probe", [x], [ca.sin(x) * x], {"jit": True, "compiler": "shell",
-                                                               "jit_cleanup": False,
-                                                               "jit_options": {"flags": ["-O0"]}})
+        f = ca.Function(
+            "scratch_probe",
+            [x],
+            [ca.sin(x) * x],
+            {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_options": {"flags": ["-O0"]}},
+        )
         assert float(f(0.5)) == pytest.approx(np.sin(0.5) * 0.5)
         assert [p.name for p in tmp_path.iterdir()] == ["cache"]
         assert any(p.name.startswith("jit_tmp") for p in scratch.iterdir())

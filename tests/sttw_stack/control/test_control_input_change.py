@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.run import run
 from sttw_stack.control import DriftMPC
 from sttw_stack.control.mpc.controller import MPCConfig, MPCConfigError
-from sttw_stack.app.run import run
 from sttw_stack.telemetry import Topics
 
 DT_NS = 20_000_000
@@ -42,7 +42,10 @@ def test_the_first_input_is_held_near_the_command_sent_the_period_before(rti_mpc
     # the next period: the damped first input stays nearer to what was sent
     next_plain = plain.step(x_b, reference, t_ns=DT_NS).u
     next_damped = damped.step(x_b, reference, t_ns=DT_NS).u
-    assert np.all(np.abs(next_damped - u_damped) < 0.5 * np.abs(next_plain - u_plain)), (next_plain, next_damped)
+    assert np.all(np.abs(next_damped - u_damped) < 0.5 * np.abs(next_plain - u_plain)), (
+        next_plain,
+        next_damped,
+    )
 
 
 def test_a_command_older_than_the_last_period_is_not_weighed(rti_mpc, params, steady_generator):
@@ -58,9 +61,12 @@ def test_a_command_older_than_the_last_period_is_not_weighed(rti_mpc, params, st
     np.testing.assert_allclose(late_damped, late_plain, rtol=1e-9, atol=1e-9)
     # and a reset forgets it
     damped.reset()
-    np.testing.assert_allclose(damped.step(x_a, reference, t_ns=4 * DT_NS).u,
-                               _pair(rti_mpc, params, (0.0, 0.0)).step(x_a, reference, t_ns=4 * DT_NS).u,
-                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        damped.step(x_a, reference, t_ns=4 * DT_NS).u,
+        _pair(rti_mpc, params, (0.0, 0.0)).step(x_a, reference, t_ns=4 * DT_NS).u,
+        rtol=1e-9,
+        atol=1e-9,
+    )
 
 
 def test_a_negative_input_change_weight_is_refused():
@@ -79,14 +85,18 @@ def nyquist_amplitude(values: np.ndarray) -> float:
 
 def _steady_drift_at(mu: float, io: str, actuators: dict | None = None):
     config = scenario_config("steady-drift", duration_s=3.0, io=io, estimator="truth")
-    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu": mu}),
-                            actuators=actuators or {})
+    config = config.replace(
+        io=dataclasses.replace(config.io, options={**config.io.options, "mu": mu}), actuators=actuators or {}
+    )
     return run(config.with_overrides(controller__mu=mu), confirm_arm=lambda: True)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("io, actuators", [("frames", None), ("sim", {"steer_kp_nm_rad": 240.0, "steer_kv_nms_rad": 2.0})],
-                         ids=["frames", "direct-stiff-steer-servo"])
+@pytest.mark.parametrize(
+    "io, actuators",
+    [("frames", None), ("sim", {"steer_kp_nm_rad": 240.0, "steer_kv_nms_rad": 2.0})],
+    ids=["frames", "direct-stiff-steer-servo"],
+)
 def test_a_steady_drift_at_mu_0_2_holds_without_a_nyquist_alternation(io, actuators):
     # Measured with s_diag = 0 (seed 0, truth as the state, the right mu, 3 s): frames survives
     # alternating (steer Nyquist amplitude ~4 deg, rear commands -35..+11 rad/s), the stiffer

@@ -43,8 +43,10 @@ def test_a_held_drift_takes_one_iteration_and_a_friction_drop_takes_more(rti_mpc
     assert dropped.success and dropped.iterations > 1, (dropped.iterations, dropped.status)
 
 
-@pytest.mark.parametrize("field, value", [("max_iter", 0), ("max_iter", 2.5), ("tol_pr", 0.0), ("tol_du", -1.0),
-                                          ("tol_pr", math.nan)])
+@pytest.mark.parametrize(
+    "field, value",
+    [("max_iter", 0), ("max_iter", 2.5), ("tol_pr", 0.0), ("tol_du", -1.0), ("tol_pr", math.nan)],
+)
 def test_bad_iteration_settings_are_refused_with_the_field_named(field, value):
     with pytest.raises(MPCConfigError, match=field):
         MPCConfig(**{field: value})

@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from sttw_stack.control import ScheduleError, ReferenceGenerator, Schedule, dare, paper_transition_schedule, steady
+from sttw_stack.control import (
+    ReferenceGenerator,
+    Schedule,
+    ScheduleError,
+    dare,
+    paper_transition_schedule,
+    steady,
+)
 from sttw_stack.equilibrium import adesa, ndesa
 
 
@@ -89,7 +96,9 @@ def test_dare_matches_the_riccati_recursion():
     P = dare(A, B, Q, R)
     P_iter = Q.copy()
     for _ in range(5000):
-        P_iter = Q + A.T @ P_iter @ A - A.T @ P_iter @ B @ np.linalg.solve(R + B.T @ P_iter @ B, B.T @ P_iter @ A)
+        P_iter = (
+            Q + A.T @ P_iter @ A - A.T @ P_iter @ B @ np.linalg.solve(R + B.T @ P_iter @ B, B.T @ P_iter @ A)
+        )
     np.testing.assert_allclose(P, P_iter, rtol=1e-9)
 
 
@@ -99,7 +108,9 @@ def test_the_integrators_shift_is_applied_on_its_grid_so_a_creeping_target_reuse
     shifted = ShiftedSchedule(steady(math.radians(-15.0), 1.5))
     gen = ReferenceGenerator(shifted, horizon=10, dt_s=0.04)
     exact = gen.reference(0.0)
-    np.testing.assert_allclose(exact.x_target, ndesa(math.radians(-15.0), 1.5).state, atol=1e-9)  # no shift: exact
+    np.testing.assert_allclose(
+        exact.x_target, ndesa(math.radians(-15.0), 1.5).state, atol=1e-9
+    )  # no shift: exact
     # The integrator creeps by less than half a grid step: the same (cached) equilibrium.
     shifted.steer_shift_rad, shifted.yaw_shift_rad_s = 0.3 * SHIFT_GRID, -0.4 * SHIFT_GRID
     assert gen.reference(0.02).x_target is not None and len(gen._steady_cache) == 1

@@ -86,7 +86,11 @@ def test_an_active_input_bound_holds_and_matches_rti(riccati_mpc, mpc, steady_ge
     plant.step(b.u)
     steer_rates = [b.u[0]]
     for k in range(1, 10):
-        result = b_mpc.step(plant.x, steady_generator.reference(k * b_mpc.config.dt_s), t_ns=round(k * b_mpc.config.dt_s * 1e9))
+        result = b_mpc.step(
+            plant.x,
+            steady_generator.reference(k * b_mpc.config.dt_s),
+            t_ns=round(k * b_mpc.config.dt_s * 1e9),
+        )
         assert result.mode == MODE_MPC
         assert np.all(np.abs(result.u_pred[:, 0]) <= 1.0 + 1e-9)  # the plan, before DriftMPC's clip
         steer_rates.append(result.u[0])

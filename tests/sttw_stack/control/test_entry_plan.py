@@ -11,10 +11,10 @@ import pytest
 from sttw_stack.app.config import ConfigError, load_config
 from sttw_stack.control.full_run import entry_plan as ep
 from sttw_stack.control.mpc.controller import MPCConfig
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.model.discrete import rk4_function
 from sttw_stack.model.drift import param_vector
-from sttw_stack.core.params import VehicleParams
 
 PARAMS = VehicleParams()
 #: The state the MuJoCo bike's entry began in at -15 deg / 1.5 rad/s (the pre-entry turn, seed 0,
@@ -76,9 +76,11 @@ def test_the_cache_returns_the_same_plan_without_solving(cache, target, monkeypa
     np.testing.assert_array_equal(again.x, first.x)
     np.testing.assert_array_equal(again.u, first.u)
     # another friction, another start or another setting is another key (here: would solve)
-    other = {ep.plan_key(PARAMS, target, START, ep.EntryPlanConfig(), mu=0.25),
-             ep.plan_key(PARAMS, target, START + 0.05, ep.EntryPlanConfig()),
-             ep.plan_key(PARAMS, target, START, ep.EntryPlanConfig(horizon_s=1.2))}
+    other = {
+        ep.plan_key(PARAMS, target, START, ep.EntryPlanConfig(), mu=0.25),
+        ep.plan_key(PARAMS, target, START + 0.05, ep.EntryPlanConfig()),
+        ep.plan_key(PARAMS, target, START, ep.EntryPlanConfig(horizon_s=1.2)),
+    }
     assert first.key not in other and len(other) == 3
     with pytest.raises(AssertionError, match="solved although"):
         ep.plan_entry(PARAMS, target, START + 0.05)
@@ -131,7 +133,9 @@ def test_the_exit_plan_goes_from_the_drift_to_the_slip_floor_upright_on_the_mode
     assert plan.slip_m_s[-1] == pytest.approx(cfg.slip_floor_m_s, rel=0.05)
     # the handover is the first stage at the floor, within the plan, and the plan ends upright
     k = int(round(plan.handover_s / cfg.dt_s))
-    assert 0 < plan.handover_s < plan.duration_s and plan.slip_m_s[k] <= cfg.handover_margin * cfg.slip_floor_m_s
+    assert (
+        0 < plan.handover_s < plan.duration_s and plan.slip_m_s[k] <= cfg.handover_margin * cfg.slip_floor_m_s
+    )
     assert np.all(plan.slip_m_s[:k] > cfg.handover_margin * cfg.slip_floor_m_s)
     assert abs(math.degrees(plan.x[-1, 1])) < 1.0 and abs(plan.x[-1, 2]) < 0.1
     # a trajectory of the model within the MPC's bounds: every interval's RK4 step from the planned
@@ -146,7 +150,9 @@ def test_the_exit_plan_goes_from_the_drift_to_the_slip_floor_upright_on_the_mode
     np.testing.assert_allclose(xs[0], plan.x[-1])
 
 
-def test_the_exit_plan_is_solved_once_then_loaded_and_a_changed_parameter_plans_again(exit_cache, monkeypatch):
+def test_the_exit_plan_is_solved_once_then_loaded_and_a_changed_parameter_plans_again(
+    exit_cache, monkeypatch
+):
     path, params, cfg, eq, first = exit_cache
     monkeypatch.setattr(ep, "plan_cache_dir", lambda: path)
     assert len(list(path.glob("exit_*.npz"))) == 1
@@ -163,9 +169,12 @@ def test_the_exit_plan_is_solved_once_then_loaded_and_a_changed_parameter_plans_
     # another friction, vehicle, target or setting is another key: it plans again
     heavier = dataclasses.replace(params, mass_kg=params.mass_kg * 1.1)
     other_target = ndesa(math.radians(-15.0), 1.5, params)
-    keys = {ep.exit_plan_key(params, eq, cfg, mu=0.25), ep.exit_plan_key(heavier, eq, cfg),
-            ep.exit_plan_key(params, other_target, cfg),
-            ep.exit_plan_key(params, eq, dataclasses.replace(cfg, slip_floor_m_s=0.08))}
+    keys = {
+        ep.exit_plan_key(params, eq, cfg, mu=0.25),
+        ep.exit_plan_key(heavier, eq, cfg),
+        ep.exit_plan_key(params, other_target, cfg),
+        ep.exit_plan_key(params, eq, dataclasses.replace(cfg, slip_floor_m_s=0.08)),
+    }
     assert first.key == ep.exit_plan_key(params, eq, cfg) and first.key not in keys and len(keys) == 4
     for args, kwargs in (((heavier, eq, cfg), {}), ((params, eq, cfg), {"mu": 0.25})):
         with pytest.raises(AssertionError, match="solved although"):
@@ -204,14 +213,16 @@ def test_a_cli_config_with_a_bad_plan_choice_exits_2_with_one_line(tmp_path, cap
 def test_the_run_prepares_the_exit_plan_before_the_first_control_step(exit_cache, monkeypatch):
     # build_run solves (here: loads) the plan, so the exit never calls ipopt inside a control step
     from sim_bridge.experiments.scenarios import scenario_config
-    from sttw_stack.control.full_run import supervisor as sup
     from sttw_stack.app.run import build_run
+    from sttw_stack.control.full_run import supervisor as sup
 
     path, _, _, _, first = exit_cache
     monkeypatch.setattr(ep, "plan_cache_dir", lambda: path)
     said: list[str] = []
     config = scenario_config("full-run", steer_rad=EXIT_TARGET[0], yaw_rate_rad_s=EXIT_TARGET[1])
-    parts = build_run(config.with_overrides(controller__exit_plan="ocp"), said.append, confirm_arm=lambda: True)
+    parts = build_run(
+        config.with_overrides(controller__exit_plan="ocp"), said.append, confirm_arm=lambda: True
+    )
     try:
         supervisor = parts.controller
         assert any("planning the exit" in s for s in said)

@@ -47,7 +47,9 @@ def test_the_warm_started_dare_is_the_full_solve_within_1e_9_and_falls_back_when
         P_full = _full_dare(ref.x_target, ref.u_target, p, Q, R)
         worst = max(worst, np.max(np.abs(P - P_full)) / np.max(np.abs(P_full)))
         A, B = (np.asarray(m) for m in rk4_jacobians(0.02, 1)(ref.x_target, ref.u_target, p))
-        np.testing.assert_allclose(K, np.linalg.solve(R + B.T @ P_full @ B, B.T @ P_full @ A), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(
+            K, np.linalg.solve(R + B.T @ P_full @ B, B.T @ P_full @ A), rtol=1e-8, atol=1e-10
+        )
     assert worst <= DARE_RTOL
     assert warm.full == 1 and warm.warm == len(mus) - 1  # the first call has no previous P
     # a jump (another friction, another target): the warm start does not converge in its steps
@@ -115,6 +117,7 @@ def test_continuation_across_the_friction_range_stays_on_ndesa(params, mu):
     for k in range(10):
         m = mu + 1e-3 * k
         ref = gen.reference(0.02 * k, m)
-        np.testing.assert_allclose(ref.x_target, ndesa(STEER_RAD, YAW_RATE_RAD_S, params, mu=m).state,
-                                   rtol=0, atol=REFERENCE_ATOL)
+        np.testing.assert_allclose(
+            ref.x_target, ndesa(STEER_RAD, YAW_RATE_RAD_S, params, mu=m).state, rtol=0, atol=REFERENCE_ATOL
+        )
     assert gen.continued == 9

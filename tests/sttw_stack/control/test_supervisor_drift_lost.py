@@ -18,22 +18,28 @@ import numpy as np
 import pytest
 
 from sttw_stack.control import ReferenceGenerator, steady
-from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.full_run.supervisor import FullRunConfig, FullRunController
+from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.core.msgs import StateEstimate
 
 TRACES = np.load(Path(__file__).parent / "data" / "drift_lost_traces.npz")
 DT_S = 0.02
 
 
-def _supervisor(mpc, params, steer_deg: float, yaw: float, config: FullRunConfig | None = None) -> FullRunController:
-    refs = ReferenceGenerator(steady(math.radians(steer_deg), yaw), mpc.config.horizon, mpc.config.dt_s, params)
+def _supervisor(
+    mpc, params, steer_deg: float, yaw: float, config: FullRunConfig | None = None
+) -> FullRunController:
+    refs = ReferenceGenerator(
+        steady(math.radians(steer_deg), yaw), mpc.config.horizon, mpc.config.dt_s, params
+    )
     sup = FullRunController(MPCController(mpc, refs), params, DT_S, config)
     sup._go("drift", 0, "test: the drift phase starts here")
     return sup
 
 
-def _first_lost(sup: FullRunController, t_ns: np.ndarray, x: np.ndarray, mirror: bool = False) -> tuple[float | None, str]:
+def _first_lost(
+    sup: FullRunController, t_ns: np.ndarray, x: np.ndarray, mirror: bool = False
+) -> tuple[float | None, str]:
     """Feed the recorded estimates to the failsafe in order: (time of the first 'lost' in s, its text)."""
     for t, state in zip(t_ns, x):
         state = np.array(state)
@@ -58,7 +64,9 @@ def test_a_tile_swing_to_plus_70_percent_that_the_mpc_recovers_is_not_a_lost_dri
 
 @pytest.mark.parametrize("mirror", [False, True], ids=["right", "left"])
 @pytest.mark.parametrize("trace, at_s", [("step_direct", 0.96), ("step_frames", 1.22)])
-def test_the_spin_up_on_mu_0_2_is_a_lost_drift_as_soon_as_it_is_60_percent_over(mpc, params, trace, at_s, mirror):
+def test_the_spin_up_on_mu_0_2_is_a_lost_drift_as_soon_as_it_is_60_percent_over(
+    mpc, params, trace, at_s, mirror
+):
     # The spin-up is caught at the first sample more than 60 % over the target (the plain band's
     # time, from which both exits were measured clean): rising, counter-steered beyond the drift's.
     t, x = TRACES[f"{trace}_t_ns"], TRACES[f"{trace}_x"]
@@ -87,12 +95,19 @@ def test_a_falling_yaw_rate_over_the_band_is_not_lost_until_it_rises_again(mpc, 
     sup = _supervisor(mpc, params, -15.0, 1.5, dataclasses.replace(FullRunConfig(), drift_lost_trend_s=0.04))
     steer = math.radians(-20.0)
     for k, excess in enumerate((0.80, 0.75, 0.70, 0.68, 0.66)):
-        assert sup._drift_lost(StateEstimate.from_x(k * 20_000_000, [steer, 0.35, 0.0, 1.5 * (1 + excess), -18.0])) is None
+        assert (
+            sup._drift_lost(
+                StateEstimate.from_x(k * 20_000_000, [steer, 0.35, 0.0, 1.5 * (1 + excess), -18.0])
+            )
+            is None
+        )
     why = sup._drift_lost(StateEstimate.from_x(5 * 20_000_000, [steer, 0.35, 0.0, 1.5 * 1.72, -18.0]))
     assert why is not None and "rising (+68% 0.04 s before)" in why
 
 
-@pytest.mark.parametrize("name", ["drift_lost_yaw_fraction", "drift_lost_trend_s", "drift_lost_hard_fraction"])
+@pytest.mark.parametrize(
+    "name", ["drift_lost_yaw_fraction", "drift_lost_trend_s", "drift_lost_hard_fraction"]
+)
 @pytest.mark.parametrize("value", [float("nan"), math.inf, -0.1, 0.0, True, "0.1"])
 def test_the_drift_lost_settings_are_checked_when_the_config_is_made(name, value):
     # Read first inside the drift phase: a NaN trend window raised there (int(round(nan))), a zero or
@@ -102,4 +117,6 @@ def test_the_drift_lost_settings_are_checked_when_the_config_is_made(name, value
     with pytest.raises(UserError) as err:
         FullRunConfig(**{name: value})
     assert str(err.value) == f"FullRunConfig {name}: expected a positive finite number, got {value!r}"
-    assert FullRunConfig(drift_lost_yaw_fraction=100).drift_lost_yaw_fraction == 100  # the band off, as measured
+    assert (
+        FullRunConfig(drift_lost_yaw_fraction=100).drift_lost_yaw_fraction == 100
+    )  # the band off, as measured

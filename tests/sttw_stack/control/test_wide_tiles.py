@@ -18,8 +18,9 @@ from sttw_stack.app.run import run
 # case here: its course flips on arithmetic at the 1e-15 level (docs/mpc.md, "Per-period work"; with
 # rti-riccati the shift peaks at 7.65 deg); docs/ekf.md keeps its measurement.
 @pytest.mark.parametrize("clamp_deg, holds", [(5.0, True)], ids=["5deg-now"])
-def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(monkeypatch, floor_mu_oracle,
-                                                                                 clamp_deg, holds):
+def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(
+    monkeypatch, floor_mu_oracle, clamp_deg, holds
+):
     # Seed 0, -15 deg / 1.5 rad/s, 20 s, direct, truth + instant mu. Measured: with a 10 deg clamp the
     # integrator shifted the target to -5 deg (at the clamp from 8.12 s) and the drift was lost (fell
     # at 9.08 s); with 5 deg it holds, 1.495 rad/s over the last 5 s.
@@ -36,8 +37,15 @@ def test_the_0_18_0_42_tiles_hold_when_the_steer_target_may_shift_5_deg_not_10(m
         return out
 
     monkeypatch.setattr(loop_controller.MPCController, "step", recording)
-    config = scenario_config("variable-friction-ekf", duration_s=20.0, adapt=True, io="sim", estimator="truth",
-                             friction_min=0.18, friction_max=0.42)
+    config = scenario_config(
+        "variable-friction-ekf",
+        duration_s=20.0,
+        adapt=True,
+        io="sim",
+        estimator="truth",
+        friction_min=0.18,
+        friction_max=0.42,
+    )
     out = run(config, confirm_arm=lambda: True)
     s = out.summary
     assert max(abs(np.degrees(shifts))) == pytest.approx(clamp_deg, abs=1e-6)  # the clamp acted in both

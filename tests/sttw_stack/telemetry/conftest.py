@@ -28,8 +28,14 @@ def logged_run(tmp_path_factory) -> LoggedRun:
 
     folder = tmp_path_factory.mktemp("logged-run")
     config = scenario_config("steady-drift", duration_s=1.0, io="frames", estimator="sensors")
-    config = config.replace(telemetry=replace(config.telemetry, sinks=("memory", "mcap", "rerun"),
-                                              mcap_path=str(folder / "run.mcap"), rerun_path=str(folder / "run.rrd")))
+    config = config.replace(
+        telemetry=replace(
+            config.telemetry,
+            sinks=("memory", "mcap", "rerun"),
+            mcap_path=str(folder / "run.mcap"),
+            rerun_path=str(folder / "run.rrd"),
+        )
+    )
     outcome = run(config, confirm_arm=lambda: True)
     return LoggedRun(outcome, folder / "run.mcap", folder / "run.rrd")
 
@@ -40,7 +46,9 @@ def json_log(logged_run, tmp_path_factory) -> Path:
     from sttw_stack.telemetry.mcap_sink import RUN_METADATA, McapSink, run_metadata
 
     path = tmp_path_factory.mktemp("json-log") / "run.json.mcap"
-    with McapSink(path, metadata={RUN_METADATA: run_metadata(logged_run.outcome.config)}, encoding="json") as sink:
+    with McapSink(
+        path, metadata={RUN_METADATA: run_metadata(logged_run.outcome.config)}, encoding="json"
+    ) as sink:
         for topic, msg in logged_run.outcome.sink.records:
             sink.write(topic, msg)
     return path

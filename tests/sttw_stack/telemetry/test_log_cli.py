@@ -24,7 +24,9 @@ def test_info_describes_a_run_log(logged_run, capsys):
     code, out, _ = _run(capsys, "log", "info", "--json", str(logged_run.mcap))
     info = json.loads(out)
     topics = {t["topic"]: t for t in info["topics"]}
-    views = topics["/tf"]["count"] + topics["/log"]["count"]  # Foxglove's well-known views beside the messages
+    views = (
+        topics["/tf"]["count"] + topics["/log"]["count"]
+    )  # Foxglove's well-known views beside the messages
     assert info["complete"] and info["message_count"] == len(logged_run.outcome.sink.records) + views
     assert topics["/command"]["count"] == 50 and topics["/command"]["rate_hz"] == pytest.approx(50.0)
     assert info["run"]["config"]["io"]["name"] == "frames"
@@ -52,7 +54,13 @@ def test_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys):
         "missing": ["log", "info", str(tmp_path / "nope.mcap")],
         "not-mcap": ["log", "info", str(junk)],
         "folder": ["log", "recover", str(tmp_path)],
-        "out-folder-missing": ["log", "recover", str(logged_run.mcap), "--out", str(tmp_path / "no" / "x.mcap")],
+        "out-folder-missing": [
+            "log",
+            "recover",
+            str(logged_run.mcap),
+            "--out",
+            str(tmp_path / "no" / "x.mcap"),
+        ],
         "out-is-source": ["log", "recover", str(logged_run.mcap), "--out", str(logged_run.mcap)],
     }[case]
     code, out, err = _run(capsys, *argv)
@@ -61,15 +69,25 @@ def test_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("flag", ["--log", "--rerun"])
-def test_a_run_with_an_output_in_a_missing_folder_is_refused_before_it_starts(flag, tmp_path, capsys, monkeypatch):
+def test_a_run_with_an_output_in_a_missing_folder_is_refused_before_it_starts(
+    flag, tmp_path, capsys, monkeypatch
+):
     import sttw_stack.app.run
 
     def no_run(*args, **kwargs):
         raise AssertionError("the run started")
 
     monkeypatch.setattr(sttw_stack.app.run, "run", no_run)
-    code, _, err = _run(capsys, "sim", "--scenario", "steady-drift", "--duration", "1", flag,
-                        str(tmp_path / "missing" / "out.file"))
+    code, _, err = _run(
+        capsys,
+        "sim",
+        "--scenario",
+        "steady-drift",
+        "--duration",
+        "1",
+        flag,
+        str(tmp_path / "missing" / "out.file"),
+    )
     assert code == 2 and err.count("\n") == 1 and "does not exist" in err
 
 
@@ -78,8 +96,8 @@ def test_plot_from_the_log_alone_is_the_scenario_figure(logged_run, tmp_path, ca
     draws the very figure a direct plot of the run draws: same pixels."""
     import matplotlib.image
 
-    from sttw_stack.app.run_plots import plot_run
     from sttw_stack.app.commands.log import outcome_from_log
+    from sttw_stack.app.run_plots import plot_run
 
     direct, logged = tmp_path / "direct.png", tmp_path / "logged.png"
     plot_run(logged_run.outcome, direct)
@@ -111,13 +129,26 @@ def test_plot_bad_inputs_exit_2_with_one_line(case, logged_run, tmp_path, capsys
     assert not (tmp_path / "x.png").exists()
 
 
-@pytest.mark.parametrize("edit", [
-    ("friction_change_sigma = 5.0", "friction_change_sigma = -1.0", "[estimator] friction_change_sigma: expected 0"),
-    ("friction_change_sigma = 5.0", "friction_change_sigmaa = 5.0", "[estimator] friction_change_sigmaa: unknown key"),
-    ("mu_after = 0.2", "mu_afterr = 0.2", "[io] mu_afterr"),
-])
+@pytest.mark.parametrize(
+    "edit",
+    [
+        (
+            "friction_change_sigma = 5.0",
+            "friction_change_sigma = -1.0",
+            "[estimator] friction_change_sigma: expected 0",
+        ),
+        (
+            "friction_change_sigma = 5.0",
+            "friction_change_sigmaa = 5.0",
+            "[estimator] friction_change_sigmaa: unknown key",
+        ),
+        ("mu_after = 0.2", "mu_afterr = 0.2", "[io] mu_afterr"),
+    ],
+)
 @pytest.mark.parametrize("existing", [False, True])
-def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(edit, existing, tmp_path, capsys):
+def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(
+    edit, existing, tmp_path, capsys
+):
     """[io] and [estimator] keys are checked by their back-end and estimator, not by the file's parser:
     they must still be refused before --log / --rerun open a file (an empty MCAP left behind, or the
     user's earlier log at that path replaced by one, was the bug)."""
@@ -132,8 +163,9 @@ def test_a_refused_io_or_estimator_key_writes_no_log_and_keeps_an_earlier_one(ed
     if existing:
         log.write_bytes(b"an earlier log")
         rrd.write_bytes(b"an earlier recording")
-    code, out, err = _run(capsys, "sim", "--scenario", str(config), "--duration", "0.2",
-                          "--log", str(log), "--rerun", str(rrd))
+    code, out, err = _run(
+        capsys, "sim", "--scenario", str(config), "--duration", "0.2", "--log", str(log), "--rerun", str(rrd)
+    )
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and err.startswith(f"sttw: error: {config}: ") and expected in err, err
     if existing:
@@ -148,16 +180,20 @@ def test_the_run_figure_marks_each_friction_change_the_estimator_detected(logged
     import matplotlib.pyplot as plt
 
     from estimators.ekf.filter import HEALTH_SOURCE, FrictionChange
-    from sttw_stack.core.msgs import SourceHealth, topic_of
-    from sttw_stack.app.run_plots import plot_run
     from sttw_stack.app.commands.log import outcome_from_log
+    from sttw_stack.app.run_plots import plot_run
+    from sttw_stack.core.msgs import SourceHealth, topic_of
 
     outcome = outcome_from_log(logged_run.mcap)
     truths = outcome.sink.messages("/sim/truth")
     t_ns = truths[len(truths) // 2].t_ns
     change = FrictionChange(t_ns, 0.303, 0.0055, 0.197, 0.022, -5.0)
-    outcome.sink.write(topic_of(SourceHealth), SourceHealth(t_ns, HEALTH_SOURCE, True, detail=change.describe()))
-    outcome.sink.write(topic_of(SourceHealth), SourceHealth(truths[-1].t_ns, "axis/steer", True, detail=change.describe()))
+    outcome.sink.write(
+        topic_of(SourceHealth), SourceHealth(t_ns, HEALTH_SOURCE, True, detail=change.describe())
+    )
+    outcome.sink.write(
+        topic_of(SourceHealth), SourceHealth(truths[-1].t_ns, "axis/steer", True, detail=change.describe())
+    )
     figures = []
     monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
     plot_run(outcome, tmp_path / "fig.png")
@@ -165,8 +201,11 @@ def test_the_run_figure_marks_each_friction_change_the_estimator_detected(logged
     panels = [ax for ax in fig.axes if ax.get_xlabel() == "time (s)" or ax.get_ylabel()]
 
     def vertical_lines_at(ax):
-        return sorted(float(line.get_xdata()[0]) for line in ax.get_lines()
-                      if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1])
+        return sorted(
+            float(line.get_xdata()[0])
+            for line in ax.get_lines()
+            if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]
+        )
 
     assert len(panels) >= 5
     for ax in panels:

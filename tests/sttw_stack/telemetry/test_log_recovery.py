@@ -39,7 +39,9 @@ WRITER = textwrap.dedent("""
 def test_a_killed_writer_loses_at_most_half_a_second_and_recovers(tmp_path):
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    child = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, env=env, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, env=env, text=True
+    )
     try:
         assert child.stdout.readline().strip() == "ready"  # bounded: the child prints it at once or dies
         started = time.monotonic_ns()
@@ -63,8 +65,9 @@ def test_a_killed_writer_loses_at_most_half_a_second_and_recovers(tmp_path):
     with open(result.dst, "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
     assert len(times) == result.messages == info.message_count
-    assert started - 1e9 < times[0] and times[-1] >= killed_ns - 0.5e9, \
+    assert started - 1e9 < times[0] and times[-1] >= killed_ns - 0.5e9, (
         f"lost {(killed_ns - times[-1]) / 1e9:.3f} s before the kill"
+    )
     recovered = log_info(result.dst)
     assert recovered.complete and recovered.topics[0].count == result.messages
     assert [m.t_ns for _, m in read_messages(result.dst)] == times

@@ -15,12 +15,14 @@ from mcap.reader import make_reader  # noqa: E402
 
 from sttw_stack.core.msgs import REGISTRY, field_types, to_dict  # noqa: E402
 from sttw_stack.telemetry import protobuf_codec  # noqa: E402
-from sttw_stack.telemetry.log_reader import LogError, TYPES_BY_SCHEMA, log_info, read_messages  # noqa: E402
+from sttw_stack.telemetry.log_reader import TYPES_BY_SCHEMA, LogError, log_info, read_messages  # noqa: E402
 from sttw_stack.telemetry.mcap_sink import McapSink  # noqa: E402
 
 from .test_mcap_sink import _sample  # noqa: E402
 
-RERUN = shutil.which("rerun") or str(__import__("pathlib").Path(__import__("sys").executable).with_name("rerun"))
+RERUN = shutil.which("rerun") or str(
+    __import__("pathlib").Path(__import__("sys").executable).with_name("rerun")
+)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +31,9 @@ def protobuf_log(logged_run):
     return logged_run.mcap
 
 
-def test_the_protobuf_log_reads_back_exactly_what_the_memory_sink_recorded(logged_run, protobuf_log, json_log):
+def test_the_protobuf_log_reads_back_exactly_what_the_memory_sink_recorded(
+    logged_run, protobuf_log, json_log
+):
     expected = [(topic, type(msg), to_dict(msg)) for topic, msg in logged_run.outcome.sink.records]
     got = [(topic, type(msg), to_dict(msg)) for topic, msg in read_messages(protobuf_log)]
     assert len(expected) > 1000 and got == expected  # NaN included: to_dict spells it "NaN" on both sides
@@ -54,13 +58,16 @@ def test_every_registered_type_round_trips_through_a_protobuf_log_complete_and_t
                 flushed.append(path.stat().st_size)
     back = list(read_messages(path))
     assert [(t, type(m), to_dict(m)) for t, m in back] == [(t, type(m), to_dict(m)) for t, m in written]
-    nans = [m for _, m in back if isinstance(getattr(m, "steer_rad", None), float) and math.isnan(m.steer_rad)]
+    nans = [
+        m for _, m in back if isinstance(getattr(m, "steer_rad", None), float) and math.isnan(m.steer_rad)
+    ]
     assert nans  # NaN survives as NaN (double), not as a string
     cut = tmp_path / "cut.pb.mcap"
     cut.write_bytes(path.read_bytes()[: flushed[1] + 20])  # two whole chunks and a bit of the third
     partial = list(read_messages(cut))  # the forward scan decodes protobuf too
     assert len(partial) == 2 * len(REGISTRY) and [to_dict(m) for _, m in partial] == [
-        to_dict(m) for _, m in written[: len(partial)]]
+        to_dict(m) for _, m in written[: len(partial)]
+    ]
 
 
 def test_the_descriptor_is_the_registry_s_field_types():
@@ -71,10 +78,18 @@ def test_the_descriptor_is_the_registry_s_field_types():
         files = descriptor_pb2.FileDescriptorSet.FromString(protobuf_codec.schema_data(cls))
         (message,) = files.file[0].message_type
         assert files.file[0].package == "sttw" and message.name == cls.__name__
-        kinds = {int: FDP.TYPE_INT64, float: FDP.TYPE_DOUBLE, bool: FDP.TYPE_BOOL, str: FDP.TYPE_STRING,
-                 bytes: FDP.TYPE_BYTES, tuple[float, ...]: FDP.TYPE_DOUBLE}
+        kinds = {
+            int: FDP.TYPE_INT64,
+            float: FDP.TYPE_DOUBLE,
+            bool: FDP.TYPE_BOOL,
+            str: FDP.TYPE_STRING,
+            bytes: FDP.TYPE_BYTES,
+            tuple[float, ...]: FDP.TYPE_DOUBLE,
+        }
         assert [(f.name, f.number, f.type, f.label == FDP.LABEL_REPEATED) for f in message.field] == [
-            (name, i, kinds[kind], kind == tuple[float, ...]) for i, (name, kind) in enumerate(field_types(cls), 1)]
+            (name, i, kinds[kind], kind == tuple[float, ...])
+            for i, (name, kind) in enumerate(field_types(cls), 1)
+        ]
 
 
 def test_a_logged_schema_that_does_not_match_this_version_is_a_one_line_error(tmp_path):
@@ -89,11 +104,16 @@ def test_a_logged_schema_that_does_not_match_this_version_is_a_one_line_error(tm
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
-        sid = w.register_schema("sttw.LoopEvent", "protobuf",
-                                descriptor_pb2.FileDescriptorSet(file=[other]).SerializeToString())
+        sid = w.register_schema(
+            "sttw.LoopEvent", "protobuf", descriptor_pb2.FileDescriptorSet(file=[other]).SerializeToString()
+        )
         cid = w.register_channel("/loop/event", "protobuf", sid)
-        w.add_message(cid, log_time=0, publish_time=0, data=protobuf_codec.encoder(MotorCommand)(
-            MotorCommand(0, 0.0, 0.0)))
+        w.add_message(
+            cid,
+            log_time=0,
+            publish_time=0,
+            data=protobuf_codec.encoder(MotorCommand)(MotorCommand(0, 0.0, 0.0)),
+        )
         w.finish()
     with pytest.raises(LogError, match="not those of LoopEvent") as err:
         list(read_messages(path))
@@ -108,8 +128,13 @@ def test_an_unknown_encoding_is_refused():
 
 
 def _convert(mcap_path, rrd_path) -> None:
-    done = subprocess.run([RERUN, "mcap", "convert", str(mcap_path), "-o", str(rrd_path)], capture_output=True,
-                          text=True, timeout=120, env={**__import__("os").environ, "RERUN_TELEMETRY_ENABLED": "false"})
+    done = subprocess.run(
+        [RERUN, "mcap", "convert", str(mcap_path), "-o", str(rrd_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**__import__("os").environ, "RERUN_TELEMETRY_ENABLED": "false"},
+    )
     assert done.returncode == 0, done.stderr[-2000:]
 
 
@@ -117,8 +142,11 @@ def _estimate_column(rrd_path, schema_name: str):
     """The data column of /estimate in a converted recording: (arrow type, its non-static chunks' batches)."""
     import rerun as rr
 
-    batches = [c.to_record_batch() for c in rr.chunk.RrdReader(rrd_path).stream()
-               if c.entity_path == "/estimate" and not c.is_static]
+    batches = [
+        c.to_record_batch()
+        for c in rr.chunk.RrdReader(rrd_path).stream()
+        if c.entity_path == "/estimate" and not c.is_static
+    ]
     names = {n for b in batches for n in b.schema.names if n.startswith(schema_name)}
     assert len(names) == 1, names
     (name,) = names
@@ -133,7 +161,10 @@ def test_rerun_mcap_convert_makes_the_protobuf_fields_typed_columns(logged_run, 
     struct = kind.value_type  # a list (one per row) of the message struct
     assert pa.types.is_struct(struct)
     assert struct.field("roll_rad").type == pa.float64() and struct.field("t_ns").type == pa.int64()
-    assert struct.field("valid").type == pa.bool_() and struct.field("covariance").type.value_type == pa.float64()
+    assert (
+        struct.field("valid").type == pa.bool_()
+        and struct.field("covariance").type.value_type == pa.float64()
+    )
     rolls = [v for col in columns for v in col.flatten().field("roll_rad").to_pylist()]
     expected = [m.roll_rad for m in logged_run.outcome.sink.messages("/estimate")]
     assert len(rolls) == len(expected)
@@ -147,7 +178,12 @@ def test_rerun_mcap_convert_keeps_the_json_log_as_opaque_bytes(json_log, tmp_pat
     _convert(json_log, tmp_path / "json.rrd")
     import rerun as rr
 
-    types = [b.schema.field(n).type for c in rr.chunk.RrdReader(tmp_path / "json.rrd").stream()
-             if c.entity_path == "/estimate" and not c.is_static for b in [c.to_record_batch()]
-             for n in b.schema.names if not n.startswith(("rerun.", "message_", "log_", "publish_"))]
+    types = [
+        b.schema.field(n).type
+        for c in rr.chunk.RrdReader(tmp_path / "json.rrd").stream()
+        if c.entity_path == "/estimate" and not c.is_static
+        for b in [c.to_record_batch()]
+        for n in b.schema.names
+        if not n.startswith(("rerun.", "message_", "log_", "publish_"))
+    ]
     assert types and not any(pa.types.is_struct(getattr(t, "value_type", t)) for t in types)

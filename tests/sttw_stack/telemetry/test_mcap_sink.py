@@ -18,7 +18,9 @@ jsonschema = pytest.importorskip("jsonschema")
 
 @pytest.mark.parametrize("encoding", ["protobuf", "json"])
 def test_the_log_reads_back_exactly_what_the_memory_sink_recorded(logged_run, json_log, encoding):
-    log = logged_run.mcap if encoding == "protobuf" else json_log  # the run's own log is protobuf (the default)
+    log = (
+        logged_run.mcap if encoding == "protobuf" else json_log
+    )  # the run's own log is protobuf (the default)
     expected = [(topic, type(msg), to_dict(msg)) for topic, msg in logged_run.outcome.sink.records]
     got = [(topic, type(msg), to_dict(msg)) for topic, msg in read_messages(log)]
     assert len(expected) > 1000  # every topic of a frames run, raw frames included
@@ -42,7 +44,14 @@ def test_every_json_message_validates_against_its_channel_schema_and_counts_matc
             counts[channel.topic] += 1
     memory = Counter(topic for topic, _ in logged_run.outcome.sink.records)
     assert counts == memory
-    assert {"/raw/can", "/raw/mavlink", "/sensors/imu", "/estimate", "/command/applied", "/loop/event"} <= set(counts)
+    assert {
+        "/raw/can",
+        "/raw/mavlink",
+        "/sensors/imu",
+        "/estimate",
+        "/command/applied",
+        "/loop/event",
+    } <= set(counts)
 
 
 def test_the_log_carries_the_resolved_configuration_and_the_version(logged_run):
@@ -61,8 +70,14 @@ def _sample(cls: type, i: int):
     """An instance of ``cls`` with awkward values: non-finite floats, bytes with NULs, slashes."""
     values = {}
     for name, kind in field_types(cls):
-        values[name] = {int: 10 * i + 3, float: (math.nan, math.inf, -math.inf, -1.25)[i % 4], bool: i % 2 == 0,
-                        str: f"a/b \"{i}\"", bytes: bytes([0, 255, i]), tuple[float, ...]: (1.0, math.nan, -0.5)}[kind]
+        values[name] = {
+            int: 10 * i + 3,
+            float: (math.nan, math.inf, -math.inf, -1.25)[i % 4],
+            bool: i % 2 == 0,
+            str: f'a/b "{i}"',
+            bytes: bytes([0, 255, i]),
+            tuple[float, ...]: (1.0, math.nan, -0.5),
+        }[kind]
     values["t_ns"] = i * 1_000_000
     return cls(**values)
 

@@ -13,7 +13,9 @@ from sttw_stack.app.config import RunConfig, load_config, parse_config, shipped_
 
 def _sim_log(folder: Path, name: str, *extra: str) -> Path:
     path = folder / f"{name}.mcap"
-    code = main(["sim", "--scenario", "steady-drift", "--duration", "3", *extra, "--log", str(path), "--json"])
+    code = main(
+        ["sim", "--scenario", "steady-drift", "--duration", "3", *extra, "--log", str(path), "--json"]
+    )
     assert code == 0 and path.exists()
     return path
 
@@ -27,7 +29,9 @@ def direct_log(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def frames_log(tmp_path_factory) -> Path:
     """steady-drift, 3 s, through the virtual bike's CAN and MAVLink frames, sensor estimator (raw frames logged)."""
-    return _sim_log(tmp_path_factory.mktemp("replay-frames"), "frames", "--io", "frames", "--estimator", "sensors")
+    return _sim_log(
+        tmp_path_factory.mktemp("replay-frames"), "frames", "--io", "frames", "--estimator", "sensors"
+    )
 
 
 def _replay(capsys, *args: str) -> dict:

@@ -31,8 +31,9 @@ def _rows(path: Path) -> Counter:
 
 
 def test_the_run_recording_passes_rerun_rrd_verify(logged_run):
-    done = subprocess.run([str(RERUN), "rrd", "verify", str(logged_run.rrd)], capture_output=True, text=True,
-                          timeout=120)
+    done = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(logged_run.rrd)], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     assert "1 file verified without error" in done.stderr
 
@@ -59,8 +60,20 @@ def test_layout_keys_messages_by_a_leading_string_field():
 def test_cli_run_writes_both_files(tmp_path, capsys):
     from sttw_stack.app.cli import main
 
-    code = main(["sim", "--scenario", "steady-drift", "--duration", "0.2", "--json",
-                 "--log", str(tmp_path / "a.mcap"), "--rerun", str(tmp_path / "a.rrd")])
+    code = main(
+        [
+            "sim",
+            "--scenario",
+            "steady-drift",
+            "--duration",
+            "0.2",
+            "--json",
+            "--log",
+            str(tmp_path / "a.mcap"),
+            "--rerun",
+            str(tmp_path / "a.rrd"),
+        ]
+    )
     assert code == 0
     from sttw_stack.telemetry.log_reader import log_info
 
@@ -131,7 +144,9 @@ def _columns(path: Path, entity: str, component: str) -> list:
         if str(chunk.entity_path) == entity:
             batch = chunk.to_record_batch()
             if component in batch.schema.names:
-                out += [v[0] for v in batch.column(component).to_pylist() if v]  # each row: its first instance
+                out += [
+                    v[0] for v in batch.column(component).to_pylist() if v
+                ]  # each row: its first instance
     return out
 
 
@@ -146,8 +161,16 @@ def test_the_recording_holds_the_3d_bike_its_path_the_floor_and_every_blueprint_
 
     entities = _entities(logged_run.rrd)
     for name in ("truth", "estimate"):
-        for part in ("", "/frame", "/body", "/rear_wheel", "/fork", "/fork/steer", "/fork/steer/wheel",
-                     "/fork/steer/stem"):
+        for part in (
+            "",
+            "/frame",
+            "/body",
+            "/rear_wheel",
+            "/fork",
+            "/fork/steer",
+            "/fork/steer/wheel",
+            "/fork/steer/stem",
+        ):
             assert f"/world/{name}{part}" in entities, f"/world/{name}{part}"
         assert f"/world/path/{name}" in entities
     assert {"/world", "/world/floor"} <= entities
@@ -168,7 +191,8 @@ def test_the_recording_holds_the_3d_bike_its_path_the_floor_and_every_blueprint_
         assert (x, y, z) == pytest.approx((truth.x_m, truth.y_m, 0.0), abs=1e-5)  # float32 in the file
     # With truth, the estimate's bike is placed at the truth's position of the same period.
     assert _columns(logged_run.rrd, "/world/estimate", "Transform3D:translation")[-1] == pytest.approx(
-        translations[-1], abs=1e-6)
+        translations[-1], abs=1e-6
+    )
     # The path trail ends near the bike's last position.
     strip = _columns(logged_run.rrd, "/world/path/truth", "LineStrips3D:strips")[-1]
     assert strip[-1][:2] == pytest.approx(translations[-1][:2], abs=0.06)
@@ -185,7 +209,9 @@ def test_the_pose_quaternions_follow_the_papers_signs():
         return v + 2 * np.cross(u, np.cross(u, v) + w * v)
 
     q = _pose_quaternions(np.array([np.pi / 2]), np.array([0.0]))[0]
-    assert rotate(q, np.array([1.0, 0, 0])) == pytest.approx([0, 1, 0], abs=1e-12)  # heading +90 deg: facing right
+    assert rotate(q, np.array([1.0, 0, 0])) == pytest.approx(
+        [0, 1, 0], abs=1e-12
+    )  # heading +90 deg: facing right
     q = _pose_quaternions(np.array([0.0]), np.array([0.3]))[0]
     top = rotate(q, np.array([0, 0, -1.0]))  # a point above the ground (z down)
     assert top[1] > 0 and top[2] == pytest.approx(-np.cos(0.3))  # positive roll leans right
@@ -201,8 +227,12 @@ def test_the_floor_drawn_is_the_floor_driven_on(tmp_path):
     config = load_config("variable-friction")
     rects = floor_rectangles(config)
     options = config.io.options
-    floor = TileFloor(tile_m=options.get("tile_m", 0.5), mu_min=options.get("friction_min", 0.25),
-                      mu_max=options.get("friction_max", 0.35), seed=config.run.seed)
+    floor = TileFloor(
+        tile_m=options.get("tile_m", 0.5),
+        mu_min=options.get("friction_min", 0.25),
+        mu_max=options.get("friction_max", 0.35),
+        seed=config.run.seed,
+    )
     from sim_bridge.plant.floor_view import VIEW_HALF_WIDTH_M
 
     assert len(rects) == (2 * VIEW_HALF_WIDTH_M / floor.tile_m) ** 2  # the tiles around the start
@@ -241,12 +271,20 @@ def test_every_successful_mpc_step_plan_is_in_the_recording_from_the_state_it_so
     cfg = logged_run.outcome.config.controller_mpc
     estimates = {e.t_ns: e for e in sink.messages("/estimate")}
     for plan in plans:
-        assert plan.dt_s == cfg.dt_s and len(plan.roll_rad) == cfg.horizon + 1 and len(plan.rear_wheel_rad_s) == cfg.horizon
+        assert (
+            plan.dt_s == cfg.dt_s
+            and len(plan.roll_rad) == cfg.horizon + 1
+            and len(plan.rear_wheel_rad_s) == cfg.horizon
+        )
         start = estimates[plan.t_ns]  # the plan starts at the state the step was given
-        assert plan.roll_rad[0] == pytest.approx(start.roll_rad) and plan.steer_rad[0] == pytest.approx(start.steer_rad)
+        assert plan.roll_rad[0] == pytest.approx(start.roll_rad) and plan.steer_rad[0] == pytest.approx(
+            start.steer_rad
+        )
     rows = _rows(logged_run.rrd)
     for name, _colour in PLAN_FIELDS:
         assert rows[f"{topic}/{name}"] == len(plans)
         strip = _columns(logged_run.rrd, f"{topic}/{name}", "LineStrips2D:strips")[-1]
-        assert [p[0] for p in strip] == pytest.approx([k * cfg.dt_s for k in range(cfg.horizon + 1)], abs=1e-6)
+        assert [p[0] for p in strip] == pytest.approx(
+            [k * cfg.dt_s for k in range(cfg.horizon + 1)], abs=1e-6
+        )
         assert [p[1] for p in strip] == pytest.approx(getattr(plans[-1], name), abs=1e-5)  # float32
