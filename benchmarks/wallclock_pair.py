@@ -65,7 +65,10 @@ def _sttw() -> list[str]:
     return [
         sys.executable,
         "-c",
-        "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))",
+        # the `sttw` entry point of whichever tree is on PYTHONPATH: a baseline tree from before the
+        # folders (sttw_stack/cli.py) as well as this one (sttw_stack/app/cli.py)
+        "import sys\ntry:\n    from sttw_stack.app.cli import main\nexcept ModuleNotFoundError:\n"
+        "    from sttw_stack.cli import main\nsys.exit(main(sys.argv[1:]))",
     ]
 
 
