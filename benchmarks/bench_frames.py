@@ -6,7 +6,7 @@ Run: PYTHONPATH=. MUJOCO_GL=egl python -m pytest benchmarks/bench_frames.py --be
 - realtime factor: the steady-drift scenario, 5 s, sensor-direct estimator, through
   ``--io frames`` (the in-process virtual bike behind HardwareIO) and ``--io direct``, and the
   EKF through frames, a few rounds each in the same run; the median of each and the frames /
-  direct ratio (goals: frames >= 4x; frames + EKF >= 3x, issue 10: see docs/benchmarks.md for
+  direct ratio (goals: frames >= 4x; frames + EKF >= 3x: see docs/results.md for
   where its time goes, and benchmarks/realtime_ab.py to compare two trees in the same minutes).
 - the stack side's decode + encode of one control period (20 ms): one period's frames as the
   bike sends them (10 HIGHRES_IMU, 2 ATTITUDE and a flight-controller HEARTBEAT as MAVLink 2

@@ -9,7 +9,7 @@ instance: starting it, ~5-8 s here, is inside the figure, as a user waits for it
 ``run_serial`` in this process (the MPC and EKF already loaded: the serial run's best case),
 the start and shutdown of the local instance alone, and the ratios. The ranking of both must be the same (a trial is deterministic).
 
-Measured here: see docs/benchmarks.md (a shared 2-core machine: the other helpers' load
+Measured here: see docs/results.md (a shared 2-core machine: the other helpers' load
 decides how much a second worker gains).
 """
 

@@ -1,8 +1,8 @@
 """The stack against the virtual bike in two processes on the wall clock: does it hold, and does its memory stay flat?
 
 For each seed this starts ``sttw bike`` (real time, or ``--lockstep``) and, ``--delay`` seconds
-later, ``sttw run CONFIG --arm`` against it, as the README's two terminals do; it samples the
-stack's resident memory (``/proc/PID/status`` VmRSS) every second and reads the run's JSON
+later, ``sttw run CONFIG --arm`` against it, as the two terminals of docs/getting_started.md do;
+it samples the stack's resident memory (``/proc/PID/status`` VmRSS) every second and reads the run's JSON
 summary. Both processes are bounded in time and ended by their own process ids.
 
 Per seed it prints one line and, with ``--json``, a JSON object: ``survived``, ``stop_reason``,

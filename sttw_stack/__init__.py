@@ -1,6 +1,6 @@
 """sttw_stack: the core of the STTW drift stack (pure Python + CasADi; no hardware, no MuJoCo).
 
-Conventions (ARCHITECTURE.md): SI units and radians; the paper's body frame o-xyz at the
+Conventions (docs/architecture.md): SI units and radians; the paper's body frame o-xyz at the
 rear contact point (x forward, y right, z down); right-hand signs (positive yaw rate turns
 right, positive roll leans right, positive steer turns the front wheel right; forward
 rolling wheel speeds are negative); integer nanosecond timestamps from an injected clock.

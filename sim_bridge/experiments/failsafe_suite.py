@@ -8,7 +8,7 @@ what the failsafe ladder (:mod:`sttw_stack.loop.failsafe`) did: the highest step
 the fault it got there, how the run ended, the axes' states at the end, the largest roll
 after the fault and how much of the run the MCAP log holds.
 
-``python -m sim_bridge.experiments.failsafe_suite`` prints the table of the README (``--json`` for the
+``python -m sim_bridge.experiments.failsafe_suite`` prints the table of docs/deploy.md (``--json`` for the
 rows; ``--case NAME`` for some). The tests (``tests/sim_bridge/test_failsafe_faults.py``)
 run the same cases and check each against its documented outcome (:attr:`FaultCase.expect`).
 The process-kill case needs two processes and lives in the tests only.
@@ -344,7 +344,7 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
 
 
 def table(outcomes: list[FaultOutcome]) -> str:
-    """The README's markdown table: fault -> outcome -> time."""
+    """The markdown table of docs/deploy.md: fault -> outcome -> time."""
     lines = [
         "| fault | highest step | reached after the fault | end of the run | run ended at | max roll after the fault "
         "| roll, speed at the end |",

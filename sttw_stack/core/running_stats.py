@@ -2,7 +2,7 @@
 
 A run on a robot may last an hour: what its summary reports (solve-time percentiles, RMS
 errors, the loop's period statistics) is accumulated here as it goes, never as a list of
-every sample (docs/benchmarks.md, "Memory").
+every sample (docs/results.md, "Memory").
 """
 
 from __future__ import annotations

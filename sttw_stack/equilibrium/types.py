@@ -109,7 +109,7 @@ class Equilibrium:
     """A steady-state drifting equilibrium xi = [delta, phi, psidot, omega_f, omega_r] (paper Sec. III).
 
     All fields are floats for a scalar call and numpy arrays (one entry per target) for an
-    array call. Signs follow the project convention (ARCHITECTURE.md); in an equilibrium
+    array call. Signs follow the project convention (docs/architecture.md); in an equilibrium
     deltadot = phidot = 0.
 
     Attributes:

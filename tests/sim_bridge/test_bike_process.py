@@ -62,7 +62,7 @@ def test_the_stack_drifts_the_bike_in_another_process_in_lock_step(sttw_processe
 
 
 # ---------------------------------------------------------------------------------------
-# The README's two-terminal pair, whichever starts first (issue 20): the stack's own pre-arm
+# The two-terminal pair of docs/getting_started.md, whichever starts first: the stack's own pre-arm
 # checks and arming through the real drivers, against `sttw bike --lockstep` in its own process.
 # The MPC is left out (these tests are about the start-up), but not the time its build takes.
 

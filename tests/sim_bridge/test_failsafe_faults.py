@@ -2,7 +2,7 @@
 
 In one process, lock-step and deterministic (``[io] backend = "frames"``: real CAN frames on
 a python-can ``virtual`` bus, real MAVLink 2 bytes, the real drivers; sim_bridge.experiments.failsafe_suite
-holds the cases and their documented outcomes, which README's table prints); and across
+holds the cases and their documented outcomes, which docs/deploy.md's table prints); and across
 processes for the stack killed with SIGKILL while ``sttw bike`` runs: the emulated ODrive
 watchdog must stop the axes.
 """

@@ -21,7 +21,7 @@ from sttw_stack.app.cli import CliError, finite_float
 #: The stack "fits" a computer when its CPU time per period (p99) is at most this share of the
 #: period: the rest is the operating system's, the drivers' I/O waits and room for a transient.
 FITS_SHARE = 0.5
-#: The share the project aims for on its own machines (docs/benchmarks.md).
+#: The share the project aims for on its own machines (docs/results.md).
 TARGET_SHARE = 0.2
 
 

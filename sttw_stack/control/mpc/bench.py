@@ -1,4 +1,4 @@
-"""Closed-loop MPC timing on the nominal model (what ``sttw bench mpc`` will expose).
+"""Closed-loop MPC timing on the nominal model (``benchmarks/bench_mpc.py``, ``benchmarks/mpc_ab.py``).
 
 The plant is the drift model itself, integrated by RK4 at ``plant_dt_s`` with each command
 held for one control period, starting from a perturbed steady drift. Solve times are the

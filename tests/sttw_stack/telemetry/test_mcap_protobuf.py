@@ -172,7 +172,7 @@ def test_rerun_mcap_convert_makes_the_protobuf_fields_typed_columns(logged_run, 
 
 
 def test_rerun_mcap_convert_keeps_the_json_log_as_opaque_bytes(json_log, tmp_path):
-    """The contrast that motivates the protobuf encoding (FACTS.md): JSON payloads stay bytes in Rerun."""
+    """The contrast that motivates protobuf (docs/telemetry.md): JSON payloads stay bytes in Rerun."""
     import pyarrow as pa
 
     _convert(json_log, tmp_path / "json.rrd")
