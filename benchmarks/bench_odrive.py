@@ -1,8 +1,8 @@
 """ODrive CAN Simple codec and emulated node: cost per call, cantools against struct.
 
 Run: PYTHONPATH=. python -m pytest benchmarks/bench_odrive.py --benchmark-enable
-The struct variants are the baseline the issue asks to compare with (the codec uses
-cantools everywhere; tests/drivers/test_odrive_vendor_layout.py checks the layout).
+The struct variants are the baseline to compare with (the codec uses cantools, and a struct
+derived from the DBC for byte-aligned messages; tests/drivers/test_odrive_vendor_layout.py checks the layout).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Coordinates: ``mu_at`` takes *MuJoCo world* coordinates (x forward at qpos0, y l
 metres), because floors are MuJoCo objects; the plant converts its paper-frame truth.
 
 A floor that changes *in time* (:class:`TimedFloor`: a friction step at a given time of the
-plant's clock, the issue's "mu steps from 0.30 to 0.20 at a time") is a sequence of such
+plant's clock: "mu steps from 0.30 to 0.20 at 2 s", ``[io] floor = "step"``) is a sequence of such
 floors; the plant swaps the active one at the physics step where its start time falls, so
 the tyre, the truth and the IMU always read one static floor.
 

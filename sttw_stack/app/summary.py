@@ -301,7 +301,7 @@ def steady_state_std(stats: RunStatistics) -> dict[str, float]:
 
 #: Bands of :func:`steer_spectrum` (Hz). Below 1 Hz: the drift's own slow motion (one turn of
 #: the circle at 1.5 rad/s is 0.24 Hz) and the steer's response to the mean friction under the
-#: tyre; above 5 Hz: servo and control-rate limit cycles (issue 12's ~10 Hz steering oscillation,
+#: tyre; above 5 Hz: servo and control-rate limit cycles (the ~10 Hz oscillation of a too-weak servo,
 #: the 20.8 Hz period-2 alternation of a 24 ms loop), far above any drift dynamics.
 SLOW_BAND_HZ = 1.0
 FAST_BAND_HZ = 5.0

@@ -1,8 +1,8 @@
 """``sttw sim ...``: write the MJCF, render a picture, measure model-vs-simulator fidelity.
 
 Registered through ``sttw_stack.app.cli.COMMAND_GROUPS["sim"]``. The ``sim`` group's
-subcommand is optional (``dest="sim_command"``) so later issues can add options such as
-``--scenario`` to the group itself; with no subcommand the group prints its help, exit 2.
+subcommand is optional (``dest="sim_command"``) so that the group itself takes options such as
+``--scenario`` (:mod:`sttw_stack.app.commands.sim_scenario`); with no subcommand it prints its help, exit 2.
 """
 
 from __future__ import annotations
