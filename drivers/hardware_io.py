@@ -34,19 +34,21 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from drivers.bringup.prearm import hardware_prearm
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
 from drivers.mavlink.imu import MavlinkImuLink, load_signing_key
 from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 from drivers.odrive.cansimple import AxisState, Cmd, state_name
-from sttw_stack.app.config import ConfigError, table_from_mapping
+from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import Clock, ManualClock, WallClock
+from sttw_stack.core.config import ConfigError, RunFacts, table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
-from sttw_stack.loop.interfaces import VehicleIO
+from sttw_stack.loop.interfaces import PrearmSpec, VehicleIO
 
 #: With clock = "auto": IMU samples flowing this long (wall s) without a lock-step marker mean wall time.
 _MARKER_WINDOW_S = 0.2
@@ -201,16 +203,16 @@ class HardwareIO(VehicleIO):
         return out["steer_rate_rad_s"], out["rear_wheel_rad_s"]
 
     @classmethod
-    def from_config(cls, config: Any) -> HardwareIO:
-        """``[io] backend = "hardware"``: the keys of :class:`HardwareOptions` plus ``[io.axes.NAME]`` tables."""
-        table = dict(config.io.options)
+    def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> HardwareIO:
+        """``[io] backend = "hardware"``: the keys of :class:`HardwareOptions` plus ``[io.axes.NAME]``
+        tables; commands every ``facts.period_s``."""
+        table = dict(options)
         try:
             # The axes' joint limits default to the robot's actuators ([vehicle], [actuators]).
-            axes = axes_from_tables(table.pop("axes", None), limits=config.actuator_limits)
+            axes = axes_from_tables(table.pop("axes", None), limits=facts.limits)
         except UserError as exc:
             raise ConfigError(str(exc)) from None
-        options = table_from_mapping(HardwareOptions, table, "io")
-        return cls(options, axes, config.controller_mpc.dt_s)
+        return cls(table_from_mapping(HardwareOptions, table, "io"), axes, facts.period_s)
 
     # -- life cycle -----------------------------------------------------------------------
 
@@ -617,15 +619,17 @@ class HardwareIO(VehicleIO):
 
     def prearm(
         self,
-        config: Any,
+        spec: PrearmSpec,
         on_frame: Callable[[SensorFrame], None] | None = None,
         wait: Callable[[], None] | None = None,
         pose: str | None = None,
-    ):
+    ) -> CheckReport:
         """The pre-arm checks (:func:`drivers.bringup.prearm.hardware_prearm`): listen, then a CheckReport."""
-        from drivers.bringup.prearm import hardware_prearm  # drivers.bringup.check imports this module
+        return hardware_prearm(self, spec, on_frame=on_frame, wait=wait, pose=pose)
 
-        return hardware_prearm(self, config, on_frame=on_frame, wait=wait, pose=pose)
+    @property
+    def drive_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.axis_configs)
 
     @property
     def counters(self) -> dict[str, int]:

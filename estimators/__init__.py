@@ -7,7 +7,8 @@
   and the accelerometer (with their biases), ATTITUDE (with its wandering roll error) and the
   encoders (docs/ekf.md).
 
-The composition root (:mod:`sttw_stack.app.run`) picks one by ``[estimator] name``.
+Each is a :class:`sttw_stack.loop.interfaces.Estimator`; the plug-in table
+(:mod:`sttw_stack.app.plugins`) picks one by ``[estimator] name``.
 """
 
 from estimators.ground_truth import GroundTruthEstimator

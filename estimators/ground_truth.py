@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, SensorFrame, StateEstimate
-from sttw_stack.loop.interfaces import VehicleIO
+from sttw_stack.loop.interfaces import Estimator, VehicleIO
 
 
 class TruthSource(Protocol):
@@ -15,7 +16,7 @@ class TruthSource(Protocol):
     def latest_truth(self) -> GroundTruth | None: ...
 
 
-class GroundTruthEstimator:
+class GroundTruthEstimator(Estimator):
     """Reports the simulator's newest :class:`~sttw_stack.core.msgs.GroundTruth` as the estimate.
 
     Ground truth never travels in the sensor frame, so this estimator is handed the I/O
@@ -38,12 +39,10 @@ class GroundTruthEstimator:
         self.source = source
 
     @classmethod
-    def from_config(cls, config: Any, io: TruthSource) -> GroundTruthEstimator:
-        """``[estimator] name = "truth"`` (it has no options of its own)."""
-        if config.estimator_options:
-            raise UserError(
-                f"[estimator] {sorted(config.estimator_options)[0]}: unknown key for the truth estimator"
-            )
+    def from_config(cls, options: Mapping[str, Any], io: TruthSource) -> GroundTruthEstimator:
+        """``[estimator] name = "truth"`` on ``io``; ``options`` (the table's own keys) must be empty."""
+        if options:
+            raise UserError(f"[estimator] {sorted(options)[0]}: unknown key for the truth estimator")
         return cls(io)
 
     def reset(self) -> None:

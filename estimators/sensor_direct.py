@@ -22,10 +22,11 @@ sends the controller's safe command).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from sttw_stack.app.config import table_from_mapping
+from sttw_stack.core.config import table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     AppliedCommand,
@@ -35,6 +36,7 @@ from sttw_stack.core.msgs import (
     SensorFrame,
     StateEstimate,
 )
+from sttw_stack.loop.interfaces import Estimator
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ class SensorEstimatorOptions:
             raise UserError(f"timeout_s: expected a positive time in seconds, got {self.timeout_s!r}")
 
 
-class SensorDirectEstimator:
+class SensorDirectEstimator(Estimator):
     """State straight from the sensors (module docstring); ``update`` returns None until every source reported."""
 
     name = "sensors"
@@ -63,8 +65,9 @@ class SensorDirectEstimator:
         self.reset()
 
     @classmethod
-    def from_config(cls, config: Any, io: Any = None) -> SensorDirectEstimator:
-        return cls(table_from_mapping(SensorEstimatorOptions, config.estimator_options, "estimator"))
+    def from_config(cls, options: Mapping[str, Any]) -> SensorDirectEstimator:
+        """``[estimator] name = "sensors"``; ``options``: its keys (:class:`SensorEstimatorOptions`)."""
+        return cls(table_from_mapping(SensorEstimatorOptions, options, "estimator"))
 
     def reset(self) -> None:
         self._axes: dict[str, AxisFeedback] = {}

@@ -5,18 +5,18 @@ is sent: RTR requests for the bus voltage only), handing every frame it reads to
 ``on_frame`` (the run layer runs the configured estimator on them), and reports, each with a
 one-line detail:
 
-- per configured axis (the bring-up check's own tests, :func:`drivers.bringup.check.axis_checks`):
+- per configured axis (the bring-up check's own tests, :func:`drivers.bringup.listening.axis_checks`):
   ``NAME: heartbeat`` (present, >= 5 Hz), ``NAME: state`` (no axis error bits, no
   motor/encoder/controller error flag), ``NAME: encoder`` (>= 50 Hz), ``NAME: bus voltage``
   (answered and above ``[safety] min_bus_voltage_v``: unlike ``sttw check``, no answer fails);
-- the IMU (:func:`drivers.bringup.check.imu_checks`): ``imu: heartbeat``, ``imu: HIGHRES_IMU rate`` and
+- the IMU (:func:`drivers.bringup.listening.imu_checks`): ``imu: heartbeat``, ``imu: HIGHRES_IMU rate`` and
   ``imu: ATTITUDE rate`` within ``[safety] imu_rate_tolerance`` of the requested rates,
   ``imu: signing``, ``imu: gravity`` (only at rest: skipped for the poses "drift" and "any");
 - the pose (``[safety] prearm_pose``): "upright" -> ``pose: roll`` (|mean roll| <=
   ``prearm_max_roll_rad``), ``pose: body rates`` (RMS gyro roll and yaw rate <=
   ``prearm_max_rate_rad_s``), ``pose: wheels`` (|mean wheel speed| <= ``prearm_max_wheel_rad_s``);
   "stand" -> the first two (the wheels are free on a stand); "drift" -> the held start
-  drift's signs (:func:`drivers.bringup.check.drift_pose_checks`); "any" -> ``pose`` skipped;
+  drift's signs (:func:`drivers.bringup.listening.drift_pose_checks`); "any" -> ``pose`` skipped;
 - the limits (:func:`limit_checks`, pure configuration): ``limits: steer angle``,
   ``limits: steer rate``, ``limits: rear wheel``;
 - ``can: plausibility`` (:func:`plausibility_check`): no decoded value refused by the CAN
@@ -33,7 +33,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from drivers.bringup.check import (
+from drivers.bringup.listening import (
+    ListenedVehicle,
     Window,
     ask_bus_voltage,
     axis_checks,
@@ -42,11 +43,11 @@ from drivers.bringup.check import (
     listen,
     mean_or_nan,
 )
-from drivers.hardware_io import HardwareIO
 from drivers.odrive.axis import AxisConfig
 from drivers.odrive.cansimple import CMD_MASK, Cmd
 from sttw_stack.core.checks import CheckReport, CheckResult
 from sttw_stack.core.msgs import CanFrame, SourceHealth
+from sttw_stack.loop.interfaces import PrearmSpec
 
 #: How often a bus-voltage request is repeated to a node that has not answered (ns of the I/O clock).
 _REASK_NS = 100_000_000
@@ -56,23 +57,23 @@ DEFAULT_POSE = "upright"
 
 
 def hardware_prearm(
-    hw: HardwareIO,
-    config: Any,
+    hw: ListenedVehicle,
+    spec: PrearmSpec,
     *,
     on_frame: Callable[[Any], None] | None = None,
     wait: Callable[[], None] | None = None,
     pose: str | None = None,
 ) -> CheckReport:
-    """Listen ``config.safety.prearm_window_s`` on ``hw`` (open, not armed) and check it (module docstring).
+    """Listen ``spec.safety.prearm_window_s`` on ``hw`` (open, not armed) and check it (module docstring).
 
     Args:
         hw: the open HardwareIO.
-        config: the run configuration (``[safety]``, ``[controller]``, ``[targets]``).
+        spec: what to compare with (``[safety]``, the MPC's bounds, the targets).
         on_frame: sees every SensorFrame read during the window.
         wait: called between reads (an in-process simulator advances itself there).
         pose: the pose to expect when ``[safety] prearm_pose`` is "auto" (default "upright").
     """
-    safety = config.safety
+    safety = spec.safety
     expected = safety.prearm_pose if safety.prearm_pose != "auto" else (pose or DEFAULT_POSE)
     # Empty the receive queue first: while the MPC was built nobody read the bus, and a full
     # socket buffer (~256 frames on udp_multicast) would drop the bus-voltage answers; and in
@@ -113,8 +114,8 @@ def hardware_prearm(
             else c
             for c in report.checks
         ]
-    pose_checks(report, hw, window, config, expected)
-    limit_checks(report, hw.axis_configs, config)
+    pose_checks(report, hw, window, spec, expected)
+    limit_checks(report, hw.axis_configs, spec)
     plausibility_check(report, seen)
     return report
 
@@ -158,14 +159,14 @@ def _rms(values: list[float]) -> float:
     return math.sqrt(sum(v * v for v in values) / len(values)) if values else math.nan
 
 
-def pose_checks(report: CheckReport, hw: HardwareIO, w: Window, config: Any, pose: str) -> None:
+def pose_checks(report: CheckReport, hw: ListenedVehicle, w: Window, spec: PrearmSpec, pose: str) -> None:
     """The ``pose: ...`` checks for ``pose`` ("upright", "stand", "drift", "any"; see the module docstring)."""
-    safety = config.safety
+    safety = spec.safety
     if pose == "any":
         report.add("pose", None, '[safety] prearm_pose = "any": the pose is not checked')
         return
     if pose == "drift":
-        drift_pose_checks(report, hw, w, config)
+        drift_pose_checks(report, hw, w, spec.yaw_rate_target_rad_s)
         return
     where = f"[safety] prearm_pose = {pose!r}"
     roll = mean_or_nan([a.roll_rad for a in w.attitude])
@@ -220,7 +221,7 @@ def _axis_for(axes: list[AxisConfig], command_field: str) -> AxisConfig | None:
     return next((a for a in axes if a.commanded and a.command_field == command_field), None)
 
 
-def limit_checks(report: CheckReport, axes: list[AxisConfig], config: Any) -> None:
+def limit_checks(report: CheckReport, axes: list[AxisConfig], spec: PrearmSpec) -> None:
     """The configuration's limits against each other (module docstring); nothing is read from the robot.
 
     - ``limits: steer angle``: the steer axis' ``max_angle_rad`` within the fork's range
@@ -230,15 +231,15 @@ def limit_checks(report: CheckReport, axes: list[AxisConfig], config: Any) -> No
       and at least the MPC's input bound (``[controller] u_min/u_max``): a plan beyond what the
       drive delivers would be clipped on the wire, and the controller would not know.
     """
-    mpc = config.controller_mpc
+    mpc = spec.mpc
     steer = _axis_for(axes, "steer_rate_rad_s")
     rear = _axis_for(axes, "rear_wheel_rad_s")
-    fork = config.safety.steer_range_rad
+    fork = spec.safety.steer_range_rad
     if steer is None:
         report.add("limits: steer angle", False, "no position axis commands the steer rate ([io.axes])")
     else:
         bound = max(abs(mpc.x_min[0]), abs(mpc.x_max[0]))
-        target = max(abs(v) for _, v in config.targets.steer_rad)
+        target = max(abs(v) for v in spec.steer_targets_rad)
         problems = []
         if steer.max_angle_rad > fork:
             problems.append(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import replace
-from typing import Any
+from typing import Any, Protocol, Self, TypeVar
 
 from sttw_stack.core.errors import UserError
 
@@ -32,8 +32,20 @@ def parse_fault_flag(text: str) -> tuple[str, Any]:
     return key, value
 
 
-def with_fault_flags(config: Any, flags: list[str] | None) -> Any:
-    """``config`` with each ``--fault KEY=VALUE`` set in ``[io.faults]``."""
+class WithIoTable(Protocol):
+    """A run configuration (:class:`sttw_stack.app.config.RunConfig`) as far as this reads it: ``[io]``."""
+
+    @property
+    def io(self) -> Any: ...  # its ``options`` are the table's keys
+
+    def replace(self, **tables: Any) -> Self: ...
+
+
+Config = TypeVar("Config", bound=WithIoTable)
+
+
+def with_fault_flags(config: Config, flags: list[str] | None) -> Config:
+    """``config`` with each ``--fault KEY=VALUE`` set in ``[io.faults]`` (nothing else is read or changed)."""
     if not flags:
         return config
     io = dict(config.io.options)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import os
 import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import can
@@ -28,9 +29,12 @@ from drivers.mavlink.imu import ByteLink
 from drivers.odrive.cansimple import AxisState
 from sim_bridge.bike.virtual_bike import VirtualBike
 from sim_bridge.plant.mjcf import imu_mount_m
+from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import ManualClock
+from sttw_stack.core.config import RunFacts
 from sttw_stack.core.msgs import AppliedCommand, MotorCommand, SensorFrame
-from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
+from sttw_stack.core.params import VehicleParams
+from sttw_stack.loop.interfaces import PrearmSpec, TruthSideChannel, VehicleIO
 
 _channels = itertools.count()
 #: One physics step: how far the bike moves between polls while arming.
@@ -43,8 +47,9 @@ class FramesIO(TruthSideChannel, VehicleIO):
     """The in-process virtual bike behind HardwareIO (see the module docstring).
 
     Args:
-        config: the run configuration (``[io]`` holds the simulator's floor keys, the bike's
-            keys and ``[io.axes.*]``, ``[io.imu]``, ``[io.faults]``; see VirtualBike.from_config).
+        options: the ``[io]`` table: the simulator's floor keys, the bike's keys and ``[io.axes.*]``,
+            ``[io.imu]``, ``[io.faults]`` (see VirtualBike.options_from_config).
+        facts: the run's facts (the vehicle, the period, the seed, the start).
     """
 
     requires_arming = True
@@ -57,12 +62,13 @@ class FramesIO(TruthSideChannel, VehicleIO):
         run's start at rest); "drift" before :meth:`open`."""
         return self.bike.start_pose if self.bike is not None else "drift"
 
-    def __init__(self, config: Any) -> None:
+    def __init__(self, options: Mapping[str, Any], facts: RunFacts) -> None:
         # The [io] keys are checked now, not first in open(): a typo is refused before a run opens
         # its log (sttw_stack.app.run) or a sweep starts (sttw_stack.app.tune.check_trials).
-        VirtualBike.options_from_config(config)
-        self.config = config
-        self.period_ns = int(round(config.controller_mpc.dt_s * 1e9))
+        VirtualBike.options_from_config(options, facts)
+        self.options = options
+        self.facts = facts
+        self.period_ns = int(round(facts.period_s * 1e9))
         self.clock = ManualClock()
         self.bike: VirtualBike | None = None
         self.hardware: HardwareIO | None = None
@@ -70,8 +76,8 @@ class FramesIO(TruthSideChannel, VehicleIO):
         self._dry_run = False
 
     @classmethod
-    def from_config(cls, config: Any) -> FramesIO:
-        return cls(config)
+    def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> FramesIO:
+        return cls(options, facts)
 
     def open(self) -> None:
         channel = f"sttw-frames-{os.getpid()}-{next(_channels)}"
@@ -80,12 +86,12 @@ class FramesIO(TruthSideChannel, VehicleIO):
         self._buses = [bike_bus, stack_bus]
         link_stack, link_bike = ByteLink.pair()
         try:
-            self.bike = VirtualBike.from_config(self.config, bike_bus, link_bike)
+            self.bike = VirtualBike.from_config(self.options, self.facts, bike_bus, link_bike)
             io = self.bike.options.io
             options = HardwareOptions(
                 imu_rate_hz=io.imu_rate_hz,
                 attitude_rate_hz=io.attitude_rate_hz,
-                mavlink_signing_key=self.config.io.options.get("mavlink_signing_key", ""),
+                mavlink_signing_key=self.options.get("mavlink_signing_key", ""),
             )
             self.clock = ManualClock(self.bike.t_ns)
             self.hardware = HardwareIO(
@@ -105,16 +111,16 @@ class FramesIO(TruthSideChannel, VehicleIO):
         self._observe()
 
     @classmethod
-    def imu_mount_for(cls, config: Any) -> tuple[float, float]:
-        """Where the virtual bike of run configuration ``config`` has its IMU: (ahead of the rear
-        contact, above the ground) with the robot upright, m (the MJCF's ``imu`` site, at the frame
-        body's COM). A replay of this back-end's log asks it too, so its EKF models the same mount."""
-        return imu_mount_m(config.vehicle)
+    def imu_mount_for(cls, vehicle: VehicleParams) -> tuple[float, float]:
+        """Where the virtual bike of ``vehicle`` has its IMU: (ahead of the rear contact, above the
+        ground) with the robot upright, m (the MJCF's ``imu`` site, at the frame body's COM). A
+        replay of this back-end's log asks it too, so its EKF models the same mount."""
+        return imu_mount_m(vehicle)
 
     @property
     def imu_mount_m(self) -> tuple[float, float]:
-        """:meth:`imu_mount_for` this back-end's configuration (m)."""
-        return self.imu_mount_for(self.config)
+        """:meth:`imu_mount_for` this back-end's vehicle (m)."""
+        return self.imu_mount_for(self.facts.vehicle)
 
     def _advance(self, t_ns: int) -> None:
         started = time.thread_time_ns()
@@ -131,21 +137,15 @@ class FramesIO(TruthSideChannel, VehicleIO):
     def _tick(self) -> None:
         self._advance(self.clock.now_ns() + _TICK_NS)
 
-    def prearm(self, config: Any, on_frame=None):
-        """The HardwareIO's pre-arm checks, the bike advancing 1 ms between reads (pose "auto": :attr:`start_pose`)."""
-        report = self.hardware.prearm(config, on_frame, wait=self._tick, pose=self.start_pose)
+    def prearm(self, spec: PrearmSpec, on_frame: Callable[[SensorFrame], None] | None = None) -> CheckReport:
+        """The HardwareIO's pre-arm checks, the bike advancing 1 ms between reads (pose "auto":
+        :attr:`start_pose`)."""
+        report = self.hardware.prearm(spec, on_frame, wait=self._tick, pose=self.start_pose)
         # The run's truth starts after the window, as it did at open before (the summary's times,
         # e.g. the friction estimate's settling, count from the first truth).
         self.clear_truth()
         self._observe()
         return report
-
-    def estop(self) -> None:
-        """Estop to every node, and let the bike receive it (one physics step)."""
-        if self.hardware is None or self.bike is None:
-            return
-        self.hardware.estop()
-        self._tick()
 
     def confirm_idle(self, timeout_s: float = 1.0) -> dict[str, str]:
         return self.hardware.confirm_idle(timeout_s, wait=self._tick) if self.hardware is not None else {}
@@ -198,6 +198,10 @@ class FramesIO(TruthSideChannel, VehicleIO):
                 send()
         if self.clock.now_ns() == start:
             self._advance(start + _TICK_NS)  # the bike receives what was sent
+
+    @property
+    def drive_names(self) -> tuple[str, ...]:
+        return self.hardware.drive_names if self.hardware is not None else ()
 
     @property
     def sim_events(self) -> list[str]:

@@ -86,8 +86,15 @@ from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import Floor
 from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, derive_actuator_limits
 from sim_bridge.plant.mujoco_plant import Plant
-from sttw_stack.app.config import ConfigError, table_from_mapping
+from sim_bridge.plant.sim_config import (
+    SimIoOptions,
+    check_start,
+    rest_point,
+    start_equilibrium,
+    start_point,
+)
 from sttw_stack.core import sensor_noise
+from sttw_stack.core.config import ConfigError, RunFacts, table_from_mapping
 from sttw_stack.core.msgs import GroundTruth
 from sttw_stack.core.params import VehicleParams
 
@@ -417,24 +424,29 @@ class VirtualBike:
     @classmethod
     def from_config(
         cls,
-        config: Any,
+        io_options: Mapping[str, Any],
+        facts: RunFacts,
         bus: can.BusABC,
         transport: Any,
         ignore_io_keys: Sequence[str] = (),
         stand: bool = False,
     ) -> VirtualBike:
-        """The bike a run configuration describes (:meth:`options_from_config`) on ``bus`` and ``transport``."""
-        return cls(cls.options_from_config(config, ignore_io_keys, stand), bus, transport)
+        """The bike of :meth:`options_from_config` on ``bus`` and ``transport``."""
+        return cls(cls.options_from_config(io_options, facts, ignore_io_keys, stand), bus, transport)
 
     @staticmethod
     def options_from_config(
-        config: Any, ignore_io_keys: Sequence[str] = (), stand: bool = False
+        io_options: Mapping[str, Any],
+        facts: RunFacts,
+        ignore_io_keys: Sequence[str] = (),
+        stand: bool = False,
     ) -> VirtualBikeOptions:
-        """The options of the bike a run configuration describes (no bus, no plant: a check of the keys).
+        """The options of the bike ``[io]`` (``io_options``) and the run's facts describe (no bus, no
+        plant: a check of the keys).
 
-        Reads ``[vehicle]``, ``[run] seed``, ``[targets]`` (held near the first target's
+        Reads the facts (the vehicle and its actuators, the seed, the first target: held near its
         NDESA equilibrium, perturbed exactly as :mod:`sim_bridge.plant.sim_config` places the
-        direct plant) and ``[io]``: the floor keys of
+        direct plant, or at rest for a controller that starts there) and ``[io]``: the floor keys of
         :class:`~sim_bridge.plant.sim_config.SimIoOptions`, the keys of :class:`BikeIoOptions`,
         ``[io.axes.steer|rear|front]`` (read with ``AxisConfig.from_dict`` over the
         defaults of :func:`default_axes`; the bike uses node_id, gear_ratio, direction),
@@ -445,9 +457,7 @@ class VirtualBike:
         Raises:
             ConfigError: a one-line error naming the table and key.
         """
-        from sim_bridge.plant.sim_config import SimIoOptions, rest_point, start_equilibrium, start_point
-
-        io: Mapping[str, Any] = config.io.options
+        io = io_options
         nested = ("axes", "imu", "faults")
         sim_keys = tuple(f.name for f in dataclasses.fields(SimIoOptions))
         bike_keys = tuple(f.name for f in dataclasses.fields(BikeIoOptions))
@@ -457,38 +467,30 @@ class VirtualBike:
         signing_key = load_signing_key(key_path) if key_path else None
         sim = table_from_mapping(SimIoOptions, io, "io", ignore=(*bike_keys, *nested, *ignore))
         bike_io = table_from_mapping(BikeIoOptions, io, "io", ignore=(*sim_keys, *nested, *ignore))
-        full_run = config.controller.name == "full-run"
-        if full_run != (sim.start == "rest"):
-            # As for the direct plant (sim_config.plant_io_from_config): the drift MPC cannot ride
-            # off from rest, and the supervisor starts in its upright phase.
-            raise ConfigError(
-                f"[io] start: {sim.start!r} does not go with [controller] name = "
-                f'{config.controller.name!r} (a full run starts at rest: start = "rest"; the drift '
-                'MPC starts in the drift: start = "equilibrium")'
-            )
+        check_start(sim.start, facts)  # as for the direct plant
         if "watchdog_timeout_s" not in io:
             # The drives' watchdog is a [safety] key (what the robot's ODrives are configured to).
-            bike_io = dataclasses.replace(bike_io, watchdog_timeout_s=config.safety.odrive_watchdog_timeout_s)
+            bike_io = dataclasses.replace(bike_io, watchdog_timeout_s=facts.odrive_watchdog_timeout_s)
         faults = table_from_mapping(BikeFaults, _table(io, "faults"), "io.faults")
         try:
             noise = NoiseTable.from_mapping(_table(io, "imu"))
         except SimConfigError as exc:
             raise ConfigError(f"[io.imu] {exc}") from None
-        limits = config.actuator_limits
+        limits = facts.limits
         axes = _axes_from_tables(_table(io, "axes"), limits)
-        seed = config.run.seed
+        seed = facts.seed
         rng = np.random.default_rng(seed)
         if sim.start == "rest":
-            start_equilibrium(config)  # the same refusal of a target without a drift as the direct plant's
+            start_equilibrium(facts)  # the same refusal of a target without a drift as the direct plant's
             x, u = rest_point(sim.perturb, rng)
             # Held still on the launch stand: the seeded lean stays, the roll-rate draw does not
             # (a held robot does not move; the direct plant's assist damps it within ~0.1 s).
             x[2] = 0.0
         else:
-            x, u = start_point(start_equilibrium(config), sim.perturb, rng)
+            x, u = start_point(start_equilibrium(facts), sim.perturb, rng)
         options = VirtualBikeOptions(
-            params=config.vehicle,
-            floor=sim.build_floor(config.vehicle.friction_coefficient, seed),
+            params=facts.vehicle,
+            floor=sim.build_floor(facts.vehicle.friction_coefficient, seed),
             seed=seed,
             start_state=tuple(float(v) for v in x),
             start_input=tuple(float(v) for v in u),

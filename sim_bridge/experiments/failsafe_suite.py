@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from sttw_stack.app.config import RunConfig
 from sttw_stack.loop.failsafe import Step
 
 #: The ODrive AxisState numbers the outcome reports (drivers.odrive.cansimple.AxisState).
@@ -208,14 +209,14 @@ class FaultOutcome:
         return self.run_end_s - self.log_end_s
 
 
-def prearm_lead_s(config: Any) -> float:
+def prearm_lead_s(config: RunConfig) -> float:
     """How long the bike's clock runs before the loop's first period: the pre-arm checks'
     listening window (the bike's faults are on its clock, sim_bridge.bike.faults; the cases'
     times count from the run's start, so the suite moves them by this)."""
     return config.safety.prearm_window_s if config.safety.prearm else 0.0
 
 
-def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: str = "") -> Any:
+def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: str = "") -> RunConfig:
     """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if asked)."""
     from sim_bridge.experiments.scenarios import scenario_config
 

@@ -1,17 +1,21 @@
 """The simulator's friction floor as plain rectangles, for viewers (the Rerun sink's 3D view).
 
-The core (:mod:`sttw_stack.telemetry.rerun_sink`) reaches this through a registry, by the
-run's ``[io] backend`` name, so it never imports the simulator. The floor is built exactly
-as the run builds it (:meth:`sim_bridge.plant.sim_config.SimIoOptions.build_floor`, the run's
-seed), so the tiles drawn are the tiles driven on.
+The composition root (:mod:`sttw_stack.app.plugins`) hands these to the Rerun sink
+(:mod:`sttw_stack.telemetry.rerun_sink`) for the simulator's back-ends, so telemetry never
+imports the simulator. The floor is built exactly as the run builds it
+(:meth:`sim_bridge.plant.sim_config.SimIoOptions.build_floor`, the run's seed), so the tiles
+drawn are the tiles driven on.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 from sim_bridge.plant.floors import PatchFloor, TileFloor
+from sim_bridge.plant.sim_config import SimIoOptions
+from sttw_stack.core.config import RunFacts
 
 #: Half width (m) of the square around the start that is drawn: drift circles have radii of about
 #: 1-5 m around points near the start, and a viewer frames what is drawn (the 16 m tile square
@@ -22,18 +26,17 @@ VIEW_HALF_WIDTH_M = 5.0
 Rectangle = tuple[float, float, float, float, float]
 
 
-def floor_rectangles(config: Any) -> list[Rectangle]:
-    """The friction regions of ``config``'s simulated floor in the paper's world frame (X forward, Y right),
-    within :data:`VIEW_HALF_WIDTH_M` of the start (tiles that reach into that square are drawn whole).
+def floor_rectangles(io_options: Mapping[str, Any], facts: RunFacts) -> list[Rectangle]:
+    """The friction regions of the simulated floor ``[io]`` (``io_options``) describes, in the paper's
+    world frame (X forward, Y right), within :data:`VIEW_HALF_WIDTH_M` of the start (tiles that
+    reach into that square are drawn whole).
 
     Floors are MuJoCo objects (y left, :mod:`sim_bridge.plant.floors`); the truth's positions are the
     paper's (``y_m = -y``, :mod:`sim_bridge.plant.truth`), so Y is mirrored here to match them.
     """
-    from sim_bridge.plant.sim_config import SimIoOptions
-
     keys = {f.name for f in dataclasses.fields(SimIoOptions)}
-    options = SimIoOptions(**{k: v for k, v in config.io.options.items() if k in keys})
-    floor = options.build_floor(config.vehicle.friction_coefficient, config.run.seed)
+    options = SimIoOptions(**{k: v for k, v in io_options.items() if k in keys})
+    floor = options.build_floor(facts.vehicle.friction_coefficient, facts.seed)
     w = VIEW_HALF_WIDTH_M
     if isinstance(floor, TileFloor):
         half, x0, n = 0.5 * floor.tile_m, floor.origin_m, floor.tiles_per_side

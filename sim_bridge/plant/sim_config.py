@@ -1,4 +1,8 @@
-"""The ``[io] backend = "sim"`` table: the MuJoCo plant built, floored and placed from a run configuration.
+"""The ``[io] backend = "sim"`` table: the MuJoCo plant built, floored and placed from its ``[io]`` table.
+
+:func:`plant_from_config` reads the table and the run's :class:`~sttw_stack.core.config.RunFacts`
+(the vehicle, its actuators, the period, the seed, the first target, whether the controller
+starts at rest); :meth:`sim_bridge.plant.sim_io.PlantIO.from_config` wraps the plant.
 
 Keys of ``[io]`` for the simulator (SI; all optional)::
 
@@ -27,14 +31,16 @@ roll rate perturbation of the same sigmas (the full-run scenario).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import PatchFloor, TileFloor, TimedFloor, UniformFloor
-from sttw_stack.app.config import ConfigError, RunConfig, table_from_mapping
+from sim_bridge.plant.mujoco_plant import Plant
+from sttw_stack.core.config import ConfigError, RunFacts, table_from_mapping
 from sttw_stack.equilibrium import ndesa
 
 #: Initial perturbation scale (1 sigma) drawn from the seed: roll, roll rate, yaw rate, omega_f.
@@ -85,49 +91,46 @@ class SimIoOptions:
             raise ConfigError(f"[io] {exc}") from None
 
 
-def start_equilibrium(config: RunConfig):
+def start_equilibrium(facts: RunFacts):
     """NDESA at the schedule's first target on the controller's model; ConfigError if there is none."""
-    steer, yaw = config.targets.schedule()(np.array([0.0]))
-    start = ndesa(float(steer[0]), float(yaw[0]), config.model_params)
+    steer, yaw = facts.start_target
+    start = ndesa(steer, yaw, facts.model_params or facts.vehicle)
     if not start.converged:
         raise ConfigError(
-            f"[targets] steer_deg/yaw_rate_rad_s: no drift equilibrium at {math.degrees(float(steer[0])):.2f} deg, "
-            f"{float(yaw[0]):.3f} rad/s (counter-steer: sign(steer) = -sign(yaw rate))"
+            f"[targets] steer_deg/yaw_rate_rad_s: no drift equilibrium at {math.degrees(steer):.2f} deg, "
+            f"{yaw:.3f} rad/s (counter-steer: sign(steer) = -sign(yaw rate))"
         )
     return start
 
 
-def plant_io_from_config(config: RunConfig):
-    """A :class:`~sim_bridge.plant.sim_io.PlantIO` for ``config``: the plant built from ``[vehicle]`` and ``[actuators]``, its floor
-    from ``[io]``, stepped at ``[controller] dt_s``, placed near the first target's equilibrium."""
-    from sim_bridge.plant.mujoco_plant import Plant
-    from sim_bridge.plant.sim_io import PlantIO
-
-    options = table_from_mapping(SimIoOptions, config.io.options, "io")
-    full_run = config.controller.name == "full-run"
-    if full_run != (options.start == "rest"):
-        # The drift MPC cannot ride off from rest, and the supervisor starts in its upright phase.
+def check_start(start: str, facts: RunFacts) -> None:
+    """``[io] start`` must be where the controller starts: "rest" for one that starts at rest (the
+    full run's supervisor, in its upright phase), "equilibrium" otherwise (the drift MPC cannot
+    ride off from rest); ConfigError naming both."""
+    if facts.start_at_rest != (start == "rest"):
         raise ConfigError(
-            f"[io] start: {options.start!r} does not go with [controller] name = "
-            f'{config.controller.name!r} (a full run starts at rest: start = "rest"; the drift MPC '
+            f"[io] start: {start!r} does not go with [controller] name = "
+            f'{facts.controller!r} (a full run starts at rest: start = "rest"; the drift MPC '
             'starts in the drift: start = "equilibrium")'
         )
-    start = start_equilibrium(config)
-    seed = config.run.seed
-    floor = options.build_floor(config.vehicle.friction_coefficient, seed)
-    plant = Plant(
-        config.vehicle,
-        floor,
-        seed=seed,
-        control_period_s=config.controller_mpc.dt_s,
-        limits=config.actuator_limits,
-    )
+
+
+def plant_from_config(io_options: Mapping[str, Any], facts: RunFacts) -> Plant:
+    """The plant ``[io]`` (``io_options``) and the run's facts describe: built from the vehicle and its
+    actuators, its floor from ``[io]``, stepped every ``facts.period_s``, placed near the first
+    target's equilibrium (or at rest)."""
+    options = table_from_mapping(SimIoOptions, io_options, "io")
+    check_start(options.start, facts)
+    start = start_equilibrium(facts)
+    seed = facts.seed
+    floor = options.build_floor(facts.vehicle.friction_coefficient, seed)
+    plant = Plant(facts.vehicle, floor, seed=seed, control_period_s=facts.period_s, limits=facts.limits)
     plant.set_launch_assist(options.launch_assist_m_s)
     if options.start == "rest":
         plant.set_state(*rest_point(options.perturb, plant.rng))
     else:
         plant.set_state(*start_point(start, options.perturb, plant.rng))
-    return PlantIO(plant)
+    return plant
 
 
 def rest_point(perturb: bool, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -18,10 +18,13 @@ frames is a different back-end behind the same interface.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Any
 
 from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.plant.sim_config import plant_from_config
 from sttw_stack.core.clock import ManualClock
+from sttw_stack.core.config import RunFacts
 from sttw_stack.core.msgs import AppliedCommand, AxisFeedback, GroundTruth, MotorCommand, SensorFrame
 from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
 
@@ -60,11 +63,9 @@ class PlantIO(TruthSideChannel, VehicleIO):
         self._pending: list[Any] = []
 
     @classmethod
-    def from_config(cls, config: Any) -> PlantIO:
-        """The simulator described by a run configuration's ``[io]`` table (see :mod:`sim_bridge.plant.sim_config`)."""
-        from sim_bridge.plant.sim_config import plant_io_from_config
-
-        return plant_io_from_config(config)
+    def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> PlantIO:
+        """The simulator its ``[io]`` table and the run's facts describe (:mod:`~sim_bridge.plant.sim_config`)."""
+        return cls(plant_from_config(options, facts))
 
     @property
     def plant(self) -> Plant:

@@ -36,117 +36,22 @@ The configurations shipped with the package (``sttw sim show NAME`` prints one) 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import types
-import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from sttw_stack.core.config import ConfigError, coerce, table_from_mapping, unknown_key_hint
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import parse_toml, read_toml
 from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
-from sttw_stack.loop.failsafe import FailsafeConfig
+from sttw_stack.loop.failsafe import SafetyTable
 from sttw_stack.loop.scheduling import check_priority
 
 #: Tables a run configuration may have.
 TABLES = ("run", "vehicle", "actuators", "io", "estimator", "controller", "targets", "telemetry", "safety")
-
-
-class ConfigError(UserError):
-    """A run configuration was refused; the message names the file, table and key."""
-
-
-# ----------------------------------------------------------------------------------------
-# Typed tables from TOML mappings
-
-
-def _describe(kind: Any) -> str:
-    if kind is float:
-        return "a number"
-    if kind is int:
-        return "an integer"
-    if kind is bool:
-        return "true or false"
-    if kind is str:
-        return "a string"
-    origin = typing.get_origin(kind)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(kind))
-    if origin is tuple:
-        return f"a list of {_describe(typing.get_args(kind)[0]).replace('a ', '', 1).replace('an ', '', 1)}s"
-    return repr(kind)
-
-
-def coerce(kind: Any, value: Any, where: str) -> Any:
-    """``value`` as a value of the annotated type ``kind``; ConfigError naming ``where`` otherwise.
-
-    Accepts int for float, a list for a tuple, None only where the annotation allows it.
-    """
-    origin = typing.get_origin(kind)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(kind)
-        if value is None and type(None) in options:
-            return None
-        inner = [o for o in options if o is not type(None)]
-        if len(inner) == 1:
-            return coerce(inner[0], value, where)
-    ok = True
-    if kind is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        value = float(value) if ok else value
-    elif kind is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif kind is bool or kind is str:
-        ok = isinstance(value, kind)
-    elif origin is Literal:
-        ok = value in typing.get_args(kind)
-    elif origin is tuple:
-        ok = isinstance(value, (list, tuple))
-        if ok:
-            item = typing.get_args(kind)[0]
-            return tuple(coerce(item, v, where) for v in value)
-    if not ok:
-        if kind is float and isinstance(value, float):  # nan / inf: TOML numbers, but no setting
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-        raise ConfigError(f"{where}: expected {_describe(kind)}, got {value!r}")
-    return value
-
-
-def unknown_key_hint(key: str, known: Iterable[str]) -> str:
-    """What to say about an unknown ``key``: the known key it is a typo of (``friction_change_sigmaa``:
-    "did you mean friction_change_sigma?") or the one it is without its unit (``yaw_rate``:
-    ``yaw_rate_rad_s``), else the list of the known keys."""
-    known = sorted(known)
-    with_unit = [k for k in known if k.startswith(f"{key}_")]
-    close = with_unit if len(with_unit) == 1 else difflib.get_close_matches(key, known, n=1, cutoff=0.85)
-    if close:
-        return f"unknown key (did you mean {close[0]}?)"
-    return f"unknown key (expected one of {', '.join(known)})"
-
-
-def table_from_mapping(cls: type, data: Mapping[str, Any], table: str, ignore: tuple[str, ...] = ()) -> Any:
-    """An instance of dataclass ``cls`` from the keys of ``[table]`` (``ignore``: keys handled elsewhere).
-
-    Unknown keys and wrong types are refused by name; the dataclass' own validation
-    (:class:`~sttw_stack.core.errors.UserError` from ``__post_init__``) is prefixed with the table.
-    """
-    hints = typing.get_type_hints(cls)
-    known = {f.name for f in fields(cls) if f.init}
-    values = {}
-    for key, value in data.items():
-        if key in ignore:
-            continue
-        if key not in known:
-            raise ConfigError(f"[{table}] {key}: {unknown_key_hint(key, known | set(ignore))}")
-        values[key] = coerce(hints[key], value, f"[{table}] {key}")
-    try:
-        return cls(**values)
-    except UserError as exc:  # the dataclass' own validation names the key; add the table
-        raise ConfigError(f"[{table}] {exc}") from None
 
 
 # ----------------------------------------------------------------------------------------
@@ -403,78 +308,6 @@ class TelemetryTable:
             or not (math.isfinite(history) and history > 0)
         ):
             raise ConfigError(f"memory_history_s: expected a positive number of seconds, got {history!r}")
-
-
-#: The poses the pre-arm check can expect (``[safety] prearm_pose``).
-PREARM_POSES = ("auto", "upright", "stand", "drift", "any")
-
-
-@dataclass(frozen=True)
-class SafetyTable(FailsafeConfig):
-    """``[safety]``: what must hold before the drives are armed, how a person stops them, and
-    (inherited from :class:`~sttw_stack.loop.failsafe.FailsafeConfig`) the loop's watchdog and
-    failsafe-ladder thresholds, ``min_bus_voltage_v`` among them (one key for both uses: the
-    pre-arm check and the running watchdog refuse the same voltage).
-
-    The pre-arm keys are read by the run layer (``sttw run``) for back-ends with drives
-    (``requires_arming``); every pre-arm check and its reason text is listed in docs/deploy.md.
-
-    Attributes:
-        prearm: run the pre-arm checks before arming (false: arm without them; for a bench
-            that knowingly lacks a sensor, never on a robot that can fall).
-        prearm_window_s: how long the checks listen (s, I/O clock) before arming.
-        prearm_pose: the pose the robot must be in when it is armed: "auto" (the back-end's
-            known start: the in-process virtual bike is held in its drift, or upright for a start
-            at rest; a robot or a bike in another process is expected "upright"), "upright" (|roll| within
-            ``prearm_max_roll_rad``, body rates and wheel speeds near zero: standing still,
-            held or on its stand), "stand" (upright and the frame still, the wheels free and
-            not checked: on a bring-up stand), "drift" (held in the configured start drift:
-            roll into the turn, counter-steer, both wheels rolling forward; the virtual bike's
-            start) or "any" (no pose check).
-        prearm_max_roll_rad: |roll| limit of "upright" and "stand" (rad).
-        prearm_max_rate_rad_s: |roll rate| and |yaw rate| (gyro) limit of "upright" and "stand" (rad/s).
-        prearm_max_wheel_rad_s: |wheel speed| limit of "upright" (rad/s).
-        min_bus_voltage_v: (inherited) every node's bus voltage (Get_Bus_Voltage_Current) must
-            be above this (V) to arm, and stay above it while running.
-        imu_rate_tolerance: measured HIGHRES_IMU / ATTITUDE rates within this fraction of the
-            requested ones.
-        steer_range_rad: the fork's mechanical range (+-, rad): the steer axis' ``max_angle_rad``
-            must lie within it.
-        estop_key: a key that sends Estop when pressed at the terminal running ``sttw run``
-            (stdin a TTY; "" disables it). Ctrl-C and SIGTERM always do.
-    """
-
-    prearm: bool = True
-    prearm_window_s: float = 1.0
-    prearm_pose: Literal["auto", "upright", "stand", "drift", "any"] = "auto"
-    prearm_max_roll_rad: float = 0.087
-    prearm_max_rate_rad_s: float = 0.2
-    prearm_max_wheel_rad_s: float = 1.0
-    imu_rate_tolerance: float = 0.2
-    steer_range_rad: float = 0.7854  # 45 deg, the virtual bike's fork (sim_bridge.plant.mjcf.ActuatorLimits)
-    estop_key: str = "e"
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for key in (
-            "prearm_window_s",
-            "prearm_max_roll_rad",
-            "prearm_max_rate_rad_s",
-            "prearm_max_wheel_rad_s",
-            "steer_range_rad",
-        ):
-            if not getattr(self, key) > 0:
-                raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
-        if not 0 < self.imu_rate_tolerance < 1:
-            raise ConfigError(
-                f"imu_rate_tolerance: expected a fraction in (0, 1), got {self.imu_rate_tolerance!r}"
-            )
-        if self.prearm_pose not in PREARM_POSES:
-            raise ConfigError(
-                f"prearm_pose: expected one of {', '.join(PREARM_POSES)}, got {self.prearm_pose!r}"
-            )
-        if len(self.estop_key) > 1 or self.estop_key in ("\x03", "\x04", "\n", "\r"):
-            raise ConfigError(f'estop_key: expected one printable key or "" (none), got {self.estop_key!r}')
 
 
 # ----------------------------------------------------------------------------------------

@@ -32,7 +32,9 @@ from pathlib import Path
 from typing import Any
 
 from sttw_stack.app.config import ConfigError, RunConfig, parse_config, table_from_mapping
+from sttw_stack.app.plugins import io_class
 from sttw_stack.core.clock import ManualClock
+from sttw_stack.core.config import RunFacts
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     AppliedCommand,
@@ -48,8 +50,7 @@ from sttw_stack.core.msgs import (
     field_types,
     topic_of,
 )
-from sttw_stack.core.registry import resolve
-from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO, available_backends
+from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
 from sttw_stack.telemetry.log_reader import log_info, logged_document, read_messages
 from sttw_stack.telemetry.sinks import Topics
 
@@ -71,12 +72,6 @@ def _estimators_record(msg: Any) -> bool:
     return isinstance(msg, SourceHealth) and msg.is_estimators
 
 
-#: The drivers a replay reruns on raw frames ("module:attribute", imported when used).
-DRIVERS: dict[str, str] = {
-    "odrive_axes": "drivers.odrive.axis:OdriveAxes",
-    "axes_from_tables": "drivers.odrive.axis:axes_from_tables",
-    "mavlink_decoder": "drivers.mavlink.imu:MavlinkDecoder",
-}
 #: Topics of the loop's outputs that the comparison measures (in this order).
 OUTPUT_TOPICS: tuple[str, ...] = (
     Topics.ESTIMATE,
@@ -151,10 +146,14 @@ class _Redecoder:
     """
 
     def __init__(self, config: RunConfig, can: bool, mavlink: bool) -> None:
-        # The drivers through a registry, imported only when redecoding (the core imports no back-end).
-        MavlinkDecoder = resolve(DRIVERS, "mavlink_decoder", "replay driver", ConfigError)
-        OdriveAxes = resolve(DRIVERS, "odrive_axes", "replay driver", ConfigError)
-        axes_from_tables = resolve(DRIVERS, "axes_from_tables", "replay driver", ConfigError)
+        # The drivers are imported only when redecoding (python-can and pymavlink come with them).
+        try:
+            from drivers.mavlink.imu import MavlinkDecoder
+            from drivers.odrive.axis import OdriveAxes, axes_from_tables
+        except ModuleNotFoundError as exc:
+            raise ConfigError(
+                f"[io] redecode: cannot import the drivers ({exc}; install its dependencies)"
+            ) from None
         options = config.io.options
         try:
             axes = axes_from_tables(options.get("axes"))
@@ -239,9 +238,9 @@ class ReplayIO(TruthSideChannel, VehicleIO):
         self.redecoder: _Redecoder | None = None
 
     @classmethod
-    def from_config(cls, config: Any) -> ReplayIO:
-        """``[io] backend = "replay"``: the keys of :class:`ReplayOptions`."""
-        return cls(table_from_mapping(ReplayOptions, config.io.options, "io"))
+    def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> ReplayIO:
+        """``[io] backend = "replay"``: the keys of :class:`ReplayOptions` (the run's facts are the log's)."""
+        return cls(table_from_mapping(ReplayOptions, options, "io"))
 
     def open(self) -> None:
         """Check the log and its configuration; position before the first period (clock at its time)."""
@@ -274,9 +273,7 @@ class ReplayIO(TruthSideChannel, VehicleIO):
         the accelerometer at another point than the recorded one and its estimate differed from
         the first period (a frames log's roll by ~1e-5 rad), though every input was the same."""
         logged = logged_config(self.path)
-        backend = resolve(available_backends(), logged.io.name, "io backend")
-        mount_for = getattr(backend, "imu_mount_for", None)
-        return None if mount_for is None else mount_for(logged)
+        return io_class(logged.io.name).imu_mount_for(logged.vehicle)
 
     def _read_periods(self) -> Iterator[_Period]:
         """The log's periods in order (messages after the last /command/applied are not a period)."""

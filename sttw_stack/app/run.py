@@ -1,16 +1,16 @@
-"""The composition root: a run configuration in, everything built from registries, run, summarised.
+"""The composition root: a run configuration in, every part built from the plug-in table, run, summarised.
 
 :func:`build_run` turns a :class:`~sttw_stack.app.config.RunConfig` into the parts of a run,
-each chosen by name from a registry: the I/O back-end (:data:`sttw_stack.loop.interfaces.IO_BACKENDS`),
-the estimator (:data:`ESTIMATORS`) and the telemetry sinks (:data:`SINKS`); then the
-references, the MPC and the loop. :func:`run` runs it and summarises. The CLI (``sttw run``,
+each chosen by name from the plug-in table (:mod:`sttw_stack.app.plugins`): the I/O back-end,
+the estimator, the telemetry sinks and the controller (with its references and MPC); then the
+loop. :func:`run` runs it and summarises. The CLI (``sttw run``,
 ``sttw sim --scenario``), the scenarios, the tests and the benchmarks all come through here,
 so a hardware run and a replay are wired exactly like a simulation (the Drake hardware_sim
 idea: one flat function that applies a configuration in order).
 
-Registries map a name to ``"module:attribute"``, imported only when used, so ``import
-sttw_stack`` needs none of the back-ends' dependencies. A registered I/O back-end or
-estimator provides ``from_config(config, ...)``; it validates its own table's keys.
+The table imports a part only when it is used, so ``import sttw_stack`` needs none of the
+back-ends' dependencies. Each part is built from its own table plus what it must know of the
+run, handed over explicitly (:func:`~sttw_stack.app.plugins.run_facts`); it validates its own keys.
 """
 
 from __future__ import annotations
@@ -20,10 +20,16 @@ import gc
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass, field
 
 from sttw_stack.app.config import ConfigError, RunConfig
+from sttw_stack.app.plugins import (
+    controller_from_config,
+    io_and_estimator_from_config,
+    io_from_config,  # noqa: F401 -- part of this module's interface (tests, tools)
+    prearm_spec,
+    sink_from_config,
+)
 from sttw_stack.app.summary import (
     RunStatistics,
     estimator_errors,
@@ -37,32 +43,17 @@ from sttw_stack.app.summary import (
     target_error,
 )
 from sttw_stack.control.loop_controller import MPCController
-from sttw_stack.control.mpc.controller import BUILD_TIME_NOTE, DriftMPC
-from sttw_stack.control.mpc.reference import ReferenceGenerator, Schedule
+from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import SourceHealth, topic_of
 from sttw_stack.core.params import VehicleParams
-from sttw_stack.core.registry import resolve
 from sttw_stack.loop.control_loop import ControlLoop, RunResult, StepResult
 from sttw_stack.loop.estop import EstopSwitch
-from sttw_stack.loop.interfaces import VehicleIO, available_backends
+from sttw_stack.loop.interfaces import Controller, Estimator, VehicleIO
 from sttw_stack.loop.scheduling import realtime_priority
 from sttw_stack.telemetry import MemorySink, Topics
-
-#: Estimators by the name ``[estimator] name`` uses.
-ESTIMATORS: dict[str, str] = {
-    "truth": "estimators.ground_truth:GroundTruthEstimator",
-    "sensors": "estimators.sensor_direct:SensorDirectEstimator",
-    "ekf": "estimators.ekf.filter:EkfEstimator",
-}
-#: Telemetry sinks by the names ``[telemetry] sinks`` uses (the run always keeps a MemorySink).
-#: A sink class with ``from_config(config)`` is built by it (it reads its ``[telemetry]`` keys).
-SINKS: dict[str, str] = {
-    "memory": "sttw_stack.telemetry.sinks:MemorySink",
-    "mcap": "sttw_stack.telemetry.mcap_sink:McapSink",
-    "rerun": "sttw_stack.telemetry.rerun_sink:RerunSink",
-}
+from sttw_stack.telemetry.sinks import Sink
 
 #: The topics a run keeps in its in-memory record (:func:`run_record`): the loop's own, one message
 #: or so a period, which its figure and callers read. Sensor samples, raw frames and the MPC's
@@ -134,13 +125,13 @@ class RunAssembly:
 
     config: RunConfig
     io: VehicleIO
-    estimator: Any
-    controller: MPCController
+    estimator: Estimator
+    controller: Controller
     loop: ControlLoop
     sink: MemorySink
     schedule: Schedule
     stats: RunStatistics
-    sinks: list = field(default_factory=list)
+    sinks: list[Sink] = field(default_factory=list)
     #: the pre-arm checks' report (None: not run: no drives, or ``[safety] prearm = false``)
     prearm: CheckReport | None = None
 
@@ -169,26 +160,6 @@ class RunOutcome:
         return self.config.run.name
 
 
-def io_from_config(config: RunConfig) -> VehicleIO:
-    """The ``[io]`` back-end, built by its ``from_config`` (not opened)."""
-    backend = resolve(available_backends(), config.io.name, "[io] backend", ConfigError)
-    if not hasattr(backend, "from_config"):
-        raise ConfigError(f"[io] backend {config.io.name!r}: cannot be built from a configuration")
-    return backend.from_config(config)
-
-
-def io_and_estimator_from_config(config: RunConfig) -> tuple[VehicleIO, Any]:
-    """The ``[io]`` back-end (not opened) and the ``[estimator]`` built on it.
-
-    Both check their own keys here (the file's parser leaves them to them), so this is also the
-    check a caller makes before it writes anything (a run's log, a sweep's trials). Raises
-    :class:`ConfigError` (or :class:`UserError`) for a refused key or value.
-    """
-    io = io_from_config(config)
-    estimator_cls = resolve(ESTIMATORS, config.estimator.name, "[estimator] name", ConfigError)
-    return io, estimator_cls.from_config(config, io)
-
-
 class NotArmedError(UserError):
     """A run on drives that need arming was not allowed to arm them."""
 
@@ -208,7 +179,7 @@ class PrearmError(UserError):
         )
 
 
-def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Any) -> CheckReport:
+def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Estimator) -> CheckReport:
     """The back-end's pre-arm checks (``io.prearm``) plus the estimator's: a report (nothing is armed).
 
     The configured estimator runs on every frame of the window (``update(frame, None)``: no
@@ -220,7 +191,7 @@ def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Any) -> CheckRepo
     def feed(frame) -> None:
         estimates.append(estimator.update(frame, None))
 
-    report = io.prearm(config, feed)
+    report = io.prearm(prearm_spec(config), feed)
     last = next((e for e in reversed(estimates) if e is not None), None)
     name = config.estimator.name
     window = config.safety.prearm_window_s
@@ -243,8 +214,7 @@ def prearm_checks(config: RunConfig, io: VehicleIO, estimator: Any) -> CheckRepo
             f"{name!r}: valid; roll {math.degrees(last.roll_rad):+.1f} deg, steer "
             f"{math.degrees(last.steer_rad):+.1f} deg, yaw rate {last.yaw_rate_rad_s:+.2f} rad/s",
         )
-    if hasattr(estimator, "reset"):
-        estimator.reset()
+    estimator.reset()
     return report
 
 
@@ -288,23 +258,16 @@ def _build(
     estop: EstopSwitch | None = None,
 ) -> RunAssembly:
     schedule = config.targets.schedule()
-    mpc_config = config.controller_mpc
-    if not config.controller.enforce_deadline:
-        # A simulated run must not depend on machine load: the deadline is only reported.
-        mpc_config = replace(mpc_config, deadline_s=math.inf)
-    period_s = mpc_config.dt_s
+    period_s = config.controller_mpc.dt_s
     # The I/O and the estimator are built (their [io] / [estimator] keys checked) before any sink:
     # a refused key must not leave an empty log behind, nor replace the user's earlier log at that path.
     io, estimator = io_and_estimator_from_config(config)
-    extra_sinks: list = []
+    extra_sinks: list[Sink] = []
     try:
         for name in config.telemetry.sinks:
-            sink_cls = resolve(SINKS, name, "[telemetry] sinks", ConfigError)
-            if sink_cls is MemorySink:
+            if name == "memory":
                 continue  # the run's own record keeps everything then (run_record)
-            extra_sinks.append(
-                sink_cls.from_config(config) if hasattr(sink_cls, "from_config") else sink_cls()
-            )
+            extra_sinks.append(sink_from_config(name, config))
         if dry_run:
             if not io.supports_dry_run:
                 raise UserError(
@@ -319,27 +282,17 @@ def _build(
         _close_all(extra_sinks)  # a log already opened is finished, a live server stopped
         raise
     try:
-        model_params = config.model_params
-        announce(
-            f"building the MPC ({mpc_config.solver}: a first build of a formulation compiles it, "
-            f"{BUILD_TIME_NOTE.get(mpc_config.solver, 'a while')}; later runs load it)"
-        )
-        references = ReferenceGenerator(schedule, mpc_config.horizon, mpc_config.dt_s, model_params)
-        integral = config.controller.target_integral_time_s or None
-        controller = MPCController(
-            DriftMPC(model_params, mpc_config),
-            references,
-            start_ns=io.clock.now_ns(),
-            mu=config.controller.mu,
-            target_integral_time_s=integral,
-        )
+        controller = controller_from_config(config, io.clock.now_ns(), announce)
         survival = survival_check(config.vehicle, period_s)
-        if config.controller.name == "full-run":
-            controller, survival = _full_run(config, controller, survival, announce)
+
+        def ended(result: StepResult) -> str | None:
+            # a controller with its own stop (the full-run supervisor) ends the run once it has stopped
+            return survival(result) or (FULL_RUN_DONE if controller.finished else None)
+
         sink = run_record(config)
         stats = RunStatistics()
         sinks = [sink, stats, *extra_sinks]
-        stop = survival if estop is None else (lambda result: estop.stop_reason() or survival(result))
+        stop = ended if estop is None else (lambda result: estop.stop_reason() or ended(result))
         loop = ControlLoop(
             io,
             estimator,
@@ -367,7 +320,7 @@ def _build(
                 gc.collect()  # the loop's full collection (sttw_stack.loop.control_loop.collector_outside_the_loop), before the drives move
                 announce("arming the drives")
                 io.arm()
-            controller.start_ns = io.clock.now_ns()  # the schedule starts when the drives are live
+            tracking(controller).start_ns = io.clock.now_ns()  # the schedule starts when the drives are live
     except BaseException:
         io.safe_stop()  # arming may have got part of the way: leave every drive idle
         io.close()
@@ -380,42 +333,12 @@ def _build(
 FULL_RUN_DONE = "full run done: stopped at rest, upright"
 
 
-def _full_run(
-    config: RunConfig,
-    mpc: MPCController,
-    survival: Callable[[StepResult], str | None],
-    announce: Callable[[str], None],
-):
-    """``[controller] name = "full-run"``: the phase supervisor around the MPC, and a stop condition
-    that also ends the run once the supervisor has stopped (sttw_stack.control.full_run.supervisor). The
-    planned entry / exit (``entry_plan`` / ``exit_plan = "ocp"``) are solved (or loaded from the
-    cache) here, before the run, so no control step waits for ipopt."""
-    from sttw_stack.control.full_run.supervisor import FullRunConfig, FullRunController
-
-    ctl = config.controller
-    supervisor = FullRunController(
-        mpc,
-        config.model_params,
-        config.controller_mpc.dt_s,
-        FullRunConfig(
-            drift_s=ctl.drift_s,
-            entry_speed_m_s=ctl.entry_speed_m_s,
-            stop_request_at_s=ctl.stop_request_at_s,
-            entry_plan=ctl.entry_plan,
-            exit_plan=ctl.exit_plan,
-        ),
-    )
-    if ctl.mu is not None:
-        supervisor.set_mu(ctl.mu)
-    supervisor.prepare(announce)
-
-    def stop(result: StepResult) -> str | None:
-        return survival(result) or (FULL_RUN_DONE if supervisor.finished else None)
-
-    return supervisor, stop
+def tracking(controller: Controller) -> MPCController:
+    """The MPC whose schedule the run tracks: the controller itself, or the one a supervisor wraps."""
+    return controller if isinstance(controller, MPCController) else controller.mpc
 
 
-def _close_all(sinks: list) -> None:
+def _close_all(sinks: list[Sink]) -> None:
     for sink in sinks:
         sink.close()
 
@@ -435,7 +358,7 @@ def run(
     ``estimator``, ``requested_duration_s``, ``controller_model``, ``controller_mu``; with the
     simulator's truth, ``estimator_errors`` (:func:`sttw_stack.app.summary.estimator_errors`) and
     ``friction`` (:func:`sttw_stack.app.summary.friction_summary`); ``estimator_health``: the
-    estimator's ``health_summary()`` where it has one ({} otherwise). Back-ends with drives add
+    estimator's ``health_summary()`` ({} for one without a record of its own). Back-ends with drives add
     ``prearm`` (the pre-arm report, or None), ``dry_run``, ``estop`` (the emergency stop's
     reason and the drives it went to, or None) and ``drives_after_stop`` (each drive's
     reported state once the loop ended: "IDLE" when the disarm or Estop took).
@@ -456,15 +379,13 @@ def run(
         wall = time.perf_counter() - wall
         if parts.io.requires_arming and not dry_run:
             drives = parts.io.confirm_idle()  # the loop's safe stop (or the Estop) took: every drive IDLE
-        counters = dict(getattr(parts.io, "counters", {}))
-        sim_events = list(getattr(parts.io, "sim_events", []))
+        counters = dict(parts.io.counters)
+        sim_events = list(parts.io.sim_events)
     finally:
         parts.close()
     stats = parts.stats
-    full_run = hasattr(parts.controller, "steady_span_ns")
     # a full run's steady state is its drift's (the statistics know the phases): none without a drift
-    has_steady = not full_run or parts.controller.steady_span_ns is not None
-    steady_state = steady_state_means(stats) if has_steady else {}
+    steady_state = steady_state_means(stats) if parts.controller.has_steady_state() else {}
     source = steady_state_source(stats)
     failure = "" if result.stop_reason == FULL_RUN_DONE else result.stop_reason
     # The equilibria at the mu the tyre had (friction-step's 0.2, friction-mismatch's 0.4), not at
@@ -481,8 +402,7 @@ def run(
     if predictions:
         summary["equilibrium_mu"] = equilibrium_mu
     # the schedule's clock: the MPC's start (a full run's supervisor restarts it at the drift)
-    tracking = parts.controller if isinstance(parts.controller, MPCController) else parts.controller.mpc
-    mpc_start_ns = tracking.start_ns
+    mpc_start_ns = tracking(parts.controller).start_ns
     summary.update(
         {
             **run_identity(config),
@@ -502,9 +422,7 @@ def run(
             "estimator_errors": estimator_errors(stats),
             "friction": friction_summary(stats),
             # the estimator's own record (the EKF: sensor counts, friction changes detected; {} without one)
-            "estimator_health": parts.estimator.health_summary()
-            if hasattr(parts.estimator, "health_summary")
-            else {},
+            "estimator_health": parts.estimator.health_summary(),
             "prearm": parts.prearm.to_dict() if parts.prearm is not None else None,
             "dry_run": dry_run,
             "estop": (
@@ -517,6 +435,5 @@ def run(
             "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
         }
     )
-    if hasattr(parts.controller, "summary"):  # the full-run supervisor: phases, stopped, figures
-        summary.update(parts.controller.summary())
+    summary.update(parts.controller.summary())  # the full-run supervisor: phases, stopped, figures
     return RunOutcome(config, summary, parts.sink, parts.schedule, result, predictions)

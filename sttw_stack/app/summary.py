@@ -21,6 +21,7 @@ from sttw_stack.core.running_stats import LogHistogram, RmsAccumulator, TimeWind
 from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
 from sttw_stack.telemetry import Topics
+from sttw_stack.telemetry.sinks import Sink
 
 #: Steady-state statistics are means over the last this many seconds.
 STEADY_WINDOW_S = 5.0
@@ -72,7 +73,7 @@ class _SettleTracker:
         return (entered - self.start_ns) / 1e9
 
 
-class RunStatistics:
+class RunStatistics(Sink):
     """A sink that keeps what a run's summary needs, in memory bounded however long the run lasts.
 
     It sees every message the loop publishes (it is one of the run's sinks) and keeps:

@@ -26,7 +26,7 @@ import numpy as np
 from sttw_stack.control.mpc.controller import MODE_MPC, DriftMPC
 from sttw_stack.control.mpc.fallback import HOLD_STATUS
 from sttw_stack.control.mpc.reference import Reference, ReferenceGenerator, Schedule, ScheduleError
-from sttw_stack.control.output import ControllerOutput
+from sttw_stack.control.output import Controller, ControllerOutput
 from sttw_stack.core.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
 
 #: Largest target shifts the integrator may apply (anti-windup). The steer's bound is above every
@@ -80,7 +80,7 @@ def horizon_message(result: Any, dt_s: float) -> PredictedHorizon:
     )
 
 
-class MPCController:
+class MPCController(Controller):
     """Each step: the reference for now (ADESA/NDESA over the horizon), then one MPC solve.
 
     Args:

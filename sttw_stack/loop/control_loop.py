@@ -7,14 +7,14 @@ One period of :meth:`ControlLoop.step`:
    A simulator's ground truth comes from ``io.read_truth()`` and goes to its own topic
    (never into the frame).
 2. ``estimate = estimator.update(frame, applied)``, with the command applied last period
-   (an EKF's predict step needs it). An estimator with ``drain_messages()`` hands over its
+   (an EKF's predict step needs it). The estimator's ``drain_messages()`` hands over its
    own records (the EKF's health: a friction change it detected), published under their topics.
 3. The estimate is checked: none yet, older than ``max_estimate_age_s`` or not ``valid``
    means the controller's ``safe_command`` is sent (and an event says so once, when it
    starts). A friction estimate whose standard deviation is within ``friction_std_max``
    is handed to the controller (``set_mu``: no rebuild).
 4. ``out = controller.step(estimate, t_ns)``: a command, the controller's statistics and
-   the reference it tracked. An estimator with ``observe(msg)`` is handed each of the
+   the reference it tracked. The estimator's ``observe(msg)`` is handed each of the
    controller's messages (the full-run supervisor's phase: the EKF holds mu while the tyre
    rolls by design); it applies from the next update.
 5. ``applied = io.write(out.command)``: what the actuators were given (after clipping).
@@ -25,7 +25,7 @@ With a failsafe configuration (``failsafe=``, the ``[safety]`` table; :mod:`sttw
 the watchdogs see every period between steps 3 and 4 (the frame, the estimate, the previous
 solve, the period's start time) and the ladder chooses the command: normal and warn as
 above; hold: the controller's ``hold`` (its fallback about the last good reference, no
-solve); controlled stop: the controller's own exit where it has one (``request_stop``, the
+solve); controlled stop: the controller's own exit where it has one (``has_own_stop``, the
 full-run supervisor: back to upright riding, then braking to rest, while the estimate is
 usable), else the loop's exit manoeuvre; Estop: ``io.estop()`` and the run ends. Its
 state goes to ``/failsafe/state`` every period, each move is a "failsafe" event, and
@@ -46,7 +46,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from sttw_stack.control.output import ControllerOutput
 from sttw_stack.core.msgs import (
@@ -61,7 +61,7 @@ from sttw_stack.core.msgs import (
 )
 from sttw_stack.core.running_stats import HeadTailLog, LogHistogram
 from sttw_stack.loop.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConfig, FailsafeLadder, Step
-from sttw_stack.loop.interfaces import VehicleIO
+from sttw_stack.loop.interfaces import Controller, Estimator, VehicleIO
 from sttw_stack.telemetry.sinks import Sink, Topics
 
 #: A young-generation garbage collection runs in a period's slack once this many objects were
@@ -69,35 +69,6 @@ from sttw_stack.telemetry.sinks import Sink, Topics
 GC_YOUNG_THRESHOLD = 700
 #: ... and it takes the middle generation along every this many young collections (CPython's).
 GC_MIDDLE_EVERY = 10
-
-
-class Estimator(Protocol):
-    """Turns sensor frames (and the commands applied) into a state estimate."""
-
-    def reset(self) -> None: ...
-
-    def update(self, frame: SensorFrame, applied: AppliedCommand | None) -> StateEstimate | None:
-        """The estimate after ``frame``, given the command applied since the previous update
-        (None before the first); None while there is not enough data yet."""
-        ...
-
-
-class Controller(Protocol):
-    """Turns a state estimate into a motor command (tracking its own reference)."""
-
-    def reset(self) -> None: ...
-
-    def step(self, estimate: StateEstimate, t_ns: int) -> ControllerOutput:
-        """The command for the state ``estimate`` at time ``t_ns``; never raises for a failed solve."""
-        ...
-
-    def safe_command(self, t_ns: int) -> MotorCommand:
-        """What to send when there is no estimate to act on."""
-        ...
-
-    def set_mu(self, mu: float | None) -> None:
-        """Assume friction ``mu`` from the next step on (None: the nominal value); no rebuild."""
-        ...
 
 
 @dataclass
@@ -324,10 +295,6 @@ class ControlLoop:
             raise ValueError(f"max_estimate_age_s: expected a positive age, got {max_estimate_age_s!r}")
         self.max_estimate_age_ns = int(round(age * 1e9)) if math.isfinite(age) else None
         self.friction_std_max = friction_std_max
-        # optional: an estimator that listens to the controller's messages (step 4)
-        self._observe: Callable[[Any], None] | None = getattr(estimator, "observe", None)
-        # optional: an estimator with records of its own (step 2)
-        self._drain: Callable[[], list] | None = getattr(estimator, "drain_messages", None)
         self.read_timeout_s = read_timeout_s
         self.sinks = list(sinks)
         self.stop = stop
@@ -406,7 +373,7 @@ class ControlLoop:
             self.publish(Topics.TRUTH, truth)
         compute.enter("estimator")
         estimate = self.estimator.update(frame, self._applied)
-        drained = self._drain() if self._drain is not None else ()
+        drained = self.estimator.drain_messages()
         if estimate is not None:
             self.publish(Topics.ESTIMATE, estimate)
         self._publish_all((topic_of(msg), msg) for msg in drained)
@@ -448,8 +415,11 @@ class ControlLoop:
             command = output.command
         elif step == Step.STOP:
             command = self._exit_command(t_ns, estimate if problem is None else None)
-        elif step == Step.HOLD and hasattr(self.controller, "hold"):
-            output = self.controller.hold(estimate if problem is None else None, t_ns)
+        elif (
+            step == Step.HOLD
+            and (held := self.controller.hold(estimate if problem is None else None, t_ns)) is not None
+        ):
+            output = held  # a controller without a hold of its own (None) goes on as below
             command = output.command
         elif problem is not None:
             command = self.controller.safe_command(t_ns)
@@ -466,8 +436,7 @@ class ControlLoop:
                 self._note_mode(t_ns, output.stats)
             for msg in output.messages:
                 self.publish(topic_of(msg), msg)
-                if self._observe is not None:
-                    self._observe(msg)
+                self.estimator.observe(msg)
             for event in output.events:
                 self.events.append(event)
                 self.publish(Topics.EVENT, event)
@@ -493,13 +462,10 @@ class ControlLoop:
         return StepResult(t_ns, estimate, output, applied, frame, truths)
 
     def _controller_stops(self) -> bool:
-        """The controller does the controlled stop itself (``request_stop`` and ``finished``), unless the
-        loop's exit manoeuvre has already taken over (an estimate lost during the stop)."""
-        return (
-            hasattr(self.controller, "request_stop")
-            and hasattr(self.controller, "finished")
-            and self.ladder.manoeuvre is None
-        )
+        """The controller does the controlled stop itself (``has_own_stop``: ``request_stop`` and
+        ``finished``), unless the loop's exit manoeuvre has already taken over (an estimate lost
+        during the stop)."""
+        return self.controller.has_own_stop and self.ladder.manoeuvre is None
 
     def _exit_command(self, t_ns: int, estimate: StateEstimate | None) -> MotorCommand:
         """The controlled stop's command: from the measured steer and the last rear command, on the
@@ -529,12 +495,12 @@ class ControlLoop:
         return ladder.manoeuvre.command(t_ns, steer, roll)
 
     def _estop(self, t_ns: int) -> None:
-        """Estop every axis (the back-end's ``estop``; its safe stop where it has none), once; the run ends."""
+        """Estop every axis (the back-end's ``estop``; one without drives does nothing, and the run's
+        end brings it to its safe stop), once; the run ends."""
         ladder = self.ladder
         if ladder.ended is not None:
             return
-        estop = getattr(self.io, "estop", None)
-        (estop or self.io.safe_stop)()
+        self.io.estop()
         ladder.ended = f"failsafe: Estop ({ladder.report.highest_cause})"
 
     def _note_mode(self, t_ns: int, stats: SolverStats) -> None:

@@ -37,6 +37,8 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
+from sttw_stack.loop.interfaces import VehicleIO
+
 
 class EmergencyStop(BaseException):
     """An emergency stop before or outside the control loop; ``str()`` is the reason.
@@ -59,11 +61,11 @@ class EstopSwitch:
         self.sent_to: list[str] = []
         self.key = key
         self._key_fd = key_fd
-        self._io: Any = None
+        self._io: VehicleIO | None = None
         self._phase = "before"  # "before" the loop, "loop", "after"
         self._lock = threading.RLock()  # re-entrant: a second signal may arrive inside the first handler
 
-    def attach(self, io: Any) -> None:
+    def attach(self, io: VehicleIO) -> None:
         """The I/O whose drives an Estop goes to (open; attached by the run as soon as it is)."""
         self._io = io
 
@@ -77,7 +79,7 @@ class EstopSwitch:
         if io is not None:
             io.estop()  # never raises
             if first:
-                self.sent_to = [c.name for c in getattr(getattr(io, "hardware", io), "axis_configs", [])]
+                self.sent_to = list(io.drive_names)
         if self._phase == "before":
             if from_thread:
                 _thread.interrupt_main()  # KeyboardInterrupt in the main thread; the reason is kept here

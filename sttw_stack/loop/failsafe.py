@@ -68,8 +68,9 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Any
+from typing import Any, Literal
 
+from sttw_stack.core.config import ConfigError
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     AttitudeSample,
@@ -708,3 +709,75 @@ class FailsafeLadder:
     def state(self, t_ns: int) -> FailsafeState:
         """The ladder's state as a message (the ``/failsafe/state`` topic)."""
         return FailsafeState(t_ns, int(self.step), self.step.label, self._causes if self.step else "")
+
+
+#: The poses the pre-arm check can expect (``[safety] prearm_pose``).
+PREARM_POSES = ("auto", "upright", "stand", "drift", "any")
+
+
+@dataclass(frozen=True)
+class SafetyTable(FailsafeConfig):
+    """``[safety]``: what must hold before the drives are armed, how a person stops them, and
+    (inherited from :class:`~sttw_stack.loop.failsafe.FailsafeConfig`) the loop's watchdog and
+    failsafe-ladder thresholds, ``min_bus_voltage_v`` among them (one key for both uses: the
+    pre-arm check and the running watchdog refuse the same voltage).
+
+    The pre-arm keys are read by the run layer (``sttw run``) for back-ends with drives
+    (``requires_arming``); every pre-arm check and its reason text is listed in docs/deploy.md.
+
+    Attributes:
+        prearm: run the pre-arm checks before arming (false: arm without them; for a bench
+            that knowingly lacks a sensor, never on a robot that can fall).
+        prearm_window_s: how long the checks listen (s, I/O clock) before arming.
+        prearm_pose: the pose the robot must be in when it is armed: "auto" (the back-end's
+            known start: the in-process virtual bike is held in its drift, or upright for a start
+            at rest; a robot or a bike in another process is expected "upright"), "upright" (|roll| within
+            ``prearm_max_roll_rad``, body rates and wheel speeds near zero: standing still,
+            held or on its stand), "stand" (upright and the frame still, the wheels free and
+            not checked: on a bring-up stand), "drift" (held in the configured start drift:
+            roll into the turn, counter-steer, both wheels rolling forward; the virtual bike's
+            start) or "any" (no pose check).
+        prearm_max_roll_rad: |roll| limit of "upright" and "stand" (rad).
+        prearm_max_rate_rad_s: |roll rate| and |yaw rate| (gyro) limit of "upright" and "stand" (rad/s).
+        prearm_max_wheel_rad_s: |wheel speed| limit of "upright" (rad/s).
+        min_bus_voltage_v: (inherited) every node's bus voltage (Get_Bus_Voltage_Current) must
+            be above this (V) to arm, and stay above it while running.
+        imu_rate_tolerance: measured HIGHRES_IMU / ATTITUDE rates within this fraction of the
+            requested ones.
+        steer_range_rad: the fork's mechanical range (+-, rad): the steer axis' ``max_angle_rad``
+            must lie within it.
+        estop_key: a key that sends Estop when pressed at the terminal running ``sttw run``
+            (stdin a TTY; "" disables it). Ctrl-C and SIGTERM always do.
+    """
+
+    prearm: bool = True
+    prearm_window_s: float = 1.0
+    prearm_pose: Literal["auto", "upright", "stand", "drift", "any"] = "auto"
+    prearm_max_roll_rad: float = 0.087
+    prearm_max_rate_rad_s: float = 0.2
+    prearm_max_wheel_rad_s: float = 1.0
+    imu_rate_tolerance: float = 0.2
+    steer_range_rad: float = 0.7854  # 45 deg, the virtual bike's fork (sim_bridge.plant.mjcf.ActuatorLimits)
+    estop_key: str = "e"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key in (
+            "prearm_window_s",
+            "prearm_max_roll_rad",
+            "prearm_max_rate_rad_s",
+            "prearm_max_wheel_rad_s",
+            "steer_range_rad",
+        ):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"{key}: expected a positive number, got {getattr(self, key)!r}")
+        if not 0 < self.imu_rate_tolerance < 1:
+            raise ConfigError(
+                f"imu_rate_tolerance: expected a fraction in (0, 1), got {self.imu_rate_tolerance!r}"
+            )
+        if self.prearm_pose not in PREARM_POSES:
+            raise ConfigError(
+                f"prearm_pose: expected one of {', '.join(PREARM_POSES)}, got {self.prearm_pose!r}"
+            )
+        if len(self.estop_key) > 1 or self.estop_key in ("\x03", "\x04", "\n", "\r"):
+            raise ConfigError(f'estop_key: expected one printable key or "" (none), got {self.estop_key!r}')

@@ -1,33 +1,53 @@
-"""The vehicle I/O interface and the registry of its back-ends.
+"""The loop's declared interfaces: :class:`VehicleIO`, :class:`Estimator`, :class:`Controller`, ``Sink``.
 
-A :class:`VehicleIO` is where frames come from and commands go to: the real robot (CAN
-motor controllers and a MAVLink IMU), the MuJoCo virtual bike, or a recorded log. The
-loop only sees this interface. Back-ends are named in :data:`IO_BACKENDS` as
-``"module:Class"`` strings (extendable through the ``sttw_stack.loop.interfaces`` entry-point group)
-and imported only when created, so ``import sttw_stack`` never needs MuJoCo, python-can
-or pymavlink -- the pattern python-can uses for its bus interfaces.
+Each is an abstract class that declares every method the loop and the composition root call,
+with a default for the optional ones (python-can's ``BusABC``): nobody probes an object for
+what it has. A :class:`VehicleIO` is where frames come from and commands go to (the robot's
+CAN motor controllers and MAVLink IMU, the MuJoCo virtual bike, a recorded log); an
+:class:`Estimator` turns frames into a state estimate; a :class:`Controller` turns estimates
+into commands; a ``Sink`` takes every message. The last two are declared on the floor of
+their implementations and gathered here: the controller's in :mod:`sttw_stack.control.output`
+(the controllers sit below the loop), the sinks' in :mod:`sttw_stack.telemetry.sinks` (so does
+telemetry). Which implementations exist, and how each is built from its configuration table,
+is the application's plug-in table (:mod:`sttw_stack.app.plugins`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from importlib import metadata
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
+from sttw_stack.control.output import Controller, ControllerOutput  # noqa: F401 -- declared beside its output
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import Clock
-from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame
-from sttw_stack.core.registry import resolve
+from sttw_stack.core.config import ConfigError, RunFacts
+from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame, StateEstimate
+from sttw_stack.core.params import VehicleParams
+from sttw_stack.loop.failsafe import SafetyTable
+from sttw_stack.telemetry.sinks import Sink  # noqa: F401 -- the sinks' interface, declared in telemetry
 
-#: name -> "module:Class" of the built-in back-ends.
-IO_BACKENDS: dict[str, str] = {
-    "sim": "sim_bridge.plant.sim_io:PlantIO",
-    "frames": "sim_bridge.bike.frames_io:FramesIO",
-    "hardware": "drivers.hardware_io:HardwareIO",
-    "replay": "sttw_stack.app.replay:ReplayIO",
-}
-ENTRY_POINT_GROUP = "sttw_stack.loop.interfaces"
+if TYPE_CHECKING:
+    from sttw_stack.control.mpc.controller import MPCConfig
+
+
+@dataclass(frozen=True)
+class PrearmSpec:
+    """What a back-end's pre-arm checks compare the vehicle with (handed over by the run).
+
+    Attributes:
+        safety: the ``[safety]`` table (the window, the pose to expect, the limits).
+        mpc: the controller's MPC configuration (its steer bound and input bounds must fit the drives).
+        steer_targets_rad: every steer target of the schedule (rad): each must lie inside the MPC's bound.
+        yaw_rate_target_rad_s: the schedule's first yaw-rate target (rad/s): the signs a held
+            start drift must show (0: none to compare with).
+    """
+
+    safety: SafetyTable
+    mpc: MPCConfig
+    steer_targets_rad: tuple[float, ...] = ()
+    yaw_rate_target_rad_s: float = 0.0
 
 
 class VehicleIO(ABC):
@@ -64,6 +84,27 @@ class VehicleIO(ABC):
     #: ``write``: an in-process simulator's plant and emulated hardware, which a robot does not
     #: run; 0 for a real vehicle. The loop's compute budget keeps it apart from the drivers'.
     simulation_cpu_ns: int = 0
+    #: ``sttw run --dry-run`` (set before :meth:`open`, on back-ends with ``supports_dry_run`` only).
+    dry_run: bool = False
+    #: Where the IMU sits: (ahead of the rear contact, above the ground) with the robot upright, m;
+    #: None where the back-end does not know (an estimator then uses its own keys or the model's COM).
+    imu_mount_m: tuple[float, float] | None = None
+
+    @classmethod
+    def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> VehicleIO:
+        """The back-end its own ``[io]`` table (``options``: every key but ``backend``) describes, not opened.
+
+        ``facts``: what it must know of the run beyond that table. It validates its own keys
+        (:class:`~sttw_stack.core.config.ConfigError` naming ``[io] KEY``). A back-end that
+        cannot be built from a configuration (made in code only) keeps this default, which refuses.
+        """
+        raise ConfigError(f"[io] backend {cls.__name__}: cannot be built from a configuration")
+
+    @classmethod
+    def imu_mount_for(cls, vehicle: VehicleParams) -> tuple[float, float] | None:
+        """:attr:`imu_mount_m` of this back-end for ``vehicle``, without building it (a replay of its
+        log asks, so the replayed estimator models the same mount); None: not known."""
+        return None
 
     @abstractmethod
     def open(self) -> None:
@@ -100,8 +141,8 @@ class VehicleIO(ABC):
         """
         return None
 
-    def prearm(self, config: Any, on_frame: Callable[[SensorFrame], None] | None = None) -> CheckReport:
-        """Listen before arming and check the vehicle (``[safety]``; docs/deploy.md): a report.
+    def prearm(self, spec: PrearmSpec, on_frame: Callable[[SensorFrame], None] | None = None) -> CheckReport:
+        """Listen before arming and check the vehicle against ``spec`` (docs/deploy.md): a report.
 
         Sends nothing that moves an actuator; hands every frame read to ``on_frame``. A
         back-end without drives (``requires_arming`` False) has nothing to check: empty report.
@@ -114,6 +155,21 @@ class VehicleIO(ABC):
         Waits at most ``timeout_s`` for the drives to report. A back-end without drives: {}.
         """
         return {}
+
+    @property
+    def drive_names(self) -> tuple[str, ...]:
+        """The drives an :meth:`estop` goes to (their axis names); () for a back-end without drives."""
+        return ()
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Frames received, bad, sent, dropped on the wire (the summary's ``io_counters``); {} without one."""
+        return {}
+
+    @property
+    def sim_events(self) -> list[str]:
+        """The simulator's own event log, one line each in time order (faults, releases); [] for a robot."""
+        return []
 
     def read_truth(self) -> tuple[GroundTruth, ...]:
         """The simulator's ground truth since the last call (empty for real hardware)."""
@@ -139,36 +195,53 @@ class TruthSideChannel:
     :meth:`clear_truth` on a reset.
     """
 
-    _truths: list[GroundTruth]
+    _truths: tuple[GroundTruth, ...] = ()
     _latest_truth: GroundTruth | None = None
 
     def record_truth(self, truth: GroundTruth) -> None:
         """Queue ``truth`` for :meth:`read_truth` and make it the latest."""
-        if not hasattr(self, "_truths"):
-            self._truths = []
-        self._truths.append(truth)
+        self._truths = (*self._truths, truth)  # one or a few a period: cleared by every read
         self._latest_truth = truth
 
     def clear_truth(self) -> None:
         """Forget the queued truth (a reset); the latest stays until a new one is recorded."""
-        self._truths = []
+        self._truths = ()
 
     def read_truth(self) -> tuple[GroundTruth, ...]:
-        truths, self._truths = tuple(getattr(self, "_truths", ())), []
+        truths, self._truths = self._truths, ()
         return truths
 
     def latest_truth(self) -> GroundTruth | None:
         return self._latest_truth
 
 
-def available_backends() -> dict[str, str]:
-    """Built-in and entry-point back-ends, name -> "module:Class"."""
-    backends = dict(IO_BACKENDS)
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        backends.setdefault(ep.name, ep.value)
-    return backends
+class Estimator(ABC):
+    """Turns sensor frames (and the commands applied) into a state estimate.
 
+    :meth:`update` is the one method every estimator has; the others default to an estimator
+    that keeps no records of its own and listens to nobody.
+    """
 
-def create_io(name: str, **kwargs: Any) -> VehicleIO:
-    """Instantiate back-end ``name`` with ``kwargs`` (not opened yet)."""
-    return resolve(available_backends(), name, "io backend")(**kwargs)
+    @abstractmethod
+    def update(self, frame: SensorFrame, applied: AppliedCommand | None) -> StateEstimate | None:
+        """The estimate after ``frame``, given the command applied since the previous update
+        (None before the first); None while there is not enough data yet."""
+
+    def reset(self) -> None:
+        """Forget everything: the next update starts from the prior (the pre-arm window's frames
+        are forgotten this way before the run)."""
+        return None
+
+    def observe(self, msg: Any) -> None:
+        """A message the controller published (the loop hands over every one, after the step):
+        the full-run supervisor's phase, say; it applies from the next update. Default: ignored."""
+        return None
+
+    def drain_messages(self) -> list[Any]:
+        """The estimator's own records since the last call (health records), which the loop
+        publishes under their topics; default none."""
+        return []
+
+    def health_summary(self) -> dict[str, Any]:
+        """The estimator's own record for the run's summary (``estimator_health``); default {}."""
+        return {}

@@ -33,13 +33,14 @@ import importlib.metadata
 import json
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import check_output_path
 from sttw_stack.core.msgs import field_types, schema, to_dict
+from sttw_stack.telemetry.sinks import Sink
 
 #: The message encodings the sink writes: ``json`` (jsonschema schemas) and ``protobuf``
 #: (descriptors built at runtime, :mod:`sttw_stack.telemetry.protobuf_codec`; needs ``protobuf``).
@@ -78,24 +79,30 @@ def _jsonable(obj: Any) -> Any:
         return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
 
 
-def run_metadata(config: Any) -> dict[str, str]:
+class DescribedRun(Protocol):
+    """What :func:`run_metadata` reads of a run configuration (:class:`~sttw_stack.app.config.RunConfig`)."""
+
+    source: str
+
+    def to_document(self) -> dict[str, Any]: ...
+
+
+def run_metadata(config: DescribedRun) -> dict[str, str]:
     """The ``sttw/run`` metadata of a run configuration (a :class:`~sttw_stack.app.config.RunConfig`).
 
     Keys: ``name`` ([run] name), ``source`` (the file or shipped name it came from),
     ``config`` (the resolved configuration, every table, as JSON), ``document`` (the same as
-    a run-configuration document, JSON; "" for an object without ``to_document``), ``version`` (the software's)
+    a run-configuration document, JSON), ``version`` (the software's)
     and ``created_utc`` (ISO 8601 wall-clock time the log was started).
     """
-    run_table = getattr(config, "run", None)
+    document = config.to_document()
     return {
-        "name": str(getattr(run_table, "name", "")),
-        "source": str(getattr(config, "source", "")),
+        "name": str(document["run"].get("name", "")),
+        "source": str(config.source),
         "config": json.dumps(_jsonable(config), default=str, sort_keys=True),
         # The configuration as a document parse_config turns back into the same RunConfig
         # (``RunConfig.to_document``): what `sttw replay` rebuilds the run from.
-        "document": json.dumps(config.to_document(), sort_keys=True)
-        if hasattr(config, "to_document")
-        else "",
+        "document": json.dumps(document, sort_keys=True),
         "version": software_version(),
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
@@ -107,7 +114,7 @@ def _json_encode(msg: Any) -> bytes:
     return json.dumps(to_dict(msg), separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
-class McapSink:
+class McapSink(Sink):
     """Writes every (topic, msg) to an MCAP file at ``path`` as it comes (see the module docstring).
 
     Args:
@@ -173,17 +180,6 @@ class McapSink:
         # Everything so far (header, metadata) reaches the file now: even a run killed in its first
         # period leaves a file the reader recognises.
         self._writer.flush()
-
-    @classmethod
-    def from_config(cls, config: Any) -> McapSink:
-        """The sink ``[telemetry] mcap_path`` names, with the configuration as ``sttw/run`` metadata."""
-        path = getattr(config.telemetry, "mcap_path", "")
-        if not path:
-            raise UserError(
-                f"{config.source}: [telemetry] mcap_path: the mcap sink needs a file name (or pass --log FILE.mcap)"
-            )
-        encoding = getattr(config.telemetry, "mcap_encoding", DEFAULT_ENCODING)
-        return cls(path, metadata={RUN_METADATA: run_metadata(config)}, encoding=encoding)
 
     def _channel(self, topic: str, cls: type) -> int:
         key = (topic, cls)

@@ -27,7 +27,7 @@ paper's world frame (X forward, Y right, Z down: ``ViewCoordinates.FRD``),
 - ``/world/path/truth`` and ``/world/path/estimate``: the path trail as a line strip (a point
   every :data:`PATH_SPACING_M`);
 - ``/world/floor``: the friction regions under it as boxes coloured by mu (from low, blue, to
-  high, brown), for back-ends that know their floor (:data:`FLOOR_VIEWS`: the simulator's).
+  high, brown), when the run hands the sink a floor (the simulator's: :mod:`sttw_stack.app.plugins`).
 
 The blueprint adds views of mu-hat against the mu under the tyre, the solver's time and
 iterations and the estimator's health (validity, friction std, each source's ok flag). The
@@ -67,7 +67,6 @@ from sttw_stack.core.msgs import (
     field_types,
     topic_of,
 )
-from sttw_stack.core.registry import resolve
 
 #: Longest wall time (s) between two sends of the buffer to Rerun.
 SEND_INTERVAL_S = 0.2
@@ -80,15 +79,10 @@ TIMELINE = "t"
 #: The only address a live server listens on: never all interfaces.
 LIVE_BIND_IP = "127.0.0.1"
 #: Event kinds shown as warnings in the viewer (the rest as info); shared with the MCAP log.
-from sttw_stack.telemetry.sinks import WARNING_EVENTS, Topics  # noqa: E402
+from sttw_stack.telemetry.sinks import WARNING_EVENTS, Sink, Topics  # noqa: E402
 
 _NUMERIC = (int, float, bool)
 
-#: Back-ends whose floor a viewer can draw: ``[io] backend`` -> "module:function(config) -> rectangles".
-FLOOR_VIEWS: dict[str, str] = {
-    "sim": "sim_bridge.plant.floor_view:floor_rectangles",
-    "frames": "sim_bridge.plant.floor_view:floor_rectangles",
-}
 #: Spacing (m) of the path trail's points.
 PATH_SPACING_M = 0.05
 #: The 3D scene's root (the paper's world frame).
@@ -379,7 +373,7 @@ class _Scene:
             )
 
 
-class RerunSink:
+class RerunSink(Sink):
     """Sends every message's numeric fields to Rerun (see the module docstring).
 
     Args:
@@ -446,27 +440,6 @@ class RerunSink:
         self.sends = 0
         self._worker = threading.Thread(target=self._run, name="rerun-sink", daemon=True)
         self._worker.start()
-
-    @classmethod
-    def from_config(cls, config: Any) -> RerunSink:
-        """The sink ``[telemetry] rerun_path`` / ``rerun_live`` / ``rerun_port`` describe."""
-        table = config.telemetry
-        if not table.rerun_path and not table.rerun_live:
-            raise UserError(
-                f"{config.source}: [telemetry] the rerun sink needs rerun_path or rerun_live = true "
-                "(or pass --rerun FILE.rrd / --rerun-live)"
-            )
-        floor = None
-        if config.io.name in FLOOR_VIEWS:
-            floor = resolve(FLOOR_VIEWS, config.io.name, "floor view", UserError)(config)
-        return cls(
-            table.rerun_path or None,
-            table.rerun_live,
-            table.rerun_port,
-            recording_name=config.run.name,
-            vehicle=config.vehicle,
-            floor=floor,
-        )
 
     def write(self, topic: str, msg: Any) -> None:
         """Queue ``msg`` for the next send (cheap: the loop's cost is one append)."""

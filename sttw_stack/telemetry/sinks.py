@@ -1,10 +1,11 @@
-"""The sink interface, the loop's topic names, and the in-memory sink."""
+"""The sink interface (:class:`Sink`), the loop's topic names, and the in-memory sink."""
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections import defaultdict, deque
 from collections.abc import Collection
-from typing import Any, Protocol
+from typing import Any
 
 from sttw_stack.core.msgs import (
     AppliedCommand,
@@ -44,19 +45,29 @@ WARNING_EVENTS = frozenset(
 )
 
 
-class Sink(Protocol):
-    """Where telemetry goes."""
+class Sink(ABC):
+    """Where telemetry goes (the loop's interface for it; gathered in :mod:`sttw_stack.loop.interfaces`).
 
+    Encoding comes from the message registry (:mod:`sttw_stack.core.msgs`), never from per-type
+    code in a sink. A sink is a context manager: ``close()`` on leaving.
+    """
+
+    @abstractmethod
     def write(self, topic: str, msg: Any) -> None:
         """Record ``msg`` (a registered message with ``t_ns`` first) under ``topic``."""
-        ...
 
     def close(self) -> None:
-        """Flush and release; idempotent."""
-        ...
+        """Flush and release; idempotent. Default: nothing to release."""
+        return None
+
+    def __enter__(self) -> Sink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
-class MemorySink:
+class MemorySink(Sink):
     """Keeps (topic, msg) in order; ``messages(topic)`` lists one topic's messages.
 
     Args:

@@ -22,6 +22,7 @@ from drivers.odrive.axis import axes_from_tables
 from drivers.odrive.cansimple import AxisState
 from sim_bridge.bike.virtual_bike import VirtualBike
 from sttw_stack.app.config import load_config, shipped_config_text, table_from_mapping
+from sttw_stack.app.plugins import run_facts
 from sttw_stack.core.clock import ManualClock
 
 _channels = itertools.count()
@@ -46,7 +47,11 @@ class Rig:
         self.buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
         link_stack, link_bike = ByteLink.pair()
         self.bike = VirtualBike.from_config(
-            bike_config, self.buses[0], link_bike, ignore_io_keys=_HARDWARE_KEYS
+            bike_config.io.options,
+            run_facts(bike_config),
+            self.buses[0],
+            link_bike,
+            ignore_io_keys=_HARDWARE_KEYS,
         )
         self.clock = ManualClock(self.bike.t_ns)
         table = dict(stack_config.io.options)
@@ -78,7 +83,8 @@ class Rig:
     def check(self, **kwargs) -> CheckReport:
         kwargs.setdefault("duration_s", 2.0)
         kwargs.setdefault("out", io.StringIO())
-        return run_checks(self.config, hardware=self.hw, wait=self.wait, **kwargs)
+        facts = run_facts(self.config)
+        return run_checks(self.config.io.options, facts, hardware=self.hw, wait=self.wait, **kwargs)
 
     def close(self) -> None:
         self.hw.close()
@@ -177,13 +183,15 @@ def test_a_signed_link_passes_the_signing_check_and_a_wrong_key_fails_it(rig_fac
     assert "refused" in wrong.by_name("imu: signing").detail
 
 
-def test_a_configuration_without_a_hardware_backend_is_a_one_line_error():
-    with pytest.raises(CheckError, match="backend"):
-        run_checks(
-            load_config("virtual-bike").replace(io=replace(load_config("virtual-bike").io, name="sim"))
-        )
+def test_a_configuration_without_a_hardware_backend_is_a_one_line_error(capsys):
+    from sttw_stack.app.cli import main
+
+    assert main(["check", "steady-drift"]) == 2  # [io] backend = "sim"
+    err = capsys.readouterr().err
+    assert "[io] backend" in err and "expected \"hardware\"" in err and len(err.strip().splitlines()) == 1
+    config = load_config("virtual-bike")
     with pytest.raises(CheckError, match="duration"):
-        run_checks(load_config("virtual-bike"), duration_s=0.0)
+        run_checks(config.io.options, run_facts(config), duration_s=0.0)
 
 
 def test_the_cli_refuses_an_unknown_configuration_with_exit_code_2(capsys):

@@ -200,11 +200,12 @@ def test_multicast_bus_stays_on_this_host_and_drops_its_own_frames():
 
 def test_the_shipped_robot_and_virtual_bike_configurations_build_a_hardware_io():
     from sttw_stack.app.config import load_config
+    from sttw_stack.app.plugins import io_from_config
 
-    robot = HardwareIO.from_config(load_config("robot"))
+    robot = io_from_config(load_config("robot"))
     assert robot.options.can_interface == "socketcan" and robot.period_s == 0.02
     assert {c.name: c.node_id for c in robot.axis_configs} == {"steer": 0, "rear": 1, "front": 2}
-    bike = HardwareIO.from_config(load_config("virtual-bike"))
+    bike = io_from_config(load_config("virtual-bike"))
     assert bike.options.can.interface == "udp_multicast" and bike.options.mavlink.startswith(
         "udpin:127.0.0.1"
     )
@@ -212,10 +213,11 @@ def test_the_shipped_robot_and_virtual_bike_configurations_build_a_hardware_io()
 
 def test_unknown_hardware_keys_are_named():
     from sttw_stack.app.config import parse_config
+    from sttw_stack.app.plugins import io_from_config
 
     config = parse_config({"io": {"backend": "hardware", "can_chanel": "can0"}}, "r.toml")
     with pytest.raises(ConfigError, match=r"\[io\] can_chanel: unknown key"):
-        HardwareIO.from_config(config)
+        io_from_config(config)
 
 
 def test_open_waits_for_a_silent_vehicle_with_one_line_then_names_each_silent_link(free_udp_port):

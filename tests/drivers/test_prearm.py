@@ -17,8 +17,8 @@ import pytest
 
 from drivers.odrive.cansimple import AxisError, AxisState
 from sttw_stack.app.config import ConfigError, load_config, parse_config
-from sttw_stack.app.run import ESTIMATORS, io_from_config, prearm_checks
-from sttw_stack.core.registry import resolve
+from sttw_stack.app.plugins import estimator_from_config, io_from_config
+from sttw_stack.app.run import prearm_checks
 from sttw_stack.loop.estop import EstopSwitch, KeyReader
 
 AXES = ("steer", "rear", "front")
@@ -44,7 +44,7 @@ def frames():
         io = io_from_config(config)
         io.open()
         opened.append(io)
-        estimator = resolve(ESTIMATORS, config.estimator.name, "e").from_config(config, io)
+        estimator = estimator_from_config(config, io)
         return io, estimator
 
     yield open_

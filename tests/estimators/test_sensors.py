@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from estimators import SensorDirectEstimator
+from sttw_stack.app.plugins import create_io
 from sttw_stack.core.msgs import AxisFeedback, MotorCommand, SensorFrame
 from sttw_stack.equilibrium import ndesa
-from sttw_stack.loop.interfaces import create_io
 
 
 @pytest.fixture

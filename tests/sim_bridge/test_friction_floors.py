@@ -13,6 +13,7 @@ from sim_bridge.experiments.scenarios import DEFAULT_FRICTION_STD_MAX, scenario_
 from sim_bridge.plant.floors import TimedFloor, UniformFloor
 from sim_bridge.plant.sim_config import SimIoOptions, start_equilibrium
 from sttw_stack.app.config import ConfigError, load_config, table_from_mapping
+from sttw_stack.app.plugins import run_facts
 from sttw_stack.core.msgs import MotorCommand
 
 
@@ -39,7 +40,7 @@ def test_a_timed_floor_refuses_bad_change_times(changes, match):
 
 def _drifting(floor) -> tuple[Plant, MotorCommand]:
     """A plant placed in the 0.3 drift equilibrium of the steady-drift scenario, and its hold command."""
-    start = start_equilibrium(load_config("steady-drift"))
+    start = start_equilibrium(run_facts(load_config("steady-drift")))
     plant = Plant(floor=floor, control_period_s=0.01)
     plant.set_state(start.state, start.input)
     return plant, MotorCommand(0, 0.0, float(start.input[1]))
@@ -81,7 +82,7 @@ def test_placing_the_robot_again_restarts_the_timeline():
     for _ in range(3):
         plant.step(hold)
     assert plant.truth().mu_rear == 0.2
-    start = start_equilibrium(load_config("steady-drift"))
+    start = start_equilibrium(run_facts(load_config("steady-drift")))
     assert plant.set_state(start.state, start.input).mu_rear == 0.3
     assert plant.step(hold).mu_rear == 0.3
 

@@ -14,6 +14,7 @@ from sim_bridge.experiments.scenarios import ScenarioError, run_scenario, scenar
 from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.cli import main
 from sttw_stack.app.config import ConfigError, RunConfig, load_config
+from sttw_stack.app.plugins import estimator_from_config, io_from_config
 from sttw_stack.control.full_run.supervisor import PHASES
 from sttw_stack.core.msgs import MotorCommand, PhaseState, topic_of
 from sttw_stack.core.params import VehicleParams
@@ -42,15 +43,13 @@ def test_the_launch_assist_holds_the_bike_at_rest_and_lets_go_above_its_speed():
 
 
 def test_a_start_at_rest_is_upright_at_the_origin_and_pairs_only_with_the_full_run():
-    from sim_bridge.plant.sim_config import plant_io_from_config
-
-    io = plant_io_from_config(load_config("full-run").with_overrides(run__seed=3))
+    io = io_from_config(load_config("full-run").with_overrides(run__seed=3))
     truth = io.plant.truth()
     assert truth.front_wheel_rad_s == 0.0 and truth.rear_wheel_rad_s == 0.0 and truth.steer_rad == 0.0
     assert 0.0 < abs(truth.roll_rad) < math.radians(3.0)  # the seeded perturbation only
     assert io.plant.assist is not None and io.plant.assist.speed_m_s == 0.8
     with pytest.raises(ConfigError, match="does not go with"):
-        plant_io_from_config(load_config("steady-drift").with_overrides(controller__name="full-run"))
+        io_from_config(load_config("steady-drift").with_overrides(controller__name="full-run"))
     # the virtual bike behind frames pairs them the same way, refused when it is built (before a run
     # opens its log), not first in open()
     for config in (
@@ -58,7 +57,7 @@ def test_a_start_at_rest_is_upright_at_the_origin_and_pairs_only_with_the_full_r
         _frames_full_run(start="equilibrium"),
     ):
         with pytest.raises(ConfigError, match="does not go with"):
-            FramesIO.from_config(config)
+            io_from_config(config)
 
 
 def _frames_full_run(**io_keys) -> RunConfig:
@@ -73,7 +72,7 @@ def frames_io():
     opened: list[FramesIO] = []
 
     def open_(config: RunConfig) -> FramesIO:
-        io = FramesIO.from_config(config)
+        io = io_from_config(config)
         opened.append(io)
         io.open()
         return io
@@ -94,13 +93,11 @@ def _ride_frames(io: FramesIO, seconds: float, rear_rad_s: float = 0.0) -> list:
 
 
 def test_the_virtual_bike_starts_at_rest_held_still_until_armed_then_the_launch_assist_holds_it(frames_io):
-    from sim_bridge.plant.sim_config import plant_io_from_config
-
     io = frames_io(_frames_full_run())
     bike = io.bike
     start = bike.truth()
     # the direct plant's seeded lean (same seed, same draw), held still: no roll rate, wheels at rest
-    direct = plant_io_from_config(load_config("full-run")).plant.truth()
+    direct = io_from_config(load_config("full-run")).plant.truth()
     assert start.roll_rad == direct.roll_rad and 0.0 < abs(start.roll_rad) < math.radians(3.0)
     assert start.roll_rate_rad_s == 0.0 and start.steer_rad == 0.0
     assert start.front_wheel_rad_s == 0.0 and start.rear_wheel_rad_s == 0.0
@@ -130,12 +127,12 @@ def test_without_the_launch_assist_the_bike_at_rest_falls_once_released(frames_i
 
 
 def test_the_prearm_pose_of_a_start_at_rest_is_upright_and_a_tilted_start_fails_it(frames_io):
-    from sttw_stack.app.run import ESTIMATORS, prearm_checks
-    from sttw_stack.core.registry import resolve
+    from sttw_stack.app.run import prearm_checks
 
     config = _frames_full_run()
-    estimator = resolve(ESTIMATORS, "sensors", "e").from_config(config)
-    report = prearm_checks(config, frames_io(config), estimator)
+    io = frames_io(config)
+    estimator = estimator_from_config(config, io)
+    report = prearm_checks(config, io, estimator)
     assert report.passed, report.table()
     # "auto" on a bike at rest is "upright": roll, body rates, wheels and gravity are checked
     for name in ("pose: roll", "pose: body rates", "pose: wheels", "imu: gravity"):

@@ -32,6 +32,7 @@ from sim_bridge.bike.virtual_bike import (
 from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.config import ConfigError, NamedTable, RunConfig
+from sttw_stack.app.plugins import run_facts
 from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand, SourceHealth
 
 PERIOD_NS = 20_000_000
@@ -54,6 +55,11 @@ ZERO_NOISE = NoiseTable(
 #: exact encoder estimates (no PLL noise): with ZERO_NOISE, sensors that read the truth
 EXACT_IO = BikeIoOptions(encoder_cpr=0)
 _channels = itertools.count()
+
+
+def _bike_from_config(config: RunConfig, bus, transport) -> VirtualBike:
+    """The bike of a run configuration: its ``[io]`` table and the run's facts."""
+    return VirtualBike.from_config(config.io.options, run_facts(config), bus, transport)
 
 
 def _assert_same_state(a, b) -> None:
@@ -532,7 +538,7 @@ def test_fault_validation_names_the_key() -> None:
     bus = can.Bus(interface="virtual", channel=f"test-virtual-bike-{next(_channels)}")
     try:
         with pytest.raises(ConfigError, match=r"^\[io\.faults\] corrupt_percent: expected a percentage"):
-            VirtualBike.from_config(config, bus, ByteLink.pair()[0])
+            _bike_from_config(config, bus, ByteLink.pair()[0])
         bike = VirtualBike(VirtualBikeOptions(), bus, ByteLink.pair()[0])
         with pytest.raises(BikeFaultError, match=r"^\[io\.faults\] frame_delay_ms"):
             bike.set_frame_delay(-1.0)
@@ -555,9 +561,9 @@ def test_from_config_places_like_the_direct_plant() -> None:
     config = config.with_overrides(run__seed=7)
     bus = can.Bus(interface="virtual", channel=f"test-virtual-bike-{next(_channels)}")
     try:
-        bike = VirtualBike.from_config(config, bus, ByteLink.pair()[0])
+        bike = _bike_from_config(config, bus, ByteLink.pair()[0])
         # The direct plant refuses the bike's keys: the same run without them.
-        direct = PlantIO.from_config(config.replace(io=NamedTable("sim", {})))
+        direct = PlantIO.from_config({}, run_facts(config))
         direct.open()
         b, d = bike.truth(), direct.latest_truth()
         for key in (
@@ -572,11 +578,11 @@ def test_from_config_places_like_the_direct_plant() -> None:
         assert bike.nodes["rear"].node_id == 5 and bike.axes["rear"].gear_ratio == 5.0
         assert bike.fc.imu_rate_hz == 250.0 and bike.fc.noise_table.latency_ns == 0
         with pytest.raises(ConfigError, match=r"^\[io\] imu_rate: unknown key"):
-            VirtualBike.from_config(
+            _bike_from_config(
                 RunConfig(io=NamedTable("sim", {"imu_rate": 1.0})), bus, ByteLink.pair()[0]
             )
         with pytest.raises(ConfigError, match=r"^\[io.axes.steer\] axis 'steer': unknown key 'gear'"):
-            VirtualBike.from_config(
+            _bike_from_config(
                 RunConfig(io=NamedTable("sim", {"axes": {"steer": {"gear": 3}}})), bus, ByteLink.pair()[0]
             )
     finally:

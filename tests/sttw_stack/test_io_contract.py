@@ -1,7 +1,7 @@
 """The VehicleIO contract, run against every registered back-end (python-can's back-to-back idea).
 
 A new back-end (hardware CAN + MAVLink, the virtual bike's frames, MCAP replay) registers in
-``sttw_stack.loop.interfaces.IO_BACKENDS`` and gets these tests; ``CONTRACT_KWARGS`` gives the arguments
+``sttw_stack.app.plugins.IO_BACKENDS`` and gets these tests; ``CONTRACT_KWARGS`` gives the arguments
 that let it run here (a virtual bus, a test log, ...).
 """
 
@@ -10,8 +10,9 @@ from collections.abc import Callable
 import pytest
 
 from sttw_stack.app.config import load_config
+from sttw_stack.app.plugins import IO_BACKENDS, create_io, run_facts
 from sttw_stack.core.msgs import AppliedCommand, GroundTruth, MotorCommand, SensorFrame, topic_of
-from sttw_stack.loop.interfaces import VehicleIO, available_backends, create_io
+from sttw_stack.loop.interfaces import VehicleIO
 
 
 def _hardware_kwargs() -> dict:
@@ -50,7 +51,10 @@ def _replay_kwargs() -> dict:
 CONTRACT_KWARGS: dict[str, dict | Callable[[], dict]] = {
     "sim": {"control_period_s": 0.01},
     "hardware": _hardware_kwargs,
-    "frames": lambda: {"config": load_config("steady-drift")},
+    "frames": lambda: {
+        "options": load_config("steady-drift").io.options,
+        "facts": run_facts(load_config("steady-drift")),
+    },
     "replay": _replay_kwargs,
 }
 
@@ -60,7 +64,7 @@ def _kwargs(name: str) -> dict:
     return made() if callable(made) else made
 
 
-BACKENDS = sorted(available_backends())
+BACKENDS = sorted(IO_BACKENDS)
 
 
 @pytest.fixture(params=BACKENDS)
@@ -133,3 +137,14 @@ def test_close_is_idempotent_and_context_manager_works():
         with create_io(name, **_kwargs(name)) as backend:
             assert isinstance(backend.read(), SensorFrame)
         backend.close()
+
+
+def test_the_declared_optional_parts_have_their_defaults(io):
+    """What the loop and the run ask of every back-end, declared on VehicleIO (no probing)."""
+    assert isinstance(io.counters, dict) and all(isinstance(v, int) for v in io.counters.values())
+    assert isinstance(io.sim_events, list)
+    assert isinstance(io.drive_names, tuple) and all(isinstance(n, str) for n in io.drive_names)
+    assert io.drive_names or not io.requires_arming  # a back-end with drives names them (Estop)
+    mount = io.imu_mount_m
+    assert mount is None or (len(mount) == 2 and all(isinstance(v, float) for v in mount))
+    assert io.confirm_idle(0.0) == {} or io.requires_arming

@@ -93,13 +93,9 @@ GRAPH = {module_name(p): sorted({existing_module(n) for n in imports(p)} - {modu
 
 
 #: Imports that break the floors today and are being removed (each back-end gets its own
-#: configuration table); this list only shrinks.
+#: configuration table); this list only shrinks. The EKF's construction is the last one.
 KNOWN_VIOLATIONS = {
-    ("drivers.hardware_io", "sttw_stack.app.config"),
     ("estimators.ekf.filter", "sttw_stack.app.config"),
-    ("estimators.sensor_direct", "sttw_stack.app.config"),
-    ("sim_bridge.bike.virtual_bike", "sttw_stack.app.config"),
-    ("sim_bridge.plant.sim_config", "sttw_stack.app.config"),
 }
 
 
@@ -147,7 +143,6 @@ def _cycle() -> list[str] | None:
     return None
 
 
-@pytest.mark.xfail(strict=True, reason="drivers.bringup <-> drivers.hardware_io: being removed")
 def test_no_import_circles():
     circle = _cycle()
     assert circle is None, "import circle: " + " -> ".join(circle)

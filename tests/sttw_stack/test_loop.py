@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from estimators import GroundTruthEstimator
+from sttw_stack.app.plugins import create_io
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     AxisFeedback,
@@ -20,12 +21,12 @@ from sttw_stack.core.msgs import (
 )
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.loop.control_loop import ControllerOutput, ControlLoop
-from sttw_stack.loop.interfaces import create_io
+from sttw_stack.loop.interfaces import Controller, Estimator
 from sttw_stack.telemetry import MemorySink, Topics
 
 
 @dataclass
-class HoldController:
+class HoldController(Controller):
     """Holds the steer and a rear wheel speed; reports a chosen mode (a real, trivial controller)."""
 
     rear_wheel_rad_s: float
@@ -131,7 +132,7 @@ def test_truth_never_travels_in_the_frame(drifting_io):
         assert len(result.frame.of_type(ImuSample)) == 1
 
 
-class ScriptedEstimator:
+class ScriptedEstimator(Estimator):
     """Returns the estimates it is given, one per update, and records the applied commands it saw."""
 
     def __init__(self, estimates):

@@ -52,6 +52,7 @@ def run_bike(args: argparse.Namespace) -> int:
     from drivers.mavlink.imu import PymavlinkTransport
     from sim_bridge.bike.virtual_bike import VirtualBike
     from sttw_stack.app.config import load_config
+    from sttw_stack.app.plugins import run_facts
 
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
@@ -90,7 +91,12 @@ def run_bike(args: argparse.Namespace) -> int:
     try:
         # The bike tags its own frames and drops them on receipt; it gets the raw bus.
         bike = VirtualBike.from_config(
-            config, can_link.bus, transport, ignore_io_keys=hardware_keys, stand=args.stand
+            config.io.options,
+            run_facts(config),
+            can_link.bus,
+            transport,
+            ignore_io_keys=hardware_keys,
+            stand=args.stand,
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: setattr(_Stop, "requested", True))

@@ -14,18 +14,25 @@ from sttw_stack.app.cli import CliError, finite_float
 
 
 def _run(args: argparse.Namespace) -> int:
-    from drivers.bringup.check import POSES, run_checks
+    from drivers.bringup.check import POSES, CheckError, run_checks
     from sttw_stack.app.config import load_config
+    from sttw_stack.app.plugins import run_facts
 
     if not args.duration > 0:
         raise CliError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
     if args.expect_pose is not None and args.expect_pose not in POSES:  # argparse's choices catch it first
         raise CliError(f"--expect-pose: expected one of {', '.join(POSES)}")
     config = load_config(args.config)
+    if config.io.name != "hardware":
+        raise CheckError(
+            "[io] backend: `sttw check` talks to a robot or `sttw bike`: "
+            f'expected "hardware", got {config.io.name!r}'
+        )
     # The hand checks need a person: asked for (--interactive), or a terminal and no --json.
     interactive = args.interactive or (not args.json and sys.stdin.isatty())
     report = run_checks(
-        config,
+        config.io.options,
+        run_facts(config),
         args.duration,
         interactive=interactive,
         out=sys.stderr,

@@ -86,7 +86,7 @@ from sttw_stack.control.full_run.entry_plan import (
 from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc.controller import MODE_MPC
 from sttw_stack.control.mpc.reference import Reference, ScheduleError
-from sttw_stack.control.output import ControllerOutput
+from sttw_stack.control.output import Controller, ControllerOutput
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import LoopEvent, MotorCommand, PhaseState, StateEstimate
 from sttw_stack.core.params import VehicleParams
@@ -161,8 +161,8 @@ class FullRunConfig:
                 raise UserError(f"FullRunConfig {name}: expected a positive finite number, got {value!r}")
 
 
-class FullRunController:
-    """The phase supervisor of the module docstring, behind the loop's Controller protocol.
+class FullRunController(Controller):
+    """The phase supervisor of the module docstring, behind the loop's :class:`Controller` interface.
 
     Args:
         mpc: the drift MPC controller for the target (its schedule's first target is the drift).
@@ -179,6 +179,8 @@ class FullRunController:
     Raises:
         ScheduleError: if the schedule's first target has no drift equilibrium.
     """
+
+    has_own_stop = True  # the exit to upright riding and the braking are its own phases
 
     def __init__(
         self,
@@ -266,6 +268,10 @@ class FullRunController:
         if self._stop_reason is None and self.phase in ("upright", "entry", "drift"):
             self._stop_reason = reason
             self._pending.append(LoopEvent(t_ns, "stop-request", reason))
+
+    def has_steady_state(self) -> bool:
+        """A steady state to summarise only once the drift phase has begun (:attr:`steady_span_ns`)."""
+        return self.steady_span_ns is not None
 
     @property
     def steady_span_ns(self) -> tuple[int, int] | None:

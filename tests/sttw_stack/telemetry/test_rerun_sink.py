@@ -223,9 +223,10 @@ def test_the_floor_drawn_is_the_floor_driven_on(tmp_path):
     from sim_bridge.plant.floor_view import floor_rectangles
     from sim_bridge.plant.floors import TileFloor
     from sttw_stack.app.config import load_config
+    from sttw_stack.app.plugins import run_facts
 
     config = load_config("variable-friction")
-    rects = floor_rectangles(config)
+    rects = floor_rectangles(config.io.options, run_facts(config))
     options = config.io.options
     floor = TileFloor(
         tile_m=options.get("tile_m", 0.5),
