@@ -4,8 +4,8 @@ Tables (every one optional; defaults are the paper's setup on the virtual bike):
 
     [run]         name, description, duration_s, seed
     [vehicle]     the vehicle parameters (sttw_stack.core.params; the paper's Table I by default)
-    [io]          backend = "sim" | ... (sttw_stack.loop.interfaces registry), plus that back-end's own keys
-    [estimator]   name = "truth" | ... (sttw_stack.app.run registry), friction_std_max, plus its keys
+    [io]          backend = "sim" | ... (sttw_stack.app.plugins), plus that back-end's own keys
+    [estimator]   name = "truth" | ... (sttw_stack.app.plugins), friction_std_max, plus its keys
     [controller]  name = "mpc" | "full-run", model = "extended" | "paper", mu, enforce_deadline,
                   target_integral_time_s, full-run's drift_s, entry_speed_m_s, stop_request_at_s, entry_plan,
                   exit_plan,
@@ -27,7 +27,10 @@ Tables (every one optional; defaults are the paper's setup on the virtual bike):
 Keys are SI with their unit in the name; degrees only where the key says ``_deg``. An
 unknown table or key, a wrong type or an impossible value raises :class:`ConfigError`
 whose message starts with the file, table and key: ``steady.toml: [controller] horizon:
-expected an integer, got 'x'``.
+expected an integer, got 'x'``. The table machinery (:class:`ConfigError`, ``coerce``,
+``table_from_mapping``) is :mod:`sttw_stack.core.config`'s, shared with the parts that own
+their tables: the ``[io]`` and ``[estimator]`` keys are checked by the back-end and estimator
+they configure, ``[safety]`` is the failsafe ladder's table (:mod:`sttw_stack.loop.failsafe`).
 
 The configurations shipped with the package (``sttw sim show NAME`` prints one) live in
 ``sttw_stack/configs/NAME.toml``; :func:`load_config` takes a shipped name or a path.
@@ -111,7 +114,7 @@ class EstimatorTable:
     """``[estimator]`` keys the loop itself reads (the rest belong to the named estimator).
 
     Attributes:
-        name: the estimator ("truth": the simulator's ground truth; more in sttw_stack.app.run).
+        name: the estimator ("truth": the simulator's ground truth; more in sttw_stack.app.plugins).
         friction_std_max: an estimated friction reaches the controller only when its
             standard deviation is at most this; omitted: the controller keeps its prior.
         max_age_s: an estimate older than this is stale and the safe command is sent
@@ -276,7 +279,7 @@ class TelemetryTable:
     """``[telemetry]``: where messages go besides the run's in-memory record.
 
     Attributes:
-        sinks: names of telemetry sinks (``sttw_stack.app.run.SINKS``: "mcap", "rerun", "memory").
+        sinks: names of telemetry sinks (``sttw_stack.app.plugins.SINKS``: "mcap", "rerun", "memory").
         mcap_path: the "mcap" sink's log file (``.mcap``; its folder must exist).
         rerun_path: the "rerun" sink's recording file (``.rrd``; "" for none).
         rerun_live: the "rerun" sink also serves the recording live (gRPC on 127.0.0.1 only).

@@ -1,4 +1,4 @@
-"""``MPCController``: the drift MPC and its reference generator behind the loop's Controller protocol.
+"""``MPCController``: the drift MPC and its reference generator behind the loop's Controller interface.
 
 Offset-free targets. The MPC tracks equilibria of the model; the robot's true equilibria
 differ a little (what the model neglects), so holding the model's equilibrium at (delta*,
