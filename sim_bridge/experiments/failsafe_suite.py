@@ -23,7 +23,6 @@ import sys
 import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 from sttw_stack.app.config import RunConfig
 from sttw_stack.loop.failsafe import Step

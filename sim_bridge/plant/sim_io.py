@@ -64,7 +64,8 @@ class PlantIO(TruthSideChannel, VehicleIO):
 
     @classmethod
     def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> PlantIO:
-        """The simulator its ``[io]`` table and the run's facts describe (:mod:`~sim_bridge.plant.sim_config`)."""
+        """The simulator its ``[io]`` table and the run's facts describe
+        (:func:`sim_bridge.plant.sim_config.plant_from_config`)."""
         return cls(plant_from_config(options, facts))
 
     @property

@@ -188,7 +188,7 @@ def test_a_configuration_without_a_hardware_backend_is_a_one_line_error(capsys):
 
     assert main(["check", "steady-drift"]) == 2  # [io] backend = "sim"
     err = capsys.readouterr().err
-    assert "[io] backend" in err and "expected \"hardware\"" in err and len(err.strip().splitlines()) == 1
+    assert "[io] backend" in err and 'expected "hardware"' in err and len(err.strip().splitlines()) == 1
     config = load_config("virtual-bike")
     with pytest.raises(CheckError, match="duration"):
         run_checks(config.io.options, run_facts(config), duration_s=0.0)

@@ -578,9 +578,7 @@ def test_from_config_places_like_the_direct_plant() -> None:
         assert bike.nodes["rear"].node_id == 5 and bike.axes["rear"].gear_ratio == 5.0
         assert bike.fc.imu_rate_hz == 250.0 and bike.fc.noise_table.latency_ns == 0
         with pytest.raises(ConfigError, match=r"^\[io\] imu_rate: unknown key"):
-            _bike_from_config(
-                RunConfig(io=NamedTable("sim", {"imu_rate": 1.0})), bus, ByteLink.pair()[0]
-            )
+            _bike_from_config(RunConfig(io=NamedTable("sim", {"imu_rate": 1.0})), bus, ByteLink.pair()[0])
         with pytest.raises(ConfigError, match=r"^\[io.axes.steer\] axis 'steer': unknown key 'gear'"):
             _bike_from_config(
                 RunConfig(io=NamedTable("sim", {"axes": {"steer": {"gear": 3}}})), bus, ByteLink.pair()[0]
