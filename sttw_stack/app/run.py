@@ -320,7 +320,8 @@ def _build(
                 gc.collect()  # the loop's full collection (sttw_stack.loop.control_loop.collector_outside_the_loop), before the drives move
                 announce("arming the drives")
                 io.arm()
-            tracking(controller).start_ns = io.clock.now_ns()  # the schedule starts when the drives are live
+            if isinstance(controller, MPCController):  # (a supervisor restarts its MPC's schedule itself)
+                controller.start_ns = io.clock.now_ns()  # the schedule starts when the drives are live
     except BaseException:
         io.safe_stop()  # arming may have got part of the way: leave every drive idle
         io.close()
