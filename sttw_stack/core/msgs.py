@@ -17,7 +17,7 @@ from __future__ import annotations
 import base64
 import math
 import typing
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from functools import cache
 from typing import Any
 
@@ -100,6 +100,14 @@ def field_types(cls: type) -> tuple[tuple[str, Any], ...]:
     return tuple((f.name, hints[f.name]) for f in fields(cls))
 
 
+def defaulted_fields(cls: type) -> frozenset[str]:
+    """The fields of message type ``cls`` that have a default: fields added to a message after logs
+    were written with it (those logs lack them and read as the default)."""
+    return frozenset(
+        f.name for f in fields(cls) if f.default is not MISSING or f.default_factory is not MISSING
+    )
+
+
 def _check_fields(cls: type) -> None:
     names = [name for name, _ in field_types(cls)]
     if not names or names[0] != "t_ns":
@@ -171,16 +179,20 @@ def to_dict(msg: Any) -> dict:
 def from_dict(cls: type, data: dict) -> Any:
     """The message of type ``cls`` that :func:`to_dict` turned into ``data``.
 
-    Raises ValueError naming the field when ``data`` does not fit the schema.
+    A field with a default may be missing (a log written before the field was added: it reads
+    as the default). Raises ValueError naming the field when ``data`` does not fit the schema.
     """
     types = dict(field_types(cls))
-    if set(data) != set(types):
-        missing, extra = set(types) - set(data), set(data) - set(types)
+    defaults = defaulted_fields(cls)
+    missing, extra = set(types) - set(data) - defaults, set(data) - set(types)
+    if missing or extra:
         raise ValueError(
             f"{cls.__name__}: fields do not match (missing {sorted(missing)}, unknown {sorted(extra)})"
         )
     values = {}
     for name, kind in types.items():
+        if name not in data:  # a defaulted field the log predates
+            continue
         value = data[name]
         try:
             if kind is float:
@@ -382,12 +394,17 @@ class PhaseState:
         phase: "upright", "entry", "drift", "exit", "braking" or "stopped".
         phase_time_s: time since the phase began (s).
         speed_m_s: the forward speed the supervisor uses (front wheel speed x radius, m/s).
+        rear_tyre_rolls: the phase is one in which the rear tyre rolls by design (upright riding,
+            the exit, braking, at rest), not one in which it may slide (the entry, the drift): an
+            estimator holds the friction coefficient there whatever slip it estimates (docs/ekf.md,
+            "Rolling"). False in logs written before the field existed.
     """
 
     t_ns: int
     phase: str
     phase_time_s: float
     speed_m_s: float
+    rear_tyre_rolls: bool = False
 
 
 @register("/failsafe/state")

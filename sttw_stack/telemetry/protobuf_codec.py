@@ -31,7 +31,7 @@ from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from sttw_stack.core.msgs import field_types
+from sttw_stack.core.msgs import defaulted_fields, field_types
 
 #: The protobuf package of every message (schema names are ``sttw.<ClassName>``).
 PACKAGE = "sttw"
@@ -98,6 +98,8 @@ def decoder(cls: type, data: bytes, schema_name: str) -> Callable[[bytes], Any]:
     """A function turning protobuf bytes written with schema ``data`` into a ``cls`` message.
 
     Raises ValueError when the logged schema's fields are not ``cls``'s (names, order and kinds).
+    A log written before fields with a default were added to ``cls`` (its schema: the leading
+    fields) reads them as their defaults.
     """
     try:
         pb_class = _message_class(data, schema_name)
@@ -108,12 +110,13 @@ def decoder(cls: type, data: bytes, schema_name: str) -> Callable[[bytes], Any]:
         (name, PROTO_TYPES[kind][0], PROTO_TYPES[kind][1] == _FDP.LABEL_REPEATED)
         for name, kind in field_types(cls)
     ]
-    if logged != expected:
+    added = {name for name, _, _ in expected[len(logged) :]}
+    if logged != expected[: len(logged)] or not added <= defaulted_fields(cls):
         raise ValueError(
             f"schema {schema_name!r}: its fields {[f[0] for f in logged]} are not those of "
             f"{cls.__name__} in this version {[f[0] for f in expected]}"
         )
-    kinds = field_types(cls)
+    kinds = field_types(cls)[: len(logged)]
 
     def decode(payload: bytes) -> Any:
         pb = pb_class.FromString(payload)

@@ -77,6 +77,17 @@ def test_decoding_refuses_data_that_does_not_fit():
         from_dict(msgs.MotorCommand, {**data, "extra": 1})
 
 
+def test_a_logged_message_without_a_field_added_since_reads_it_as_its_default():
+    """Logs written before PhaseState had ``rear_tyre_rolls`` still decode (as False); a missing field
+    without a default is still refused by name."""
+    data = {"t_ns": 5, "phase": "drift", "phase_time_s": 1.0, "speed_m_s": 1.5}
+    assert from_dict(msgs.PhaseState, data) == msgs.PhaseState(5, "drift", 1.0, 1.5, rear_tyre_rolls=False)
+    assert from_dict(msgs.PhaseState, {**data, "rear_tyre_rolls": True}).rear_tyre_rolls is True
+    del data["speed_m_s"]
+    with pytest.raises(ValueError, match=r"missing \['speed_m_s'\]"):
+        from_dict(msgs.PhaseState, data)
+
+
 def test_unregistered_types_are_named():
     with pytest.raises(KeyError, match="SensorFrame"):
         topic_of(msgs.SensorFrame(0))

@@ -187,3 +187,33 @@ def test_rerun_mcap_convert_keeps_the_json_log_as_opaque_bytes(json_log, tmp_pat
         if not n.startswith(("rerun.", "message_", "log_", "publish_"))
     ]
     assert types and not any(pa.types.is_struct(getattr(t, "value_type", t)) for t in types)
+
+
+def test_a_log_written_before_a_defaulted_field_was_added_reads_it_as_its_default(tmp_path):
+    """PhaseState gained ``rear_tyre_rolls`` (default False): a log whose schema predates it, its
+    leading fields only, still reads; a field missing without a default is still refused."""
+    from google.protobuf import descriptor_pb2
+    from mcap.writer import Writer
+
+    from sttw_stack.core.msgs import PhaseState
+
+    old = protobuf_codec.file_descriptor(PhaseState)
+    del old.message_type[0].field[-1]  # the schema as it was written before the field
+    data = descriptor_pb2.FileDescriptorSet(file=[old]).SerializeToString()
+    pb_class = protobuf_codec._message_class(data, "sttw.PhaseState")
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/phase", "protobuf", w.register_schema("sttw.PhaseState", "protobuf", data))
+        payload = pb_class(t_ns=5, phase="exit", phase_time_s=0.5, speed_m_s=1.25).SerializeToString()
+        w.add_message(cid, log_time=5, publish_time=5, data=payload)
+        w.finish()
+    assert [msg for _, msg in read_messages(path)] == [
+        PhaseState(5, "exit", 0.5, 1.25, rear_tyre_rolls=False)
+    ]
+    del old.message_type[0].field[-1]  # speed_m_s too: not a defaulted field
+    with pytest.raises(ValueError, match="not those of PhaseState"):
+        protobuf_codec.decoder(
+            PhaseState, descriptor_pb2.FileDescriptorSet(file=[old]).SerializeToString(), "sttw.PhaseState"
+        )
