@@ -15,7 +15,7 @@ from sim_bridge.plant.mujoco_plant import Plant
 from sttw_stack.app.cli import main
 from sttw_stack.app.config import ConfigError, RunConfig, load_config
 from sttw_stack.app.plugins import estimator_from_config, io_from_config
-from sttw_stack.control.full_run.supervisor import PHASES
+from sttw_stack.control.full_run.supervisor import PHASES, ROLLING_PHASES
 from sttw_stack.core.msgs import MotorCommand, PhaseState, topic_of
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.telemetry import Topics
@@ -330,6 +330,8 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     starts: dict[str, int] = {}
     for msg in out.sink.messages(topic_of(PhaseState)):
         starts.setdefault(msg.phase, msg.t_ns)
+        # what the EKF holds mu by: the supervisor's flag, set in its rolling phases
+        assert msg.rear_tyre_rolls is (msg.phase in ROLLING_PHASES), msg
     estimates = [e for e in out.sink.messages(Topics.ESTIMATE) if e.valid]
 
     def during(name: str, until: str | None = None) -> list:

@@ -93,6 +93,10 @@ from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import ndesa
 
 PHASES = ("upright", "entry", "drift", "exit", "braking", "stopped")
+#: The phases in which the rear tyre rolls by design (balanced riding, at rest); in ``entry`` and
+#: ``drift`` it slides. Published as :attr:`~sttw_stack.core.msgs.PhaseState.rear_tyre_rolls`: the EKF
+#: holds its friction estimate there whatever slip it estimates (docs/ekf.md, "Rolling").
+ROLLING_PHASES = frozenset({"upright", "exit", "braking", "stopped"})
 
 #: How long the run goes on after ``stopped`` (s) before the loop's stop condition ends it.
 STOPPED_LINGER_S = 0.5
@@ -338,7 +342,13 @@ class FullRunController(Controller):
                 self.figures.get("exit_peak_roll_deg", 0.0), abs(math.degrees(estimate.roll_rad))
             )
         events, self._pending = tuple(self._pending), []
-        phase_msg = PhaseState(t_ns, self.phase, (t_ns - self._phase_ns) / 1e9, speed)
+        phase_msg = PhaseState(
+            t_ns,
+            self.phase,
+            (t_ns - self._phase_ns) / 1e9,
+            speed,
+            rear_tyre_rolls=self.phase in ROLLING_PHASES,
+        )
         return ControllerOutput(command, stats, reference, events=events, messages=(phase_msg,))
 
     # ------------------------------------------------------------------ pieces
