@@ -136,7 +136,8 @@ def rolling_xdot(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> ca.SX
 def _predict_function(step_s: float) -> ca.Function:
     """The symbolic predict over one step h: (z, P, u, p, q) -> (z_next, F P F' + diag(q)), flat.
 
-    Input (one vector): z (N), P (N x N, column-major), [steer_rate, rear_cmd, a_r, a_att, v_eps, w], p, q (N);
+    Input (one vector): z (N), P (N x N, column-major), [steer_rate, rear_cmd, a_r, a_att, v_eps, w],
+    p, q (N);
     output (one vector): z_next (N), P_next (N x N, column-major, symmetrised), the rear
     slip speed at z (m/s). With w = 1 (sliding) the model's Coulomb tyre with the state's mu;
     with w = 0 (rolling) the regularised law (slip scale v_eps, :func:`rolling_xdot`) on p's mu
@@ -202,8 +203,8 @@ class ProcessModel:
             scaled by floor + (1 - floor) exp(-max(t - hold, 0) / tau_c), t the time since the
             command (s; docs/ekf.md, "The rates' process noise"); None: constant.
         rolling_slip_m_s: v_eps of the rear tyre's regularised law in the rolling mode (m/s;
-            module docstring; 0: the drift model's Coulomb tyre in both modes). :attr:`rolling_slip_m_s` may be changed
-            between calls (a runtime input of the compiled predict).
+            module docstring; 0: the drift model's Coulomb tyre in both modes).
+            :attr:`rolling_slip_m_s` may be changed between calls (a runtime input of the compiled predict).
     """
 
     def __init__(
@@ -369,7 +370,8 @@ def imu_pair_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndar
 
 
 def _accel_function(dynamic: bool = False) -> ca.Function:
-    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major), one flat vector each way.
+    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major), one flat
+    vector each way.
 
     ``pitch`` is ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column.
 
@@ -509,7 +511,8 @@ def _update_function(m: int) -> ca.Function:
     (z, P, y, H, R, g) -> (z + K y, P_joseph, NIS), one flat vector each way (column-major).
 
         S = H P H' + R,   NIS = y' S^-1 y,   K = diag(g) P H' S^-1,
-        P+ = (I - K H) P (I - K H)' + K R K'   (Joseph form: exact for any K, so for g's zeroed rows), symmetrised.
+        P+ = (I - K H) P (I - K H)' + K R K'   (Joseph form: exact for any K, so for g's zeroed rows),
+        symmetrised.
 
     g (N) scales the gain's rows: 1, or 0 for a state held (mu while the rear tyre grips).
     """

@@ -177,12 +177,14 @@ def test_the_rolling_slip_option_is_checked(value, ok):
 )
 def test_the_supervisors_phase_holds_mu_where_the_tyre_rolls_by_design(law, phase, held):
     """EkfEstimator.observe(PhaseState): in upright riding, the exit, braking and at rest mu is held even
-    where the estimated slip says the tyre slides (a launch or turn-in transient); entry and drift: the slip decides."""
+    where the estimated slip says the tyre slides (a launch or turn-in transient); entry and drift: the
+    slip decides. The EKF reads the message's rear_tyre_rolls, which the supervisor sets from its phase."""
+    from sttw_stack.control.full_run.supervisor import ROLLING_PHASES
     from sttw_stack.core.msgs import PhaseState
 
     params, _, _, _ = law
     est = EkfEstimator()
-    est.observe(PhaseState(0, phase, 0.0, 1.75))
+    est.observe(PhaseState(0, phase, 0.0, 1.75, rear_tyre_rolls=phase in ROLLING_PHASES))
     model = est._model
     eq = ndesa(math.radians(-15.0), 1.5, params)
     z = np.zeros(N_STATES)
