@@ -94,6 +94,7 @@ __all__ = [
     "EkfEstimator",
     "EkfOptions",
     "FilterOptions",
+    "OPTION_PARTS",
     "FrictionChange",
     "SensorHealth",
 ]
@@ -203,10 +204,17 @@ class FilterOptions:
 
 
 #: The parts :class:`EkfOptions` is composed of, in the order they are checked.
-_PARTS = (FilterOptions, GyroOptions, AccelOptions, AttitudeOptions, EncoderOptions, FrictionChangeOptions)
+OPTION_PARTS = (
+    FilterOptions,
+    GyroOptions,
+    AccelOptions,
+    AttitudeOptions,
+    EncoderOptions,
+    FrictionChangeOptions,
+)
 
 
-# the bases in reverse: a dataclass' fields are its bases' from the last, so the keys keep _PARTS' order
+# the bases in reverse: a dataclass' fields are its bases' from the last, so the keys keep OPTION_PARTS' order
 @dataclass(frozen=True)
 class EkfOptions(
     FrictionChangeOptions, EncoderOptions, AttitudeOptions, AccelOptions, GyroOptions, FilterOptions
@@ -231,7 +239,7 @@ class EkfOptions(
 
     def check(self) -> None:
         """UserError naming the first key out of range, part by part."""
-        for part in _PARTS:
+        for part in OPTION_PARTS:
             part.check(self)
 
     def part(self, cls: type) -> Any:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -521,3 +521,22 @@ def test_a_backlog_older_than_max_backlog_is_skipped_not_fused(warm_filter):
     # frame for 0.3 s, time out: the estimate says it is not valid, as it should)
     assert estimate is not None and all(math.isfinite(v) for v in estimate.x)
     assert gyro.last_accepted_ns is not None and estimate.t_ns - gyro.last_accepted_ns < 5_000_000
+
+
+def test_the_options_are_the_sources_parts_each_key_in_exactly_one():
+    """EkfOptions is composed of the filter's and each source's options: every flat [estimator] key is a
+    field of exactly one part, by the same name, and each source gets its part."""
+    from estimators.ekf.aid_sources.gyro import GyroOptions
+    from estimators.ekf.filter import OPTION_PARTS
+
+    names = [f.name for part in OPTION_PARTS for f in fields(part)]
+    assert len(names) == len(set(names)) and names == [f.name for f in fields(EkfOptions)]
+    o = EkfOptions(gyro_std_rad_s=0.002, friction_change_sigma=5.0)
+    assert o.gyro == GyroOptions(gyro_std_rad_s=0.002) and o.friction_change.friction_change_sigma == 5.0
+    est = EkfEstimator(options=o)
+    assert (
+        [s.name for s in est.sources]
+        == list(est.health)
+        == ["gyro", "accel", "attitude", "steer", "front", "rear"]
+    )
+    assert est.sources[0].R[0, 0] == 0.002**2
