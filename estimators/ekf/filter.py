@@ -52,7 +52,7 @@ controller says the rear tyre rolls by design (:meth:`EkfEstimator.observe`), cl
 physical range; with ``friction_change_sigma`` set, a step of it is detected from the rates'
 innovations and mu jumps to the window's estimate of it: :mod:`estimators.ekf.friction_change`).
 
-A gyro sample and an ATTITUDE sample of the same grid step are fused as one 6-D measurement
+A gyro sample and an ATTITUDE sample of the same grid step are fused as one 7-D measurement
 (the "imu pair", :mod:`estimators.ekf.aid_sources.imu_pair`): their difference is the gyro
 bias, so a bias step trips one gate and its recovery moves the bias, not the rates (docs/ekf.md).
 """
