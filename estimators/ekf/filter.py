@@ -75,7 +75,7 @@ from estimators.ekf.aid_sources.imu_pair import ImuPairSource, Sample
 from estimators.ekf.core import DriftEKF, SensorHealth
 from estimators.ekf.friction_change import FrictionChange, FrictionChangeDetector, FrictionChangeOptions
 from estimators.ekf.process_model import BIAS, MU, MU_BOUNDS, N_STATES, REAR, ProcessModel, UpdateModel
-from sttw_stack.app.config import table_from_mapping
+from sttw_stack.core.config import table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     ESTIMATOR_SOURCE_PREFIX,
@@ -230,7 +230,7 @@ class EkfOptions(
     This is the one place the flat ``[estimator]`` keys users write map onto the parts: every
     key is a field of exactly one part, by the same name, and EkfOptions has all of them
     (its fields are the parts' fields), so a key's errors name it as ``[estimator] key``
-    (:func:`~sttw_stack.app.config.table_from_mapping`). The filter hands each source its part
+    (:func:`~sttw_stack.core.config.table_from_mapping`). The filter hands each source its part
     (:attr:`gyro`, :attr:`accel`, ...).
     """
 
