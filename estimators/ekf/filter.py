@@ -60,6 +60,7 @@ bias, so a bias step trips one gate and its recovery moves the bias, not the rat
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -87,7 +88,8 @@ from sttw_stack.core.msgs import (
     SourceHealth,
     StateEstimate,
 )
-from sttw_stack.core.params import VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, MODEL_VARIANTS, VehicleParams
+from sttw_stack.loop.interfaces import Estimator, VehicleIO
 
 __all__ = [
     "HEALTH_SOURCE",
@@ -293,7 +295,7 @@ class EkfOptions(
         return np.diag(q)
 
 
-class EkfEstimator:
+class EkfEstimator(Estimator):
     """The EKF (module docstring); ``update`` returns None until steer, wheels, ATTITUDE and the gyro
     reported.
 
@@ -312,10 +314,7 @@ class EkfEstimator:
         options: EkfOptions | None = None,
         imu_mount_m: tuple[float, float] | None = None,
     ) -> None:
-        from sttw_stack.app.config import CONTROLLER_MODELS
-        from sttw_stack.core.params import DEFAULT_PARAMS
-
-        self.params = params or DEFAULT_PARAMS.replace(**CONTROLLER_MODELS["extended"])
+        self.params = params or DEFAULT_PARAMS.replace(**MODEL_VARIANTS["extended"])
         self.options = options or EkfOptions()
         o = self.options
         self._h_ns = int(round(o.predict_step_s * 1e9))
@@ -355,14 +354,16 @@ class EkfEstimator:
         self.reset()
 
     @classmethod
-    def from_config(cls, config: Any, io: Any = None) -> EkfEstimator:
-        """``[estimator] name = "ekf"`` with the :class:`EkfOptions` keys; the model is
-        ``config.model_params``; the IMU's mount, where the keys leave it open, is ``io.imu_mount_m``
-        if the I/O has one."""
+    def from_config(
+        cls, options: Mapping[str, Any], model: VehicleParams, io: VehicleIO | None = None
+    ) -> EkfEstimator:
+        """``[estimator] name = "ekf"``: ``options`` are the table's :class:`EkfOptions` keys
+        (checked, errors name ``[estimator] key``), ``model`` the controller's model parameters;
+        the IMU's mount, where the keys leave it open, is ``io.imu_mount_m`` (None: the model's COM)."""
         return cls(
-            config.model_params,
-            table_from_mapping(EkfOptions, config.estimator_options, "estimator"),
-            imu_mount_m=getattr(io, "imu_mount_m", None),
+            model,
+            table_from_mapping(EkfOptions, options, "estimator"),
+            imu_mount_m=io.imu_mount_m if io is not None else None,
         )
 
     def reset(self) -> None:

@@ -20,10 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from sim_bridge.experiments.scenarios import run_scenario
-from sttw_stack.app.config import CONTROLLER_MODELS
 from sttw_stack.app.summary import ERROR_KEYS
 from sttw_stack.core.fileio import atomic_write
-from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, MODEL_VARIANTS, VehicleParams
 from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
 
@@ -38,7 +37,7 @@ class EquilibriumComparison:
     def summary(self) -> dict:
         """JSON-ready: rows, mean and max errors per model/solver/quantity, solve times."""
         stats: dict = {}
-        for model in CONTROLLER_MODELS:
+        for model in MODEL_VARIANTS:
             for solver in ("ndesa", "adesa"):
                 for q in ERROR_QUANTITIES:
                     values = [r["error_pct"][model][solver][q] for r in self.rows if r["survived"]]
@@ -153,11 +152,11 @@ def plot_comparison(comparison: EquilibriumComparison, path: str | Path) -> None
     unique = dict(zip(labels_, handles))  # one entry per label (the steer angles repeat the solver lines)
     axes[0].legend(unique.values(), unique.keys(), fontsize=7)
     summary = comparison.summary()["error_pct"]
-    labels = [f"{solver.upper()}\n{model}" for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")]
+    labels = [f"{solver.upper()}\n{model}" for model in MODEL_VARIANTS for solver in ("ndesa", "adesa")]
     x = np.arange(len(labels))
     for i, (q, name) in enumerate((("roll", "RAE"), ("rear_wheel", "RVE"), ("front_wheel", "FVE"))):
         vals = [
-            summary[model][solver][q]["mean"] for model in CONTROLLER_MODELS for solver in ("ndesa", "adesa")
+            summary[model][solver][q]["mean"] for model in MODEL_VARIANTS for solver in ("ndesa", "adesa")
         ]
         axes[3].bar(x + (i - 1) * 0.25, vals, 0.25, label=name)
     axes[3].set_xticks(x, labels, fontsize=8)

@@ -49,7 +49,7 @@ from typing import Any, Literal
 from sttw_stack.core.config import ConfigError, coerce, table_from_mapping, unknown_key_hint
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import parse_toml, read_toml
-from sttw_stack.core.params import DEFAULT_PARAMS, VehicleParams
+from sttw_stack.core.params import DEFAULT_PARAMS, MODEL_VARIANTS, VehicleParams
 from sttw_stack.loop.failsafe import SafetyTable
 from sttw_stack.loop.scheduling import check_priority
 
@@ -193,12 +193,6 @@ class ControllerTable:
                 f"target_integral_time_s: expected a time >= 0, got {self.target_integral_time_s!r}"
             )
 
-
-#: The controller model choices as overrides of the vehicle parameters.
-CONTROLLER_MODELS: dict[str, dict[str, float]] = {
-    "extended": {"front_gyro_factor": 1.0, "trail_geometry_factor": 1.0},
-    "paper": {"front_gyro_factor": 0.0, "trail_geometry_factor": 0.0},
-}
 
 Waypoints = tuple[tuple[float, float], ...]
 
@@ -363,7 +357,7 @@ class RunConfig:
     @property
     def model_params(self) -> VehicleParams:
         """The controller's model: the vehicle with the ``[controller] model`` choice applied."""
-        return self.vehicle.replace(**CONTROLLER_MODELS[self.controller.model])
+        return self.vehicle.replace(**MODEL_VARIANTS[self.controller.model])
 
     def replace(self, **tables: Any) -> RunConfig:
         """A copy with whole tables replaced; a new ``vehicle`` (without a new ``controller_mpc``)

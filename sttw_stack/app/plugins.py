@@ -122,10 +122,7 @@ def _sensors(config: RunConfig, io: VehicleIO) -> Estimator:
 def _ekf(config: RunConfig, io: VehicleIO) -> Estimator:
     from estimators.ekf.filter import EkfEstimator
 
-    # The EKF implements every Estimator method but does not subclass the interface yet (it still
-    # reads the whole RunConfig): registered until it does.
-    Estimator.register(EkfEstimator)
-    return EkfEstimator.from_config(config, io)
+    return EkfEstimator.from_config(config.estimator_options, config.model_params, io)
 
 
 #: ``[estimator] name`` -> a builder ``(config, io) -> Estimator`` (it checks its own keys).

@@ -12,11 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from sttw_stack.app.config import CONTROLLER_MODELS
 from sttw_stack.control.mpc.fallback import HOLD_STATUS
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.msgs import GroundTruth, PhaseState, SolverStats, StateEstimate
-from sttw_stack.core.params import VehicleParams
+from sttw_stack.core.params import MODEL_VARIANTS, VehicleParams
 from sttw_stack.core.running_stats import LogHistogram, RmsAccumulator, TimeWindow
 from sttw_stack.equilibrium import adesa, ndesa
 from sttw_stack.equilibrium.types import ERROR_QUANTITIES
@@ -367,7 +366,7 @@ def predict_equilibria(steady_state: dict, params: VehicleParams) -> dict:
             )
             for label, solver in (("ndesa", ndesa), ("adesa", adesa))
         }
-        for model, overrides in CONTROLLER_MODELS.items()
+        for model, overrides in MODEL_VARIANTS.items()
     }
 
 

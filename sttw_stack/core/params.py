@@ -170,6 +170,14 @@ class VehicleParams:
 #: The paper's Table I, built once (validation is not free on hot paths).
 DEFAULT_PARAMS = VehicleParams()
 
+#: The model's variants as overrides of the vehicle parameters (``[controller] model``): the
+#: project's extended model (the front wheel's gyroscopic torque and the trail's geometry) and the
+#: paper's own equations without them. The MPC, the EKF and the equilibria choose one.
+MODEL_VARIANTS: dict[str, dict[str, float]] = {
+    "extended": {"front_gyro_factor": 1.0, "trail_geometry_factor": 1.0},
+    "paper": {"front_gyro_factor": 0.0, "trail_geometry_factor": 0.0},
+}
+
 
 def shipped_robots() -> list[str]:
     """Names of the vehicle parameter files shipped with the package (``sttw_stack/robots/NAME.toml``)."""

@@ -92,13 +92,6 @@ SOURCES = sorted(p for package in PACKAGES for p in (ROOT / package).rglob("*.py
 GRAPH = {module_name(p): sorted({existing_module(n) for n in imports(p)} - {module_name(p)}) for p in SOURCES}
 
 
-#: Imports that break the floors today and are being removed (each back-end gets its own
-#: configuration table); this list only shrinks. The EKF's construction is the last one.
-KNOWN_VIOLATIONS = {
-    ("estimators.ekf.filter", "sttw_stack.app.config"),
-}
-
-
 @pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_each_module_imports_only_downward(path: Path):
     own = module_name(path)
@@ -107,8 +100,6 @@ def test_each_module_imports_only_downward(path: Path):
     own_floor, own_entry = placement(own)
     for other in GRAPH[own]:
         floor, entry = placement(other)
-        if (own, other) in KNOWN_VIOLATIONS:
-            continue
         if entry == own_entry or other in PACKAGES and path.name != "__init__.py":
             # its own folder-package, or a package's facade ``__init__``, which must itself be downward
             if other in PACKAGES and other not in FACADES:

@@ -327,7 +327,7 @@ class FullRunController(Controller):
             # A retry is not a failure (it produced a plan): counted, single pairs of retries in
             # healthy entries ended runs; a lost drift is caught by the drift-lost yaw band.
             if stats.mode != MODE_MPC or (
-                self.config.failsafe_counts_retries and getattr(self.mpc.mpc, "retried", False)
+                self.config.failsafe_counts_retries and self.mpc.mpc.retried
             ):
                 self._fallbacks.append(t_ns)
             self._rear_cmd = command.rear_wheel_rad_s
