@@ -68,7 +68,8 @@ PARTS: tuple[tuple[str, str, str, str], ...] = (
 
 
 def install() -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
-    """Wrap :data:`PARTS` and ``ControlLoop.run``; returns (seconds, calls, {"run": loop seconds}), filled as it runs."""
+    """Wrap :data:`PARTS` and ``ControlLoop.run``; returns (seconds, calls, {"run": loop seconds}), filled as
+    it runs."""
     seconds: dict[str, float] = defaultdict(float)
     calls: dict[str, int] = defaultdict(int)
     loop_time = {"run": 0.0}
@@ -150,12 +151,14 @@ def main(argv: list[str] | None = None) -> int:
     handed += ", full solves" if args.full_solves else ""
     print(
         f"{args.io} + {args.estimator}{handed}, {periods} periods; wrapped run's realtime factor "
-        f"{outcome.summary['realtime_factor']:.2f}x; loop {loop_time['run'] / periods * 1e3:.2f} ms per period"
+        f"{outcome.summary['realtime_factor']:.2f}x; loop {loop_time['run'] / periods * 1e3:.2f} ms per "
+        "period"
     )
     print(f"{'part':52s} {'ms/period':>10s} {'share':>7s} {'calls/period':>13s}")
     for label, value in sorted(seconds.items(), key=lambda kv: -kv[1]):
         print(
-            f"{label:52s} {value / periods * 1e3:10.3f} {100 * value / total:6.1f}% {calls[label] / periods:13.1f}"
+            f"{label:52s} {value / periods * 1e3:10.3f} {100 * value / total:6.1f}% "
+            f"{calls[label] / periods:13.1f}"
         )
     print(f"{'sum (the rest of the loop is outside every part)':52s} {total / periods * 1e3:10.3f}")
     return 0

@@ -71,11 +71,12 @@ def test_ekf_update_per_period(benchmark, record_figure) -> None:
     if stats is not None:  # None under --benchmark-disable
         median = stats.stats.median
         print(
-            f"\nEKF update, one 20 ms period (10 IMU + 2 ATTITUDE + 6 encoders): median {median * 1e3:.3f} ms, "
-            f"{median / 0.02 * 100:.1f} % of a core at 50 Hz"
+            "\nEKF update, one 20 ms period (10 IMU + 2 ATTITUDE + 6 encoders): median "
+            f"{median * 1e3:.3f} ms, {median / 0.02 * 100:.1f} % of a core at 50 Hz"
         )
         record_figure("EKF update per 20 ms period, ms (median)", median * 1e3)
         record_figure("EKF share of one core at 50 Hz, %", median / 0.02 * 100)
 
 
-# The real-time factor of a frames + EKF steady drift: benchmarks/bench_frames.py::test_realtime_factor[frames + EKF].
+# The real-time factor of a frames + EKF steady drift: benchmarks/bench_frames.py::test_realtime_factor[frames
+# + EKF].

@@ -1,4 +1,5 @@
-"""The MPC controller's per-period work (docs/mpc.md, "Per-period work"): the full solves against the warm ones.
+"""The MPC controller's per-period work (docs/mpc.md, "Per-period work"): the full solves against the warm
+ones.
 
 A steady drift (the steady-drift scenario's controller: its model, MPC configuration and target
 integrator) in closed loop on the nominal model, with the friction handed to the controller
@@ -156,7 +157,10 @@ def report(result: dict) -> str:
         old, new = result[OLD][part], result[NEW][part]
         for name, t in ((OLD, old), (NEW, new)):
             ratio = (
-                f"{np.median(old) / np.median(new):12.1f} {np.percentile(old, 99) / np.percentile(new, 99):5.1f}"
+                (
+                    f"{np.median(old) / np.median(new):12.1f} "
+                    f"{np.percentile(old, 99) / np.percentile(new, 99):5.1f}"
+                )
                 if name == NEW
                 else ""
             )
@@ -174,7 +178,8 @@ def report(result: dict) -> str:
     )
     steer, rear = result["max_command_difference"]
     lines.append(
-        f"largest command difference between the two loops: steer rate {steer:.2e} rad/s, rear wheel {rear:.2e} rad/s"
+        f"largest command difference between the two loops: steer rate {steer:.2e} rad/s, rear wheel "
+        f"{rear:.2e} rad/s"
     )
     return "\n".join(lines)
 

@@ -1,4 +1,5 @@
-"""Plant speed: physics steps per second through Plant.step (mj_step1 + rear-tyre hook + mj_step2 per physics step).
+"""Plant speed: physics steps per second through Plant.step (mj_step1 + rear-tyre hook + mj_step2 per physics
+step).
 
 Run: /work/venv/bin/pytest benchmarks/bench_plant.py --benchmark-enable
 The reported time is per control period (10 physics steps of 1 ms); physics steps per

@@ -119,8 +119,8 @@ def test_realtime_50hz_loop_jitter_with_telemetry(benchmark, tmp_path, record_fi
             f"\nround {i}: survived {s['survived']} ({s['stop_reason'] or 'duration'}), "
             f"period p50 {loop['period_ms_p50']:.3f} ms, jitter p50 {loop['jitter_ms_p50']:.3f} ms, "
             f"p99 {loop['jitter_ms_p99']:.3f} ms, overruns {loop['overruns']}, "
-            f"MPC solve p50 {mpc['solve_ms_p50']:.2f} ms p99 {mpc['solve_ms_p99']:.2f} ms, late {mpc['late']}, "
-            f"fallback steps {mpc['fallback_steps']}"
+            f"MPC solve p50 {mpc['solve_ms_p50']:.2f} ms p99 {mpc['solve_ms_p99']:.2f} ms, late "
+            f"{mpc['late']}, fallback steps {mpc['fallback_steps']}"
         )
     med = sorted(results, key=lambda s: s["loop"]["jitter_ms_p99"])[len(results) // 2]
     steps = med["mpc"]["steps"]

@@ -7,7 +7,8 @@ acceleration noise densities) x 2 logs (steady-drift, 2 s each, direct simulator
 ``yaw_rate_estimate_rms``. Measured: wall time of ``run_on_ray`` with 2 workers (a local
 instance: starting it, ~5-8 s here, is inside the figure, as a user waits for it too), of
 ``run_serial`` in this process (the MPC and EKF already loaded: the serial run's best case),
-the start and shutdown of the local instance alone, and the ratios. The ranking of both must be the same (a trial is deterministic).
+the start and shutdown of the local instance alone, and the ratios. The ranking of both must be the same (a
+trial is deterministic).
 
 Measured here: see docs/results.md (a shared 2-core machine: the other helpers' load
 decides how much a second worker gains).

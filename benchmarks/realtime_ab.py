@@ -131,8 +131,9 @@ def main(argv: list[str] | None = None) -> int:
                     )
         load_end = os.getloadavg()
     print(
-        f"\nload average (1/5/15 min) at the start {load_start[0]:.1f}/{load_start[1]:.1f}/{load_start[2]:.1f}, "
-        f"at the end {load_end[0]:.1f}/{load_end[1]:.1f}/{load_end[2]:.1f}; medians of {args.rounds} runs"
+        "\nload average (1/5/15 min) at the start "
+        f"{load_start[0]:.1f}/{load_start[1]:.1f}/{load_start[2]:.1f}, at the end "
+        f"{load_end[0]:.1f}/{load_end[1]:.1f}/{load_end[2]:.1f}; medians of {args.rounds} runs"
     )
     medians = {key: statistics.median(v) for key, v in factors.items()}
     for kind, what in (

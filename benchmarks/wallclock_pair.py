@@ -1,4 +1,5 @@
-"""The stack against the virtual bike in two processes on the wall clock: does it hold, and does its memory stay flat?
+"""The stack against the virtual bike in two processes on the wall clock: does it hold, and does its memory
+stay flat?
 
 For each seed this starts ``sttw bike`` (real time, or ``--lockstep``) and, ``--delay`` seconds
 later, ``sttw run CONFIG --arm`` against it, as the two terminals of docs/getting_started.md do;
@@ -73,7 +74,8 @@ def _sttw() -> list[str]:
 
 
 def _config(tree: Path, estimator: str, folder: Path, solver: str | None = None) -> Path:
-    """The tree's shipped virtual-bike configuration with ``estimator`` (and ``solver``), written into ``folder``."""
+    """The tree's shipped virtual-bike configuration with ``estimator`` (and ``solver``), written into
+    ``folder``."""
     text = (tree / "sttw_stack" / "configs" / "virtual-bike.toml").read_text()
     text = text.replace('name = "sensors"', f'name = "{estimator}"', 1)
     if solver is not None:
@@ -205,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(r), flush=True)
             else:
                 mem = (
-                    f"RSS {r['rss_mb_after']:.0f} -> {r['rss_mb_end']:.0f} MB ({r['rss_growth_pct']:+.1f} %), "
-                    f"CPU {r['cpu_ms_per_period']:.2f} ms/period"
+                    f"RSS {r['rss_mb_after']:.0f} -> {r['rss_mb_end']:.0f} MB "
+                    f"({r['rss_growth_pct']:+.1f} %), CPU {r['cpu_ms_per_period']:.2f} ms/period"
                     if "rss_mb_after" in r
                     else ""
                 )

@@ -8,10 +8,10 @@ What it does, all on 127.0.0.1: records ``sttw sim --scenario variable-friction 
 to a temporary ``.rrd`` (the Rerun sink with its blueprint), serves it with ``rerun FILE
 --serve-web --bind 127.0.0.1``, opens the web viewer in headless Chromium (software WebGL:
 SwiftShader; no background networking, component updates, sync or first-run; a fresh profile)
-(the recording served to it over HTTP by this script) driven over the DevTools protocol on a loopback port, waits for the viewer to load, takes a
-screenshot and stores it as a 256-colour PNG (small enough for the README). Every process it
-starts runs in its own process group, ended by that group's id (the viewer binary and
-Chromium's helpers with it).
+(the recording served to it over HTTP by this script) driven over the DevTools protocol on a loopback port,
+waits for the viewer to load, takes a screenshot and stores it as a 256-colour PNG (small enough for the
+README). Every process it starts runs in its own process group, ended by that group's id (the viewer binary
+and Chromium's helpers with it).
 
 The native viewer's ``--headless --screenshot-to`` does not work here: it panics with
 "Failed to get render context" on llvmpipe (rerun 0.46.1).

@@ -29,7 +29,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Protocol, Union
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -37,7 +37,7 @@ from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample, MavlinkBytes, SourceHealth
 
 #: What the decoder emits.
-Message = Union[ImuSample, AttitudeSample, SourceHealth, MavlinkBytes]
+Message = ImuSample | AttitudeSample | SourceHealth | MavlinkBytes
 
 #: HIGHRES_IMU fields_updated bits of the accelerometer and gyro axes (bits 0-5).
 GYRO_ACCEL_UPDATED = (
@@ -201,7 +201,10 @@ def _on_heartbeat(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | Non
     dec.flight_controller = (m.get_srcSystem(), m.get_srcComponent())
     dec.last_heartbeat_ns = t_ns
     ok = m.system_status in (mavlink2.MAV_STATE_STANDBY, mavlink2.MAV_STATE_ACTIVE)
-    detail = f"flight controller {m.get_srcSystem()}/{m.get_srcComponent()} type {m.type} system_status {m.system_status}"
+    detail = (
+        f"flight controller {m.get_srcSystem()}/{m.get_srcComponent()} type {m.type} system_status "
+        f"{m.system_status}"
+    )
     return [SourceHealth(t_ns, dec.source, ok, m.system_status, 0, detail)]
 
 

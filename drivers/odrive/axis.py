@@ -101,7 +101,8 @@ class AxisConfig:
             )
         if not _is_number(self.gear_ratio) or not math.isfinite(self.gear_ratio) or self.gear_ratio <= 0:
             raise OdriveConfigError(
-                f"{where}: gear_ratio must be a finite number > 0 (motor turns per joint turn), got {self.gear_ratio!r}"
+                f"{where}: gear_ratio must be a finite number > 0 (motor turns per joint turn), got "
+                f"{self.gear_ratio!r}"
             )
         if self.direction not in (1, -1) or isinstance(self.direction, bool):
             raise OdriveConfigError(f"{where}: direction must be +1 or -1, got {self.direction!r}")
@@ -126,7 +127,8 @@ class AxisConfig:
                 or self.max_angle_rad <= 0
             ):
                 raise OdriveConfigError(
-                    f"{where}: max_angle_rad must be a finite number > 0 for a position axis, got {self.max_angle_rad!r}"
+                    f"{where}: max_angle_rad must be a finite number > 0 for a position axis, got "
+                    f"{self.max_angle_rad!r}"
                 )
         field_ = CONTROL_MODES[self.control_mode][1] if self.command_field is None else self.command_field
         if commanded and field_ not in _COMMAND_FIELDS:
@@ -138,7 +140,8 @@ class AxisConfig:
         object.__setattr__(self, "command_field", field_)
         if not _is_number(self.max_accel_rad_s2) or not self.max_accel_rad_s2 > 0:
             raise OdriveConfigError(
-                f"{where}: max_accel_rad_s2 must be a number > 0 (inf: no check), got {self.max_accel_rad_s2!r}"
+                f"{where}: max_accel_rad_s2 must be a number > 0 (inf: no check), got "
+                f"{self.max_accel_rad_s2!r}"
             )
         if self.input_mode not in tuple(InputMode) or isinstance(self.input_mode, bool):
             raise OdriveConfigError(
@@ -434,7 +437,8 @@ class OdriveAxisDriver:
         return []
 
     def _implausible(self, t_ns: int, what: str, problem: str) -> SourceHealth:
-        """The record of a refused frame: source ``"can"``, not ok, detail ``"implausible axis/steer ..."``."""
+        """The record of a refused frame: source ``"can"``, not ok, detail ``"implausible axis/steer
+        ..."``."""
         self.implausible_frames += 1
         return SourceHealth(
             t_ns, IMPLAUSIBLE_SOURCE, False, -1, 0, f"implausible {self.source} {what}: {problem}"

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from functools import lru_cache
 from importlib import resources
-from typing import Union
 
 import can
 import cantools
@@ -270,20 +269,20 @@ class BadFrame:
     reason: str
 
 
-Decoded = Union[
-    Heartbeat,
-    EncoderEstimates,
-    BusVoltageCurrent,
-    Iq,
-    Estop,
-    ClearErrors,
-    SetAxisState,
-    SetControllerMode,
-    SetInputPos,
-    SetInputVel,
-    SetLimits,
-    Request,
-]
+Decoded = (
+    Heartbeat
+    | EncoderEstimates
+    | BusVoltageCurrent
+    | Iq
+    | Estop
+    | ClearErrors
+    | SetAxisState
+    | SetControllerMode
+    | SetInputPos
+    | SetInputVel
+    | SetLimits
+    | Request
+)
 
 
 @dataclass(frozen=True)
@@ -409,7 +408,8 @@ def _encode(node_id: int, cmd: Cmd, signals: dict, scaling: bool = True) -> can.
         try:
             return _frame(node_id, cmd, layout.packer.pack(*[signals[name] for name in layout.names]))
         except (struct.error, OverflowError, KeyError, TypeError):
-            pass  # a value struct refuses (too large for float32, a float for an integer, ...): cantools decides
+            # a value struct refuses (too large for float32, a float for an integer, ...): cantools decides
+            pass
     return _frame(node_id, cmd, bytes(layout.cantools_message.encode(signals, scaling=scaling)))
 
 

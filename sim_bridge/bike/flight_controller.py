@@ -78,8 +78,9 @@ class EmulatedFlightController:
     rest (0, 0, -9.81)) and an :class:`AttitudeSample` (paper signs), as the plant computes
     them at the MJCF's ``imu`` site. The sensor errors of ``noise`` are added to HIGHRES_IMU
     and to ATTITUDE (a real estimator's error: a slowly wandering roll and pitch error plus
-    white noise, white noise on its rates; :mod:`sim_bridge.bike.imu_noise`). Yaw is passed ideal. Sample times go out on the controller's boot clock: ``time_usec`` and
-    ``time_boot_ms`` count from ``boot_time_ns`` of the caller's clock.
+    white noise, white noise on its rates; :mod:`sim_bridge.bike.imu_noise`). Yaw is passed ideal. Sample
+    times go out on the controller's boot clock: ``time_usec`` and ``time_boot_ms`` count from
+    ``boot_time_ns`` of the caller's clock.
 
     Faults (each change appends ``(t_ns, text)`` to :attr:`events`):
         ``dropout_until_ns``: no HIGHRES_IMU or ATTITUDE before this time (HEARTBEATs go on:

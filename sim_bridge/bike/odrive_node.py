@@ -409,7 +409,8 @@ class EmulatedOdrive:
     def _on_clear_errors(self, _: odrive.ClearErrors) -> None:
         if self.axis_error or self.motor_error:
             self._event(
-                f"errors cleared (axis {odrive.describe_axis_error(self.axis_error)}, motor 0x{self.motor_error:x})"
+                f"errors cleared (axis {odrive.describe_axis_error(self.axis_error)}, motor "
+                f"0x{self.motor_error:x})"
             )
         self.axis_error = self.motor_error = 0
 
@@ -443,7 +444,10 @@ class EmulatedOdrive:
             return
         if (msg.control_mode, msg.input_mode) != (self.control_mode, self.input_mode):
             self._event(
-                f"controller mode {ControlMode(msg.control_mode).name}, input {InputMode(msg.input_mode).name}"
+                (
+                    f"controller mode {ControlMode(msg.control_mode).name}, input "
+                    f"{InputMode(msg.input_mode).name}"
+                )
                 + ("" if msg.input_mode == InputMode.PASSTHROUGH else " (emulated as PASSTHROUGH)")
             )
         self.control_mode, self.input_mode = msg.control_mode, msg.input_mode

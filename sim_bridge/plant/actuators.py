@@ -17,7 +17,8 @@ from sttw_stack.core.msgs import AppliedCommand, MotorCommand
 
 
 def clip_command(command: MotorCommand, limits: ActuatorLimits) -> AppliedCommand:
-    """``command`` clipped to +-``steer_rate_max_rad_s`` and +-``rear_wheel_max_rad_s`` (same t_ns, paper signs)."""
+    """``command`` clipped to +-``steer_rate_max_rad_s`` and +-``rear_wheel_max_rad_s`` (same t_ns, paper
+    signs)."""
     rate = min(
         max(float(command.steer_rate_rad_s), -limits.steer_rate_max_rad_s), limits.steer_rate_max_rad_s
     )

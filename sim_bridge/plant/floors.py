@@ -74,7 +74,8 @@ def _box_xml(
     name: str, cls: str, center_x: float, center_y: float, half_x: float, half_y: float, rgba: str
 ) -> str:
     return (
-        f'<geom name="{name}" class="{cls}" type="box" pos="{center_x:.9g} {center_y:.9g} {-_SLAB_HALF_THICKNESS_M}" '
+        f'<geom name="{name}" class="{cls}" type="box" '
+        f'pos="{center_x:.9g} {center_y:.9g} {-_SLAB_HALF_THICKNESS_M}" '
         f'size="{half_x:.9g} {half_y:.9g} {_SLAB_HALF_THICKNESS_M}" rgba="{rgba}"/>'
     )
 
@@ -226,7 +227,8 @@ class PatchFloor:
         object.__setattr__(self, "mu_after", _check_mu("mu_after", self.mu_after))
         if not (math.isfinite(self.extent_m) and self.extent_m > abs(self.line_x_m)):
             raise SimConfigError(
-                f"extent_m: expected a half width beyond |line_x_m| = {abs(self.line_x_m)}, got {self.extent_m!r}"
+                f"extent_m: expected a half width beyond |line_x_m| = {abs(self.line_x_m)}, got "
+                f"{self.extent_m!r}"
             )
 
     def mu_at(self, x_m: float, y_m: float) -> float:

@@ -95,7 +95,8 @@ class Plant:
     #: robot is placed with both tyres this deep to start with its weight already carried.
     RESET_SINK_M = 4e-6
 
-    #: (yawdot, rolldot, pitchdot) from the world angular velocity; see :func:`sim_bridge.plant.frames.rates_zxy`.
+    #: (yawdot, rolldot, pitchdot) from the world angular velocity; see
+    #: :func:`sim_bridge.plant.frames.rates_zxy`.
     rates_zxy = staticmethod(rates_zxy)
 
     def __init__(
@@ -123,7 +124,8 @@ class Plant:
         self.control_period_ns = int(round(control_period_s * 1e9))
         if self.timestep_ns <= 0 or self.control_period_ns <= 0:
             raise SimConfigError(
-                f"timestep_s/control_period_s: expected positive durations, got {timestep_s!r}, {control_period_s!r}"
+                f"timestep_s/control_period_s: expected positive durations, got {timestep_s!r}, "
+                f"{control_period_s!r}"
             )
         if self.control_period_ns % self.timestep_ns:
             raise SimConfigError(
@@ -199,8 +201,9 @@ class Plant:
         self.t_ns += count * self.timestep_ns
 
     def set_launch_assist(self, speed_m_s: float | None) -> None:
-        """Hold the frame upright below ``speed_m_s`` of forward speed (:class:`~sim_bridge.plant.assist.LaunchAssist`);
-        None removes the assist. Kept across :meth:`set_state`."""
+        """Hold the frame upright below ``speed_m_s`` of forward speed
+        (:class:`~sim_bridge.plant.assist.LaunchAssist`); None removes the assist. Kept across
+        :meth:`set_state`."""
         self.data.xfrc_applied[self.index.frame] = 0.0
         self.assist = (
             None
@@ -370,7 +373,8 @@ class Plant:
 
     # ------------------------------------------------------------------ stepping
     def apply_command(self, command: MotorCommand) -> AppliedCommand:
-        """Set the actuators to ``command`` (clipped to the limits), without stepping; returns what was applied.
+        """Set the actuators to ``command`` (clipped to the limits), without stepping; returns what was
+        applied.
 
         Raises:
             RuntimeError: with motor actuation (ctrl is a torque there; use
@@ -417,7 +421,8 @@ class Plant:
 
     # ------------------------------------------------------------------ reading
     def truth(self) -> GroundTruth:
-        """Ground truth now, in the paper's convention (see :class:`GroundTruth` and :mod:`sim_bridge.plant.truth`)."""
+        """Ground truth now, in the paper's convention (see :class:`GroundTruth` and
+        :mod:`sim_bridge.plant.truth`)."""
         return read_truth(self.model, self.data, self.index, self.tyre, self.floor, self.t_ns)
 
     def imu_sample(self, device_id: int = 1) -> ImuSample:

@@ -31,7 +31,8 @@ def mat_to_quat(rot: np.ndarray) -> np.ndarray:
 
 
 def point_jacobian(model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray) -> np.ndarray:
-    """3 x nv translational Jacobian of the material point of ``body`` at world ``point`` (current kinematics)."""
+    """3 x nv translational Jacobian of the material point of ``body`` at world ``point`` (current
+    kinematics)."""
     jacp = np.zeros((3, model.nv))
     mujoco.mj_jac(model, data, jacp, None, point, body)
     return jacp

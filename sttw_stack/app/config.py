@@ -134,7 +134,8 @@ class EstimatorTable:
 
 @dataclass(frozen=True)
 class ControllerTable:
-    """``[controller]`` keys beyond the MPC's own (which are :class:`~sttw_stack.control.mpc.controller.MPCConfig`'s).
+    """``[controller]`` keys beyond the MPC's own (which are
+    :class:`~sttw_stack.control.mpc.controller.MPCConfig`'s).
 
     Attributes:
         model: the controller's model: "extended" (adds the front wheel's gyroscopic moment
@@ -212,7 +213,8 @@ class TargetsTable:
     interpolation: Literal["linear", "smoothstep"] = "linear"
 
     def schedule(self):
-        """The :class:`~sttw_stack.control.mpc.reference.Schedule` (validated: ScheduleError names the field)."""
+        """The :class:`~sttw_stack.control.mpc.reference.Schedule` (validated: ScheduleError names the
+        field)."""
         from sttw_stack.control.mpc.reference import Schedule
 
         return Schedule(steer=self.steer_rad, yaw_rate=self.yaw_rate_rad_s, interpolation=self.interpolation)

@@ -315,7 +315,8 @@ class ReplayIO(TruthSideChannel, VehicleIO):
         return SensorFrame(period.t_ns, tuple(messages))
 
     def write(self, cmd: MotorCommand) -> AppliedCommand:
-        """The logged applied command of this period (``cmd`` reaches no vehicle); time moves to the next period."""
+        """The logged applied command of this period (``cmd`` reaches no vehicle); time moves to the next
+        period."""
         period = self._current
         if period is None:
             raise ReplayError(f"{self.path}: write past the log's last period")

@@ -105,7 +105,10 @@ def survival_check(params: VehicleParams, period_s: float) -> Callable[[StepResu
         if not result.truths:
             est = result.estimate
             if est is not None and est.valid and abs(est.roll_rad) >= FALL_ROLL_RAD:
-                return f"fell: estimated |roll| {math.degrees(abs(est.roll_rad)):.1f} deg at t = {est.t_ns / 1e9:.2f} s"
+                return (
+                    f"fell: estimated |roll| {math.degrees(abs(est.roll_rad)):.1f} deg at t = "
+                    f"{est.t_ns / 1e9:.2f} s"
+                )
             return None
         truth = result.truths[-1]
         if not math.isfinite(truth.roll_rad) or abs(truth.roll_rad) >= FALL_ROLL_RAD:
@@ -113,7 +116,10 @@ def survival_check(params: VehicleParams, period_s: float) -> Callable[[StepResu
         for tyre, force in (("front", truth.front_normal_n), ("rear", truth.rear_normal_n)):
             unloaded[tyre] = unloaded[tyre] + 1 if force < UNLOADED_FRACTION * weight else 0
             if unloaded[tyre] >= limit:
-                return f"fell: {tyre} tyre off the ground for {UNLOADED_MAX_S:g} s at t = {truth.t_ns / 1e9:.2f} s"
+                return (
+                    f"fell: {tyre} tyre off the ground for {UNLOADED_MAX_S:g} s at t = "
+                    f"{truth.t_ns / 1e9:.2f} s"
+                )
         return None
 
     return check
@@ -317,7 +323,9 @@ def _build(
                 if not report.passed and not dry_run:
                     raise PrearmError(config.source, report)
             if not dry_run:
-                gc.collect()  # the loop's full collection (sttw_stack.loop.control_loop.collector_outside_the_loop), before the drives move
+                # the loop's full collection (sttw_stack.loop.control_loop.collector_outside_the_loop),
+                # before the drives move
+                gc.collect()
                 announce("arming the drives")
                 io.arm()
             if isinstance(controller, MPCController):  # (a supervisor restarts its MPC's schedule itself)
@@ -353,7 +361,8 @@ def run(
     dry_run: bool = False,
     estop: EstopSwitch | None = None,
 ) -> RunOutcome:
-    """Build and run ``config`` for ``[run] duration_s``; summarise (see :func:`sttw_stack.app.summary.summarise`).
+    """Build and run ``config`` for ``[run] duration_s``; summarise (see
+    :func:`sttw_stack.app.summary.summarise`).
 
     The summary also says what ran: ``scenario`` (the run's name), ``seed``, ``io``,
     ``estimator``, ``requested_duration_s``, ``controller_model``, ``controller_mu``; with the

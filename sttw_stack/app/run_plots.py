@@ -19,8 +19,8 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     With estimates: the estimate on each state's panel; where they carry a covariance, its
     +-2 sigma band on roll and yaw rate; where they carry friction, mu_hat (+-2 std) against
     the mu under the rear tyre (its own panel), and each friction change the estimator detected
-    (its ``/health`` record) as a dash-dotted line over every panel. A full run (its telemetry has the supervisor's
-    :class:`~sttw_stack.core.msgs.PhaseState`) gets its phases shaded over every panel and a top
+    (its ``/health`` record) as a dash-dotted line over every panel. A full run (its telemetry has the
+    supervisor's :class:`~sttw_stack.core.msgs.PhaseState`) gets its phases shaded over every panel and a top
     view of the rear contact's path, coloured by phase.
     """
     import matplotlib

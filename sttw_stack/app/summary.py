@@ -287,7 +287,8 @@ def target_error(stats: RunStatistics, schedule: Schedule, start_ns: int, steady
 
 
 def steady_state_means(stats: RunStatistics) -> dict[str, float]:
-    """Means over the steady-state window (:func:`steady_window`; :func:`steady_state_source` says of what)."""
+    """Means over the steady-state window (:func:`steady_window`; :func:`steady_state_source` says of
+    what)."""
     window = steady_window(stats)
     return {n: float(np.mean([getattr(t, n) for t in window])) for n in _STEADY_NAMES} if window else {}
 

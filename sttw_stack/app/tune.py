@@ -114,7 +114,8 @@ def parse_grid(spec: str) -> tuple[str, list[Any]]:
 
 
 def parse_random(spec: str) -> tuple[str, float | int, float | int]:
-    """``"controller.mu=0.25:0.5"`` -> ("controller.mu", 0.25, 0.5); both integers: an integer range (inclusive)."""
+    """``"controller.mu=0.25:0.5"`` -> ("controller.mu", 0.25, 0.5); both integers: an integer
+    range (inclusive)."""
     table, key, rest = _split_key(spec, "--random")
     lo_text, sep, hi_text = rest.partition(":")
     bounds = [_toml_value(lo_text), _toml_value(hi_text)] if sep else []
@@ -125,7 +126,8 @@ def parse_random(spec: str) -> tuple[str, float | int, float | int]:
         or not bounds[0] < bounds[1]
     ):
         raise TuneError(
-            f"--random {spec}: expected TABLE.KEY=lo:hi with finite numbers lo < hi (e.g. controller.mu=0.25:0.5)"
+            f"--random {spec}: expected TABLE.KEY=lo:hi with finite numbers lo < hi (e.g. "
+            "controller.mu=0.25:0.5)"
         )
     return f"{table}.{key}", bounds[0], bounds[1]
 
@@ -215,7 +217,8 @@ class Target:
 def targets_from(
     logs: Iterable[str] = (), scenarios: Iterable[str] = (), duration_s: float | None = None
 ) -> list[Target]:
-    """Targets for ``--log`` files and ``--scenario`` names; TuneError if there are none or one is repeated."""
+    """Targets for ``--log`` files and ``--scenario`` names; TuneError if there are none or one is
+    repeated."""
     named = [("log", str(Path(p).resolve()), Path(p).name) for p in logs]
     named += [("scenario", s, Path(s).stem) for s in scenarios]
     if not named:

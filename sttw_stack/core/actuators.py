@@ -157,6 +157,7 @@ def check_actuator_keys(table: Mapping[str, Any]) -> dict[str, float]:
 def actuator_limits_from_mapping(
     params: VehicleParams, overrides: Mapping[str, Any] | None = None
 ) -> ActuatorLimits:
-    """:func:`derive_actuator_limits` of ``params`` with ``overrides`` (an ``[actuators]`` table) laid over it."""
+    """:func:`derive_actuator_limits` of ``params`` with ``overrides`` (an ``[actuators]`` table) laid over
+    it."""
     derived = derive_actuator_limits(params)
     return dataclasses.replace(derived, **check_actuator_keys(overrides or {}))

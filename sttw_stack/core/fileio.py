@@ -48,7 +48,8 @@ def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[I
 
 
 def read_toml(path: str | Path, what: str, error: type[UserError] = UserError) -> dict:
-    """The parsed TOML document at ``path``; ``error`` naming the file (as a ``what``) if it cannot be read."""
+    """The parsed TOML document at ``path``; ``error`` naming the file (as a ``what``) if it cannot be
+    read."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

@@ -529,7 +529,8 @@ class SourceHealth:
 
     @property
     def is_estimators(self) -> bool:
-        """An estimator's own record (source :data:`ESTIMATOR_SOURCE_PREFIX` ...: its output, not a sensor's)."""
+        """An estimator's own record (source :data:`ESTIMATOR_SOURCE_PREFIX` ...: its output, not a
+        sensor's)."""
         return self.source.startswith(ESTIMATOR_SOURCE_PREFIX)
 
     @property

@@ -109,7 +109,8 @@ class VehicleParams:
             )
         if self.friction_coefficient > 2.0:
             raise ParamsError(
-                f"friction_coefficient: expected a tyre-floor coefficient in (0, 2], got {self.friction_coefficient}"
+                "friction_coefficient: expected a tyre-floor coefficient in (0, 2], got "
+                f"{self.friction_coefficient}"
             )
 
     @property

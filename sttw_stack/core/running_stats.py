@@ -116,7 +116,8 @@ class RmsAccumulator:
 
     @property
     def rms_pct(self) -> float:
-        """RMS of the errors relative to the reference's RMS, % (NaN before the first or for a zero reference)."""
+        """RMS of the errors relative to the reference's RMS, % (NaN before the first or for a zero
+        reference)."""
         if not self.count or not self.sum_sq_reference > 0:
             return math.nan
         return 100.0 * math.sqrt(self.sum_sq_error / self.sum_sq_reference)

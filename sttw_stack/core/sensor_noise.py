@@ -1,4 +1,5 @@
-"""The sensors' noise figures, once: the virtual bike's sensor models and the EKF's default noise table read them here.
+"""The sensors' noise figures, once: the virtual bike's sensor models and the EKF's default noise table read
+them here.
 
 SI units, per sample unless a name says density. Each figure is the default of a key a user
 can change on either side (the bike: ``[io.imu]`` and ``[io]`` encoder keys; the EKF:

@@ -10,7 +10,8 @@ Right turn, rear contact at the origin, front contact at (b, 0), turn centre C =
 
     R_r = mu g / psidot^2                                   (eq. 28)
     delta_r = pi/2 + delta_f - asin(b cos(delta_f) / R_r)   (eq. 29, signed: the triangle
-                                                             rear-front-C has angle pi/2 - delta_f at the front)
+                                                             rear-front-C has angle pi/2 - delta_f at the
+                                                             front)
     V = psidot R_r   (rear contact speed, perpendicular to the line to C)
     omega_r = -V / (r sin delta_r),  omega_f = -V sin(delta_r) / (r cos delta_f)   (eqs. 30-31)
     phi = (m V sin(delta_r) h psidot - I_r omega_r psidot) / (m h^2 psidot^2 + m g h)  (eq. 32)
@@ -65,8 +66,11 @@ CHUNK = 8192
 #: The per-target results of a solve, before mirroring.
 RESULTS = ("delta", "phi", "omega_f", "omega_r", "delta_r", "error")
 #: The VehicleParams fields the closed forms use (``cos_caster`` = cos(caster angle)).
-VEHICLE_FIELDS = ("mass_kg", "com_height_m", "wheel_radius_m", "wheelbase_m", "gravity_m_s2", "rear_wheel_inertia_kg_m2",
-                  "cos_caster", "friction_coefficient", "front_wheel_inertia_kg_m2", "front_gyro_factor")  # fmt: skip
+# fmt: off
+VEHICLE_FIELDS = ("mass_kg", "com_height_m", "wheel_radius_m", "wheelbase_m", "gravity_m_s2",
+                  "rear_wheel_inertia_kg_m2", "cos_caster", "friction_coefficient",
+                  "front_wheel_inertia_kg_m2", "front_gyro_factor")
+# fmt: on
 
 
 def adesa(

@@ -108,7 +108,6 @@ def _solver_functions() -> tuple[ca.Function, ca.Function]:
     sym = fns.symbols
     p = sym.p
     target = ca.SX.sym("target", 2)
-    z = ca.SX.sym("z", 3)
 
     def state(zz: ca.SX) -> tuple[ca.SX, ca.SX]:
         return equilibrium_state(target, zz)
@@ -189,8 +188,8 @@ def ndesa(
     Scalars in, scalars out; arrays in, arrays out. The warm start is ADESA's solution,
     or ``initial_guess`` if given (an :class:`Equilibrium` broadcastable to the targets,
     e.g. the neighbour on a curve, so that continuation stays on its branch), with ADESA
-    as the second try. Points that do not converge get more Newton steps first. Points that do not converge to a physical
-    root come back as NaN with ``converged`` False. ``residual`` is the largest |model
+    as the second try. Points that do not converge get more Newton steps first. Points that do not converge to
+    a physical root come back as NaN with ``converged`` False. ``residual`` is the largest |model
     acceleration| at the returned point (rad/s^2). Raises
     :class:`~sttw_stack.equilibrium.types.EquilibriumInputError` for invalid targets.
     """
@@ -312,7 +311,8 @@ class NdesaContinuation:
     def __call__(
         self, z0: np.ndarray, steer_rad: float, yaw_rate_rad_s: float, p: np.ndarray
     ) -> np.ndarray | None:
-        """[roll, omega_f, omega_r] of the root near ``z0`` for the target, model parameters ``p``; or None."""
+        """[roll, omega_f, omega_r] of the root near ``z0`` for the target, model parameters ``p``; or
+        None."""
         buf_in, out = self._in, self._out
         buf_in[:3], buf_in[3], buf_in[4], buf_in[5:] = z0, steer_rad, yaw_rate_rad_s, p
         self._fn.eval()

@@ -3,8 +3,8 @@
 The closed forms (:mod:`sttw_stack.equilibrium.analytical`) are written once against this
 small interface and evaluated three ways: numpy for batches, Python floats for one target
 (about 20x cheaper than numpy on one element), and CasADi symbols, from which NDESA's warm
-start and the generated C of :mod:`sttw_stack.equilibrium.export` are built. Where the math has no value (sqrt or asin
-out of range, a division by zero) all three give NaN.
+start and the generated C of :mod:`sttw_stack.equilibrium.export` are built. Where the math has no value (sqrt
+or asin out of range, a division by zero) all three give NaN.
 """
 
 from __future__ import annotations

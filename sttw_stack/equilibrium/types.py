@@ -33,7 +33,8 @@ MAX_STEER_RAD = math.pi / 2
 def target_checks(steer: Any, yaw: Any, ops: Any) -> tuple[Any, Any, Any, Any]:
     """The four checks a target must pass, elementwise: (steer finite, yaw rate finite,
     |steer| < 90 deg, yaw rate non-zero). ``ops`` is one of :mod:`sttw_stack.equilibrium.ops`'
-    namespaces, so the generated ADESA C (:mod:`sttw_stack.equilibrium.export`) tests exactly these rules too."""
+    namespaces, so the generated ADESA C (:mod:`sttw_stack.equilibrium.export`) tests exactly these rules
+    too."""
     return ops.isfinite(steer), ops.isfinite(yaw), abs(steer) < MAX_STEER_RAD, yaw != 0.0
 
 

@@ -227,7 +227,8 @@ class FailsafeConfig:
                 raise FailsafeConfigError(f"{key}: expected a voltage >= 0 (0 disables), got {value!r}")
 
     def check_period(self, period_s: float) -> None:
-        """Refuse a control period the drives' watchdog would not survive (one lost frame must not trip it)."""
+        """Refuse a control period the drives' watchdog would not survive (one lost frame must not trip
+        it)."""
         if not period_s <= self.odrive_watchdog_timeout_s / 2:
             raise FailsafeConfigError(
                 f"odrive_watchdog_timeout_s: expected at least two control periods ({2 * period_s:g} s), "
@@ -703,7 +704,8 @@ class FailsafeLadder:
         return transition
 
     def force(self, t_ns: int, step: Step, cause: str) -> Transition | None:
-        """Move to ``step`` at once (an operator's Ctrl-C); nothing if the ladder is already there or higher."""
+        """Move to ``step`` at once (an operator's Ctrl-C); nothing if the ladder is already there or
+        higher."""
         return self._move(t_ns, step, cause) if step > self.step else None
 
     def state(self, t_ns: int) -> FailsafeState:

@@ -132,7 +132,8 @@ def fork_geometry(
         return vx, cp * vy - sp * vz, sp * vy + cp * vz
 
     def placed(vx: ca.SX, vz: ca.SX, vy: ca.SX = 0) -> tuple[ca.SX, ca.SX, ca.SX]:
-        """A rear-frame point (relative to the rear axle, upright) pitched, then rolled; origin: rear contact."""
+        """A rear-frame point (relative to the rear axle, upright) pitched, then rolled; origin: rear
+        contact."""
         return rolled(ct * vx + st * vz, vy, -r - st * vx + ct * vz)
 
     n_x, n_y, n_z = rolled(-sd * ca.cos(lam + theta), cd, sd * ca.sin(lam + theta))

@@ -93,7 +93,8 @@ def _finite(value: float) -> float:
 
 
 class FoxgloveViews:
-    """Turns messages into (topic, t_ns, protobuf bytes) of the well-known views (see the module docstring)."""
+    """Turns messages into (topic, t_ns, protobuf bytes) of the well-known views (see the module
+    docstring)."""
 
     def __init__(self) -> None:
         self._world_sent = False

@@ -167,8 +167,8 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
     """Every (topic, message) of the log at ``path`` (only ``topics`` if given), in file order.
 
     Both encodings the sink writes (``json``, ``protobuf``) decode to the registered message
-    types; the Foxglove views (``/tf``, ``/log``) are skipped. A truncated log yields what it holds up to the cut. Raises :class:`LogError` for a
-    missing or non-MCAP file and for a message that does not decode.
+    types; the Foxglove views (``/tf``, ``/log``) are skipped. A truncated log yields what it holds up to the
+    cut. Raises :class:`LogError` for a missing or non-MCAP file and for a message that does not decode.
     """
     path, complete = _check_log(path)
     wanted = None if topics is None else set(topics)

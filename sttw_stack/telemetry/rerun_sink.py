@@ -261,7 +261,8 @@ class _Scene:
                 ),
                 static=True,
             )
-            # The fork's frame sits where the steering axis meets the ground, the trail c ahead of the front contact.
+            # The fork's frame sits where the steering axis meets the ground, the trail c ahead of the front
+            # contact.
             log(f"{base}/fork", rr.Transform3D(translation=[b + c, 0.0, 0.0]), static=True)
             log(
                 f"{base}/fork/steer/stem",

@@ -247,8 +247,8 @@ def test_open_waits_for_a_silent_vehicle_with_one_line_then_names_each_silent_li
     ]
     assert str(exc.value) == (
         f"no frames from the vehicle within 0.8 s ([io] vehicle_timeout_s): no MAVLink frame from the flight "
-        f"controller on udpin:127.0.0.1:{mav_port}; no CAN frame from steer (node 0), rear (node 1), front (node 2) "
-        f"on udp_multicast {group} port {can_port} (is `sttw bike` running, the robot powered?)"
+        f"controller on udpin:127.0.0.1:{mav_port}; no CAN frame from steer (node 0), rear (node 1), front "
+        f"(node 2) on udp_multicast {group} port {can_port} (is `sttw bike` running, the robot powered?)"
     )
     assert hw.can is None and hw.mavlink is None  # closed: the port is free again
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -25,7 +25,8 @@ AXES = ("steer", "rear", "front")
 
 
 def _frames_config(io=None, safety=None, controller=None, estimator="sensors"):
-    """The shipped steady drift through the frames back-end, with [io] / [safety] / [controller] keys added."""
+    """The shipped steady drift through the frames back-end, with [io] / [safety] / [controller] keys
+    added."""
     base = load_config("steady-drift")
     doc = base.to_document()
     doc["io"] = {**doc["io"], "backend": "frames", **(io or {})}

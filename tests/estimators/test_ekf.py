@@ -122,8 +122,9 @@ def test_the_ekf_is_consistent(steady_runs):
     chi-square bounds (5 dof, 0.831..12.83) at least 80 % of the time on the steady drift (a
     consistent filter: 95 %; 80 % leaves room for the model error's correlation in time).
     Measured (20 s, seed 0): 81.1 % within with the merged MPC input-change term and fork
-    geometry and command_noise_floor 2 % (77.4 % with 5 %); on branch ekf2 84.0 % within, NEES mean 2.49 (15.9 % below, 0.1 %
-    above); mean (e/sigma)^2 steer 0.99, roll 0.39, roll and yaw rate 0.18 / 0.15, front wheel
+    geometry and command_noise_floor 2 % (77.4 % with 5 %); on branch ekf2 84.0 % within, NEES mean
+    2.49 (15.9 % below, 0.1 % above); mean (e/sigma)^2 steer 0.99, roll 0.39, roll and yaw rate 0.18 / 0.15,
+       front wheel
     0.81. With e_pitch and a constant rates' density it was 73.5 %: the rates' process noise
     follows the command period (docs/ekf.md, "The rates")."""
     _, nees = _normalised_errors(steady_runs[0].sink)

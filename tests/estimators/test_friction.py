@@ -130,15 +130,17 @@ def test_the_papers_variable_friction_through_frames_holds_with_adaptation():
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.74 s (9.62 s with the 10 deg steer clamp, 9.96 s before the last "
-        "merges, 12.22 s with the mu "
-        "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu handed to the "
-        "MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the truth as the state and "
-        "that mu but --io direct they still fall at 9.08 s. The EKF's friction change detection (friction_change_sigma "
-        "5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on seed 1; its 20 ms estimate of a tile change "
-        'overshoots (0.28 -> 0.43), and a wrong mu at once hurts the MPC more than a late one (docs/ekf.md, "Friction changes"). '
-        "With the MPC's iterations in a transient (docs/mpc.md), which hold the 0.30 -> 0.20 step, the walk's mu still "
-        "falls at 10.12 s"
+        "measured (seed 0, frames, EKF): the 0.18-0.42 tiles fall with adaptation on at 9.74 s (9.62 s with "
+        "the 10 deg steer clamp, 9.96 s before the last merges, 12.22 s with the mu "
+        "walk 0.03/sqrt(s); 2.02 s before the MPC's input-change term, docs/mpc.md). With the floor's mu "
+        "handed to the MPC at every tile change (the EKF's state) they hold the 20 s (1.506 rad/s); with the "
+        "truth as the state and that mu but --io direct they still fall at 9.08 s. The EKF's friction change "
+        "detection (friction_change_sigma 5) is no help yet: 16.98 s on seed 0 but 6.10 s against 6.12 s on "
+        "seed 1; its 20 ms estimate of a tile change overshoots (0.28 -> 0.43), and a wrong mu at once hurts "
+        "the MPC more than a late one (docs/ekf.md, "
+        '"Friction changes"). '
+        "With the MPC's iterations in a transient (docs/mpc.md), which hold the 0.30 -> 0.20 step, the "
+        "walk's mu still falls at 10.12 s"
     ),
 )
 def test_wider_tiles_than_the_papers_hold_with_adaptation():

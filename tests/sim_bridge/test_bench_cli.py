@@ -1,4 +1,5 @@
-"""``sttw bench stack``: the compute table a robot owner reads, from a real run of the stack's control path."""
+"""``sttw bench stack``: the compute table a robot owner reads, from a real run of the stack's control
+path."""
 
 from __future__ import annotations
 

@@ -102,7 +102,8 @@ def _prearm_and_arm(config, io, estimator) -> None:
     assert io.armed
     io.safe_stop()
     assert io.confirm_idle() == {"steer": "IDLE", "rear": "IDLE", "front": "IDLE"}
-    # no estimate refused: not across the switch to the bike's clock, nor across the frames the full queue lost
+    # no estimate refused: not across the switch to the bike's clock, nor across the frames the full queue
+    # lost
     assert io.counters["can_implausible_frames"] == 0 and io.counters["can_bad_frames"] == 0
 
 

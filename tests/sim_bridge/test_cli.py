@@ -1,4 +1,5 @@
-"""``sttw sim``: xml writes compilable files, render writes a PNG, fidelity runs; bad input is one line + exit 2."""
+"""``sttw sim``: xml writes compilable files, render writes a PNG, fidelity runs; bad input is one line + exit
+2."""
 
 from __future__ import annotations
 

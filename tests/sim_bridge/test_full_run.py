@@ -343,7 +343,8 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     assert {(e.friction_coefficient, round(e.friction_std, 12)) for e in upright} == {(0.3, 0.1)}
     drift = during("drift", "exit")
     mu_drift = drift[-1].friction_coefficient
-    # estimated: the floor's 0.3 to 8 % (measured 0.312 with a std of 0.009: the model's own error, docs/ekf.md)
+    # estimated: the floor's 0.3 to 8 % (measured 0.312 with a std of 0.009: the model's own error,
+    # docs/ekf.md)
     assert abs(mu_drift - 0.3) < 0.08 * 0.3 and drift[-1].friction_std < 0.02
     assert len({e.friction_coefficient for e in drift}) > 100  # it moves while the rear slides
     # held from the exit on (the tyre regrips, then rolls)
@@ -360,7 +361,8 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
 @pytest.mark.slow
 def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_stops():
     # [controller] entry_plan = "ocp": the entry's MPC reference is the OCP's plan from the state the
-    # entry began in (sttw_stack.control.full_run.entry_plan), then the equilibrium; same criteria as the blend's.
+    # entry began in (sttw_stack.control.full_run.entry_plan), then the equilibrium; same criteria as the
+    # blend's.
     from sttw_stack.app.run import run
 
     out = run(load_config("full-run").with_overrides(controller__entry_plan="ocp", controller__drift_s=6.0))
@@ -377,8 +379,8 @@ def test_a_full_run_with_the_planned_entry_tracks_the_ocp_into_the_drift_and_sto
 @pytest.mark.slow
 def test_a_full_run_with_the_planned_exit_hands_over_at_the_slip_floor_and_stops_upright():
     # [controller] exit_plan = "ocp": the exit's MPC tracks the plan from the drift equilibrium to the
-    # model's lowest-slip state (solved before the run, sttw_stack.control.full_run.entry_plan.plan_exit), then
-    # hands over to the balance LQR when the rear slip is at the plan's floor.
+    # model's lowest-slip state (solved before the run, sttw_stack.control.full_run.entry_plan.plan_exit),
+    # then hands over to the balance LQR when the rear slip is at the plan's floor.
     from sttw_stack.app.run import run
 
     out = run(load_config("full-run").with_overrides(controller__exit_plan="ocp", controller__drift_s=6.0))

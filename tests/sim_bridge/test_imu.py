@@ -178,7 +178,8 @@ def test_specific_force_is_the_site_acceleration_minus_gravity() -> None:
 
 @pytest.mark.parametrize("eq", [RIGHT, LEFT], ids=["right", "left"])
 def test_drift_specific_force_is_gravity_plus_the_centripetal_term(plant: Plant, eq) -> None:
-    """Placed in a drift, rotated back into the yawed (non-rolled) frame: f = (a_c, -g) with a_c = psidot z x v_P.
+    """Placed in a drift, rotated back into the yawed (non-rolled) frame: f = (a_c, -g) with a_c = psidot z x
+    v_P.
 
     v_P, the IMU point's velocity, comes from the truth: the rear contact's (v_rx, v_ry) plus
     psidot z x (P - contact) (a rigid rotation about the vertical). MuJoCo's robot is not in

@@ -26,7 +26,8 @@ POSES = [(-0.265, 0.375), (0.265, -0.375), (0.2, 0.3), (-0.4, 0.45), (0.3, 0.0),
 
 
 def _mujoco_geometry(plant: Plant, delta: float, phi: float) -> tuple[np.ndarray, float, np.ndarray]:
-    """MuJoCo's front contact (x, y), pitch (nose up) and COM relative to the rear contact, paper body axes."""
+    """MuJoCo's front contact (x, y), pitch (nose up) and COM relative to the rear contact, paper body
+    axes."""
     plant.set_state(np.array([delta, phi, 0.0, 0.0, 0.0]), np.zeros(2))
     m, d, ix = plant.model, plant.data, plant.index
     yaw, _, pitch = attitude_zxy(d.xmat[ix.frame].reshape(3, 3))

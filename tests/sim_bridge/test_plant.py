@@ -154,8 +154,8 @@ def test_coulomb_force_opposes_the_slip_and_enters_as_jacobian_transpose(plant: 
 
 @pytest.mark.parametrize("steer_deg, yaw_rate", [(15.0, 1.0), (5.0, -0.6)])
 def test_equilibrium_normal_forces_carry_the_weight(plant: Plant, steer_deg: float, yaw_rate: float) -> None:
-    """Coulomb rear tyre: at an NDESA equilibrium N_f + N_r = m g within 2 % (contact model: +6..24 %; the rest is the
-    COM's vertical acceleration under the free servos)."""
+    """Coulomb rear tyre: at an NDESA equilibrium N_f + N_r = m g within 2 % (contact model: +6..24 %; the
+    rest is the COM's vertical acceleration under the free servos)."""
     from sttw_stack.equilibrium import ndesa
 
     truth = plant.reset_to_equilibrium(ndesa(-math.copysign(math.radians(steer_deg), yaw_rate), yaw_rate))

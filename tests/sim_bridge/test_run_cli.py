@@ -152,7 +152,8 @@ def test_bad_fault_flags_are_one_line_errors(capsys):
 
 
 def test_a_signed_mavlink_link_through_frames(tmp_path, capsys):
-    """[io] mavlink_signing_key: the bike's flight controller signs, the stack verifies (and refuses unsigned)."""
+    """[io] mavlink_signing_key: the bike's flight controller signs, the stack verifies (and refuses
+    unsigned)."""
     key = tmp_path / "link.key"
     key.write_text("ab" * 32)
     text = shipped_config_text("steady-drift").replace('backend = "sim"', 'backend = "frames"')

@@ -1,4 +1,5 @@
-"""The virtual bike's ATTITUDE and encoder noise, against the one sensor table (sttw_stack.core.sensor_noise)."""
+"""The virtual bike's ATTITUDE and encoder noise, against the one sensor table
+(sttw_stack.core.sensor_noise)."""
 
 from __future__ import annotations
 

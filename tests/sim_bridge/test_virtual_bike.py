@@ -273,8 +273,8 @@ def test_motor_plant_tracks_like_the_servo_plant(rig_factory) -> None:
     Tolerances and why. Ramp: the servo (no feed-forward) lags by at least rate kv / kp =
     8.3 mrad (more as the falling bike loads the steer); the ODrive gets the rate as
     feed-forward and each period's midpoint setpoint, so it stays within 5 mrad of the
-    planned ramp and closer to it than the servo. Hold: both are a stiffness kp = 60 N m/rad against the load, so both errors
-    stay within 7 mrad and agree within 2.5 mrad (the loads differ a little: the bike acts
+    planned ramp and closer to it than the servo. Hold: both are a stiffness kp = 60 N m/rad against the load,
+    so both errors stay within 7 mrad and agree within 2.5 mrad (the loads differ a little: the bike acts
     1 ms later and its steer took the ramp closer). Rear at a constant command: both are
     kv (omega_in - omega) against the same rolling load, so the speeds agree to 1e-3 rad/s
     before the fall loads them differently (within 0.05 rad/s, 0.5 %, of the command

@@ -219,7 +219,8 @@ def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
         FailsafeConfig()
     )  # roll gain 2, roll-rate gain 0.5 s, tau 0.05 s, 6 rad/s; release 0.2 rad/s; 5 rad/s^2
     m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=-0.26, rear_wheel_rad_s=-24.0)
-    # the drift: counter-steer -0.26 rad at roll +0.37 rad; the balance law wants +0.74: steer right, rate-limited
+    # the drift: counter-steer -0.26 rad at roll +0.37 rad; the balance law wants +0.74: steer right,
+    # rate-limited
     first = m.command(0, -0.26, (0.37, 0.0))
     assert first.steer_rate_rad_s == pytest.approx(6.0)
     assert first.rear_wheel_rad_s == pytest.approx(-24.0 + 5.0 * PERIOD_S)

@@ -95,7 +95,8 @@ def test_read_returns_stamped_frames_on_the_sources_clock(io):
 
 
 def test_read_returns_each_message_once(io):
-    """No lock-step assumption: a real bus may deliver more between reads, but never the same message twice."""
+    """No lock-step assumption: a real bus may deliver more between reads, but never the same message
+    twice."""
     first = io.read()
     io.write(MotorCommand(first.t_ns, 0.0, 0.0))
     second = io.read(timeout_s=0.05)

@@ -191,7 +191,8 @@ def test_results_files_hold_every_trial_and_the_ranking(tmp_path):
         (["--grid", "io.mu_afterr=0.2", "--scenario", "friction-step"], "[io] mu_afterr"),
         (
             ["--grid", "estimator.friction_change_sigma=-1", "--scenario", "friction-step"],
-            "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: expected 0",
+            "friction-step (--set estimator.friction_change_sigma=-1): [estimator] friction_change_sigma: "
+            "expected 0",
         ),
         (["--grid", "controller.max_iter=0", "--scenario", "friction-step"], "[controller] max_iter"),
         (

@@ -1,4 +1,5 @@
-"""``sttw bike``: the virtual bike as its own process, speaking CAN (udp_multicast, on loopback) and MAVLink (UDP).
+"""``sttw bike``: the virtual bike as its own process, speaking CAN (udp_multicast, on loopback) and
+MAVLink (UDP).
 
 The stack runs unchanged in another process (``sttw run virtual-bike --arm``), exactly as it
 would against the robot: ODrive CAN Simple frames on a python-can ``udp_multicast`` bus kept
@@ -58,7 +59,8 @@ def run_bike(args: argparse.Namespace) -> int:
         raise CliError(f"--duration: expected a positive number of seconds, got {args.duration:g}")
     if not args.mavlink.startswith(("udpout:127.", "udpout:localhost:")):
         raise CliError(
-            f"--mavlink: expected udpout:127.0.0.1:PORT (the bike sends only to this host), got {args.mavlink!r}"
+            "--mavlink: expected udpout:127.0.0.1:PORT (the bike sends only to this host), got "
+            f"{args.mavlink!r}"
         )
     if args.realtime_priority is not None:
         try:
@@ -112,8 +114,8 @@ def run_bike(args: argparse.Namespace) -> int:
         # the emulated hardware keeps its pace as hardware would: its own cores, here a real-time priority
         with realtime_priority(priority) as scheduling:
             print(
-                f"bike: {mode}, CAN udp_multicast {channel}:{port} (loopback), MAVLink {args.mavlink}; {where}; "
-                f"scheduler {scheduling}",
+                f"bike: {mode}, CAN udp_multicast {channel}:{port} (loopback), MAVLink {args.mavlink}; "
+                f"{where}; scheduler {scheduling}",
                 file=sys.stderr,
                 flush=True,
             )

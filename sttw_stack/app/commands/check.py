@@ -76,7 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--interactive",
         action="store_true",
-        help="offer the hand sign checks (lean right, bars right, rear wheel forward) even without a terminal",
+        help="offer the hand sign checks (lean right, bars right, rear wheel forward) even without a "
+        "terminal",
     )
     parser.add_argument(
         "--expect-pose",

@@ -71,7 +71,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     curves = commands.add_parser(
         "curves",
         help="the paper's Fig. 4: rear slip, roll, rear wheel speed against yaw rate",
-        description="Trace counter- and positive-steer equilibrium branches with NDESA (continuation in yaw rate).",
+        description=(
+            "Trace counter- and positive-steer equilibrium branches with NDESA (continuation in yaw rate)."
+        ),
     )
     curves.add_argument(
         "--out",
@@ -103,7 +105,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     compare = commands.add_parser(
         "compare",
         help="ADESA against NDESA over a counter-steer grid: errors and time per solve (Fig. 5d)",
-        description="Relative errors of ADESA against NDESA on roll and wheel speeds, and both solvers' speed.",
+        description=(
+            "Relative errors of ADESA against NDESA on roll and wheel speeds, and both solvers' speed."
+        ),
     )
     compare.add_argument(
         "--steer-deg",

@@ -83,7 +83,8 @@ def outcome_from_log(path: str | Path):
 
 
 def plot_log(path: str | Path, out: str | Path) -> Any:
-    """Draw the logged run's figure (:func:`sttw_stack.app.run_plots.plot_run`) into ``out``; returns the outcome."""
+    """Draw the logged run's figure (:func:`sttw_stack.app.run_plots.plot_run`) into ``out``; returns the
+    outcome."""
     from sttw_stack.app.run_plots import plot_run
 
     out = check_output_path(out)  # before reading the log: a bad --out costs nothing

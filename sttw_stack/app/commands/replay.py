@@ -188,8 +188,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "replay",
         help="rerun a logged run's estimator and controller on its recorded sensors (open loop)",
-        description="Rebuild the run configuration from FILE.mcap, apply --set overrides, replay the recorded "
-        "sensor messages period by period (raw CAN/MAVLink frames decoded again by the drivers when "
+        description="Rebuild the run configuration from FILE.mcap, apply --set overrides, replay the "
+        "recorded sensor messages period by period (raw CAN/MAVLink frames decoded again by the drivers when "
         "the log has them; --set io.redecode=false replays the decoded messages instead) and compare "
         "the new estimate, reference and commands with the log. Open loop: the recorded vehicle does "
         "not react. Exit 2 for a missing log, a log without its configuration or a bad --set.",

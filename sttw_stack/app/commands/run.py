@@ -34,7 +34,8 @@ def add_output_arguments(group) -> None:
 
 
 def with_telemetry_flags(config, args: argparse.Namespace):
-    """``config`` with ``--log``/``--rerun``/``--rerun-live`` applied; output folders checked before the run."""
+    """``config`` with ``--log``/``--rerun``/``--rerun-live`` applied; output folders checked before the
+    run."""
     from dataclasses import replace
 
     table = config.telemetry
@@ -160,8 +161,8 @@ def run_config_command(config, plot, as_json: bool, arm: bool = False, dry_run: 
     if s.get("estop"):
         e = s["estop"]
         print(
-            f"sttw run: emergency stop: {e['reason']}: Estop sent to {', '.join(e['sent_to']) or 'no drive (none to stop)'} "
-            f"at t = {s['duration_s']:.2f} s; drives "
+            f"sttw run: emergency stop: {e['reason']}: Estop sent to "
+            f"{', '.join(e['sent_to']) or 'no drive (none to stop)'} at t = {s['duration_s']:.2f} s; drives "
             + (", ".join(f"{n} {st}" for n, st in drives.items()) or "unknown"),
             file=sys.stderr,
         )

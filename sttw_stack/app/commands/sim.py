@@ -170,8 +170,9 @@ def _print_fidelity(mode: str, rows, sliding, window_ms: float) -> None:
         q = r.probe
         fmt = lambda v: " ".join(f"{x:6.2f}" for x in v)  # noqa: E731
         print(
-            f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f} | {'':5}{fmt(q.mujoco_instant)} | {'':4}{fmt(q.mujoco_window)} |"
-            f" {'':3}{fmt(q.model_window)} | {q.normal_instant:9.3f} {q.normal_window:6.3f}"
+            f"{r.steer_deg:5.1f} {r.yaw_rate_rad_s:4.2f} | {'':5}{fmt(q.mujoco_instant)} | "
+            f"{'':4}{fmt(q.mujoco_window)} | {'':3}{fmt(q.model_window)} | "
+            f"{q.normal_instant:9.3f} {q.normal_window:6.3f}"
         )
     ok = [r.probe for r in rows if r.probe is not None]
     if ok:
@@ -188,9 +189,10 @@ def _print_fidelity(mode: str, rows, sliding, window_ms: float) -> None:
     rel_w = sliding.relative(sliding.rms_difference_window, sliding.rms_model_window)
     for k, name in enumerate(_ACC_NAMES):
         print(
-            f"  {name:10s} instant: model {sliding.rms_model_instant[k]:6.2f} diff {sliding.rms_difference_instant[k]:6.2f}"
-            f" ({100 * rel_i[k]:3.0f} %)   window: model {sliding.rms_model_window[k]:6.2f}"
-            f" diff {sliding.rms_difference_window[k]:6.2f} ({100 * rel_w[k]:3.0f} %)"
+            f"  {name:10s} instant: model {sliding.rms_model_instant[k]:6.2f} diff "
+            f"{sliding.rms_difference_instant[k]:6.2f} ({100 * rel_i[k]:3.0f} %)   window: model "
+            f"{sliding.rms_model_window[k]:6.2f} diff {sliding.rms_difference_window[k]:6.2f} "
+            f"({100 * rel_w[k]:3.0f} %)"
         )
     print()
 

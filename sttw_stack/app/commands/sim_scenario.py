@@ -1,4 +1,5 @@
-"""``sttw sim --scenario NAME ...`` and ``sttw sim compare-equilibria``: closed-loop runs on the virtual bike."""
+"""``sttw sim --scenario NAME ...`` and ``sttw sim compare-equilibria``: closed-loop runs on the virtual
+bike."""
 
 from __future__ import annotations
 
@@ -24,8 +25,9 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
 
     group = sim.add_argument_group(
         "closed-loop scenarios (sttw sim --scenario NAME|FILE.toml)",
-        f"shipped: {', '.join(SCENARIOS)} (and {', '.join(n for n in shipped_configs() if n not in SCENARIOS) or 'none'}); "
-        "`sttw sim show NAME` prints one as a starting point for your own file. The flags below override the file.",
+        f"shipped: {', '.join(SCENARIOS)} (and "
+        f"{', '.join(n for n in shipped_configs() if n not in SCENARIOS) or 'none'}); `sttw sim show NAME` "
+        "prints one as a starting point for your own file. The flags below override the file.",
     )
     group.add_argument(
         "--scenario",
@@ -203,7 +205,8 @@ def run_compare_command(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
         return 0
     print(
-        "MuJoCo steady drifts (MPC in the loop) against the equilibrium solvers at MuJoCo's mean steer and yaw rate"
+        "MuJoCo steady drifts (MPC in the loop) against the equilibrium solvers at MuJoCo's mean steer and "
+        "yaw rate"
     )
     print(
         f"{'target':>14} {'measured':>16} | error % (roll / front / rear): "
@@ -231,7 +234,8 @@ def run_compare_command(args: argparse.Namespace) -> int:
             )
     t = summary["solve_time_s"]
     print(
-        f"  solve time per equilibrium (median): NDESA {t['ndesa'] * 1e6:.1f} us, ADESA {t['adesa'] * 1e6:.1f} us"
+        f"  solve time per equilibrium (median): NDESA {t['ndesa'] * 1e6:.1f} us, ADESA "
+        f"{t['adesa'] * 1e6:.1f} us"
     )
     if plot:
         print(f"wrote {plot}")

@@ -1,4 +1,5 @@
-"""``sttw tune``: a grid or random search of ``--set`` values over logs and scenarios, on Ray, ranked by a cost."""
+"""``sttw tune``: a grid or random search of ``--set`` values over logs and scenarios, on Ray, ranked by a
+cost."""
 
 from __future__ import annotations
 
@@ -33,7 +34,10 @@ class Progress:
         self.failed += bool(record["error"])
         elapsed = time.perf_counter() - self.start
         filled = round(BAR_WIDTH * done / total)
-        bar = f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} trials, {self.failed} failed, {elapsed:.1f} s"
+        bar = (
+            f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} trials, {self.failed} failed, "
+            f"{elapsed:.1f} s"
+        )
         if self.tty:
             print(f"\rtune {bar}", end="\n" if done == total else "", file=self.stream, flush=True)
             return
@@ -139,8 +143,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     paragraphs = [
         (
             "",
-            "Try every setting of a search space on every target and rank the settings by the mean of a named "
-            "cost over the targets.",
+            "Try every setting of a search space on every target and rank the settings by the mean of a "
+            "named cost over the targets.",
         ),
         (
             "targets: ",
@@ -156,9 +160,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         (
             "Ray: ",
-            "a local instance on 127.0.0.1 with --workers CPUs (no dashboard, no usage statistics), or --address "
-            "HOST:PORT of an existing cluster (its nodes need this project installed; logs are shipped through "
-            "Ray's object store)",
+            "a local instance on 127.0.0.1 with --workers CPUs (no dashboard, no usage statistics), or "
+            "--address HOST:PORT of an existing cluster (its nodes need this project installed; logs are "
+            "shipped through Ray's object store)",
         ),
         ("costs: ", costs + "."),
         (
@@ -169,10 +173,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "value compiles it once (about two minutes, then cached). "
             + ", ".join(solver_option_keys())
             + " are the "
-            "solver's options: a new solver from the same compiled library, no compile. Its weights and bounds, controller.mu, the estimator's keys, targets, seeds and friction "
-            "are runtime values and cost nothing extra. A failed trial is recorded with its error; a setting with a "
-            "failed trial or a fall ranks last. Exit 0 when at least one setting has a finite cost, 1 otherwise, "
-            "2 for a bad --grid/--random, an unknown key or cost.",
+            "solver's options: a new solver from the same compiled library, no compile. Its weights and "
+            "bounds, controller.mu, the estimator's keys, targets, seeds and friction are runtime values and "
+            "cost nothing extra. A failed trial is recorded with its error; a setting with a failed trial or "
+            "a fall ranks last. Exit 0 when at least one setting has a finite cost, 1 otherwise, 2 for a bad "
+            "--grid/--random, an unknown key or cost.",
         ),
     ]
     description = "\n\n".join(
@@ -181,7 +186,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser = subparsers.add_parser(
         "tune",
-        help="grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost",
+        help=(
+            "grid/random search of --set values over logs and scenarios, in parallel on Ray, ranked by a cost"
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=description,
     )

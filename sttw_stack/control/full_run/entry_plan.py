@@ -309,7 +309,8 @@ def _code_version() -> str:
 
 
 def _key(params: VehicleParams, target: Equilibrium, config, mu: float | None, **extra) -> str:
-    """sha256 over the parameter vector (mu included), the target, ``extra``, the settings, the code version."""
+    """sha256 over the parameter vector (mu included), the target, ``extra``, the settings, the code
+    version."""
     blob = json.dumps(
         {
             "p": np.round(param_vector(params, mu), 12).tolist(),
@@ -331,7 +332,8 @@ def plan_key(
     config: EntryPlanConfig,
     mu: float | None = None,
 ) -> str:
-    """The entry's cache key: sha256 over the parameter vector, the target, the rounded start, settings, code version."""
+    """The entry's cache key: sha256 over the parameter vector, the target, the rounded start, settings, code
+    version."""
     return _key(
         params,
         target,
@@ -344,7 +346,8 @@ def plan_key(
 def exit_plan_key(
     params: VehicleParams, target: Equilibrium, config: ExitPlanConfig, mu: float | None = None
 ) -> str:
-    """The exit's cache key: sha256 over the parameter vector, the target (its start), settings, code version."""
+    """The exit's cache key: sha256 over the parameter vector, the target (its start), settings, code
+    version."""
     return _key(params, target, config, mu, kind="exit")
 
 

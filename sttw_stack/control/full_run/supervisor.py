@@ -9,8 +9,8 @@ loop's log, and every period publishes a :class:`~sttw_stack.core.msgs.PhaseStat
     The rear wheel accelerates at ``launch_accel_m_s2`` to the entry speed (the target
     equilibrium's front-contact speed, -omega_f* r), then the bike rides a *pre-entry turn* in
     the drift's direction: yaw rate W_pre = min(0.75 |psidot*|, 0.6 mu g / v_entry) (a rolling
-    turn below the rear tyre's grip). Ends (-> entry) when: the rolling speed (front speed x cos(steer): the rear contact's) within 3 % of the entry speed
-    and yaw rate within 10 % of W_pre, held for 1 s.
+    turn below the rear tyre's grip). Ends (-> entry) when: the rolling speed (front speed x cos(steer): the
+    rear contact's) within 3 % of the entry speed and yaw rate within 10 % of W_pre, held for 1 s.
 ``entry``
     The drift MPC (:class:`~sttw_stack.control.loop_controller.MPCController`) takes over.
     With ``entry_plan = "blend"`` (the default: measured faster into the drift, docs/full_run.md)
@@ -115,8 +115,8 @@ STEER_HOLD_TIME_S = 0.1
 class FullRunConfig:
     """The supervisor's settings (SI; see the module docstring for where each one acts).
 
-    Only ``drift_s``, ``entry_speed_m_s``, ``stop_request_at_s`` and ``entry_plan`` are ``[controller]`` keys of a
-    run configuration (validated there, :class:`~sttw_stack.app.config.ControllerTable`); the rest are
+    Only ``drift_s``, ``entry_speed_m_s``, ``stop_request_at_s`` and ``entry_plan`` are ``[controller]`` keys
+    of a run configuration (validated there, :class:`~sttw_stack.app.config.ControllerTable`); the rest are
     the measured defaults of docs/full_run.md.
     """
 
@@ -787,7 +787,8 @@ class FullRunController(Controller):
             if announce is not None:
                 announce(
                     f"planning the {kind} (an OCP on the drift model with ipopt: "
-                    f"{'seconds to a minute' if kind == 'exit' else 'about a second'} the first time, then cached)"
+                    f"{'seconds to a minute' if kind == 'exit' else 'about a second'} the first time, then "
+                    "cached)"
                 )
             t0 = time.perf_counter()
             try:
@@ -806,7 +807,8 @@ class FullRunController(Controller):
         return times
 
     def prepared_plan(self, kind: str) -> EntryPlan | None:
-        """The plan :meth:`prepare` got for ``kind`` ("entry" or "exit"; None: not prepared, or unsolvable)."""
+        """The plan :meth:`prepare` got for ``kind`` ("entry" or "exit"; None: not prepared, or
+        unsolvable)."""
         return self._plans.get(kind)
 
     def _reference_roll(self) -> float:
@@ -819,8 +821,8 @@ class FullRunController(Controller):
         ``stopped``: at rest, upright) and ``full_run`` figures: time from rest to a held drift, the
         entry's peak |roll| and |steer| (deg), the MPC's solve times during the entry (ms, wall clock),
         the entry plan's (``entry_plan``: "ocp" or "blend"; with a plan ``entry_plan_solve_s``, its
-        OCP's wall time, 0 from the cache, and ``entry_plan_cached``), the exit's time to upright (s) and its end roll (deg),
-        its peak |roll| (deg) and what it tracked (``exit_plan``: "ocp" or "ramp"; with a plan
+        OCP's wall time, 0 from the cache, and ``entry_plan_cached``), the exit's time to upright (s) and its
+        end roll (deg), its peak |roll| (deg) and what it tracked (``exit_plan``: "ocp" or "ramp"; with a plan
         ``exit_plan_solve_s`` / ``exit_plan_cached``, the handover's time in the exit ``exit_handover_s``,
         the measured slip, roll and yaw rate then); ``<kind>_plan_prepare_s``: the wall time
         :meth:`prepare` took to get each plan before the run (a cache load: milliseconds)."""

@@ -47,10 +47,11 @@ class TimingReport:
     def line(self) -> str:
         """One human-readable summary line."""
         return (
-            f"{self.solver:11s} jit={int(self.jit)}  p50 {self.solve_p50_s * 1e3:6.2f} ms  p99 {self.solve_p99_s * 1e3:6.2f} ms  "
-            f"max {self.solve_max_s * 1e3:6.2f} ms  iter {self.iterations_mean:4.1f} (max {self.iterations_max})  "
-            f"fallback {self.fallback_steps}/{self.steps}  late {self.late_steps}  build {self.build_s:.1f} s  "
-            f"final |roll err| {self.final_error[1]:.1e} rad"
+            f"{self.solver:11s} jit={int(self.jit)}  p50 {self.solve_p50_s * 1e3:6.2f} ms  "
+            f"p99 {self.solve_p99_s * 1e3:6.2f} ms  max {self.solve_max_s * 1e3:6.2f} ms  iter "
+            f"{self.iterations_mean:4.1f} (max {self.iterations_max})  fallback "
+            f"{self.fallback_steps}/{self.steps}  late {self.late_steps}  build {self.build_s:.1f} s  final "
+            f"|roll err| {self.final_error[1]:.1e} rad"
         )
 
 

@@ -219,7 +219,8 @@ class MPCConfig:
             isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1
         ):
             raise MPCConfigError(
-                f"max_iter: expected a positive integer (omit it for the solver's default: 1 for rti, 50 for the others), got {self.max_iter!r}"
+                "max_iter: expected a positive integer (omit it for the solver's default: 1 for rti, 50 for "
+                f"the others), got {self.max_iter!r}"
             )
         for name in ("tol_pr", "tol_du"):
             value = getattr(self, name)

@@ -4,8 +4,8 @@ Order of fallbacks (the mode is reported with every command):
 
 1. ``"shifted_plan"``: the last good MPC plan, advanced by the number of steps since it was
    computed, with LQR feedback about the plan's predicted state: u = u_plan[k] - K (x -
-   x_plan[k]) (K: the LQR gain at the reference equilibrium). For up to ``max_shift_steps`` steps (and never past the plan's end). The
-   feedback matters: the drift is open-loop unstable (capsize mode ~ +6 1/s, so an
+   x_plan[k]) (K: the LQR gain at the reference equilibrium). For up to ``max_shift_steps`` steps (and never
+   past the plan's end). The feedback matters: the drift is open-loop unstable (capsize mode ~ +6 1/s, so an
    open-loop plan is useless after ~0.2 s).
 2. ``"lqr"``: u = u_ss - K (x - x_ss) about the current reference equilibrium, the discrete
    LQR of the model linearised there (held until the MPC succeeds again).

@@ -187,7 +187,8 @@ def steady(steer_rad: float, yaw_rate_rad_s: float) -> Schedule:
 
 
 def paper_transition_schedule(interpolation: Interpolation = "linear") -> Schedule:
-    """The paper's Sec. V-B transition: counter-steer 15 -> 5 deg over 2-7 s, yaw rate 1.5 -> 0.6 rad/s over 2-20 s.
+    """The paper's Sec. V-B transition: counter-steer 15 -> 5 deg over 2-7 s, yaw rate 1.5 -> 0.6 rad/s over
+    2-20 s.
 
     A right turn (positive yaw rate) with counter-steer, so the steer is negative.
     """
@@ -258,8 +259,9 @@ class ReferenceGenerator:
         if not np.all(eq.converged):
             bad = int(np.flatnonzero(~np.asarray(eq.converged, dtype=bool).reshape(-1))[0])
             raise ScheduleError(
-                f"schedule: no drift equilibrium ({eq.method}) for steer {math.degrees(steer.reshape(-1)[bad]):.2f} deg, "
-                f"yaw rate {yaw.reshape(-1)[bad]:.3f} rad/s at mu {mu}"
+                f"schedule: no drift equilibrium ({eq.method}) for steer "
+                f"{math.degrees(steer.reshape(-1)[bad]):.2f} deg, yaw rate {yaw.reshape(-1)[bad]:.3f} rad/s "
+                f"at mu {mu}"
             )
         return eq
 

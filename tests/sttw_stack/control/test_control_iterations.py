@@ -23,7 +23,8 @@ DT_NS = 20_000_000
 
 
 def _held(mpc, reference, x0, steps=40):
-    """Run ``steps`` periods of ``mpc`` on the nominal model from ``x0`` (the state the plan predicts): a held drift."""
+    """Run ``steps`` periods of ``mpc`` on the nominal model from ``x0`` (the state the plan predicts): a held
+    drift."""
     x = np.asarray(x0, dtype=float)
     result = None
     for k in range(steps):

@@ -1,4 +1,5 @@
-"""The entry and exit OCPs (sttw_stack.control.full_run.entry_plan): reach their end points, respect the bounds, are cached."""
+"""The entry and exit OCPs (sttw_stack.control.full_run.entry_plan): reach their end points, respect the
+bounds, are cached."""
 
 from __future__ import annotations
 

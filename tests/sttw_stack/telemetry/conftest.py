@@ -1,4 +1,5 @@
-"""A short steady-drift run through the virtual bike's frames, with both file sinks on (shared by the tests)."""
+"""A short steady-drift run through the virtual bike's frames, with both file sinks on (shared by the
+tests)."""
 
 from __future__ import annotations
 

@@ -28,7 +28,8 @@ def direct_log(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def frames_log(tmp_path_factory) -> Path:
-    """steady-drift, 3 s, through the virtual bike's CAN and MAVLink frames, sensor estimator (raw frames logged)."""
+    """steady-drift, 3 s, through the virtual bike's CAN and MAVLink frames, sensor estimator (raw frames
+    logged)."""
     return _sim_log(
         tmp_path_factory.mktemp("replay-frames"), "frames", "--io", "frames", "--estimator", "sensors"
     )

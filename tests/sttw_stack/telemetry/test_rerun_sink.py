@@ -1,4 +1,5 @@
-"""The Rerun sink: a recording that Rerun's own CLI verifies, one series per numeric field, live on loopback only."""
+"""The Rerun sink: a recording that Rerun's own CLI verifies, one series per numeric field, live on loopback
+only."""
 
 from __future__ import annotations
 
@@ -254,7 +255,8 @@ def test_without_truth_the_estimate_is_dead_reckoned_from_its_yaw_rate(tmp_path)
     translations = _columns(path, "/world/estimate", "Transform3D:translation")
     assert len(translations) == 101 and "/world/truth" not in {e for e in _rows(path)}
     x, y, _ = translations[-1]
-    # A 1 m arc of radius 1 m turning right: the chord ends at (sin 1, 1 - cos 1) (first-order integration: 1 cm).
+    # A 1 m arc of radius 1 m turning right: the chord ends at (sin 1, 1 - cos 1) (first-order integration:
+    # 1 cm).
     assert (x, y) == pytest.approx((np.sin(1.0), 1 - np.cos(1.0)), abs=0.02)
 
 
