@@ -206,6 +206,7 @@ def test_the_cli_refuses_an_unknown_configuration_with_exit_code_2(capsys):
 # Against `sttw bike` in its own process
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_sttw_check_passes_against_sttw_bike_in_another_process(tmp_path, sttw_processes, free_udp_port):
     group, can_port, mav_port = "239.74.163.97", free_udp_port(), free_udp_port()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import struct
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
@@ -134,6 +135,7 @@ def _byte_stream(stream: list, cuts: list) -> None:
         assert len(emitted) == len(expected)
 
 
+@pytest.mark.slow  # 100 000 chunks: ~28 s serially (measured), too long for the fast suite
 def test_fuzz_decoder_over_100k_chunks() -> None:
     FED["chunks"] = 0
     _datagrams()

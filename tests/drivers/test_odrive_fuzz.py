@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import can
+import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -194,6 +195,7 @@ def make_targets() -> tuple[OdriveAxes, EmulatedOdrive]:
     return axes, EmulatedOdrive(1, OdriveNodeConfig(watchdog_timeout_s=0.0))
 
 
+@pytest.mark.slow  # 100 000 frames: ~17 s serially (measured), too long for the fast suite
 def test_random_and_truncated_frames_are_decoded_or_counted_and_change_nothing() -> None:
     totals = Totals()
 

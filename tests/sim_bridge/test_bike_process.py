@@ -29,6 +29,7 @@ def _bike_args(group: str, can_port: int, mav_port: int, *extra: str) -> list[st
     ]
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_the_stack_drifts_the_bike_in_another_process_in_lock_step(sttw_processes, free_udp_port):
     group, can_port, mav_port = "239.74.163.91", free_udp_port(), free_udp_port()
@@ -107,6 +108,7 @@ def _prearm_and_arm(config, io, estimator) -> None:
     assert io.counters["can_implausible_frames"] == 0 and io.counters["can_bad_frames"] == 0
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_the_lock_step_bike_started_first_passes_the_prearm_checks_and_arms(sttw_processes, free_udp_port):
     group, can_port, mav_port = "239.74.163.98", free_udp_port(), free_udp_port()
@@ -124,6 +126,7 @@ def test_the_lock_step_bike_started_first_passes_the_prearm_checks_and_arms(sttw
     assert "[odrive/steer] state IDLE -> CLOSED_LOOP_CONTROL" in log, log[-2000:]
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_the_stack_started_first_waits_for_the_lock_step_bike_then_arms(sttw_processes, free_udp_port):
     group, can_port, mav_port = "239.74.163.99", free_udp_port(), free_udp_port()

@@ -53,6 +53,7 @@ def _wait_for(path: Path, text: str, timeout_s: float, proc: subprocess.Popen | 
     return False
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "sig, name", [(signal.SIGTERM, "SIGTERM"), (signal.SIGINT, "SIGINT (Ctrl-C)")], ids=["sigterm", "sigint"]
@@ -119,6 +120,7 @@ def test_a_signal_to_the_stack_estops_every_node_and_exits_4_with_the_reason(
     assert any(e.kind == "stop" and f"emergency stop: {name}" in e.detail for e in events)
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_a_low_bus_voltage_on_the_bike_refuses_arming_with_exit_3_and_the_bike_stays_held(
     tmp_path, sttw_processes, free_udp_port
@@ -157,6 +159,7 @@ def test_a_low_bus_voltage_on_the_bike_refuses_arming_with_exit_3_and_the_bike_s
     assert "released" not in log and "CLOSED_LOOP_CONTROL" not in log  # never armed
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_a_dry_run_puts_no_command_frame_on_the_bus_and_still_logs_estimates_and_commands(
     sttw_processes, free_udp_port

@@ -89,6 +89,7 @@ def _wait_for(lines: list[tuple[float, str]], text: str, timeout_s: float) -> fl
     return None
 
 
+@pytest.mark.wall_clock
 @pytest.mark.slow
 def test_killing_the_stack_lets_the_odrive_watchdog_stop_the_axes(sttw_processes, free_udp_port, tmp_path):
     group, can_port, mav_port = "239.74.163.92", free_udp_port(), free_udp_port()

@@ -49,6 +49,7 @@ def test_steady_drift_converges_to_the_ndesa_equilibrium(mpc, steady_generator, 
     assert modes.count(MODE_MPC) >= 0.95 * len(modes)
 
 
+@pytest.mark.slow  # 24 s of closed loop: ~16 s serially (measured)
 def test_paper_transition_is_tracked(mpc, params):
     cfg = mpc.config
     generator = ReferenceGenerator(paper_transition_schedule(), cfg.horizon, cfg.dt_s, params)

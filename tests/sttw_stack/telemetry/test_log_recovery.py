@@ -36,6 +36,7 @@ WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.wall_clock
 def test_a_killed_writer_loses_at_most_half_a_second_and_recovers(tmp_path):
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
