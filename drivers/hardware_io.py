@@ -193,7 +193,8 @@ class HardwareIO(VehicleIO):
         self.command_resolution = self._resolution()
 
     def _resolution(self) -> tuple[float, float]:
-        """Set_Input_Pos carries the steer rate as Vel_FF in 0.001 motor turn/s steps; Set_Input_Vel a float32."""
+        """Set_Input_Pos carries the steer rate as Vel_FF in 0.001 motor turn/s steps; Set_Input_Vel a
+        float32."""
         out = {"steer_rate_rad_s": 0.0, "rear_wheel_rad_s": 0.0}
         for c in self.axis_configs:
             if c.control_mode == "position":
@@ -483,14 +484,16 @@ class HardwareIO(VehicleIO):
                 )
 
     def write(self, cmd: MotorCommand) -> AppliedCommand:
-        """Send ``cmd`` as the axes' setpoints; return it as the wire carries it (clamped, float32, 0.001 steps)."""
+        """Send ``cmd`` as the axes' setpoints; return it as the wire carries it (clamped, float32,
+        0.001 steps)."""
         frames = self.axes.command(cmd, self.period_s)
         self._send(frames.frames)
         self._request_bus_voltage()
         return frames.applied
 
     def _request_bus_voltage(self) -> None:
-        """Get_Bus_Voltage_Current to every axis every ``bus_voltage_period_s`` (answers become BusVoltage)."""
+        """Get_Bus_Voltage_Current to every axis every ``bus_voltage_period_s`` (answers become
+        BusVoltage)."""
         period = self.options.bus_voltage_period_s
         now = self.clock.now_ns()
         if period <= 0 or (self._next_bus_request_ns is not None and now < self._next_bus_request_ns):

@@ -55,7 +55,8 @@ class SensorEstimatorOptions:
 
 
 class SensorDirectEstimator(Estimator):
-    """State straight from the sensors (module docstring); ``update`` returns None until every source reported."""
+    """State straight from the sensors (module docstring); ``update`` returns None until every source
+    reported."""
 
     name = "sensors"
 

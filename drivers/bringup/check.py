@@ -119,7 +119,10 @@ def _hand_checks(
             report.add(
                 name,
                 bool(fb) and mean_or_nan(fb) > SIGN_ANGLE_RAD,
-                f"steer {math.degrees(mean_or_nan(fb)):+.1f} deg ({rule}; else flip [io.axes.steer] direction)"
+                (
+                    f"steer {math.degrees(mean_or_nan(fb)):+.1f} deg ({rule}; else flip [io.axes.steer] "
+                    "direction)"
+                )
                 if fb
                 else "no steer encoder estimates",
             )

@@ -217,7 +217,8 @@ def axis_checks(
 def imu_checks(
     report: CheckReport, hw: ListenedVehicle, w: Window, tolerance: float = RATE_TOLERANCE
 ) -> None:
-    """The flight controller: HEARTBEAT, stream rates within ``tolerance`` of the requested ones, signing, gravity."""
+    """The flight controller: HEARTBEAT, stream rates within ``tolerance`` of the requested ones, signing,
+    gravity."""
     opts = hw.options
     report.add(
         "imu: heartbeat",
@@ -247,7 +248,10 @@ def imu_checks(
             ok,
             f"signed: {stats.get('frames_decoded', 0)} frames accepted, {bad} refused"
             if ok
-            else f"no signed frame accepted ({bad} refused{': ' + reason if reason else ''}); same key on both ends?",
+            else (
+                f"no signed frame accepted ({bad} refused{': ' + reason if reason else ''}); same key on "
+                "both ends?"
+            ),
         )
     else:
         report.add("imu: signing", True, "unsigned (no [io] mavlink_signing_key): info, not a failure")

@@ -132,7 +132,8 @@ def plausibility_check(report: CheckReport, messages: list[Any]) -> None:
         report.add(
             "can: plausibility",
             False,
-            f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: {refused[0].detail}",
+            f"{len(refused)} decoded value(s) refused as implausible (a node corrupting frames?); first: "
+            f"{refused[0].detail}",
         )
     else:
         report.add("can: plausibility", True, "no decoded value refused")
@@ -160,7 +161,8 @@ def _rms(values: list[float]) -> float:
 
 
 def pose_checks(report: CheckReport, hw: ListenedVehicle, w: Window, spec: PrearmSpec, pose: str) -> None:
-    """The ``pose: ...`` checks for ``pose`` ("upright", "stand", "drift", "any"; see the module docstring)."""
+    """The ``pose: ...`` checks for ``pose`` ("upright", "stand", "drift", "any"; see the module
+    docstring)."""
     safety = spec.safety
     if pose == "any":
         report.add("pose", None, '[safety] prearm_pose = "any": the pose is not checked')

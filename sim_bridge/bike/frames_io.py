@@ -1,4 +1,5 @@
-"""``FramesIO`` (``[io] backend = "frames"``, ``sttw sim --io frames``): the stack through real frames, in one process.
+"""``FramesIO`` (``[io] backend = "frames"``, ``sttw sim --io frames``): the stack through real frames, in one
+process.
 
 The virtual bike (:class:`~sim_bridge.bike.virtual_bike.VirtualBike`: the MuJoCo plant behind
 emulated ODrive nodes and an emulated flight controller) and the robot-side

@@ -119,7 +119,8 @@ class VirtualBikeConfigError(SimConfigError):
 
 def default_axes() -> tuple[AxisConfig, ...]:
     """The robot's mechanics as the bike assumes by default (:data:`drivers.odrive.axis.DEFAULT_AXES`):
-    steer node 0 (gear 10, +1, position), rear node 1 (gear 5, -1, velocity), front node 2 (gear 1, -1, encoder)."""
+    steer node 0 (gear 10, +1, position), rear node 1 (gear 5, -1, velocity), front node 2 (gear 1, -1,
+    encoder)."""
     return tuple(axes_from_tables(None, AXIS_NAMES))
 
 
@@ -535,7 +536,8 @@ class VirtualBike:
 
     @property
     def events(self) -> list[tuple[int, str, str]]:
-        """Every event so far, ``(t_ns, source, text)`` in time order: source "bike", "odrive/<axis>" or "fc"."""
+        """Every event so far, ``(t_ns, source, text)`` in time order: source "bike", "odrive/<axis>" or
+        "fc"."""
         merged = list(self._events)
         for name, node in self.nodes.items():
             merged.extend((t, f"odrive/{name}", text) for t, text in node.events)

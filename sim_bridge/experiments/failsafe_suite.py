@@ -42,7 +42,8 @@ class FaultCase:
         controller: ``[controller]`` overrides (the MPC failure hook: a deadline no solve meets).
         safety: ``[safety]`` overrides.
         interrupt_at_s: raise KeyboardInterrupt (Ctrl-C) in the loop at this bike time.
-        fault_at_s: when the fault starts (s from the run's start; config_for moves it past the pre-arm window on the bike's clock); frame faults act from 0.
+        fault_at_s: when the fault starts (s from the run's start; config_for moves it past the pre-arm window
+            on the bike's clock); frame faults act from 0.
         expect: the highest ladder step the documented outcome allows (and requires, see ``exact``).
         exact: the ladder must reach exactly ``expect`` (False: at most ``expect``).
         within_s: the step must be reached within this long after the fault.
@@ -216,7 +217,8 @@ def prearm_lead_s(config: RunConfig) -> float:
 
 
 def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: str = "") -> RunConfig:
-    """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if asked)."""
+    """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if
+    asked)."""
     from sim_bridge.experiments.scenarios import scenario_config
 
     config = scenario_config(
@@ -329,7 +331,8 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
         )
     if c.falls != o.stop_reason.startswith("fell"):
         problems.append(
-            f"documented {'to fall' if c.falls else 'not to fall'}; ended: {o.stop_reason or 'ran to the end'}"
+            f"documented {'to fall' if c.falls else 'not to fall'}; ended: "
+            f"{o.stop_reason or 'ran to the end'}"
         )
     if "corrupt_percent" not in c.faults and o.counters.get("can_implausible_frames", 0):
         problems.append(
@@ -346,8 +349,8 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
 def table(outcomes: list[FaultOutcome]) -> str:
     """The markdown table of docs/deploy.md: fault -> outcome -> time."""
     lines = [
-        "| fault | highest step | reached after the fault | end of the run | run ended at | max roll after the fault "
-        "| roll, speed at the end |",
+        "| fault | highest step | reached after the fault | end of the run | run ended at | max roll after "
+        "the fault | roll, speed at the end |",
         "|---|---|---|---|---|---|---|",
     ]
     for o in outcomes:
@@ -361,7 +364,8 @@ def table(outcomes: list[FaultOutcome]) -> str:
         end = end.replace("|", "\\|")  # a cell's own bars ("|roll|") must not split it
         lines.append(
             f"| {o.fault} | {o.highest_step} | {after} | {end} | {o.run_end_s:.2f} s "
-            f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, {o.final_speed_m_s:.2f} m/s |"
+            f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, "
+            f"{o.final_speed_m_s:.2f} m/s |"
         )
     return "\n".join(lines)
 

@@ -1,4 +1,5 @@
-"""``PlantIO``: the MuJoCo plant as a lock-step :class:`~sttw_stack.loop.interfaces.VehicleIO` (``--io direct``).
+"""``PlantIO``: the MuJoCo plant as a lock-step :class:`~sttw_stack.loop.interfaces.VehicleIO` (``--io
+direct``).
 
 Each ``write`` applies a command for one control period and advances the plant; each
 ``read`` returns what the robot's sensors would have reported since the previous read,

@@ -84,7 +84,8 @@ class StepResult:
 
 
 class PeriodStatistics:
-    """The loop's period on the I/O clock, accumulated as it runs (bounded memory, :mod:`sttw_stack.core.running_stats`).
+    """The loop's period on the I/O clock, accumulated as it runs (bounded memory,
+    :mod:`sttw_stack.core.running_stats`).
 
     ``add(start_ns)`` at the start of every step; :meth:`as_dict` gives p50 of the period and
     p50/p99 of its jitter |actual - nominal| (ms, to 1 %), the longest period and the overruns
@@ -110,7 +111,8 @@ class PeriodStatistics:
         self._last_ns = start_ns
 
     def as_dict(self) -> dict:
-        """``period_ms_p50``, ``period_ms_max``, ``jitter_ms_p50``, ``jitter_ms_p99``, ``overruns`` (NaN before two steps)."""
+        """``period_ms_p50``, ``period_ms_max``, ``jitter_ms_p50``, ``jitter_ms_p99``, ``overruns`` (NaN
+        before two steps)."""
 
         def ms(value: float) -> float:
             return value * 1e3 if value == value and math.isfinite(value) else math.nan
@@ -243,11 +245,13 @@ class RunResult:
     duration_s: float  # simulated/robot time covered
     stopped_early: bool
     stop_reason: str
-    #: the run's events (the first and last 500 where there were more: :class:`~sttw_stack.core.running_stats.HeadTailLog`)
+    #: the run's events (the first and last 500 where there were more:
+    #: :class:`~sttw_stack.core.running_stats.HeadTailLog`)
     events: list[LoopEvent] = field(default_factory=list)
     #: the loop's period on the I/O clock (:class:`PeriodStatistics`; None before a run)
     timing: PeriodStatistics | None = None
-    #: the failsafe ladder's report (:meth:`sttw_stack.loop.failsafe.LadderReport.as_dict`; {} without a ladder)
+    #: the failsafe ladder's report (:meth:`sttw_stack.loop.failsafe.LadderReport.as_dict`; {} without a
+    #: ladder)
     failsafe: dict = field(default_factory=dict)
 
 
@@ -527,8 +531,8 @@ class ControlLoop:
         """Run for ``duration_s`` of I/O time (or until ``stop`` says so), then ``io.safe_stop()``.
 
         ``progress(step, total)`` is called every period if given. The garbage collector is kept
-        out of the periods (:func:`collector_outside_the_loop`; ``collect_first`` as there). Whatever ends the run
-        (an exception and Ctrl-C included, which are re-raised), the vehicle is left in its
+        out of the periods (:func:`collector_outside_the_loop`; ``collect_first`` as there). Whatever ends the
+        run (an exception and Ctrl-C included, which are re-raised), the vehicle is left in its
         safe state and a "stop" event records why.
         """
         total = int(round(duration_s * 1e9 / self.period_ns))
@@ -572,7 +576,10 @@ class ControlLoop:
             self._event(self.io.clock.now_ns(), "stop", f"{ended}; vehicle brought to its safe state")
         if self.ladder is not None and self.ladder.step >= Step.STOP and not reason:
             # the time ran out during a controlled stop: the run did not survive its fault
-            reason = f"failsafe: {self.ladder.step.label} not complete at the end of the run ({self.ladder.report.highest_cause})"
+            reason = (
+                f"failsafe: {self.ladder.step.label} not complete at the end of the run "
+                f"({self.ladder.report.highest_cause})"
+            )
         elapsed = (self.io.clock.now_ns() - start_ns) / 1e9
         report = self.ladder.report.as_dict(start_ns) if self.ladder is not None else {}
         return RunResult(done, elapsed, bool(reason), reason, self.events.items(), timing, report)

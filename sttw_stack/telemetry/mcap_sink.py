@@ -64,7 +64,8 @@ DISTRIBUTION = "sttw-drift-stack"
 
 
 def software_version() -> str:
-    """The installed version of the stack ("unknown" when it runs from a source tree that is not installed)."""
+    """The installed version of the stack ("unknown" when it runs from a source tree that is not
+    installed)."""
     try:
         return importlib.metadata.version(DISTRIBUTION)
     except importlib.metadata.PackageNotFoundError:

@@ -326,9 +326,7 @@ class FullRunController(Controller):
             # could only make with its regularised retry (sttw_stack.control.mpc.controller.RETRY_CONVEXIFY).
             # A retry is not a failure (it produced a plan): counted, single pairs of retries in
             # healthy entries ended runs; a lost drift is caught by the drift-lost yaw band.
-            if stats.mode != MODE_MPC or (
-                self.config.failsafe_counts_retries and self.mpc.mpc.retried
-            ):
+            if stats.mode != MODE_MPC or (self.config.failsafe_counts_retries and self.mpc.mpc.retried):
                 self._fallbacks.append(t_ns)
             self._rear_cmd = command.rear_wheel_rad_s
         else:
