@@ -76,6 +76,7 @@ def floor_mu_oracle(monkeypatch):
     import dataclasses
 
     from estimators.ground_truth import GroundTruthEstimator
+    from sttw_stack.app import plugins
 
     update = GroundTruthEstimator.update
 
@@ -94,5 +95,7 @@ def floor_mu_oracle(monkeypatch):
             return dataclasses.replace(estimate, friction_coefficient=float(last[2]), friction_std=0.0)
 
         monkeypatch.setattr(GroundTruthEstimator, "update", with_mu)
+        # so patched, "truth" estimates mu: it may adapt (sttw_stack.app.plugins.check_friction_adaptation)
+        monkeypatch.setattr(plugins, "FRICTION_ESTIMATORS", plugins.FRICTION_ESTIMATORS | {"truth"})
 
     return apply

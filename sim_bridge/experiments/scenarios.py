@@ -16,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from sttw_stack.app.config import ConfigError, RunConfig, TargetsTable, load_config
+from sttw_stack.app.plugins import FRICTION_ESTIMATORS, estimates_friction
 from sttw_stack.app.run import RunOutcome, run
 from sttw_stack.control.mpc.controller import MPCConfig
 from sttw_stack.core.errors import UserError
@@ -59,8 +60,12 @@ def scenario_config(
     keeps the common ones, ``friction_std_max``). ``drift_s`` sets a full run's
     ``[controller] drift_s`` (:class:`ScenarioError` for a scenario whose controller is not
     "full-run"). ``adapt`` turns friction adaptation on (``[estimator] friction_std_max``: the
-    scenario's, else :data:`DEFAULT_FRICTION_STD_MAX`) or off (omitted: the controller keeps
-    its prior mu).
+    scenario's, else :data:`DEFAULT_FRICTION_STD_MAX`; :class:`ScenarioError` for an estimator
+    that estimates no mu) or off. Omitted, an estimator that estimates mu
+    (:data:`~sttw_stack.app.plugins.FRICTION_ESTIMATORS`) adapts by default, with the same gate;
+    another estimator than the scenario's that estimates none drops the file's gate (its
+    estimator's); a scenario file of its own that asks an estimator without mu to adapt is
+    refused by the run (``[estimator] friction_std_max``).
     """
     try:
         config = load_config(name)
@@ -95,14 +100,27 @@ def scenario_config(
         if value is not None:
             io_options[key] = value
     config = config.replace(io=replace(config.io, name=io or config.io.name, options=io_options))
-    if estimator is not None and estimator != config.estimator.name:
+    switched = estimator is not None and estimator != config.estimator.name
+    if switched:
         # the scenario's tuning of its estimator (e.g. the EKF's friction_change_sigma) is not the
         # other estimator's: running friction-step with --estimator truth must not be refused for it
         config = config.replace(estimator=replace(config.estimator, name=estimator), estimator_options={})
-    if adapt is not None:
-        gate = (config.estimator.friction_std_max or DEFAULT_FRICTION_STD_MAX) if adapt else None
-        config = config.replace(estimator=replace(config.estimator, friction_std_max=gate))
-    return config
+    with_mu = estimates_friction(config.estimator.name)
+    if adapt and not with_mu:
+        raise ScenarioError(
+            f"--adapt: estimator {config.estimator.name!r} estimates no friction (mu), so nothing would "
+            f"adapt; add --estimator {' or '.join(sorted(FRICTION_ESTIMATORS))}, or drop --adapt"
+        )
+    if adapt is False or (switched and not with_mu):
+        # off as asked; or the file's gate was its own estimator's, and this one has no mu to hand over
+        gate = None
+    elif with_mu:
+        # on as asked, or by default: an estimator that estimates mu adapts unless told --no-adapt (a
+        # new user's --estimator ekf on a 0.20 floor must not keep the prior 0.30 and fall)
+        gate = config.estimator.friction_std_max or DEFAULT_FRICTION_STD_MAX
+    else:
+        gate = config.estimator.friction_std_max  # the file's own: refused by the run if it names a gate
+    return config.replace(estimator=replace(config.estimator, friction_std_max=gate))
 
 
 def run_scenario(

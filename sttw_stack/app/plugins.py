@@ -131,6 +131,27 @@ ESTIMATORS: dict[str, Callable[[RunConfig, VehicleIO], Estimator]] = {
     "sensors": _sensors,
     "ekf": _ekf,
 }
+#: The estimators whose estimate carries the friction coefficient (a finite ``friction_std``): only
+#: these can hand a mu to the controller (``[estimator] friction_std_max``); "truth" and "sensors"
+#: leave it NaN. A registered estimator that estimates mu joins this set.
+FRICTION_ESTIMATORS: frozenset[str] = frozenset({"ekf"})
+
+
+def estimates_friction(name: str) -> bool:
+    """Whether ``[estimator] name = name`` estimates the friction coefficient (so can adapt mu)."""
+    return name in FRICTION_ESTIMATORS
+
+
+def check_friction_adaptation(config: RunConfig) -> None:
+    """:class:`ConfigError` naming ``[estimator] friction_std_max`` when ``config`` asks for friction
+    adaptation from an estimator that estimates no mu (the gate would silently never open)."""
+    name = config.estimator.name
+    if config.estimator.friction_std_max is not None and not estimates_friction(name):
+        able = ", ".join(sorted(FRICTION_ESTIMATORS))
+        raise ConfigError(
+            f"[estimator] friction_std_max: estimator {name!r} estimates no friction (mu), so nothing "
+            f"would adapt; remove the key or name an estimator that does ({able})"
+        )
 
 
 def estimator_from_config(config: RunConfig, io: VehicleIO) -> Estimator:
@@ -139,6 +160,7 @@ def estimator_from_config(config: RunConfig, io: VehicleIO) -> Estimator:
     if build is None:
         known = ", ".join(sorted(ESTIMATORS))
         raise ConfigError(f"[estimator] name {config.estimator.name!r}: unknown (expected one of {known})")
+    check_friction_adaptation(config)
     return build(config, io)
 
 
@@ -149,6 +171,7 @@ def io_and_estimator_from_config(config: RunConfig) -> tuple[VehicleIO, Estimato
     check a caller makes before it writes anything (a run's log, a sweep's trials). Raises
     :class:`ConfigError` (or :class:`UserError`) for a refused key or value.
     """
+    check_friction_adaptation(config)  # before the back-end (a simulator) is built
     io = io_from_config(config)
     return io, estimator_from_config(config, io)
 

@@ -491,8 +491,9 @@ def friction_summary(stats: RunStatistics) -> dict:
 
 def run_identity(config) -> dict:
     """What ran, for a summary: the run's name (``scenario``), seed, I/O back-end, estimator,
-    requested duration, the controller's model, the friction it assumed at the start and
-    ``friction_std_max`` (the friction hand-off gate; None: adaptation off)."""
+    requested duration, the controller's model, the friction it assumed at the start,
+    ``friction_std_max`` (the friction hand-off gate; None: adaptation off), ``friction_adapted``
+    (whether the gate is set) and ``friction_adaptation`` (which, and why, in words)."""
     mu = config.controller.mu if config.controller.mu is not None else config.vehicle.friction_coefficient
     return {
         "scenario": config.run.name,
@@ -503,4 +504,23 @@ def run_identity(config) -> dict:
         "controller_model": config.controller.model,
         "controller_mu": mu,
         "friction_std_max": config.estimator.friction_std_max,
+        "friction_adapted": config.estimator.friction_std_max is not None,
+        "friction_adaptation": friction_adaptation(config, mu),
     }
+
+
+def friction_adaptation(config, mu: float) -> str:
+    """Whether the controller's mu follows the estimator's, and why, in words (the summary's
+    ``friction_adaptation``; ``mu`` is the controller's prior)."""
+    from sttw_stack.app.plugins import estimates_friction
+
+    name = config.estimator.name
+    gate = config.estimator.friction_std_max
+    if gate is not None:
+        return f"adapted: {name}'s mu reaches the controller once its std is at most {gate:g} (prior {mu:g})"
+    if not estimates_friction(name):
+        return f"not adapted: estimator {name!r} estimates no mu; the controller keeps mu {mu:g}"
+    return (
+        f"not adapted ([estimator] friction_std_max unset; sttw sim: --no-adapt): the controller keeps "
+        f"mu {mu:g} whatever {name} estimates"
+    )

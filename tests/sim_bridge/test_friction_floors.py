@@ -9,7 +9,7 @@ import pytest
 
 from sim_bridge import Plant
 from sim_bridge.errors import SimConfigError
-from sim_bridge.experiments.scenarios import DEFAULT_FRICTION_STD_MAX, scenario_config
+from sim_bridge.experiments.scenarios import DEFAULT_FRICTION_STD_MAX, ScenarioError, scenario_config
 from sim_bridge.plant.floors import TimedFloor, UniformFloor
 from sim_bridge.plant.sim_config import SimIoOptions, start_equilibrium
 from sttw_stack.app.config import ConfigError, load_config, table_from_mapping
@@ -117,9 +117,13 @@ def test_adaptation_is_switched_on_and_off_by_the_scenario_overrides():
     assert scenario_config("friction-mismatch").estimator.friction_std_max == 0.02
     assert scenario_config("friction-mismatch", adapt=False).estimator.friction_std_max is None
     assert scenario_config("friction-mismatch", adapt=True).estimator.friction_std_max == 0.02
-    # a scenario without a gate of its own gets the default one
+    # a scenario without a gate of its own gets the default one (with an estimator that estimates mu;
+    # steady-drift's truth has none: --adapt is refused, tests/sim_bridge/test_adaptation_flags.py)
     assert scenario_config("steady-drift").estimator.friction_std_max is None
-    assert scenario_config("steady-drift", adapt=True).estimator.friction_std_max == DEFAULT_FRICTION_STD_MAX
+    gated = scenario_config("steady-drift", estimator="ekf", adapt=True)
+    assert gated.estimator.friction_std_max == DEFAULT_FRICTION_STD_MAX
+    with pytest.raises(ScenarioError, match=r"^--adapt: estimator 'truth' estimates no friction"):
+        scenario_config("steady-drift", adapt=True)
 
 
 @pytest.mark.parametrize("flag, gate", [("--no-adapt", None), ("--adapt", 0.02)])

@@ -142,8 +142,9 @@ def test_scenarios_hold_through_frames_with_the_sensor_estimator(name):
 
 def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_so(capsys):
     """friction-step ships the EKF's friction_change_sigma: `--estimator sensors|truth` must not hand
-    it to an estimator that refuses it (it is dropped; friction_std_max, the loop's, stays), and
-    `--estimator ekf` (the scenario's own) keeps it. `sttw sim --help` tells the user both."""
+    it to an estimator that refuses it (it is dropped, and so is friction_std_max: that estimator has
+    no mu to hand over), and `--estimator ekf` (the scenario's own) keeps it. `sttw sim --help` tells
+    the user both."""
     from sim_bridge.experiments.scenarios import scenario_config
 
     assert scenario_config("friction-step").estimator_options["friction_change_sigma"] == 5.0
@@ -151,7 +152,7 @@ def test_another_estimator_drops_the_scenarios_estimator_keys_and_the_help_says_
     for name in ("sensors", "truth"):
         config = scenario_config("friction-step", estimator=name)
         assert config.estimator.name == name and config.estimator_options == {}
-        assert config.estimator.friction_std_max == 0.02
+        assert config.estimator.friction_std_max is None
     assert main(["sim", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert (

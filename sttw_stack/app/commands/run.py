@@ -226,6 +226,8 @@ def print_summary(s: dict) -> None:
                 f"  {solver.upper()} ({model} model{at_mu}) vs MuJoCo: roll {errs['roll']:.2f} %, "
                 f"front wheel {errs['front_wheel']:.2f} %, rear wheel {errs['rear_wheel']:.2f} %"
             )
+    if s.get("friction_adaptation"):
+        print(f"  friction: {s['friction_adaptation']}")
     for line in friction_lines(s):
         print(f"  {line}")
     f = s.get("failsafe") or {}

@@ -99,9 +99,9 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="truth (the simulator's state), sensors (each state from its sensor), ekf or any "
         "registered estimator (default: the scenario's). Another estimator than the scenario's "
-        "drops the file's keys for the scenario's own (e.g. the EKF's friction_change_sigma) and "
-        "keeps friction_std_max; truth and sensors estimate no mu, so the controller keeps its "
-        "prior (friction-step then falls)",
+        "drops the file's keys for the scenario's own (e.g. the EKF's friction_change_sigma); "
+        "truth and sensors estimate no mu, so the controller keeps its prior (friction-step then "
+        "falls) and the file's friction_std_max is dropped; ekf adapts mu unless --no-adapt",
     )
     group.add_argument(
         "--drift-s",
@@ -117,8 +117,9 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
         default=None,
         help="friction adaptation: hand the estimator's mu to the controller (ADESA references and "
         "the MPC's mu) once its std is at most [estimator] friction_std_max (the scenario's, "
-        "else 0.02); --no-adapt: the controller keeps its prior mu (default: the scenario's; "
-        "needs an estimator that estimates mu, e.g. --estimator ekf)",
+        "else 0.02); --no-adapt: the controller keeps its prior mu. Default: on with an estimator "
+        "that estimates mu (ekf), off with one that does not (truth, sensors: --adapt is refused); "
+        "the summary's 'friction:' line says which ran",
     )
     add_fault_argument(group)
     group.add_argument(
