@@ -157,10 +157,11 @@ class ControllerTable:
             MPC warm-started from a straight blend of the riding state into it) or "ocp" (a
             trajectory planned once per target and start by an OCP on the drift model, cached on
             disk, tracked by the MPC: sttw_stack.control.full_run.entry_plan; docs/full_run.md compares them).
-        exit_plan: full-run: the exit: "ramp" (the balance LQR with the yaw reference ramped to 0)
-            or "ocp" (the MPC tracks a plan from the drift equilibrium to the model's lowest-slip
-            state, solved before the run and cached, then hands over to the balance LQR when the
-            rear slip is at the plan's floor; docs/full_run.md compares them).
+        exit_plan: full-run: the exit: "ramp" (the balance LQR with its roll and steer references
+            ramped from the drift's to 0) or "ocp" (the MPC tracks a plan from the drift
+            equilibrium to the model's lowest-slip state, solved before the run and cached, then
+            hands over to the balance LQR when the rear slip is at the plan's floor;
+            docs/full_run.md compares them).
     """
 
     model: Literal["extended", "paper"] = "extended"

@@ -170,6 +170,20 @@ class BalanceController:
         """The steer-rate command (rad/s) that balances the bike at ``speed_m_s`` riding a turn at
         ``yaw_rate_ref_rad_s`` (0: straight), clipped to +-``steer_rate_max_rad_s``."""
         roll_ref, steer_ref = turn_lean(self.params, speed_m_s, yaw_rate_ref_rad_s)
-        z = np.array([roll_rad - roll_ref, roll_rate_rad_s, steer_rad - steer_ref])
+        return self.steer_rate_about(roll_rad, roll_rate_rad_s, steer_rad, speed_m_s, roll_ref, steer_ref)
+
+    def steer_rate_about(
+        self,
+        roll_rad: float,
+        roll_rate_rad_s: float,
+        steer_rad: float,
+        speed_m_s: float,
+        roll_ref_rad: float,
+        steer_ref_rad: float,
+    ) -> float:
+        """The steer-rate command (rad/s) toward ``z_ref = [roll_ref_rad, 0, steer_ref_rad]`` at
+        ``speed_m_s`` (a reference the caller chooses, e.g. the exit's, blended from the drift's
+        state), clipped to +-``steer_rate_max_rad_s``."""
+        z = np.array([roll_rad - roll_ref_rad, roll_rate_rad_s, steer_rad - steer_ref_rad])
         cmd = -float(self.gain(speed_m_s) @ z)
         return float(np.clip(cmd, -self.steer_rate_max_rad_s, self.steer_rate_max_rad_s))

@@ -41,8 +41,9 @@ loop's log, and every period publishes a :class:`~sttw_stack.core.msgs.PhaseStat
     rad/s, recovered) come while the controller has steered *less* than the drift's counter-steer
     and are falling again by the time it steers more: they pass.
 ``exit``
-    Back to upright riding: the balance controller with a yaw-rate reference ramped from the
-    drift's to zero over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
+    Back to upright riding: the balance controller with its roll and steer references ramped
+    from the state the exit began in (the drift's lean and counter-steer) to straight and upright
+    over ``exit_ramp_s`` and the rear wheel commanded at the ground speed the
     exit began with (capped at the entry speed: the overspin stops, the rear tyre grips again)
     (``exit_plan = "ramp"``). With ``"ocp"`` the MPC first tracks the planned exit
     (:func:`~sttw_stack.control.full_run.entry_plan.plan_exit`: from the drift equilibrium to the model's
@@ -236,7 +237,8 @@ class FullRunController(Controller):
         self._phase_ns = 0
         self._held_since: int | None = None
         self._rear_cmd = 0.0  # the ramped rear wheel command (rad/s, paper sign: forward < 0)
-        self._exit_yaw = 0.0
+        self._exit_from = (0.0, 0.0)  # (roll, steer) rad the exit's reference ramp starts from
+        self._exit_last_rate: float | None = None  # the exit's balance law in the last period (rad/s)
         self._exit_speed = 0.0
         self._yaw_trim = 0.0
         self._stop_reason: str | None = None
@@ -251,7 +253,7 @@ class FullRunController(Controller):
         self._now_ns = 0
         self.entry_plan: EntryPlan | None = None  # the planned entry being tracked (entry_plan = "ocp")
         self.exit_plan: ExitPlan | None = None  # the planned exit being tracked (exit_plan = "ocp")
-        self._exit_ramp_ns = 0  # the exit's yaw ramp starts here (the exit's start, or the plan's handover)
+        self._exit_ramp_ns = 0  # the exit's reference ramp starts here (its start, or the plan's handover)
         self._exit_handover_ns: int | None = None
 
     def set_mu(self, mu: float | None) -> None:
@@ -330,11 +332,7 @@ class FullRunController(Controller):
                 self._fallbacks.append(t_ns)
             self._rear_cmd = command.rear_wheel_rad_s
         else:
-            command = MotorCommand(
-                t_ns,
-                self._balance_rate(estimate, speed, self._yaw_reference(t_ns, estimate)),
-                self._rear_command(speed),
-            )
+            command = MotorCommand(t_ns, self._balance_rate(estimate, speed, t_ns), self._rear_command(speed))
         if self.phase == "exit":
             self.figures["exit_peak_roll_deg"] = max(
                 self.figures.get("exit_peak_roll_deg", 0.0), abs(math.degrees(estimate.roll_rad))
@@ -368,7 +366,7 @@ class FullRunController(Controller):
 
     def _yaw_reference(self, t_ns: int, est: StateEstimate) -> float:
         """The yaw rate the balance law rides now (rad/s): the pre-entry turn (plus its integral trim),
-        the exit's ramp to straight, or straight."""
+        or straight (the exit ramps its roll and steer references instead: :meth:`_balance_rate`)."""
         if self.phase == "upright":
             reached = abs(self._rear_cmd) * self.params.wheel_radius_m >= self.entry_speed_m_s - 1e-9
             if not reached:
@@ -382,15 +380,30 @@ class FullRunController(Controller):
                 )
             )
             return w_pre + self._yaw_trim
-        if self.phase == "exit":
-            ramp_s = self._ramp_s()
-            frac = max(0.0, 1.0 - (t_ns - self._exit_ramp_ns) / 1e9 / ramp_s) if ramp_s > 0 else 0.0
-            return self._exit_yaw * frac
         return 0.0
 
-    def _balance_rate(self, est: StateEstimate, speed: float, yaw_ref: float) -> float:
+    def _balance_rate(self, est: StateEstimate, speed: float, t_ns: int) -> float:
         if self.phase == "stopped" or speed < self.balance.min_speed_m_s:
             return -est.steer_rad / STEER_HOLD_TIME_S  # too slow to steer-balance: steer straight
+        if self.phase == "exit":
+            # The roll and steer references ramp from the state the exit began in to upright and
+            # straight. A yaw-rate reference ramped from the drift's (a rolling turn at 1.5 rad/s: steer
+            # +20 deg against the drift's -15) asked for a 35 deg steer swing at once: the command
+            # saturated at +6 rad/s and, with the servo's lag, rang at +-4.5 rad/s while the rear tyre
+            # regained grip. Through frames (a period more of latency) the roll-rate feedback also
+            # rang at the Nyquist frequency (+-6 rad/s, period 2 steps) as the rear tyre gripped: the
+            # command is the mean of this period's law and the last one's, which has a zero there.
+            # Steer-rate ripple 1.44 (direct) / 1.23 (frames, EKF) rad/s RMS -> 0.20 / 0.17
+            # (docs/full_run.md, "The exit's steer rate").
+            ramp_s = self._ramp_s()
+            frac = max(0.0, 1.0 - (t_ns - self._exit_ramp_ns) / 1e9 / ramp_s) if ramp_s > 0 else 0.0
+            roll_ref, steer_ref = (frac * v for v in self._exit_from)
+            rate = self.balance.steer_rate_about(
+                est.roll_rad, est.roll_rate_rad_s, est.steer_rad, speed, roll_ref, steer_ref
+            )
+            last, self._exit_last_rate = self._exit_last_rate, rate
+            return rate if last is None else 0.5 * (rate + last)
+        yaw_ref = self._yaw_reference(t_ns, est)
         return self.balance.steer_rate(est.roll_rad, est.roll_rate_rad_s, est.steer_rad, speed, yaw_ref)
 
     def _rear_command(self, speed: float) -> float:
@@ -460,15 +473,15 @@ class FullRunController(Controller):
                 self._warm_start_entry(est, t_ns)
         elif phase in ("entry", "drift"):
             if self._stop_reason is not None:
-                self._start_exit(t_ns, yaw, speed, self._stop_reason)
+                self._start_exit(t_ns, est, speed, self._stop_reason)
                 return
             failsafe = self._mpc_failsafe(t_ns, roll)
             if failsafe is not None:
-                self._start_exit(t_ns, yaw, speed, failsafe)
+                self._start_exit(t_ns, est, speed, failsafe)
                 return
             lost = self._drift_lost(est) if phase == "drift" else None
             if lost is not None:
-                self._start_exit(t_ns, yaw, speed, f"failsafe: drift lost, {lost}")
+                self._start_exit(t_ns, est, speed, f"failsafe: drift lost, {lost}")
                 return
             if phase == "entry":
                 ref_roll = self._reference_roll()
@@ -495,10 +508,10 @@ class FullRunController(Controller):
                     )
                 elif in_phase_s >= cfg.entry_timeout_s:
                     self._start_exit(
-                        t_ns, yaw, speed, f"failsafe: no drift after {cfg.entry_timeout_s:g} s of entry"
+                        t_ns, est, speed, f"failsafe: no drift after {cfg.entry_timeout_s:g} s of entry"
                     )
             elif in_phase_s >= cfg.drift_s:
-                self._start_exit(t_ns, yaw, speed, f"drift held for {cfg.drift_s:g} s")
+                self._start_exit(t_ns, est, speed, f"drift held for {cfg.drift_s:g} s")
         elif phase == "exit":
             if self._tracking_exit():
                 self._exit_handover_check(est, t_ns, in_phase_s, speed)
@@ -621,8 +634,9 @@ class FullRunController(Controller):
         u[:, 0] = (x1[0] - x0[0]) / (n * mpc.config.dt_s)  # the steer rate of the blend
         mpc.set_warm_start(x0 + s * (x1 - x0), u)
 
-    def _start_exit(self, t_ns: int, yaw: float, speed: float, why: str) -> None:
-        self._exit_yaw = yaw
+    def _start_exit(self, t_ns: int, est: StateEstimate, speed: float, why: str) -> None:
+        self._exit_from = (est.roll_rad, est.steer_rad)
+        self._exit_last_rate = None
         self._exit_speed = min(max(speed, 0.0), self.entry_speed_m_s)
         self._go("exit", t_ns, why)
         self._exit_ramp_ns = t_ns
@@ -635,7 +649,7 @@ class FullRunController(Controller):
                 self._warm_start_from("exit", plan)
 
     def _ramp_s(self) -> float:
-        """The exit's yaw ramp (s): ``exit_ramp_s`` from the drift; none after a planned exit's
+        """The exit's reference ramp (s): ``exit_ramp_s`` from the drift; none after a planned exit's
         handover, whose plan has already taken the drift's yaw rate out (the bike then yaws the
         other way, ~-0.9 rad/s at -15 deg / 1.5 rad/s, and a ramp from there holds it in that turn:
         measured with 0.3-1.5 s ramps, 4.6-7.7 deg of roll overshoot and upright 0.2-1.2 s later)."""
@@ -689,7 +703,8 @@ class FullRunController(Controller):
             return
         self._exit_handover_ns = t_ns
         self._exit_ramp_ns = t_ns
-        self._exit_yaw = est.yaw_rate_rad_s
+        self._exit_from = (est.roll_rad, est.steer_rad)  # (no ramp after a handover: straight at once)
+        self._exit_last_rate = None
         # Keep the rear wheel at the rear contact's rolling speed now (front speed x cos(steer)): a
         # jump to another speed would make the rear slide again. Capped at the balance law's design range.
         self._exit_speed = float(np.clip(speed * math.cos(est.steer_rad), 0.0, SPEED_GRID_M_S[-1]))

@@ -12,6 +12,7 @@ import pytest
 from sttw_stack.app.config import ConfigError, load_config
 from sttw_stack.control.full_run import entry_plan as ep
 from sttw_stack.control.mpc.controller import MPCConfig
+from sttw_stack.core.msgs import StateEstimate
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.model.discrete import rk4_function
@@ -236,7 +237,8 @@ def test_the_run_prepares_the_exit_plan_before_the_first_control_step(exit_cache
 
         # from here nothing may solve: the exit's start (a step's transition) takes the prepared plan
         monkeypatch.setattr(sup, "plan_exit", solve)
-        supervisor._start_exit(10**9, 1.2, 2.3, "test")
+        drift = StateEstimate(10**9, EXIT_TARGET[0], 0.35, 0.0, 1.2, -20.0)  # (its state at the exit's start)
+        supervisor._start_exit(10**9, drift, 2.3, "test")
         assert supervisor.exit_plan is plan and supervisor.phase == "exit"
         details = [e.detail for e in supervisor._pending if e.kind == "exit-plan"]
         assert len(details) == 1 and "from the cache" in details[0]
