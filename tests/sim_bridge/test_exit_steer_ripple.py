@@ -3,7 +3,7 @@
 Ripple is the applied steer rate minus its centred 0.1 s (5-period) moving mean, RMS over the exit
 phase. Measured (seeds 0-2): before, 1.44 rad/s direct with the truth and 1.23 through frames with
 the EKF (+-6 rad/s: the yaw-ramp reference's 35 deg steer swing, and a Nyquist ring of the roll-rate
-feedback through frames); now 0.20 and 0.15-0.17 (docs/full_run.md, "The exit's steer rate").
+feedback through frames); now 0.19 and 0.14-0.16 (docs/full_run.md, "The exit's steer rate").
 """
 
 from __future__ import annotations
@@ -34,10 +34,18 @@ def exit_steer_rate_ripple(out) -> float:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "overrides", [{}, {"io": "frames", "estimator": "ekf"}], ids=["direct-truth", "frames-ekf"]
+    "overrides",
+    [
+        {},
+        {"io": "frames", "estimator": "ekf"},
+        # the faster exit (2.35 m/s), where a two-period mean for the whole exit made the bike weave
+        {"steer_rad": math.radians(-10.0), "yaw_rate_rad_s": 1.2},
+    ],
+    ids=["direct-truth", "frames-ekf", "direct-truth-10deg"],
 )
 def test_the_exits_steer_rate_ripple_is_at_most_1_rad_s_rms(overrides):
     out = run_scenario("full-run", seed=0, drift_s=6.0, **overrides)
     s = out.summary
     assert s["survived"] and s["stopped"] is True, s["stop_reason"]
+    assert math.isfinite(s["full_run"]["exit_time_to_upright_s"])  # upright, not the exit's timeout
     assert exit_steer_rate_ripple(out) <= RIPPLE_MAX_RAD_S

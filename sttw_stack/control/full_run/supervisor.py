@@ -391,10 +391,11 @@ class FullRunController(Controller):
             # +20 deg against the drift's -15) asked for a 35 deg steer swing at once: the command
             # saturated at +6 rad/s and, with the servo's lag, rang at +-4.5 rad/s while the rear tyre
             # regained grip. Through frames (a period more of latency) the roll-rate feedback also
-            # rang at the Nyquist frequency (+-6 rad/s, period 2 steps) as the rear tyre gripped: the
-            # command is the mean of this period's law and the last one's, which has a zero there.
-            # Steer-rate ripple 1.44 (direct) / 1.23 (frames, EKF) rad/s RMS -> 0.20 / 0.17
-            # (docs/full_run.md, "The exit's steer rate").
+            # rang at the Nyquist frequency (+-6 rad/s, period 2 steps) as the rear tyre gripped: during
+            # the ramp the command is the mean of this period's law and the last one's, which has a
+            # zero there (only then: its half period of lag made the bike weave at 2.35 m/s, the
+            # -10 deg / 1.2 rad/s exit, until the exit's timeout). Steer-rate ripple 1.44 (direct) /
+            # 1.23 (frames, EKF) rad/s RMS -> 0.19 / 0.14-0.16 (docs/full_run.md, "The exit's steer rate").
             ramp_s = self._ramp_s()
             frac = max(0.0, 1.0 - (t_ns - self._exit_ramp_ns) / 1e9 / ramp_s) if ramp_s > 0 else 0.0
             roll_ref, steer_ref = (frac * v for v in self._exit_from)
@@ -402,7 +403,7 @@ class FullRunController(Controller):
                 est.roll_rad, est.roll_rate_rad_s, est.steer_rad, speed, roll_ref, steer_ref
             )
             last, self._exit_last_rate = self._exit_last_rate, rate
-            return rate if last is None else 0.5 * (rate + last)
+            return rate if last is None or frac <= 0.0 else 0.5 * (rate + last)
         yaw_ref = self._yaw_reference(t_ns, est)
         return self.balance.steer_rate(est.roll_rad, est.roll_rate_rad_s, est.steer_rad, speed, yaw_ref)
 
