@@ -239,6 +239,9 @@ class ProcessModel:
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
+        # column-major views: P is copied in once (ravel(order="F") copied it twice)
+        self._P_in = self._in[n : n + n * n].reshape((n, n), order="F")
+        self._P_out = self._out[n : n + n * n].reshape((n, n), order="F")
 
     def reset(self) -> None:
         """Forget the tyre's state (the filter's reset): what the next step knows of the slip comes
@@ -274,7 +277,7 @@ class ProcessModel:
         """
         n, buf_in, buf_out = N_STATES, self._in, self._out
         buf_in[:n] = z
-        buf_in[n : n + n * n] = P.ravel(order="F")
+        self._P_in[...] = P
         a, cmd = (1.0, 0.0) if rear_cmd_rad_s is None else (self._a_rear, rear_cmd_rad_s)
         buf_in[n + n * n : n + n * n + _N_U - 1] = (
             steer_rate_rad_s,
@@ -306,7 +309,7 @@ class ProcessModel:
             self.sliding = self.slip_m_s > self._sliding_threshold and not self.hold_mu
         z_next = buf_out[:n].copy()
         z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
-        return z_next, buf_out[n : n + n * n].reshape((n, n), order="F").copy()
+        return z_next, self._P_out.copy()
 
 
 def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -332,10 +335,13 @@ def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]
     return w, H
 
 
+_BIAS_DIAG = (np.arange(3), np.arange(BIAS.start, BIAS.stop))  # H's gyro-bias entries
+
+
 def gyro_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): the gyro's expected FRD reading (3,), body rates plus bias, and its Jacobian (3xN)."""
     w, H = body_rates(z, pitch_rad)
-    H[:, BIAS] = np.eye(3)
+    H[_BIAS_DIAG] = 1.0
     return w + z[BIAS], H
 
 
@@ -358,15 +364,21 @@ def direct_model(z: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
 
 def imu_pair_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): a gyro sample and an ATTITUDE sample of the same instant as one measurement (7,):
-    [gyro (3), ATTITUDE (3), ATTITUDE's body y rate], Jacobian (7xN). Fused together, their
-    difference is the gyro bias, seen by one gate (a bias step makes the pair disagree
-    whatever the rates' prior). The y rates: both read the pitch rate the model does not
-    carry; their R shares that term (EkfEstimator), so their difference, b_gy, is seen
+    [gyro (3), ATTITUDE (3), ATTITUDE's body y rate], Jacobian (7xN): :func:`gyro_model`'s
+    rows, :func:`attitude_model`'s, and the body y rate's (the body rates computed once). Fused
+    together, their difference is the gyro bias, seen by one gate (a bias step makes the pair
+    disagree whatever the rates' prior). The y rates: both read the pitch rate the model does
+    not carry; their R shares that term (EkfEstimator), so their difference, b_gy, is seen
     to the sensors' white noise, their common part (sin(phi) psidot) to the pitch rate's."""
-    hg, Hg = gyro_model(z, pitch_rad)
-    ha, Ha = attitude_model(z, pitch_rad)
     w, Hw = body_rates(z, pitch_rad)
-    return np.concatenate([hg, ha, w[1:2]]), np.vstack([Hg, Ha, Hw[1:2]])
+    H = np.zeros((7, N_STATES))
+    H[:3] = Hw
+    H[_BIAS_DIAG] = 1.0
+    H[3, ROLL] = H[3, ATTITUDE_ERROR] = 1.0
+    H[4:] = Hw[[0, 2, 1]]
+    b = z[BIAS]
+    h = np.array([w[0] + b[0], w[1] + b[1], w[2] + b[2], z[ROLL] + z[ATTITUDE_ERROR], w[0], w[2], w[1]])
+    return h, H
 
 
 def _accel_function(dynamic: bool = False) -> ca.Function:
@@ -508,13 +520,18 @@ def _cholesky_solve(S: ca.SX, B: ca.SX) -> ca.SX:
 
 def _update_function(m: int) -> ca.Function:
     """The Kalman update of an m-dimensional measurement as one function:
-    (z, P, y, H, R, g) -> (z + K y, P_joseph, NIS), one flat vector each way (column-major).
+    (z, P, y, H, R, g) -> (z + K y, P+, NIS), one flat vector each way (column-major).
 
-        S = H P H' + R,   NIS = y' S^-1 y,   K = diag(g) P H' S^-1,
-        P+ = (I - K H) P (I - K H)' + K R K'   (Joseph form: exact for any K, so for g's zeroed rows),
-        symmetrised.
+        S = H P H' + R,   NIS = y' S^-1 y,   W = P H' S^-1,   K = diag(g) W,
+        P+ = (I - K H) P (I - K H)' + K R K'   (the Joseph form: exact for any K, so for g's zeroed rows)
 
     g (N) scales the gain's rows: 1, or 0 for a state held (mu while the rear tyre grips).
+    The Joseph form is evaluated in its expanded form, which is the same matrix: with
+    M = W (P H')' (symmetric), K H P = G M, K S K' = G M G, so
+    P+_ij = P_ij - (g_i + g_j - g_i g_j) M_ij, i.e. P - M with the held block unchanged.
+    That is n^2 m operations and symmetric by construction (its lower triangle, mirrored),
+    against the Joseph product's 2 n^3 (15-28k instructions for m = 1..7, now ~1-3k; measured in
+    docs/ekf.md, "Cost").
     """
     n = N_STATES
     flat = ca.SX.sym("in", n + n * n + m + m * n + m * m + n)
@@ -532,10 +549,16 @@ def _update_function(m: int) -> ca.Function:
     S = 0.5 * (S + S.T)
     Si_y = _cholesky_solve(S, y)
     nis = ca.dot(y, Si_y)
-    K = ca.diag(g) @ ca.transpose(_cholesky_solve(S, PHt.T))  # P H' S^-1 (S symmetric)
-    A = ca.SX.eye(n) - ca.mtimes(K, H)
-    P_next = ca.mtimes([A, P, A.T]) + ca.mtimes([K, R, K.T])
-    P_next = 0.5 * (P_next + P_next.T)
+    W = ca.transpose(_cholesky_solve(S, PHt.T))  # P H' S^-1 (S symmetric)
+    K = ca.diag(g) @ W
+    P_next = ca.SX(n, n)
+    for c in range(n):
+        for r in range(c, n):
+            M_rc = ca.dot(W[r, :].T, PHt[c, :].T)
+            v = 0.5 * (P[r, c] + P[c, r]) - (g[r] + g[c] - g[r] * g[c]) * M_rc
+            P_next[r, c] = v
+            if r != c:
+                P_next[c, r] = v
     out = ca.vertcat(z + ca.mtimes(K, y), ca.vec(ca.densify(P_next)), nis)
     return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
 
@@ -562,6 +585,10 @@ class UpdateModel:
         self._out = np.zeros(n + n * n + 1)
         o = np.cumsum([0, n, n * n, m, m * n, m * m, n])
         self._z, self._P, self._y, self._H, self._R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
+        # column-major views of the input: a matrix is copied in once (ravel(order="F") copied twice)
+        self._P = self._P.reshape((n, n), order="F")
+        self._H = self._H.reshape((m, n), order="F")
+        self._R = self._R.reshape((m, m), order="F")
         self._g[:] = 1.0
         self.z = self._out[:n]
         self.P = self._out[n : n + n * n].reshape((n, n), order="F")
@@ -583,10 +610,10 @@ class UpdateModel:
         (m x m) at the prior (z, P); the posterior goes to :attr:`z`, :attr:`P`. ``hold``: a state
         index whose gain row is zero (held by the update), or None."""
         self._z[:] = z
-        self._P[:] = P.ravel(order="F")
+        self._P[...] = P
         self._y[:] = y
-        self._H[:] = H.ravel(order="F")
-        self._R[:] = R.ravel(order="F")
+        self._H[...] = H
+        self._R[...] = R
         if hold is not None:
             self._g[hold] = 0.0
         self._eval()

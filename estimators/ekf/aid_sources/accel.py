@@ -19,6 +19,8 @@ from sttw_stack.core import sensor_noise
 from sttw_stack.core.msgs import ImuSample
 from sttw_stack.core.params import VehicleParams
 
+_DIAG3 = np.diag_indices(3)  # R's diagonal
+
 
 @dataclass(frozen=True)
 class AccelOptions:
@@ -88,11 +90,10 @@ class AccelSource(AidSource):
         self.R = np.diag([var, var, var + options.accel_z_extra_std_m_s2**2])
 
     def read(self, msg: ImuSample) -> Reading:
-        accel = np.array([msg.accel_x_m_s2, msg.accel_y_m_s2, msg.accel_z_m_s2], dtype=float)
-        ok = (
-            bool(np.all(np.isfinite(accel))) and float(np.max(np.abs(accel))) <= self.options.accel_range_m_s2
-        )
-        return Reading(accel, math.nan, ok)
+        # checked on the floats (GyroSource.read)
+        a = (float(msg.accel_x_m_s2), float(msg.accel_y_m_s2), float(msg.accel_z_m_s2))
+        ok = all(math.isfinite(v) for v in a) and max(map(abs, a)) <= self.options.accel_range_m_s2
+        return Reading(np.array(a), math.nan, ok)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         """The model with the steer moving at the steer encoder's last rate."""
@@ -102,7 +103,9 @@ class AccelSource(AidSource):
         """State-dependent: what the quasi-steady model left out at the last :meth:`measure` (the
         model's own accelerations) counts as noise, so a transient's specific force does not pull
         the roll (docs/ekf.md, Accelerometer)."""
-        return self.R + np.diag(self.model.omitted_m_s2**2)
+        R = self.R.copy()
+        R[_DIAG3] += self.model.omitted_m_s2**2
+        return R
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """Its bias, by the innovation squared per axis."""

@@ -67,11 +67,11 @@ class AttitudeSource(AidSource):
         self.R = np.diag([options.attitude_roll_std_rad**2] + [options.attitude_rate_std_rad_s**2] * 2)
 
     def read(self, msg: AttitudeSample) -> Reading:
-        value = np.array([msg.roll_rad, msg.roll_rate_rad_s, msg.yaw_rate_rad_s], dtype=float)
+        v = (float(msg.roll_rad), float(msg.roll_rate_rad_s), float(msg.yaw_rate_rad_s))
         pitch = float(msg.pitch_rad)
         y_rate = float(msg.pitch_rate_rad_s)
-        ok = bool(np.all(np.isfinite(value))) and math.isfinite(pitch) and abs(msg.roll_rad) < math.pi
-        return Reading(value, (pitch, y_rate if math.isfinite(y_rate) else 0.0), ok)
+        ok = all(math.isfinite(x) for x in v) and math.isfinite(pitch) and abs(msg.roll_rad) < math.pi
+        return Reading(np.array(v), (pitch, y_rate if math.isfinite(y_rate) else 0.0), ok)
 
     def note(self, extra: tuple[float, float], context: Context) -> None:
         context.pitch_rad, context.body_y_rate_rad_s = extra

@@ -66,9 +66,10 @@ class GyroSource(AidSource):
         self.R = np.diag([g**2, g**2 + options.gyro_y_extra_std_rad_s**2, g**2])
 
     def read(self, msg: ImuSample) -> Reading:
-        gyro = np.array([msg.gyro_x_rad_s, msg.gyro_y_rad_s, msg.gyro_z_rad_s], dtype=float)
-        ok = bool(np.all(np.isfinite(gyro))) and float(np.max(np.abs(gyro))) <= self.options.gyro_range_rad_s
-        return Reading(gyro, math.nan, ok)
+        # checked on the floats: numpy's reductions on 3 values cost more than the filter's update
+        g = (float(msg.gyro_x_rad_s), float(msg.gyro_y_rad_s), float(msg.gyro_z_rad_s))
+        ok = all(math.isfinite(v) for v in g) and max(map(abs, g)) <= self.options.gyro_range_rad_s
+        return Reading(np.array(g), math.nan, ok)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         return gyro_model(z, context.pitch_rad)
