@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from estimators.ekf.process_model import MU, MU_BOUNDS, N_STATES, ProcessModel, UpdateModel
+from estimators.ekf.process_model import MU, MU_BOUNDS, N_STATES, ProcessModel, SourceUpdate, UpdateModel
 
 
 @dataclass
@@ -72,7 +72,7 @@ class DriftEKF(ExtendedKalmanFilter):
         self.Q = Q
         self.x = np.zeros(N_STATES)
         self._updates = updates
-        self._last: UpdateModel | None = None
+        self._last: UpdateModel | SourceUpdate | None = None
 
     def predict(self, u: Any = None, steps: int = 1, since_command_s: float | None = None) -> None:
         """``steps`` steps of h with ``u = (steer_rate_rad_s, rear_cmd_rad_s or None)``: x = f(x, u),
@@ -89,8 +89,15 @@ class DriftEKF(ExtendedKalmanFilter):
         self._last = self._updates[len(y)]
         return self._last(self.x, self.P, y, H, R, hold=None if self.model.sliding else MU)
 
+    def innovate_source(self, update: SourceUpdate, value: np.ndarray, R: np.ndarray) -> float:
+        """:meth:`innovate` through a source's whole compiled update (its h, H and state-dependent R
+        in the same call: :class:`~estimators.ekf.process_model.SourceUpdate`) on measurement
+        ``value`` with base noise ``R``; the innovation is ``update.y``."""
+        self._last = update
+        return update(self.x, self.P, value, R, hold=None if self.model.sliding else MU)
+
     @property
-    def posterior(self) -> UpdateModel:
+    def posterior(self) -> UpdateModel | SourceUpdate:
         """The last :meth:`innovate`'s update: its posterior ``z`` and ``P`` (not yet taken)."""
         return self._last
 

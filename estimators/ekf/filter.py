@@ -476,14 +476,22 @@ class EkfEstimator(Estimator):
         ekf, context = self.ekf, self._context
         records = self._records[source]
         health, also = records[0], records[1:]
-        h, H = source.measure(ekf.x, context)
-        R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
-        y = value - h
-        nis = ekf.innovate(y, H, R)
+        update = source.update
+        if update is not None:  # h, H, R and the update in one compiled call
+            source.set_context(context)
+            R = source.R
+            nis = ekf.innovate_source(update, value, R)
+            y = update.y.copy()
+        else:
+            h, H = source.measure(ekf.x, context)
+            R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
+            y = value - h
+            nis = ekf.innovate(y, H, R)
         if source.quiet_nis and self._friction.on:
             self._friction.note_nis(t_ns, nis)
         if source.scores_friction and self._friction_changed(t_ns):
-            nis = ekf.innovate(y, H, R)  # mu moved: this sample's update from the new prior
+            # mu moved: this sample's update from the new prior (the rates' h does not read mu)
+            nis = ekf.innovate(y, H, R) if update is None else ekf.innovate_source(update, value, R)
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -502,7 +510,10 @@ class EkfEstimator(Estimator):
                 ekf.P[index, index] += var
             if extra_r is not None:
                 R = R + np.diag(extra_r)
-            ekf.innovate(y, H, R)
+            if update is None:
+                ekf.innovate(y, H, R)
+            else:
+                ekf.innovate_source(update, value, R)
             health.recovered += 1
             for other in also:
                 other.recovered += 1

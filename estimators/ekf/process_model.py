@@ -381,11 +381,9 @@ def imu_pair_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndar
     return h, H
 
 
-def _accel_function(dynamic: bool = False) -> ca.Function:
-    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major), one flat
-    vector each way.
-
-    ``pitch`` is ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column.
+def _specific_force(dynamic: bool = False) -> ca.Function:
+    """(x, u, p, theta, imu_x, imu_height) -> (f (3), omitted (3)): the specific force at the IMU's
+    mount, and what the model's accelerations add to it.
 
     The specific force the accelerometer reads at the IMU's mount: the mount sits at
     ``imu_x`` ahead of the rear contact and ``imu_height`` above the ground (upright), in the
@@ -398,7 +396,7 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
 
     with d/dt the chain rule over the state, and the force is
     f = Ry(theta)' Rx(phi)' (a - (0, 0, g)) + b_a (FRD; at rest (0, 0, -g)). mu and omega_r
-    are the filter's states, the steer rate the measured one. A third output is what the
+    are the filter's states, the steer rate the measured one. The second output is what the
     model's accelerations add to f (the quasi-steady form's omission, below).
 
     ``dynamic`` False (the filter's): the accelerations phiddot, psiddot, omegadot_f in d/dt
@@ -407,7 +405,6 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     them the accelerometer pulled the roll towards the model's equilibrium, which MuJoCo's
     robot does not share (docs/ekf.md: roll RMS 0.35 deg against 0.15 without the sensor).
     """
-    n, n_p = N_STATES, len(PARAM_NAMES)
     sym = drift_functions().symbols
     x, u, p, acc = sym.x, sym.u, sym.p, sym.acc
     imu_x, imu_h = ca.SX.sym("imu_x"), ca.SX.sym("imu_h")
@@ -433,15 +430,28 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     f_body = ca.mtimes([Ry_t, Rx_t, (a_dyn if dynamic else a_qs) - ca.vertcat(0, 0, g)])
     # what the model's accelerations add (the quasi-steady model's known omission, FRD)
     omitted = ca.mtimes([Ry_t, Rx_t, a_dyn - a_qs])
-    specific = ca.Function("specific", [x, u, p, theta, imu_x, imu_h], [f_body, omitted])
+    return ca.Function("specific", [x, u, p, theta, imu_x, imu_h], [f_body, omitted])
 
+
+def _accel_measurement(z: ca.SX, c: ca.SX, dynamic: bool = False) -> tuple[ca.SX, ca.SX]:
+    """(h, omitted) of the accelerometer at state ``z`` with ``c`` = [steer_rate, pitch, imu_x,
+    imu_height, p] (:func:`_accel_function`)."""
+    steer_rate, pitch, mx, mh, pp = c[0], c[1], c[2], c[3], c[4:]
+    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1 :])
+    f, omitted = _specific_force(dynamic)(
+        z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh
+    )
+    return f + z[ACCEL_BIAS], omitted
+
+
+def _accel_function(dynamic: bool = False) -> ca.Function:
+    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major, omitted (3)),
+    one flat vector each way: the accelerometer's model (:func:`_specific_force`). ``pitch`` is
+    ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column."""
+    n, n_p = N_STATES, len(PARAM_NAMES)
     flat = ca.SX.sym("in", n + 4 + n_p)
     z = flat[:n]
-    steer_rate, pitch, mx, mh = flat[n], flat[n + 1], flat[n + 2], flat[n + 3]
-    pp = flat[n + 4 :]
-    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1 :])
-    f, omitted = specific(z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh)
-    h = f + z[ACCEL_BIAS]
+    h, omitted = _accel_measurement(z, flat[n:], dynamic)
     H = ca.jacobian(h, z)
     return ca.Function(
         f"sttw_ekf_accel_{n}{'_dynamic' if dynamic else ''}",
@@ -544,6 +554,14 @@ def _update_function(m: int) -> ca.Function:
         return block
 
     z, P, y, H, R, g = take(n), take(n, n), take(m), take(m, n), take(m, m), take(n)
+    z_next, P_next, nis = _kalman_update(z, P, y, H, R, g)
+    out = ca.vertcat(z_next, ca.vec(ca.densify(P_next)), nis)
+    return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
+
+
+def _kalman_update(z: ca.SX, P: ca.SX, y: ca.SX, H: ca.SX, R: ca.SX, g: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(z + K y, P+, NIS) of :func:`_update_function`, symbolic."""
+    n = N_STATES
     PHt = ca.mtimes(P, H.T)
     S = ca.mtimes(H, PHt) + R
     S = 0.5 * (S + S.T)
@@ -559,8 +577,75 @@ def _update_function(m: int) -> ca.Function:
             P_next[r, c] = v
             if r != c:
                 P_next[c, r] = v
-    out = ca.vertcat(z + ca.mtimes(K, y), ca.vec(ca.densify(P_next)), nis)
-    return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
+    return z + ca.mtimes(K, y), P_next, nis
+
+
+def _body_rates_sx(z: ca.SX, pitch: ca.SX) -> ca.SX:
+    """:func:`body_rates`' w, symbolic (the same expressions; H comes by differentiation)."""
+    phi, phidot, psidot = z[ROLL], z[ROLL_RATE], z[YAW_RATE]
+    theta = pitch - z[PITCH_ERROR]
+    cth, sth, cphi, sphi = ca.cos(theta), ca.sin(theta), ca.cos(phi), ca.sin(phi)
+    return ca.vertcat(cth * phidot - sth * cphi * psidot, sphi * psidot, sth * phidot + cth * cphi * psidot)
+
+
+def _pitch_rate_variance_sx(z: ca.SX, body_y_rate: ca.SX) -> ca.SX:
+    """:func:`~estimators.ekf.aid_sources.gyro.pitch_rate_variance`, symbolic."""
+    return (body_y_rate - ca.sin(z[ROLL]) * z[YAW_RATE]) ** 2
+
+
+def _gyro_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The gyro's (h, R(z)) with ``c`` = [pitch, body_y_rate] (GyroSource.measure and .noise)."""
+    pr2 = _pitch_rate_variance_sx(z, c[1])
+    return _body_rates_sx(z, c[0]) + z[BIAS], R + ca.SX(ca.Sparsity.triplet(3, 3, [1], [1]), pr2)
+
+
+def _imu_pair_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The gyro + ATTITUDE pair's (h, R(z)) with ``c`` = [pitch, body_y_rate] (ImuPairSource)."""
+    w = _body_rates_sx(z, c[0])
+    h = ca.vertcat(w + z[BIAS], z[ROLL] + z[ATTITUDE_ERROR], w[0], w[2], w[1])
+    pr2 = _pitch_rate_variance_sx(z, c[1])
+    return h, R + ca.SX(ca.Sparsity.triplet(7, 7, [1, 6, 1, 6], [1, 6, 6, 1]), ca.vertcat(pr2, pr2, pr2, pr2))
+
+
+def _accel_update_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The accelerometer's (h, R(z)) with ``c`` = [steer_rate, pitch, imu_x, imu_height, p]
+    (AccelSource.measure and .noise: what the quasi-steady model leaves out counts as noise)."""
+    h, omitted = _accel_measurement(z, c)
+    return h, R + ca.diag(omitted**2)
+
+
+#: The sources with one compiled call for their whole update: (dimension, context size, measurement).
+_SOURCE_MEASUREMENTS = {
+    "gyro": (3, 2, _gyro_measurement),
+    "imu_pair": (7, 2, _imu_pair_measurement),
+    "accel": (3, 4 + len(PARAM_NAMES), _accel_update_measurement),
+}
+
+
+def _source_update_function(kind: str) -> ca.Function:
+    """A source's whole update in one function: (z, P, value, c, R, g) -> (z + K y, P+, NIS, y),
+    one flat vector each way (column-major): its measurement h(z, c), H = dh/dz, its noise
+    R(z, c) from the base ``R`` (the source's, plus a recovery's), y = value - h, and the
+    update of :func:`_update_function` on them. ``c``: what the measurement takes besides z
+    (the context's pitch and rates, the mount, the model's parameters; ``_SOURCE_MEASUREMENTS``).
+    """
+    n = N_STATES
+    m, n_c, measurement = _SOURCE_MEASUREMENTS[kind]
+    flat = ca.SX.sym("in", n + n * n + m + n_c + m * m + n)
+    o = np.cumsum([0, n, n * n, m, n_c, m * m, n])
+    z, P, value, c, R, g = (flat[a:b] for a, b in zip(o[:-1], o[1:]))
+    P, R = ca.reshape(P, n, n), ca.reshape(R, m, m)
+    h, R_z = measurement(z, c, R)
+    y = value - h
+    z_next, P_next, nis = _kalman_update(z, P, y, ca.jacobian(h, z), R_z, g)
+    out = ca.vertcat(z_next, ca.vec(ca.densify(P_next)), nis, y)
+    return ca.Function(f"sttw_ekf_{kind}_update_{n}", [flat], [ca.densify(out)], {"cse": True})
+
+
+@lru_cache(maxsize=8)
+def source_update_function(kind: str) -> ca.Function:
+    """:func:`_source_update_function`, compiled and cached on disk (the CasADi VM without gcc)."""
+    return compiled_function(_source_update_function(kind))
 
 
 @lru_cache(maxsize=8)
@@ -620,3 +705,58 @@ class UpdateModel:
         if hold is not None:
             self._g[hold] = 1.0
         return float(self._out[-1])
+
+
+class SourceUpdate:
+    """A source's whole update (:func:`_source_update_function`: its h, H and state-dependent R,
+    the NIS, the gain and the posterior) in one compiled call through a FunctionBuffer.
+
+    The numpy path (the source's ``measure`` and ``noise``, then :class:`UpdateModel`) is the
+    reference; this is the same update with ~5-10 numpy steps per sample folded into the call.
+    After a call: the NIS is returned, the posterior is in :attr:`z` and :attr:`P` and the
+    innovation in :attr:`y` (views of the output buffer: copy to keep them past the next call).
+
+    Args:
+        kind: "gyro", "imu_pair" or "accel".
+        constants: the tail of the context vector ``c`` that never changes (the accelerometer's
+            mount and the model's parameters); the head, :attr:`c`, is set before each call.
+    """
+
+    def __init__(self, kind: str, constants: np.ndarray | None = None) -> None:
+        n = N_STATES
+        self.m, n_c, _ = _SOURCE_MEASUREMENTS[kind]
+        m = self.m
+        self._in = np.zeros(n + n * n + m + n_c + m * m + n)
+        self._out = np.zeros(n + n * n + 1 + m)
+        o = np.cumsum([0, n, n * n, m, n_c, m * m, n])
+        self._z, P, self._value, c, R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
+        self._P, self._R = P.reshape((n, n), order="F"), R.reshape((m, m), order="F")
+        k = n_c if constants is None else n_c - len(constants)
+        if constants is not None:
+            c[k:] = constants
+        #: the varying head of the context vector (set before each call)
+        self.c = c[:k]
+        self._g[:] = 1.0
+        self.z = self._out[:n]
+        self.P = self._out[n : n + n * n].reshape((n, n), order="F")
+        self.y = self._out[n + n * n + 1 :]
+        self._fn = source_update_function(kind)
+        self._buffer, self._eval = self._fn.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(
+        self, z: np.ndarray, P: np.ndarray, value: np.ndarray, R: np.ndarray, hold: int | None = None
+    ) -> float:
+        """The NIS of measurement ``value`` (m,) with base noise ``R`` (m x m) at the prior (z, P)
+        and the context head :attr:`c`; ``hold``: a state index whose gain row is zero, or None."""
+        self._z[:] = z
+        self._P[...] = P
+        self._value[:] = value
+        self._R[...] = R
+        if hold is not None:
+            self._g[hold] = 0.0
+        self._eval()
+        if hold is not None:
+            self._g[hold] = 1.0
+        return float(self._out[N_STATES + N_STATES * N_STATES])

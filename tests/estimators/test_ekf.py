@@ -432,6 +432,43 @@ def test_the_compiled_update_is_the_joseph_form():
                 assert update.z[hold] == z[hold]
 
 
+def test_each_sources_compiled_update_is_its_measurement_noise_and_update():
+    """A source's whole update in one compiled call (SourceUpdate: the gyro, the pair, the
+    accelerometer) against the reference path on a random prior and context: the source's
+    ``measure`` and ``noise`` (numpy, or the accelerometer's own compiled model), y = value - h,
+    and UpdateModel; with mu's gain row held and free."""
+    from estimators.ekf.aid_sources.base import Context
+    from estimators.ekf.process_model import MU, N_STATES, UpdateModel
+
+    est = EkfEstimator()
+    pair = est._pair
+    gyro, accel = pair.gyro, next(s for s in est.sources if s.name == "accel")
+    rng = np.random.default_rng(5)
+    n = N_STATES
+    for source in (gyro, pair, accel):
+        m = source.R.shape[0]
+        reference = UpdateModel(m)
+        for trial in range(4):
+            z = rng.standard_normal(n) * 0.3
+            z[MU] = 0.3
+            A = rng.standard_normal((n, n)) * 0.1
+            P = A @ A.T + 0.01 * np.eye(n)
+            context = Context(
+                pitch_rad=0.05 * rng.standard_normal(), body_y_rate_rad_s=0.1 * rng.standard_normal()
+            )
+            context.steer_rate_rad_s = 0.2 * rng.standard_normal()
+            h, H = source.measure(z, context)
+            R = source.noise(z, context)
+            value = h + 0.01 * rng.standard_normal(m)
+            hold = MU if trial % 2 else None
+            nis = reference(z, P, value - h, H, R, hold=hold)
+            source.set_context(context)
+            assert source.update(z, P, value, source.R, hold=hold) == pytest.approx(nis, rel=1e-9)
+            np.testing.assert_allclose(source.update.y, value - h, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(source.update.z, reference.z, rtol=1e-10, atol=1e-13)
+            np.testing.assert_allclose(source.update.P, reference.P, rtol=1e-9, atol=1e-13)
+
+
 def test_the_rate_models_take_attitudes_pitch_minus_its_error_state():
     """The gyro, ATTITUDE and accelerometer models read the pitch as ATTITUDE's minus e_pitch:
     a state e_pitch equal to ATTITUDE's pitch error gives the model of the true pitch, and

@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
-from estimators.ekf.process_model import ACCEL_BIAS, AccelModel
+from estimators.ekf.process_model import ACCEL_BIAS, AccelModel, SourceUpdate
 from sttw_stack.core import sensor_noise
 from sttw_stack.core.msgs import ImuSample
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.drift import param_vector
 
 _DIAG3 = np.diag_indices(3)  # R's diagonal
 
@@ -86,6 +87,7 @@ class AccelSource(AidSource):
             imu_mount_m[1] if options.imu_height_m is None else options.imu_height_m,
         )
         self.model = AccelModel(params, *self.imu_mount_m)
+        self.update = SourceUpdate("accel", np.concatenate([self.imu_mount_m, param_vector(params)]))
         var = options.accel_std_m_s2**2 + options.accel_model_std_m_s2**2
         self.R = np.diag([var, var, var + options.accel_z_extra_std_m_s2**2])
 
@@ -106,6 +108,9 @@ class AccelSource(AidSource):
         R = self.R.copy()
         R[_DIAG3] += self.model.omitted_m_s2**2
         return R
+
+    def set_context(self, context: Context) -> None:
+        self.update.c[:] = context.steer_rate_rad_s, context.pitch_rad
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """Its bias, by the innovation squared per axis."""

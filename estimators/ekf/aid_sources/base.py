@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from estimators.ekf.process_model import SourceUpdate
 from sttw_stack.core.errors import UserError
 
 
@@ -87,7 +88,10 @@ class AidSource:
         scores_friction: its innovations score a friction change (the rates).
         quiet_nis: its NIS is the friction detection's quiet test (the gyro's).
     Instance attributes: ``R``, the noise of one sample with nothing state-dependent added (its
-    dimension square, its units squared); :attr:`health_names`.
+    dimension square, its units squared); :attr:`health_names`; ``update``: None, or its whole
+    update in one compiled call (:class:`~estimators.ekf.process_model.SourceUpdate`, the same
+    maths as :meth:`measure` and :meth:`noise` followed by the generic update, which the filter
+    then uses instead; :meth:`set_context` fills what it takes besides the state).
 
     The contract, per sample: the filter calls :meth:`read` for every message of
     :attr:`message_type`, then (if the sample is fused) :meth:`note`, :meth:`measure`,
@@ -106,6 +110,7 @@ class AidSource:
     quiet_nis: bool = False
 
     R: np.ndarray
+    update: SourceUpdate | None = None
 
     @property
     def health_names(self) -> tuple[str, ...]:
@@ -132,6 +137,10 @@ class AidSource:
     def noise(self, z: np.ndarray, context: Context) -> np.ndarray:
         """R of this sample at state ``z``, called after :meth:`measure`. Default: :attr:`R`."""
         return self.R
+
+    def set_context(self, context: Context) -> None:
+        """Fill :attr:`update`'s context head (``update.c``) from ``context`` before its call. Default:
+        nothing (no compiled update)."""
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """What a lasting disagreement ``y`` (innovation) inflates: [(state index, added variance)],

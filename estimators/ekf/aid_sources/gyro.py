@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
-from estimators.ekf.process_model import BIAS, ROLL, ROLL_RATE, YAW_RATE, gyro_model
+from estimators.ekf.process_model import BIAS, ROLL, ROLL_RATE, YAW_RATE, SourceUpdate, gyro_model
 from sttw_stack.core import sensor_noise
 from sttw_stack.core.msgs import ImuSample
 
@@ -64,6 +64,7 @@ class GyroSource(AidSource):
         self.options = options
         g = options.gyro_std_rad_s
         self.R = np.diag([g**2, g**2 + options.gyro_y_extra_std_rad_s**2, g**2])
+        self.update = SourceUpdate("gyro")
 
     def read(self, msg: ImuSample) -> Reading:
         # checked on the floats: numpy's reductions on 3 values cost more than the filter's update
@@ -83,6 +84,9 @@ class GyroSource(AidSource):
         R = self.R.copy()
         R[1, 1] += pitch_rate_variance(z, context)
         return R
+
+    def set_context(self, context: Context) -> None:
+        self.update.c[:] = context.pitch_rad, context.body_y_rate_rad_s
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """Its rates (x -> roll rate, z -> yaw rate); its y axis (the pitch rate the model does not

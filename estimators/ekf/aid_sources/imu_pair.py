@@ -16,7 +16,7 @@ import numpy as np
 from estimators.ekf.aid_sources.attitude import AttitudeSource
 from estimators.ekf.aid_sources.base import AidSource, Context, Reading
 from estimators.ekf.aid_sources.gyro import GyroSource, pitch_rate_variance
-from estimators.ekf.process_model import BIAS, ROLL, ROLL_RATE, YAW_RATE, imu_pair_model
+from estimators.ekf.process_model import BIAS, ROLL, ROLL_RATE, YAW_RATE, SourceUpdate, imu_pair_model
 
 _BIAS_X, _BIAS_Y, _BIAS_Z = range(BIAS.start, BIAS.stop)  # the gyro bias (FRD)
 
@@ -41,6 +41,7 @@ class ImuPairSource(AidSource):
         self.R[:3, :3], self.R[3:6, 3:6] = gyro.R, attitude.R
         self.R[6, 6] = attitude.options.attitude_rate_std_rad_s**2 + extra
         self.R[1, 6] = self.R[6, 1] = extra
+        self.update = SourceUpdate("imu_pair")
 
     @property
     def health_names(self) -> tuple[str, ...]:
@@ -88,6 +89,9 @@ class ImuPairSource(AidSource):
         R[1, 6] += pitch_rate2
         R[6, 1] += pitch_rate2
         return R
+
+    def set_context(self, context: Context) -> None:
+        self.update.c[:] = context.pitch_rad, context.body_y_rate_rad_s
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """ATTITUDE (bias-corrected) and the gyro differ by the bias alone, so each bias axis grows
