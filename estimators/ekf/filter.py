@@ -37,7 +37,8 @@ Robustness (the PX4 EKF2 ideas):
 - a source (gyro, accel, attitude, steer, front, rear) with no accepted sample for ``timeout_s``
   makes the estimate invalid (the loop then sends the safe command);
 - the covariance is updated in Joseph form (one compiled call per update:
-  :class:`~estimators.ekf.process_model.UpdateModel`), symmetrised after every
+  :class:`~estimators.ekf.process_model.UpdateModel`, or a source's whole update with its
+  measurement, :class:`~estimators.ekf.process_model.SourceUpdate`), symmetrised after every
   predict and update, and repaired (eigenvalues clipped) if it ever stops being positive
   definite; a non-finite state resets the filter, which re-initialises from the sensors.
 
