@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -107,6 +108,8 @@ HEALTH_SOURCE = ESTIMATOR_SOURCE_PREFIX + "ekf"
 # How fast the device-clock offset may creep upwards (s per s): the two clocks drift apart
 # by some ppm, and a minimum that could only fall would then lag the true offset forever.
 _CLOCK_CREEP = 1e-4
+# samples sort by grid step, then by their source's order
+_BY_STEP_AND_ORDER = itemgetter(0, 1)
 
 
 @dataclass(frozen=True)
@@ -434,12 +437,13 @@ class EkfEstimator(Estimator):
                 continue
             # the sources of one message type share its clock
             t_ns = self._device_time(msg) if readings[0][0].device_clock else encoder_ns[id(msg)]
+            k = int(round(t_ns / self._h_ns))
             for source, (value, extra, ok) in readings:
                 if not ok:
                     self.health[source.name].invalid += 1
                     continue
-                out.append((int(round(t_ns / self._h_ns)), source.order, source, value, extra))
-        out.sort(key=lambda s: (s[0], s[1]))
+                out.append((k, source.order, source, value, extra))
+        out.sort(key=_BY_STEP_AND_ORDER)
         return self._pair.pair(out)
 
     # -- the filter -------------------------------------------------------------------------

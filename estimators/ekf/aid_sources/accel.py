@@ -93,9 +93,14 @@ class AccelSource(AidSource):
 
     def read(self, msg: ImuSample) -> Reading:
         # checked on the floats (GyroSource.read)
-        a = (float(msg.accel_x_m_s2), float(msg.accel_y_m_s2), float(msg.accel_z_m_s2))
-        ok = all(math.isfinite(v) for v in a) and max(map(abs, a)) <= self.options.accel_range_m_s2
-        return Reading(np.array(a), math.nan, ok)
+        x, y, z = float(msg.accel_x_m_s2), float(msg.accel_y_m_s2), float(msg.accel_z_m_s2)
+        ok = (
+            math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(z)
+            and max(abs(x), abs(y), abs(z)) <= self.options.accel_range_m_s2
+        )
+        return Reading(np.array((x, y, z)), math.nan, ok)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         """The model with the steer moving at the steer encoder's last rate."""

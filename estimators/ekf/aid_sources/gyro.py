@@ -68,9 +68,14 @@ class GyroSource(AidSource):
 
     def read(self, msg: ImuSample) -> Reading:
         # checked on the floats: numpy's reductions on 3 values cost more than the filter's update
-        g = (float(msg.gyro_x_rad_s), float(msg.gyro_y_rad_s), float(msg.gyro_z_rad_s))
-        ok = all(math.isfinite(v) for v in g) and max(map(abs, g)) <= self.options.gyro_range_rad_s
-        return Reading(np.array(g), math.nan, ok)
+        x, y, z = float(msg.gyro_x_rad_s), float(msg.gyro_y_rad_s), float(msg.gyro_z_rad_s)
+        ok = (
+            math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(z)
+            and max(abs(x), abs(y), abs(z)) <= self.options.gyro_range_rad_s
+        )
+        return Reading(np.array((x, y, z)), math.nan, ok)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         return gyro_model(z, context.pitch_rad)
