@@ -133,6 +133,34 @@ def rolling_xdot(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> ca.SX
     return drift_functions().xdot(x, u, rolling_friction(x, u, p, rolling_slip_m_s)[0])
 
 
+def _rk4_with_jacobian(
+    x: ca.SX, steer_rate: ca.SX, rear: ca.SX, p_mu: ca.SX, w: ca.SX, v_eps: ca.SX, step_s: float
+) -> tuple[ca.SX, ca.SX]:
+    """(x_next, d x_next / d(x, rear, mu) (5 x 7)): one step of the model's RK4 (:func:`rk4_steps`)
+    of :func:`rolling_xdot`, and its exact Jacobian, mu's column scaled by w (the rolling mode's
+    mu is a constant, no column).
+
+    The Jacobian is the same RK4 step of the variational equation dX/dt = A X + B, carried
+    beside x (an explicit Runge-Kutta step's derivative is the step of its derivative: the
+    same stages, exactly): each stage's xdot Jacobian is formed once, 13.4k instructions for
+    the whole predict against 19.4k for differentiating the step afterwards (docs/ekf.md, "Cost").
+    """
+    rs, ms, srs, vs = (ca.SX.sym(name) for name in ("r", "mu", "sr", "ve"))
+    xs, ps = ca.SX.sym("x", 5), ca.SX.sym("p", p_mu.numel())
+    f = rolling_xdot(xs, ca.vertcat(srs, rs), ca.vertcat(ps[:MU_INDEX], ms, ps[MU_INDEX + 1 :]), vs)
+    stage = ca.Function("stage", [xs, rs, ms, srs, ps, vs], [f, ca.jacobian(f, ca.vertcat(xs, rs, ms))])
+    B_scale = ca.diag(ca.vertcat(1.0, w))
+
+    def augmented(xa: ca.SX, u: ca.SX, p: ca.SX) -> ca.SX:
+        f_i, A = stage(xa[:5], u[1], p[MU_INDEX], u[0], p, v_eps)
+        X = ca.reshape(xa[5:], 5, 7)
+        return ca.vertcat(f_i, ca.vec(ca.mtimes(A[:, :5], X) + ca.horzcat(ca.SX(5, 5), A[:, 5:] @ B_scale)))
+
+    start = ca.vertcat(x, ca.vec(ca.horzcat(ca.SX.eye(5), ca.SX(5, 2))))
+    out = rk4_steps(augmented, start, ca.vertcat(steer_rate, rear), p_mu, step_s)
+    return out[:5], ca.reshape(out[5:], 5, 7)
+
+
 def _predict_function(step_s: float) -> ca.Function:
     """The symbolic predict over one step h: (z, P, u, p, q) -> (z_next, F P F' + diag(q)), flat.
 
@@ -144,7 +172,8 @@ def _predict_function(step_s: float) -> ca.Function:
     (the caller sets it to the state's value), so F has no mu column: the rolling tyre's force
     is the constraint's, which does not inform mu. The drift dynamics are the model's own
     ``xdot`` integrated by the model's RK4 (:func:`rk4_steps`, one step);
-    F is their exact Jacobian (algorithmic differentiation), so one call replaces the
+    F is their exact Jacobian (the RK4 step of the variational equation: :func:`_rk4_with_jacobian`),
+    so one call replaces the
     RK4 call, the Jacobian call and the numpy covariance product.
     """
     n, n_p = N_STATES, len(PARAM_NAMES)
@@ -160,7 +189,7 @@ def _predict_function(step_s: float) -> ca.Function:
     u = ca.vertcat(steer_rate, z[REAR])
     # the regularised law in the rolling mode only (sliding: v_eps 0, the model's Coulomb tyre exactly;
     # always on, its 1e-4 change of the sliding tyre flipped a knife-edge dropout recovery, docs/ekf.md)
-    x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, (1.0 - w) * v_eps), z[:5], u, p_mu, step_s)
+    x_next, dx = _rk4_with_jacobian(z[:5], steer_rate, z[REAR], p_mu, w, (1.0 - w) * v_eps, step_s)
     # biases and mu held, ATTITUDE's roll and pitch errors decay towards 0
     z_next = ca.vertcat(
         x_next,
@@ -168,7 +197,13 @@ def _predict_function(step_s: float) -> ca.Function:
         z[REAR + 1 : ATTITUDE_ERROR],
         a_att * z[ATTITUDE_ERROR : PITCH_ERROR + 1],
     )
-    F = ca.jacobian(z_next, z)
+    F = ca.SX(n, n)
+    F[:5, : REAR + 1] = dx[:, :6]
+    F[:5, MU] = dx[:, 6]
+    F[REAR, REAR] = a
+    for i in range(REAR + 1, ATTITUDE_ERROR):
+        F[i, i] = 1.0
+    F[ATTITUDE_ERROR, ATTITUDE_ERROR] = F[PITCH_ERROR, PITCH_ERROR] = a_att
     P_next = ca.mtimes([F, P, F.T]) + ca.diag(q)
     P_next = 0.5 * (P_next + P_next.T)
     # the rear tyre's slip speed at the step's start (m/s): mu is informed only while it slides
