@@ -37,7 +37,8 @@ Robustness (the PX4 EKF2 ideas):
 - a source (gyro, accel, attitude, steer, front, rear) with no accepted sample for ``timeout_s``
   makes the estimate invalid (the loop then sends the safe command);
 - the covariance is updated in Joseph form (one compiled call per update:
-  :class:`~estimators.ekf.process_model.UpdateModel`), symmetrised after every
+  :class:`~estimators.ekf.process_model.UpdateModel`, or a source's whole update with its
+  measurement, :class:`~estimators.ekf.process_model.SourceUpdate`), symmetrised after every
   predict and update, and repaired (eigenvalues clipped) if it ever stops being positive
   definite; a non-finite state resets the filter, which re-initialises from the sensors.
 
@@ -62,6 +63,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -106,6 +108,8 @@ HEALTH_SOURCE = ESTIMATOR_SOURCE_PREFIX + "ekf"
 # How fast the device-clock offset may creep upwards (s per s): the two clocks drift apart
 # by some ppm, and a minimum that could only fall would then lag the true offset forever.
 _CLOCK_CREEP = 1e-4
+# samples sort by grid step, then by their source's order
+_BY_STEP_AND_ORDER = itemgetter(0, 1)
 
 
 @dataclass(frozen=True)
@@ -433,12 +437,13 @@ class EkfEstimator(Estimator):
                 continue
             # the sources of one message type share its clock
             t_ns = self._device_time(msg) if readings[0][0].device_clock else encoder_ns[id(msg)]
+            k = int(round(t_ns / self._h_ns))
             for source, (value, extra, ok) in readings:
                 if not ok:
                     self.health[source.name].invalid += 1
                     continue
-                out.append((int(round(t_ns / self._h_ns)), source.order, source, value, extra))
-        out.sort(key=lambda s: (s[0], s[1]))
+                out.append((k, source.order, source, value, extra))
+        out.sort(key=_BY_STEP_AND_ORDER)
         return self._pair.pair(out)
 
     # -- the filter -------------------------------------------------------------------------
@@ -476,14 +481,22 @@ class EkfEstimator(Estimator):
         ekf, context = self.ekf, self._context
         records = self._records[source]
         health, also = records[0], records[1:]
-        h, H = source.measure(ekf.x, context)
-        R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
-        y = value - h
-        nis = ekf.innovate(y, H, R)
+        update = source.update
+        if update is not None:  # h, H, R and the update in one compiled call
+            source.set_context(context)
+            R = source.R
+            nis = ekf.innovate_source(update, value, R)
+            y = update.y.copy()
+        else:
+            h, H = source.measure(ekf.x, context)
+            R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
+            y = value - h
+            nis = ekf.innovate(y, H, R)
         if source.quiet_nis and self._friction.on:
             self._friction.note_nis(t_ns, nis)
         if source.scores_friction and self._friction_changed(t_ns):
-            nis = ekf.innovate(y, H, R)  # mu moved: this sample's update from the new prior
+            # mu moved: this sample's update from the new prior (the rates' h does not read mu)
+            nis = ekf.innovate(y, H, R) if update is None else ekf.innovate_source(update, value, R)
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -502,7 +515,10 @@ class EkfEstimator(Estimator):
                 ekf.P[index, index] += var
             if extra_r is not None:
                 R = R + np.diag(extra_r)
-            ekf.innovate(y, H, R)
+            if update is None:
+                ekf.innovate(y, H, R)
+            else:
+                ekf.innovate_source(update, value, R)
             health.recovered += 1
             for other in also:
                 other.recovered += 1

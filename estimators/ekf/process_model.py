@@ -133,6 +133,34 @@ def rolling_xdot(x: ca.SX, u: ca.SX, p: ca.SX, rolling_slip_m_s: ca.SX) -> ca.SX
     return drift_functions().xdot(x, u, rolling_friction(x, u, p, rolling_slip_m_s)[0])
 
 
+def _rk4_with_jacobian(
+    x: ca.SX, steer_rate: ca.SX, rear: ca.SX, p_mu: ca.SX, w: ca.SX, v_eps: ca.SX, step_s: float
+) -> tuple[ca.SX, ca.SX]:
+    """(x_next, d x_next / d(x, rear, mu) (5 x 7)): one step of the model's RK4 (:func:`rk4_steps`)
+    of :func:`rolling_xdot`, and its exact Jacobian, mu's column scaled by w (the rolling mode's
+    mu is a constant, no column).
+
+    The Jacobian is the same RK4 step of the variational equation dX/dt = A X + B, carried
+    beside x (an explicit Runge-Kutta step's derivative is the step of its derivative: the
+    same stages, exactly): each stage's xdot Jacobian is formed once, 13.4k instructions for
+    the whole predict against 19.4k for differentiating the step afterwards (docs/ekf.md, "Cost").
+    """
+    rs, ms, srs, vs = (ca.SX.sym(name) for name in ("r", "mu", "sr", "ve"))
+    xs, ps = ca.SX.sym("x", 5), ca.SX.sym("p", p_mu.numel())
+    f = rolling_xdot(xs, ca.vertcat(srs, rs), ca.vertcat(ps[:MU_INDEX], ms, ps[MU_INDEX + 1 :]), vs)
+    stage = ca.Function("stage", [xs, rs, ms, srs, ps, vs], [f, ca.jacobian(f, ca.vertcat(xs, rs, ms))])
+    B_scale = ca.diag(ca.vertcat(1.0, w))
+
+    def augmented(xa: ca.SX, u: ca.SX, p: ca.SX) -> ca.SX:
+        f_i, A = stage(xa[:5], u[1], p[MU_INDEX], u[0], p, v_eps)
+        X = ca.reshape(xa[5:], 5, 7)
+        return ca.vertcat(f_i, ca.vec(ca.mtimes(A[:, :5], X) + ca.horzcat(ca.SX(5, 5), A[:, 5:] @ B_scale)))
+
+    start = ca.vertcat(x, ca.vec(ca.horzcat(ca.SX.eye(5), ca.SX(5, 2))))
+    out = rk4_steps(augmented, start, ca.vertcat(steer_rate, rear), p_mu, step_s)
+    return out[:5], ca.reshape(out[5:], 5, 7)
+
+
 def _predict_function(step_s: float) -> ca.Function:
     """The symbolic predict over one step h: (z, P, u, p, q) -> (z_next, F P F' + diag(q)), flat.
 
@@ -144,7 +172,8 @@ def _predict_function(step_s: float) -> ca.Function:
     (the caller sets it to the state's value), so F has no mu column: the rolling tyre's force
     is the constraint's, which does not inform mu. The drift dynamics are the model's own
     ``xdot`` integrated by the model's RK4 (:func:`rk4_steps`, one step);
-    F is their exact Jacobian (algorithmic differentiation), so one call replaces the
+    F is their exact Jacobian (the RK4 step of the variational equation: :func:`_rk4_with_jacobian`),
+    so one call replaces the
     RK4 call, the Jacobian call and the numpy covariance product.
     """
     n, n_p = N_STATES, len(PARAM_NAMES)
@@ -160,7 +189,7 @@ def _predict_function(step_s: float) -> ca.Function:
     u = ca.vertcat(steer_rate, z[REAR])
     # the regularised law in the rolling mode only (sliding: v_eps 0, the model's Coulomb tyre exactly;
     # always on, its 1e-4 change of the sliding tyre flipped a knife-edge dropout recovery, docs/ekf.md)
-    x_next = rk4_steps(lambda x, u_, p_: rolling_xdot(x, u_, p_, (1.0 - w) * v_eps), z[:5], u, p_mu, step_s)
+    x_next, dx = _rk4_with_jacobian(z[:5], steer_rate, z[REAR], p_mu, w, (1.0 - w) * v_eps, step_s)
     # biases and mu held, ATTITUDE's roll and pitch errors decay towards 0
     z_next = ca.vertcat(
         x_next,
@@ -168,7 +197,13 @@ def _predict_function(step_s: float) -> ca.Function:
         z[REAR + 1 : ATTITUDE_ERROR],
         a_att * z[ATTITUDE_ERROR : PITCH_ERROR + 1],
     )
-    F = ca.jacobian(z_next, z)
+    F = ca.SX(n, n)
+    F[:5, : REAR + 1] = dx[:, :6]
+    F[:5, MU] = dx[:, 6]
+    F[REAR, REAR] = a
+    for i in range(REAR + 1, ATTITUDE_ERROR):
+        F[i, i] = 1.0
+    F[ATTITUDE_ERROR, ATTITUDE_ERROR] = F[PITCH_ERROR, PITCH_ERROR] = a_att
     P_next = ca.mtimes([F, P, F.T]) + ca.diag(q)
     P_next = 0.5 * (P_next + P_next.T)
     # the rear tyre's slip speed at the step's start (m/s): mu is informed only while it slides
@@ -239,6 +274,9 @@ class ProcessModel:
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
         self._buffer.set_res(0, memoryview(self._out))
+        # column-major views: P is copied in once (ravel(order="F") copied it twice)
+        self._P_in = self._in[n : n + n * n].reshape((n, n), order="F")
+        self._P_out = self._out[n : n + n * n].reshape((n, n), order="F")
 
     def reset(self) -> None:
         """Forget the tyre's state (the filter's reset): what the next step knows of the slip comes
@@ -274,7 +312,7 @@ class ProcessModel:
         """
         n, buf_in, buf_out = N_STATES, self._in, self._out
         buf_in[:n] = z
-        buf_in[n : n + n * n] = P.ravel(order="F")
+        self._P_in[...] = P
         a, cmd = (1.0, 0.0) if rear_cmd_rad_s is None else (self._a_rear, rear_cmd_rad_s)
         buf_in[n + n * n : n + n * n + _N_U - 1] = (
             steer_rate_rad_s,
@@ -306,7 +344,7 @@ class ProcessModel:
             self.sliding = self.slip_m_s > self._sliding_threshold and not self.hold_mu
         z_next = buf_out[:n].copy()
         z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
-        return z_next, buf_out[n : n + n * n].reshape((n, n), order="F").copy()
+        return z_next, self._P_out.copy()
 
 
 def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -332,10 +370,13 @@ def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]
     return w, H
 
 
+_BIAS_DIAG = (np.arange(3), np.arange(BIAS.start, BIAS.stop))  # H's gyro-bias entries
+
+
 def gyro_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): the gyro's expected FRD reading (3,), body rates plus bias, and its Jacobian (3xN)."""
     w, H = body_rates(z, pitch_rad)
-    H[:, BIAS] = np.eye(3)
+    H[_BIAS_DIAG] = 1.0
     return w + z[BIAS], H
 
 
@@ -358,22 +399,26 @@ def direct_model(z: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
 
 def imu_pair_model(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(h, H): a gyro sample and an ATTITUDE sample of the same instant as one measurement (7,):
-    [gyro (3), ATTITUDE (3), ATTITUDE's body y rate], Jacobian (7xN). Fused together, their
-    difference is the gyro bias, seen by one gate (a bias step makes the pair disagree
-    whatever the rates' prior). The y rates: both read the pitch rate the model does not
-    carry; their R shares that term (EkfEstimator), so their difference, b_gy, is seen
+    [gyro (3), ATTITUDE (3), ATTITUDE's body y rate], Jacobian (7xN): :func:`gyro_model`'s
+    rows, :func:`attitude_model`'s, and the body y rate's (the body rates computed once). Fused
+    together, their difference is the gyro bias, seen by one gate (a bias step makes the pair
+    disagree whatever the rates' prior). The y rates: both read the pitch rate the model does
+    not carry; their R shares that term (EkfEstimator), so their difference, b_gy, is seen
     to the sensors' white noise, their common part (sin(phi) psidot) to the pitch rate's."""
-    hg, Hg = gyro_model(z, pitch_rad)
-    ha, Ha = attitude_model(z, pitch_rad)
     w, Hw = body_rates(z, pitch_rad)
-    return np.concatenate([hg, ha, w[1:2]]), np.vstack([Hg, Ha, Hw[1:2]])
+    H = np.zeros((7, N_STATES))
+    H[:3] = Hw
+    H[_BIAS_DIAG] = 1.0
+    H[3, ROLL] = H[3, ATTITUDE_ERROR] = 1.0
+    H[4:] = Hw[[0, 2, 1]]
+    b = z[BIAS]
+    h = np.array([w[0] + b[0], w[1] + b[1], w[2] + b[2], z[ROLL] + z[ATTITUDE_ERROR], w[0], w[2], w[1]])
+    return h, H
 
 
-def _accel_function(dynamic: bool = False) -> ca.Function:
-    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major), one flat
-    vector each way.
-
-    ``pitch`` is ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column.
+def _specific_force(dynamic: bool = False) -> ca.Function:
+    """(x, u, p, theta, imu_x, imu_height) -> (f (3), omitted (3)): the specific force at the IMU's
+    mount, and what the model's accelerations add to it.
 
     The specific force the accelerometer reads at the IMU's mount: the mount sits at
     ``imu_x`` ahead of the rear contact and ``imu_height`` above the ground (upright), in the
@@ -386,7 +431,7 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
 
     with d/dt the chain rule over the state, and the force is
     f = Ry(theta)' Rx(phi)' (a - (0, 0, g)) + b_a (FRD; at rest (0, 0, -g)). mu and omega_r
-    are the filter's states, the steer rate the measured one. A third output is what the
+    are the filter's states, the steer rate the measured one. The second output is what the
     model's accelerations add to f (the quasi-steady form's omission, below).
 
     ``dynamic`` False (the filter's): the accelerations phiddot, psiddot, omegadot_f in d/dt
@@ -395,7 +440,6 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     them the accelerometer pulled the roll towards the model's equilibrium, which MuJoCo's
     robot does not share (docs/ekf.md: roll RMS 0.35 deg against 0.15 without the sensor).
     """
-    n, n_p = N_STATES, len(PARAM_NAMES)
     sym = drift_functions().symbols
     x, u, p, acc = sym.x, sym.u, sym.p, sym.acc
     imu_x, imu_h = ca.SX.sym("imu_x"), ca.SX.sym("imu_h")
@@ -421,15 +465,28 @@ def _accel_function(dynamic: bool = False) -> ca.Function:
     f_body = ca.mtimes([Ry_t, Rx_t, (a_dyn if dynamic else a_qs) - ca.vertcat(0, 0, g)])
     # what the model's accelerations add (the quasi-steady model's known omission, FRD)
     omitted = ca.mtimes([Ry_t, Rx_t, a_dyn - a_qs])
-    specific = ca.Function("specific", [x, u, p, theta, imu_x, imu_h], [f_body, omitted])
+    return ca.Function("specific", [x, u, p, theta, imu_x, imu_h], [f_body, omitted])
 
+
+def _accel_measurement(z: ca.SX, c: ca.SX, dynamic: bool = False) -> tuple[ca.SX, ca.SX]:
+    """(h, omitted) of the accelerometer at state ``z`` with ``c`` = [steer_rate, pitch, imu_x,
+    imu_height, p] (:func:`_accel_function`)."""
+    steer_rate, pitch, mx, mh, pp = c[0], c[1], c[2], c[3], c[4:]
+    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1 :])
+    f, omitted = _specific_force(dynamic)(
+        z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh
+    )
+    return f + z[ACCEL_BIAS], omitted
+
+
+def _accel_function(dynamic: bool = False) -> ca.Function:
+    """(z, steer_rate, pitch, imu_x, imu_height, p) -> (h (3), H (3 x N) column-major, omitted (3)),
+    one flat vector each way: the accelerometer's model (:func:`_specific_force`). ``pitch`` is
+    ATTITUDE's; the rotation uses pitch - e_pitch (the state), so H has its column."""
+    n, n_p = N_STATES, len(PARAM_NAMES)
     flat = ca.SX.sym("in", n + 4 + n_p)
     z = flat[:n]
-    steer_rate, pitch, mx, mh = flat[n], flat[n + 1], flat[n + 2], flat[n + 3]
-    pp = flat[n + 4 :]
-    p_mu = ca.vertcat(pp[:MU_INDEX], z[MU], pp[MU_INDEX + 1 :])
-    f, omitted = specific(z[:5], ca.vertcat(steer_rate, z[REAR]), p_mu, pitch - z[PITCH_ERROR], mx, mh)
-    h = f + z[ACCEL_BIAS]
+    h, omitted = _accel_measurement(z, flat[n:], dynamic)
     H = ca.jacobian(h, z)
     return ca.Function(
         f"sttw_ekf_accel_{n}{'_dynamic' if dynamic else ''}",
@@ -508,13 +565,18 @@ def _cholesky_solve(S: ca.SX, B: ca.SX) -> ca.SX:
 
 def _update_function(m: int) -> ca.Function:
     """The Kalman update of an m-dimensional measurement as one function:
-    (z, P, y, H, R, g) -> (z + K y, P_joseph, NIS), one flat vector each way (column-major).
+    (z, P, y, H, R, g) -> (z + K y, P+, NIS), one flat vector each way (column-major).
 
-        S = H P H' + R,   NIS = y' S^-1 y,   K = diag(g) P H' S^-1,
-        P+ = (I - K H) P (I - K H)' + K R K'   (Joseph form: exact for any K, so for g's zeroed rows),
-        symmetrised.
+        S = H P H' + R,   NIS = y' S^-1 y,   W = P H' S^-1,   K = diag(g) W,
+        P+ = (I - K H) P (I - K H)' + K R K'   (the Joseph form: exact for any K, so for g's zeroed rows)
 
     g (N) scales the gain's rows: 1, or 0 for a state held (mu while the rear tyre grips).
+    The Joseph form is evaluated in its expanded form, which is the same matrix: with
+    M = W (P H')' (symmetric), K H P = G M, K S K' = G M G, so
+    P+_ij = P_ij - (g_i + g_j - g_i g_j) M_ij, i.e. P - M with the held block unchanged.
+    That is n^2 m operations and symmetric by construction (its lower triangle, mirrored),
+    against the Joseph product's 2 n^3 (15-28k instructions for m = 1..7, now ~1-3k; measured in
+    docs/ekf.md, "Cost").
     """
     n = N_STATES
     flat = ca.SX.sym("in", n + n * n + m + m * n + m * m + n)
@@ -527,17 +589,98 @@ def _update_function(m: int) -> ca.Function:
         return block
 
     z, P, y, H, R, g = take(n), take(n, n), take(m), take(m, n), take(m, m), take(n)
+    z_next, P_next, nis = _kalman_update(z, P, y, H, R, g)
+    out = ca.vertcat(z_next, ca.vec(ca.densify(P_next)), nis)
+    return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
+
+
+def _kalman_update(z: ca.SX, P: ca.SX, y: ca.SX, H: ca.SX, R: ca.SX, g: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(z + K y, P+, NIS) of :func:`_update_function`, symbolic."""
+    n = N_STATES
     PHt = ca.mtimes(P, H.T)
     S = ca.mtimes(H, PHt) + R
     S = 0.5 * (S + S.T)
     Si_y = _cholesky_solve(S, y)
     nis = ca.dot(y, Si_y)
-    K = ca.diag(g) @ ca.transpose(_cholesky_solve(S, PHt.T))  # P H' S^-1 (S symmetric)
-    A = ca.SX.eye(n) - ca.mtimes(K, H)
-    P_next = ca.mtimes([A, P, A.T]) + ca.mtimes([K, R, K.T])
-    P_next = 0.5 * (P_next + P_next.T)
-    out = ca.vertcat(z + ca.mtimes(K, y), ca.vec(ca.densify(P_next)), nis)
-    return ca.Function(f"sttw_ekf_update_{n}_{m}", [flat], [ca.densify(out)], {"cse": True})
+    W = ca.transpose(_cholesky_solve(S, PHt.T))  # P H' S^-1 (S symmetric)
+    K = ca.diag(g) @ W
+    P_next = ca.SX(n, n)
+    for c in range(n):
+        for r in range(c, n):
+            M_rc = ca.dot(W[r, :].T, PHt[c, :].T)
+            v = 0.5 * (P[r, c] + P[c, r]) - (g[r] + g[c] - g[r] * g[c]) * M_rc
+            P_next[r, c] = v
+            if r != c:
+                P_next[c, r] = v
+    return z + ca.mtimes(K, y), P_next, nis
+
+
+def _body_rates_sx(z: ca.SX, pitch: ca.SX) -> ca.SX:
+    """:func:`body_rates`' w, symbolic (the same expressions; H comes by differentiation)."""
+    phi, phidot, psidot = z[ROLL], z[ROLL_RATE], z[YAW_RATE]
+    theta = pitch - z[PITCH_ERROR]
+    cth, sth, cphi, sphi = ca.cos(theta), ca.sin(theta), ca.cos(phi), ca.sin(phi)
+    return ca.vertcat(cth * phidot - sth * cphi * psidot, sphi * psidot, sth * phidot + cth * cphi * psidot)
+
+
+def _pitch_rate_variance_sx(z: ca.SX, body_y_rate: ca.SX) -> ca.SX:
+    """:func:`~estimators.ekf.aid_sources.gyro.pitch_rate_variance`, symbolic."""
+    return (body_y_rate - ca.sin(z[ROLL]) * z[YAW_RATE]) ** 2
+
+
+def _gyro_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The gyro's (h, R(z)) with ``c`` = [pitch, body_y_rate] (GyroSource.measure and .noise)."""
+    pr2 = _pitch_rate_variance_sx(z, c[1])
+    return _body_rates_sx(z, c[0]) + z[BIAS], R + ca.SX(ca.Sparsity.triplet(3, 3, [1], [1]), pr2)
+
+
+def _imu_pair_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The gyro + ATTITUDE pair's (h, R(z)) with ``c`` = [pitch, body_y_rate] (ImuPairSource)."""
+    w = _body_rates_sx(z, c[0])
+    h = ca.vertcat(w + z[BIAS], z[ROLL] + z[ATTITUDE_ERROR], w[0], w[2], w[1])
+    pr2 = _pitch_rate_variance_sx(z, c[1])
+    return h, R + ca.SX(ca.Sparsity.triplet(7, 7, [1, 6, 1, 6], [1, 6, 6, 1]), ca.vertcat(pr2, pr2, pr2, pr2))
+
+
+def _accel_update_measurement(z: ca.SX, c: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The accelerometer's (h, R(z)) with ``c`` = [steer_rate, pitch, imu_x, imu_height, p]
+    (AccelSource.measure and .noise: what the quasi-steady model leaves out counts as noise)."""
+    h, omitted = _accel_measurement(z, c)
+    return h, R + ca.diag(omitted**2)
+
+
+#: The sources with one compiled call for their whole update: (dimension, context size, measurement).
+_SOURCE_MEASUREMENTS = {
+    "gyro": (3, 2, _gyro_measurement),
+    "imu_pair": (7, 2, _imu_pair_measurement),
+    "accel": (3, 4 + len(PARAM_NAMES), _accel_update_measurement),
+}
+
+
+def _source_update_function(kind: str) -> ca.Function:
+    """A source's whole update in one function: (z, P, value, c, R, g) -> (z + K y, P+, NIS, y),
+    one flat vector each way (column-major): its measurement h(z, c), H = dh/dz, its noise
+    R(z, c) from the base ``R`` (the source's, plus a recovery's), y = value - h, and the
+    update of :func:`_update_function` on them. ``c``: what the measurement takes besides z
+    (the context's pitch and rates, the mount, the model's parameters; ``_SOURCE_MEASUREMENTS``).
+    """
+    n = N_STATES
+    m, n_c, measurement = _SOURCE_MEASUREMENTS[kind]
+    flat = ca.SX.sym("in", n + n * n + m + n_c + m * m + n)
+    o = np.cumsum([0, n, n * n, m, n_c, m * m, n])
+    z, P, value, c, R, g = (flat[a:b] for a, b in zip(o[:-1], o[1:]))
+    P, R = ca.reshape(P, n, n), ca.reshape(R, m, m)
+    h, R_z = measurement(z, c, R)
+    y = value - h
+    z_next, P_next, nis = _kalman_update(z, P, y, ca.jacobian(h, z), R_z, g)
+    out = ca.vertcat(z_next, ca.vec(ca.densify(P_next)), nis, y)
+    return ca.Function(f"sttw_ekf_{kind}_update_{n}", [flat], [ca.densify(out)], {"cse": True})
+
+
+@lru_cache(maxsize=8)
+def source_update_function(kind: str) -> ca.Function:
+    """:func:`_source_update_function`, compiled and cached on disk (the CasADi VM without gcc)."""
+    return compiled_function(_source_update_function(kind))
 
 
 @lru_cache(maxsize=8)
@@ -562,6 +705,10 @@ class UpdateModel:
         self._out = np.zeros(n + n * n + 1)
         o = np.cumsum([0, n, n * n, m, m * n, m * m, n])
         self._z, self._P, self._y, self._H, self._R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
+        # column-major views of the input: a matrix is copied in once (ravel(order="F") copied twice)
+        self._P = self._P.reshape((n, n), order="F")
+        self._H = self._H.reshape((m, n), order="F")
+        self._R = self._R.reshape((m, m), order="F")
         self._g[:] = 1.0
         self.z = self._out[:n]
         self.P = self._out[n : n + n * n].reshape((n, n), order="F")
@@ -583,13 +730,68 @@ class UpdateModel:
         (m x m) at the prior (z, P); the posterior goes to :attr:`z`, :attr:`P`. ``hold``: a state
         index whose gain row is zero (held by the update), or None."""
         self._z[:] = z
-        self._P[:] = P.ravel(order="F")
+        self._P[...] = P
         self._y[:] = y
-        self._H[:] = H.ravel(order="F")
-        self._R[:] = R.ravel(order="F")
+        self._H[...] = H
+        self._R[...] = R
         if hold is not None:
             self._g[hold] = 0.0
         self._eval()
         if hold is not None:
             self._g[hold] = 1.0
         return float(self._out[-1])
+
+
+class SourceUpdate:
+    """A source's whole update (:func:`_source_update_function`: its h, H and state-dependent R,
+    the NIS, the gain and the posterior) in one compiled call through a FunctionBuffer.
+
+    The numpy path (the source's ``measure`` and ``noise``, then :class:`UpdateModel`) is the
+    reference; this is the same update with ~5-10 numpy steps per sample folded into the call.
+    After a call: the NIS is returned, the posterior is in :attr:`z` and :attr:`P` and the
+    innovation in :attr:`y` (views of the output buffer: copy to keep them past the next call).
+
+    Args:
+        kind: "gyro", "imu_pair" or "accel".
+        constants: the tail of the context vector ``c`` that never changes (the accelerometer's
+            mount and the model's parameters); the head, :attr:`c`, is set before each call.
+    """
+
+    def __init__(self, kind: str, constants: np.ndarray | None = None) -> None:
+        n = N_STATES
+        self.m, n_c, _ = _SOURCE_MEASUREMENTS[kind]
+        m = self.m
+        self._in = np.zeros(n + n * n + m + n_c + m * m + n)
+        self._out = np.zeros(n + n * n + 1 + m)
+        o = np.cumsum([0, n, n * n, m, n_c, m * m, n])
+        self._z, P, self._value, c, R, self._g = (self._in[a:b] for a, b in zip(o[:-1], o[1:]))
+        self._P, self._R = P.reshape((n, n), order="F"), R.reshape((m, m), order="F")
+        k = n_c if constants is None else n_c - len(constants)
+        if constants is not None:
+            c[k:] = constants
+        #: the varying head of the context vector (set before each call)
+        self.c = c[:k]
+        self._g[:] = 1.0
+        self.z = self._out[:n]
+        self.P = self._out[n : n + n * n].reshape((n, n), order="F")
+        self.y = self._out[n + n * n + 1 :]
+        self._fn = source_update_function(kind)
+        self._buffer, self._eval = self._fn.buffer()
+        self._buffer.set_arg(0, memoryview(self._in))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(
+        self, z: np.ndarray, P: np.ndarray, value: np.ndarray, R: np.ndarray, hold: int | None = None
+    ) -> float:
+        """The NIS of measurement ``value`` (m,) with base noise ``R`` (m x m) at the prior (z, P)
+        and the context head :attr:`c`; ``hold``: a state index whose gain row is zero, or None."""
+        self._z[:] = z
+        self._P[...] = P
+        self._value[:] = value
+        self._R[...] = R
+        if hold is not None:
+            self._g[hold] = 0.0
+        self._eval()
+        if hold is not None:
+            self._g[hold] = 1.0
+        return float(self._out[N_STATES + N_STATES * N_STATES])

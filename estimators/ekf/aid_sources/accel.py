@@ -14,10 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
-from estimators.ekf.process_model import ACCEL_BIAS, AccelModel
+from estimators.ekf.process_model import ACCEL_BIAS, AccelModel, SourceUpdate
 from sttw_stack.core import sensor_noise
 from sttw_stack.core.msgs import ImuSample
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.model.drift import param_vector
+
+_DIAG3 = np.diag_indices(3)  # R's diagonal
 
 
 @dataclass(frozen=True)
@@ -84,15 +87,20 @@ class AccelSource(AidSource):
             imu_mount_m[1] if options.imu_height_m is None else options.imu_height_m,
         )
         self.model = AccelModel(params, *self.imu_mount_m)
+        self.update = SourceUpdate("accel", np.concatenate([self.imu_mount_m, param_vector(params)]))
         var = options.accel_std_m_s2**2 + options.accel_model_std_m_s2**2
         self.R = np.diag([var, var, var + options.accel_z_extra_std_m_s2**2])
 
     def read(self, msg: ImuSample) -> Reading:
-        accel = np.array([msg.accel_x_m_s2, msg.accel_y_m_s2, msg.accel_z_m_s2], dtype=float)
+        # checked on the floats (GyroSource.read)
+        x, y, z = float(msg.accel_x_m_s2), float(msg.accel_y_m_s2), float(msg.accel_z_m_s2)
         ok = (
-            bool(np.all(np.isfinite(accel))) and float(np.max(np.abs(accel))) <= self.options.accel_range_m_s2
+            math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(z)
+            and max(abs(x), abs(y), abs(z)) <= self.options.accel_range_m_s2
         )
-        return Reading(accel, math.nan, ok)
+        return Reading(np.array((x, y, z)), math.nan, ok)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         """The model with the steer moving at the steer encoder's last rate."""
@@ -102,7 +110,12 @@ class AccelSource(AidSource):
         """State-dependent: what the quasi-steady model left out at the last :meth:`measure` (the
         model's own accelerations) counts as noise, so a transient's specific force does not pull
         the roll (docs/ekf.md, Accelerometer)."""
-        return self.R + np.diag(self.model.omitted_m_s2**2)
+        R = self.R.copy()
+        R[_DIAG3] += self.model.omitted_m_s2**2
+        return R
+
+    def set_context(self, context: Context) -> None:
+        self.update.c[:] = context.steer_rate_rad_s, context.pitch_rad
 
     def recovery(self, y: np.ndarray) -> tuple[list[tuple[int, float]], np.ndarray | None]:
         """Its bias, by the innovation squared per axis."""
