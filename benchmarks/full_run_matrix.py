@@ -76,13 +76,20 @@ def judge(summary: dict, yaw_rate: float) -> tuple[bool, str]:
 
 
 def run_one(scenario: str, floor: str, path: str, steer_deg: float, yaw_rate: float, seed: int) -> dict:
-    sttw = [
-        sys.executable,
-        "-c",
-        "import sys; from sttw_stack.app.cli import main; sys.exit(main(sys.argv[1:]))",
-    ]
     target = ("--steer-deg", str(steer_deg), "--yaw-rate", str(yaw_rate))
-    command = [*sttw, "sim", "--scenario", scenario, *PATHS[path], *target, "--seed", str(seed), "--json"]
+    command = [
+        sys.executable,
+        "-m",
+        "sttw_stack.app.cli",
+        "sim",
+        "--scenario",
+        scenario,
+        *PATHS[path],
+        *target,
+        "--seed",
+        str(seed),
+        "--json",
+    ]
     row = {"floor": floor, "path": path, "steer_deg": steer_deg, "yaw_rate_rad_s": yaw_rate, "seed": seed}
     try:
         done = subprocess.run(command, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, cwd=REPO)
