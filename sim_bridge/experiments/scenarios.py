@@ -50,6 +50,8 @@ def scenario_config(
     estimator: str | None = None,
     drift_s: float | None = None,
     adapt: bool | None = None,
+    centre_m: tuple[float, float] | None = None,
+    radius_m: float | None = None,
 ) -> RunConfig:
     """The configuration of scenario ``name`` (a shipped name or a .toml path) with overrides applied.
 
@@ -61,7 +63,8 @@ def scenario_config(
     ``[controller] drift_s`` (:class:`ScenarioError` for a scenario whose controller is not
     "full-run"). ``adapt`` turns friction adaptation on (``[estimator] friction_std_max``: the
     scenario's, else :data:`DEFAULT_FRICTION_STD_MAX`; :class:`ScenarioError` for an estimator
-    that estimates no mu) or off. Omitted, an estimator that estimates mu
+    that estimates no mu) or off. ``centre_m`` / ``radius_m`` place the drift circle in the world
+    (``[targets] centre_m`` / ``radius_m``). Omitted, an estimator that estimates mu
     (:data:`~sttw_stack.app.plugins.FRICTION_ESTIMATORS`) adapts by default, with the same gate;
     another estimator than the scenario's that estimates none drops the file's gate (its
     estimator's); a scenario file of its own that asks an estimator without mu to adapt is
@@ -94,7 +97,24 @@ def scenario_config(
     if steer_rad is not None or yaw_rate_rad_s is not None:
         steer = steer_rad if steer_rad is not None else config.targets.steer_rad[0][1]
         yaw = yaw_rate_rad_s if yaw_rate_rad_s is not None else config.targets.yaw_rate_rad_s[0][1]
-        config = config.replace(targets=TargetsTable(((0.0, float(steer)),), ((0.0, float(yaw)),)))
+        config = config.replace(
+            targets=replace(
+                config.targets, steer_rad=((0.0, float(steer)),), yaw_rate_rad_s=((0.0, float(yaw)),)
+            )
+        )
+    if centre_m is not None or radius_m is not None:
+        table = config.targets.as_toml_values()
+        table.update({"centre_m": centre_m} if centre_m is not None else {})
+        table.update({"radius_m": radius_m} if radius_m is not None else {})
+        try:
+            config = config.replace(targets=TargetsTable.from_mapping(table))
+        except ConfigError as exc:
+            # the flags' names, not the file's keys
+            message = str(exc).replace("centre_m = [x, y]", "--centre X Y")
+            message = message.replace("[targets] centre_m", "--centre").replace(
+                "[targets] radius_m", "--radius"
+            )
+            raise ScenarioError(message) from None
     io_options = dict(config.io.options)
     for key, value in (("friction_min", friction_min), ("friction_max", friction_max)):
         if value is not None:

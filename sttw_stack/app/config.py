@@ -132,6 +132,10 @@ class EstimatorTable:
                 raise ConfigError(f"{key}: expected a positive number, got {value!r}")
 
 
+#: ``[controller]`` keys of the drift circle's outer loop: ``path_X`` is CircleTrackerConfig's ``X``.
+PATH_KEYS = ("path_gain_1_s", "path_lead_s", "path_max_radius_offset_m", "path_radius_return_s")
+
+
 @dataclass(frozen=True)
 class ControllerTable:
     """``[controller]`` keys beyond the MPC's own (which are
@@ -162,6 +166,11 @@ class ControllerTable:
             equilibrium to the model's lowest-slip state, solved before the run and cached, then
             hands over to the balance LQR when the rear slip is at the plan's floor;
             docs/full_run.md compares them).
+        path_gain_1_s, path_lead_s, path_max_radius_offset_m, path_radius_return_s: the drift
+            circle's outer loop (``[targets] centre_m``; omitted: the defaults of
+            :class:`~sttw_stack.control.path.circle.CircleTrackerConfig`): its gain (1/s), the inner
+            loop's lag it leads by (s), the limit of its radius offset (m), the time constant of that
+            offset's return to zero (s).
     """
 
     model: Literal["extended", "paper"] = "extended"
@@ -174,8 +183,16 @@ class ControllerTable:
     stop_request_at_s: float | None = None
     entry_plan: Literal["ocp", "blend"] = "blend"
     exit_plan: Literal["ocp", "ramp"] = "ramp"
+    path_gain_1_s: float | None = None
+    path_lead_s: float | None = None
+    path_max_radius_offset_m: float | None = None
+    path_radius_return_s: float | None = None
 
     def __post_init__(self) -> None:
+        for name in PATH_KEYS:
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name}: expected a finite number >= 0, got {value!r}")
         if self.entry_plan not in ("ocp", "blend"):
             raise ConfigError(f'entry_plan: expected "ocp" or "blend", got {self.entry_plan!r}')
         if self.exit_plan not in ("ocp", "ramp"):
@@ -207,11 +224,16 @@ class TargetsTable:
         steer_rad: ((t_s, steer_rad), ...) waypoints (from ``steer_deg`` in the file).
         yaw_rate_rad_s: ((t_s, yaw_rate_rad_s), ...) waypoints.
         interpolation: "linear" (the paper's ramps) or "smoothstep".
+        centre_m: (X, Y) of the drift circle wanted in the world (m; the paper's world frame: X forward
+            at the start, Y right), or None: the drift lies where it began. Needs held targets.
+        radius_m: that circle's radius (m), or None: the target drift's own radius.
     """
 
     steer_rad: Waypoints = ((0.0, math.radians(-15.0)),)
     yaw_rate_rad_s: Waypoints = ((0.0, 1.5),)
     interpolation: Literal["linear", "smoothstep"] = "linear"
+    centre_m: tuple[float, float] | None = None
+    radius_m: float | None = None
 
     def schedule(self):
         """The :class:`~sttw_stack.control.mpc.reference.Schedule` (validated: ScheduleError names the
@@ -222,7 +244,7 @@ class TargetsTable:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> TargetsTable:
-        known = {"steer_deg", "yaw_rate_rad_s", "interpolation"}
+        known = {"steer_deg", "yaw_rate_rad_s", "interpolation", "centre_m", "radius_m"}
         for key in data:
             if key not in known:
                 raise ConfigError(f"[targets] {key}: {unknown_key_hint(key, known)}")
@@ -237,7 +259,20 @@ class TargetsTable:
             values["interpolation"] = coerce(
                 Literal["linear", "smoothstep"], data["interpolation"], "[targets] interpolation"
             )
+        if "centre_m" in data:
+            values["centre_m"] = _centre(data["centre_m"])
+        if "radius_m" in data:
+            radius = data["radius_m"]
+            if isinstance(radius, bool) or not isinstance(radius, int | float) or not 0 < radius < math.inf:
+                raise ConfigError(f"[targets] radius_m: expected a positive number of metres, got {radius!r}")
+            values["radius_m"] = float(radius)
         targets = cls(**values)
+        if targets.centre_m is None and targets.radius_m is not None:
+            raise ConfigError("[targets] radius_m: needs centre_m = [x, y] (the circle's centre, m)")
+        if targets.centre_m is not None and (len(targets.steer_rad) > 1 or len(targets.yaw_rate_rad_s) > 1):
+            raise ConfigError(
+                "[targets] centre_m: a drift circle needs held targets (one steer_deg and one yaw_rate_rad_s)"
+            )
         for key, points in (("steer_deg", targets.steer_rad), ("yaw_rate_rad_s", targets.yaw_rate_rad_s)):
             if key == "steer_deg" and any(abs(v) >= math.pi / 2 for _, v in points):
                 raise ConfigError("[targets] steer_deg: expected |steer| < 90 deg")
@@ -249,11 +284,27 @@ class TargetsTable:
 
     def as_toml_values(self) -> dict[str, Any]:
         """The table as the file writes it (degrees for the steer)."""
-        return {
+        values: dict[str, Any] = {
             "steer_deg": [[t, math.degrees(v)] for t, v in self.steer_rad],
             "yaw_rate_rad_s": [[t, v] for t, v in self.yaw_rate_rad_s],
             "interpolation": self.interpolation,
         }
+        if self.centre_m is not None:
+            values["centre_m"] = list(self.centre_m)
+        if self.radius_m is not None:
+            values["radius_m"] = self.radius_m
+        return values
+
+
+def _centre(value: Any) -> tuple[float, float]:
+    """``[targets] centre_m``: [x, y] in metres."""
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or any(isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) for v in value)
+    ):
+        raise ConfigError(f"[targets] centre_m: expected [x, y], two finite numbers of metres, got {value!r}")
+    return float(value[0]), float(value[1])
 
 
 def _waypoints(value: Any, key: str) -> Waypoints:
@@ -392,11 +443,8 @@ class RunConfig:
         if self.controller.target_integral_time_s is None:
             controller["target_integral_time_s"] = 0.0
         controller.update(table(self.controller_mpc))
-        targets = {
-            "steer_deg": [[t, _degrees_exact(v)] for t, v in self.targets.steer_rad],
-            "yaw_rate_rad_s": [[t, v] for t, v in self.targets.yaw_rate_rad_s],
-            "interpolation": self.targets.interpolation,
-        }
+        targets = self.targets.as_toml_values()
+        targets["steer_deg"] = [[t, _degrees_exact(v)] for t, v in self.targets.steer_rad]
         return {
             "run": table(self.run),
             "vehicle": self.vehicle.as_dict(),

@@ -20,16 +20,20 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sttw_stack.app.config import ConfigError, RunConfig
+from sttw_stack.app.config import PATH_KEYS, ConfigError, RunConfig
 from sttw_stack.control.mpc.controller import MPCConfig
 from sttw_stack.core.config import RunFacts
 from sttw_stack.core.errors import UserError
 from sttw_stack.loop.interfaces import Controller, Estimator, PrearmSpec, VehicleIO
 from sttw_stack.telemetry.sinks import MemorySink, Sink
+
+if TYPE_CHECKING:
+    from sttw_stack.control.mpc.reference import ReferenceGenerator
+    from sttw_stack.control.path.circle import CircleTracker
 
 #: ``[io] backend`` -> "module:Class" of the :class:`~sttw_stack.loop.interfaces.VehicleIO` back-ends.
 IO_BACKENDS: dict[str, str] = {
@@ -213,6 +217,43 @@ def _drift_mpc(config: RunConfig, start_ns: int, announce: Callable[[str], None]
         start_ns=start_ns,
         mu=config.controller.mu,
         target_integral_time_s=integral,
+        path=_circle_tracker(config, references),
+    )
+
+
+def _circle_tracker(config: RunConfig, references: ReferenceGenerator) -> CircleTracker | None:
+    """The outer loop on ``[targets] centre_m`` / ``radius_m`` (None without a centre): the yaw rate of
+    the wanted radius and the equilibria's dR/dpsidot there from NDESA, at the controller's mu."""
+    from sttw_stack.control.path.circle import (
+        CircleTracker,
+        CircleTrackerConfig,
+        model_rear_contact_velocity,
+        plan_circle,
+    )
+    from sttw_stack.model.drift import DriftModel
+
+    targets = config.targets
+    if targets.centre_m is None:
+        return None
+    (_, steer), (_, yaw) = targets.steer_rad[0], targets.yaw_rate_rad_s[0]
+    chosen = {key: getattr(config.controller, key) for key in PATH_KEYS}
+    settings = {key.removeprefix("path_"): value for key, value in chosen.items() if value is not None}
+    model = DriftModel(config.model_params)
+
+    def equilibrium_at(yaw_rate: float):
+        return references.steady_reference(steer, yaw_rate, config.controller.mu).x_target
+
+    try:
+        plan = plan_circle(equilibrium_at, model, yaw, targets.radius_m)
+    except ValueError as exc:
+        raise ConfigError(f"[targets] {exc}") from None
+    return CircleTracker(
+        CircleTrackerConfig(centre_m=targets.centre_m, **settings),
+        model_rear_contact_velocity(model),
+        plan.radius_slope_m_per_rad_s,
+        base_yaw_offset_rad_s=plan.yaw_rate_rad_s - yaw,
+        radius_m=plan.radius_m,
+        yaw_rate_rad_s=plan.yaw_rate_rad_s,
     )
 
 

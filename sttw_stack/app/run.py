@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sttw_stack.app.config import ConfigError, RunConfig
+from sttw_stack.app.path_summary import PathStatistics
 from sttw_stack.app.plugins import (
     controller_from_config,
     io_and_estimator_from_config,
@@ -138,6 +139,8 @@ class RunAssembly:
     schedule: Schedule
     stats: RunStatistics
     sinks: list[Sink] = field(default_factory=list)
+    #: the drift circle against the wanted one (None: no ``[targets] centre_m``)
+    path: PathStatistics | None = None
     #: the pre-arm checks' report (None: not run: no drives, or ``[safety] prearm = false``)
     prearm: CheckReport | None = None
 
@@ -298,6 +301,13 @@ def _build(
         sink = run_record(config)
         stats = RunStatistics()
         sinks = [sink, stats, *extra_sinks]
+        tracker = tracking(controller).path
+        path = None
+        if tracker is not None:
+            # the pose comes from the simulator's truth with the truth estimator, else from none yet
+            source = "truth" if config.estimator.name == "truth" else "none"
+            path = PathStatistics(tracker.circle, tracker.lap_s, source)
+            sinks.append(path)
         stop = ended if estop is None else (lambda result: estop.stop_reason() or ended(result))
         loop = ControlLoop(
             io,
@@ -335,7 +345,9 @@ def _build(
         io.close()
         _close_all(extra_sinks)
         raise
-    return RunAssembly(config, io, estimator, controller, loop, sink, schedule, stats, sinks, report)
+    return RunAssembly(
+        config, io, estimator, controller, loop, sink, schedule, stats, sinks, prearm=report, path=path
+    )
 
 
 #: The loop's stop reason when the full-run supervisor has stopped the bike (a success, not a fall).
@@ -445,5 +457,8 @@ def run(
             "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
         }
     )
+    if parts.path is not None:
+        # where the drift circle lay against the wanted one (sttw_stack.app.path_summary)
+        summary["path"] = parts.path.summary()
     summary.update(parts.controller.summary())  # the full-run supervisor: phases, stopped, figures
     return RunOutcome(config, summary, parts.sink, parts.schedule, result, predictions)

@@ -27,6 +27,7 @@ from sttw_stack.control.mpc.controller import MODE_MPC, DriftMPC
 from sttw_stack.control.mpc.fallback import HOLD_STATUS
 from sttw_stack.control.mpc.reference import Reference, ReferenceGenerator, Schedule, ScheduleError
 from sttw_stack.control.output import Controller, ControllerOutput
+from sttw_stack.control.path.circle import CircleTracker
 from sttw_stack.core.msgs import MotorCommand, PredictedHorizon, SolverStats, StateEstimate
 
 #: Largest target shifts the integrator may apply (anti-windup). The steer's bound is above every
@@ -50,9 +51,16 @@ class ShiftedSchedule:
         self.schedule = schedule
         self.steer_shift_rad = steer_shift_rad
         self.yaw_shift_rad_s = yaw_shift_rad_s
+        #: the outer loop's yaw-rate offset (rad/s; :mod:`sttw_stack.control.path.circle`), 0 without one
+        self.path_yaw_rad_s = 0.0
+
+    def targets(self, t_s):
+        """The schedule's targets with the outer loop's offset: what the integrator holds the robot to."""
+        steer, yaw = self.schedule(t_s)
+        return steer, yaw + self.path_yaw_rad_s
 
     def __call__(self, t_s):
-        steer, yaw = self.schedule(t_s)
+        steer, yaw = self.targets(t_s)
         return steer + _on_grid(self.steer_shift_rad), yaw + _on_grid(self.yaw_shift_rad_s)
 
     def steer_rate(self, t_s, *args, **kwargs):
@@ -93,6 +101,9 @@ class MPCController(Controller):
             recomputes references but never rebuilds the solver.
         target_integral_time_s: T_i of the offset-free target integrator (module docstring);
             None disables it (the paper's plain tracking of the model's equilibrium).
+        path: the outer loop that places the drift circle in the world
+            (:class:`~sttw_stack.control.path.circle.CircleTracker`), or None: the drift lies where it
+            began. It needs estimates with a pose; without one it leaves the targets alone.
     """
 
     def __init__(
@@ -102,6 +113,7 @@ class MPCController(Controller):
         start_ns: int = 0,
         mu: float | None = None,
         target_integral_time_s: float | None = 2.0,
+        path: CircleTracker | None = None,
     ):
         if references.horizon != mpc.config.horizon or abs(references.dt_s - mpc.config.dt_s) > 1e-12:
             raise ValueError("references: horizon and dt_s must match the MPC's configuration")
@@ -117,6 +129,7 @@ class MPCController(Controller):
         self.start_ns = int(start_ns)
         self.mu = mu
         self.integral_time_s = target_integral_time_s
+        self.path = path
         self._last_reference: Reference | None = None
         self._last_t_ns: int | None = None
 
@@ -137,6 +150,9 @@ class MPCController(Controller):
     def reset(self) -> None:
         self.mpc.reset()
         self.shifted.steer_shift_rad = self.shifted.yaw_shift_rad_s = 0.0
+        self.shifted.path_yaw_rad_s = 0.0
+        if self.path is not None:
+            self.path.reset()
         self._last_reference = None
         self._last_t_ns = None
 
@@ -150,13 +166,14 @@ class MPCController(Controller):
         except ScheduleError:
             # The shifted target left the drift region: drop the shift rather than stop.
             self.shifted.steer_shift_rad = self.shifted.yaw_shift_rad_s = 0.0
+            self.shifted.path_yaw_rad_s = 0.0
             return self.references.reference(self._schedule_time(t_ns), self.mu)
 
     def _integrate(self, estimate: StateEstimate, t_ns: int) -> None:
         if self.integral_time_s is None or self._last_t_ns is None:
             return
         dt = (t_ns - self._last_t_ns) / 1e9
-        steer_target, yaw_target = self.schedule(np.array([self._schedule_time(t_ns)]))
+        steer_target, yaw_target = self.shifted.targets(np.array([self._schedule_time(t_ns)]))
         gain = dt / self.integral_time_s
         s = self.shifted
         s.steer_shift_rad = float(
@@ -179,6 +196,8 @@ class MPCController(Controller):
     ) -> ControllerOutput:
         """One solve against ``reference`` (None: the schedule's, :meth:`reference_at`; the full run's
         planned entry passes its own, a continuation of the schedule's: same revision and target)."""
+        if self.path is not None and estimate.valid:
+            self.shifted.path_yaw_rad_s = self.path.update(estimate, t_ns)
         if reference is None:
             reference = self.reference_at(t_ns)
         self._last_reference = reference
@@ -187,7 +206,11 @@ class MPCController(Controller):
             self._integrate(estimate, t_ns)
         self._last_t_ns = t_ns
         plan = (horizon_message(result, self.mpc.config.dt_s),) if result.mode == MODE_MPC else ()
-        return ControllerOutput(result.motor_command, result.stats, reference.message(t_ns), messages=plan)
+        path = self.path.message(estimate.t_ns) if self.path is not None else None
+        messages = plan if path is None else (*plan, path)
+        return ControllerOutput(
+            result.motor_command, result.stats, reference.message(t_ns), messages=messages
+        )
 
     def hold(self, estimate: StateEstimate | None, t_ns: int) -> ControllerOutput:
         """The failsafe ladder's hold: no solve, the MPC's fallback about the last good reference.

@@ -256,6 +256,9 @@ class StateEstimate:
         covariance: row-major 5x5 covariance of x (25 values), or () when not known.
         friction_coefficient: estimated rear-tyre friction mu (NaN when not estimated).
         friction_std: its standard deviation (NaN when not estimated).
+        x_m, y_m: the rear contact in the paper's world frame (X forward at the start, Y right; m),
+            NaN where the estimator has no position.
+        heading_rad: yaw psi (0 along world +X, positive turning right), NaN where not known.
     """
 
     t_ns: int
@@ -269,6 +272,9 @@ class StateEstimate:
     covariance: tuple[float, ...] = ()
     friction_coefficient: float = NAN
     friction_std: float = NAN
+    x_m: float = NAN
+    y_m: float = NAN
+    heading_rad: float = NAN
 
     @property
     def x(self) -> np.ndarray:
@@ -337,6 +343,31 @@ class SolverStats:
     late: bool
     mode: str
     solver: str
+
+
+@register("/control/path")
+@dataclass(frozen=True)
+class PathState:
+    """The drift circle's outer loop, one control step (sttw_stack.control.path.circle).
+
+    Attributes:
+        t_ns: time of the estimate the step used, integer nanoseconds.
+        target_x_m, target_y_m, target_radius_m: the wanted circle (the paper's world frame, m).
+        centre_x_m, centre_y_m: the loop's estimate of the drift's centre (m).
+        centre_error_m: their distance (m).
+        radius_offset_m: the commanded radius offset (m).
+        yaw_rate_offset_rad_s: the yaw-rate offset on the schedule's target that realises it (rad/s).
+    """
+
+    t_ns: int
+    target_x_m: float
+    target_y_m: float
+    target_radius_m: float
+    centre_x_m: float
+    centre_y_m: float
+    centre_error_m: float
+    radius_offset_m: float
+    yaw_rate_offset_rad_s: float
 
 
 @register("/control/horizon")
@@ -680,7 +711,14 @@ class GroundTruth:
 
     def estimate(self) -> StateEstimate:
         """The state part as a :class:`StateEstimate` (what a perfect estimator would report)."""
-        return StateEstimate.from_x(self.t_ns, self.state, rear_wheel_rad_s=self.rear_wheel_rad_s)
+        return StateEstimate.from_x(
+            self.t_ns,
+            self.state,
+            rear_wheel_rad_s=self.rear_wheel_rad_s,
+            x_m=self.x_m,
+            y_m=self.y_m,
+            heading_rad=self.heading_rad,
+        )
 
 
 # ----------------------------------------------------------------------------------------

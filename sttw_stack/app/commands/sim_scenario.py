@@ -53,6 +53,23 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
         help="hold a steady drift at this steer, degrees (default: the scenario's targets)",
     )
     group.add_argument(
+        "--centre",
+        type=finite_float("--centre"),
+        nargs=2,
+        default=None,
+        metavar=("X", "Y"),
+        help="place the drift circle's centre here in the world, metres (X forward at the start, Y right; "
+        "[targets] centre_m; the drift-circle scenario's default: 0.3 1.6)",
+    )
+    group.add_argument(
+        "--radius",
+        type=finite_float("--radius"),
+        default=None,
+        metavar="R",
+        help="the drift circle's radius, metres (with --centre or a scenario that has one; default: the "
+        "target drift's own radius)",
+    )
+    group.add_argument(
         "--yaw-rate",
         type=finite_float("--yaw-rate"),
         default=None,
@@ -161,6 +178,8 @@ def run_scenario_command(args: argparse.Namespace) -> int:
         estimator=args.estimator,
         drift_s=args.drift_s,
         adapt=args.adapt,
+        centre_m=None if args.centre is None else (args.centre[0], args.centre[1]),
+        radius_m=args.radius,
     )
     if args.params is not None:
         config = config.replace(vehicle=params_from_args(args))

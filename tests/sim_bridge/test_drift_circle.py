@@ -1,0 +1,67 @@
+"""The drift circle placed in the world: the shipped drift-circle scenario, in-process, on the truth.
+
+The outer loop (sttw_stack.control.path.circle) moves the default drift's circle from where it begins
+(centre at (0.68, 1.15) m) onto the one the file asks for ((0.3, 1.6) m, 0.59 m away). The circle is
+measured as a person on the floor would: the circle fitted to the rear contact's last lap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from sim_bridge.experiments.scenarios import ScenarioError, run_scenario, scenario_config
+from sttw_stack.app.cli import main
+from sttw_stack.app.run import run
+
+#: The issue's bar on a uniform floor: the centre within 0.10 m RMS after settling; the yaw-rate
+#: target (1.5 rad/s) still met within 3 %.
+CENTRE_RMS_M = 0.10
+YAW_RATE_TOLERANCE = 0.03
+
+
+@pytest.mark.slow
+def test_the_drift_circle_settles_on_the_target_and_keeps_its_yaw_rate():
+    s = run_scenario("drift-circle", duration_s=25.0).summary
+    assert s["survived"], s["stop_reason"]
+    path = s["path"]
+    assert path["measured_on"] == "truth" and path["target"]["centre_m"] == [0.3, 1.6]
+    assert path["settle_s"] is not None and path["settle_s"] < 15.0
+    assert path["centre_error_rms_m"] < CENTRE_RMS_M
+    assert path["final_centre_error_m"] < CENTRE_RMS_M
+    assert path["laps"] > 5
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(1.5, rel=YAW_RATE_TOLERANCE)
+
+
+@pytest.mark.slow
+def test_without_the_outer_loop_the_drift_stays_where_it_began():
+    # the same start with the loop's gain at 0: the circle stays about 0.59 m from the target
+    config = scenario_config("drift-circle", duration_s=12.0)
+    config = config.replace(controller=replace(config.controller, path_gain_1_s=0.0))
+    s = run(config, confirm_arm=lambda: True).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["path"]["settle_s"] is None and s["path"]["final_centre_error_m"] > 0.4
+
+
+def test_a_radius_is_turned_into_the_yaw_rate_of_that_drift():
+    config = scenario_config("drift-circle", radius_m=1.5)
+    assert config.targets.radius_m == 1.5 and config.targets.centre_m == (0.3, 1.6)
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--centre", "1", "nan"], "--centre"),
+        (["--radius", "-1"], "--radius: expected a positive number of metres"),
+    ],
+)
+def test_bad_circle_flags_are_one_line_errors(flags, message, capsys):
+    assert main(["sim", "--scenario", "drift-circle", "--duration", "1", *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+
+
+def test_a_radius_without_a_centre_is_refused():
+    with pytest.raises(ScenarioError, match="--radius: needs --centre X Y"):
+        scenario_config("steady-drift", radius_m=1.5)
