@@ -47,7 +47,7 @@ from sttw_stack.control.loop_controller import MPCController
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import SourceHealth, topic_of
+from sttw_stack.core.msgs import PathState, SourceHealth, topic_of
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.loop.control_loop import ControlLoop, RunResult, StepResult
 from sttw_stack.loop.estop import EstopSwitch
@@ -72,6 +72,7 @@ RECORD_TOPICS = frozenset(
         Topics.PHASE,
         Topics.FAILSAFE,
         topic_of(SourceHealth),
+        topic_of(PathState),
     }
 )
 

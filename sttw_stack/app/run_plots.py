@@ -9,7 +9,7 @@ import numpy as np
 
 from sttw_stack.app.run import RunOutcome
 from sttw_stack.core.fileio import atomic_write
-from sttw_stack.core.msgs import SourceHealth, topic_of
+from sttw_stack.core.msgs import PathState, SourceHealth, topic_of
 from sttw_stack.telemetry import Topics
 
 
@@ -21,7 +21,9 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     the mu under the rear tyre (its own panel), and each friction change the estimator detected
     (its ``/health`` record) as a dash-dotted line over every panel. A full run (its telemetry has the
     supervisor's :class:`~sttw_stack.core.msgs.PhaseState`) gets its phases shaded over every panel and a top
-    view of the rear contact's path, coloured by phase.
+    view of the rear contact's path, coloured by phase. A drift circle placed in the world (its
+    :class:`~sttw_stack.core.msgs.PathState`) gets a top view of the path against the wanted circle and
+    the loop's centre error over time.
     """
     import matplotlib
 
@@ -47,12 +49,19 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     varying_mu = len({round(m.mu_rear, 9) for m in truths}) > 1
     rows = len(panels) + (1 if varying_mu or friction else 0)
     phase_spans = _phase_spans(result.sink.messages(Topics.PHASE))
-    if phase_spans:
+    path_states = result.sink.messages(topic_of(PathState))
+    if phase_spans or path_states:
         fig = plt.figure(figsize=(15, 1.9 * rows))
         grid = fig.add_gridspec(rows, 3)
         axes = [fig.add_subplot(grid[0, :2])]
         axes += [fig.add_subplot(grid[i, :2], sharex=axes[0]) for i in range(1, rows)]
-        _plot_phases(axes, fig.add_subplot(grid[:, 2]), phase_spans, truths)
+        if phase_spans:
+            _plot_phases(axes, fig.add_subplot(grid[:, 2]), phase_spans, truths)
+        else:
+            top = fig.add_subplot(grid[: rows - 2, 2])
+            _plot_path(
+                top, fig.add_subplot(grid[rows - 2 :, 2]), path_states, truths, estimates, result.summary
+            )
     else:
         fig, axes = plt.subplots(rows, 1, figsize=(10, 1.9 * rows), sharex=True)
     for ax, (label, actual, ref) in zip(axes, panels):
@@ -191,13 +200,47 @@ def _plot_phases(axes, top, spans: list[tuple[str, float, float]], truths: list)
     if len(x):
         top.plot(x[0], y[0], "o", color="k", ms=4, label="start (rest)")
         top.plot(x[-1], y[-1], "s", color="k", ms=4, label="end")
+    _top_view(top, "top view of the rear contact's path")
+
+
+def _top_view(top, title: str) -> None:
+    """A top view's frame: equal axes, the paper world seen from above (X right, Y down: z is down)."""
     top.set_aspect("equal", adjustable="datalim")
     top.invert_yaxis()  # paper world: Y to the right of X, seen from above
     top.set_xlabel("X (m)")
     top.set_ylabel("Y (m)")
-    top.set_title("top view of the rear contact's path", fontsize=9)
+    top.set_title(title, fontsize=9)
     top.grid(alpha=0.3)
     top.legend(fontsize=7, loc="best")
+
+
+def _plot_path(top, error_axes, states: list, truths: list, estimates: list, summary: dict) -> None:
+    """The drift circle from above (the paper's world, X right and Y down as seen from above with z
+    down): the wanted circle, the rear contact's path (truth; the estimate's where it has a pose), the
+    loop's centre estimate; and below, the centre error over time with the settling."""
+    last = states[-1]
+    angle = np.linspace(0.0, 2 * np.pi, 200)
+    cx, cy, r = last.target_x_m, last.target_y_m, last.target_radius_m
+    top.plot(cx + r * np.cos(angle), cy + r * np.sin(angle), "--", color="k", lw=1.0, label="wanted circle")
+    top.plot(cx, cy, "+", color="k", ms=8)
+    if truths:
+        top.plot([m.x_m for m in truths], [m.y_m for m in truths], color="C0", lw=0.8, label="path (truth)")
+    posed = [e for e in estimates if np.isfinite(e.x_m)]
+    if posed:
+        top.plot([e.x_m for e in posed], [e.y_m for e in posed], color="C1", lw=0.6, label="path (estimate)")
+    centre_x, centre_y = [m.centre_x_m for m in states], [m.centre_y_m for m in states]
+    top.plot(centre_x, centre_y, color="C3", lw=0.8, label="centre (loop)")
+    top.plot(states[0].centre_x_m, states[0].centre_y_m, "o", color="C3", ms=4, label="centre at the start")
+    _top_view(top, "the drift circle from above")
+    t = np.array([m.t_ns for m in states]) / 1e9
+    error_axes.plot(t, [m.centre_error_m for m in states], color="C3", lw=0.8, label="centre error (loop)")
+    path = summary.get("path") or {}
+    if path.get("settle_s") is not None and len(t):
+        error_axes.axvline(t[0] + path["settle_s"], color="grey", ls=":", lw=0.8, label="settled (lap fit)")
+    error_axes.set_xlabel("time (s)")
+    error_axes.set_ylabel("centre error (m)", fontsize=8)
+    error_axes.grid(alpha=0.3)
+    error_axes.legend(fontsize=7, loc="best")
 
 
 #: (panel, state name, scale to the panel's unit) for the estimate's overlay; roll and yaw rate get the band.

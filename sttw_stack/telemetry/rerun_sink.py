@@ -23,11 +23,16 @@ paper's world frame (X forward, Y right, Z down: ``ViewCoordinates.FRD``),
   steer). The estimate has no position: it is drawn at the truth's position and heading of the
   same period where there is truth (so the two bikes differ by the estimated roll and steer),
   and elsewhere (a robot) dead-reckoned from its own yaw rate and front-wheel speed
-  (``-omega_f r`` along the heading, which ignores the drift's side slip: the path drifts);
+  (``-omega_f r`` along the heading, which ignores the drift's side slip: the path drifts), unless it
+  carries a pose of its own;
 - ``/world/path/truth`` and ``/world/path/estimate``: the path trail as a line strip (a point
   every :data:`PATH_SPACING_M`);
 - ``/world/floor``: the friction regions under it as boxes coloured by mu (from low, blue, to
-  high, brown), when the run hands the sink a floor (the simulator's: :mod:`sttw_stack.app.plugins`).
+  high, brown), when the run hands the sink a floor (the simulator's: :mod:`sttw_stack.app.plugins`);
+- ``/world/circle/target`` and ``/world/circle/centre``: a drift circle placed in the world
+  (:class:`~sttw_stack.core.msgs.PathState`): the wanted circle on the floor and the outer loop's
+  estimate of the drift's centre (its error over time is a series, ``/control/path/centre_error_m``).
+  An estimate with a pose of its own (``x_m``, ``y_m``, ``heading_rad``) is drawn there.
 
 The blueprint adds views of mu-hat against the mu under the tyre, the solver's time and
 iterations and the estimator's health (validity, friction std, each source's ok flag). The
@@ -61,6 +66,7 @@ from sttw_stack.core.msgs import (
     STATE_FIELDS,
     GroundTruth,
     LoopEvent,
+    PathState,
     PredictedHorizon,
     SourceHealth,
     StateEstimate,
@@ -90,6 +96,8 @@ WORLD = "/world"
 #: Colours (RGBA) of the truth's bike and the estimate's (translucent: it overlays the truth).
 TRUTH_RGBA = (60, 60, 70, 255)
 ESTIMATE_RGBA = (255, 140, 0, 150)
+#: The wanted drift circle's colour.
+CIRCLE_RGBA = (30, 160, 70, 255)
 #: Floor colours of the lowest and the highest mu drawn.
 LOW_MU_RGB, HIGH_MU_RGB = np.array([90, 150, 220]), np.array([150, 95, 50])
 
@@ -127,6 +135,13 @@ EXTRA_SERIES: tuple[tuple[str, tuple[str, ...]], ...] = (
         ),
     ),
     ("solver time (s)", (f"{Topics.SOLVER}/solve_time_s",)),
+    (
+        "drift circle: centre error (m), offsets",
+        tuple(
+            f"{topic_of(PathState)}/{name}"
+            for name in ("centre_error_m", "radius_offset_m", "yaw_rate_offset_rad_s")
+        ),
+    ),
     ("solver iterations", (f"{Topics.SOLVER}/iterations",)),
     (
         "estimator health",
@@ -210,6 +225,7 @@ class _Scene:
         self.paths: dict[str, list[tuple[float, float]]] = {"truth": [], "estimate": []}
         self.truth_pose: dict[int, tuple[float, float, float]] = {}  # t_ns -> (x, y, heading), recent periods
         self.reckoned: tuple[int, float, float, float] | None = None  # (t_ns, x, y, heading) of the estimate
+        self.target: tuple[float, float, float] | None = None  # the drift circle drawn: (x, y, radius)
         self._static(floor)
 
     def _static(self, floor: list | None) -> None:
@@ -277,8 +293,12 @@ class _Scene:
                 static=True,
             )
 
-    def send(self, truths: list[GroundTruth], estimates: list[StateEstimate]) -> None:
-        """Poses of this batch's truth and estimate, and the path trails up to now."""
+    def send(
+        self, truths: list[GroundTruth], estimates: list[StateEstimate], circles: list[PathState] = ()
+    ) -> None:
+        """Poses of this batch's truth and estimate, the path trails up to now, the drift circle."""
+        if circles:
+            self._circle(circles[-1])
         if truths:
             t = np.array([m.t_ns for m in truths], dtype=np.int64)
             x = np.array([m.x_m for m in truths], dtype=float)
@@ -300,12 +320,38 @@ class _Scene:
             for key in sorted(self.truth_pose)[:-64]:
                 del self.truth_pose[key]
 
+    def _circle(self, state: PathState) -> None:
+        """The wanted circle (drawn again only when it changes) and the loop's centre, at ``state``'s time."""
+        self.recording.set_time(TIMELINE, duration=np.timedelta64(int(state.t_ns), "ns"))
+        target = (state.target_x_m, state.target_y_m, state.target_radius_m)
+        if target != self.target and all(np.isfinite(target)):
+            self.target = target
+            angle = np.linspace(0.0, 2 * np.pi, 181)
+            x, y, r = target
+            ring = np.column_stack(
+                [x + r * np.cos(angle), y + r * np.sin(angle), np.full(len(angle), -0.004)]
+            )
+            self.recording.log(
+                f"{WORLD}/circle/target",
+                rr.LineStrips3D([ring], radii=[0.012], colors=[CIRCLE_RGBA], labels=["wanted circle"]),
+            )
+        self.recording.log(
+            f"{WORLD}/circle/centre",
+            rr.Points3D(
+                [[state.target_x_m, state.target_y_m, -0.004], [state.centre_x_m, state.centre_y_m, -0.004]],
+                radii=[0.03, 0.04],
+                colors=[CIRCLE_RGBA, ESTIMATE_RGBA],
+                labels=["wanted centre", f"centre (error {state.centre_error_m:.2f} m)"],
+            ),
+        )
+
     def _estimates(self, estimates: list[StateEstimate]) -> None:
         rows = []
         for m in estimates:
             if not m.valid:
                 continue
-            pose = self.truth_pose.get(m.t_ns)
+            own = (m.x_m, m.y_m, m.heading_rad)
+            pose = own if all(np.isfinite(own)) else self.truth_pose.get(m.t_ns)
             if pose is None:  # no truth: dead reckoning from the estimate's own yaw rate and wheel speed
                 if self.reckoned is None:
                     pose = (0.0, 0.0, 0.0)
@@ -509,6 +555,7 @@ class RerunSink(Sink):
             self._scene.send(
                 [m for topic, m in batch if isinstance(m, GroundTruth)],
                 [m for topic, m in batch if topic == Topics.ESTIMATE and isinstance(m, StateEstimate)],
+                [m for topic, m in batch if isinstance(m, PathState)],
             )
 
     def _plans(self, topic: str, plans: list[PredictedHorizon]) -> None:

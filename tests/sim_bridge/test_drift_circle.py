@@ -13,7 +13,9 @@ import pytest
 
 from sim_bridge.experiments.scenarios import ScenarioError, run_scenario, scenario_config
 from sttw_stack.app.cli import main
+from sttw_stack.app.commands.run import print_summary
 from sttw_stack.app.run import run
+from sttw_stack.app.run_plots import plot_run
 
 #: The issue's bar on a uniform floor: the centre within 0.10 m RMS after settling; the yaw-rate
 #: target (1.5 rad/s) still met within 3 %.
@@ -22,8 +24,9 @@ YAW_RATE_TOLERANCE = 0.03
 
 
 @pytest.mark.slow
-def test_the_drift_circle_settles_on_the_target_and_keeps_its_yaw_rate():
-    s = run_scenario("drift-circle", duration_s=25.0).summary
+def test_the_drift_circle_settles_on_the_target_and_keeps_its_yaw_rate(tmp_path, capsys):
+    outcome = run_scenario("drift-circle", duration_s=25.0)
+    s = outcome.summary
     assert s["survived"], s["stop_reason"]
     path = s["path"]
     assert path["measured_on"] == "truth" and path["target"]["centre_m"] == [0.3, 1.6]
@@ -32,6 +35,11 @@ def test_the_drift_circle_settles_on_the_target_and_keeps_its_yaw_rate():
     assert path["final_centre_error_m"] < CENTRE_RMS_M
     assert path["laps"] > 5
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(1.5, rel=YAW_RATE_TOLERANCE)
+    # what a person reads and sees: the summary's path line, the figure with the circle from above
+    print_summary(s)
+    assert "drift circle: centre within" in capsys.readouterr().out
+    plot_run(outcome, tmp_path / "circle.png")
+    assert (tmp_path / "circle.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

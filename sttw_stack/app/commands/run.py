@@ -196,6 +196,26 @@ def friction_lines(s: dict) -> list[str]:
     return lines
 
 
+def path_lines(path: dict | None) -> list[str]:
+    """The drift circle's line of the text summary (none without ``[targets] centre_m``)."""
+    if not path:
+        return []
+    centre, radius = path["target"]["centre_m"], path["target"]["radius_m"]
+    wanted = f"({centre[0]:g}, {centre[1]:g}) m, radius {radius:.3f} m"
+    if path["settle_s"] is None:
+        return [
+            f"drift circle: never within {path['settle_threshold_m']:g} m of the wanted centre {wanted}; "
+            f"{path['final_centre_error_m']:.3f} m off at the end ({path['laps']:.1f} laps, "
+            f"pose from {path['position_source']})"
+        ]
+    return [
+        f"drift circle: centre within {path['centre_error_rms_m']:.3f} m RMS of {wanted} after "
+        f"{path['settle_s']:.1f} s (radius {path['radius_error_rms_m']:.3f} m RMS, "
+        f"{path['final_centre_error_m']:.3f} m off at the end, {path['laps']:.1f} laps, "
+        f"pose from {path['position_source']})"
+    ]
+
+
 def print_summary(s: dict) -> None:
     if s.get("prearm"):
         checks = s["prearm"]["checks"]
@@ -229,6 +249,8 @@ def print_summary(s: dict) -> None:
     if s.get("friction_adaptation"):
         print(f"  friction: {s['friction_adaptation']}")
     for line in friction_lines(s):
+        print(f"  {line}")
+    for line in path_lines(s.get("path")):
         print(f"  {line}")
     f = s.get("failsafe") or {}
     if f.get("highest_step_level"):

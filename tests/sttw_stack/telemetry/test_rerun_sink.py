@@ -177,6 +177,8 @@ def test_the_recording_holds_the_3d_bike_its_path_the_floor_and_every_blueprint_
     assert {"/world", "/world/floor"} <= entities
     for _name, contents in EXTRA_SERIES:  # what the blueprint's views show is in the recording
         for entity in contents:
+            if entity.startswith("/control/path/"):
+                continue  # a drift circle's: not in this run (its own test below)
             if entity.endswith("/**"):
                 assert any(e.startswith(entity[:-3] + "/") for e in entities), entity
             else:
@@ -258,6 +260,36 @@ def test_without_truth_the_estimate_is_dead_reckoned_from_its_yaw_rate(tmp_path)
     # A 1 m arc of radius 1 m turning right: the chord ends at (sin 1, 1 - cos 1) (first-order integration:
     # 1 cm).
     assert (x, y) == pytest.approx((np.sin(1.0), 1 - np.cos(1.0)), abs=0.02)
+
+
+def test_a_drift_circle_is_drawn_on_the_floor_with_the_loops_centre_and_its_error_as_a_series(tmp_path):
+    from sttw_stack.core.msgs import PathState
+    from sttw_stack.core.params import DEFAULT_PARAMS
+
+    path = tmp_path / "circle.rrd"
+    sink = RerunSink(path, vehicle=DEFAULT_PARAMS)
+    for k in range(50):
+        error = 0.5 - 0.01 * k
+        sink.write(
+            "/control/path", PathState(k * 20_000_000, 0.3, 1.6, 1.33, 0.3 + error, 1.6, error, 0.1, -0.06)
+        )
+        # an estimate with a pose of its own is drawn there, not dead-reckoned
+        sink.write(
+            "/estimate",
+            StateEstimate(k * 20_000_000, -0.26, 0.37, 0.0, 1.5, -17.6, x_m=1.0, y_m=2.0, heading_rad=0.5),
+        )
+    sink.close()
+    ring = _columns(path, "/world/circle/target", "LineStrips3D:strips")
+    assert len(ring) == 1  # drawn once: the target did not change
+    points = np.asarray(ring[0])
+    assert np.hypot(points[:, 0] - 0.3, points[:, 1] - 1.6) == pytest.approx(
+        np.full(len(points), 1.33), abs=1e-5
+    )
+    centre = _columns(path, "/world/circle/centre", "Points3D:positions")
+    assert centre and centre[-1][:2] == pytest.approx((0.3, 1.6), abs=1e-6)  # the wanted centre first
+    rows = _rows(path)
+    assert rows["/control/path/centre_error_m"] == 50
+    assert _columns(path, "/world/estimate", "Transform3D:translation")[-1] == pytest.approx((1.0, 2.0, 0.0))
 
 
 def test_every_successful_mpc_step_plan_is_in_the_recording_from_the_state_it_solved_for(logged_run):
