@@ -133,7 +133,15 @@ class EstimatorTable:
 
 
 #: ``[controller]`` keys of the drift circle's outer loop: ``path_X`` is CircleTrackerConfig's ``X``.
-PATH_KEYS = ("path_gain_1_s", "path_lead_s", "path_max_radius_offset_m", "path_radius_return_s")
+PATH_KEYS = (
+    "path_gain_1_s",
+    "path_lead_s",
+    "path_max_radius_offset_m",
+    "path_radius_return_s",
+    "path_centre_integral_s",
+    "path_max_integral_m",
+    "path_integrate_within_m",
+)
 
 
 @dataclass(frozen=True)
@@ -166,11 +174,13 @@ class ControllerTable:
             equilibrium to the model's lowest-slip state, solved before the run and cached, then
             hands over to the balance LQR when the rear slip is at the plan's floor;
             docs/full_run.md compares them).
-        path_gain_1_s, path_lead_s, path_max_radius_offset_m, path_radius_return_s: the drift
-            circle's outer loop (``[targets] centre_m``; omitted: the defaults of
+        path_gain_1_s, path_lead_s, path_max_radius_offset_m, path_radius_return_s,
+            path_centre_integral_s, path_max_integral_m, path_integrate_within_m: the drift circle's
+            outer loop (``[targets] centre_m``; omitted: the defaults of
             :class:`~sttw_stack.control.path.circle.CircleTrackerConfig`): its gain (1/s), the inner
             loop's lag it leads by (s), the limit of its radius offset (m), the time constant of that
-            offset's return to zero (s).
+            offset's return to zero (s), T_I of its integral on the centre error (s), that
+            integral's limit (m) and the error below which it integrates (m).
     """
 
     model: Literal["extended", "paper"] = "extended"
@@ -187,6 +197,9 @@ class ControllerTable:
     path_lead_s: float | None = None
     path_max_radius_offset_m: float | None = None
     path_radius_return_s: float | None = None
+    path_centre_integral_s: float | None = None
+    path_max_integral_m: float | None = None
+    path_integrate_within_m: float | None = None
 
     def __post_init__(self) -> None:
         for name in PATH_KEYS:

@@ -73,3 +73,18 @@ def test_bad_circle_flags_are_one_line_errors(flags, message, capsys):
 def test_a_radius_without_a_centre_is_refused():
     with pytest.raises(ScenarioError, match="--radius: needs --centre X Y"):
         scenario_config("steady-drift", radius_m=1.5)
+
+
+#: ... and 0.20 m on the paper's tiles (0.25-0.35).
+TILES_CENTRE_RMS_M = 0.20
+
+
+@pytest.mark.slow
+def test_on_the_papers_tiles_the_circle_stays_within_0_2_m():
+    # seed 1: the seed the proportional law alone left 0.27 m off (docs/drift_circle.md, "Measured")
+    config = scenario_config("drift-circle", seed=1)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "floor": "tiles"}))
+    s = run(config, confirm_arm=lambda: True).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["path"]["centre_error_rms_m"] < TILES_CENTRE_RMS_M
+    assert s["path"]["final_centre_error_m"] < TILES_CENTRE_RMS_M

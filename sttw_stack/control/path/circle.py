@@ -109,6 +109,11 @@ class CircleTrackerConfig:
         radius_return_s: the time constant (s) with which the radius offset returns to zero: without
             it the centre would settle on the target with the radius off by whatever offset moved it
             there (0: no return).
+        centre_integral_s: T_I of the integral on the centre error (s; 0: none): a push of the floor
+            fixed in place (the tiles under the circle) needs a radius swing of its own every lap, which
+            the proportional law makes only from a standing error; the integral makes it from its sum.
+        max_integral_m: the limit of what the integral adds to the error (m).
+        integrate_within_m: the integral integrates while the centre is this close to the target (m).
     """
 
     centre_m: tuple[float, float]
@@ -116,11 +121,22 @@ class CircleTrackerConfig:
     lead_s: float = 0.45
     max_radius_offset_m: float = 0.2
     radius_return_s: float = 8.0
+    centre_integral_s: float = 10.0
+    max_integral_m: float = 0.2
+    integrate_within_m: float = 0.35
 
     def __post_init__(self) -> None:
         if len(self.centre_m) != 2 or not all(math.isfinite(v) for v in self.centre_m):
             raise ValueError(f"centre_m: expected two finite numbers (m), got {self.centre_m!r}")
-        for name in ("gain_1_s", "lead_s", "max_radius_offset_m", "radius_return_s"):
+        for name in (
+            "gain_1_s",
+            "lead_s",
+            "max_radius_offset_m",
+            "radius_return_s",
+            "centre_integral_s",
+            "max_integral_m",
+            "integrate_within_m",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
@@ -171,6 +187,7 @@ class CircleTracker:
         """Forget the centre estimate and the radius offset."""
         self.centre: np.ndarray | None = None  # the low-passed centre estimate (m)
         self.radius_offset_m = 0.0
+        self.error_integral = np.zeros(2)  # the integral of the centre error (m s)
         self._last_ns: int | None = None
 
     @property
@@ -227,6 +244,14 @@ class CircleTracker:
         n = to_centre / distance
         n_lead = np.array([c * n[0] - s * n[1], s * n[0] + c * n[1]])
         error = self.target - self.centre
+        ti = self.config.centre_integral_s
+        if ti > 0:
+            # The integral of the error near the target only (conditional integration: the approach
+            # from far away would wind it up and overshoot), limited to what it may add (anti-windup).
+            bound = self.config.max_integral_m * ti
+            if float(np.linalg.norm(error)) < self.config.integrate_within_m:
+                self.error_integral = np.clip(self.error_integral + dt * error, -bound, bound)
+            error = error + self.error_integral / ti
         limit, ret = self.config.max_radius_offset_m, self.config.radius_return_s
         change = self.config.gain_1_s * float(error @ n_lead) - (
             self.radius_offset_m / ret if ret > 0 else 0.0
