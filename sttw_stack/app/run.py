@@ -459,7 +459,14 @@ def run(
         }
     )
     if parts.path is not None:
-        # where the drift circle lay against the wanted one (sttw_stack.app.path_summary)
-        summary["path"] = parts.path.summary()
+        # where the drift circle lay against the wanted one (sttw_stack.app.path_summary); whether the
+        # loop placed it, or had no pose and left the drift where it began (a state-space drift)
+        tracker = tracking(parts.controller).path
+        placed = tracker is not None and tracker.centre is not None
+        summary["path"] = {
+            **parts.path.summary(),
+            "placed": placed,
+            "mode": "placed in the world" if placed else "no pose: a state-space drift, where it began",
+        }
     summary.update(parts.controller.summary())  # the full-run supervisor: phases, stopped, figures
     return RunOutcome(config, summary, parts.sink, parts.schedule, result, predictions)

@@ -88,3 +88,12 @@ def test_on_the_papers_tiles_the_circle_stays_within_0_2_m():
     assert s["survived"], s["stop_reason"]
     assert s["path"]["centre_error_rms_m"] < TILES_CENTRE_RMS_M
     assert s["path"]["final_centre_error_m"] < TILES_CENTRE_RMS_M
+
+
+@pytest.mark.slow
+def test_without_a_pose_the_drift_stays_a_state_space_drift_and_the_summary_says_so():
+    # through frames with the EKF: no position source yet, so the loop has no pose
+    s = run_scenario("drift-circle", duration_s=5.0, io="frames", estimator="ekf").summary
+    assert s["survived"], s["stop_reason"]
+    assert s["path"]["placed"] is False and s["path"]["position_source"] == "none"
+    assert "state-space drift" in s["path"]["mode"]

@@ -202,6 +202,11 @@ def path_lines(path: dict | None) -> list[str]:
         return []
     centre, radius = path["target"]["centre_m"], path["target"]["radius_m"]
     wanted = f"({centre[0]:g}, {centre[1]:g}) m, radius {radius:.3f} m"
+    if not path.get("placed", True):
+        return [
+            f"drift circle: not placed ({path['mode']}; wanted {wanted}, "
+            f"position source {path['position_source']})"
+        ]
     if path["settle_s"] is None:
         return [
             f"drift circle: never within {path['settle_threshold_m']:g} m of the wanted centre {wanted}; "
