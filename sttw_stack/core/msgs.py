@@ -511,6 +511,39 @@ class AttitudeSample:
     yaw_rate_rad_s: float
 
 
+@register("/sensors/position")
+@dataclass(frozen=True)
+class PositionFix:
+    """A pose fix from motion capture or GNSS, in the world frame of the position source.
+
+    The world frame is the source's own: x and y horizontal, z down (motion capture's NED-like
+    frame; a GNSS fix is turned into metres north and east of an origin), the paper's world frame
+    (X forward at the start, Y right) on the virtual bike. ``[targets] centre_m`` is in that frame.
+
+    Attributes:
+        t_ns: receive time on the I/O source's clock, integer nanoseconds.
+        source: "mocap" or "gnss".
+        sample_time_ns: the source's own time of the fix.
+        x_m, y_m: the tracked point (the rear contact, as configured) in the world frame (m).
+        heading_rad: yaw about z down (0 along x, positive turning toward y), NaN where the source
+            measures none (GNSS).
+        position_std_m: the fix's standard deviation per horizontal axis (m).
+        heading_std_rad: the heading's standard deviation (rad; NaN without a heading).
+        fix_type: GNSS fix type (MAVLink GPS_FIX_TYPE: 3 3D, 5 RTK float, 6 RTK fixed); 0 for
+            motion capture.
+    """
+
+    t_ns: int
+    source: str
+    sample_time_ns: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+    position_std_m: float
+    heading_std_rad: float
+    fix_type: int = 0
+
+
 @register("/sensors/axis")
 @dataclass(frozen=True)
 class AxisFeedback:
