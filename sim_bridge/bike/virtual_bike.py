@@ -469,6 +469,11 @@ class VirtualBike:
         sim = table_from_mapping(SimIoOptions, io, "io", ignore=(*bike_keys, *nested, *ignore))
         bike_io = table_from_mapping(BikeIoOptions, io, "io", ignore=(*sim_keys, *nested, *ignore))
         check_start(sim.start, facts)  # as for the direct plant
+        if sim.position != "none":
+            raise ConfigError(
+                f'[io] position = "{sim.position}": the virtual bike emulates no position source yet '
+                '(the in-process simulator does: [io] backend = "sim", `sttw sim --io direct`)'
+            )
         if "watchdog_timeout_s" not in io:
             # The drives' watchdog is a [safety] key (what the robot's ODrives are configured to).
             bike_io = dataclasses.replace(bike_io, watchdog_timeout_s=facts.odrive_watchdog_timeout_s)

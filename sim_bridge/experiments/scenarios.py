@@ -52,6 +52,7 @@ def scenario_config(
     adapt: bool | None = None,
     centre_m: tuple[float, float] | None = None,
     radius_m: float | None = None,
+    position: str | None = None,
 ) -> RunConfig:
     """The configuration of scenario ``name`` (a shipped name or a .toml path) with overrides applied.
 
@@ -64,7 +65,8 @@ def scenario_config(
     "full-run"). ``adapt`` turns friction adaptation on (``[estimator] friction_std_max``: the
     scenario's, else :data:`DEFAULT_FRICTION_STD_MAX`; :class:`ScenarioError` for an estimator
     that estimates no mu) or off. ``centre_m`` / ``radius_m`` place the drift circle in the world
-    (``[targets] centre_m`` / ``radius_m``). Omitted, an estimator that estimates mu
+    (``[targets] centre_m`` / ``radius_m``); ``position`` sets ``[io] position``. Omitted, an
+    estimator that estimates mu
     (:data:`~sttw_stack.app.plugins.FRICTION_ESTIMATORS`) adapts by default, with the same gate;
     another estimator than the scenario's that estimates none drops the file's gate (its
     estimator's); a scenario file of its own that asks an estimator without mu to adapt is
@@ -116,7 +118,11 @@ def scenario_config(
             )
             raise ScenarioError(message) from None
     io_options = dict(config.io.options)
-    for key, value in (("friction_min", friction_min), ("friction_max", friction_max)):
+    for key, value in (
+        ("friction_min", friction_min),
+        ("friction_max", friction_max),
+        ("position", position),
+    ):
         if value is not None:
             io_options[key] = value
     config = config.replace(io=replace(config.io, name=io or config.io.name, options=io_options))

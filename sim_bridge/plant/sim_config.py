@@ -20,6 +20,11 @@ Keys of ``[io]`` for the simulator (SI; all optional)::
     start = "equilibrium"  "equilibrium": in the first target's drift; "rest": upright at rest at the origin
     launch_assist_m_s = 0.8   hold the frame upright below this forward speed (a launch stand /
                            training wheels, sim_bridge.plant.assist); omitted: no assist
+    position = "none"      an emulated position source: "mocap" | "gnss" | "none"
+                           (sim_bridge.plant.position: rates, latency, noise)
+    position_rate_hz, position_latency_s, position_std_m, position_dropout_percent
+                           override that source's rate (Hz), latency (s), noise (m per axis) and
+                           lost fixes (%)
 
 With ``start = "equilibrium"`` (the default) the robot starts in the drift equilibrium (NDESA,
 on the controller's model) of the schedule's first target, perturbed in roll, roll rate, yaw
@@ -40,6 +45,7 @@ import numpy as np
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import PatchFloor, TileFloor, TimedFloor, UniformFloor
 from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.plant.position import PositionSourceSettings
 from sttw_stack.core.config import ConfigError, RunFacts, table_from_mapping
 from sttw_stack.equilibrium import ndesa
 
@@ -62,6 +68,23 @@ class SimIoOptions:
     perturb: bool = True
     start: Literal["equilibrium", "rest"] = "equilibrium"
     launch_assist_m_s: float | None = None
+    position: Literal["none", "mocap", "gnss"] = "none"
+    position_rate_hz: float | None = None
+    position_latency_s: float | None = None
+    position_std_m: float | None = None
+    position_dropout_percent: float = 0.0
+
+    def position_settings(self) -> PositionSourceSettings | None:
+        """The emulated position source (None for "none"); ConfigError naming the key out of range."""
+        if self.position == "none":
+            return None
+        return PositionSourceSettings.for_source(
+            self.position,
+            self.position_rate_hz,
+            self.position_latency_s,
+            self.position_std_m,
+            self.position_dropout_percent,
+        )
 
     def __post_init__(self) -> None:
         if self.launch_assist_m_s is not None and not 0.0 < self.launch_assist_m_s <= 3.0:

@@ -22,10 +22,13 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from sim_bridge.plant.mujoco_plant import Plant
-from sim_bridge.plant.sim_config import plant_from_config
+from sim_bridge.plant.position import PositionEmulator, PositionSourceSettings
+from sim_bridge.plant.sim_config import SimIoOptions, plant_from_config
 from sttw_stack.core.clock import ManualClock
-from sttw_stack.core.config import RunFacts
+from sttw_stack.core.config import RunFacts, table_from_mapping
 from sttw_stack.core.msgs import AppliedCommand, AxisFeedback, GroundTruth, MotorCommand, SensorFrame
 from sttw_stack.loop.interfaces import TruthSideChannel, VehicleIO
 
@@ -57,17 +60,25 @@ class PlantIO(TruthSideChannel, VehicleIO):
             (``params``, ``floor``, ``seed``, ``control_period_s``, ...).
     """
 
-    def __init__(self, plant: Plant | None = None, **plant_kwargs: Any) -> None:
+    def __init__(
+        self, plant: Plant | None = None, position: PositionSourceSettings | None = None, **plant_kwargs: Any
+    ) -> None:
         self._plant = plant
         self._plant_kwargs = plant_kwargs
         self.clock = ManualClock()
         self._pending: list[Any] = []
+        self._position_settings = position
+        self._position: PositionEmulator | None = None
+        self.position_source = "none" if position is None else position.source
+        self.position_latency_s = 0.0 if position is None else position.latency_s
 
     @classmethod
     def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> PlantIO:
         """The simulator its ``[io]`` table and the run's facts describe
-        (:func:`sim_bridge.plant.sim_config.plant_from_config`)."""
-        return cls(plant_from_config(options, facts))
+        (:func:`sim_bridge.plant.sim_config.plant_from_config`), with its emulated position source
+        (``[io] position``)."""
+        position = table_from_mapping(SimIoOptions, options, "io").position_settings()
+        return cls(plant_from_config(options, facts), position=position)
 
     @property
     def plant(self) -> Plant:
@@ -81,12 +92,18 @@ class PlantIO(TruthSideChannel, VehicleIO):
         # The truth is the plant's current state, so the IMU samples have the same t_ns.
         self._pending.append(self.plant.imu_sample(IMU_DEVICE_ID))
         self._pending.append(self.plant.attitude_sample(IMU_DEVICE_ID))
+        if self._position is not None:
+            self._position.observe(truth)
 
     def open(self) -> None:
         if self._plant is None:
             self._plant = Plant(**self._plant_kwargs)
         self.clock = ManualClock(self._plant.t_ns)
         self._pending = []
+        if self._position_settings is not None:  # its own generator: the plant's draws stay as they were
+            self._position = PositionEmulator(
+                self._position_settings, np.random.default_rng([self._plant.seed, 7])
+            )
         self.clear_truth()
         self._observe(self._plant.truth())
 
@@ -104,6 +121,8 @@ class PlantIO(TruthSideChannel, VehicleIO):
 
     def read(self, timeout_s: float = 0.0) -> SensorFrame:
         # Lock-step: everything of this period is already here, so there is nothing to wait for.
+        if self._position is not None:
+            self._pending.extend(self._position.due(self.clock.now_ns()))
         messages, self._pending = tuple(self._pending), []
         return SensorFrame(t_ns=self.clock.now_ns(), messages=messages)
 

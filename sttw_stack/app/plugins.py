@@ -165,7 +165,15 @@ def estimator_from_config(config: RunConfig, io: VehicleIO) -> Estimator:
         known = ", ".join(sorted(ESTIMATORS))
         raise ConfigError(f"[estimator] name {config.estimator.name!r}: unknown (expected one of {known})")
     check_friction_adaptation(config)
-    return build(config, io)
+    estimator = build(config, io)
+    if io.position_source == "none" or config.estimator.name == "truth":  # the truth has its pose
+        return estimator
+    # the pose filter beside the drift state's estimator, on the back-end's fixes (estimators.pose)
+    from estimators.pose import PosedEstimator
+    from sttw_stack.model.drift import DriftModel
+
+    model = DriftModel(config.model_params)
+    return PosedEstimator(estimator, model, io.position_source, latency_s=io.position_latency_s)
 
 
 def io_and_estimator_from_config(config: RunConfig) -> tuple[VehicleIO, Estimator]:

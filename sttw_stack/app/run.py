@@ -305,8 +305,8 @@ def _build(
         tracker = tracking(controller).path
         path = None
         if tracker is not None:
-            # the pose comes from the simulator's truth with the truth estimator, else from none yet
-            source = "truth" if config.estimator.name == "truth" else "none"
+            # the pose: the simulator's truth with the truth estimator, else the back-end's fixes (or none)
+            source = "truth" if config.estimator.name == "truth" else io.position_source
             path = PathStatistics(tracker.circle, tracker.lap_s, source)
             sinks.append(path)
         stop = ended if estop is None else (lambda result: estop.stop_reason() or ended(result))

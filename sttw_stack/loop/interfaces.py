@@ -89,6 +89,11 @@ class VehicleIO(ABC):
     #: Where the IMU sits: (ahead of the rear contact, above the ground) with the robot upright, m;
     #: None where the back-end does not know (an estimator then uses its own keys or the model's COM).
     imu_mount_m: tuple[float, float] | None = None
+    #: Where its position fixes (:class:`~sttw_stack.core.msgs.PositionFix`) come from: "mocap",
+    #: "gnss", or "none" (no pose: a drift stays where it began).
+    position_source: str = "none"
+    #: That source's own latency (s): how much older a fix's sample is than the transport shows.
+    position_latency_s: float = 0.0
 
     @classmethod
     def from_config(cls, options: Mapping[str, Any], facts: RunFacts) -> VehicleIO:

@@ -1,4 +1,4 @@
-"""The pose filter (estimators.ekf.pose): dead reckoning on the drift's kinematics fused with
+"""The pose filter (estimators.pose): dead reckoning on the drift's kinematics fused with
 motion-capture or GNSS fixes, on an exact drift circle."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from estimators.ekf.pose import PoseFilter, PoseOptions, wrap_angle
+from estimators.pose import PoseFilter, PoseOptions, wrap_angle
 from sttw_stack.core.msgs import PositionFix
 
 V_BODY = np.array([1.72, -1.02])  # the default drift's rear contact velocity, body axes (m/s)

@@ -97,3 +97,21 @@ def test_without_a_pose_the_drift_stays_a_state_space_drift_and_the_summary_says
     assert s["survived"], s["stop_reason"]
     assert s["path"]["placed"] is False and s["path"]["position_source"] == "none"
     assert "state-space drift" in s["path"]["mode"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["mocap", "gnss"])
+def test_with_the_ekf_and_an_emulated_position_source_the_circle_is_placed(source):
+    # the pose filter beside the EKF, on the in-process simulator's emulated fixes
+    s = run_scenario("drift-circle", duration_s=20.0, estimator="ekf", position=source).summary
+    assert s["survived"], s["stop_reason"]
+    path = s["path"]
+    assert path["placed"] and path["position_source"] == source and path["measured_on"] == "truth"
+    assert path["centre_error_rms_m"] < CENTRE_RMS_M and path["final_centre_error_m"] < CENTRE_RMS_M
+    pose = s["estimator_health"]["pose"]
+    assert pose["source"] == source and pose["accepted"] > 0 and pose["rejected"] <= 0.01 * pose["accepted"]
+
+
+def test_the_virtual_bike_refuses_a_position_source_it_does_not_emulate():
+    with pytest.raises(ScenarioError, match="virtual bike emulates no position source"):
+        run_scenario("drift-circle", duration_s=0.1, io="frames", position="mocap")

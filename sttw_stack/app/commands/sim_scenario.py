@@ -111,6 +111,13 @@ def add_scenario_arguments(sim: argparse.ArgumentParser) -> None:
         "ODrive nodes and flight controller through the real drivers, CAN frames and MAVLink bytes",
     )
     group.add_argument(
+        "--position",
+        choices=["none", "mocap", "gnss"],
+        default=None,
+        help="the emulated position source ([io] position): mocap (100 Hz, 2 mm, with heading) or gnss (RTK, "
+        "10 Hz, 2 cm, no heading), fused beside the estimator; none: no pose (default: the scenario's)",
+    )
+    group.add_argument(
         "--estimator",
         default=None,
         metavar="NAME",
@@ -179,6 +186,7 @@ def run_scenario_command(args: argparse.Namespace) -> int:
         drift_s=args.drift_s,
         adapt=args.adapt,
         centre_m=None if args.centre is None else (args.centre[0], args.centre[1]),
+        position=args.position,
         radius_m=args.radius,
     )
     if args.params is not None:

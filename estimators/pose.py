@@ -2,9 +2,12 @@
 
 States s = [x, y, psi]: the rear contact in the world frame of the position source (m) and the
 heading (rad, about z down, positive turning toward y), with their 3x3 covariance. It runs beside
-the drift EKF, which it reads: the drift state x gives the rear contact's velocity in body axes
-through the drift model's kinematics (the rolling front wheel's constraint: the front tyre rolls, the
-rear slides, so the rear wheel is no odometer), and the yaw rate turns the heading.
+the estimator of the drift state (the EKF, or any other: :class:`PosedEstimator` wraps it), which it
+reads: the drift state x gives the rear contact's velocity in body axes through the drift model's
+kinematics (the rolling front wheel's constraint: the front tyre rolls, the rear slides, so the rear
+wheel is no odometer), and the yaw rate turns the heading. The pose does not feed back into the drift
+state (nothing in the drift's dynamics depends on where on the floor it is), so the two filters are
+one EKF with a block-diagonal covariance, kept apart.
 
     predict:  x' = cos(psi) v_rx - sin(psi) v_ry,   y' = sin(psi) v_rx + cos(psi) v_ry,   psi' = psidot
 
@@ -29,12 +32,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2
 
-from sttw_stack.core.msgs import PositionFix
+from sttw_stack.core.msgs import AppliedCommand, PositionFix, SensorFrame, SourceHealth, StateEstimate
+from sttw_stack.loop.interfaces import Estimator
+from sttw_stack.model.drift import DriftModel
 
 #: How long the pose history is kept for late fixes (s).
 HISTORY_S = 0.5
@@ -239,3 +244,96 @@ class PoseFilter:
         self._history.append((self.t_ns, self.s.copy()))
         self.accepted += 1
         return True
+
+
+#: The ``source`` of the pose filter's health records.
+POSE_HEALTH_SOURCE = "estimator/pose"
+
+
+class PosedEstimator(Estimator):
+    """An estimator of the drift state with the pose filter beside it: its estimates carry the pose
+    (``x_m``, ``y_m``, ``heading_rad``) while position fixes come and are accepted.
+
+    Args:
+        inner: the estimator of the drift state (its estimates drive the dead reckoning).
+        model: the drift model (the rear contact's velocity from the state).
+        source: the position source the fixes come from ("mocap", "gnss"; fixes of another source are
+            refused and counted).
+        latency_s: how much older than its receive time a fix's sample is, beyond the transport (the
+            source's own latency, s): a fix's time on the I/O clock is its sample time plus the smallest
+            delay seen so far (receive minus sample time: the clocks' offset and the transport) minus
+            this.
+        options: the pose filter's tuning.
+    """
+
+    def __init__(
+        self,
+        inner: Estimator,
+        model: DriftModel,
+        source: str,
+        latency_s: float = 0.0,
+        options: PoseOptions | None = None,
+    ) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.model = model
+        self.source = source
+        self.latency_ns = int(round(latency_s * 1e9))
+        self.pose_filter = PoseFilter(options)
+        self.foreign = 0  # fixes of another source than the configured one
+        self._delay_ns: int | None = None
+        self._messages: list = []
+        self._was_valid = False
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.pose_filter.reset()
+        self._delay_ns = None
+
+    def observe(self, msg) -> None:
+        self.inner.observe(msg)
+
+    def update(self, frame: SensorFrame, applied: AppliedCommand | None = None) -> StateEstimate | None:
+        estimate = self.inner.update(frame, applied)
+        if estimate is None:
+            return None
+        pose_filter = self.pose_filter
+        v_r = self.model.kinematics(estimate.x)["v_r"] if estimate.valid else None
+        if v_r is not None:
+            pose_filter.predict(estimate.t_ns, v_r, estimate.yaw_rate_rad_s)
+        for fix in frame.of_type(PositionFix):
+            if fix.source != self.source:
+                self.foreign += 1
+                continue
+            delay = fix.t_ns - fix.sample_time_ns
+            self._delay_ns = delay if self._delay_ns is None else min(self._delay_ns, delay)
+            fix_time = fix.sample_time_ns + self._delay_ns - self.latency_ns
+            pose_filter.fuse(fix, fix_time, v_r, estimate.yaw_rate_rad_s)
+        x, y, heading = pose_filter.pose(estimate.t_ns)
+        valid = math.isfinite(x)
+        if valid != self._was_valid:  # a health record when the pose comes or goes
+            self._was_valid = valid
+            detail = (
+                f"pose from {self.source}"
+                if valid
+                else f"no pose: no accepted {self.source} fix for {pose_filter.options.timeout_s:g} s"
+            )
+            self._messages.append(SourceHealth(estimate.t_ns, POSE_HEALTH_SOURCE, valid, detail=detail))
+        return replace(estimate, x_m=x, y_m=y, heading_rad=heading)
+
+    def drain_messages(self) -> list:
+        out, self._messages = [*self.inner.drain_messages(), *self._messages], []
+        return out
+
+    def health_summary(self) -> dict:
+        f = self.pose_filter
+        return {
+            **self.inner.health_summary(),
+            "pose": {
+                "source": self.source,
+                "accepted": f.accepted,
+                "rejected": f.rejected,
+                "other_source": self.foreign,
+                "last_nis": f.last_nis,
+            },
+        }

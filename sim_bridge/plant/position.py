@@ -1,0 +1,138 @@
+"""Emulated position sources: motion capture and RTK GNSS fixes from the simulator's truth.
+
+A lab robot gets its pose from motion capture, an outdoor one from RTK GNSS. The emulation gives
+each its rate, latency, noise and dropouts (seeded), and emits what the drivers would decode:
+:class:`~sttw_stack.core.msgs.PositionFix` in the world frame (the paper's: X forward at the start, Y
+right), of the rear contact.
+
+=========  =======  ========  =================  =======================  ==========
+source     rate     latency   position noise     heading                  fix type
+=========  =======  ========  =================  =======================  ==========
+mocap      100 Hz   10 ms     2 mm per axis      0.3 deg                  0
+gnss       10 Hz    100 ms    20 mm per axis     none (GNSS has no yaw)   6 (RTK fixed)
+=========  =======  ========  =================  =======================  ==========
+
+(motion-capture systems of the class labs use track a rigid body to a millimetre or two at
+100-360 Hz with 5-20 ms to the robot; RTK GNSS receivers give 1-2 cm at 5-20 Hz, 50-150 ms late.)
+
+The source samples the truth of each control period at its rate (a lock-step simulator has a state
+only then); a fix is delivered ``latency`` after its sample (its receive time ``t_ns``), in the first
+frame read from then on, and a share ``dropout_percent`` of fixes is lost.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from sttw_stack.core.config import ConfigError
+from sttw_stack.core.msgs import GroundTruth, PositionFix
+
+#: (rate Hz, latency s, position std m, heading std deg or None, fix type) of each emulated source.
+SOURCE_DEFAULTS: dict[str, tuple[float, float, float, float | None, int]] = {
+    "mocap": (100.0, 0.010, 0.002, 0.3, 0),
+    "gnss": (10.0, 0.100, 0.020, None, 6),
+}
+
+
+@dataclass(frozen=True)
+class PositionSourceSettings:
+    """One emulated source: its name and its rate, latency, noise and dropouts."""
+
+    source: str
+    rate_hz: float
+    latency_s: float
+    position_std_m: float
+    heading_std_deg: float | None
+    fix_type: int
+    dropout_percent: float = 0.0
+
+    @classmethod
+    def for_source(
+        cls,
+        source: str,
+        rate_hz: float | None = None,
+        latency_s: float | None = None,
+        position_std_m: float | None = None,
+        dropout_percent: float = 0.0,
+    ) -> PositionSourceSettings:
+        """The source's defaults (:data:`SOURCE_DEFAULTS`) with the given overrides; ConfigError
+        naming ``[io] position_*`` for a value out of range."""
+        if source not in SOURCE_DEFAULTS:
+            raise ConfigError(f'[io] position: expected "none", "mocap" or "gnss", got {source!r}')
+        rate, latency, std, heading, fix_type = SOURCE_DEFAULTS[source]
+        settings = cls(
+            source,
+            rate if rate_hz is None else float(rate_hz),
+            latency if latency_s is None else float(latency_s),
+            std if position_std_m is None else float(position_std_m),
+            heading,
+            fix_type,
+            float(dropout_percent),
+        )
+        for key, value, ok in (
+            ("position_rate_hz", settings.rate_hz, 0 < settings.rate_hz <= 1000),
+            ("position_latency_s", settings.latency_s, 0 <= settings.latency_s <= 1),
+            ("position_std_m", settings.position_std_m, 0 < settings.position_std_m <= 10),
+            ("position_dropout_percent", settings.dropout_percent, 0 <= settings.dropout_percent < 100),
+        ):
+            if not (math.isfinite(value) and ok):
+                raise ConfigError(f"[io] {key}: {value!r} is out of range for {source}")
+        return settings
+
+
+class PositionEmulator:
+    """Fixes of one emulated source from the truths it is shown (module docstring)."""
+
+    def __init__(self, settings: PositionSourceSettings, rng: np.random.Generator) -> None:
+        self.settings = settings
+        self.rng = rng
+        self._period_ns = int(round(1e9 / settings.rate_hz))
+        self._next_ns: int | None = None
+        self._in_flight: deque[PositionFix] = deque()
+        self.sent = 0
+        self.dropped = 0
+
+    def observe(self, truth: GroundTruth) -> None:
+        """Sample ``truth`` if the source is due (it keeps its own rate on the truths' times)."""
+        s = self.settings
+        if self._next_ns is not None and truth.t_ns < self._next_ns:
+            return
+        self._next_ns = (
+            truth.t_ns + self._period_ns if self._next_ns is None else self._next_ns + self._period_ns
+        )
+        if self._next_ns <= truth.t_ns:  # the truths come slower than the rate: at most one a truth
+            self._next_ns = truth.t_ns + self._period_ns
+        if s.dropout_percent and self.rng.uniform(0.0, 100.0) < s.dropout_percent:
+            self.dropped += 1
+            return
+        noise = self.rng.normal(0.0, s.position_std_m, 2)
+        if s.heading_std_deg is not None:
+            heading_std = math.radians(s.heading_std_deg)
+            heading = math.remainder(truth.heading_rad + self.rng.normal(0.0, heading_std), 2 * math.pi)
+        else:
+            heading, heading_std = math.nan, math.nan
+        self._in_flight.append(
+            PositionFix(
+                truth.t_ns + int(round(s.latency_s * 1e9)),
+                s.source,
+                truth.t_ns,
+                truth.x_m + float(noise[0]),
+                truth.y_m + float(noise[1]),
+                heading,
+                s.position_std_m,
+                heading_std,
+                s.fix_type,
+            )
+        )
+
+    def due(self, t_ns: int) -> list[PositionFix]:
+        """The fixes received by ``t_ns`` (their receive time at or before it), oldest first."""
+        out = []
+        while self._in_flight and self._in_flight[0].t_ns <= t_ns:
+            out.append(self._in_flight.popleft())
+        self.sent += len(out)
+        return out
