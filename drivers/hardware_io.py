@@ -57,6 +57,9 @@ _POLL_S = 0.0005
 #: open() says it is waiting for the vehicle only when nothing came this long (wall s): a vehicle
 #: already running is heard within a few ms, and its start must not print a line.
 _QUIET_WAIT_S = 0.5
+#: Arming is sent again this often (I/O clock s) while an axis has not confirmed closed loop: well
+#: inside the drives' watchdog (0.5 s by default), so the axes already armed keep being fed.
+ARM_RETRY_S = 0.2
 
 
 class ArmError(UserError):
@@ -542,8 +545,24 @@ class HardwareIO(VehicleIO):
             ),
         )
         self.send_arm_frames()
+        # A bus that garbles frames past the CRC can turn Set_Axis_State(CLOSED_LOOP_CONTROL) into a
+        # state the drive refuses (INVALID_STATE latched, the axis stays IDLE): arm again every
+        # ARM_RETRY_S (on the I/O clock) until the heartbeats confirm closed loop or the time is up.
+        retry_ns = int(ARM_RETRY_S * 1e9)
+        next_retry_ns = self.clock.now_ns() + retry_ns
+
+        def armed_or_retry() -> bool:
+            nonlocal next_retry_ns
+            if self.armed:
+                return True
+            now = self.clock.now_ns()
+            if now >= next_retry_ns:
+                self._send(self.axes.rearm_frames())
+                next_retry_ns = now + retry_ns
+            return False
+
         until(
-            lambda: self.armed,
+            armed_or_retry,
             lambda: (
                 "not in closed-loop control: "
                 + ", ".join(

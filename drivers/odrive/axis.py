@@ -545,6 +545,24 @@ class OdriveAxisDriver:
         frames.append(odrive.encode_set_axis_state(cfg.node_id, AxisState.CLOSED_LOOP_CONTROL))
         return frames
 
+    def rearm_frames(self) -> list[can.Message]:
+        """Arming again while the drive has not confirmed closed loop (a frame of the first attempt
+        read wrong by the drive, or lost): :meth:`arm_frames`, after Clear_Errors when the last
+        heartbeat's only error is INVALID_STATE (what a Set_Axis_State whose requested state the
+        drive read garbled latches in firmware 0.5.6; no other error is cleared: a drive fault
+        stays latched and the arming fails). An axis whose heartbeat shows closed loop gets its
+        hold setpoint again (it feeds the drive's watchdog while the others arm); [] for encoder
+        axes."""
+        if not self.config.commanded:
+            return []
+        hb = self.last_heartbeat
+        if hb is not None and hb.axis_state == AxisState.CLOSED_LOOP_CONTROL:
+            return list(self.command(0.0, 0.0).frames)
+        clear = (
+            [self.clear_errors_frame()] if hb is not None and hb.axis_error == AxisError.INVALID_STATE else []
+        )
+        return clear + self.arm_frames()
+
     def disarm_frames(self) -> list[can.Message]:
         """Set_Axis_State IDLE (the motor stops driving); [] for encoder axes."""
         self._armed_requested = self._expect_closed_loop = False
@@ -675,6 +693,10 @@ class OdriveAxes:
     def arm_frames(self) -> list[can.Message]:
         """Arm every commanded axis (see :meth:`OdriveAxisDriver.arm_frames`)."""
         return [f for axis in self.axes.values() for f in axis.arm_frames()]
+
+    def rearm_frames(self) -> list[can.Message]:
+        """Arm again every commanded axis not yet in closed loop (:meth:`OdriveAxisDriver.rearm_frames`)."""
+        return [f for axis in self.axes.values() for f in axis.rearm_frames()]
 
     def disarm_frames(self) -> list[can.Message]:
         """Every commanded axis to IDLE: the safe stop."""

@@ -157,6 +157,9 @@ class ControllerTable:
             MPC warm-started from a straight blend of the riding state into it) or "ocp" (a
             trajectory planned once per target and start by an OCP on the drift model, cached on
             disk, tracked by the MPC: sttw_stack.control.full_run.entry_plan; docs/full_run.md compares them).
+        entry: full-run: what the entry starts from: "turn" (default: a settled rolling pre-entry
+            turn in the drift's direction) or "straight" (straight riding, then a brief roll-in by the
+            balance law, the MPC taking over on the way into the turn; docs/full_run.md).
         exit_plan: full-run: the exit: "ramp" (the balance LQR with its roll and steer references
             ramped from the drift's to 0) or "ocp" (the MPC tracks a plan from the drift
             equilibrium to the model's lowest-slip state, solved before the run and cached, then
@@ -173,11 +176,14 @@ class ControllerTable:
     entry_speed_m_s: float | None = None
     stop_request_at_s: float | None = None
     entry_plan: Literal["ocp", "blend"] = "blend"
+    entry: Literal["turn", "straight"] = "turn"
     exit_plan: Literal["ocp", "ramp"] = "ramp"
 
     def __post_init__(self) -> None:
         if self.entry_plan not in ("ocp", "blend"):
             raise ConfigError(f'entry_plan: expected "ocp" or "blend", got {self.entry_plan!r}')
+        if self.entry not in ("turn", "straight"):
+            raise ConfigError(f'entry: expected "turn" or "straight", got {self.entry!r}')
         if self.exit_plan not in ("ocp", "ramp"):
             raise ConfigError(f'exit_plan: expected "ocp" or "ramp", got {self.exit_plan!r}')
         if not (math.isfinite(self.drift_s) and self.drift_s > 0):

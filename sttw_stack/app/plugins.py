@@ -233,6 +233,7 @@ def _full_run(config: RunConfig, start_ns: int, announce: Callable[[str], None])
             entry_speed_m_s=ctl.entry_speed_m_s,
             stop_request_at_s=ctl.stop_request_at_s,
             entry_plan=ctl.entry_plan,
+            entry=ctl.entry,
             exit_plan=ctl.exit_plan,
         ),
     )

@@ -135,6 +135,10 @@ class FailsafeConfig:
             the exit manoeuvre's balance law (:class:`ExitManoeuvre`): steer target per roll
             (rad/rad) and per roll rate (s), how fast the steer follows it (s), and its rate
             limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike).
+        stop_gain_rear_rad_s: below this commanded rear wheel speed (rad/s; 0: off) both gains
+            of the balance law grow as (stop_gain_rear_rad_s / |omega_r|)^2: the centripetal
+            roll moment a steer angle makes falls with the square of the speed, so a fixed gain
+            that rights the robot at speed lets its lean diverge at walking pace.
         stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
@@ -166,6 +170,7 @@ class FailsafeConfig:
     min_bus_voltage_v: float = 10.0
     stop_roll_gain: float = 2.0
     stop_roll_rate_gain: float = 0.5
+    stop_gain_rear_rad_s: float = 14.0
     stop_steer_time_constant_s: float = 0.05
     stop_steer_rate_rad_s: float = 6.0
     stop_release_rate_rad_s: float = 0.2
@@ -193,7 +198,7 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
-        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_end_rear_rad_s"):
+        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_gain_rear_rad_s", "stop_end_rear_rad_s"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
@@ -553,7 +558,9 @@ class ExitManoeuvre:
         if math.isfinite(self.steer_rad):
             if roll is not None and all(math.isfinite(v) for v in roll):
                 self.roll_rad = roll[0]
-                target = cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
+                target = self.gain_scale() * (
+                    cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
+                )
                 limit, wanted = (
                     cfg.stop_steer_rate_rad_s,
                     (target - self.steer_rad) / cfg.stop_steer_time_constant_s,
@@ -571,6 +578,24 @@ class ExitManoeuvre:
         if abs(self.rear) > end:
             self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
         return MotorCommand(t_ns, rate, self.rear)
+
+    def gain_scale(self) -> float:
+        """The balance law's gain factor at the commanded rear wheel speed: (stop_gain_rear_rad_s /
+        |omega_r|)^2 below ``stop_gain_rear_rad_s``, else 1 (dimensionless).
+
+        Why the square: the linear rolling bicycle (docs/full_run.md, the balance controller)
+        rights itself by the moment m h v^2 / b cos(lambda) delta, so steering delta = k phi
+        beats gravity's m g h phi only while k > g b / (v^2 cos(lambda)) (on the paper's robot
+        2.0 rad/rad at 1.47 m/s, 6.8 at 0.8 m/s). Scaling the gains by 1 / v^2 keeps that
+        margin at every speed; the commanded rear speed stands in for v (the rear tyre grips
+        again as the manoeuvre slows it, and above the threshold, where it may still slide, the
+        factor is 1).
+        """
+        knee = self.config.stop_gain_rear_rad_s
+        rear = abs(self.rear)
+        if knee <= 0.0 or rear >= knee:
+            return 1.0
+        return (knee / max(rear, 1e-3)) ** 2
 
     @property
     def done(self) -> bool:

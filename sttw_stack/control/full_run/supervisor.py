@@ -108,8 +108,15 @@ YAW_TRIM_MAX_RAD_S = 0.6
 #: The pre-entry yaw band's floor (rad/s): 10 % of W_pre is 0.1 rad/s in the shipped turns, and
 #: nothing when the entry starts from straight riding (``pre_entry_yaw_fraction = 0``).
 PRE_ENTRY_YAW_BAND_MIN_RAD_S = 0.02
+#: ``entry = "straight"``: the yaw band of straight riding before the roll-in (rad/s), as wide as the
+#: shipped pre-entry turns' 10 % (through frames the EKF's yaw rate never held within 0.02 for 1 s).
+STRAIGHT_YAW_BAND_RAD_S = 0.1
 #: Steer held straight (below the balance speed, when stopped): steer rate = -steer / this (s).
 STEER_HOLD_TIME_S = 0.1
+#: ``entry``: "turn" (ride the settled pre-entry turn, then the MPC) or "straight" (ride straight,
+#: then roll in: the balance law steps to the pre-entry turn and the MPC takes over as soon as the
+#: lean reaches ``roll_in_fraction`` of that turn's, without waiting for the turn to settle).
+ENTRIES: tuple[str, ...] = ("turn", "straight")
 
 
 @dataclass(frozen=True)
@@ -125,6 +132,9 @@ class FullRunConfig:
     entry_speed_m_s: float | None = None
     stop_request_at_s: float | None = None
     entry_plan: str = "blend"
+    entry: str = "turn"
+    roll_in_fraction: float = 0.8
+    roll_in_timeout_s: float = 3.0
     entry_plan_config: EntryPlanConfig | None = None  # None: EntryPlanConfig.from_mpc(the MPC's config)
     exit_plan: str = "ramp"
     exit_plan_config: ExitPlanConfig | None = None  # None: ExitPlanConfig.from_mpc(the MPC's config)
@@ -203,6 +213,8 @@ class FullRunController(Controller):
             raise EntryPlanError(
                 f"entry_plan: expected one of {', '.join(ENTRY_PLANS)}, got {self.config.entry_plan!r}"
             )
+        if self.config.entry not in ENTRIES:
+            raise EntryPlanError(f"entry: expected one of {', '.join(ENTRIES)}, got {self.config.entry!r}")
         if self.config.exit_plan not in EXIT_PLANS:
             raise EntryPlanError(
                 f"exit_plan: expected one of {', '.join(EXIT_PLANS)}, got {self.config.exit_plan!r}"
@@ -241,6 +253,7 @@ class FullRunController(Controller):
         self._exit_last_rate: float | None = None  # the exit's balance law in the last period (rad/s)
         self._exit_speed = 0.0
         self._yaw_trim = 0.0
+        self._roll_in_ns: int | None = None  # entry = "straight": when the roll-in began
         self._stop_reason: str | None = None
         self._entry_solve_s: list[float] = []  # the MPC's solve times (wall, s) during the entry
         self._window: list[tuple[float, float]] = []
@@ -372,6 +385,13 @@ class FullRunController(Controller):
             if not reached:
                 return 0.0
             w_pre = self._pre_entry_yaw()
+            if self.config.entry == "straight":
+                # Straight until the roll-in, then the pre-entry turn as a step. The trim integrates
+                # toward straight riding (an estimated roll 0.7 deg off the truth rode a 0.22 rad/s
+                # turn through frames with the EKF) and is frozen during the brief roll-in.
+                if self._roll_in_ns is not None:
+                    return w_pre + self._yaw_trim
+                w_pre = 0.0
             self._yaw_trim = float(
                 np.clip(
                     self._yaw_trim + self.dt_s / YAW_TRIM_TIME_S * (w_pre - est.yaw_rate_rad_s),
@@ -450,7 +470,11 @@ class FullRunController(Controller):
             if self._stop_reason is not None:
                 self._go("braking", t_ns, self._stop_reason)
                 return
-            w_pre = self._pre_entry_yaw()
+            if self._roll_in_ns is not None:
+                self._roll_in(est, t_ns)
+                return
+            straight = self.config.entry == "straight"
+            w_pre = 0.0 if straight else self._pre_entry_yaw()
             # The speed the launch ramp rode to is the rear contact's: in the rolling pre-entry turn
             # the front contact runs 1 / cos(steer) faster (2.8 % at its 13 deg), which left the
             # front speed itself at the band's edge, so encoder noise (--io frames) never held it.
@@ -458,20 +482,30 @@ class FullRunController(Controller):
             ok = (
                 abs(rolling - self.entry_speed_m_s) <= cfg.speed_tol * self.entry_speed_m_s
                 # (at least PRE_ENTRY_YAW_BAND_MIN: an entry from straight riding, W_pre = 0)
-                and abs(yaw - w_pre) <= max(cfg.pre_entry_yaw_tol * abs(w_pre), PRE_ENTRY_YAW_BAND_MIN_RAD_S)
+                and abs(yaw - w_pre)
+                <= (
+                    STRAIGHT_YAW_BAND_RAD_S
+                    if straight
+                    else max(cfg.pre_entry_yaw_tol * abs(w_pre), PRE_ENTRY_YAW_BAND_MIN_RAD_S)
+                )
             )
             if self._held(ok, t_ns, cfg.settle_s):
-                self.mpc.reset()
-                self.mpc.start_ns = t_ns
-                self._go(
-                    "entry",
-                    t_ns,
+                why = (
                     f"rolling speed {rolling:.2f} m/s (front {speed:.2f} x cos(steer)) within "
                     f"{cfg.speed_tol:.0%} of the entry speed "
                     f"{self.entry_speed_m_s:.2f} m/s and yaw rate {yaw:.2f} rad/s within "
-                    f"{cfg.pre_entry_yaw_tol:.0%} of the pre-entry turn's {w_pre:.2f} for {cfg.settle_s:g} s",
+                    + (
+                        f"{STRAIGHT_YAW_BAND_RAD_S:g} rad/s of straight riding"
+                        if straight
+                        else f"{cfg.pre_entry_yaw_tol:.0%} of the pre-entry turn's {w_pre:.2f}"
+                    )
+                    + f" for {cfg.settle_s:g} s"
                 )
-                self._warm_start_entry(est, t_ns)
+                if straight:
+                    self._roll_in_ns = t_ns
+                    self._pending.append(LoopEvent(t_ns, "roll-in", f"roll-in from straight riding: {why}"))
+                else:
+                    self._start_entry(est, t_ns, why)
         elif phase in ("entry", "drift"):
             if self._stop_reason is not None:
                 self._start_exit(t_ns, est, speed, self._stop_reason)
@@ -577,6 +611,33 @@ class FullRunController(Controller):
                 f"{math.degrees(self.target_steer_rad):.1f}"
             )
         return None
+
+    def _start_entry(self, est: StateEstimate, t_ns: int, why: str) -> None:
+        """upright -> entry: the drift MPC takes over, warm-started (:meth:`_warm_start_entry`)."""
+        self.mpc.reset()
+        self.mpc.start_ns = t_ns
+        self._go("entry", t_ns, why)
+        self._warm_start_entry(est, t_ns)
+
+    def _roll_in(self, est: StateEstimate, t_ns: int) -> None:
+        """``entry = "straight"``: the balance law rides the step into the pre-entry turn (it
+        counter-steers, then leans into the drift's side); the entry starts as soon as the roll
+        reaches ``roll_in_fraction`` of that turn's steady lean (:func:`turn_lean`). Not there
+        within ``roll_in_timeout_s``: braking (the roll-in failed, nothing was broken loose)."""
+        cfg = self.config
+        lean, _ = turn_lean(self.params, self.entry_speed_m_s, self._pre_entry_yaw())
+        roll_s = (t_ns - self._roll_in_ns) / 1e9
+        if est.roll_rad * math.copysign(1.0, lean) >= cfg.roll_in_fraction * abs(lean):
+            self._start_entry(
+                est,
+                t_ns,
+                f"rolled in from straight riding in {roll_s:.2f} s: roll "
+                f"{math.degrees(est.roll_rad):.1f} deg "
+                f"reached {cfg.roll_in_fraction:.0%} of the pre-entry turn's {math.degrees(lean):.1f} deg "
+                f"(yaw rate {est.yaw_rate_rad_s:.2f} rad/s, steer {math.degrees(est.steer_rad):.1f} deg)",
+            )
+        elif roll_s >= cfg.roll_in_timeout_s:
+            self._go("braking", t_ns, f"failsafe: no roll-in after {cfg.roll_in_timeout_s:g} s")
 
     def _plan_entry(self, est: StateEstimate, t_ns: int) -> bool:
         """``entry_plan = "ocp"``: plan the entry from ``est`` (cached on disk), warm-start the MPC from
