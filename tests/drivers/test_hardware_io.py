@@ -56,10 +56,13 @@ class Rig:
         self.link_hw, self.link_fc = ByteLink.pair()
         self.clock = ManualClock()
         self.t_ns = 0
+        #: applied to every frame the nodes receive (a node garbling its input past the CRC)
+        self.garble = lambda msg: msg
 
     def step(self, ms: int = 1):
         for _ in range(ms):
             while (msg := self.bus.recv(0)) is not None:
+                msg = self.garble(msg)
                 for node in self.nodes.values():
                     node.receive(msg, self.t_ns)
             while chunk := self.link_fc.recv():
@@ -157,6 +160,39 @@ def test_arming_names_the_axis_that_does_not_answer(rig):
     r.nodes["rear"].silent = True
     with pytest.raises(ArmError, match="axis 'rear' \\(node 1\\)"):
         hw.arm(timeout_s=0.3, wait=lambda: r.step(1))
+
+
+def test_arming_is_sent_again_after_a_set_axis_state_the_drive_read_garbled(rig):
+    # Measured in the corruption case (seed 5): Set_Axis_State(CLOSED_LOOP_CONTROL = 8) reached the
+    # steer drive as 196616 (one byte flipped past the CRC); the firmware latches INVALID_STATE and
+    # stays IDLE. Arming again (Clear_Errors first: that error is the garbled request's) arms it.
+    r, hw = rig
+    garbled = []
+
+    def garble(msg):
+        if not garbled and msg.arbitration_id == (0 << 5) | 0x07:  # the steer's Set_Axis_State
+            garbled.append(msg)
+            return can.Message(
+                arbitration_id=msg.arbitration_id, data=struct.pack("<I", 196616), is_extended_id=False
+            )
+        return msg
+
+    r.garble = garble
+    r.step(50)
+    hw.arm(timeout_s=5.0, wait=lambda: r.step(1))
+    assert garbled and hw.armed
+    events = [text for _, text in r.nodes["steer"].events]
+    assert any("invalid requested state" in e for e in events) and any("errors cleared" in e for e in events)
+    assert r.nodes["rear"].state().axis_state == AxisState.CLOSED_LOOP_CONTROL  # fed meanwhile, not expired
+
+
+def test_arming_again_never_clears_a_drive_fault(rig):
+    r, hw = rig
+    r.nodes["steer"].inject_error(0x1000)  # a motor error: MOTOR_FAILED latched, the axis IDLE
+    r.step(50)
+    with pytest.raises(ArmError, match="axis 'steer' \\(state 1\\)"):
+        hw.arm(timeout_s=0.8, wait=lambda: r.step(1))
+    assert not any("errors cleared" in text for _, text in r.nodes["steer"].events)
 
 
 def test_a_garbled_frame_is_counted_and_changes_nothing(rig):

@@ -168,3 +168,17 @@ def test_corrupted_frames_are_refused_and_the_first_one_is_a_controlled_stop(tmp
     # no refused value reached the estimate: the steer estimate stays inside the fork's range
     estimates = [m for _, m in read_messages(tmp_path / "c.mcap", [Topics.ESTIMATE])]
     assert max(abs(e.steer_rad) for e in estimates) < 0.8
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [5, 7, 9])
+def test_with_corrupted_frames_the_controlled_stop_ends_upright_in_every_seed(seed):
+    """The seeds that fell at the end of the stop (7, 9: the exit manoeuvre's fixed gain could not
+    right the robot below ~1.5 m/s once corrupted setpoints had kicked the steer) and the one that
+    did not arm (5: a garbled Set_Axis_State) end in a complete controlled stop, upright, drives
+    idle (seeds 0-10 are measured in docs/deploy.md)."""
+    c = case("corruption")
+    outcome = run_case(c, seed=seed)
+    assert check(c, outcome) == [], (outcome.transitions, outcome.stop_reason)
+    assert outcome.stop_reason.startswith("failsafe: controlled stop complete"), outcome.stop_reason
+    assert abs(outcome.final_roll_deg) <= 10.0 and outcome.axes_idle

@@ -244,6 +244,24 @@ def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
     assert blind.steer_rad == pytest.approx(-0.1 + 0.2 * PERIOD_S)
 
 
+def test_the_exit_manoeuvre_scales_its_gains_with_one_over_speed_squared_below_the_knee():
+    # The balance law delta = k phi rights a rolling bike only while k > g b / (v^2 cos lambda): a
+    # fixed gain that does at speed lets the lean diverge at walking pace, so below the knee both
+    # gains grow as (knee / |omega_r|)^2 (the commanded rear speed stands in for v).
+    cfg = FailsafeConfig(stop_gain_rear_rad_s=14.0)
+    fast = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-24.0)
+    assert fast.gain_scale() == 1.0  # above the knee: the plain law (the drift's overspun rear)
+    slow = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-7.0)
+    assert slow.gain_scale() == pytest.approx(4.0)
+    # the target steer is scaled (here within the rate limit: 4 x (2 x 0.01 + 0.5 x 0.002) = 0.084 rad)
+    rate = slow.command(0, 0.0, (0.01, 0.002)).steer_rate_rad_s
+    assert rate == pytest.approx(4.0 * (2.0 * 0.01 + 0.5 * 0.002) / 0.05)
+    off = ExitManoeuvre(FailsafeConfig(stop_gain_rear_rad_s=0.0), PERIOD_S, 0.0, -7.0)
+    assert off.gain_scale() == 1.0  # 0 turns it off: the fixed law of before
+    with pytest.raises(FailsafeConfigError, match="stop_gain_rear_rad_s"):
+        FailsafeConfig(stop_gain_rear_rad_s=-1.0)
+
+
 def test_the_safety_table_is_validated_with_one_line_errors():
     config = parse_config({"safety": {"hold_max_s": 2.0, "roll_limit_deg": 40}}, "x.toml")
     assert config.safety.hold_max_s == 2.0 and config.safety.roll_limit_deg == 40.0
