@@ -155,6 +155,9 @@ def test_full_run_keys_are_checked():
         text.with_overrides(controller__drift_s=-1.0)
     with pytest.raises(ConfigError, match="entry_speed_m_s"):
         text.with_overrides(controller__entry_speed_m_s=10.0)
+    with pytest.raises(ConfigError, match='entry: expected "turn" or "straight"'):
+        text.with_overrides(controller__entry="sideways")
+    assert text.controller.entry == "turn"  # the default: the settled pre-entry turn
     with pytest.raises(ScenarioError, match="--drift-s: only for a full run"):
         scenario_config("steady-drift", drift_s=3.0)
 
@@ -356,6 +359,30 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     assert (
         errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0
     )  # the 10 s drift: 0.29 deg, 0.76 %
+
+
+@pytest.mark.slow
+def test_a_full_run_from_straight_riding_rolls_in_and_lands_in_the_drift_through_frames_with_the_ekf():
+    """[controller] entry = "straight": straight riding at the entry speed (no pre-entry turn), a brief
+    roll-in by the balance law, the MPC taking over on the way into the lean (docs/full_run.md,
+    "Entry from straight riding"); the same criteria as the pre-entry turn's."""
+    from sttw_stack.app.run import run
+
+    config = scenario_config("full-run", io="frames", estimator="ekf", seed=0, drift_s=6.0)
+    out = run(config.with_overrides(controller__entry="straight"), confirm_arm=lambda: True)
+    s = out.summary
+    _check_full_run(s, 1.5)
+    f = s["full_run"]
+    assert f["entry_from"] == "straight" and 0.0 < f["roll_in_s"] < 1.0  # measured 0.3-0.4 s
+    rolls = [e for e in out.sink.messages(Topics.EVENT) if e.kind == "roll-in"]
+    assert len(rolls) == 1 and "straight riding" in rolls[0].detail
+    phases = [e.detail for e in out.sink.messages(Topics.EVENT) if e.kind == "phase"]
+    assert phases[0].startswith("upright -> entry: rolled in from straight riding")
+    # the roll-in started from straight, upright riding (its last second: no pre-entry turn)
+    t0 = rolls[0].t_ns
+    before = [e for e in out.sink.messages(Topics.ESTIMATE) if e.valid and t0 - 1e9 <= e.t_ns < t0]
+    assert before and max(abs(e.yaw_rate_rad_s) for e in before) <= 0.12
+    assert max(abs(e.roll_rad) for e in before) < math.radians(3.0)
 
 
 @pytest.mark.slow

@@ -900,7 +900,9 @@ class FullRunController(Controller):
         end roll (deg), its peak |roll| (deg) and what it tracked (``exit_plan``: "ocp" or "ramp"; with a plan
         ``exit_plan_solve_s`` / ``exit_plan_cached``, the handover's time in the exit ``exit_handover_s``,
         the measured slip, roll and yaw rate then); ``<kind>_plan_prepare_s``: the wall time
-        :meth:`prepare` took to get each plan before the run (a cache load: milliseconds)."""
+        :meth:`prepare` took to get each plan before the run (a cache load: milliseconds);
+        ``entry_from`` ("turn" or "straight") and, from straight riding, ``roll_in_at_s`` (when the
+        roll-in began) and ``roll_in_s`` (how long it took to the entry)."""
         start = self._start_ns or 0
         phases = {
             name: (ns - start) / 1e9
@@ -918,6 +920,11 @@ class FullRunController(Controller):
         if "exit" in phases:
             figures["exit_plan"] = "ocp" if self.exit_plan is not None else "ramp"  # what the exit tracked
         figures["pre_entry_yaw_rate_rad_s"] = self._pre_entry_yaw()
+        figures["entry_from"] = self.config.entry  # "turn" or "straight"
+        if self._roll_in_ns is not None:
+            figures["roll_in_at_s"] = (self._roll_in_ns - start) / 1e9
+            if "entry" in phases:
+                figures["roll_in_s"] = phases["entry"] - figures["roll_in_at_s"]
         return {
             "phases": phases,
             "stopped": self.stopped_upright and self.phase == "stopped",
