@@ -5,7 +5,9 @@ at 0 when the bike is built and runs while it is held)::
 
     frame_loss_percent = 0.0      CAN frames dropped, both directions (seeded)
     frame_delay_ms = 0.0          CAN frames delivered this late, both directions
-    corrupt_percent = 0.0         CAN frames with one random payload byte flipped (seeded)
+    corrupt_percent = 0.0         CAN frames with one random payload byte flipped (seeded) ...
+    corrupt_direction = "both"    ... in "both" directions, only "to_drives" (the setpoints and
+                                  requests the drives receive) or only "from_drives" (what they send)
     silent_node = "rear"          an axis ("steer", "rear", "front") that stops sending ...
     silent_at_s = 0.0             ... from this time
     motor_error_node = "steer"    an axis that latches a motor error ...
@@ -36,6 +38,8 @@ import numpy as np
 
 from sim_bridge.errors import SimConfigError
 
+#: ``corrupt_direction`` values: every frame, the frames the drives receive, the frames they send.
+CORRUPT_DIRECTIONS = ("both", "to_drives", "from_drives")
 #: Axis names a fault can name.
 AXIS_NAMES = ("steer", "rear", "front")
 #: ODrive firmware 0.5.6 MotorError DRV_FAULT (Firmware/MotorControl/motor.hpp).
@@ -65,6 +69,7 @@ class BikeFaults:
     frame_loss_percent: float = 0.0
     frame_delay_ms: float = 0.0
     corrupt_percent: float = 0.0
+    corrupt_direction: str = "both"
     silent_node: str = ""
     silent_at_s: float = 0.0
     motor_error_node: str = ""
@@ -81,6 +86,11 @@ class BikeFaults:
     def __post_init__(self) -> None:
         _check_percent("frame_loss_percent", self.frame_loss_percent)
         _check_percent("corrupt_percent", self.corrupt_percent)
+        if self.corrupt_direction not in CORRUPT_DIRECTIONS:
+            raise BikeFaultError(
+                f"corrupt_direction: expected one of {', '.join(CORRUPT_DIRECTIONS)}, got "
+                f"{self.corrupt_direction!r}"
+            )
         if not (math.isfinite(self.frame_delay_ms) and self.frame_delay_ms >= 0.0):
             raise BikeFaultError(f"frame_delay_ms: expected a delay >= 0 ms, got {self.frame_delay_ms!r}")
         for key in ("silent_node", "motor_error_node"):

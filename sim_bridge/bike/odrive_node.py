@@ -70,6 +70,8 @@ _INSTANT_STATES = frozenset(
         AxisState.ENCODER_DIR_FIND,
     }
 )
+#: The input modes the node emulates (:meth:`EmulatedOdrive._update_setpoints`); others run as PASSTHROUGH.
+_EMULATED_INPUT_MODES = frozenset({InputMode.PASSTHROUGH, InputMode.POS_FILTER, InputMode.VEL_RAMP})
 #: The firmware's anti-windup: the velocity integrator's decay per update while torque-limited.
 _INTEGRATOR_DECAY = 0.99
 
@@ -88,6 +90,11 @@ class OdriveNodeConfig:
         vel_integrator_gain: Nm per (turns/s) per s.  vel_limit: turns/s.
         torque_constant: Nm/A.  current_lim: A.  vbus_voltage: V (reported).
         control_mode, input_mode: at power-up (ODrive numbers).
+        input_filter_bandwidth: POS_FILTER's bandwidth (1/s; firmware ``controller.config.
+            input_filter_bandwidth``, default 2.0): a critically damped 2nd-order filter of the input.
+        vel_ramp_rate: VEL_RAMP's rate limit of the velocity setpoint (turns/s^2; default 1.0).
+        inertia: the feed-forward torque per setpoint acceleration of POS_FILTER / VEL_RAMP (Nm per
+            turn/s^2; default 0).
         encoder_cpr: encoder counts per motor revolution (0, the default of a bare node: exact
             estimates, no noise; the virtual bike sets its ``[io] encoder_cpr``, 8192).
         encoder_bandwidth_rad_s: the encoder PLL's bandwidth (firmware ``encoder.config.bandwidth``).
@@ -105,6 +112,9 @@ class OdriveNodeConfig:
     vbus_voltage: float = 24.0
     control_mode: int = int(ControlMode.POSITION_CONTROL)
     input_mode: int = int(InputMode.PASSTHROUGH)
+    input_filter_bandwidth: float = 2.0
+    vel_ramp_rate: float = 1.0
+    inertia: float = 0.0
     encoder_cpr: int = 0
     encoder_bandwidth_rad_s: float = sensor_noise.ENCODER_BANDWIDTH_RAD_S
 
@@ -133,7 +143,15 @@ class OdriveNodeConfig:
                 raise SimConfigError(
                     f"odrive node: {name} must be an integer >= 0 (ms; 0 disables), got {value!r}"
                 )
-        for name in ("watchdog_timeout_s", "pos_gain", "vel_gain", "vel_integrator_gain"):
+        for name in (
+            "watchdog_timeout_s",
+            "pos_gain",
+            "vel_gain",
+            "vel_integrator_gain",
+            "input_filter_bandwidth",
+            "vel_ramp_rate",
+            "inertia",
+        ):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise SimConfigError(f"odrive node: {name} must be a finite number >= 0, got {value!r}")
@@ -200,6 +218,9 @@ class EmulatedOdrive:
         self.iq_setpoint = self.iq_measured = 0.0
         self.torque = 0.0
         self._integrator = 0.0
+        # the firmware's pos_setpoint_ / vel_setpoint_ / torque_setpoint_ (what the input mode makes of
+        # the inputs; PASSTHROUGH copies them)
+        self.pos_setpoint = self.vel_setpoint = self.torque_setpoint = 0.0
         self._last_torque_t_ns: int | None = None
         self._watchdog_fed_t_ns = self._t_ns
         self._watchdog_timeout_ns = int(cfg.watchdog_timeout_s * 1e9)
@@ -300,18 +321,50 @@ class EmulatedOdrive:
         limit = cfg.torque_constant * self.current_lim
         if self.control_mode == ControlMode.TORQUE_CONTROL:
             return self._set_torque(min(max(self.input_torque, -limit), limit))
-        vel_des = self.input_vel
+        self._update_setpoints(dt)
+        vel_des = self.vel_setpoint
         if self.control_mode == ControlMode.POSITION_CONTROL:
-            vel_des += cfg.pos_gain * (self.input_pos - self.pos_estimate)
+            vel_des += cfg.pos_gain * (self.pos_setpoint - self.pos_estimate)
         vel_des = min(max(vel_des, -self.vel_limit), self.vel_limit)
         vel_err = vel_des - self.vel_estimate
-        torque = cfg.vel_gain * vel_err + self._integrator + self.input_torque
+        torque = cfg.vel_gain * vel_err + self._integrator + self.torque_setpoint
         if abs(torque) > limit:
             torque = math.copysign(limit, torque)
             self._integrator *= _INTEGRATOR_DECAY
         else:
             self._integrator += cfg.vel_integrator_gain * dt * vel_err
         return self._set_torque(torque)
+
+    def _update_setpoints(self, dt: float) -> None:
+        """The firmware's input modes (``Controller::update``, firmware 0.5.x): PASSTHROUGH copies the
+        inputs; POS_FILTER runs input_pos / input_vel through a critically damped 2nd-order filter
+        (ki = 2 bandwidth, kp = ki^2 / 4) and ignores input_torque (its torque feed-forward is the
+        filter's acceleration x inertia); VEL_RAMP moves the velocity setpoint toward input_vel at
+        most vel_ramp_rate x dt per update and ignores input_torque too. Their velocity setpoint is
+        then clamped to +-vel_limit ("never command a setpoint beyond its limit"). Other modes run as
+        PASSTHROUGH (an event says so when they are selected)."""
+        cfg = self.config
+        if self.input_mode == InputMode.POS_FILTER:
+            ki = 2.0 * cfg.input_filter_bandwidth
+            kp = 0.25 * ki * ki
+            accel = kp * (self.input_pos - self.pos_setpoint) + ki * (self.input_vel - self.vel_setpoint)
+            self.torque_setpoint = accel * cfg.inertia
+            self.vel_setpoint += dt * accel
+            self.pos_setpoint += dt * self.vel_setpoint
+        elif self.input_mode == InputMode.VEL_RAMP:
+            limit = abs(dt * cfg.vel_ramp_rate)
+            step = min(max(self.input_vel - self.vel_setpoint, -limit), limit)
+            self.vel_setpoint += step
+            self.torque_setpoint = step / dt * cfg.inertia if dt > 0 else 0.0
+        else:
+            # (unclamped here: the cascade clamps vel_des, which bounds PASSTHROUGH alike)
+            self.pos_setpoint, self.vel_setpoint, self.torque_setpoint = (
+                self.input_pos,
+                self.input_vel,
+                self.input_torque,
+            )
+            return
+        self.vel_setpoint = min(max(self.vel_setpoint, -self.vel_limit), self.vel_limit)
 
     def state(self) -> NodeState:
         """A snapshot of everything a frame can change."""
@@ -427,6 +480,7 @@ class EmulatedOdrive:
                 self.axis_state = int(AxisState.CLOSED_LOOP_CONTROL)
                 # Entering closed loop holds where the rotor is (the firmware does the same).
                 self.input_pos, self.input_vel, self.input_torque = self.pos_estimate, 0.0, 0.0
+                self.pos_setpoint, self.vel_setpoint, self.torque_setpoint = self.pos_estimate, 0.0, 0.0
                 self._integrator = 0.0
         elif requested == AxisState.IDLE:
             self._go_idle("requested")
@@ -448,7 +502,7 @@ class EmulatedOdrive:
                     f"controller mode {ControlMode(msg.control_mode).name}, input "
                     f"{InputMode(msg.input_mode).name}"
                 )
-                + ("" if msg.input_mode == InputMode.PASSTHROUGH else " (emulated as PASSTHROUGH)")
+                + ("" if msg.input_mode in _EMULATED_INPUT_MODES else " (emulated as PASSTHROUGH)")
             )
         self.control_mode, self.input_mode = msg.control_mode, msg.input_mode
 

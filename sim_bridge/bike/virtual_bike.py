@@ -139,6 +139,10 @@ class BikeIoOptions:
             they give: :mod:`sttw_stack.core.sensor_noise` (the EKF's defaults read the same).
         bus_voltage_v: the DC bus voltage every node reports (Get_Bus_Voltage_Current, V): a
             low battery for the pre-arm check.
+        input_filter_bandwidth: every node's POS_FILTER bandwidth (1/s; firmware default 2.0), used
+            by an axis armed with ``[io.axes.NAME] input_mode = 3``.
+        vel_ramp_rate: every node's VEL_RAMP rate (motor turns/s^2; firmware default 1.0), used by an
+            axis armed with ``input_mode = 2``.
     """
 
     imu_rate_hz: float = 500.0
@@ -149,8 +153,16 @@ class BikeIoOptions:
     encoder_cpr: int = sensor_noise.ENCODER_CPR
     encoder_bandwidth_rad_s: float = sensor_noise.ENCODER_BANDWIDTH_RAD_S
     bus_voltage_v: float = 24.0
+    input_filter_bandwidth: float = 2.0
+    vel_ramp_rate: float = 1.0
 
     def __post_init__(self) -> None:
+        for key in ("input_filter_bandwidth", "vel_ramp_rate"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
+                raise VirtualBikeConfigError(f"{key}: expected a finite number > 0, got {value!r}")
         if not (math.isfinite(self.bus_voltage_v) and self.bus_voltage_v > 0):
             raise VirtualBikeConfigError(f"bus_voltage_v: expected a voltage > 0, got {self.bus_voltage_v!r}")
         for key in ("imu_rate_hz", "attitude_rate_hz", "watchdog_timeout_s", "encoder_bandwidth_rad_s"):
@@ -376,6 +388,8 @@ class VirtualBike:
                 encoder_cpr=io.encoder_cpr,
                 encoder_bandwidth_rad_s=io.encoder_bandwidth_rad_s,
                 vbus_voltage=io.bus_voltage_v,
+                input_filter_bandwidth=io.input_filter_bandwidth,
+                vel_ramp_rate=io.vel_ramp_rate,
                 **gains,
             )
             self.nodes[name] = EmulatedOdrive(axis.node_id, config, t0, seed=encoder_seed + axis.node_id)
@@ -574,11 +588,15 @@ class VirtualBike:
         self._rx.delay_ns = self._tx.delay_ns = int(round(delay_ms * 1e6))
         self._event(f"fault: CAN frame delay {delay_ms:g} ms")
 
-    def set_frame_corruption(self, percent: float) -> None:
-        """Flip one random payload byte of ``percent`` % of CAN frames from now on (seeded)."""
-        _fault_value(BikeFaults, corrupt_percent=percent)
-        self._rx.corrupt = self._tx.corrupt = float(percent)
-        self._event(f"fault: CAN payload corruption {percent:g} %")
+    def set_frame_corruption(self, percent: float, direction: str = "both") -> None:
+        """Flip one random payload byte of ``percent`` % of CAN frames from now on (seeded), in
+        ``direction`` ("both", "to_drives": the frames the nodes receive, "from_drives": the frames
+        they send)."""
+        _fault_value(BikeFaults, corrupt_percent=percent, corrupt_direction=direction)
+        self._rx.corrupt = float(percent) if direction in ("both", "to_drives") else 0.0
+        self._tx.corrupt = float(percent) if direction in ("both", "from_drives") else 0.0
+        where = "" if direction == "both" else f" ({direction.replace('_', ' ')} only)"
+        self._event(f"fault: CAN payload corruption {percent:g} %{where}")
 
     def silence_node(self, axis: str, silent: bool = True) -> None:
         """The node of ``axis`` stops (or resumes) sending; it still listens."""
@@ -627,7 +645,7 @@ class VirtualBike:
         if f.frame_delay_ms:
             plan.append((0, lambda: self.set_frame_delay(f.frame_delay_ms)))
         if f.corrupt_percent:
-            plan.append((0, lambda: self.set_frame_corruption(f.corrupt_percent)))
+            plan.append((0, lambda: self.set_frame_corruption(f.corrupt_percent, f.corrupt_direction)))
         if f.silent_node:
             plan.append((at(f.silent_at_s), lambda: self.silence_node(f.silent_node)))
         if f.motor_error_node:

@@ -41,6 +41,8 @@ class FaultCase:
         faults: ``[io.faults]`` keys of the virtual bike.
         controller: ``[controller]`` overrides (the MPC failure hook: a deadline no solve meets).
         safety: ``[safety]`` overrides.
+        io: ``[io]`` overrides of the virtual bike and the drivers (e.g. ``{"axes": {"steer":
+            {"input_mode": 3}}, "input_filter_bandwidth": 50.0}``).
         interrupt_at_s: raise KeyboardInterrupt (Ctrl-C) in the loop at this bike time.
         fault_at_s: when the fault starts (s from the run's start; config_for moves it past the pre-arm window
             on the bike's clock); frame faults act from 0.
@@ -57,6 +59,7 @@ class FaultCase:
     faults: dict = field(default_factory=dict)
     controller: dict = field(default_factory=dict)
     safety: dict = field(default_factory=dict)
+    io: dict = field(default_factory=dict)
     interrupt_at_s: float | None = None
     fault_at_s: float = 1.0
     expect: Step = Step.NORMAL
@@ -224,7 +227,7 @@ def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: 
     config = scenario_config(
         "steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator="sensors"
     )
-    io = dict(config.io.options)
+    io = {**config.io.options, **c.io}
     lead_s = prearm_lead_s(config)
     io["faults"] = {
         key: value + lead_s if key.endswith("_at_s") else value for key, value in c.faults.items()

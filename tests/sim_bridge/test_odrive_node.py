@@ -431,3 +431,37 @@ def test_a_setpoint_beyond_the_limits_is_clamped_by_the_cascade_as_the_firmware_
     assert node.torque_nm(0.0, 0.0, 4 * MS) == pytest.approx(
         0.2
     )  # a wild torque feed-forward: the current limit
+
+
+def test_pos_filter_and_vel_ramp_ignore_the_torque_feed_forward_and_smooth_the_input() -> None:
+    """Firmware 0.5.x Controller::update: POS_FILTER runs input_pos / input_vel through a critically
+    damped 2nd-order filter (ki = 2 bandwidth, kp = ki^2 / 4) and makes its own torque feed-forward
+    (acceleration x inertia, 0 here); VEL_RAMP moves the velocity setpoint at most vel_ramp_rate x dt
+    per update. Neither passes input_torque: a garbled torque_ff byte does nothing."""
+    cfg = OdriveNodeConfig(
+        watchdog_timeout_s=0.0,
+        torque_constant=0.05,
+        current_lim=4.0,
+        vel_limit=10.0,
+        input_filter_bandwidth=20.0,
+    )
+    node = EmulatedOdrive(NODE, cfg)
+    node.receive(odrive.encode_set_controller_mode(NODE, ControlMode.POSITION_CONTROL, 3), 0)
+    node.receive(odrive.encode_set_axis_state(NODE, AxisState.CLOSED_LOOP_CONTROL), 0)
+    node.torque_nm(0.0, 0.0, 0)
+    node.receive(odrive.encode_set_input_pos(NODE, 0.0, 0.0, 27.9)[0], 0)  # a wild torque_ff, at rest
+    assert node.torque_nm(0.0, 0.0, 1 * MS) == pytest.approx(0.0, abs=1e-12)  # ignored (PASSTHROUGH: 0.2)
+    # a step of the input position: the setpoint follows it as the filter does, not at once
+    node.receive(odrive.encode_set_input_pos(NODE, 1.0, 0.0, 0.0)[0], 1 * MS)
+    for k in range(2, 52):  # 50 ms at 1 ms: 1 - (1 + w t) exp(-w t) at w t = 1.0 -> 0.26
+        node.torque_nm(0.0, 0.0, k * MS)
+    assert node.pos_setpoint == pytest.approx(1.0 - 2.0 * math.exp(-1.0), abs=0.02)
+    ramp = EmulatedOdrive(NODE, OdriveNodeConfig(watchdog_timeout_s=0.0, vel_ramp_rate=100.0, vel_limit=10.0))
+    ramp.receive(odrive.encode_set_controller_mode(NODE, ControlMode.VELOCITY_CONTROL, 2), 0)
+    ramp.receive(odrive.encode_set_axis_state(NODE, AxisState.CLOSED_LOOP_CONTROL), 0)
+    ramp.torque_nm(0.0, 0.0, 0)
+    ramp.receive(odrive.encode_set_input_vel(NODE, -2.8e7, 27.9), 0)  # a flipped exponent byte, a wild ff
+    for k in range(1, 21):  # one setpoint period: 20 ms
+        ramp.torque_nm(0.0, 0.0, k * MS)
+    assert ramp.vel_setpoint == pytest.approx(-100.0 * 0.020) and ramp.torque_setpoint == 0.0
+    assert not any("emulated as PASSTHROUGH" in text for _, text in node.events + ramp.events)

@@ -449,6 +449,26 @@ def test_corruption_flips_one_byte_of_each_frame(rig_factory) -> None:
     assert any("corruption 100 %" in e[2] for e in bad.bike.events)
 
 
+def test_corruption_in_one_direction_leaves_the_other_clean(rig_factory) -> None:
+    # "to_drives": a node that garbles what it receives (the setpoints), its own frames clean;
+    # "from_drives": the reverse (what test_corruption_flips_one_byte_of_each_frame sees, alone)
+    to_drives = rig_factory(faults=BikeFaults(corrupt_percent=100.0, corrupt_direction="to_drives"))
+    from_drives = rig_factory(faults=BikeFaults(corrupt_percent=100.0, corrupt_direction="from_drives"))
+    for rig in (to_drives, from_drives):
+        rig.run(200 * MS)
+        rig.send(rig.axes.arm_frames())
+        rig.run(400 * MS)
+    # (the link's two impairments: _rx what the nodes receive, _tx what they send)
+    assert to_drives.bike._tx.corrupted == 0 and to_drives.bike._rx.corrupted > 0
+    assert (
+        from_drives.bike._rx.corrupted == 0
+        and from_drives.bike.frames_corrupted == from_drives.bike.frames_sent
+    )
+    assert any("corruption 100 % (to drives only)" in e[2] for e in to_drives.bike.events)
+    with pytest.raises(BikeFaultError, match="corrupt_direction"):
+        BikeFaults(corrupt_direction="sideways")
+
+
 def test_silent_node(rig_factory) -> None:
     rig = rig_factory(faults=BikeFaults(silent_node="rear", silent_at_s=0.2))
     rig.run(800 * MS)
