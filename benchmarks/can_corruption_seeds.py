@@ -13,9 +13,9 @@ POS_FILTER, the rear in VEL_RAMP, with the firmware settings ``--filter-bandwidt
         [--safety KEY=VALUE ...] [--input-modes --filter-bandwidth 50 --ramp-rate 300] [--json]
 
 Prints one row per seed (how the run ended, the truth's roll and speed at the end, the largest roll)
-and the count that ended upright: a complete controlled stop (or a run that survived) with the roll
-at the end within 10 deg. Exit code 0 when every seed did, 1 otherwise (docs/deploy.md, "Corrupted CAN
-frames (past the CRC)").
+and the count that survived (ran to the end, still in its drift) or ended in a complete controlled
+stop with the roll at the end within 10 deg. Exit code 0 when every seed did, 1 otherwise
+(docs/deploy.md, "Corrupted CAN frames (past the CRC)").
 """
 
 from __future__ import annotations
@@ -75,7 +75,10 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 -- an arming that fails is this seed's outcome
             row = {"seed": seed, "end": f"{type(exc).__name__}: {exc}", "upright": False}
         else:
-            ok = not o.stop_reason.startswith("fell") and abs(o.final_roll_deg) <= UPRIGHT_DEG
+            # survived (ran to the end: still riding its drift) or stopped upright, never a fall
+            ok = not o.stop_reason.startswith("fell") and (
+                not o.stop_reason or abs(o.final_roll_deg) <= UPRIGHT_DEG
+            )
             row = {
                 "seed": seed,
                 "end": o.stop_reason or "ran to the end",
@@ -94,11 +97,14 @@ def main(argv: list[str] | None = None) -> int:
             roll, speed = row.get("final_roll_deg", math.nan), row.get("final_speed_m_s", math.nan)
             peak, end_s = row.get("max_roll_deg", math.nan), row.get("run_end_s", math.nan)
             print(
-                f"seed {seed:2d}: {'upright' if row['upright'] else 'NOT upright'}, roll {roll:+.1f} deg, "
+                f"seed {seed:2d}: {'ok' if row['upright'] else 'NOT ok'}, roll {roll:+.1f} deg, "
                 f"{speed:.2f} m/s at the end ({end_s:.2f} s), max roll {peak:.1f} deg: {row['end'][:90]}",
                 flush=True,
             )
-    print(f"{upright} of {len(seeds)} seeds ended upright", file=sys.stderr if args.json else sys.stdout)
+    print(
+        f"{upright} of {len(seeds)} seeds survived or ended upright",
+        file=sys.stderr if args.json else sys.stdout,
+    )
     return 0 if upright == len(seeds) else 1
 
 

@@ -543,6 +543,7 @@ class ExitManoeuvre:
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
         self.feedback_periods = 0  # periods steered on a roll measurement (the rest: open loop)
+        self._last_law: float | None = None  # the balance law's steer rate in the last period (rad/s)
         self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
     def command(
@@ -566,11 +567,20 @@ class ExitManoeuvre:
                     (target - self.steer_rad) / cfg.stop_steer_time_constant_s,
                 )
                 self.feedback_periods += 1
+                law = max(-limit, min(limit, wanted))
+                # The mean of this period's law and the last one's: a zero at the Nyquist frequency,
+                # where the roll-rate feedback rang through frames (the estimate a period old): the
+                # measured roll rate alternated +-0.7 rad/s from one period to the next and the steer
+                # rate +-6 rad/s with it (the same cure as the full run's exit, docs/full_run.md).
+                last, self._last_law = self._last_law, law
+                rate = law if last is None else 0.5 * (law + last)
             else:
                 self.roll_rad = math.nan
+                self._last_law = None
                 # Reach zero within this period at most, never faster than the release rate.
-                limit, wanted = cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt
-            rate = max(-limit, min(limit, wanted))
+                rate = max(
+                    -cfg.stop_release_rate_rad_s, min(cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt)
+                )
             if not measured:
                 self.steer_rad += rate * self.dt
         step = cfg.stop_decel_rad_s2 * self.dt

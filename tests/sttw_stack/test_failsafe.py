@@ -224,14 +224,21 @@ def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
     first = m.command(0, -0.26, (0.37, 0.0))
     assert first.steer_rate_rad_s == pytest.approx(6.0)
     assert first.rear_wheel_rad_s == pytest.approx(-24.0 + 5.0 * PERIOD_S)
-    # near the target the rate is the error over the time constant
+    # near the target the law's rate is the error over the time constant; the command is the mean
+    # of this period's law and the last one's (a zero at the Nyquist frequency, where it rang)
+    law = (2.0 * 0.05 + 0.5 * 0.02 - 0.1) / 0.05
     near = m.command(1, 0.1, (0.05, 0.02))
-    assert near.steer_rate_rad_s == pytest.approx((2.0 * 0.05 + 0.5 * 0.02 - 0.1) / 0.05)
-    assert m.feedback_periods == 2
+    assert near.steer_rate_rad_s == pytest.approx(0.5 * (law + 6.0))
+    assert m.command(1, 0.1, (0.05, 0.02)).steer_rate_rad_s == pytest.approx(law)
+    # a law alternating sign every period (the ringing) averages out
+    ring = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-24.0)
+    rates = [ring.command(k, 0.0, (0.0, 0.05 * (-1) ** k)).steer_rate_rad_s for k in range(6)]
+    assert rates[0] == pytest.approx(0.5 * 0.05 / 0.05) and all(abs(r) < 1e-12 for r in rates[1:])
+    assert m.feedback_periods == 3
     # no trusted roll: open-loop release toward zero at 0.2 rad/s, never past zero
     assert m.command(2, -0.26, None).steer_rate_rad_s == pytest.approx(0.2)
     assert m.command(3, -0.001, None).steer_rate_rad_s == pytest.approx(0.001 / PERIOD_S)
-    steps = 4
+    steps = 5  # commands so far
     while not m.done:
         m.command(steps, 0.0, (0.0, 0.0))
         steps += 1
