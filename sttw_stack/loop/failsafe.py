@@ -515,18 +515,19 @@ class ExitManoeuvre:
     With a trusted roll measurement (the flight controller's attitude, or a usable estimate)
     the steer follows a bicycle's balance law, steering into the lean:
 
-        delta_des = stop_roll_gain * phi + stop_roll_rate_gain * phidot
+        delta_des = s(omega_r) * (stop_roll_gain * phi + stop_roll_rate_gain * phidot)
         deltadot  = clip((delta_des - delta) / stop_steer_time_constant_s, +-stop_steer_rate_rad_s)
 
-    which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a right
-    turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward
-    zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped
-    toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
-    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the
-    drives go idle and the wheels coast) and, while it steers on a roll measurement, the
-    robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at that
-    speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is
-    in docs/deploy.md.
+    (s: :meth:`gain_scale`, 1 above ``stop_gain_rear_rad_s``; the command is the mean of this period's
+    deltadot and the last one's, a zero at the Nyquist frequency where the roll-rate feedback rang
+    through frames), which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a
+    right turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward zero at
+    ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped toward zero at
+    ``stop_decel_rad_s2``; the manoeuvre is done once it is down to ``stop_end_rear_rad_s`` (below it
+    the robot is too slow to balance by steering: the drives go idle and the wheels coast) and, while it
+    steers on a roll measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps
+    balancing at that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo
+    bike is in docs/deploy.md.
 
     Args:
         config: the ``[safety]`` keys.
