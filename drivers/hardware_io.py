@@ -547,18 +547,19 @@ class HardwareIO(VehicleIO):
         self.send_arm_frames()
         # A bus that garbles frames past the CRC can turn Set_Axis_State(CLOSED_LOOP_CONTROL) into a
         # state the drive refuses (INVALID_STATE latched, the axis stays IDLE): arm again every
-        # ARM_RETRY_S (on the I/O clock) until the heartbeats confirm closed loop or the time is up.
+        # ARM_RETRY_S (on the I/O clock) each axis whose heartbeat since the last attempt shows it
+        # not in closed loop, until the heartbeats confirm it or the time is up.
         retry_ns = int(ARM_RETRY_S * 1e9)
-        next_retry_ns = self.clock.now_ns() + retry_ns
+        sent_ns = self.clock.now_ns()
 
         def armed_or_retry() -> bool:
-            nonlocal next_retry_ns
+            nonlocal sent_ns
             if self.armed:
                 return True
             now = self.clock.now_ns()
-            if now >= next_retry_ns:
-                self._send(self.axes.rearm_frames())
-                next_retry_ns = now + retry_ns
+            if now >= sent_ns + retry_ns:
+                self._send(self.axes.rearm_frames(sent_ns))
+                sent_ns = now
             return False
 
         until(

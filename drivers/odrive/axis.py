@@ -545,18 +545,20 @@ class OdriveAxisDriver:
         frames.append(odrive.encode_set_axis_state(cfg.node_id, AxisState.CLOSED_LOOP_CONTROL))
         return frames
 
-    def rearm_frames(self) -> list[can.Message]:
+    def rearm_frames(self, since_ns: int) -> list[can.Message]:
         """Arming again while the drive has not confirmed closed loop (a frame of the first attempt
-        read wrong by the drive, or lost): :meth:`arm_frames`, after Clear_Errors when the last
-        heartbeat's only error is INVALID_STATE (what a Set_Axis_State whose requested state the
-        drive read garbled latches in firmware 0.5.6; no other error is cleared: a drive fault
-        stays latched and the arming fails). An axis whose heartbeat shows closed loop gets its
-        hold setpoint again (it feeds the drive's watchdog while the others arm); [] for encoder
-        axes."""
+        read wrong by the drive, or lost), once a heartbeat received after ``since_ns`` (when the
+        arming was last sent) says so: :meth:`arm_frames`, after Clear_Errors when that heartbeat's
+        only error is INVALID_STATE (what a Set_Axis_State whose requested state the drive read
+        garbled latches in firmware 0.5.6; no other error is cleared: a drive fault stays latched
+        and the arming fails). An axis whose heartbeat shows closed loop, or that has not sent one
+        since (a drive is not asked twice before it answered), gets its hold setpoint again (it
+        feeds the drive's watchdog while the others arm); [] for encoder axes."""
         if not self.config.commanded:
             return []
         hb = self.last_heartbeat
-        if hb is not None and hb.axis_state == AxisState.CLOSED_LOOP_CONTROL:
+        told = hb is not None and self.last_heartbeat_t_ns is not None and self.last_heartbeat_t_ns > since_ns
+        if not told or hb.axis_state == AxisState.CLOSED_LOOP_CONTROL:
             return list(self.command(0.0, 0.0).frames)
         clear = (
             [self.clear_errors_frame()] if hb is not None and hb.axis_error == AxisError.INVALID_STATE else []
@@ -694,9 +696,9 @@ class OdriveAxes:
         """Arm every commanded axis (see :meth:`OdriveAxisDriver.arm_frames`)."""
         return [f for axis in self.axes.values() for f in axis.arm_frames()]
 
-    def rearm_frames(self) -> list[can.Message]:
+    def rearm_frames(self, since_ns: int) -> list[can.Message]:
         """Arm again every commanded axis not yet in closed loop (:meth:`OdriveAxisDriver.rearm_frames`)."""
-        return [f for axis in self.axes.values() for f in axis.rearm_frames()]
+        return [f for axis in self.axes.values() for f in axis.rearm_frames(since_ns)]
 
     def disarm_frames(self) -> list[can.Message]:
         """Every commanded axis to IDLE: the safe stop."""
