@@ -135,6 +135,10 @@ class FailsafeConfig:
             the exit manoeuvre's balance law (:class:`ExitManoeuvre`): steer target per roll
             (rad/rad) and per roll rate (s), how fast the steer follows it (s), and its rate
             limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike).
+        stop_gain_rear_rad_s: below this commanded rear wheel speed (rad/s; 0: off) both gains
+            of the balance law grow as (stop_gain_rear_rad_s / |omega_r|)^2: the centripetal
+            roll moment a steer angle makes falls with the square of the speed, so a fixed gain
+            that rights the robot at speed lets its lean diverge at walking pace.
         stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
@@ -166,6 +170,7 @@ class FailsafeConfig:
     min_bus_voltage_v: float = 10.0
     stop_roll_gain: float = 2.0
     stop_roll_rate_gain: float = 0.5
+    stop_gain_rear_rad_s: float = 14.0
     stop_steer_time_constant_s: float = 0.05
     stop_steer_rate_rad_s: float = 6.0
     stop_release_rate_rad_s: float = 0.2
@@ -193,7 +198,7 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
-        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_end_rear_rad_s"):
+        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_gain_rear_rad_s", "stop_end_rear_rad_s"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
@@ -510,18 +515,19 @@ class ExitManoeuvre:
     With a trusted roll measurement (the flight controller's attitude, or a usable estimate)
     the steer follows a bicycle's balance law, steering into the lean:
 
-        delta_des = stop_roll_gain * phi + stop_roll_rate_gain * phidot
+        delta_des = s(omega_r) * (stop_roll_gain * phi + stop_roll_rate_gain * phidot)
         deltadot  = clip((delta_des - delta) / stop_steer_time_constant_s, +-stop_steer_rate_rad_s)
 
-    which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a right
-    turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward
-    zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped
-    toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
-    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the
-    drives go idle and the wheels coast) and, while it steers on a roll measurement, the
-    robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at that
-    speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is
-    in docs/deploy.md.
+    (s: :meth:`gain_scale`, 1 above ``stop_gain_rear_rad_s``; the command is the mean of this period's
+    deltadot and the last one's, a zero at the Nyquist frequency where the roll-rate feedback rang
+    through frames), which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a
+    right turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward zero at
+    ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped toward zero at
+    ``stop_decel_rad_s2``; the manoeuvre is done once it is down to ``stop_end_rear_rad_s`` (below it
+    the robot is too slow to balance by steering: the drives go idle and the wheels coast) and, while it
+    steers on a roll measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps
+    balancing at that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo
+    bike is in docs/deploy.md.
 
     Args:
         config: the ``[safety]`` keys.
@@ -538,6 +544,7 @@ class ExitManoeuvre:
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
         self.feedback_periods = 0  # periods steered on a roll measurement (the rest: open loop)
+        self._last_law: float | None = None  # the balance law's steer rate in the last period (rad/s)
         self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
     def command(
@@ -553,17 +560,28 @@ class ExitManoeuvre:
         if math.isfinite(self.steer_rad):
             if roll is not None and all(math.isfinite(v) for v in roll):
                 self.roll_rad = roll[0]
-                target = cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
+                target = self.gain_scale() * (
+                    cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
+                )
                 limit, wanted = (
                     cfg.stop_steer_rate_rad_s,
                     (target - self.steer_rad) / cfg.stop_steer_time_constant_s,
                 )
                 self.feedback_periods += 1
+                law = max(-limit, min(limit, wanted))
+                # The mean of this period's law and the last one's: a zero at the Nyquist frequency,
+                # where the roll-rate feedback rang through frames (the estimate a period old): the
+                # measured roll rate alternated +-0.7 rad/s from one period to the next and the steer
+                # rate +-6 rad/s with it (the same cure as the full run's exit, docs/full_run.md).
+                last, self._last_law = self._last_law, law
+                rate = law if last is None else 0.5 * (law + last)
             else:
                 self.roll_rad = math.nan
+                self._last_law = None
                 # Reach zero within this period at most, never faster than the release rate.
-                limit, wanted = cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt
-            rate = max(-limit, min(limit, wanted))
+                rate = max(
+                    -cfg.stop_release_rate_rad_s, min(cfg.stop_release_rate_rad_s, -self.steer_rad / self.dt)
+                )
             if not measured:
                 self.steer_rad += rate * self.dt
         step = cfg.stop_decel_rad_s2 * self.dt
@@ -571,6 +589,24 @@ class ExitManoeuvre:
         if abs(self.rear) > end:
             self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
         return MotorCommand(t_ns, rate, self.rear)
+
+    def gain_scale(self) -> float:
+        """The balance law's gain factor at the commanded rear wheel speed: (stop_gain_rear_rad_s /
+        |omega_r|)^2 below ``stop_gain_rear_rad_s``, else 1 (dimensionless).
+
+        Why the square: the linear rolling bicycle (docs/full_run.md, the balance controller)
+        rights itself by the moment m h v^2 / b cos(lambda) delta, so steering delta = k phi
+        beats gravity's m g h phi only while k > g b / (v^2 cos(lambda)) (on the paper's robot
+        2.0 rad/rad at 1.47 m/s, 6.8 at 0.8 m/s). Scaling the gains by 1 / v^2 keeps that
+        margin at every speed; the commanded rear speed stands in for v (the rear tyre grips
+        again as the manoeuvre slows it, and above the threshold, where it may still slide, the
+        factor is 1).
+        """
+        knee = self.config.stop_gain_rear_rad_s
+        rear = abs(self.rear)
+        if knee <= 0.0 or rear >= knee:
+            return 1.0
+        return (knee / max(rear, 1e-3)) ** 2
 
     @property
     def done(self) -> bool:
