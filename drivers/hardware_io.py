@@ -40,7 +40,7 @@ from typing import Any, Literal
 
 from drivers.bringup.prearm import hardware_prearm
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
-from drivers.mavlink.imu import MavlinkImuLink, load_signing_key
+from drivers.mavlink.imu import IMU_COUNTS, MavlinkImuLink, load_signing_key
 from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 from drivers.odrive.cansimple import AxisState, Cmd, state_name
 from sttw_stack.core.checks import CheckReport
@@ -50,6 +50,8 @@ from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
 from sttw_stack.loop.interfaces import PrearmSpec, VehicleIO
 
+#: IMUs a flight controller of the Pixhawk class streams by default (``[io] imus``).
+DEFAULT_IMUS = 2
 #: With clock = "auto": IMU samples flowing this long (wall s) without a lock-step marker mean wall time.
 _MARKER_WINDOW_S = 0.2
 #: How long a read waits between polls when it is asked to wait (s).
@@ -84,6 +86,9 @@ class HardwareOptions:
             "" for an unsigned link. Unsigned or wrongly signed frames are then refused.
         mavlink_system_id: this companion computer's MAVLink system id.
         imu_rate_hz, attitude_rate_hz: stream rates requested with MAV_CMD_SET_MESSAGE_INTERVAL.
+        imus: how many IMUs the flight controller streams (1-3; HIGHRES_IMU ``id`` 0..imus-1):
+            every one is decoded, each sample with its ``imu_index``; ``sttw check`` reports each and
+            warns about one that is missing. The same key tells the virtual bike how many to emulate.
         heartbeat_timeout_s: an axis whose heartbeat is silent this long is reported unhealthy.
         log_raw: put the raw CAN frames and MAVLink bytes into the frames (for logs and replay).
         clock: "wall" (the robot: the monotonic clock), "frames" (a lock-step virtual bike:
@@ -110,6 +115,7 @@ class HardwareOptions:
     mavlink_system_id: int = 1
     imu_rate_hz: float = 500.0
     attitude_rate_hz: float = 100.0
+    imus: int = DEFAULT_IMUS
     heartbeat_timeout_s: float = 0.3
     log_raw: bool = True
     clock: Literal["auto", "wall", "frames"] = "auto"
@@ -131,6 +137,8 @@ class HardwareOptions:
             raise ConfigError(
                 f"bus_voltage_period_s: expected a number >= 0 (0: never), got {self.bus_voltage_period_s!r}"
             )
+        if isinstance(self.imus, bool) or self.imus not in IMU_COUNTS:
+            raise ConfigError(f"imus: expected 1, 2 or 3 (IMUs on the flight controller), got {self.imus!r}")
         if not 1 <= self.mavlink_system_id <= 255:
             raise ConfigError(f"mavlink_system_id: expected 1-255, got {self.mavlink_system_id!r}")
 

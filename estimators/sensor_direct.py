@@ -14,9 +14,11 @@
   (With the paper's rigid frame, theta = 0: phidot = g_x and psidot = g_z / cos(phi).)
 
 It is the baseline the EKF must beat, and it lets the stack drive a robot through its
-frames with nothing but the sensors. The newest sample of each source wins; a source that
-has not been heard from within ``timeout_s`` makes the estimate invalid (the loop then
-sends the controller's safe command).
+frames with nothing but the sensors. With several IMUs it reads the one the vote selects
+(:mod:`estimators.imu_vote`: a silent or stuck IMU is left; with three, a disagreeing one is voted
+out; with two that disagree it has no model to ask and keeps the one it has). The newest sample
+of each source wins; a source that has not been heard from within ``timeout_s`` makes the
+estimate invalid (the loop then sends the controller's safe command).
 """
 
 from __future__ import annotations
@@ -26,14 +28,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from estimators.imu_vote import ImuVoter
 from sttw_stack.core.config import table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
+    ESTIMATOR_SOURCE_PREFIX,
     AppliedCommand,
     AttitudeSample,
     AxisFeedback,
     ImuSample,
     SensorFrame,
+    SourceHealth,
     StateEstimate,
 )
 from sttw_stack.loop.interfaces import Estimator
@@ -63,6 +68,8 @@ class SensorDirectEstimator(Estimator):
     def __init__(self, options: SensorEstimatorOptions | None = None) -> None:
         self.options = options or SensorEstimatorOptions()
         self._timeout_ns = int(self.options.timeout_s * 1e9)
+        #: the vote between the flight controller's IMUs (default keys: the EKF's are its own)
+        self.imu_voter = ImuVoter()
         self.reset()
 
     @classmethod
@@ -74,6 +81,16 @@ class SensorDirectEstimator(Estimator):
         self._axes: dict[str, AxisFeedback] = {}
         self._imu: ImuSample | None = None
         self._attitude: AttitudeSample | None = None
+        self.imu_voter.reset()
+
+    def drain_messages(self) -> list[SourceHealth]:
+        """One ``/health`` record per IMU selection and per IMU leaving or rejoining the vote."""
+        source = ESTIMATOR_SOURCE_PREFIX + self.name
+        return [SourceHealth(t, source, ok, detail=text) for t, ok, text in self.imu_voter.drain_records()]
+
+    def health_summary(self) -> dict:
+        """Which IMU was used from when (``imu_selection``)."""
+        return {"imu_selection": [s.as_dict() for s in self.imu_voter.timeline]}
 
     def _take(self, frame: SensorFrame) -> None:
         for msg in frame.messages:
@@ -85,7 +102,7 @@ class SensorDirectEstimator(Estimator):
                 self._attitude = msg
 
     def update(self, frame: SensorFrame, applied: AppliedCommand | None = None) -> StateEstimate | None:
-        self._take(frame)
+        self._take(self.imu_voter.vote(frame))
         steer, front, rear = (self._axes.get(name) for name in ("steer", "front", "rear"))
         imu, attitude = self._imu, self._attitude
         sources = [steer, front, imu, attitude]

@@ -21,7 +21,7 @@ from drivers.can_link import CanLink
 from drivers.mavlink.imu import MavlinkImuLink
 from drivers.odrive.axis import AxisConfig, OdriveAxes
 from drivers.odrive.cansimple import Cmd, describe_axis_error, state_name
-from sttw_stack.core.checks import CheckReport
+from sttw_stack.core.checks import CheckReport, CheckResult
 from sttw_stack.core.clock import Clock
 from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, SensorFrame, SourceHealth
 
@@ -217,8 +217,9 @@ def axis_checks(
 def imu_checks(
     report: CheckReport, hw: ListenedVehicle, w: Window, tolerance: float = RATE_TOLERANCE
 ) -> None:
-    """The flight controller: HEARTBEAT, stream rates within ``tolerance`` of the requested ones, signing,
-    gravity."""
+    """The flight controller: HEARTBEAT, stream rates within ``tolerance`` of the requested ones (HIGHRES_IMU
+    of each IMU: "imu" the primary, "imu 1", "imu 2" the others; a missing one that ``[io] imus`` expects
+    is a warning), signing, gravity (the primary; each other IMU's agreement with it)."""
     opts = hw.options
     report.add(
         "imu: heartbeat",
@@ -228,16 +229,36 @@ def imu_checks(
         else f"no flight-controller HEARTBEAT on {opts.mavlink}",
     )
     settle = min(0.5, w.span_s / 4)  # the flight controller changes its stream rates on our request
-    for label, items, wanted in (
-        ("HIGHRES_IMU", w.imu, opts.imu_rate_hz),
-        ("ATTITUDE", w.attitude, opts.attitude_rate_hz),
-    ):
+    by_imu: dict[int, list[ImuSample]] = {}
+    for s in w.imu:
+        by_imu.setdefault(s.imu_index, []).append(s)
+    indices = sorted(set(range(opts.imus)) | set(by_imu))
+    for index in indices:
+        # IMU 0 (the primary, whose lane ATTITUDE is) keeps the single-IMU names
+        name = "imu" if index == 0 else f"imu {index}"
+        items = by_imu.get(index, [])
+        if index > 0 and not items:
+            report.warn(
+                f"{name}: HIGHRES_IMU rate",
+                f"no HIGHRES_IMU with id {index} ([io] imus = {opts.imus} expects it): the stack runs on "
+                f"{len(by_imu)} IMU{'s' if len(by_imu) != 1 else ''}, without a spare for this one",
+            )
+            continue
         hz = w.rate_hz(items, settle, device_time=True)
-        report.add(
-            f"imu: {label} rate",
-            abs(hz - wanted) <= tolerance * wanted,
-            f"{hz:.1f} Hz, requested {wanted:g} Hz (pass within {tolerance:.0%})",
+        beyond = (
+            "" if index < opts.imus else f"; not expected ([io] imus = {opts.imus}), decoded and voted on"
         )
+        report.add(
+            f"{name}: HIGHRES_IMU rate",
+            abs(hz - opts.imu_rate_hz) <= tolerance * opts.imu_rate_hz,
+            f"{hz:.1f} Hz, requested {opts.imu_rate_hz:g} Hz (pass within {tolerance:.0%}){beyond}",
+        )
+    hz = w.rate_hz(w.attitude, settle, device_time=True)
+    report.add(
+        "imu: ATTITUDE rate",
+        abs(hz - opts.attitude_rate_hz) <= tolerance * opts.attitude_rate_hz,
+        f"{hz:.1f} Hz, requested {opts.attitude_rate_hz:g} Hz (pass within {tolerance:.0%})",
+    )
     stats = hw.mavlink.stats if hw.mavlink is not None else {}
     bad = stats.get("bad_frames", 0)
     if opts.mavlink_signing_key:
@@ -255,19 +276,59 @@ def imu_checks(
         )
     else:
         report.add("imu: signing", True, "unsigned (no [io] mavlink_signing_key): info, not a failure")
-    if not w.imu:
+    if not by_imu.get(0):
         report.add("imu: gravity", False, "no HIGHRES_IMU samples")
         return
-    ax, ay, az = (mean_or_nan([getattr(s, f"accel_{k}_m_s2") for s in w.imu]) for k in "xyz")
+    primary = gravity_check(report, "imu: gravity", by_imu[0])
+    for index in indices[1:]:
+        if by_imu.get(index):
+            agreement_check(report, f"imu {index}: agreement", by_imu[index], primary)
+
+
+def _mean_force(samples: list[ImuSample]) -> tuple[float, float, float]:
+    ax, ay, az = (mean_or_nan([getattr(s, f"accel_{k}_m_s2") for s in samples]) for k in "xyz")
+    return ax, ay, az
+
+
+def agreement_check(
+    report: CheckReport, name: str, samples: list[ImuSample], primary: tuple[float, float, float]
+) -> None:
+    """Another IMU's mean specific force within :data:`GRAVITY_TOLERANCE` of g of the primary's (the same
+    board, the same motion): a wrongly mounted or flipped IMU differs by about 2 g, two biases by well
+    under the tolerance (ICM-42688-P: +-20 mg per axis each)."""
+    f = _mean_force(samples)
+    d = math.dist(f, primary)
+    report.add(
+        name,
+        d <= GRAVITY_TOLERANCE * GRAVITY_M_S2,
+        f"f = ({f[0]:+.2f}, {f[1]:+.2f}, {f[2]:+.2f}) m/s^2, {d:.2f} m/s^2 from the primary's "
+        f"(pass within {GRAVITY_TOLERANCE * GRAVITY_M_S2:.2f})",
+    )
+
+
+def skip_gravity(report: CheckReport, why: str) -> None:
+    """Turn the gravity check of ``report`` into a skip saying ``why``: |f| = g only at rest, held in a
+    drift the accelerometer also reads the turn's centripetal part (the IMUs' agreement still holds)."""
+    report.checks = [
+        CheckResult(c.name, "skip", f"{why}: {c.detail}") if c.name == "imu: gravity" else c
+        for c in report.checks
+    ]
+
+
+def gravity_check(report: CheckReport, name: str, samples: list[ImuSample]) -> tuple[float, float, float]:
+    """|mean specific force| = g within :data:`GRAVITY_TOLERANCE`, z negative (FRD), of one IMU's
+    ``samples``; returns that mean (m/s^2)."""
+    ax, ay, az = _mean_force(samples)
     norm = math.sqrt(ax * ax + ay * ay + az * az)
     ok = abs(norm - GRAVITY_M_S2) <= GRAVITY_TOLERANCE * GRAVITY_M_S2 and az < 0
     hint = "" if az < 0 else " (z must be negative, FRD: is the IMU mounted upside down?)"
     report.add(
-        "imu: gravity",
+        name,
         ok,
         f"|f| = {norm:.2f} m/s^2 (pass within {GRAVITY_TOLERANCE:.0%} of 9.81), "
         f"f = ({ax:+.2f}, {ay:+.2f}, {az:+.2f}){hint}",
     )
+    return ax, ay, az
 
 
 def _named_axis(hw: ListenedVehicle, name: str) -> str | None:

@@ -42,10 +42,11 @@ from drivers.bringup.listening import (
     imu_checks,
     listen,
     mean_or_nan,
+    skip_gravity,
 )
 from drivers.odrive.axis import AxisConfig
 from drivers.odrive.cansimple import CMD_MASK, Cmd
-from sttw_stack.core.checks import CheckReport, CheckResult
+from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.msgs import CanFrame, SourceHealth
 from sttw_stack.loop.interfaces import PrearmSpec
 
@@ -107,13 +108,7 @@ def hardware_prearm(
     axis_checks(report, hw, window, safety.min_bus_voltage_v, require_bus_voltage=True)
     imu_checks(report, hw, window, safety.imu_rate_tolerance)
     if expected in ("drift", "any"):
-        # |f| = g only at rest: held in a drift the accelerometer also reads the turn's centripetal part
-        report.checks = [
-            CheckResult(c.name, "skip", f"not at rest (prearm_pose {expected!r}): {c.detail}")
-            if c.name == "imu: gravity"
-            else c
-            for c in report.checks
-        ]
+        skip_gravity(report, f"not at rest (prearm_pose {expected!r})")
     pose_checks(report, hw, window, spec, expected)
     limit_checks(report, hw.axis_configs, spec)
     plausibility_check(report, seen)

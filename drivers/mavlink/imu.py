@@ -49,6 +49,10 @@ GYRO_ACCEL_UPDATED = (
     | mavlink2.HIGHRES_IMU_UPDATED_ZGYRO
 )
 
+#: How many IMUs a flight controller may stream (HIGHRES_IMU ``id`` 0..2; Pixhawk-class boards
+#: carry two or three).
+IMU_COUNTS = (1, 2, 3)
+
 #: The signing timestamp's epoch (MAVLink 2 signing: 10 us units since 2015-01-01 UTC).
 _SIGNING_EPOCH_S = 1420070400
 
@@ -170,9 +174,19 @@ def _on_highres_imu(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | N
         return None
     if not _finite(m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc):
         raise BadFrame("HIGHRES_IMU with a non-finite gyro or accel value")
+    # ``id`` (a MAVLink 2 extension; 0 in a MAVLink 1 frame) names the IMU: IMU1 sends id 0.
     return [
         ImuSample(
-            t_ns, m.time_usec * 1000, m.get_srcSystem(), m.xgyro, m.ygyro, m.zgyro, m.xacc, m.yacc, m.zacc
+            t_ns,
+            m.time_usec * 1000,
+            m.get_srcSystem(),
+            m.xgyro,
+            m.ygyro,
+            m.zgyro,
+            m.xacc,
+            m.yacc,
+            m.zacc,
+            int(m.id),
         )
     ]
 
@@ -281,11 +295,12 @@ class MavlinkDecoder:
         *,
         handlers: Mapping[str, Handler] | None = None,
         system_id: int | None = None,
-        imu_instance: int | None = 0,
+        imu_instance: int | None = None,
         source: str = "imu",
     ) -> None:
         """``system_id``: accept frames from this MAVLink system only (None: any);
-        ``imu_instance``: the HIGHRES_IMU ``id`` to emit (None: all); ``source``: the name
+        ``imu_instance``: the HIGHRES_IMU ``id`` to emit (None: every IMU, each sample with its
+        ``imu_index``); ``source``: the name
         in the emitted :class:`SourceHealth` records."""
         self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
@@ -508,7 +523,7 @@ class MavlinkImuLink:
         heartbeat_timeout_s: float = 3.0,
         rate_attempts: int = 5,
         log_raw: bool = False,
-        imu_instance: int | None = 0,
+        imu_instance: int | None = None,
     ) -> None:
         """
         Args:
@@ -526,7 +541,8 @@ class MavlinkImuLink:
             rate_attempts: SET_MESSAGE_INTERVAL sends per message before giving up on an ack.
             log_raw: :meth:`poll` also returns the bytes received and sent as
                 :class:`MavlinkBytes` (for logs and replay).
-            imu_instance: the HIGHRES_IMU ``id`` to use (None: all).
+            imu_instance: the HIGHRES_IMU ``id`` to use (None: every IMU, kept apart by
+                ``ImuSample.imu_index``; the estimator votes between them).
         """
         if heartbeat_timeout_s <= 0 or not math.isfinite(heartbeat_timeout_s):
             raise MavlinkConfigError(

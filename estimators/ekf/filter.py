@@ -78,6 +78,7 @@ from estimators.ekf.aid_sources.imu_pair import ImuPairSource, Sample
 from estimators.ekf.core import DriftEKF, SensorHealth
 from estimators.ekf.friction_change import FrictionChange, FrictionChangeDetector, FrictionChangeOptions
 from estimators.ekf.process_model import BIAS, MU, MU_BOUNDS, N_STATES, REAR, ProcessModel, UpdateModel
+from estimators.imu_vote import ImuVoteOptions, ImuVoter
 from sttw_stack.core.config import table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
@@ -217,21 +218,28 @@ OPTION_PARTS = (
     AttitudeOptions,
     EncoderOptions,
     FrictionChangeOptions,
+    ImuVoteOptions,
 )
 
 
 # the bases in reverse: a dataclass' fields are its bases' from the last, so the keys keep OPTION_PARTS' order
 @dataclass(frozen=True)
 class EkfOptions(
-    FrictionChangeOptions, EncoderOptions, AttitudeOptions, AccelOptions, GyroOptions, FilterOptions
+    ImuVoteOptions,
+    FrictionChangeOptions,
+    EncoderOptions,
+    AttitudeOptions,
+    AccelOptions,
+    GyroOptions,
+    FilterOptions,
 ):
     """``[estimator] name = "ekf"`` keys: the filter's own (:class:`FilterOptions`) and each
     source's (:class:`~estimators.ekf.aid_sources.gyro.GyroOptions`,
     :class:`~estimators.ekf.aid_sources.accel.AccelOptions`,
     :class:`~estimators.ekf.aid_sources.attitude.AttitudeOptions`,
     :class:`~estimators.ekf.aid_sources.encoders.EncoderOptions`) and the friction change
-    detection's (:class:`~estimators.ekf.friction_change.FrictionChangeOptions`); their
-    docstrings describe the keys.
+    detection's (:class:`~estimators.ekf.friction_change.FrictionChangeOptions`) and the IMU vote's
+    (:class:`~estimators.imu_vote.ImuVoteOptions`); their docstrings describe the keys.
 
     This is the one place the flat ``[estimator]`` keys users write map onto the parts: every
     key is a field of exactly one part, by the same name, and EkfOptions has all of them
@@ -275,6 +283,10 @@ class EkfOptions(
     @property
     def friction_change(self) -> FrictionChangeOptions:
         return self.part(FrictionChangeOptions)
+
+    @property
+    def imu_vote(self) -> ImuVoteOptions:
+        return self.part(ImuVoteOptions)
 
     def process_noise(self) -> np.ndarray:
         """Q per step (N x N, diagonal; mu's entry applies only while the rear tyre slides): density^2 * h
@@ -347,6 +359,9 @@ class EkfEstimator(Estimator):
         for source in self.sources:
             self._by_type.setdefault(source.message_type, []).append(source)
         self._pair = ImuPairSource(gyro, attitude)
+        self._attitude_name = attitude.name
+        #: the records of the selected IMU's samples (the pair counts in ATTITUDE's and the gyro's)
+        self._imu_records = (gyro.name, accel.name, attitude.name)
         #: the IMU's mount the accelerometer model uses (m ahead of the rear contact, m above the ground)
         self.imu_mount_m = accel.imu_mount_m
         p_tail = chi2.sf(o.gate_sigma**2, 1)
@@ -354,6 +369,8 @@ class EkfEstimator(Estimator):
         # one compiled update per measurement size (encoders 1; gyro, accel, ATTITUDE 3; the pair 7)
         self._updates = {dof: UpdateModel(dof) for dof in self._gate}
         self._friction = FrictionChangeDetector(o.friction_change)
+        #: the vote between the flight controller's IMUs (estimators.imu_vote): the filter fuses one
+        self.imu_voter = ImuVoter(o.imu_vote)
         self.resets = 0
         self.reset()
 
@@ -385,6 +402,8 @@ class EkfEstimator(Estimator):
         }
         self.covariance_repairs = 0
         self._friction.reset()
+        self.imu_voter.reset()
+        self._imu_judged = 0  # the IMU records' rejected + recovered counts at the previous vote
         self._messages: list[SourceHealth] = []  # health records not yet taken (drain_messages)
         # the tyre's sliding flag too: nothing from before the reset (a replay starts here)
         self._model.reset()
@@ -544,7 +563,8 @@ class EkfEstimator(Estimator):
 
     def drain_messages(self) -> list[SourceHealth]:
         """The health records since the last call (the loop publishes them): one per detected friction
-        change ("friction change detected at t s: mu a -> b")."""
+        change ("friction change detected at t s: mu a -> b") and one per IMU selection ("IMU switch
+        0 -> 1 (stuck: 5 identical samples)"; ok False when no IMU is left)."""
         out, self._messages = self._messages, []
         return out
 
@@ -567,6 +587,7 @@ class EkfEstimator(Estimator):
             "resets": self.resets,
             "covariance_repairs": self.covariance_repairs,
             "friction_changes": [c.as_dict() for c in self.friction_changes],
+            "imu_selection": [s.as_dict() for s in self.imu_voter.timeline],
         }
 
     def _repair(self) -> None:
@@ -587,6 +608,14 @@ class EkfEstimator(Estimator):
         """Fuse ``frame``'s samples in time order, the model driven by ``applied`` (held since the
         previous update); the estimate is the filter predicted to ``frame.t_ns`` (None before it started)."""
         context = self._context
+        # the selected IMU's samples only; the filter's gate arbitrates between two that disagree: it
+        # agreed with the selected IMU if it took every one of its samples in the previous frame
+        judged = sum(self.health[n].rejected + self.health[n].recovered for n in self._imu_records)
+        agreed = None if self.ekf is None else judged == self._imu_judged
+        self._imu_judged = judged
+        frame = self.imu_voter.vote(frame, agreed)
+        for t_ns, ok, detail in self.imu_voter.drain_records():
+            self._messages.append(SourceHealth(t_ns, HEALTH_SOURCE, ok, detail=detail))
         rear_cmd = None if applied is None else float(applied.rear_wheel_rad_s)
         # when the command the model runs on was applied: the rates' process noise decays from it
         self._command_ns = None if applied is None else int(applied.t_ns)
@@ -625,9 +654,12 @@ class EkfEstimator(Estimator):
                 x, P, *command, steps=k_now - self._k, since_command_s=self._since_command_s()
             )
         t_ns = k_now * self._h_ns
+        # ATTITUDE is not awaited while the IMU whose lane it is has been voted out
+        excused = () if self.imu_voter.attitude_trusted else (self._attitude_name,)
         fresh = all(
             h.last_accepted_ns is not None and t_ns - h.last_accepted_ns <= self._timeout_ns
-            for h in self.health.values()
+            for name, h in self.health.items()
+            if name not in excused
         )
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0))
         return StateEstimate.from_x(

@@ -18,6 +18,8 @@ at 0 when the bike is built and runs while it is held)::
     imu_nan_s = 0.1               ... for this long
     gyro_bias_step_at_s = 1.0     the gyro bias jumps ...
     gyro_bias_step_rad_s = [0.0, 0.0, 0.01]   ... by this vector (rad/s, FRD)
+    imu_index = 0                 the IMU the imu_* and gyro_bias_step_* faults hit (0: the
+                                  primary, whose lane ATTITUDE is; below [io] imus)
 
 The link impairments act on every frame in both directions, in this order: loss (the
 frame vanishes), corruption (one byte of a non-empty payload is XORed with a random
@@ -77,8 +79,11 @@ class BikeFaults:
     imu_nan_s: float = 0.1
     gyro_bias_step_at_s: float | None = None
     gyro_bias_step_rad_s: tuple[float, ...] = (0.0, 0.0, 0.0)
+    imu_index: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.imu_index, bool) or not isinstance(self.imu_index, int) or self.imu_index < 0:
+            raise BikeFaultError(f"imu_index: expected an IMU index 0, 1 or 2, got {self.imu_index!r}")
         _check_percent("frame_loss_percent", self.frame_loss_percent)
         _check_percent("corrupt_percent", self.corrupt_percent)
         if not (math.isfinite(self.frame_delay_ms) and self.frame_delay_ms >= 0.0):

@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from drivers.mavlink.imu import (
     GYRO_ACCEL_UPDATED,
+    IMU_COUNTS,
     LOCKSTEP_MARKER,
     ByteTransport,
     MavlinkDecoder,
@@ -71,6 +72,23 @@ class _Stream:
         return False
 
 
+def _unit_seed(seed: int, imu_index: int) -> int:
+    """IMU ``imu_index``'s (> 0) own seed: independent of IMU 0's stream and of each other."""
+    return int(np.random.SeedSequence([int(seed), int(imu_index)]).generate_state(1)[0])
+
+
+class _ImuUnit:
+    """One IMU of the controller: its noise and biases, its last output and its faults."""
+
+    def __init__(self, noise: ImuNoise) -> None:
+        self.noise = noise
+        self.last_ns: int | None = None
+        self.last_values: tuple[float, ...] | None = None
+        self.dropout_until_ns: int | None = None
+        self.stuck = False
+        self.nan_until_ns: int | None = None
+
+
 class EmulatedFlightController:
     """An emulated PX4-like flight controller on a MAVLink 2 byte link.
 
@@ -82,11 +100,25 @@ class EmulatedFlightController:
     times go out on the controller's boot clock: ``time_usec`` and ``time_boot_ms`` count from
     ``boot_time_ns`` of the caller's clock.
 
-    Faults (each change appends ``(t_ns, text)`` to :attr:`events`):
-        ``dropout_until_ns``: no HIGHRES_IMU or ATTITUDE before this time (HEARTBEATs go on:
-        the controller lives, its sensor stream does not);
-        ``stuck``: HIGHRES_IMU and ATTITUDE repeat the last values sent (times advance);
+    Several IMUs (``imus``, 1-3, as Pixhawk-class boards carry): each has its own seeded noise
+    and biases (:class:`~sim_bridge.bike.imu_noise.ImuNoise`) and its own faults, and streams
+    its own HIGHRES_IMU with ``id`` = its index (MAVLink common.xml: "Ids are numbered from 0
+    and map to IMUs numbered from 1"). All of them read the same ideal sample (one IMU site).
+    ATTITUDE is the controller's own estimator's output on its primary IMU (index 0), as PX4's
+    and ArduPilot's selected EKF lane: a fault of IMU 0 reaches ATTITUDE too (dropout: no
+    ATTITUDE; stuck: ATTITUDE repeats), a fault of another IMU does not. The emulated
+    controller does not switch lanes itself (the worst case for the stack, which then must not
+    trust ATTITUDE once it voted IMU 0 out).
+
+    Faults, per IMU (``imu_index``, default 0; each change appends ``(t_ns, text)`` to
+    :attr:`events`):
+        :meth:`set_dropout`: no HIGHRES_IMU (for IMU 0: nor ATTITUDE) before a time
+        (HEARTBEATs go on: the controller lives, its sensor stream does not);
+        :meth:`set_stuck`: HIGHRES_IMU (IMU 0: and ATTITUDE) repeat the last values sent
+        (times advance);
+        :meth:`set_nan`: HIGHRES_IMU carries NaN gyro rates before a time;
         :meth:`gyro_bias_step`: the gyro bias jumps by a vector.
+    The properties :attr:`dropout_until_ns`, :attr:`stuck` and :attr:`nan_until_ns` are IMU 0's.
     """
 
     def __init__(
@@ -102,11 +134,13 @@ class EmulatedFlightController:
         signing_key: bytes | None = None,
         link_id: int = 0,
         signing_timestamp: int | None = None,
+        imus: int = 1,
     ) -> None:
         """
         Args:
-            noise: the IMU's error table (default: ICM-42688-P figures, see NoiseTable).
-            seed: seeds every random draw (biases and noise).
+            noise: every IMU's error table (default: ICM-42688-P figures, see NoiseTable).
+            seed: seeds every random draw (biases and noise): IMU 0 draws from ``seed`` itself
+                (its numbers do not depend on ``imus``), IMU k > 0 from ``[seed, k]``.
             imu_rate_hz, attitude_rate_hz: default stream rates (0 disables a stream);
                 SET_MESSAGE_INTERVAL changes them, interval 0 restores these.
             system_id, component_id: the controller's MAVLink address.
@@ -115,9 +149,15 @@ class EmulatedFlightController:
                 commands are accepted.
             signing_timestamp: first signing timestamp (None: wall clock; fix it for
                 deterministic bytes).
+            imus: how many IMUs (1, 2 or 3).
         """
+        if imus not in IMU_COUNTS or isinstance(imus, bool):
+            raise SimConfigError(f"flight controller imus: expected 1, 2 or 3, got {imus!r}")
         self.noise_table = noise if noise is not None else NoiseTable()
-        self._noise = ImuNoise(self.noise_table, seed)
+        self._units = tuple(
+            _ImuUnit(ImuNoise(self.noise_table, seed if k == 0 else _unit_seed(seed, k))) for k in range(imus)
+        )
+        self._noise = self._units[0].noise
         self.system_id = system_id
         self.component_id = component_id
         self.boot_time_ns = int(boot_time_ns)
@@ -144,14 +184,8 @@ class EmulatedFlightController:
         # receiver rejects a timestamp older than the last), and latency reorders them.
         self._now_msgs: list[Any] = []  # heartbeats and acks: sent at once
         self._sensor_msgs: deque[tuple[int, Any]] = deque()  # (release t_ns, message): after the latency
-        self._last_imu_ns: int | None = None
-        self._last_imu_values: tuple[float, ...] | None = None
         self._last_attitude_values: tuple[float, ...] | None = None
         self._last_attitude_ns: int | None = None
-        self._dropout_until_ns: int | None = None
-        self._stuck = False
-        #: HIGHRES_IMU sends NaN gyro rates before this time (None: no NaN fault)
-        self.nan_until_ns: int | None = None
 
     # -- state and faults --------------------------------------------------------------------
 
@@ -169,41 +203,86 @@ class EmulatedFlightController:
         return 0.0 if self._attitude.period_ns is None else 1e9 / self._attitude.period_ns
 
     @property
+    def imus(self) -> int:
+        """How many IMUs the controller has."""
+        return len(self._units)
+
+    def _unit(self, imu_index: int) -> _ImuUnit:
+        if isinstance(imu_index, bool) or not isinstance(imu_index, int) or not 0 <= imu_index < self.imus:
+            raise SimConfigError(
+                f"flight controller imu_index: expected 0..{self.imus - 1} ({self.imus} IMUs), "
+                f"got {imu_index!r}"
+            )
+        return self._units[imu_index]
+
+    def _imu_event(self, imu_index: int, text: str) -> None:
+        # one IMU: the event texts of a single-IMU controller; several: each names its IMU
+        self._event(text if self.imus == 1 else f"IMU {imu_index}: {text}")
+
+    def gyro_bias_of(self, imu_index: int = 0) -> np.ndarray:
+        """IMU ``imu_index``'s gyro bias now (3, rad/s, FRD)."""
+        return self._unit(imu_index).noise.gyro_bias_rad_s.copy()
+
+    @property
     def gyro_bias_rad_s(self) -> np.ndarray:
-        """The gyro bias now (3, rad/s, FRD)."""
-        return self._noise.gyro_bias_rad_s.copy()
+        """The primary IMU's gyro bias now (3, rad/s, FRD)."""
+        return self.gyro_bias_of(0)
 
     @property
     def accel_bias_m_s2(self) -> np.ndarray:
-        """The accelerometer bias (3, m/s^2, FRD)."""
+        """The primary IMU's accelerometer bias (3, m/s^2, FRD)."""
         return self._noise.accel_bias_m_s2.copy()
+
+    def set_dropout(self, t_ns: int | None, imu_index: int = 0) -> None:
+        """No HIGHRES_IMU of IMU ``imu_index`` (for IMU 0: nor ATTITUDE) before ``t_ns`` (None: clear)."""
+        self._unit(imu_index).dropout_until_ns = None if t_ns is None else int(t_ns)
+        self._imu_event(
+            imu_index, "dropout cleared" if t_ns is None else f"dropout: no IMU output until t_ns={int(t_ns)}"
+        )
+
+    def set_stuck(self, value: bool, imu_index: int = 0) -> None:
+        """IMU ``imu_index``'s HIGHRES_IMU (for IMU 0: and ATTITUDE) repeat the last values sent."""
+        unit = self._unit(imu_index)
+        if bool(value) != unit.stuck:
+            unit.stuck = bool(value)
+            self._imu_event(imu_index, "stuck: repeating the last sample" if value else "stuck cleared")
+
+    def set_nan(self, t_ns: int | None, imu_index: int = 0) -> None:
+        """IMU ``imu_index``'s HIGHRES_IMU carries NaN gyro rates before ``t_ns`` (None: clear)."""
+        self._unit(imu_index).nan_until_ns = None if t_ns is None else int(t_ns)
 
     @property
     def dropout_until_ns(self) -> int | None:
-        """No sensor stream before this time (None: no dropout)."""
-        return self._dropout_until_ns
+        """No sensor stream of IMU 0 before this time (None: no dropout)."""
+        return self._units[0].dropout_until_ns
 
     @dropout_until_ns.setter
     def dropout_until_ns(self, t_ns: int | None) -> None:
-        self._dropout_until_ns = None if t_ns is None else int(t_ns)
-        self._event("dropout cleared" if t_ns is None else f"dropout: no IMU output until t_ns={int(t_ns)}")
+        self.set_dropout(t_ns)
 
     @property
     def stuck(self) -> bool:
-        """HIGHRES_IMU and ATTITUDE repeat the last values sent."""
-        return self._stuck
+        """IMU 0's HIGHRES_IMU and ATTITUDE repeat the last values sent."""
+        return self._units[0].stuck
 
     @stuck.setter
     def stuck(self, value: bool) -> None:
-        if bool(value) != self._stuck:
-            self._stuck = bool(value)
-            self._event("stuck: repeating the last sample" if value else "stuck cleared")
+        self.set_stuck(value)
 
-    def gyro_bias_step(self, delta_rad_s: Any) -> None:
-        """Add ``delta_rad_s`` (3 values, rad/s, FRD) to the gyro bias from now on."""
-        self._noise.step_gyro_bias(delta_rad_s)
+    @property
+    def nan_until_ns(self) -> int | None:
+        """IMU 0's HIGHRES_IMU sends NaN gyro rates before this time (None: no NaN fault)."""
+        return self._units[0].nan_until_ns
+
+    @nan_until_ns.setter
+    def nan_until_ns(self, t_ns: int | None) -> None:
+        self.set_nan(t_ns)
+
+    def gyro_bias_step(self, delta_rad_s: Any, imu_index: int = 0) -> None:
+        """Add ``delta_rad_s`` (3 values, rad/s, FRD) to IMU ``imu_index``'s gyro bias from now on."""
+        self._unit(imu_index).noise.step_gyro_bias(delta_rad_s)
         d = np.asarray(delta_rad_s, dtype=float).reshape(3)
-        self._event(f"gyro bias step ({d[0]:.6g}, {d[1]:.6g}, {d[2]:.6g}) rad/s")
+        self._imu_event(imu_index, f"gyro bias step ({d[0]:.6g}, {d[1]:.6g}, {d[2]:.6g}) rad/s")
 
     # -- output --------------------------------------------------------------------------
 
@@ -234,32 +313,33 @@ class EmulatedFlightController:
             )
         imu_due = imu is not None and self._imu.due(t_ns)
         attitude_due = attitude is not None and self._attitude.due(t_ns)
-        if self._dropout_until_ns is not None:
-            if t_ns < self._dropout_until_ns:
-                return
-            self._event("dropout ended")
-            self._dropout_until_ns = None
         release_ns = t_ns + self.noise_table.latency_ns
-        if imu_due:
-            self._sensor_msgs.append((release_ns, self._highres_imu_msg(t_ns, imu)))
-        if attitude_due:
+        for k, unit in enumerate(self._units):
+            if unit.dropout_until_ns is not None and t_ns >= unit.dropout_until_ns:
+                self._imu_event(k, "dropout ended")
+                unit.dropout_until_ns = None
+            if imu_due and unit.dropout_until_ns is None:
+                self._sensor_msgs.append((release_ns, self._highres_imu_msg(t_ns, imu, k)))
+        # ATTITUDE: the estimator's lane on the primary IMU (class docstring)
+        if attitude_due and self._units[0].dropout_until_ns is None:
             self._sensor_msgs.append((release_ns, self._attitude_msg(t_ns, attitude)))
 
-    def _highres_imu_msg(self, t_ns: int, imu: ImuSample) -> Any:
-        if self._stuck and self._last_imu_values is not None:
-            values = self._last_imu_values
+    def _highres_imu_msg(self, t_ns: int, imu: ImuSample, imu_index: int) -> Any:
+        unit = self._units[imu_index]
+        if unit.stuck and unit.last_values is not None:
+            values = unit.last_values
         else:
-            dt_s = 0.0 if self._last_imu_ns is None else (t_ns - self._last_imu_ns) * 1e-9
-            gx, gy, gz, ax, ay, az = self._noise.apply_values(
+            dt_s = 0.0 if unit.last_ns is None else (t_ns - unit.last_ns) * 1e-9
+            gx, gy, gz, ax, ay, az = unit.noise.apply_values(
                 (imu.gyro_x_rad_s, imu.gyro_y_rad_s, imu.gyro_z_rad_s),
                 (imu.accel_x_m_s2, imu.accel_y_m_s2, imu.accel_z_m_s2),
                 dt_s,
             )
             values = (ax, ay, az, gx, gy, gz)
-        self._last_imu_ns = t_ns
-        self._last_imu_values = values
+        unit.last_ns = t_ns
+        unit.last_values = values
         ax, ay, az, gx, gy, gz = values
-        if self.nan_until_ns is not None and t_ns < self.nan_until_ns:
+        if unit.nan_until_ns is not None and t_ns < unit.nan_until_ns:
             gx = gy = gz = math.nan  # a broken sensor: the frame is valid MAVLink, its values are not
         return self.encoder.mav.highres_imu_encode(
             self._boot_us(t_ns),
@@ -277,11 +357,11 @@ class EmulatedFlightController:
             0.0,
             0.0,
             GYRO_ACCEL_UPDATED,
-            0,
+            imu_index,
         )
 
     def _attitude_msg(self, t_ns: int, a: AttitudeSample) -> Any:
-        if self._stuck and self._last_attitude_values is not None:
+        if self._units[0].stuck and self._last_attitude_values is not None:
             values = self._last_attitude_values
         else:
             dt_s = 0.0 if self._last_attitude_ns is None else (t_ns - self._last_attitude_ns) * 1e-9

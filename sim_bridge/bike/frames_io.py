@@ -92,6 +92,7 @@ class FramesIO(TruthSideChannel, VehicleIO):
             options = HardwareOptions(
                 imu_rate_hz=io.imu_rate_hz,
                 attitude_rate_hz=io.attitude_rate_hz,
+                imus=io.imus,
                 mavlink_signing_key=self.options.get("mavlink_signing_key", ""),
             )
             self.clock = ManualClock(self.bike.t_ns)

@@ -68,7 +68,8 @@ import can
 import can.interfaces.virtual
 import numpy as np
 
-from drivers.mavlink.imu import load_signing_key
+from drivers.hardware_io import DEFAULT_IMUS
+from drivers.mavlink.imu import IMU_COUNTS, load_signing_key
 from drivers.odrive import cansimple as odrive
 from drivers.odrive.axis import (
     AxisConfig,
@@ -139,6 +140,9 @@ class BikeIoOptions:
             they give: :mod:`sttw_stack.core.sensor_noise` (the EKF's defaults read the same).
         bus_voltage_v: the DC bus voltage every node reports (Get_Bus_Voltage_Current, V): a
             low battery for the pre-arm check.
+        imus: the flight controller's IMUs (1, 2 or 3), each with its own noise, biases and
+            faults, each its own HIGHRES_IMU stream (``id`` = its index; ATTITUDE is IMU 0's lane,
+            :class:`~sim_bridge.bike.flight_controller.EmulatedFlightController`).
     """
 
     imu_rate_hz: float = 500.0
@@ -149,8 +153,13 @@ class BikeIoOptions:
     encoder_cpr: int = sensor_noise.ENCODER_CPR
     encoder_bandwidth_rad_s: float = sensor_noise.ENCODER_BANDWIDTH_RAD_S
     bus_voltage_v: float = 24.0
+    imus: int = DEFAULT_IMUS
 
     def __post_init__(self) -> None:
+        if isinstance(self.imus, bool) or self.imus not in IMU_COUNTS:
+            raise VirtualBikeConfigError(
+                f"imus: expected 1, 2 or 3 (IMUs on the flight controller), got {self.imus!r}"
+            )
         if not (math.isfinite(self.bus_voltage_v) and self.bus_voltage_v > 0):
             raise VirtualBikeConfigError(f"bus_voltage_v: expected a voltage > 0, got {self.bus_voltage_v!r}")
         for key in ("imu_rate_hz", "attitude_rate_hz", "watchdog_timeout_s", "encoder_bandwidth_rad_s"):
@@ -249,6 +258,11 @@ class VirtualBikeOptions:
         if not (math.isfinite(self.torque_constant_nm_a) and self.torque_constant_nm_a > 0):
             raise VirtualBikeConfigError(
                 f"torque_constant_nm_a: expected a number > 0, got {self.torque_constant_nm_a!r}"
+            )
+        if self.faults.imu_index >= self.io.imus:
+            raise VirtualBikeConfigError(
+                f"[io.faults] imu_index: expected 0..{self.io.imus - 1} ([io] imus = {self.io.imus}), "
+                f"got {self.faults.imu_index!r}"
             )
 
     def axis(self, name: str) -> AxisConfig:
@@ -393,6 +407,7 @@ class VirtualBike:
             attitude_rate_hz=io.attitude_rate_hz,
             boot_time_ns=t0,
             signing_key=options.signing_key,
+            imus=io.imus,
         )
         can_rng = np.random.default_rng(can_seed)
         self._rx = CanImpairment(can_rng)
@@ -463,7 +478,9 @@ class VirtualBike:
         sim_keys = tuple(f.name for f in dataclasses.fields(SimIoOptions))
         bike_keys = tuple(f.name for f in dataclasses.fields(BikeIoOptions))
         # The signing key file is shared with the robot side ([io] mavlink_signing_key of HardwareIO).
-        ignore = (*ignore_io_keys, "mavlink_signing_key")
+        # ... and [io] imus: both ends read it (how many IMUs the bike emulates, how many the robot
+        # side expects), so it is the bike's own key even where the robot side's keys are ignored.
+        ignore = tuple(k for k in (*ignore_io_keys, "mavlink_signing_key") if k not in bike_keys)
         key_path = io.get("mavlink_signing_key", "")
         signing_key = load_signing_key(key_path) if key_path else None
         sim = table_from_mapping(SimIoOptions, io, "io", ignore=(*bike_keys, *nested, *ignore))
@@ -592,28 +609,39 @@ class VirtualBike:
         self.nodes[axis].inject_error(bits, self.plant.t_ns)
         self._event(f"fault: motor error 0x{bits:x} on {axis}")
 
-    def imu_dropout(self, duration_s: float) -> None:
-        """No HIGHRES_IMU or ATTITUDE for ``duration_s`` from now (HEARTBEATs go on)."""
+    def _imu_name(self, imu_index: int) -> str:
+        _fault_value(BikeFaults, imu_index=imu_index)
+        return "IMU" if self.fc.imus == 1 else f"IMU {imu_index}"
+
+    def imu_dropout(self, duration_s: float, imu_index: int = 0) -> None:
+        """No HIGHRES_IMU of IMU ``imu_index`` (IMU 0: nor ATTITUDE) for ``duration_s`` from now
+        (HEARTBEATs go on)."""
         _fault_value(BikeFaults, imu_dropout_at_s=0.0, imu_dropout_s=duration_s)
-        self.fc.dropout_until_ns = self.plant.t_ns + int(round(duration_s * 1e9))
-        self._event(f"fault: IMU dropout for {duration_s:g} s")
+        name = self._imu_name(imu_index)
+        self.fc.set_dropout(self.plant.t_ns + int(round(duration_s * 1e9)), imu_index)
+        self._event(f"fault: {name} dropout for {duration_s:g} s")
 
-    def imu_stuck(self, stuck: bool = True) -> None:
-        """HIGHRES_IMU and ATTITUDE repeat their last values (times advance) while ``stuck``."""
-        self.fc.stuck = stuck
-        self._event("fault: IMU stuck" if stuck else "fault cleared: IMU no longer stuck")
+    def imu_stuck(self, stuck: bool = True, imu_index: int = 0) -> None:
+        """IMU ``imu_index``'s HIGHRES_IMU (IMU 0: and ATTITUDE) repeat their last values (times
+        advance) while ``stuck``."""
+        name = self._imu_name(imu_index)
+        self.fc.set_stuck(stuck, imu_index)
+        self._event(f"fault: {name} stuck" if stuck else f"fault cleared: {name} no longer stuck")
 
-    def imu_nan(self, duration_s: float) -> None:
-        """HIGHRES_IMU carries NaN gyro rates for ``duration_s`` from now (the frames stay valid MAVLink)."""
+    def imu_nan(self, duration_s: float, imu_index: int = 0) -> None:
+        """IMU ``imu_index``'s HIGHRES_IMU carries NaN gyro rates for ``duration_s`` from now (the
+        frames stay valid MAVLink)."""
         _fault_value(BikeFaults, imu_nan_at_s=0.0, imu_nan_s=duration_s)
-        self.fc.nan_until_ns = self.plant.t_ns + int(round(duration_s * 1e9))
-        self._event(f"fault: IMU sends NaN gyro rates for {duration_s:g} s")
+        name = self._imu_name(imu_index)
+        self.fc.set_nan(self.plant.t_ns + int(round(duration_s * 1e9)), imu_index)
+        self._event(f"fault: {name} sends NaN gyro rates for {duration_s:g} s")
 
-    def gyro_bias_step(self, delta_rad_s: Sequence[float]) -> None:
-        """The gyro bias jumps by ``delta_rad_s`` (3 values, rad/s, FRD) from now on."""
+    def gyro_bias_step(self, delta_rad_s: Sequence[float], imu_index: int = 0) -> None:
+        """IMU ``imu_index``'s gyro bias jumps by ``delta_rad_s`` (3 values, rad/s, FRD) from now on."""
         _fault_value(BikeFaults, gyro_bias_step_rad_s=tuple(delta_rad_s))
-        self.fc.gyro_bias_step(delta_rad_s)
-        self._event(f"fault: gyro bias step {list(delta_rad_s)} rad/s")
+        name = self._imu_name(imu_index)
+        self.fc.gyro_bias_step(delta_rad_s, imu_index)
+        self._event(f"fault: {name} gyro bias step {list(delta_rad_s)} rad/s")
 
     def _fault_schedule(self, f: BikeFaults) -> list[tuple[int, Any]]:
         """(t_ns, action) of the configured faults, in time order (stable for equal times)."""
@@ -637,14 +665,15 @@ class VirtualBike:
                     lambda: self.inject_motor_error(f.motor_error_node, f.motor_error_bits),
                 )
             )
+        n = f.imu_index
         if f.imu_dropout_at_s is not None:
-            plan.append((at(f.imu_dropout_at_s), lambda: self.imu_dropout(f.imu_dropout_s)))
+            plan.append((at(f.imu_dropout_at_s), lambda: self.imu_dropout(f.imu_dropout_s, n)))
         if f.imu_stuck_at_s is not None:
-            plan.append((at(f.imu_stuck_at_s), lambda: self.imu_stuck(True)))
+            plan.append((at(f.imu_stuck_at_s), lambda: self.imu_stuck(True, n)))
         if f.imu_nan_at_s is not None:
-            plan.append((at(f.imu_nan_at_s), lambda: self.imu_nan(f.imu_nan_s)))
+            plan.append((at(f.imu_nan_at_s), lambda: self.imu_nan(f.imu_nan_s, n)))
         if f.gyro_bias_step_at_s is not None:
-            plan.append((at(f.gyro_bias_step_at_s), lambda: self.gyro_bias_step(f.gyro_bias_step_rad_s)))
+            plan.append((at(f.gyro_bias_step_at_s), lambda: self.gyro_bias_step(f.gyro_bias_step_rad_s, n)))
         return sorted(plan, key=lambda p: p[0])
 
     # -- stepping ---------------------------------------------------------------------------

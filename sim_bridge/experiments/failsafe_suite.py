@@ -8,6 +8,10 @@ what the failsafe ladder (:mod:`sttw_stack.loop.failsafe`) did: the highest step
 the fault it got there, how the run ended, the axes' states at the end, the largest roll
 after the fault and how much of the run the MCAP log holds.
 
+The redundant-IMU cases (``imus = 2``) run the same scenario with the EKF, which votes between the
+flight controller's two IMUs (:mod:`estimators.imu_vote`); every other case runs the single-IMU
+flight controller it documents (``[io] imus = 1``).
+
 ``python -m sim_bridge.experiments.failsafe_suite`` prints the table of docs/deploy.md (``--json`` for the
 rows; ``--case NAME`` for some). The tests (``tests/sim_bridge/test_failsafe_faults.py``)
 run the same cases and check each against its documented outcome (:attr:`FaultCase.expect`).
@@ -50,6 +54,8 @@ class FaultCase:
         recovers: the ladder ends at normal (it stepped back down) and the run survives.
         falls: the bike falls before the run ends (measured and documented, not wished away).
         duration_s: bike time the case runs for.
+        imus: the flight controller's IMUs (``[io] imus``).
+        estimator: the ``[estimator]`` name.
     """
 
     name: str
@@ -65,7 +71,12 @@ class FaultCase:
     recovers: bool = False
     falls: bool = False
     duration_s: float = 3.0
+    imus: int = 1
+    estimator: str = "sensors"
 
+
+#: What the two-IMU cases' faults hit: the primary (IMU 0, whose lane ATTITUDE is), for the rest of the run.
+_PRIMARY = {"imu_index": 0}
 
 #: The suite. Times count from the run's start (after the pre-arm window; see prearm_lead_s).
 CASES: tuple[FaultCase, ...] = (
@@ -153,6 +164,44 @@ CASES: tuple[FaultCase, ...] = (
         within_s=0.07,
         recovers=True,
     ),
+    # Two IMUs, the primary fails for good at 1 s: the EKF's vote leaves it (and ATTITUDE, its lane) and
+    # the drift goes on on the other IMU, its offset to the first taken out (estimators.imu_vote).
+    FaultCase(
+        "imu-stuck-2",
+        "2 IMUs, EKF: the primary IMU stuck from 1 s (ATTITUDE with it)",
+        {"imu_stuck_at_s": 1.0, **_PRIMARY},
+        expect=Step.WARN,
+        exact=False,
+        imus=2,
+        estimator="ekf",
+    ),
+    FaultCase(
+        "imu-silent-2",
+        "2 IMUs, EKF: the primary IMU silent from 1 s (ATTITUDE with it)",
+        {"imu_dropout_at_s": 1.0, "imu_dropout_s": 60.0, **_PRIMARY},
+        expect=Step.WARN,
+        exact=False,
+        imus=2,
+        estimator="ekf",
+    ),
+    FaultCase(
+        "imu-nan-2",
+        "2 IMUs, EKF: the primary IMU's gyro NaN from 1 s",
+        {"imu_nan_at_s": 1.0, "imu_nan_s": 60.0, **_PRIMARY},
+        expect=Step.WARN,
+        exact=False,
+        imus=2,
+        estimator="ekf",
+    ),
+    FaultCase(
+        "gyro-bias-2",
+        "2 IMUs, EKF: the primary IMU's gyro bias steps 0.02 rad/s (z) at 1 s",
+        {"gyro_bias_step_at_s": 1.0, "gyro_bias_step_rad_s": [0.0, 0.0, 0.02], **_PRIMARY},
+        expect=Step.WARN,
+        exact=False,
+        imus=2,
+        estimator="ekf",
+    ),
     FaultCase(
         "mpc-failure",
         "every MPC solve late (deadline_s = 1 ns, enforced) from the start",
@@ -217,14 +266,15 @@ def prearm_lead_s(config: RunConfig) -> float:
 
 
 def config_for(c: FaultCase, duration_s: float = 3.0, seed: int = 0, mcap_path: str = "") -> RunConfig:
-    """The run configuration of case ``c`` (steady-drift over frames, sensors estimator, an MCAP log if
-    asked)."""
+    """The run configuration of case ``c`` (steady-drift over frames with the case's IMUs and estimator,
+    an MCAP log if asked)."""
     from sim_bridge.experiments.scenarios import scenario_config
 
     config = scenario_config(
-        "steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator="sensors"
+        "steady-drift", duration_s=duration_s, seed=seed, io="frames", estimator=c.estimator
     )
     io = dict(config.io.options)
+    io["imus"] = c.imus
     lead_s = prearm_lead_s(config)
     io["faults"] = {
         key: value + lead_s if key.endswith("_at_s") else value for key, value in c.faults.items()

@@ -1,4 +1,4 @@
-"""Check reports: named pass / fail / skip results with a one-line detail each.
+"""Check reports: named pass / fail / warn / skip results with a one-line detail each.
 
 Shared by the bring-up check (``sttw check``, :mod:`drivers.bringup.check`) and the pre-arm checks
 that ``sttw run`` runs before arming (:mod:`drivers.bringup.prearm`, :mod:`sttw_stack.app.run`): one
@@ -10,12 +10,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-Status = Literal["pass", "fail", "skip"]
+Status = Literal["pass", "fail", "warn", "skip"]
 
 
 @dataclass(frozen=True)
 class CheckResult:
-    """One line of the report: ``name``, ``status`` ("pass", "fail", "skip") and a one-line ``detail``."""
+    """One line of the report: ``name``, ``status`` ("pass", "fail", "warn": ran, not a failure, worth a
+    look; "skip") and a one-line ``detail``."""
 
     name: str
     status: Status
@@ -31,6 +32,10 @@ class CheckReport:
     def add(self, name: str, ok: bool | None, detail: str) -> None:
         """Append a check: ``ok`` True -> pass, False -> fail, None -> skip."""
         self.checks.append(CheckResult(name, "skip" if ok is None else ("pass" if ok else "fail"), detail))
+
+    def warn(self, name: str, detail: str) -> None:
+        """Append a warning: not a failure (the report still passes), printed as WARN."""
+        self.checks.append(CheckResult(name, "warn", detail))
 
     @property
     def passed(self) -> bool:
@@ -60,8 +65,9 @@ class CheckReport:
         lines.insert(1, f"{'-' * w0}  {'-' * w1}  {'-' * 6}")
         fails = sum(c.status == "fail" for c in self.checks)
         skips = sum(c.status == "skip" for c in self.checks)
+        warns = sum(c.status == "warn" for c in self.checks)
         lines.append(
-            f"{'PASSED' if self.passed else 'FAILED'}: {len(self.checks) - fails - skips} passed, "
-            f"{fails} failed, {skips} skipped"
+            f"{'PASSED' if self.passed else 'FAILED'}: {len(self.checks) - fails - skips - warns} passed, "
+            f"{fails} failed, " + (f"{warns} warned, " if warns else "") + f"{skips} skipped"
         )
         return "\n".join(lines)

@@ -440,9 +440,11 @@ class ImuSample:
     Attributes:
         t_ns: receive time on the I/O source's clock, integer nanoseconds.
         sample_time_ns: the device's own sample time (its clock, e.g. since its boot).
-        device_id: which IMU (MAVLink system id, or an index).
+        device_id: which device sent it (the flight controller's MAVLink system id).
         gyro_x_rad_s, gyro_y_rad_s, gyro_z_rad_s: body angular rates.
         accel_x_m_s2, accel_y_m_s2, accel_z_m_s2: specific force (at rest: 0, 0, -g).
+        imu_index: which of the device's IMUs (0: the primary; HIGHRES_IMU's ``id``, MAVLink
+            numbers IMU1 as 0). Samples of different IMUs are never merged.
     """
 
     t_ns: int
@@ -454,6 +456,7 @@ class ImuSample:
     accel_x_m_s2: float
     accel_y_m_s2: float
     accel_z_m_s2: float
+    imu_index: int = 0
 
 
 @register("/sensors/attitude")

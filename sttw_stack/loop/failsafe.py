@@ -278,8 +278,8 @@ class Watchdogs:
         self.steer_rad = math.nan
         self.rear_rad_s = math.nan
         self.attitude: AttitudeSample | None = None
-        self._imu_values: tuple[float, ...] | None = None
-        self._imu_same_since: int | None = None
+        #: per IMU (ImuSample.imu_index): [last values, since when identical (None: changing), newest t_ns]
+        self._imus: dict[int, list] = {}
         self._nonfinite: list[str] = []
         self._implausible: list[tuple[int, str]] = []  # (time, detail) of refused CAN values in the window
         self._implausible_new = False
@@ -346,12 +346,14 @@ class Watchdogs:
             if not all(math.isfinite(v) for v in values):
                 self._nonfinite.append(f"imu {msg.device_id}")
                 return  # a broken sample does not count as the source being alive
-            self._seen("imu", msg.t_ns)
-            if values == self._imu_values:
-                if self._imu_same_since is None:
-                    self._imu_same_since = msg.t_ns
+            self._seen("imu", msg.t_ns)  # any IMU: the stream is silent only when every IMU is
+            imu = self._imus.setdefault(msg.imu_index, [None, None, msg.t_ns])
+            imu[2] = max(imu[2], msg.t_ns)
+            if values == imu[0]:
+                if imu[1] is None:
+                    imu[1] = msg.t_ns
             else:
-                self._imu_values, self._imu_same_since = values, None
+                imu[0], imu[1] = values, None
         elif isinstance(msg, AttitudeSample):
             if math.isfinite(msg.roll_rad) and math.isfinite(msg.roll_rate_rad_s):
                 self.attitude = msg
@@ -397,10 +399,43 @@ class Watchdogs:
         # not sorted by time.
         self.last_seen[source] = max(t_ns, self.last_seen.get(source, t_ns))
 
+    def _imu_ok(self, index: int) -> bool:
+        imu = self._imus.get(index)
+        return imu is not None and self._t_ns - imu[2] <= self._hold_ns and imu[1] is None
+
+    def _imu_stuck_s(self, index: int) -> float:
+        """How long IMU ``index`` has sent identical samples (s; 0: it has not)."""
+        imu = self._imus[index]
+        return 0.0 if imu[1] is None else (imu[2] - imu[1]) / 1e9
+
     def imu_trusted(self) -> bool:
-        """The IMU is neither stuck (identical samples) nor silent past ``stale_hold_s`` now."""
-        seen = self.last_seen.get("imu")
-        return seen is not None and self._t_ns - seen <= self._hold_ns and self._imu_same_since is None
+        """The IMU whose lane ATTITUDE is (the primary, index 0, or the only one) is neither stuck
+        (identical samples) nor silent past ``stale_hold_s`` now: ATTITUDE may be steered on."""
+        return self._imu_ok(min(self._imus)) if self._imus else False
+
+    def _imu_requests(self) -> list[Request]:
+        """An IMU stuck: a controlled stop when no other IMU is live (neither stuck nor silent), else a
+        warning (the estimator votes it out); an IMU of several silent while another is live: a warning
+        (every IMU silent is the "imu" source's staleness)."""
+        cfg, out = self.config, []
+        stuck = [i for i in sorted(self._imus) if self._imu_stuck_s(i) * 1e9 >= self._stuck_ns]
+        live = [i for i in sorted(self._imus) if self._imu_ok(i)]
+        for i in stuck:
+            name = "imu" if len(self._imus) == 1 else f"imu {i}"
+            text = (
+                f"{name} stuck: identical samples for {self._imu_stuck_s(i):.3f} s "
+                f"(imu_stuck_s {cfg.imu_stuck_s:g} s)"
+            )
+            if live:
+                out.append(Request(Step.WARN, f"{text}; imu {live[0]} live"))
+            elif i == stuck[-1]:
+                out.append(Request(Step.STOP, text))
+        for i, imu in sorted(self._imus.items()):
+            others = [j for j in live if j != i]
+            age = self._t_ns - imu[2]
+            if others and age > self._warn_ns:
+                out.append(Request(Step.WARN, f"imu {i} silent for {age / 1e9:.3f} s; imu {others[0]} live"))
+        return out
 
     def _solver(self, stats: SolverStats | None) -> None:
         if stats is None or stats is self._last_stats:
@@ -424,18 +459,7 @@ class Watchdogs:
                         Request(step, f"{source} silent for {age / 1e9:.3f} s ({key} {limit / 1e9:g} s)")
                     )
                     break
-        if (
-            self._imu_same_since is not None
-            and self.last_seen.get("imu", 0) - self._imu_same_since >= self._stuck_ns
-        ):
-            out.append(
-                Request(
-                    Step.STOP,
-                    f"imu stuck: identical samples for "
-                    f"{(self.last_seen['imu'] - self._imu_same_since) / 1e9:.3f} s "
-                    f"(imu_stuck_s {cfg.imu_stuck_s:g} s)",
-                )
-            )
+        out.extend(self._imu_requests())
         if len(self._implausible) >= cfg.implausible_stop_count:
             n = len(self._implausible)
             out.append(

@@ -233,10 +233,15 @@ def test_robot_side_sees_the_hardware_rates(rig_factory) -> None:
         beats = rig.of(SourceHealth, source=f"axis/{name}")
         assert len(beats) == 11  # 10 Hz: t = 0, 0.1, ..., 1.0 s
         assert len(rig.of(AxisFeedback, axis=name)) == 101  # 100 Hz: t = 0, 0.01, ..., 1.0 s
-    imu, att = rig.of(ImuSample), rig.of(AttitudeSample)
-    # The flight controller's 1 ms latency pushes the t = 1.0 s samples past the end.
-    assert len(imu) == 500 and len(att) == 100
-    assert set(np.diff([m.sample_time_ns for m in imu])) == {2 * MS}
+    att = rig.of(AttitudeSample)
+    # The flight controller's 1 ms latency pushes the t = 1.0 s samples past the end. Two IMUs by
+    # default ([io] imus), each its own HIGHRES_IMU stream at the same sample times.
+    by_index = {i: [m for m in rig.of(ImuSample) if m.imu_index == i] for i in (0, 1)}
+    assert len(rig.of(ImuSample)) == 1000 and len(att) == 100
+    for imu in by_index.values():
+        assert len(imu) == 500
+        assert set(np.diff([m.sample_time_ns for m in imu])) == {2 * MS}
+    assert [m.sample_time_ns for m in by_index[0]] == [m.sample_time_ns for m in by_index[1]]
     assert set(np.diff([m.sample_time_ns for m in att])) == {10 * MS}
     assert rig.bike.frames_sent == 3 * (11 + 101) and rig.bike.bad_frames == 0
 
@@ -388,7 +393,7 @@ def test_noise_stays_within_its_table(rig_factory) -> None:
                 m.gyro_x_rad_s - ideal[m.sample_time_ns].gyro_x_rad_s,
                 m.gyro_z_rad_s - ideal[m.sample_time_ns].gyro_z_rad_s,
             ]
-            for m in rig.of(ImuSample)
+            for m in rig.of(ImuSample, imu_index=0)
         ]
     )
     assert np.all(np.abs(gyro) <= table.gyro_initial_bias_rad_s + 5 * table.gyro_sigma_rad_s)
@@ -493,7 +498,11 @@ def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
 
     rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
     _armed_and_commanded(rig, 400 * MS)
-    imu = rig.of(ImuSample)
+    imu = rig.of(ImuSample, imu_index=0)  # the faults' IMU ([io.faults] imu_index, default 0)
+    # the other IMU goes on undisturbed: its own stream, noise and bias
+    other = rig.of(ImuSample, imu_index=1)
+    assert [m.sample_time_ns for m in other] == list(range(0, other[-1].sample_time_ns + 1, 2 * MS))
+    assert all(abs(m.gyro_z_rad_s - ideal[m.sample_time_ns].gyro_z_rad_s) < 1e-6 for m in other)
     times = [m.sample_time_ns for m in imu]
     assert not [t for t in times if 100 * MS <= t < 150 * MS] and 98 * MS in times and 150 * MS in times
     for m in imu:
@@ -507,9 +516,9 @@ def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
     assert len({m.sample_time_ns for m in stuck}) == len(stuck)  # times still advance
     texts = [e[2] for e in rig.bike.events if e[1] == "bike"]
     assert (
-        any("IMU dropout" in t for t in texts)
-        and any("gyro bias step" in t for t in texts)
-        and any("IMU stuck" in t for t in texts)
+        any("IMU 0 dropout" in t for t in texts)
+        and any("IMU 0 gyro bias step" in t for t in texts)
+        and any("IMU 0 stuck" in t for t in texts)
     )
 
 

@@ -79,6 +79,8 @@ def run_bike(args: argparse.Namespace) -> int:
         config = config.replace(
             io=replace(config.io, options={**config.io.options, "bus_voltage_v": args.bus_voltage})
         )
+    if args.imus is not None:  # [io] imus: read by both ends (the bike emulates, the stack expects)
+        config = config.replace(io=replace(config.io, options={**config.io.options, "imus": args.imus}))
     io = dict(config.io.options)
     channel = args.can_channel or io.get("can_channel", DEFAULT_GROUP)
     port = args.can_port or int(io.get("can_port", 43113))
@@ -262,6 +264,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="V",
         help="the DC bus voltage every emulated ODrive reports (default 24; [io] bus_voltage_v): "
         "below [safety] min_bus_voltage_v the stack refuses to arm",
+    )
+    parser.add_argument(
+        "--imus",
+        type=int,
+        default=None,
+        metavar="N",
+        help="IMUs on the emulated flight controller, 1, 2 or 3, each its own HIGHRES_IMU stream "
+        "(default: [io] imus or 2; the stack's [io] imus should say the same)",
     )
     add_fault_argument(parser)
     add_params_argument(parser)
