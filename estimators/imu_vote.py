@@ -331,13 +331,20 @@ class ImuVoter:
         # the model's word is on the previous frame: it speaks of the disagreement once it has seen it
         judged = {key for key in disagree if self._pairs[key].votes >= 2}
         t = self._now_ns
-        if len(live) >= 3:
-            for i in live:
-                against = [j for j in live if j != i and ((min(i, j), max(i, j)) in disagree)]
-                if 2 * len(against) > len(live) - 1:
+        # the vote is among the eligible: one already out is not voted on again (nor against)
+        voters = [i for i in live if not self._imus[i].fault]
+        if len(voters) >= 3:
+            for i in voters:
+                against = [j for j in voters if j != i and ((min(i, j), max(i, j)) in disagree)]
+                if 2 * len(against) > len(voters) - 1:
                     self._out(self._imus[i], "disagrees with the other IMUs (majority vote)", t)
-        elif len(live) == 2 and judged and self.selected in live and consistent is not None:
-            other = live[0] if live[1] == self.selected else live[1]
+        elif (
+            len(voters) == 2
+            and (min(voters), max(voters)) in judged
+            and self.selected in voters
+            and consistent is not None
+        ):
+            other = voters[0] if voters[1] == self.selected else voters[1]
             loser = other if consistent else self.selected
             winner = self.selected if consistent else other
             self._out(self._imus[loser], f"disagrees with IMU {winner}, which the model agrees with", t)

@@ -419,7 +419,9 @@ class Watchdogs:
         (every IMU silent is the "imu" source's staleness)."""
         cfg, out = self.config, []
         stuck = [i for i in sorted(self._imus) if self._imu_stuck_s(i) * 1e9 >= self._stuck_ns]
-        live = [i for i in sorted(self._imus) if self._imu_ok(i)]
+        live = [
+            i for i in sorted(self._imus) if i not in stuck and self._t_ns - self._imus[i][2] <= self._hold_ns
+        ]
         for i in stuck:
             name = "imu" if len(self._imus) == 1 else f"imu {i}"
             text = (

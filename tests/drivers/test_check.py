@@ -242,3 +242,20 @@ def test_sttw_check_passes_against_sttw_bike_in_another_process(tmp_path, sttw_p
         "sign: rear wheel",
     }
     assert "released" not in log  # nothing was armed: the bike stayed held
+
+
+def test_each_imu_is_reported_and_a_missing_second_one_is_a_warning(rig_factory):
+    stack = load_config("virtual-bike")
+    assert stack.io.options.get("imus", 2) == 2  # the stack expects two IMUs (the default)
+    report = rig_factory(stack).check()
+    assert report.by_name("imu 1: HIGHRES_IMU rate").status == "pass"
+    assert report.by_name("imu 1: agreement").status == "pass"  # its specific force against the primary's
+    # a flight controller with one IMU where the configuration says two: a warning, not a failure
+    rig = rig_factory(stack, _with_io(stack, imus=1))
+    report = rig.check()
+    missing = report.by_name("imu 1: HIGHRES_IMU rate")
+    assert (
+        missing.status == "warn" and "no HIGHRES_IMU with id 1 ([io] imus = 2 expects it)" in missing.detail
+    )
+    assert report.passed and "1 warned" in report.table()
+    assert report.by_name("imu: HIGHRES_IMU rate").status == "pass"

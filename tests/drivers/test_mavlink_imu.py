@@ -145,6 +145,13 @@ def test_other_messages_systems_and_imu_instances_are_ignored() -> None:
     assert len(MavlinkDecoder(imu_instance=None).feed(highres(m, imu_id=1), 0)) == 1
 
 
+def test_every_imu_is_decoded_with_its_index_by_default() -> None:
+    # HIGHRES_IMU id: "Ids are numbered from 0 and map to IMUs numbered from 1" (common.xml)
+    m = vendor()
+    out = MavlinkDecoder().feed(highres(m) + highres(m, imu_id=1) + highres(m, imu_id=2), 0)
+    assert [s.imu_index for s in out] == [0, 1, 2] and all(s.device_id == 1 for s in out)
+
+
 def test_frames_split_at_every_byte_decode_the_same() -> None:
     m = vendor()
     stream = highres(m) + attitude(m) + heartbeat(m) + highres(m, time_usec=5)

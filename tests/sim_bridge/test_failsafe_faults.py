@@ -27,7 +27,7 @@ ESTOP_REQUESTED = 0x4000
 
 #: The ladder's main paths run with the quick suite; the rest (longer runs, or faults the drift
 #: rides through) are slow.
-QUICK = ("imu-dropout", "imu-nan", "motor-error", "imu-stuck", "mpc-failure", "ctrl-c")
+QUICK = ("imu-dropout", "imu-nan", "motor-error", "imu-stuck", "mpc-failure", "ctrl-c", "imu-stuck-2")
 
 
 @pytest.mark.parametrize(
@@ -44,8 +44,34 @@ def test_each_fault_ends_as_documented(name, tmp_path):
     assert max(s.step for s in states) == outcome.highest_level  # the log shows the ladder as it went
     events = [m for _, m in read_messages(path, [Topics.EVENT]) if m.kind == "failsafe"]
     assert len(events) == len(outcome.transitions)
-    if name == "imu-nan":
+    if name in ("imu-nan", "imu-nan-2"):
         assert outcome.counters["mavlink_bad_frames"] > 0  # the driver refused the NaN frames
+    if c.imus > 1 and "bias" not in name:
+        _assert_switched_to_the_other_imu(path, c)
+
+
+def _assert_switched_to_the_other_imu(path, c) -> None:
+    """The log's /health records: the EKF left the failed primary for IMU 1 right after the fault."""
+    from sim_bridge.experiments.failsafe_suite import config_for, prearm_lead_s
+    from sttw_stack.core.msgs import SourceHealth
+
+    records = [m for _, m in read_messages(path, [topic_of(SourceHealth)]) if m.is_estimators]
+    switches = [m for m in records if m.detail.startswith("IMU switch 0 -> 1")]
+    fault_ns = int(round((c.fault_at_s + prearm_lead_s(config_for(c))) * 1e9))
+    assert len(switches) == 1 and 0 <= switches[0].t_ns - fault_ns <= 60_000_000, [m.detail for m in records]
+
+
+#: The two-IMU cases the issue asks to hold over seeds: a stuck, silent or NaN primary in steady drift.
+REDUNDANT = ("imu-stuck-2", "imu-silent-2", "imu-nan-2")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", REDUNDANT)
+@pytest.mark.parametrize("seed", range(1, 5))
+def test_with_two_imus_the_drift_survives_a_failed_primary_over_seeds(name, seed):
+    c = case(name)
+    outcome = run_case(c, seed=seed)
+    assert check(c, outcome) == [] and outcome.survived, (seed, outcome.transitions, outcome.stop_reason)
 
 
 def test_an_estop_reaches_every_axis_and_is_reported_with_its_cause(tmp_path):

@@ -273,3 +273,56 @@ def test_noise_table_validation_is_one_line_naming_the_field() -> None:
     assert NoiseTable.from_mapping({"latency_ns": 0}).latency_ns == 0
     with pytest.raises(SimConfigError, match="imu_rate_hz"):
         EmulatedFlightController(imu_rate_hz=-5)
+
+
+# ----------------------------------------------------------------------------------------
+# Several IMUs
+
+
+def test_each_imu_streams_its_own_highres_imu_with_its_id_and_its_own_noise() -> None:
+    fc = EmulatedFlightController(seed=3, imus=3)
+    msgs = drive(fc, 0, 200 * MS)
+    by_id = {i: [m for m in of(msgs, "HIGHRES_IMU") if m.id == i] for i in range(3)}
+    # MAVLink common.xml: "Ids are numbered from 0 and map to IMUs numbered from 1"
+    assert [len(v) for v in by_id.values()] == [100, 100, 100]
+    assert all([m.time_usec for m in v] == [m.time_usec for m in by_id[0]] for v in by_id.values())
+    means = [np.mean([[m.xgyro, m.zgyro, m.yacc] for m in v], axis=0) for v in by_id.values()]
+    assert len({tuple(np.round(m, 5)) for m in means}) == 3  # independent biases
+    assert len(of(msgs, "ATTITUDE")) == 20  # one ATTITUDE stream: the primary IMU's lane
+    # IMU 0 draws the single-IMU controller's numbers: adding IMUs changes nothing of it
+    alone = of(drive(EmulatedFlightController(seed=3), 0, 200 * MS), "HIGHRES_IMU")
+    assert [(m.xgyro, m.zacc) for m in alone] == [(m.xgyro, m.zacc) for m in by_id[0]]
+
+
+def test_a_fault_hits_its_imu_only_and_attitude_goes_with_the_primary() -> None:
+    fc = EmulatedFlightController(noise=QUIET, imus=2)
+    fc.set_dropout(1500 * MS, imu_index=1)
+    fc.set_stuck(True, imu_index=1)
+    msgs = drive(fc, 0, 2000 * MS)
+    ids = [(t, m.id) for t, m in msgs if m.get_type() == "HIGHRES_IMU"]
+    assert len([1 for t, i in ids if i == 0]) == 1000 and min(t for t, i in ids if i == 1) == 1500 * MS
+    assert min(t for t, m in msgs if m.get_type() == "ATTITUDE") == 0  # IMU 1's fault: not ATTITUDE's
+    assert [text for _, text in fc.events][:2] == [
+        "IMU 1: dropout: no IMU output until t_ns=1500000000",
+        "IMU 1: stuck: repeating the last sample",
+    ]
+    fc = EmulatedFlightController(noise=QUIET, imus=2)
+    fc.stuck = True  # the primary's (imu_index 0)
+    moving = ImuSample(0, 0, 0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0)
+    drive(fc, 0, 2 * MS)
+    later = drive(fc, 2 * MS, 40 * MS, imu=moving, att=AttitudeSample(0, 0, 0, 0.5, 0, 0, 0, 0, 0))
+    assert {m.xgyro for m in of(later, "HIGHRES_IMU") if m.id == 0} == {f32(0.1)}
+    assert {m.xgyro for m in of(later, "HIGHRES_IMU") if m.id == 1} == {5.0}
+    assert {m.roll for m in of(later, "ATTITUDE")} == {f32(0.2)}  # stuck with its IMU
+    fc.set_nan(60 * MS, imu_index=1)
+    nan = of(drive(fc, 40 * MS, 70 * MS), "HIGHRES_IMU")
+    assert not any(math.isnan(m.xgyro) for m in nan if m.id == 0)
+    assert [math.isnan(m.xgyro) for m in nan if m.id == 1] == [True] * 10 + [False] * 5
+
+
+def test_imu_counts_and_indices_are_refused_in_one_line() -> None:
+    with pytest.raises(SimConfigError, match=r"^flight controller imus: expected 1, 2 or 3, got 4$"):
+        EmulatedFlightController(imus=4)
+    fc = EmulatedFlightController(imus=2)
+    with pytest.raises(SimConfigError, match=r"imu_index: expected 0\.\.1 \(2 IMUs\), got 2$"):
+        fc.set_stuck(True, imu_index=2)

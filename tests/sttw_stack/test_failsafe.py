@@ -161,6 +161,31 @@ def test_a_stuck_imu_and_a_nan_sample_are_caught():
     assert feed.ladder.step == Step.HOLD and "non-finite sample from imu 1" in feed.moves[-1].cause
 
 
+def test_one_stuck_or_silent_imu_of_two_is_a_warning_both_a_stop():
+    def two(feed: Feed, n: int, stuck: set[int] = frozenset(), silent: set[int] = frozenset()):
+        for _ in range(n):
+            t = feed.t_ns + 20 * MS
+            live = 0.1 + 1e-6 * (t // MS)
+            samples = [
+                ImuSample(t, t, 1, 0.0, 0.0, 0.123 if i in stuck else live, 0.0, 0.0, -9.81, imu_index=i)
+                for i in (0, 1)
+                if i not in silent
+            ]
+            feed.period([*samples, encoder(t), encoder(t, "rear", 0.0)], estimate(t))
+        return feed.ladder.step
+
+    feed = Feed()
+    two(feed, 3)
+    assert two(feed, 10, stuck={0}) == Step.WARN  # the estimator's vote leaves it; the run goes on
+    assert "imu 0 stuck" in feed.moves[-1].cause and "imu 1 live" in feed.moves[-1].cause
+    assert not feed.ladder.watchdogs.imu_trusted()  # ATTITUDE is the primary's lane: not steered on
+    assert two(feed, 10, stuck={0, 1}) == Step.STOP and "imu 1 stuck" in feed.moves[-1].cause
+    feed = Feed()
+    two(feed, 3)
+    assert two(feed, 30, silent={0}) == Step.WARN and "imu 0 silent" in feed.moves[-1].cause
+    assert two(feed, 30, silent={0, 1}) == Step.STOP  # every IMU silent: the IMU stream is
+
+
 def test_estimator_mpc_roll_and_bus_voltage_watchdogs():
     feed = Feed()
     feed.period([], None, "no-estimate")  # no estimate yet at the start: nothing to hold

@@ -50,7 +50,7 @@ def _print_events(bike, printed: int) -> int:
 def run_bike(args: argparse.Namespace) -> int:
     from drivers.can_link import CanBusOptions, open_can_link
     from drivers.hardware_io import HardwareOptions
-    from drivers.mavlink.imu import PymavlinkTransport
+    from drivers.mavlink.imu import IMU_COUNTS, PymavlinkTransport
     from sim_bridge.bike.virtual_bike import VirtualBike
     from sttw_stack.app.config import load_config
     from sttw_stack.app.plugins import run_facts
@@ -62,6 +62,8 @@ def run_bike(args: argparse.Namespace) -> int:
             "--mavlink: expected udpout:127.0.0.1:PORT (the bike sends only to this host), got "
             f"{args.mavlink!r}"
         )
+    if args.imus is not None and args.imus not in IMU_COUNTS:
+        raise CliError(f"--imus: expected 1, 2 or 3 (IMUs on the flight controller), got {args.imus}")
     if args.realtime_priority is not None:
         try:
             check_priority(args.realtime_priority, "--realtime-priority")
