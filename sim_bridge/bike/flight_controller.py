@@ -2,12 +2,13 @@
 
 :class:`EmulatedFlightController` speaks what a PX4 flight controller speaks to a companion
 computer, so the robot-side driver (:class:`drivers.mavlink.imu.MavlinkImuLink`) runs
-unchanged against it: HIGHRES_IMU (default 500 Hz), ATTITUDE (default 100 Hz) and HEARTBEAT
+unchanged against it: HIGHRES_IMU (default 500 Hz, one stream per IMU, ``id`` = its index),
+ATTITUDE (default 100 Hz, the primary IMU's lane) and HEARTBEAT
 (1 Hz, MAV_TYPE_GROUND_ROVER / MAV_AUTOPILOT_PX4), stamped with its own boot clock, with
 sensor errors from a :class:`~sim_bridge.bike.imu_noise.NoiseTable`; it answers
 MAV_CMD_SET_MESSAGE_INTERVAL with COMMAND_ACK, signs its frames when given a key, and has
 fault hooks (dropout, stuck sensor, gyro bias step) in the spirit of PX4 SITL's failure
-injection.
+injection, per IMU.
 
 Driving it (lock-step, one process)::
 

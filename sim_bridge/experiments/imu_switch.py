@@ -113,11 +113,8 @@ def table(outcomes: list[SwitchOutcome]) -> str:
     for name in dict.fromkeys(o.case for o in outcomes):
         rows = [o for o in outcomes if o.case == name]
         after = [o.switch_after_s for o in rows if o.switch_after_s is not None]
-        switched = (
-            f"{min(after) * 1e3:.0f}-{max(after) * 1e3:.0f} ms ({len(after)} of {len(rows)})"
-            if after
-            else "none"
-        )
+        span = f"{min(after) * 1e3:.0f}" + ("" if min(after) == max(after) else f"-{max(after) * 1e3:.0f}")
+        switched = f"{span} ms ({len(after)} of {len(rows)})" if after else "none"
         lines.append(
             f"| {name} | {rows[0].seed}-{rows[-1].seed} | {sum(o.survived for o in rows)} of {len(rows)} "
             f"| {switched} | {max(o.max_command_diff_rad_s for o in rows):.3f}, "
