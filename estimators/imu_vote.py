@@ -8,8 +8,8 @@ of the selected IMU only (and without ATTITUDE while the IMU whose lane it is, i
 
 Per IMU, from its own samples (SI units, FRD):
 
-- *silent*: no sample for ``imu_silent_s`` (a dropout; a NaN frame, which the driver refuses, is
-  a silent IMU too);
+- *silent*: no sample for ``imu_silent_s`` while another IMU sends (a dropout; a NaN frame, which
+  the driver refuses, is a silent IMU too; every IMU silent at once is the estimator's timeout);
 - *stuck*: ``imu_stuck_samples`` samples in a row identical in all six values (a live sensor's
   noise never repeats bit for bit);
 - *disagreeing*: against each other live IMU, the difference of their samples at the same
@@ -52,7 +52,7 @@ class ImuVoteOptions:
     """The IMU vote's ``[estimator]`` keys (SI units; module docstring).
 
     Attributes:
-        imu_silent_s: an IMU with no sample this long is out (s).
+        imu_silent_s: an IMU with no sample this long before the newest sample of another is out (s).
         imu_stuck_samples: this many identical samples in a row: the IMU is stuck (out).
         imu_disagree_gyro_rad_s, imu_disagree_accel_m_s2: the smoothed difference of two IMUs
             (minus their learned offset) beyond which they disagree, per axis (rad/s, m/s^2): far
@@ -313,8 +313,12 @@ class ImuVoter:
                     pair.residual, pair.disagree = [0.0] * 6, False
 
     def _check_silence(self, t_ns: int) -> None:
+        # against the newest IMU sample, not the frame's time: a frame without any IMU sample (a late
+        # link, every IMU silent) is the estimator's timeout, not a reason to switch
+        heard = [imu.last.t_ns for imu in self._imus.values() if imu.last is not None]
+        newest = max(heard, default=t_ns)
         for imu in self._imus.values():
-            age = t_ns - (imu.last.t_ns if imu.last is not None else t_ns)
+            age = newest - (imu.last.t_ns if imu.last is not None else newest)
             if age > self._silent_ns:
                 self._out(imu, f"silent for {age / 1e9:.3f} s", t_ns)
             elif imu.fault.startswith("silent") and imu.fault_free_since_ns is None:
@@ -385,5 +389,6 @@ class ImuVoter:
         reason = "first IMU heard" if before is None else self._imus[before].fault
         switch = Switch(t_ns, before, after, reason)
         self.selected = after
-        self._pending.append((t_ns, after is not None, switch.describe()))
+        if before is not None:  # the first selection is the timeline's, not a switch
+            self._pending.append((t_ns, after is not None, switch.describe()))
         self.timeline.append(switch)

@@ -564,7 +564,8 @@ class EkfEstimator(Estimator):
     def drain_messages(self) -> list[SourceHealth]:
         """The health records since the last call (the loop publishes them): one per detected friction
         change ("friction change detected at t s: mu a -> b") and one per IMU selection ("IMU switch
-        0 -> 1 (stuck: 5 identical samples)"; ok False when no IMU is left)."""
+        0 -> 1 (stuck: 5 identical samples)", an IMU leaving or rejoining the vote; ok False when one
+        leaves or none is left)."""
         out, self._messages = self._messages, []
         return out
 

@@ -178,6 +178,8 @@ def warm_filter():
     """An EKF that has run 0.6 s of a steady drift through frames, and that run's parts."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=1.0, seed=0)
     config = config.replace(telemetry=replace(config.telemetry, sinks=("memory",)))  # the IMU samples too
+    # one IMU: these tests hand the filter samples of their own (the vote between IMUs: test_imu_vote.py)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "imus": 1}))
     parts = build_run(config, confirm_arm=lambda: True)
     try:
         for _ in range(30):
