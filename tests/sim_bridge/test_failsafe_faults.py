@@ -61,6 +61,20 @@ def _assert_switched_to_the_other_imu(path, c) -> None:
     assert len(switches) == 1 and 0 <= switches[0].t_ns - fault_ns <= 60_000_000, [m.detail for m in records]
 
 
+def test_the_summary_says_which_imu_was_used_when(tmp_path):
+    from sim_bridge.experiments.failsafe_suite import config_for, prearm_lead_s
+    from sttw_stack.app.run import run
+
+    c = case("imu-stuck-2")
+    config = config_for(c, duration_s=1.5, mcap_path=str(tmp_path / "s.mcap"))
+    s = run(config, confirm_arm=lambda: True).summary
+    fault_s = c.fault_at_s + prearm_lead_s(config)
+    first, switch = s["estimator_health"]["imu_selection"]
+    assert (first["from"], first["to"], first["t_s"] < fault_s) == (None, 0, True)
+    assert (switch["from"], switch["to"]) == (0, 1) and switch["reason"].startswith("stuck")
+    assert 0 <= switch["t_s"] - fault_s <= 0.06 and s["survived"]
+
+
 #: The two-IMU cases the issue asks to hold over seeds: a stuck, silent or NaN primary in steady drift.
 REDUNDANT = ("imu-stuck-2", "imu-silent-2", "imu-nan-2")
 

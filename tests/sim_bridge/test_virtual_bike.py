@@ -25,6 +25,7 @@ from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
 from sim_bridge.bike.virtual_bike import (
     BikeIoOptions,
     VirtualBike,
+    VirtualBikeConfigError,
     VirtualBikeOptions,
     default_axes,
     odrive_gains,
@@ -553,6 +554,24 @@ def test_fault_validation_names_the_key() -> None:
             bike.set_frame_delay(-1.0)
     finally:
         bus.shutdown()
+
+
+def test_imus_and_the_faults_imu_index_are_refused_in_one_line(capsys) -> None:
+    from sttw_stack.app.cli import main
+
+    with pytest.raises(VirtualBikeConfigError, match=r"^imus: expected 1, 2 or 3 .* got 4$"):
+        replace(VirtualBikeOptions().io, imus=4)
+    with pytest.raises(
+        VirtualBikeConfigError, match=r"^\[io\.faults\] imu_index: expected 0\.\.1 \(\[io\] imus = 2\)"
+    ):
+        VirtualBikeOptions(faults=BikeFaults(imu_stuck_at_s=1.0, imu_index=2))
+    VirtualBikeOptions(faults=BikeFaults(imu_stuck_at_s=1.0, imu_index=1))  # the second of two
+    with pytest.raises(BikeFaultError, match=r"^imu_index: expected an IMU index"):
+        BikeFaults(imu_index=-1)
+    # on the command line: one line, exit 2, before any socket is opened
+    assert main(["bike", "--imus", "4"]) == 2
+    err = capsys.readouterr().err
+    assert err == "sttw: error: --imus: expected 1, 2 or 3 (IMUs on the flight controller), got 4\n"
 
 
 # ----------------------------------------------------------------------------------------
