@@ -263,7 +263,7 @@ class ImuVoter:
         if imu is None:
             imu = self._imus[msg.imu_index] = _Imu(msg.imu_index)
         values = _values(msg)
-        if not all(math.isfinite(v) for v in values):
+        if not math.isfinite(sum(values)):  # (any NaN or inf: one check, not six)
             return  # (the driver refuses these; a back-end that passes them on: not a sample)
         if imu.last is not None and msg.sample_time_ns > imu.last.sample_time_ns:
             imu.period_s = min(0.1, (msg.sample_time_ns - imu.last.sample_time_ns) / 1e9)
@@ -280,26 +280,33 @@ class ImuVoter:
                 self._compare(other, imu) if other.index < imu.index else self._compare(imu, other)
 
     def _compare(self, a: _Imu, b: _Imu) -> None:
-        """Update the pair (a, b) (a's index lower) with their latest samples."""
+        """Update the pair (a, b) (a's index lower) with their latest samples (plain floats: six values
+        per sample at the IMUs' rate, where list and numpy overheads were most of the cost)."""
         if a.fault.startswith(("stuck", "silent")) or b.fault.startswith(("stuck", "silent")):
             return
-        pair = self._pairs.setdefault((a.index, b.index), _Pair())
-        diff = [vb - va for va, vb in zip(a.last_values, b.last_values, strict=True)]
+        pair = self._pairs.get((a.index, b.index))
+        if pair is None:
+            pair = self._pairs[(a.index, b.index)] = _Pair()
+        va, vb = a.last_values, b.last_values
         if pair.offset is None:
-            pair.offset = diff
+            pair.offset = [vb[k] - va[k] for k in range(6)]
             return
         o = self.options
         dt_s = b.period_s  # one compared sample
         alpha = min(1.0, dt_s / o.imu_disagree_time_s)
-        pair.residual = [
-            (1.0 - alpha) * r + alpha * (d - off)
-            for r, d, off in zip(pair.residual, diff, pair.offset, strict=True)
-        ]
-        pair.disagree = any(abs(r) > lim for r, lim in zip(pair.residual, self._limits, strict=True))
-        if not pair.disagree:
+        keep = 1.0 - alpha
+        residual, offset, limits = pair.residual, pair.offset, self._limits
+        disagree = False
+        for k in range(6):
+            r = keep * residual[k] + alpha * (vb[k] - va[k] - offset[k])
+            residual[k] = r
+            disagree = disagree or abs(r) > limits[k]
+        pair.disagree = disagree
+        if not disagree:
             # the offset learns only from agreeing samples: a fault's first samples barely move it
             beta = min(1.0, dt_s / o.imu_offset_time_s)
-            pair.offset = [(1.0 - beta) * off + beta * d for off, d in zip(pair.offset, diff, strict=True)]
+            for k in range(6):
+                offset[k] = (1.0 - beta) * offset[k] + beta * (vb[k] - va[k])
 
     def _out(self, imu: _Imu, reason: str, t_ns: int) -> None:
         if not imu.fault:
