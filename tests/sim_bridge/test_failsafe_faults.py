@@ -73,6 +73,13 @@ def test_the_summary_says_which_imu_was_used_when(tmp_path):
     assert (first["from"], first["to"], first["t_s"] < fault_s) == (None, 0, True)
     assert (switch["from"], switch["to"]) == (0, 1) and switch["reason"].startswith("stuck")
     assert 0 <= switch["t_s"] - fault_s <= 0.06 and s["survived"]
+    # the printed summary says it in one line
+    from sttw_stack.app.commands.run import imu_lines
+
+    assert imu_lines(s) == [
+        f"imu: IMU 0 from the start; IMU 1 from {switch['t_s']:.3f} s ({switch['reason']})"
+    ]
+    assert imu_lines({"estimator_health": {"imu_selection": [first]}}) == []  # no switch, no line
 
 
 #: The two-IMU cases the issue asks to hold over seeds: a stuck, silent or NaN primary in steady drift.

@@ -196,6 +196,19 @@ def friction_lines(s: dict) -> list[str]:
     return lines
 
 
+def imu_lines(s: dict) -> list[str]:
+    """Which IMU the estimator used from when (``estimator_health.imu_selection``), as a line for a
+    person when it switched; [] when it never did (one IMU, or the primary throughout)."""
+    selection = (s.get("estimator_health") or {}).get("imu_selection") or []
+    if len(selection) < 2:
+        return []
+    parts = [f"IMU {selection[0]['to']} from the start"] + [
+        f"{'none' if e['to'] is None else 'IMU ' + str(e['to'])} from {e['t_s']:.3f} s ({e['reason']})"
+        for e in selection[1:]
+    ]
+    return ["imu: " + "; ".join(parts)]
+
+
 def print_summary(s: dict) -> None:
     if s.get("prearm"):
         checks = s["prearm"]["checks"]
@@ -228,7 +241,7 @@ def print_summary(s: dict) -> None:
             )
     if s.get("friction_adaptation"):
         print(f"  friction: {s['friction_adaptation']}")
-    for line in friction_lines(s):
+    for line in friction_lines(s) + imu_lines(s):
         print(f"  {line}")
     f = s.get("failsafe") or {}
     if f.get("highest_step_level"):
