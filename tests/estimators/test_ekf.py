@@ -148,6 +148,9 @@ def test_a_gyro_bias_step_is_absorbed():
     recovered as a change), absorbed into the bias, and kept out of the yaw rate."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=6.0, seed=0)
     config = with_fault_flags(config, ["gyro_bias_step_at_s=3", "gyro_bias_step_rad_s=[0,0,0.02]"])
+    # one IMU: the filter absorbs the step (with two, the vote leaves the stepped one: the fault
+    # suite's gyro-bias-2 case)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "imus": 1}))
     parts = build_run(config, confirm_arm=lambda: True)
     est, results, bias_before = parts.estimator, [], None
     try:

@@ -9,6 +9,8 @@ outcome around it.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from sim_bridge.bike.fault_flags import with_fault_flags
@@ -22,6 +24,9 @@ FAULT_AT_S = 2.0
 
 def _config(duration_s: float, *faults: str):
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=duration_s, seed=0)
+    # one IMU, whose faults these are the filter's own to ride through (with two the vote switches:
+    # sim_bridge.experiments.failsafe_suite's two-IMU cases)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "imus": 1}))
     return with_fault_flags(config, list(faults))
 
 
