@@ -311,7 +311,8 @@ class ImuVoter:
     def _out(self, imu: _Imu, reason: str, t_ns: int) -> None:
         if not imu.fault:
             imu.fault = reason
-            self._pending.append((t_ns, False, f"IMU {imu.index} out of the vote: {reason}"))
+            if len(self._imus) > 1:  # one IMU is no vote: its faults are the failsafe's
+                self._pending.append((t_ns, False, f"IMU {imu.index} out of the vote: {reason}"))
         imu.fault_free_since_ns = None
         if reason.startswith(("stuck", "silent")):
             # its comparisons start afresh when it is back (its offset, the biases' difference, stays)
@@ -368,15 +369,20 @@ class ImuVoter:
             elif voted:
                 imu.fault_free_since_ns = None
             if imu.fault_free_since_ns is not None and t - imu.fault_free_since_ns >= self._rejoin_ns:
-                self._pending.append(
-                    (t, True, f"IMU {i} back in the vote ({self.options.imu_rejoin_s:g} s without a fault)")
-                )
+                if len(self._imus) > 1:
+                    self._pending.append(
+                        (
+                            t,
+                            True,
+                            f"IMU {i} back in the vote ({self.options.imu_rejoin_s:g} s without a fault)",
+                        )
+                    )
                 imu.fault, imu.fault_free_since_ns = "", None
 
     def _select(self, t_ns: int) -> None:
         before = self.selected
-        if before is not None and self.eligible(before):
-            return
+        if before is not None and (self.eligible(before) or len(self._imus) == 1):
+            return  # (one IMU: nothing to switch to; the frame passes through as it came)
         candidates = [i for i in sorted(self._imus) if self.eligible(i)]
         after = candidates[0] if candidates else None
         if after == before:

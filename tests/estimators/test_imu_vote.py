@@ -84,6 +84,11 @@ def test_one_imu_passes_through_untouched() -> None:
         frame = bike.frame()
         assert voter.vote(frame) is frame
     assert voter.selected == 0 and [s.as_dict()["to"] for s in voter.timeline] == [0]
+    bike.fault(0, "stuck")  # one IMU is no vote: its faults are the failsafe's, the frames go on as they came
+    for _ in range(5):
+        frame = bike.frame()
+        assert voter.vote(frame) is frame
+    assert voter.selected == 0 and voter.drain_records() == [] and len(voter.timeline) == 1
 
 
 def test_two_healthy_imus_the_primary_is_used_and_the_other_dropped() -> None:
