@@ -148,6 +148,9 @@ def test_a_gyro_bias_step_is_absorbed():
     recovered as a change), absorbed into the bias, and kept out of the yaw rate."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=6.0, seed=0)
     config = with_fault_flags(config, ["gyro_bias_step_at_s=3", "gyro_bias_step_rad_s=[0,0,0.02]"])
+    # one IMU: the filter absorbs the step (with two, the vote leaves the stepped one: the fault
+    # suite's gyro-bias-2 case)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "imus": 1}))
     parts = build_run(config, confirm_arm=lambda: True)
     est, results, bias_before = parts.estimator, [], None
     try:
@@ -178,6 +181,8 @@ def warm_filter():
     """An EKF that has run 0.6 s of a steady drift through frames, and that run's parts."""
     config = scenario_config("steady-drift", io="frames", estimator="ekf", duration_s=1.0, seed=0)
     config = config.replace(telemetry=replace(config.telemetry, sinks=("memory",)))  # the IMU samples too
+    # one IMU: these tests hand the filter samples of their own (the vote between IMUs: test_imu_vote.py)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "imus": 1}))
     parts = build_run(config, confirm_arm=lambda: True)
     try:
         for _ in range(30):
