@@ -41,6 +41,7 @@ from typing import Any, Literal
 from drivers.bringup.prearm import hardware_prearm
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
 from drivers.mavlink.imu import IMU_COUNTS, MavlinkImuLink, load_signing_key
+from drivers.mavlink.position import GeodeticOrigin, PositionDecoding
 from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 from drivers.odrive.cansimple import AxisState, Cmd, state_name
 from sttw_stack.core.checks import CheckReport
@@ -107,6 +108,14 @@ class HardwareOptions:
         bus_voltage_period_s: while commanding, ask every axis for its bus voltage
             (Get_Bus_Voltage_Current RTR) this often, for the failsafe's bus-voltage watchdog
             (0: never).
+        position: the position source on the MAVLink link: "mocap" (ATT_POS_MOCAP: a motion-capture
+            bridge's NED metres and attitude), "gnss" (GPS_RAW_INT, RTK fixes: metres north and east
+            of ``gnss_origin_deg``) or "none" (:mod:`drivers.mavlink.position`). Its fixes are the
+            world frame of ``[targets] centre_m``.
+        position_latency_s: that source's own latency (s: capture to send).
+        mocap_std_m, mocap_heading_std_deg: motion capture's accuracy (its frames carry none).
+        gnss_origin_deg: [lat, lon] of the GNSS world frame's origin (degrees, WGS-84); omitted: the
+            first RTK fix.
     """
 
     can_interface: str = "socketcan"
@@ -125,8 +134,21 @@ class HardwareOptions:
     lockstep_timeout_s: float = 2.0
     vehicle_timeout_s: float = 30.0
     bus_voltage_period_s: float = 0.5
+    position: Literal["none", "mocap", "gnss"] = "none"
+    position_latency_s: float = 0.0
+    mocap_std_m: float = 0.002
+    mocap_heading_std_deg: float = 0.3
+    gnss_origin_deg: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        for key in ("position_latency_s", "mocap_std_m", "mocap_heading_std_deg"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0) or (key != "position_latency_s" and value == 0):
+                raise ConfigError(f"{key}: expected a finite number > 0 (latency: >= 0), got {value!r}")
+        try:
+            self.position_decoding()
+        except ValueError as exc:
+            raise ConfigError(f"gnss_origin_deg: {exc}") from None
         for key in (
             "imu_rate_hz",
             "attitude_rate_hz",
@@ -144,6 +166,15 @@ class HardwareOptions:
             raise ConfigError(f"imus: expected 1, 2 or 3 (IMUs on the flight controller), got {self.imus!r}")
         if not 1 <= self.mavlink_system_id <= 255:
             raise ConfigError(f"mavlink_system_id: expected 1-255, got {self.mavlink_system_id!r}")
+
+    def position_decoding(self) -> PositionDecoding | None:
+        """What the MAVLink driver decodes of the position source (None: none)."""
+        if self.position == "none":
+            return None
+        origin = None if self.gnss_origin_deg is None else GeodeticOrigin(*self.gnss_origin_deg)
+        return PositionDecoding(
+            self.position, self.mocap_std_m, math.radians(self.mocap_heading_std_deg), origin
+        )
 
     @property
     def can(self) -> CanBusOptions:
@@ -180,6 +211,8 @@ class HardwareIO(VehicleIO):
         announce: Callable[[str], None] | None = None,
     ) -> None:
         self.options = options or HardwareOptions()
+        self.position_source = self.options.position
+        self.position_latency_s = self.options.position_latency_s
         self.axis_configs = axes if axes is not None else axes_from_tables(None)
         self.period_s = float(period_s)
         self._given_clock = clock
@@ -245,6 +278,7 @@ class HardwareIO(VehicleIO):
                 source_system=self.options.mavlink_system_id,
                 signing_key=key,
                 log_raw=self.options.log_raw,
+                position=self.options.position_decoding(),
             )
             self.mavlink.request_rates(self.options.imu_rate_hz, self.options.attitude_rate_hz)
             if self._given_clock is None and self.options.clock != "wall":

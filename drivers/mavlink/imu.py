@@ -28,11 +28,19 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from drivers.mavlink.position import (
+    USABLE_GNSS_FIXES,
+    GeodeticOrigin,
+    PositionDecoding,
+    decode_att_pos_mocap,
+    decode_gps_raw_int,
+)
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample, MavlinkBytes, SourceHealth
 
@@ -254,6 +262,25 @@ def _on_named_value_int(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message]
     return []
 
 
+def _on_att_pos_mocap(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
+    settings = dec.position
+    if settings is None or settings.source != "mocap":
+        return None  # no motion capture configured: not ours to use
+    fix = decode_att_pos_mocap(m, t_ns, settings.position_std_m, settings.heading_std_rad)
+    if fix is None:
+        raise BadFrame("ATT_POS_MOCAP with a non-finite position or attitude")
+    return [fix]
+
+
+def _on_gps_raw_int(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
+    settings = dec.position
+    if settings is None or settings.source != "gnss" or m.fix_type not in USABLE_GNSS_FIXES:
+        return None  # no GNSS configured, or no RTK fix: no position a drift can use
+    if settings.origin is None:  # the world frame's origin is the first fix's position
+        settings = dec.position = replace(settings, origin=GeodeticOrigin(m.lat * 1e-7, m.lon * 1e-7))
+    return [decode_gps_raw_int(m, t_ns, settings.origin)]
+
+
 #: The robot side's handlers, by pymavlink message type name.
 IMU_HANDLERS: Mapping[str, Handler] = {
     "HIGHRES_IMU": _on_highres_imu,
@@ -261,6 +288,8 @@ IMU_HANDLERS: Mapping[str, Handler] = {
     "HEARTBEAT": _on_heartbeat,
     "COMMAND_ACK": _on_command_ack,
     "NAMED_VALUE_INT": _on_named_value_int,
+    "ATT_POS_MOCAP": _on_att_pos_mocap,
+    "GPS_RAW_INT": _on_gps_raw_int,
 }
 
 
@@ -297,17 +326,20 @@ class MavlinkDecoder:
         system_id: int | None = None,
         imu_instance: int | None = None,
         source: str = "imu",
+        position: PositionDecoding | None = None,
     ) -> None:
         """``system_id``: accept frames from this MAVLink system only (None: any);
         ``imu_instance``: the HIGHRES_IMU ``id`` to emit (None: every IMU, each sample with its
         ``imu_index``); ``source``: the name
-        in the emitted :class:`SourceHealth` records."""
+        in the emitted :class:`SourceHealth` records; ``position``: the position source whose
+        frames (ATT_POS_MOCAP or GPS_RAW_INT) are decoded into PositionFix (None: ignored)."""
         self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
         self.handlers: dict[str, Handler] = dict(IMU_HANDLERS if handlers is None else handlers)
         self.system_id = system_id
         self.imu_instance = imu_instance
         self.source = source
+        self.position = position
         self.frames_decoded = 0
         self.bad_frames = 0
         self.ignored = 0
@@ -524,6 +556,7 @@ class MavlinkImuLink:
         rate_attempts: int = 5,
         log_raw: bool = False,
         imu_instance: int | None = None,
+        position: PositionDecoding | None = None,
     ) -> None:
         """
         Args:
@@ -543,6 +576,8 @@ class MavlinkImuLink:
                 :class:`MavlinkBytes` (for logs and replay).
             imu_instance: the HIGHRES_IMU ``id`` to use (None: every IMU, kept apart by
                 ``ImuSample.imu_index``; the estimator votes between them).
+            position: the position source decoded (motion capture's ATT_POS_MOCAP or GNSS's
+                GPS_RAW_INT, :mod:`drivers.mavlink.position`); None: none.
         """
         if heartbeat_timeout_s <= 0 or not math.isfinite(heartbeat_timeout_s):
             raise MavlinkConfigError(
@@ -553,7 +588,7 @@ class MavlinkImuLink:
             if isinstance(transport, str)
             else transport
         )
-        self.decoder = MavlinkDecoder(system_id=target_system, imu_instance=imu_instance)
+        self.decoder = MavlinkDecoder(system_id=target_system, imu_instance=imu_instance, position=position)
         self.encoder = MavlinkEncoder(source_system, source_component)
         if signing_key is not None:
             self.decoder.setup_signing(signing_key, initial_timestamp=signing_timestamp)

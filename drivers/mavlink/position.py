@@ -140,3 +140,19 @@ def encode_gps_raw_int(
         255,  # satellites_visible: unknown
         h_acc=int(round(std_m * math.sqrt(2.0) * 1000)),
     )
+
+
+@dataclass(frozen=True)
+class PositionDecoding:
+    """What the robot side decodes of a position source.
+
+    Attributes:
+        source: "mocap" (ATT_POS_MOCAP) or "gnss" (GPS_RAW_INT); the other's frames are ignored.
+        position_std_m, heading_std_rad: motion capture's accuracy (its frames carry none).
+        origin: GNSS: the world frame's origin (None: the first RTK fix's position).
+    """
+
+    source: str
+    position_std_m: float = 0.002
+    heading_std_rad: float = math.radians(0.3)
+    origin: GeodeticOrigin | None = None

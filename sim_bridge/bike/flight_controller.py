@@ -38,9 +38,11 @@ from drivers.mavlink.imu import (
     MavlinkDecoder,
     MavlinkEncoder,
 )
+from drivers.mavlink.position import GeodeticOrigin, encode_att_pos_mocap, encode_gps_raw_int
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
 from sim_bridge.errors import SimConfigError
-from sttw_stack.core.msgs import AttitudeSample, ImuSample
+from sim_bridge.plant.position import PositionEmulator
+from sttw_stack.core.msgs import AttitudeSample, GroundTruth, ImuSample, PositionFix
 
 _STREAMS = {mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: "HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE"}
 _HEARTBEAT_PERIOD_NS = 1_000_000_000
@@ -187,6 +189,10 @@ class EmulatedFlightController:
         self._sensor_msgs: deque[tuple[int, Any]] = deque()  # (release t_ns, message): after the latency
         self._last_attitude_values: tuple[float, ...] | None = None
         self._last_attitude_ns: int | None = None
+        #: the position source it forwards (set_position_source), its fixes waiting for their release
+        self._position: PositionEmulator | None = None
+        self._gnss_origin: GeodeticOrigin | None = None
+        self._position_msgs: deque[PositionFix] = deque()
 
     # -- state and faults --------------------------------------------------------------------
 
@@ -286,6 +292,46 @@ class EmulatedFlightController:
         self._imu_event(imu_index, f"gyro bias step ({d[0]:.6g}, {d[1]:.6g}, {d[2]:.6g}) rad/s")
 
     # -- output --------------------------------------------------------------------------
+
+    # -- the position source ---------------------------------------------------------------
+
+    def set_position_source(self, emulator: PositionEmulator, gnss_origin: GeodeticOrigin) -> None:
+        """Forward an emulated position source's fixes on this link: motion capture as
+        ATT_POS_MOCAP (the pose in the paper's world frame taken as the mocap's NED), GNSS as
+        GPS_RAW_INT (the world frame's X north and Y east of ``gnss_origin``), each ``time_usec`` the
+        fix's sample time on this controller's boot clock, sent after the source's latency."""
+        self._position = emulator
+        self._gnss_origin = gnss_origin
+
+    def position_due(self, t_ns: int) -> bool:
+        """Whether the position source samples at ``t_ns`` (the caller then hands it the truth)."""
+        return self._position is not None and self._position.wants(t_ns)
+
+    def sample_position(self, truth: GroundTruth) -> None:
+        """Hand the position source the truth at its sample time (:meth:`position_due`)."""
+        if self._position is not None:
+            self._position.observe(truth)
+            self._position_msgs.extend(self._position.due(2**62))  # released by outgoing(), in order
+
+    def _position_frames(self, now_ns: int) -> list[bytes]:
+        out = []
+        while self._position_msgs and self._position_msgs[0].t_ns <= now_ns:
+            fix = self._position_msgs.popleft()
+            time_usec = self._boot_us(fix.sample_time_ns)
+            if fix.source == "mocap":
+                msg = encode_att_pos_mocap(self.encoder.mav, time_usec, fix.x_m, fix.y_m, fix.heading_rad)
+            else:
+                msg = encode_gps_raw_int(
+                    self.encoder.mav,
+                    time_usec,
+                    self._gnss_origin,
+                    fix.x_m,
+                    fix.y_m,
+                    fix.position_std_m,
+                    fix.fix_type,
+                )
+            out.append(self.encoder.pack(msg))
+        return out
 
     def _boot_us(self, t_ns: int) -> int:
         return max(0, (t_ns - self.boot_time_ns) // 1000)
@@ -390,6 +436,8 @@ class EmulatedFlightController:
         now = self._now_ns
         while now is not None and self._sensor_msgs and self._sensor_msgs[0][0] <= now:
             out.append(self.encoder.pack(self._sensor_msgs.popleft()[1]))
+        if now is not None and self._position_msgs:
+            out.extend(self._position_frames(now))
         out.extend(self.encoder.pack(m) for m in self._now_msgs)
         self._now_msgs.clear()
         return b"".join(out)
@@ -405,7 +453,11 @@ class EmulatedFlightController:
     def exchange(self, transport: ByteTransport, t_ns: int) -> None:
         """Send what is due on ``transport`` and handle everything it received (non-blocking)."""
         self._now_ns = max(int(t_ns), self._now_ns or 0)
-        if self._now_msgs or (self._sensor_msgs and self._sensor_msgs[0][0] <= self._now_ns):
+        if (
+            self._now_msgs
+            or (self._sensor_msgs and self._sensor_msgs[0][0] <= self._now_ns)
+            or (self._position_msgs and self._position_msgs[0].t_ns <= self._now_ns)
+        ):
             transport.write(self.outgoing())
         while True:
             chunk = transport.recv()

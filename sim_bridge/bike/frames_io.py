@@ -30,6 +30,7 @@ from drivers.mavlink.imu import ByteLink
 from drivers.odrive.cansimple import AxisState
 from sim_bridge.bike.virtual_bike import VirtualBike
 from sim_bridge.plant.mjcf import imu_mount_m
+from sim_bridge.plant.position import position_keys
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import ManualClock
 from sttw_stack.core.config import RunFacts
@@ -66,7 +67,11 @@ class FramesIO(TruthSideChannel, VehicleIO):
     def __init__(self, options: Mapping[str, Any], facts: RunFacts) -> None:
         # The [io] keys are checked now, not first in open(): a typo is refused before a run opens
         # its log (sttw_stack.app.run) or a sweep starts (sttw_stack.app.tune.check_trials).
-        VirtualBike.options_from_config(options, facts)
+        position = VirtualBike.options_from_config(options, facts).position
+        #: the bike's emulated position source, as the stack side will decode it (known before open:
+        #: the estimator is built on it)
+        self.position_source = "none" if position is None else position.source
+        self.position_latency_s = 0.0 if position is None else position.latency_s
         self.options = options
         self.facts = facts
         self.period_ns = int(round(facts.period_s * 1e9))
@@ -89,11 +94,14 @@ class FramesIO(TruthSideChannel, VehicleIO):
         try:
             self.bike = VirtualBike.from_config(self.options, self.facts, bike_bus, link_bike)
             io = self.bike.options.io
+            position = self.bike.options.position
             options = HardwareOptions(
                 imu_rate_hz=io.imu_rate_hz,
                 attitude_rate_hz=io.attitude_rate_hz,
                 imus=io.imus,
                 mavlink_signing_key=self.options.get("mavlink_signing_key", ""),
+                # the bike's position source, as a robot's [io] would describe it
+                **({} if position is None else position_keys(position)),
             )
             self.clock = ManualClock(self.bike.t_ns)
             self.hardware = HardwareIO(

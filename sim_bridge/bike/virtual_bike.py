@@ -70,6 +70,7 @@ import numpy as np
 
 from drivers.hardware_io import DEFAULT_IMUS
 from drivers.mavlink.imu import IMU_COUNTS, load_signing_key
+from drivers.mavlink.position import GeodeticOrigin
 from drivers.odrive import cansimple as odrive
 from drivers.odrive.axis import (
     AxisConfig,
@@ -87,6 +88,7 @@ from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.floors import Floor
 from sim_bridge.plant.mjcf import ActuatorLimits, SimOptions, derive_actuator_limits
 from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.plant.position import SIM_GNSS_ORIGIN_DEG, PositionEmulator, PositionSourceSettings
 from sim_bridge.plant.sim_config import (
     SimIoOptions,
     check_start,
@@ -220,6 +222,8 @@ class VirtualBikeOptions:
             fixed upright, wheels off the floor and free; never held, start state unused.
         signing_key: the flight controller signs its MAVLink 2 frames with this 32-byte key
             (and refuses unsigned commands); None: unsigned.
+        position: the emulated position source the flight controller's link carries (motion
+            capture's ATT_POS_MOCAP or GNSS's GPS_RAW_INT, :mod:`sim_bridge.plant.position`), or None.
         launch_assist_m_s: once released, the launch / landing assist
             (:class:`~sim_bridge.plant.assist.LaunchAssist`) holds the frame upright below this forward
             speed (m/s), as on the direct plant; None: no assist. With an upright start at rest
@@ -238,6 +242,7 @@ class VirtualBikeOptions:
     io: BikeIoOptions = field(default_factory=BikeIoOptions)
     faults: BikeFaults = field(default_factory=BikeFaults)
     torque_constant_nm_a: float = TORQUE_CONSTANT_NM_A
+    position: PositionSourceSettings | None = None
     stand: bool = False
     signing_key: bytes | None = None
     launch_assist_m_s: float | None = None
@@ -423,6 +428,9 @@ class VirtualBike:
             signing_key=options.signing_key,
             imus=io.imus,
         )
+        if options.position is not None:  # its own generator: the other streams stay as they were
+            emulator = PositionEmulator(options.position, np.random.default_rng([options.seed, 7]))
+            self.fc.set_position_source(emulator, GeodeticOrigin(*SIM_GNSS_ORIGIN_DEG))
         can_rng = np.random.default_rng(can_seed)
         self._rx = CanImpairment(can_rng)
         self._tx = CanImpairment(can_rng)
@@ -500,11 +508,6 @@ class VirtualBike:
         sim = table_from_mapping(SimIoOptions, io, "io", ignore=(*bike_keys, *nested, *ignore))
         bike_io = table_from_mapping(BikeIoOptions, io, "io", ignore=(*sim_keys, *nested, *ignore))
         check_start(sim.start, facts)  # as for the direct plant
-        if sim.position != "none":
-            raise ConfigError(
-                f'[io] position = "{sim.position}": the virtual bike emulates no position source yet '
-                '(the in-process simulator does: [io] backend = "sim", `sttw sim --io direct`)'
-            )
         if "watchdog_timeout_s" not in io:
             # The drives' watchdog is a [safety] key (what the robot's ODrives are configured to).
             bike_io = dataclasses.replace(bike_io, watchdog_timeout_s=facts.odrive_watchdog_timeout_s)
@@ -539,6 +542,7 @@ class VirtualBike:
             stand=stand,
             signing_key=signing_key,
             launch_assist_m_s=sim.launch_assist_m_s,
+            position=sim.position_settings(),
         )
         return options
 
@@ -748,6 +752,8 @@ class VirtualBike:
             self.frames_sent += 1
         if t >= self._next_sample_ns:  # (every other physics step at the default 500 Hz)
             self._sample_imu(t)
+        if self.fc.position_due(t):
+            self.fc.sample_position(self.truth())
         self.fc.exchange(self._transport, t)
 
     def mark_period(self, index: int) -> None:

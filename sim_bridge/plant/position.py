@@ -31,6 +31,8 @@ import numpy as np
 from sttw_stack.core.config import ConfigError
 from sttw_stack.core.msgs import GroundTruth, PositionFix
 
+#: Where the emulated GNSS's world frame lies on the Earth (degrees, WGS-84): PX4 SITL's default home.
+SIM_GNSS_ORIGIN_DEG = (47.397742, 8.545594)
 #: (rate Hz, latency s, position std m, heading std deg or None, fix type) of each emulated source.
 SOURCE_DEFAULTS: dict[str, tuple[float, float, float, float | None, int]] = {
     "mocap": (100.0, 0.010, 0.002, 0.3, 0),
@@ -96,6 +98,10 @@ class PositionEmulator:
         self.sent = 0
         self.dropped = 0
 
+    def wants(self, t_ns: int) -> bool:
+        """Whether a truth at ``t_ns`` would be sampled (so a caller computes it only then)."""
+        return self._next_ns is None or t_ns >= self._next_ns
+
     def observe(self, truth: GroundTruth) -> None:
         """Sample ``truth`` if the source is due (it keeps its own rate on the truths' times)."""
         s = self.settings
@@ -136,3 +142,14 @@ class PositionEmulator:
             out.append(self._in_flight.popleft())
         self.sent += len(out)
         return out
+
+
+def position_keys(settings: PositionSourceSettings) -> dict:
+    """The robot side's ``[io]`` keys (:class:`drivers.hardware_io.HardwareOptions`) that describe
+    this emulated source: what a robot owner writes for the real one."""
+    keys: dict = {"position": settings.source, "position_latency_s": settings.latency_s}
+    if settings.source == "mocap":
+        keys.update(mocap_std_m=settings.position_std_m, mocap_heading_std_deg=settings.heading_std_deg)
+    else:
+        keys["gnss_origin_deg"] = SIM_GNSS_ORIGIN_DEG
+    return keys

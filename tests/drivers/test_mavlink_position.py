@@ -62,3 +62,40 @@ def test_the_local_plane_is_the_ellipsoids_at_the_origin():
     assert ORIGIN.to_local(*ORIGIN.to_geodetic(30.0, -40.0)) == pytest.approx((30.0, -40.0), abs=1e-9)
     with pytest.raises(ValueError, match="gnss origin"):
         GeodeticOrigin(95.0, 0.0)
+
+
+@pytest.mark.parametrize("source", ["mocap", "gnss"])
+def test_the_virtual_bikes_flight_controller_sends_fixes_the_driver_decodes(source):
+    # the emulated source through the flight controller's MAVLink bytes into the robot side's decoder
+    import numpy as np
+
+    from drivers.mavlink.imu import MavlinkDecoder
+    from drivers.mavlink.position import PositionDecoding
+    from sim_bridge.bike.flight_controller import EmulatedFlightController
+    from sim_bridge.plant.position import PositionEmulator, PositionSourceSettings
+    from sttw_stack.core.msgs import GroundTruth, PositionFix
+
+    settings = PositionSourceSettings.for_source(source)
+    fc = EmulatedFlightController(seed=0, imu_rate_hz=0, attitude_rate_hz=0)
+    fc.set_position_source(PositionEmulator(settings, np.random.default_rng(0)), ORIGIN)
+    decoder = MavlinkDecoder(position=PositionDecoding(source, origin=ORIGIN))
+    fixes = []
+    for k in range(1000):  # 1 s at the bike's 1 kHz physics
+        t_ns = k * 1_000_000
+        if fc.position_due(t_ns):
+            fc.sample_position(
+                GroundTruth(t_ns, 0.0, 0.0, 0.0, 1.5, -17.0, -23.0, x_m=1.0, y_m=-2.0, heading_rad=0.4)
+            )
+        fc.sample(t_ns, None, None)
+        fixes += [m for m in decoder.feed(fc.outgoing(), t_ns) if isinstance(m, PositionFix)]
+    expected = settings.rate_hz * (1.0 - settings.latency_s)
+    assert len(fixes) == pytest.approx(expected, abs=1.5)
+    assert all(
+        f.source == source and f.t_ns - f.sample_time_ns >= settings.latency_s * 1e9 - 1 for f in fixes
+    )
+    xy = np.array([(f.x_m, f.y_m) for f in fixes])
+    assert xy.mean(axis=0) == pytest.approx((1.0, -2.0), abs=4 * settings.position_std_m)
+    if source == "mocap":
+        assert np.mean([f.heading_rad for f in fixes]) == pytest.approx(0.4, abs=0.003)
+    else:
+        assert all(math.isnan(f.heading_rad) for f in fixes)

@@ -112,6 +112,13 @@ def test_with_the_ekf_and_an_emulated_position_source_the_circle_is_placed(sourc
     assert pose["source"] == source and pose["accepted"] > 0 and pose["rejected"] <= 0.01 * pose["accepted"]
 
 
-def test_the_virtual_bike_refuses_a_position_source_it_does_not_emulate():
-    with pytest.raises(ScenarioError, match="virtual bike emulates no position source"):
-        run_scenario("drift-circle", duration_s=0.1, io="frames", position="mocap")
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["mocap", "gnss"])
+def test_through_the_virtual_bikes_frames_the_circle_is_placed_on_mavlink_fixes(source):
+    # the path: frames, the EKF, the position source's MAVLink frames decoded by the drivers
+    s = run_scenario("drift-circle", duration_s=20.0, io="frames", estimator="ekf", position=source).summary
+    assert s["survived"], s["stop_reason"]
+    path = s["path"]
+    assert path["placed"] and path["position_source"] == source
+    assert path["centre_error_rms_m"] < CENTRE_RMS_M and path["final_centre_error_m"] < CENTRE_RMS_M
+    assert s["estimator_health"]["pose"]["accepted"] > 100
