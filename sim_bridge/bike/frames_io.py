@@ -129,7 +129,10 @@ class FramesIO(TruthSideChannel, VehicleIO):
         self.simulation_cpu_ns += time.thread_time_ns() - started
 
     def _observe(self) -> None:
+        # the simulator's work (the plant's truth: ~0.1-0.2 ms a period), not the drivers': a robot has none
+        started = time.thread_time_ns()
         self.record_truth(self.bike.truth())
+        self.simulation_cpu_ns += time.thread_time_ns() - started
 
     def arm(self, timeout_s: float = 3.0) -> None:
         self.hardware.arm(timeout_s, wait=lambda: self._advance(self.clock.now_ns() + _TICK_NS))
