@@ -16,7 +16,15 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from estimators.ekf.process_model import MU, MU_BOUNDS, N_STATES, ProcessModel, SourceUpdate, UpdateModel
+from estimators.ekf.process_model import (
+    MU,
+    MU_BOUNDS,
+    N_STATES,
+    STATE_SIZE,
+    ProcessModel,
+    SourceUpdate,
+    UpdateModel,
+)
 
 
 @dataclass
@@ -67,6 +75,12 @@ class DriftEKF(ExtendedKalmanFilter):
     """
 
     def __init__(self, model: ProcessModel, Q: np.ndarray, updates: dict[int, UpdateModel]) -> None:
+        # The state lives in one flat array, z then P column-major (STATE_SIZE), the layout each
+        # compiled predict and update starts its input and output with: a predict or a fused
+        # update moves it in one copy each way. x and P are views of it (assigning copies in).
+        self._state = np.zeros(STATE_SIZE)
+        self._x = self._state[:N_STATES]
+        self._P = self._state[N_STATES:].reshape((N_STATES, N_STATES), order="F")
         super().__init__(dim_x=N_STATES, dim_z=1)
         self.model = model
         self.Q = Q
@@ -74,12 +88,35 @@ class DriftEKF(ExtendedKalmanFilter):
         self._updates = updates
         self._last: UpdateModel | SourceUpdate | None = None
 
+    @property
+    def x(self) -> np.ndarray:
+        """The state estimate (N,): a view of the filter's state (assigning copies the values in)."""
+        return self._x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x[:] = np.asarray(value, dtype=float).reshape(N_STATES)
+
+    @property
+    def P(self) -> np.ndarray:
+        """The state covariance (N x N): a view of the filter's state (assigning copies the values in)."""
+        return self._P
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._P[...] = value
+
+    @property
+    def state(self) -> np.ndarray:
+        """x, then P column-major, as one flat (N + N^2,) view (finite checks in one pass)."""
+        return self._state
+
     def predict(self, u: Any = None, steps: int = 1, since_command_s: float | None = None) -> None:
         """``steps`` steps of h with ``u = (steer_rate_rad_s, rear_cmd_rad_s or None)``: x = f(x, u),
         P = F P F' + Q (the rates' Q after ``since_command_s`` from the last new command:
-        ProcessModel.predict)."""
+        ProcessModel.predict), in place."""
         steer_rate, rear_cmd = u
-        self.x, self.P = self.model.predict(self.x, self.P, steer_rate, rear_cmd, steps, since_command_s)
+        self.model.predict_state(self._state, steer_rate, rear_cmd, steps, since_command_s)
 
     def innovate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray) -> float:
         """The NIS y' S^-1 y of innovation ``y`` (S = H P H' + R); the posterior x + K y,
@@ -103,6 +140,6 @@ class DriftEKF(ExtendedKalmanFilter):
 
     def fuse(self) -> None:
         """Take the posterior of the last :meth:`innovate` (mu clipped to MU_BOUNDS)."""
-        self.x = self._last.z.copy()
-        self.P = self._last.P.copy()
-        self.x[MU] = min(max(self.x[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
+        state = self._state
+        state[:] = self._last.state
+        state[MU] = min(max(state[MU], MU_BOUNDS[0]), MU_BOUNDS[1])

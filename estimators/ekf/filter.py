@@ -67,6 +67,7 @@ from operator import itemgetter
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as potrf
 from scipy.stats import chi2
 
 from estimators.ekf.aid_sources.accel import AccelOptions, AccelSource
@@ -572,13 +573,13 @@ class EkfEstimator(Estimator):
     def _repair(self) -> None:
         """Keep P symmetric positive definite; reset the filter if its state stopped being finite."""
         ekf = self.ekf
-        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
+        if not np.isfinite(ekf.state).all():
             self.resets += 1
             self.ekf, self._k, self._latest = None, None, {}
             return
-        try:
-            np.linalg.cholesky(ekf.P)
-        except np.linalg.LinAlgError:
+        # LAPACK's Cholesky factorisation (what np.linalg.cholesky runs: info > 0 is its
+        # LinAlgError, P not positive definite) without numpy.linalg's ~30 us of wrapping a period
+        if potrf(ekf.P, lower=True)[1] != 0:
             w, v = np.linalg.eigh(ekf.P)
             ekf.P = (v * np.maximum(w, 1e-12)) @ v.T
             self.covariance_repairs += 1
@@ -629,13 +630,13 @@ class EkfEstimator(Estimator):
             h.last_accepted_ns is not None and t_ns - h.last_accepted_ns <= self._timeout_ns
             for h in self.health.values()
         )
-        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0))
+        finite = bool(np.isfinite(x).all() and np.isfinite(P).all() and (np.diag(P) > 0).all())
         return StateEstimate.from_x(
             t_ns,
             x[:5],
             rear_wheel_rad_s=float(x[REAR]),
             valid=fresh and finite,
-            covariance=tuple(float(v) for v in P[:5, :5].ravel()),
+            covariance=tuple(P[:5, :5].ravel().tolist()),
             friction_coefficient=float(x[MU]),
             friction_std=float(math.sqrt(P[MU, MU])),
         )

@@ -87,6 +87,9 @@ MU = 9
 ACCEL_BIAS = slice(10, 13)
 ATTITUDE_ERROR = 13
 PITCH_ERROR = 14
+#: The filter's state as one flat vector: z (N), then P (N x N) column-major. Every compiled predict
+#: and update starts its input and its output with it.
+STATE_SIZE = N_STATES + N_STATES * N_STATES
 #: Scalars of the predict's input after z and P: steer rate, rear command, a_r, a_att, v_eps,
 #: and w (1: the tyre slides, the law's mu is the state's; 0: it rolls, the law's mu is p's, held).
 _N_U = 6
@@ -277,6 +280,9 @@ class ProcessModel:
         # column-major views: P is copied in once (ravel(order="F") copied it twice)
         self._P_in = self._in[n : n + n * n].reshape((n, n), order="F")
         self._P_out = self._out[n : n + n * n].reshape((n, n), order="F")
+        self._z_in = self._in[:n]
+        # the state (z, then P column-major) at the head of the input and the output
+        self._state_in, self._state_out = self._in[:STATE_SIZE], self._out[:STATE_SIZE]
 
     def reset(self) -> None:
         """Forget the tyre's state (the filter's reset): what the next step knows of the slip comes
@@ -310,9 +316,35 @@ class ProcessModel:
         in F, so no covariance between mu and the states builds up while the data cannot
         inform it). It is clipped to :data:`MU_BOUNDS`.
         """
-        n, buf_in, buf_out = N_STATES, self._in, self._out
-        buf_in[:n] = z
+        n = N_STATES
+        self._z_in[:] = z
         self._P_in[...] = P
+        self._steps(steer_rate_rad_s, rear_cmd_rad_s, steps, since_command_s)
+        z_next = self._out[:n].copy()
+        z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
+        return z_next, self._P_out.copy()
+
+    def predict_state(
+        self,
+        state: np.ndarray,
+        steer_rate_rad_s: float,
+        rear_cmd_rad_s: float | None,
+        steps: int = 1,
+        since_command_s: float | None = None,
+    ) -> None:
+        """:meth:`predict` in place on ``state``: z then P column-major, one flat (N + N^2,) array
+        (:data:`STATE_SIZE`; the layout every compiled predict and update starts its input and
+        output with), so the filter's state moves in and out in one copy each way."""
+        self._state_in[:] = state
+        self._steps(steer_rate_rad_s, rear_cmd_rad_s, steps, since_command_s)
+        state[:] = self._state_out
+        state[MU] = min(max(state[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
+
+    def _steps(
+        self, steer_rate_rad_s: float, rear_cmd_rad_s: float | None, steps: int, since_command_s: float | None
+    ) -> None:
+        """The compiled steps from the state in the input buffer; the result is in the output buffer."""
+        n, buf_in, buf_out = N_STATES, self._in, self._out
         a, cmd = (1.0, 0.0) if rear_cmd_rad_s is None else (self._a_rear, rear_cmd_rad_s)
         buf_in[n + n * n : n + n * n + _N_U - 1] = (
             steer_rate_rad_s,
@@ -321,10 +353,10 @@ class ProcessModel:
             self._a_att,
             self.rolling_slip_m_s,
         )
-        buf_in[self._p_mu] = z[MU]  # mu is constant over the steps (held, or a walk through Q only)
+        buf_in[self._p_mu] = buf_in[MU]  # mu is constant over the steps (held, or a walk through Q only)
         for i in range(steps):
             if i:
-                buf_in[: n + n * n] = buf_out[: n + n * n]
+                self._state_in[:] = self._state_out
             self._q[MU] = self._q_mu if self.sliding else 0.0
             if self._command_noise is not None:
                 hold, tau_c, floor = self._command_noise
@@ -342,9 +374,6 @@ class ProcessModel:
             self._eval()
             self.slip_m_s = float(buf_out[-1])
             self.sliding = self.slip_m_s > self._sliding_threshold and not self.hold_mu
-        z_next = buf_out[:n].copy()
-        z_next[MU] = min(max(z_next[MU], MU_BOUNDS[0]), MU_BOUNDS[1])
-        return z_next, self._P_out.copy()
 
 
 def body_rates(z: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -712,6 +741,8 @@ class UpdateModel:
         self._g[:] = 1.0
         self.z = self._out[:n]
         self.P = self._out[n : n + n * n].reshape((n, n), order="F")
+        #: the posterior as one flat state (:data:`STATE_SIZE`: z, then P column-major), a view
+        self.state = self._out[:STATE_SIZE]
         self._fn = update_function(m)
         self._buffer, self._eval = self._fn.buffer()
         self._buffer.set_arg(0, memoryview(self._in))
@@ -774,6 +805,8 @@ class SourceUpdate:
         self._g[:] = 1.0
         self.z = self._out[:n]
         self.P = self._out[n : n + n * n].reshape((n, n), order="F")
+        #: the posterior as one flat state (:data:`STATE_SIZE`: z, then P column-major), a view
+        self.state = self._out[:STATE_SIZE]
         self.y = self._out[n + n * n + 1 :]
         self._fn = source_update_function(kind)
         self._buffer, self._eval = self._fn.buffer()
