@@ -124,14 +124,14 @@ class DriftEKF(ExtendedKalmanFilter):
         :meth:`fuse`. While the rear tyre does not slide, mu's row of K is zero (mu held: the
         Joseph form stays exact for any gain)."""
         self._last = self._updates[len(y)]
-        return self._last(self.x, self.P, y, H, R, hold=None if self.model.sliding else MU)
+        return self._last(self._x, self._P, y, H, R, hold=None if self.model.sliding else MU)
 
     def innovate_source(self, update: SourceUpdate, value: np.ndarray, R: np.ndarray) -> float:
         """:meth:`innovate` through a source's whole compiled update (its h, H and state-dependent R
         in the same call: :class:`~estimators.ekf.process_model.SourceUpdate`) on measurement
         ``value`` with base noise ``R``; the innovation is ``update.y``."""
         self._last = update
-        return update(self.x, self.P, value, R, hold=None if self.model.sliding else MU)
+        return update(self._x, self._P, value, R, hold=None if self.model.sliding else MU)
 
     @property
     def posterior(self) -> UpdateModel | SourceUpdate:

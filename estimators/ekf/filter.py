@@ -471,11 +471,6 @@ class EkfEstimator(Estimator):
         """From the applied command's time to the filter's time (s; None before any command)."""
         return None if self._command_ns is None else (self._k * self._h_ns - self._command_ns) / 1e9
 
-    def _predict_to(self, k: int, command: tuple[float, float | None]) -> None:
-        if k > self._k:
-            self.ekf.predict(command, k - self._k, self._since_command_s())
-            self._k = k
-
     def _fuse(self, source: AidSource, value: np.ndarray, t_ns: int) -> None:
         """Gate and fuse one sample of ``source`` at the filter's current time (module docstring);
         counted in its health records (the pair's: ATTITUDE's, and the gyro's)."""
@@ -487,7 +482,7 @@ class EkfEstimator(Estimator):
             source.set_context(context)
             R = source.R
             nis = ekf.innovate_source(update, value, R)
-            y = update.y.copy()
+            y = update.y  # a view: copied below before a second innovation would overwrite it
         else:
             h, H = source.measure(ekf.x, context)
             R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
@@ -496,8 +491,13 @@ class EkfEstimator(Estimator):
         if source.quiet_nis and self._friction.on:
             self._friction.note_nis(t_ns, nis)
         if source.scores_friction and self._friction_changed(t_ns):
-            # mu moved: this sample's update from the new prior (the rates' h does not read mu)
-            nis = ekf.innovate(y, H, R) if update is None else ekf.innovate_source(update, value, R)
+            # mu moved: this sample's update from the new prior (the rates' h does not read mu); the
+            # gate's recovery below reads the first innovation
+            if update is None:
+                nis = ekf.innovate(y, H, R)
+            else:
+                y = y.copy()
+                nis = ekf.innovate_source(update, value, R)
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -599,8 +599,9 @@ class EkfEstimator(Estimator):
                 self._records[source][0].skipped += 1
                 continue
             t_ns = k * self._h_ns
-            if self.ekf is not None:
-                self._predict_to(k, (context.steer_rate_rad_s, rear_cmd))
+            if self.ekf is not None and k > self._k:
+                self.ekf.predict((context.steer_rate_rad_s, rear_cmd), k - self._k, self._since_command_s())
+                self._k = k
             source.note(extra, context)  # e.g. the steer moves at its measured rate from here on
             if self.ekf is None:
                 self._latest.update((name, (t_ns, v)) for name, v in source.split(value).items())
