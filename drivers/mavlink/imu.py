@@ -329,7 +329,7 @@ class MavlinkDecoder:
         """
         out: list[Message] = []
         try:
-            frames = self.mav.parse_buffer(data) or ()
+            frames = self._parse(data)
         except Exception as err:  # noqa: BLE001 -- pymavlink's robust parser should not raise; never let it crash the loop
             self._bad(f"parser error: {err}")
             self._reset_parser()
@@ -357,6 +357,19 @@ class MavlinkDecoder:
             self._bad(f"truncated frame ({self.mav.buf_len()} bytes) at the end of a datagram")
             self._reset_parser()
         return out
+
+    def _parse(self, data: bytes) -> list[Any]:
+        """pymavlink's ``parse_buffer(data)`` (its frames, or none), without its last call on an
+        empty buffer: a datagram holds whole frames, so after the last the buffer is empty and
+        that call (a quarter of a frame's parse) could only return None."""
+        mav = self.mav
+        m = mav.parse_char(data)
+        if m is None:
+            return []
+        frames = [m]
+        while mav.buf_len() > 0 and (m := mav.parse_char(b"")) is not None:
+            frames.append(m)
+        return frames
 
     def _reset_parser(self) -> None:
         # pymavlink keeps its parse state in these public attributes; this is the state of
