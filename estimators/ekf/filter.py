@@ -67,6 +67,7 @@ from operator import itemgetter
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as potrf
 from scipy.stats import chi2
 
 from estimators.ekf.aid_sources.accel import AccelOptions, AccelSource
@@ -489,11 +490,6 @@ class EkfEstimator(Estimator):
         """From the applied command's time to the filter's time (s; None before any command)."""
         return None if self._command_ns is None else (self._k * self._h_ns - self._command_ns) / 1e9
 
-    def _predict_to(self, k: int, command: tuple[float, float | None]) -> None:
-        if k > self._k:
-            self.ekf.predict(command, k - self._k, self._since_command_s())
-            self._k = k
-
     def _fuse(self, source: AidSource, value: np.ndarray, t_ns: int) -> None:
         """Gate and fuse one sample of ``source`` at the filter's current time (module docstring);
         counted in its health records (the pair's: ATTITUDE's, and the gyro's)."""
@@ -505,7 +501,7 @@ class EkfEstimator(Estimator):
             source.set_context(context)
             R = source.R
             nis = ekf.innovate_source(update, value, R)
-            y = update.y.copy()
+            y = update.y  # a view: copied below before a second innovation would overwrite it
         else:
             h, H = source.measure(ekf.x, context)
             R = source.noise(ekf.x, context)  # after measure: the accelerometer's depends on it
@@ -514,8 +510,13 @@ class EkfEstimator(Estimator):
         if source.quiet_nis and self._friction.on:
             self._friction.note_nis(t_ns, nis)
         if source.scores_friction and self._friction_changed(t_ns):
-            # mu moved: this sample's update from the new prior (the rates' h does not read mu)
-            nis = ekf.innovate(y, H, R) if update is None else ekf.innovate_source(update, value, R)
+            # mu moved: this sample's update from the new prior (the rates' h does not read mu); the
+            # gate's recovery below reads the first innovation
+            if update is None:
+                nis = ekf.innovate(y, H, R)
+            else:
+                y = y.copy()
+                nis = ekf.innovate_source(update, value, R)
         health.last_nis = nis
         if nis > self._gate[len(y)]:
             if health.rejected_since_ns is None:
@@ -594,13 +595,13 @@ class EkfEstimator(Estimator):
     def _repair(self) -> None:
         """Keep P symmetric positive definite; reset the filter if its state stopped being finite."""
         ekf = self.ekf
-        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
+        if not np.isfinite(ekf.state).all():
             self.resets += 1
             self.ekf, self._k, self._latest = None, None, {}
             return
-        try:
-            np.linalg.cholesky(ekf.P)
-        except np.linalg.LinAlgError:
+        # LAPACK's Cholesky factorisation (what np.linalg.cholesky runs: info > 0 is its
+        # LinAlgError, P not positive definite) without numpy.linalg's ~30 us of wrapping a period
+        if potrf(ekf.P, lower=True)[1] != 0:
             w, v = np.linalg.eigh(ekf.P)
             ekf.P = (v * np.maximum(w, 1e-12)) @ v.T
             self.covariance_repairs += 1
@@ -628,8 +629,9 @@ class EkfEstimator(Estimator):
                 self._records[source][0].skipped += 1
                 continue
             t_ns = k * self._h_ns
-            if self.ekf is not None:
-                self._predict_to(k, (context.steer_rate_rad_s, rear_cmd))
+            if self.ekf is not None and k > self._k:
+                self.ekf.predict((context.steer_rate_rad_s, rear_cmd), k - self._k, self._since_command_s())
+                self._k = k
             source.note(extra, context)  # e.g. the steer moves at its measured rate from here on
             if self.ekf is None:
                 self._latest.update((name, (t_ns, v)) for name, v in source.split(value).items())
@@ -662,13 +664,13 @@ class EkfEstimator(Estimator):
             for name, h in self.health.items()
             if name not in excused
         )
-        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0))
+        finite = bool(np.isfinite(x).all() and np.isfinite(P).all() and (np.diag(P) > 0).all())
         return StateEstimate.from_x(
             t_ns,
             x[:5],
             rear_wheel_rad_s=float(x[REAR]),
             valid=fresh and finite,
-            covariance=tuple(float(v) for v in P[:5, :5].ravel()),
+            covariance=tuple(P[:5, :5].ravel().tolist()),
             friction_coefficient=float(x[MU]),
             friction_std=float(math.sqrt(P[MU, MU])),
         )
