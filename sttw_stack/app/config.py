@@ -146,6 +146,10 @@ class ControllerTable:
             simulated run depend on machine load.
         target_integral_time_s: T_i of the offset-free target integrator (omitted or 0:
             none, the paper's plain tracking).
+        hold_speed_below_mu: below this mu (the controller's, the prior or the estimate handed
+            to it) the yaw-rate target is scaled by mu / hold_speed_below_mu, which keeps the
+            drift's speed at this mu's (omitted: the targets as written; docs/ekf.md, "The
+            friction envelope").
         name: the controller: "mpc" (the drift MPC from a start in the drift) or "full-run"
             (the phase supervisor of sttw_stack.control.full_run.supervisor: from rest into the drift
             and out again; the MPC's keys still configure its drift phases).
@@ -168,6 +172,7 @@ class ControllerTable:
     mu: float | None = None
     enforce_deadline: bool = False
     target_integral_time_s: float | None = 2.0
+    hold_speed_below_mu: float | None = None
     name: Literal["mpc", "full-run"] = "mpc"
     drift_s: float = 10.0
     entry_speed_m_s: float | None = None
@@ -193,6 +198,11 @@ class ControllerTable:
         if self.target_integral_time_s is not None and self.target_integral_time_s < 0:
             raise ConfigError(
                 f"target_integral_time_s: expected a time >= 0, got {self.target_integral_time_s!r}"
+            )
+        if self.hold_speed_below_mu is not None and not 0.0 < self.hold_speed_below_mu <= 2.0:
+            raise ConfigError(
+                "hold_speed_below_mu: expected a friction coefficient in (0, 2], got "
+                f"{self.hold_speed_below_mu!r}"
             )
 
 

@@ -213,6 +213,7 @@ def _drift_mpc(config: RunConfig, start_ns: int, announce: Callable[[str], None]
         start_ns=start_ns,
         mu=config.controller.mu,
         target_integral_time_s=integral,
+        hold_speed_below_mu=config.controller.hold_speed_below_mu,
     )
 
 

@@ -44,15 +44,22 @@ SHIFT_GRID = 1e-3
 
 
 class ShiftedSchedule:
-    """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets."""
+    """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets and
+    a scale on the yaw rate's (``yaw_scale``, 1: none; :meth:`MPCController.set_mu`)."""
 
     def __init__(self, schedule: Schedule, steer_shift_rad: float = 0.0, yaw_shift_rad_s: float = 0.0):
         self.schedule = schedule
         self.steer_shift_rad = steer_shift_rad
         self.yaw_shift_rad_s = yaw_shift_rad_s
+        self.yaw_scale = 1.0
+
+    def targets(self, t_s):
+        """(steer, yaw rate) of the schedule at ``t_s`` with the yaw scale, before the shifts."""
+        steer, yaw = self.schedule(t_s)
+        return steer, yaw * self.yaw_scale if self.yaw_scale != 1.0 else yaw
 
     def __call__(self, t_s):
-        steer, yaw = self.schedule(t_s)
+        steer, yaw = self.targets(t_s)
         return steer + _on_grid(self.steer_shift_rad), yaw + _on_grid(self.yaw_shift_rad_s)
 
     def steer_rate(self, t_s, *args, **kwargs):
@@ -93,6 +100,13 @@ class MPCController(Controller):
             recomputes references but never rebuilds the solver.
         target_integral_time_s: T_i of the offset-free target integrator (module docstring);
             None disables it (the paper's plain tracking of the model's equilibrium).
+        hold_speed_below_mu: below this mu the yaw-rate target is scaled by mu /
+            ``hold_speed_below_mu`` (None: never): in a drift the rear tyre's force, ~mu N_r,
+            carries the turn, so v psidot ~ mu g and the scaled target keeps the drift's speed at
+            that mu's instead of slowing it to v ~ mu g / psidot. Measured (docs/ekf.md, "The
+            friction envelope"): a -15 deg, 1.5 rad/s drift at 0.15 is a 0.7 m/s equilibrium the
+            MPC does not reach from a 0.30 drift even with the floor's mu at once; the same step
+            with the yaw target 0.75-1.2 rad/s holds.
     """
 
     def __init__(
@@ -102,6 +116,7 @@ class MPCController(Controller):
         start_ns: int = 0,
         mu: float | None = None,
         target_integral_time_s: float | None = 2.0,
+        hold_speed_below_mu: float | None = None,
     ):
         if references.horizon != mpc.config.horizon or abs(references.dt_s - mpc.config.dt_s) > 1e-12:
             raise ValueError("references: horizon and dt_s must match the MPC's configuration")
@@ -115,8 +130,13 @@ class MPCController(Controller):
         self.shifted = ShiftedSchedule(self.schedule)
         self.references.schedule = self.shifted  # the generator samples the shifted targets
         self.start_ns = int(start_ns)
-        self.mu = mu
         self.integral_time_s = target_integral_time_s
+        if hold_speed_below_mu is not None and not 0.0 < hold_speed_below_mu <= 2.0:
+            raise ValueError(
+                f"hold_speed_below_mu: expected a mu in (0, 2] or None, got {hold_speed_below_mu!r}"
+            )
+        self.hold_speed_below_mu = hold_speed_below_mu
+        self.set_mu(mu)
         self._last_reference: Reference | None = None
         self._last_t_ns: int | None = None
 
@@ -131,8 +151,17 @@ class MPCController(Controller):
         return self.shifted.steer_shift_rad, self.shifted.yaw_shift_rad_s
 
     def set_mu(self, mu: float | None) -> None:
-        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value)."""
+        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value); below
+        ``hold_speed_below_mu`` the yaw-rate target follows it (on :data:`SHIFT_GRID`, so that a
+        creeping estimate does not cost a new equilibrium every period)."""
         self.mu = mu
+        floor = self.hold_speed_below_mu
+        scale = 1.0
+        if floor is not None:
+            nominal = self.references.params.friction_coefficient if mu is None else mu
+            if nominal < floor:
+                scale = max(_on_grid(nominal / floor), SHIFT_GRID)
+        self.shifted.yaw_scale = scale
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -156,7 +185,7 @@ class MPCController(Controller):
         if self.integral_time_s is None or self._last_t_ns is None:
             return
         dt = (t_ns - self._last_t_ns) / 1e9
-        steer_target, yaw_target = self.schedule(np.array([self._schedule_time(t_ns)]))
+        steer_target, yaw_target = self.shifted.targets(np.array([self._schedule_time(t_ns)]))
         gain = dt / self.integral_time_s
         s = self.shifted
         s.steer_shift_rad = float(
