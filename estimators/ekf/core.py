@@ -73,6 +73,9 @@ class DriftEKF(ExtendedKalmanFilter):
         self.x = np.zeros(N_STATES)
         self._updates = updates
         self._last: UpdateModel | SourceUpdate | None = None
+        #: mu held by the caller whatever the tyre does (its gain row zero): the friction change
+        #: detection's hold after a jump (:attr:`FrictionChangeOptions.friction_change_hold_s`)
+        self.mu_held = False
 
     def predict(self, u: Any = None, steps: int = 1, since_command_s: float | None = None) -> None:
         """``steps`` steps of h with ``u = (steer_rate_rad_s, rear_cmd_rad_s or None)``: x = f(x, u),
@@ -87,14 +90,19 @@ class DriftEKF(ExtendedKalmanFilter):
         :meth:`fuse`. While the rear tyre does not slide, mu's row of K is zero (mu held: the
         Joseph form stays exact for any gain)."""
         self._last = self._updates[len(y)]
-        return self._last(self.x, self.P, y, H, R, hold=None if self.model.sliding else MU)
+        return self._last(self.x, self.P, y, H, R, hold=self._hold())
 
     def innovate_source(self, update: SourceUpdate, value: np.ndarray, R: np.ndarray) -> float:
         """:meth:`innovate` through a source's whole compiled update (its h, H and state-dependent R
         in the same call: :class:`~estimators.ekf.process_model.SourceUpdate`) on measurement
         ``value`` with base noise ``R``; the innovation is ``update.y``."""
         self._last = update
-        return update(self.x, self.P, value, R, hold=None if self.model.sliding else MU)
+        return update(self.x, self.P, value, R, hold=self._hold())
+
+    def _hold(self) -> int | None:
+        """The state whose gain row is zero in an update: mu while the rear tyre does not slide or
+        :attr:`mu_held`, else none."""
+        return MU if self.mu_held or not self.model.sliding else None
 
     @property
     def posterior(self) -> UpdateModel | SourceUpdate:

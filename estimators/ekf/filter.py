@@ -479,6 +479,7 @@ class EkfEstimator(Estimator):
         """Gate and fuse one sample of ``source`` at the filter's current time (module docstring);
         counted in its health records (the pair's: ATTITUDE's, and the gyro's)."""
         ekf, context = self.ekf, self._context
+        ekf.mu_held = self._friction.holds(t_ns)
         records = self._records[source]
         health, also = records[0], records[1:]
         update = source.update

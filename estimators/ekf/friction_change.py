@@ -32,6 +32,13 @@ class FrictionChangeOptions:
             change, P_mu sum(dmu) / sum(v), and its variance grows by that estimate's,
             P_mu^2 / sum(v); the detection goes into the health record.
         friction_change_window_s: the score's window (s, at most 1).
+        friction_change_max_window_s: the longest window (s, at most 1; omitted: the window
+            alone). Longer, T is the largest over every window from ``friction_change_window_s`` to
+            this one that ends now: a generalised likelihood ratio over the step's onset, whose
+            score grows as the step's samples add up (sqrt(n)) where a fixed window's stays near
+            its 20 ms value (measured at the 0.30 -> 0.20 step 5 s into the drift: T -4.87 at 20 ms,
+            then -3.9 to -4.2 for 0.1 s while the quiet span before it filled with the transient:
+            never detected with the fixed window).
         friction_change_holdoff_s: after a detection the score restarts only this long after it
             (s): the transient a step sets off, and the controller's answer to the new mu, are
             model errors of their own, not friction changes (scored, they swung mu 0.05-0.40).
@@ -43,14 +50,20 @@ class FrictionChangeOptions:
             NIS over the ``quiet_s`` before the window is at most ``quiet_nis`` (0: no such test):
             a step from a steady drift (NIS 0.05 there), not the model error of a transient (1.8-37
             after the 0.30 -> 0.20 step, where it set off false detections: mu 0.22 -> 0.39).
+        friction_change_hold_s: after a detection mu is held at the jump's value this long (its
+            gain row zero, s; 0: not held): the transient the step sets off is a model error the
+            filter would otherwise read as mu (measured after the 0.30 -> 0.15 step: the jump to
+            0.149, then 0.25 within 0.1 s as the MPC braked the rear wheel, and a fall).
     """
 
     friction_change_sigma: float = 0.0
     friction_change_window_s: float = 0.02
+    friction_change_max_window_s: float | None = None
     friction_change_holdoff_s: float = 0.5
     friction_change_max_std: float = 0.05
     friction_change_quiet_nis: float = 0.5
     friction_change_quiet_s: float = 0.1
+    friction_change_hold_s: float = 0.0
 
     def __post_init__(self) -> None:
         self.check()
@@ -63,12 +76,25 @@ class FrictionChangeOptions:
             {
                 "friction_change_sigma": "0 (no friction change detection) or a positive threshold",
                 "friction_change_quiet_nis": "0 (no quiet test) or a positive mean NIS",
+                "friction_change_hold_s": "0 (mu not held after a jump) or a positive time",
             },
         )
         if self.friction_change_window_s > 1.0:
             raise UserError(
                 f"friction_change_window_s: expected at most 1 s, got {self.friction_change_window_s!r}"
             )
+        longest = self.friction_change_max_window_s
+        if longest is not None and not self.friction_change_window_s <= longest <= 1.0:
+            raise UserError(
+                f"friction_change_max_window_s: expected from friction_change_window_s "
+                f"({self.friction_change_window_s:g} s) to 1 s, got {longest!r}"
+            )
+
+    @property
+    def longest_window_s(self) -> float:
+        """The longest window scored (s): ``friction_change_max_window_s``, else the window."""
+        longest = self.friction_change_max_window_s
+        return self.friction_change_window_s if longest is None else longest
 
 
 @dataclass(frozen=True)
@@ -122,6 +148,11 @@ class FrictionChangeDetector:
         self._window: deque[tuple[int, float, float]] = deque()  # (t_ns, dmu, v) of the score's samples
         self._quiet_nis: deque[tuple[int, float]] = deque()  # (t_ns, NIS) of the gyro's, for the quiet test
 
+    def holds(self, t_ns: int) -> bool:
+        """mu is held at ``t_ns``: within ``friction_change_hold_s`` after the last detection."""
+        changes = self.changes
+        return bool(changes) and t_ns - changes[-1].t_ns < self.options.friction_change_hold_s * 1e9
+
     @property
     def on(self) -> bool:
         """Detection asked for (``friction_change_sigma`` > 0)."""
@@ -131,7 +162,7 @@ class FrictionChangeDetector:
         """Keep the quiet source's (the gyro's) NIS over the score's window and the quiet span before it."""
         o, kept = self.options, self._quiet_nis
         kept.append((t_ns, nis))
-        oldest = t_ns - int((o.friction_change_window_s + o.friction_change_quiet_s) * 1e9)
+        oldest = t_ns - int((o.longest_window_s + o.friction_change_quiet_s) * 1e9)
         while kept[0][0] <= oldest:
             kept.popleft()
 
@@ -159,9 +190,9 @@ class FrictionChangeDetector:
         window = self._window
         window.append((t_ns, float(post.z[MU] - ekf.x[MU]), v))
         start = t_ns - int(o.friction_change_window_s * 1e9)
-        while window[0][0] <= start:
+        while window[0][0] <= t_ns - int(o.longest_window_s * 1e9):
             window.popleft()
-        sum_dmu, sum_v = sum(w[1] for w in window), sum(w[2] for w in window)
+        sum_dmu, sum_v, start = self._best_window(start)
         score = sum_dmu / math.sqrt(sum_v)
         var = float(ekf.P[MU, MU])
         if abs(score) < o.friction_change_sigma or var / math.sqrt(sum_v) > o.friction_change_max_std:
@@ -184,3 +215,23 @@ class FrictionChangeDetector:
         change = FrictionChange(t_ns, mu, math.sqrt(var), float(ekf.x[MU]), math.sqrt(ekf.P[MU, MU]), score)
         changes.append(change)
         return change
+
+    def _best_window(self, start: int) -> tuple[float, float, int]:
+        """(sum(dmu), sum(v), the time before its first sample) of the scored window with the largest
+        abs(T): the samples after ``start`` (the shortest window), or with a longer
+        ``friction_change_max_window_s`` any window ending now that holds them (the onset's GLR)."""
+        window = self._window
+        shortest = [w for w in window if w[0] > start]
+        sum_dmu, sum_v = sum(w[1] for w in shortest), sum(w[2] for w in shortest)
+        if len(shortest) == len(window):
+            return sum_dmu, sum_v, start
+        best = (abs(sum_dmu) / math.sqrt(sum_v), sum_dmu, sum_v, start)
+        older = len(window) - len(shortest)
+        for i in range(older - 1, -1, -1):  # the onset one sample earlier each time
+            t, dmu, v = window[i]
+            sum_dmu += dmu
+            sum_v += v
+            score = abs(sum_dmu) / math.sqrt(sum_v)
+            if score > best[0]:
+                best = (score, sum_dmu, sum_v, window[i - 1][0] if i else t - 1)
+        return best[1], best[2], best[3]
