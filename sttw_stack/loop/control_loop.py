@@ -48,6 +48,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from sttw_stack.control.mpc.reference import ScheduleError
 from sttw_stack.control.output import ControllerOutput
 from sttw_stack.core.msgs import (
     AppliedCommand,
@@ -429,9 +430,16 @@ class ControlLoop:
             command = self.controller.safe_command(t_ns)
         else:
             self._hand_friction(estimate)
-            output = self.controller.step(estimate, t_ns)
-            command = output.command
-            self._last_stats = output.stats
+            try:
+                output = self.controller.step(estimate, t_ns)
+            except ScheduleError as exc:
+                if self.ladder is None:
+                    raise
+                self._no_equilibrium(t_ns, exc)
+                command = self._exit_command(t_ns, estimate)
+            else:
+                command = output.command
+                self._last_stats = output.stats
         if output is not None:
             if output.reference is not None:
                 self.publish(Topics.REFERENCE, output.reference)
@@ -470,6 +478,17 @@ class ControlLoop:
         ``finished``), unless the loop's exit manoeuvre has already taken over (an estimate lost
         during the stop)."""
         return self.controller.has_own_stop and self.ladder.manoeuvre is None
+
+    def _no_equilibrium(self, t_ns: int, exc: ScheduleError) -> None:
+        """The target has no drift equilibrium at the mu the controller was handed (a floor too
+        slippery for it): say so and begin the controlled stop, the loop's exit manoeuvre (the
+        controller cannot plan a drift, so not its own stop)."""
+        move = self.ladder.force(
+            t_ns, Step.STOP, f"no drift equilibrium for the target at the estimated mu ({exc})"
+        )
+        if move is not None:
+            self._event(t_ns, "failsafe", f"{move.before.label} -> {move.after.label}: {move.cause}")
+            self.publish(Topics.FAILSAFE, self.ladder.state(t_ns))
 
     def _exit_command(self, t_ns: int, estimate: StateEstimate | None) -> MotorCommand:
         """The controlled stop's command: from the measured steer and the last rear command, on the
