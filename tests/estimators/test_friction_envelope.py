@@ -1,0 +1,103 @@
+"""The friction envelope through frames with the EKF (``sttw_stack/configs/friction-envelope.toml``;
+docs/ekf.md, "The friction envelope"): steps down at any time of the drift, a drift begun on a 0.15
+floor with the prior at 0.30, and a step up to 0.40, each held; the drift begun on a 0.60 floor is
+not (a strict xfail with the measurement).
+
+The file: the detection's longer windows and its hold of mu after a jump, the jump's std under the
+hand-off gate, the yaw-rate target scaled below the prior (the drift's speed kept). Each case is the
+file with its ``[io]`` floor keys changed, as ``sttw sim --scenario friction-envelope`` runs it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from sim_bridge.experiments.scenarios import scenario_config
+from sttw_stack.app.run import run
+
+SCENARIO = "friction-envelope"
+YAW_TARGET = 1.5
+PRIOR = 0.3
+
+
+def _run(seed: int, duration_s: float, **io_options) -> dict:
+    config = scenario_config(SCENARIO, duration_s=duration_s, seed=seed)
+    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, **io_options}))
+    return run(config, confirm_arm=lambda: True).summary
+
+
+def _held(s: dict, mu: float) -> None:
+    """Survived, the yaw rate over the last 5 s within 5 % of the target the file re-chose for ``mu``
+    (scaled by mu / 0.3 below the prior), mu_hat within 5 % of ``mu``."""
+    assert s["survived"], s["stop_reason"]
+    target = YAW_TARGET * min(1.0, mu / PRIOR)
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(target, rel=0.05), s["steady_state"]
+    assert s["friction"]["mu_hat_final"] == pytest.approx(mu, rel=0.05), s["friction"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "seed, mu_after, at_s",
+    [(0, 0.15, 2.0), (2, 0.15, 2.0), (0, 0.2, 5.0), (3, 0.15, 7.7)],
+    ids=["0.15-at-2s-seed0", "0.15-at-2s-seed2", "0.20-at-5s", "0.15-at-7.7s-seed3"],
+)
+def test_a_step_down_is_held_at_any_time_of_the_drift(seed, mu_after, at_s):
+    # Measured (seeds 0-9 at 2 s; docs/ekf.md): detected 20-38 ms after the step, mu 0.30 -> 0.148-0.163
+    # (0.15) / 0.195-0.209 (0.20); before the file, the 0.15 step fell at 2.68 s and the 0.20 step
+    # 5 s into the drift was never detected (score -4.87 over 20 ms) and fell at 5.98 s.
+    s = _run(seed, at_s + 6.0, mu_after=mu_after, mu_step_at_s=at_s)
+    _held(s, mu_after)
+    f = s["friction"]
+    assert f["change_t_s"] == pytest.approx(at_s, abs=0.021) and f["settle_s"] <= 3.0, f
+    changes = s["estimator_health"]["friction_changes"]
+    assert len(changes) == 1 and 0 < changes[0]["t_s"] - at_s <= 0.05, changes
+
+
+@pytest.mark.slow
+def test_a_drift_begun_on_a_0_15_floor_with_the_prior_at_0_30_is_held():
+    # Measured (seeds 0-9): detected at 1.12-1.15 s of the plant's clock (the loop starts at ~1.1 s,
+    # after the pre-arm window), mu 0.24-0.30 -> 0.13-0.20; held, 0.78-0.82 rad/s over the last 5 s.
+    _held(_run(0, 8.0, floor="uniform", mu=0.15), 0.15)
+
+
+@pytest.mark.slow
+def test_a_step_up_from_0_20_to_0_40_is_held():
+    # Measured (seeds 0-9): detected at 2.02 s (mu 0.21-0.22 -> 0.44-0.46), held, 1.48-1.49 rad/s.
+    _held(_run(0, 8.0, mu=0.2, mu_after=0.4), 0.4)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "sudden grip at the release: placed in the 0.30 drift on a 0.60 floor, the front tyre is off the "
+        "ground from 1.14 s, 0.04 s after the loop's first period, and the yaw rate falls to 0.46 rad/s by "
+        "1.16 s (fell at 1.24 s; the EKF's jump 0.33 -> 0.47 at 1.11 s, std 0.032, above the gate); with "
+        "the truth and the floor's mu at once (direct) it falls at 0.10 s; a controlled stop begun at the "
+        "first period ends upright, but the watchdog tried (the yaw rate below half the reference's) also "
+        "stopped held cases (the 0.15 step's transient dips to 0.24 rad/s against 0.58) "
+        '(docs/ekf.md, "The friction envelope")'
+    ),
+)
+def test_a_drift_begun_on_a_0_60_floor_with_the_prior_at_0_30_is_held():
+    assert _run(0, 4.0, floor="uniform", mu=0.6)["survived"]
+
+
+def test_a_floor_with_no_equilibrium_for_the_target_is_said_and_begins_the_controlled_stop(floor_mu_oracle):
+    # friction-step (the written target, no scaling) with the floor stepping to 0.08 at 2 s, the
+    # floor's mu handed at once (the truth as the state, direct): (-15 deg, 1.5 rad/s) has no drift
+    # equilibrium below ~0.09. Before, the references' error ended the run ("sttw: error: schedule:
+    # no drift equilibrium ...", exit 2, the drives idled); now the loop says so and begins the
+    # controlled stop. It does not end upright: measured, roll 63.5 deg at 4.52 s (the whole floor at
+    # 0.08 holds ~0.08 g sideways against the drift's 21 deg lean; docs/ekf.md, "The friction envelope").
+    floor_mu_oracle(0.0)
+    config = scenario_config("friction-step", duration_s=2.5, io="sim", estimator="truth", adapt=True)
+    config = config.replace(
+        io=dataclasses.replace(config.io, options={**config.io.options, "mu_after": 0.08})
+    )
+    s = run(config, confirm_arm=lambda: True).summary
+    fs = s["failsafe"]
+    assert fs["highest_step"] == "controlled stop", fs
+    assert fs["cause"].startswith("no drift equilibrium for the target at the estimated mu"), fs
+    assert "at mu 0.08" in fs["cause"] and fs["reached_at_s"] == pytest.approx(2.0, abs=0.05), fs
