@@ -43,7 +43,7 @@ def _held(s: dict, mu: float) -> None:
     ids=["0.15-at-2s-seed0", "0.15-at-2s-seed2", "0.20-at-5s", "0.15-at-7.7s-seed3"],
 )
 def test_a_step_down_is_held_at_any_time_of_the_drift(seed, mu_after, at_s):
-    # Measured (seeds 0-9 at 2 s; docs/ekf.md): detected 20-38 ms after the step, mu 0.30 -> 0.148-0.163
+    # Measured (seeds 0-9 at 2 s; docs/ekf.md): detected 20-38 ms after the step, mu 0.30 -> 0.148-0.158
     # (0.15) / 0.195-0.209 (0.20); before the file, the 0.15 step fell at 2.68 s and the 0.20 step
     # 5 s into the drift was never detected (score -4.87 over 20 ms) and fell at 5.98 s.
     s = _run(seed, at_s + 6.0, mu_after=mu_after, mu_step_at_s=at_s)
