@@ -150,30 +150,31 @@ def test_wider_tiles_than_the_papers_hold_with_adaptation():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "not a held case: with the rti solver it held its 20 s only with main's bit-identical arithmetic; "
-        "Qf scaled by 1 +- 1e-15 ... 1e-13 made it fall at 20.34-20.96 s in 10 of 10 runs (docs/mpc.md, "
-        "'Per-period work'); with rti-riccati it falls at 19.70 s (front tyre off the ground): the friction "
-        "envelope's work (tiles of 0.18-0.42 for every seed)"
-    ),
-)
 def test_tiles_of_0_22_to_0_38_hold_with_adaptation():
     # Wider than the paper's 0.25-0.35 (it fell at 2.88 s before the rolling mode and the fork
-    # geometry). Measured (seed 0, frames, the EKF's mu by its walk, detection off): held the 20 s,
-    # 1.484 rad/s over the last 5 s, mu_hat 0.299 at the end (seed 1: 1.483 rad/s), on the edge (see
-    # the mark). With the change detection on (here) it finds no change to act on, so the run is the
-    # same; without its quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md, "Friction changes").
-    outcome = _run(
-        "variable-friction-ekf",
-        friction_min=0.22,
-        friction_max=0.38,
-        estimator_options={"friction_change_sigma": 5.0},
+    # geometry). A strict xfail until the target kept the drift's speed on the low tiles
+    # (``[controller] hold_speed_below_mu = 0.3``: below the prior the yaw-rate target is scaled by
+    # mu / 0.3; docs/ekf.md, "The friction envelope"): with the written target it held its 20 s with
+    # the rti solver only with main's bit-identical arithmetic (Qf scaled by 1 +- 1e-15 ... 1e-13 made
+    # it fall at 20.34-20.96 s in 10 of 10 runs, docs/mpc.md "Per-period work") and with rti-riccati
+    # it fell at 19.70 s (front tyre off the ground). With the change detection on (here) it finds no
+    # change to act on; without its quiet guard it detected 4 and fell at 17.8 s (docs/ekf.md,
+    # "Friction changes"). Measured now (seed 0): held, 1.422 rad/s over the last 5 s, the mean
+    # target there 1.408 (the tiles under 0.3 scale it), 0 detections; seed 1 held too (1.421 rad/s).
+    config = scenario_config("variable-friction-ekf", adapt=True, friction_min=0.22, friction_max=0.38)
+    config = config.replace(
+        estimator_options={**config.estimator_options, "friction_change_sigma": 5.0},
+        controller=dataclasses.replace(config.controller, hold_speed_below_mu=0.3),
     )
+    outcome = run(config, confirm_arm=lambda: True)
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
-    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(YAW_TARGET, rel=0.05)
+    # the target the controller re-chose (its references' yaw rate, integrator shift included) over
+    # the last 5 s, held within 5 %; between the scaled band's ends (0.22 / 0.3 and 1 of 1.5 rad/s)
+    references = outcome.sink.messages(Topics.REFERENCE)
+    target = np.mean([r.yaw_rate_rad_s for r in references if r.t_ns >= references[-1].t_ns - 5e9])
+    assert YAW_TARGET * 0.22 / 0.3 < target < YAW_TARGET * 1.02
+    assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(target, rel=0.05)
     assert s["estimator_health"]["friction_changes"] == []
     # mu_hat against the mu under the tyre over the last 5 s, as for the paper's tiles above
     estimates = [e for e in outcome.sink.messages(Topics.ESTIMATE) if e.valid]
