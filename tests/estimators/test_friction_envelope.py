@@ -55,16 +55,43 @@ def test_a_step_down_is_held_at_any_time_of_the_drift(seed, mu_after, at_s):
 
 
 @pytest.mark.slow
-def test_a_drift_begun_on_a_0_15_floor_with_the_prior_at_0_30_is_held():
+@pytest.mark.parametrize("seed", [0, 9])
+def test_a_drift_begun_on_a_0_15_floor_with_the_prior_at_0_30_is_held(seed):
     # Measured (seeds 0-9): detected at 1.12-1.15 s of the plant's clock (the loop starts at ~1.1 s,
     # after the pre-arm window), mu 0.24-0.30 -> 0.13-0.20; held, 0.78-0.82 rad/s over the last 5 s.
-    _held(_run(0, 8.0, floor="uniform", mu=0.15), 0.15)
+    _held(_run(seed, 8.0, floor="uniform", mu=0.15), 0.15)
 
 
 @pytest.mark.slow
-def test_a_step_up_from_0_20_to_0_40_is_held():
-    # Measured (seeds 0-9): detected at 2.02 s (mu 0.21-0.22 -> 0.44-0.46), held, 1.48-1.49 rad/s.
-    _held(_run(0, 8.0, mu=0.2, mu_after=0.4), 0.4)
+@pytest.mark.parametrize(
+    "seed, floor",
+    [
+        (0, {"mu": 0.2, "mu_after": 0.4}),
+        (6, {"mu": 0.2, "mu_after": 0.4}),
+        (1, {"mu": 0.3, "mu_after": 0.45}),
+        (2, {"floor": "uniform", "mu": 0.5}),
+    ],
+    ids=["step-0.20-0.40-seed0", "step-0.20-0.40-seed6", "step-0.30-0.45", "begun-on-0.50"],
+)
+def test_more_grip_is_held_up_to_about_one_and_a_half_times_the_drifts_mu(seed, floor):
+    # Measured: the step 0.20 -> 0.40 (seeds 0-9) detected at 2.02 s (mu 0.21-0.22 -> 0.44-0.46), held,
+    # 1.48-1.49 rad/s; 0.30 -> 0.45 (seeds 0-1) 1.494; drifts begun on 0.40 / 0.50 (seeds 0-2)
+    # 1.497-1.515 rad/s. The step 0.30 -> 0.60 is not held (below).
+    _held(_run(seed, 8.0, **floor), floor.get("mu_after", floor["mu"]))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "a step 0.30 -> 0.60 in the settled drift throws the front tyre off the ground at the step (fell at "
+        "2.12 s, seeds 0-2) before the MPC's inputs act; with the truth and the floor's mu at once (direct) "
+        "at 2.10 s. A controlled stop begun by 2.04 s ends upright, but no watchdog tried tells this from "
+        'the held transients (docs/ekf.md, "The friction envelope")'
+    ),
+)
+def test_a_step_up_from_0_30_to_0_60_is_held():
+    assert _run(0, 4.0, mu=0.3, mu_after=0.6)["survived"]
 
 
 @pytest.mark.slow
