@@ -87,6 +87,9 @@ class DriftEKF(ExtendedKalmanFilter):
         self.x = np.zeros(N_STATES)
         self._updates = updates
         self._last: UpdateModel | SourceUpdate | None = None
+        #: mu held by the caller whatever the tyre does (its gain row zero): the friction change
+        #: detection's hold after a jump (:attr:`FrictionChangeOptions.friction_change_hold_s`)
+        self.mu_held = False
 
     @property
     def x(self) -> np.ndarray:
@@ -124,14 +127,19 @@ class DriftEKF(ExtendedKalmanFilter):
         :meth:`fuse`. While the rear tyre does not slide, mu's row of K is zero (mu held: the
         Joseph form stays exact for any gain)."""
         self._last = self._updates[len(y)]
-        return self._last(self._x, self._P, y, H, R, hold=None if self.model.sliding else MU)
+        return self._last(self._x, self._P, y, H, R, hold=self._hold())
 
     def innovate_source(self, update: SourceUpdate, value: np.ndarray, R: np.ndarray) -> float:
         """:meth:`innovate` through a source's whole compiled update (its h, H and state-dependent R
         in the same call: :class:`~estimators.ekf.process_model.SourceUpdate`) on measurement
         ``value`` with base noise ``R``; the innovation is ``update.y``."""
         self._last = update
-        return update(self._x, self._P, value, R, hold=None if self.model.sliding else MU)
+        return update(self._x, self._P, value, R, hold=self._hold())
+
+    def _hold(self) -> int | None:
+        """The state whose gain row is zero in an update: mu while the rear tyre does not slide or
+        :attr:`mu_held`, else none."""
+        return MU if self.mu_held or not self.model.sliding else None
 
     @property
     def posterior(self) -> UpdateModel | SourceUpdate:

@@ -45,7 +45,8 @@ SHIFT_GRID = 1e-3
 
 
 class ShiftedSchedule:
-    """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets."""
+    """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets and
+    a scale on the yaw rate's (``yaw_scale``, 1: none; :meth:`MPCController.set_mu`)."""
 
     def __init__(self, schedule: Schedule, steer_shift_rad: float = 0.0, yaw_shift_rad_s: float = 0.0):
         self.schedule = schedule
@@ -53,10 +54,14 @@ class ShiftedSchedule:
         self.yaw_shift_rad_s = yaw_shift_rad_s
         #: the outer loop's yaw-rate offset (rad/s; :mod:`sttw_stack.control.path.circle`), 0 without one
         self.path_yaw_rad_s = 0.0
+        self.yaw_scale = 1.0
 
     def targets(self, t_s):
-        """The schedule's targets with the outer loop's offset: what the integrator holds the robot to."""
+        """(steer, yaw rate) of the schedule at ``t_s`` with the yaw scale and the outer loop's
+        offset, before the integrator's shifts: what the integrator holds the robot to."""
         steer, yaw = self.schedule(t_s)
+        if self.yaw_scale != 1.0:
+            yaw = yaw * self.yaw_scale
         return steer, yaw + self.path_yaw_rad_s
 
     def __call__(self, t_s):
@@ -101,6 +106,13 @@ class MPCController(Controller):
             recomputes references but never rebuilds the solver.
         target_integral_time_s: T_i of the offset-free target integrator (module docstring);
             None disables it (the paper's plain tracking of the model's equilibrium).
+        hold_speed_below_mu: below this mu the yaw-rate target is scaled by mu /
+            ``hold_speed_below_mu`` (None: never): in a drift the rear tyre's force, ~mu N_r,
+            carries the turn, so v psidot ~ mu g and the scaled target keeps the drift's speed at
+            that mu's instead of slowing it to v ~ mu g / psidot. Measured (docs/ekf.md, "The
+            friction envelope"): a -15 deg, 1.5 rad/s drift at 0.15 is a 0.7 m/s equilibrium the
+            MPC does not reach from a 0.30 drift even with the floor's mu at once; the same step
+            with the yaw target 0.75-1.2 rad/s holds.
         path: the outer loop that places the drift circle in the world
             (:class:`~sttw_stack.control.path.circle.CircleTracker`), or None: the drift lies where it
             began. It needs estimates with a pose; without one it leaves the targets alone.
@@ -113,6 +125,7 @@ class MPCController(Controller):
         start_ns: int = 0,
         mu: float | None = None,
         target_integral_time_s: float | None = 2.0,
+        hold_speed_below_mu: float | None = None,
         path: CircleTracker | None = None,
     ):
         if references.horizon != mpc.config.horizon or abs(references.dt_s - mpc.config.dt_s) > 1e-12:
@@ -127,9 +140,14 @@ class MPCController(Controller):
         self.shifted = ShiftedSchedule(self.schedule)
         self.references.schedule = self.shifted  # the generator samples the shifted targets
         self.start_ns = int(start_ns)
-        self.mu = mu
         self.integral_time_s = target_integral_time_s
         self.path = path
+        if hold_speed_below_mu is not None and not 0.0 < hold_speed_below_mu <= 2.0:
+            raise ValueError(
+                f"hold_speed_below_mu: expected a mu in (0, 2] or None, got {hold_speed_below_mu!r}"
+            )
+        self.hold_speed_below_mu = hold_speed_below_mu
+        self.set_mu(mu)
         self._last_reference: Reference | None = None
         self._last_t_ns: int | None = None
 
@@ -144,8 +162,17 @@ class MPCController(Controller):
         return self.shifted.steer_shift_rad, self.shifted.yaw_shift_rad_s
 
     def set_mu(self, mu: float | None) -> None:
-        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value)."""
+        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value); below
+        ``hold_speed_below_mu`` the yaw-rate target follows it (on :data:`SHIFT_GRID`, so that a
+        creeping estimate does not cost a new equilibrium every period)."""
         self.mu = mu
+        floor = self.hold_speed_below_mu
+        scale = 1.0
+        if floor is not None:
+            nominal = self.references.params.friction_coefficient if mu is None else mu
+            if nominal < floor:
+                scale = max(_on_grid(nominal / floor), SHIFT_GRID)
+        self.shifted.yaw_scale = scale
 
     def reset(self) -> None:
         self.mpc.reset()
