@@ -23,8 +23,11 @@ class Clock(Protocol):
         ...
 
 
-#: The last part of a wall-clock wait that is spun rather than slept (s).
-_SPIN_S = 0.0004
+#: The last part of a wall-clock wait that is spun rather than slept (s). Every wait spends it in
+#: CPU when the sleep wakes on time (SCHED_FIFO, how a robot runs: 40 us late typically, 240 us at
+#: p99, benchmarks/period_wait.py), so it is short: 0.4 ms cost 0.43 ms of CPU a period (a ninth of
+#: the stack's), 0.1 ms leaves a period starting at most ~0.15 ms late at p99 (under 1 % of 20 ms).
+_SPIN_S = 0.0001
 
 
 class WallClock:
