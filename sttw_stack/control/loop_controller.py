@@ -42,12 +42,6 @@ MAX_YAW_SHIFT_RAD = 0.5
 #: on this grid the target is within 0.03 deg / 5e-4 rad/s (0.03 % of 1.5 rad/s) of the
 #: integrator's, far inside the 5 % the targets are held to.
 SHIFT_GRID = 1e-3
-#: The friction coefficient the controller assumes is held on this grid (as the target shifts on
-#: :data:`SHIFT_GRID`): an EKF hands over its mu every period, moving ~2e-4 a period in a drift, and
-#: each new value would cost the held target's NDESA continuation and a warm DARE (0.29 + 0.21 ms of
-#: a 1.4 ms controller step, measured); on the grid they are recomputed when mu has moved by a
-#: step, within 5e-4 (0.17 % of 0.3: the equilibrium's roll moves ~0.01 deg) of the estimate.
-MU_GRID = 1e-3
 
 
 class ShiftedSchedule:
@@ -168,10 +162,14 @@ class MPCController(Controller):
         return self.shifted.steer_shift_rad, self.shifted.yaw_shift_rad_s
 
     def set_mu(self, mu: float | None) -> None:
-        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value), held on
-        :data:`MU_GRID`; below ``hold_speed_below_mu`` the yaw-rate target follows it (on
-        :data:`SHIFT_GRID`, so that a creeping estimate does not cost a new equilibrium every period)."""
-        self.mu = None if mu is None else round(float(mu) / MU_GRID) * MU_GRID
+        """Assume friction ``mu`` from the next step on (None: the vehicle's nominal value); below
+        ``hold_speed_below_mu`` the yaw-rate target follows it (on :data:`SHIFT_GRID`, so that a
+        creeping estimate does not cost a new equilibrium every period).
+
+        mu itself is not put on a grid: held on 1e-3 it saved 0.07 ms of a period (measured,
+        ``benchmarks/stack_ab.py``) and made the wide tiles' held case
+        (``tests/sttw_stack/control/test_wide_tiles.py``) fall at 12.5 s."""
+        self.mu = mu
         floor = self.hold_speed_below_mu
         scale = 1.0
         if floor is not None:
