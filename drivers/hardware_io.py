@@ -46,7 +46,7 @@ from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 from drivers.odrive.cansimple import AxisState, Cmd, state_name
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.clock import Clock, ManualClock, WallClock
-from sttw_stack.core.config import ConfigError, RunFacts, table_from_mapping
+from sttw_stack.core.config import ConfigError, RunFacts, check_positive, table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AppliedCommand, CanFrame, ImuSample, MotorCommand, SensorFrame, SourceHealth
 from sttw_stack.loop.interfaces import PrearmSpec, VehicleIO
@@ -141,10 +141,12 @@ class HardwareOptions:
     gnss_origin_deg: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        for key in ("position_latency_s", "mocap_std_m", "mocap_heading_std_deg"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value >= 0) or (key != "position_latency_s" and value == 0):
-                raise ConfigError(f"{key}: expected a finite number > 0 (latency: >= 0), got {value!r}")
+        check_positive(
+            self,
+            HardwareOptions,
+            {"position_latency_s": "a time >= 0 (s)"},
+            ("position_latency_s", "mocap_std_m", "mocap_heading_std_deg"),
+        )
         try:
             self.position_decoding()
         except ValueError as exc:

@@ -36,9 +36,10 @@ record too (:meth:`ImuVoter.drain_records`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample, SensorFrame
 
@@ -80,18 +81,8 @@ class ImuVoteOptions:
 
     def check(self) -> None:
         """UserError naming the first key out of range."""
-        for name in (
-            "imu_silent_s",
-            "imu_disagree_gyro_rad_s",
-            "imu_disagree_accel_m_s2",
-            "imu_disagree_time_s",
-            "imu_offset_time_s",
-            "imu_rejoin_s",
-            "imu_pair_tolerance_s",
-        ):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise UserError(f"{name}: expected a positive number, got {value!r}")
+        numbers = [f.name for f in fields(ImuVoteOptions) if f.name != "imu_stuck_samples"]
+        check_positive(self, ImuVoteOptions, names=numbers)
         n = self.imu_stuck_samples
         if isinstance(n, bool) or not isinstance(n, int) or n < 2:
             raise UserError(f"imu_stuck_samples: expected an integer >= 2, got {n!r}")

@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.stats import chi2
 
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import AppliedCommand, PositionFix, SensorFrame, SourceHealth, StateEstimate
 from sttw_stack.loop.interfaces import Estimator
 from sttw_stack.model.drift import DriftModel
@@ -73,16 +74,7 @@ class PoseOptions:
     initial_heading_std_rad: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in (
-            "velocity_std_m_s",
-            "yaw_rate_std_rad_s",
-            "gate_sigma",
-            "timeout_s",
-            "initial_heading_std_rad",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        check_positive(self, PoseOptions)
 
 
 class PoseFilter:

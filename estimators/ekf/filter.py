@@ -72,7 +72,7 @@ from scipy.stats import chi2
 
 from estimators.ekf.aid_sources.accel import AccelOptions, AccelSource
 from estimators.ekf.aid_sources.attitude import AttitudeOptions, AttitudeSource
-from estimators.ekf.aid_sources.base import AidSource, Context, check_positive
+from estimators.ekf.aid_sources.base import AidSource, Context
 from estimators.ekf.aid_sources.encoders import EncoderOptions, encoder_sources, encoder_times
 from estimators.ekf.aid_sources.gyro import GyroOptions, GyroSource
 from estimators.ekf.aid_sources.imu_pair import ImuPairSource, Sample
@@ -80,7 +80,7 @@ from estimators.ekf.core import DriftEKF, SensorHealth
 from estimators.ekf.friction_change import FrictionChange, FrictionChangeDetector, FrictionChangeOptions
 from estimators.ekf.process_model import BIAS, MU, MU_BOUNDS, N_STATES, REAR, ProcessModel, UpdateModel
 from estimators.imu_vote import ImuVoteOptions, ImuVoter
-from sttw_stack.core.config import table_from_mapping
+from sttw_stack.core.config import check_positive, table_from_mapping
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import (
     ESTIMATOR_SOURCE_PREFIX,

@@ -13,8 +13,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from estimators.ekf.aid_sources.base import check_positive
 from estimators.ekf.process_model import MU, MU_BOUNDS
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import FRICTION_CHANGE_DETAIL
 

@@ -42,7 +42,7 @@ from drivers.mavlink.position import GeodeticOrigin, encode_att_pos_mocap, encod
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.position import PositionEmulator
-from sttw_stack.core.msgs import AttitudeSample, GroundTruth, ImuSample, PositionFix
+from sttw_stack.core.msgs import AttitudeSample, GroundTruth, ImuSample
 
 _STREAMS = {mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: "HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE"}
 _HEARTBEAT_PERIOD_NS = 1_000_000_000
@@ -189,10 +189,9 @@ class EmulatedFlightController:
         self._sensor_msgs: deque[tuple[int, Any]] = deque()  # (release t_ns, message): after the latency
         self._last_attitude_values: tuple[float, ...] | None = None
         self._last_attitude_ns: int | None = None
-        #: the position source it forwards (set_position_source), its fixes waiting for their release
+        #: the position source it forwards (set_position_source); its fixes wait in it for their release
         self._position: PositionEmulator | None = None
         self._gnss_origin: GeodeticOrigin | None = None
-        self._position_msgs: deque[PositionFix] = deque()
 
     # -- state and faults --------------------------------------------------------------------
 
@@ -310,13 +309,11 @@ class EmulatedFlightController:
     def sample_position(self, truth: GroundTruth) -> None:
         """Hand the position source the truth at its sample time (:meth:`position_due`)."""
         if self._position is not None:
-            self._position.observe(truth)
-            self._position_msgs.extend(self._position.due(2**62))  # released by outgoing(), in order
+            self._position.observe(truth)  # released by outgoing() once its latency has passed
 
     def _position_frames(self, now_ns: int) -> list[bytes]:
         out = []
-        while self._position_msgs and self._position_msgs[0].t_ns <= now_ns:
-            fix = self._position_msgs.popleft()
+        for fix in self._position.due(now_ns):
             time_usec = self._boot_us(fix.sample_time_ns)
             if fix.source == "mocap":
                 msg = encode_att_pos_mocap(self.encoder.mav, time_usec, fix.x_m, fix.y_m, fix.heading_rad)
@@ -436,7 +433,7 @@ class EmulatedFlightController:
         now = self._now_ns
         while now is not None and self._sensor_msgs and self._sensor_msgs[0][0] <= now:
             out.append(self.encoder.pack(self._sensor_msgs.popleft()[1]))
-        if now is not None and self._position_msgs:
+        if now is not None and self._position is not None:
             out.extend(self._position_frames(now))
         out.extend(self.encoder.pack(m) for m in self._now_msgs)
         self._now_msgs.clear()
@@ -456,7 +453,7 @@ class EmulatedFlightController:
         if (
             self._now_msgs
             or (self._sensor_msgs and self._sensor_msgs[0][0] <= self._now_ns)
-            or (self._position_msgs and self._position_msgs[0].t_ns <= self._now_ns)
+            or (self._position is not None and self._position.next_release_ns <= self._now_ns)
         ):
             transport.write(self.outgoing())
         while True:

@@ -135,6 +135,11 @@ class PositionEmulator:
             )
         )
 
+    @property
+    def next_release_ns(self) -> float:
+        """The receive time of the oldest fix in flight (inf when none is)."""
+        return self._in_flight[0].t_ns if self._in_flight else math.inf
+
     def due(self, t_ns: int) -> list[PositionFix]:
         """The fixes received by ``t_ns`` (their receive time at or before it), oldest first."""
         out = []

@@ -46,7 +46,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from sttw_stack.core.config import ConfigError, coerce, table_from_mapping, unknown_key_hint
+from sttw_stack.core.config import ConfigError, check_positive, coerce, table_from_mapping, unknown_key_hint
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import parse_toml, read_toml
 from sttw_stack.core.params import DEFAULT_PARAMS, MODEL_VARIANTS, VehicleParams
@@ -211,10 +211,7 @@ class ControllerTable:
     path_integrate_within_m: float | None = None
 
     def __post_init__(self) -> None:
-        for name in PATH_KEYS:
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{name}: expected a finite number >= 0, got {value!r}")
+        check_positive(self, ControllerTable, dict.fromkeys(PATH_KEYS, "a finite number >= 0"), PATH_KEYS)
         if self.entry_plan not in ("ocp", "blend"):
             raise ConfigError(f'entry_plan: expected "ocp" or "blend", got {self.entry_plan!r}')
         if self.entry not in ("turn", "straight"):

@@ -96,6 +96,32 @@ def unknown_key_hint(key: str, known: Iterable[str]) -> str:
     return f"unknown key (expected one of {', '.join(known)})"
 
 
+def check_positive(
+    options: Any,
+    part: type,
+    may_be_zero: Mapping[str, str] | None = None,
+    names: Iterable[str] | None = None,
+) -> None:
+    """UserError naming the first field of options dataclass ``part`` whose value in ``options``
+    (a ``part``, or a dataclass composed of it) is not a positive finite number; an optional field
+    (``float | None``) may be None (not set). ``may_be_zero``: fields for which 0 is a choice too,
+    with what the error says they expect. ``names``: only these fields (default: every field)."""
+    may_be_zero = may_be_zero or {}
+    chosen = None if names is None else set(names)
+    for f in fields(part):
+        if chosen is not None and f.name not in chosen:
+            continue
+        value = getattr(options, f.name)
+        if value is None and "None" in str(f.type):
+            continue
+        ok = isinstance(value, (int, float)) and math.isfinite(value)
+        if f.name in may_be_zero:
+            if not (ok and value >= 0):
+                raise UserError(f"{f.name}: expected {may_be_zero[f.name]}, got {value!r}")
+        elif not (ok and value > 0):
+            raise UserError(f"{f.name}: expected a positive number, got {value!r}")
+
+
 def table_from_mapping(cls: type, data: Mapping[str, Any], table: str, ignore: tuple[str, ...] = ()) -> Any:
     """An instance of dataclass ``cls`` from the keys of ``[table]`` (``ignore``: keys handled elsewhere).
 

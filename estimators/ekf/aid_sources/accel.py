@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
+from estimators.ekf.aid_sources.base import AidSource, Context, Reading, axes_reading
 from estimators.ekf.process_model import ACCEL_BIAS, AccelModel, SourceUpdate
 from sttw_stack.core import sensor_noise
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import ImuSample
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.model.drift import param_vector
@@ -92,15 +93,8 @@ class AccelSource(AidSource):
         self.R = np.diag([var, var, var + options.accel_z_extra_std_m_s2**2])
 
     def read(self, msg: ImuSample) -> Reading:
-        # checked on the floats (GyroSource.read)
         x, y, z = float(msg.accel_x_m_s2), float(msg.accel_y_m_s2), float(msg.accel_z_m_s2)
-        ok = (
-            math.isfinite(x)
-            and math.isfinite(y)
-            and math.isfinite(z)
-            and max(abs(x), abs(y), abs(z)) <= self.options.accel_range_m_s2
-        )
-        return Reading(np.array((x, y, z)), math.nan, ok)
+        return axes_reading(x, y, z, self.options.accel_range_m_s2)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         """The model with the steer moving at the steer encoder's last rate."""

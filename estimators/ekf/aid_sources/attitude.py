@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
+from estimators.ekf.aid_sources.base import AidSource, Context, Reading
 from estimators.ekf.process_model import (
     ATTITUDE_ERROR,
     PITCH_ERROR,
@@ -25,6 +25,7 @@ from estimators.ekf.process_model import (
     attitude_model,
 )
 from sttw_stack.core import sensor_noise
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import AttitudeSample
 
 

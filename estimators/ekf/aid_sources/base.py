@@ -12,31 +12,12 @@ but what they leave in the shared :class:`Context`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from estimators.ekf.process_model import SourceUpdate
-from sttw_stack.core.errors import UserError
-
-
-def check_positive(options: Any, part: type, may_be_zero: dict[str, str] | None = None) -> None:
-    """UserError naming the first field of options dataclass ``part`` whose value in ``options``
-    (a ``part``, or the :class:`~estimators.ekf.filter.EkfOptions` composed of it) is not a
-    positive finite number; an optional field (``float | None``) may be None (not set).
-    ``may_be_zero``: fields for which 0 is a choice too, with what the error says they expect."""
-    may_be_zero = may_be_zero or {}
-    for f in fields(part):
-        value = getattr(options, f.name)
-        if value is None and "None" in str(f.type):
-            continue
-        ok = isinstance(value, (int, float)) and math.isfinite(value)
-        if f.name in may_be_zero:
-            if not (ok and value >= 0):
-                raise UserError(f"{f.name}: expected {may_be_zero[f.name]}, got {value!r}")
-        elif not (ok and value > 0):
-            raise UserError(f"{f.name}: expected a positive number, got {value!r}")
 
 
 @dataclass
@@ -70,6 +51,14 @@ class Reading(NamedTuple):
     value: np.ndarray
     extra: Any
     ok: bool
+
+
+def axes_reading(x: float, y: float, z: float, limit: float) -> Reading:
+    """A three-axis IMU reading (gyro or accelerometer): ok when every axis is finite and within the
+    sensor's range ``limit``. Checked on the floats: numpy's reductions on 3 values cost more than
+    the filter's update."""
+    ok = math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and max(abs(x), abs(y), abs(z)) <= limit
+    return Reading(np.array((x, y, z)), math.nan, ok)
 
 
 class AidSource:

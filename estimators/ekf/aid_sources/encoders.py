@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
+from estimators.ekf.aid_sources.base import AidSource, Context, Reading
 from estimators.ekf.process_model import FRONT, REAR, STEER, direct_model
 from sttw_stack.core import sensor_noise
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import AxisFeedback
 
 

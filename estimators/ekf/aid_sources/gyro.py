@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ekf.aid_sources.base import AidSource, Context, Reading, check_positive
+from estimators.ekf.aid_sources.base import AidSource, Context, Reading, axes_reading
 from estimators.ekf.process_model import BIAS, ROLL, ROLL_RATE, YAW_RATE, SourceUpdate, gyro_model
 from sttw_stack.core import sensor_noise
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import ImuSample
 
 
@@ -67,15 +68,8 @@ class GyroSource(AidSource):
         self.update = SourceUpdate("gyro")
 
     def read(self, msg: ImuSample) -> Reading:
-        # checked on the floats: numpy's reductions on 3 values cost more than the filter's update
         x, y, z = float(msg.gyro_x_rad_s), float(msg.gyro_y_rad_s), float(msg.gyro_z_rad_s)
-        ok = (
-            math.isfinite(x)
-            and math.isfinite(y)
-            and math.isfinite(z)
-            and max(abs(x), abs(y), abs(z)) <= self.options.gyro_range_rad_s
-        )
-        return Reading(np.array((x, y, z)), math.nan, ok)
+        return axes_reading(x, y, z, self.options.gyro_range_rad_s)
 
     def measure(self, z: np.ndarray, context: Context) -> tuple[np.ndarray, np.ndarray]:
         return gyro_model(z, context.pitch_rad)

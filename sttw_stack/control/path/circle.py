@@ -38,10 +38,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from sttw_stack.core.config import check_positive
 from sttw_stack.core.msgs import PathState, StateEstimate
 from sttw_stack.model.drift import DriftModel
 
@@ -128,18 +129,8 @@ class CircleTrackerConfig:
     def __post_init__(self) -> None:
         if len(self.centre_m) != 2 or not all(math.isfinite(v) for v in self.centre_m):
             raise ValueError(f"centre_m: expected two finite numbers (m), got {self.centre_m!r}")
-        for name in (
-            "gain_1_s",
-            "lead_s",
-            "max_radius_offset_m",
-            "radius_return_s",
-            "centre_integral_s",
-            "max_integral_m",
-            "integrate_within_m",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+        numbers = [f.name for f in fields(self) if f.name != "centre_m"]
+        check_positive(self, CircleTrackerConfig, dict.fromkeys(numbers, "a finite number >= 0"), numbers)
 
 
 class CircleTracker:
