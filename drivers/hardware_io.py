@@ -41,7 +41,7 @@ from typing import Any, Literal
 from drivers.bringup.prearm import hardware_prearm
 from drivers.can_link import CanBusOptions, CanLink, open_can_link
 from drivers.mavlink.imu import IMU_COUNTS, MavlinkImuLink, load_signing_key
-from drivers.mavlink.position import GeodeticOrigin, PositionDecoding
+from drivers.mavlink.position import MOCAP_MESSAGES, GeodeticOrigin, PositionDecoding
 from drivers.odrive.axis import AxisConfig, OdriveAxes, axes_from_tables
 from drivers.odrive.cansimple import AxisState, Cmd, state_name
 from sttw_stack.core.checks import CheckReport
@@ -108,12 +108,16 @@ class HardwareOptions:
         bus_voltage_period_s: while commanding, ask every axis for its bus voltage
             (Get_Bus_Voltage_Current RTR) this often, for the failsafe's bus-voltage watchdog
             (0: never).
-        position: the position source on the MAVLink link: "mocap" (ATT_POS_MOCAP: a motion-capture
-            bridge's NED metres and attitude), "gnss" (GPS_RAW_INT, RTK fixes: metres north and east
+        position: the position source on the MAVLink link: "mocap" (a motion-capture bridge's NED
+            metres and attitude, on ``mocap_message``), "gnss" (GPS_RAW_INT, RTK fixes: metres north and east
             of ``gnss_origin_deg``) or "none" (:mod:`drivers.mavlink.position`). Its fixes are the
             world frame of ``[targets] centre_m``.
         position_latency_s: that source's own latency (s: capture to send).
-        mocap_std_m, mocap_heading_std_deg: motion capture's accuracy (its frames carry none).
+        mocap_message: the message motion capture arrives on: "att_pos_mocap" (ATT_POS_MOCAP),
+            "vision_position_estimate" (VISION_POSITION_ESTIMATE) or "odometry" (ODOMETRY, pose in
+            MAV_FRAME_LOCAL_NED or LOCAL_FRD); the other two are ignored.
+        mocap_std_m, mocap_heading_std_deg: motion capture's accuracy where its frames' covariance
+            gives none.
         gnss_origin_deg: [lat, lon] of the GNSS world frame's origin (degrees, WGS-84); omitted: the
             first RTK fix.
     """
@@ -136,6 +140,7 @@ class HardwareOptions:
     bus_voltage_period_s: float = 0.5
     position: Literal["none", "mocap", "gnss"] = "none"
     position_latency_s: float = 0.0
+    mocap_message: Literal["att_pos_mocap", "vision_position_estimate", "odometry"] = "att_pos_mocap"
     mocap_std_m: float = 0.002
     mocap_heading_std_deg: float = 0.3
     gnss_origin_deg: tuple[float, float] | None = None
@@ -147,6 +152,10 @@ class HardwareOptions:
             {"position_latency_s": "a time >= 0 (s)"},
             ("position_latency_s", "mocap_std_m", "mocap_heading_std_deg"),
         )
+        if self.mocap_message not in MOCAP_MESSAGES:
+            raise ConfigError(
+                f"mocap_message: expected one of {', '.join(MOCAP_MESSAGES)}, got {self.mocap_message!r}"
+            )
         try:
             self.position_decoding()
         except ValueError as exc:
@@ -175,7 +184,11 @@ class HardwareOptions:
             return None
         origin = None if self.gnss_origin_deg is None else GeodeticOrigin(*self.gnss_origin_deg)
         return PositionDecoding(
-            self.position, self.mocap_std_m, math.radians(self.mocap_heading_std_deg), origin
+            self.position,
+            self.mocap_std_m,
+            math.radians(self.mocap_heading_std_deg),
+            origin,
+            self.mocap_message,
         )
 
     @property

@@ -35,11 +35,15 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import common as mavlink2
 
 from drivers.mavlink.position import (
+    MOCAP_MESSAGES,
     USABLE_GNSS_FIXES,
     GeodeticOrigin,
+    OdometryFrameError,
     PositionDecoding,
     decode_att_pos_mocap,
     decode_gps_raw_int,
+    decode_odometry,
+    decode_vision_position_estimate,
 )
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.msgs import AttitudeSample, ImuSample, MavlinkBytes, SourceHealth
@@ -262,14 +266,25 @@ def _on_named_value_int(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message]
     return []
 
 
-def _on_att_pos_mocap(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
-    settings = dec.position
-    if settings is None or settings.source != "mocap":
-        return None  # no motion capture configured: not ours to use
-    fix = decode_att_pos_mocap(m, t_ns, settings.position_std_m, settings.heading_std_rad)
-    if fix is None:
-        raise BadFrame("ATT_POS_MOCAP with a non-finite position or attitude")
-    return [fix]
+def _on_mocap(decode: Callable[..., Any], message: str) -> Handler:
+    """The handler of one motion-capture message (``message``, its ``[io] mocap_message`` name):
+    decoded only when motion capture is configured on that message."""
+
+    def handler(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
+        settings = dec.position
+        if settings is None or settings.source != "mocap" or settings.mocap_message != message:
+            return None  # no motion capture configured on this message: not ours to use
+        try:
+            fix = decode(m, t_ns, settings.position_std_m, settings.heading_std_rad)
+        except OdometryFrameError as err:
+            raise BadFrame(str(err)) from None
+        if fix is None:
+            if getattr(m, "quality", 0) == -1:
+                return None  # the odometry says it failed: a valid frame without a pose
+            raise BadFrame(f"{MOCAP_MESSAGES[message]} with a non-finite position or attitude")
+        return [fix]
+
+    return handler
 
 
 def _on_gps_raw_int(dec: MavlinkDecoder, m: Any, t_ns: int) -> list[Message] | None:
@@ -288,7 +303,9 @@ IMU_HANDLERS: Mapping[str, Handler] = {
     "HEARTBEAT": _on_heartbeat,
     "COMMAND_ACK": _on_command_ack,
     "NAMED_VALUE_INT": _on_named_value_int,
-    "ATT_POS_MOCAP": _on_att_pos_mocap,
+    "ATT_POS_MOCAP": _on_mocap(decode_att_pos_mocap, "att_pos_mocap"),
+    "VISION_POSITION_ESTIMATE": _on_mocap(decode_vision_position_estimate, "vision_position_estimate"),
+    "ODOMETRY": _on_mocap(decode_odometry, "odometry"),
     "GPS_RAW_INT": _on_gps_raw_int,
 }
 
@@ -332,7 +349,8 @@ class MavlinkDecoder:
         ``imu_instance``: the HIGHRES_IMU ``id`` to emit (None: every IMU, each sample with its
         ``imu_index``); ``source``: the name
         in the emitted :class:`SourceHealth` records; ``position``: the position source whose
-        frames (ATT_POS_MOCAP or GPS_RAW_INT) are decoded into PositionFix (None: ignored)."""
+        frames (ATT_POS_MOCAP, VISION_POSITION_ESTIMATE or ODOMETRY, or GPS_RAW_INT) are decoded into
+        PositionFix (None: ignored)."""
         self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
         self.handlers: dict[str, Handler] = dict(IMU_HANDLERS if handlers is None else handlers)

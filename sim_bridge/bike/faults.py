@@ -22,6 +22,12 @@ at 0 when the bike is built and runs while it is held)::
     gyro_bias_step_rad_s = [0.0, 0.0, 0.01]   ... by this vector (rad/s, FRD)
     imu_index = 0                 the IMU the imu_* and gyro_bias_step_* faults hit (0: the
                                   primary, whose lane ATTITUDE is; below [io] imus)
+    position_silent_at_s = 10.0   the position source ([io] position) sends no fixes ...
+    position_silent_s = 2.0       ... for this long (motion capture lost the body, GNSS its signal)
+    position_stuck_at_s = 10.0    the position source repeats its last pose from here on (times advance)
+    gnss_fix_type_at_s = 10.0     GNSS: the fix type drops ...
+    gnss_fix_type = 3             ... to this GPS_FIX_TYPE (3: a plain 3D fix, 5: RTK float), with that
+                                  fix's accuracy (sim_bridge.plant.position)
 
 The link impairments act on every frame in both directions, in this order: loss (the
 frame vanishes), corruption (one byte of a non-empty payload is XORed with a random
@@ -85,6 +91,11 @@ class BikeFaults:
     gyro_bias_step_at_s: float | None = None
     gyro_bias_step_rad_s: tuple[float, ...] = (0.0, 0.0, 0.0)
     imu_index: int = 0
+    position_silent_at_s: float | None = None
+    position_silent_s: float = 0.0
+    position_stuck_at_s: float | None = None
+    gnss_fix_type_at_s: float | None = None
+    gnss_fix_type: int = 3
 
     def __post_init__(self) -> None:
         if isinstance(self.imu_index, bool) or not isinstance(self.imu_index, int) or self.imu_index < 0:
@@ -109,8 +120,18 @@ class BikeFaults:
             "imu_stuck_at_s",
             "imu_nan_at_s",
             "gyro_bias_step_at_s",
+            "position_silent_at_s",
+            "position_stuck_at_s",
+            "gnss_fix_type_at_s",
         ):
             _check_time(key, getattr(self, key))
+        if self.position_silent_at_s is not None:
+            _check_time("position_silent_s", self.position_silent_s, positive=True)
+        if isinstance(self.gnss_fix_type, bool) or self.gnss_fix_type not in range(9):
+            raise BikeFaultError(
+                "gnss_fix_type: expected a GPS_FIX_TYPE 0..8 (3: 3D, 5: RTK float), "
+                f"got {self.gnss_fix_type!r}"
+            )
         if (
             isinstance(self.motor_error_bits, bool)
             or not isinstance(self.motor_error_bits, int)

@@ -38,7 +38,7 @@ from drivers.mavlink.imu import (
     MavlinkDecoder,
     MavlinkEncoder,
 )
-from drivers.mavlink.position import GeodeticOrigin, encode_att_pos_mocap, encode_gps_raw_int
+from drivers.mavlink.position import MOCAP_ENCODERS, GeodeticOrigin, encode_gps_raw_int
 from sim_bridge.bike.imu_noise import ImuNoise, NoiseTable
 from sim_bridge.errors import SimConfigError
 from sim_bridge.plant.position import PositionEmulator
@@ -294,13 +294,30 @@ class EmulatedFlightController:
 
     # -- the position source ---------------------------------------------------------------
 
-    def set_position_source(self, emulator: PositionEmulator, gnss_origin: GeodeticOrigin) -> None:
+    def set_position_source(
+        self, emulator: PositionEmulator, gnss_origin: GeodeticOrigin, mocap_message: str = "att_pos_mocap"
+    ) -> None:
         """Forward an emulated position source's fixes on this link: motion capture as
-        ATT_POS_MOCAP (the pose in the paper's world frame taken as the mocap's NED), GNSS as
-        GPS_RAW_INT (the world frame's X north and Y east of ``gnss_origin``), each ``time_usec`` the
-        fix's sample time on this controller's boot clock, sent after the source's latency."""
+        ``mocap_message`` (ATT_POS_MOCAP, VISION_POSITION_ESTIMATE or ODOMETRY in MAV_FRAME_LOCAL_NED:
+        the pose in the paper's world frame taken as the mocap's NED, the covariance from the source's
+        noise), GNSS as GPS_RAW_INT (the world frame's X north and Y east of ``gnss_origin``), each
+        ``time_usec`` the fix's sample time on this controller's boot clock, sent after the source's
+        latency."""
+        if mocap_message not in MOCAP_ENCODERS:
+            raise SimConfigError(
+                f"mocap_message: expected one of {', '.join(MOCAP_ENCODERS)}, got {mocap_message!r}"
+            )
         self._position = emulator
         self._gnss_origin = gnss_origin
+        self._mocap_encode = MOCAP_ENCODERS[mocap_message]
+        #: whether ATT_POS_MOCAP carries its covariance: today's bytes (the message as a bridge that
+        #: knows no accuracy sends it), the other two the source's noise
+        self._mocap_covariance = mocap_message != "att_pos_mocap"
+
+    @property
+    def position_source(self) -> PositionEmulator | None:
+        """The position source it forwards (None: none); its faults are the emulator's."""
+        return self._position
 
     def position_due(self, t_ns: int) -> bool:
         """Whether the position source samples at ``t_ns`` (the caller then hands it the truth)."""
@@ -316,7 +333,10 @@ class EmulatedFlightController:
         for fix in self._position.due(now_ns):
             time_usec = self._boot_us(fix.sample_time_ns)
             if fix.source == "mocap":
-                msg = encode_att_pos_mocap(self.encoder.mav, time_usec, fix.x_m, fix.y_m, fix.heading_rad)
+                stds = (fix.position_std_m, fix.heading_std_rad) if self._mocap_covariance else ()
+                msg = self._mocap_encode(
+                    self.encoder.mav, time_usec, fix.x_m, fix.y_m, fix.heading_rad, *stds
+                )
             else:
                 msg = encode_gps_raw_int(
                     self.encoder.mav,

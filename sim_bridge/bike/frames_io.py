@@ -101,7 +101,7 @@ class FramesIO(TruthSideChannel, VehicleIO):
                 imus=io.imus,
                 mavlink_signing_key=self.options.get("mavlink_signing_key", ""),
                 # the bike's position source, as a robot's [io] would describe it
-                **({} if position is None else position_keys(position)),
+                **({} if position is None else position_keys(position, self.bike.options.mocap_message)),
             )
             self.clock = ManualClock(self.bike.t_ns)
             self.hardware = HardwareIO(

@@ -60,7 +60,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import queue
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -224,6 +224,8 @@ class VirtualBikeOptions:
             (and refuses unsigned commands); None: unsigned.
         position: the emulated position source the flight controller's link carries (motion
             capture's ATT_POS_MOCAP or GNSS's GPS_RAW_INT, :mod:`sim_bridge.plant.position`), or None.
+        mocap_message: the message motion capture goes out on ("att_pos_mocap",
+            "vision_position_estimate" or "odometry", :mod:`drivers.mavlink.position`).
         launch_assist_m_s: once released, the launch / landing assist
             (:class:`~sim_bridge.plant.assist.LaunchAssist`) holds the frame upright below this forward
             speed (m/s), as on the direct plant; None: no assist. With an upright start at rest
@@ -243,6 +245,7 @@ class VirtualBikeOptions:
     faults: BikeFaults = field(default_factory=BikeFaults)
     torque_constant_nm_a: float = TORQUE_CONSTANT_NM_A
     position: PositionSourceSettings | None = None
+    mocap_message: str = "att_pos_mocap"
     stand: bool = False
     signing_key: bytes | None = None
     launch_assist_m_s: float | None = None
@@ -281,6 +284,12 @@ class VirtualBikeOptions:
                 f"[io.faults] imu_index: expected 0..{self.io.imus - 1} ([io] imus = {self.io.imus}), "
                 f"got {self.faults.imu_index!r}"
             )
+        source = "none" if self.position is None else self.position.source
+        for key in ("position_silent_at_s", "position_stuck_at_s", "gnss_fix_type_at_s"):
+            wanted = "gnss" if key.startswith("gnss") else None
+            if getattr(self.faults, key) is not None and (source == "none" or wanted not in (None, source)):
+                needs = f'[io] position = "{wanted}"' if wanted else "a position source ([io] position)"
+                raise VirtualBikeConfigError(f"[io.faults] {key}: needs {needs}, got {source!r}")
 
     def axis(self, name: str) -> AxisConfig:
         """The axis called ``name``."""
@@ -430,7 +439,7 @@ class VirtualBike:
         )
         if options.position is not None:  # its own generator: the other streams stay as they were
             emulator = PositionEmulator(options.position, np.random.default_rng([options.seed, 7]))
-            self.fc.set_position_source(emulator, GeodeticOrigin(*SIM_GNSS_ORIGIN_DEG))
+            self.fc.set_position_source(emulator, GeodeticOrigin(*SIM_GNSS_ORIGIN_DEG), options.mocap_message)
         can_rng = np.random.default_rng(can_seed)
         self._rx = CanImpairment(can_rng)
         self._tx = CanImpairment(can_rng)
@@ -502,7 +511,11 @@ class VirtualBike:
         # The signing key file is shared with the robot side ([io] mavlink_signing_key of HardwareIO).
         # ... and [io] imus: both ends read it (how many IMUs the bike emulates, how many the robot
         # side expects), so it is the bike's own key even where the robot side's keys are ignored.
-        ignore = tuple(k for k in (*ignore_io_keys, "mavlink_signing_key") if k not in bike_keys)
+        # ... and the position source's keys both ends have ([io] position, position_latency_s,
+        # mocap_message: the bike emulates the source, the robot side decodes it).
+        ignore = tuple(
+            k for k in (*ignore_io_keys, "mavlink_signing_key") if k not in bike_keys and k not in sim_keys
+        )
         key_path = io.get("mavlink_signing_key", "")
         signing_key = load_signing_key(key_path) if key_path else None
         sim = table_from_mapping(SimIoOptions, io, "io", ignore=(*bike_keys, *nested, *ignore))
@@ -543,6 +556,7 @@ class VirtualBike:
             signing_key=signing_key,
             launch_assist_m_s=sim.launch_assist_m_s,
             position=sim.position_settings(),
+            mocap_message=sim.mocap_message,
         )
         return options
 
@@ -701,7 +715,38 @@ class VirtualBike:
             plan.append((at(f.imu_nan_at_s), lambda: self.imu_nan(f.imu_nan_s, n)))
         if f.gyro_bias_step_at_s is not None:
             plan.append((at(f.gyro_bias_step_at_s), lambda: self.gyro_bias_step(f.gyro_bias_step_rad_s, n)))
+        source = self.fc.position_source
+        if source is not None:
+            if f.position_silent_at_s is not None:
+                until = at(f.position_silent_at_s + f.position_silent_s)
+                plan.append(
+                    (
+                        at(f.position_silent_at_s),
+                        lambda: self._position_fault(f"silent until t_ns={until}", source.set_silent, until),
+                    )
+                )
+            if f.position_stuck_at_s is not None:
+                plan.append(
+                    (
+                        at(f.position_stuck_at_s),
+                        lambda: self._position_fault("stuck: repeats its last pose", source.set_stuck, True),
+                    )
+                )
+            if f.gnss_fix_type_at_s is not None:
+                plan.append(
+                    (
+                        at(f.gnss_fix_type_at_s),
+                        lambda: self._position_fault(
+                            f"fix type {f.gnss_fix_type}", source.set_fix_type, f.gnss_fix_type
+                        ),
+                    )
+                )
         return sorted(plan, key=lambda p: p[0])
+
+    def _position_fault(self, text: str, action: Callable[[Any], None], value: Any) -> None:
+        """Inject a fault of the position source, with its event."""
+        action(value)
+        self._event(f"position source {self.fc.position_source.settings.source}: {text}")
 
     # -- stepping ---------------------------------------------------------------------------
 

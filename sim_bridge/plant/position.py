@@ -18,13 +18,19 @@ gnss       10 Hz    100 ms    20 mm per axis     none (GNSS has no yaw)   6 (RTK
 The source samples the truth of each control period at its rate (a lock-step simulator has a state
 only then); a fix is delivered ``latency`` after its sample (its receive time ``t_ns``), in the first
 frame read from then on, and a share ``dropout_percent`` of fixes is lost.
+
+Faults (the virtual bike's ``[io.faults]`` position keys call them): :meth:`PositionEmulator.set_silent`
+(no fixes before a time: the motion-capture system lost the rigid body, the GNSS receiver its
+signal), :meth:`~PositionEmulator.set_stuck` (every fix repeats the last pose, its times advancing:
+a tracker frozen on a stale pose) and :meth:`~PositionEmulator.set_fix_type` (GNSS: the fix type
+drops, e.g. from RTK fixed to a plain 3D fix, with that fix's accuracy).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,6 +39,9 @@ from sttw_stack.core.msgs import GroundTruth, PositionFix
 
 #: Where the emulated GNSS's world frame lies on the Earth (degrees, WGS-84): PX4 SITL's default home.
 SIM_GNSS_ORIGIN_DEG = (47.397742, 8.545594)
+#: The position standard deviation (m per axis) of an emulated GNSS fix by fix type: RTK fixed is the
+#: source's own; RTK float a few decimetres; a plain 3D fix (single-point, SBAS) metres.
+GNSS_STD_BY_FIX_TYPE_M = {5: 0.3, 3: 1.5, 2: 3.0}
 #: (rate Hz, latency s, position std m, heading std deg or None, fix type) of each emulated source.
 SOURCE_DEFAULTS: dict[str, tuple[float, float, float, float | None, int]] = {
     "mocap": (100.0, 0.010, 0.002, 0.3, 0),
@@ -97,6 +106,24 @@ class PositionEmulator:
         self._in_flight: deque[PositionFix] = deque()
         self.sent = 0
         self.dropped = 0
+        self._silent_until_ns: int | None = None
+        self._stuck: PositionFix | None = None  # the pose a stuck source repeats
+        self.stuck = False
+        self.fix_type = settings.fix_type
+
+    def set_silent(self, until_ns: int | None) -> None:
+        """No fixes from samples before ``until_ns`` (None: clear)."""
+        self._silent_until_ns = None if until_ns is None else int(until_ns)
+
+    def set_stuck(self, stuck: bool) -> None:
+        """Every fix repeats the last sampled pose (its sample and receive times advance)."""
+        self.stuck = bool(stuck)
+        self._stuck = None
+
+    def set_fix_type(self, fix_type: int) -> None:
+        """The fix type of the fixes from now on (GNSS's GPS_FIX_TYPE), with that fix's accuracy
+        (:data:`GNSS_STD_BY_FIX_TYPE_M`; the source's own for its own type)."""
+        self.fix_type = int(fix_type)
 
     def wants(self, t_ns: int) -> bool:
         """Whether a truth at ``t_ns`` would be sampled (so a caller computes it only then)."""
@@ -115,25 +142,34 @@ class PositionEmulator:
         if s.dropout_percent and self.rng.uniform(0.0, 100.0) < s.dropout_percent:
             self.dropped += 1
             return
-        noise = self.rng.normal(0.0, s.position_std_m, 2)
+        if self._silent_until_ns is not None and truth.t_ns < self._silent_until_ns:
+            self.dropped += 1
+            return
+        std = s.position_std_m
+        if self.fix_type != s.fix_type:
+            std = GNSS_STD_BY_FIX_TYPE_M.get(self.fix_type, std)
+        noise = self.rng.normal(0.0, std, 2)
         if s.heading_std_deg is not None:
             heading_std = math.radians(s.heading_std_deg)
             heading = math.remainder(truth.heading_rad + self.rng.normal(0.0, heading_std), 2 * math.pi)
         else:
             heading, heading_std = math.nan, math.nan
-        self._in_flight.append(
-            PositionFix(
-                truth.t_ns + int(round(s.latency_s * 1e9)),
-                s.source,
-                truth.t_ns,
-                truth.x_m + float(noise[0]),
-                truth.y_m + float(noise[1]),
-                heading,
-                s.position_std_m,
-                heading_std,
-                s.fix_type,
-            )
+        fix = PositionFix(
+            truth.t_ns + int(round(s.latency_s * 1e9)),
+            s.source,
+            truth.t_ns,
+            truth.x_m + float(noise[0]),
+            truth.y_m + float(noise[1]),
+            heading,
+            std,
+            heading_std,
+            self.fix_type,
         )
+        if self.stuck:
+            if self._stuck is None:
+                self._stuck = fix
+            fix = replace(self._stuck, t_ns=fix.t_ns, sample_time_ns=fix.sample_time_ns)
+        self._in_flight.append(fix)
 
     @property
     def next_release_ns(self) -> float:
@@ -149,12 +185,17 @@ class PositionEmulator:
         return out
 
 
-def position_keys(settings: PositionSourceSettings) -> dict:
+def position_keys(settings: PositionSourceSettings, mocap_message: str = "att_pos_mocap") -> dict:
     """The robot side's ``[io]`` keys (:class:`drivers.hardware_io.HardwareOptions`) that describe
-    this emulated source: what a robot owner writes for the real one."""
+    this emulated source, sent as ``mocap_message`` where it is motion capture: what a robot owner
+    writes for the real one."""
     keys: dict = {"position": settings.source, "position_latency_s": settings.latency_s}
     if settings.source == "mocap":
-        keys.update(mocap_std_m=settings.position_std_m, mocap_heading_std_deg=settings.heading_std_deg)
+        keys.update(
+            mocap_std_m=settings.position_std_m,
+            mocap_heading_std_deg=settings.heading_std_deg,
+            mocap_message=mocap_message,
+        )
     else:
         keys["gnss_origin_deg"] = SIM_GNSS_ORIGIN_DEG
     return keys

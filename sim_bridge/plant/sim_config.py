@@ -25,6 +25,10 @@ Keys of ``[io]`` for the simulator (SI; all optional)::
     position_rate_hz, position_latency_s, position_std_m, position_dropout_percent
                            override that source's rate (Hz), latency (s), noise (m per axis) and
                            lost fixes (%)
+    mocap_message = "att_pos_mocap"   the virtual bike's flight controller sends motion capture as
+                           ATT_POS_MOCAP, "vision_position_estimate" or "odometry" (through frames;
+                           the robot side's [io] key of the same name decodes it; the direct plant
+                           has no wire and ignores it)
 
 With ``start = "equilibrium"`` (the default) the robot starts in the drift equilibrium (NDESA,
 on the controller's model) of the schedule's first target, perturbed in roll, roll rate, yaw
@@ -73,6 +77,7 @@ class SimIoOptions:
     position_latency_s: float | None = None
     position_std_m: float | None = None
     position_dropout_percent: float = 0.0
+    mocap_message: Literal["att_pos_mocap", "vision_position_estimate", "odometry"] = "att_pos_mocap"
 
     def position_settings(self) -> PositionSourceSettings | None:
         """The emulated position source (None for "none"); ConfigError naming the key out of range."""

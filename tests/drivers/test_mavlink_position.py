@@ -10,11 +10,20 @@ from pymavlink.dialects.v20 import common as mavlink2
 from drivers.mavlink.position import (
     GPS_FIX_3D,
     GPS_FIX_RTK_FIXED,
+    MAV_FRAME_LOCAL_FRD,
+    MAV_FRAME_LOCAL_NED,
+    MOCAP_ENCODERS,
     GeodeticOrigin,
+    OdometryFrameError,
+    PositionDecoding,
     decode_att_pos_mocap,
     decode_gps_raw_int,
+    decode_odometry,
+    decode_vision_position_estimate,
     encode_att_pos_mocap,
     encode_gps_raw_int,
+    encode_odometry,
+    encode_vision_position_estimate,
 )
 
 ORIGIN = GeodeticOrigin(47.397742, 8.545594)  # PX4 SITL's default home
@@ -36,6 +45,73 @@ def test_a_motion_capture_pose_survives_the_wire():
     assert (fix.source, fix.sample_time_ns, fix.t_ns) == ("mocap", 1_234_567_000, 5_000)
     assert (fix.x_m, fix.y_m) == pytest.approx((0.81, -1.25), abs=1e-6)  # float32 on the wire
     assert fix.heading_rad == pytest.approx(2.9, abs=1e-6)
+
+
+def test_a_vision_position_estimate_survives_the_wire_with_its_covariance():
+    mav = mavlink2.MAVLink(None)
+    m = _wire(encode_vision_position_estimate(mav, 2_000_000, 1.5, 0.25, -3.0, 0.004, 0.01))
+    assert m.get_type() == "VISION_POSITION_ESTIMATE"
+    fix = decode_vision_position_estimate(m, 7_000, position_std_m=0.002, heading_std_rad=0.005)
+    assert (fix.source, fix.sample_time_ns, fix.t_ns) == ("mocap", 2_000_000_000, 7_000)
+    assert (fix.x_m, fix.y_m, fix.heading_rad) == pytest.approx((1.5, 0.25, -3.0), abs=1e-6)
+    # the covariance's x/y and yaw variances, not the configured accuracy
+    assert (fix.position_std_m, fix.heading_std_rad) == pytest.approx((0.004, 0.01), rel=1e-5)
+
+
+@pytest.mark.parametrize("frame_id", [MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD])
+def test_odometry_in_a_local_frame_survives_the_wire_with_its_covariance(frame_id):
+    mav = mavlink2.MAVLink(None)
+    msg = encode_odometry(mav, 3_000_000, -0.4, 2.2, 1.1, 0.003, 0.008, frame_id=frame_id)
+    m = _wire(msg)
+    assert (m.get_type(), m.frame_id) == ("ODOMETRY", frame_id)
+    fix = decode_odometry(m, 9_000, position_std_m=0.002, heading_std_rad=0.005)
+    assert (fix.source, fix.sample_time_ns) == ("mocap", 3_000_000_000)
+    assert (fix.x_m, fix.y_m, fix.heading_rad) == pytest.approx((-0.4, 2.2, 1.1), abs=1e-6)
+    assert (fix.position_std_m, fix.heading_std_rad) == pytest.approx((0.003, 0.008), rel=1e-5)
+
+
+def test_a_covariance_marked_unknown_leaves_the_configured_accuracy():
+    # common.xml: "If unknown, assign NaN value to the first element"; ATT_POS_MOCAP's default zeros
+    # are no accuracy either
+    mav = mavlink2.MAVLink(None)
+    unknown = [
+        _wire(encode_att_pos_mocap(mav, 0, 0.0, 0.0, 0.0)),
+        _wire(encode_vision_position_estimate(mav, 0, 0.0, 0.0, 0.0)),
+        _wire(encode_odometry(mav, 0, 0.0, 0.0, 0.0)),
+        _wire(mav.att_pos_mocap_encode(0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)),
+    ]
+    decoders = [decode_att_pos_mocap, decode_vision_position_estimate, decode_odometry, decode_att_pos_mocap]
+    for m, decode in zip(unknown, decoders, strict=True):
+        fix = decode(m, 0, position_std_m=0.002, heading_std_rad=0.005)
+        assert (fix.position_std_m, fix.heading_std_rad) == (0.002, 0.005), m.get_type()
+
+
+def test_odometry_in_a_body_frame_or_failed_is_no_fix():
+    mav = mavlink2.MAVLink(None)
+    body = _wire(encode_odometry(mav, 0, 1.0, 1.0, 0.0, frame_id=mavlink2.MAV_FRAME_BODY_FRD))
+    with pytest.raises(OdometryFrameError, match="MAV_FRAME 12"):
+        decode_odometry(body, 0, 0.002, 0.005)
+    failed = encode_odometry(mav, 0, 1.0, 1.0, 0.0)
+    failed.quality = -1  # "odometry has failed"
+    assert decode_odometry(_wire(failed), 0, 0.002, 0.005) is None
+
+
+@pytest.mark.parametrize("message", sorted(MOCAP_ENCODERS))
+def test_the_decoder_takes_motion_capture_only_from_the_configured_message(message):
+    from drivers.mavlink.imu import MavlinkDecoder
+    from sttw_stack.core.msgs import PositionFix
+
+    decoder = MavlinkDecoder(position=PositionDecoding("mocap", mocap_message=message))
+    sender = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    data = b"".join(encode(sender, 1_000, 0.5, -0.5, 0.3).pack(sender) for encode in MOCAP_ENCODERS.values())
+    fixes = [m for m in decoder.feed(data, 0) if isinstance(m, PositionFix)]
+    assert len(fixes) == 1 and (fixes[0].x_m, fixes[0].y_m) == pytest.approx((0.5, -0.5), abs=1e-6)
+    assert decoder.ignored == 2 and decoder.bad_frames == 0
+    # a body-frame ODOMETRY is a bad frame, named, when ODOMETRY is the configured message
+    if message == "odometry":
+        body = encode_odometry(sender, 0, 1.0, 1.0, 0.0, frame_id=mavlink2.MAV_FRAME_BODY_FRD)
+        assert not [m for m in decoder.feed(body.pack(sender), 0) if isinstance(m, PositionFix)]
+        assert decoder.bad_frames == 1 and "MAV_FRAME 12" in decoder.last_bad_reason
 
 
 def test_a_gnss_position_survives_the_wire_to_a_millimetre():
@@ -64,21 +140,24 @@ def test_the_local_plane_is_the_ellipsoids_at_the_origin():
         GeodeticOrigin(95.0, 0.0)
 
 
-@pytest.mark.parametrize("source", ["mocap", "gnss"])
-def test_the_virtual_bikes_flight_controller_sends_fixes_the_driver_decodes(source):
+@pytest.mark.parametrize(
+    ("source", "message"),
+    [("mocap", "att_pos_mocap"), ("mocap", "vision_position_estimate"), ("mocap", "odometry"), ("gnss", "")],
+)
+def test_the_virtual_bikes_flight_controller_sends_fixes_the_driver_decodes(source, message):
     # the emulated source through the flight controller's MAVLink bytes into the robot side's decoder
     import numpy as np
 
     from drivers.mavlink.imu import MavlinkDecoder
-    from drivers.mavlink.position import PositionDecoding
     from sim_bridge.bike.flight_controller import EmulatedFlightController
     from sim_bridge.plant.position import PositionEmulator, PositionSourceSettings
     from sttw_stack.core.msgs import GroundTruth, PositionFix
 
     settings = PositionSourceSettings.for_source(source)
     fc = EmulatedFlightController(seed=0, imu_rate_hz=0, attitude_rate_hz=0)
-    fc.set_position_source(PositionEmulator(settings, np.random.default_rng(0)), ORIGIN)
-    decoder = MavlinkDecoder(position=PositionDecoding(source, origin=ORIGIN))
+    message = message or "att_pos_mocap"
+    fc.set_position_source(PositionEmulator(settings, np.random.default_rng(0)), ORIGIN, message)
+    decoder = MavlinkDecoder(position=PositionDecoding(source, origin=ORIGIN, mocap_message=message))
     fixes = []
     for k in range(1000):  # 1 s at the bike's 1 kHz physics
         t_ns = k * 1_000_000
@@ -97,5 +176,8 @@ def test_the_virtual_bikes_flight_controller_sends_fixes_the_driver_decodes(sour
     assert xy.mean(axis=0) == pytest.approx((1.0, -2.0), abs=4 * settings.position_std_m)
     if source == "mocap":
         assert np.mean([f.heading_rad for f in fixes]) == pytest.approx(0.4, abs=0.003)
+        # the emulated source's own accuracy, whether the message carries it (covariance) or not
+        stds = np.array([(f.position_std_m, f.heading_std_rad) for f in fixes])
+        assert stds == pytest.approx(np.tile((settings.position_std_m, math.radians(0.3)), (len(fixes), 1)))
     else:
         assert all(math.isnan(f.heading_rad) for f in fixes)

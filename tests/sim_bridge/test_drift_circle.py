@@ -122,3 +122,17 @@ def test_through_the_virtual_bikes_frames_the_circle_is_placed_on_mavlink_fixes(
     assert path["placed"] and path["position_source"] == source
     assert path["centre_error_rms_m"] < CENTRE_RMS_M and path["final_centre_error_m"] < CENTRE_RMS_M
     assert s["estimator_health"]["pose"]["accepted"] > 100
+
+
+@pytest.mark.slow
+def test_through_frames_motion_capture_may_arrive_as_odometry():
+    # [io] mocap_message: the bike's flight controller sends ODOMETRY (MAV_FRAME_LOCAL_NED, the pose
+    # covariance from the source's noise) and the robot side decodes that message, and only it
+    config = scenario_config("drift-circle", duration_s=10.0, io="frames", estimator="ekf", position="mocap")
+    config = config.replace(io=replace(config.io, options={**config.io.options, "mocap_message": "odometry"}))
+    s = run(config, confirm_arm=lambda: True).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["path"]["placed"] and s["path"]["position_source"] == "mocap"
+    assert s["path"]["final_centre_error_m"] < CENTRE_RMS_M
+    assert s["estimator_health"]["pose"]["accepted"] > 400
+    assert s["io_counters"]["mavlink_bad_frames"] == 0

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from drivers.mavlink.imu import ByteLink, MavlinkImuLink
+from drivers.mavlink.position import GeodeticOrigin, PositionDecoding
 from drivers.odrive import cansimple as odrive
 from drivers.odrive.axis import OdriveAxes
 from drivers.odrive.cansimple import AxisError, AxisState
@@ -32,9 +33,17 @@ from sim_bridge.bike.virtual_bike import (
 )
 from sim_bridge.plant.mjcf import SimOptions
 from sim_bridge.plant.mujoco_plant import Plant
+from sim_bridge.plant.position import SIM_GNSS_ORIGIN_DEG, PositionSourceSettings
 from sttw_stack.app.config import ConfigError, NamedTable, RunConfig
 from sttw_stack.app.plugins import run_facts
-from sttw_stack.core.msgs import AttitudeSample, AxisFeedback, ImuSample, MotorCommand, SourceHealth
+from sttw_stack.core.msgs import (
+    AttitudeSample,
+    AxisFeedback,
+    ImuSample,
+    MotorCommand,
+    PositionFix,
+    SourceHealth,
+)
 
 PERIOD_NS = 20_000_000
 MS = 1_000_000
@@ -97,7 +106,13 @@ class Rig:
         robot_end.recv = recording_recv  # type: ignore[method-assign]
         self.bike = VirtualBike(options, self.bike_bus, self.fc_end)
         self.axes = OdriveAxes(default_axes())
-        self.imu = MavlinkImuLink(robot_end)
+        source = options.position
+        decoding = (
+            None
+            if source is None
+            else PositionDecoding(source.source, origin=GeodeticOrigin(*SIM_GNSS_ORIGIN_DEG))
+        )
+        self.imu = MavlinkImuLink(robot_end, position=decoding)  # the position source's fixes too
         self.t = 0
         self.messages: list = []
 
@@ -541,6 +556,45 @@ def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
         and any("IMU 0 gyro bias step" in t for t in texts)
         and any("IMU 0 stuck" in t for t in texts)
     )
+
+
+def test_a_silent_then_stuck_motion_capture(rig_factory) -> None:
+    faults = BikeFaults(position_silent_at_s=0.1, position_silent_s=0.1, position_stuck_at_s=0.3)
+    rig = rig_factory(position=PositionSourceSettings.for_source("mocap"), faults=faults)
+    rig.run(450 * MS)
+    fixes = rig.of(PositionFix)
+    times = [f.sample_time_ns for f in fixes]
+    assert not [t for t in times if 100 * MS <= t < 200 * MS] and min(times) < 100 * MS
+    assert [t for t in times if 200 * MS <= t < 300 * MS]  # back after the silence
+    stuck = [f for f in fixes if f.sample_time_ns >= 300 * MS]
+    assert len(stuck) > 5 and len({(f.x_m, f.y_m, f.heading_rad) for f in stuck}) == 1
+    assert len({f.sample_time_ns for f in stuck}) == len(stuck)  # times still advance
+    texts = [e[2] for e in rig.bike.events if e[1] == "bike"]
+    assert any("position source mocap: silent" in t for t in texts)
+    assert any("position source mocap: stuck" in t for t in texts)
+
+
+def test_a_gnss_fix_that_drops_from_rtk_is_no_position_for_the_robot(rig_factory) -> None:
+    faults = BikeFaults(gnss_fix_type_at_s=0.3, gnss_fix_type=3)
+    rig = rig_factory(position=PositionSourceSettings.for_source("gnss"), faults=faults)
+    rig.run(600 * MS)
+    times = [f.sample_time_ns for f in rig.of(PositionFix)]
+    assert times and max(times) < 300 * MS  # the 3D fixes from 0.3 s on are not decoded as positions
+    assert any("position source gnss: fix type 3" in e[2] for e in rig.bike.events)
+
+
+def test_a_position_fault_needs_its_position_source() -> None:
+    with pytest.raises(
+        VirtualBikeConfigError, match=r"^\[io\.faults\] position_stuck_at_s: needs a position"
+    ):
+        VirtualBikeOptions(faults=BikeFaults(position_stuck_at_s=1.0))
+    mocap = PositionSourceSettings.for_source("mocap")
+    with pytest.raises(VirtualBikeConfigError, match=r'gnss_fix_type_at_s: needs \[io\] position = "gnss"'):
+        VirtualBikeOptions(position=mocap, faults=BikeFaults(gnss_fix_type_at_s=1.0))
+    with pytest.raises(BikeFaultError, match="position_silent_s"):
+        BikeFaults(position_silent_at_s=1.0)
+    with pytest.raises(BikeFaultError, match="gnss_fix_type"):
+        BikeFaults(gnss_fix_type=9)
 
 
 def test_watchdog_trips_when_the_master_goes_silent(rig_factory) -> None:
