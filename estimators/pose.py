@@ -276,6 +276,7 @@ class PosedEstimator(Estimator):
         self._delay_ns: int | None = None
         self._messages: list = []
         self._was_valid = False
+        self.lost = 0  # times the pose was dropped after it had come
 
     def reset(self) -> None:
         self.inner.reset()
@@ -305,6 +306,7 @@ class PosedEstimator(Estimator):
         valid = math.isfinite(x)
         if valid != self._was_valid:  # a health record when the pose comes or goes
             self._was_valid = valid
+            self.lost += 0 if valid else 1
             detail = (
                 f"pose from {self.source}"
                 if valid
@@ -326,6 +328,7 @@ class PosedEstimator(Estimator):
                 "accepted": f.accepted,
                 "rejected": f.rejected,
                 "other_source": self.foreign,
+                "lost": self.lost,
                 "last_nis": f.last_nis,
             },
         }

@@ -136,3 +136,26 @@ def test_through_frames_motion_capture_may_arrive_as_odometry():
     assert s["path"]["final_centre_error_m"] < CENTRE_RMS_M
     assert s["estimator_health"]["pose"]["accepted"] > 400
     assert s["io_counters"]["mavlink_bad_frames"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("source", "faults", "back"),
+    [
+        ("mocap", {"position_silent_at_s": 9.0, "position_silent_s": 2.0}, True),
+        ("gnss", {"gnss_fix_type_at_s": 9.0, "gnss_fix_type": 3}, False),
+    ],
+)
+def test_a_position_source_that_fails_loses_the_pose_and_the_drift_goes_on(source, faults, back):
+    # [io.faults]: motion capture silent for 2 s, GNSS down from RTK to a plain 3D fix. The pose is
+    # dropped 1 s after the last accepted fix (a /health record), the loop holds its offset, the drift
+    # goes on; motion capture's pose comes back when its fixes do.
+    config = scenario_config("drift-circle", duration_s=14.0, io="frames", estimator="ekf", position=source)
+    config = config.replace(io=replace(config.io, options={**config.io.options, "faults": faults}))
+    outcome = run(config, confirm_arm=lambda: True)
+    s = outcome.summary
+    assert s["survived"], s["stop_reason"]
+    assert s["estimator_health"]["pose"]["lost"] == 1
+    assert any(f"position source {source}" in e for e in s["sim_events"])
+    pose_health = [m for m in outcome.sink.messages("/health") if m.source == "estimator/pose"]
+    assert [m.ok for m in pose_health] == ([True, False, True] if back else [True, False])
