@@ -17,6 +17,12 @@ from sttw_stack.app.commands.run import print_summary
 from sttw_stack.app.run import run
 from sttw_stack.app.run_plots import plot_run
 
+
+def _with_io(config, **keys):
+    """``config`` with these ``[io]`` keys set."""
+    return config.replace(io=replace(config.io, options={**config.io.options, **keys}))
+
+
 #: The issue's bar on a uniform floor: the centre within 0.10 m RMS after settling; the yaw-rate
 #: target (1.5 rad/s) still met within 3 %.
 CENTRE_RMS_M = 0.10
@@ -83,7 +89,7 @@ TILES_CENTRE_RMS_M = 0.20
 def test_on_the_papers_tiles_the_circle_stays_within_0_2_m():
     # seed 1: the seed the proportional law alone left 0.27 m off (docs/drift_circle.md, "Measured")
     config = scenario_config("drift-circle", seed=1)
-    config = config.replace(io=replace(config.io, options={**config.io.options, "floor": "tiles"}))
+    config = _with_io(config, floor="tiles")
     s = run(config, confirm_arm=lambda: True).summary
     assert s["survived"], s["stop_reason"]
     assert s["path"]["centre_error_rms_m"] < TILES_CENTRE_RMS_M
@@ -129,7 +135,7 @@ def test_through_frames_motion_capture_may_arrive_as_odometry():
     # [io] mocap_message: the bike's flight controller sends ODOMETRY (MAV_FRAME_LOCAL_NED, the pose
     # covariance from the source's noise) and the robot side decodes that message, and only it
     config = scenario_config("drift-circle", duration_s=10.0, io="frames", estimator="ekf", position="mocap")
-    config = config.replace(io=replace(config.io, options={**config.io.options, "mocap_message": "odometry"}))
+    config = _with_io(config, mocap_message="odometry")
     s = run(config, confirm_arm=lambda: True).summary
     assert s["survived"], s["stop_reason"]
     assert s["path"]["placed"] and s["path"]["position_source"] == "mocap"
@@ -151,7 +157,7 @@ def test_a_position_source_that_fails_loses_the_pose_and_the_drift_goes_on(sourc
     # dropped 1 s after the last accepted fix (a /health record), the loop holds its offset, the drift
     # goes on; motion capture's pose comes back when its fixes do.
     config = scenario_config("drift-circle", duration_s=14.0, io="frames", estimator="ekf", position=source)
-    config = config.replace(io=replace(config.io, options={**config.io.options, "faults": faults}))
+    config = _with_io(config, faults=faults)
     outcome = run(config, confirm_arm=lambda: True)
     s = outcome.summary
     assert s["survived"], s["stop_reason"]
@@ -159,3 +165,16 @@ def test_a_position_source_that_fails_loses_the_pose_and_the_drift_goes_on(sourc
     assert any(f"position source {source}" in e for e in s["sim_events"])
     pose_health = [m for m in outcome.sink.messages("/health") if m.source == "estimator/pose"]
     assert [m.ok for m in pose_health] == ([True, False, True] if back else [True, False])
+
+
+@pytest.mark.slow
+def test_on_the_tiles_through_frames_the_lap_over_the_low_tile_holds():
+    # seed 0: every lap the rear tyre steps from a mu 0.34 tile onto a 0.25 one at the same place and
+    # the yaw rate leaps 40 %; with the MPC's default input-change weight its commands alternated there
+    # and the drift was lost at 29.2 s; the shipped file's s_diag = [1, 0.5] rides it through
+    # (docs/drift_circle.md, "Through the virtual bike's MAVLink")
+    config = scenario_config("drift-circle", duration_s=32.0, io="frames", estimator="ekf", position="mocap")
+    config = _with_io(config, floor="tiles")
+    s = run(config, confirm_arm=lambda: True).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["path"]["centre_error_rms_m"] < TILES_CENTRE_RMS_M
