@@ -583,6 +583,20 @@ def test_a_gnss_fix_that_drops_from_rtk_is_no_position_for_the_robot(rig_factory
     assert any("position source gnss: fix type 3" in e[2] for e in rig.bike.events)
 
 
+def test_sttw_bike_reads_the_position_keys_both_ends_share() -> None:
+    # sttw bike ignores the robot side's [io] keys, but not the position source's: it emulates what
+    # the robot side decodes ([io] position, position_latency_s, mocap_message)
+    from dataclasses import fields
+
+    from drivers.hardware_io import HardwareOptions
+
+    hardware_keys = (*(f.name for f in fields(HardwareOptions)), "backend")
+    io = {"backend": "hardware", "position": "mocap", "mocap_message": "odometry", "mocap_std_m": 0.003}
+    options = VirtualBike.options_from_config(io, run_facts(RunConfig()), hardware_keys)
+    assert options.position is not None and options.position.source == "mocap"
+    assert options.mocap_message == "odometry"
+
+
 def test_a_position_fault_needs_its_position_source() -> None:
     with pytest.raises(
         VirtualBikeConfigError, match=r"^\[io\.faults\] position_stuck_at_s: needs a position"
