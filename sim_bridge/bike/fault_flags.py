@@ -67,5 +67,6 @@ def add_fault_argument(parser) -> None:
         help="inject a virtual-bike fault ([io.faults] keys: frame_loss_percent, frame_delay_ms, "
         "corrupt_percent, silent_node + silent_at_s, motor_error_node + motor_error_at_s, "
         "imu_dropout_at_s + imu_dropout_s, imu_stuck_at_s, imu_nan_at_s + imu_nan_s, gyro_bias_step_at_s + "
-        "gyro_bias_step_rad_s, imu_index: the IMU those hit); repeatable",
+        "gyro_bias_step_rad_s, imu_index: the IMU those hit; random_every_s + random_from_s + random_kinds: "
+        "a seeded random schedule of the non-fatal faults); repeatable",
     )

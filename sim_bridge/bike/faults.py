@@ -22,6 +22,11 @@ at 0 when the bike is built and runs while it is held)::
     gyro_bias_step_rad_s = [0.0, 0.0, 0.01]   ... by this vector (rad/s, FRD)
     imu_index = 0                 the IMU the imu_* and gyro_bias_step_* faults hit (0: the
                                   primary, whose lane ATTITUDE is; below [io] imus)
+    random_every_s = 0.0          a seeded random schedule of the non-fatal faults, one at a time,
+                                  this many seconds apart on average (> 2; 0: none) ...
+    random_from_s = 5.0           ... the first no earlier than this ...
+    random_kinds = []             ... drawn from these kinds (default: every kind the IMU count
+                                  allows; sim_bridge.bike.fault_schedule)
 
 The link impairments act on every frame in both directions, in this order: loss (the
 frame vanishes), corruption (one byte of a non-empty payload is XORed with a random
@@ -38,6 +43,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from sim_bridge.bike.fault_schedule import MIN_GAP_S, RANDOM_FAULT_KINDS
 from sim_bridge.errors import SimConfigError
 
 #: ``corrupt_direction`` values: every frame, the frames the drives receive, the frames they send.
@@ -85,8 +91,22 @@ class BikeFaults:
     gyro_bias_step_at_s: float | None = None
     gyro_bias_step_rad_s: tuple[float, ...] = (0.0, 0.0, 0.0)
     imu_index: int = 0
+    random_every_s: float = 0.0
+    random_from_s: float = 5.0
+    random_kinds: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        every = self.random_every_s
+        if not (math.isfinite(every) and (every == 0.0 or every > MIN_GAP_S)):
+            raise BikeFaultError(
+                f"random_every_s: expected 0 (none) or a mean time between faults above {MIN_GAP_S:g} s, "
+                f"got {self.random_every_s!r}"
+            )
+        unknown = [k for k in self.random_kinds if k not in RANDOM_FAULT_KINDS]
+        if unknown:
+            raise BikeFaultError(
+                f"random_kinds: expected kinds among {', '.join(RANDOM_FAULT_KINDS)}, got {unknown!r}"
+            )
         if isinstance(self.imu_index, bool) or not isinstance(self.imu_index, int) or self.imu_index < 0:
             raise BikeFaultError(f"imu_index: expected an IMU index 0, 1 or 2, got {self.imu_index!r}")
         _check_percent("frame_loss_percent", self.frame_loss_percent)
@@ -109,6 +129,7 @@ class BikeFaults:
             "imu_stuck_at_s",
             "imu_nan_at_s",
             "gyro_bias_step_at_s",
+            "random_from_s",
         ):
             _check_time(key, getattr(self, key))
         if (

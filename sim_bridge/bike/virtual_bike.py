@@ -80,6 +80,7 @@ from drivers.odrive.axis import (
     motor_to_joint,
 )
 from drivers.odrive.cansimple import AxisState, Cmd, ControlMode
+from sim_bridge.bike.fault_schedule import RANDOM_FAULT_KINDS, RandomFault, RandomFaultSchedule
 from sim_bridge.bike.faults import AXIS_NAMES, DRV_FAULT, BikeFaultError, BikeFaults, CanImpairment
 from sim_bridge.bike.flight_controller import EmulatedFlightController
 from sim_bridge.bike.imu_noise import NoiseTable
@@ -281,6 +282,10 @@ class VirtualBikeOptions:
                 f"[io.faults] imu_index: expected 0..{self.io.imus - 1} ([io] imus = {self.io.imus}), "
                 f"got {self.faults.imu_index!r}"
             )
+        if "imu-stuck" in self.faults.random_kinds and self.io.imus < 2:
+            raise VirtualBikeConfigError(
+                "[io.faults] random_kinds: imu-stuck needs [io] imus = 2 or more (one IMU stuck is fatal)"
+            )
 
     def axis(self, name: str) -> AxisConfig:
         """The axis called ``name``."""
@@ -445,6 +450,9 @@ class VirtualBike:
         self._started = False
         self._next_sample_ns = t0
         self._schedule = self._fault_schedule(options.faults)
+        self._random_faults = self._random_fault_schedule(options.faults, options.seed, io.imus)
+        self._random_pending = self._random_faults.next_fault() if self._random_faults else None
+        self._random_active: RandomFault | None = None
         if options.stand:
             self.released = True  # the stand holds the frame; steer and wheels answer their motors at once
             self._event("on the stand: frame fixed upright, wheels off the floor and free")
@@ -703,6 +711,43 @@ class VirtualBike:
             plan.append((at(f.gyro_bias_step_at_s), lambda: self.gyro_bias_step(f.gyro_bias_step_rad_s, n)))
         return sorted(plan, key=lambda p: p[0])
 
+    @staticmethod
+    def _random_fault_schedule(f: BikeFaults, seed: int, imus: int) -> RandomFaultSchedule | None:
+        """The ``random_*`` keys' schedule (None when ``random_every_s`` is 0), seeded from ``seed``."""
+        if not f.random_every_s:
+            return None
+        kinds = f.random_kinds or tuple(k for k in RANDOM_FAULT_KINDS if imus > 1 or k != "imu-stuck")
+        # its own stream: the other random streams (noise, CAN faults) stay as they were
+        return RandomFaultSchedule([seed, 11], f.random_every_s, f.random_from_s, imus, kinds)
+
+    def _step_random_faults(self, t: int) -> None:
+        """End the random fault whose time is over and start the next one that is due (one at a time)."""
+        active = self._random_active
+        if active is not None and active.end_ns <= t:
+            if active.kind == "frame-loss-burst":
+                self._rx.loss = self._tx.loss = self.options.faults.frame_loss_percent
+            elif active.kind == "gyro-bias-step":
+                self.fc.gyro_bias_step(tuple(0.0 - b for b in active.bias_rad_s), active.imu_index)
+            elif active.kind == "imu-stuck":
+                self.fc.set_stuck(False, active.imu_index)
+            self._random_active = active = None
+        pending = self._random_pending
+        if active is None and pending is not None and pending.start_ns <= t:
+            self._event(pending.describe())
+            n = pending.imu_index
+            if pending.kind == "frame-loss-burst":
+                self._rx.loss = self._tx.loss = 100.0
+            elif pending.kind == "imu-dropout":
+                self.fc.set_dropout(pending.end_ns, n)
+            elif pending.kind == "imu-nan":
+                self.fc.set_nan(pending.end_ns, n)
+            elif pending.kind == "gyro-bias-step":
+                self.fc.gyro_bias_step(pending.bias_rad_s, n)
+            elif pending.kind == "imu-stuck":
+                self.fc.set_stuck(True, n)
+            self._random_active = pending
+            self._random_pending = self._random_faults.next_fault()
+
     # -- stepping ---------------------------------------------------------------------------
 
     def advance_to(self, t_ns: int) -> int:
@@ -728,6 +773,8 @@ class VirtualBike:
         """Everything of one physics step at time ``t`` except the step itself."""
         while self._schedule and self._schedule[0][0] <= t:
             self._schedule.pop(0)[1]()
+        if self._random_pending is not None:
+            self._step_random_faults(t)
         self._receive_can(t)
         plant, qpos, qvel = self.plant, self.plant.data.qpos, self.plant.data.qvel
         for name, node, axis, qadr, vadr in self._joints:

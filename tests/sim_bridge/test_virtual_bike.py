@@ -19,6 +19,14 @@ from drivers.mavlink.imu import ByteLink, MavlinkImuLink
 from drivers.odrive import cansimple as odrive
 from drivers.odrive.axis import OdriveAxes
 from drivers.odrive.cansimple import AxisError, AxisState
+from sim_bridge.bike.fault_schedule import (
+    BIAS_STEP_RAD_S,
+    DURATION_S,
+    MIN_GAP_S,
+    RANDOM_FAULT_KINDS,
+    RandomFault,
+    RandomFaultSchedule,
+)
 from sim_bridge.bike.faults import BikeFaultError, BikeFaults
 from sim_bridge.bike.imu_noise import NoiseTable
 from sim_bridge.bike.odrive_node import EmulatedOdrive, OdriveNodeConfig
@@ -673,3 +681,97 @@ def test_on_the_stand_the_frame_stays_and_the_steer_and_wheels_answer_their_moto
         (0.0, 0.0, -9.81), abs=0.05
     )
     assert any("on the stand" in text for _, _, text in rig.bike.events)
+
+
+# ----------------------------------------------------------------------------------------
+# The random schedule of the non-fatal faults (soaks)
+
+
+def test_the_random_schedule_is_seeded_one_fault_at_a_time_within_its_sizes() -> None:
+    def draw(seed: int, n: int = 2000) -> list[RandomFault]:
+        schedule = RandomFaultSchedule([seed, 11], 20.0, 5.0, imus=2)
+        return [schedule.next_fault() for _ in range(n)]
+
+    faults = draw(3)
+    assert faults[:50] == draw(3, 50) and faults[:50] != draw(4, 50)
+    assert faults[0].start_ns >= 5 * 10**9
+    gaps = [(b.start_ns - a.end_ns) / 1e9 for a, b in zip(faults, faults[1:], strict=False)]
+    assert min(gaps) >= MIN_GAP_S
+    # the mean gap is the key's (exponential waits: the mean of 2000 within 3 % at 4 sigma)
+    assert np.mean(gaps) == pytest.approx(20.0, rel=0.03)
+    assert {f.kind for f in faults} == set(RANDOM_FAULT_KINDS) and {f.imu_index for f in faults} == {0, 1}
+    for f in faults:
+        lo, hi = DURATION_S[f.kind]
+        assert lo <= (f.end_ns - f.start_ns) / 1e9 <= hi
+        bias = np.abs(f.bias_rad_s)
+        assert (sorted(bias) == [0.0, 0.0, BIAS_STEP_RAD_S]) == (f.kind == "gyro-bias-step")
+    only = RandomFaultSchedule([0, 11], 5.0, 0.0, imus=1, kinds=("imu-nan",))
+    assert {only.next_fault().kind for _ in range(20)} == {"imu-nan"}
+
+
+def test_random_fault_keys_are_refused_in_one_line() -> None:
+    with pytest.raises(
+        BikeFaultError, match=r"^random_every_s: expected 0 \(none\) or a mean time .* got 1\.5$"
+    ):
+        BikeFaults(random_every_s=1.5)
+    with pytest.raises(BikeFaultError, match=r"^random_kinds: expected kinds among frame-loss-burst"):
+        BikeFaults(random_every_s=10.0, random_kinds=("imu-explodes",))
+    with pytest.raises(BikeFaultError, match=r"^random_from_s: expected a time >= 0 s"):
+        BikeFaults(random_from_s=-1.0)
+    with pytest.raises(VirtualBikeConfigError, match=r"^\[io\.faults\] random_kinds: imu-stuck needs"):
+        VirtualBikeOptions(
+            io=replace(VirtualBikeOptions().io, imus=1),
+            faults=BikeFaults(random_every_s=10.0, random_kinds=("imu-stuck",)),
+        )
+    # by default the kinds are those the IMU count allows: one IMU never gets stuck
+    one = VirtualBikeOptions(
+        io=replace(VirtualBikeOptions().io, imus=1), faults=BikeFaults(random_every_s=10.0)
+    )
+    assert "imu-stuck" not in VirtualBike._random_fault_schedule(one.faults, 0, 1)._kinds
+
+
+@pytest.mark.parametrize("kind", ["imu-stuck", "frame-loss-burst", "gyro-bias-step"])
+def test_a_random_fault_begins_and_ends_when_its_schedule_says(rig_factory, kind: str) -> None:
+    faults = BikeFaults(random_every_s=2.5, random_from_s=0.1, random_kinds=(kind,))
+    rig = rig_factory(imu_noise=ZERO_NOISE, io=EXACT_IO, faults=faults)
+    first = RandomFaultSchedule([0, 11], 2.5, 0.1, 2, (kind,)).next_fault()  # the rig's seed is 0
+    ideal: dict[int, ImuSample] = {}
+    sample = rig.bike.fc.sample
+
+    def recording_sample(t_ns, imu, attitude=None):
+        ideal[t_ns] = imu
+        sample(t_ns, imu, attitude)
+
+    rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
+    _armed_and_commanded(rig, first.end_ns + 300 * MS)
+    start, end = first.start_ns, first.end_ns
+    during = lambda t: start + 2 * MS < t < end - 2 * MS  # noqa: E731 - a window, off its 1 ms edges
+    after = lambda t: end + 2 * MS < t  # noqa: E731
+    if kind == "frame-loss-burst":
+        received = [m.t_ns for m in rig.of(AxisFeedback, axis="steer")]
+        assert not [t for t in received if during(t)] and [t for t in received if after(t)]
+    else:
+        imu = rig.of(ImuSample, imu_index=first.imu_index)
+        if kind == "imu-stuck":
+            stuck = {(m.gyro_x_rad_s, m.accel_y_m_s2) for m in imu if during(m.sample_time_ns)}
+            live = {(m.gyro_x_rad_s, m.accel_y_m_s2) for m in imu if after(m.sample_time_ns)}
+            assert len(stuck) == 1 and len(live) > 10
+        else:
+            axis = int(np.flatnonzero(first.bias_rad_s)[0])
+            names = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s")
+            delta = {
+                "during": [
+                    getattr(m, names[axis]) - getattr(ideal[m.sample_time_ns], names[axis])
+                    for m in imu
+                    if during(m.sample_time_ns)
+                ],
+                "after": [
+                    getattr(m, names[axis]) - getattr(ideal[m.sample_time_ns], names[axis])
+                    for m in imu
+                    if after(m.sample_time_ns)
+                ],
+            }
+            assert np.allclose(delta["during"], first.bias_rad_s[axis], atol=1e-6)
+            assert delta["after"] and np.allclose(delta["after"], 0.0, atol=1e-6)
+    texts = [e[2] for e in rig.bike.events if e[1] == "bike"]
+    assert f"random fault {kind}" in " ".join(texts)
