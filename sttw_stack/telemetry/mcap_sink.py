@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from sttw_stack.core.errors import UserError
 from sttw_stack.core.fileio import check_output_path
@@ -51,6 +51,9 @@ DEFAULT_ENCODING = "protobuf"
 
 #: Longest time (s, message time or wall time) between two flushes to the OS: the most a kill loses.
 FLUSH_INTERVAL_S = 0.25
+#: The summary's indexes: chunks, attachments, metadata; no per-chunk message index (each chunk
+#: holds a quarter second of every topic, so a topic's index would select every chunk anyway).
+CHUNK_INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
 #: The MCAP profile field; ours is not a standard profile (ROS, ...), so it stays empty.
 PROFILE = ""
 #: The library identifier written into the header.
@@ -167,7 +170,12 @@ class McapSink(Sink):
         self.path = check_output_path(path)
         self.flush_interval_ns = int(flush_interval_s * 1e9)
         self._file: IO[bytes] | None = open(self.path, "wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        # No per-chunk message index (optional in MCAP: readers find a chunk's messages by
+        # decompressing it): the writer keeps every chunk's index in memory until the summary, and
+        # with the message index that is ~1.6 kB a chunk, 4 chunks a second (FLUSH_INTERVAL_S): the
+        # only memory a long run grew by (0.3 MB a minute, a soak's RSS +4 % in 22 min); without it
+        # ~0.4 kB a chunk (docs/telemetry.md, "What a run keeps in memory").
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, index_types=CHUNK_INDEX_TYPES)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         for name, record in (metadata or {}).items():
             self._writer.add_metadata(name, {str(k): str(v) for k, v in record.items()})
