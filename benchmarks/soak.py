@@ -195,6 +195,8 @@ def soak(args: argparse.Namespace, folder: Path) -> dict:
             rss_growth_pct=100.0 * (rss1 / rss0 - 1.0),
             memory_ok=abs(rss1 / rss0 - 1.0) <= 0.05,
         )
+    # where the longest periods went (each part's max_ms): what to look at when period_ok is False
+    result["compute"] = summary.get("compute")
     result["log"] = _check_log(log, period_s) if log.exists() else {"complete": False}
     result["ok"] = bool(
         result["survived"]
