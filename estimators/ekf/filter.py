@@ -159,6 +159,16 @@ class FilterOptions:
             (m/s): a stiff damper (the rolling constraint) below v_eps, so the filter runs through
             upright riding as well as the drift (docs/ekf.md, "Rolling"; estimators.ekf.process_model);
             while it slides, the drift model's Coulomb law exactly; 0: the Coulomb law always.
+        rolling_accel_noise_scale: while the rear tyre rolls by design (the full-run supervisor's
+            upright riding, exit, braking and rest: :meth:`EkfEstimator.observe`), the roll and yaw
+            acceleration densities are this times their value right after a command, for the
+            whole period (no decay); 0: as in the drift.
+        rolling_roll_noise_rad_s_sqrt_hz: the roll's own density then (rad/s/sqrt(Hz)); 0: as in
+            the drift. With both, the roll follows ATTITUDE's (minus its error state, known from
+            the drift) instead of the integrated rates, which the rolling tyre's chatter aliases
+            by up to 0.016 rad/s on the virtual bike, and the model's balance, which a stand's
+            moment breaks (docs/ekf.md, "Rolling": roll 0.9 / 1.3 deg RMS in braking / at rest
+            without them, 0.07-0.17 with them).
         initial_friction_coefficient: mu's prior (None: the model parameters' mu; within MU_BOUNDS).
         initial_friction_std: its standard deviation.
     """
@@ -182,6 +192,8 @@ class FilterOptions:
     friction_walk_per_sqrt_s: float = 0.01
     sliding_threshold_m_s: float = 0.05
     rolling_slip_m_s: float = 0.01
+    rolling_accel_noise_scale: float = 3.0
+    rolling_roll_noise_rad_s_sqrt_hz: float = 0.04
     initial_friction_coefficient: float | None = None
     initial_friction_std: float = 0.1
 
@@ -191,7 +203,13 @@ class FilterOptions:
     def check(self) -> None:
         """UserError naming the first key out of range."""
         check_positive(
-            self, FilterOptions, {"rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)"}
+            self,
+            FilterOptions,
+            {
+                "rolling_slip_m_s": "0 (the Coulomb tyre) or a positive slip speed (m/s)",
+                "rolling_accel_noise_scale": "0 (as in the drift) or a positive factor",
+                "rolling_roll_noise_rad_s_sqrt_hz": "0 (as in the drift) or a positive density",
+            },
         )
         if self.gate_recovery_s >= self.timeout_s:
             raise UserError(
@@ -350,6 +368,7 @@ class EkfEstimator(Estimator):
             o.attitude_wander_time_s,
             (o.command_noise_hold_s, o.command_noise_time_s, o.command_noise_floor),
             o.rolling_slip_m_s,
+            (o.rolling_accel_noise_scale, o.rolling_roll_noise_rad_s_sqrt_hz),
         )
         mount = imu_mount_m or (self.params.com_to_rear_contact_m, self.params.com_height_m)
         gyro, attitude = GyroSource(o.gyro), AttitudeSource(o.attitude)

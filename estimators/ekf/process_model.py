@@ -243,6 +243,14 @@ class ProcessModel:
         rolling_slip_m_s: v_eps of the rear tyre's regularised law in the rolling mode (m/s;
             module docstring; 0: the drift model's Coulomb tyre in both modes).
             :attr:`rolling_slip_m_s` may be changed between calls (a runtime input of the compiled predict).
+        rolling_noise: (accel_scale, roll_noise_rad_s_sqrt_hz): while :attr:`hold_mu` (the rear
+            tyre rolls by design: the full-run supervisor's upright riding, exit, braking, rest)
+            the roll and yaw acceleration densities are ``accel_scale`` times their value right
+            after a command for the whole period (no ``command_noise`` decay), and the roll's
+            own density is ``roll_noise_rad_s_sqrt_hz``: the model's roll and yaw dynamics are
+            held loosely, so the roll follows ATTITUDE's (minus its error state) rather than the
+            integrated rates (docs/ekf.md, "Rolling": the rolling tyre's rate alias and the
+            stand's unmodelled moment). A 0 in either keeps that part as in the drift; None: both.
     """
 
     def __init__(
@@ -255,6 +263,7 @@ class ProcessModel:
         attitude_error_time_s: float | None = None,
         command_noise: tuple[float, float, float] | None = None,
         rolling_slip_m_s: float = 0.0,
+        rolling_noise: tuple[float, float] | None = None,
     ) -> None:
         n = N_STATES
         self.p = param_vector(params)
@@ -270,6 +279,14 @@ class ProcessModel:
         self._q[:] = np.asarray(process_noise, dtype=float).reshape(n)
         self._q_mu = float(self._q[MU])
         self._q_rates = (float(self._q[ROLL_RATE]), float(self._q[YAW_RATE]))
+        # while the tyre rolls by design: the rates' variance per step (held, None: as in the drift)
+        # and the roll's (the drift's if not set)
+        accel_scale, roll_density = rolling_noise or (0.0, 0.0)
+        self._q_rates_rolling = (
+            (self._q_rates[0] * accel_scale**2, self._q_rates[1] * accel_scale**2) if accel_scale else None
+        )
+        self._q_roll = float(self._q[ROLL])
+        self._q_roll_rolling = roll_density**2 * step_s if roll_density else self._q_roll
         self._command_noise = command_noise
         self._sliding_threshold = sliding_threshold_m_s
         self.rolling_slip_m_s = rolling_slip_m_s
@@ -354,11 +371,16 @@ class ProcessModel:
             self.rolling_slip_m_s,
         )
         buf_in[self._p_mu] = buf_in[MU]  # mu is constant over the steps (held, or a walk through Q only)
+        rolling = self.hold_mu  # the rear tyre rolls by design: the loose roll dynamics (rolling_noise)
+        self._q[ROLL] = self._q_roll_rolling if rolling else self._q_roll
+        held_rates = self._q_rates_rolling if rolling else None
+        if held_rates is not None or self._command_noise is None:
+            self._q[ROLL_RATE], self._q[YAW_RATE] = held_rates or self._q_rates
         for i in range(steps):
             if i:
                 self._state_in[:] = self._state_out
             self._q[MU] = self._q_mu if self.sliding else 0.0
-            if self._command_noise is not None:
+            if self._command_noise is not None and held_rates is None:
                 hold, tau_c, floor = self._command_noise
                 scale = (
                     1.0

@@ -111,6 +111,8 @@ class RunStatistics(Sink):
         # the estimator against the truth
         self._recent_truths: TimeWindow = TimeWindow(_MATCH_WINDOW_S)
         self._errors = {name: RmsAccumulator() for name in _ERROR_NAMES}
+        # the roll's error per full-run phase (the phase in force when the estimate came), first seen first
+        self._phase_roll: dict[str, RmsAccumulator] = {}
         self.matched = 0
         self.nees_count = 0
         self.nees_total = 0.0
@@ -169,6 +171,10 @@ class RunStatistics(Sink):
             self.matched += 1
             for name, errors in self._errors.items():
                 errors.add(getattr(estimate, name), getattr(truth, name))
+            if self._phase is not None:
+                self._phase_roll.setdefault(self._phase, RmsAccumulator()).add(
+                    estimate.roll_rad, truth.roll_rad
+                )
             if len(estimate.covariance) == 25:
                 self._nees(estimate, truth)
         if math.isfinite(estimate.friction_coefficient):
@@ -251,6 +257,11 @@ class RunStatistics(Sink):
     def error(self, name: str) -> RmsAccumulator:
         """The estimate's error against the truth in one of the steady states' fields."""
         return self._errors[name]
+
+    def roll_error_by_phase(self) -> dict[str, RmsAccumulator]:
+        """The roll's error against the truth per full-run phase (the phase in force at each estimate),
+        in the order the phases came; empty without phases."""
+        return dict(self._phase_roll)
 
 
 def steady_window(stats: RunStatistics) -> list:
@@ -449,12 +460,13 @@ def estimator_errors(stats: RunStatistics) -> dict:
     e' P^-1 e, e = estimate - truth of [delta, phi, phidot, psidot, omega_f]; 5 for a
     consistent filter) and ``nees_within_95_pct`` (% of them inside the 95 % chi-square
     bounds of 5 dof, :data:`NEES_BOUNDS_5DOF`; 95 for a consistent filter); NaN without
-    covariances.
+    covariances. A full run adds ``roll_rms_deg_by_phase``: phase -> the roll's RMS error (deg) over
+    the estimates made in it (the supervisor's phase in force at each), in the order they came.
     """
     if not stats.matched:
         return {}
     n = stats.nees_count
-    return {
+    out = {
         "roll_rms_deg": math.degrees(stats.error("roll_rad").rms),
         "yaw_rate_rms_pct": stats.error("yaw_rate_rad_s").rms_pct,
         "steer_rms_deg": math.degrees(stats.error("steer_rad").rms),
@@ -464,6 +476,10 @@ def estimator_errors(stats: RunStatistics) -> dict:
         "nees_mean": stats.nees_total / n if n else float("nan"),
         "nees_within_95_pct": 100.0 * stats.nees_within / n if n else float("nan"),
     }
+    by_phase = stats.roll_error_by_phase()
+    if by_phase:
+        out["roll_rms_deg_by_phase"] = {name: math.degrees(acc.rms) for name, acc in by_phase.items()}
+    return out
 
 
 def friction_summary(stats: RunStatistics) -> dict:

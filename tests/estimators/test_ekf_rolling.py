@@ -11,7 +11,17 @@ import pytest
 from scipy.optimize import brentq
 
 from estimators.ekf.filter import EkfEstimator, EkfOptions
-from estimators.ekf.process_model import MU, N_STATES, REAR, ProcessModel, rolling_friction, rolling_xdot
+from estimators.ekf.process_model import (
+    MU,
+    N_STATES,
+    REAR,
+    ROLL,
+    ROLL_RATE,
+    YAW_RATE,
+    ProcessModel,
+    rolling_friction,
+    rolling_xdot,
+)
 from sttw_stack.app.config import ConfigError, table_from_mapping
 from sttw_stack.equilibrium import ndesa
 from sttw_stack.model.discrete import rk4_steps
@@ -151,6 +161,42 @@ def test_mu_is_coupled_to_the_states_while_the_tyre_slides(law):
     assert model.sliding
     assert P1[MU, MU] > 1e-4  # the walk
     assert np.abs(P1[MU, :5]).max() > 1e-7  # the drift's states depend on mu: it is informed
+
+
+def test_the_roll_dynamics_are_held_loosely_while_the_tyre_rolls_by_design(law):
+    """While the supervisor says the rear tyre rolls by design (PhaseState.rear_tyre_rolls) the roll's
+    process noise is rolling_roll_noise_rad_s_sqrt_hz and the roll and yaw accelerations' is
+    rolling_accel_noise_scale times their density right after a command, whatever the time since it
+    (docs/ekf.md, "Rolling": the roll then follows ATTITUDE's, not the rolling tyre's aliased rates);
+    in the drift the command-period profile as before, and 0 turns either part off."""
+    from sttw_stack.core.msgs import PhaseState
+
+    params, p, _, _ = law
+    x0, omega_r = _rolling_turn(params, p)
+    z = np.zeros(N_STATES)
+    z[:5], z[REAR], z[MU] = x0, omega_r, 0.3
+    h = STEP_S
+
+    def one_step(est: EkfEstimator, rolls: bool) -> np.ndarray:
+        est.observe(PhaseState(0, "braking" if rolls else "drift", 0.0, 1.75, rear_tyre_rolls=rolls))
+        # from P = 0 one step's covariance is Q itself; 0.1 s after the command (the profile at its floor)
+        return np.diag(est._model.predict(z, np.zeros((N_STATES, N_STATES)), 0.0, omega_r, 1, 0.1)[1])
+
+    o = EkfOptions()
+    est = EkfEstimator(options=o)
+    rolling, drift = one_step(est, True), one_step(est, False)
+    assert rolling[ROLL] == pytest.approx(o.rolling_roll_noise_rad_s_sqrt_hz**2 * h, rel=1e-9)
+    assert drift[ROLL] == pytest.approx(o.roll_noise_rad_s_sqrt_hz**2 * h, rel=1e-9)
+    for index, density in (
+        (ROLL_RATE, o.roll_accel_noise_rad_s2_sqrt_hz),
+        (YAW_RATE, o.yaw_accel_noise_rad_s2_sqrt_hz),
+    ):
+        assert rolling[index] == pytest.approx((o.rolling_accel_noise_scale * density) ** 2 * h, rel=1e-9)
+        assert drift[index] == pytest.approx(o.command_noise_floor * density**2 * h, rel=1e-3)
+    off = EkfEstimator(
+        options=EkfOptions(rolling_accel_noise_scale=0.0, rolling_roll_noise_rad_s_sqrt_hz=0.0)
+    )
+    np.testing.assert_array_equal(one_step(off, True), drift)
 
 
 @pytest.mark.parametrize("value, ok", [(0.0, True), (0.02, True), (-0.01, False), (math.nan, False)])

@@ -358,7 +358,12 @@ def test_full_run_through_frames_with_the_ekf_estimating_everything_mu_included(
     errors = s["estimator_errors"]
     assert (
         errors["roll_rms_deg"] < 1.0 and errors["yaw_rate_rms_pct"] < 3.0
-    )  # the 10 s drift: 0.29 deg, 0.76 %
+    )  # the 10 s drift: 0.11 deg, 0.76 %
+    # the roll in braking and at rest, where the rolling tyre's aliased rates pulled it 0.9 / 1.3 deg
+    # off before the loose roll dynamics (docs/ekf.md, "Rolling"; measured 0.07-0.18 deg, seeds 0-4)
+    by_phase = errors["roll_rms_deg_by_phase"]
+    assert by_phase["braking"] <= 0.3 and by_phase["stopped"] <= 0.3, by_phase
+    assert by_phase["drift"] <= 0.15, by_phase  # unchanged (0.05-0.07)
 
 
 @pytest.mark.slow

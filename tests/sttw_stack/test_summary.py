@@ -14,7 +14,7 @@ from sttw_stack.app.summary import (
     friction_summary,
     steer_spectrum,
 )
-from sttw_stack.core.msgs import GroundTruth, StateEstimate
+from sttw_stack.core.msgs import GroundTruth, PhaseState, StateEstimate
 from sttw_stack.telemetry import Topics
 
 PERIOD_NS = 20_000_000
@@ -81,6 +81,27 @@ def test_nees_counts_the_estimates_inside_the_chi_square_bounds():
     s = estimator_errors(sink)
     assert NEES_BOUNDS_5DOF[0] < 4.0 < NEES_BOUNDS_5DOF[1] < 16.0
     assert s["nees_within_95_pct"] == pytest.approx(70.0)
+
+
+def test_a_full_run_reports_the_roll_error_per_phase():
+    """estimator_errors' roll_rms_deg_by_phase: each estimate counts in the phase in force when it came
+    (the supervisor's last PhaseState), in the order the phases came; no phases, no entry."""
+    sink = RunStatistics()
+    for k in range(30):
+        phase = "drift" if k < 10 else "braking" if k < 20 else "stopped"
+        sink.write(Topics.PHASE, PhaseState(k * PERIOD_NS, phase, 0.0, 1.0))
+        sink.write(Topics.TRUTH, _truth(k))
+        err = {"drift": 0.001, "braking": 0.004, "stopped": 0.002}[phase] * (1.0 if k % 2 else -1.0)
+        sink.write(Topics.ESTIMATE, _estimate(k, d=(0.0, err, 0, 0, 0, 0)))
+    s = estimator_errors(sink)
+    by_phase = s["roll_rms_deg_by_phase"]
+    assert list(by_phase) == ["drift", "braking", "stopped"]
+    assert by_phase["braking"] == pytest.approx(math.degrees(0.004))
+    assert by_phase["stopped"] == pytest.approx(math.degrees(0.002))
+    plain = RunStatistics()
+    plain.write(Topics.TRUTH, _truth(0))
+    plain.write(Topics.ESTIMATE, _estimate(0))
+    assert "roll_rms_deg_by_phase" not in estimator_errors(plain)
 
 
 def test_no_truth_or_no_estimate_gives_empty_objects_and_no_covariance_gives_nan_nees():
