@@ -30,6 +30,9 @@ axis error              axis_error_heartbeats heartbeats in a row     Estop (a s
 bus voltage             a Get_Bus_Voltage_Current answer below        warn < bus_voltage_warn_v,
                         bus_voltage_warn_v / min_bus_voltage_v        stop < min_bus_voltage_v
 roll                    the estimate's |roll| beyond roll_limit_deg   stop
+front tyre lifting      every live IMU's forward specific force       stop
+                        above front_lift_accel_m_s2 in every sample
+                        of front_lift_window_s (a sudden grip)
 operator                Ctrl-C (KeyboardInterrupt) during the run     Estop
 ======================  ============================================  =====================
 
@@ -129,6 +132,18 @@ class FailsafeConfig:
         solver_failure_streak: failed MPC solves in a row that request hold.
         overrun_streak: loop period overruns in a row that request hold (one: warn).
         roll_limit_deg: |estimated roll| beyond this requests a controlled stop.
+        front_lift_accel_m_s2, front_lift_window_s: every live IMU's forward specific force (FRD x,
+            m/s^2) above ``front_lift_accel_m_s2`` in each of its samples of the last
+            ``front_lift_window_s`` (s) requests a controlled stop ("front tyre lifting"; 0
+            disables): the rear tyre's forward force, at the ground below the centre of mass,
+            pitches the robot back over the rear contact and unloads the front tyre (in the
+            virtual bike's 21 deg drift the front leaves the ground from about 4.5 m/s^2 on).
+            A sudden grip (the floor's mu doubling under a settled drift) does that within 40 ms,
+            before the MPC's inputs can act, while a controlled stop begun then ends upright. The
+            defaults are measured on the virtual bike (docs/ekf.md, "The friction envelope"): over
+            16 ms, the falling steps 0.30 -> 0.60 read 4.74-4.84 m/s^2 at the last period a stop
+            still ends upright, every held case at most 4.28 (a drift begun on 0.50); a window of
+            40 ms comes a period too late. A robot's own come from its mass geometry and IMU mount.
         bus_voltage_warn_v, min_bus_voltage_v: a drive's bus voltage below these requests
             warn / a controlled stop (0 disables).
         stop_roll_gain, stop_roll_rate_gain, stop_steer_time_constant_s, stop_steer_rate_rad_s:
@@ -166,6 +181,8 @@ class FailsafeConfig:
     solver_failure_streak: int = 3
     overrun_streak: int = 5
     roll_limit_deg: float = 45.0
+    front_lift_accel_m_s2: float = 4.5
+    front_lift_window_s: float = 0.016
     bus_voltage_warn_v: float = 0.0
     min_bus_voltage_v: float = 10.0
     stop_roll_gain: float = 2.0
@@ -194,6 +211,7 @@ class FailsafeConfig:
             "stop_decel_rad_s2",
             "stop_max_s",
             "odrive_watchdog_timeout_s",
+            "front_lift_window_s",
         ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -225,6 +243,11 @@ class FailsafeConfig:
         if not 0 < self.roll_limit_deg < 90:
             raise FailsafeConfigError(
                 f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}"
+            )
+        if not (math.isfinite(self.front_lift_accel_m_s2) and self.front_lift_accel_m_s2 >= 0):
+            raise FailsafeConfigError(
+                "front_lift_accel_m_s2: expected a specific force >= 0 (m/s^2; 0 disables), got "
+                f"{self.front_lift_accel_m_s2!r}"
             )
         for key in ("bus_voltage_warn_v", "min_bus_voltage_v"):
             value = getattr(self, key)
@@ -285,6 +308,9 @@ class Watchdogs:
         self.attitude: AttitudeSample | None = None
         #: per IMU (ImuSample.imu_index): [last values, since when identical (None: changing), newest t_ns]
         self._imus: dict[int, list] = {}
+        #: per IMU: (sample time on its device clock, forward specific force) of the front-lift window
+        self._forward: dict[int, list[tuple[int, float]]] = {}
+        self._lift_window_ns = s(config.front_lift_window_s)
         self._nonfinite: list[str] = []
         self._implausible: list[tuple[int, str]] = []  # (time, detail) of refused CAN values in the window
         self._implausible_new = False
@@ -359,6 +385,12 @@ class Watchdogs:
                     imu[1] = msg.t_ns
             else:
                 imu[0], imu[1] = values, None
+            if self.config.front_lift_accel_m_s2:
+                window = self._forward.setdefault(msg.imu_index, [])
+                window.append((msg.sample_time_ns, msg.accel_x_m_s2))
+                # the samples of the window and the last one before it: the window is covered at any rate
+                while len(window) > 1 and window[1][0] <= msg.sample_time_ns - self._lift_window_ns:
+                    window.pop(0)
         elif isinstance(msg, AttitudeSample):
             if math.isfinite(msg.roll_rad) and math.isfinite(msg.roll_rate_rad_s):
                 self.attitude = msg
@@ -444,6 +476,28 @@ class Watchdogs:
                 out.append(Request(Step.WARN, f"imu {i} silent for {age / 1e9:.3f} s; imu {others[0]} live"))
         return out
 
+    def _front_lift_requests(self) -> list[Request]:
+        """A controlled stop when every live IMU (neither stuck nor silent) reads a forward specific force
+        above ``front_lift_accel_m_s2`` in each of its samples of the last ``front_lift_window_s``: a
+        sustained push, not a landing's few-ms spike (their agreement: one faulty IMU does not stop the
+        run)."""
+        limit = self.config.front_lift_accel_m_s2
+        lows = [
+            min(v for _, v in window)
+            for i, window in sorted(self._forward.items())
+            if window[-1][0] - window[0][0] >= self._lift_window_ns and self._imu_ok(i)
+        ]
+        if not limit or not lows or min(lows) <= limit:
+            return []
+        return [
+            Request(
+                Step.STOP,
+                f"front tyre lifting: forward specific force above {min(lows):.2f} m/s^2 for "
+                f"{self.config.front_lift_window_s * 1e3:g} ms (front_lift_accel_m_s2 {limit:g}: "
+                "a sudden grip pitches the robot over its rear tyre)",
+            )
+        ]
+
     def _solver(self, stats: SolverStats | None) -> None:
         if stats is None or stats is self._last_stats:
             return
@@ -524,6 +578,7 @@ class Watchdogs:
                         f"{source} bus voltage {volts:.2f} V (bus_voltage_warn_v {cfg.bus_voltage_warn_v:g})",
                     )
                 )
+        out.extend(self._front_lift_requests())
         if self._roll_rad is not None and abs(self._roll_rad) > math.radians(cfg.roll_limit_deg):
             out.append(
                 Request(

@@ -1,7 +1,8 @@
 """The friction envelope through frames with the EKF (``sttw_stack/configs/friction-envelope.toml``;
 docs/ekf.md, "The friction envelope"): steps down at any time of the drift, a drift begun on a 0.15
 floor with the prior at 0.30, and a step up to 0.40, each held; the drift begun on a 0.60 floor is
-not (a strict xfail with the measurement).
+not (a strict xfail with the measurement), and a step 0.30 -> 0.60 ends in the failsafe's "front tyre
+lifting" stop, upright.
 
 The file: the detection's longer windows and its hold of mu after a jump, the jump's std under the
 hand-off gate, the yaw-rate target scaled below the prior (the drift's speed kept). Each case is the
@@ -10,11 +11,13 @@ file with its ``[io]`` floor keys changed, as ``sttw sim --scenario friction-env
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 
 from sim_bridge.experiments.scenarios import scenario_config
 from sttw_stack.app.run import run
+from sttw_stack.telemetry import Topics
 
 SCENARIO = "friction-envelope"
 YAW_TARGET = 1.5
@@ -28,9 +31,11 @@ def _run(seed: int, duration_s: float, **io_options) -> dict:
 
 
 def _held(s: dict, mu: float) -> None:
-    """Survived, the yaw rate over the last 5 s within 5 % of the target the file re-chose for ``mu``
-    (scaled by mu / 0.3 below the prior), mu_hat within 5 % of ``mu``."""
+    """Survived (the front-lift watchdog, like every other, never asked for a stop), the yaw rate over the
+    last 5 s within 5 % of the target the file re-chose for ``mu`` (scaled by mu / 0.3 below the prior),
+    mu_hat within 5 % of ``mu``."""
     assert s["survived"], s["stop_reason"]
+    assert s["failsafe"]["highest_step"] in ("normal", "warn"), s["failsafe"]
     target = YAW_TARGET * min(1.0, mu / PRIOR)
     assert s["steady_state"]["yaw_rate_rad_s"] == pytest.approx(target, rel=0.05), s["steady_state"]
     assert s["friction"]["mu_hat_final"] == pytest.approx(mu, rel=0.05), s["friction"]
@@ -81,17 +86,24 @@ def test_more_grip_is_held_up_to_about_one_and_a_half_times_the_drifts_mu(seed, 
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "a step 0.30 -> 0.60 in the settled drift throws the front tyre off the ground at the step (fell at "
-        "2.12 s, seeds 0-2) before the MPC's inputs act; with the truth and the floor's mu at once (direct) "
-        "at 2.10 s. A controlled stop begun by 2.04 s ends upright, but no watchdog tried tells this from "
-        'the held transients (docs/ekf.md, "The friction envelope")'
-    ),
-)
-def test_a_step_up_from_0_30_to_0_60_is_held():
-    assert _run(0, 4.0, mu=0.3, mu_after=0.6)["survived"]
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_step_up_from_0_30_to_0_60_ends_in_the_front_lift_stop_upright(seed):
+    # A step 0.30 -> 0.60 in the settled drift throws the front tyre off the ground at the step (fell at
+    # 2.12 s, seeds 0-2, and with the truth and the floor's mu at once, direct, at 2.10 s): no controller
+    # holds it, so the failsafe's front-lift watchdog ([safety] front_lift_accel_m_s2, 4.5 m/s^2 over 16 ms:
+    # 4.74-4.84 at 2.06 s, every held case at most 4.28) begins the controlled stop at 2.06 s, which ends
+    # upright (docs/ekf.md, "The friction envelope"; a 40 ms window asks at 2.08 s, and the run falls).
+    config = scenario_config(SCENARIO, duration_s=9.0, seed=seed)
+    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu_after": 0.6}))
+    out = run(config, confirm_arm=lambda: True)
+    s = out.summary
+    assert s["stop_reason"].startswith("failsafe: controlled stop complete (front tyre lifting"), s[
+        "stop_reason"
+    ]
+    fs = s["failsafe"]
+    assert fs["highest_step"] == "controlled stop" and len(fs["transitions"]) == 1, fs
+    truth = out.sink.messages(Topics.TRUTH)[-1]
+    assert abs(truth.roll_rad) < math.radians(10.0), truth  # upright (stop_end_roll_deg), measured 1.8 deg
 
 
 @pytest.mark.slow
@@ -102,8 +114,9 @@ def test_a_step_up_from_0_30_to_0_60_is_held():
         "ground from 1.14 s, 0.04 s after the loop's first period, and the yaw rate falls to 0.46 rad/s by "
         "1.16 s (fell at 1.24 s; the EKF's jump 0.33 -> 0.47 at 1.11 s, std 0.032, above the gate); with "
         "the truth and the floor's mu at once (direct) it falls at 0.10 s; a controlled stop begun at the "
-        "first period ends upright, but the watchdog tried (the yaw rate below half the reference's) also "
-        "stopped held cases (the 0.15 step's transient dips to 0.24 rad/s against 0.58) "
+        "first period ends upright, but no signal tried tells it from the held drift begun on 0.50: the "
+        "front-lift watchdog's forward specific force reads 4.07 / 4.16 (seeds 0 / 2) against the held "
+        "0.50 floor's 4.06-4.28, the yaw rate below half the reference's also stopped held cases "
         '(docs/ekf.md, "The friction envelope")'
     ),
 )

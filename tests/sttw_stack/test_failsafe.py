@@ -378,3 +378,50 @@ def test_the_exit_manoeuvre_is_done_only_upright_while_it_steers_on_a_roll():
         FailsafeConfig(stop_end_roll_deg=0.0)
     with pytest.raises(FailsafeConfigError, match="implausible_stop_count"):
         FailsafeConfig(implausible_stop_count=0)
+
+
+def _forward_force_periods(feed: Feed, n: int, forward, imus=(0, 1)) -> Step:
+    """``n`` periods of two 500 Hz IMUs whose forward specific force at time t (ns) is forward(t, index)."""
+    for _ in range(n):
+        t0 = feed.t_ns
+        samples = [
+            ImuSample(t, t, 1, 0.0, 0.0, 0.1 + 1e-6 * (t // MS) + i, forward(t, i), 0.0, -9.81, imu_index=i)
+            for t in range(t0 + 2 * MS, t0 + 22 * MS, 2 * MS)
+            for i in imus
+        ]
+        t = t0 + 20 * MS
+        feed.period([*samples, encoder(t), encoder(t, "rear", 0.0)], estimate(t))
+    return feed.ladder.step
+
+
+def test_a_sustained_forward_push_is_the_front_tyre_lifting_and_a_controlled_stop():
+    """front_lift_accel_m_s2 (4.5 m/s^2) in every sample of front_lift_window_s (16 ms) on every live IMU:
+    a controlled stop "front tyre lifting" (the sudden grip of docs/ekf.md, "The friction envelope");
+    a landing's few-ms spike, one IMU alone, or the key at 0 do not stop."""
+    config = FailsafeConfig()
+    assert (config.front_lift_accel_m_s2, config.front_lift_window_s) == (4.5, 0.016)
+    feed = Feed()
+    _forward_force_periods(feed, 5, lambda t, i: 1.3)  # the steady drift's 1.0-1.3 m/s^2
+    grip = feed.t_ns
+    assert _forward_force_periods(feed, 1, lambda t, i: 1.3 if t < grip + 8 * MS else 5.5) == Step.NORMAL
+    assert _forward_force_periods(feed, 1, lambda t, i: 5.5) == Step.STOP  # 16 ms above by this frame
+    assert feed.moves[-1].cause.startswith("front tyre lifting: forward specific force above 5.50 m/s^2")
+    assert "front_lift_accel_m_s2 4.5" in feed.moves[-1].cause
+
+    spike = Feed()  # a landing: 6 ms of 6 m/s^2 in each period, the rest at 3
+    assert _forward_force_periods(spike, 10, lambda t, i: 6.0 if (t // MS) % 20 < 6 else 3.0) == Step.NORMAL
+    one = Feed()  # one IMU's forward axis biased (a fault the vote handles), the other at the drift's
+    assert _forward_force_periods(one, 10, lambda t, i: 5.5 if i == 0 else 1.3) == Step.NORMAL
+    off = Feed(FailsafeConfig(front_lift_accel_m_s2=0.0))
+    assert _forward_force_periods(off, 10, lambda t, i: 9.0) == Step.NORMAL
+    slow = Feed()  # an IMU at the control rate (the direct plant's 50 Hz): a window covered by two samples
+    steps = []
+    for _ in range(2):
+        t = slow.t_ns + 20 * MS
+        sample = ImuSample(t, t, 1, 0.0, 0.0, 0.1 + 1e-6 * (t // MS), 5.5, 0.0, -9.81)
+        steps.append(slow.period([sample, encoder(t), encoder(t, "rear", 0.0)], estimate(t)))
+    assert steps == [Step.NORMAL, Step.STOP]
+    with pytest.raises(FailsafeConfigError, match="front_lift_accel_m_s2: expected a specific force >= 0"):
+        FailsafeConfig(front_lift_accel_m_s2=-1.0)
+    with pytest.raises(FailsafeConfigError, match="front_lift_window_s: expected a positive number"):
+        FailsafeConfig(front_lift_window_s=0.0)
