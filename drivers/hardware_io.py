@@ -201,6 +201,7 @@ class HardwareIO(VehicleIO):
     #: The motors stay off until :meth:`arm` (an explicit step: ``sttw run --arm`` or a prompt).
     requires_arming = True
     supports_dry_run = True
+    supports_steer_torque = True
 
     def __init__(
         self,
@@ -534,6 +535,14 @@ class HardwareIO(VehicleIO):
         """Send ``cmd`` as the axes' setpoints; return it as the wire carries it (clamped, float32,
         0.001 steps)."""
         frames = self.axes.command(cmd, self.period_s)
+        self._send(frames.frames)
+        self._request_bus_voltage()
+        return frames.applied
+
+    def write_steer_torque(self, cmd: MotorCommand, steer_torque_nm: float) -> AppliedCommand:
+        """Send ``cmd`` with the steer axis in torque control at ``steer_torque_nm`` (N m on the joint;
+        see :meth:`drivers.odrive.axis.OdriveAxes.command`); the applied steer rate is NaN."""
+        frames = self.axes.command(cmd, self.period_s, steer_torque_nm)
         self._send(frames.frames)
         self._request_bus_voltage()
         return frames.applied

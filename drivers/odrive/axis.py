@@ -399,6 +399,8 @@ class OdriveAxisDriver:
         #: set once a heartbeat shows closed loop after arm_frames(); leaving it is a fault.
         self._expect_closed_loop = False
         self._armed_requested = False
+        #: the drive was switched to TORQUE_CONTROL by :meth:`torque_command` (until armed again)
+        self.torque_mode = False
         self.setpoint: SteerSetpoint | None = None
         if config.control_mode == "position":
             self.setpoint = SteerSetpoint(config.max_angle_rad, config.max_velocity_rad_s)
@@ -528,6 +530,37 @@ class OdriveAxisDriver:
             (frame,), motor_to_joint(cfg, wire.vel_turns_s), clamped=speed != value, substituted=substituted
         )
 
+    def torque_command(self, joint_torque_nm: float) -> AxisCommand:
+        """Frames for one period of torque control at ``joint_torque_nm`` (N m on the joint, paper signs).
+
+        The first call switches the drive to TORQUE_CONTROL (Set_Controller_Mode, PASSTHROUGH); every
+        call sends Set_Input_Vel(0, torque_ff = the motor torque): in TORQUE_CONTROL firmware 0.5.6 takes
+        the torque setpoint from ``input_torque``, which Set_Input_Vel's float32 Torque_FF sets (as
+        Set_Input_Pos's int16 one does, 1 mN m steps). The drive stays in torque control until it is
+        armed again (:meth:`arm_frames` sends the configured mode). ``applied`` is the joint torque as
+        the wire carries it (float32); a non-finite torque becomes 0 (the steer free) and is reported as
+        ``substituted``.
+        """
+        cfg = self.config
+        if not cfg.commanded:
+            raise ValueError(f"axis {cfg.name!r} is an encoder axis and takes no command")
+        substituted = not math.isfinite(joint_torque_nm)
+        torque = 0.0 if substituted else float(joint_torque_nm)
+        frames = []
+        if not self.torque_mode:
+            frames.append(
+                odrive.encode_set_controller_mode(
+                    cfg.node_id, ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH
+                )
+            )
+            self.torque_mode = True
+        frame = odrive.encode_set_input_vel(cfg.node_id, 0.0, torque / (cfg.gear_ratio * cfg.direction))
+        frames.append(frame)
+        wire = odrive.decode(frame)
+        return AxisCommand(
+            tuple(frames), wire.torque_ff_nm * cfg.gear_ratio * cfg.direction, substituted=substituted
+        )
+
     def arm_frames(self) -> list[can.Message]:
         """Set_Controller_Mode, a zero/hold setpoint, then Set_Axis_State CLOSED_LOOP_CONTROL.
 
@@ -538,6 +571,7 @@ class OdriveAxisDriver:
         if not cfg.commanded:
             return []
         self._armed_requested, self._expect_closed_loop = True, False
+        self.torque_mode = False
         frames = [odrive.encode_set_controller_mode(cfg.node_id, cfg.odrive_control_mode, cfg.input_mode)]
         if self.setpoint is not None:
             self.setpoint.reset(self.last_feedback.position_rad if self.last_feedback else 0.0)
@@ -680,12 +714,21 @@ class OdriveAxes:
         """Heartbeat-timeout health records of every axis (see :meth:`OdriveAxisDriver.check`)."""
         return [h for axis in self.axes.values() for h in axis.check(t_ns)]
 
-    def command(self, cmd: MotorCommand, dt_s: float) -> CommandFrames:
-        """Frames for ``cmd`` over one period of ``dt_s`` seconds and the command as applied."""
+    def command(self, cmd: MotorCommand, dt_s: float, steer_torque_nm: float | None = None) -> CommandFrames:
+        """Frames for ``cmd`` over one period of ``dt_s`` seconds and the command as applied.
+
+        ``steer_torque_nm`` (N m on the steer joint): the axis that takes the steer rate is driven in
+        torque control at that torque instead (:meth:`OdriveAxisDriver.torque_command`); its field of
+        the applied command is then NaN (no rate goes on the wire)."""
         applied = {name: math.nan for name in _COMMAND_FIELDS}
         per_axis, frames = {}, []
         for axis in self.axes.values():
             if axis.config.commanded:
+                if steer_torque_nm is not None and axis.config.command_field == "steer_rate_rad_s":
+                    result = axis.torque_command(steer_torque_nm)
+                    per_axis[axis.config.name] = result
+                    frames.extend(result.frames)
+                    continue
                 result = axis.command(getattr(cmd, axis.config.command_field), dt_s)
                 per_axis[axis.config.name] = result
                 frames.extend(result.frames)

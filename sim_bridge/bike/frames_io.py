@@ -56,6 +56,7 @@ class FramesIO(TruthSideChannel, VehicleIO):
 
     requires_arming = True
     supports_dry_run = True
+    supports_steer_torque = True
 
     @property
     def start_pose(self) -> str:
@@ -179,6 +180,12 @@ class FramesIO(TruthSideChannel, VehicleIO):
 
     def write(self, cmd: MotorCommand) -> AppliedCommand:
         applied = self.hardware.write(cmd)
+        self._advance(self.clock.now_ns() + self.period_ns)
+        self._observe()
+        return applied
+
+    def write_steer_torque(self, cmd: MotorCommand, steer_torque_nm: float) -> AppliedCommand:
+        applied = self.hardware.write_steer_torque(cmd, steer_torque_nm)
         self._advance(self.clock.now_ns() + self.period_ns)
         self._observe()
         return applied

@@ -58,6 +58,8 @@ class FaultCase:
         duration_s: bike time the case runs for.
         imus: the flight controller's IMUs (``[io] imus``).
         estimator: the ``[estimator]`` name.
+        upright_deg: the run must end in a complete controlled stop with the truth's |roll| within
+            this (deg; None: not checked).
     """
 
     name: str
@@ -76,6 +78,7 @@ class FaultCase:
     duration_s: float = 3.0
     imus: int = 1
     estimator: str = "sensors"
+    upright_deg: float | None = None
 
 
 #: What the two-IMU cases' faults hit: the primary (IMU 0, whose lane ATTITUDE is), for the rest of the run.
@@ -149,6 +152,39 @@ CASES: tuple[FaultCase, ...] = (
         expect=Step.STOP,
         within_s=0.15,
         falls=True,
+    ),
+    # One IMU, EKF, the IMU fails for good at 1 s: no roll measurement is left. The free-steer exit: the
+    # counter-steer eased for 0.3 s, then the steer in torque control on its encoder alone while the
+    # rear wheel slows to 15 rad/s (docs/deploy.md, "One IMU, and it fails").
+    FaultCase(
+        "imu-stuck-1",
+        "1 IMU, EKF: the IMU stuck from 1 s (ATTITUDE with it)",
+        {"imu_stuck_at_s": 1.0, **_PRIMARY},
+        expect=Step.STOP,
+        within_s=0.15,
+        estimator="ekf",
+        duration_s=6.0,
+        upright_deg=10.0,
+    ),
+    FaultCase(
+        "imu-silent-1",
+        "1 IMU, EKF: the IMU silent from 1 s (ATTITUDE with it)",
+        {"imu_dropout_at_s": 1.0, "imu_dropout_s": 60.0, **_PRIMARY},
+        expect=Step.STOP,
+        within_s=0.6,
+        estimator="ekf",
+        duration_s=6.0,
+        upright_deg=10.0,
+    ),
+    FaultCase(
+        "imu-nan-1",
+        "1 IMU, EKF: the IMU's gyro NaN from 1 s",
+        {"imu_nan_at_s": 1.0, "imu_nan_s": 60.0, **_PRIMARY},
+        expect=Step.STOP,
+        within_s=0.6,
+        estimator="ekf",
+        duration_s=6.0,
+        upright_deg=10.0,
     ),
     FaultCase(
         "gyro-bias",
@@ -391,6 +427,14 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
         problems.append(
             f"{o.counters['can_implausible_frames']} CAN values refused as implausible on a bus that "
             f"corrupts nothing (a false alarm of the plausibility checks)"
+        )
+    if c.upright_deg is not None and not (
+        o.stop_reason.startswith("failsafe: controlled stop complete")
+        and abs(o.final_roll_deg) <= c.upright_deg
+    ):
+        problems.append(
+            f"documented to end upright (a complete controlled stop, |roll| within {c.upright_deg:g} deg); "
+            f"ended {o.stop_reason or 'ran to the end'} at {o.final_roll_deg:.1f} deg"
         )
     if not o.axes_idle:
         problems.append(f"axes still in closed loop at the end: {o.axis_states}")

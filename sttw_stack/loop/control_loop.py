@@ -57,6 +57,7 @@ from sttw_stack.core.msgs import (
     MotorCommand,
     SensorFrame,
     SolverStats,
+    SourceHealth,
     StateEstimate,
     topic_of,
 )
@@ -454,7 +455,16 @@ class ControlLoop:
                 self.publish(Topics.EVENT, event)
         self.publish(Topics.COMMAND, command)
         compute.enter("drivers")
-        applied = self.io.write(command)
+        torque = (
+            self.ladder.manoeuvre.steer_torque_nm if step == Step.STOP and self.ladder.manoeuvre else None
+        )
+        if torque is None:
+            applied = self.io.write(command)
+        else:
+            # The steer in torque control: no rate went on the wire; what it did is the measured rate
+            # (the estimator's input).
+            applied = self.io.write_steer_torque(command, torque)
+            applied = AppliedCommand(applied.t_ns, command.steer_rate_rad_s, applied.rear_wheel_rad_s)
         self._applied = applied
         self.publish(Topics.APPLIED, applied)
         if (
@@ -506,6 +516,8 @@ class ControlLoop:
                 roll = (estimate.roll_rad, estimate.roll_rate_rad_s)
         elif ladder.watchdogs.imu_trusted() and seen.attitude is not None:
             roll = (seen.attitude.roll_rad, seen.attitude.roll_rate_rad_s)
+        lean = seen.attitude.roll_rad if seen.attitude is not None else math.nan
+        lean_age_s = (t_ns - seen.attitude.t_ns) / 1e9 if seen.attitude is not None else 0.0
         # else: an IMU that is stuck or silent; an estimate built on it is no better: open loop
         if ladder.manoeuvre is None:
             # Ramp down from what the rear wheel measures (else what it was told last): no step in
@@ -514,8 +526,29 @@ class ControlLoop:
             rear = seen.rear_rad_s
             if not math.isfinite(rear):
                 rear = self._applied.rear_wheel_rad_s if self._applied is not None else math.nan
-            ladder.manoeuvre = ExitManoeuvre(ladder.config, self.period_ns / 1e9, steer, rear)
-        return ladder.manoeuvre.command(t_ns, steer, roll)
+            ladder.manoeuvre = ExitManoeuvre(
+                ladder.config,
+                self.period_ns / 1e9,
+                steer,
+                rear,
+                free_steer=self.io.supports_steer_torque,
+                lean_rad=lean,
+                lean_age_s=lean_age_s,
+            )
+        manoeuvre = ladder.manoeuvre
+        began = manoeuvre.free_steer_since_ns
+        command = manoeuvre.command(t_ns, steer, roll, seen.steer_rate_rad_s)
+        if began is None and manoeuvre.free_steer_since_ns is not None:
+            detail = (
+                "no trusted roll measurement (the only IMU stuck or silent): the steer in torque "
+                "control on the steer encoder (free-steer exit), down to "
+                f"{manoeuvre.end_rear_rad_s:g} rad/s of rear wheel speed"
+            )
+            ladder.report.exit_mode = detail
+            self._event(t_ns, "failsafe", detail)
+            health = SourceHealth(t_ns, "failsafe/exit", False, int(Step.STOP), 0, detail)
+            self.publish(topic_of(health), health)
+        return command
 
     def _estop(self, t_ns: int) -> None:
         """Estop every axis (the back-end's ``estop``; one without drives does nothing, and the run's

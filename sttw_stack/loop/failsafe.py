@@ -139,7 +139,30 @@ class FailsafeConfig:
             of the balance law grow as (stop_gain_rear_rad_s / |omega_r|)^2: the centripetal
             roll moment a steer angle makes falls with the square of the speed, so a fixed gain
             that rights the robot at speed lets its lean diverge at walking pace.
-        stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
+        stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero
+            (a back-end whose steer drive has no torque control, or ``stop_free_steer`` false).
+        stop_free_steer: without a trusted roll measurement (the only IMU stuck or silent), and where
+            the steer drive takes a torque (``VehicleIO.supports_steer_torque``): the steer in torque
+            control on the steer encoder alone, ``T = kp(omega_r) delta - kd(omega_r) deltadot``, which
+            lets the fork's trail and the front wheel's mass steer into the lean (measured on the
+            MuJoCo bike: docs/deploy.md, "One IMU, and it fails").
+        stop_torque_gain_nm_rad, stop_torque_damping_nms_rad: kp and kd of that law (N m per rad,
+            N m s per rad) at ``stop_gain_rear_rad_s`` of rear wheel speed (14 rad/s if that key is 0);
+            kp scales with the rear wheel speed squared, kd with it.
+        stop_lean_out_s, stop_lean_out_steer_rad, stop_lean_out_rate_rad_s: before the free steer,
+            the steer servo takes the steer this long (s) toward ``stop_lean_out_steer_rad`` (rad,
+            positive into the last trusted lean, negative: a counter-steer kept) at most this fast
+            (rad/s), open loop: from the drift's -15 deg of counter-steer the free steer alone fell
+            inward within 0.35 s, steering into the lean or to zero fast whipped the bike over to the
+            outside (measured, docs/deploy.md).
+        stop_lean_out_late_steer_rad: the lean-out's target when the last roll measurement is
+            ``stale_stop_s`` old at the stop's start (a silent IMU: the hold before the stop ran on the
+            plan's feed-forward and the drift's lean decayed); linear in that age between
+            ``stale_hold_s`` (``stop_lean_out_steer_rad``) and ``stale_stop_s``.
+        stop_torque_decel_rad_s2: the rear wheel's deceleration in the free-steer exit (rad/s^2): slower
+            than ``stop_decel_rad_s2``, the law's weave settles before the stop ends.
+        stop_torque_end_rear_rad_s: the free-steer stop ends (drives idle) at this rear wheel speed:
+            below ~1.2 m/s no such law keeps the MuJoCo bike up.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
         stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
@@ -174,6 +197,15 @@ class FailsafeConfig:
     stop_steer_time_constant_s: float = 0.05
     stop_steer_rate_rad_s: float = 6.0
     stop_release_rate_rad_s: float = 0.2
+    stop_free_steer: bool = True
+    stop_torque_gain_nm_rad: float = 0.174
+    stop_torque_damping_nms_rad: float = 0.056
+    stop_torque_end_rear_rad_s: float = 15.0
+    stop_torque_decel_rad_s2: float = 2.0
+    stop_lean_out_s: float = 0.3
+    stop_lean_out_steer_rad: float = -0.15
+    stop_lean_out_late_steer_rad: float = -0.05
+    stop_lean_out_rate_rad_s: float = 1.0
     stop_decel_rad_s2: float = 5.0
     stop_end_rear_rad_s: float = 8.0
     stop_end_roll_deg: float = 10.0
@@ -198,7 +230,18 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
-        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_gain_rear_rad_s", "stop_end_rear_rad_s"):
+        for key in (
+            "stop_roll_gain",
+            "stop_roll_rate_gain",
+            "stop_gain_rear_rad_s",
+            "stop_end_rear_rad_s",
+            "stop_torque_gain_nm_rad",
+            "stop_torque_damping_nms_rad",
+            "stop_torque_end_rear_rad_s",
+            "stop_lean_out_s",
+            "stop_lean_out_rate_rad_s",
+            "stop_torque_decel_rad_s2",
+        ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
@@ -218,6 +261,14 @@ class FailsafeConfig:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
+        for key in ("stop_lean_out_steer_rad", "stop_lean_out_late_steer_rad"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and abs(value) < 1.0):
+                raise FailsafeConfigError(f"{key}: expected a steer angle within +-1 rad, got {value!r}")
+        if not isinstance(self.stop_free_steer, bool):
+            raise FailsafeConfigError(
+                f"stop_free_steer: expected true or false, got {self.stop_free_steer!r}"
+            )
         if not (isinstance(self.stop_end_roll_deg, (int, float)) and 0 < self.stop_end_roll_deg < 90):
             raise FailsafeConfigError(
                 f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}"
@@ -281,6 +332,7 @@ class Watchdogs:
         #: the newest finite measurements the exit manoeuvre steers on: the steer angle, the rear
         #: wheel speed (rad/s) and the attitude (roll and roll rate finite)
         self.steer_rad = math.nan
+        self.steer_rate_rad_s = math.nan
         self.rear_rad_s = math.nan
         self.attitude: AttitudeSample | None = None
         #: per IMU (ImuSample.imu_index): [last values, since when identical (None: changing), newest t_ns]
@@ -370,6 +422,8 @@ class Watchdogs:
         elif isinstance(msg, AxisFeedback):
             if msg.axis == "steer" and math.isfinite(msg.position_rad):
                 self.steer_rad = msg.position_rad
+                if math.isfinite(msg.velocity_rad_s):
+                    self.steer_rate_rad_s = msg.velocity_rad_s
             elif msg.axis == "rear" and math.isfinite(msg.velocity_rad_s):
                 self.rear_rad_s = msg.velocity_rad_s
             # A wheel's angle is no state of the paper's model and some back-ends leave it NaN
@@ -547,11 +601,22 @@ class ExitManoeuvre:
     (s: :meth:`gain_scale`, 1 above ``stop_gain_rear_rad_s``; the command is the mean of this period's
     deltadot and the last one's, a zero at the Nyquist frequency where the roll-rate feedback rang
     through frames), which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a
-    right turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward zero at
-    ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped toward zero at
-    ``stop_decel_rad_s2``; the manoeuvre is done once it is down to ``stop_end_rear_rad_s`` (below it
-    the robot is too slow to balance by steering: the drives go idle and the wheels coast) and, while it
-    steers on a roll measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps
+    right turn) toward upright. Without one (a stuck or silent IMU) and with ``free_steer`` (the steer
+    drive takes a torque and ``stop_free_steer`` is on) the steer goes to torque control on the steer
+    encoder alone, for the rest of the stop:
+
+        T = k^2 * stop_torque_gain_nm_rad * delta - k * stop_torque_damping_nms_rad * deltadot
+        k = |omega_r| / stop_gain_rear_rad_s
+
+    (:attr:`steer_torque_nm`, N m on the steer joint): a light positive feedback on the steer angle, so
+    that the steer the fork's trail and the front assembly's mass turn into a lean is reinforced, which
+    rights the bike through the centripetal moment without any roll measurement (docs/deploy.md, "One
+    IMU, and it fails"); that stop ends at ``stop_torque_end_rear_rad_s``. Otherwise the steer is
+    released toward zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed
+    is ramped toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
+    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the drives go idle
+    and the wheels coast) and, while it steers on a roll measurement, the robot is upright within
+    ``stop_end_roll_deg`` (until then it keeps
     balancing at that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo
     bike is in docs/deploy.md.
 
@@ -560,12 +625,40 @@ class ExitManoeuvre:
         period_s: the control period.
         steer_rad: the steer angle at the start (rad; NaN: unknown, the steer is held).
         rear_wheel_rad_s: the rear wheel speed at the start (the last command applied).
+        free_steer: the steer drive can take a torque (the back-end's ``supports_steer_torque``); the
+            free-steer exit is used without a trusted roll when ``stop_free_steer`` is on too.
+        lean_rad, lean_age_s: the last roll measured (rad; NaN: none) and how old it is at the start (s):
+            the lean-out's side and target.
     """
 
+    #: stop_gain_rear_rad_s's default, the free-steer law's reference speed when that key is 0 (rad/s)
+    TORQUE_REFERENCE_REAR_RAD_S = 14.0
+
     def __init__(
-        self, config: FailsafeConfig, period_s: float, steer_rad: float, rear_wheel_rad_s: float
+        self,
+        config: FailsafeConfig,
+        period_s: float,
+        steer_rad: float,
+        rear_wheel_rad_s: float,
+        free_steer: bool = False,
+        lean_rad: float = math.nan,
+        lean_age_s: float = 0.0,
     ) -> None:
         self.config = config
+        self.can_free_steer = free_steer and config.stop_free_steer
+        #: the steer torque of the free-steer exit this period (N m on the joint), None: not in it
+        self.steer_torque_nm: float | None = None
+        #: when the free-steer exit began (ns), None: it did not
+        self.free_steer_since_ns: int | None = None
+        self.start_ns: int | None = None  # the first period's time
+        #: the lean-out's steer target (rad, paper signs): stop_lean_out_steer_rad toward the last
+        #: trusted lean's side (the drift's turn), 0 where there was none
+        span = config.stale_stop_s - config.stale_hold_s
+        late = min(1.0, max(0.0, (lean_age_s - config.stale_hold_s) / span)) if span > 0 else 1.0
+        target = config.stop_lean_out_steer_rad + late * (
+            config.stop_lean_out_late_steer_rad - config.stop_lean_out_steer_rad
+        )
+        self.lean_out_rad = target * math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 0.0
         self.dt = period_s
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
@@ -574,17 +667,43 @@ class ExitManoeuvre:
         self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
     def command(
-        self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None
+        self,
+        t_ns: int,
+        steer_rad: float | None,
+        roll: tuple[float, float] | None = None,
+        steer_rate_rad_s: float = math.nan,
     ) -> MotorCommand:
         """The command for this period, given the newest measured steer (None/NaN: integrate our
-        own) and (roll rad, roll rate rad/s) when a trusted measurement is there."""
+        own), (roll rad, roll rate rad/s) when a trusted measurement is there, and the measured steer
+        rate (rad/s; the free-steer exit's damping). In the free-steer exit the command's steer rate is
+        the measured one (what the steer did; the drive takes :attr:`steer_torque_nm` instead)."""
         cfg = self.config
+        if self.start_ns is None:
+            self.start_ns = t_ns
         measured = steer_rad is not None and math.isfinite(steer_rad)
         if measured:
             self.steer_rad = steer_rad
         rate = 0.0
-        if math.isfinite(self.steer_rad):
-            if roll is not None and all(math.isfinite(v) for v in roll):
+        trusted = roll is not None and all(math.isfinite(v) for v in roll)
+        lean_out = self.can_free_steer and not trusted and self.in_lean_out(t_ns)
+        if self.can_free_steer and not trusted and not lean_out and self.free_steer_since_ns is None:
+            self.free_steer_since_ns = t_ns  # latched: the drive stays in torque control
+        if lean_out:
+            self.roll_rad = math.nan
+            self._last_law = None
+            if math.isfinite(self.steer_rad):
+                limit = cfg.stop_lean_out_rate_rad_s
+                wanted = (self.lean_out_rad - self.steer_rad) / cfg.stop_steer_time_constant_s
+                rate = max(-limit, min(limit, wanted))
+                if not measured:
+                    self.steer_rad += rate * self.dt
+        elif self.free_steer_since_ns is not None:
+            self.roll_rad = math.nan
+            self._last_law = None
+            self.steer_torque_nm = self.free_steer_torque(steer_rad, steer_rate_rad_s)
+            rate = steer_rate_rad_s if math.isfinite(steer_rate_rad_s) else 0.0
+        elif math.isfinite(self.steer_rad):
+            if trusted:
                 self.roll_rad = roll[0]
                 target = self.gain_scale() * (
                     cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
@@ -610,11 +729,40 @@ class ExitManoeuvre:
                 )
             if not measured:
                 self.steer_rad += rate * self.dt
-        step = cfg.stop_decel_rad_s2 * self.dt
-        end = cfg.stop_end_rear_rad_s
+        decel = cfg.stop_decel_rad_s2 if self.free_steer_since_ns is None else cfg.stop_torque_decel_rad_s2
+        step = decel * self.dt
+        end = self.end_rear_rad_s
         if abs(self.rear) > end:
             self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
         return MotorCommand(t_ns, rate, self.rear)
+
+    def in_lean_out(self, t_ns: int) -> bool:
+        """``t_ns`` is within ``stop_lean_out_s`` of the manoeuvre's first period and the free steer has
+        not begun."""
+        return self.free_steer_since_ns is None and (
+            self.start_ns is None or t_ns - self.start_ns < self.config.stop_lean_out_s * 1e9
+        )
+
+    @property
+    def end_rear_rad_s(self) -> float:
+        """The rear wheel speed the stop ends at (rad/s): ``stop_torque_end_rear_rad_s`` in the
+        free-steer exit, else ``stop_end_rear_rad_s``."""
+        if self.free_steer_since_ns is not None:
+            return self.config.stop_torque_end_rear_rad_s
+        return self.config.stop_end_rear_rad_s
+
+    def free_steer_torque(self, steer_rad: float | None, steer_rate_rad_s: float) -> float:
+        """The free-steer exit's steer torque (N m on the joint) for the measured steer angle (rad) and
+        rate (rad/s) at the commanded rear wheel speed; 0 (the steer free) where the angle is not
+        measured, no damping where the rate is not."""
+        cfg = self.config
+        if steer_rad is None or not math.isfinite(steer_rad):
+            return 0.0
+        k = abs(self.rear) / (cfg.stop_gain_rear_rad_s or self.TORQUE_REFERENCE_REAR_RAD_S)
+        torque = cfg.stop_torque_gain_nm_rad * k * k * steer_rad
+        if math.isfinite(steer_rate_rad_s):
+            torque -= cfg.stop_torque_damping_nms_rad * k * steer_rate_rad_s
+        return torque
 
     def gain_scale(self) -> float:
         """The balance law's gain factor at the commanded rear wheel speed: (stop_gain_rear_rad_s /
@@ -641,7 +789,7 @@ class ExitManoeuvre:
         upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(
             self.config.stop_end_roll_deg
         )
-        return abs(self.rear) <= self.config.stop_end_rear_rad_s and upright
+        return abs(self.rear) <= self.end_rear_rad_s and upright
 
 
 @dataclass
@@ -652,6 +800,8 @@ class LadderReport:
     highest_t_ns: int | None = None
     highest_cause: str = ""
     transitions: list[Transition] = field(default_factory=list)
+    #: how the controlled stop steered when it did not steer on the roll ("" otherwise)
+    exit_mode: str = ""
 
     def as_dict(self, start_ns: int = 0) -> dict:
         """JSON-ready: ``highest_step``, ``highest_step_level``, ``reached_at_s`` (from ``start_ns``),
@@ -662,6 +812,7 @@ class LadderReport:
             "highest_step_level": int(self.highest),
             "reached_at_s": at,
             "cause": self.highest_cause,
+            **({"exit": self.exit_mode} if self.exit_mode else {}),
             "transitions": [
                 {
                     "t_s": (tr.t_ns - start_ns) / 1e9,

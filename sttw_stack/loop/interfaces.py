@@ -84,6 +84,9 @@ class VehicleIO(ABC):
     #: ``write``: an in-process simulator's plant and emulated hardware, which a robot does not
     #: run; 0 for a real vehicle. The loop's compute budget keeps it apart from the drivers'.
     simulation_cpu_ns: int = 0
+    #: The steer drive can be switched to torque control (:meth:`write_steer_torque`): the controlled
+    #: stop's free-steer exit when no roll measurement is left (sttw_stack.loop.failsafe.ExitManoeuvre).
+    supports_steer_torque: bool = False
     #: ``sttw run --dry-run`` (set before :meth:`open`, on back-ends with ``supports_dry_run`` only).
     dry_run: bool = False
     #: Where the IMU sits: (ahead of the rear contact, above the ground) with the robot upright, m;
@@ -126,6 +129,13 @@ class VehicleIO(ABC):
     @abstractmethod
     def write(self, cmd: MotorCommand) -> AppliedCommand:
         """Send ``cmd``; return the command actually applied (clipped to limits)."""
+
+    def write_steer_torque(self, cmd: MotorCommand, steer_torque_nm: float) -> AppliedCommand:
+        """Like :meth:`write`, but the steer in torque control at ``steer_torque_nm`` (N m on the steer
+        joint, positive turns it right) instead of following ``cmd.steer_rate_rad_s``; the drive stays
+        in torque control for the rest of the run. The applied steer rate is NaN (none is sent). Only
+        back-ends with :attr:`supports_steer_torque`."""
+        raise NotImplementedError(f"{type(self).__name__} has no steer torque control")
 
     @abstractmethod
     def safe_stop(self) -> None:
