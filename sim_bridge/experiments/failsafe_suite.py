@@ -142,16 +142,18 @@ CASES: tuple[FaultCase, ...] = (
         within_s=0.15,
         recovers=True,
     ),
-    # No trusted roll: the exit manoeuvre runs open loop and the unstable drift wins. A roll propagated
-    # by the model from the last trusted state (measured steer and front wheel) was tried: it leaves
-    # the truth within 0.3 s of the stop and the bike falls sooner than open loop (docs/deploy.md).
+    # No trusted roll: the free-steer exit (the steer in torque control on its encoder; with the open-loop
+    # release of before, stop_free_steer = false, the unstable drift won and the bike fell at 3.08 s). A
+    # roll propagated by the model from the last trusted state was tried too: it leaves the truth within
+    # 0.3 s of the stop and the bike fell sooner than open loop (docs/deploy.md).
     FaultCase(
         "imu-stuck",
         "IMU stuck (repeats its last sample) from 1 s",
         {"imu_stuck_at_s": 1.0},
         expect=Step.STOP,
         within_s=0.15,
-        falls=True,
+        duration_s=6.0,
+        upright_deg=10.0,
     ),
     # One IMU, EKF, the IMU fails for good at 1 s: no roll measurement is left. The free-steer exit: the
     # counter-steer eased for 0.3 s, then the steer in torque control on its encoder alone while the

@@ -465,3 +465,34 @@ def test_pos_filter_and_vel_ramp_ignore_the_torque_feed_forward_and_smooth_the_i
         ramp.torque_nm(0.0, 0.0, k * MS)
     assert ramp.vel_setpoint == pytest.approx(-100.0 * 0.020) and ramp.torque_setpoint == 0.0
     assert not any("emulated as PASSTHROUGH" in text for _, text in node.events + ramp.events)
+
+
+def test_our_driver_switches_the_steer_to_torque_control_and_the_node_applies_the_torque() -> None:
+    # The free-steer exit (sttw_stack.loop.failsafe.ExitManoeuvre): Set_Controller_Mode TORQUE_CONTROL
+    # once, then Set_Input_Vel whose float32 Torque_FF firmware 0.5.6 takes as input_torque in that
+    # mode; the joint torque becomes the motor torque through the gear ratio and direction.
+    steer = AxisConfig("steer", 1, 8.0, -1, "position", max_velocity_rad_s=4.0, max_angle_rad=0.6)
+    rear = AxisConfig("rear", 2, 1.0, 1, "velocity", max_velocity_rad_s=60.0)
+    axes = OdriveAxes([steer, rear])
+    node = EmulatedOdrive(1, OdriveNodeConfig(vel_limit=40.0, current_lim=40.0))
+    for frame in axes.arm_frames():
+        node.receive(frame, 0)
+    assert node.control_mode == ControlMode.POSITION_CONTROL
+    first = axes.command(MotorCommand(MS, 0.3, -20.0), 0.01, steer_torque_nm=0.4)
+    second = axes.command(MotorCommand(2 * MS, 0.3, -20.0), 0.01, steer_torque_nm=-0.2)
+    kinds = [type(m).__name__ for m in decoded(list(first.frames))]
+    assert kinds == ["SetControllerMode", "SetInputVel", "SetInputVel"]  # the mode once, then the rear
+    assert [type(m).__name__ for m in decoded(list(second.frames))] == ["SetInputVel", "SetInputVel"]
+    assert math.isnan(first.applied.steer_rate_rad_s)
+    assert first.applied.rear_wheel_rad_s == pytest.approx(-20.0)
+    assert first.per_axis["steer"].applied == pytest.approx(0.4)
+    for frame in first.frames:
+        node.receive(frame, MS)
+    assert node.control_mode == ControlMode.TORQUE_CONTROL
+    assert node.torque_nm(0.0, 0.0, 3 * MS) == pytest.approx(0.4 / (8.0 * -1))  # motor N m
+    for frame in second.frames:
+        node.receive(frame, 4 * MS)
+    assert node.torque_nm(0.0, 0.0, 5 * MS) == pytest.approx(-0.2 / (8.0 * -1))
+    # arming again returns the drive to its configured mode
+    arming = decoded(axes.arm_frames())
+    assert arming[0].control_mode == ControlMode.POSITION_CONTROL and not axes.axes["steer"].torque_mode

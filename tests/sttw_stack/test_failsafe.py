@@ -378,3 +378,48 @@ def test_the_exit_manoeuvre_is_done_only_upright_while_it_steers_on_a_roll():
         FailsafeConfig(stop_end_roll_deg=0.0)
     with pytest.raises(FailsafeConfigError, match="implausible_stop_count"):
         FailsafeConfig(implausible_stop_count=0)
+
+
+def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_on_the_encoder():
+    # The only IMU stuck or silent on a back-end whose steer drive takes a torque: the counter-steer
+    # is eased open loop for stop_lean_out_s, then T = k^2 kp delta - k kd deltadot (k = |omega_r| /
+    # stop_gain_rear_rad_s), and the rear slows at stop_torque_decel_rad_s2 to stop_torque_end_rear_rad_s.
+    cfg = FailsafeConfig()
+    m = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37, lean_age_s=0.02)
+    assert m.lean_out_rad == pytest.approx(-0.15)  # a counter-steer kept, on the lean's side
+    first = m.command(0, -0.26, None, 0.0)
+    assert first.steer_rate_rad_s == pytest.approx(1.0) and m.steer_torque_nm is None  # the servo, limited
+    t = int(cfg.stop_lean_out_s * 1e9)
+    k = abs(m.rear) / 14.0  # the commanded rear speed of this period, before its ramp step
+    command = m.command(t, 0.1, None, 0.5)
+    assert m.free_steer_since_ns == t and m.steer_torque_nm == pytest.approx(
+        k * k * 0.174 * 0.1 - k * 0.056 * 0.5
+    )
+    assert command.steer_rate_rad_s == 0.5  # what the steer did (the estimator's input)
+    assert m.command(t + 2, math.nan, None).rear_wheel_rad_s < 0 and m.steer_torque_nm == 0.0  # steer free
+    # a roll that comes back does not take the drive out of torque control (latched)
+    m.command(t + 3, 0.0, (0.1, 0.0), 0.0)
+    assert m.steer_torque_nm is not None and m.feedback_periods == 0
+    before = abs(m.rear)
+    m.command(t + 4, 0.0, None, 0.0)
+    assert before - abs(m.rear) == pytest.approx(cfg.stop_torque_decel_rad_s2 * PERIOD_S)
+    while not m.done:
+        m.command(t + 5, 0.0, None, 0.0)
+    assert m.rear == -cfg.stop_torque_end_rear_rad_s
+    # the lean's side and age: a left drift mirrors the target; a last roll as old as stale_stop_s
+    # (a silent IMU, the drift decayed through the hold) takes the late target
+    left = ExitManoeuvre(cfg, PERIOD_S, 0.26, -28.0, free_steer=True, lean_rad=-0.37)
+    assert left.lean_out_rad == pytest.approx(0.15)
+    late = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37, lean_age_s=0.52)
+    assert late.lean_out_rad == pytest.approx(-0.05)
+    # without torque control (or with stop_free_steer off): the open-loop release of before
+    for plain in (
+        ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, lean_rad=0.37),
+        ExitManoeuvre(FailsafeConfig(stop_free_steer=False), PERIOD_S, -0.26, -28.0, True, 0.37),
+    ):
+        assert plain.command(0, -0.26, None).steer_rate_rad_s == pytest.approx(0.2)
+        assert plain.steer_torque_nm is None and plain.end_rear_rad_s == cfg.stop_end_rear_rad_s
+    with pytest.raises(FailsafeConfigError, match="stop_free_steer"):
+        FailsafeConfig(stop_free_steer=1)
+    with pytest.raises(FailsafeConfigError, match="stop_lean_out_steer_rad"):
+        FailsafeConfig(stop_lean_out_steer_rad=2.0)
