@@ -517,7 +517,6 @@ class ControlLoop:
         elif ladder.watchdogs.imu_trusted() and seen.attitude is not None:
             roll = (seen.attitude.roll_rad, seen.attitude.roll_rate_rad_s)
         lean = seen.attitude.roll_rad if seen.attitude is not None else math.nan
-        lean_age_s = (t_ns - seen.attitude.t_ns) / 1e9 if seen.attitude is not None else 0.0
         # else: an IMU that is stuck or silent; an estimate built on it is no better: open loop
         if ladder.manoeuvre is None:
             # Ramp down from what the rear wheel measures (else what it was told last): no step in
@@ -533,7 +532,6 @@ class ControlLoop:
                 rear,
                 free_steer=self.io.supports_steer_torque,
                 lean_rad=lean,
-                lean_age_s=lean_age_s,
             )
         manoeuvre = ladder.manoeuvre
         began = manoeuvre.free_steer_since_ns

@@ -115,6 +115,12 @@ class FailsafeConfig:
         stale_warn_s, stale_hold_s, stale_stop_s: a sensor source (the IMU, each axis'
             encoder) silent this long requests warn / hold / controlled stop.
         imu_stuck_s: HIGHRES_IMU values bit-identical this long: controlled stop.
+        imu_stale_stop_s: the IMU stream (every IMU) silent this long requests a controlled stop, if
+            sooner than ``stale_stop_s``: without a roll measurement the hold before it runs open
+            loop in the unstable drift (the roll at the stop's start spread 16-26 deg over seeds
+            after 0.4 s of it, 21 deg after 0.1 s), and the free-steer exit's open-loop first part
+            is made for a stop that begins in the drift. Longer than an IMU dropout the run should
+            ride through (200 ms holds).
         implausible_stop_count, implausible_window_s: this many CAN values refused as
             implausible (a frame corrupted past the CRC: a buggy node) within this long request
             a controlled stop; a single one warns. A bus that corrupts what the drives send
@@ -155,10 +161,6 @@ class FailsafeConfig:
             (rad/s), open loop: from the drift's -15 deg of counter-steer the free steer alone fell
             inward within 0.35 s, steering into the lean or to zero fast whipped the bike over to the
             outside (measured, docs/deploy.md).
-        stop_lean_out_late_steer_rad: the lean-out's target when the last roll measurement is
-            ``stale_stop_s`` old at the stop's start (a silent IMU: the hold before the stop ran on the
-            plan's feed-forward and the drift's lean decayed); linear in that age between
-            ``stale_hold_s`` (``stop_lean_out_steer_rad``) and ``stale_stop_s``.
         stop_torque_decel_rad_s2: the rear wheel's deceleration in the free-steer exit (rad/s^2): slower
             than ``stop_decel_rad_s2``, the law's weave settles before the stop ends.
         stop_torque_end_rear_rad_s: the free-steer stop ends (drives idle) at this rear wheel speed:
@@ -179,6 +181,7 @@ class FailsafeConfig:
     stale_warn_s: float = 0.05
     stale_hold_s: float = 0.1
     stale_stop_s: float = 0.5
+    imu_stale_stop_s: float = 0.25
     imu_stuck_s: float = 0.1
     implausible_stop_count: int = 1
     implausible_window_s: float = 1.0
@@ -204,7 +207,6 @@ class FailsafeConfig:
     stop_torque_decel_rad_s2: float = 2.0
     stop_lean_out_s: float = 0.3
     stop_lean_out_steer_rad: float = -0.15
-    stop_lean_out_late_steer_rad: float = -0.05
     stop_lean_out_rate_rad_s: float = 1.0
     stop_decel_rad_s2: float = 5.0
     stop_end_rear_rad_s: float = 8.0
@@ -218,6 +220,7 @@ class FailsafeConfig:
             "stale_hold_s",
             "stale_stop_s",
             "imu_stuck_s",
+            "imu_stale_stop_s",
             "implausible_window_s",
             "hold_max_s",
             "stop_steer_time_constant_s",
@@ -245,6 +248,11 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
+        if not self.stale_hold_s <= self.imu_stale_stop_s:
+            raise FailsafeConfigError(
+                f"imu_stale_stop_s: expected at least stale_hold_s ({self.stale_hold_s!r}), got "
+                f"{self.imu_stale_stop_s!r}"
+            )
         if not self.stale_warn_s <= self.stale_hold_s <= self.stale_stop_s:
             raise FailsafeConfigError(
                 f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
@@ -261,10 +269,11 @@ class FailsafeConfig:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
-        for key in ("stop_lean_out_steer_rad", "stop_lean_out_late_steer_rad"):
-            value = getattr(self, key)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and abs(value) < 1.0):
-                raise FailsafeConfigError(f"{key}: expected a steer angle within +-1 rad, got {value!r}")
+        value = self.stop_lean_out_steer_rad
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and abs(value) < 1.0):
+            raise FailsafeConfigError(
+                f"stop_lean_out_steer_rad: expected a steer angle within +-1 rad, got {value!r}"
+            )
         if not isinstance(self.stop_free_steer, bool):
             raise FailsafeConfigError(
                 f"stop_free_steer: expected true or false, got {self.stop_free_steer!r}"
@@ -323,6 +332,7 @@ class Watchdogs:
             s(config.stale_stop_s),
         )
         self._stuck_ns = s(config.imu_stuck_s)
+        self._imu_stop_ns = min(self._stop_ns, s(config.imu_stale_stop_s))
         #: source ("imu", "axis/steer", ...) -> receive time of its newest sample
         self.last_seen: dict[str, int] = {}
         #: the first period's time: staleness counts from here at the earliest, because samples
@@ -510,8 +520,13 @@ class Watchdogs:
         cfg, t, out = self.config, self._t_ns, []
         for source, seen in self.last_seen.items():
             age = t - max(seen, self._first_ns if self._first_ns is not None else seen)
+            stop = (
+                (self._imu_stop_ns, "imu_stale_stop_s")
+                if source == "imu"
+                else (self._stop_ns, "stale_stop_s")
+            )
             for limit, step, key in (
-                (self._stop_ns, Step.STOP, "stale_stop_s"),
+                (stop[0], Step.STOP, stop[1]),
                 (self._hold_ns, Step.HOLD, "stale_hold_s"),
                 (self._warn_ns, Step.WARN, "stale_warn_s"),
             ):
@@ -627,8 +642,7 @@ class ExitManoeuvre:
         rear_wheel_rad_s: the rear wheel speed at the start (the last command applied).
         free_steer: the steer drive can take a torque (the back-end's ``supports_steer_torque``); the
             free-steer exit is used without a trusted roll when ``stop_free_steer`` is on too.
-        lean_rad, lean_age_s: the last roll measured (rad; NaN: none) and how old it is at the start (s):
-            the lean-out's side and target.
+        lean_rad: the last roll measured (rad; NaN: none): the side the lean-out's target is on.
     """
 
     #: stop_gain_rear_rad_s's default, the free-steer law's reference speed when that key is 0 (rad/s)
@@ -642,7 +656,6 @@ class ExitManoeuvre:
         rear_wheel_rad_s: float,
         free_steer: bool = False,
         lean_rad: float = math.nan,
-        lean_age_s: float = 0.0,
     ) -> None:
         self.config = config
         self.can_free_steer = free_steer and config.stop_free_steer
@@ -653,12 +666,9 @@ class ExitManoeuvre:
         self.start_ns: int | None = None  # the first period's time
         #: the lean-out's steer target (rad, paper signs): stop_lean_out_steer_rad toward the last
         #: trusted lean's side (the drift's turn), 0 where there was none
-        span = config.stale_stop_s - config.stale_hold_s
-        late = min(1.0, max(0.0, (lean_age_s - config.stale_hold_s) / span)) if span > 0 else 1.0
-        target = config.stop_lean_out_steer_rad + late * (
-            config.stop_lean_out_late_steer_rad - config.stop_lean_out_steer_rad
+        self.lean_out_rad = (
+            config.stop_lean_out_steer_rad * math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 0.0
         )
-        self.lean_out_rad = target * math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 0.0
         self.dt = period_s
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0

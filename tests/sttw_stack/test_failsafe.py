@@ -82,10 +82,21 @@ def test_a_silent_imu_walks_up_warn_hold_stop_at_its_thresholds():
         t = feed.t_ns + 20 * MS
         step = feed.period([encoder(t), encoder(t, "rear", 0.0)], estimate(t))
         steps.setdefault(step, feed.t_ns - silent_from)
-    # stale_warn_s 0.05, stale_hold_s 0.1, stale_stop_s 0.5: the first period past each
-    assert steps[Step.WARN] == 60 * MS and steps[Step.HOLD] == 120 * MS and steps[Step.STOP] == 520 * MS
+    # stale_warn_s 0.05, stale_hold_s 0.1, and for the IMU imu_stale_stop_s 0.25 (sooner than
+    # stale_stop_s 0.5: without a roll the hold runs open loop): the first period past each
+    assert steps[Step.WARN] == 60 * MS and steps[Step.HOLD] == 120 * MS and steps[Step.STOP] == 260 * MS
     assert [m.after for m in feed.moves] == [Step.WARN, Step.HOLD, Step.STOP]
-    assert "imu silent for 0.520 s" in feed.moves[-1].cause
+    assert "imu silent for 0.260 s (imu_stale_stop_s 0.25 s)" in feed.moves[-1].cause
+    # an encoder silent: stale_stop_s
+    feed = Feed()
+    feed.healthy(5)
+    silent_from = feed.t_ns
+    while feed.ladder.step < Step.STOP and feed.t_ns - silent_from < 1_000 * MS:
+        t = feed.t_ns + 20 * MS
+        feed.period([imu(t, 0.1 + 1e-6 * (t // MS)), encoder(t)], estimate(t))
+    assert feed.t_ns - silent_from == 520 * MS and "axis/rear silent for 0.520 s" in feed.moves[-1].cause
+    with pytest.raises(FailsafeConfigError, match="imu_stale_stop_s"):
+        FailsafeConfig(imu_stale_stop_s=0.05)
 
 
 def test_hold_steps_back_to_normal_after_clear_periods_but_a_stop_is_latched():
@@ -385,7 +396,7 @@ def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_o
     # is eased open loop for stop_lean_out_s, then T = k^2 kp delta - k kd deltadot (k = |omega_r| /
     # stop_gain_rear_rad_s), and the rear slows at stop_torque_decel_rad_s2 to stop_torque_end_rear_rad_s.
     cfg = FailsafeConfig()
-    m = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37, lean_age_s=0.02)
+    m = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37)
     assert m.lean_out_rad == pytest.approx(-0.15)  # a counter-steer kept, on the lean's side
     first = m.command(0, -0.26, None, 0.0)
     assert first.steer_rate_rad_s == pytest.approx(1.0) and m.steer_torque_nm is None  # the servo, limited
@@ -406,12 +417,9 @@ def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_o
     while not m.done:
         m.command(t + 5, 0.0, None, 0.0)
     assert m.rear == -cfg.stop_torque_end_rear_rad_s
-    # the lean's side and age: a left drift mirrors the target; a last roll as old as stale_stop_s
-    # (a silent IMU, the drift decayed through the hold) takes the late target
+    # a left drift mirrors the target
     left = ExitManoeuvre(cfg, PERIOD_S, 0.26, -28.0, free_steer=True, lean_rad=-0.37)
     assert left.lean_out_rad == pytest.approx(0.15)
-    late = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37, lean_age_s=0.52)
-    assert late.lean_out_rad == pytest.approx(-0.05)
     # without torque control (or with stop_free_steer off): the open-loop release of before
     for plain in (
         ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, lean_rad=0.37),
