@@ -455,9 +455,8 @@ class ControlLoop:
                 self.publish(Topics.EVENT, event)
         self.publish(Topics.COMMAND, command)
         compute.enter("drivers")
-        torque = (
-            self.ladder.manoeuvre.steer_torque_nm if step == Step.STOP and self.ladder.manoeuvre else None
-        )
+        manoeuvre = self.ladder.manoeuvre if step == Step.STOP else None
+        torque = manoeuvre.steer_torque_nm if manoeuvre is not None else None
         if torque is None:
             applied = self.io.write(command)
         else:
@@ -502,8 +501,10 @@ class ControlLoop:
 
     def _exit_command(self, t_ns: int, estimate: StateEstimate | None) -> MotorCommand:
         """The controlled stop's command: from the measured steer and the last rear command, on the
-        attitude's roll while the IMU is trusted (open loop once it is not; the estimate's roll
-        where there is no IMU stream at all)."""
+        attitude's roll while the IMU is trusted (once it is not: the free-steer exit where the
+        back-end's steer takes a torque, with an event, a ``failsafe/exit`` health record and the
+        summary's ``failsafe.exit`` when it begins, else open loop; the estimate's roll where there is
+        no IMU stream at all)."""
         ladder = self.ladder
         seen = ladder.watchdogs  # the newest measurements, kept as it watches the frames
         steer = seen.steer_rad
@@ -516,8 +517,9 @@ class ControlLoop:
                 roll = (estimate.roll_rad, estimate.roll_rate_rad_s)
         elif ladder.watchdogs.imu_trusted() and seen.attitude is not None:
             roll = (seen.attitude.roll_rad, seen.attitude.roll_rate_rad_s)
+        # else: an IMU that is stuck or silent; an estimate built on it is no better: the free-steer
+        # exit (its lean-out on the side of the last lean measured), or open loop
         lean = seen.attitude.roll_rad if seen.attitude is not None else math.nan
-        # else: an IMU that is stuck or silent; an estimate built on it is no better: open loop
         if ladder.manoeuvre is None:
             # Ramp down from what the rear wheel measures (else what it was told last): no step in
             # what the wheel does. The last command can be far from it (an MPC fed corrupted

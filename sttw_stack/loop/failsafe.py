@@ -11,6 +11,7 @@ watchdog                trips when                                    requests
 sensor staleness        the IMU or an axis' encoder (each source      warn > stale_warn_s,
                         seen once) is silent                          hold > stale_hold_s,
                                                                       stop > stale_stop_s
+                                                                      (the IMU: imu_stale_stop_s)
 non-finite sample       an IMU / attitude / encoder value is NaN/inf  hold (that period)
 implausible CAN value   the CAN driver refused a decoded value that   warn; implausible_stop_count
                         cannot be physical (drivers.odrive.axis.      within implausible_window_s:
@@ -42,8 +43,9 @@ The ladder (:class:`Step`):
   Held longer than ``hold_max_s`` it becomes a controlled stop.
 - **controlled stop** (latched): the exit manoeuvre (:class:`ExitManoeuvre`): the steer
   follows a balance law on the measured roll (steering into the lean, out of the drift's
-  counter-steer, toward upright; open-loop release toward zero when the IMU is not
-  trusted) and the rear wheel speed is ramped down at ``stop_decel_rad_s2``. Once it is
+  counter-steer, toward upright; without a trusted IMU, the free-steer exit where the steer
+  drive takes a torque, else an open-loop release toward zero) and the rear wheel speed is
+  ramped down at ``stop_decel_rad_s2``. Once it is
   down to ``stop_end_rear_rad_s`` (and, steering on a roll, upright within
   ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
   takes longer than ``stop_max_s``: Estop.

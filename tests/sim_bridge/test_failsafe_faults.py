@@ -229,3 +229,34 @@ def test_with_corrupted_frames_the_controlled_stop_ends_upright_in_every_seed(se
     assert check(c, outcome) == [], (outcome.transitions, outcome.stop_reason)
     assert outcome.stop_reason.startswith("failsafe: controlled stop complete"), outcome.stop_reason
     assert abs(outcome.final_roll_deg) <= 10.0 and outcome.axes_idle
+
+
+#: One IMU that fails for good: no roll measurement is left; the free-steer exit must end upright.
+ONE_IMU = ("imu-stuck-1", "imu-silent-1", "imu-nan-1")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ONE_IMU)
+@pytest.mark.parametrize("seed", [1, 3, 9])
+def test_with_one_imu_that_fails_the_free_steer_stop_ends_upright_over_seeds(name, seed):
+    # seeds 3 and 9 fell (silent) when the IMU's stop waited for stale_stop_s (0.5 s of open-loop hold)
+    c = case(name)
+    outcome = run_case(c, seed=seed)
+    assert check(c, outcome) == [], (seed, outcome.transitions, outcome.stop_reason, outcome.final_roll_deg)
+
+
+@pytest.mark.slow
+def test_the_free_steer_exit_is_a_health_record_an_event_and_a_summary_line(tmp_path):
+    from sim_bridge.experiments.failsafe_suite import config_for
+    from sttw_stack.app.run import run
+    from sttw_stack.core.msgs import SourceHealth
+
+    c = case("imu-stuck-1")
+    path = tmp_path / "one.mcap"
+    s = run(config_for(c, duration_s=c.duration_s, mcap_path=str(path)), confirm_arm=lambda: True).summary
+    assert s["failsafe"]["exit"].startswith("no trusted roll measurement (the only IMU stuck or silent)")
+    assert s["stop_reason"].startswith("failsafe: controlled stop complete")
+    records = [m for _, m in read_messages(path, [topic_of(SourceHealth)]) if m.source == "failsafe/exit"]
+    assert len(records) == 1 and not records[0].ok and "free-steer exit" in records[0].detail
+    events = [m for _, m in read_messages(path, [Topics.EVENT]) if "free-steer exit" in m.detail]
+    assert len(events) == 1

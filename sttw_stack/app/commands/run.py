@@ -273,6 +273,8 @@ def print_summary(s: dict) -> None:
     f = s.get("failsafe") or {}
     if f.get("highest_step_level"):
         print(f"  failsafe: highest step {f['highest_step']} at {f['reached_at_s']:.2f} s: {f['cause']}")
+        if f.get("exit"):
+            print(f"  failsafe exit: {f['exit']}")
     m = s["mpc"]
     print(
         f"  MPC ({m['solver']}): solve p50 {m['solve_ms_p50']:.2f} ms, p99 {m['solve_ms_p99']:.2f} ms, "
