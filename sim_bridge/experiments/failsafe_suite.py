@@ -10,7 +10,8 @@ after the fault and how much of the run the MCAP log holds.
 
 The redundant-IMU cases (``imus = 2``) run the same scenario with the EKF, which votes between the
 flight controller's two IMUs (:mod:`estimators.imu_vote`); every other case runs the single-IMU
-flight controller it documents (``[io] imus = 1``).
+flight controller it documents (``[io] imus = 1``), the ``-1`` cases with the EKF (the only IMU
+fails for good: the controlled stop's free-steer exit, :class:`sttw_stack.loop.failsafe.ExitManoeuvre`).
 
 ``python -m sim_bridge.experiments.failsafe_suite`` prints the table of docs/deploy.md (``--json`` for the
 rows; ``--case NAME`` for some). The tests (``tests/sim_bridge/test_failsafe_faults.py``)
