@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             print(line + ("" if not problems else " -- " + "; ".join(problems)), file=sys.stderr, flush=True)
             if problems:
                 how = o.stop_reason.split(" (")[0] or "ran to the end"
-                others.append(f"seed {seed}: {how} ({o.final_roll_deg:+.1f} deg)")
+                others.append(f"seed {seed}: {how} ({o.final_roll_deg:+.1f} deg)".replace("|", "\\|"))
             else:
                 ok.append(seed)
                 rolls.append(abs(o.final_roll_deg))

@@ -166,7 +166,7 @@ class FailsafeConfig:
         stop_torque_decel_rad_s2: the rear wheel's deceleration in the free-steer exit (rad/s^2): slower
             than ``stop_decel_rad_s2``, the law's weave settles before the stop ends.
         stop_torque_end_rear_rad_s: the free-steer stop ends (drives idle) at this rear wheel speed:
-            below ~1.2 m/s no such law keeps the MuJoCo bike up.
+            slowed below about 1.0 m/s the scheduled law did not keep the MuJoCo bike up.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
         stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
