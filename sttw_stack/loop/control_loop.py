@@ -545,7 +545,7 @@ class ControlLoop:
                 f"{manoeuvre.end_rear_rad_s:g} rad/s of rear wheel speed"
             )
             ladder.report.exit_mode = detail
-            self._event(t_ns, "failsafe", detail)
+            self._event(t_ns, "failsafe-exit", detail)
             health = SourceHealth(t_ns, "failsafe/exit", False, int(Step.STOP), 0, detail)
             self.publish(topic_of(health), health)
         return command
