@@ -119,8 +119,9 @@ class FailsafeConfig:
         imu_stuck_s: HIGHRES_IMU values bit-identical this long: controlled stop.
         imu_stale_stop_s: the IMU stream (every IMU) silent this long requests a controlled stop, if
             sooner than ``stale_stop_s``: without a roll measurement the hold before it runs open
-            loop in the unstable drift (the roll at the stop's start spread 16-26 deg over seeds
-            after 0.4 s of it, 21 deg after 0.1 s), and the free-steer exit's open-loop first part
+            loop in the unstable drift (after 0.4 s of it the roll at the stop's start spread 15-26
+            deg over the seeds traced, 0, 3 and 4; 21 deg after 0.1 s), and the free-steer exit's
+            open-loop first part
             is made for a stop that begins in the drift. Longer than an IMU dropout the run should
             ride through (200 ms holds).
         implausible_stop_count, implausible_window_s: this many CAN values refused as
