@@ -57,6 +57,7 @@ from sttw_stack.core.msgs import (
     MotorCommand,
     SensorFrame,
     SolverStats,
+    SourceHealth,
     StateEstimate,
     topic_of,
 )
@@ -454,7 +455,15 @@ class ControlLoop:
                 self.publish(Topics.EVENT, event)
         self.publish(Topics.COMMAND, command)
         compute.enter("drivers")
-        applied = self.io.write(command)
+        manoeuvre = self.ladder.manoeuvre if step == Step.STOP else None
+        torque = manoeuvre.steer_torque_nm if manoeuvre is not None else None
+        if torque is None:
+            applied = self.io.write(command)
+        else:
+            # The steer in torque control: no rate went on the wire; what it did is the measured rate
+            # (the estimator's input).
+            applied = self.io.write_steer_torque(command, torque)
+            applied = AppliedCommand(applied.t_ns, command.steer_rate_rad_s, applied.rear_wheel_rad_s)
         self._applied = applied
         self.publish(Topics.APPLIED, applied)
         if (
@@ -492,8 +501,10 @@ class ControlLoop:
 
     def _exit_command(self, t_ns: int, estimate: StateEstimate | None) -> MotorCommand:
         """The controlled stop's command: from the measured steer and the last rear command, on the
-        attitude's roll while the IMU is trusted (open loop once it is not; the estimate's roll
-        where there is no IMU stream at all)."""
+        attitude's roll while the IMU is trusted (once it is not: the free-steer exit where the
+        back-end's steer takes a torque, with an event, a ``failsafe/exit`` health record and the
+        summary's ``failsafe.exit`` when it begins, else open loop; the estimate's roll where there is
+        no IMU stream at all)."""
         ladder = self.ladder
         seen = ladder.watchdogs  # the newest measurements, kept as it watches the frames
         steer = seen.steer_rad
@@ -506,7 +517,9 @@ class ControlLoop:
                 roll = (estimate.roll_rad, estimate.roll_rate_rad_s)
         elif ladder.watchdogs.imu_trusted() and seen.attitude is not None:
             roll = (seen.attitude.roll_rad, seen.attitude.roll_rate_rad_s)
-        # else: an IMU that is stuck or silent; an estimate built on it is no better: open loop
+        # else: an IMU that is stuck or silent; an estimate built on it is no better: the free-steer
+        # exit (its lean-out on the side of the last lean measured), or open loop
+        lean = seen.attitude.roll_rad if seen.attitude is not None else math.nan
         if ladder.manoeuvre is None:
             # Ramp down from what the rear wheel measures (else what it was told last): no step in
             # what the wheel does. The last command can be far from it (an MPC fed corrupted
@@ -514,8 +527,28 @@ class ControlLoop:
             rear = seen.rear_rad_s
             if not math.isfinite(rear):
                 rear = self._applied.rear_wheel_rad_s if self._applied is not None else math.nan
-            ladder.manoeuvre = ExitManoeuvre(ladder.config, self.period_ns / 1e9, steer, rear)
-        return ladder.manoeuvre.command(t_ns, steer, roll)
+            ladder.manoeuvre = ExitManoeuvre(
+                ladder.config,
+                self.period_ns / 1e9,
+                steer,
+                rear,
+                free_steer=self.io.supports_steer_torque,
+                lean_rad=lean,
+            )
+        manoeuvre = ladder.manoeuvre
+        began = manoeuvre.free_steer_since_ns
+        command = manoeuvre.command(t_ns, steer, roll, seen.steer_rate_rad_s)
+        if began is None and manoeuvre.free_steer_since_ns is not None:
+            detail = (
+                "no trusted roll measurement (the only IMU stuck or silent): the steer in torque "
+                "control on the steer encoder (free-steer exit), down to "
+                f"{manoeuvre.end_rear_rad_s:g} rad/s of rear wheel speed"
+            )
+            ladder.report.exit_mode = detail
+            self._event(t_ns, "failsafe-exit", detail)
+            health = SourceHealth(t_ns, "failsafe/exit", False, int(Step.STOP), 0, detail)
+            self.publish(topic_of(health), health)
+        return command
 
     def _estop(self, t_ns: int) -> None:
         """Estop every axis (the back-end's ``estop``; one without drives does nothing, and the run's
