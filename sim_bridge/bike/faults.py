@@ -28,6 +28,11 @@ at 0 when the bike is built and runs while it is held)::
     gnss_fix_type_at_s = 10.0     GNSS: the fix type drops ...
     gnss_fix_type = 3             ... to this GPS_FIX_TYPE (3: a plain 3D fix, 5: RTK float), with that
                                   fix's accuracy (sim_bridge.plant.position)
+    random_every_s = 0.0          a seeded random schedule of the non-fatal faults, one at a time,
+                                  this many seconds apart on average (> 2; 0: none) ...
+    random_from_s = 5.0           ... the first no earlier than this ...
+    random_kinds = []             ... drawn from these kinds (default: every kind the IMU count
+                                  allows; sim_bridge.bike.fault_schedule)
 
 The link impairments act on every frame in both directions, in this order: loss (the
 frame vanishes), corruption (one byte of a non-empty payload is XORed with a random
@@ -44,6 +49,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from sim_bridge.bike.fault_schedule import MIN_GAP_S, RANDOM_FAULT_KINDS
 from sim_bridge.errors import SimConfigError
 
 #: ``corrupt_direction`` values: every frame, the frames the drives receive, the frames they send.
@@ -96,8 +102,22 @@ class BikeFaults:
     position_stuck_at_s: float | None = None
     gnss_fix_type_at_s: float | None = None
     gnss_fix_type: int = 3
+    random_every_s: float = 0.0
+    random_from_s: float = 5.0
+    random_kinds: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        every = self.random_every_s
+        if not (math.isfinite(every) and (every == 0.0 or every > MIN_GAP_S)):
+            raise BikeFaultError(
+                f"random_every_s: expected 0 (none) or a mean time between faults above {MIN_GAP_S:g} s, "
+                f"got {self.random_every_s!r}"
+            )
+        unknown = [k for k in self.random_kinds if k not in RANDOM_FAULT_KINDS]
+        if unknown:
+            raise BikeFaultError(
+                f"random_kinds: expected kinds among {', '.join(RANDOM_FAULT_KINDS)}, got {unknown!r}"
+            )
         if isinstance(self.imu_index, bool) or not isinstance(self.imu_index, int) or self.imu_index < 0:
             raise BikeFaultError(f"imu_index: expected an IMU index 0, 1 or 2, got {self.imu_index!r}")
         _check_percent("frame_loss_percent", self.frame_loss_percent)
@@ -123,6 +143,7 @@ class BikeFaults:
             "position_silent_at_s",
             "position_stuck_at_s",
             "gnss_fix_type_at_s",
+            "random_from_s",
         ):
             _check_time(key, getattr(self, key))
         if self.position_silent_at_s is not None:

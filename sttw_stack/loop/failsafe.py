@@ -11,6 +11,7 @@ watchdog                trips when                                    requests
 sensor staleness        the IMU or an axis' encoder (each source      warn > stale_warn_s,
                         seen once) is silent                          hold > stale_hold_s,
                                                                       stop > stale_stop_s
+                                                                      (the IMU: imu_stale_stop_s)
 non-finite sample       an IMU / attitude / encoder value is NaN/inf  hold (that period)
 implausible CAN value   the CAN driver refused a decoded value that   warn; implausible_stop_count
                         cannot be physical (drivers.odrive.axis.      within implausible_window_s:
@@ -30,6 +31,9 @@ axis error              axis_error_heartbeats heartbeats in a row     Estop (a s
 bus voltage             a Get_Bus_Voltage_Current answer below        warn < bus_voltage_warn_v,
                         bus_voltage_warn_v / min_bus_voltage_v        stop < min_bus_voltage_v
 roll                    the estimate's |roll| beyond roll_limit_deg   stop
+front tyre lifting      every live IMU's forward specific force       stop
+                        above front_lift_accel_m_s2 in every sample
+                        of front_lift_window_s (a sudden grip)
 operator                Ctrl-C (KeyboardInterrupt) during the run     Estop
 ======================  ============================================  =====================
 
@@ -42,8 +46,9 @@ The ladder (:class:`Step`):
   Held longer than ``hold_max_s`` it becomes a controlled stop.
 - **controlled stop** (latched): the exit manoeuvre (:class:`ExitManoeuvre`): the steer
   follows a balance law on the measured roll (steering into the lean, out of the drift's
-  counter-steer, toward upright; open-loop release toward zero when the IMU is not
-  trusted) and the rear wheel speed is ramped down at ``stop_decel_rad_s2``. Once it is
+  counter-steer, toward upright; without a trusted IMU, the free-steer exit where the steer
+  drive takes a torque, else an open-loop release toward zero) and the rear wheel speed is
+  ramped down at ``stop_decel_rad_s2``. Once it is
   down to ``stop_end_rear_rad_s`` (and, steering on a roll, upright within
   ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
   takes longer than ``stop_max_s``: Estop.
@@ -115,6 +120,13 @@ class FailsafeConfig:
         stale_warn_s, stale_hold_s, stale_stop_s: a sensor source (the IMU, each axis'
             encoder) silent this long requests warn / hold / controlled stop.
         imu_stuck_s: HIGHRES_IMU values bit-identical this long: controlled stop.
+        imu_stale_stop_s: the IMU stream (every IMU) silent this long requests a controlled stop, if
+            sooner than ``stale_stop_s``: without a roll measurement the hold before it runs open
+            loop in the unstable drift (after 0.4 s of it the roll at the stop's start spread 15-26
+            deg over the seeds traced, 0, 3 and 4; 21 deg after 0.1 s), and the free-steer exit's
+            open-loop first part
+            is made for a stop that begins in the drift. Longer than an IMU dropout the run should
+            ride through (200 ms holds).
         implausible_stop_count, implausible_window_s: this many CAN values refused as
             implausible (a frame corrupted past the CRC: a buggy node) within this long request
             a controlled stop; a single one warns. A bus that corrupts what the drives send
@@ -129,6 +141,18 @@ class FailsafeConfig:
         solver_failure_streak: failed MPC solves in a row that request hold.
         overrun_streak: loop period overruns in a row that request hold (one: warn).
         roll_limit_deg: |estimated roll| beyond this requests a controlled stop.
+        front_lift_accel_m_s2, front_lift_window_s: every live IMU's forward specific force (FRD x,
+            m/s^2) above ``front_lift_accel_m_s2`` in each of its samples of the last
+            ``front_lift_window_s`` (s) requests a controlled stop ("front tyre lifting"; 0
+            disables): the rear tyre's forward force, at the ground below the centre of mass,
+            pitches the robot back over the rear contact and unloads the front tyre (in the
+            virtual bike's 21 deg drift the front leaves the ground from about 4.5 m/s^2 on).
+            A sudden grip (the floor's mu doubling under a settled drift) does that within 40 ms,
+            before the MPC's inputs can act, while a controlled stop begun then ends upright. The
+            defaults are measured on the virtual bike (docs/ekf.md, "The friction envelope"): over
+            16 ms, the falling steps 0.30 -> 0.60 read 4.74-4.84 m/s^2 at the last period a stop
+            still ends upright, every held case at most 4.28 (a drift begun on 0.50); a window of
+            40 ms comes a period too late. A robot's own come from its mass geometry and IMU mount.
         bus_voltage_warn_v, min_bus_voltage_v: a drive's bus voltage below these requests
             warn / a controlled stop (0 disables).
         stop_roll_gain, stop_roll_rate_gain, stop_steer_time_constant_s, stop_steer_rate_rad_s:
@@ -139,7 +163,26 @@ class FailsafeConfig:
             of the balance law grow as (stop_gain_rear_rad_s / |omega_r|)^2: the centripetal
             roll moment a steer angle makes falls with the square of the speed, so a fixed gain
             that rights the robot at speed lets its lean diverge at walking pace.
-        stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero.
+        stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero
+            (a back-end whose steer drive has no torque control, or ``stop_free_steer`` false).
+        stop_free_steer: without a trusted roll measurement (the only IMU stuck or silent), and where
+            the steer drive takes a torque (``VehicleIO.supports_steer_torque``): the steer in torque
+            control on the steer encoder alone, ``T = kp(omega_r) delta - kd(omega_r) deltadot``, which
+            lets the fork's trail and the front wheel's mass steer into the lean (measured on the
+            MuJoCo bike: docs/deploy.md, "One IMU, and it fails").
+        stop_torque_gain_nm_rad, stop_torque_damping_nms_rad: kp and kd of that law (N m per rad,
+            N m s per rad) at ``stop_gain_rear_rad_s`` of rear wheel speed (14 rad/s if that key is 0);
+            kp scales with the rear wheel speed squared, kd with it.
+        stop_lean_out_s, stop_lean_out_steer_rad, stop_lean_out_rate_rad_s: before the free steer,
+            the steer servo takes the steer this long (s) toward ``stop_lean_out_steer_rad`` (rad,
+            positive into the last trusted lean, negative: a counter-steer kept) at most this fast
+            (rad/s), open loop: from the drift's -15 deg of counter-steer the free steer alone fell
+            inward within 0.35 s, steering into the lean or to zero fast whipped the bike over to the
+            outside (measured, docs/deploy.md).
+        stop_torque_decel_rad_s2: the rear wheel's deceleration in the free-steer exit (rad/s^2): slower
+            than ``stop_decel_rad_s2``, the law's weave settles before the stop ends.
+        stop_torque_end_rear_rad_s: the free-steer stop ends (drives idle) at this rear wheel speed:
+            slowed below about 1.0 m/s the scheduled law did not keep the MuJoCo bike up.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
         stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
@@ -156,6 +199,7 @@ class FailsafeConfig:
     stale_warn_s: float = 0.05
     stale_hold_s: float = 0.1
     stale_stop_s: float = 0.5
+    imu_stale_stop_s: float = 0.25
     imu_stuck_s: float = 0.1
     implausible_stop_count: int = 1
     implausible_window_s: float = 1.0
@@ -166,6 +210,8 @@ class FailsafeConfig:
     solver_failure_streak: int = 3
     overrun_streak: int = 5
     roll_limit_deg: float = 45.0
+    front_lift_accel_m_s2: float = 4.5
+    front_lift_window_s: float = 0.016
     bus_voltage_warn_v: float = 0.0
     min_bus_voltage_v: float = 10.0
     stop_roll_gain: float = 2.0
@@ -174,6 +220,14 @@ class FailsafeConfig:
     stop_steer_time_constant_s: float = 0.05
     stop_steer_rate_rad_s: float = 6.0
     stop_release_rate_rad_s: float = 0.2
+    stop_free_steer: bool = True
+    stop_torque_gain_nm_rad: float = 0.174
+    stop_torque_damping_nms_rad: float = 0.056
+    stop_torque_end_rear_rad_s: float = 15.0
+    stop_torque_decel_rad_s2: float = 2.0
+    stop_lean_out_s: float = 0.3
+    stop_lean_out_steer_rad: float = -0.15
+    stop_lean_out_rate_rad_s: float = 1.0
     stop_decel_rad_s2: float = 5.0
     stop_end_rear_rad_s: float = 8.0
     stop_end_roll_deg: float = 10.0
@@ -186,6 +240,7 @@ class FailsafeConfig:
             "stale_hold_s",
             "stale_stop_s",
             "imu_stuck_s",
+            "imu_stale_stop_s",
             "implausible_window_s",
             "hold_max_s",
             "stop_steer_time_constant_s",
@@ -194,14 +249,31 @@ class FailsafeConfig:
             "stop_decel_rad_s2",
             "stop_max_s",
             "odrive_watchdog_timeout_s",
+            "front_lift_window_s",
         ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FailsafeConfigError(f"{key}: expected a positive number, got {value!r}")
-        for key in ("stop_roll_gain", "stop_roll_rate_gain", "stop_gain_rear_rad_s", "stop_end_rear_rad_s"):
+        for key in (
+            "stop_roll_gain",
+            "stop_roll_rate_gain",
+            "stop_gain_rear_rad_s",
+            "stop_end_rear_rad_s",
+            "stop_torque_gain_nm_rad",
+            "stop_torque_damping_nms_rad",
+            "stop_torque_end_rear_rad_s",
+            "stop_lean_out_s",
+            "stop_lean_out_rate_rad_s",
+            "stop_torque_decel_rad_s2",
+        ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
+        if not self.stale_hold_s <= self.imu_stale_stop_s:
+            raise FailsafeConfigError(
+                f"imu_stale_stop_s: expected at least stale_hold_s ({self.stale_hold_s!r}), got "
+                f"{self.imu_stale_stop_s!r}"
+            )
         if not self.stale_warn_s <= self.stale_hold_s <= self.stale_stop_s:
             raise FailsafeConfigError(
                 f"stale_warn_s <= stale_hold_s <= stale_stop_s: expected increasing times, got "
@@ -218,6 +290,15 @@ class FailsafeConfig:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise FailsafeConfigError(f"{key}: expected an integer >= 1, got {value!r}")
+        value = self.stop_lean_out_steer_rad
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and abs(value) < 1.0):
+            raise FailsafeConfigError(
+                f"stop_lean_out_steer_rad: expected a steer angle within +-1 rad, got {value!r}"
+            )
+        if not isinstance(self.stop_free_steer, bool):
+            raise FailsafeConfigError(
+                f"stop_free_steer: expected true or false, got {self.stop_free_steer!r}"
+            )
         if not (isinstance(self.stop_end_roll_deg, (int, float)) and 0 < self.stop_end_roll_deg < 90):
             raise FailsafeConfigError(
                 f"stop_end_roll_deg: expected an angle in (0, 90) deg, got {self.stop_end_roll_deg!r}"
@@ -225,6 +306,11 @@ class FailsafeConfig:
         if not 0 < self.roll_limit_deg < 90:
             raise FailsafeConfigError(
                 f"roll_limit_deg: expected an angle in (0, 90) deg, got {self.roll_limit_deg!r}"
+            )
+        if not (math.isfinite(self.front_lift_accel_m_s2) and self.front_lift_accel_m_s2 >= 0):
+            raise FailsafeConfigError(
+                "front_lift_accel_m_s2: expected a specific force >= 0 (m/s^2; 0 disables), got "
+                f"{self.front_lift_accel_m_s2!r}"
             )
         for key in ("bus_voltage_warn_v", "min_bus_voltage_v"):
             value = getattr(self, key)
@@ -272,6 +358,7 @@ class Watchdogs:
             s(config.stale_stop_s),
         )
         self._stuck_ns = s(config.imu_stuck_s)
+        self._imu_stop_ns = min(self._stop_ns, s(config.imu_stale_stop_s))
         #: source ("imu", "axis/steer", ...) -> receive time of its newest sample
         self.last_seen: dict[str, int] = {}
         #: the first period's time: staleness counts from here at the earliest, because samples
@@ -281,10 +368,14 @@ class Watchdogs:
         #: the newest finite measurements the exit manoeuvre steers on: the steer angle, the rear
         #: wheel speed (rad/s) and the attitude (roll and roll rate finite)
         self.steer_rad = math.nan
+        self.steer_rate_rad_s = math.nan
         self.rear_rad_s = math.nan
         self.attitude: AttitudeSample | None = None
         #: per IMU (ImuSample.imu_index): [last values, since when identical (None: changing), newest t_ns]
         self._imus: dict[int, list] = {}
+        #: per IMU: (sample time on its device clock, forward specific force) of the front-lift window
+        self._forward: dict[int, list[tuple[int, float]]] = {}
+        self._lift_window_ns = s(config.front_lift_window_s)
         self._nonfinite: list[str] = []
         self._implausible: list[tuple[int, str]] = []  # (time, detail) of refused CAN values in the window
         self._implausible_new = False
@@ -359,6 +450,12 @@ class Watchdogs:
                     imu[1] = msg.t_ns
             else:
                 imu[0], imu[1] = values, None
+            if self.config.front_lift_accel_m_s2:
+                window = self._forward.setdefault(msg.imu_index, [])
+                window.append((msg.sample_time_ns, msg.accel_x_m_s2))
+                # the samples of the window and the last one before it: the window is covered at any rate
+                while len(window) > 1 and window[1][0] <= msg.sample_time_ns - self._lift_window_ns:
+                    window.pop(0)
         elif isinstance(msg, AttitudeSample):
             if math.isfinite(msg.roll_rad) and math.isfinite(msg.roll_rate_rad_s):
                 self.attitude = msg
@@ -370,6 +467,8 @@ class Watchdogs:
         elif isinstance(msg, AxisFeedback):
             if msg.axis == "steer" and math.isfinite(msg.position_rad):
                 self.steer_rad = msg.position_rad
+                if math.isfinite(msg.velocity_rad_s):
+                    self.steer_rate_rad_s = msg.velocity_rad_s
             elif msg.axis == "rear" and math.isfinite(msg.velocity_rad_s):
                 self.rear_rad_s = msg.velocity_rad_s
             # A wheel's angle is no state of the paper's model and some back-ends leave it NaN
@@ -444,6 +543,28 @@ class Watchdogs:
                 out.append(Request(Step.WARN, f"imu {i} silent for {age / 1e9:.3f} s; imu {others[0]} live"))
         return out
 
+    def _front_lift_requests(self) -> list[Request]:
+        """A controlled stop when every live IMU (neither stuck nor silent) reads a forward specific force
+        above ``front_lift_accel_m_s2`` in each of its samples of the last ``front_lift_window_s``: a
+        sustained push, not a landing's few-ms spike (their agreement: one faulty IMU does not stop the
+        run)."""
+        limit = self.config.front_lift_accel_m_s2
+        lows = [
+            min(v for _, v in window)
+            for i, window in sorted(self._forward.items())
+            if window[-1][0] - window[0][0] >= self._lift_window_ns and self._imu_ok(i)
+        ]
+        if not limit or not lows or min(lows) <= limit:
+            return []
+        return [
+            Request(
+                Step.STOP,
+                f"front tyre lifting: forward specific force above {min(lows):.2f} m/s^2 for "
+                f"{self.config.front_lift_window_s * 1e3:g} ms (front_lift_accel_m_s2 {limit:g}: "
+                "a sudden grip pitches the robot over its rear tyre)",
+            )
+        ]
+
     def _solver(self, stats: SolverStats | None) -> None:
         if stats is None or stats is self._last_stats:
             return
@@ -456,8 +577,13 @@ class Watchdogs:
         cfg, t, out = self.config, self._t_ns, []
         for source, seen in self.last_seen.items():
             age = t - max(seen, self._first_ns if self._first_ns is not None else seen)
+            stop = (
+                (self._imu_stop_ns, "imu_stale_stop_s")
+                if source == "imu"
+                else (self._stop_ns, "stale_stop_s")
+            )
             for limit, step, key in (
-                (self._stop_ns, Step.STOP, "stale_stop_s"),
+                (stop[0], Step.STOP, stop[1]),
                 (self._hold_ns, Step.HOLD, "stale_hold_s"),
                 (self._warn_ns, Step.WARN, "stale_warn_s"),
             ):
@@ -524,6 +650,7 @@ class Watchdogs:
                         f"{source} bus voltage {volts:.2f} V (bus_voltage_warn_v {cfg.bus_voltage_warn_v:g})",
                     )
                 )
+        out.extend(self._front_lift_requests())
         if self._roll_rad is not None and abs(self._roll_rad) > math.radians(cfg.roll_limit_deg):
             out.append(
                 Request(
@@ -547,11 +674,22 @@ class ExitManoeuvre:
     (s: :meth:`gain_scale`, 1 above ``stop_gain_rear_rad_s``; the command is the mean of this period's
     deltadot and the last one's, a zero at the Nyquist frequency where the roll-rate feedback rang
     through frames), which takes the robot out of the drift's counter-steer (delta < 0 at phi > 0 in a
-    right turn) toward upright. Without one (a stuck or silent IMU) the steer is released toward zero at
-    ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed is ramped toward zero at
-    ``stop_decel_rad_s2``; the manoeuvre is done once it is down to ``stop_end_rear_rad_s`` (below it
-    the robot is too slow to balance by steering: the drives go idle and the wheels coast) and, while it
-    steers on a roll measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps
+    right turn) toward upright. Without one (a stuck or silent IMU) and with ``free_steer`` (the steer
+    drive takes a torque and ``stop_free_steer`` is on) the steer goes to torque control on the steer
+    encoder alone, for the rest of the stop:
+
+        T = k^2 * stop_torque_gain_nm_rad * delta - k * stop_torque_damping_nms_rad * deltadot
+        k = |omega_r| / stop_gain_rear_rad_s
+
+    (:attr:`steer_torque_nm`, N m on the steer joint): a light positive feedback on the steer angle, so
+    that the steer the fork's trail and the front assembly's mass turn into a lean is reinforced, which
+    rights the bike through the centripetal moment without any roll measurement (docs/deploy.md, "One
+    IMU, and it fails"); that stop ends at ``stop_torque_end_rear_rad_s``. Otherwise the steer is
+    released toward zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed
+    is ramped toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
+    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the drives go idle
+    and the wheels coast) and, while it steers on a roll measurement, the robot is upright within
+    ``stop_end_roll_deg`` (until then it keeps
     balancing at that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo
     bike is in docs/deploy.md.
 
@@ -560,12 +698,35 @@ class ExitManoeuvre:
         period_s: the control period.
         steer_rad: the steer angle at the start (rad; NaN: unknown, the steer is held).
         rear_wheel_rad_s: the rear wheel speed at the start (the last command applied).
+        free_steer: the steer drive can take a torque (the back-end's ``supports_steer_torque``); the
+            free-steer exit is used without a trusted roll when ``stop_free_steer`` is on too.
+        lean_rad: the last roll measured (rad; NaN: none): the side the lean-out's target is on.
     """
 
+    #: stop_gain_rear_rad_s's default, the free-steer law's reference speed when that key is 0 (rad/s)
+    TORQUE_REFERENCE_REAR_RAD_S = 14.0
+
     def __init__(
-        self, config: FailsafeConfig, period_s: float, steer_rad: float, rear_wheel_rad_s: float
+        self,
+        config: FailsafeConfig,
+        period_s: float,
+        steer_rad: float,
+        rear_wheel_rad_s: float,
+        free_steer: bool = False,
+        lean_rad: float = math.nan,
     ) -> None:
         self.config = config
+        self.can_free_steer = free_steer and config.stop_free_steer
+        #: the steer torque of the free-steer exit this period (N m on the joint), None: not in it
+        self.steer_torque_nm: float | None = None
+        #: when the free-steer exit began (ns), None: it did not
+        self.free_steer_since_ns: int | None = None
+        self.start_ns: int | None = None  # the first period's time
+        #: the lean-out's steer target (rad, paper signs): stop_lean_out_steer_rad toward the last
+        #: trusted lean's side (the drift's turn), 0 where there was none
+        self.lean_out_rad = (
+            config.stop_lean_out_steer_rad * math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 0.0
+        )
         self.dt = period_s
         self.steer_rad = steer_rad
         self.rear = rear_wheel_rad_s if math.isfinite(rear_wheel_rad_s) else 0.0
@@ -574,17 +735,43 @@ class ExitManoeuvre:
         self.roll_rad = math.nan  # the newest roll it steered on (NaN: open loop)
 
     def command(
-        self, t_ns: int, steer_rad: float | None, roll: tuple[float, float] | None = None
+        self,
+        t_ns: int,
+        steer_rad: float | None,
+        roll: tuple[float, float] | None = None,
+        steer_rate_rad_s: float = math.nan,
     ) -> MotorCommand:
         """The command for this period, given the newest measured steer (None/NaN: integrate our
-        own) and (roll rad, roll rate rad/s) when a trusted measurement is there."""
+        own), (roll rad, roll rate rad/s) when a trusted measurement is there, and the measured steer
+        rate (rad/s; the free-steer exit's damping). In the free-steer exit the command's steer rate is
+        the measured one (what the steer did; the drive takes :attr:`steer_torque_nm` instead)."""
         cfg = self.config
+        if self.start_ns is None:
+            self.start_ns = t_ns
         measured = steer_rad is not None and math.isfinite(steer_rad)
         if measured:
             self.steer_rad = steer_rad
         rate = 0.0
-        if math.isfinite(self.steer_rad):
-            if roll is not None and all(math.isfinite(v) for v in roll):
+        trusted = roll is not None and all(math.isfinite(v) for v in roll)
+        lean_out = self.can_free_steer and not trusted and self.in_lean_out(t_ns)
+        if self.can_free_steer and not trusted and not lean_out and self.free_steer_since_ns is None:
+            self.free_steer_since_ns = t_ns  # latched: the drive stays in torque control
+        if lean_out:
+            self.roll_rad = math.nan
+            self._last_law = None
+            if math.isfinite(self.steer_rad):
+                limit = cfg.stop_lean_out_rate_rad_s
+                wanted = (self.lean_out_rad - self.steer_rad) / cfg.stop_steer_time_constant_s
+                rate = max(-limit, min(limit, wanted))
+                if not measured:
+                    self.steer_rad += rate * self.dt
+        elif self.free_steer_since_ns is not None:
+            self.roll_rad = math.nan
+            self._last_law = None
+            self.steer_torque_nm = self.free_steer_torque(steer_rad, steer_rate_rad_s)
+            rate = steer_rate_rad_s if math.isfinite(steer_rate_rad_s) else 0.0
+        elif math.isfinite(self.steer_rad):
+            if trusted:
                 self.roll_rad = roll[0]
                 target = self.gain_scale() * (
                     cfg.stop_roll_gain * roll[0] + cfg.stop_roll_rate_gain * roll[1]
@@ -610,11 +797,40 @@ class ExitManoeuvre:
                 )
             if not measured:
                 self.steer_rad += rate * self.dt
-        step = cfg.stop_decel_rad_s2 * self.dt
-        end = cfg.stop_end_rear_rad_s
+        decel = cfg.stop_decel_rad_s2 if self.free_steer_since_ns is None else cfg.stop_torque_decel_rad_s2
+        step = decel * self.dt
+        end = self.end_rear_rad_s
         if abs(self.rear) > end:
             self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
         return MotorCommand(t_ns, rate, self.rear)
+
+    def in_lean_out(self, t_ns: int) -> bool:
+        """``t_ns`` is within ``stop_lean_out_s`` of the manoeuvre's first period and the free steer has
+        not begun."""
+        return self.free_steer_since_ns is None and (
+            self.start_ns is None or t_ns - self.start_ns < self.config.stop_lean_out_s * 1e9
+        )
+
+    @property
+    def end_rear_rad_s(self) -> float:
+        """The rear wheel speed the stop ends at (rad/s): ``stop_torque_end_rear_rad_s`` in the
+        free-steer exit, else ``stop_end_rear_rad_s``."""
+        if self.free_steer_since_ns is not None:
+            return self.config.stop_torque_end_rear_rad_s
+        return self.config.stop_end_rear_rad_s
+
+    def free_steer_torque(self, steer_rad: float | None, steer_rate_rad_s: float) -> float:
+        """The free-steer exit's steer torque (N m on the joint) for the measured steer angle (rad) and
+        rate (rad/s) at the commanded rear wheel speed; 0 (the steer free) where the angle is not
+        measured, no damping where the rate is not."""
+        cfg = self.config
+        if steer_rad is None or not math.isfinite(steer_rad):
+            return 0.0
+        k = abs(self.rear) / (cfg.stop_gain_rear_rad_s or self.TORQUE_REFERENCE_REAR_RAD_S)
+        torque = cfg.stop_torque_gain_nm_rad * k * k * steer_rad
+        if math.isfinite(steer_rate_rad_s):
+            torque -= cfg.stop_torque_damping_nms_rad * k * steer_rate_rad_s
+        return torque
 
     def gain_scale(self) -> float:
         """The balance law's gain factor at the commanded rear wheel speed: (stop_gain_rear_rad_s /
@@ -641,7 +857,7 @@ class ExitManoeuvre:
         upright = not math.isfinite(self.roll_rad) or abs(self.roll_rad) <= math.radians(
             self.config.stop_end_roll_deg
         )
-        return abs(self.rear) <= self.config.stop_end_rear_rad_s and upright
+        return abs(self.rear) <= self.end_rear_rad_s and upright
 
 
 @dataclass
@@ -652,6 +868,8 @@ class LadderReport:
     highest_t_ns: int | None = None
     highest_cause: str = ""
     transitions: list[Transition] = field(default_factory=list)
+    #: how the controlled stop steered when it did not steer on the roll ("" otherwise)
+    exit_mode: str = ""
 
     def as_dict(self, start_ns: int = 0) -> dict:
         """JSON-ready: ``highest_step``, ``highest_step_level``, ``reached_at_s`` (from ``start_ns``),
@@ -662,6 +880,7 @@ class LadderReport:
             "highest_step_level": int(self.highest),
             "reached_at_s": at,
             "cause": self.highest_cause,
+            **({"exit": self.exit_mode} if self.exit_mode else {}),
             "transitions": [
                 {
                     "t_s": (tr.t_ns - start_ns) / 1e9,

@@ -82,10 +82,21 @@ def test_a_silent_imu_walks_up_warn_hold_stop_at_its_thresholds():
         t = feed.t_ns + 20 * MS
         step = feed.period([encoder(t), encoder(t, "rear", 0.0)], estimate(t))
         steps.setdefault(step, feed.t_ns - silent_from)
-    # stale_warn_s 0.05, stale_hold_s 0.1, stale_stop_s 0.5: the first period past each
-    assert steps[Step.WARN] == 60 * MS and steps[Step.HOLD] == 120 * MS and steps[Step.STOP] == 520 * MS
+    # stale_warn_s 0.05, stale_hold_s 0.1, and for the IMU imu_stale_stop_s 0.25 (sooner than
+    # stale_stop_s 0.5: without a roll the hold runs open loop): the first period past each
+    assert steps[Step.WARN] == 60 * MS and steps[Step.HOLD] == 120 * MS and steps[Step.STOP] == 260 * MS
     assert [m.after for m in feed.moves] == [Step.WARN, Step.HOLD, Step.STOP]
-    assert "imu silent for 0.520 s" in feed.moves[-1].cause
+    assert "imu silent for 0.260 s (imu_stale_stop_s 0.25 s)" in feed.moves[-1].cause
+    # an encoder silent: stale_stop_s
+    feed = Feed()
+    feed.healthy(5)
+    silent_from = feed.t_ns
+    while feed.ladder.step < Step.STOP and feed.t_ns - silent_from < 1_000 * MS:
+        t = feed.t_ns + 20 * MS
+        feed.period([imu(t, 0.1 + 1e-6 * (t // MS)), encoder(t)], estimate(t))
+    assert feed.t_ns - silent_from == 520 * MS and "axis/rear silent for 0.520 s" in feed.moves[-1].cause
+    with pytest.raises(FailsafeConfigError, match="imu_stale_stop_s"):
+        FailsafeConfig(imu_stale_stop_s=0.05)
 
 
 def test_hold_steps_back_to_normal_after_clear_periods_but_a_stop_is_latched():
@@ -378,3 +389,92 @@ def test_the_exit_manoeuvre_is_done_only_upright_while_it_steers_on_a_roll():
         FailsafeConfig(stop_end_roll_deg=0.0)
     with pytest.raises(FailsafeConfigError, match="implausible_stop_count"):
         FailsafeConfig(implausible_stop_count=0)
+
+
+def _forward_force_periods(feed: Feed, n: int, forward, imus=(0, 1)) -> Step:
+    """``n`` periods of two 500 Hz IMUs whose forward specific force at time t (ns) is forward(t, index)."""
+    for _ in range(n):
+        t0 = feed.t_ns
+        samples = [
+            ImuSample(t, t, 1, 0.0, 0.0, 0.1 + 1e-6 * (t // MS) + i, forward(t, i), 0.0, -9.81, imu_index=i)
+            for t in range(t0 + 2 * MS, t0 + 22 * MS, 2 * MS)
+            for i in imus
+        ]
+        t = t0 + 20 * MS
+        feed.period([*samples, encoder(t), encoder(t, "rear", 0.0)], estimate(t))
+    return feed.ladder.step
+
+
+def test_a_sustained_forward_push_is_the_front_tyre_lifting_and_a_controlled_stop():
+    """front_lift_accel_m_s2 (4.5 m/s^2) in every sample of front_lift_window_s (16 ms) on every live IMU:
+    a controlled stop "front tyre lifting" (the sudden grip of docs/ekf.md, "The friction envelope");
+    a landing's few-ms spike, one IMU alone, or the key at 0 do not stop."""
+    config = FailsafeConfig()
+    assert (config.front_lift_accel_m_s2, config.front_lift_window_s) == (4.5, 0.016)
+    feed = Feed()
+    _forward_force_periods(feed, 5, lambda t, i: 1.3)  # the steady drift's 1.0-1.3 m/s^2
+    grip = feed.t_ns
+    assert _forward_force_periods(feed, 1, lambda t, i: 1.3 if t < grip + 8 * MS else 5.5) == Step.NORMAL
+    assert _forward_force_periods(feed, 1, lambda t, i: 5.5) == Step.STOP  # 16 ms above by this frame
+    assert feed.moves[-1].cause.startswith("front tyre lifting: forward specific force above 5.50 m/s^2")
+    assert "front_lift_accel_m_s2 4.5" in feed.moves[-1].cause
+
+    spike = Feed()  # a landing: 6 ms of 6 m/s^2 in each period, the rest at 3
+    assert _forward_force_periods(spike, 10, lambda t, i: 6.0 if (t // MS) % 20 < 6 else 3.0) == Step.NORMAL
+    one = Feed()  # one IMU's forward axis biased (a fault the vote handles), the other at the drift's
+    assert _forward_force_periods(one, 10, lambda t, i: 5.5 if i == 0 else 1.3) == Step.NORMAL
+    off = Feed(FailsafeConfig(front_lift_accel_m_s2=0.0))
+    assert _forward_force_periods(off, 10, lambda t, i: 9.0) == Step.NORMAL
+    slow = Feed()  # an IMU at the control rate (the direct plant's 50 Hz): a window covered by two samples
+    steps = []
+    for _ in range(2):
+        t = slow.t_ns + 20 * MS
+        sample = ImuSample(t, t, 1, 0.0, 0.0, 0.1 + 1e-6 * (t // MS), 5.5, 0.0, -9.81)
+        steps.append(slow.period([sample, encoder(t), encoder(t, "rear", 0.0)], estimate(t)))
+    assert steps == [Step.NORMAL, Step.STOP]
+    with pytest.raises(FailsafeConfigError, match="front_lift_accel_m_s2: expected a specific force >= 0"):
+        FailsafeConfig(front_lift_accel_m_s2=-1.0)
+    with pytest.raises(FailsafeConfigError, match="front_lift_window_s: expected a positive number"):
+        FailsafeConfig(front_lift_window_s=0.0)
+
+
+def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_on_the_encoder():
+    # The only IMU stuck or silent on a back-end whose steer drive takes a torque: the counter-steer
+    # is eased open loop for stop_lean_out_s, then T = k^2 kp delta - k kd deltadot (k = |omega_r| /
+    # stop_gain_rear_rad_s), and the rear slows at stop_torque_decel_rad_s2 to stop_torque_end_rear_rad_s.
+    cfg = FailsafeConfig()
+    m = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37)
+    assert m.lean_out_rad == pytest.approx(-0.15)  # a counter-steer kept, on the lean's side
+    first = m.command(0, -0.26, None, 0.0)
+    assert first.steer_rate_rad_s == pytest.approx(1.0) and m.steer_torque_nm is None  # the servo, limited
+    t = int(cfg.stop_lean_out_s * 1e9)
+    k = abs(m.rear) / 14.0  # the commanded rear speed of this period, before its ramp step
+    command = m.command(t, 0.1, None, 0.5)
+    assert m.free_steer_since_ns == t and m.steer_torque_nm == pytest.approx(
+        k * k * 0.174 * 0.1 - k * 0.056 * 0.5
+    )
+    assert command.steer_rate_rad_s == 0.5  # what the steer did (the estimator's input)
+    assert m.command(t + 2, math.nan, None).rear_wheel_rad_s < 0 and m.steer_torque_nm == 0.0  # steer free
+    # a roll that comes back does not take the drive out of torque control (latched)
+    m.command(t + 3, 0.0, (0.1, 0.0), 0.0)
+    assert m.steer_torque_nm is not None and m.feedback_periods == 0
+    before = abs(m.rear)
+    m.command(t + 4, 0.0, None, 0.0)
+    assert before - abs(m.rear) == pytest.approx(cfg.stop_torque_decel_rad_s2 * PERIOD_S)
+    while not m.done:
+        m.command(t + 5, 0.0, None, 0.0)
+    assert m.rear == -cfg.stop_torque_end_rear_rad_s
+    # a left drift mirrors the target
+    left = ExitManoeuvre(cfg, PERIOD_S, 0.26, -28.0, free_steer=True, lean_rad=-0.37)
+    assert left.lean_out_rad == pytest.approx(0.15)
+    # without torque control (or with stop_free_steer off): the open-loop release of before
+    for plain in (
+        ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, lean_rad=0.37),
+        ExitManoeuvre(FailsafeConfig(stop_free_steer=False), PERIOD_S, -0.26, -28.0, True, 0.37),
+    ):
+        assert plain.command(0, -0.26, None).steer_rate_rad_s == pytest.approx(0.2)
+        assert plain.steer_torque_nm is None and plain.end_rear_rad_s == cfg.stop_end_rear_rad_s
+    with pytest.raises(FailsafeConfigError, match="stop_free_steer"):
+        FailsafeConfig(stop_free_steer=1)
+    with pytest.raises(FailsafeConfigError, match="stop_lean_out_steer_rad"):
+        FailsafeConfig(stop_lean_out_steer_rad=2.0)
