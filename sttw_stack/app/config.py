@@ -162,9 +162,11 @@ class ControllerTable:
             to it) the yaw-rate target is scaled by mu / hold_speed_below_mu, which keeps the
             drift's speed at this mu's (omitted: the targets as written; docs/ekf.md, "The
             friction envelope").
-        name: the controller: "mpc" (the drift MPC from a start in the drift) or "full-run"
+        name: the controller: "mpc" (the drift MPC from a start in the drift), "full-run"
             (the phase supervisor of sttw_stack.control.full_run.supervisor: from rest into the drift
-            and out again; the MPC's keys still configure its drift phases).
+            and out again; the MPC's keys still configure its drift phases) or "figure-eight" (the
+            same with the drift and its mirror on two tangent circles in turn:
+            sttw_stack.control.full_run.figure_eight; needs ``[targets] centre_m``).
         drift_s: full-run: how long the drift phase holds the drift (s).
         entry_speed_m_s: full-run: the speed to accelerate to before the entry (omitted: the
             target equilibrium's front-contact speed).
@@ -188,6 +190,10 @@ class ControllerTable:
             loop's lag it leads by (s), the limit of its radius offset (m), the time constant of that
             offset's return to zero (s), T_I of its integral on the centre error (s), that
             integral's limit (m) and the error below which it integrates (m).
+        figure_eight_laps: figure-eight: figure-8 laps (each once round both circles), >= 1.
+        figure_eight_circle_laps: figure-eight: laps on a circle before the switch to the other.
+        figure_eight_transition: figure-eight: "direct" (from one drift straight into its mirror) or
+            "upright" (out to upright riding and into the mirrored drift again).
     """
 
     model: Literal["extended", "paper"] = "extended"
@@ -195,7 +201,7 @@ class ControllerTable:
     enforce_deadline: bool = False
     target_integral_time_s: float | None = 2.0
     hold_speed_below_mu: float | None = None
-    name: Literal["mpc", "full-run"] = "mpc"
+    name: Literal["mpc", "full-run", "figure-eight"] = "mpc"
     drift_s: float = 10.0
     entry_speed_m_s: float | None = None
     stop_request_at_s: float | None = None
@@ -209,9 +215,26 @@ class ControllerTable:
     path_centre_integral_s: float | None = None
     path_max_integral_m: float | None = None
     path_integrate_within_m: float | None = None
+    figure_eight_laps: int = 3
+    figure_eight_circle_laps: float = 2.0
+    figure_eight_transition: Literal["direct", "upright"] = "direct"
 
     def __post_init__(self) -> None:
         check_positive(self, ControllerTable, dict.fromkeys(PATH_KEYS, "a finite number >= 0"), PATH_KEYS)
+        if isinstance(self.figure_eight_laps, bool) or not self.figure_eight_laps >= 1:
+            raise ConfigError(
+                f"figure_eight_laps: expected a whole number of laps >= 1, got {self.figure_eight_laps!r}"
+            )
+        if not (math.isfinite(self.figure_eight_circle_laps) and self.figure_eight_circle_laps > 0):
+            raise ConfigError(
+                "figure_eight_circle_laps: expected a positive number of laps, got "
+                f"{self.figure_eight_circle_laps!r}"
+            )
+        if self.figure_eight_transition not in ("direct", "upright"):
+            raise ConfigError(
+                'figure_eight_transition: expected "direct" or "upright", got '
+                f"{self.figure_eight_transition!r}"
+            )
         if self.entry_plan not in ("ocp", "blend"):
             raise ConfigError(f'entry_plan: expected "ocp" or "blend", got {self.entry_plan!r}')
         if self.entry not in ("turn", "straight"):
@@ -253,6 +276,9 @@ class TargetsTable:
         centre_m: (X, Y) of the drift circle wanted in the world (m; the paper's world frame: X forward
             at the start, Y right), or None: the drift lies where it began. Needs held targets.
         radius_m: that circle's radius (m), or None: the target drift's own radius.
+        figure_eight_deg: ``[controller] name = "figure-eight"``: the direction (deg, from X toward Y)
+            from the first circle's centre (``centre_m``) to the second's, 2 ``radius_m`` away
+            (default 90: the second circle to the right).
     """
 
     steer_rad: Waypoints = ((0.0, math.radians(-15.0)),)
@@ -260,6 +286,7 @@ class TargetsTable:
     interpolation: Literal["linear", "smoothstep"] = "linear"
     centre_m: tuple[float, float] | None = None
     radius_m: float | None = None
+    figure_eight_deg: float | None = None
 
     def schedule(self):
         """The :class:`~sttw_stack.control.mpc.reference.Schedule` (validated: ScheduleError names the
@@ -270,7 +297,7 @@ class TargetsTable:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> TargetsTable:
-        known = {"steer_deg", "yaw_rate_rad_s", "interpolation", "centre_m", "radius_m"}
+        known = {"steer_deg", "yaw_rate_rad_s", "interpolation", "centre_m", "radius_m", "figure_eight_deg"}
         for key in data:
             if key not in known:
                 raise ConfigError(f"[targets] {key}: {unknown_key_hint(key, known)}")
@@ -292,6 +319,13 @@ class TargetsTable:
             if isinstance(radius, bool) or not isinstance(radius, int | float) or not 0 < radius < math.inf:
                 raise ConfigError(f"[targets] radius_m: expected a positive number of metres, got {radius!r}")
             values["radius_m"] = float(radius)
+        if "figure_eight_deg" in data:
+            angle = data["figure_eight_deg"]
+            if isinstance(angle, bool) or not isinstance(angle, int | float) or not math.isfinite(angle):
+                raise ConfigError(
+                    f"[targets] figure_eight_deg: expected a finite angle in degrees, got {angle!r}"
+                )
+            values["figure_eight_deg"] = float(angle)
         targets = cls(**values)
         if targets.centre_m is None and targets.radius_m is not None:
             raise ConfigError("[targets] radius_m: needs centre_m = [x, y] (the circle's centre, m)")
@@ -319,6 +353,8 @@ class TargetsTable:
             values["centre_m"] = list(self.centre_m)
         if self.radius_m is not None:
             values["radius_m"] = self.radius_m
+        if self.figure_eight_deg is not None:
+            values["figure_eight_deg"] = self.figure_eight_deg
         return values
 
 
@@ -591,6 +627,14 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
     except UserError as exc:  # e.g. a given x_max below the scaled x_min
         raise ConfigError(f"[controller] {exc}") from None
     targets = TargetsTable.from_mapping(_table(document, "targets"))
+    figure_eight = controller.name == "figure-eight"
+    if figure_eight and targets.centre_m is None:
+        raise ConfigError(
+            '[targets] centre_m: [controller] name = "figure-eight" needs the first '
+            "circle's centre [x, y] (m)"
+        )
+    if targets.figure_eight_deg is not None and not figure_eight:
+        raise ConfigError('[targets] figure_eight_deg: only for [controller] name = "figure-eight"')
     telemetry = table_from_mapping(TelemetryTable, _table(document, "telemetry"), "telemetry")
     safety = table_from_mapping(SafetyTable, _table(document, "safety"), "safety")
     try:

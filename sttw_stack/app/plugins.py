@@ -85,7 +85,8 @@ def run_facts(config: RunConfig) -> RunFacts:
         seed=config.run.seed,
         model_params=config.model_params,
         start_target=(float(steer[0]), float(yaw[0])),
-        start_at_rest=config.controller.name == "full-run",  # the supervisor starts upright, at rest
+        # the supervisors start upright, at rest
+        start_at_rest=config.controller.name in ("full-run", "figure-eight"),
         controller=config.controller.name,
         odrive_watchdog_timeout_s=config.safety.odrive_watchdog_timeout_s,
     )
@@ -230,9 +231,16 @@ def _drift_mpc(config: RunConfig, start_ns: int, announce: Callable[[str], None]
     )
 
 
-def _circle_tracker(config: RunConfig, references: ReferenceGenerator) -> CircleTracker | None:
+def _circle_tracker(
+    config: RunConfig,
+    references: ReferenceGenerator,
+    centre_m: tuple[float, float] | None = None,
+    sign: float = 1.0,
+) -> CircleTracker | None:
     """The outer loop on ``[targets] centre_m`` / ``radius_m`` (None without a centre): the yaw rate of
-    the wanted radius and the equilibria's dR/dpsidot there from NDESA, at the controller's mu."""
+    the wanted radius and the equilibria's dR/dpsidot there from NDESA, at the controller's mu.
+    ``centre_m`` (another circle's centre) and ``sign`` (-1: the mirrored drift, steer and yaw rate
+    negated) make the figure-8's second tracker."""
     from sttw_stack.control.path.circle import (
         CircleTracker,
         CircleTrackerConfig,
@@ -242,9 +250,11 @@ def _circle_tracker(config: RunConfig, references: ReferenceGenerator) -> Circle
     from sttw_stack.model.drift import DriftModel
 
     targets = config.targets
-    if targets.centre_m is None:
+    centre_m = centre_m if centre_m is not None else targets.centre_m
+    if centre_m is None:
         return None
     (_, steer), (_, yaw) = targets.steer_rad[0], targets.yaw_rate_rad_s[0]
+    steer, yaw = sign * steer, sign * yaw
     chosen = {key: getattr(config.controller, key) for key in PATH_KEYS}
     settings = {key.removeprefix("path_"): value for key, value in chosen.items() if value is not None}
     model = DriftModel(config.model_params)
@@ -257,7 +267,7 @@ def _circle_tracker(config: RunConfig, references: ReferenceGenerator) -> Circle
     except ValueError as exc:
         raise ConfigError(f"[targets] {exc}") from None
     return CircleTracker(
-        CircleTrackerConfig(centre_m=targets.centre_m, **settings),
+        CircleTrackerConfig(centre_m=centre_m, **settings),
         model_rear_contact_velocity(model),
         plan.radius_slope_m_per_rad_s,
         base_yaw_offset_rad_s=plan.yaw_rate_rad_s - yaw,
@@ -271,26 +281,71 @@ def _full_run(config: RunConfig, start_ns: int, announce: Callable[[str], None])
     (:mod:`sttw_stack.control.full_run.supervisor`). The planned entry / exit (``entry_plan`` /
     ``exit_plan = "ocp"``) are solved (or loaded from the cache) here, before the run, so no
     control step waits for ipopt."""
-    from sttw_stack.control.full_run.supervisor import FullRunConfig, FullRunController
+    from sttw_stack.control.full_run.supervisor import FullRunController
 
-    ctl = config.controller
     supervisor = FullRunController(
         _drift_mpc(config, start_ns, announce),
         config.model_params,
         config.controller_mpc.dt_s,
-        FullRunConfig(
-            drift_s=ctl.drift_s,
-            entry_speed_m_s=ctl.entry_speed_m_s,
-            stop_request_at_s=ctl.stop_request_at_s,
-            entry_plan=ctl.entry_plan,
-            entry=ctl.entry,
-            exit_plan=ctl.exit_plan,
-        ),
+        _full_run_config(config),
     )
+    return _prepared(config, supervisor, announce)
+
+
+def _full_run_config(config: RunConfig):
+    """The full-run supervisor's settings from ``[controller]``."""
+    from sttw_stack.control.full_run.supervisor import FullRunConfig
+
+    ctl = config.controller
+    return FullRunConfig(
+        drift_s=ctl.drift_s,
+        entry_speed_m_s=ctl.entry_speed_m_s,
+        stop_request_at_s=ctl.stop_request_at_s,
+        entry_plan=ctl.entry_plan,
+        entry=ctl.entry,
+        exit_plan=ctl.exit_plan,
+    )
+
+
+def _prepared(config: RunConfig, supervisor, announce: Callable[[str], None]) -> Controller:
+    """``supervisor`` at the controller's mu, its plans solved before the run."""
+    ctl = config.controller
     if ctl.mu is not None:
         supervisor.set_mu(ctl.mu)
     supervisor.prepare(announce)
     return supervisor
+
+
+def _figure_eight(config: RunConfig, start_ns: int, announce: Callable[[str], None]) -> Controller:
+    """``[controller] name = "figure-eight"``: the full run's supervisor with the drift and its mirror
+    on two tangent circles (:mod:`sttw_stack.control.full_run.figure_eight`): the first about ``[targets]
+    centre_m``, the second 2 ``radius_m`` away at ``figure_eight_deg``, one outer loop on each."""
+    from sttw_stack.control.full_run.figure_eight import (
+        FigureEight,
+        FigureEightConfig,
+        FigureEightController,
+    )
+
+    mpc = _drift_mpc(config, start_ns, announce)
+    first = mpc.path
+    targets, ctl = config.targets, config.controller
+    direction = 90.0 if targets.figure_eight_deg is None else targets.figure_eight_deg
+    figure = FigureEight(targets.centre_m, first.circle.radius_m, direction)
+    second = _circle_tracker(config, mpc.references, tuple(figure.centres[1].tolist()), sign=-1.0)
+    supervisor = FigureEightController(
+        mpc,
+        config.model_params,
+        config.controller_mpc.dt_s,
+        (first, second),
+        figure,
+        _full_run_config(config),
+        FigureEightConfig(
+            laps=int(ctl.figure_eight_laps),
+            circle_laps=ctl.figure_eight_circle_laps,
+            transition=ctl.figure_eight_transition,
+        ),
+    )
+    return _prepared(config, supervisor, announce)
 
 
 #: ``[controller] name`` -> a builder ``(config, start_ns, announce) -> Controller``; ``start_ns``:
@@ -298,6 +353,7 @@ def _full_run(config: RunConfig, start_ns: int, announce: Callable[[str], None])
 CONTROLLERS: dict[str, Callable[[RunConfig, int, Callable[[str], None]], Controller]] = {
     "mpc": _drift_mpc,
     "full-run": _full_run,
+    "figure-eight": _figure_eight,
 }
 
 

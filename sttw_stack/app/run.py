@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sttw_stack.app.config import ConfigError, RunConfig
-from sttw_stack.app.path_summary import PathStatistics
+from sttw_stack.app.path_summary import FigureEightPathStatistics, PathStatistics
 from sttw_stack.app.plugins import (
     controller_from_config,
     io_and_estimator_from_config,
@@ -307,7 +307,12 @@ def _build(
         if tracker is not None:
             # the pose: the simulator's truth with the truth estimator, else the back-end's fixes (or none)
             source = "truth" if config.estimator.name == "truth" else io.position_source
-            path = PathStatistics(tracker.circle, tracker.lap_s, source)
+            trackers = getattr(controller, "trackers", None)  # the figure-8's: one per circle
+            path = (
+                FigureEightPathStatistics(tuple(t.circle for t in trackers), tracker.lap_s, source)
+                if trackers is not None
+                else PathStatistics(tracker.circle, tracker.lap_s, source)
+            )
             sinks.append(path)
         stop = ended if estop is None else (lambda result: estop.stop_reason() or ended(result))
         loop = ControlLoop(

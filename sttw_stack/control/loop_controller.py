@@ -46,7 +46,12 @@ SHIFT_GRID = 1e-3
 
 class ShiftedSchedule:
     """A :class:`~sttw_stack.control.mpc.reference.Schedule` with constant offsets on both targets and
-    a scale on the yaw rate's (``yaw_scale``, 1: none; :meth:`MPCController.set_mu`)."""
+    a scale on the yaw rate's (``yaw_scale``, 1: none; :meth:`MPCController.set_mu`).
+
+    ``sign`` (+1, or -1: the mirror image) multiplies both of the schedule's targets: a figure-8 of
+    drifts holds the schedule's drift on one circle and its mirror (steer and yaw rate negated, the
+    equilibria of a left-right symmetric robot) on the other
+    (:mod:`sttw_stack.control.full_run.figure_eight`). The offsets apply after it."""
 
     def __init__(self, schedule: Schedule, steer_shift_rad: float = 0.0, yaw_shift_rad_s: float = 0.0):
         self.schedule = schedule
@@ -55,11 +60,14 @@ class ShiftedSchedule:
         #: the outer loop's yaw-rate offset (rad/s; :mod:`sttw_stack.control.path.circle`), 0 without one
         self.path_yaw_rad_s = 0.0
         self.yaw_scale = 1.0
+        self.sign = 1.0
 
     def targets(self, t_s):
         """(steer, yaw rate) of the schedule at ``t_s`` with the yaw scale and the outer loop's
         offset, before the integrator's shifts: what the integrator holds the robot to."""
         steer, yaw = self.schedule(t_s)
+        if self.sign != 1.0:
+            steer, yaw = self.sign * steer, self.sign * yaw
         if self.yaw_scale != 1.0:
             yaw = yaw * self.yaw_scale
         return steer, yaw + self.path_yaw_rad_s
@@ -69,7 +77,8 @@ class ShiftedSchedule:
         return steer + _on_grid(self.steer_shift_rad), yaw + _on_grid(self.yaw_shift_rad_s)
 
     def steer_rate(self, t_s, *args, **kwargs):
-        return self.schedule.steer_rate(t_s, *args, **kwargs)
+        rate = self.schedule.steer_rate(t_s, *args, **kwargs)
+        return rate if self.sign == 1.0 else self.sign * rate
 
     @property
     def end_s(self) -> float:

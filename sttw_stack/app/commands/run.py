@@ -200,6 +200,8 @@ def path_lines(path: dict | None) -> list[str]:
     """The drift circle's line of the text summary (none without ``[targets] centre_m``)."""
     if not path:
         return []
+    if "circles" in path:
+        return figure_eight_lines(path)
     centre, radius = path["target"]["centre_m"], path["target"]["radius_m"]
     wanted = f"({centre[0]:g}, {centre[1]:g}) m, radius {radius:.3f} m"
     if not path.get("placed", True):
@@ -219,6 +221,28 @@ def path_lines(path: dict | None) -> list[str]:
         f"{path['final_centre_error_m']:.3f} m off at the end, {path['laps']:.1f} laps, "
         f"pose from {path['position_source']})"
     ]
+
+
+def figure_eight_lines(path: dict) -> list[str]:
+    """The figure-8's lines of the text summary: the laps, then each circle's."""
+    lines = [
+        f"figure-8: {path['laps']} laps; the worse circle's centre within "
+        f"{path['centre_error_rms_m']:.3f} m RMS "
+        f"(radius {path['radius_error_rms_m']:.3f} m RMS), pose from {path['position_source']}"
+    ]
+    for name, one in zip("AB", path["circles"]):
+        centre = one["target"]["centre_m"]
+        settled = (
+            f"never within {one['settle_threshold_m']:g} m"
+            if one["settle_s"] is None
+            else f"within {one['centre_error_rms_m']:.3f} m RMS after {one['settle_s']:.1f} s of its drifts"
+        )
+        lines.append(
+            f"  circle {name} ({centre[0]:g}, {centre[1]:g}) m: centre {settled} (radius "
+            f"{one['radius_error_rms_m']:.3f} m RMS, {one['final_centre_error_m']:.3f} m off at the end; "
+            f"{one['visits']} visits, {one['laps']:.1f} laps)"
+        )
+    return lines
 
 
 def imu_lines(s: dict) -> list[str]:

@@ -196,6 +196,11 @@ class FullRunController(Controller):
     """
 
     has_own_stop = True  # the exit to upright riding and the braking are its own phases
+    #: The phases in which the drift MPC commands (a tracked exit besides), and those among them that
+    #: end by the entry's condition (the held drift reached): a subclass adds its own (the figure-8's
+    #: switch between the drift and its mirror, :mod:`sttw_stack.control.full_run.figure_eight`).
+    MPC_PHASES: frozenset[str] = frozenset({"entry", "drift"})
+    ENTERING_PHASES: frozenset[str] = frozenset({"entry"})
 
     def __init__(
         self,
@@ -277,14 +282,14 @@ class FullRunController(Controller):
 
     def safe_command(self, t_ns: int) -> MotorCommand:
         """No estimate: in the MPC's phases its safe command; otherwise steer held, rear wheel at its ramp."""
-        if self.phase in ("entry", "drift") or self._tracking_exit():
+        if self.phase in self.MPC_PHASES or self._tracking_exit():
             return self.mpc.safe_command(t_ns)
         return MotorCommand(t_ns, 0.0, self._rear_cmd)
 
     def request_stop(self, t_ns: int, reason: str = "operator stop request") -> None:
         """Ask for a controlled stop: from upright/entry/drift the run goes to exit (upright: to braking)
         at the next step. The deployment's controlled stop calls this."""
-        if self._stop_reason is None and self.phase in ("upright", "entry", "drift"):
+        if self._stop_reason is None and (self.phase == "upright" or self.phase in self.MPC_PHASES):
             self._stop_reason = reason
             self._pending.append(LoopEvent(t_ns, "stop-request", reason))
 
@@ -320,7 +325,7 @@ class FullRunController(Controller):
         speed = -estimate.front_wheel_rad_s * self.params.wheel_radius_m
         self._transition(estimate, t_ns, speed)
         stats = reference = None
-        if self.phase in ("entry", "drift") or self._tracking_exit():
+        if self.phase in self.MPC_PHASES or self._tracking_exit():
             planned = (
                 self._planned_reference(t_ns)
                 if self.phase == "entry"
@@ -506,7 +511,7 @@ class FullRunController(Controller):
                     self._pending.append(LoopEvent(t_ns, "roll-in", f"roll-in from straight riding: {why}"))
                 else:
                     self._start_entry(est, t_ns, why)
-        elif phase in ("entry", "drift"):
+        elif phase in self.MPC_PHASES:
             if self._stop_reason is not None:
                 self._start_exit(t_ns, est, speed, self._stop_reason)
                 return
@@ -518,7 +523,7 @@ class FullRunController(Controller):
             if lost is not None:
                 self._start_exit(t_ns, est, speed, f"failsafe: drift lost, {lost}")
                 return
-            if phase == "entry":
+            if phase in self.ENTERING_PHASES:
                 ref_roll = self._reference_roll()
                 # Means over the last drift_hold_s: on a tiled floor the held drift's yaw rate swings
                 # +-20 % lap by lap (its 5 s mean is on target), so an instantaneous band never holds.
@@ -545,8 +550,8 @@ class FullRunController(Controller):
                     self._start_exit(
                         t_ns, est, speed, f"failsafe: no drift after {cfg.entry_timeout_s:g} s of entry"
                     )
-            elif in_phase_s >= cfg.drift_s:
-                self._start_exit(t_ns, est, speed, f"drift held for {cfg.drift_s:g} s")
+            else:
+                self._drift_over(est, t_ns, in_phase_s, speed)
         elif phase == "exit":
             if self._tracking_exit():
                 self._exit_handover_check(est, t_ns, in_phase_s, speed)
@@ -580,6 +585,11 @@ class FullRunController(Controller):
                     f"speed {speed:.3f} m/s < {cfg.stop_speed_m_s:g} m/s with |roll| "
                     f"{math.degrees(abs(roll)):.1f} deg < {math.degrees(cfg.upright_roll_rad):.0f} deg",
                 )
+
+    def _drift_over(self, est: StateEstimate, t_ns: int, in_phase_s: float, speed: float) -> None:
+        """The held drift's own end (its failsafes checked): the exit after ``drift_s``."""
+        if in_phase_s >= self.config.drift_s:
+            self._start_exit(t_ns, est, speed, f"drift held for {self.config.drift_s:g} s")
 
     def _drift_lost(self, est: StateEstimate) -> str | None:
         """Why the held drift is lost (the yaw-rate failsafe of the module docstring), or None.

@@ -181,6 +181,13 @@ class CircleTracker:
         self.error_integral = np.zeros(2)  # the integral of the centre error (m s)
         self._last_ns: int | None = None
 
+    def restart(self) -> None:
+        """Forget the centre estimate and the radius offset but keep the integral of the centre error:
+        a drift that comes back to this circle (the figure-8's) meets the same push of the floor."""
+        integral = self.error_integral
+        self.reset()
+        self.error_integral = integral
+
     @property
     def yaw_rate_offset_rad_s(self) -> float:
         """The yaw-rate offset from the schedule's target: the wanted radius' and the one that realises
