@@ -23,7 +23,8 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
     supervisor's :class:`~sttw_stack.core.msgs.PhaseState`) gets its phases shaded over every panel and a top
     view of the rear contact's path, coloured by phase. A drift circle placed in the world (its
     :class:`~sttw_stack.core.msgs.PathState`) gets a top view of the path against the wanted circle and
-    the loop's centre error over time.
+    the loop's centre error over time; a figure-8 (both) the phases' top view with both wanted circles
+    and each circle's centre error over time.
     """
     import matplotlib
 
@@ -55,7 +56,12 @@ def plot_run(result: RunOutcome, path: str | Path) -> None:
         grid = fig.add_gridspec(rows, 3)
         axes = [fig.add_subplot(grid[0, :2])]
         axes += [fig.add_subplot(grid[i, :2], sharex=axes[0]) for i in range(1, rows)]
-        if phase_spans:
+        if phase_spans and path_states:  # the figure-8: its phases' path against both circles
+            top = fig.add_subplot(grid[: rows - 2, 2])
+            _wanted_circles(top, path_states)  # (before the phases' path: that one frames the view)
+            _plot_phases(axes, top, phase_spans, truths)
+            _centre_errors(fig.add_subplot(grid[rows - 2 :, 2]), path_states, result.summary)
+        elif phase_spans:
             _plot_phases(axes, fig.add_subplot(grid[:, 2]), phase_spans, truths)
         else:
             top = fig.add_subplot(grid[: rows - 2, 2])
@@ -218,11 +224,7 @@ def _plot_path(top, error_axes, states: list, truths: list, estimates: list, sum
     """The drift circle from above (the paper's world, X right and Y down as seen from above with z
     down): the wanted circle, the rear contact's path (truth; the estimate's where it has a pose), the
     loop's centre estimate; and below, the centre error over time with the settling."""
-    last = states[-1]
-    angle = np.linspace(0.0, 2 * np.pi, 200)
-    cx, cy, r = last.target_x_m, last.target_y_m, last.target_radius_m
-    top.plot(cx + r * np.cos(angle), cy + r * np.sin(angle), "--", color="k", lw=1.0, label="wanted circle")
-    top.plot(cx, cy, "+", color="k", ms=8)
+    _wanted_circles(top, states)
     if truths:
         top.plot([m.x_m for m in truths], [m.y_m for m in truths], color="C0", lw=0.8, label="path (truth)")
     posed = [e for e in estimates if np.isfinite(e.x_m)]
@@ -237,6 +239,44 @@ def _plot_path(top, error_axes, states: list, truths: list, estimates: list, sum
     path = summary.get("path") or {}
     if path.get("settle_s") is not None and len(t):
         error_axes.axvline(t[0] + path["settle_s"], color="grey", ls=":", lw=0.8, label="settled (lap fit)")
+    _error_frame(error_axes)
+
+
+def _targets(states: list) -> list[tuple[float, float, float]]:
+    """The distinct wanted circles (x, y, radius) the loop aimed at, in order (the figure-8's two)."""
+    return list(dict.fromkeys((m.target_x_m, m.target_y_m, m.target_radius_m) for m in states))
+
+
+def _wanted_circles(top, states: list) -> None:
+    """Every wanted circle of the loop's states, dashed, with its centre."""
+    angle = np.linspace(0.0, 2 * np.pi, 200)
+    targets = _targets(states)
+    for k, (cx, cy, r) in enumerate(targets):
+        label = "wanted circle" if len(targets) == 1 else f"wanted circle {'AB'[k] if k < 2 else k}"
+        top.plot(cx + r * np.cos(angle), cy + r * np.sin(angle), "--", color="k", lw=1.0, label=label)
+        top.plot(cx, cy, "+", color="k", ms=8)
+
+
+def _centre_errors(error_axes, states: list, summary: dict) -> None:
+    """The figure-8's centre error over time (the loop's), one colour per circle, with each circle's
+    lap-fit RMS from the summary."""
+    circles = (summary.get("path") or {}).get("circles") or []
+    for k, target in enumerate(_targets(states)):
+        own = [m for m in states if (m.target_x_m, m.target_y_m, m.target_radius_m) == target]
+        rms = circles[k]["centre_error_rms_m"] if k < len(circles) else math.nan
+        error_axes.plot(
+            np.array([m.t_ns for m in own]) / 1e9,
+            [m.centre_error_m for m in own],
+            ".",
+            ms=1.5,
+            color=f"C{3 + k}",
+            label=f"circle {'AB'[k] if k < 2 else k} (lap fits {rms:.3f} m RMS)",
+        )
+    _error_frame(error_axes)
+
+
+def _error_frame(error_axes) -> None:
+    """The centre-error panel's labels, grid and legend."""
     error_axes.set_xlabel("time (s)")
     error_axes.set_ylabel("centre error (m)", fontsize=8)
     error_axes.grid(alpha=0.3)

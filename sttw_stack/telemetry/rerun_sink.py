@@ -226,6 +226,7 @@ class _Scene:
         self.truth_pose: dict[int, tuple[float, float, float]] = {}  # t_ns -> (x, y, heading), recent periods
         self.reckoned: tuple[int, float, float, float] | None = None  # (t_ns, x, y, heading) of the estimate
         self.target: tuple[float, float, float] | None = None  # the drift circle drawn: (x, y, radius)
+        self.targets: list[tuple[float, float, float]] = []  # every wanted circle so far (the figure-8's two)
         self._static(floor)
 
     def _static(self, floor: list | None) -> None:
@@ -298,7 +299,7 @@ class _Scene:
     ) -> None:
         """Poses of this batch's truth and estimate, the path trails up to now, the drift circle."""
         if circles:
-            self._circle(circles[-1])
+            self._circle(circles[-1], circles[:-1])
         if truths:
             t = np.array([m.t_ns for m in truths], dtype=np.int64)
             x = np.array([m.x_m for m in truths], dtype=float)
@@ -320,21 +321,34 @@ class _Scene:
             for key in sorted(self.truth_pose)[:-64]:
                 del self.truth_pose[key]
 
-    def _circle(self, state: PathState) -> None:
-        """The wanted circle (drawn again only when it changes) and the loop's centre, at ``state``'s time."""
+    def _circle(self, state: PathState, before: list[PathState] = ()) -> None:
+        """The wanted circles (every one the loop has aimed at, drawn again only when one is new: the
+        figure-8's two, ``before`` in this batch too) and the loop's centre, at ``state``'s time."""
         self.recording.set_time(TIMELINE, duration=np.timedelta64(int(state.t_ns), "ns"))
         target = (state.target_x_m, state.target_y_m, state.target_radius_m)
         if target != self.target and all(np.isfinite(target)):
             self.target = target
-            angle = np.linspace(0.0, 2 * np.pi, 181)
-            x, y, r = target
-            ring = np.column_stack(
-                [x + r * np.cos(angle), y + r * np.sin(angle), np.full(len(angle), -0.004)]
-            )
-            self.recording.log(
-                f"{WORLD}/circle/target",
-                rr.LineStrips3D([ring], radii=[0.012], colors=[CIRCLE_RGBA], labels=["wanted circle"]),
-            )
+            aimed = [(m.target_x_m, m.target_y_m, m.target_radius_m) for m in (*before, state)]
+            new = [t for t in dict.fromkeys(aimed) if t not in self.targets and all(np.isfinite(t))]
+            if new:
+                self.targets += new
+                angle = np.linspace(0.0, 2 * np.pi, 181)
+                rings = [
+                    np.column_stack(
+                        [x + r * np.cos(angle), y + r * np.sin(angle), np.full(len(angle), -0.004)]
+                    )
+                    for x, y, r in self.targets
+                ]
+                labels = ["wanted circle"] if len(rings) == 1 else [f"wanted circle {n}" for n in "AB"]
+                self.recording.log(
+                    f"{WORLD}/circle/target",
+                    rr.LineStrips3D(
+                        rings,
+                        radii=[0.012] * len(rings),
+                        colors=[CIRCLE_RGBA] * len(rings),
+                        labels=labels[: len(rings)] + ["wanted circle"] * (len(rings) - len(labels)),
+                    ),
+                )
         self.recording.log(
             f"{WORLD}/circle/centre",
             rr.Points3D(

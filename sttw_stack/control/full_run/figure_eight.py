@@ -110,6 +110,8 @@ class FigureEightConfig:
             its mirror; the run's own measured landings replace it.
         max_wait_laps: the switch starts after this many laps beyond ``circle_laps`` whatever the
             predicted landing.
+        switch_blend_s: the direct switch's reference: a smoothstep blend from the state the switch
+            began in to the mirrored equilibrium over this long (s; 0: the mirrored equilibrium at once).
     """
 
     laps: int = 3
@@ -117,6 +119,7 @@ class FigureEightConfig:
     transition: str = "direct"
     landing_m: tuple[float, float] = (0.88, -1.55)
     max_wait_laps: float = 1.0
+    switch_blend_s: float = 0.8
 
     def __post_init__(self) -> None:
         if isinstance(self.laps, bool) or not isinstance(self.laps, int) or self.laps < 1:
@@ -129,6 +132,8 @@ class FigureEightConfig:
             raise UserError(f"landing_m: expected two finite numbers (m), got {self.landing_m!r}")
         if not (math.isfinite(self.max_wait_laps) and self.max_wait_laps > 0):
             raise UserError(f"max_wait_laps: expected a positive number of laps, got {self.max_wait_laps!r}")
+        if not (math.isfinite(self.switch_blend_s) and self.switch_blend_s >= 0):
+            raise UserError(f"switch_blend_s: expected a time >= 0 s, got {self.switch_blend_s!r}")
 
 
 def _rotate(v: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -205,6 +210,7 @@ class FigureEightController(FullRunController):
         self._landings: list[np.ndarray] = []  # measured landings in A -> B body axes (m)
         self._switch_pose: tuple[float, float, float] | None = None  # (x, y, psi) at the switch's start
         self._landing_due_ns: int | None = None
+        self._switch_from: np.ndarray | None = None  # the state the direct switch began in
         if hasattr(self, "_aims"):
             self._aim(0)
 
@@ -321,11 +327,38 @@ class FigureEightController(FullRunController):
         if fc.transition == "direct":
             self._aim(self.circle, attach=False)
             self._switch_pose = (est.x_m, est.y_m, est.heading_rad)
+            self._switch_from = np.asarray(est.x, dtype=float)
             self._go("switch", t_ns, f"to circle {'AB'[self.circle]}: {why}")
-            self._warm_start_entry(est, t_ns)
+            self._warm_start_switch(est, t_ns)
             self._begin_visit(t_ns)
         else:
             self._start_exit(t_ns, est, speed, f"to circle {'AB'[self.circle]} through upright riding: {why}")
+
+    def _warm_start_switch(self, est: StateEstimate, t_ns: int) -> None:
+        """The switch's first solve starts from its blend reference (none: the entry's blend)."""
+        ref = self._phase_reference(t_ns)
+        if ref is None:
+            self._warm_start_entry(est, t_ns)
+            return
+        self.mpc.mpc.set_warm_start(np.vstack([ref.x_ref, ref.x_target]), ref.u_ref)
+
+    def _phase_reference(self, t_ns: int):
+        """In the direct switch (for ``switch_blend_s``): the smoothstep blend s(tau) = 3 tau^2 - 2 tau^3
+        from the state the switch began in to the mirrored equilibrium (the schedule's, with the
+        integrator's shifts), its steer rate the blend's, the rear wheel the equilibrium's; the
+        terminal target the blend at the horizon's end. Otherwise the full run's."""
+        blend_s = self.figure_config.switch_blend_s
+        t = (t_ns - self._phase_ns) / 1e9
+        if self.phase != "switch" or self._switch_from is None or t >= blend_s:
+            return super()._phase_reference(t_ns)
+        base = self.mpc.reference_at(t_ns)
+        n, dt = base.horizon, self.mpc.mpc.config.dt_s
+        tau = np.clip((t + np.arange(n + 1) * dt) / blend_s, 0.0, 1.0)
+        x0, x1 = self._switch_from, np.asarray(base.x_target, dtype=float)
+        x = x0 + (3 * tau**2 - 2 * tau**3)[:, None] * (x1 - x0)
+        u = np.tile(np.asarray(base.u_target, dtype=float), (n + 1, 1))
+        u[:, 0] = 6 * tau * (1 - tau) / blend_s * (x1[0] - x0[0])  # d/dt of the blend's steer
+        return replace(base, x_ref=x[:n], u_ref=u[:n], x_target=x[n], u_target=u[n])
 
     def _switch_due(self, est: StateEstimate, laps: float) -> str | None:
         """Why the switch starts now (the predicted landing at its closest), or None (wait)."""

@@ -326,14 +326,7 @@ class FullRunController(Controller):
         self._transition(estimate, t_ns, speed)
         stats = reference = None
         if self.phase in self.MPC_PHASES or self._tracking_exit():
-            planned = (
-                self._planned_reference(t_ns)
-                if self.phase == "entry"
-                else self._exit_reference(t_ns)
-                if self.phase == "exit"
-                else None
-            )
-            out = self.mpc.step(estimate, t_ns, planned)
+            out = self.mpc.step(estimate, t_ns, self._phase_reference(t_ns))
             command, stats, reference = out.command, out.stats, out.reference
             if self.phase == "entry":
                 f = self.figures
@@ -787,6 +780,13 @@ class FullRunController(Controller):
         self._pending.append(
             LoopEvent(t_ns, "exit-handover", f"planned exit -> balance LQR after {in_phase_s:.2f} s: {why}")
         )
+
+    def _phase_reference(self, t_ns: int) -> Reference | None:
+        """The MPC's reference in this phase: the planned entry's, the planned exit's, else None (the
+        schedule's)."""
+        if self.phase == "entry":
+            return self._planned_reference(t_ns)
+        return self._exit_reference(t_ns) if self.phase == "exit" else None
 
     def _exit_reference(self, t_ns: int) -> Reference:
         """The exit's MPC reference: the plan at t, t + dt, ... from the exit's start, its terminal

@@ -323,3 +323,28 @@ def test_every_successful_mpc_step_plan_is_in_the_recording_from_the_state_it_so
             [k * cfg.dt_s for k in range(cfg.horizon + 1)], abs=1e-6
         )
         assert [p[1] for p in strip] == pytest.approx(getattr(plans[-1], name), abs=1e-5)  # float32
+
+
+def test_the_figure_eights_two_circles_are_both_drawn_each_once(tmp_path):
+    from sttw_stack.core.msgs import PathState
+    from sttw_stack.core.params import DEFAULT_PARAMS
+
+    path = tmp_path / "eight.rrd"
+    sink = RerunSink(path, vehicle=DEFAULT_PARAMS)
+    centres = ((2.4, 1.9), (2.4, 4.57))
+    for k in range(60):  # the loop aims at A, B, A: each circle is drawn once, then both stay
+        x, y = centres[(k // 20) % 2]
+        sink.write("/control/path", PathState(k * 20_000_000, x, y, 1.33, x + 0.1, y, 0.1, 0.0, 0.0))
+    sink.close()
+    import rerun.chunk
+
+    rows = []  # every row of the wanted circles: each a list of strips
+    for chunk in rerun.chunk.RrdReader(str(path)).stream():
+        if str(chunk.entity_path) == "/world/circle/target":
+            rows += [v for v in chunk.to_record_batch().column("LineStrips3D:strips").to_pylist() if v]
+    assert len(rows[-1]) == 2 and len(rows) <= 2  # drawn when A came, and again (A and B) when B came
+    for strip, (x, y) in zip(rows[-1], centres):
+        points = np.asarray(strip)
+        assert np.hypot(points[:, 0] - x, points[:, 1] - y) == pytest.approx(
+            np.full(len(points), 1.33), abs=1e-5
+        )
