@@ -117,7 +117,7 @@ class FigureEightConfig:
     laps: int = 3
     circle_laps: float = 2.0
     transition: str = "direct"
-    landing_m: tuple[float, float] = (0.88, -1.55)
+    landing_m: tuple[float, float] = (1.5, -1.47)
     max_wait_laps: float = 1.0
     switch_blend_s: float = 0.8
 
