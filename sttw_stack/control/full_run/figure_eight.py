@@ -31,7 +31,8 @@ the yaw rate), the switch starts where the next drift is predicted to land on it
 next drift's centre is predicted at p + Rot(psi) d from the pose (p, psi) at the switch's start, d
 the switch's displacement in body axes (for the switch from the schedule's drift to its mirror;
 (d_x, -d_y) the other way). The predicted error |p + Rot(psi) d - c_next| swings once a lap; the
-switch starts at its minimum (the first period it grows again), or after ``max_wait_laps`` more laps
+switch starts at its minimum (once it has risen :data:`SWITCH_HYSTERESIS_M` above it, after falling as
+far below a high), or after ``max_wait_laps`` more laps
 whatever it is. d starts at ``landing_m`` (measured: docs/drift_circle.md) and is replaced by the mean
 of the landings measured in the run (the tracker's centre 1 s into the drift after each switch, in
 the switch's starting body axes). Without a pose the switch starts after ``circle_laps`` laps.
@@ -56,6 +57,11 @@ from sttw_stack.equilibrium import ndesa
 
 #: ``transition``: straight from one drift into its mirror, or out to upright riding and in again.
 TRANSITIONS: tuple[str, ...] = ("direct", "upright")
+#: The predicted landing error's minimum counts once the error has fallen this far below a high and
+#: risen this far above the low (m): through frames the estimated pose's noise makes the error wobble
+#: by a centimetre near its maximum too, where "falling, then growing" started a switch on the far side
+#: of the circle (seed 0, uniform floor: the next drift landed 5.4 m off).
+SWITCH_HYSTERESIS_M = 0.03
 #: How long into the drift after a switch its landing is measured (s): the centre estimate (low-passed
 #: over 0.3 s) has followed the new drift by then.
 LANDING_AFTER_S = 1.0
@@ -136,6 +142,25 @@ class FigureEightConfig:
             raise UserError(f"switch_blend_s: expected a time >= 0 s, got {self.switch_blend_s!r}")
 
 
+class MinimumWatch:
+    """Tells when a noisy signal has passed a minimum: it has fallen at least ``hysteresis`` below its
+    last high and risen ``hysteresis`` above the low since (a wobble smaller than that, near a maximum
+    or anywhere, is no minimum)."""
+
+    def __init__(self, hysteresis: float) -> None:
+        self.hysteresis = float(hysteresis)
+        self.high: float | None = None
+        self.low: float | None = None  # the lowest value since the last high
+
+    def passed(self, value: float) -> bool:
+        """Feed one value; True once it is past a minimum (:attr:`low`)."""
+        if self.high is None or value > self.high:
+            self.high = self.low = value  # a new high: the minimum to find comes after it
+        self.low = min(self.low, value)
+        h = self.hysteresis
+        return self.high - self.low >= h and value >= self.low + h
+
+
 def _rotate(v: np.ndarray, angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
@@ -205,8 +230,7 @@ class FigureEightController(FullRunController):
         self.visit = 0  # the circle visited: visit % 2 (A, B, A, ...)
         self.visits: list[dict] = []  # per visit: circle, start_s, laps, landing error, ...
         self._turned_rad = 0.0  # the heading's turning in this visit's drift phase (rad)
-        self._wait_error: float | None = None  # the predicted landing error of the last period (m)
-        self._closing = False
+        self._wait = MinimumWatch(SWITCH_HYSTERESIS_M)
         self._landings: list[np.ndarray] = []  # measured landings in A -> B body axes (m)
         self._switch_pose: tuple[float, float, float] | None = None  # (x, y, psi) at the switch's start
         self._landing_due_ns: int | None = None
@@ -257,6 +281,8 @@ class FigureEightController(FullRunController):
         # The flick's state is no drift's: its centre would steer the outer loop and its yaw-rate error
         # wind up the target integrator. Both wait for the drift.
         switched = self.phase == "switch"
+        if switched and self.visits:
+            self.visits[-1]["switch_s"] = (t_ns - self._phase_ns) / 1e9  # how long the switch took
         super()._go(phase, t_ns, why)
         if phase == "switch":
             self.mpc.integral_time_s = None
@@ -285,8 +311,7 @@ class FigureEightController(FullRunController):
 
     def _begin_visit(self, t_ns: int) -> None:
         self._turned_rad = 0.0
-        self._wait_error = None
-        self._closing = False  # the predicted landing error has been falling
+        self._wait = MinimumWatch(SWITCH_HYSTERESIS_M)  # the predicted landing error's minimum
         self._landing_due_ns = None
         self.visits.append({"circle": "AB"[self.circle], "start_s": self._run_s(t_ns)})
 
@@ -369,11 +394,8 @@ class FigureEightController(FullRunController):
         target = self.figure.centres[1 - self.circle]
         predicted = pose[:2] + _rotate(self._landing_m(), pose[2])
         error = float(np.linalg.norm(predicted - target))
-        last, self._wait_error = self._wait_error, error
-        if last is not None and error < last:
-            self._closing = True
-        elif last is not None and self._closing:  # past the minimum: it was closing, now it grows
-            return f"{laps:.2f} laps, the next drift predicted {last:.2f} m from its centre"
+        if self._wait.passed(error):
+            return f"{laps:.2f} laps, the next drift predicted {self._wait.low:.2f} m from its centre"
         if laps >= fc.circle_laps + fc.max_wait_laps:
             return f"{laps:.2f} laps (waited {fc.max_wait_laps:g} laps; predicted {error:.2f} m off)"
         return None
@@ -426,7 +448,8 @@ class FigureEightController(FullRunController):
     def summary(self) -> dict:
         """The full run's (:meth:`FullRunController.summary`) and ``figure_eight``: ``laps`` (figure-8
         laps completed: pairs of visits held for their ``circle_laps``), ``visits`` (each: circle, start,
-        laps, and after a direct switch its measured landing in body axes and the centre error then),
+        laps, and after a direct switch how long it took, ``switch_s``, its measured landing in body axes and
+        the centre error then),
         ``transition``, ``landing_m`` (the mean measured landing, A -> B body axes; None without one)."""
         out = super().summary()
         done = [v for v in self.visits if v.get("laps", 0.0) >= self.figure_config.circle_laps]

@@ -11,7 +11,7 @@ import pytest
 
 from sttw_stack.app.config import ConfigError, load_config, parse_config
 from sttw_stack.app.path_summary import FigureEightPathStatistics
-from sttw_stack.control.full_run.figure_eight import FigureEight, FigureEightConfig
+from sttw_stack.control.full_run.figure_eight import FigureEight, FigureEightConfig, MinimumWatch
 from sttw_stack.control.loop_controller import ShiftedSchedule
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.control.path.circle import DriftCircle
@@ -165,3 +165,16 @@ def test_the_summary_fits_each_circle_on_its_own_drift_phases_only():
     assert s["radius_error_rms_m"] == pytest.approx(0.0, abs=1e-6)
     assert s["target"]["centres_m"] == [[0.0, 1.33], [0.0, 4.0]]
     assert all(c["settle_s"] is not None for c in s["circles"])
+
+
+def test_the_switch_waits_for_the_predicted_landings_real_minimum_not_a_wobble_near_its_maximum():
+    # the predicted landing error swings once a lap (about 4 s, 0-5 m) with a centimetre of noise, as
+    # through frames; armed on the way up, near the maximum: it must fire just after the minimum only
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 6.0, 0.02)
+    error = 2.6 - 2.5 * np.cos(2 * np.pi * (t + 1.5) / 4.2) + rng.normal(0.0, 0.01, len(t))
+    watch = MinimumWatch(0.03)
+    fired = next(k for k, e in enumerate(error) if watch.passed(float(e)))
+    true_min = int(np.argmin(error[: fired + 1]))
+    assert error[true_min] < 0.2 and 0 < fired - true_min <= 10  # within 0.2 s after the minimum
+    assert watch.low == pytest.approx(error[true_min])
