@@ -21,7 +21,7 @@ IO_CONFIGS = {
 #: A shipped configuration naming each estimator (the truth needs a simulator under it).
 ESTIMATOR_CONFIGS = {"truth": "steady-drift", "sensors": "robot", "ekf": "friction-step"}
 #: ... and each controller.
-CONTROLLER_CONFIGS = {"mpc": "steady-drift", "full-run": "full-run"}
+CONTROLLER_CONFIGS = {"mpc": "steady-drift", "full-run": "full-run", "figure-eight": "figure-eight"}
 
 
 def test_every_entry_has_a_shipped_configuration_here():
@@ -53,7 +53,7 @@ def test_each_controller_builds_from_its_table_and_is_a_controller(name):
     assert config.controller.name == name
     controller = plugins.controller_from_config(config, start_ns=0)
     assert isinstance(controller, Controller)
-    assert controller.has_own_stop == (name == "full-run") and not controller.finished
+    assert controller.has_own_stop == (name in ("full-run", "figure-eight")) and not controller.finished
     assert isinstance(controller.summary(), dict)
 
 
