@@ -200,8 +200,6 @@ def path_lines(path: dict | None) -> list[str]:
     """The drift circle's line of the text summary (none without ``[targets] centre_m``)."""
     if not path:
         return []
-    if "circles" in path:
-        return figure_eight_lines(path)
     centre, radius = path["target"]["centre_m"], path["target"]["radius_m"]
     wanted = f"({centre[0]:g}, {centre[1]:g}) m, radius {radius:.3f} m"
     if not path.get("placed", True):
@@ -209,6 +207,8 @@ def path_lines(path: dict | None) -> list[str]:
             f"drift circle: not placed ({path['mode']}; wanted {wanted}, "
             f"position source {path['position_source']})"
         ]
+    if "circles" in path:
+        return figure_eight_lines(path)
     if path["settle_s"] is None:
         return [
             f"drift circle: never within {path['settle_threshold_m']:g} m of the wanted centre {wanted}; "
@@ -235,10 +235,11 @@ def figure_eight_lines(path: dict) -> list[str]:
         settled = (
             f"never within {one['settle_threshold_m']:g} m"
             if one["settle_s"] is None
-            else f"within {one['centre_error_rms_m']:.3f} m RMS after {one['settle_s']:.1f} s of its drifts"
+            else f"within {one['centre_error_rms_m']:.3f} m RMS, settled {one['settle_s']:.1f} s "
+            "after its first drift began"
         )
         lines.append(
-            f"  circle {name} ({centre[0]:g}, {centre[1]:g}) m: centre {settled} (radius "
+            f"  circle {name} ({centre[0]:.2f}, {centre[1]:.2f}) m: centre {settled} (radius "
             f"{one['radius_error_rms_m']:.3f} m RMS, {one['final_centre_error_m']:.3f} m off at the end; "
             f"{one['visits']} visits, {one['laps']:.1f} laps)"
         )
