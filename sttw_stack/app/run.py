@@ -43,7 +43,7 @@ from sttw_stack.app.summary import (
     summarise,
     target_error,
 )
-from sttw_stack.control.loop_controller import MPCController
+from sttw_stack.control.loop_controller import MPCController, ShiftedSchedule
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
@@ -365,6 +365,17 @@ def tracking(controller: Controller) -> MPCController:
     return controller if isinstance(controller, MPCController) else controller.mpc
 
 
+def _held_schedule(parts: RunAssembly):
+    """The schedule of the drift the steady state was held on: the run's, or its mirror where the
+    figure-8 ended on its mirrored circle (the MPC's schedule's ``sign``)."""
+    sign = tracking(parts.controller).shifted.sign
+    if sign == 1.0:
+        return parts.schedule
+    mirrored = ShiftedSchedule(parts.schedule)
+    mirrored.sign = sign
+    return mirrored
+
+
 def _close_all(sinks: list[Sink]) -> None:
     for sink in sinks:
         sink.close()
@@ -460,7 +471,7 @@ def run(
             ),
             "drives_after_stop": drives,
             # how well the targets were held over the steady-state window ({} without a steady state)
-            "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
+            "target_error": target_error(stats, _held_schedule(parts), mpc_start_ns, steady_state),
         }
     )
     if parts.path is not None:
