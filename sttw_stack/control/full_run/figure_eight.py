@@ -20,7 +20,8 @@ is a figure-8 whatever the sign of w.
     target is mirrored at once and it plans the flick itself (the steer swings through straight to
     the other counter-steer, the frame rolls from one lean to the other) from a straight blend of the
     state into the mirrored equilibrium, as the entry does. Ends (-> drift) by the entry's condition
-    (the yaw rate's 1 s mean within 5 % of the mirrored target, the roll's within 5 deg); failsafe
+    (the yaw rate's 1 s mean within 5 % of the mirrored target, the roll's within 5 deg), its window
+    begun at the blend's end (:class:`FigureEightConfig` ``switch_blend_s``); failsafe
     (-> exit): not there after ``entry_timeout_s``, or the entry's failsafes.
 ``"upright"``
     Out of the drift to upright riding (``exit``), the pre-entry turn of the mirrored drift
@@ -34,9 +35,9 @@ the switch's displacement in body axes (for the switch from the schedule's drift
 switch starts at its minimum (once it has risen :data:`SWITCH_HYSTERESIS_M` above it, after falling as
 far below a high), or after ``max_wait_laps`` more laps
 whatever it is. d starts at ``landing_m`` (measured: docs/drift_circle.md) and is replaced by the mean
-of the landings measured in the run (the tracker's centre 1 s into the drift after each switch, in
-the switch's starting body axes). Without a pose the switch starts after ``circle_laps`` laps.
-The tracker converges the rest.
+of the landings measured in the run, in the same direction once there is one (the tracker's centre
+1 s into the drift after each switch, in the switch's starting body axes). Without a pose the switch
+starts after ``circle_laps`` laps. The tracker converges the rest.
 """
 
 from __future__ import annotations
@@ -231,7 +232,7 @@ class FigureEightController(FullRunController):
         self.visits: list[dict] = []  # per visit: circle, start_s, laps, landing error, ...
         self._turned_rad = 0.0  # the heading's turning in this visit's drift phase (rad)
         self._wait = MinimumWatch(SWITCH_HYSTERESIS_M)
-        self._landings: list[np.ndarray] = []  # measured landings in A -> B body axes (m)
+        self._landings: list[tuple[int, np.ndarray]] = []  # (circle left, landing in A -> B body axes, m)
         self._switch_pose: tuple[float, float, float] | None = None  # (x, y, psi) at the switch's start
         self._landing_due_ns: int | None = None
         self._switch_from: np.ndarray | None = None  # the state the direct switch began in
@@ -326,8 +327,13 @@ class FigureEightController(FullRunController):
         return (t_ns - (self._start_ns or 0)) / 1e9
 
     def _landing_m(self) -> np.ndarray:
-        """d for the switch from the current circle (A -> B: as measured or configured; B -> A: mirrored)."""
-        d = np.mean(self._landings, axis=0) if self._landings else np.asarray(self.figure_config.landing_m)
+        """d for the switch from the current circle: the mean of the run's landings in this direction
+        (the switches A -> B and B -> A meet the floor differently: on the paper's tiles, seed 2, B -> A
+        landed at (2.25, -1.18) and (2.08, -1.34) m, A -> B at (1.46-1.61, -1.33..-1.58) m), else of
+        those in the other, else the configured one; kept in A -> B axes, mirrored for B -> A."""
+        same = [d for circle, d in self._landings if circle == self.circle]
+        known = same or [d for _, d in self._landings]
+        d = np.mean(known, axis=0) if known else np.asarray(self.figure_config.landing_m)
         return d if self.circle == 0 else np.array([d[0], -d[1]])
 
     def _drift_over(self, est: StateEstimate, t_ns: int, in_phase_s: float, speed: float) -> None:
@@ -419,10 +425,15 @@ class FigureEightController(FullRunController):
         d = _rotate(tracker.centre - np.array(pose[:2]), -pose[2])
         if self.circle == 0:  # a B -> A switch: mirrored into A -> B axes
             d = np.array([d[0], -d[1]])
-        self._landings.append(d)
+        self._landings.append((1 - self.circle, d))  # (the circle switched from, d)
         visit["landing_m"] = d.tolist()
 
     def _transition(self, est: StateEstimate, t_ns: int, speed: float) -> None:
+        if self.phase == "switch" and (t_ns - self._phase_ns) / 1e9 < self.figure_config.switch_blend_s:
+            # The entry's condition (the 1 s means of yaw rate and roll) counts from the blend's end: with
+            # the flick in its window it declared a drift held at a roll 4.8 deg short of the reference's,
+            # which spun up 1 s later (the paper's tiles, seed 1: drift lost at 2.46 rad/s).
+            self._window = []
         if self.phase == "exit" and self.figure_config.transition == "upright":
             before = self.phase
             super()._transition(est, t_ns, speed)
@@ -458,6 +469,6 @@ class FigureEightController(FullRunController):
             "laps_wanted": self.figure_config.laps,
             "transition": self.figure_config.transition,
             "visits": self.visits,
-            "landing_m": np.mean(self._landings, axis=0).tolist() if self._landings else None,
+            "landing_m": np.mean([d for _, d in self._landings], axis=0).tolist() if self._landings else None,
         }
         return out
