@@ -236,6 +236,7 @@ class FigureEightController(FullRunController):
         self._switch_pose: tuple[float, float, float] | None = None  # (x, y, psi) at the switch's start
         self._landing_due_ns: int | None = None
         self._switch_from: np.ndarray | None = None  # the state the direct switch began in
+        self._shifts: dict[int, tuple[float, float]] = {}  # circle -> its target integrator's shifts
         if hasattr(self, "_aims"):
             self._aim(0)
 
@@ -258,12 +259,17 @@ class FigureEightController(FullRunController):
         self.target_steer_rad, self.target_yaw_rad_s, self.target = self._aims[circle]
         shifted = self.mpc.shifted
         if shifted.sign != sign:
-            # The target integrator's shifts are the robot's offsets from the model's equilibria: those
-            # of the mirrored drift are the mirrored ones.
-            shifted.steer_shift_rad, shifted.yaw_shift_rad_s = (
-                -shifted.steer_shift_rad,
-                -shifted.yaw_shift_rad_s,
+            # The target integrator's shifts are the robot's offsets from the model's equilibria under
+            # that circle: each circle keeps its own (the floor under it is its own; with B's mirrored
+            # onto A, A's drift was lost 1 s into its second visit on the paper's tiles, seeds 0 and
+            # 1, the drift-lost failsafe at 2.46 rad/s); a circle not yet driven starts from the
+            # mirror of the other's (a left-right symmetric robot on a uniform floor).
+            left = 0 if shifted.sign == 1.0 else 1
+            self._shifts[left] = (shifted.steer_shift_rad, shifted.yaw_shift_rad_s)
+            steer_shift, yaw_shift = self._shifts.get(
+                circle, (-shifted.steer_shift_rad, -shifted.yaw_shift_rad_s)
             )
+            shifted.steer_shift_rad, shifted.yaw_shift_rad_s = steer_shift, yaw_shift
         shifted.sign = sign
         if attach:
             self._attach()
