@@ -194,6 +194,8 @@ class ControllerTable:
         figure_eight_circle_laps: figure-eight: laps on a circle before the switch to the other.
         figure_eight_transition: figure-eight: "direct" (from one drift straight into its mirror) or
             "upright" (out to upright riding and into the mirrored drift again).
+        figure_eight_switch_blend_s: figure-eight: the direct switch's reference blends into the
+            mirrored drift over this long (s; 0: the mirrored equilibrium at once).
     """
 
     model: Literal["extended", "paper"] = "extended"
@@ -218,6 +220,7 @@ class ControllerTable:
     figure_eight_laps: int = 3
     figure_eight_circle_laps: float = 2.0
     figure_eight_transition: Literal["direct", "upright"] = "direct"
+    figure_eight_switch_blend_s: float = 0.8
 
     def __post_init__(self) -> None:
         check_positive(self, ControllerTable, dict.fromkeys(PATH_KEYS, "a finite number >= 0"), PATH_KEYS)
@@ -229,6 +232,11 @@ class ControllerTable:
             raise ConfigError(
                 "figure_eight_circle_laps: expected a positive number of laps, got "
                 f"{self.figure_eight_circle_laps!r}"
+            )
+        if not (math.isfinite(self.figure_eight_switch_blend_s) and self.figure_eight_switch_blend_s >= 0):
+            raise ConfigError(
+                "figure_eight_switch_blend_s: expected a time >= 0 s, got "
+                f"{self.figure_eight_switch_blend_s!r}"
             )
         if self.figure_eight_transition not in ("direct", "upright"):
             raise ConfigError(

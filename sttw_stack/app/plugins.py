@@ -343,6 +343,7 @@ def _figure_eight(config: RunConfig, start_ns: int, announce: Callable[[str], No
             laps=int(ctl.figure_eight_laps),
             circle_laps=ctl.figure_eight_circle_laps,
             transition=ctl.figure_eight_transition,
+            switch_blend_s=ctl.figure_eight_switch_blend_s,
         ),
     )
     return _prepared(config, supervisor, announce)

@@ -93,6 +93,7 @@ def test_the_shipped_figure_eight_parses_with_its_keys():
         ({"figure_eight_laps": 0}, {}, "figure_eight_laps: expected a whole number of laps >= 1"),
         ({"figure_eight_circle_laps": -1.0}, {}, "figure_eight_circle_laps: expected a positive"),
         ({"figure_eight_transition": "hop"}, {}, "figure_eight_transition"),
+        ({"figure_eight_switch_blend_s": -0.1}, {}, "figure_eight_switch_blend_s: expected a time >= 0 s"),
         ({}, {"figure_eight_deg": "north"}, "figure_eight_deg: expected a finite angle"),
     ],
 )
