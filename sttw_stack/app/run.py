@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sttw_stack.app.config import ConfigError, RunConfig
-from sttw_stack.app.path_summary import PathStatistics
+from sttw_stack.app.path_summary import FigureEightPathStatistics, PathStatistics
 from sttw_stack.app.plugins import (
     controller_from_config,
     io_and_estimator_from_config,
@@ -43,7 +43,7 @@ from sttw_stack.app.summary import (
     summarise,
     target_error,
 )
-from sttw_stack.control.loop_controller import MPCController
+from sttw_stack.control.loop_controller import MPCController, ShiftedSchedule
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
@@ -307,7 +307,12 @@ def _build(
         if tracker is not None:
             # the pose: the simulator's truth with the truth estimator, else the back-end's fixes (or none)
             source = "truth" if config.estimator.name == "truth" else io.position_source
-            path = PathStatistics(tracker.circle, tracker.lap_s, source)
+            trackers = getattr(controller, "trackers", None)  # the figure-8's: one per circle
+            path = (
+                FigureEightPathStatistics(tuple(t.circle for t in trackers), tracker.lap_s, source)
+                if trackers is not None
+                else PathStatistics(tracker.circle, tracker.lap_s, source)
+            )
             sinks.append(path)
         stop = ended if estop is None else (lambda result: estop.stop_reason() or ended(result))
         loop = ControlLoop(
@@ -358,6 +363,17 @@ FULL_RUN_DONE = "full run done: stopped at rest, upright"
 def tracking(controller: Controller) -> MPCController:
     """The MPC whose schedule the run tracks: the controller itself, or the one a supervisor wraps."""
     return controller if isinstance(controller, MPCController) else controller.mpc
+
+
+def _held_schedule(parts: RunAssembly):
+    """The schedule of the drift the steady state was held on: the run's, or its mirror where the
+    figure-8 ended on its mirrored circle (the MPC's schedule's ``sign``)."""
+    sign = tracking(parts.controller).shifted.sign
+    if sign == 1.0:
+        return parts.schedule
+    mirrored = ShiftedSchedule(parts.schedule)
+    mirrored.sign = sign
+    return mirrored
 
 
 def _close_all(sinks: list[Sink]) -> None:
@@ -455,7 +471,7 @@ def run(
             ),
             "drives_after_stop": drives,
             # how well the targets were held over the steady-state window ({} without a steady state)
-            "target_error": target_error(stats, parts.schedule, mpc_start_ns, steady_state),
+            "target_error": target_error(stats, _held_schedule(parts), mpc_start_ns, steady_state),
         }
     )
     if parts.path is not None:
