@@ -470,6 +470,21 @@ def table(outcomes: list[FaultOutcome]) -> str:
     return "\n".join(lines)
 
 
+def safety_overrides(parser: argparse.ArgumentParser, flags: list[str]) -> dict:
+    """The ``--safety KEY=VALUE`` flags as ``[safety]`` keys, checked by building a FailsafeConfig
+    (a bad key or value: the parser's one-line error, exit 2)."""
+    from sim_bridge.bike.fault_flags import parse_fault_flag
+    from sttw_stack.core.errors import UserError
+    from sttw_stack.loop.failsafe import FailsafeConfig
+
+    try:
+        safety = dict(parse_fault_flag(flag) for flag in flags)
+        FailsafeConfig(**safety)
+    except (UserError, TypeError) as exc:
+        parser.error(f"--safety: {exc}")
+    return safety
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m sim_bridge.experiments.failsafe_suite", description=__doc__.split("\n\n")[0]
@@ -489,15 +504,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
     args = parser.parse_args(argv)
-    from sim_bridge.bike.fault_flags import parse_fault_flag
-    from sttw_stack.core.errors import UserError
-    from sttw_stack.loop.failsafe import FailsafeConfig
-
-    try:
-        safety = dict(parse_fault_flag(flag) for flag in args.safety)
-        FailsafeConfig(**safety)
-    except (UserError, TypeError) as exc:
-        parser.error(f"--safety: {exc}")
+    safety = safety_overrides(parser, args.safety)
     chosen = [case(n) for n in args.case] if args.case else list(CASES)
     chosen = [replace(c, safety={**c.safety, **safety}) for c in chosen]
     outcomes, failed = [], 0

@@ -35,7 +35,7 @@ def _seeds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sim_bridge.experiments.failsafe_suite import case, check, run_case
+    from sim_bridge.experiments.failsafe_suite import case, check, run_case, safety_overrides
 
     parser = argparse.ArgumentParser(
         prog="python -m sim_bridge.experiments.one_imu", description=__doc__.split("\n\n")[0]
@@ -44,15 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--case", action="append", choices=CASES, help="only these cases")
     parser.add_argument("--safety", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
-    from sim_bridge.bike.fault_flags import parse_fault_flag
-    from sttw_stack.core.errors import UserError
-    from sttw_stack.loop.failsafe import FailsafeConfig
-
-    try:
-        safety = dict(parse_fault_flag(flag) for flag in args.safety)
-        FailsafeConfig(**safety)
-    except (UserError, TypeError) as exc:
-        parser.error(f"--safety: {exc}")
+    safety = safety_overrides(parser, args.safety)
     print(
         "| case | upright of seeds | how the others ended | \\|roll\\| at the end (upright ones) "
         "| speed at the end |"

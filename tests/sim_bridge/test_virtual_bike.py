@@ -170,6 +170,20 @@ class Rig:
             bus.shutdown()
 
 
+def _recorded_ideal_samples(rig: Rig) -> dict[int, ImuSample]:
+    """The ideal IMU sample the plant hands the flight controller at each time (filled as the rig runs),
+    to compare what the driver decodes (noise, bias, faults) against."""
+    ideal: dict[int, ImuSample] = {}
+    sample = rig.bike.fc.sample
+
+    def recording_sample(t_ns, imu, attitude=None):
+        ideal[t_ns] = imu
+        sample(t_ns, imu, attitude)
+
+    rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
+    return ideal
+
+
 @pytest.fixture
 def rig_factory():
     rigs: list[Rig] = []
@@ -402,14 +416,7 @@ def test_feedback_agrees_with_truth_to_wire_precision(rig_factory) -> None:
 def test_noise_stays_within_its_table(rig_factory) -> None:
     table = NoiseTable()
     rig = rig_factory(imu_noise=table, seed=4)
-    ideal: dict[int, ImuSample] = {}
-    sample = rig.bike.fc.sample
-
-    def recording_sample(t_ns, imu, attitude=None):
-        ideal[t_ns] = imu
-        sample(t_ns, imu, attitude)
-
-    rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
+    ideal = _recorded_ideal_samples(rig)
     rig.run(200 * MS)
     gyro = np.array(
         [
@@ -533,14 +540,7 @@ def test_imu_dropout_stuck_and_bias_step(rig_factory) -> None:
         imu_stuck_at_s=0.3,
     )
     rig = rig_factory(imu_noise=ZERO_NOISE, io=EXACT_IO, faults=faults)
-    ideal: dict[int, ImuSample] = {}
-    sample = rig.bike.fc.sample
-
-    def recording_sample(t_ns, imu, attitude=None):
-        ideal[t_ns] = imu
-        sample(t_ns, imu, attitude)
-
-    rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
+    ideal = _recorded_ideal_samples(rig)
     _armed_and_commanded(rig, 400 * MS)
     imu = rig.of(ImuSample, imu_index=0)  # the faults' IMU ([io.faults] imu_index, default 0)
     # the other IMU goes on undisturbed: its own stream, noise and bias
@@ -803,14 +803,7 @@ def test_a_random_fault_begins_and_ends_when_its_schedule_says(rig_factory, kind
     faults = BikeFaults(random_every_s=2.5, random_from_s=0.1, random_kinds=(kind,))
     rig = rig_factory(imu_noise=ZERO_NOISE, io=EXACT_IO, faults=faults)
     first = RandomFaultSchedule([0, 11], 2.5, 0.1, 2, (kind,)).next_fault()  # the rig's seed is 0
-    ideal: dict[int, ImuSample] = {}
-    sample = rig.bike.fc.sample
-
-    def recording_sample(t_ns, imu, attitude=None):
-        ideal[t_ns] = imu
-        sample(t_ns, imu, attitude)
-
-    rig.bike.fc.sample = recording_sample  # type: ignore[method-assign]
+    ideal = _recorded_ideal_samples(rig)
     _armed_and_commanded(rig, first.end_ns + 300 * MS)
     start, end = first.start_ns, first.end_ns
     during = lambda t: start + 2 * MS < t < end - 2 * MS  # noqa: E731 - a window, off its 1 ms edges
