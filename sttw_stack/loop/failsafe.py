@@ -31,9 +31,9 @@ axis error              axis_error_heartbeats heartbeats in a row     Estop (a s
 bus voltage             a Get_Bus_Voltage_Current answer below        warn < bus_voltage_warn_v,
                         bus_voltage_warn_v / min_bus_voltage_v        stop < min_bus_voltage_v
 roll                    the estimate's |roll| beyond roll_limit_deg   stop
-front tyre lifting      every live IMU's forward specific force       stop
-                        above front_lift_accel_m_s2 in every sample
-                        of front_lift_window_s (a sudden grip)
+front tyre lifting      every live IMU's forward specific force,      stop
+                        its mean over front_lift_window_s, above
+                        front_lift_accel_m_s2 (a sudden grip)
 operator                Ctrl-C (KeyboardInterrupt) during the run     Estop
 ======================  ============================================  =====================
 
@@ -142,17 +142,19 @@ class FailsafeConfig:
         overrun_streak: loop period overruns in a row that request hold (one: warn).
         roll_limit_deg: |estimated roll| beyond this requests a controlled stop.
         front_lift_accel_m_s2, front_lift_window_s: every live IMU's forward specific force (FRD x,
-            m/s^2) above ``front_lift_accel_m_s2`` in each of its samples of the last
-            ``front_lift_window_s`` (s) requests a controlled stop ("front tyre lifting"; 0
-            disables): the rear tyre's forward force, at the ground below the centre of mass,
-            pitches the robot back over the rear contact and unloads the front tyre (in the
+            m/s^2), its mean over the last ``front_lift_window_s`` (s; each sample standing for the
+            time since the one before it), above ``front_lift_accel_m_s2`` requests a controlled
+            stop ("front tyre lifting"; 0 disables): the rear tyre's forward force, at the ground
+            below the centre of mass, pitches the robot back over the rear contact and unloads the
+            front tyre (in the
             virtual bike's 21 deg drift the front leaves the ground from about 4.5 m/s^2 on).
             A sudden grip (the floor's mu doubling under a settled drift) does that within 40 ms,
             before the MPC's inputs can act, while a controlled stop begun then ends upright. The
-            defaults are measured on the virtual bike (docs/ekf.md, "The friction envelope"): over
-            16 ms, the falling steps 0.30 -> 0.60 read 4.74-4.84 m/s^2 at the last period a stop
-            still ends upright, every held case at most 4.28 (a drift begun on 0.50); a window of
-            40 ms comes a period too late. A robot's own come from its mass geometry and IMU mount.
+            defaults are measured on the virtual bike (docs/ekf.md, "The friction envelope"): the
+            mean over 16 ms reads 5.25-5.57 m/s^2 on the falling sudden grips (a step 0.30 -> 0.60,
+            a drift begun on 0.60), first above 4.8 at the last period a stop still ends upright,
+            every held case at most 4.45; a window of 40 ms comes a period too late. A robot's own
+            come from its mass geometry and IMU mount.
         bus_voltage_warn_v, min_bus_voltage_v: a drive's bus voltage below these requests
             warn / a controlled stop (0 disables).
         stop_roll_gain, stop_roll_rate_gain, stop_steer_time_constant_s, stop_steer_rate_rad_s:
@@ -210,7 +212,7 @@ class FailsafeConfig:
     solver_failure_streak: int = 3
     overrun_streak: int = 5
     roll_limit_deg: float = 45.0
-    front_lift_accel_m_s2: float = 4.5
+    front_lift_accel_m_s2: float = 4.8
     front_lift_window_s: float = 0.016
     bus_voltage_warn_v: float = 0.0
     min_bus_voltage_v: float = 10.0
@@ -544,22 +546,21 @@ class Watchdogs:
         return out
 
     def _front_lift_requests(self) -> list[Request]:
-        """A controlled stop when every live IMU (neither stuck nor silent) reads a forward specific force
-        above ``front_lift_accel_m_s2`` in each of its samples of the last ``front_lift_window_s``: a
-        sustained push, not a landing's few-ms spike (their agreement: one faulty IMU does not stop the
-        run)."""
+        """A controlled stop when every live IMU (neither stuck nor silent) reads a mean forward specific
+        force above ``front_lift_accel_m_s2`` over the last ``front_lift_window_s``: a sustained push,
+        not a landing's few-ms spike (their agreement: one faulty IMU does not stop the run)."""
         limit = self.config.front_lift_accel_m_s2
-        lows = [
-            min(v for _, v in window)
+        means = [
+            _window_mean(window, self._lift_window_ns)
             for i, window in sorted(self._forward.items())
             if window[-1][0] - window[0][0] >= self._lift_window_ns and self._imu_ok(i)
         ]
-        if not limit or not lows or min(lows) <= limit:
+        if not limit or not means or min(means) <= limit:
             return []
         return [
             Request(
                 Step.STOP,
-                f"front tyre lifting: forward specific force above {min(lows):.2f} m/s^2 for "
+                f"front tyre lifting: forward specific force {min(means):.2f} m/s^2 over "
                 f"{self.config.front_lift_window_s * 1e3:g} ms (front_lift_accel_m_s2 {limit:g}: "
                 "a sudden grip pitches the robot over its rear tyre)",
             )
@@ -660,6 +661,24 @@ class Watchdogs:
                 )
             )
         return out
+
+
+def _window_mean(window: list[tuple[int, float]], window_ns: int) -> float:
+    """The time-weighted mean of ``window``'s values ((sample time ns, value), oldest first, its first
+    sample at or before the window's start) over the last ``window_ns`` before its newest sample: each
+    sample stands for the time since the one before it, clipped to the window.
+
+    Why a mean and not every sample: the rear drive's velocity setpoint steps once a control period,
+    and the forward force dips for the 2-4 ms before each step (the virtual bike's 0.60 floor: 4-6 m/s^2
+    with dips to 4.0), so a window's smallest sample told a sudden grip from a held drift too late."""
+    start = window[-1][0] - window_ns
+    total = weight = 0.0
+    for (t_before, _), (t, value) in zip(window, window[1:]):
+        w = t - max(t_before, start)
+        if w > 0:
+            total += w * value
+            weight += w
+    return total / weight if weight > 0 else window[-1][1]
 
 
 class ExitManoeuvre:

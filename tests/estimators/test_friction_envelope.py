@@ -1,8 +1,8 @@
 """The friction envelope through frames with the EKF (``sttw_stack/configs/friction-envelope.toml``;
 docs/ekf.md, "The friction envelope"): steps down at any time of the drift, a drift begun on a 0.15
-floor with the prior at 0.30, and a step up to 0.40, each held; the drift begun on a 0.60 floor is
-not (a strict xfail with the measurement), and a step 0.30 -> 0.60 ends in the failsafe's "front tyre
-lifting" stop, upright.
+floor with the prior at 0.30, and a step up to 0.40, each held; a step 0.30 -> 0.60 and a drift begun on
+a 0.60 floor are not held by any controller and end in the failsafe's "front tyre lifting" stop,
+upright.
 
 The file: the detection's longer windows and its hold of mu after a jump, the jump's std under the
 hand-off gate, the yaw-rate target scaled below the prior (the drift's speed kept). Each case is the
@@ -24,10 +24,27 @@ YAW_TARGET = 1.5
 PRIOR = 0.3
 
 
-def _run(seed: int, duration_s: float, **io_options) -> dict:
+def _front_lift_stop_upright(out) -> None:
+    """The run ended in the failsafe's "front tyre lifting" controlled stop, its only move, complete and
+    upright (the truth's roll within stop_end_roll_deg at the end)."""
+    s = out.summary
+    assert s["stop_reason"].startswith("failsafe: controlled stop complete (front tyre lifting"), s[
+        "stop_reason"
+    ]
+    fs = s["failsafe"]
+    assert fs["highest_step"] == "controlled stop" and len(fs["transitions"]) == 1, fs
+    truth = out.sink.messages(Topics.TRUTH)[-1]
+    assert abs(truth.roll_rad) < math.radians(10.0), truth
+
+
+def _run_out(seed: int, duration_s: float, **io_options):
     config = scenario_config(SCENARIO, duration_s=duration_s, seed=seed)
     config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, **io_options}))
-    return run(config, confirm_arm=lambda: True).summary
+    return run(config, confirm_arm=lambda: True)
+
+
+def _run(seed: int, duration_s: float, **io_options) -> dict:
+    return _run_out(seed, duration_s, **io_options).summary
 
 
 def _held(s: dict, mu: float) -> None:
@@ -90,38 +107,22 @@ def test_more_grip_is_held_up_to_about_one_and_a_half_times_the_drifts_mu(seed, 
 def test_a_step_up_from_0_30_to_0_60_ends_in_the_front_lift_stop_upright(seed):
     # A step 0.30 -> 0.60 in the settled drift throws the front tyre off the ground at the step (fell at
     # 2.12 s, seeds 0-2, and with the truth and the floor's mu at once, direct, at 2.10 s): no controller
-    # holds it, so the failsafe's front-lift watchdog ([safety] front_lift_accel_m_s2, 4.5 m/s^2 over 16 ms:
-    # 4.74-4.84 at 2.06 s, every held case at most 4.28) begins the controlled stop at 2.06 s, which ends
-    # upright (docs/ekf.md, "The friction envelope"; a 40 ms window asks at 2.08 s, and the run falls).
-    config = scenario_config(SCENARIO, duration_s=9.0, seed=seed)
-    config = config.replace(io=dataclasses.replace(config.io, options={**config.io.options, "mu_after": 0.6}))
-    out = run(config, confirm_arm=lambda: True)
-    s = out.summary
-    assert s["stop_reason"].startswith("failsafe: controlled stop complete (front tyre lifting"), s[
-        "stop_reason"
-    ]
-    fs = s["failsafe"]
-    assert fs["highest_step"] == "controlled stop" and len(fs["transitions"]) == 1, fs
-    truth = out.sink.messages(Topics.TRUTH)[-1]
-    assert abs(truth.roll_rad) < math.radians(10.0), truth  # upright (stop_end_roll_deg), measured 1.8 deg
+    # holds it, so the failsafe's front-lift watchdog ([safety] front_lift_accel_m_s2, 4.8 m/s^2 as the
+    # mean over 16 ms: 5.25-5.31 at the step, every held case at most 4.45) begins the controlled stop
+    # at 2.06 s, which ends upright (docs/ekf.md, "The friction envelope").
+    _front_lift_stop_upright(_run_out(seed, 9.0, mu_after=0.6))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "sudden grip at the release: placed in the 0.30 drift on a 0.60 floor, the front tyre is off the "
-        "ground from 1.14 s, 0.04 s after the loop's first period, and the yaw rate falls to 0.46 rad/s by "
-        "1.16 s (fell at 1.24 s; the EKF's jump 0.33 -> 0.47 at 1.11 s, std 0.032, above the gate); with "
-        "the truth and the floor's mu at once (direct) it falls at 0.10 s; a controlled stop begun at the "
-        "first period ends upright, but no signal tried tells it from the held drift begun on 0.50: the "
-        "front-lift watchdog's forward specific force reads 4.07 / 4.16 (seeds 0 / 2) against the held "
-        "0.50 floor's 4.06-4.28, the yaw rate below half the reference's also stopped held cases "
-        '(docs/ekf.md, "The friction envelope")'
-    ),
-)
-def test_a_drift_begun_on_a_0_60_floor_with_the_prior_at_0_30_is_held():
-    assert _run(0, 4.0, floor="uniform", mu=0.6)["survived"]
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_drift_begun_on_a_0_60_floor_with_the_prior_at_0_30_ends_in_the_front_lift_stop_upright(seed):
+    # Placed in the 0.30 drift on a 0.60 floor, the front tyre is off the ground from 1.14 s, 0.04 s
+    # after the loop's first period (fell at 1.24 s, seeds 0 and 2; with the truth and the floor's mu at
+    # once, direct, at 0.10 s): no controller holds it. The rear drive's setpoint steps once a period and
+    # the forward force dips for 2-4 ms before each step, so the smallest sample of 16 ms read 4.07-4.16,
+    # below the held 0.50 floor's 4.06-4.28; the mean over 16 ms reads 5.35-5.57 here against the held
+    # cases' 4.45 at most, and the stop it begins at 1.16 s ends upright.
+    _front_lift_stop_upright(_run_out(seed, 6.0, floor="uniform", mu=0.6))
 
 
 def test_a_floor_with_no_equilibrium_for_the_target_is_said_and_begins_the_controlled_stop(floor_mu_oracle):

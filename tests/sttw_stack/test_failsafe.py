@@ -406,20 +406,21 @@ def _forward_force_periods(feed: Feed, n: int, forward, imus=(0, 1)) -> Step:
 
 
 def test_a_sustained_forward_push_is_the_front_tyre_lifting_and_a_controlled_stop():
-    """front_lift_accel_m_s2 (4.5 m/s^2) in every sample of front_lift_window_s (16 ms) on every live IMU:
-    a controlled stop "front tyre lifting" (the sudden grip of docs/ekf.md, "The friction envelope");
-    a landing's few-ms spike, one IMU alone, or the key at 0 do not stop."""
+    """A mean forward specific force above front_lift_accel_m_s2 (4.8 m/s^2) over front_lift_window_s
+    (16 ms) on every live IMU: a controlled stop "front tyre lifting" (the sudden grip of docs/ekf.md,
+    "The friction envelope"); a landing's few-ms spike, one IMU alone, or the key at 0 do not stop."""
     config = FailsafeConfig()
-    assert (config.front_lift_accel_m_s2, config.front_lift_window_s) == (4.5, 0.016)
+    assert (config.front_lift_accel_m_s2, config.front_lift_window_s) == (4.8, 0.016)
     feed = Feed()
     _forward_force_periods(feed, 5, lambda t, i: 1.3)  # the steady drift's 1.0-1.3 m/s^2
     grip = feed.t_ns
-    assert _forward_force_periods(feed, 1, lambda t, i: 1.3 if t < grip + 8 * MS else 5.5) == Step.NORMAL
+    # the push begun 12 ms into the period: 10 of its last 16 ms at 5.5, a mean of 3.9
+    assert _forward_force_periods(feed, 1, lambda t, i: 1.3 if t < grip + 12 * MS else 5.5) == Step.NORMAL
     assert _forward_force_periods(feed, 1, lambda t, i: 5.5) == Step.STOP  # 16 ms above by this frame
-    assert feed.moves[-1].cause.startswith("front tyre lifting: forward specific force above 5.50 m/s^2")
-    assert "front_lift_accel_m_s2 4.5" in feed.moves[-1].cause
+    assert feed.moves[-1].cause.startswith("front tyre lifting: forward specific force 5.50 m/s^2 over 16 ms")
+    assert "front_lift_accel_m_s2 4.8" in feed.moves[-1].cause
 
-    spike = Feed()  # a landing: 6 ms of 6 m/s^2 in each period, the rest at 3
+    spike = Feed()  # a landing: 6 ms of 6 m/s^2 in each period, the rest at 3 (a mean of 4.1 at most)
     assert _forward_force_periods(spike, 10, lambda t, i: 6.0 if (t // MS) % 20 < 6 else 3.0) == Step.NORMAL
     one = Feed()  # one IMU's forward axis biased (a fault the vote handles), the other at the drift's
     assert _forward_force_periods(one, 10, lambda t, i: 5.5 if i == 0 else 1.3) == Step.NORMAL
