@@ -649,6 +649,12 @@ def _parse(document: Mapping[str, Any], source: str) -> RunConfig:
         safety.check_period(mpc.dt_s)
     except UserError as exc:
         raise ConfigError(f"[safety] {exc} ([controller] dt_s = {mpc.dt_s:g} s)") from None
+    try:
+        safety.check_grip(vehicle)
+    except UserError as exc:
+        raise ConfigError(
+            f"[safety] {exc} ([vehicle] friction_coefficient = {vehicle.friction_coefficient:g})"
+        ) from None
     return RunConfig(
         run=run,
         vehicle=vehicle,

@@ -541,8 +541,7 @@ class ControlLoop:
         if began is None and manoeuvre.free_steer_since_ns is not None:
             detail = (
                 "no trusted roll measurement (the only IMU stuck or silent): the steer in torque "
-                "control on the steer encoder (free-steer exit), down to "
-                f"{manoeuvre.end_rear_rad_s:g} rad/s of rear wheel speed"
+                f"control on the steer encoder (free-steer exit), {manoeuvre.free_steer_ramp_text()}"
             )
             ladder.report.exit_mode = detail
             self._event(t_ns, "failsafe-exit", detail)

@@ -48,8 +48,8 @@ The ladder (:class:`Step`):
   follows a balance law on the measured roll (steering into the lean, out of the drift's
   counter-steer, toward upright; without a trusted IMU, the free-steer exit where the steer
   drive takes a torque, else an open-loop release toward zero) and the rear wheel speed is
-  ramped down at ``stop_decel_rad_s2``. Once it is
-  down to ``stop_end_rear_rad_s`` (and, steering on a roll, upright within
+  ramped down at ``stop_decel_rad_s2`` (the free-steer exit: slower, then braked to rest). Once it is
+  down to ``stop_end_rear_rad_s`` (the free-steer exit: at rest; and, steering on a roll, upright within
   ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
   takes longer than ``stop_max_s``: Estop.
 - **Estop** (latched): every axis gets Estop (``io.estop()``, or the safe stop where the
@@ -89,6 +89,7 @@ from sttw_stack.core.msgs import (
     SourceHealth,
     StateEstimate,
 )
+from sttw_stack.core.params import VehicleParams
 
 #: A loop period longer than this many nominal periods is an overrun (the summary counts the same).
 OVERRUN_FACTOR = 1.5
@@ -181,8 +182,20 @@ class FailsafeConfig:
             outside (measured, docs/deploy.md).
         stop_torque_decel_rad_s2: the rear wheel's deceleration in the free-steer exit (rad/s^2): slower
             than ``stop_decel_rad_s2``, the law's weave settles before the stop ends.
-        stop_torque_end_rear_rad_s: the free-steer stop ends (drives idle) at this rear wheel speed:
-            slowed below about 1.0 m/s the scheduled law did not keep the MuJoCo bike up.
+        stop_torque_end_rear_rad_s: the free-steer exit's slow ramp ends at this rear wheel speed
+            (rad/s): slowed at ``stop_torque_decel_rad_s2`` below about 1.0 m/s the scheduled law did
+            not keep the MuJoCo bike up. With ``stop_torque_brake_rad_s2`` 0 the stop ends here
+            (drives idle, the robot rolling on at 1.5 m/s: on the MuJoCo bike it fell 2.6 s later).
+        stop_torque_brake_rad_s2: from ``stop_torque_end_rear_rad_s`` on, the free-steer exit brakes
+            the rear wheel to rest at this deceleration (rad/s^2; 0: no brake), the torque law still on;
+            the stop ends at rest (drives idle). Below about 1.0 m/s nothing balances the robot by
+            steering: the brake takes it through that band to the speed where its stand or training
+            wheels hold it (the virtual bike's, ``[io] launch_assist_m_s``: 0.8 m/s), and to rest.
+            Measured on the MuJoCo bike (docs/deploy.md, "One IMU, and it fails"): slower, the lean
+            diverged before the stand held it; faster, the rear tyre slid (the bike slowed at about
+            1 m/s^2 whatever was asked) and the lean grew during the brake. At most the rear tyre's
+            grip (:meth:`check_grip`). Braked to ``stop_end_rear_rad_s`` instead (8 rad/s, at 10 rad/s^2)
+            the bike was left at 0.81 m/s, above the stand's speed, and fell within 1.2 s.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
         stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
         stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
@@ -225,6 +238,7 @@ class FailsafeConfig:
     stop_torque_damping_nms_rad: float = 0.056
     stop_torque_end_rear_rad_s: float = 15.0
     stop_torque_decel_rad_s2: float = 2.0
+    stop_torque_brake_rad_s2: float = 6.5
     stop_lean_out_s: float = 0.3
     stop_lean_out_steer_rad: float = -0.15
     stop_lean_out_rate_rad_s: float = 1.0
@@ -265,6 +279,7 @@ class FailsafeConfig:
             "stop_lean_out_s",
             "stop_lean_out_rate_rad_s",
             "stop_torque_decel_rad_s2",
+            "stop_torque_brake_rad_s2",
         ):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -316,6 +331,23 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a voltage >= 0 (0 disables), got {value!r}")
+
+    def check_grip(self, vehicle: VehicleParams) -> None:
+        """Refuse a free-steer brake (``stop_torque_brake_rad_s2``, rad/s^2) beyond what the rear tyre can
+        take: braking on the rear wheel alone, the robot decelerates at most at
+        ``a = mu g (b - a_c) / (b + mu h)`` (the rear's share of the weight, less what braking moves to the
+        front: mu, g, wheelbase b, rear contact to COM a_c, COM height h of ``vehicle``), the wheel at
+        ``a / r``. A wheel braked harder slides, and a sliding rear tyre holds no lateral force."""
+        v = vehicle
+        rear_share = (v.wheelbase_m - v.com_to_rear_contact_m) / (
+            v.wheelbase_m + v.friction_coefficient * v.com_height_m
+        )
+        grip = v.friction_coefficient * v.gravity_m_s2 * rear_share / v.wheel_radius_m
+        if not self.stop_torque_brake_rad_s2 <= grip:
+            raise FailsafeConfigError(
+                f"stop_torque_brake_rad_s2: expected at most the rear tyre's grip in braking, "
+                f"mu g (b - a) / (b + mu h) / r = {grip:.3g} rad/s^2, got {self.stop_torque_brake_rad_s2!r}"
+            )
 
     def check_period(self, period_s: float) -> None:
         """Refuse a control period the drives' watchdog would not survive (one lost frame must not trip
@@ -684,14 +716,16 @@ class ExitManoeuvre:
     (:attr:`steer_torque_nm`, N m on the steer joint): a light positive feedback on the steer angle, so
     that the steer the fork's trail and the front assembly's mass turn into a lean is reinforced, which
     rights the bike through the centripetal moment without any roll measurement (docs/deploy.md, "One
-    IMU, and it fails"); that stop ends at ``stop_torque_end_rear_rad_s``. Otherwise the steer is
-    released toward zero at ``stop_release_rate_rad_s`` (open loop). Either way the rear wheel speed
-    is ramped toward zero at ``stop_decel_rad_s2``; the manoeuvre is done once it is down to
-    ``stop_end_rear_rad_s`` (below it the robot is too slow to balance by steering: the drives go idle
-    and the wheels coast) and, while it steers on a roll measurement, the robot is upright within
-    ``stop_end_roll_deg`` (until then it keeps
-    balancing at that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo
-    bike is in docs/deploy.md.
+    IMU, and it fails"). Otherwise the steer is released toward zero at ``stop_release_rate_rad_s``
+    (open loop). The rear wheel speed is ramped down (:meth:`rear_ramp`): at ``stop_decel_rad_s2`` to
+    ``stop_end_rear_rad_s``; in the free-steer exit at ``stop_torque_decel_rad_s2`` to
+    ``stop_torque_end_rear_rad_s``, then braked at ``stop_torque_brake_rad_s2`` to rest with the torque
+    law still on (that key 0: it ends at ``stop_torque_end_rear_rad_s``). The manoeuvre
+    is done once it is down to :attr:`end_rear_rad_s` (below ``stop_end_rear_rad_s`` the robot is too
+    slow to balance by steering: the drives go idle and the wheels coast) and, while it steers on a roll
+    measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at
+    that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is in
+    docs/deploy.md.
 
     Args:
         config: the ``[safety]`` keys.
@@ -797,12 +831,27 @@ class ExitManoeuvre:
                 )
             if not measured:
                 self.steer_rad += rate * self.dt
-        decel = cfg.stop_decel_rad_s2 if self.free_steer_since_ns is None else cfg.stop_torque_decel_rad_s2
-        step = decel * self.dt
-        end = self.end_rear_rad_s
+        decel, end = self.rear_ramp()
         if abs(self.rear) > end:
-            self.rear = math.copysign(max(end, abs(self.rear) - step), self.rear)
+            self.rear = math.copysign(max(end, abs(self.rear) - decel * self.dt), self.rear)
         return MotorCommand(t_ns, rate, self.rear)
+
+    def rear_ramp(self) -> tuple[float, float]:
+        """This period's rear wheel deceleration (rad/s^2) and the speed its segment of the ramp ends at
+        (rad/s).
+
+        With a roll, or before the free steer: ``stop_decel_rad_s2`` down to ``stop_end_rear_rad_s``. In
+        the free-steer exit: ``stop_torque_decel_rad_s2`` down to ``stop_torque_end_rear_rad_s`` (slow:
+        the law's weave settles), then ``stop_torque_brake_rad_s2`` down to rest (below about 1.0 m/s the
+        law no longer holds the lean: the brake takes the robot through that band onto its stand); with
+        ``stop_torque_brake_rad_s2`` 0 the slow ramp's end is the end.
+        """
+        cfg = self.config
+        if self.free_steer_since_ns is None:
+            return cfg.stop_decel_rad_s2, cfg.stop_end_rear_rad_s
+        if abs(self.rear) > cfg.stop_torque_end_rear_rad_s:
+            return cfg.stop_torque_decel_rad_s2, max(cfg.stop_torque_end_rear_rad_s, self.end_rear_rad_s)
+        return cfg.stop_torque_brake_rad_s2, self.end_rear_rad_s
 
     def in_lean_out(self, t_ns: int) -> bool:
         """``t_ns`` is within ``stop_lean_out_s`` of the manoeuvre's first period and the free steer has
@@ -811,13 +860,24 @@ class ExitManoeuvre:
             self.start_ns is None or t_ns - self.start_ns < self.config.stop_lean_out_s * 1e9
         )
 
+    def free_steer_ramp_text(self) -> str:
+        """The free-steer exit's rear wheel ramp in words (the ``failsafe-exit`` event, the summary):
+        "down to 15 rad/s of rear wheel speed, then braked at 6.5 rad/s^2 to rest"."""
+        cfg = self.config
+        text = f"down to {cfg.stop_torque_end_rear_rad_s:g} rad/s of rear wheel speed"
+        if cfg.stop_torque_brake_rad_s2:
+            text += f", then braked at {cfg.stop_torque_brake_rad_s2:g} rad/s^2 to rest"
+        return text
+
     @property
     def end_rear_rad_s(self) -> float:
-        """The rear wheel speed the stop ends at (rad/s): ``stop_torque_end_rear_rad_s`` in the
-        free-steer exit, else ``stop_end_rear_rad_s``."""
-        if self.free_steer_since_ns is not None:
-            return self.config.stop_torque_end_rear_rad_s
-        return self.config.stop_end_rear_rad_s
+        """The rear wheel speed the stop ends at (rad/s): ``stop_end_rear_rad_s``; in the free-steer exit
+        0 (at rest, braked at ``stop_torque_brake_rad_s2``), or ``stop_torque_end_rear_rad_s`` without
+        that brake (the key 0)."""
+        cfg = self.config
+        if self.free_steer_since_ns is None:
+            return cfg.stop_end_rear_rad_s
+        return 0.0 if cfg.stop_torque_brake_rad_s2 else cfg.stop_torque_end_rear_rad_s
 
     def free_steer_torque(self, steer_rad: float | None, steer_rate_rad_s: float) -> float:
         """The free-steer exit's steer torque (N m on the joint) for the measured steer angle (rad) and

@@ -20,6 +20,7 @@ from sttw_stack.core.msgs import (
     to_dict,
     topic_of,
 )
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.loop.failsafe import (
     OVERRUN_FACTOR,
     ExitManoeuvre,
@@ -441,7 +442,8 @@ def test_a_sustained_forward_push_is_the_front_tyre_lifting_and_a_controlled_sto
 def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_on_the_encoder():
     # The only IMU stuck or silent on a back-end whose steer drive takes a torque: the counter-steer
     # is eased open loop for stop_lean_out_s, then T = k^2 kp delta - k kd deltadot (k = |omega_r| /
-    # stop_gain_rear_rad_s), and the rear slows at stop_torque_decel_rad_s2 to stop_torque_end_rear_rad_s.
+    # stop_gain_rear_rad_s), and the rear slows at stop_torque_decel_rad_s2 to stop_torque_end_rear_rad_s
+    # (then the brake to stop_end_rear_rad_s: the next test).
     cfg = FailsafeConfig()
     m = ExitManoeuvre(cfg, PERIOD_S, -0.26, -28.0, free_steer=True, lean_rad=0.37)
     assert m.lean_out_rad == pytest.approx(-0.15)  # a counter-steer kept, on the lean's side
@@ -463,7 +465,7 @@ def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_o
     assert before - abs(m.rear) == pytest.approx(cfg.stop_torque_decel_rad_s2 * PERIOD_S)
     while not m.done:
         m.command(t + 5, 0.0, None, 0.0)
-    assert m.rear == -cfg.stop_torque_end_rear_rad_s
+    assert m.rear == 0.0  # braked to rest at the end (the next test)
     # a left drift mirrors the target
     left = ExitManoeuvre(cfg, PERIOD_S, 0.26, -28.0, free_steer=True, lean_rad=-0.37)
     assert left.lean_out_rad == pytest.approx(0.15)
@@ -476,5 +478,74 @@ def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_o
         assert plain.steer_torque_nm is None and plain.end_rear_rad_s == cfg.stop_end_rear_rad_s
     with pytest.raises(FailsafeConfigError, match="stop_free_steer"):
         FailsafeConfig(stop_free_steer=1)
+    assert plain.free_steer_since_ns is None and plain.rear_ramp() == (cfg.stop_decel_rad_s2, 8.0)
     with pytest.raises(FailsafeConfigError, match="stop_lean_out_steer_rad"):
         FailsafeConfig(stop_lean_out_steer_rad=2.0)
+
+
+def _free_steer_rear(cfg: FailsafeConfig, rear_wheel_rad_s: float) -> tuple[ExitManoeuvre, list[float]]:
+    """A free-steer exit from ``rear_wheel_rad_s`` run until done: the manoeuvre and its rear command
+    (rad/s) of every period of the free steer."""
+    m = ExitManoeuvre(cfg, PERIOD_S, -0.26, rear_wheel_rad_s, free_steer=True, lean_rad=0.37)
+    t, rears = 0, []
+    while not m.done:
+        m.command(t, 0.05, None, 0.1)
+        if m.free_steer_since_ns is not None:
+            rears.append(m.rear)
+        t += int(PERIOD_S * 1e9)
+    return m, rears
+
+
+def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
+    # Below about 1.0 m/s nothing balances the robot by steering: from stop_torque_end_rear_rad_s (15)
+    # the rear is braked at stop_torque_brake_rad_s2 (6.5 rad/s^2), the law still on, to rest, where the
+    # stand holds it (8 rad/s, the stop with a roll's end, is 0.81 m/s: above the virtual bike's stand).
+    cfg = FailsafeConfig()
+    assert (cfg.stop_torque_brake_rad_s2, cfg.stop_torque_end_rear_rad_s) == (6.5, 15.0)
+    m, rears = _free_steer_rear(cfg, -20.0)
+    steps = [a - b for a, b in zip(rears, rears[1:])]  # < 0: slower (forward rolling is omega < 0)
+    slow = rears.index(-15.0)  # the slow ramp ends exactly there: no step past it
+    assert steps[0] == pytest.approx(-0.04) and all(-0.04 - 1e-9 < v < 0 for v in steps[:slow])
+    assert steps[slow:-1] == pytest.approx([-0.13] * (len(steps) - 1 - slow))
+    assert -0.13 - 1e-9 < steps[-1] < 0 and rears[-1] == 0.0 and m.done  # the last step stops at rest
+    assert len(steps) - slow == pytest.approx(15.0 / (6.5 * PERIOD_S), abs=1)  # 2.3 s of brake
+    # during the brake the torque law is on, its gains scheduled on the commanded rear speed (the
+    # period's, before its ramp step)
+    before = _free_steer_rear(cfg, -20.0)[0]
+    while abs(before.rear) > 10.0:
+        before.command(0, 0.05, None, 0.1)
+    k = abs(before.rear) / 14.0
+    before.command(0, 0.05, None, 0.1)
+    assert before.steer_torque_nm == pytest.approx(k * k * 0.174 * 0.05 - k * 0.056 * 0.1)
+    assert m.rear_ramp() == (6.5, 0.0) and m.end_rear_rad_s == 0.0
+    text = "down to 15 rad/s of rear wheel speed, then braked at 6.5 rad/s^2 to rest"
+    assert m.free_steer_ramp_text() == text
+    # the brake off (0): the slow ramp's end is the stop's end, as before the brake
+    off, rears = _free_steer_rear(FailsafeConfig(stop_torque_brake_rad_s2=0.0), -20.0)
+    assert rears[-1] == -15.0 and off.end_rear_rad_s == 15.0 and off.done
+    assert off.free_steer_ramp_text() == "down to 15 rad/s of rear wheel speed"
+    # a free steer that begins below stop_torque_end_rear_rad_s brakes from where it is
+    low, rears = _free_steer_rear(cfg, -13.0)
+    assert rears[0] - rears[1] == pytest.approx(-6.5 * PERIOD_S) and rears[-1] == 0.0
+    # with a roll the stop ends at stop_end_rear_rad_s, whatever the brake
+    assert ExitManoeuvre(cfg, PERIOD_S, 0.0, -20.0).end_rear_rad_s == cfg.stop_end_rear_rad_s == 8.0
+
+
+def test_the_free_steer_brake_is_refused_beyond_the_rear_tyres_grip():
+    # braking on the rear alone: mu g (b - a) / (b + mu h) / r; on the default vehicle
+    # 0.3 x 9.81 x 0.238 / (0.402 + 0.3 x 0.195) / 0.1 = 15.2 rad/s^2 of wheel deceleration
+    vehicle = VehicleParams()
+    FailsafeConfig().check_grip(vehicle)
+    FailsafeConfig(stop_torque_brake_rad_s2=15.0).check_grip(vehicle)
+    too_hard = r"stop_torque_brake_rad_s2: expected at most .* = 15.2 rad/s\^2, got 16.0"
+    with pytest.raises(FailsafeConfigError, match=too_hard):
+        FailsafeConfig(stop_torque_brake_rad_s2=16.0).check_grip(vehicle)
+    with pytest.raises(FailsafeConfigError, match="stop_torque_brake_rad_s2: expected a number >= 0"):
+        FailsafeConfig(stop_torque_brake_rad_s2=-1.0)
+    refused = r"x.toml: \[safety\] stop_torque_brake_rad_s2: .*friction_coefficient = 0.3\)$"
+    with pytest.raises(ConfigError, match=refused):
+        parse_config({"safety": {"stop_torque_brake_rad_s2": 16.0}}, "x.toml")
+    config = parse_config({"safety": {"stop_torque_brake_rad_s2": 10.0}}, "x.toml")
+    assert config.safety.stop_torque_brake_rad_s2 == 10.0
+    # a grippier floor allows more
+    FailsafeConfig(stop_torque_brake_rad_s2=16.0).check_grip(VehicleParams(friction_coefficient=0.5))
