@@ -191,9 +191,10 @@ class FailsafeConfig:
             the stop ends at rest (drives idle). Below about 1.0 m/s nothing balances the robot by
             steering: the brake takes it through that band to the speed where its stand or training
             wheels hold it (the virtual bike's, ``[io] launch_assist_m_s``: 0.8 m/s), and to rest.
-            Measured on the MuJoCo bike (docs/deploy.md, "One IMU, and it fails"): slower, the lean
-            diverged before the stand held it; faster, the rear tyre slid (the bike slowed at about
-            1 m/s^2 whatever was asked) and the lean grew during the brake. At most the rear tyre's
+            Measured on the MuJoCo bike (docs/deploy.md, "One IMU, and it fails"; 7: the middle of the
+            band 6-8 where 39-40 of 40 runs came to rest upright): slower, the lean diverged before the
+            stand held it (5.5: 20 of 40); faster, the rear tyre slid (the bike slowed at about 1 m/s^2
+            whatever was asked) and the lean grew during the brake. At most the rear tyre's
             grip (:meth:`check_grip`). Braked to ``stop_end_rear_rad_s`` instead (8 rad/s, at 10 rad/s^2)
             the bike was left at 0.81 m/s, above the stand's speed, and fell within 1.2 s.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
@@ -238,7 +239,7 @@ class FailsafeConfig:
     stop_torque_damping_nms_rad: float = 0.056
     stop_torque_end_rear_rad_s: float = 15.0
     stop_torque_decel_rad_s2: float = 2.0
-    stop_torque_brake_rad_s2: float = 6.5
+    stop_torque_brake_rad_s2: float = 7.0
     stop_lean_out_s: float = 0.3
     stop_lean_out_steer_rad: float = -0.15
     stop_lean_out_rate_rad_s: float = 1.0
@@ -862,7 +863,7 @@ class ExitManoeuvre:
 
     def free_steer_ramp_text(self) -> str:
         """The free-steer exit's rear wheel ramp in words (the ``failsafe-exit`` event, the summary):
-        "down to 15 rad/s of rear wheel speed, then braked at 6.5 rad/s^2 to rest"."""
+        "down to 15 rad/s of rear wheel speed, then braked at 7 rad/s^2 to rest"."""
         cfg = self.config
         text = f"down to {cfg.stop_torque_end_rear_rad_s:g} rad/s of rear wheel speed"
         if cfg.stop_torque_brake_rad_s2:

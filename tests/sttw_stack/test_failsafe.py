@@ -498,17 +498,17 @@ def _free_steer_rear(cfg: FailsafeConfig, rear_wheel_rad_s: float) -> tuple[Exit
 
 def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
     # Below about 1.0 m/s nothing balances the robot by steering: from stop_torque_end_rear_rad_s (15)
-    # the rear is braked at stop_torque_brake_rad_s2 (6.5 rad/s^2), the law still on, to rest, where the
+    # the rear is braked at stop_torque_brake_rad_s2 (7 rad/s^2), the law still on, to rest, where the
     # stand holds it (8 rad/s, the stop with a roll's end, is 0.81 m/s: above the virtual bike's stand).
     cfg = FailsafeConfig()
-    assert (cfg.stop_torque_brake_rad_s2, cfg.stop_torque_end_rear_rad_s) == (6.5, 15.0)
+    assert (cfg.stop_torque_brake_rad_s2, cfg.stop_torque_end_rear_rad_s) == (7.0, 15.0)
     m, rears = _free_steer_rear(cfg, -20.0)
     steps = [a - b for a, b in zip(rears, rears[1:])]  # < 0: slower (forward rolling is omega < 0)
     slow = rears.index(-15.0)  # the slow ramp ends exactly there: no step past it
     assert steps[0] == pytest.approx(-0.04) and all(-0.04 - 1e-9 < v < 0 for v in steps[:slow])
-    assert steps[slow:-1] == pytest.approx([-0.13] * (len(steps) - 1 - slow))
-    assert -0.13 - 1e-9 < steps[-1] < 0 and rears[-1] == 0.0 and m.done  # the last step stops at rest
-    assert len(steps) - slow == pytest.approx(15.0 / (6.5 * PERIOD_S), abs=1)  # 2.3 s of brake
+    assert steps[slow:-1] == pytest.approx([-0.14] * (len(steps) - 1 - slow))
+    assert -0.14 - 1e-9 < steps[-1] < 0 and rears[-1] == 0.0 and m.done  # the last step stops at rest
+    assert len(steps) - slow == pytest.approx(15.0 / (7.0 * PERIOD_S), abs=1)  # 2.1 s of brake
     # during the brake the torque law is on, its gains scheduled on the commanded rear speed (the
     # period's, before its ramp step)
     before = _free_steer_rear(cfg, -20.0)[0]
@@ -517,8 +517,8 @@ def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
     k = abs(before.rear) / 14.0
     before.command(0, 0.05, None, 0.1)
     assert before.steer_torque_nm == pytest.approx(k * k * 0.174 * 0.05 - k * 0.056 * 0.1)
-    assert m.rear_ramp() == (6.5, 0.0) and m.end_rear_rad_s == 0.0
-    text = "down to 15 rad/s of rear wheel speed, then braked at 6.5 rad/s^2 to rest"
+    assert m.rear_ramp() == (7.0, 0.0) and m.end_rear_rad_s == 0.0
+    text = "down to 15 rad/s of rear wheel speed, then braked at 7 rad/s^2 to rest"
     assert m.free_steer_ramp_text() == text
     # the brake off (0): the slow ramp's end is the stop's end, as before the brake
     off, rears = _free_steer_rear(FailsafeConfig(stop_torque_brake_rad_s2=0.0), -20.0)
@@ -526,7 +526,7 @@ def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
     assert off.free_steer_ramp_text() == "down to 15 rad/s of rear wheel speed"
     # a free steer that begins below stop_torque_end_rear_rad_s brakes from where it is
     low, rears = _free_steer_rear(cfg, -13.0)
-    assert rears[0] - rears[1] == pytest.approx(-6.5 * PERIOD_S) and rears[-1] == 0.0
+    assert rears[0] - rears[1] == pytest.approx(-7.0 * PERIOD_S) and rears[-1] == 0.0
     # with a roll the stop ends at stop_end_rear_rad_s, whatever the brake
     assert ExitManoeuvre(cfg, PERIOD_S, 0.0, -20.0).end_rear_rad_s == cfg.stop_end_rear_rad_s == 8.0
 
