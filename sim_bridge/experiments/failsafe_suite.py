@@ -28,12 +28,20 @@ import sys
 import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sttw_stack.app.config import RunConfig
+from sttw_stack.core.msgs import GroundTruth
+from sttw_stack.core.params import VehicleParams
 from sttw_stack.loop.failsafe import Step
+
+if TYPE_CHECKING:
+    from sim_bridge.bike.frames_io import FramesIO
 
 #: The ODrive AxisState numbers the outcome reports (drivers.odrive.cansimple.AxisState).
 _IDLE, _CLOSED_LOOP = 1, 8
+#: How the loop's stop reason begins when the controlled stop completed (sttw_stack.loop.control_loop).
+STOP_COMPLETE = "failsafe: controlled stop complete"
 
 
 @dataclass(frozen=True)
@@ -60,7 +68,10 @@ class FaultCase:
         imus: the flight controller's IMUs (``[io] imus``).
         estimator: the ``[estimator]`` name.
         upright_deg: the run must end in a complete controlled stop with the truth's |roll| within
-            this (deg; None: not checked).
+            this (deg; None: not checked), and, with ``rest_s``, still be within it at the end of the rest.
+        rest_s: after a complete controlled stop the bike runs on this long with the drives idle (s of
+            bike time; 0: the stop's end is the end), watched for a fall (:func:`rest_after_stop`): a stop
+            that ends upright at a speed the robot cannot stay up at is no stop that ends upright.
     """
 
     name: str
@@ -80,7 +91,15 @@ class FaultCase:
     imus: int = 1
     estimator: str = "sensors"
     upright_deg: float | None = None
+    rest_s: float = 0.0
 
+
+#: How long the one-IMU cases watch the bike after their stop, drives idle (s): the free-steer stop that ended
+#: upright at 1.5 m/s fell about 2.6 s later.
+ONE_IMU_REST_S = 3.0
+#: ... on the virtual bike's stand (sim_bridge.plant.assist: it holds the roll below 0.8 m/s), which stands in
+#: for the robot's own at walking pace: nothing balances a bike at rest by steering.
+ONE_IMU_STAND = {"launch_assist_m_s": 0.8}
 
 #: What the two-IMU cases' faults hit: the primary (IMU 0, whose lane ATTITUDE is), for the rest of the run.
 _PRIMARY = {"imu_index": 0}
@@ -153,8 +172,10 @@ CASES: tuple[FaultCase, ...] = (
         {"imu_stuck_at_s": 1.0},
         expect=Step.STOP,
         within_s=0.15,
-        duration_s=6.0,
+        duration_s=9.0,
         upright_deg=10.0,
+        rest_s=ONE_IMU_REST_S,
+        io=ONE_IMU_STAND,
     ),
     # One IMU, EKF, the IMU fails for good at 1 s: no roll measurement is left. The free-steer exit: the
     # counter-steer eased for 0.3 s, then the steer in torque control on its encoder alone while the
@@ -166,8 +187,10 @@ CASES: tuple[FaultCase, ...] = (
         expect=Step.STOP,
         within_s=0.15,
         estimator="ekf",
-        duration_s=6.0,
+        duration_s=9.0,
         upright_deg=10.0,
+        rest_s=ONE_IMU_REST_S,
+        io=ONE_IMU_STAND,
     ),
     FaultCase(
         "imu-silent-1",
@@ -176,8 +199,10 @@ CASES: tuple[FaultCase, ...] = (
         expect=Step.STOP,
         within_s=0.6,
         estimator="ekf",
-        duration_s=6.0,
+        duration_s=9.0,
         upright_deg=10.0,
+        rest_s=ONE_IMU_REST_S,
+        io=ONE_IMU_STAND,
     ),
     FaultCase(
         "imu-nan-1",
@@ -186,8 +211,10 @@ CASES: tuple[FaultCase, ...] = (
         expect=Step.STOP,
         within_s=0.6,
         estimator="ekf",
-        duration_s=6.0,
+        duration_s=9.0,
         upright_deg=10.0,
+        rest_s=ONE_IMU_REST_S,
+        io=ONE_IMU_STAND,
     ),
     FaultCase(
         "gyro-bias",
@@ -293,6 +320,12 @@ class FaultOutcome:
     log_end_s: float  # the last message in the MCAP log
     transitions: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)  # the I/O's frame counters (stack and bike side)
+    #: after the stop (the case's rest_s, drives idle): how the bike fell ("": it did not, or no rest) ...
+    rest_fell: str = ""
+    #: ... the truth's roll and forward speed at the rest's end (or the fall), and when that was
+    rest_roll_deg: float = math.nan
+    rest_speed_m_s: float = math.nan
+    rest_end_s: float = math.nan
 
     @property
     def log_loss_s(self) -> float:
@@ -361,14 +394,19 @@ def run_case(
         loop.stop = stop
         interrupted = False
         stop_reason = ""
+        rest: list = []
+        rest_fell = ""
         try:
-            result = loop.run(config.run.duration_s)
-            stop_reason = result.stop_reason
-        except KeyboardInterrupt:
-            interrupted = True
-            stop_reason = "interrupted (Ctrl-C)"
-        finally:
+            try:
+                result = loop.run(config.run.duration_s)
+                stop_reason = result.stop_reason
+            except KeyboardInterrupt:
+                interrupted = True
+                stop_reason = "interrupted (Ctrl-C)"
             run_end_ns = io.clock.now_ns()
+            if c.rest_s and stop_reason.startswith(STOP_COMPLETE):
+                rest, rest_fell = rest_after_stop(io, config.vehicle, config.controller_mpc.dt_s, c.rest_s)
+        finally:
             bike = io.bike
             counters = dict(io.counters)
             parts.close()
@@ -399,7 +437,33 @@ def run_case(
         info.end_ns / 1e9,
         [(tr.t_ns / 1e9, tr.before.label, tr.after.label, tr.cause) for tr in report.transitions],
         counters,
+        rest_fell,
+        math.degrees(rest[-1].roll_rad) if rest else math.nan,
+        rest[-1].rear_contact_vx_m_s if rest else math.nan,
+        rest[-1].t_ns / 1e9 if rest else math.nan,
     )
+
+
+def rest_after_stop(
+    io: FramesIO, vehicle: VehicleParams, period_s: float, rest_s: float
+) -> tuple[list[GroundTruth], str]:
+    """After the loop's end (its safe stop: the drives idle), run the in-process bike on for ``rest_s``
+    (s of its time) one control period (``period_s``) at a time with nobody commanding it, as a robot
+    rolls on after its stop; returns the truth of each period and how it fell ("": it did not; the
+    loop's own fall check, :func:`~sttw_stack.app.run.truth_fall_check`, up to the fall)."""
+    from sttw_stack.app.run import truth_fall_check
+
+    fell = truth_fall_check(vehicle, period_s)
+    bike, period_ns = io.bike, int(round(period_s * 1e9))
+    end_ns = bike.t_ns + int(round(rest_s * 1e9))
+    truths: list[GroundTruth] = []
+    while bike.t_ns < end_ns:
+        bike.advance_to(bike.t_ns + period_ns)
+        truths.append(bike.truth())
+        reason = fell(truths[-1])
+        if reason:
+            return truths, reason
+    return truths, ""
 
 
 def check(c: FaultCase, o: FaultOutcome) -> list[str]:
@@ -432,12 +496,18 @@ def check(c: FaultCase, o: FaultOutcome) -> list[str]:
             f"corrupts nothing (a false alarm of the plausibility checks)"
         )
     if c.upright_deg is not None and not (
-        o.stop_reason.startswith("failsafe: controlled stop complete")
-        and abs(o.final_roll_deg) <= c.upright_deg
+        o.stop_reason.startswith(STOP_COMPLETE) and abs(o.final_roll_deg) <= c.upright_deg
     ):
         problems.append(
             f"documented to end upright (a complete controlled stop, |roll| within {c.upright_deg:g} deg); "
             f"ended {o.stop_reason or 'ran to the end'} at {o.final_roll_deg:.1f} deg"
+        )
+    elif (
+        c.upright_deg is not None and c.rest_s and (o.rest_fell or not abs(o.rest_roll_deg) <= c.upright_deg)
+    ):
+        problems.append(
+            f"documented to stay upright for {c.rest_s:g} s after the stop (drives idle, |roll| within "
+            f"{c.upright_deg:g} deg); {o.rest_fell or f'{o.rest_roll_deg:.1f} deg at {o.rest_end_s:.2f} s'}"
         )
     if not o.axes_idle:
         problems.append(f"axes still in closed loop at the end: {o.axis_states}")
@@ -462,10 +532,17 @@ def table(outcomes: list[FaultOutcome]) -> str:
         else:
             end = o.stop_reason
         end = end.replace("|", "\\|")  # a cell's own bars ("|roll|") must not split it
+        rest = ""
+        if math.isfinite(o.rest_end_s):  # the bike after the stop, run on with the drives idle
+            fell = o.rest_fell.replace("|", "\\|") or "up"
+            rest = (
+                f"; {o.rest_end_s - o.run_end_s:.1f} s later: {fell}, {o.rest_roll_deg:.1f} deg, "
+                f"{o.rest_speed_m_s:.2f} m/s"
+            )
         lines.append(
             f"| {o.fault} | {o.highest_step} | {after} | {end} | {o.run_end_s:.2f} s "
             f"| {o.max_roll_after_fault_deg:.1f} deg | {o.final_roll_deg:.1f} deg, "
-            f"{o.final_speed_m_s:.2f} m/s |"
+            f"{o.final_speed_m_s:.2f} m/s{rest} |"
         )
     return "\n".join(lines)
 

@@ -3,8 +3,10 @@
 Runs the fault suite's cases (:mod:`sim_bridge.experiments.failsafe_suite`) whose only IMU fails for
 good (``imu-stuck-1``, ``imu-silent-1``, ``imu-nan-1``: steady-drift through the virtual bike's frames,
 ``[io] imus = 1``, the EKF; and ``imu-stuck``, the same with the sensors estimator) over seeds and prints
-one row per case: in how many seeds the run ended in a complete controlled stop upright (the truth's
-|roll| within the case's ``upright_deg``), how the others ended, the |roll| and speed at the end.
+one row per case: in how many seeds the run ended in a complete controlled stop upright and the bike was
+still upright at rest, the case's ``rest_s`` later with the drives idle (the truth's |roll| within the
+case's ``upright_deg`` at both times), how the others ended, when the stop was complete (the bike's
+clock), the speed and |roll| then, and the |roll| and speed at rest.
 ``--safety KEY=VALUE`` overrides a ``[safety]`` key in every run (e.g. ``stop_free_steer=false``, the
 open-loop release of before). One process, one run after the other (about a minute each on a loaded
 2-core machine).
@@ -16,6 +18,7 @@ and it fails").
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 
@@ -34,6 +37,13 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected seeds as 0-9 or 0,3,5, got {text!r}") from None
 
 
+def _span(values: list[float], spec: str, unit: str) -> str:
+    """``"1.2-3.4 deg"`` (``spec`` the number format), ``"-"`` when there are none (NaN: no rest)."""
+    if not values:
+        return "-"
+    return f"{min(values):{spec}}-{max(values):{spec}}{unit}"
+
+
 def main(argv: list[str] | None = None) -> int:
     from sim_bridge.experiments.failsafe_suite import case, check, run_case, safety_overrides
 
@@ -46,33 +56,43 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     safety = safety_overrides(parser, args.safety)
     print(
-        "| case | upright of seeds | how the others ended | \\|roll\\| at the end (upright ones) "
-        "| speed at the end |"
+        "| case | upright at rest of seeds | how the others ended | stop complete at "
+        "| speed at the stop's end | \\|roll\\| at the stop's end | \\|roll\\| at rest | speed at rest |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for name in args.case or CASES:
         c = case(name)
         c = replace(c, safety={**c.safety, **safety})
-        ok, others, rolls, speeds = [], [], [], []
+        ok, others, ends, speeds, rolls, rest_rolls, rest_speeds = [], [], [], [], [], [], []
         for seed in args.seeds:
             o = run_case(c, seed=seed)
             problems = check(c, o)
             line = (
-                f"{name} seed {seed}: {o.stop_reason or 'ran to the end'}; roll {o.final_roll_deg:+.1f} deg"
+                f"{name} seed {seed}: {o.stop_reason or 'ran to the end'} at {o.run_end_s:.2f} s, "
+                f"{o.final_speed_m_s:.2f} m/s, roll {o.final_roll_deg:+.1f} deg; after it: "
+                f"{o.rest_fell or 'up'}, roll {o.rest_roll_deg:+.1f} deg, {o.rest_speed_m_s:.2f} m/s at "
+                f"{o.rest_end_s:.2f} s"
             )
             print(line + ("" if not problems else " -- " + "; ".join(problems)), file=sys.stderr, flush=True)
             if problems:
-                how = o.stop_reason.split(" (")[0] or "ran to the end"
-                others.append(f"seed {seed}: {how} ({o.final_roll_deg:+.1f} deg)".replace("|", "\\|"))
+                if o.rest_fell:
+                    how, roll = f"after the stop, {o.rest_fell}", o.rest_roll_deg
+                elif math.isfinite(o.rest_roll_deg) and abs(o.final_roll_deg) <= (c.upright_deg or 90.0):
+                    how, roll = "at rest, leaning", o.rest_roll_deg
+                else:
+                    how, roll = o.stop_reason.split(" (")[0] or "ran to the end", o.final_roll_deg
+                others.append(f"seed {seed}: {how} ({roll:+.1f} deg)".replace("|", "\\|"))
             else:
                 ok.append(seed)
-                rolls.append(abs(o.final_roll_deg))
+                ends.append(o.run_end_s)
                 speeds.append(o.final_speed_m_s)
-        roll_range = f"{min(rolls):.1f}-{max(rolls):.1f} deg" if rolls else "-"
-        speed_range = f"{min(speeds):.2f}-{max(speeds):.2f} m/s" if speeds else "-"
+                rolls.append(abs(o.final_roll_deg))
+                rest_rolls.append(abs(o.rest_roll_deg))
+                rest_speeds.append(o.rest_speed_m_s)
         print(
-            f"| {c.fault} | {len(ok)} of {len(args.seeds)} | {'; '.join(others) or '-'} | {roll_range} "
-            f"| {speed_range} |",
+            f"| {c.fault} | {len(ok)} of {len(args.seeds)} | {'; '.join(others) or '-'} "
+            f"| {_span(ends, '.2f', ' s')} | {_span(speeds, '.2f', ' m/s')} | {_span(rolls, '.1f', ' deg')} "
+            f"| {_span(rest_rolls, '.1f', ' deg')} | {_span(rest_speeds, '.2f', ' m/s')} |",
             flush=True,
         )
     return 0

@@ -47,7 +47,7 @@ from sttw_stack.control.loop_controller import MPCController, ShiftedSchedule
 from sttw_stack.control.mpc.reference import Schedule
 from sttw_stack.core.checks import CheckReport
 from sttw_stack.core.errors import UserError
-from sttw_stack.core.msgs import PathState, SourceHealth, topic_of
+from sttw_stack.core.msgs import GroundTruth, PathState, SourceHealth, topic_of
 from sttw_stack.core.params import VehicleParams
 from sttw_stack.loop.control_loop import ControlLoop, RunResult, StepResult
 from sttw_stack.loop.estop import EstopSwitch
@@ -96,12 +96,10 @@ UNLOADED_MAX_S = 0.1
 def survival_check(params: VehicleParams, period_s: float) -> Callable[[StepResult], str | None]:
     """A loop stop condition: a fall (|roll| >= 60 deg) or a tyre off the ground for 0.1 s.
 
-    Reads the simulator's truth where there is truth; elsewhere (a robot, a bike in another
-    process) the estimate's roll, and only the fall (no normal forces are measured).
+    Reads the simulator's truth where there is truth (:func:`truth_fall_check`); elsewhere (a robot,
+    a bike in another process) the estimate's roll, and only the fall (no normal forces are measured).
     """
-    weight = params.mass_kg * params.gravity_m_s2
-    limit = max(1, math.ceil(UNLOADED_MAX_S / period_s))
-    unloaded = {"front": 0, "rear": 0}
+    truth_check = truth_fall_check(params, period_s)
 
     def check(result: StepResult) -> str | None:
         if not result.truths:
@@ -112,7 +110,19 @@ def survival_check(params: VehicleParams, period_s: float) -> Callable[[StepResu
                     f"{est.t_ns / 1e9:.2f} s"
                 )
             return None
-        truth = result.truths[-1]
+        return truth_check(result.truths[-1])
+
+    return check
+
+
+def truth_fall_check(params: VehicleParams, period_s: float) -> Callable[[GroundTruth], str | None]:
+    """The simulator's truth, one sample a period of ``period_s``, -> why the bike fell (|roll| >= 60
+    deg, or a tyre off the ground for 0.1 s), None while it has not (it counts the unloaded periods)."""
+    weight = params.mass_kg * params.gravity_m_s2
+    limit = max(1, math.ceil(UNLOADED_MAX_S / period_s))
+    unloaded = {"front": 0, "rear": 0}
+
+    def check(truth: GroundTruth) -> str | None:
         if not math.isfinite(truth.roll_rad) or abs(truth.roll_rad) >= FALL_ROLL_RAD:
             return f"fell: |roll| {math.degrees(abs(truth.roll_rad)):.1f} deg at t = {truth.t_ns / 1e9:.2f} s"
         for tyre, force in (("front", truth.front_normal_n), ("rear", truth.rear_normal_n)):

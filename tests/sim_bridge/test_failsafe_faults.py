@@ -231,18 +231,25 @@ def test_with_corrupted_frames_the_controlled_stop_ends_upright_in_every_seed(se
     assert abs(outcome.final_roll_deg) <= 10.0 and outcome.axes_idle
 
 
-#: One IMU that fails for good: no roll measurement is left; the free-steer exit must end upright.
+#: One IMU that fails for good: no roll measurement is left; the free-steer exit must end at rest, upright.
 ONE_IMU = ("imu-stuck-1", "imu-silent-1", "imu-nan-1")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ONE_IMU)
 @pytest.mark.parametrize("seed", [1, 3, 9])
-def test_with_one_imu_that_fails_the_free_steer_stop_ends_upright_over_seeds(name, seed):
-    # seeds 3 and 9 fell (silent) when the IMU's stop waited for stale_stop_s (0.5 s of open-loop hold)
+def test_with_one_imu_that_fails_the_free_steer_stop_ends_at_rest_upright_over_seeds(name, seed):
+    # seeds 3 and 9 fell (silent) when the IMU's stop waited for stale_stop_s (0.5 s of open-loop hold);
+    # every seed fell after the stop when it ended at 1.5 m/s, the drives idle (about 2.6 s later)
     c = case(name)
     outcome = run_case(c, seed=seed)
-    assert check(c, outcome) == [], (seed, outcome.transitions, outcome.stop_reason, outcome.final_roll_deg)
+    assert check(c, outcome) == [], (seed, outcome.transitions, outcome.stop_reason, outcome.rest_fell)
+    # braked to rest: the stop is complete at walking pace at most, and the bike, drives idle on its
+    # stand, is still upright and at rest the case's rest_s later
+    assert outcome.stop_reason.startswith("failsafe: controlled stop complete")
+    assert outcome.final_speed_m_s < 0.2 and abs(outcome.final_roll_deg) <= 10.0
+    assert c.rest_s > 0 and outcome.rest_end_s - outcome.run_end_s == pytest.approx(c.rest_s, abs=0.03)
+    assert not outcome.rest_fell and abs(outcome.rest_roll_deg) <= 10.0 and abs(outcome.rest_speed_m_s) < 0.1
 
 
 @pytest.mark.slow
