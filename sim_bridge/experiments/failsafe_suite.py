@@ -6,7 +6,8 @@ controller, the stack behind the real drivers; lock-step, deterministic) with th
 ``sensors`` estimator, injects its fault at ``fault_at_s`` on the bike's clock and records
 what the failsafe ladder (:mod:`sttw_stack.loop.failsafe`) did: the highest step, how long after
 the fault it got there, how the run ended, the axes' states at the end, the largest roll
-after the fault and how much of the run the MCAP log holds.
+after the fault and how much of the run the MCAP log holds; for a case with ``rest_s`` (the one-IMU
+cases, on the virtual bike's stand), how the bike stood that long after its stop, the drives idle.
 
 The redundant-IMU cases (``imus = 2``) run the same scenario with the EKF, which votes between the
 flight controller's two IMUs (:mod:`estimators.imu_vote`); every other case runs the single-IMU
@@ -179,7 +180,8 @@ CASES: tuple[FaultCase, ...] = (
     ),
     # One IMU, EKF, the IMU fails for good at 1 s: no roll measurement is left. The free-steer exit: the
     # counter-steer eased for 0.3 s, then the steer in torque control on its encoder alone while the
-    # rear wheel slows to 15 rad/s (docs/deploy.md, "One IMU, and it fails").
+    # rear wheel slows to 15 rad/s and is then braked to rest, onto the stand (docs/deploy.md, "One IMU,
+    # and it fails").
     FaultCase(
         "imu-stuck-1",
         "1 IMU, EKF: the IMU stuck from 1 s (ATTITUDE with it)",
@@ -579,11 +581,24 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="override a [safety] key in every case (e.g. stop_decel_rad_s2=10); repeatable",
     )
+    parser.add_argument(
+        "--rest",
+        type=float,
+        default=None,
+        metavar="S",
+        help="after a complete controlled stop, run the bike on S s with the drives idle and watch it "
+        "(default: the case's rest_s)",
+    )
     parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
     args = parser.parse_args(argv)
     safety = safety_overrides(parser, args.safety)
+    if args.rest is not None and not (math.isfinite(args.rest) and args.rest >= 0):
+        parser.error(f"--rest: expected a time >= 0 (s), got {args.rest!r}")
     chosen = [case(n) for n in args.case] if args.case else list(CASES)
-    chosen = [replace(c, safety={**c.safety, **safety}) for c in chosen]
+    chosen = [
+        replace(c, safety={**c.safety, **safety}, rest_s=c.rest_s if args.rest is None else args.rest)
+        for c in chosen
+    ]
     outcomes, failed = [], 0
     for c in chosen:
         o = run_case(c, args.duration)

@@ -9,6 +9,7 @@ watchdog must stop the axes.
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
@@ -250,6 +251,35 @@ def test_with_one_imu_that_fails_the_free_steer_stop_ends_at_rest_upright_over_s
     assert outcome.final_speed_m_s < 0.2 and abs(outcome.final_roll_deg) <= 10.0
     assert c.rest_s > 0 and outcome.rest_end_s - outcome.run_end_s == pytest.approx(c.rest_s, abs=0.03)
     assert not outcome.rest_fell and abs(outcome.rest_roll_deg) <= 10.0 and abs(outcome.rest_speed_m_s) < 0.1
+
+
+def test_a_one_imu_case_fails_its_check_when_the_bike_falls_or_leans_after_the_stop():
+    """The check looks at the bike rest_s after the stop (drives idle), not only at the stop's end."""
+    from dataclasses import replace
+
+    from sim_bridge.experiments.failsafe_suite import FaultOutcome, main, table
+
+    c = case("imu-stuck-1")
+    assert c.rest_s == 3.0 and c.io == {"launch_assist_m_s": 0.8}
+    stopped = FaultOutcome(
+        c.name, c.fault, "controlled stop", 3, 0.12, "controlled stop",
+        "failsafe: controlled stop complete (imu stuck)", False, False, {"steer": 1, "rear": 1}, True,
+        21.3, -0.2, 0.02, 8.18, 8.18, rest_roll_deg=-0.1, rest_speed_m_s=0.01, rest_end_s=11.18,
+    )  # fmt: skip
+    assert check(c, stopped) == []
+    down = "fell: |roll| 63.0 deg at t = 9.00 s"
+    fell = replace(stopped, rest_fell=down, rest_roll_deg=63.0, rest_end_s=9.0)
+    assert check(c, fell) == [
+        f"documented to stay upright for 3 s after the stop (drives idle, |roll| within 10 deg); {down}"
+    ]
+    row = "| -0.2 deg, 0.02 m/s; 0.8 s later: fell: \\|roll\\| 63.0 deg at t = 9.00 s, 63.0 deg, 0.01 m/s |"
+    assert table([fell]).endswith(row)  # the bars of |roll| escaped: they must not split the cell
+    leaning = replace(stopped, rest_roll_deg=-15.2)
+    assert check(c, leaning)[0].endswith("-15.2 deg at 11.18 s")
+    assert check(c, replace(stopped, rest_roll_deg=math.nan, rest_end_s=math.nan))  # not watched: not upright
+    with pytest.raises(SystemExit) as exit_:
+        main(["--rest", "-1"])
+    assert exit_.value.code == 2
 
 
 @pytest.mark.slow
