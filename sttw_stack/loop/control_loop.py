@@ -66,10 +66,8 @@ from sttw_stack.loop.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConf
 from sttw_stack.loop.interfaces import Controller, Estimator, VehicleIO
 from sttw_stack.telemetry.sinks import Sink, Topics
 
-#: A young-generation garbage collection runs in a period's slack once this many objects were
-#: allocated since the last (CPython's own gen-0 threshold).
-GC_YOUNG_THRESHOLD = 700
-#: ... and it takes the middle generation along every this many young collections (CPython's).
+#: The loop's young-generation collection (every period, in its slack) takes the middle generation
+#: along every this many young collections (CPython's own ratio).
 GC_MIDDLE_EVERY = 10
 
 
@@ -233,10 +231,19 @@ def collector_outside_the_loop(collect_first: bool = True) -> Iterator[None]:
 
 
 def collect_young_garbage() -> None:
-    """A young (and every :data:`GC_MIDDLE_EVERY`-th time the middle) generation's collection, when due."""
-    young, middle, _ = gc.get_count()
-    if young >= GC_YOUNG_THRESHOLD:
-        gc.collect(1 if middle >= GC_MIDDLE_EVERY else 0)
+    """The young generation's collection, and every :data:`GC_MIDDLE_EVERY`-th time the middle one's.
+
+    The loop calls it every period, not when ``gc.get_count()`` crosses CPython's threshold of 700:
+    that count is allocations minus deallocations, and a run's bounded records (the last 30 s of
+    the loop's topics, :class:`~sttw_stack.telemetry.sinks.MemorySink`) free an old message for
+    every new one, so the count stayed under the threshold for tens of seconds while the young
+    generation's list grew to 30 s of records (26 000 objects), and the one collection that came
+    took 10-28 ms, more than half a period (a half-hour soak on the wall clock; 20 ms in 600 s of
+    the same drift in lock-step). Every period the young generation holds one period's objects
+    (a few hundred): its collection takes tens of microseconds.
+    """
+    _, middle, _ = gc.get_count()
+    gc.collect(1 if middle >= GC_MIDDLE_EVERY else 0)
 
 
 @dataclass

@@ -96,6 +96,33 @@ def test_collector_outside_the_loop_turns_automatic_collection_off_and_back_on()
     )  # young generations only, on the loop's call
 
 
+def test_the_loops_collection_keeps_the_young_generation_to_a_period_under_a_bounded_record():
+    # A run's record (the last 30 s of the loop's topics) frees an old message for every new one, so
+    # gc.get_count()'s allocations-minus-deallocations stays under CPython's threshold while the young
+    # generation's list grows: the loop collects every period, not on that count.
+    from collections import deque
+    from dataclasses import dataclass
+
+    from sttw_stack.loop.control_loop import collect_young_garbage, collector_outside_the_loop
+
+    @dataclass
+    class Message:
+        t_ns: int
+        value: float
+
+    record: deque = deque()
+    young = []
+    with collector_outside_the_loop():
+        for period in range(3000):  # 60 s at 50 Hz, 40 messages a period, 30 s kept
+            for k in range(40):
+                record.append(("/topic", Message(period, float(k))))
+            while len(record) > 1500 * 40:
+                record.popleft()
+            collect_young_garbage()
+            young.append(len(gc.get_objects(0)))
+    assert max(young[1500:]) < 200, max(young)  # one period's objects at most, never the record's
+
+
 def test_log_histogram_answers_exactly_when_a_bin_holds_one_value():
     h = LogHistogram()
     for _ in range(300):
