@@ -93,8 +93,10 @@ def quaternion_yaw(q: Any) -> float:
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_LOCAL_FRD = 20
 ODOMETRY_POSE_FRAMES = frozenset({MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD})
-#: Index of the x, y and yaw variances in a pose covariance's 21-float upper-right triangle.
-_COV_XX, _COV_YY, _COV_YAWYAW = 0, 6, 20
+#: Index of the (i, i) variances of x, y, z, roll, pitch, yaw (rows 0..5) in a pose covariance's
+#: 21-float row-major upper-right triangle (common.xml).
+_COV_DIAGONAL = (0, 6, 11, 15, 18, 20)
+_COV_XX, _COV_YY, _COV_YAWYAW = _COV_DIAGONAL[0], _COV_DIAGONAL[1], _COV_DIAGONAL[5]
 #: The motion-capture messages the stack decodes, by their ``[io] mocap_message`` name.
 MOCAP_MESSAGES = {
     "att_pos_mocap": "ATT_POS_MOCAP",
@@ -119,6 +121,11 @@ def covariance_stds(covariance: Any, position_std_m: float, heading_std_rad: flo
     position = math.sqrt(max(xx, yy)) if usable(xx, yy) else position_std_m
     heading = math.sqrt(yaw) if usable(yaw) else heading_std_rad
     return position, heading
+
+
+def _usable_quaternion(q: list[float]) -> bool:
+    """An attitude quaternion that is finite and not all zeros (a message's field left unset)."""
+    return all(math.isfinite(v) for v in q) and any(q)
 
 
 def _mocap_fix(
@@ -146,7 +153,7 @@ def decode_att_pos_mocap(
     ``position_std_m``, ``heading_std_rad``: the motion-capture system's (configured) accuracy, used
     where the message's covariance gives none."""
     q = list(m.q)
-    if not all(math.isfinite(v) for v in q) or not any(q):
+    if not _usable_quaternion(q):
         return None
     covariance = getattr(m, "covariance", None)
     return _mocap_fix(
@@ -178,7 +185,7 @@ def decode_odometry(m: Any, t_ns: int, position_std_m: float, heading_std_rad: f
             f"or LOCAL_FRD {MAV_FRAME_LOCAL_FRD})"
         )
     q = list(m.q)
-    if getattr(m, "quality", 0) == -1 or not all(math.isfinite(v) for v in q) or not any(q):
+    if getattr(m, "quality", 0) == -1 or not _usable_quaternion(q):
         return None
     return _mocap_fix(
         t_ns, m.time_usec, (m.x, m.y), quaternion_yaw(q), m.pose_covariance, position_std_m, heading_std_rad
@@ -210,8 +217,7 @@ def pose_covariance(position_std_m: float, heading_std_rad: float) -> list[float
     if not math.isfinite(position_std_m):
         return [math.nan] + [0.0] * 20
     cov = [0.0] * 21
-    diagonal = (0, 6, 11, 15, 18, 20)  # (i, i) of rows 0..5 in the row-major upper triangle
-    for k, index in enumerate(diagonal):
+    for k, index in enumerate(_COV_DIAGONAL):
         std = position_std_m if k < 3 else heading_std_rad
         cov[index] = std * std if math.isfinite(std) else math.nan
     return cov
