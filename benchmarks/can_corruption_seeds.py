@@ -33,16 +33,13 @@ UPRIGHT_DEG = 10.0
 _VEL_RAMP, _POS_FILTER = 2, 3
 
 
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        first, last = (int(v) for v in text.split("-"))
-        return list(range(first, last + 1))
-    return [int(v) for v in text.split(",")]
-
-
 def main(argv: list[str] | None = None) -> int:
+    from sttw_stack.app.cli import seeds
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", default="0-10", help="a range 0-10 or a list 4,7,9 (default 0-10)")
+    parser.add_argument(
+        "--seeds", type=seeds, default="0-10", help="a range 0-10 or a list 4,7,9 (default 0-10)"
+    )
     parser.add_argument("--direction", default="both", choices=("both", "to_drives", "from_drives"))
     parser.add_argument("--safety", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--input-modes", action="store_true", help="steer POS_FILTER, rear VEL_RAMP")
@@ -68,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         io=io,
     )
     upright = 0
-    seeds = _seeds(args.seeds)
+    seeds = args.seeds
     for seed in seeds:
         try:
             o = run_case(c, seed=seed)

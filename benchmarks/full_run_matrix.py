@@ -39,11 +39,6 @@ UPRIGHT_DEG = 5.0
 RUN_TIMEOUT_S = 900.0
 
 
-def _seeds(text: str) -> list[int]:
-    first, _, last = text.partition("-")
-    return list(range(int(first), int(last or first) + 1))
-
-
 def _tiles_config(folder: Path) -> Path:
     """The shipped full run with the paper's friction tiles (0.5 m, mu 0.25-0.35)."""
     sys.path.insert(0, str(REPO))
@@ -113,8 +108,11 @@ def run_one(scenario: str, floor: str, path: str, steer_deg: float, yaw_rate: fl
 
 
 def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(REPO))  # run as a script from a checkout
+    from sttw_stack.app.cli import seeds
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", default="0-4", help="seeds, FIRST-LAST (default 0-4)")
+    parser.add_argument("--seeds", type=seeds, default="0-4", help="seeds, e.g. 0-4 or 0,3 (default 0-4)")
     parser.add_argument("--workers", type=int, default=2, help="runs at a time (default 2)")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON lines")
     args = parser.parse_args(argv)
@@ -122,9 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = {"uniform": "full-run", "tiles": str(_tiles_config(Path(folder)))}
         cases = [
             (scenarios[floor], floor, path, steer, yaw, seed)
-            for (steer, yaw), floor, path, seed in itertools.product(
-                TARGETS, FLOORS, PATHS, _seeds(args.seeds)
-            )
+            for (steer, yaw), floor, path, seed in itertools.product(TARGETS, FLOORS, PATHS, args.seeds)
         ]
         with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
             rows = []

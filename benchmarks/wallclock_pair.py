@@ -36,14 +36,6 @@ REPO = Path(__file__).resolve().parents[1]
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out.extend(range(int(lo), int(hi or lo) + 1))
-    return out
-
-
 def _rss_mb(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -171,8 +163,11 @@ def one(seed: int, args: argparse.Namespace, folder: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(REPO))  # run as a script from a checkout
+    from sttw_stack.app.cli import seeds
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", default="1-8", help="seeds, e.g. 1-8 or 0,3,5 (default 1-8)")
+    parser.add_argument("--seeds", type=seeds, default="1-8", help="seeds, e.g. 1-8 or 0,3,5 (default 1-8)")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds of each run (default 30)")
     parser.add_argument(
         "--after",
@@ -198,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     held = 0
-    seeds = _seeds(args.seeds)
+    seeds = args.seeds
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
             r = one(seed, args, Path(tmp))

@@ -126,28 +126,21 @@ def table(outcomes: list[SwitchOutcome]) -> str:
     return "\n".join(lines)
 
 
-def _seeds(text: str) -> list[int]:
-    first, _, last = text.partition("-")
-    return list(range(int(first), int(last or first) + 1))
-
-
 def main(argv: list[str] | None = None) -> int:
+    from sttw_stack.app.cli import seeds
+
     parser = argparse.ArgumentParser(
         prog="python -m sim_bridge.experiments.imu_switch", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--case", action="append", choices=[c.name for c in SWITCH_CASES], help="only these")
-    parser.add_argument("--seeds", default="0-4", metavar="A-B", help="seeds A to B (default 0-4)")
+    parser.add_argument("--seeds", type=seeds, default="0-4", help="e.g. 0-4 or 0,3 (default 0-4)")
     parser.add_argument("--window", type=float, default=0.5, metavar="S", help="after the switch (s)")
     parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
     args = parser.parse_args(argv)
-    try:
-        seeds = _seeds(args.seeds)
-    except ValueError:
-        parser.error(f"--seeds: expected A-B or A (integers), got {args.seeds!r}")
     chosen = [c for c in SWITCH_CASES if not args.case or c.name in args.case]
     outcomes = []
     for c in chosen:
-        for seed in seeds:
+        for seed in args.seeds:
             o = measure(c, seed, window_s=args.window)
             outcomes.append(o)
             if args.json:

@@ -101,6 +101,23 @@ def finite_float(name: str = "") -> Callable[[str], float]:
     return parse
 
 
+def seeds(text: str) -> list[int]:
+    """An argparse ``type`` for a set of seeds: ranges (both ends in) and single seeds, comma-separated:
+    ``"0-9"``, ``"0,3,5"``, ``"1-3,7"``; each >= 0, in the order given. argparse prefixes its error with
+    the flag (``argument --seeds: ...``)."""
+    chosen: list[int] = []
+    try:
+        for part in text.split(","):
+            first, dash, last = part.strip().partition("-")
+            lo = int(first)
+            chosen.extend(range(lo, int(last) + 1) if dash else [lo])
+    except ValueError:
+        chosen = []
+    if not chosen or min(chosen) < 0:
+        raise argparse.ArgumentTypeError(f"expected seeds as 0-9, 0,3,5 or 1-3,7 (each >= 0), got {text!r}")
+    return chosen
+
+
 def add_params_argument(parser: argparse.ArgumentParser, *, inherit: bool = False) -> None:
     """The shared ``--params FILE`` option (TOML with a ``[vehicle]`` table).
 
