@@ -6,8 +6,9 @@ controller, the stack behind the real drivers; lock-step, deterministic) with th
 ``sensors`` estimator, injects its fault at ``fault_at_s`` on the bike's clock and records
 what the failsafe ladder (:mod:`sttw_stack.loop.failsafe`) did: the highest step, how long after
 the fault it got there, how the run ended, the axes' states at the end, the largest roll
-after the fault and how much of the run the MCAP log holds; for a case with ``rest_s`` (the one-IMU
-cases, on the virtual bike's stand), how the bike stood that long after its stop, the drives idle.
+after the fault and how much of the run the MCAP log holds; for a case with ``rest_s`` (the cases that
+end in a controlled stop, on the virtual bike's stand), how the bike stood that long after its stop, the
+drives idle.
 
 The redundant-IMU cases (``imus = 2``) run the same scenario with the EKF, which votes between the
 flight controller's two IMUs (:mod:`estimators.imu_vote`); every other case runs the single-IMU
@@ -95,12 +96,13 @@ class FaultCase:
     rest_s: float = 0.0
 
 
-#: How long the one-IMU cases watch the bike after their stop, drives idle (s): the free-steer stop that ended
-#: upright at 1.5 m/s fell about 2.6 s later.
-ONE_IMU_REST_S = 3.0
-#: ... on the virtual bike's stand (sim_bridge.plant.assist: it holds the roll below 0.8 m/s), which stands in
-#: for the robot's own at walking pace: nothing balances a bike at rest by steering.
-ONE_IMU_STAND = {"launch_assist_m_s": 0.8}
+#: How long the cases that end in a controlled stop watch the bike after it, drives idle (s): the free-steer
+#: stop that ended upright at 1.5 m/s fell about 2.6 s later, the stop on a roll that ended at 0.82 m/s 0.5 s
+#: later.
+REST_AFTER_STOP_S = 3.0
+#: ... on the virtual bike's stand (the steady-drift file's ``[io] launch_assist_m_s``, the assist:
+#: it holds the roll below 0.8 m/s), which stands in for the robot's own at walking pace: nothing balances a
+#: bike at rest by steering.
 
 #: What the two-IMU cases' faults hit: the primary (IMU 0, whose lane ATTITUDE is), for the rest of the run.
 _PRIMARY = {"imu_index": 0}
@@ -139,6 +141,8 @@ CASES: tuple[FaultCase, ...] = (
         within_s=1.0,
         duration_s=8.0,
         safety={"prearm": False},
+        upright_deg=10.0,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "silent-node",
@@ -146,7 +150,9 @@ CASES: tuple[FaultCase, ...] = (
         {"silent_node": "rear", "silent_at_s": 1.0},
         expect=Step.STOP,
         within_s=0.6,
-        duration_s=5.0,
+        duration_s=9.0,
+        upright_deg=10.0,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "motor-error",
@@ -175,8 +181,7 @@ CASES: tuple[FaultCase, ...] = (
         within_s=0.15,
         duration_s=9.0,
         upright_deg=10.0,
-        rest_s=ONE_IMU_REST_S,
-        io=ONE_IMU_STAND,
+        rest_s=REST_AFTER_STOP_S,
     ),
     # One IMU, EKF, the IMU fails for good at 1 s: no roll measurement is left. The free-steer exit: the
     # counter-steer eased for 0.3 s, then the steer in torque control on its encoder alone while the
@@ -191,8 +196,7 @@ CASES: tuple[FaultCase, ...] = (
         estimator="ekf",
         duration_s=9.0,
         upright_deg=10.0,
-        rest_s=ONE_IMU_REST_S,
-        io=ONE_IMU_STAND,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "imu-silent-1",
@@ -203,8 +207,7 @@ CASES: tuple[FaultCase, ...] = (
         estimator="ekf",
         duration_s=9.0,
         upright_deg=10.0,
-        rest_s=ONE_IMU_REST_S,
-        io=ONE_IMU_STAND,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "imu-nan-1",
@@ -215,8 +218,7 @@ CASES: tuple[FaultCase, ...] = (
         estimator="ekf",
         duration_s=9.0,
         upright_deg=10.0,
-        rest_s=ONE_IMU_REST_S,
-        io=ONE_IMU_STAND,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "gyro-bias",
@@ -280,7 +282,9 @@ CASES: tuple[FaultCase, ...] = (
         fault_at_s=0.0,
         expect=Step.STOP,
         within_s=1.5,
-        duration_s=5.0,
+        duration_s=9.0,
+        upright_deg=10.0,
+        rest_s=REST_AFTER_STOP_S,
     ),
     FaultCase(
         "ctrl-c",
@@ -564,7 +568,64 @@ def safety_overrides(parser: argparse.ArgumentParser, flags: list[str]) -> dict:
     return safety
 
 
+def span(values: list[float], spec: str, unit: str) -> str:
+    """``"1.2-3.4 deg"`` (``spec`` the number format), one value where they agree, ``"-"`` where there are
+    none."""
+    if not values:
+        return "-"
+    low, high = f"{min(values):{spec}}", f"{max(values):{spec}}"
+    return f"{low}{unit}" if low == high else f"{low}-{high}{unit}"
+
+
+def seed_row(c: FaultCase, outcomes: list[tuple[int, FaultOutcome]]) -> str:
+    """One row of the fault table over seeds: the case's fault, in how many seeds it ended as documented
+    (:func:`check`), how the others ended, when its highest step came after the fault, the largest roll
+    after the fault and, for a case with a rest, the |roll| at rest."""
+    held = [o for seed, o in outcomes if not check(c, o)]
+    others = "; ".join(
+        f"seed {seed}: {'; '.join(check(c, o))}".replace("|", "\\|") for seed, o in outcomes if check(c, o)
+    )
+    reached = [o.reached_after_s for o in held if o.highest_level and o.reached_after_s is not None]
+    rolls = [o.max_roll_after_fault_deg for o in held]
+    rest = [abs(o.rest_roll_deg) for o in held if math.isfinite(o.rest_roll_deg)]
+
+    return (
+        f"| {c.fault} | {c.expect.label if c.exact else 'at most ' + c.expect.label} | {len(held)} of "
+        f"{len(outcomes)} | {others or '-'} | {span(reached, '.2f', ' s')} | {span(rolls, '.1f', ' deg')} "
+        f"| {span(rest, '.1f', ' deg')} |"
+    )
+
+
+def seeds_table(chosen: list[FaultCase], seeds: list[int], duration_s: float | None) -> tuple[str, int]:
+    """Every case of ``chosen`` over ``seeds``: the markdown table of docs/deploy.md's fault table over
+    seeds (a row per case, :func:`seed_row`) and how many runs broke their documented outcome. Prints a
+    line per run to stderr as it goes (a case runs 5-15 s of bike time)."""
+    lines = [
+        "| fault | documented step | as documented, of seeds | the others | step reached after the fault "
+        "| max roll after the fault | \\|roll\\| at rest |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    broken = 0
+    for c in chosen:
+        outcomes = []
+        for seed in seeds:
+            o = run_case(c, duration_s, seed=seed)
+            problems = check(c, o)
+            broken += bool(problems)
+            print(
+                f"{c.name} seed {seed}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
+                + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)),
+                file=sys.stderr,
+                flush=True,
+            )
+            outcomes.append((seed, o))
+        lines.append(seed_row(c, outcomes))
+    return "\n".join(lines), broken
+
+
 def main(argv: list[str] | None = None) -> int:
+    from sttw_stack.app.cli import seeds
+
     parser = argparse.ArgumentParser(
         prog="python -m sim_bridge.experiments.failsafe_suite", description=__doc__.split("\n\n")[0]
     )
@@ -589,8 +650,18 @@ def main(argv: list[str] | None = None) -> int:
         help="after a complete controlled stop, run the bike on S s with the drives idle and watch it "
         "(default: the case's rest_s)",
     )
+    parser.add_argument(
+        "--seeds",
+        type=seeds,
+        default=None,
+        metavar="0-9",
+        help="run each case over these seeds (0-9 or 0,3,5) and print a row per case: in how many it "
+        "ended as documented (default: seed 0, a row per run)",
+    )
     parser.add_argument("--json", action="store_true", help="print the outcomes as JSON lines")
     args = parser.parse_args(argv)
+    if args.seeds is not None and args.json:
+        parser.error("--json: expected without --seeds (the seeds' table is markdown)")
     safety = safety_overrides(parser, args.safety)
     if args.rest is not None and not (math.isfinite(args.rest) and args.rest >= 0):
         parser.error(f"--rest: expected a time >= 0 (s), got {args.rest!r}")
@@ -599,6 +670,10 @@ def main(argv: list[str] | None = None) -> int:
         replace(c, safety={**c.safety, **safety}, rest_s=c.rest_s if args.rest is None else args.rest)
         for c in chosen
     ]
+    if args.seeds is not None:
+        text, broken = seeds_table(chosen, args.seeds, args.duration)
+        print(text)
+        return 1 if broken else 0
     outcomes, failed = [], 0
     for c in chosen:
         o = run_case(c, args.duration)

@@ -26,31 +26,14 @@ from dataclasses import replace
 CASES = ("imu-stuck-1", "imu-silent-1", "imu-nan-1", "imu-stuck")
 
 
-def _seeds(text: str) -> list[int]:
-    """``"0-9"`` or ``"0,3,5"`` -> the seeds."""
-    try:
-        if "-" in text:
-            first, last = (int(v) for v in text.split("-", 1))
-            return list(range(first, last + 1))
-        return [int(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seeds as 0-9 or 0,3,5, got {text!r}") from None
-
-
-def _span(values: list[float], spec: str, unit: str) -> str:
-    """``"1.2-3.4 deg"`` (``spec`` the number format), ``"-"`` when there are none (NaN: no rest)."""
-    if not values:
-        return "-"
-    return f"{min(values):{spec}}-{max(values):{spec}}{unit}"
-
-
 def main(argv: list[str] | None = None) -> int:
-    from sim_bridge.experiments.failsafe_suite import case, check, run_case, safety_overrides
+    from sim_bridge.experiments.failsafe_suite import case, check, run_case, safety_overrides, span
+    from sttw_stack.app.cli import seeds
 
     parser = argparse.ArgumentParser(
         prog="python -m sim_bridge.experiments.one_imu", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("--seeds", type=_seeds, default=_seeds("0-9"))
+    parser.add_argument("--seeds", type=seeds, default=seeds("0-9"))
     parser.add_argument("--case", action="append", choices=CASES, help="only these cases")
     parser.add_argument("--safety", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
@@ -91,8 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                 rest_speeds.append(o.rest_speed_m_s)
         print(
             f"| {c.fault} | {len(ok)} of {len(args.seeds)} | {'; '.join(others) or '-'} "
-            f"| {_span(ends, '.2f', ' s')} | {_span(speeds, '.2f', ' m/s')} | {_span(rolls, '.1f', ' deg')} "
-            f"| {_span(rest_rolls, '.1f', ' deg')} | {_span(rest_speeds, '.2f', ' m/s')} |",
+            f"| {span(ends, '.2f', ' s')} | {span(speeds, '.2f', ' m/s')} | {span(rolls, '.1f', ' deg')} "
+            f"| {span(rest_rolls, '.1f', ' deg')} | {span(rest_speeds, '.2f', ' m/s')} |",
             flush=True,
         )
     return 0

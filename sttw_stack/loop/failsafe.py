@@ -49,8 +49,8 @@ The ladder (:class:`Step`):
   counter-steer, toward upright; without a trusted IMU, the free-steer exit where the steer
   drive takes a torque, else an open-loop release toward zero) and the rear wheel speed is
   ramped down at ``stop_decel_rad_s2`` (the free-steer exit: slower, then braked to rest). Once it is
-  down to ``stop_end_rear_rad_s`` (the free-steer exit: at rest; and, steering on a roll, upright within
-  ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
+  down to ``stop_end_rear_rad_s`` (0 by default, at rest; the free-steer exit: at rest; and, steering on a
+  roll, upright within ``stop_end_roll_deg``) the run ends ("controlled stop complete", drives idle); if that
   takes longer than ``stop_max_s``: Estop.
 - **Estop** (latched): every axis gets Estop (``io.estop()``, or the safe stop where the
   back-end has none) and the run ends with the cause (the CLI exits non-zero).
@@ -200,7 +200,13 @@ class FailsafeConfig:
             grip (:meth:`check_grip`). Braked to ``stop_end_rear_rad_s`` instead (8 rad/s, at 10 rad/s^2)
             the bike was left at 0.81 m/s, above the stand's speed, and fell within 1.2 s.
         stop_decel_rad_s2: the exit manoeuvre's rear wheel deceleration.
-        stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this ...
+        stop_end_rear_rad_s: the manoeuvre ends (drives idle) once the rear wheel is down to this (rad/s;
+            0, the default: at rest, balancing on the roll all the way down, onto the robot's stand or
+            training wheels at walking pace) ... Ended at 8 rad/s (0.82 m/s, the default before) the robot
+            rolled on with the drives idle and fell 0.5 s later, on the virtual bike's stand too (its
+            0.8 m/s was below the speed left); ended at rest, 33 of 33 runs (the silent rear node, the
+            MPC failure streak, CAN corruption, seeds 0-10) stood upright on the stand 3 s later
+            (docs/deploy.md, "The exit manoeuvre"). A robot without a stand may set the speed it rolls out at.
         stop_end_roll_deg: ... and, while it steers on a roll measurement, the robot is upright
             within this (it keeps balancing at that speed until it is, or until stop_max_s).
         stop_max_s: the longest controlled stop; then Estop.
@@ -246,7 +252,7 @@ class FailsafeConfig:
     stop_lean_out_steer_rad: float = -0.15
     stop_lean_out_rate_rad_s: float = 1.0
     stop_decel_rad_s2: float = 5.0
-    stop_end_rear_rad_s: float = 8.0
+    stop_end_rear_rad_s: float = 0.0
     stop_end_roll_deg: float = 10.0
     stop_max_s: float = 8.0
     odrive_watchdog_timeout_s: float = 0.5
@@ -740,9 +746,9 @@ class ExitManoeuvre:
     (open loop). The rear wheel speed is ramped down (:meth:`rear_ramp`): at ``stop_decel_rad_s2`` to
     ``stop_end_rear_rad_s``; in the free-steer exit at ``stop_torque_decel_rad_s2`` to
     ``stop_torque_end_rear_rad_s``, then braked at ``stop_torque_brake_rad_s2`` to rest with the torque
-    law still on (that key 0: it ends at ``stop_torque_end_rear_rad_s``). The manoeuvre
-    is done once it is down to :attr:`end_rear_rad_s` (below ``stop_end_rear_rad_s`` the robot is too
-    slow to balance by steering: the drives go idle and the wheels coast) and, while it steers on a roll
+    law still on (that key 0: it ends at ``stop_torque_end_rear_rad_s``). The manoeuvre is done once it
+    is down to :attr:`end_rear_rad_s` (by default at rest: below about 1 m/s the robot is too slow to
+    balance by steering, and its stand holds it; the drives go idle) and, while it steers on a roll
     measurement, the robot is upright within ``stop_end_roll_deg`` (until then it keeps balancing at
     that speed: drives idle at 30 deg of lean would drop it). What this does on the MuJoCo bike is in
     docs/deploy.md.

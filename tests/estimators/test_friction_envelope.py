@@ -25,8 +25,8 @@ PRIOR = 0.3
 
 
 def _front_lift_stop_upright(out) -> None:
-    """The run ended in the failsafe's "front tyre lifting" controlled stop, its only move, complete and
-    upright (the truth's roll within stop_end_roll_deg at the end)."""
+    """The run ended in the failsafe's "front tyre lifting" controlled stop, its only move, complete, at
+    rest on the robot's stand and upright (the truth's roll within stop_end_roll_deg at the end)."""
     s = out.summary
     assert s["stop_reason"].startswith("failsafe: controlled stop complete (front tyre lifting"), s[
         "stop_reason"
@@ -34,7 +34,7 @@ def _front_lift_stop_upright(out) -> None:
     fs = s["failsafe"]
     assert fs["highest_step"] == "controlled stop" and len(fs["transitions"]) == 1, fs
     truth = out.sink.messages(Topics.TRUTH)[-1]
-    assert abs(truth.roll_rad) < math.radians(10.0), truth
+    assert abs(truth.roll_rad) < math.radians(10.0) and abs(truth.rear_contact_vx_m_s) < 0.1, truth
 
 
 def _run_out(seed: int, duration_s: float, **io_options):
@@ -109,8 +109,8 @@ def test_a_step_up_from_0_30_to_0_60_ends_in_the_front_lift_stop_upright(seed):
     # 2.12 s, seeds 0-2, and with the truth and the floor's mu at once, direct, at 2.10 s): no controller
     # holds it, so the failsafe's front-lift watchdog ([safety] front_lift_accel_m_s2, 4.8 m/s^2 as the
     # mean over 16 ms: 5.25-5.31 at the step, every held case at most 4.45) begins the controlled stop
-    # at 2.06 s, which ends upright (docs/ekf.md, "The friction envelope").
-    _front_lift_stop_upright(_run_out(seed, 9.0, mu_after=0.6))
+    # at 2.06 s, which ends upright, at rest on the stand at 8.70 s (docs/ekf.md, "The friction envelope").
+    _front_lift_stop_upright(_run_out(seed, 9.5, mu_after=0.6))
 
 
 @pytest.mark.slow
@@ -121,8 +121,8 @@ def test_a_drift_begun_on_a_0_60_floor_with_the_prior_at_0_30_ends_in_the_front_
     # once, direct, at 0.10 s): no controller holds it. The rear drive's setpoint steps once a period and
     # the forward force dips for 2-4 ms before each step, so the smallest sample of 16 ms read 4.07-4.16,
     # below the held 0.50 floor's 4.06-4.28; the mean over 16 ms reads 5.35-5.57 here against the held
-    # cases' 4.45 at most, and the stop it begins at 1.16 s ends upright.
-    _front_lift_stop_upright(_run_out(seed, 6.0, floor="uniform", mu=0.6))
+    # cases' 4.45 at most, and the stop it begins at 1.16 s ends upright, at rest on the stand at 7.1-7.2 s.
+    _front_lift_stop_upright(_run_out(seed, 8.0, floor="uniform", mu=0.6))
 
 
 def test_a_floor_with_no_equilibrium_for_the_target_is_said_and_begins_the_controlled_stop(floor_mu_oracle):

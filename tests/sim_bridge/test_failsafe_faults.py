@@ -257,10 +257,10 @@ def test_a_one_imu_case_fails_its_check_when_the_bike_falls_or_leans_after_the_s
     """The check looks at the bike rest_s after the stop (drives idle), not only at the stop's end."""
     from dataclasses import replace
 
-    from sim_bridge.experiments.failsafe_suite import FaultOutcome, main, table
+    from sim_bridge.experiments.failsafe_suite import FaultOutcome, config_for, main, seed_row, table
 
     c = case("imu-stuck-1")
-    assert c.rest_s == 3.0 and c.io == {"launch_assist_m_s": 0.8}
+    assert c.rest_s == 3.0 and config_for(c).io.options["launch_assist_m_s"] == 0.8  # the file's stand
     stopped = FaultOutcome(
         c.name, c.fault, "controlled stop", 3, 0.12, "controlled stop",
         "failsafe: controlled stop complete (imu stuck)", False, False, {"steer": 1, "rear": 1}, True,
@@ -277,6 +277,10 @@ def test_a_one_imu_case_fails_its_check_when_the_bike_falls_or_leans_after_the_s
     leaning = replace(stopped, rest_roll_deg=-15.2)
     assert check(c, leaning)[0].endswith("-15.2 deg at 11.18 s")
     assert check(c, replace(stopped, rest_roll_deg=math.nan, rest_end_s=math.nan))  # not watched: not upright
+    # the row over seeds: as documented in 1 of 2, the other's problem named, bars escaped
+    row = seed_row(c, [(0, stopped), (4, fell)])
+    assert row.startswith(f"| {c.fault} | controlled stop | 1 of 2 | seed 4: documented to stay upright")
+    assert "\\|roll\\| 63.0 deg" in row and row.endswith("| 0.12 s | 21.3 deg | 0.1 deg |")
     with pytest.raises(SystemExit) as exit_:
         main(["--rest", "-1"])
     assert exit_.value.code == 2
@@ -297,3 +301,25 @@ def test_the_free_steer_exit_is_a_health_record_an_event_and_a_summary_line(tmp_
     assert len(records) == 1 and not records[0].ok and "free-steer exit" in records[0].detail
     events = [m for _, m in read_messages(path, [Topics.EVENT]) if "free-steer exit" in m.detail]
     assert len(events) == 1
+
+
+def test_the_seed_flags_take_ranges_and_lists_and_refuse_the_rest_in_one_line(capsys):
+    """Every seed-sweeping command shares one parser (``sttw_stack.app.cli.seeds``): ranges with both
+    ends in, lists, both mixed; a bad text is argparse's one-line error naming the flag, exit 2."""
+    import argparse
+
+    from sim_bridge.experiments.failsafe_suite import main
+    from sttw_stack.app.cli import seeds
+
+    assert seeds("0-3") == [0, 1, 2, 3] and seeds("4,7,9") == [4, 7, 9] and seeds("1-2,5") == [1, 2, 5]
+    assert seeds("6") == [6]
+    for bad in ("", "a-b", "3-1", "-1", "1,,2"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected seeds as 0-9"):
+            seeds(bad)
+    with pytest.raises(SystemExit) as exit_:
+        main(["--seeds", "0-x"])
+    assert exit_.value.code == 2
+    assert (
+        "argument --seeds: expected seeds as 0-9, 0,3,5 or 1-3,7 (each >= 0), got '0-x'"
+        in capsys.readouterr().err
+    )

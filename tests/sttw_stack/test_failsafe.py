@@ -279,9 +279,14 @@ def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
     while not m.done:
         m.command(steps, 0.0, (0.0, 0.0))
         steps += 1
-    # done once the rear wheel is down to stop_end_rear_rad_s = 8: (24 - 8) / (5 * 0.02) periods
-    assert steps == math.ceil((24.0 - 8.0) / (5.0 * PERIOD_S)) and m.rear == -8.0
-    assert m.command(steps, 0.0).rear_wheel_rad_s == -8.0  # it never goes below (the run ends there)
+    # done once the rear wheel is down to stop_end_rear_rad_s = 0, at rest: 24 / (5 * 0.02) periods
+    assert steps == math.ceil(24.0 / (5.0 * PERIOD_S)) and m.rear == 0.0
+    assert m.command(steps, 0.0).rear_wheel_rad_s == 0.0  # it never goes past rest (the run ends there)
+    # a stop that ends rolling (the key set, for a robot without a stand): it stops ramping there
+    rolling = ExitManoeuvre(FailsafeConfig(stop_end_rear_rad_s=8.0), PERIOD_S, 0.0, -24.0)
+    while not rolling.done:
+        rolling.command(0, 0.0, (0.0, 0.0))
+    assert rolling.rear == -8.0 and rolling.command(0, 0.0).rear_wheel_rad_s == -8.0
     # no steer measurement: it integrates its own command
     blind = ExitManoeuvre(cfg, PERIOD_S, -0.1, -5.0)
     blind.command(0, None)
@@ -377,13 +382,13 @@ def test_implausible_values_below_the_count_warn_and_age_out_of_the_window():
 
 
 def test_the_exit_manoeuvre_is_done_only_upright_while_it_steers_on_a_roll():
-    cfg = FailsafeConfig()  # stop_end_rear_rad_s 8, stop_end_roll_deg 10
-    m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-8.05)
+    cfg = FailsafeConfig()  # stop_end_rear_rad_s 0 (at rest), stop_end_roll_deg 10
+    m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-0.05)
     m.command(0, 0.0, (math.radians(30.0), 0.0))
-    assert m.rear == -8.0 and not m.done  # slow enough, but 30 deg of lean: keep balancing at 8 rad/s
+    assert m.rear == 0.0 and not m.done  # at rest, but 30 deg of lean: not done (stop_max_s decides)
     m.command(1, 0.0, (math.radians(9.0), 0.0))
     assert m.done
-    blind = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-8.05)
+    blind = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-0.05)
     blind.command(0, 0.0, None)
     assert blind.done  # open loop there is no roll to wait for
     with pytest.raises(FailsafeConfigError, match="stop_end_roll_deg"):
@@ -479,7 +484,7 @@ def test_without_a_roll_the_exit_eases_the_counter_steer_then_steers_by_torque_o
         assert plain.steer_torque_nm is None and plain.end_rear_rad_s == cfg.stop_end_rear_rad_s
     with pytest.raises(FailsafeConfigError, match="stop_free_steer"):
         FailsafeConfig(stop_free_steer=1)
-    assert plain.free_steer_since_ns is None and plain.rear_ramp() == (cfg.stop_decel_rad_s2, 8.0)
+    assert plain.free_steer_since_ns is None and plain.rear_ramp() == (cfg.stop_decel_rad_s2, 0.0)
     with pytest.raises(FailsafeConfigError, match="stop_lean_out_steer_rad"):
         FailsafeConfig(stop_lean_out_steer_rad=2.0)
 
@@ -500,7 +505,8 @@ def _free_steer_rear(cfg: FailsafeConfig, rear_wheel_rad_s: float) -> tuple[Exit
 def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
     # Below about 1.0 m/s nothing balances the robot by steering: from stop_torque_end_rear_rad_s (15)
     # the rear is braked at stop_torque_brake_rad_s2 (7 rad/s^2), the law still on, to rest, where the
-    # stand holds it (8 rad/s, the stop with a roll's end, is 0.81 m/s: above the virtual bike's stand).
+    # stand holds it (as the stop with a roll ends, at rest, since it too was left at 0.81 m/s, above the
+    # virtual bike's stand, and fell).
     cfg = FailsafeConfig()
     assert (cfg.stop_torque_brake_rad_s2, cfg.stop_torque_end_rear_rad_s) == (7.0, 15.0)
     m, rears = _free_steer_rear(cfg, -20.0)
@@ -528,8 +534,9 @@ def test_the_free_steer_exit_brakes_from_its_slow_ramps_end_to_rest():
     # a free steer that begins below stop_torque_end_rear_rad_s brakes from where it is
     low, rears = _free_steer_rear(cfg, -13.0)
     assert rears[0] - rears[1] == pytest.approx(-7.0 * PERIOD_S) and rears[-1] == 0.0
-    # with a roll the stop ends at stop_end_rear_rad_s, whatever the brake
-    assert ExitManoeuvre(cfg, PERIOD_S, 0.0, -20.0).end_rear_rad_s == cfg.stop_end_rear_rad_s == 8.0
+    # with a roll the stop ends at stop_end_rear_rad_s (rest), whatever the brake
+    assert ExitManoeuvre(cfg, PERIOD_S, 0.0, -20.0).end_rear_rad_s == cfg.stop_end_rear_rad_s == 0.0
+    assert ExitManoeuvre(FailsafeConfig(stop_end_rear_rad_s=8.0), PERIOD_S, 0.0, -20.0).end_rear_rad_s == 8.0
 
 
 def test_the_free_steer_brake_is_refused_beyond_the_rear_tyres_grip():
