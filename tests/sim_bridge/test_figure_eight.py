@@ -53,3 +53,21 @@ def test_a_bad_figure_eight_key_is_a_one_line_error(tmp_path, capsys):
     assert main(["sim", "--scenario", str(bad), "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "figure_eight_laps: expected a whole number of laps >= 1" in err and "\n" not in err
+
+
+@pytest.mark.slow
+def test_three_figure_eight_laps_on_the_papers_tiles_through_frames_with_gnss_hold_seed_2():
+    """The run that did not hold with the MPC's default yaw-rate weight (50): the shipped file on the
+    paper's tiles, through frames with the EKF and RTK GNSS, seed 2, fell in its second switch (the front
+    tyre off the ground at 27.16 s). With the file's weight 10 it holds the issue's bar: 3 laps, each
+    circle's centre within 0.25 m RMS, stopped upright (measured 0.141 / 0.071 m; all 20 runs of the
+    table in docs/drift_circle.md). About 30 s on one core."""
+    config = scenario_config("figure-eight", seed=2, io="frames", estimator="ekf", position="gnss")
+    config = config.replace(io=replace(config.io, options={**config.io.options, "floor": "tiles"}))
+    assert config.controller_mpc.q_diag[3] == 10.0  # the file's yaw-rate weight
+    s = run(config, confirm_arm=lambda: True).summary
+    assert s["survived"], s["stop_reason"]
+    assert s["stopped"] and s["figure_eight"]["laps"] == 3
+    assert s["path"]["position_source"] == "gnss"
+    for circle in s["path"]["circles"]:
+        assert circle["visits"] == 3 and circle["centre_error_rms_m"] < CENTRE_RMS_M, circle
