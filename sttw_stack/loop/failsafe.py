@@ -161,11 +161,18 @@ class FailsafeConfig:
         stop_roll_gain, stop_roll_rate_gain, stop_steer_time_constant_s, stop_steer_rate_rad_s:
             the exit manoeuvre's balance law (:class:`ExitManoeuvre`): steer target per roll
             (rad/rad) and per roll rate (s), how fast the steer follows it (s), and its rate
-            limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike).
+            limit (rad/s; at most the actuator's, 6 rad/s on the virtual bike). The time constant
+            0.1 s: at 0.05 s the roll rate's noise, times the gain over it, made the stop's steer
+            rate ripple 1.2-1.6 rad/s RMS through frames (and +-6 rad/s below 8 rad/s of rear wheel
+            speed); at 0.1 s, with ``stop_gain_scale_max``, 0.03-0.65 (docs/deploy.md).
         stop_gain_rear_rad_s: below this commanded rear wheel speed (rad/s; 0: off) both gains
             of the balance law grow as (stop_gain_rear_rad_s / |omega_r|)^2: the centripetal
             roll moment a steer angle makes falls with the square of the speed, so a fixed gain
             that rights the robot at speed lets its lean diverge at walking pace.
+        stop_gain_scale_max: ... but that growth is capped at this factor (>= 1; 3.0: (14 / 8)^2,
+            the factor at 8 rad/s, about 0.8 m/s, where the robot's stand takes the roll). Uncapped,
+            the factor reached 784 at 0.5 rad/s, and the roll's noise on the stand drove the steer
+            from one rate limit to the other.
         stop_release_rate_rad_s: without a trusted roll measurement, the steer's rate toward zero
             (a back-end whose steer drive has no torque control, or ``stop_free_steer`` false).
         stop_free_steer: without a trusted roll measurement (the only IMU stuck or silent), and where
@@ -239,7 +246,8 @@ class FailsafeConfig:
     stop_roll_gain: float = 2.0
     stop_roll_rate_gain: float = 0.5
     stop_gain_rear_rad_s: float = 14.0
-    stop_steer_time_constant_s: float = 0.05
+    stop_gain_scale_max: float = 3.0
+    stop_steer_time_constant_s: float = 0.1
     stop_steer_rate_rad_s: float = 6.0
     stop_release_rate_rad_s: float = 0.2
     stop_free_steer: bool = True
@@ -293,6 +301,10 @@ class FailsafeConfig:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise FailsafeConfigError(f"{key}: expected a number >= 0, got {value!r}")
+        if not (isinstance(self.stop_gain_scale_max, (int, float)) and self.stop_gain_scale_max >= 1.0):
+            raise FailsafeConfigError(
+                f"stop_gain_scale_max: expected a factor >= 1, got {self.stop_gain_scale_max!r}"
+            )
         if not self.stale_hold_s <= self.imu_stale_stop_s:
             raise FailsafeConfigError(
                 f"imu_stale_stop_s: expected at least stale_hold_s ({self.stale_hold_s!r}), got "
@@ -920,7 +932,8 @@ class ExitManoeuvre:
 
     def gain_scale(self) -> float:
         """The balance law's gain factor at the commanded rear wheel speed: (stop_gain_rear_rad_s /
-        |omega_r|)^2 below ``stop_gain_rear_rad_s``, else 1 (dimensionless).
+        |omega_r|)^2 below ``stop_gain_rear_rad_s``, at most ``stop_gain_scale_max``, else 1
+        (dimensionless).
 
         Why the square: the linear rolling bicycle (docs/full_run.md, the balance controller)
         rights itself by the moment m h v^2 / b cos(lambda) delta, so steering delta = k phi
@@ -934,7 +947,7 @@ class ExitManoeuvre:
         rear = abs(self.rear)
         if knee <= 0.0 or rear >= knee:
             return 1.0
-        return (knee / max(rear, 1e-3)) ** 2
+        return min(self.config.stop_gain_scale_max, (knee / max(rear, 1e-3)) ** 2)
 
     @property
     def done(self) -> bool:

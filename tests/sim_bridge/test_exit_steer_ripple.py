@@ -22,14 +22,19 @@ RIPPLE_MAX_RAD_S = 1.0
 MEAN_PERIODS = 5
 
 
-def exit_steer_rate_ripple(out) -> float:
-    """RMS (rad/s) of the applied steer rate minus its centred moving mean, over the exit phase."""
-    exit_ns = [m.t_ns for m in out.sink.messages(Topics.PHASE) if m.phase == "exit"]
-    rates = np.array(
-        [m.steer_rate_rad_s for m in out.sink.messages(Topics.APPLIED) if exit_ns[0] <= m.t_ns <= exit_ns[-1]]
-    )
+def steer_rate_ripple(rates) -> float:
+    """RMS (rad/s) of the steer rates (one per period) minus their centred moving mean."""
+    rates = np.asarray(rates, dtype=float)
     mean = np.convolve(rates, np.ones(MEAN_PERIODS) / MEAN_PERIODS, mode="same")
     return math.sqrt(float(np.mean((rates - mean) ** 2)))
+
+
+def exit_steer_rate_ripple(out) -> float:
+    """:func:`steer_rate_ripple` of the applied steer rate over the exit phase."""
+    exit_ns = [m.t_ns for m in out.sink.messages(Topics.PHASE) if m.phase == "exit"]
+    return steer_rate_ripple(
+        [m.steer_rate_rad_s for m in out.sink.messages(Topics.APPLIED) if exit_ns[0] <= m.t_ns <= exit_ns[-1]]
+    )
 
 
 @pytest.mark.slow

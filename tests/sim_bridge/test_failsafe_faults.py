@@ -323,3 +323,27 @@ def test_the_seed_flags_take_ranges_and_lists_and_refuse_the_rest_in_one_line(ca
         "argument --seeds: expected seeds as 0-9, 0,3,5 or 1-3,7 (each >= 0), got '0-x'"
         in capsys.readouterr().err
     )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["silent-node", "corruption"])
+def test_the_controlled_stop_on_a_roll_does_not_chatter_down_to_rest(name, tmp_path):
+    """The stop that balances on the roll down to rest (issue 21, item 5's bar for an exit manoeuvre's
+    steer: ripple at most 1 rad/s RMS, the applied steer rate about its 0.1 s moving mean, here from the
+    stop's start to its end). Measured (seeds 0-2): with the balance law's gain growing as (14 /
+    |omega_r|)^2 without a cap and its time constant 0.05 s, 1.2-1.6 rad/s, and +-6 rad/s below 8 rad/s
+    of rear wheel speed on the stand; with the cap at 3 and 0.1 s, 0.03-0.65."""
+    from .test_exit_steer_ripple import RIPPLE_MAX_RAD_S, steer_rate_ripple
+
+    c = case(name)
+    path = tmp_path / f"{name}.mcap"
+    outcome = run_case(c, mcap_path=str(path))
+    assert check(c, outcome) == [], (outcome.transitions, outcome.stop_reason)
+    stop_s = next(t for t, _, to, _ in outcome.transitions if to == "controlled stop")
+    rates = [
+        m.steer_rate_rad_s
+        for _, m in read_messages(path, [Topics.APPLIED])
+        if stop_s <= m.t_ns / 1e9 <= outcome.run_end_s
+    ]
+    assert len(rates) > 100  # the stop to rest: 3-5 s of periods
+    assert steer_rate_ripple(rates) <= RIPPLE_MAX_RAD_S

@@ -254,7 +254,7 @@ def test_loop_overruns_feed_the_command_rate_watchdog():
 def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
     cfg = (
         FailsafeConfig()
-    )  # roll gain 2, roll-rate gain 0.5 s, tau 0.05 s, 6 rad/s; release 0.2 rad/s; 5 rad/s^2
+    )  # roll gain 2, roll-rate gain 0.5 s, tau 0.1 s, 6 rad/s; release 0.2 rad/s; 5 rad/s^2
     m = ExitManoeuvre(cfg, PERIOD_S, steer_rad=-0.26, rear_wheel_rad_s=-24.0)
     # the drift: counter-steer -0.26 rad at roll +0.37 rad; the balance law wants +0.74: steer right,
     # rate-limited
@@ -263,14 +263,14 @@ def test_the_exit_manoeuvre_steers_into_the_lean_and_ramps_the_rear_down():
     assert first.rear_wheel_rad_s == pytest.approx(-24.0 + 5.0 * PERIOD_S)
     # near the target the law's rate is the error over the time constant; the command is the mean
     # of this period's law and the last one's (a zero at the Nyquist frequency, where it rang)
-    law = (2.0 * 0.05 + 0.5 * 0.02 - 0.1) / 0.05
+    law = (2.0 * 0.05 + 0.5 * 0.02 - 0.1) / 0.1
     near = m.command(1, 0.1, (0.05, 0.02))
     assert near.steer_rate_rad_s == pytest.approx(0.5 * (law + 6.0))
     assert m.command(1, 0.1, (0.05, 0.02)).steer_rate_rad_s == pytest.approx(law)
     # a law alternating sign every period (the ringing) averages out
     ring = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-24.0)
     rates = [ring.command(k, 0.0, (0.0, 0.05 * (-1) ** k)).steer_rate_rad_s for k in range(6)]
-    assert rates[0] == pytest.approx(0.5 * 0.05 / 0.05) and all(abs(r) < 1e-12 for r in rates[1:])
+    assert rates[0] == pytest.approx(0.5 * 0.05 / 0.1) and all(abs(r) < 1e-12 for r in rates[1:])
     assert m.feedback_periods == 3
     # no trusted roll: open-loop release toward zero at 0.2 rad/s, never past zero
     assert m.command(2, -0.26, None).steer_rate_rad_s == pytest.approx(0.2)
@@ -300,11 +300,20 @@ def test_the_exit_manoeuvre_scales_its_gains_with_one_over_speed_squared_below_t
     cfg = FailsafeConfig(stop_gain_rear_rad_s=14.0)
     fast = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-24.0)
     assert fast.gain_scale() == 1.0  # above the knee: the plain law (the drift's overspun rear)
-    slow = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-7.0)
-    assert slow.gain_scale() == pytest.approx(4.0)
-    # the target steer is scaled (here within the rate limit: 4 x (2 x 0.01 + 0.5 x 0.002) = 0.084 rad)
+    slow = ExitManoeuvre(cfg, PERIOD_S, steer_rad=0.0, rear_wheel_rad_s=-9.0)
+    assert slow.gain_scale() == pytest.approx((14.0 / 9.0) ** 2)
+    # the target steer is scaled (here within the rate limit: 2.42 x (2 x 0.01 + 0.5 x 0.002) rad)
     rate = slow.command(0, 0.0, (0.01, 0.002)).steer_rate_rad_s
-    assert rate == pytest.approx(4.0 * (2.0 * 0.01 + 0.5 * 0.002) / 0.05)
+    assert rate == pytest.approx((14.0 / 9.0) ** 2 * (2.0 * 0.01 + 0.5 * 0.002) / 0.1)
+    # ... and capped at stop_gain_scale_max (3: the factor at 8 rad/s, where the stand takes the roll):
+    # uncapped it reached 784 at 0.5 rad/s, and the roll's noise on the stand banged the steer from one
+    # rate limit to the other
+    for rear, scale in ((-8.0, (14.0 / 8.0) ** 2), (-7.0, 3.0), (-0.5, 3.0), (0.0, 3.0)):
+        assert ExitManoeuvre(cfg, PERIOD_S, 0.0, rear).gain_scale() == pytest.approx(min(scale, 3.0))
+    wide = FailsafeConfig(stop_gain_scale_max=math.inf)
+    assert ExitManoeuvre(wide, PERIOD_S, 0.0, -0.5).gain_scale() == pytest.approx(784.0)
+    with pytest.raises(FailsafeConfigError, match="stop_gain_scale_max: expected a factor >= 1"):
+        FailsafeConfig(stop_gain_scale_max=0.5)
     off = ExitManoeuvre(FailsafeConfig(stop_gain_rear_rad_s=0.0), PERIOD_S, 0.0, -7.0)
     assert off.gain_scale() == 1.0  # 0 turns it off: the fixed law of before
     with pytest.raises(FailsafeConfigError, match="stop_gain_rear_rad_s"):
