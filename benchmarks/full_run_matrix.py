@@ -41,7 +41,6 @@ RUN_TIMEOUT_S = 900.0
 
 def _tiles_config(folder: Path) -> Path:
     """The shipped full run with the paper's friction tiles (0.5 m, mu 0.25-0.35)."""
-    sys.path.insert(0, str(REPO))
     from sttw_stack.app.config import shipped_config_text
 
     text = shipped_config_text("full-run").replace('floor = "uniform"', 'floor = "tiles"', 1)

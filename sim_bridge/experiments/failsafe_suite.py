@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 from sttw_stack.app.config import RunConfig
 from sttw_stack.core.msgs import GroundTruth
 from sttw_stack.core.params import VehicleParams
+from sttw_stack.loop.control_loop import STOP_COMPLETE
 from sttw_stack.loop.failsafe import Step
 
 if TYPE_CHECKING:
@@ -42,8 +43,6 @@ if TYPE_CHECKING:
 
 #: The ODrive AxisState numbers the outcome reports (drivers.odrive.cansimple.AxisState).
 _IDLE, _CLOSED_LOOP = 1, 8
-#: How the loop's stop reason begins when the controlled stop completed (sttw_stack.loop.control_loop).
-STOP_COMPLETE = "failsafe: controlled stop complete"
 
 
 @dataclass(frozen=True)
@@ -577,13 +576,23 @@ def span(values: list[float], spec: str, unit: str) -> str:
     return f"{low}{unit}" if low == high else f"{low}-{high}{unit}"
 
 
+def progress_line(c: FaultCase, o: FaultOutcome, problems: list[str], seed: int | None = None) -> str:
+    """A run's line on stderr: the case (and seed), its highest step and how it ended, and where that
+    breaks the documented outcome (``problems``, :func:`check`)."""
+    name = c.name if seed is None else f"{c.name} seed {seed}"
+    return f"{name}: {o.highest_step} ({o.stop_reason or 'ran to the end'})" + (
+        "" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)
+    )
+
+
 def seed_row(c: FaultCase, outcomes: list[tuple[int, FaultOutcome]]) -> str:
     """One row of the fault table over seeds: the case's fault, in how many seeds it ended as documented
     (:func:`check`), how the others ended, when its highest step came after the fault, the largest roll
     after the fault and, for a case with a rest, the |roll| at rest."""
-    held = [o for seed, o in outcomes if not check(c, o)]
+    checked = [(seed, o, check(c, o)) for seed, o in outcomes]
+    held = [o for _, o, problems in checked if not problems]
     others = "; ".join(
-        f"seed {seed}: {'; '.join(check(c, o))}".replace("|", "\\|") for seed, o in outcomes if check(c, o)
+        f"seed {seed}: {'; '.join(problems)}".replace("|", "\\|") for seed, _, problems in checked if problems
     )
     reached = [o.reached_after_s for o in held if o.highest_level and o.reached_after_s is not None]
     rolls = [o.max_roll_after_fault_deg for o in held]
@@ -612,12 +621,7 @@ def seeds_table(chosen: list[FaultCase], seeds: list[int], duration_s: float | N
             o = run_case(c, duration_s, seed=seed)
             problems = check(c, o)
             broken += bool(problems)
-            print(
-                f"{c.name} seed {seed}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
-                + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)),
-                file=sys.stderr,
-                flush=True,
-            )
+            print(progress_line(c, o, problems, seed), file=sys.stderr, flush=True)
             outcomes.append((seed, o))
         lines.append(seed_row(c, outcomes))
     return "\n".join(lines), broken
@@ -683,11 +687,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             print(json.dumps({**asdict(o), "log_loss_s": o.log_loss_s, "problems": problems}))
         else:
-            print(
-                f"{c.name}: {o.highest_step} ({o.stop_reason or 'ran to the end'})"
-                + ("" if not problems else " -- NOT AS DOCUMENTED: " + "; ".join(problems)),
-                file=sys.stderr,
-            )
+            print(progress_line(c, o, problems), file=sys.stderr)
     if not args.json:
         print(table(outcomes))
     return 1 if failed else 0

@@ -66,6 +66,8 @@ from sttw_stack.loop.failsafe import OVERRUN_FACTOR, ExitManoeuvre, FailsafeConf
 from sttw_stack.loop.interfaces import Controller, Estimator, VehicleIO
 from sttw_stack.telemetry.sinks import Sink, Topics
 
+#: How the run's stop reason begins once the ladder's controlled stop is complete (the cause follows).
+STOP_COMPLETE = "failsafe: controlled stop complete"
 #: The loop's young-generation collection (every period, in its slack) takes the middle generation
 #: along every this many young collections (CPython's own ratio).
 GC_MIDDLE_EVERY = 10
@@ -481,7 +483,7 @@ class ControlLoop:
                 or (self._stop_handed and self.ladder.manoeuvre is None and self.controller.finished)
             )
         ):
-            self.ladder.ended = f"failsafe: controlled stop complete ({self.ladder.report.highest_cause})"
+            self.ladder.ended = f"{STOP_COMPLETE} ({self.ladder.report.highest_cause})"
         if self.collects_garbage:
             compute.enter("gc")
             collect_young_garbage()  # in the slack: the command is out, the next period not yet due

@@ -888,7 +888,7 @@ class ExitManoeuvre:
         if self.free_steer_since_ns is None:
             return cfg.stop_decel_rad_s2, cfg.stop_end_rear_rad_s
         if abs(self.rear) > cfg.stop_torque_end_rear_rad_s:
-            return cfg.stop_torque_decel_rad_s2, max(cfg.stop_torque_end_rear_rad_s, self.end_rear_rad_s)
+            return cfg.stop_torque_decel_rad_s2, cfg.stop_torque_end_rear_rad_s
         return cfg.stop_torque_brake_rad_s2, self.end_rear_rad_s
 
     def in_lean_out(self, t_ns: int) -> bool:
